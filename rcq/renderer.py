@@ -2017,8 +2017,9 @@ class VolumeRenderer:
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
     #: a render's camera rays marched in 4 x 4 pixel tiles (:func:`_tile_lanes`, review194), on the LLVM backend,
-    #: in a render of :attr:`tile_lanes_min` to :attr:`tile_lanes_max` rays that keeps no state (not the forward
-    #: render of a reverse-mode gradient; forward mode's march is tiled, its tangents gathered with its values),
+    #: in a render of :attr:`tile_lanes_min` to :attr:`tile_lanes_max` rays that keeps no state (a reverse-mode
+    #: gradient's render and replay too: :data:`TILE_GRADIENT`, review203; not an opacity AOV's render, review202;
+    #: forward mode's march is tiled, its tangents gathered with its values),
     #: through the box test with no per-ray inputs but the rays' (no single scattering, no other shapes):
     #: the rays evaluated (one kernel), gathered into tile order, marched, and the march's results gathered back to
     #: pixel order (a third kernel), the same image bit for bit. The throughput benchmark's march kernel 0.94 of its
@@ -2282,14 +2283,13 @@ class VolumeRenderer:
         if replay is None and keep is None:
             if lift is None and intervals is None:
                 tiles = self._lane_order(scene, ray, plan)
-        elif not TILE_GRADIENT or lanes is None or lanes is False:
-            pass  # (rows: the code before)
-        elif replay is not None and lanes is not True:  # the kept state's order, which the replay must follow
+        elif replay is not None and lanes is not None and lanes is not False and lanes is not True:
+            # the order the replayed state is in, which the replay must follow (TILE_GRADIENT turned off since: too)
             if lift is not None or intervals is not None:
                 raise RuntimeError("rcq: a replay of tiled rays off the box test (the render's state is in tiles)")
             tiles = lanes
-        elif lift is None and intervals is None:
-            tiles = self._lane_order(scene, ray, plan)
+        elif TILE_GRADIENT and lanes is True and lift is None and intervals is None:
+            tiles = self._lane_order(scene, ray, plan)  # (else rows: the code before)
         if keep is not None and replay is None:
             keep["lanes"] = tiles
         if tiles is not None:

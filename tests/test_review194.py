@@ -154,13 +154,18 @@ def test_rays_stay_in_mitsubas_order_where_tiles_do_not_apply(rng, monkeypatch, 
 
 
 def test_gradient_render_marches_in_mitsubas_order(rng, monkeypatch):
-    """A user differentiates the image by the grid (mi.render(scene, params), dr.backward): the forward render
-    keeps its final state for the backward pass, so its rays are not tiled (no tiled march runs), and the image
-    and gradient are the ones with tiles off: the image bit for bit, the gradient to the spread of its scatter-adds
-    (two threads add in an order of their own: two runs with the same code differ by up to 6e-8 of 0.08 here)."""
+    """A user differentiates the image by the grid (mi.render(scene, params), dr.backward) with
+    ``rcq.renderer.TILE_GRADIENT`` off (review203's switch; on, the gradient's render and replay tile too:
+    tests/test_review203.py): the forward render keeps its final state for the backward pass, so its rays are not
+    tiled (no tiled march runs), and the image and gradient are the ones with tiles off: the image bit for bit, the
+    gradient to the spread of its scatter-adds (two threads add in an order of their own: two runs with the same
+    code differ by up to 6e-8 of 0.08 here)."""
     scene = _scene(rng, {})
     renderer = scene.integrator().renderer
+    import rcq.renderer
     from rcq.renderer import VolumeRenderer
+
+    monkeypatch.setattr(rcq.renderer, "TILE_GRADIENT", False)
 
     calls = []
     tiled = VolumeRenderer._march_tiled

@@ -93,7 +93,7 @@ def _gradient(monkeypatch, make, keys, tiles: bool, magnitude=None, absolute=Fal
     for k in keys:
         dr.enable_grad(params[k])
     params.update()
-    for again in range(2 if keys == [DATA] and renderer.options.tf is not None else 1):
+    for _ in range(2 if keys == [DATA] and renderer.options.tf is not None else 1):
         # (TF mode's data gradient: a grid's first goes through AD, its second on by the compact flush, the MNI
         # scan's from then on; the first is dropped, its kernels counted not)
         for k in keys:
@@ -232,12 +232,11 @@ _TILED = R.VolumeRenderer._march_tiled
 
 @pytest.mark.parametrize("broken", [False, True])
 def test_tiled_gradient_against_central_differences(monkeypatch, broken):
-    """The tiled data gradient (TF mode: a grid's first through AD, its second by the compact flush; 16 x 12, a 7 x 8 x 6
-    grid) against central differences of the
-    loss sum(w * image), w uniform in [-1, 1] per pixel and channel, at the eight voxels of the largest gradient and
-    eight others (away from the loss's kinks): within 2 % of the largest entry plus 5 % of each. With the permutation broken on purpose
-    (``broken``: the replay's adjoint radiance left in Mitsuba's order, :func:`_unpermuted_replay`) the same check
-    fails."""
+    """The tiled data gradient (TF mode: a grid's first through AD, its second by the compact flush; 16 x 12, a
+    7 x 8 x 6 grid) against central differences of the loss sum(w * image), w uniform in [-1, 1] per pixel and
+    channel, at the eight voxels of the largest gradient and eight others (away from the loss's kinks): within 2 % of
+    the largest entry plus 5 % of each. With the permutation broken on purpose (``broken``: the replay's adjoint
+    radiance left in Mitsuba's order, :func:`_unpermuted_replay`) the same check fails."""
     make = _make(206, {}, _sensor(res=(16, 12)), shape=(7, 8, 6))
     scene = make()
     renderer = scene.integrator().renderer
@@ -284,3 +283,35 @@ def test_tiled_gradient_against_central_differences(monkeypatch, broken):
         assert np.all(errs > 0.0), errs
     else:
         assert np.all(errs <= 0.0), errs
+
+
+def test_switch_turned_off_between_render_and_backward(monkeypatch, one_thread):
+    """A render kept its state in tiles, then ``TILE_GRADIENT`` is turned off before ``dr.backward``: the replay
+    follows the order the state is in (tiled: 2 tiled marches), not the switch, and the gradient is the rows' within
+    the bound (replayed in rows against a tiled state, it would pair each ray's state with another's: the can-fail of
+    test_data_gradient_tiled_is_rows_within_the_sums_rounding)."""
+    make = _make(207, {"tf": "none"})
+    attrs = {"packed_cells": True}
+    scene = make()
+    renderer = scene.integrator().renderer
+    monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+    monkeypatch.setattr(renderer, "packed_cells", True)
+    monkeypatch.setattr(R, "TILE_GRADIENT", True)
+    calls = []
+    monkeypatch.setattr(R.VolumeRenderer, "_march_tiled",
+                        staticmethod(lambda *a, **k: calls.append(1) or _TILED(*a, **k)))
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    img = mi.render(scene, params, seed=3)
+    w = np.random.default_rng(7).uniform(0.2, 1.0, np.array(img).shape).astype(np.float32)
+    monkeypatch.setattr(R, "TILE_GRADIENT", False)
+    dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+    g_t = np.array(dr.grad(params[DATA]), np.float64).ravel()
+    monkeypatch.undo()
+    assert calls == [1, 1]
+    g_r = _gradient(monkeypatch, make, [DATA], False, renderer_attrs=attrs)[1][0]
+    (A,) = _gradient(monkeypatch, make, [DATA], False, magnitude="abs", renderer_attrs=attrs)[1]
+    (n,) = _gradient(monkeypatch, make, [DATA], False, magnitude="count", renderer_attrs=attrs)[1]
+    assert np.abs(g_r).max() > 1e-3
+    assert np.all(np.abs(g_t - g_r) <= 2.0 * _gamma(n + 2.0) * A * (1.0 + 1e-6))
