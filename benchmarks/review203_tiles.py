@@ -7,11 +7,12 @@ of a 64^3 grid in a sphere, a cube mesh, its own box). Per case, after a warm-up
 second traces the compact flush), ``--repeats`` rounds of: the forward render (always tiled, as before), the
 gradient with the switch on and off, the pair's order turned every round. Printed: medians of the forward render's
 and both gradients' ms, gradient / forward for each (the forward timed in the same round: a per-round ratio, its
-median), the paired median of tiles / rows, and the largest difference of the two gradients over their largest
-entry (the scatter-adds' order: see tests/test_review203.py). The shaped cases' rays keep pieces and are not tiled
-(their pair is an A/A).
+median), the paired median of tiles / rows, the same of the process's CPU time (its threads' together: less moved
+by a shared machine's time slices than the wall clock), and the largest difference of the two gradients over
+their largest entry (the scatter-adds' order: see tests/test_review203.py). The shaped cases' rays keep pieces and
+are not tiled (their pair is an A/A; the box case is tiled).
 
-    cd benchmarks && python review203_tiles.py [--res 256] [--repeats 5] [--only TEXT] [--json FILE]
+    cd benchmarks && python review203_tiles.py [--res 256] [--repeats 5] [--only TEXT] [--json FILE] [--threads N]
 """
 
 from __future__ import annotations
@@ -60,19 +61,25 @@ def measure(make, keys_of, repeats: int) -> dict:
     top = max(float(np.abs(g).max()) for g in g_off)
     diff = max(float(np.abs(a.astype(np.float64) - b).max()) for a, b in zip(g_on, g_off, strict=True))
     t = {"forward": [], True: [], False: []}
+    cpu = {"forward": [], True: [], False: []}
     for r in range(repeats):
         for what in ("forward", *((True, False) if r % 2 == 0 else (False, True))):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             forward() if what == "forward" else grad(what)
             t[what].append(time.perf_counter() - t0)
-    f = statistics.median(t["forward"])
-    per_round = {on: [g / fw for g, fw in zip(t[on], t["forward"], strict=True)] for on in (True, False)}
-    paired = [a / b for a, b in zip(t[True], t[False], strict=True)]
-    return {"forward_ms": 1e3 * f, "tiles_ms": 1e3 * statistics.median(t[True]),
-            "rows_ms": 1e3 * statistics.median(t[False]),
-            "tiles_ratio": statistics.median(per_round[True]), "rows_ratio": statistics.median(per_round[False]),
-            "tiles_over_rows": statistics.median(paired), "max_diff_over_top": diff / top if top else 0.0,
-            "forward_all": t["forward"], "tiles_all": t[True], "rows_all": t[False]}
+            cpu[what].append(time.process_time() - c0)
+    out = {"max_diff_over_top": diff / top if top else 0.0}
+    for label, x in (("", t), ("cpu_", cpu)):  # wall-clock, and the process's CPU time (its threads' together)
+        per_round = {on: [g / fw for g, fw in zip(x[on], x["forward"], strict=True)] for on in (True, False)}
+        out.update({f"{label}forward_ms": 1e3 * statistics.median(x["forward"]),
+                    f"{label}tiles_ms": 1e3 * statistics.median(x[True]),
+                    f"{label}rows_ms": 1e3 * statistics.median(x[False]),
+                    f"{label}tiles_ratio": statistics.median(per_round[True]),
+                    f"{label}rows_ratio": statistics.median(per_round[False]),
+                    f"{label}tiles_over_rows": statistics.median([a / b for a, b in zip(x[True], x[False],
+                                                                                         strict=True)]),
+                    f"{label}forward_all": x["forward"], f"{label}tiles_all": x[True], f"{label}rows_all": x[False]})
+    return out
 
 
 def main(argv=None) -> int:
@@ -81,12 +88,18 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default=None, help="measure only the cases whose name contains this text")
     ap.add_argument("--json", default="results-review203-tiles.json")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="Dr.Jit's CPU threads (0: its default); 1 on a shared machine, with the CPU-time figures")
     add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
     rcq.set_variant(args.variant)
+    if args.threads:
+        import drjit as dr
+
+        dr.set_thread_count(args.threads)
     print(machine(), flush=True)
     rows = []
     for name, make, keys_of in cases(args.res):
@@ -99,7 +112,10 @@ def main(argv=None) -> int:
         rows.append(r)
         print(f"{name:42s} load {load}: forward {r['forward_ms']:.1f} ms; gradient tiles {r['tiles_ms']:.1f} ms "
               f"({r['tiles_ratio']:.2f}x), rows {r['rows_ms']:.1f} ms ({r['rows_ratio']:.2f}x); tiles/rows "
-              f"{r['tiles_over_rows']:.3f}; max |diff| / top {r['max_diff_over_top']:.1e}", flush=True)
+              f"{r['tiles_over_rows']:.3f}; CPU time: forward {r['cpu_forward_ms']:.1f} ms, tiles "
+              f"{r['cpu_tiles_ratio']:.2f}x, rows {r['cpu_rows_ratio']:.2f}x, "
+              f"tiles/rows {r['cpu_tiles_over_rows']:.3f}; "
+              f"max |diff| / top {r['max_diff_over_top']:.1e}", flush=True)
     save_rows(args.json, args, rows)
     return 0
 

@@ -197,6 +197,10 @@ _SENSORS = object()
 #: by the same permutation; the image gathered back as the forward's. False: both in Mitsuba's row order (the
 #: code before)
 TILE_GRADIENT = True
+#: :data:`TILE_GRADIENT` in physical mode too (absorption: no TF); False (the default): its gradient's render and
+#: replay stay in rows, where the tiles measured 0.99 to 1.08 of the rows' time (the absorb scene at 4 spp, 1.02 to
+#: 1.08 in six paired runs; the box case at 1 spp 0.99 to 1.04; TF mode's 0.86 to 0.99: BENCHMARKS.md, "review203")
+TILE_PHYSICAL_GRADIENT = False
 
 
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
@@ -2288,7 +2292,8 @@ class VolumeRenderer:
             if lift is not None or intervals is not None:
                 raise RuntimeError("rcq: a replay of tiled rays off the box test (the render's state is in tiles)")
             tiles = lanes
-        elif TILE_GRADIENT and lanes is True and lift is None and intervals is None:
+        elif (TILE_GRADIENT and lanes is True and lift is None and intervals is None
+              and (plan.opts.tf is not None or TILE_PHYSICAL_GRADIENT)):
             tiles = self._lane_order(scene, ray, plan)  # (else rows: the code before)
         if keep is not None and replay is None:
             keep["lanes"] = tiles
