@@ -10,9 +10,11 @@ and both gradients' ms, gradient / forward for each (the forward timed in the sa
 median), the paired median of tiles / rows, the same of the process's CPU time (its threads' together: less moved
 by a shared machine's time slices than the wall clock), and the largest difference of the two gradients over
 their largest entry (the scatter-adds' order: see tests/test_review203.py). The shaped cases' rays keep pieces and
-are not tiled (their pair is an A/A; the box case is tiled).
+are not tiled (their pair is an A/A), and physical mode's gradient tiles only with ``--physical``
+(``TILE_PHYSICAL_GRADIENT``, off by default: its pair is then an A/A).
 
     cd benchmarks && python review203_tiles.py [--res 256] [--repeats 5] [--only TEXT] [--json FILE] [--threads N]
+        [--physical]
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def cases(res: int):
     return out
 
 
-def measure(make, keys_of, repeats: int) -> dict:
+def measure(make, keys_of, repeats: int, physical: bool = False) -> dict:
     import numpy as np
 
     import rcq.renderer as R
@@ -47,11 +49,11 @@ def measure(make, keys_of, repeats: int) -> dict:
     forward, gradient = gradient_timers(scene, keys_of(scene))
 
     def grad(on: bool, arrays=False):
-        R.TILE_GRADIENT = on
+        R.TILE_GRADIENT, R.TILE_PHYSICAL_GRADIENT = on, on and physical
         try:
             return gradient(arrays)
         finally:
-            R.TILE_GRADIENT = True
+            R.TILE_GRADIENT, R.TILE_PHYSICAL_GRADIENT = True, False
 
     forward()
     for _ in range(2):
@@ -88,6 +90,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default=None, help="measure only the cases whose name contains this text")
     ap.add_argument("--json", default="results-review203-tiles.json")
+    ap.add_argument("--physical", action="store_true",
+                    help="tiles on: physical mode's too (TILE_PHYSICAL_GRADIENT; off, its pair is an A/A)")
     ap.add_argument("--threads", type=int, default=0,
                     help="Dr.Jit's CPU threads (0: its default); 1 on a shared machine, with the CPU-time figures")
     add_variant(ap)
@@ -107,7 +111,7 @@ def main(argv=None) -> int:
             continue
         with open("/proc/loadavg") as fh:
             load = fh.read().split()[0]
-        r = measure(make, keys_of, args.repeats)
+        r = measure(make, keys_of, args.repeats, args.physical)
         r.update(case=name, load=load)
         rows.append(r)
         print(f"{name:42s} load {load}: forward {r['forward_ms']:.1f} ms; gradient tiles {r['tiles_ms']:.1f} ms "
