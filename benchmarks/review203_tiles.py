@@ -10,11 +10,11 @@ and both gradients' ms, gradient / forward for each (the forward timed in the sa
 median), the paired median of tiles / rows, the same of the process's CPU time (its threads' together: less moved
 by a shared machine's time slices than the wall clock), and the largest difference of the two gradients over
 their largest entry (the scatter-adds' order: see tests/test_review203.py). The shaped cases' rays keep pieces and
-are not tiled (their pair is an A/A), and physical mode's gradient tiles only with ``--physical``
-(``TILE_PHYSICAL_GRADIENT``, off by default: its pair is then an A/A).
+are not tiled (their pair is an A/A), nor by default a wavefront of more than ``TILE_GRADIENT_SPP`` (2) samples a
+pixel (the absorb scene's 4: an A/A), which ``--any-spp`` tiles in the tiles' arm.
 
     cd benchmarks && python review203_tiles.py [--res 256] [--repeats 5] [--only TEXT] [--json FILE] [--threads N]
-        [--physical]
+        [--any-spp]
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def cases(res: int):
     return out
 
 
-def measure(make, keys_of, repeats: int, physical: bool = False) -> dict:
+def measure(make, keys_of, repeats: int, any_spp: bool = False) -> dict:
     import numpy as np
 
     import rcq.renderer as R
@@ -49,11 +49,11 @@ def measure(make, keys_of, repeats: int, physical: bool = False) -> dict:
     forward, gradient = gradient_timers(scene, keys_of(scene))
 
     def grad(on: bool, arrays=False):
-        R.TILE_GRADIENT, R.TILE_PHYSICAL_GRADIENT = on, on and physical
+        R.TILE_GRADIENT, R.TILE_GRADIENT_SPP = on, (1 << 20) if any_spp else 2
         try:
             return gradient(arrays)
         finally:
-            R.TILE_GRADIENT, R.TILE_PHYSICAL_GRADIENT = True, False
+            R.TILE_GRADIENT, R.TILE_GRADIENT_SPP = True, 2
 
     forward()
     for _ in range(2):
@@ -90,8 +90,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default=None, help="measure only the cases whose name contains this text")
     ap.add_argument("--json", default="results-review203-tiles.json")
-    ap.add_argument("--physical", action="store_true",
-                    help="tiles on: physical mode's too (TILE_PHYSICAL_GRADIENT; off, its pair is an A/A)")
+    ap.add_argument("--any-spp", action="store_true",
+                    help="tiles on: at any spp (TILE_GRADIENT_SPP raised; by default 2, the absorb scene's 4 an A/A)")
     ap.add_argument("--threads", type=int, default=0,
                     help="Dr.Jit's CPU threads (0: its default); 1 on a shared machine, with the CPU-time figures")
     add_variant(ap)
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
             continue
         with open("/proc/loadavg") as fh:
             load = fh.read().split()[0]
-        r = measure(make, keys_of, args.repeats, args.physical)
+        r = measure(make, keys_of, args.repeats, args.any_spp)
         r.update(case=name, load=load)
         rows.append(r)
         print(f"{name:42s} load {load}: forward {r['forward_ms']:.1f} ms; gradient tiles {r['tiles_ms']:.1f} ms "

@@ -197,10 +197,11 @@ _SENSORS = object()
 #: by the same permutation; the image gathered back as the forward's. False: both in Mitsuba's row order (the
 #: code before)
 TILE_GRADIENT = True
-#: :data:`TILE_GRADIENT` in physical mode too (absorption: no TF); False (the default): its gradient's render and
-#: replay stay in rows, where the tiles measured 0.99 to 1.08 of the rows' time (the absorb scene at 4 spp, 1.02 to
-#: 1.08 in six paired runs; the box case at 1 spp 0.99 to 1.04; TF mode's 0.86 to 0.99: BENCHMARKS.md, "review203")
-TILE_PHYSICAL_GRADIENT = False
+#: :data:`TILE_GRADIENT` where the wavefront takes at most this many samples a pixel: at 4 its gradients took 1.03
+#: to 1.04 of the rows' time (the MNI grid data and TF arrays, absorb: paired, CPU time, one thread), where Mitsuba's
+#: packets are already 4 pixels of a row times their 4 samples; at 1 and 2, 0.91 to 0.99 in TF mode, 0.99 to 1.01 in
+#: physical (BENCHMARKS.md, "review203"). The forward render tiles at every spp (review194)
+TILE_GRADIENT_SPP = 2
 
 
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
@@ -2292,9 +2293,8 @@ class VolumeRenderer:
             if lift is not None or intervals is not None:
                 raise RuntimeError("rcq: a replay of tiled rays off the box test (the render's state is in tiles)")
             tiles = lanes
-        elif (TILE_GRADIENT and lanes is True and lift is None and intervals is None
-              and (plan.opts.tf is not None or TILE_PHYSICAL_GRADIENT)):
-            tiles = self._lane_order(scene, ray, plan)  # (else rows: the code before)
+        elif TILE_GRADIENT and lanes is True and lift is None and intervals is None:
+            tiles = self._lane_order(scene, ray, plan, gradient=True)  # (else rows: the code before)
         if keep is not None and replay is None:
             keep["lanes"] = tiles
         if tiles is not None:
@@ -2304,14 +2304,15 @@ class VolumeRenderer:
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
         return C, T, L_env, steps
 
-    def _lane_order(self, scene, ray, plan: MarchPlan):
+    def _lane_order(self, scene, ray, plan: MarchPlan, gradient: bool = False):
         """``(perm, inverse)`` (``mi.UInt32``): the camera rays' lanes in pixel tiles for :meth:`trace`'s box test
         (:attr:`tile_lanes`, :func:`_tile_lanes`), or None where the rays stay in Mitsuba's order: another backend
         than LLVM, fewer than :attr:`tile_lanes_min` rays or more than :attr:`tile_lanes_max`, a symbolic scope (a
         loop or call that cannot evaluate), a plan with inputs of its own per ray or a loop of kernels (single
         scattering, a gradient's marks, an evaluated loop), or rays that are not one film's pixels times its samples
         (a radiancemeter's, a film's with ``sample_border``; a pass of ``samples_per_pass`` is its crop's pixels
-        times the pass's samples, and tiles: review202)."""
+        times the pass's samples, and tiles: review202). ``gradient``: a reverse-mode gradient's render or replay
+        (:data:`TILE_GRADIENT`), tiled up to :data:`TILE_GRADIENT_SPP` samples a pixel."""
         n = dr.width(ray.o)
         if (not self.tile_lanes or not self.tile_lanes_min <= n <= self.tile_lanes_max
                 or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
@@ -2325,6 +2326,8 @@ class VolumeRenderer:
         if w * h == 0 or n % (w * h):
             return None
         key = (w, h, n // (w * h))
+        if gradient and key[2] > TILE_GRADIENT_SPP:
+            return None
         held = getattr(self, "_lane_tiles", None)
         if held is None or held[0] != key:
             perm = _tile_lanes(*key)

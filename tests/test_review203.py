@@ -77,7 +77,7 @@ def _gradient(monkeypatch, make, keys, tiles: bool, magnitude=None, absolute=Fal
     renderer = scene.integrator().renderer
     monkeypatch.setattr(renderer, "tile_lanes_min", 1)
     monkeypatch.setattr(R, "TILE_GRADIENT", tiles)
-    monkeypatch.setattr(R, "TILE_PHYSICAL_GRADIENT", True)  # (physical mode's, off by default: its own test)
+    monkeypatch.setattr(R, "TILE_GRADIENT_SPP", 64)  # (2 by default: its own test)
     monkeypatch.setattr(Replay, "term_magnitude", magnitude)
     monkeypatch.setattr(renderer, "tf_explicit_absolute", absolute)
     for k, v in (renderer_attrs or {}).items():
@@ -298,7 +298,6 @@ def test_switch_turned_off_between_render_and_backward(monkeypatch, one_thread):
     monkeypatch.setattr(renderer, "tile_lanes_min", 1)
     monkeypatch.setattr(renderer, "packed_cells", True)
     monkeypatch.setattr(R, "TILE_GRADIENT", True)
-    monkeypatch.setattr(R, "TILE_PHYSICAL_GRADIENT", True)
     calls = []
     monkeypatch.setattr(R.VolumeRenderer, "_march_tiled",
                         staticmethod(lambda *a, **k: calls.append(1) or _TILED(*a, **k)))
@@ -319,27 +318,26 @@ def test_switch_turned_off_between_render_and_backward(monkeypatch, one_thread):
     assert np.all(np.abs(g_t - g_r) <= 2.0 * _gamma(n + 2.0) * A * (1.0 + 1e-6))
 
 
-def test_physical_gradient_stays_in_rows_by_default(monkeypatch):
-    """Physical absorption's gradient (``TILE_PHYSICAL_GRADIENT`` off, the default: tiled it measured 0.99 to 1.08 of
-    the rows' time) marches its render and replay in rows, as before review203 (no tiled march but the plain forward
-    render's); TF mode's in tiles (the render's and the replay's). Can fail: with the switch on, physical mode tiles
-    both (test_data_gradient_tiled_is_rows_within_the_sums_rounding's physical cases count them)."""
-    for options, want in (({"tf": "none"}, [False]), ({}, [False, False, True])):
-        scene = _make(208, options)()
-        renderer = scene.integrator().renderer
-        monkeypatch.setattr(renderer, "tile_lanes_min", 1)
-        calls = []
-        monkeypatch.setattr(R.VolumeRenderer, "_march_tiled",
-                            staticmethod(lambda *a, c=calls, **k: c.append(k.get("replay") is not None)
-                                         or _TILED(*a, **k)))
-        params = mi.traverse(scene)
-        dr.enable_grad(params[DATA])
-        params.update()
-        with dr.suspend_grad():
-            mi.render(scene, seed=3)  # (the plain forward render: tiled)
-        img = mi.render(scene, params, seed=3)
-        dr.backward(dr.sum(img, axis=None))
-        assert np.abs(np.array(dr.grad(params[DATA]))).max() > 0
-        # (TF mode: the plain render, then the gradient's render keeping its state and its replay)
-        assert calls == want, (options, calls)
-        monkeypatch.undo()
+@pytest.mark.parametrize("spp, tiled", [(1, True), (2, True), (3, False), (4, False)])
+@pytest.mark.parametrize("options", [{}, {"tf": "none"}])
+def test_gradient_tiles_up_to_two_samples_a_pixel(monkeypatch, spp, tiled, options):
+    """At the default ``TILE_GRADIENT_SPP`` (2: at 4 samples a pixel the tiled gradients measured 1.03 to 1.04 of the
+    rows' time) a gradient of 1 or 2 spp marches its render and replay in tiles, of 3 or 4 in rows (TF mode and
+    physical absorption); the plain forward render tiles at every spp (review194). Can fail: with the bound raised,
+    3 and 4 spp tile too (the other tests of this file raise it)."""
+    scene = _make(208, options, _sensor(spp=spp))()
+    renderer = scene.integrator().renderer
+    monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+    calls = []
+    monkeypatch.setattr(R.VolumeRenderer, "_march_tiled",
+                        staticmethod(lambda *a, **k: calls.append(k.get("replay") is not None) or _TILED(*a, **k)))
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    with dr.suspend_grad():
+        mi.render(scene, seed=3)  # (the plain forward render: tiled)
+    img = mi.render(scene, params, seed=3)
+    dr.backward(dr.sum(img, axis=None))
+    assert np.abs(np.array(dr.grad(params[DATA]))).max() > 0
+    # (the plain render, then the gradient's render keeping its state and its replay)
+    assert calls == ([False, False, True] if tiled else [False])
