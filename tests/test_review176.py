@@ -227,6 +227,8 @@ def test_the_kept_gradient_array_holds_only_this_gradient(one_thread, weights, m
     scene = _scene()
     R = state["R"] = scene.integrator().renderer
     monkeypatch.setattr(adjoint, "_place_voxels", no_clearing)
+    # (the clearing of every last place, which this removes: review204's clears only the changed ones, its own test)
+    monkeypatch.setattr(adjoint, "CLEAR_CHANGED_PLACES", False)
     params = mi.traverse(scene)
     dr.enable_grad(params[DATA])
     params.update()

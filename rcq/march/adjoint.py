@@ -575,7 +575,9 @@ class CellSlots:
             dst[axis], src[axis] = slice(1, None), slice(None, -1)
             shifted[tuple(dst)] = out[tuple(src)]
             out |= shifted
-        self.out_bricks = mi.UInt32(np.flatnonzero(out.ravel()).astype(np.uint32))
+        #: :attr:`out_bricks` on the host (numpy uint32): what :func:`clear_kept_gradient` compares
+        self.out_bricks_host = np.flatnonzero(out.ravel()).astype(np.uint32)
+        self.out_bricks = mi.UInt32(self.out_bricks_host)
         self.B3 = bricks.brick**3
         self.places = self.count * self.B3
         #: the fraction of the bricks that get a slot
@@ -734,19 +736,74 @@ def _place_voxels(slots: CellSlots, coords):
     return (vox[2] * Y + vox[1]) * X + vox[0], inside, interior
 
 
-def clear_kept_gradient(kept: dict | None, res):
+#: (review204) the kept gradient's array (:func:`compact_corner_sums`' ``kept``) cleared only where this gradient's sums
+#: do not overwrite it: at the last call's bricks but those of this call's that hold no border place (the sums store,
+#: not add, at every place of those whatever was there). A grid's steady gradients (the same marked bricks each time)
+#: then clear only their bricks on the grid's border: none on the MNI scan, a kernel of 855,616 lanes less a gradient.
+#: The clearing waits for the new places (in :func:`compact_corner_sums`, after the replay is traced) instead of running
+#: before the replay. The same array bit for bit. False: every place of the last call cleared by a kernel of its own,
+#: launched before the replay is traced (review176, the code before)
+CLEAR_CHANGED_PLACES = True
+
+
+def _border_bricks(geometry) -> np.ndarray:
+    """(nbz * nby * nbx,) bool, the bricks of ``geometry`` (:class:`~rcq.volume.packed.CellBricks`' brick, origin,
+    nb, res) with a place that copies a border voxel: along some axis a place c = q B - origin + j (j < B) with c <= 1
+    or c >= N (:func:`_place_voxels`' places that are not a voxel's only one)."""
+    per = []
+    for a in range(3):
+        q = np.arange(int(geometry.nb[a]))
+        lo = q * geometry.brick - geometry.origin
+        per.append((lo <= 1) | (lo + geometry.brick - 1 >= int(geometry.res[a])))
+    bx, by, bz = per
+    return (bz[:, None, None] | by[None, :, None] | bx[None, None, :]).ravel()
+
+
+def _bricks_to_clear(last, slots) -> np.ndarray | None:
+    """The bricks (numpy uint32) whose places :func:`clear_kept_gradient` clears before ``slots``' sums are written
+    (:data:`CLEAR_CHANGED_PLACES`): the last call's (``last``) but ``slots``' out bricks with no place on the grid's
+    border (a subset of the last call's, which the code before cleared); None (all of the last call's) where the two do
+    not share a layout or a host copy is missing.
+
+    Why these suffice: every nonzero entry of the array lies at a place of ``last`` (the sums write no other). A brick
+    of ``slots`` with no border place has only places that are their voxel's only one (interior along every axis,
+    :func:`_place_voxels`), and the sums store (not add) at each of them, 0 included: whatever the array held there is
+    overwritten. Every other place of ``last`` is cleared: those of its bricks that ``slots`` leaves out, and those of
+    its bricks that ``slots`` keeps with a border place (where the sums add to the border voxels, so each such voxel
+    they reach that ``last`` wrote is zero first; one only ``slots``' new bricks reach held nothing)."""
+    a, b = last.bricks, slots.bricks
+    old, new = getattr(last, "out_bricks_host", None), getattr(slots, "out_bricks_host", None)
+    if old is None or new is None or (a.brick, a.origin, tuple(a.nb), tuple(a.res)) != (
+            b.brick, b.origin, tuple(b.nb), tuple(b.res)):
+        return None
+    stored = new[~_border_bricks(b)[new]]  # (overwritten by the sums' stores)
+    return np.setdiff1d(old, stored, assume_unique=True).astype(np.uint32)
+
+
+def clear_kept_gradient(kept: dict | None, res, slots=None):
     """The array :func:`compact_corner_sums` returned last (``kept``) with that call's places cleared, evaluated (a
     kernel of its own, before any new store), or None where there is none for a grid of ``res``. Idempotent: the
-    cleared array is kept without its places, and a second call returns it as it is."""
+    cleared array is kept without its places, and a second call returns it as it is.
+
+    With :data:`CLEAR_CHANGED_PLACES`: ``slots`` (the places the sums are about to write) None, nothing is cleared
+    yet (the array returned as it is, its places kept); else only :func:`_bricks_to_clear`' bricks, and no kernel
+    where there are none (the array then counts as cleared: only for the sums of ``slots`` that follow at once)."""
     last = None if kept is None else kept.get("slots")
     X, Y, Z = (int(n) for n in res)
     if kept is None or kept.get("out") is None or dr.width(kept["out"]) != X * Y * Z:
         return None
     out = kept["out"]
     if last is not None:
-        was, was_inside, _ = _place_voxels(last, _place_coords(last))
-        dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
-        dr.eval(out)
+        if CLEAR_CHANGED_PLACES:
+            if slots is None:  # (the sums' places not known yet: cleared then)
+                return out
+            todo = _bricks_to_clear(last, slots)
+            if todo is not None:
+                last = SimpleNamespace(bricks=last.bricks, B3=last.B3, out_bricks=mi.UInt32(todo))
+        if dr.width(last.out_bricks) > 0:
+            was, was_inside, _ = _place_voxels(last, _place_coords(last))
+            dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
+            dr.eval(out)
         kept.update(out=out, slots=None)
     return out
 
@@ -783,7 +840,7 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
         total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
     X, Y, Z = (int(n) for n in br.res)
     idx, inside, interior = _place_voxels(slots, coords)
-    out = clear_kept_gradient(kept, br.res)
+    out = clear_kept_gradient(kept, br.res, slots)
     if out is None:
         out = dr.zeros(mi.Float, X * Y * Z)
     # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up, atomically in
@@ -796,5 +853,6 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
         br = slots.bricks
         geometry = SimpleNamespace(brick=br.brick, shift=br.shift, nb=tuple(br.nb), origin=br.origin,
                                    res=tuple(br.res))
-        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks))
+        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks,
+                                                   out_bricks_host=getattr(slots, "out_bricks_host", None)))
     return out
