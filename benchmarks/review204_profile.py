@@ -42,7 +42,7 @@ def name_of(seq, i) -> str:
         return "replay (adjoint march, packet flush)"
     if replay is not None and i == replay + 1 and kind == "BlockReduce":
         return "Expand copies' reduction"
-    if replay is not None and kind == "JIT" and i > replay and seq[i - 1][0] in ("BlockReduce", "JIT") and ops > 200:
+    if replay is not None and kind == "JIT" and i > replay and ops > 200:
         return "corner sums into the tensor"
     if kind == "Memset" and size > 8_000_000:
         return "Expand copies' clearing"
@@ -204,9 +204,13 @@ def main(argv=None) -> int:
         ratio = statistics.median(g / f for g, f in zip(walls[name], walls["forward"], strict=True))
         busy_ratio = statistics.median(sum(t for *_, t in g) / sum(t for *_, t in f)
                                        for g, f in zip(hist[name], hist["forward"], strict=True))
+        first = fns[0][0]  # the first variant, each repeat's gradient over its (timed beside it)
+        over = statistics.median(g / f for g, f in zip(walls[name], walls[first], strict=True))
+        busy_over = statistics.median(sum(t for *_, t in g) / sum(t for *_, t in f)
+                                      for g, f in zip(hist[name], hist[first], strict=True))
         print(f"\n== {name} {settings}: wall {wall:.1f} ms, paired {ratio:.2f}x the forward's; kernels {busy:.1f} ms "
               f"({n} of {args.repeats} runs with the usual sequence; paired {busy_ratio:.2f}x the forward's); wall - "
-              f"kernels {wall - busy:.1f} ms")
+              f"kernels {wall - busy:.1f} ms; over {first}: wall {over:.3f}, kernels {busy_over:.3f}")
         print(f"{'#':>3s}  {'kernel':38s} {'kind':17s} {'ops':>5s} {'size':>9s} {'ms':>7s}")
         for i, (label, kind, ops, size, t) in enumerate(rows):
             if t >= 0.05 or label:
@@ -216,6 +220,7 @@ def main(argv=None) -> int:
             if e - s >= 0.2 or "resolve" in label or "traced" in label:
                 print(f"    {s:7.2f} .. {e:7.2f}  {label}")
         out[name] = {"settings": settings, "wall_ms": wall, "paired_ratio": ratio, "kernels_ms": busy,
+                     "over_first": over, "kernels_over_first": busy_over,
                      "kernels_paired_ratio": busy_ratio, "kernels": rows, "timeline": events}
     save_rows(args.json, args, [out])
     return 0

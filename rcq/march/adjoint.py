@@ -62,6 +62,7 @@ in whole segments, a set of measure zero); see the README's "Gradients".
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -747,16 +748,23 @@ CLEAR_CHANGED_PLACES = True
 
 
 def _border_bricks(geometry) -> np.ndarray:
-    """(nbz * nby * nbx,) bool, the bricks of ``geometry`` (:class:`~rcq.volume.packed.CellBricks`' brick, origin,
-    nb, res) with a place that copies a border voxel: along some axis a place c = q B - origin + j (j < B) with c <= 1
-    or c >= N (:func:`_place_voxels`' places that are not a voxel's only one)."""
+    """(nbz * nby * nbx,) bool, read-only, the bricks of ``geometry`` (:class:`~rcq.volume.packed.CellBricks`' brick,
+    origin, nb, res) with a place that copies a border voxel: along some axis a place c = q B - origin + j (j < B)
+    with c <= 1 or c >= N (:func:`_place_voxels`' places that are not a voxel's only one). Kept per layout."""
+    return _border_bricks_of(int(geometry.brick), int(geometry.origin), tuple(int(n) for n in geometry.nb),
+                             tuple(int(n) for n in geometry.res))
+
+
+@functools.lru_cache(maxsize=8)
+def _border_bricks_of(brick: int, origin: int, nb: tuple, res: tuple) -> np.ndarray:
     per = []
     for a in range(3):
-        q = np.arange(int(geometry.nb[a]))
-        lo = q * geometry.brick - geometry.origin
-        per.append((lo <= 1) | (lo + geometry.brick - 1 >= int(geometry.res[a])))
+        lo = np.arange(nb[a]) * brick - origin
+        per.append((lo <= 1) | (lo + brick - 1 >= res[a]))
     bx, by, bz = per
-    return (bz[:, None, None] | by[None, :, None] | bx[None, None, :]).ravel()
+    out = (bz[:, None, None] | by[None, :, None] | bx[None, None, :]).ravel()
+    out.flags.writeable = False
+    return out
 
 
 def _bricks_to_clear(last, slots) -> np.ndarray | None:
@@ -776,8 +784,10 @@ def _bricks_to_clear(last, slots) -> np.ndarray | None:
     if old is None or new is None or (a.brick, a.origin, tuple(a.nb), tuple(a.res)) != (
             b.brick, b.origin, tuple(b.nb), tuple(b.res)):
         return None
-    stored = new[~_border_bricks(b)[new]]  # (overwritten by the sums' stores)
-    return np.setdiff1d(old, stored, assume_unique=True).astype(np.uint32)
+    border = _border_bricks(b)
+    stored = np.zeros(border.size, bool)
+    stored[new] = ~border[new]  # (overwritten by the sums' stores)
+    return old[~stored[old]]
 
 
 def clear_kept_gradient(kept: dict | None, res, slots=None):
@@ -799,8 +809,9 @@ def clear_kept_gradient(kept: dict | None, res, slots=None):
                 return out
             todo = _bricks_to_clear(last, slots)
             if todo is not None:
-                last = SimpleNamespace(bricks=last.bricks, B3=last.B3, out_bricks=mi.UInt32(todo))
-        if dr.width(last.out_bricks) > 0:
+                last = None if todo.size == 0 else SimpleNamespace(bricks=last.bricks, B3=last.B3,
+                                                                   out_bricks=mi.UInt32(todo))
+        if last is not None and dr.width(last.out_bricks) > 0:
             was, was_inside, _ = _place_voxels(last, _place_coords(last))
             dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
             dr.eval(out)
