@@ -155,3 +155,60 @@ def test_the_border_bricks_are_those_with_a_place_off_the_interior(monkeypatch):
         off = np.array(inside & ~interior).reshape(-1, 64).any(axis=1)
         assert np.array_equal(adjoint._border_bricks(geometry), off), res
         assert off.any() and not off.all() or min(res) < 8
+
+
+U = 2.0**-24
+
+
+def _compact(weights, monkeypatch, pairs: bool, magnitude=None):
+    """The 32^3 grid's second data gradient (the compacted flush; float64), :data:`~rcq.march.adjoint.PAIR_LAYOUT`
+    ``pairs``, :attr:`~rcq.march.adjoint.Replay.term_magnitude` ``magnitude``; and the floats of the replay's
+    compacted array and its slots."""
+    from rcq.march.adjoint import Replay
+
+    monkeypatch.setattr(adjoint, "PAIR_LAYOUT", pairs)
+    monkeypatch.setattr(Replay, "term_magnitude", magnitude)
+    seen = []
+    real = Replay.by_cells
+    monkeypatch.setattr(Replay, "by_cells", lambda self, *a, **k: seen.append((self, k.get("slots"))) or real(
+        self, *a, **k))
+    scene = _scene(n=N, res=weights.shape[0])
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    try:
+        for _ in range(2):
+            dr.set_grad(params[DATA], 0.0)
+            img = mi.render(scene, params, seed=1)
+            dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
+        out = np.array(dr.grad(params[DATA]), np.float64).ravel()
+    finally:
+        monkeypatch.undo()
+    replay, slots = seen[-1]
+    assert slots is not None, "the compacted flush was not taken"
+    return out, dr.width(replay._packed), slots
+
+
+def test_the_pair_layout_sums_the_same_terms_within_their_rounding(one_thread, weights, monkeypatch):
+    r"""The user's data gradient of a 32^3 grid through the compacted flush with the array in pairs (four packets of
+    two floats a sample, 200 floats a slot of 4^3 cells instead of 512) against the cell-major array (the code
+    before), voxel by voxel within :math:`2\gamma_m A`, :math:`\gamma_m = mu / (1 - mu)`, m = n + 2 (as
+    tests/test_review160.py): both add the same n float32 terms :math:`g_v w_k` of each voxel (the same products,
+    the layouts only regroup them: a pair's float holds the terms of up to four cells sharing the voxel's row before
+    the corner sums add the rows), and two float32 sums of the same n terms in any order differ by at most
+    :math:`2\gamma_{n-1}\sum|t|`; A (the terms' magnitudes) and n (their count) from the same replay with
+    ``term_magnitude``. Can fail: a voxel's row in the brick below counted where the voxel is not its brick's
+    first along y or z (the same float twice) adds whole terms again, far outside the bound."""
+    cells, n_cells, slots_cells = _compact(weights, monkeypatch, False)
+    pairs, n_pairs, slots = _compact(weights, monkeypatch, True)
+    assert slots.places == slots_cells.places and n_cells == 8 * slots.places
+    assert n_pairs == (slots.places // 64) * 200
+    A, _, _ = _compact(weights, monkeypatch, True, "abs")
+    n, _, _ = _compact(weights, monkeypatch, True, "count")
+    m = n + 2.0
+    assert np.all(m * U < 0.01) and n.max() > 8
+    bound = 2.0 * (m * U / (1.0 - m * U)) * A * (1.0 + 1e-6)
+    ref = np.abs(cells).max()
+    assert ref > 1e-4 and np.count_nonzero(cells) > 1000
+    assert np.all(np.abs(pairs - cells) <= bound), np.max(np.abs(pairs - cells) - bound)
+    assert bound.max() < 1e-4 * ref

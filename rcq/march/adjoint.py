@@ -195,7 +195,7 @@ class Replay:
             self.cells = mi.Float(0.0)  # (the sums come at unwrap)
             self._offsets = None
             self._bricks = self.cell_lookup = slots.bricks
-            self._packed = dr.zeros(mi.Float, 8 * slots.places)
+            self._packed = dr.zeros(mi.Float, slots.floats())
             return self
         n = dr.width(lookup.array)
         self._offsets = lookup.corner_offsets()
@@ -329,6 +329,13 @@ class Replay:
         return tuple(out)
 
     def _flush(self, base, g, active):
+        if self._slots is not None and PAIR_LAYOUT:  # four packets of two floats: the corners' (x, x + 1) pairs
+            slot, local, active = self._slots.slot_of(base, active)
+            for dy, dz, index in pair_places(self._slots, slot, local):
+                k = 2 * dy + 4 * dz
+                dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])), index, active,
+                                  mode=packet_mode())
+            return
         if self._slots is not None:  # the place's slot: its brick's, the place's own index within the brick
             base, active = self._slots.compact(base, active)
         if self._packed is not None:
@@ -540,9 +547,9 @@ class CellMarks:
 
 class CellSlots:
     r"""The compacted packed corner array of the replay by cells (review160): a slot of ``brick``\ :sup:`3`
-    places (8 floats each) for each brick of :class:`~rcq.volume.packed.CellBricks` that ``used`` names (the bricks
-    a render of the same rays marked, :class:`CellMarks`: every cell a replayed sample lies in), none for the
-    others.
+    places (8 floats each; in pairs, :data:`PAIR_LAYOUT`, 2 (B + 1)^2 B floats a slot) for each brick of
+    :class:`~rcq.volume.packed.CellBricks` that ``used`` names (the bricks a render of the same rays marked,
+    :class:`CellMarks`: every cell a replayed sample lies in), none for the others.
 
     :attr:`table` (``mi.UInt32``, one entry per brick of the bricks' order): the brick's slot, or :attr:`NONE`
     (a sample there is masked out of the packet scatter: none where the marks came from the same samples);
@@ -586,7 +593,8 @@ class CellSlots:
 
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
-        ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`."""
+        ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`; its
+        cell-major size (8 floats a place) also with :data:`PAIR_LAYOUT` (the same path taken as before)."""
         floats = 8 * self.places * expand_copies()
         return self.count > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
@@ -595,6 +603,20 @@ class CellSlots:
         places, plus its place within the brick), and ``active`` where its brick has a slot."""
         slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
         return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+
+    def slot_of(self, place, active):
+        """``(slot, local, active)``: the slot of the brick of the cell at ``place``, the cell's place within the
+        brick, and ``active`` where the brick has a slot (:data:`PAIR_LAYOUT`)."""
+        slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
+        return slot, place & (self.B3 - 1), active & (slot != self.NONE)
+
+    def floats(self) -> int:
+        """The compacted array's floats as allocated: 8 per place (cell-major), or with :data:`PAIR_LAYOUT` 2 (B +
+        1)^2 B per slot (B = the brick's edge: :func:`pair_places`)."""
+        if PAIR_LAYOUT:
+            B = self.bricks.brick
+            return (self.places // self.B3) * 2 * (B + 1) ** 2 * B
+        return 8 * self.places
 
 
 class DeviceSlots(CellSlots):
@@ -737,6 +759,32 @@ def _place_voxels(slots: CellSlots, coords):
     return (vox[2] * Y + vox[1]) * X + vox[0], inside, interior
 
 
+#: (review204) the compacted packed array (:class:`CellSlots`) in pairs: per slot, for each of the brick's (B + 1)^2
+#: rows of voxels along x (y and z from 0 to B, the brick's cells' corners) and each of its B cells along x, the two
+#: floats of the corners x and x + 1; a sample writes four packets of two (its corners' rows y, y + 1 and z, z + 1)
+#: instead of one of eight, and the cells of a brick that share a voxel's row share its floats. 200 floats a slot of
+#: 4^3 instead of 512: Dr.Jit's two copies 15.2 MB instead of 38.9 on the MNI scan, their clearing and reduction that
+#: much smaller. The same terms per voxel, added in another order (a row's float holds up to four cells' terms before
+#: the corner sums add the rows up; tests/test_review204.py bounds the difference). Whether the array pays is still
+#: judged by the cell-major size (:meth:`CellSlots.pays`: the same path taken). False: cell-major, 8 floats a place
+#: (review160, the code before)
+PAIR_LAYOUT = True
+
+
+def pair_index(slots, slot, local, oy, oz):
+    """The pair (:data:`PAIR_LAYOUT`) of the cell at ``local`` in the brick of ``slot`` that holds its corners (x0,
+    x0 + 1) on the row y0 + ``oy``, z0 + ``oz``: ``slot (B + 1)^2 B + ((lz + oz)(B + 1) + ly + oy) B + lx``; its
+    float ``2 pair + ox`` is corner (ox, oy, oz)."""
+    B, sh = slots.bricks.brick, slots.bricks.shift
+    lx, ly, lz = local & (B - 1), (local >> sh) & (B - 1), local >> (2 * sh)
+    return slot * ((B + 1) ** 2 * B) + ((lz + oz) * (B + 1) + (ly + oy)) * B + lx
+
+
+def pair_places(slots, slot, local):
+    """``(oy, oz, pair)`` for the four rows of a cell's corners (:func:`pair_index`)."""
+    return [(oy, oz, pair_index(slots, slot, local, oy, oz)) for oz in (0, 1) for oy in (0, 1)]
+
+
 #: (review204) the kept gradient's array (:func:`compact_corner_sums`' ``kept``) cleared only where this gradient's sums
 #: do not overwrite it: at the last call's bricks but those of this call's that hold no border place (the sums store,
 #: not add, at every place of those whatever was there). A grid's steady gradients (the same marked bricks each time)
@@ -844,11 +892,22 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
             per.append((cc <= top - br.LO, br._term(cc, a)))
         axes.append(per)
     total = mi.Float(0.0)
+    if PAIR_LAYOUT:  # (a voxel's row in the brick below along y or z only where the voxel is its brick's first there:
+        # elsewhere the cell below shares the voxel's brick and row, whose float holds both cells' terms)
+        first = [mi.Bool(True)] + [((c + br.origin) & (br.brick - 1)) == 0 for c in coords[1:]]
     for k in range(8):
         bits = (k & 1, (k >> 1) & 1, (k >> 2) & 1)
         (vx, tx), (vy, ty), (vz, tz) = (axes[a][bits[a]] for a in range(3))
-        idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
-        total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
+        if PAIR_LAYOUT:
+            valid = vx & vy & vz
+            for a in (1, 2):
+                if bits[a]:
+                    valid &= first[a]
+            slot, local, ok = slots.slot_of(tx + ty + tz, valid)
+            total += dr.gather(mi.Float, packed, 2 * pair_index(slots, slot, local, bits[1], bits[2]) + bits[0], ok)
+        else:
+            idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
+            total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
     X, Y, Z = (int(n) for n in br.res)
     idx, inside, interior = _place_voxels(slots, coords)
     out = clear_kept_gradient(kept, br.res, slots)
