@@ -13,6 +13,12 @@ replay is traced, when the new places are known: a steady gradient of the MNI sc
 The array must be the code before's bit for bit (the same stores and the same additions in the same order): tested on
 one thread, with TF edits between the gradients that take bricks out of the marked set and put them back (the
 clearing of the bricks left out) and with a grid whose border cells take shares (the border bricks).
+
+Second, what is left of the fixed part is mostly Dr.Jit's: the ``Expand`` copies of the compacted array (38.9 MB on
+the MNI scan) cleared and reduced each gradient, 7.3 ms idle. With :data:`rcq.march.adjoint.PAIR_LAYOUT` the array
+holds a slot's voxel rows in pairs (200 floats a slot of 4^3 cells instead of 512; 15.2 MB), four packets of two a
+sample instead of one of eight; in the loaded runs of BENCHMARKS.md "review204" the copies' clearing and reduction
+about 0.4 of before and the replay 5 to 20 % slower. The same terms regrouped: tested within their rounding bound.
 """
 
 from __future__ import annotations
@@ -160,10 +166,10 @@ def test_the_border_bricks_are_those_with_a_place_off_the_interior(monkeypatch):
 U = 2.0**-24
 
 
-def _compact(weights, monkeypatch, pairs: bool, magnitude=None):
+def _compact(weights, monkeypatch, pairs: bool, magnitude=None, brick: int = 4):
     """The 32^3 grid's second data gradient (the compacted flush; float64), :data:`~rcq.march.adjoint.PAIR_LAYOUT`
-    ``pairs``, :attr:`~rcq.march.adjoint.Replay.term_magnitude` ``magnitude``; and the floats of the replay's
-    compacted array and its slots."""
+    ``pairs``, :attr:`~rcq.march.adjoint.Replay.term_magnitude` ``magnitude``, the slots' bricks of ``brick``^3 cells
+    (``cell_brick``); and the floats of the replay's compacted array and its slots."""
     from rcq.march.adjoint import Replay
 
     monkeypatch.setattr(adjoint, "PAIR_LAYOUT", pairs)
@@ -173,6 +179,7 @@ def _compact(weights, monkeypatch, pairs: bool, magnitude=None):
     monkeypatch.setattr(Replay, "by_cells", lambda self, *a, **k: seen.append((self, k.get("slots"))) or real(
         self, *a, **k))
     scene = _scene(n=N, res=weights.shape[0])
+    scene.integrator().renderer.cell_brick = brick
     params = mi.traverse(scene)
     dr.enable_grad(params[DATA])
     params.update()
@@ -189,7 +196,8 @@ def _compact(weights, monkeypatch, pairs: bool, magnitude=None):
     return out, dr.width(replay._packed), slots
 
 
-def test_the_pair_layout_sums_the_same_terms_within_their_rounding(one_thread, weights, monkeypatch):
+@pytest.mark.parametrize("brick", [4, 2, 8])
+def test_the_pair_layout_sums_the_same_terms_within_their_rounding(one_thread, weights, monkeypatch, brick):
     r"""The user's data gradient of a 32^3 grid through the compacted flush with the array in pairs (four packets of
     two floats a sample, 200 floats a slot of 4^3 cells instead of 512) against the cell-major array (the code
     before), voxel by voxel within :math:`2\gamma_m A`, :math:`\gamma_m = mu / (1 - mu)`, m = n + 2 (as
@@ -197,14 +205,15 @@ def test_the_pair_layout_sums_the_same_terms_within_their_rounding(one_thread, w
     the layouts only regroup them: a pair's float holds the terms of up to four cells sharing the voxel's row before
     the corner sums add the rows), and two float32 sums of the same n terms in any order differ by at most
     :math:`2\gamma_{n-1}\sum|t|`; A (the terms' magnitudes) and n (their count) from the same replay with
-    ``term_magnitude``. Can fail: a voxel's row in the brick below counted where the voxel is not its brick's
-    first along y or z (the same float twice) adds whole terms again, far outside the bound."""
-    cells, n_cells, slots_cells = _compact(weights, monkeypatch, False)
-    pairs, n_pairs, slots = _compact(weights, monkeypatch, True)
-    assert slots.places == slots_cells.places and n_cells == 8 * slots.places
-    assert n_pairs == (slots.places // 64) * 200
-    A, _, _ = _compact(weights, monkeypatch, True, "abs")
-    n, _, _ = _compact(weights, monkeypatch, True, "count")
+    ``term_magnitude``; bricks of 4^3 cells (the default), 2^3 and 8^3 (``cell_brick``). Can fail: a voxel's row in
+    the brick below counted where the voxel is not its brick's first along y or z (the same float twice) adds whole
+    terms again, far outside the bound."""
+    cells, n_cells, slots_cells = _compact(weights, monkeypatch, False, brick=brick)
+    pairs, n_pairs, slots = _compact(weights, monkeypatch, True, brick=brick)
+    assert slots.bricks.brick == brick and slots.places == slots_cells.places and n_cells == 8 * slots.places
+    assert n_pairs == (slots.places // brick**3) * 2 * (brick + 1) ** 2 * brick  # (200 a slot of 4^3 against 512)
+    A, _, _ = _compact(weights, monkeypatch, True, "abs", brick)
+    n, _, _ = _compact(weights, monkeypatch, True, "count", brick)
     m = n + 2.0
     assert np.all(m * U < 0.01) and n.max() > 8
     bound = 2.0 * (m * U / (1.0 - m * U)) * A * (1.0 + 1e-6)
