@@ -62,6 +62,7 @@ in whole segments, a set of measure zero); see the README's "Gradients".
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -194,7 +195,7 @@ class Replay:
             self.cells = mi.Float(0.0)  # (the sums come at unwrap)
             self._offsets = None
             self._bricks = self.cell_lookup = slots.bricks
-            self._packed = dr.zeros(mi.Float, 8 * slots.places)
+            self._packed = dr.zeros(mi.Float, slots.floats())
             return self
         n = dr.width(lookup.array)
         self._offsets = lookup.corner_offsets()
@@ -328,6 +329,13 @@ class Replay:
         return tuple(out)
 
     def _flush(self, base, g, active):
+        if self._slots is not None and PAIR_LAYOUT:  # four packets of two floats: the corners' (x, x + 1) pairs
+            slot, local, active = self._slots.slot_of(base, active)
+            for dy, dz, index in pair_places(self._slots, slot, local):
+                k = 2 * dy + 4 * dz
+                dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])), index, active,
+                                  mode=packet_mode())
+            return
         if self._slots is not None:  # the place's slot: its brick's, the place's own index within the brick
             base, active = self._slots.compact(base, active)
         if self._packed is not None:
@@ -560,9 +568,9 @@ class CellMarks:
 
 class CellSlots:
     r"""The compacted packed corner array of the replay by cells (review160): a slot of ``brick``\ :sup:`3`
-    places (8 floats each) for each brick of :class:`~rcq.volume.packed.CellBricks` that ``used`` names (the bricks
-    a render of the same rays marked, :class:`CellMarks`: every cell a replayed sample lies in), none for the
-    others.
+    places (8 floats each; in pairs, :data:`PAIR_LAYOUT`, 2 (B + 1)^2 B floats a slot) for each brick of
+    :class:`~rcq.volume.packed.CellBricks` that ``used`` names (the bricks a render of the same rays marked,
+    :class:`CellMarks`: every cell a replayed sample lies in), none for the others.
 
     :attr:`table` (``mi.UInt32``, one entry per brick of the bricks' order): the brick's slot, or :attr:`NONE`
     (a sample there is masked out of the packet scatter: none where the marks came from the same samples);
@@ -599,7 +607,9 @@ class CellSlots:
             dst[axis], src[axis] = slice(1, None), slice(None, -1)
             shifted[tuple(dst)] = out[tuple(src)]
             out |= shifted
-        self.out_bricks = mi.UInt32(np.flatnonzero(out.ravel()).astype(np.uint32))
+        #: :attr:`out_bricks` on the host (numpy uint32): what :func:`clear_kept_gradient` compares
+        self.out_bricks_host = np.flatnonzero(out.ravel()).astype(np.uint32)
+        self.out_bricks = mi.UInt32(self.out_bricks_host)
         self.B3 = bricks.brick**3
         self.places = self.allocated * self.B3  # (the array as allocated)
         #: the fraction of the bricks that get a slot
@@ -614,7 +624,8 @@ class CellSlots:
 
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
-        ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`."""
+        ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`; its
+        cell-major size (8 floats a place) also with :data:`PAIR_LAYOUT` (the same path taken as before)."""
         floats = 8 * self.places * expand_copies()
         return self.count > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
@@ -623,6 +634,20 @@ class CellSlots:
         places, plus its place within the brick), and ``active`` where its brick has a slot."""
         slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
         return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+
+    def slot_of(self, place, active):
+        """``(slot, local, active)``: the slot of the brick of the cell at ``place``, the cell's place within the
+        brick, and ``active`` where the brick has a slot (:data:`PAIR_LAYOUT`)."""
+        slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
+        return slot, place & (self.B3 - 1), active & (slot != self.NONE)
+
+    def floats(self) -> int:
+        """The compacted array's floats as allocated: 8 per place (cell-major), or with :data:`PAIR_LAYOUT` 2 (B +
+        1)^2 B per slot (B = the brick's edge: :func:`pair_places`)."""
+        if PAIR_LAYOUT:
+            B = self.bricks.brick
+            return (self.places // self.B3) * 2 * (B + 1) ** 2 * B
+        return 8 * self.places
 
 
 class DeviceSlots(CellSlots):
@@ -766,19 +791,110 @@ def _place_voxels(slots: CellSlots, coords):
     return (vox[2] * Y + vox[1]) * X + vox[0], inside, interior
 
 
-def clear_kept_gradient(kept: dict | None, res):
+#: (review204) the compacted packed array (:class:`CellSlots`) in pairs: per slot, for each of the brick's (B + 1)^2
+#: rows of voxels along x (y and z from 0 to B, the brick's cells' corners) and each of its B cells along x, the two
+#: floats of the corners x and x + 1; a sample writes four packets of two (its corners' rows y, y + 1 and z, z + 1)
+#: instead of one of eight, and the cells of a brick that share a voxel's row share its floats. 200 floats a slot of
+#: 4^3 instead of 512: Dr.Jit's two copies 15.2 MB instead of 38.9 on the MNI scan, their clearing and reduction that
+#: much smaller. The same terms per voxel, added in another order (a row's float holds up to four cells' terms before
+#: the corner sums add the rows up; tests/test_review204.py bounds the difference). Whether the array pays is still
+#: judged by the cell-major size (:meth:`CellSlots.pays`: the same path taken). False: cell-major, 8 floats a place
+#: (review160, the code before)
+PAIR_LAYOUT = True
+
+
+def pair_index(slots, slot, local, oy, oz):
+    """The pair (:data:`PAIR_LAYOUT`) of the cell at ``local`` in the brick of ``slot`` that holds its corners (x0,
+    x0 + 1) on the row y0 + ``oy``, z0 + ``oz``: ``slot (B + 1)^2 B + ((lz + oz)(B + 1) + ly + oy) B + lx``; its
+    float ``2 pair + ox`` is corner (ox, oy, oz)."""
+    B, sh = slots.bricks.brick, slots.bricks.shift
+    lx, ly, lz = local & (B - 1), (local >> sh) & (B - 1), local >> (2 * sh)
+    return slot * ((B + 1) ** 2 * B) + ((lz + oz) * (B + 1) + (ly + oy)) * B + lx
+
+
+def pair_places(slots, slot, local):
+    """``(oy, oz, pair)`` for the four rows of a cell's corners (:func:`pair_index`)."""
+    return [(oy, oz, pair_index(slots, slot, local, oy, oz)) for oz in (0, 1) for oy in (0, 1)]
+
+
+#: (review204) the kept gradient's array (:func:`compact_corner_sums`' ``kept``) cleared only where this gradient's sums
+#: do not overwrite it: at the last call's bricks but those of this call's that hold no border place (the sums store,
+#: not add, at every place of those whatever was there). A grid's steady gradients (the same marked bricks each time)
+#: then clear only their bricks on the grid's border: none on the MNI scan, a kernel of 855,616 lanes less a gradient.
+#: The clearing waits for the new places (in :func:`compact_corner_sums`, after the replay is traced) instead of running
+#: before the replay. The same array bit for bit. False: every place of the last call cleared by a kernel of its own,
+#: launched before the replay is traced (review176, the code before)
+CLEAR_CHANGED_PLACES = True
+
+
+def _border_bricks(geometry) -> np.ndarray:
+    """(nbz * nby * nbx,) bool, read-only, the bricks of ``geometry`` (:class:`~rcq.volume.packed.CellBricks`' brick,
+    origin, nb, res) with a place that copies a border voxel: along some axis a place c = q B - origin + j (j < B)
+    with c <= 1 or c >= N (:func:`_place_voxels`' places that are not a voxel's only one). Kept per layout."""
+    return _border_bricks_of(int(geometry.brick), int(geometry.origin), tuple(int(n) for n in geometry.nb),
+                             tuple(int(n) for n in geometry.res))
+
+
+@functools.lru_cache(maxsize=8)
+def _border_bricks_of(brick: int, origin: int, nb: tuple, res: tuple) -> np.ndarray:
+    per = []
+    for a in range(3):
+        lo = np.arange(nb[a]) * brick - origin
+        per.append((lo <= 1) | (lo + brick - 1 >= res[a]))
+    bx, by, bz = per
+    out = (bz[:, None, None] | by[None, :, None] | bx[None, None, :]).ravel()
+    out.flags.writeable = False
+    return out
+
+
+def _bricks_to_clear(last, slots) -> np.ndarray | None:
+    """The bricks (numpy uint32) whose places :func:`clear_kept_gradient` clears before ``slots``' sums are written
+    (:data:`CLEAR_CHANGED_PLACES`): the last call's (``last``) but ``slots``' out bricks with no place on the grid's
+    border (a subset of the last call's, which the code before cleared); None (all of the last call's) where the two do
+    not share a layout or a host copy is missing.
+
+    Why these suffice: every nonzero entry of the array lies at a place of ``last`` (the sums write no other). A brick
+    of ``slots`` with no border place has only places that are their voxel's only one (interior along every axis,
+    :func:`_place_voxels`), and the sums store (not add) at each of them, 0 included: whatever the array held there is
+    overwritten. Every other place of ``last`` is cleared: those of its bricks that ``slots`` leaves out, and those of
+    its bricks that ``slots`` keeps with a border place (where the sums add to the border voxels, so each such voxel
+    they reach that ``last`` wrote is zero first; one only ``slots``' new bricks reach held nothing)."""
+    a, b = last.bricks, slots.bricks
+    old, new = getattr(last, "out_bricks_host", None), getattr(slots, "out_bricks_host", None)
+    if old is None or new is None or (a.brick, a.origin, tuple(a.nb), tuple(a.res)) != (
+            b.brick, b.origin, tuple(b.nb), tuple(b.res)):
+        return None
+    border = _border_bricks(b)
+    stored = np.zeros(border.size, bool)
+    stored[new] = ~border[new]  # (overwritten by the sums' stores)
+    return old[~stored[old]]
+
+
+def clear_kept_gradient(kept: dict | None, res, slots=None):
     """The array :func:`compact_corner_sums` returned last (``kept``) with that call's places cleared, evaluated (a
     kernel of its own, before any new store), or None where there is none for a grid of ``res``. Idempotent: the
-    cleared array is kept without its places, and a second call returns it as it is."""
+    cleared array is kept without its places, and a second call returns it as it is.
+
+    With :data:`CLEAR_CHANGED_PLACES`: ``slots`` (the places the sums are about to write) None, nothing is cleared
+    yet (the array returned as it is, its places kept); else only :func:`_bricks_to_clear`' bricks, and no kernel
+    where there are none (the array then counts as cleared: only for the sums of ``slots`` that follow at once)."""
     last = None if kept is None else kept.get("slots")
     X, Y, Z = (int(n) for n in res)
     if kept is None or kept.get("out") is None or dr.width(kept["out"]) != X * Y * Z:
         return None
     out = kept["out"]
     if last is not None:
-        was, was_inside, _ = _place_voxels(last, _place_coords(last))
-        dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
-        dr.eval(out)
+        if CLEAR_CHANGED_PLACES:
+            if slots is None:  # (the sums' places not known yet: cleared then)
+                return out
+            todo = _bricks_to_clear(last, slots)
+            if todo is not None:
+                last = None if todo.size == 0 else SimpleNamespace(bricks=last.bricks, B3=last.B3,
+                                                                   out_bricks=mi.UInt32(todo))
+        if last is not None and dr.width(last.out_bricks) > 0:
+            was, was_inside, _ = _place_voxels(last, _place_coords(last))
+            dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
+            dr.eval(out)
         kept.update(out=out, slots=None)
     return out
 
@@ -808,14 +924,25 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
             per.append((cc <= top - br.LO, br._term(cc, a)))
         axes.append(per)
     total = mi.Float(0.0)
+    if PAIR_LAYOUT:  # (a voxel's row in the brick below along y or z only where the voxel is its brick's first there:
+        # elsewhere the cell below shares the voxel's brick and row, whose float holds both cells' terms)
+        first = [mi.Bool(True)] + [((c + br.origin) & (br.brick - 1)) == 0 for c in coords[1:]]
     for k in range(8):
         bits = (k & 1, (k >> 1) & 1, (k >> 2) & 1)
         (vx, tx), (vy, ty), (vz, tz) = (axes[a][bits[a]] for a in range(3))
-        idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
-        total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
+        if PAIR_LAYOUT:
+            valid = vx & vy & vz
+            for a in (1, 2):
+                if bits[a]:
+                    valid &= first[a]
+            slot, local, ok = slots.slot_of(tx + ty + tz, valid)
+            total += dr.gather(mi.Float, packed, 2 * pair_index(slots, slot, local, bits[1], bits[2]) + bits[0], ok)
+        else:
+            idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
+            total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
     X, Y, Z = (int(n) for n in br.res)
     idx, inside, interior = _place_voxels(slots, coords)
-    out = clear_kept_gradient(kept, br.res)
+    out = clear_kept_gradient(kept, br.res, slots)
     if out is None:
         out = dr.zeros(mi.Float, X * Y * Z)
     # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up, atomically in
@@ -828,5 +955,6 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
         br = slots.bricks
         geometry = SimpleNamespace(brick=br.brick, shift=br.shift, nb=tuple(br.nb), origin=br.origin,
                                    res=tuple(br.res))
-        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks))
+        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks,
+                                                   out_bricks_host=getattr(slots, "out_bricks_host", None)))
     return out
