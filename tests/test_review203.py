@@ -211,12 +211,12 @@ def _loss_at(make, data, w):
     return float(np.sum(img * w))
 
 
-def _unpermuted_replay(tiles, plan, ray, active, bg, jitter, outside, keep=None, replay=None):
+def _unpermuted_replay(tiles, plan, ray, active, bg, jitter, outside, count=True, keep=None, replay=None):
     """:meth:`rcq.renderer.VolumeRenderer._march_tiled` with the permutation broken on purpose in the replay: its rays
     and kept state in the tiles' order, its adjoint radiance (``dC``, ``dT``) left in Mitsuba's (each ray replayed with
     another pixel's dL)."""
     if replay is None:
-        return _TILED(tiles, plan, ray, active, bg, jitter, outside, keep=keep, replay=replay)
+        return _TILED(tiles, plan, ray, active, bg, jitter, outside, count=count, keep=keep, replay=replay)
     from rcq.march.march import march
 
     perm = tiles[0]

@@ -625,8 +625,11 @@ class CellSlots:
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
         ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`; its
-        cell-major size (8 floats a place) also with :data:`PAIR_LAYOUT` (the same path taken as before)."""
-        floats = 8 * self.places * expand_copies()
+        cell-major size (8 floats a place) also with :data:`PAIR_LAYOUT` (the same path taken as before). Judged by
+        the slots handed out, not by the array as :meth:`reserve` may have enlarged it (review206's floor, this
+        renderer's largest, for one replay kernel: judged by it, a small grid's second gradient, its array 16 slots
+        larger than it needs, went to AD's scatter-adds instead of the compact flush; tests/test_review203.py)."""
+        floats = 8 * self.count * self.B3 * expand_copies()
         return self.count > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
     def compact(self, place, active):
