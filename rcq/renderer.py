@@ -314,6 +314,11 @@ PHASE_XML_NAMES = {"RayleighPhaseFunction": "rayleigh", "SGGXPhaseFunction": "sg
                    "IsotropicPhaseFunction": "isotropic"}
 
 
+#: the physical-mode checks of a rebuilt grid read the data's largest value from
+#: :meth:`rcq.volume.grid.Grid.value_range` (taken when the grid was read, the same float); a density fit rebuilds
+#: the grid at each step (review211). False: a host pass over the grid for it (the code before)
+KEEP_VALUE_RANGE = True
+
 #: several media's gradient plan: the environment's shadow rays walked through the plan's exit, every volume's attached
 #: grid (review196); False: the scene's own exit, detached (the code before: the other media's pieces of a sky's
 #: shadow ray took no gradient)
@@ -1150,7 +1155,9 @@ class VolumeRenderer:
                 f"opt[{named!r}] = dr.clip(opt[{named!r}], 0, ...)",
                 stacklevel=3,
             )
-        data_max = float(g.data.max())  # (once: a pass over the grid on the host, each rebuild of it)
+        # the grid's (min, max) its reading took (rcq.volume.grid._extremes: float(data.max()), the same float);
+        # KEEP_VALUE_RANGE False: a pass over the grid on the host, each rebuild of it (the code before)
+        data_max = g.value_range()[1] if KEEP_VALUE_RANGE else float(g.data.max())
         top = float(g.scale) * data_max
         majorant = _majorant(g.medium)
         if majorant is not None and top > 0.0 and majorant < top * (1.0 - 1e-6):

@@ -158,11 +158,69 @@ def _block_reduce(a: np.ndarray, axis: int, k: int, op) -> np.ndarray:
     return out
 
 
+#: :func:`data_bounds` and :func:`data_max` reduce the grid's blocks on the device (:func:`_device_block_bound`:
+#: three gather kernels, the same values) where the grid knows its device array (:attr:`Grid.device_values`); a
+#: density fit's grid is new at every step, and the host's NumPy passes took 0.08 s of each step on the MNI scan
+#: (review211). False: NumPy's passes on the host (the code before)
+DEVICE_BOUNDS = True
+
+
+def _device_block_bound(values, shape: tuple, k: int, wrap: str, op) -> np.ndarray:
+    """:func:`_block_bound` on the device: ``values`` the flat float32 array of a (Z, Y, X) grid, ``op``
+    np.minimum or np.maximum; the (BZ, BY, BX) float32 bounds read back. One kernel per axis (x, then y, then z):
+    each output entry the ``op`` of the ``k + 2`` voxels of its block's stencil along that axis, gathered: the
+    block's own (an index past the grid's end, in a ragged last block, clamped to its last voxel, which the block
+    holds) and the two beyond its ends as :func:`_block_bound` takes them (clamped; wrapped under ``repeat``).
+    Min and max are exact and the stencil a product of intervals, so the values are NumPy's (a -0.0 and 0.0 may
+    swap: equal as numbers)."""
+    dop = dr.minimum if op is np.minimum else dr.maximum
+    dims = [int(n) for n in shape]  # (Z, Y, X)
+    arr = values
+    for axis in (2, 1, 0):
+        L = dims[axis]
+        B = -(-L // k)
+        out_dims = list(dims)
+        out_dims[axis] = B
+        n_out = out_dims[0] * out_dims[1] * out_dims[2]
+        i = dr.arange(mi.UInt32, n_out)
+        inner = 1
+        for a in range(axis + 1, 3):
+            inner *= out_dims[a]
+        b = (i // inner) % B
+        rest = i - b * inner  # the out index with its axis coordinate 0 (the same in the input but for the stride)
+        outer = i // (inner * B)
+        base = outer * (inner * L) + (rest - outer * (inner * B))
+        acc = None
+        for j in range(-1, k + 1):
+            if j == -1:
+                idx = dr.select(b > 0, b * k - 1, mi.UInt32(L - 1 if wrap == "repeat" else 0))
+            elif j == k:
+                idx = dr.select(b < B - 1, (b + 1) * k, mi.UInt32(0 if wrap == "repeat" else L - 1))
+            else:
+                idx = dr.minimum(b * k + j, L - 1)
+            v = dr.gather(mi.Float, arr, base + idx * inner)
+            acc = v if acc is None else dop(acc, v)
+        dr.eval(acc)
+        arr, dims = acc, out_dims
+    return np.array(arr, dtype=np.float32).reshape(tuple(dims))
+
+
+def _device_ok(grid: Grid) -> bool:
+    dev = getattr(grid, "device_values", None)
+    return (DEVICE_BOUNDS and dev is not None and grid.data.dtype == np.float32 and grid.data.ndim == 3
+            and dr.width(dev) == grid.data.size)
+
+
 def data_bounds(grid: Grid, k: int = BLOCK):
-    """The data's per-block (min, max), computed once per grid (they do not depend on the TF)."""
+    """The data's per-block (min, max), computed once per grid (they do not depend on the TF); on the device
+    where it can (:data:`DEVICE_BOUNDS`)."""
     key = (k, grid.wrap)
     if key not in grid.block_bounds:
-        grid.block_bounds[key] = _block_extrema(grid.data, k, grid.wrap)
+        if _device_ok(grid):
+            grid.block_bounds[key] = tuple(_device_block_bound(grid.device_values, grid.data.shape, k, grid.wrap, op)
+                                           for op in (np.minimum, np.maximum))
+        else:
+            grid.block_bounds[key] = _block_extrema(grid.data, k, grid.wrap)
     return grid.block_bounds[key]
 
 
@@ -175,7 +233,8 @@ def data_max(grid: Grid, k: int = BLOCK):
         return both[1]
     key = (k, grid.wrap, "max")
     if key not in grid.block_bounds:
-        grid.block_bounds[key] = _block_bound(grid.data, k, grid.wrap, np.maximum)
+        grid.block_bounds[key] = (_device_block_bound(grid.device_values, grid.data.shape, k, grid.wrap, np.maximum)
+                                  if _device_ok(grid) else _block_bound(grid.data, k, grid.wrap, np.maximum))
     return grid.block_bounds[key]
 
 

@@ -106,6 +106,9 @@ class Grid:
     #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
     packed: bool = True
     _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
+    #: the data's values as the scene's tensor holds them on the device (flat, float32, detached; set by
+    #: :meth:`store`): :func:`rcq.march.skip.data_bounds` reduces them there; None: not known
+    device_values: object = field(default=None, repr=False, compare=False)
     _value_range: tuple | None = field(default=None, repr=False)  # value_range()'s
     #: ``(box,)``: the medium's world box as :func:`rcq.march.extent.medium_aabb` read it, once for this grid
     #: (:func:`rcq.march.extent.grid_aabb`); None: not read yet
@@ -181,6 +184,8 @@ class Grid:
         from rcq.volume.packed import PackedLookup
 
         self.lookup = self._rows = None  # free the old storage before the new one is made
+        # the data's own device array, for the block bounds' reductions on the device (rcq.march.skip)
+        self.device_values = device if device is not None and dr.width(device) == self.data.size else None
 
         def adopt(padded):
             # float32: the padded host copy's interior is the data itself, so
@@ -315,16 +320,30 @@ def volume_shapes(scene) -> list:
     return out
 
 
+#: :func:`check_unseen_media` makes a shape's label (:func:`shape_label`) only for its message: a mesh's label reads
+#: ``str(mesh)``, which waits for the kernels in flight (the optimiser's step) and took 0.155 s a call on the MNI
+#: scan, once per data change of a density fit (review211); False: every shape's label made at each check (the code
+#: before)
+LAZY_LABELS = True
+
+
 def check_unseen_media(scene, grids) -> None:
     """SceneError for a medium that volpath marches and rcq's integrators would not see: a sensor's medium
     or a shape's exterior that is no shape's interior (the air a camera sits in). They read media inside
     shapes (:func:`volume_shapes`)."""
     ours = {g.medium.ptr for g in grids}
-    where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
-    where += [(f"the exterior of shape {shape_label(sh)}", sh.exterior_medium())
-              for sh in scene.shapes() if sh.is_medium_transition()]
+    if not LAZY_LABELS:  # (the code before: every label made, the message's or not)
+        where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
+        where += [(f"the exterior of shape {shape_label(sh)}", sh.exterior_medium())
+                  for sh in scene.shapes() if sh.is_medium_transition()]
+    else:
+        where = [(lambda s=s, i=i: f"the medium of sensor {s.id() or i!r}", s.get_medium())
+                 for i, s in enumerate(scene.sensors())]
+        where += [(lambda sh=sh: f"the exterior of shape {shape_label(sh)}", sh.exterior_medium())
+                  for sh in scene.shapes() if sh.is_medium_transition()]
     for what, med in where:
         if med is not None and med.ptr not in ours:
+            what = what() if callable(what) else what
             raise SceneError(
                 f"the medium {med.id() or med.class_name()!r}, {what}, is no shape's interior: volpath attenuates "
                 "rays in it, rcq reads only media inside shapes (a shape's interior, which a sensor's medium "
