@@ -94,6 +94,7 @@ def run_fit(scene, views: int, iterations: int, lr: float = 0.02, steady: bool =
     try:
         for i in range(iterations):
             row = {p: [0.0, 0.0, 0] for p in ("update", "render", "backward")}
+            per_view = []  # each view's backward seconds (the first after a step: the grid's first gradient)
 
             def part(name, fn, row=row):
                 dr.kernel_history()
@@ -115,7 +116,9 @@ def run_fit(scene, views: int, iterations: int, lr: float = 0.02, steady: bool =
                     dr.eval(loss)
                     return loss
                 loss = part("render", render)
+                before = row["backward"][0]
                 part("backward", lambda loss=loss: dr.backward(loss))
+                per_view.append(row["backward"][0] - before)
             if not steady:
                 def update():
                     opt.step()
@@ -128,6 +131,7 @@ def run_fit(scene, views: int, iterations: int, lr: float = 0.02, steady: bool =
                 part("update", clear)
             rows.append({p: {"s": v[0], "kernel_s": v[1], "host_s": v[0] - v[1], "launches": v[2]}
                          for p, v in row.items()})
+            rows[-1]["backward_views"] = per_view
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, was)
     return {"iterations": rows}
@@ -140,6 +144,8 @@ def summary(rows, skip: int = 1) -> dict:
         for f in ("s", "kernel_s", "host_s"):
             out[f"{p}.{f}"] = statistics.median(r[p][f] for r in later)
         out[f"{p}.launches"] = statistics.median(r[p]["launches"] for r in later)
+    out["backward.views"] = [statistics.median(r["backward_views"][v] for r in later)
+                             for v in range(len(later[0]["backward_views"]))]
     out["total.s"] = statistics.median(sum(r[p]["s"] for p in ("update", "render", "backward")) for r in later)
     return out
 
@@ -155,7 +161,8 @@ def _set(switch: str, value: bool):
 def fmt(s: dict) -> str:
     return (f"it {s['total.s']:.3f} s | update {s['update.s']:.3f} (kern {s['update.kernel_s']:.3f}) | render "
             f"{s['render.s']:.3f} (kern {s['render.kernel_s']:.3f}, {s['render.launches']:.0f} launches) | backward "
-            f"{s['backward.s']:.3f} (kern {s['backward.kernel_s']:.3f}, {s['backward.launches']:.0f} launches)")
+            f"{s['backward.s']:.3f} (kern {s['backward.kernel_s']:.3f}, {s['backward.launches']:.0f} launches; by view "
+            f"{', '.join(f'{v:.3f}' for v in s['backward.views'])})")
 
 
 def main(argv=None) -> int:

@@ -314,6 +314,11 @@ PHASE_XML_NAMES = {"RayleighPhaseFunction": "rayleigh", "SGGXPhaseFunction": "sg
                    "IsotropicPhaseFunction": "isotropic"}
 
 
+#: a grid rebound to new data in the same scene (its shapes, their boxes and geometry, its placement unchanged) keeps
+#: the box test (:func:`rcq.march.extent.shape_is_grid_box`, whose read of the cube's vertices waits for the kernels
+#: in flight; review211); False: tested again at each rebuild (the code before)
+KEEP_BOX_PATH = True
+
 #: the physical-mode checks of a rebuilt grid read the data's largest value from
 #: :meth:`rcq.volume.grid.Grid.value_range` (taken when the grid was read, the same float); a density fit rebuilds
 #: the grid at each step (review211). False: a host pass over the grid for it (the code before)
@@ -1045,6 +1050,7 @@ class VolumeRenderer:
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)
             previous = self._grids if self._grid_key is not None and key[0] == self._grid_key[0] else None
+            old_key, old_box = self._grid_key, getattr(self, "_box_path", None)
             self._grid, self._grids = None, []
             for caches in self._volume_caches:
                 for name, cache in caches.items():
@@ -1065,9 +1071,19 @@ class VolumeRenderer:
                 # cube on the grid's box needs no ray tracing for it. Several
                 # volumes (or one medium in several shapes) take the walk of
                 # rcq.march.extent.media_pieces.
-                self._box_path = (len(grids) == 1 and len(grids[0].shapes) == 1
-                                  and shape_is_grid_box(grids[0].shape, grids[0].to_world)
-                                  and only_transition(scene, grids[0].shape))
+                # New data in the same gridvolumes (rebound: the same shapes, the same placement objects) and the
+                # shapes' boxes and geometry as before (the key's last two): the box test is what it was
+                # (KEEP_BOX_PATH; reading the cube's vertices waited for the kernels in flight, 0.064 s a step of
+                # the MNI fit at 256^2, review211)
+                kept_box = (KEEP_BOX_PATH and previous is not None and old_box is not None
+                            and old_key is not None and old_key[3:] == key[3:] and len(grids) == len(previous)
+                            and all(g.shape is not None and p.shape is not None and g.shape.ptr == p.shape.ptr
+                                    and g.to_local is p.to_local and len(g.shapes) == len(p.shapes)
+                                    for g, p in zip(grids, previous, strict=True)))
+                self._box_path = old_box if kept_box else (
+                    len(grids) == 1 and len(grids[0].shapes) == 1
+                    and shape_is_grid_box(grids[0].shape, grids[0].to_world)
+                    and only_transition(scene, grids[0].shape))
                 for g in grids:
                     self._warn_about(scene, g)
                 if previous is None:  # a scene new to this renderer (not new data in the same one)
