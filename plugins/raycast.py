@@ -474,13 +474,23 @@ def _warn_once(integrator, op, message: str) -> None:
     warnings.warn(message, UserWarning, stacklevel=level + 1 if frame is not None else 3)
 
 
-def _forward_flags(seeded) -> dr.ADFlag:
+#: render_forward gives a zero tangent where the rays' radiance and AOVs are Dr.Jit's literal 0, an image no
+#: parameter can change (an absorbing medium under ``hide_emitters``: nothing emits into the camera), as reverse mode
+#: gives a zero gradient there (review211: Dr.Jit raised "the argument does not depend on the input variable(s)");
+#: False: that error (the code before)
+FORWARD_ZERO_IMAGE = True
+
+
+def _forward_flags(seeded, outputs=()) -> dr.ADFlag:
     """render_forward's own dr.forward_to flags for the parameters ``seeded`` with a tangent: where they are the
     medium's albedo alone, which the image need not depend on (nothing scatters into the camera: the plugin warns
     that its gradient is 0), AllowNoGrad, a derivative of 0 as in reverse mode (review155: Dr.Jit raised "the
     argument does not depend on the input variable(s)"); else Dr.Jit's default, which still raises where a
     parameter the march attaches does not reach the image."""
     if seeded and set(seeded) <= set(ALBEDO_KEYS):
+        return dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
+    # ``outputs`` (the rays' radiance and AOVs): all literal zeros, detached, the image is 0 whatever the parameters
+    if FORWARD_ZERO_IMAGE and outputs and all(not dr.grad_enabled(o) and _literal_zero(o) for o in outputs):
         return dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
     return dr.ADFlag.Default
 
@@ -757,12 +767,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                             # the image's): through a filter wider than a pixel (Mitsuba's default gaussian) the
                             # AD of the splat's scatters launched a kernel per footprint cell, each of them
                             # marching again (review143: 17 marches of a derivative at 12x10 pixels)
-                            dr.forward_to(L, *aovs, flags=_forward_flags(seeded))  # (an albedo alone: review155)
+                            # (an albedo alone: review155; a black image: review211)
+                            dr.forward_to(L, *aovs, flags=_forward_flags(seeded, (L, *aovs)))
                             d_L, d_aovs = dr.grad(L), [dr.grad(a) for a in aovs]
                             dr.eval(d_L, d_aovs)
                             with dr.suspend_grad():
                                 image = self._splat(film, spp_, pos, ray, d_L, weight, d_aovs, alpha=0.0)
                         else:
+                            black = (L, *aovs)  # (read before the splat: its image is no literal)
                             image = self._splat(film, spp_, pos, ray, L, weight, aovs)
                         if attempt == 0:
                             # a film of another size than the image mi.render rendered: refused, as the backward
@@ -777,7 +789,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                                 _warn_inputs_changed(self, calling, inputs_changed,
                                                      "forward-mode derivative (dr.forward)")
                         if not self.forward_splat_tangent:
-                            dr.forward_to(image, flags=_forward_flags(seeded))
+                            dr.forward_to(image, flags=_forward_flags(seeded, black))
                 # (outside suspend_grad, which reads gradients as zero)
                 grad = image if self.forward_splat_tangent else dr.grad(image)
                 if not R._piece_checks:

@@ -233,3 +233,58 @@ def test_moved_cube_is_tested_again():
     with dr.suspend_grad():
         mi.render(scene, spp=1, seed=0)
     assert r._box_path is False
+
+
+def _black_scene():
+    """An absorbing medium (albedo 0) under ``hide_emitters`` in a constant sky: nothing emits into the camera,
+    the image is 0 whatever the data (the sky is seen only through the medium, and hidden)."""
+    data = np.full((8, 8, 8), 0.5, np.float32)
+    data[2:5, 3, 1] = 0.0  # zeros and a one among the values: hard inputs
+    data[6, 6, 6] = 1.0
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "hide_emitters": True},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+        "env": {"type": "constant"},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+    })
+
+
+def test_forward_mode_of_a_black_image_is_zero(monkeypatch):
+    """review209: forward mode on an image that cannot depend on the data (the black scene above) failed with
+    Dr.Jit's "the argument does not depend on the input variable(s)" while reverse mode gave 0. Now the tangent is
+    0 in every pixel (the image is 0 for any data: its derivative along any tangent is 0), as reverse mode's
+    gradient; ``FORWARD_ZERO_IMAGE`` False gives the error (the code before)."""
+    import rcq.plugins.raycast as raycast_module
+
+    def forward():
+        scene = _black_scene()
+        params = mi.traverse(scene)
+        key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(scene, params, spp=1)
+        assert np.count_nonzero(np.array(img)) == 0
+        dr.set_grad(params[key], 1.0)
+        dr.forward_to(img)
+        return np.array(dr.grad(img))
+
+    tangent = forward()
+    assert tangent.shape == (8, 8, 3) and np.count_nonzero(tangent) == 0
+
+    scene = _black_scene()
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=1)
+    dr.backward(dr.sum(img, axis=None))
+    assert np.count_nonzero(np.array(dr.grad(params[key]))) == 0  # reverse mode's 0, the same answer
+
+    monkeypatch.setattr(raycast_module, "FORWARD_ZERO_IMAGE", False)
+    with pytest.raises(RuntimeError, match="does not depend on the input"):
+        forward()
