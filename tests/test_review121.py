@@ -70,7 +70,10 @@ def test_compare_takes_the_scenes_volpath_hide_emitters(tmp_path):
     report's image mean is the scene's own (0.126; within 15 %: the scene's volpath at 64 spp)."""
     path = _user_scene(tmp_path, VOLPATH_HIDE)
     lines = []
-    result = run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lines.append)
+    # res 8 (16 before review210, the test 29 s -> 7 s on a loaded machine): the image mean is over the same
+    # framing at any film size (a square film, fov_axis smaller); at 8^2 mean 0.1254 against the scene's own
+    # 0.1297 (-3.3 %, the bound 15 %), the agreement passed, as at 16^2 (0.126)
+    result = run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lines.append)
     assert any("hides the emitters seen directly (hide_emitters=true)" in line for line in lines), lines
     assert result["scene_raycast_options"] == {"hide_emitters": True}
     assert result["agreement"]["passed"], result["agreement"]
@@ -99,7 +102,9 @@ def test_volpath_rows_are_measured_against_a_reference_that_hides_the_emitters_t
     RMSE falls with spp (0.034 at 4, 0.0095 at 64 there; on this 16x16 scene 0.12 at 4 and 0.032 at 64, before
     0.82 and more), each row below 0.3 here."""
     path = _user_scene(tmp_path, '<integrator type="raycast"/>')
-    result = run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lambda line: None,
+    # res 8 (16 before review210, 27 s -> 8 s loaded): a pixel's noise is its spp's, not the film's size; at 8^2
+    # the rows' RMSE 0.108, 0.062, 0.028 at 4, 16, 64 spp (16^2: 0.12 at 4, 0.032 at 64), the bound 0.3
+    result = run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lambda line: None,
                          raycast_options={"hide_emitters": True})
     rows = [r for r in result["rows"] if r["method"] == "volpath"]
     assert rows and all(r["rmse"] < 0.3 for r in rows), [(r["setting"], r["rmse"]) for r in rows]
@@ -128,7 +133,8 @@ def test_a_volpath_of_max_depth_1_is_said_to_leave_the_scattering_out(tmp_path):
     a word (the agreement line says max_depth=2). Now a NOTE says so; none at max_depth 2 or -1, nor for
     absorption only."""
     lines = []
-    run_compare(scene_path("scatter.xml"), str(tmp_path / "out"), res=16, quick=True, progress=lines.append,
+    # res 8 (16 before review210): the NOTE is decided from the scene's integrator, not from any image
+    run_compare(scene_path("scatter.xml"), str(tmp_path / "out"), res=8, quick=True, progress=lines.append,
                 defines={"max_depth": "1"})
     assert any(line.startswith("NOTE: the scene's volpath has max_depth=1") for line in lines), lines
     for depth in (2, -1):
