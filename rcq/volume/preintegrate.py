@@ -769,6 +769,48 @@ def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=N
 NO_LANE = 0xFFFFFFFF
 
 
+def _past_piece(X, K, rising, row, good, s_f, d, u_end, u_brk, u_next, ib, phase, k_first):
+    """``(ib, u, phase, k_first)`` after a piece of phase 0 or 2 of :func:`_walk_shared` and :func:`_walk_fused`
+    (ending at ``u_next``; ``u_brk``: the next break): the break passed, and phase 0 ended where the next TF interval
+    is whole (inside the entry, its composite ``good``), ``k_first`` its composite lane."""
+    passed = u_brk <= u_next
+    ib = dr.select(passed, ib + 1, ib)
+    xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+    whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
+    whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
+    phase = dr.select(whole, mi.UInt32(1), phase)
+    k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+    return ib, u_next, phase, k_first
+
+
+def _whole_interval(X, K, rising, row, good, s_f, d, u_end, Cq, Eq, Tq, ib, C, T, tau, gC, acc):
+    """``(C, T, tau, kq, u, ib, phase)``: one whole TF interval of phase 1 of :func:`_walk_shared` and
+    :func:`_walk_fused`, its composite lane ``kq``; with ``acc`` (a list: one packet array, review191, or four), its
+    shares :math:`T_q g_C` and :math:`g_C \\cdot C_{\\le q}` scatter-added at ``kq`` and the state composited (None:
+    the walk that counts, the state left); phase 1 goes on where the next interval is whole and ``good``, else 2."""
+    q = dr.select(rising, ib, K - ib)
+    xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
+    kq = row + q
+    if acc is not None:
+        T_before = mi.Float(T)
+        C = C + T * dr.gather(mi.Color3f, Cq, kq)
+        tau = tau + dr.gather(mi.Float, Tq, kq)
+        T = T * dr.gather(mi.Float, Eq, kq)
+        if len(acc) == 1:  # (review191) one packet of 4 per lane: acc point-major
+            share = _packet64(*[mi.Float64(T_before * gC[ch]) for ch in range(3)], mi.Float64(dr.dot(gC, C)))
+            dr.scatter_reduce(dr.ReduceOp.Add, acc[0], share, kq, mode=_packet_mode())
+        else:
+            for ch in range(3):
+                dr.scatter_add(acc[ch], mi.Float64(T_before * gC[ch]), kq)
+            dr.scatter_add(acc[3], mi.Float64(dr.dot(gC, C)), kq)
+    u = (xb - s_f) / d
+    ib = ib + 1
+    xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+    go = (ib < K) & ((xb2 - s_f) / d <= u_end)
+    go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
+    return C, T, tau, kq, u, ib, dr.select(go, mi.UInt32(1), mi.UInt32(2))
+
+
 @dr.syntax
 def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good, offset=None, rec=None,
                  gC=None, acc=None):
@@ -803,37 +845,10 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
             at = offset + count
             _record_piece(rec, at, u, u_next, q, T_before, C, lane)
         count += 1
-        passed = u_brk <= u_next
-        ib = dr.select(passed, ib + 1, ib)
-        u = u_next
-        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
-        whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
-        phase = dr.select(whole, mi.UInt32(1), phase)
-        k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+        ib, u, phase, k_first = _past_piece(X, K, rising, row, good, s_f, d, u_end, u_brk, u_next, ib, phase, k_first)
     while phase == 1:
-        q = dr.select(rising, ib, K - ib)
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
-        kq = row + q
-        if dr.hint(recording, mode="scalar"):
-            T_before = mi.Float(T)
-            C += T * dr.gather(mi.Color3f, Cq, kq)
-            tau += dr.gather(mi.Float, Tq, kq)
-            T *= dr.gather(mi.Float, Eq, kq)
-            if dr.hint(len(acc) == 1, mode="scalar"):  # (review191) one packet of 4 per lane: acc point-major
-                share = _packet64(*[mi.Float64(T_before * gC[ch]) for ch in range(3)], mi.Float64(dr.dot(gC, C)))
-                dr.scatter_reduce(dr.ReduceOp.Add, acc[0], share, kq, mode=_packet_mode())
-            else:
-                for ch in range(3):
-                    dr.scatter_add(acc[ch], mi.Float64(T_before * gC[ch]), kq)
-                dr.scatter_add(acc[3], mi.Float64(dr.dot(gC, C)), kq)
-        k_last = kq
-        u = (xb - s_f) / d
-        ib += 1
-        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        go = (ib < K) & ((xb2 - s_f) / d <= u_end)
-        go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
-        phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
+        C, T, tau, k_last, u, ib, phase = _whole_interval(X, K, rising, row, good, s_f, d, u_end, Cq, Eq, Tq, ib, C,
+                                                          T, tau, gC, acc if recording else None)
     while u < u_end:
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         if dr.hint(recording, mode="scalar"):
@@ -1127,35 +1142,14 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
                                         pts[0])
         bad |= worse
-        passed = u_brk <= u_next
-        ib = dr.select(passed, ib + 1, ib)
-        u = u_next
-        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
-        whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
-        phase = dr.select(whole, mi.UInt32(1), phase)
-        k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+        ib, u, phase, k_first = _past_piece(X, K, rising, row, good, s_f, d, u_end, u_brk, u_next, ib, phase, k_first)
     # (phase 0's state evaluated here: else its loop ran in a kernel of its own for its scatter-adds, and the next
     # kernel marched it again for the state, 3.4 k operations a lane)
     if dr.hint(PHASE0_EVAL, mode="scalar"):
         dr.eval(u, ib, C, T, tau, bad, phase, k_first, pts[0])
     while phase == 1:
-        q = dr.select(rising, ib, K - ib)
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
-        kq = row + q
-        T_before = mi.Float(T)
-        C += T * dr.gather(mi.Color3f, Cq, kq)
-        tau += dr.gather(mi.Float, Tq, kq)
-        T *= dr.gather(mi.Float, Eq, kq)
-        share = _packet64(*[mi.Float64(T_before * gC[ch]) for ch in range(3)], mi.Float64(dr.dot(gC, C)))
-        dr.scatter_reduce(dr.ReduceOp.Add, acc, share, kq, mode=_packet_mode())
-        k_last = kq
-        u = (xb - s_f) / d
-        ib += 1
-        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        go = (ib < K) & ((xb2 - s_f) / d <= u_end)
-        go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
-        phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
+        C, T, tau, k_last, u, ib, phase = _whole_interval(X, K, rising, row, good, s_f, d, u_end, Cq, Eq, Tq, ib, C,
+                                                          T, tau, gC, [acc])
     while u < u_end:
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
