@@ -25,7 +25,7 @@ class _Parser(argparse.ArgumentParser):
         words = getattr(self, "argv", None) or []
         hint = next((h for (cmd, flag), h in _FLAG_HINTS.items()
                      if (self.prog.endswith(" " + cmd) or words[:1] == [cmd])
-                     and f"unrecognized arguments: {flag}" in message), "")
+                     and f"unrecognized arguments: {flag}" in message), "") or _raycast_hint(message, words)
         self.exit(2, f"rcq: error: {message}{hint} (see {self.prog} --help)\n")
 
 
@@ -36,6 +36,24 @@ _FLAG_HINTS = {
                           "--volpath-spp N: volpath's batches of N spp)",
     ("precision", "--spp"): "; precision renders at the scene's own sample count (its sampler's sample_count)",
 }
+
+
+def _raycast_hint(message: str, words) -> str:
+    """An unknown flag spelling a raycast option (``--skip-gaps 2``, as ``--spp`` is one): where to give it
+    instead (review212: told only "unrecognized arguments")."""
+    if words[:1] not in (["render"], ["scene"], ["study"], ["compare"]):
+        return ""
+    rest = message.partition("unrecognized arguments:")[2].split()
+    if not rest or not rest[0].startswith("--"):
+        return ""
+    flag, eq, value = rest[0][2:].partition("=")
+    name = flag.replace("-", "_")
+    from rcq.options import OPTIONS
+
+    if name not in {o.name for o in OPTIONS}:
+        return ""
+    value = value if eq else (rest[1] if len(rest) > 1 else "VALUE")
+    return f"; raycast options are given as --raycast NAME=VALUE: --raycast {name}={value}"
 
 
 def _defines(pairs, flag: str = "-D") -> dict:

@@ -361,6 +361,12 @@ def coerce(opt: Option, value):
             if decimal is not None and opt.type == "float":
                 raise OptionError(f"raycast: '{name}' must be a number (got {value!r}: a fraction is not read, as "
                                   f"Mitsuba's XML <float> reads none; write {decimal})") from None
+            if opt.zero and isinstance(value, str) and value.strip().lower() == opt.zero:
+                # review212: the README's "0 (auto)" read as a word: --raycast skip_gaps=auto was told only "must
+                # be an integer", not that auto is written 0
+                raise OptionError(f"raycast: '{name}' must be {'an integer' if opt.type == 'integer' else 'a number'}; "
+                                  f"{opt.zero} is written 0 (got {value!r}: "
+                                  f"{name}=0)") from None
             raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
     if not math.isfinite(x):
         raise _fail(name, "finite", value)
