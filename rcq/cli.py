@@ -53,7 +53,9 @@ def _raycast_hint(message: str, words) -> str:
     if name not in {o.name for o in OPTIONS}:
         return ""
     value = value if eq else (rest[1] if len(rest) > 1 else "VALUE")
-    return f"; raycast options are given as --raycast NAME=VALUE: --raycast {name}={value}"
+    where = (" (a scan's study; an XML scene's study takes them from its XML: edit it, or fill its <default>s "
+             "with -D)") if words[:1] == ["study"] else ""
+    return f"; raycast options are given as --raycast NAME=VALUE{where}: --raycast {name}={value}"
 
 
 def _defines(pairs, flag: str = "-D") -> dict:

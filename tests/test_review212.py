@@ -11,8 +11,9 @@ What a user did, what went wrong, before and after:
   refused by Mitsuba's own parser before rcq sees it ("could not parse integer value").
 - ``rcq render scene.xml -o out.exr --skip-gaps 2`` (a flag, as ``--spp`` is one): before, ``unrecognized
   arguments: --skip-gaps 2 (see rcq --help)``; after, the line goes on ``; raycast options are given as --raycast
-  NAME=VALUE: --raycast skip_gaps=2``. Also ``--skip-gaps=3`` and ``rcq study``; a flag naming no option
-  (``--samples-per-voxel-x``) keeps argparse's line alone.
+  NAME=VALUE: --raycast skip_gaps=2``. Also ``--skip-gaps=3`` and ``rcq study`` (whose hint adds that an XML
+  scene's study takes its options from the XML: ``rcq study scene.xml --raycast skip_gaps=2`` is refused); a flag
+  naming no option (``--samples-per-voxel-x``) keeps argparse's line alone.
 
 Checked to fail without the fix: with rcq/options.py's and rcq/cli.py's hunks reverted (git diff main), the
 ``auto`` and ``--skip-gaps`` tests fail on their messages.
@@ -69,6 +70,8 @@ def test_render_flag_spelling_an_option_points_to_raycast(tmp_path, flag, value)
 def test_study_flag_spelling_an_option_points_to_raycast(tmp_path):
     msg = _cli_error(["study", "demo", "-o", str(tmp_path), "--quick", "--skip-gaps", "2"])
     assert "--raycast skip_gaps=2" in msg, msg
+    # an XML scene's study refuses --raycast ("flags of a scan's study"): the hint says where its options go
+    assert "an XML scene's study takes them from its XML" in msg, msg
     # without a scene, study's optional SCENE takes the 2: the flag is left alone, the hint says VALUE
     msg = _cli_error(["study", "-o", str(tmp_path), "--quick", "--skip-gaps", "2"])
     assert "--raycast skip_gaps=VALUE" in msg, msg
