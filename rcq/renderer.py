@@ -47,6 +47,7 @@ import numpy as np
 
 import rcq.march.adjoint as adjoint_module
 import rcq.march.march as march_module
+import rcq.march.skip as skip
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import F_MAX, block_rates
@@ -1453,10 +1454,27 @@ class VolumeRenderer:
             for p in plans:
                 p.skip_gaps = None  # the option's own (a plan is not kept with another's choice)
             return plans
+        if skip.AUTO_SETTLE and all(p.skipper is None or p.skipper.settled(p.opts.samples_per_voxel) for p in plans):
+            # review214: the flags alone settle K = 1 for every camera: no estimate, no read of the camera
+            for p in plans:
+                if p.skipper is not None:
+                    p.skip_gaps = 1
+                    if self.last_skip_gaps is None:
+                        self.last_skip_gaps = 1
+            return plans
         sensor = self._sensor(scene)
         pos = None
         if sensor is not None and sensor.class_name() in ("PerspectiveCamera", "ThinLensCamera", "OrthographicCamera"):
-            m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+            matrix = sensor.world_transform().matrix
+            if skip.AUTO_SETTLE:  # review214: the entries read one by one, copies of memory; else one kernel
+                cols = (2, 3) if sensor.class_name() == "OrthographicCamera" else (3,)
+                m = np.zeros((4, 4))
+                for j in cols:
+                    for i in range(3):
+                        m[i, j] = float(matrix[i][j][0])
+                m[3, 3] = 1.0
+            else:
+                m = np.array(matrix, dtype=np.float64).reshape(4, 4)
             pos = m[:, 3]
             if sensor.class_name() == "OrthographicCamera":  # parallel rays: a pinhole far behind along the view
                 pos = pos - 1e3 * np.linalg.norm(np.asarray(scene.bbox().extents(), np.float64)) * np.append(

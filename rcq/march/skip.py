@@ -405,15 +405,46 @@ class Skipper:
             return option
         if not AUTO_GAPS:
             return 1
+        if AUTO_SETTLE and self.settled(f):
+            return 1
         if camera is not None and all(0.0 <= c <= 1.0 for c in camera):
             camera = None  # a camera inside the box: its rays fan out every way, the lines of no view
         origin = None if camera is None else tuple(round(float(c), 4) for c in camera)
         key = (origin, float(f))
         if key not in self._auto_gaps:
+            near = self._near(origin, float(f)) if AUTO_REUSE_ANGLE > 0.0 else None
             if len(self._auto_gaps) >= 8:
                 self._auto_gaps.pop(next(iter(self._auto_gaps)))
-            self._auto_gaps[key] = choose_gap_count(self.empty, f, origin=origin, k=self.k)
+            self._auto_gaps[key] = near if near is not None else choose_gap_count(self.empty, f, origin=origin,
+                                                                                 k=self.k)
         return self._auto_gaps[key]
+
+    def settled(self, f: float = 2.0) -> bool:
+        """Whether ``skip_gaps`` auto is K = 1 for every camera of this scene, from the flags alone (review214):
+        :func:`settled_by_flags`, once per flags and f (it does not depend on the camera)."""
+        f = float(f)
+        if not hasattr(self, "_settled"):
+            self._settled = {}
+        if f not in self._settled:
+            self._settled[f] = settled_by_flags(self.empty, f, k=self.k)
+        return self._settled[f]
+
+    def _near(self, origin, f: float):
+        """A K already estimated for a camera seen from the cube's centre within :data:`AUTO_REUSE_ANGLE` of
+        ``origin``'s direction and at a distance within 10 % of its own (None: none, or no camera)."""
+        if origin is None:
+            return None
+        v = np.asarray(origin, np.float64) - 0.5
+        dv = float(np.linalg.norm(v))
+        cos = np.cos(np.radians(AUTO_REUSE_ANGLE))
+        for (o, g), K in reversed(self._auto_gaps.items()):
+            if o is None or g != f:
+                continue
+            w = np.asarray(o, np.float64) - 0.5
+            dw = float(np.linalg.norm(w))
+            if abs(dw - dv) <= 0.1 * dv and float(v @ w) >= cos * dv * dw:
+                return K
+        return None
 
     #: jump every empty gap inside the occupied span, each found by a walk over the blocks as the
     #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone. Off: it took
@@ -540,6 +571,46 @@ class Skipper:
 #: (the default before review208)
 AUTO_GAPS = True
 
+#: (review214) ``skip_gaps`` auto first asks once per scene whether the flags alone settle K = 1 for every camera
+#: (:func:`settled_by_flags`), and then takes no estimate per camera; False: an estimate per camera position (review208)
+AUTO_SETTLE = True
+
+#: (review214) ``skip_gaps`` auto keeps a K estimated for a camera for a later one whose direction from the cube's
+#: centre is within this angle, in degrees, and its distance within 10 % (:meth:`Skipper._near`); 0: an estimate at
+#: every new position (review208). Why 4.5: the estimate's 24 x 24 lines cross the plane through the centre 2 x 0.866
+#: / 24 = 0.072 of the box apart; turning the view by 4.5 degrees (0.079 rad) about the centre moves a line by at most
+#: 0.079 x 0.866 = 0.068 where it leaves the cube, less than that spacing: the new camera's lines lie among the old
+#: ones, and the two estimates differ as two samplings of the same view do.
+AUTO_REUSE_ANGLE = 4.5
+
+#: (review214) the directions :func:`settled_by_flags` tries, each alone: :data:`_GAIN_DIRECTIONS` and the twelve face
+#: diagonals (six lines up to sign)
+_SETTLE_DIRECTIONS = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1),
+                      (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1))
+
+
+def settled_by_flags(empty: np.ndarray, f: float = 2.0, k_max: int = 8, k: int = BLOCK) -> bool:
+    """Whether the block flags alone settle ``skip_gaps`` auto at K = 1 for every camera (review214): True where
+    no line of parallel rays along any of :data:`_SETTLE_DIRECTIONS`, 24 x 24 of them each, crosses two interior
+    gaps (so K > 1 saves nothing along them: :func:`_gap_probes`' saved[K] equals saved[1]), or where, direction
+    by direction, :func:`choose_gap_count`'s model saves at most half of :data:`GAP_MARGIN` with any K. A camera's
+    rays through the box lie within atan(0.87 / distance) of its view; a scene that saves less than half the
+    margin along each of 13 directions spread over the sphere, at most 35 degrees from any view, is taken to
+    save less than the margin along the camera's. An estimate like the camera's own, not a proof: a scene whose
+    gaps lie along one direction between these shows fewer (the view-less estimate's caveat). Costs about
+    13 view-less estimates, once per flags (a few to some tens of ms)."""
+    if not np.any(~empty) or not np.any(empty):
+        return True
+    for d in _SETTLE_DIRECTIONS:
+        saved, spans, inside = _gap_probes(empty, k_max, directions=(d,))
+        if spans == 0.0 or saved[k_max] == saved[1]:
+            continue
+        ratio = _times(saved, spans, inside, f, k_max, k)
+        if min(ratio) < 1.0 - 0.5 * GAP_MARGIN:
+            return False
+    return True
+
+
 #: what each gap slot beyond the first costs (:func:`choose_gap_count`'s model), as a share of a sample's time: its
 #: compare and select per sample (:func:`jump_gaps`), from the scaling spheres, whose rays have almost no interior
 #: gap (0.5 to 0.8 % of the samples): K = 8 took 1.04 to 1.28 of K = 1's time (median; four runs on a loaded machine)
@@ -564,14 +635,14 @@ GAP_MARGIN = 0.05
 _GAIN_DIRECTIONS = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1))
 
 
-def _lines(origin, lines: int, half: float):
+def _lines(origin, lines: int, half: float, directions=_GAIN_DIRECTIONS):
     """:func:`gap_gains`' lines: ``(origins (L, 3), unit directions (L, 3), t0 (L,))``, each line probed from t0 over
     a length 2 ``half`` (the cube's diagonal): a fan from the camera at ``origin`` through a ``lines`` x ``lines``
     grid on the plane through the cube's centre across the view, or without a camera, parallel lines along each of
     :data:`_GAIN_DIRECTIONS` through such a grid."""
     us = (np.arange(lines) + 0.5) / lines * 2.0 * half - half
     centre = np.full(3, 0.5)
-    views = [centre - np.asarray(origin, np.float64)] if origin is not None else _GAIN_DIRECTIONS
+    views = [centre - np.asarray(origin, np.float64)] if origin is not None else directions
     out = []
     for d in views:
         d = np.asarray(d, np.float64) / np.linalg.norm(d)
@@ -595,7 +666,7 @@ def gap_gains(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None) -
     return saved / spans if spans > 0.0 else saved
 
 
-def _gap_probes(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None):
+def _gap_probes(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None, directions=_GAIN_DIRECTIONS):
     """``(saved, spans, inside)``: over the rays below, the probes in each ray's K longest gaps (``saved[K]``,
     K = 0 .. k_max), in their occupied spans, and inside the cube (where the block walk steps). ``S[K]``
     (:func:`gap_gains`) for K = 0 .. k_max: the share of the samples inside the rays' occupied spans (from the first
@@ -617,7 +688,7 @@ def _gap_probes(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None)
     half = 0.5 * np.sqrt(3.0)
     ts = np.arange(0.0, 2.0 * half + step, step, dtype=np.float32)
     saved = np.zeros(k_max + 1)
-    o, d, t0 = _lines(origin, lines, half)
+    o, d, t0 = _lines(origin, lines, half, directions)
     start = (o + t0[:, None] * d).astype(np.float32)  # where each line's probes begin (float64: a far camera)
     d = d.astype(np.float32)
     inside = np.ones((len(start), len(ts)), bool)
@@ -671,6 +742,11 @@ def gap_times(empty: np.ndarray, f: float = 2.0, k_max: int = 8, origin=None, k:
     """:func:`choose_gap_count`'s estimated times for K = 1 .. k_max, as ratios to K = 1's (all 1 for rays
     without a non-empty block)."""
     saved, spans, inside = _gap_probes(empty, k_max, origin=origin)
+    return _times(saved, spans, inside, f, k_max, k)
+
+
+def _times(saved, spans, inside, f, k_max, k) -> list:
+    """:func:`gap_times` from :func:`_gap_probes`' figures."""
     if spans == 0.0:
         return [1.0] * k_max
     per_probe = 0.5 * k * f
