@@ -1448,7 +1448,9 @@ class VolumeRenderer:
         """``skip_gaps`` 0 (auto): each plan's K from its block flags and the rendered camera's position
         (:meth:`rcq.march.skip.Skipper.gap_count`: a pinhole's, ``perspective`` or ``thinlens``; ``orthographic``, a
         pinhole 1000 scene sizes behind it along its view, whose rays through the box are parallel within 1e-3; other
-        sensors, the view-less estimate); ``last_skip_gaps`` notes the first plan's."""
+        sensors, the view-less estimate); ``last_skip_gaps`` notes the first plan's. review214: where every plan's
+        flags settle K = 1 (:meth:`rcq.march.skip.Skipper.settled`) the camera is not read at all; else its entries
+        are read one by one (memory copies; the whole matrix took one JIT kernel a frame)."""
         self.last_skip_gaps = None
         if self.options.skip_gaps != 0:
             for p in plans:

@@ -40,7 +40,8 @@ BENCHMARKS.md (issue 19):
   default, 0 (``auto``, review208), picks K per scene and camera from the
   block flags on the host (:func:`choose_gap_count`: the estimated time of
   each K, the gaps the camera's rays cross against the compares they
-  cost), K = 1 where no K saves more than 5 %.
+  cost), K = 1 where no K saves more than 5 %. Once per scene first (review214,
+  :func:`settled_by_flags`): where the flags settle K = 1 for every camera, no estimate per camera.
 * :attr:`Skipper.every_gap` (off): every gap, found lazily as Open VKL's
   interval iterators do: the march keeps the next gap in its loop state and,
   on reaching it, walks the blocks on to the one after
