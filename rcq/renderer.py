@@ -1456,7 +1456,8 @@ class VolumeRenderer:
             for p in plans:
                 p.skip_gaps = None  # the option's own (a plan is not kept with another's choice)
             return plans
-        if skip.AUTO_SETTLE and all(p.skipper is None or p.skipper.settled(p.opts.samples_per_voxel) for p in plans):
+        if skip.AUTO_SETTLE and all(p.skipper is None or p.skipper.settled(p.opts.samples_per_voxel, False)
+                                   for p in plans):
             # review214: the flags alone settle K = 1 for every camera: no estimate, no read of the camera
             for p in plans:
                 if p.skipper is not None:

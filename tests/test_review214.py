@@ -137,3 +137,23 @@ def test_an_orbit_frame_costs_the_kernels_of_skip_gaps_1(monkeypatch, new):
         assert k_a == k_1, (k_a, k_1)
     else:  # review208: the camera's matrix read back by one more kernel a frame
         assert [a - b for a, b in zip(k_a, k_1, strict=True)] == [1] * len(k_a), (k_a, k_1)
+
+
+def test_the_flags_are_asked_at_a_second_view_only(monkeypatch):
+    # a fixed camera (a TF being edited: new flags, a new Skipper, at each edit) pays one estimate, not the settle
+    # test's 13 view-less ones; the second camera position asks the flags, and from then on no estimate is made
+    calls, settles = [], []
+    orig, orig_settle = skip.choose_gap_count, skip.settled_by_flags
+    monkeypatch.setattr(skip, "choose_gap_count", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    monkeypatch.setattr(skip, "settled_by_flags", lambda *a, **k: settles.append(1) or orig_settle(*a, **k))
+    box = np.ones((16, 16, 16), bool)
+    box[4:12, 3:9, 5:14] = False
+    s = skip.Skipper(box, (128, 128, 128))
+    assert s.gap_count(0, _rotated(0.0), 2.0) == 1
+    assert s.gap_count(0, _rotated(0.0), 2.0) == 1
+    assert (len(calls), len(settles)) == (1, 0)
+    assert not s.settled(2.0, compute=False)  # not known yet: the renderer reads the camera
+    for angle in (10.0, 20.0, 30.0):
+        assert s.gap_count(0, _rotated(angle), 2.0) == 1
+    assert (len(calls), len(settles)) == (1, 1)
+    assert s.settled(2.0, compute=False)

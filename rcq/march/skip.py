@@ -369,6 +369,7 @@ class Skipper:
         self.fraction = float(empty.mean())
         self.empty = empty  # (BZ, BY, BX) bool, host side: skip_gaps "auto" reads it (gap_count)
         self._auto_gaps = {}  # camera position (or None) -> skip_gaps auto's K (gap_count)
+        self._settled = {}  # f -> settled_by_flags (review214; settled)
         #: whether the march skips by the flags (False: the walk only sums ``rates``)
         self.skips = self.fraction > 0.0
         #: per block (a_L, a_1, b_L, b_1) of :func:`rcq.march.adaptive.block_rates`, or None
@@ -406,13 +407,15 @@ class Skipper:
             return option
         if not AUTO_GAPS:
             return 1
-        if AUTO_SETTLE and self.settled(f):
+        if AUTO_SETTLE and self.settled(f, compute=False):
             return 1
         if camera is not None and all(0.0 <= c <= 1.0 for c in camera):
             camera = None  # a camera inside the box: its rays fan out every way, the lines of no view
         origin = None if camera is None else tuple(round(float(c), 4) for c in camera)
         key = (origin, float(f))
         if key not in self._auto_gaps:
+            if AUTO_SETTLE and self._auto_gaps and self.settled(f):
+                return 1  # a second view: the camera moves, ask the flags once whether any view can matter
             near = self._near(origin, float(f)) if AUTO_REUSE_ANGLE > 0.0 else None
             if len(self._auto_gaps) >= 8:
                 self._auto_gaps.pop(next(iter(self._auto_gaps)))
@@ -420,13 +423,16 @@ class Skipper:
                                                                                  k=self.k)
         return self._auto_gaps[key]
 
-    def settled(self, f: float = 2.0) -> bool:
+    def settled(self, f: float = 2.0, compute: bool = True) -> bool:
         """Whether ``skip_gaps`` auto is K = 1 for every camera of this scene, from the flags alone (review214):
-        :func:`settled_by_flags`, once per flags and f (it does not depend on the camera)."""
+        :func:`settled_by_flags`, once per flags and f (it does not depend on the camera). ``compute`` False: only
+        if already known (else False). :meth:`gap_count` asks it at a second camera position only: the test costs
+        10 to 35 ms on the bundled scenes, 10 to 35 estimates, which a fixed camera (a TF being edited: new flags
+        at every edit) would pay at every edit for nothing."""
         f = float(f)
-        if not hasattr(self, "_settled"):
-            self._settled = {}
         if f not in self._settled:
+            if not compute:
+                return False
             self._settled[f] = settled_by_flags(self.empty, f, k=self.k)
         return self._settled[f]
 
