@@ -801,6 +801,15 @@ TF_CHECK_KEPT = True
 #: float of loop state and an add a sample); False: always, the code before (review194)
 TILED_COUNT_ASKED = True
 
+#: (review215) ``skip_gaps`` auto's camera position in the gradient plan of a render whose state the backward pass
+#: keeps (:meth:`VolumeRenderer.backward`'s ``final``: the render of these very rays, which read the position in its
+#: own :meth:`VolumeRenderer._gap_counts` before launching its kernel) is the render's, not read again: the read
+#: (NumPy of the sensor's matrix) waits for the kernels in flight, so a steady MNI data gradient waited there for the
+#: render's march before tracing its replay (the host's 2 to 3 ms of tracing then not overlapped). Only for the same
+#: sensor object; a sensor moved between the render and ``dr.backward`` is the plugin's warning (the kept state is
+#: the render's). False: read again, the code before
+REUSE_RENDER_CAMERA = True
+
 
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
@@ -989,6 +998,10 @@ class VolumeRenderer:
         #: (scene, shape, sensor, camera inside) -> the most pieces a ray had in the shape, in each of the last
         #: renders that counted them (a deque; :meth:`_shape_pieces`)
         self._piece_counts: dict = {}
+        #: the last camera position :meth:`_gap_counts` read, ``(sensor, position)`` (REUSE_RENDER_CAMERA), and
+        #: whether the plan being built is the gradient of the render that read it (:meth:`backward`, a kept state)
+        self._render_camera = None
+        self._camera_of_render = False
         #: while the plugin's render checks the guesses after its kernel (:meth:`pieces_as_guessed`): the
         #: ``(count, guess, key)`` of each march that guessed its number of pieces; None: every march counts
         self._piece_checks: list | None = None
@@ -1456,11 +1469,16 @@ class VolumeRenderer:
         sensor = self._sensor(scene)
         pos = None
         if sensor is not None and sensor.class_name() in ("PerspectiveCamera", "ThinLensCamera", "OrthographicCamera"):
-            m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
-            pos = m[:, 3]
-            if sensor.class_name() == "OrthographicCamera":  # parallel rays: a pinhole far behind along the view
-                pos = pos - 1e3 * np.linalg.norm(np.asarray(scene.bbox().extents(), np.float64)) * np.append(
-                    m[:3, 2] / np.linalg.norm(m[:3, 2]), 0.0)
+            held = self._render_camera
+            if REUSE_RENDER_CAMERA and self._camera_of_render and held is not None and held[0] is sensor:
+                pos = held[1]  # the render of these very rays read it (see REUSE_RENDER_CAMERA)
+            else:
+                m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+                pos = m[:, 3]
+                if sensor.class_name() == "OrthographicCamera":  # parallel rays: a pinhole far behind along the view
+                    pos = pos - 1e3 * np.linalg.norm(np.asarray(scene.bbox().extents(), np.float64)) * np.append(
+                        m[:3, 2] / np.linalg.norm(m[:3, 2]), 0.0)
+                self._render_camera = (sensor, pos)
         for p in plans:
             if p.skipper is not None:
                 camera = None if pos is None else tuple(np.asarray(p.grid.to_local, np.float64) @ pos)[:3]
@@ -2666,8 +2684,13 @@ class VolumeRenderer:
         kept_state = pieces is not None or final is not None
         if plan is None:
             classified = self._classified_for_gradient(scene, inputs)
-            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
-            primal = self._forward_primal(scene, inputs)
+            # (a kept state: the render of these very rays read the camera, REUSE_RENDER_CAMERA)
+            self._camera_of_render = kept_state
+            try:
+                plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
+                primal = self._forward_primal(scene, inputs)
+            finally:
+                self._camera_of_render = False
         keep = {}
         tf_inputs = self._tf_explicit_inputs(inputs, plan)
         rays = max(dr.width(ray.o), dr.width(ray.d))
