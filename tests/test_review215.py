@@ -93,6 +93,9 @@ def test_a_steady_gradient_does_not_read_the_camera_after_its_render(rng, monkey
     (the render's position), at least once each without (the code before: gradient_plan's and the primal plan's)."""
     counter = _CountingNumpy()
     monkeypatch.setattr(rr, "np", counter)
+    # (review214, merged beside this, reads the matrix entry by entry where AUTO_SETTLE, not by np.array, which
+    # _CountingNumpy counts: without the reuse the read that counts is review208's, AUTO_SETTLE off)
+    monkeypatch.setattr(rr.skip, "AUTO_SETTLE", reuse)
     _, ks = _gradients(_slabs(rng), reuse, monkeypatch, counter=counter)
     assert all(k is not None and k > 1 for k in ks), ks  # skip_gaps auto chose its K from the camera
     if reuse:
