@@ -410,7 +410,10 @@ def test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does(tm
     said = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+        # res 8 (16 before review216; the compare 22 s -> 6.4 s warm, loaded): the agreement (seeded, alpha 0.01)
+        # passes at 8^2 on 63 pixels (61 medium), p(pixel) 0.79, p(mean) 0.89, max|t| 3.1 (16^2: 223 (221),
+        # 0.96, 0.81, 3.5); no warning names the ghost at either
+        r = run_compare(str(path), str(tmp_path / "out"), res=8, quick=True, progress=said.append)
     assert not [str(w.message) for w in caught if "ghost" in str(w.message)]
     assert "undrawn_shapes" not in r and r["agreement"]["passed"], r["agreement"]
     assert r["agreement"]["pixels"] >= r["medium_pixels"]["pixels"] - 8, (r["agreement"], r["medium_pixels"])

@@ -99,7 +99,10 @@ def test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09(tmp_path):
     from rcq.analysis.compare import run_compare
     from tests.conftest import scene_path
 
-    result = run_compare(scene_path("scatter.xml"), str(tmp_path / "wrong"), res=16, quick=True,
+    # res 8 (16 before review216; the compare 5.7 s -> 3.5 s warm, loaded): the wrong raycast is still seen at
+    # 8^2 (seeded): max|t| 29.7, p(pixel) 1.3e-7, p(regions) 1.5e-39 over 63 pixels (16^2: 41.5, 5.3e-7, 2.5e-159
+    # over 223)
+    result = run_compare(scene_path("scatter.xml"), str(tmp_path / "wrong"), res=8, quick=True,
                          defines={"g": "0.9"}, progress=lambda *a, **k: None,
                          raycast_options={"opacity_correction": False, "samples_per_voxel": 4.0})
     agree = result["agreement"]
@@ -180,7 +183,9 @@ def test_compare_sees_a_wrong_raycast_pixel_by_pixel_under_a_point_light(tmp_pat
     (p(pixel) 1.4e-6, the others 0); the right raycast agrees (max|t| 4.9, p(pixel) 0.85)."""
     from rcq.analysis.compare import run_compare
 
-    result = run_compare(_point_light_scene(tmp_path, 0.9), str(tmp_path / "wrong"), res=16, quick=True,
+    # res 8 (16 before review216; the compare 6.3 s -> 2.7 s warm, loaded): max|t| 31.3, p(pixel) 1.2e-6,
+    # p(regions) 4.6e-51 over 63 pixels at 8^2 (16^2: 32.6, 1.6e-6, 2.0e-177 over 223)
+    result = run_compare(_point_light_scene(tmp_path, 0.9), str(tmp_path / "wrong"), res=8, quick=True,
                          progress=lambda *a, **k: None,
                          raycast_options={"opacity_correction": False, "samples_per_voxel": 4.0})
     agree = result["agreement"]
