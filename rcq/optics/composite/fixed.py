@@ -74,6 +74,19 @@ def _f64():
 
 _M32 = 0xFFFFFFFF
 
+#: (review213) the bit count N (and the headroom m) enter the kernels as opaque values: the scale 2^N, its
+#: inverse, the buffer's 1 and top 2^(N+m), the shifts by N and 2N and their rounding constants 2^(s-1), the
+#: termination limit. So every N of a sweep (and of the tests) shares one kernel per compositing, rounding and
+#: colour/no colour: N = 1 to 32 back to front, 1 to 31 front to back (N = 32 shifts the colour's 3N-bit product
+#: by 64, a branch of its own). The bits are the same: the same operations on the same values, only read from
+#: memory (tests/test_review213.py, N = 1 to 16 on hard inputs). False: literals, one kernel per N (the code before).
+OPAQUE_BITS = True
+
+
+def _const(T, value):
+    """``value`` as a T: opaque under :data:`OPAQUE_BITS` (one kernel for every value), else a literal."""
+    return dr.opaque(T, value) if OPAQUE_BITS else T(value)
+
 #: the most integer bits a colour buffer gets above 1 (values up to 2^24): products stay below 2^120, codes
 #: below 2^56 (exact in float64)
 MAX_HEADROOM = 24
@@ -112,9 +125,11 @@ def shift_round(h, l, s: int, rounding: str):
     """(h, l) / 2^s rounded (``nearest``: half up; ``truncate``), as UInt64; 1 <= s <= 64."""
     U = _u64()
     if rounding == "nearest":
-        h, l = add128(h, l, U(0), U(1 << (s - 1)))
+        h, l = add128(h, l, U(0), _const(U, 1 << (s - 1)))
     if s == 64:
         return h
+    if OPAQUE_BITS:
+        return (h << _const(U, 64 - s)) | (l >> _const(U, s))
     return (h << (64 - s)) | (l >> s)
 
 
@@ -125,7 +140,7 @@ def quantize(x, bits: int, rounding: str, top: float = 1.0):
     up to 2^MAX_HEADROOM: the scaling stays exact, the codes below 2^63).
     """
     F = _f64()
-    y = dr.clip(F(x), 0.0, top) * float(2**bits)
+    y = dr.clip(F(x), 0.0, _const(F, float(top))) * _const(F, float(2**bits))
     k = dr.floor(y)
     if rounding == "nearest":
         k = dr.select(y - k >= 0.5, k + 1.0, k)
@@ -133,15 +148,16 @@ def quantize(x, bits: int, rounding: str, top: float = 1.0):
 
 
 def to_float(k, bits: int):
-    return mi.Float(_f64()(k) * (1.0 / float(2**bits)))
+    F = _f64()
+    return mi.Float(F(k) * _const(F, 1.0 / float(2**bits)))
 
 
 def ftb_step(iC, iA, ic, ia, bits: int, rounding: str, headroom: int = 0):
     """One front-to-back step on integers; iC, ic are lists of 3 UInt64; the colours saturate at
     2^headroom (codes up to 2^(bits + headroom)), the opacity at 1."""
     U = _u64()
-    one = U(1 << bits)
-    top = U(1 << (bits + headroom))
+    one = _const(U, 1 << bits)
+    top = _const(U, 1 << (bits + headroom))
     y = one - iA  # 1 - A, exact
     out = []
     for cC, cc in zip(iC, ic, strict=True):
@@ -157,8 +173,8 @@ def ftb_step(iC, iA, ic, ia, bits: int, rounding: str, headroom: int = 0):
 def btf_step(iC, ic, ia, bits: int, rounding: str, headroom: int = 0):
     """One back-to-front step on integers: C (1 - alpha) + c alpha (colours saturating at 2^headroom)."""
     U = _u64()
-    one = U(1 << bits)
-    top = U(1 << (bits + headroom))
+    one = _const(U, 1 << bits)
+    top = _const(U, 1 << (bits + headroom))
     keep = one - ia
     out = []
     for cC, cc in zip(iC, ic, strict=True):
@@ -230,7 +246,7 @@ class FixedFrontToBack:
     def alive(self, state):
         if not self.stop:
             return None
-        return state.A < _u64()(self.limit)
+        return state.A < _const(_u64(), self.limit)
 
     def buffer(self, state):
         """The exact buffer: ``([C0, C1, C2], A)``, UInt64 integers k (value k / 2^bits)."""
