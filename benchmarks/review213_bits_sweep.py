@@ -5,7 +5,7 @@ literal/opaque. It sweeps ``rcq.composite`` (both orders, both roundings, 24 ray
 render (16^3 grid, 16x16 film, front to back, nearest) over N = 4..16 and counts the distinct JIT kernels
 compiled (KernelHistory, not from the cache).
 
-    PYTHONPATH=. python benchmarks/review213_bits_sweep.py [pairs]
+    PYTHONPATH=. python benchmarks/review213_bits_sweep.py [pairs] [--variant NAME]
 """
 
 import json
@@ -13,7 +13,11 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
+
+from common import variant_from_argv
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+VARIANT = variant_from_argv()
 
 CHILD = r"""
 import json, sys, time
@@ -22,7 +26,8 @@ import drjit as dr, mitsuba as mi
 import rcq
 from rcq.optics.composite import fixed as fx
 fx.OPAQUE_BITS = sys.argv[1] == "opaque"
-rcq.set_variant("llvm_ad_rgb")
+variant = sys.argv[2]
+rcq.set_variant(variant)
 from rcq.io.scene import render
 from tests.conftest import grid_scene
 
@@ -60,8 +65,9 @@ print(json.dumps(dict(t_comp=t_comp, k_comp=k_comp, t_rend=t_rend, k_rend=len(se
 
 def run(mode):
     with tempfile.TemporaryDirectory() as home:
-        env = dict(os.environ, HOME=home)
-        out = subprocess.run([sys.executable, "-c", CHILD, mode], env=env, capture_output=True, text=True, check=True)
+        env = dict(os.environ, HOME=home, PYTHONPATH=ROOT)
+        out = subprocess.run([sys.executable, "-c", CHILD, mode, VARIANT], env=env, cwd=ROOT, capture_output=True,
+                             text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
