@@ -90,6 +90,16 @@ def test_quantize_codes_of_ties_and_grid(rng):
             assert np.array_equal(got["truncate"][2], k) and np.array_equal(got["nearest"][2], k)
 
 
+def _hashes(fn):
+    dr.kernel_history()  # clear
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        fn()
+        return {h["hash"] for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT}
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
 def _kernels_built(fn):
     dr.kernel_history()  # clear
     dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -119,3 +129,36 @@ def test_a_bits_sweep_shares_its_kernels(rng):
     finally:
         fx.OPAQUE_BITS = True
     assert literal >= 6 * opaque > 0, (literal, opaque)
+
+
+def test_opaque_storage_bits_equal_literal_bits_for_m_1_to_16(rng):
+    # storage_bits M (rcq.volume.classify._store, the pre-classified grid's codes k / (2^M - 1)): the opaque
+    # level count gives the literal's bits for every M = 1..16 on the code grid, the ties between codes, an ulp
+    # either side, 0, 1 and colours above 1; both encodings. (Division by a non-power-of-two literal is not turned
+    # into a multiplication; were it, the ties would show it.) And one kernel for all M instead of one each.
+    import mitsuba as mi
+
+    from rcq.volume import classify as cl
+
+    def run(bits, enc, flag):
+        cl.OPAQUE_BITS = flag
+        try:
+            L = 2.0**bits - 1
+            k = np.arange(0, 2**bits, max(1, 2**bits // 64), dtype=np.float64)
+            v = np.concatenate([k / L, (k + 0.5) / L, np.nextafter((k + 0.5) / L, 0), [0.0, 1.0, 1.0 - 2**-24]])
+            v32 = np.clip(v, 0, 1).astype(np.float32)
+            color = mi.Color3f(mi.Float(v32), mi.Float(v32 * np.float32(3.0)), mi.Float(v32[::-1].copy()))
+            c, a = cl._store(color, mi.Float(v32), bits, enc)
+            return np.array(c), np.array(a)
+        finally:
+            cl.OPAQUE_BITS = True
+
+    for enc in ("linear", "sqrt"):
+        for bits in range(1, 17):
+            (c0, a0), (c1, a1) = run(bits, enc, False), run(bits, enc, True)
+            assert np.array_equal(c0, c1) and np.array_equal(a0, a1), (enc, bits)
+    # the kernels of M = 10..15 are those of M = 4..9 when opaque; with literals each M brings its own
+    seen = {flag: [_hashes(lambda flag=flag, r=r: [run(b, "linear", flag) for b in r])
+                   for r in (range(4, 10), range(10, 16))] for flag in (False, True)}
+    assert seen[True][1] <= seen[True][0] and seen[True][1], seen[True]
+    assert len(seen[False][1] - seen[False][0]) >= 6, seen[False]

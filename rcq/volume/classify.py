@@ -31,6 +31,11 @@ from rcq.volume.gradient import gradient, gradient_ref, world_gradient
 from rcq.volume.grid import Grid, check_pre_memory
 from rcq.volume.lookup import PAD, ChannelLookup
 
+#: (review213) :func:`_store`'s level count 2^M - 1 as an opaque value: one kernel for every ``storage_bits`` M
+#: (a sweep of M built one each), the same bits (tests/test_review213.py, M = 1..16). False: a literal (the code
+#: before).
+OPAQUE_BITS = True
+
 
 def _matrix3(grid: Grid):
     return grid.to_local[:3, :3].tolist()
@@ -150,7 +155,7 @@ def _store(color, alpha, bits: int, encoding: str):
     its root times 255 is 25.4999997, code 25, (25/255)^2 = 0.00961.)
     """
     F = dr.float64_array_t(mi.Float)
-    levels = float(2**bits - 1)
+    levels = dr.opaque(F, float(2**bits - 1)) if OPAQUE_BITS else float(2**bits - 1)
 
     def q(v, top):
         y = dr.clip(F(v), 0.0, top) * levels
