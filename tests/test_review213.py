@@ -12,6 +12,8 @@ N = 1..16 on hard inputs (0, 1, the grid k/2^N, the ties (k + 1/2)/2^N, values o
 them, 1 - 2^-53), and against the integer twin, which shares no code with either.
 """
 
+import re
+
 import drjit as dr
 import numpy as np
 import pytest
@@ -91,23 +93,25 @@ def test_quantize_codes_of_ties_and_grid(rng):
 
 
 def _hashes(fn):
+    """The distinct JIT kernels ``fn`` launched, as their LLVM IR less its name and the ``align`` of its loads:
+    Dr.Jit maps a numpy input in place and marks the load's alignment (64 or 1 bytes, as the allocator placed the
+    array), a second kernel that is no fault of the bit count."""
     dr.kernel_history()  # clear
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         fn()
-        return {h["hash"] for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT}
+        hist = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
+    norm = set()
+    for h in hist:
+        ir = h["ir"].getvalue() if hasattr(h["ir"], "getvalue") else str(h["ir"])
+        norm.add(re.sub(r"drjit_[0-9a-f]{32}", "K", re.sub(r", align \d+", "", ir)))
+    return norm
 
 
 def _kernels_built(fn):
-    dr.kernel_history()  # clear
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        fn()
-        return len({h["hash"] for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT})
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return len(_hashes(fn))
 
 
 def test_a_bits_sweep_shares_its_kernels(rng):
@@ -128,7 +132,8 @@ def test_a_bits_sweep_shares_its_kernels(rng):
         literal = _kernels_built(sweep)
     finally:
         fx.OPAQUE_BITS = True
-    assert literal >= 6 * opaque > 0, (literal, opaque)
+    # literal: 4 kernels a bit count (24 seen); opaque: one set for all 6 (4 seen; <= 8 allows a layout variant)
+    assert literal >= 4 * 6 and 0 < opaque <= 8, (literal, opaque)
 
 
 def test_opaque_storage_bits_equal_literal_bits_for_m_1_to_16(rng):
@@ -146,6 +151,7 @@ def test_opaque_storage_bits_equal_literal_bits_for_m_1_to_16(rng):
             L = 2.0**bits - 1
             k = np.arange(0, 2**bits, max(1, 2**bits // 64), dtype=np.float64)
             v = np.concatenate([k / L, (k + 0.5) / L, np.nextafter((k + 0.5) / L, 0), [0.0, 1.0, 1.0 - 2**-24]])
+            v = np.resize(v, 200)  # one size for every M (repeating the hard values)
             v32 = np.clip(v, 0, 1).astype(np.float32)
             color = mi.Color3f(mi.Float(v32), mi.Float(v32 * np.float32(3.0)), mi.Float(v32[::-1].copy()))
             c, a = cl._store(color, mi.Float(v32), bits, enc)
@@ -157,8 +163,34 @@ def test_opaque_storage_bits_equal_literal_bits_for_m_1_to_16(rng):
         for bits in range(1, 17):
             (c0, a0), (c1, a1) = run(bits, enc, False), run(bits, enc, True)
             assert np.array_equal(c0, c1) and np.array_equal(a0, a1), (enc, bits)
-    # the kernels of M = 10..15 are those of M = 4..9 when opaque; with literals each M brings its own
-    seen = {flag: [_hashes(lambda flag=flag, r=r: [run(b, "linear", flag) for b in r])
-                   for r in (range(4, 10), range(10, 16))] for flag in (False, True)}
-    assert seen[True][1] <= seen[True][0] and seen[True][1], seen[True]
-    assert len(seen[False][1] - seen[False][0]) >= 6, seen[False]
+    # 12 values of M: with literals each M brings its own kernel (at least 12 distinct); opaque, the same few for
+    # all (2 seen: the classification and the read-back)
+    seen = {flag: _hashes(lambda flag=flag: [run(b, "linear", flag) for b in range(4, 16)]) for flag in (False, True)}
+    assert 0 < len(seen[True]) <= 4 and len(seen[False]) >= 12, {k: len(v) for k, v in seen.items()}
+
+
+def test_opaque_sample_count_same_bits_and_one_kernel(rng):
+    # rcq.composite's loop bound (the sequence's sample count) was a literal too: one kernel per count. Opaque
+    # (api.OPAQUE_SAMPLES): the same images for counts 1..6, both orders, float and fixed point (integer indexing
+    # and the same loop, only its bound read from memory), and counts 7..9 reuse the kernels of 1..6.
+    from rcq.optics.composite import api
+
+    def run(n, flag, **kw):
+        api.OPAQUE_SAMPLES = flag
+        try:
+            c, a = _hard(8, np.random.default_rng(n), n=n)
+            return rcq.composite(c, a, np.array([0.25, 0.5, 1.0]), **kw)
+        finally:
+            api.OPAQUE_SAMPLES = True
+
+    for kw in (dict(accumulation_bits=8), dict(accumulation_bits=0), dict(compositing="back_to_front"),
+               dict(compositing="back_to_front", accumulation_bits=12, rounding="truncate")):
+        for n in range(1, 7):
+            (C0, A0), (C1, A1) = run(n, False, **kw), run(n, True, **kw)
+            assert np.array_equal(C0, C1), (kw, n)
+            assert (A0 is None and A1 is None) or np.array_equal(A0, A1), (kw, n)
+    first = _hashes(lambda: [run(n, True, accumulation_bits=8) for n in range(1, 7)])
+    later = _hashes(lambda: [run(n, True, accumulation_bits=8) for n in range(7, 10)])
+    assert later and later <= first, (len(later - first), len(first))
+    lit = [_hashes(lambda r=r: [run(n, False, accumulation_bits=8) for n in r]) for r in (range(1, 7), range(7, 10))]
+    assert len(lit[1] - lit[0]) >= 3, lit

@@ -67,6 +67,11 @@ def _ensure_variant() -> None:
                            f"call rcq.set_variant('{backend.DEFAULT_VARIANT}')")
 
 
+#: (review213) the loop's sample count as an opaque value: one kernel for every count (the tests' and a user's
+#: sequences of 1 to 1024 samples built one each). False: a literal (the code before).
+OPAQUE_SAMPLES = True
+
+
 @dr.syntax
 def _run(comp, C_flat, A_flat, n_rays: int, n_samples: int, bg, fixed: bool):
     """The compositing loop over given samples; returns the final loop state.
@@ -77,6 +82,8 @@ def _run(comp, C_flat, A_flat, n_rays: int, n_samples: int, bg, fixed: bool):
     acc = comp.init(n_rays, bg)
     reverse = comp.reverse
     ray = dr.arange(mi.UInt32, n_rays)
+    if OPAQUE_SAMPLES:
+        n_samples = dr.opaque(mi.UInt32, n_samples)
     F = type(A_flat)
     i = mi.UInt32(0)
     while i < n_samples:
