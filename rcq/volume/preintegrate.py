@@ -769,6 +769,16 @@ def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=N
 NO_LANE = 0xFFFFFFFF
 
 
+def _shared_start(tf, lo, hi, n, length_over_h, substeps, idx):
+    """The opening of :func:`_walk_shared` and :func:`_walk_fused`: :func:`_walk_start`'s values, each entry's row of
+    composite lanes (its diagonal's) and the walk's first state ``tau, T, C, k_first, k_last`` (0, 1, 0, none, 0)."""
+    start = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
+    K, width_e = start[5], dr.width(idx)
+    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
+    return (start, row, dr.zeros(mi.Float, width_e), dr.full(mi.Float, 1.0, width_e), dr.zeros(mi.Color3f, width_e),
+            dr.full(mi.UInt32, NO_LANE, width_e), dr.zeros(mi.UInt32, width_e))
+
+
 def _past_piece(X, K, rising, row, good, s_f, d, u_end, u_brk, u_next, ib, phase, k_first):
     """``(ib, u, phase, k_first)`` after a piece of phase 0 or 2 of :func:`_walk_shared` and :func:`_walk_fused`
     (ending at ``u_next``; ``u_brk``: the next break): the break passed, and phase 0 ended where the next TF interval
@@ -824,15 +834,10 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
     With ``acc`` (4 ``mi.Float64``, per composite lane) and ``gC`` (per lane), each whole interval scatter-adds
     :math:`T_q g_C` into ``acc[0:3]`` and :math:`g_C\\cdot C_{\\le q}` into ``acc[3]``. Without ``rec`` the pieces
     are not evaluated and ``count`` is a bound (the cuts alone, as :func:`_piece_bound`)."""
-    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
+    (s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib), row, tau, T, C, k_first, k_last = _shared_start(
+        tf, lo, hi, n, length_over_h, substeps, idx)
     width_e = dr.width(idx)
-    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
-    tau = dr.zeros(mi.Float, width_e)
-    T = dr.full(mi.Float, 1.0, width_e)
-    C = dr.zeros(mi.Color3f, width_e)
     count = dr.zeros(mi.UInt32, width_e)
-    k_first = dr.full(mi.UInt32, NO_LANE, width_e)
-    k_last = dr.zeros(mi.UInt32, width_e)
     lane = dr.arange(mi.UInt32, width_e)
     recording = rec is not None
     lookup = tf.lookup_arrays
@@ -1125,15 +1130,9 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
     one array's packet scatter-adds from two loops made two kernels, the second marching phase 0 again, 3.4 k
     operations a lane), the whole intervals' shares into ``acc`` as there; ``bad``: the entries with a piece whose
     reverse pass was not finite."""
-    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
-    width_e = dr.width(idx)
-    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
-    tau = dr.zeros(mi.Float, width_e)
-    T = dr.full(mi.Float, 1.0, width_e)
-    C = dr.zeros(mi.Color3f, width_e)
-    k_first = dr.full(mi.UInt32, NO_LANE, width_e)
-    k_last = dr.zeros(mi.UInt32, width_e)
-    bad = dr.full(mi.Bool, False, width_e)
+    (s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib), row, tau, T, C, k_first, k_last = _shared_start(
+        tf, lo, hi, n, length_over_h, substeps, idx)
+    bad = dr.full(mi.Bool, False, dr.width(idx))
     lookup = tf.lookup_arrays
     phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
     while (u < u_end) & (phase != 1):
