@@ -3,9 +3,10 @@ without, alternated in one process.
 
 For the MNI scan with its own 7-point TF and that TF resampled at 64 points (``grad_cost_preintegrated._scene``:
 unshaded, f = 1, ``order="preintegrated"``), in a child process each: the forward render and the gradient of the TF's
-colours and opacities (``common.gradient_timers``) with ``rcq.volume.preintegrate.ALIGNED_INPUTS``,
-``CACHE_COMPOSITES`` and ``FUSED_WALK`` True (``new``), the first two alone (``unfused``) and all three False
-(``old``: the code before), after a warm-up of each, then per repeat the forward render and the three gradients, in
+colours and opacities (``common.gradient_timers``) with ``rcq.volume.preintegrate.CACHE_COMPOSITES``
+and ``FUSED_WALK`` True (``new``), the first alone (``unfused``) and both False (``old``: the code before but for
+the aligned uploads, since always on: ``rcq.backend.device_array``), after a warm-up of each, then per repeat the
+forward render and the three gradients, in
 an order turning by one each repeat. Printed and saved: medians (and every
 time), each gradient's ratio to the forward render, the LLVM compiles (``backend_time`` of Dr.Jit's kernel history,
 in-memory cache misses and disk loads alike) per gradient, and the two gradients' largest difference over the largest.
@@ -37,20 +38,20 @@ def measure(points: int, res: int, repeats: int) -> dict:
     scene = _scene(res, points)
     forward, grad = gradient_timers(scene, fit.tf_keys(scene))
 
-    def gradient(aligned, cache, fused):
+    def gradient(cache, fused):
         def run(arrays=False):
-            P.ALIGNED_INPUTS, P.CACHE_COMPOSITES, P.FUSED_WALK = aligned, cache, fused
+            P.CACHE_COMPOSITES, P.FUSED_WALK = cache, fused
             if not cache:
                 P._COMPOSITES.clear()  # (the code before keeps none)
             try:
                 return grad(arrays=arrays)
             finally:
-                P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = P.FUSED_WALK = True
+                P.CACHE_COMPOSITES = P.FUSED_WALK = True
         return run
 
     names = ("new", "unfused", "old")
-    fns = {"forward": forward, "new": gradient(True, True, True), "unfused": gradient(True, True, False),
-           "old": gradient(False, False, False)}
+    fns = {"forward": forward, "new": gradient(True, True), "unfused": gradient(True, False),
+           "old": gradient(False, False)}
     forward()
     g = {n: np.concatenate([np.ravel(x) for x in fns[n](arrays=True)]) for n in names}
     for n in names:

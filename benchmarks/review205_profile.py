@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     if args.old:
         from rcq.volume import preintegrate as P
 
-        P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = P.FUSED_WALK = False
+        P.CACHE_COMPOSITES = P.FUSED_WALK = False
     with open("/proc/loadavg") as f:
         load = f.read().split()[:3]
     r = measure(args.points, args.res, args.repeats)

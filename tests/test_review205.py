@@ -8,7 +8,8 @@ same gradient took 167 to 587 ms from call to call in one process (8 calls, near
 adjoints), whose LLVM backend maps a NumPy array's memory as it is and emits ``align 64`` loads for an input at a
 64-byte aligned address, ``align 1`` elsewhere: the same kernel took another hash and was compiled again (or loaded
 from the disk cache) whenever NumPy's allocator placed an array otherwise (the walk's kernel of 2363 operations: 4
-hashes in 8 gradients, up to 370 ms of LLVM each). After (``ALIGNED_INPUTS``): 175 to 195 ms, one hash per kernel.
+hashes in 8 gradients, up to 370 ms of LLVM each). After (the arrays copied to aligned memory, now
+``rcq.backend.device_array``'s copy): 175 to 195 ms, one hash per kernel.
 Also (``CACHE_COMPOSITES``) the shared adjoint's interval composites and their finiteness, which depend on the TF,
 range, size and step alone, are made once per TF, not at every gradient (a TF fit's views of one step share them).
 
@@ -50,35 +51,29 @@ def _load_alignments(make):
 @pytest.mark.parametrize("offset", [0, 1, 3, 5, 16])
 @pytest.mark.parametrize("dtype", [np.float32, np.uint32])
 def test_aligned_copies_are_aligned_and_equal(offset, dtype):
-    """``_aligned`` of a view at any offset (4 bytes apart: every address mod 64 that NumPy's 16-byte aligned
-    allocations and their slices give): at a multiple of 64, the same values, the asked dtype, contiguous; and
-    with ALIGNED_INPUTS False the values as ``astype`` made them (the code before)."""
-    from rcq.volume import preintegrate as P
+    """``rcq.backend.aligned_copy`` (what ``device_array`` hands to Dr.Jit, and so every array tf_adjoint uploads) of
+    a view at any offset (4 bytes apart: every address mod 64 that NumPy's 16-byte aligned allocations and their
+    slices give): at a multiple of 64, the same values, the asked dtype, contiguous."""
+    from rcq.backend import aligned_copy
 
     base = np.arange(50_000 + offset, dtype=np.float64)[offset:]
-    out = P._aligned(base, dtype)
+    out = aligned_copy(base, dtype)
     assert out.ctypes.data % 64 == 0 and out.flags.c_contiguous and out.dtype == dtype
     assert np.array_equal(out, base.astype(dtype))
-    old = P.ALIGNED_INPUTS
-    try:
-        P.ALIGNED_INPUTS = False
-        assert np.array_equal(P._aligned(base, dtype), base.astype(dtype))
-    finally:
-        P.ALIGNED_INPUTS = old
 
 
 def test_dr_jit_loads_a_mapped_array_by_its_address():
     """The mechanism the switch works around, so that this test fails if Dr.Jit changes it: a Dr.Jit array made of
-    a NumPy view at an address 4 bytes past a multiple of 64 is loaded by ``align 1`` loads; of ``_aligned``'s
+    a NumPy view at an address 4 bytes past a multiple of 64 is loaded by ``align 1`` loads; of ``aligned_copy``'s
     copy, by ``align 64`` loads (so the kernel's IR, and hash, do not depend on where NumPy put the array)."""
-    from rcq.volume import preintegrate as P
+    from rcq.backend import aligned_copy
 
     raw = np.zeros(50_000 + 32, np.float32)
     at = ((-raw.ctypes.data) % 64) // 4 + 1  # 4 bytes past a multiple of 64
     view = raw[at:at + 50_000]
     assert view.ctypes.data % 64 == 4
     assert _load_alignments(lambda: mi.Float(view)) == {"1"}
-    assert _load_alignments(lambda: mi.Float(P._aligned(view))) == {"64"}
+    assert _load_alignments(lambda: mi.Float(aligned_copy(view))) == {"64"}
 
 
 def _case(rng, K=9, n=40):
@@ -112,20 +107,19 @@ def _kernel_hashes(fn):
 @pytest.mark.parametrize("method", ["shared", "reverse"])
 def test_switches_change_no_bit_and_the_kernels_keep_their_hashes(rng, monkeypatch, one_thread, method):
     """tf_adjoint (shared and reverse, 9 points with an opacity of 0 and one of 1, table 40, half the entries' adjoints
-    random and 0 elsewhere, the depth's too) with ALIGNED_INPUTS and CACHE_COMPOSITES on, 5 calls, and off: the same
+    random and 0 elsewhere, the depth's too) with CACHE_COMPOSITES on, 5 calls, and off: the same
     bits each call (on one thread, ``one_thread``: on two the float64 scatter-adds' per-thread sums split the pieces
     by chance, an A/A difference of an ulp); and on, every call ran the same kernels (the same list of hashes of
     the kernels above 100 operations), where before an entry array's address mod 64 picked one of two IRs per
-    input (with ALIGNED_INPUTS False in the loop this test failed in 4 of 6 runs: by chance, where NumPy's
+    input (with the arrays uploaded unaligned, review205's switch before its copies became
+    ``device_array``'s, this test failed in 4 of 6 runs: by chance, where NumPy's
     allocator put the arrays)."""
     from rcq.volume import preintegrate as P
 
     tf, n, g, t = _case(rng)
-    monkeypatch.setattr(P, "ALIGNED_INPUTS", False)
     monkeypatch.setattr(P, "CACHE_COMPOSITES", False)
     ref = P.tf_adjoint(tf, 0.0, 1.0, n, 1.7, g, t, method=method)
     assert np.abs(ref[0]).max() > 0.01 and np.abs(ref[1]).max() > 0.01
-    monkeypatch.setattr(P, "ALIGNED_INPUTS", True)
     monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
     monkeypatch.setattr(P, "_COMPOSITES", {})
     seen = []
@@ -201,7 +195,6 @@ def test_review159s_finite_differences_hold_with_kept_composites(rng, monkeypatc
         return out
 
     monkeypatch.setattr(P, "TF_ADJOINT", "shared")
-    monkeypatch.setattr(P, "ALIGNED_INPUTS", True)
     monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
     monkeypatch.setattr(P, "_COMPOSITES", {})
     monkeypatch.setattr(P, "_shared_composites", spy)

@@ -103,6 +103,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import aligned_copy
 from rcq.errors import SceneError
 
 _EPS = 2.0**-24  # float32 unit roundoff
@@ -256,11 +257,7 @@ def _aligned(values: np.ndarray) -> np.ndarray:
     NumPy put them made a kernel differ from process to process, and from call to call: with the ramp's
     arithmetic inside the lookups' kernels (:meth:`_Probe._ramp_for`) 3 of the probe's 6 kernels were
     compiled again in every process (0.22-0.3 s of a loaded machine), the kernel cache on disk missed."""
-    buf = np.empty(values.size + 16, dtype=np.float32)
-    start = (-buf.ctypes.data % 64) // 4
-    out = buf[start:start + values.size]
-    out[:] = values
-    return out
+    return aligned_copy(values, np.float32)  # (rcq.backend's, as device_array's)
 
 
 @contextmanager

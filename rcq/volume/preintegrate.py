@@ -71,7 +71,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.backend import aligned_copy, device_array
+from rcq.backend import device_array
 from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 
@@ -323,24 +323,6 @@ SHARED_FROM = 1_000_000
 PACKET_SCATTER = True
 #: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
 PIECES_AT_ONCE = 1 << 22
-
-
-#: (review205) the NumPy arrays the adjoint hands to Dr.Jit are copied to 64-byte aligned memory first
-#: (:func:`_aligned`). Dr.Jit's LLVM backend maps a NumPy array's memory as it is and loads a kernel-wide input
-#: with ``align 64`` where its address is a multiple of 64, else ``align 1``: the same kernel got another hash, so
-#: another compile (or a load from the disk cache), at random from call to call (measured: the walk's kernel of
-#: 2363 operations took 5 hashes in 8 calls of the same tf_adjoint, 370 ms of LLVM compile for one of them).
-#: False: the arrays as NumPy made them (the code before); the same kernels' arithmetic, the same bits.
-ALIGNED_INPUTS = True
-
-
-def _aligned(a, dtype=None):
-    """``a`` (NumPy, as ``dtype``) contiguous at a 64-byte aligned address, where :data:`ALIGNED_INPUTS` (else
-    ``a.astype(dtype)`` as before): what a Dr.Jit array made of it loads by aligned loads in every call."""
-    a = np.asarray(a)
-    if not ALIGNED_INPUTS:
-        return a.astype(a.dtype if dtype is None else dtype)
-    return aligned_copy(a, dtype)
 
 
 def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
@@ -1187,9 +1169,9 @@ def _entry_terms(ent, G, Gt, totals):
     coefficient :math:`g_\\alpha e^{-\\tau} + g_\\tau` (0 where the depth is capped, 1e30) and colour, both from the
     table's ``totals`` ((rgba, depth or None), ``mi.Float``: 4 and 1 per entry; without depths every entry's is below
     ln 2 and :math:`e^{-\\tau} = 1 - \\alpha`)."""
-    idx = mi.UInt32(_aligned(ent, np.uint32))
+    idx = device_array(mi.UInt32, ent.astype(np.uint32))
     Ge = G[ent]
-    gC = mi.Color3f(*[mi.Float(_aligned(Ge[:, ch], np.float32)) for ch in range(3)])
+    gC = _device_colour(Ge[:, :3].astype(np.float32))
     rgba, depth = totals
     Ct = mi.Color3f(*[dr.gather(mi.Float, rgba, idx * 4 + ch) for ch in range(3)])
     if depth is not None:
@@ -1197,9 +1179,9 @@ def _entry_terms(ent, G, Gt, totals):
         open_, ex = tau_t < 1e30, dr.exp(-tau_t)
     else:
         open_, ex = mi.Bool(True), 1.0 - dr.gather(mi.Float, rgba, idx * 4 + 3)
-    g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * ex, 0.0)
+    g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * ex, 0.0)
     if Gt is not None:
-        g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
+        g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
     return idx, gC, g_tau, Ct
 
 
@@ -1237,9 +1219,9 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
         pts = pts + pts2
         Ge = G[ent]
         open_ = tau_tot < 1e30
-        g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * dr.exp(-tau_tot), 0.0)
+        g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
         if Gt is not None:
-            g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
+            g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
         has = k_first != NO_LANE
         x = mi.Float64(g_tau - dr.dot(gC, C_tot))
         dr.scatter_add(diff, x, dr.minimum(k_first, k_last), has)
@@ -1269,9 +1251,9 @@ def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq
             counts = np.array(_piece_bound(tf, lo, hi, n, length_over_h, substeps, idx))
     counts = counts.astype(np.int64)
     total = int(counts.sum())
-    offsets = mi.UInt32(_aligned(np.cumsum(counts) - counts, np.uint32))
+    offsets = device_array(mi.UInt32, (np.cumsum(counts) - counts).astype(np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = mi.Float(_aligned(np.repeat(np.arange(e.size, dtype=np.float32), counts)))
+    rec[7] = device_array(mi.Float, np.repeat(np.arange(e.size, dtype=np.float32), counts))
     with dr.suspend_grad():
         if shared:
             scratch = [dr.zeros(mi.Float64, 4 * dr.width(good))]  # (the whole intervals' shares: already in acc)
