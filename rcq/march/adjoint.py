@@ -685,8 +685,9 @@ class DeviceSlots(CellSlots):
         dr.schedule(self.table)
 
     def pays(self, samples: float) -> bool:
-        """:meth:`CellSlots.pays` of the array as allocated (``capacity`` slots)."""
-        floats = 8 * self.places * expand_copies()
+        """:meth:`CellSlots.pays` of ``capacity`` slots (the slots it can hand out; not the array as
+        :meth:`reserve` may have enlarged it, as :meth:`CellSlots.pays`)."""
+        floats = 8 * self.capacity * self.B3 * expand_copies()
         return self.capacity > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
     def resolve(self) -> bool:
