@@ -1471,7 +1471,9 @@ class VolumeRenderer:
             return plans
         if skip.AUTO_SETTLE and all(p.skipper is None or p.skipper.settled(p.opts.samples_per_voxel, False)
                                    for p in plans):
-            # review214: the flags alone settle K = 1 for every camera: no estimate, no read of the camera
+            # review214: the flags alone settle K = 1 for every camera: no estimate, no read of the camera (and no
+            # position held for a backward pass to reuse: one from an earlier render would be another camera's)
+            self._render_camera = None
             for p in plans:
                 if p.skipper is not None:
                     p.skip_gaps = 1
