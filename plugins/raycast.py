@@ -368,9 +368,12 @@ def _warn_alpha_gradient(integrator, op, film, grad_in) -> None:
     (``pixel_format`` ``rgba``, ``luminance_alpha``, ``xyza``): that channel is Mitsuba's, drawn by volpath's rule
     (each sample counts with the volume's opacity as probability, 1 under an environment emitter), so its
     derivative is 0 and a loss on it took no gradient silently (review200). A read-back of that channel, for films
-    with alpha only."""
+    with alpha only, once per film (it waits for the replay: every gradient of a fit paid it)."""
     if not WARN_ALPHA_GRADIENT or not mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
         return
+    if getattr(integrator, "_alpha_checked", None) is film:  # (once per film: the read-back waits for the replay)
+        return
+    integrator._alpha_checked = film
     shape = tuple(getattr(grad_in, "shape", ()))
     a = film.base_channels_count() - 1  # (A: the last of the base channels, before the AOVs)
     if len(shape) != 3 or not 0 <= a < shape[2] or not dr.any(dr.detach(grad_in)[:, :, a].array != 0.0):
