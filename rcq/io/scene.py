@@ -178,7 +178,6 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     par = _par_of(path, head)
     if par:  # review179: Philips' PAR/REC pair, "not valid XML: not well-formed" alone before
         stem = os.path.splitext(os.path.basename(par))[0]
-        stem = os.path.splitext(os.path.basename(par))[0]
         return (f"; it is {'the header' if par == path else 'the voxels'} of a Philips PAR/REC pair: rcq reads it "
                 f"named .PAR beside its .REC (rcq render {stem}.PAR)")
     if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
@@ -226,12 +225,9 @@ def _par_of(path: str, head: bytes) -> str | None:
     voxels of (a ``.PAR`` beside it, in either case); None where it is neither."""
     if head.startswith(b"# === DATA DESCRIPTION FILE"):
         return path
-    stem, ext = os.path.splitext(path)
-    if ext.lower() == ".rec":
-        for e in (".PAR", ".par"):
-            if os.path.isfile(stem + e):
-                return stem + e
-    return None
+    from rcq.io.stacks import par_beside
+
+    return par_beside(path)
 
 
 def volume_files(path: str, defaults: dict) -> list[str]:
