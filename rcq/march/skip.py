@@ -172,15 +172,21 @@ DEVICE_BOUNDS = True
 
 def _device_block_bound(values, shape: tuple, k: int, wrap: str, op) -> np.ndarray:
     """:func:`_block_bound` on the device: ``values`` the flat float32 array of a (Z, Y, X) grid, ``op``
-    np.minimum or np.maximum; the (BZ, BY, BX) float32 bounds read back. One kernel per axis (x, then y, then z):
+    np.minimum or np.maximum; the (BZ, BY, BX) float32 bounds read back (:func:`_device_block_bounds` of one op)."""
+    return _device_block_bounds(values, shape, k, wrap, (op,))[0]
+
+
+def _device_block_bounds(values, shape: tuple, k: int, wrap: str, ops) -> tuple:
+    """:func:`_device_block_bound` of each op of ``ops`` from the same gathers (min and max: one pass over the grid,
+    not one each), read back at the end. One kernel per axis (x, then y, then z):
     each output entry the ``op`` of the ``k + 2`` voxels of its block's stencil along that axis, gathered: the
     block's own (an index past the grid's end, in a ragged last block, clamped to its last voxel, which the block
     holds) and the two beyond its ends as :func:`_block_bound` takes them (clamped; wrapped under ``repeat``).
     Min and max are exact and the stencil a product of intervals, so the values are NumPy's (a -0.0 and 0.0 may
     swap: equal as numbers)."""
-    dop = dr.minimum if op is np.minimum else dr.maximum
+    dops = [dr.minimum if op is np.minimum else dr.maximum for op in ops]
     dims = [int(n) for n in shape]  # (Z, Y, X)
-    arr = values
+    arrs = [values] * len(ops)
     for axis in (2, 1, 0):
         L = dims[axis]
         B = -(-L // k)
@@ -195,7 +201,7 @@ def _device_block_bound(values, shape: tuple, k: int, wrap: str, op) -> np.ndarr
         rest = i - b * inner  # the out index with its axis coordinate 0 (the same in the input but for the stride)
         outer = i // (inner * B)
         base = outer * (inner * L) + (rest - outer * (inner * B))
-        acc = None
+        accs = [None] * len(ops)
         for j in range(-1, k + 1):
             if j == -1:
                 idx = dr.select(b > 0, b * k - 1, mi.UInt32(L - 1 if wrap == "repeat" else 0))
@@ -203,11 +209,13 @@ def _device_block_bound(values, shape: tuple, k: int, wrap: str, op) -> np.ndarr
                 idx = dr.select(b < B - 1, (b + 1) * k, mi.UInt32(0 if wrap == "repeat" else L - 1))
             else:
                 idx = dr.minimum(b * k + j, L - 1)
-            v = dr.gather(mi.Float, arr, base + idx * inner)
-            acc = v if acc is None else dop(acc, v)
-        dr.eval(acc)
-        arr, dims = acc, out_dims
-    return np.array(arr, dtype=np.float32).reshape(tuple(dims))
+            for m, (arr, dop) in enumerate(zip(arrs, dops, strict=True)):
+                # (the first axis's ops read the same array: Dr.Jit merges their gathers)
+                v = dr.gather(mi.Float, arr, base + idx * inner)
+                accs[m] = v if accs[m] is None else dop(accs[m], v)
+        dr.eval(*accs)
+        arrs, dims = accs, out_dims
+    return tuple(np.array(a, dtype=np.float32).reshape(tuple(dims)) for a in arrs)
 
 
 def _device_ok(grid: Grid) -> bool:
@@ -222,8 +230,8 @@ def data_bounds(grid: Grid, k: int = BLOCK):
     key = (k, grid.wrap)
     if key not in grid.block_bounds:
         if _device_ok(grid):
-            grid.block_bounds[key] = tuple(_device_block_bound(grid.device_values, grid.data.shape, k, grid.wrap, op)
-                                           for op in (np.minimum, np.maximum))
+            grid.block_bounds[key] = _device_block_bounds(grid.device_values, grid.data.shape, k, grid.wrap,
+                                                          (np.minimum, np.maximum))
         else:
             grid.block_bounds[key] = _block_extrema(grid.data, k, grid.wrap)
     return grid.block_bounds[key]
