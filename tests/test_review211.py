@@ -78,6 +78,11 @@ def test_device_block_bounds_are_the_definitions(shape, wrap):
             got = skip._device_block_bound(mi.Float(a.ravel()), a.shape, k, wrap, op)
             assert got.dtype == np.float32 and got.shape == ref.shape
             assert np.array_equal(got.view(np.uint32), ref.view(np.uint32)), (k, wrap, op)
+        # data_bounds' min and max from the same gathers (one pass for both): each the definition's too
+        both = skip._device_block_bounds(mi.Float(a.ravel()), a.shape, k, wrap, (np.minimum, np.maximum))
+        for got, op in zip(both, (np.minimum, np.maximum), strict=True):
+            ref = _reference_bound(a, k, wrap, op)
+            assert np.array_equal(got.view(np.uint32), ref.view(np.uint32)), (k, wrap, op, "both")
 
 
 def _scene(n: int = 16, tf: bool = False, res: int = 24):
