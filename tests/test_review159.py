@@ -113,6 +113,24 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     # for the replay's -0.0685)
     o, d = _clear_preintegrated_rays(rng, scene, h=1e-4)
     dL = rng.uniform(0, 1, (48, 3))
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    a0 = opts.tf.points[:, 4].copy()
+
+    def loss(a):
+        return _twin_loss(scene, o, d, dL, grid, opts.with_traversed({"tf_points_alpha": a}))
+
+    h2 = 1e-6
+    p2 = a0.copy()
+    p2[2] += h2
+    for _ in range(10):
+        # rays for which the point of opacity 0 matters (the twin's forward difference above 1e-3; CI seed 1084284872
+        # drew 48 whose loss it moved by 2.5e-4 alone, the check below then empty), drawn again where it does not
+        fd_2 = (loss(p2) - loss(a0)) / h2
+        if abs(fd_2) > 1e-3:
+            break
+        o, d = _clear_preintegrated_rays(rng, scene, h=1e-4)
+        dL = rng.uniform(0, 1, (48, 3))
     gc = _reverse(scene, "integrator.tf_points_color", o, d, dL)
     fd = _fd(scene, "tf_points_color", o, d, dL, h=1e-4)
     gc = gc.reshape(fd.shape)
@@ -121,10 +139,6 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     ga = _reverse(scene, "integrator.tf_points_alpha", o, d, dL).ravel()
     R = scene.integrator().renderer
     grid, opts = R.grid(scene), R.options
-    a0 = opts.tf.points[:, 4].copy()
-
-    def loss(a):
-        return _twin_loss(scene, o, d, dL, grid, opts.with_traversed({"tf_points_alpha": a}))
 
     scale = []
     for k in (0, 3):  # inside (0, 1): central
@@ -136,10 +150,7 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
         scale.append(abs(fd_k))
         print(f"alpha[{k}] = {a0[k]}: g {ga[k]:.7g} fd {fd_k:.7g}")
         assert abs(ga[k] - fd_k) < TOL * max(scale)
-    h = 1e-6
-    p = a0.copy()
-    p[2] += h
-    fd_2 = (loss(p) - loss(a0)) / h
+    # (fd_2: the twin's forward difference on these rays, taken as they were drawn; the twin is deterministic)
     print(f"alpha[2] = 0: g {ga[2]:.7g} forward difference {fd_2:.7g}")
     assert abs(fd_2) > 1e-3  # the point's opacity matters
     assert abs(ga[2] - fd_2) < 1e-3 * max(scale + [abs(fd_2)])
