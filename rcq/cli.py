@@ -919,17 +919,13 @@ def cmd_study(args) -> int:
     return 0
 
 
-#: ``rcq study``'s flags for a scan alone (argparse's dest, and its default): those of ``rcq render SCAN``
-_STUDY_SCAN_FLAGS = {"spp": None, "raycast": None, "preset": "auto", "view": None, "azimuth": None, "elevation": None,
-                     "samples_per_voxel": None, "background": "0", "spacing": None, "shape": None, "dtype": None,
-                     "byte_order": None, "offset": 0, "volume": None}
-
-
 def _study_scan_flags_refused(args) -> None:
-    """A scan's flags given to a study of no scan: refused, naming them (argparse took them for every study)."""
+    """A scan's flags given to a study of no scan: refused, naming them (argparse took them for every study). A flag
+    counts as given where its value is not its default, as the study's parser declares it (``args.scan_flags``,
+    :func:`build_parser`: before review221 a list of its own, which a changed default would have left behind)."""
     from rcq.errors import OptionError
 
-    given = [f"--{k.replace('_', '-')}" for k, v in _STUDY_SCAN_FLAGS.items() if getattr(args, k) != v]
+    given = [f"--{k.replace('_', '-')}" for k, v in args.scan_flags.items() if getattr(args, k) != v]
     if given:
         where = ("the report's study renders its bundled scenes with their own settings" if args.scene is None else
                  f"{args.scene!r} is no scan: the study of an XML scene takes its integrator's options from the XML "
@@ -1072,9 +1068,9 @@ def cmd_scenes(args) -> int:
     return 0
 
 
-def _add_scan_flags(p, res: bool = True, title: str = "scans") -> None:
+def _add_scan_flags(p, res: bool = True, title: str = "scans") -> list:
     """The flags of ``render`` (for a scan), ``scene`` and ``study`` (``res``: False, its own ``--res``): preset,
-    view, image, reading raw data."""
+    view, image, reading raw data. Returns their argparse actions (``rcq study`` reads their defaults)."""
     from rcq.scan.views import VIEWS
 
     g = p.add_argument_group(title)
@@ -1103,6 +1099,7 @@ def _add_scan_flags(p, res: bool = True, title: str = "scans") -> None:
     g.add_argument("--volume", type=int, default=None, metavar="K",
                    help="a 4D NIfTI, NRRD, MetaImage or DICOM series (a time series, phases): render volume K, "
                         "from 0 (of a vector image: component K)")
+    return list(g._group_actions)
 
 
 def _positive(text: str) -> int:
@@ -1265,17 +1262,18 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "
                          "in DIR/.sections, are kept)")
-    st.add_argument("--spp", type=_positive, default=None,
-                    help="a scan: samples per pixel of its scene (default 1), as rcq render SCAN's --spp")
-    st.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
-                    help="a scan: raycast options of its scene beyond the preset's, as rcq render SCAN takes them "
-                         "(e.g. shading=none, termination=0.01); the study varies order, samples_per_voxel, "
-                         "interpolation and the bits itself")
-    _add_scan_flags(st, res=False, title="scans (rcq study SCAN: the scene studied is the one rcq render SCAN "
-                                         "renders with these flags)")
+    spp = st.add_argument("--spp", type=_positive, default=None,
+                          help="a scan: samples per pixel of its scene (default 1), as rcq render SCAN's --spp")
+    raycast = st.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                              help="a scan: raycast options of its scene beyond the preset's, as rcq render SCAN "
+                                   "takes them (e.g. shading=none, termination=0.01); the study varies order, "
+                                   "samples_per_voxel, interpolation and the bits itself")
+    scan_flags = [spp, raycast, *_add_scan_flags(st, res=False, title="scans (rcq study SCAN: the scene studied is "
+                                                 "the one rcq render SCAN renders with these flags)")]
     _common(st)
     _cluster(st)
-    st.set_defaults(func=cmd_study)
+    # a scan's flags alone (dest: default, as declared above), refused by name in a study of no scan
+    st.set_defaults(func=cmd_study, scan_flags={a.dest: a.default for a in scan_flags})
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
     c.add_argument("scene", help="a physical-mode scene (no TF), e.g. absorb or scatter (bundled) or an XML file")

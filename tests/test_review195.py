@@ -223,15 +223,16 @@ def test_a_scans_study_flags_are_refused_for_a_study_of_no_scan(tmp_path, monkey
 
 
 def test_the_scan_flags_list_has_the_parsers_defaults():
-    """``rcq.cli._STUDY_SCAN_FLAGS`` (what counts as "given") holds each flag's default as the study's parser has
-    it, and every scan flag of ``rcq render`` but --res (the study's own) is among them, with --raycast and --spp:
-    a flag added to the scan flags and not to the list would be taken silently by an XML scene's study."""
+    """The study's ``scan_flags`` (what counts as "given"; review221: from the parser, once a dict of its own)
+    holds each flag's default as the study's parser has it, and every scan flag of ``rcq render`` but --res (the
+    study's own) is among them, with --raycast and --spp: a flag added to the scan flags and not to the list would
+    be taken silently by an XML scene's study."""
     from rcq import cli
 
     parser = cli.build_parser()
     study = parser.parse_args(["study", "-o", "x"])
-    assert {k: getattr(study, k) for k in cli._STUDY_SCAN_FLAGS} == cli._STUDY_SCAN_FLAGS
+    assert {k: getattr(study, k) for k in study.scan_flags} == study.scan_flags
     sub = next(a for a in parser._actions if a.dest == "command")
     scan_group = next(g for g in sub.choices["render"]._action_groups if g.title == "scans")
     names = {a.dest for a in scan_group._group_actions} - {"res"}
-    assert names | {"raycast", "spp"} == set(cli._STUDY_SCAN_FLAGS), names
+    assert names | {"raycast", "spp"} == set(study.scan_flags), names

@@ -1,0 +1,61 @@
+"""review221: cleanups left by session 24's final read (outside the gradient code).
+
+1. ``rcq study``'s scan flags: what counts as "given" (a scan's flag, refused in a study of no scan) was a dict in
+   rcq/cli.py (``_STUDY_SCAN_FLAGS``) that wrote each flag's default again by hand. A default changed where the
+   flag is declared (``_add_scan_flags``) and not in the dict would have refused every XML scene's study with no
+   flag given (``--background: flags of a scan's study``). Now the study's parser hands its own declared defaults
+   to the check (``args.scan_flags``).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rcq import cli
+from rcq.errors import OptionError
+
+
+def _sub(parser, name):
+    return next(a for a in parser._actions if a.dest == "command").choices[name]
+
+
+def test_the_studys_scan_flags_have_the_scan_commands_defaults():
+    """Each of the study's scan flags has, unparsed, the value ``rcq scene SCAN`` and ``rcq render SCAN`` give
+    the same flag unparsed (their parsers, not a list), and the study's list holds every scan flag of ``rcq scene``
+    (the scan command) but its positional and output: a flag added there and not reaching the study's check would
+    be taken silently by an XML scene's study."""
+    parser = cli.build_parser()
+    study = parser.parse_args(["study", "-o", "x"])
+    scene = parser.parse_args(["scene", "scan.nii", "-o", "x.xml"])
+    render = parser.parse_args(["render", "scan.nii", "-o", "x.exr"])
+    assert study.scan_flags, study
+    for dest, default in study.scan_flags.items():
+        assert getattr(scene, dest) == default == getattr(render, dest), dest
+    scene_dests = {a.dest for a in _sub(parser, "scene")._actions} - {"help", "scan", "output", "quiet", "res",
+                                                                      "func"}
+    assert scene_dests == set(study.scan_flags), scene_dests ^ set(study.scan_flags)
+    # the defaults as the flags' help says them (hard values: preset auto, background 0, offset 0, the rest unset)
+    assert study.scan_flags["preset"] == "auto" and study.scan_flags["background"] == "0"
+    assert study.scan_flags["offset"] == 0 and study.scan_flags["spacing"] is None
+
+
+def test_a_changed_scan_default_reaches_the_studys_check(monkeypatch):
+    """A default changed where the scan flags are declared (here ``--background`` to 0.5, as a maintainer might):
+    an XML scene's study with no scan flag given is not refused, and one given ``--background 0`` (the old
+    default, now a flag given) is, by name. Before: the hand-written dict kept "0", so the plain study was refused
+    with "--background: flags of a scan's study" and the given one taken silently."""
+    declared = cli._add_scan_flags
+
+    def changed(p, *a, **k):
+        actions = declared(p, *a, **k)
+        p.set_defaults(background="0.5")
+        return actions
+
+    monkeypatch.setattr(cli, "_add_scan_flags", changed)
+    parser = cli.build_parser()
+    plain = parser.parse_args(["study", "scene.xml", "-o", "x"])
+    assert plain.background == "0.5"
+    cli._study_scan_flags_refused(plain)  # no flag given: not refused
+    given = parser.parse_args(["study", "scene.xml", "-o", "x", "--background", "0"])
+    with pytest.raises(OptionError, match="--background: flags of a scan's study"):
+        cli._study_scan_flags_refused(given)
