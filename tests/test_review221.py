@@ -5,6 +5,8 @@
    flag is declared (``_add_scan_flags``) and not in the dict would have refused every XML scene's study with no
    flag given (``--background: flags of a scan's study``). Now the study's parser hands its own declared defaults
    to the check (``args.scan_flags``).
+2. TIFF tag parsing (``tiff_spacing``) sat in rcq/io/scene.py, imported by the TIFF reader (rcq/io/stacks.py):
+   moved to the reader, ``rcq.io.scene.tiff_spacing`` kept as the same function. No behaviour changes.
 """
 
 from __future__ import annotations
@@ -59,3 +61,22 @@ def test_a_changed_scan_default_reaches_the_studys_check(monkeypatch):
     given = parser.parse_args(["study", "scene.xml", "-o", "x", "--background", "0"])
     with pytest.raises(OptionError, match="--background: flags of a scan's study"):
         cli._study_scan_flags_refused(given)
+
+
+def test_tiff_tags_are_read_where_tiffs_are():
+    """2. The TIFF tag parsing (``tiff_spacing``, OME-XML's and ImageJ's units) lived in rcq/io/scene.py (the scene
+    loader) and rcq/io/stacks.py, the TIFF reader, imported it from there; it is now the reader's, and the name
+    ``rcq.io.scene.tiff_spacing`` (used by its hint for a TIFF under another name) is the same function. Hard
+    values: 40 pixels per cm is 10 / 40 = 0.25 mm a pixel; an OME-XML PhysicalSizeX of 2 nm is 2e-6 mm; ImageJ's
+    unit=micron with 4 pixels per micron is 1e-3 / 4 = 2.5e-4 mm and its spacing=3 microns 3e-3 mm."""
+    from rcq.io import scene, stacks
+
+    assert scene.tiff_spacing is stacks.tiff_spacing
+    assert not hasattr(scene, "_ome_spacing") and not hasattr(scene, "_IMAGEJ_MM")
+    sp, said = stacks.tiff_spacing(40.0, 40.0, 3, "")
+    assert sp == [0.25, 0.25, None] and "per cm" in said
+    ome = ('<OME xmlns="http://www.openmicroscopy.org/Schemas/OME/2016-06"><Image><Pixels PhysicalSizeX="2" '
+           'PhysicalSizeXUnit="nm"/></Image></OME>')
+    assert stacks.tiff_spacing(1.0, 1.0, 1, ome)[0] == [2e-6, None, None]
+    sp, said = stacks.tiff_spacing(4.0, 4.0, 1, "ImageJ=1.53\nunit=micron\nspacing=3\n")
+    assert sp == pytest.approx([2.5e-4, 2.5e-4, 3e-3], rel=1e-12) and "ImageJ's spacing" in said

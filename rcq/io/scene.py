@@ -14,6 +14,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError, SceneError
+from rcq.io.stacks import tiff_spacing  # (the TIFF reader's: review221 moved it there, named here as before)
 
 #: What one pixel of a render takes, the film, the developed image and rcq render's EXR and PNG writes
 #: (measured: 104 bytes, rcq render demo at 4096^2 against 512^2). A sample (a lane of mi.render's wavefront)
@@ -55,80 +56,6 @@ _MAGIC = ((b"II*\x00", "a TIFF image", _TIFF, (".tif", ".tiff")),
            "rcq does not read .mat: save the volume as .npy indexed [x, y, z] (a v5 file: "
            "scipy.io.loadmat(PATH)[NAME]; v7.3: h5py.File(PATH)[NAME][...], which holds it transposed), then rcq "
            "render scan.npy --spacing X,Y,Z", ()))
-
-#: OME-XML's length units (its ``PhysicalSizeXUnit``; the default is µm), in mm
-_OME_MM = {"\u00b5m": 1e-3, "um": 1e-3, "\u03bcm": 1e-3, "nm": 1e-6, "mm": 1.0, "cm": 10.0, "m": 1000.0,
-           "pm": 1e-9, "\u00c5": 1e-7, "in": 25.4}
-
-
-def _ome_spacing(desc: str) -> list | None:
-    """The voxel size in mm (x, y, z; None for one not given) an OME-TIFF's OME-XML description holds
-    (tifffile's ``imwrite(..., metadata={'PhysicalSizeX': ...})``, Bio-Formats, Fiji's OME export): its first
-    ``Pixels`` element's ``PhysicalSizeX/Y/Z`` in their ``PhysicalSize?Unit`` (default µm); None where the
-    description is not OME-XML or gives none."""
-    if "<OME" not in desc[:2000]:
-        return None
-    import xml.etree.ElementTree as ET
-
-    try:
-        root = ET.fromstring(desc)
-    except ET.ParseError:
-        return None
-    pixels = next((e for e in root.iter() if e.tag.rsplit("}", 1)[-1] == "Pixels"), None)
-    if pixels is None:
-        return None
-    out = []
-    for axis in "XYZ":
-        try:
-            size = float(pixels.get(f"PhysicalSize{axis}", "nan"))
-        except ValueError:
-            size = float("nan")
-        unit = _OME_MM.get(pixels.get(f"PhysicalSize{axis}Unit", "\u00b5m"))
-        out.append(size * unit if unit is not None and size > 0 else None)
-    return out if any(v is not None for v in out) else None
-
-
-#: ImageJ's units (its TIFF description's ``unit=``), in mm
-_IMAGEJ_MM = {"micron": 1e-3, "um": 1e-3, "\u00b5m": 1e-3, "\\u00b5m": 1e-3, "nm": 1e-6, "mm": 1.0, "cm": 10.0,
-              "m": 1000.0, "meter": 1000.0, "inch": 25.4}
-
-
-def tiff_spacing(xres, yres, unit, desc: str) -> tuple[list, str]:
-    """The voxel size in mm (x, y, z; None for one the file does not give) a TIFF's tags give, and what says so:
-    an OME-TIFF's OME-XML (its ``PhysicalSizeX/Y/Z``) first, its resolution tags alone then ignored (tifffile
-    writes them as 1 beside it); else the resolution tags, XResolution and YResolution (282, 283) in pixels per
-    ResolutionUnit (296): 2 inch, 3 cm; 1 (none) with ImageJ's description ``unit=micron``: pixels per that
-    unit, and then ImageJ's ``spacing=`` for Z, in that unit. ``xres``, ``yres``: numbers (or None), ``unit``:
-    the ResolutionUnit's number (or None), ``desc``: the first page's ImageDescription."""
-    ij = dict(line.split("=", 1) for line in desc.splitlines() if "=" in line) if desc.startswith("ImageJ") else {}
-    per = {2: ("inch", 25.4), 3: ("cm", 10.0)}.get(int(unit) if unit else 2)
-    if ij.get("unit", "").strip().lower() in _IMAGEJ_MM and (unit in (None, 1) or per is None):
-        per = (ij["unit"].strip(), _IMAGEJ_MM[ij["unit"].strip().lower()])
-    spacing, said = [None, None, None], "no resolution tags: its pixel size is not in the file"
-    ome = _ome_spacing(desc)
-    if ome is not None:  # OME-TIFF: its OME-XML's physical sizes (tifffile writes no resolution tags beside them)
-        spacing = list(ome)
-        said = "its OME-XML gives " + " x ".join(f"{v:.6g}" if v is not None else a for v, a in zip(ome, "XYZ",
-                                                                                                     strict=True))
-        said += " mm a voxel (PhysicalSizeX, Y, Z)"
-        xres = None  # the physical sizes stand
-    try:
-        xr, yr = float(xres), float(yres if yres is not None else xres)
-    except (TypeError, ValueError):
-        xr = yr = 0.0
-    if per is not None and xr > 0 and yr > 0:
-        spacing[:2] = [per[1] / xr, per[1] / yr]
-        said = (f"its resolution tags give {spacing[0]:.6g} x {spacing[1]:.6g} mm a pixel ({xr:g} x {yr:g} pixels "
-                f"per {per[0]})")
-        try:
-            z = float(ij.get("spacing", "nan")) * (per[1] if per[0] != "inch" else float("nan"))
-        except ValueError:
-            z = float("nan")
-        if z > 0:
-            spacing[2] = z
-            said += f", slices {z:.6g} mm apart (ImageJ's spacing)"
-    return spacing, said
-
 
 def _tiff_hint(path: str) -> str:
     """``"; it is a TIFF stack of N pages of WxH pixels ...: ..."``: what a TIFF under another name holds, the

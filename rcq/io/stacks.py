@@ -4,7 +4,7 @@ Each returns a :class:`rcq.io.readers.Scan` as the other readers do: voxels (Z, 
 
 * TIFF (``.tif``, ``.tiff``; multi-page, ImageJ hyperstacks, OME-TIFF): the pages are z, a page's rows y and its
   columns x, placed as a ``.npy`` is (origin 0, axes along RAS). The voxel size: ``spacing`` where given; else
-  the file's (:func:`rcq.io.scene.tiff_spacing`: an OME-TIFF's OME-XML first, else the resolution tags and
+  the file's (:func:`tiff_spacing`: an OME-TIFF's OME-XML first, else the resolution tags and
   ImageJ's slice ``spacing=``); an axis none gives is 1 mm, with a warning naming ``--spacing``. Channels
   (C, or samples S: RGB), a time axis (T) and any other axis longer than 1 are refused by name.
 * MRC (``.mrc``, ``.map``, ``.rec``; MRC2014 and CCP4): the columns, rows and sections mapped to x, y, z by the
@@ -58,7 +58,6 @@ def read_tiff(path: str, spacing=None):
     import tifffile
 
     from rcq.io.readers import _spacing, _what_it_holds
-    from rcq.io.scene import tiff_spacing
 
     name = os.path.basename(path)
     try:
@@ -163,6 +162,80 @@ def _resolution(tif) -> tuple:
 
     unit = tags.get(296)
     return number(282), number(283), None if unit is None else int(unit.value)
+
+
+#: OME-XML's length units (its ``PhysicalSizeXUnit``; the default is µm), in mm
+_OME_MM = {"\u00b5m": 1e-3, "um": 1e-3, "\u03bcm": 1e-3, "nm": 1e-6, "mm": 1.0, "cm": 10.0, "m": 1000.0,
+           "pm": 1e-9, "\u00c5": 1e-7, "in": 25.4}
+
+
+def _ome_spacing(desc: str) -> list | None:
+    """The voxel size in mm (x, y, z; None for one not given) an OME-TIFF's OME-XML description holds
+    (tifffile's ``imwrite(..., metadata={'PhysicalSizeX': ...})``, Bio-Formats, Fiji's OME export): its first
+    ``Pixels`` element's ``PhysicalSizeX/Y/Z`` in their ``PhysicalSize?Unit`` (default µm); None where the
+    description is not OME-XML or gives none."""
+    if "<OME" not in desc[:2000]:
+        return None
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(desc)
+    except ET.ParseError:
+        return None
+    pixels = next((e for e in root.iter() if e.tag.rsplit("}", 1)[-1] == "Pixels"), None)
+    if pixels is None:
+        return None
+    out = []
+    for axis in "XYZ":
+        try:
+            size = float(pixels.get(f"PhysicalSize{axis}", "nan"))
+        except ValueError:
+            size = float("nan")
+        unit = _OME_MM.get(pixels.get(f"PhysicalSize{axis}Unit", "\u00b5m"))
+        out.append(size * unit if unit is not None and size > 0 else None)
+    return out if any(v is not None for v in out) else None
+
+
+#: ImageJ's units (its TIFF description's ``unit=``), in mm
+_IMAGEJ_MM = {"micron": 1e-3, "um": 1e-3, "\u00b5m": 1e-3, "\\u00b5m": 1e-3, "nm": 1e-6, "mm": 1.0, "cm": 10.0,
+              "m": 1000.0, "meter": 1000.0, "inch": 25.4}
+
+
+def tiff_spacing(xres, yres, unit, desc: str) -> tuple[list, str]:
+    """The voxel size in mm (x, y, z; None for one the file does not give) a TIFF's tags give, and what says so:
+    an OME-TIFF's OME-XML (its ``PhysicalSizeX/Y/Z``) first, its resolution tags alone then ignored (tifffile
+    writes them as 1 beside it); else the resolution tags, XResolution and YResolution (282, 283) in pixels per
+    ResolutionUnit (296): 2 inch, 3 cm; 1 (none) with ImageJ's description ``unit=micron``: pixels per that
+    unit, and then ImageJ's ``spacing=`` for Z, in that unit. ``xres``, ``yres``: numbers (or None), ``unit``:
+    the ResolutionUnit's number (or None), ``desc``: the first page's ImageDescription."""
+    ij = dict(line.split("=", 1) for line in desc.splitlines() if "=" in line) if desc.startswith("ImageJ") else {}
+    per = {2: ("inch", 25.4), 3: ("cm", 10.0)}.get(int(unit) if unit else 2)
+    if ij.get("unit", "").strip().lower() in _IMAGEJ_MM and (unit in (None, 1) or per is None):
+        per = (ij["unit"].strip(), _IMAGEJ_MM[ij["unit"].strip().lower()])
+    spacing, said = [None, None, None], "no resolution tags: its pixel size is not in the file"
+    ome = _ome_spacing(desc)
+    if ome is not None:  # OME-TIFF: its OME-XML's physical sizes (tifffile writes no resolution tags beside them)
+        spacing = list(ome)
+        said = "its OME-XML gives " + " x ".join(f"{v:.6g}" if v is not None else a for v, a in zip(ome, "XYZ",
+                                                                                                     strict=True))
+        said += " mm a voxel (PhysicalSizeX, Y, Z)"
+        xres = None  # the physical sizes stand
+    try:
+        xr, yr = float(xres), float(yres if yres is not None else xres)
+    except (TypeError, ValueError):
+        xr = yr = 0.0
+    if per is not None and xr > 0 and yr > 0:
+        spacing[:2] = [per[1] / xr, per[1] / yr]
+        said = (f"its resolution tags give {spacing[0]:.6g} x {spacing[1]:.6g} mm a pixel ({xr:g} x {yr:g} pixels "
+                f"per {per[0]})")
+        try:
+            z = float(ij.get("spacing", "nan")) * (per[1] if per[0] != "inch" else float("nan"))
+        except ValueError:
+            z = float("nan")
+        if z > 0:
+            spacing[2] = z
+            said += f", slices {z:.6g} mm apart (ImageJ's spacing)"
+    return spacing, said
 
 
 #: MRC's modes that rcq reads, and their voxels
