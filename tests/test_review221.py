@@ -7,6 +7,7 @@
    to the check (``args.scan_flags``).
 2. TIFF tag parsing (``tiff_spacing``) sat in rcq/io/scene.py, imported by the TIFF reader (rcq/io/stacks.py):
    moved to the reader, ``rcq.io.scene.tiff_spacing`` kept as the same function. No behaviour changes.
+3. ``rcq.io.stacks._plain_scan`` was ``rcq.io.readers._plain`` with an origin: one function. No behaviour changes.
 """
 
 from __future__ import annotations
@@ -80,3 +81,36 @@ def test_tiff_tags_are_read_where_tiffs_are():
     assert stacks.tiff_spacing(1.0, 1.0, 1, ome)[0] == [2e-6, None, None]
     sp, said = stacks.tiff_spacing(4.0, 4.0, 1, "ImageJ=1.53\nunit=micron\nspacing=3\n")
     assert sp == pytest.approx([2.5e-4, 2.5e-4, 3e-3], rel=1e-12) and "ImageJ's spacing" in said
+
+
+def test_one_plain_scan_for_every_reader(tmp_path):
+    """3. ``rcq.io.stacks._plain_scan`` (TIFF, MRC) was ``rcq.io.readers._plain`` (.npy, .vol, raw) with an origin:
+    one function now, the origin an argument. Hard values: an MRC of 2 x 3 x 4 voxels of 5 angstroms with ORIGIN
+    (10, 20, 30) angstroms lies at 1e-6, 2e-6, 3e-6 mm with 5e-7 mm voxels (1 angstrom = 1e-7 mm); a TIFF of 2
+    pages of 2 x 3 pixels (x by y) with no resolution tags, given spacing 2, at the origin with 2 mm voxels; a .npy
+    at the origin with 1 mm voxels."""
+    import mrcfile
+    import numpy as np
+    import tifffile
+
+    from rcq.io import readers, stacks
+    from rcq.io.readers import read_scan
+
+    assert not hasattr(stacks, "_plain_scan")
+    vox = np.arange(24, dtype=np.float32).reshape(4, 3, 2)  # (z, y, x): mrcfile's order
+    with mrcfile.new(str(tmp_path / "m.mrc")) as m:
+        m.set_data(vox)
+        m.voxel_size = 5.0
+        m.header.origin = (10.0, 20.0, 30.0)
+    scan = read_scan(str(tmp_path / "m.mrc"))
+    assert np.allclose(scan.origin, [1e-6, 2e-6, 3e-6], rtol=1e-12, atol=0)
+    assert np.allclose(scan.spacing, 5e-7, rtol=1e-12, atol=0) and scan.format == "mrc"
+    assert scan.origin.dtype == np.float64 and np.array_equal(scan.direction, np.eye(3))
+    tifffile.imwrite(str(tmp_path / "t.tif"), vox[:2].astype(np.uint16))
+    scan = read_scan(str(tmp_path / "t.tif"), spacing=2)
+    assert np.array_equal(scan.origin, [0, 0, 0]) and np.array_equal(scan.spacing, [2, 2, 2])
+    assert scan.data.shape == (2, 3, 2) and scan.format == "tif"
+    plain = readers._plain(vox, "x.npy", "npy", None)
+    assert np.array_equal(plain.origin, [0, 0, 0]) and np.array_equal(plain.spacing, [1, 1, 1])
+    with pytest.raises(Exception, match="'spacing' must be one number or three"):
+        readers._plain(vox, "x.npy", "npy", (1, 2))

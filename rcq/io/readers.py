@@ -2338,9 +2338,12 @@ def _spacing(spacing, source: str) -> np.ndarray:
     return np.broadcast_to(sp, (3,)).copy()
 
 
-def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
+def _plain(data: np.ndarray, source: str, fmt: str, spacing, origin=(0.0, 0.0, 0.0)) -> Scan:
+    """A scan whose axes lie along RAS (.npy, .vol, raw; rcq.io.stacks' TIFF and MRC): ``spacing`` in mm (None:
+    1 mm voxels), its first voxel's centre at ``origin`` (mm)."""
     sp = np.ones(3) if spacing is None else _spacing(spacing, source)
-    return Scan(data=data, spacing=sp, origin=np.zeros(3), direction=np.eye(3), source=source, format=fmt)
+    return Scan(data=data, spacing=sp, origin=np.asarray(origin, dtype=np.float64), direction=np.eye(3),
+                source=source, format=fmt)
 
 
 def _read_vol(path: str, spacing=None) -> np.ndarray:

@@ -46,18 +46,11 @@ def _flag(spacing) -> str:
     return ",".join(f"{v:.6g}" if v is not None else a for v, a in zip(spacing, "XYZ", strict=True))
 
 
-def _plain_scan(data: np.ndarray, path: str, fmt: str, spacing, origin=(0.0, 0.0, 0.0)):
-    from rcq.io.readers import Scan
-
-    return Scan(data=data, spacing=np.asarray(spacing, dtype=np.float64), origin=np.asarray(origin, np.float64),
-                direction=np.eye(3), source=path, format=fmt)
-
-
 def read_tiff(path: str, spacing=None):
     """A TIFF stack (see the module docstring); ``spacing``: mm (x, y, z) where given (it wins over the file's)."""
     import tifffile
 
-    from rcq.io.readers import _spacing, _what_it_holds
+    from rcq.io.readers import _plain, _spacing, _what_it_holds
 
     name = os.path.basename(path)
     try:
@@ -139,7 +132,7 @@ def read_tiff(path: str, spacing=None):
             missing = ", ".join(a for v, a in zip(file_spacing, "xyz", strict=True) if v is None)
             warnings.warn(f"scan {path!r}: {said}: 1 mm taken for its {missing} voxel size; give --spacing "
                           f"{_flag(file_spacing)} (mm; Python: spacing=...) for the scan's own", stacklevel=3)
-    return _plain_scan(np.ascontiguousarray(data), path, "tif", sp)
+    return _plain(np.ascontiguousarray(data), path, "tif", sp)
 
 
 #: TIFF axes refused, named in the plural (the others by tifffile's names: "2 angles (axis A)")
@@ -246,7 +239,7 @@ def read_mrc(path: str, spacing=None):
     """An MRC or CCP4 map (see the module docstring); ``spacing``: mm (x, y, z) where given (it wins)."""
     import mrcfile
 
-    from rcq.io.readers import _spacing, _what_it_holds
+    from rcq.io.readers import _plain, _spacing, _what_it_holds
 
     name = os.path.basename(path)
 
@@ -323,7 +316,7 @@ def read_mrc(path: str, spacing=None):
         at = origin * ANGSTROM_MM
     else:
         at = start * (sp if spacing is not None or not known.all() else voxel * ANGSTROM_MM)
-    return _plain_scan(data, path, "mrc", sp, at)
+    return _plain(data, path, "mrc", sp, at)
 
 
 def read_parrec(path: str, volume=None):
