@@ -8,6 +8,9 @@
 2. TIFF tag parsing (``tiff_spacing``) sat in rcq/io/scene.py, imported by the TIFF reader (rcq/io/stacks.py):
    moved to the reader, ``rcq.io.scene.tiff_spacing`` kept as the same function. No behaviour changes.
 3. ``rcq.io.stacks._plain_scan`` was ``rcq.io.readers._plain`` with an origin: one function. No behaviour changes.
+4. ``rcq.scan.render.write`` centred a scan only beyond 1e-9 of a voxel off the origin, ``render_scan`` always: a
+   scan centred to float64 rounding was written at z +8.9e-16 mm and rendered at -8.9e-16 (two XML lines apart).
+   Now ``centred`` holds the rule (``off_centre``) and both call it: the same scene, centring twice is once.
 """
 
 from __future__ import annotations
@@ -114,3 +117,79 @@ def test_one_plain_scan_for_every_reader(tmp_path):
     assert np.array_equal(plain.origin, [0, 0, 0]) and np.array_equal(plain.spacing, [1, 1, 1])
     with pytest.raises(Exception, match="'spacing' must be one number or three"):
         readers._plain(vox, "x.npy", "npy", (1, 2))
+
+
+def _centred_once():
+    """A 6 x 5 x 6 scan of spacing (2.2837876023363157, 0.528973903776374, 2.4769174854459033) mm centred by
+    :func:`rcq.scan.render.centred` from the origin: its centre then lies float64 rounding off 0, z 8.9e-16 mm
+    (found by a search of random sizes and spacings: 176 of 3000 centred once move again when centred twice)."""
+    import numpy as np
+
+    from rcq.io.readers import Scan
+    from rcq.scan import render as R
+
+    data = np.zeros((6, 5, 6), np.float32)
+    data[2:4, 1:4, 2:4] = 1.0
+    scan = Scan(data=data, spacing=np.array([2.2837876023363157, 0.528973903776374, 2.4769174854459033]),
+                origin=np.zeros(3), direction=np.eye(3), source="blob.npy", format="npy")
+    return R.centred(scan)
+
+
+def test_write_and_render_scan_place_a_scan_alike(tmp_path, monkeypatch):
+    """4. ``write()`` (``rcq scene``, ``rcq study SCAN``, a distributed orbit) centred a scan only beyond 1e-9 of
+    its voxel off the origin, while ``render_scan`` (``rcq render SCAN``) centred every scan: a scan centred once
+    (its centre z 8.9e-16 mm, float64 rounding) was written as it lay, camera and grid at z +8.9e-16, and rendered
+    moved to -8.9e-16 (the XMLs differed in two lines). Both follow one rule now (``centred`` leaves a scan
+    centred to rounding where it lies): the scene written and the scene rendered are the same text, and centring
+    twice is centring once. Mitsuba's convention, hard values: voxel centres at (i + 0.5) / N of the unit cube,
+    the box's centre is voxel 0's centre plus (N - 1) / 2 voxels, so a 4 x 2 x 2 scan of 1 mm voxels at origin
+    (-1.5, -0.5, -0.5) is centred exactly (left as it lies), and at (100, 0, 0) it moves to (-1.5, -0.5, -0.5)
+    exactly (100 - 101.5), the offset said in the XML's comment."""
+    import numpy as np
+
+    from rcq.io.readers import Scan
+    from rcq.scan import render as R
+    from rcq.scan import scene as S
+
+    once = _centred_once()
+    assert once.centre[2] != 0.0 and not R.off_centre(once)
+    assert np.array_equal(R.centred(once).origin, once.origin)  # before: z moved by 1.8e-15
+    prep = R.prepare(once, preset="window:1,0.5", res=16)
+    written, rendered = [], []
+    write_scene, load_scene = S.write_scene, S.load_scene
+
+    def write_seen(scan, *a, **k):
+        written.append(scan)
+        return write_scene(scan, *a, **k)
+
+    def load_seen(scan, *a, **k):
+        rendered.append(scan)
+        return load_scene(scan, *a, **k)
+
+    monkeypatch.setattr(R, "write_scene", write_seen)
+    monkeypatch.setattr(S, "load_scene", load_seen)
+    xml = R.write(prep, str(tmp_path / "scan.xml"))
+    img = R.render_scan(prep)
+    (w,), (r,) = written, rendered
+    assert np.array_equal(w.origin, r.origin), (w.origin, r.origin)
+    assert S.scene_xml(w, "v.vol", prep.tf, prep.settings) == S.scene_xml(r, "v.vol", prep.tf, prep.settings)
+    assert "placed centred on the origin" not in open(xml, encoding="utf-8").read()
+    from rcq.io.scene import load_scene as load_file
+    from rcq.io.scene import render
+
+    assert np.array_equal(render(load_file(xml), spp=prep.settings.spp), img)  # the same image, bit for bit
+
+    box = np.zeros((2, 2, 4), np.float32)
+    box[:, :, 1] = 1.0
+    exact = Scan(data=box, spacing=np.ones(3), origin=np.array([-1.5, -0.5, -0.5]), direction=np.eye(3),
+                 source="box.npy", format="npy")
+    assert np.array_equal(exact.centre, [0, 0, 0]) and not R.off_centre(exact)
+    assert np.array_equal(R.centred(exact).origin, [-1.5, -0.5, -0.5])
+    far = Scan(data=box, spacing=np.ones(3), origin=np.array([100.0, 0.0, 0.0]), direction=np.eye(3),
+               source="box.npy", format="npy")
+    assert R.off_centre(far) and np.array_equal(R.centred(far).origin, [-1.5, -0.5, -0.5])
+    written.clear()
+    text = open(R.write(R.prepare(far, preset="window:1,0.5", res=16), str(tmp_path / "far.xml")),
+                encoding="utf-8").read()
+    assert np.array_equal(written[0].origin, [-1.5, -0.5, -0.5])
+    assert "the scanner's coordinates are these plus (101.5, 0.5, 0.5) mm" in text, text[:2000]

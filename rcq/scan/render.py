@@ -96,10 +96,21 @@ def centred(scan: Scan) -> Scan:
     """``scan`` moved so that its box's centre is the origin (the same grid, spacing and direction): what an
     image of it needs, its camera and light being placed relative to the box. Mitsuba places the grid, the
     camera and the rays in float32, which at scanner coordinates far from the origin errs by a good part of a
-    voxel (2^-24 of 1e5 mm is 0.006 mm)."""
+    voxel (2^-24 of 1e5 mm is 0.006 mm). A scan centred already (:func:`off_centre` False: its centre float64
+    rounding off 0) is left where it lies, so that centring twice is centring once: :func:`write` (of a scan
+    :func:`render_orbit` centred) and :func:`render_scan` place every scan alike (review221: before, ``write``
+    left such a scan as it lay while ``render_scan`` moved it, its camera from z = 8.9e-16 to -8.9e-16 mm)."""
     shifted = copy.copy(scan)  # the data shared, not checked again
-    shifted.origin = scan.origin - scan.centre
+    if off_centre(scan):
+        shifted.origin = scan.origin - scan.centre
     return shifted
+
+
+def off_centre(scan: Scan) -> bool:
+    """Whether the centre of ``scan``'s box (:attr:`rcq.io.readers.Scan.centre`: the unit cube's (0.5, 0.5, 0.5)
+    under its ``to_world``, Mitsuba's voxel centres at (i + 0.5) / N) lies off the origin by more than 1e-9 of its
+    smallest voxel: more than float64 rounding of a centred scan's (3.6e-15 mm, 8.9e-16 mm)."""
+    return float(np.abs(scan.centre).max()) > 1e-9 * float(scan.spacing.min())
 
 
 def far_from_origin(scan: Scan) -> bool:
@@ -174,10 +185,10 @@ def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | Non
         warn(f"scan {prep.scan.source!r} lies {np.linalg.norm(c):.4g} mm from the origin, too far for Mitsuba's "
              f"float32 placement: the scene places it centred on the origin (add {_vec3(c)} mm to its "
              "coordinates for the scanner's)")
-    if np.abs(c).max() > 1e-9 * float(prep.scan.spacing.min()):  # (a scan centred already: float64 rounding off 0)
+    if off_centre(prep.scan):  # (a scan centred already, its centre float64 rounding off 0: no offset said)
         comment += (f"\n     placed centred on the origin, as rcq render renders it: the scanner's coordinates are "
                     f"these plus {_vec3(c)} mm")
-        prep = dataclasses.replace(prep, scan=centred(prep.scan))
+    prep = dataclasses.replace(prep, scan=centred(prep.scan))  # (as render_scan places it: one rule, centred's)
     write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment, integrator)
     return xml_path
 
