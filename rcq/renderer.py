@@ -204,6 +204,11 @@ TILE_GRADIENT = True
 #: packets are already 4 pixels of a row times their 4 samples; at 1 and 2, 0.91 to 0.99 in TF mode, 0.99 to 1.01 in
 #: physical (BENCHMARKS.md, "review203"). The forward render tiles at every spp (review194)
 TILE_GRADIENT_SPP = 2
+#: :meth:`VolumeRenderer._lane_order` keeps the tile orders of several films and spp (review221), the one used
+#: longest ago dropped while they hold more than :attr:`VolumeRenderer.tile_lanes_max` lanes together (8 bytes a
+#: lane: 16 MiB), so that renders alternating spp (a preview at 1, then at 4) find theirs. False: the last order
+#: alone, rebuilt at each change of film or spp (the code before)
+KEEP_LANE_ORDERS = True
 
 
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
@@ -2434,14 +2439,19 @@ class VolumeRenderer:
         key = (w, h, n // (w * h))
         if gradient and key[2] > TILE_GRADIENT_SPP:
             return None
-        held = getattr(self, "_lane_tiles", None)
-        if held is None or held[0] != key:
+        held = self.__dict__.setdefault("_lane_tiles", {})  # (film width, height, spp): (perm, inverse), newest last
+        tiles = held.pop(key, None)
+        if tiles is None:
             perm = _tile_lanes(*key)
             inverse = np.empty_like(perm)
             inverse[perm] = np.arange(n, dtype=np.uint32)
-            held = (key, mi.UInt32(perm), mi.UInt32(inverse))
-            self._lane_tiles = held
-        return held[1], held[2]
+            tiles = (mi.UInt32(perm), mi.UInt32(inverse))
+            if not KEEP_LANE_ORDERS:
+                held.clear()
+        held[key] = tiles
+        while len(held) > 1 and sum(int(np.prod(k)) for k in held) > self.tile_lanes_max:
+            del held[next(iter(held))]  # (the one used longest ago)
+        return tiles
 
     @staticmethod
     def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool, count: bool = True, keep=None,

@@ -153,7 +153,7 @@ def test_second_sensor_tiles_its_own_film(rng, monkeypatch, one_thread):
     image that of tiles off. Passed before review202 too."""
     scene = _scene(rng, _sensor((8, 8)), more_sensors=[_sensor((32, 32), crop=(3, 3, 9, 7), spp=2)])
     tiled, calls, rows = _both(scene, monkeypatch, sensor=1)
-    assert calls == [126] and scene.integrator().renderer._lane_tiles[0] == (9, 7, 2)
+    assert calls == [126] and list(scene.integrator().renderer._lane_tiles)[-1] == (9, 7, 2)
     np.testing.assert_array_equal(tiled, rows)
 
 
@@ -186,7 +186,7 @@ def test_sweep_edits_between_renders(rng, monkeypatch, one_thread):
         a, b = np.array(mi.render(on, seed=3)), np.array(mi.render(off, seed=3))
         assert np.abs(b).max() > 0.1
         np.testing.assert_array_equal(a, b, err_msg=key)
-    assert on.integrator().renderer._lane_tiles[0] == (9, 10, 2)
+    assert list(on.integrator().renderer._lane_tiles)[-1] == (9, 10, 2)
 
 
 @pytest.mark.parametrize("res,spp,tiled", [((256, 256), 1, True), ((255, 256), 1, False),

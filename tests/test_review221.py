@@ -11,6 +11,9 @@
 4. ``rcq.scan.render.write`` centred a scan only beyond 1e-9 of a voxel off the origin, ``render_scan`` always: a
    scan centred to float64 rounding was written at z +8.9e-16 mm and rendered at -8.9e-16 (two XML lines apart).
    Now ``centred`` holds the rule (``off_centre``) and both call it: the same scene, centring twice is once.
+5. The tiled march's lane order was held one (film, spp) at a time: renders alternating spp 1 and 4 at 256^2
+   rebuilt it each time (15.5 ms of a 275 ms render at 4 spp). Now several are kept (``KEEP_LANE_ORDERS``),
+   bounded by ``tile_lanes_max`` lanes together (16 MiB); 0.06 ms a render (benchmarks/review221_lane_orders.py).
 """
 
 from __future__ import annotations
@@ -193,3 +196,51 @@ def test_write_and_render_scan_place_a_scan_alike(tmp_path, monkeypatch):
                 encoding="utf-8").read()
     assert np.array_equal(written[0].origin, [-1.5, -0.5, -0.5])
     assert "the scanner's coordinates are these plus (101.5, 0.5, 0.5) mm" in text, text[:2000]
+
+
+def test_renders_alternating_spp_keep_their_tile_orders(rng, monkeypatch, one_thread):
+    """5. A user previews at 1 spp and at 4 in turn (``mi.render(scene, spp=...)``): the tiled march's lane order
+    (:func:`rcq.renderer._tile_lanes`, keyed by film and spp) was held one at a time, rebuilt at every change (at
+    256^2 and 4 spp 15.5 ms a render of about 275, benchmarks/review221_lane_orders.py). Now the renderer keeps
+    several (``KEEP_LANE_ORDERS``), while they hold at most ``tile_lanes_max`` lanes together, the one used
+    longest ago dropped. Hard values on an 8 x 8 film: 64, 128, 256 lanes at 1, 2, 4 spp; with tile_lanes_max 400
+    spp 1 and 4 in turn build two orders (320 lanes), where the code before built five; spp 1, 2, 4, 2, 1 keeps 1
+    and 2 (192 lanes), 4 drops 1 (448 > 400: 384 left), 2 is found, 1 is built again and drops 4.
+    Each image that of the code before (``KEEP_LANE_ORDERS`` False) bit for bit, one thread (test_review202's
+    reason: two threads' splats add in any order)."""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq.renderer as R
+    from tests.test_review202 import _scene, _sensor
+
+    scene = _scene(rng, _sensor((8, 8)))
+    renderer = scene.integrator().renderer
+    monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+    monkeypatch.setattr(renderer, "tile_lanes_max", 400)
+    built = []
+    tile_lanes = R._tile_lanes
+
+    def counted(*key):
+        built.append(key[2])
+        return tile_lanes(*key)
+
+    monkeypatch.setattr(R, "_tile_lanes", counted)
+    images = {}
+    for keep in (False, True):
+        monkeypatch.setattr(R, "KEEP_LANE_ORDERS", keep)
+        renderer.__dict__.pop("_lane_tiles", None)
+        built.clear()
+        for k, spp in enumerate((1, 4, 1, 4, 1)):
+            images[keep, k] = np.array(mi.render(scene, spp=spp, seed=k))
+        assert built == ([1, 4, 1, 4, 1] if not keep else [1, 4]), (keep, built)
+    for k in range(5):
+        np.testing.assert_array_equal(images[True, k], images[False, k], err_msg=str(k))
+    assert np.abs(images[True, 1]).max() > 0.1
+    renderer.__dict__.pop("_lane_tiles", None)
+    built.clear()
+    for spp in (1, 2, 4, 2, 1):
+        mi.render(scene, spp=spp)
+    # 1, 2 kept (192); 4 drops 1 (384); 2 found (now the newest); 1 built, dropping 4 (448 > 400: 192 left)
+    assert built == [1, 2, 4, 1] and list(renderer._lane_tiles) == [(8, 8, 2), (8, 8, 1)], \
+        (built, list(renderer._lane_tiles))
