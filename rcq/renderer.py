@@ -2840,8 +2840,9 @@ class VolumeRenderer:
                                 kept.clear()
                                 kept["grid"] = weakref.ref(self._grid)
                             replay.kept_gradient = kept
-                            # (cleared now: its kernel launched before the replay is traced)
-                            clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
+                            if not adjoint_module.CLEAR_CHANGED_PLACES:  # (cleared now: its kernel launched before
+                                # the replay is traced; with the switch, compact_corner_sums clears what it must)
+                                clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))

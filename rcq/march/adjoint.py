@@ -879,18 +879,18 @@ def clear_kept_gradient(kept: dict | None, res, slots=None):
     kernel of its own, before any new store), or None where there is none for a grid of ``res``. Idempotent: the
     cleared array is kept without its places, and a second call returns it as it is.
 
-    With :data:`CLEAR_CHANGED_PLACES`: ``slots`` (the places the sums are about to write) None, nothing is cleared
-    yet (the array returned as it is, its places kept); else only :func:`_bricks_to_clear`' bricks, and no kernel
-    where there are none (the array then counts as cleared: only for the sums of ``slots`` that follow at once)."""
+    ``slots`` (the places the sums are about to write; :func:`compact_corner_sums`, after the replay is traced) with
+    :data:`CLEAR_CHANGED_PLACES`: only :func:`_bricks_to_clear`' bricks are cleared, and no kernel where there are
+    none (the array then counts as cleared: only for the sums of ``slots`` that follow at once). ``slots`` None, or
+    the switch off: every place of the last call (review176's clearing, which the renderer launches before the
+    replay is traced where the switch is off; with it on the renderer does not call this: review222)."""
     last = None if kept is None else kept.get("slots")
     X, Y, Z = (int(n) for n in res)
     if kept is None or kept.get("out") is None or dr.width(kept["out"]) != X * Y * Z:
         return None
     out = kept["out"]
     if last is not None:
-        if CLEAR_CHANGED_PLACES:
-            if slots is None:  # (the sums' places not known yet: cleared then)
-                return out
+        if CLEAR_CHANGED_PLACES and slots is not None:
             todo = _bricks_to_clear(last, slots)
             if todo is not None:
                 last = None if todo.size == 0 else SimpleNamespace(bricks=last.bricks, B3=last.B3,

@@ -1,0 +1,125 @@
+r"""review222: cleanups in the gradient code that session 24's final read left.
+
+1. ``rcq.march.adjoint.clear_kept_gradient`` said it cleared the last gradient's places, but with review204's
+   :data:`~rcq.march.adjoint.CLEAR_CHANGED_PLACES` (the default) a call without ``slots`` returned the kept array
+   as it was, its entries kept; the renderer still made that call before every compact replay, for nothing. Now the
+   renderer calls it only with the switch off (review176's clearing before the replay), and a call without
+   ``slots`` clears every last place, as its docstring says.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+import rcq.march.adjoint as adjoint
+from tests.test_review160 import DATA, _scene
+
+
+def _geometry(res, brick=4, origin=3):
+    """A bricks' layout as the kept state holds it (:func:`rcq.march.adjoint.compact_corner_sums`): bricks of
+    ``brick``^3 places, place q along an axis holding cell c = q - origin, enough bricks for the cells 0 .. N + 2."""
+    shift = brick.bit_length() - 1
+    nb = tuple(-(-(int(n) + 3 + origin) // brick) for n in res)
+    return SimpleNamespace(brick=brick, shift=shift, nb=nb, origin=origin, res=tuple(int(n) for n in res))
+
+
+def _voxels_of_bricks(geo, bricks) -> np.ndarray:
+    """The (Z, Y, X) flat indices of the voxels the places of ``bricks`` copy, by NumPy (a twin of
+    :func:`rcq.march.adjoint._place_voxels`, written from the layout's rule): along an axis the place q = b B + j
+    holds c = q - origin, a corner place where c <= N + 2, copying voxel clip(c - 1, 0, N - 1)."""
+    B, o = geo.brick, geo.origin
+    X, Y, Z = geo.res
+    out = set()
+    for b in bricks:
+        bx, by, bz = b % geo.nb[0], (b // geo.nb[0]) % geo.nb[1], b // (geo.nb[0] * geo.nb[1])
+        per = []
+        for q0, n in ((bx * B, X), (by * B, Y), (bz * B, Z)):
+            c = q0 + np.arange(B) - o
+            c = c[(c >= 0) & (c <= n + 2)]  # (below the origin: no place, refused by the wrap)
+            per.append(np.unique(np.clip(c - 1, 0, n - 1)))
+        for z in per[2]:
+            for y in per[1]:
+                for x in per[0]:
+                    out.add((int(z) * Y + int(y)) * X + int(x))
+    return np.array(sorted(out), np.int64)
+
+
+def test_a_clearing_without_slots_clears_every_last_place(monkeypatch):
+    """A kept gradient of a 10 x 9 x 11 grid whose last sums wrote the places of three bricks (a border one, an
+    interior one and the far corner's) and left 1s at every voxel those copy, 2s elsewhere that no place reaches
+    (outside the invariant, to see what is touched). ``clear_kept_gradient(kept, res)`` (no ``slots``) zeroes exactly
+    the voxels of those bricks (the twin: NumPy from the layout's rule) under both settings of
+    ``CLEAR_CHANGED_PLACES``, and forgets the places (a second call changes nothing). Before, with the switch on
+    (the default), the call returned the array as it was: all 1s kept, the docstring's "cleared" not done."""
+    res = (10, 9, 11)
+    geo = _geometry(res)
+    nbricks = geo.nb[0] * geo.nb[1] * geo.nb[2]
+    bricks = np.array([0, nbricks // 2 + geo.nb[0] + 1, nbricks - 1], np.uint32)
+    hit = _voxels_of_bricks(geo, bricks)
+    assert 0 < hit.size < np.prod(res)
+    for changed_only in (True, False):
+        monkeypatch.setattr(adjoint, "CLEAR_CHANGED_PLACES", changed_only)
+        start = np.full(int(np.prod(res)), 2.0, np.float32)
+        start[hit] = 1.0
+        kept = {"out": mi.Float(start), "slots": SimpleNamespace(bricks=geo, B3=geo.brick**3,
+                                                                 out_bricks=mi.UInt32(bricks))}
+        out = np.array(adjoint.clear_kept_gradient(kept, res), np.float32)
+        want = start.copy()
+        want[hit] = 0.0
+        assert np.array_equal(out, want), (changed_only, int(np.count_nonzero(out != want)))
+        assert kept["slots"] is None
+        again = np.array(adjoint.clear_kept_gradient(kept, res), np.float32)
+        assert np.array_equal(again, want)
+    assert adjoint.clear_kept_gradient({"out": mi.Float(np.zeros(5, np.float32))}, res) is None  # (another grid)
+
+
+def test_the_renderer_clears_the_kept_gradient_only_where_the_switch_is_off(one_thread, monkeypatch):
+    """A user takes four data gradients of one grid (TF mode; the first through AD, from the second on by the compact
+    sums, from the third on into the kept array). With ``CLEAR_CHANGED_PLACES`` (the default) the renderer makes no
+    clearing call of its own (before: one a compact gradient, which did nothing): every clearing comes from the sums,
+    with their ``slots``. Switched off, the renderer clears before each compact replay (review176). The gradients
+    are the same bit for bit both ways (tests/test_review204.py: the two settings' arrays)."""
+    import rcq.renderer as renderer
+
+    weights = mi.TensorXf(np.random.default_rng(222).uniform(0.2, 1.0, (32, 32, 3)).astype(np.float32))
+    real = adjoint.clear_kept_gradient
+    grads = {}
+    for changed_only in (True, False):
+        monkeypatch.setattr(adjoint, "CLEAR_CHANGED_PLACES", changed_only)
+        calls = []
+
+        def from_renderer(kept, res, slots=None, calls=calls):
+            calls.append(("renderer", slots is not None))
+            return real(kept, res, slots)
+
+        def from_sums(kept, res, slots=None, calls=calls):
+            calls.append(("sums", slots is not None))
+            return real(kept, res, slots)
+
+        monkeypatch.setattr(renderer, "clear_kept_gradient", from_renderer)
+        monkeypatch.setattr(adjoint, "clear_kept_gradient", from_sums)
+        scene = _scene()
+        params = mi.traverse(scene)
+        dr.enable_grad(params[DATA])
+        params.update()
+        grads[changed_only] = []
+        per_step = []
+        for _ in range(4):
+            del calls[:]
+            img = mi.render(scene, params, seed=1)
+            dr.backward(dr.sum(img * weights, axis=None))
+            grads[changed_only].append(np.array(dr.grad(params[DATA]), np.float64).ravel())
+            dr.set_grad(params[DATA], 0.0)
+            per_step.append(list(calls))
+        print(changed_only, per_step)
+        # (the first gradient through AD, the second the marks read back: compact sums from there on)
+        assert not per_step[0] and all(("sums", True) in s for s in per_step[1:]), per_step
+        renderer_calls = [sum(c[0] == "renderer" for c in s) for s in per_step[1:]]
+        assert renderer_calls == ([0, 0, 0] if changed_only else [1, 1, 1]), per_step
+    for a, b in zip(grads[True], grads[False], strict=True):
+        assert np.abs(a).max() > 1e-4
+        assert np.array_equal(a, b)
