@@ -808,7 +808,9 @@ TILED_COUNT_ASKED = True
 #: (NumPy of the sensor's matrix) waits for the kernels in flight, so a steady MNI data gradient waited there for the
 #: render's march before tracing its replay (the host's 2 to 3 ms of tracing then not overlapped). Only for the same
 #: sensor object; a sensor moved between the render and ``dr.backward`` is the plugin's warning (the kept state is
-#: the render's). False: read again, the code before
+#: the render's). Likewise the primal's plan (:meth:`VolumeRenderer._forward_primal`) takes the position that the
+#: backward's gradient plan read just before it (review222: without a kept state the backward read the camera twice).
+#: False: read again, the code before
 REUSE_RENDER_CAMERA = True
 
 
@@ -2711,6 +2713,9 @@ class VolumeRenderer:
             self._camera_of_render = kept_state
             try:
                 plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
+                # (the primal's plan for the same camera: the position the gradient plan just read or reused; review222:
+                # without a kept state it was read a second time)
+                self._camera_of_render = True
                 primal = self._forward_primal(scene, inputs)
             finally:
                 self._camera_of_render = False

@@ -9,6 +9,7 @@ r"""review222: cleanups in the gradient code that session 24's final read left.
 
 from __future__ import annotations
 
+import sys
 from types import SimpleNamespace
 
 import drjit as dr
@@ -122,4 +123,87 @@ def test_the_renderer_clears_the_kept_gradient_only_where_the_switch_is_off(one_
         assert renderer_calls == ([0, 0, 0] if changed_only else [1, 1, 1]), per_step
     for a, b in zip(grads[True], grads[False], strict=True):
         assert np.abs(a).max() > 1e-4
+        assert np.array_equal(a, b)
+
+
+class _CountingSensor:
+    """A sensor whose ``world_transform()`` calls are counted by the caller's name while ``on``: what
+    :meth:`rcq.renderer.VolumeRenderer._sensor` hands out (one wrapper per sensor, so that the renderer's ``is``
+    check of the sensor holds); the rest is the sensor's."""
+
+    def __init__(self, sensor):
+        object.__setattr__(self, "_sensor", sensor)
+        object.__setattr__(self, "on", False)
+        object.__setattr__(self, "calls", [])
+
+    def world_transform(self):
+        if self.on:
+            self.calls.append(sys._getframe(1).f_code.co_name)
+        return self._sensor.world_transform()
+
+    def __getattr__(self, name):
+        return getattr(self._sensor, name)
+
+
+def _counted_gradients(data, monkeypatch, steps=4):
+    """``(gradients, K, reads)`` of ``steps`` data gradients of review215's slabs (skip_gaps auto chooses K from the
+    camera) with ``primal_rays`` False (no kept state: the backward marches its own primal), one thread; ``reads``:
+    per backward pass the callers of the sensor's ``world_transform``."""
+    import rcq.renderer as rr
+    from tests.test_review215 import _scene as slabs_scene
+
+    wrappers = {}
+    real = rr.VolumeRenderer._sensor
+
+    def sensor(self, scene):
+        s = real(self, scene)
+        return None if s is None else wrappers.setdefault(id(s), _CountingSensor(s))
+
+    monkeypatch.setattr(rr.VolumeRenderer, "_sensor", sensor)
+    scene = slabs_scene(data)
+    scene.integrator().primal_rays = False
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    grads, ks, reads = [], [], []
+    for _ in range(steps):
+        img = mi.render(scene, params, seed=1)
+        dr.eval(img)
+        (w,) = wrappers.values()
+        w.calls.clear()
+        w.on = True
+        dr.backward(dr.mean(dr.square(img), axis=None))
+        w.on = False
+        reads.append(list(w.calls))
+        grads.append(np.array(dr.grad(params[key]), np.float64).ravel())
+        ks.append(scene.integrator().renderer.last_skip_gaps)
+        dr.set_grad(params[key], 0)
+    return grads, ks, reads
+
+
+def test_the_backward_without_a_kept_state_reads_the_camera_position_once(one_thread, monkeypatch):
+    """A user's data gradient with ``integrator.primal_rays = False`` (the backward marches its own primal; TF mode,
+    ``skip_gaps`` auto, whose K comes from the camera's position). Before, its backward read the camera's position
+    twice (:meth:`~rcq.renderer.VolumeRenderer._gap_counts`: the gradient plan's, then the primal's plan's,
+    :meth:`~rcq.renderer.VolumeRenderer._forward_primal`); now once, the primal's plan taking the gradient plan's
+    (:data:`rcq.renderer.REUSE_RENDER_CAMERA`; False: the code before, twice). The gradients and K the same bits
+    both ways."""
+    import rcq.renderer as rr
+    from tests.test_review215 import _slabs
+
+    data = _slabs(np.random.default_rng(222))
+    out = {}
+    for reuse in (True, False):
+        monkeypatch.setattr(rr, "REUSE_RENDER_CAMERA", reuse)
+        out[reuse] = _counted_gradients(data, monkeypatch)
+        monkeypatch.undo()
+    print({r: o[2] for r, o in out.items()})
+    for reuse, want in ((True, 1), (False, 2)):
+        grads, ks, reads = out[reuse]
+        assert all(k is not None and k > 1 for k in ks), ks  # (K chosen from the camera)
+        assert [r.count("_gap_counts") for r in reads] == [want] * len(reads), (reuse, reads)
+    assert out[True][1] == out[False][1]
+    for a, b in zip(out[True][0], out[False][0], strict=True):
+        assert np.abs(a).max() > 0.0
         assert np.array_equal(a, b)
