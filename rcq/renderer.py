@@ -2852,10 +2852,12 @@ class VolumeRenderer:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
-                # by that render) reads no camera pose back (backward_checks_camera)
+                # by that render), or of the primal this backward marched (checked by its trace just before; review222:
+                # read again, a read-back that waited for the primal's kernel), reads no camera pose back
+                # (backward_checks_camera)
                 # (in the order the primal's state is in: TILE_GRADIENT's tiles, or rows; the one pass has none)
                 self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
-                           camera_checked=kept_state and not self.backward_checks_camera,
+                           camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
                            lanes=True if one_pass else lanes[0])
                 return replay, plan, attached, rgba
 
@@ -3198,7 +3200,8 @@ class VolumeRenderer:
     packed_cells = None
     #: :meth:`backward`'s replay of the rays whose render kept their state (or pieces) checks the camera again
     #: (:meth:`_warn_camera_outside`, a read-back of its pose that waits for the kernels in flight); False (the
-    #: default): that render's check holds (the kept state's key: the same scene, sensor and pose; review139).
+    #: default): that render's check holds (the kept state's key: the same scene, sensor and pose; review139), as the
+    #: check of the primal march that the backward ran itself, just before, does (review222).
     #: Kept as the code before for A/B (benchmarks/review139_grad.py, tests/test_review139.py: the same gradient)
     backward_checks_camera = False
     #: the packet flush's cells in bricks of this many cells a side (:class:`rcq.volume.packed.CellBricks`: the

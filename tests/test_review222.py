@@ -207,3 +207,26 @@ def test_the_backward_without_a_kept_state_reads_the_camera_position_once(one_th
     for a, b in zip(out[True][0], out[False][0], strict=True):
         assert np.abs(a).max() > 0.0
         assert np.array_equal(a, b)
+
+
+def test_the_backward_without_a_kept_state_checks_the_camera_once(one_thread, monkeypatch):
+    """The same user (``primal_rays = False``): the camera-outside check (:meth:`~rcq.renderer.VolumeRenderer.
+    _warn_camera_outside`, keyed on the sensor's pose read back by :func:`~rcq.renderer._camera_pose`) ran in the
+    backward's primal march and again in its replay, whose read-back waited for the primal's kernel; now the replay
+    takes the primal's check, as it takes a kept state's (``backward_checks_camera`` False; True: the code before).
+    One pose read a backward instead of two; the gradients the same bits. A camera moved between gradients is still
+    checked where it is: the primal's check reads the new pose (tests/test_review96.py's pose test)."""
+    import rcq.renderer as rr
+    from tests.test_review215 import _slabs
+
+    data = _slabs(np.random.default_rng(222))
+    out = {}
+    for check in (False, True):
+        monkeypatch.setattr(rr.VolumeRenderer, "backward_checks_camera", check)
+        out[check] = _counted_gradients(data, monkeypatch, steps=3)
+        monkeypatch.undo()
+    for check, want in ((False, 1), (True, 2)):
+        assert [r.count("_camera_pose") for r in out[check][2]] == [want] * 3, (check, out[check][2])
+    for a, b in zip(out[False][0], out[True][0], strict=True):
+        assert np.abs(a).max() > 0.0
+        assert np.array_equal(a, b)
