@@ -235,17 +235,14 @@ def test_the_gradient_with_the_gaps_auto_keeps(rng):
 
 
 @pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front", "jitter": True}])
-def test_the_summed_jump_is_the_chained_one(rng, monkeypatch, options):
-    # skip.JUMP_SUM (a trial, off): the K compares side by side and the one jump taken summed, against the chain of
-    # K selects: the same counter, so the same image and samples
+def test_four_gaps_jumped_take_fewer_samples(rng, options):
+    # the chain of K = 4 selects jumps the slabs' gaps: fewer samples than K = 1 (review222: the trial of a summed
+    # jump, skip.JUMP_SUM, which this compared with the chain, taken out)
     scene = mi.load_dict(grid_scene(_slabs(rng), sensor=_sensor("perspective"), env=[0.2, 0.2, 0.2], integrator={
         "type": "raycast", "tf": "linear", "tf_points": TF, "termination": 0.0, **options}))
-    out = []
-    for summed in (False, True):
-        monkeypatch.setattr(skip, "JUMP_SUM", summed)
-        out.append(_render(scene, skip_gaps=4))
+    _, n_four = _render(scene, skip_gaps=4)
     _, n_one = _render(scene, skip_gaps=1)
-    assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1] < 0.9 * n_one
+    assert n_four < 0.9 * n_one, (n_four, n_one)
 
 
 @pytest.mark.parametrize("name", ["demo", "iso", "layers", "mni", "selfocc"])

@@ -1032,22 +1032,13 @@ def jump_gaps(i, gap_from, gap_to):
     K (the ``skip_gaps`` option); a jump never lands on another gap's start (a non-empty block lies
     between two gaps, so the next one's first segment is at least one past the last one's end)."""
     if isinstance(gap_from, tuple):
-        if JUMP_SUM:
-            # at most one gap starts at i, and i + (g_to - g_from) is exact (integers below 2^24): the K compares
-            # of the same i side by side, their jumps summed pairwise
-            steps = [dr.select(i == g_from, g_to - g_from, 0.0) for g_from, g_to in zip(gap_from, gap_to, strict=True)]
-            while len(steps) > 1:
-                steps = [steps[j] + steps[j + 1] if j + 1 < len(steps) else steps[j] for j in range(0, len(steps), 2)]
-            return i + steps[0]
+        # (K selects in a chain, each on the last's result; review208's trial of K independent compares and a sum,
+        # JUMP_SUM, showed no steady difference and was taken out: review222)
         for g_from, g_to in zip(gap_from, gap_to, strict=True):
             i = dr.select(i == g_from, g_to, i)
         return i
     return dr.select(i == gap_from, gap_to, i)
 
-
-#: (review208, trial) :func:`jump_gaps` for K > 1 as K independent compares and a sum of the one jump taken, a
-#: shorter chain from the counter to the next one; False: K selects in a chain, each on the last's result
-JUMP_SUM = False
 
 
 def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,
