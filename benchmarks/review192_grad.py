@@ -4,8 +4,9 @@ For the MNI scan with its own 7-point TF and that TF resampled at 64 points (``g
 unshaded, f = 1, ``order="preintegrated"``), in one process each: the forward render and the gradient of the TF's
 colours and opacities (``common.gradient_timers``) as it is now (``new``), as before review192 (``old``:
 ``VolumeRenderer.tf_final_preintegrated = False``, the backward pass marching its primal; ``table_explicit =
-False``, the entries' adjoint by AD; ``rcq.march.march.REPLAY_FRONT_ALWAYS = True``; ``rcq.renderer.TF_CHECK_KEPT
-= False``, the arrays read back in the backward pass) and the code before again
+False``, the entries' adjoint by AD; ``rcq.renderer.TF_CHECK_KEPT = False``, the arrays read back in the backward
+pass; review192's ``rcq.march.march.REPLAY_FRONT_ALWAYS = True``, the front value's lookup marched for nothing, is no
+longer there: review222 took the switch out, so ``old`` keeps the lookup out) and the code before again
 (``old2``: the A/A pair), alternated ``--repeats`` times after a warm-up, each first in turn. Printed and saved:
 medians of the wall-clock times and of the process's CPU time (all its threads: less sensitive to other jobs on a
 shared machine), each gradient's ratio to the forward render, and the gradients' largest difference over the
@@ -27,7 +28,7 @@ import time
 
 from common import add_variant, gradient_timers, save_rows
 
-OLD = {"tf_final_preintegrated": False, "table_explicit": False, "REPLAY_FRONT_ALWAYS": True, "TF_CHECK_KEPT": False}
+OLD = {"tf_final_preintegrated": False, "table_explicit": False, "TF_CHECK_KEPT": False}
 
 
 def measure(points: int, res: int, repeats: int, kernels: bool) -> dict:
@@ -35,7 +36,6 @@ def measure(points: int, res: int, repeats: int, kernels: bool) -> dict:
     import numpy as np
     from grad_cost_preintegrated import _scene
 
-    import rcq.march.march as march_mod
     import rcq.renderer as renderer_mod
     from rcq.analysis import fit
 
@@ -43,18 +43,16 @@ def measure(points: int, res: int, repeats: int, kernels: bool) -> dict:
     R = scene.integrator().renderer
     forward, grad = gradient_timers(scene, fit.tf_keys(scene))
     now = {"tf_final_preintegrated": R.tf_final_preintegrated, "table_explicit": R.table_explicit,
-           "REPLAY_FRONT_ALWAYS": march_mod.REPLAY_FRONT_ALWAYS, "TF_CHECK_KEPT": renderer_mod.TF_CHECK_KEPT}
+           "TF_CHECK_KEPT": renderer_mod.TF_CHECK_KEPT}
 
     def gradient(flags):
         def run(arrays=False):
             R.tf_final_preintegrated, R.table_explicit = flags["tf_final_preintegrated"], flags["table_explicit"]
-            march_mod.REPLAY_FRONT_ALWAYS = flags["REPLAY_FRONT_ALWAYS"]
             renderer_mod.TF_CHECK_KEPT = flags["TF_CHECK_KEPT"]
             try:
                 return grad(arrays=arrays)
             finally:
                 R.tf_final_preintegrated, R.table_explicit = now["tf_final_preintegrated"], now["table_explicit"]
-                march_mod.REPLAY_FRONT_ALWAYS = now["REPLAY_FRONT_ALWAYS"]
                 renderer_mod.TF_CHECK_KEPT = now["TF_CHECK_KEPT"]
         return run
 

@@ -18,7 +18,6 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-import rcq.march.march as march_mod
 from rcq.march.adjoint import PACKED_BUDGET, expand_copies
 from rcq.march.adjoint_tf import TableAdjoint
 from rcq.renderer import VolumeRenderer
@@ -172,34 +171,6 @@ def test_entries_of_opacity_zero_are_left_out_with_the_same_sums(rng, restore):
     for a, b in zip(every, skipped, strict=True):
         assert np.abs(a).max() > 0.0
         assert np.abs(a - b).max() <= 1e-6 * np.abs(a).max()
-
-
-def test_the_replay_marches_no_front_lookup_without_a_data_gradient(rng, restore):
-    """The pre-integrated replay of a TF gradient (the data not differentiated). Before (REPLAY_FRONT_ALWAYS): each
-    sample looked its front value up again and added its derivative, of value 0 (v - detach(v)): a trilinear lookup
-    for nothing, in the replay's kernel. Now that lookup is left out: the replay's kernel has fewer operations (MNI:
-    1900 -> 1800 with AD) and the gradients are the same (1e-5 of the largest, the summation order's bound)."""
-    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS, "order": "preintegrated"})
-    w = _weights(scene, rng)
-    ops, grads = {}, {}
-    restore.setattr(VolumeRenderer, "table_explicit", False)
-    for flag in (True, False):
-        restore.setattr(march_mod, "REPLAY_FRONT_ALWAYS", flag)
-        _gradient(scene, w)  # (compiled once)
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        try:
-            dr.kernel_history()
-            grads[flag] = _gradient(scene, w)
-            history = dr.kernel_history()
-        finally:
-            dr.set_flag(dr.JitFlag.KernelHistory, False)
-        # the replay's kernel: the largest of those over the image's rays (the render's march and the replay)
-        rays = w.shape[0] * w.shape[1]
-        ops[flag] = max(k.get("operation_count") or 0 for k in history if k.get("size") == rays)
-    print(f"the replay's kernel: {ops[True]} operations before, {ops[False]} now")
-    assert ops[False] < ops[True]
-    for a, b in zip(grads[True], grads[False], strict=True):
-        assert np.abs(a - b).max() <= 1e-5 * np.abs(a).max()
 
 
 def test_the_entries_adjoint_expands_where_its_copies_fit():

@@ -315,11 +315,6 @@ COUNT_FROM_VISITS = True
 
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
-#: the pre-integrated replay adds the front value's own lookup (its derivative, of value 0) to the carried value
-#: even where the data are not differentiated (a TF's gradient): the code before review192, which marched that
-#: lookup (8 gathers a sample) for nothing; False: only where the lookup is attached
-REPLAY_FRONT_ALWAYS = False
-
 #: (review177) where the march reads ahead, carry the next segment's length from the read-ahead's bounds instead of
 #: computing the segment's bounds again, and classify the value with the TF's finite-value form
 #: (``classify.from_finite_value``: no infinity guard; its clipped opacity's depth by
@@ -542,7 +537,8 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
             v_here = lookup.eval(a + b * s)[0]
             # with its own lookup's derivative added (of value 0) where the data are differentiated; else (review192)
             # nothing: the lookup, unused, leaves the replay's kernel (8 gathers a sample less), the same bits
-            if REPLAY_FRONT_ALWAYS or dr.grad_enabled(v_here):
+            # (review222 took out REPLAY_FRONT_ALWAYS, which added it always: 1900 -> 1800 operations on MNI without it)
+            if dr.grad_enabled(v_here):
                 v_carried = v_carried + (v_here - dr.detach(v_here))
         v_front = v_new if reverse else v_carried
         v_back = v_carried if reverse else v_new
