@@ -629,14 +629,13 @@ class CellSlots:
         the slots handed out, not by the array as :meth:`reserve` may have enlarged it (review206's floor, this
         renderer's largest, for one replay kernel: judged by it, a small grid's second gradient, its array 16 slots
         larger than it needs, went to AD's scatter-adds instead of the compact flush; tests/test_review203.py)."""
-        floats = 8 * self.count * self.B3 * expand_copies()
-        return self.count > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+        return _slots_pay(self.count, self.B3, samples)
 
     def compact(self, place, active):
         """``(index, active)``: the compacted place of the cell at ``place`` (its brick's slot times the brick's
-        places, plus its place within the brick), and ``active`` where its brick has a slot."""
-        slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
-        return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+        places, plus its place within the brick, :meth:`slot_of`), and ``active`` where its brick has a slot."""
+        slot, local, active = self.slot_of(place, active)
+        return slot * self.B3 + local, active
 
     def slot_of(self, place, active):
         """``(slot, local, active)``: the slot of the brick of the cell at ``place``, the cell's place within the
@@ -651,6 +650,14 @@ class CellSlots:
             B = self.bricks.brick
             return (self.places // self.B3) * 2 * (B + 1) ** 2 * B
         return 8 * self.places
+
+
+def _slots_pay(slots: int, B3: int, samples: float) -> bool:
+    """Whether a compacted array of ``slots`` slots of ``B3`` places, cell-major (8 floats a place, one copy per
+    :func:`expand_copies`), fits :data:`PACKED_BUDGET` and about ``samples`` replayed samples pay for it
+    (:data:`PACKED_SAMPLES_PER_FLOAT`): :meth:`CellSlots.pays` and :meth:`DeviceSlots.pays`."""
+    floats = 8 * slots * B3 * expand_copies()
+    return slots > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
 
 class DeviceSlots(CellSlots):
@@ -687,8 +694,7 @@ class DeviceSlots(CellSlots):
     def pays(self, samples: float) -> bool:
         """:meth:`CellSlots.pays` of ``capacity`` slots (the slots it can hand out; not the array as
         :meth:`reserve` may have enlarged it, as :meth:`CellSlots.pays`)."""
-        floats = 8 * self.capacity * self.B3 * expand_copies()
-        return self.capacity > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+        return _slots_pay(self.capacity, self.B3, samples)
 
     def resolve(self) -> bool:
         """The marks read back (the render's kernel done): :attr:`count`, :attr:`out_bricks` and :attr:`fraction`
@@ -835,8 +841,13 @@ def _border_bricks(geometry) -> np.ndarray:
     """(nbz * nby * nbx,) bool, read-only, the bricks of ``geometry`` (:class:`~rcq.volume.packed.CellBricks`' brick,
     origin, nb, res) with a place that copies a border voxel: along some axis a place c = q B - origin + j (j < B)
     with c <= 1 or c >= N (:func:`_place_voxels`' places that are not a voxel's only one). Kept per layout."""
-    return _border_bricks_of(int(geometry.brick), int(geometry.origin), tuple(int(n) for n in geometry.nb),
-                             tuple(int(n) for n in geometry.res))
+    return _border_bricks_of(*_layout(geometry))
+
+
+def _layout(geometry) -> tuple:
+    """``(brick, origin, nb, res)`` of ``geometry`` as ints: what places its bricks' places on the grid."""
+    return (int(geometry.brick), int(geometry.origin), tuple(int(n) for n in geometry.nb),
+            tuple(int(n) for n in geometry.res))
 
 
 @functools.lru_cache(maxsize=8)
@@ -865,8 +876,7 @@ def _bricks_to_clear(last, slots) -> np.ndarray | None:
     they reach that ``last`` wrote is zero first; one only ``slots``' new bricks reach held nothing)."""
     a, b = last.bricks, slots.bricks
     old, new = getattr(last, "out_bricks_host", None), getattr(slots, "out_bricks_host", None)
-    if old is None or new is None or (a.brick, a.origin, tuple(a.nb), tuple(a.res)) != (
-            b.brick, b.origin, tuple(b.nb), tuple(b.res)):
+    if old is None or new is None or _layout(a) != _layout(b):
         return None
     border = _border_bricks(b)
     stored = np.zeros(border.size, bool)
