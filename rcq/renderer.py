@@ -813,6 +813,12 @@ TILED_COUNT_ASKED = True
 #: False: read again, the code before
 REUSE_RENDER_CAMERA = True
 
+#: (review222) the render of a gradient's rays marks its bricks (:meth:`VolumeRenderer._marked_plan`) on the plan the
+#: plugin prepared for this render (:meth:`VolumeRenderer.prepare_plans`), not on one made again: the plans made again
+#: read the camera's position again (``skip_gaps`` auto), a second read-back a steady grid-data gradient's render.
+#: False: made again (the code before)
+MARK_PREPARED_PLAN = True
+
 
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
@@ -3069,7 +3075,7 @@ class VolumeRenderer:
         with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
             if any(dr.grad_enabled(v) for v in self.gradient_arrays.values()):  # (the TF's, Phong's)
                 return None, None
-        plan = self.plan(scene)
+        plan = self._prepared_plans(scene)[0] if MARK_PREPARED_PLAN else self.plan(scene)
         grid = plan.grid
         seen = getattr(self, "_compact_grid", None)
         if seen is None or seen() is not grid:  # the grid's first gradient: through AD (see below)

@@ -145,10 +145,11 @@ class _CountingSensor:
         return getattr(self._sensor, name)
 
 
-def _counted_gradients(data, monkeypatch, steps=4):
+def _counted_gradients(data, monkeypatch, steps=4, primal_rays=False, images=None):
     """``(gradients, K, reads)`` of ``steps`` data gradients of review215's slabs (skip_gaps auto chooses K from the
-    camera) with ``primal_rays`` False (no kept state: the backward marches its own primal), one thread; ``reads``:
-    per backward pass the callers of the sensor's ``world_transform``."""
+    camera) with ``primal_rays`` (False: no kept state, the backward marches its own primal), one thread; ``reads``:
+    per backward pass the callers of the sensor's ``world_transform`` (with ``images``, a list: per render too, after
+    the backward pass's, and each image appended there)."""
     import rcq.renderer as rr
     from tests.test_review215 import _scene as slabs_scene
 
@@ -161,21 +162,29 @@ def _counted_gradients(data, monkeypatch, steps=4):
 
     monkeypatch.setattr(rr.VolumeRenderer, "_sensor", sensor)
     scene = slabs_scene(data)
-    scene.integrator().primal_rays = False
+    scene.integrator().primal_rays = primal_rays
+    sensor(scene.integrator().renderer, scene)  # (its wrapper, counting from the first render on)
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
     dr.enable_grad(params[key])
     params.update()
     grads, ks, reads = [], [], []
     for _ in range(steps):
+        for w in wrappers.values():
+            w.calls.clear()
+            w.on = images is not None
         img = mi.render(scene, params, seed=1)
         dr.eval(img)
         (w,) = wrappers.values()
+        rendered = list(w.calls)
         w.calls.clear()
         w.on = True
         dr.backward(dr.mean(dr.square(img), axis=None))
         w.on = False
         reads.append(list(w.calls))
+        if images is not None:
+            reads.append(rendered)
+            images.append(np.array(img))
         grads.append(np.array(dr.grad(params[key]), np.float64).ravel())
         ks.append(scene.integrator().renderer.last_skip_gaps)
         dr.set_grad(params[key], 0)
@@ -228,5 +237,34 @@ def test_the_backward_without_a_kept_state_checks_the_camera_once(one_thread, mo
     for check, want in ((False, 1), (True, 2)):
         assert [r.count("_camera_pose") for r in out[check][2]] == [want] * 3, (check, out[check][2])
     for a, b in zip(out[False][0], out[True][0], strict=True):
+        assert np.abs(a).max() > 0.0
+        assert np.array_equal(a, b)
+
+
+def test_a_steady_gradients_render_reads_the_camera_position_once(one_thread, monkeypatch):
+    """A user's steady data gradients (the render's state kept, its bricks marked for the compact replay: TF mode,
+    ``skip_gaps`` auto). Before, each gradient's render read the camera's position twice: the plugin's
+    :meth:`~rcq.renderer.VolumeRenderer.prepare_plans`, then :meth:`~rcq.renderer.VolumeRenderer._marked_plan`'s plans
+    made again. Now the marks go on the prepared plan (:data:`rcq.renderer.MARK_PREPARED_PLAN`; False: the code
+    before): one read a render (the first too, which makes the plan to learn the grid, then marks nothing); the
+    backward passes none (review215). The images, K and gradients the same bits both ways."""
+    import rcq.renderer as rr
+    from tests.test_review215 import _slabs
+
+    data = _slabs(np.random.default_rng(222))
+    out, images = {}, {}
+    for prepared in (True, False):
+        monkeypatch.setattr(rr, "MARK_PREPARED_PLAN", prepared)
+        images[prepared] = []
+        out[prepared] = _counted_gradients(data, monkeypatch, primal_rays=True, images=images[prepared])
+        monkeypatch.undo()
+    for prepared, want in ((True, 1), (False, 2)):
+        grads, ks, reads = out[prepared]
+        backward, render = reads[0::2], reads[1::2]
+        assert all(k is not None and k > 1 for k in ks), ks
+        assert [r.count("_gap_counts") for r in backward] == [0] * 4, (prepared, backward)
+        assert [r.count("_gap_counts") for r in render] == [want] * 4, (prepared, render)
+    assert out[True][1] == out[False][1]
+    for a, b in zip(out[True][0] + images[True], out[False][0] + images[False], strict=True):
         assert np.abs(a).max() > 0.0
         assert np.array_equal(a, b)
