@@ -5,6 +5,12 @@ r"""review222: cleanups in the gradient code that session 24's final read left.
    as it was, its entries kept; the renderer still made that call before every compact replay, for nothing. Now the
    renderer calls it only with the switch off (review176's clearing before the replay), and a call without
    ``slots`` clears every last place, as its docstring says.
+2. A backward pass without a kept state (``primal_rays = False``) read the camera's position twice (the gradient
+   plan's ``skip_gaps`` auto, then the primal's plan's) and its pose twice (the camera check of its primal march, then
+   of its replay): now once each. A steady gradient's render read the position twice (the prepared plans, then the
+   plans made again for the marks): now once. Counted by a sensor wrapper; the gradients the same bits.
+(The dead switches ``JUMP_SUM`` and ``REPLAY_FRONT_ALWAYS`` were taken out with the tests that compared their two
+paths: tests/test_review208.py and test_review192.py.)
 """
 
 from __future__ import annotations
