@@ -813,8 +813,16 @@ TILED_COUNT_ASKED = True
 #: (NumPy of the sensor's matrix) waits for the kernels in flight, so a steady MNI data gradient waited there for the
 #: render's march before tracing its replay (the host's 2 to 3 ms of tracing then not overlapped). Only for the same
 #: sensor object; a sensor moved between the render and ``dr.backward`` is the plugin's warning (the kept state is
-#: the render's). False: read again, the code before
+#: the render's). Likewise the primal's plan (:meth:`VolumeRenderer._forward_primal`) takes the position that the
+#: backward's gradient plan read just before it (review222: without a kept state the backward read the camera twice).
+#: False: read again, the code before
 REUSE_RENDER_CAMERA = True
+
+#: (review222) the render of a gradient's rays marks its bricks (:meth:`VolumeRenderer._marked_plan`) on the plan the
+#: plugin prepared for this render (:meth:`VolumeRenderer.prepare_plans`), not on one made again: the plans made again
+#: read the camera's position again (``skip_gaps`` auto), a second read-back a steady grid-data gradient's render.
+#: False: made again (the code before)
+MARK_PREPARED_PLAN = True
 
 
 def _check_tf_arrays(opts, inputs: dict) -> None:
@@ -2721,6 +2729,9 @@ class VolumeRenderer:
             self._camera_of_render = kept_state
             try:
                 plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
+                # (the primal's plan for the same camera: the position the gradient plan just read or reused; review222:
+                # without a kept state it was read a second time)
+                self._camera_of_render = True
                 primal = self._forward_primal(scene, inputs)
             finally:
                 self._camera_of_render = False
@@ -2850,16 +2861,19 @@ class VolumeRenderer:
                                 kept.clear()
                                 kept["grid"] = weakref.ref(self._grid)
                             replay.kept_gradient = kept
-                            # (cleared now: its kernel launched before the replay is traced)
-                            clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
+                            if not adjoint_module.CLEAR_CHANGED_PLACES:  # (cleared now: its kernel launched before
+                                # the replay is traced; with the switch, compact_corner_sums clears what it must)
+                                clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
-                # by that render) reads no camera pose back (backward_checks_camera)
+                # by that render), or of the primal this backward marched (checked by its trace just before; review222:
+                # read again, a read-back that waited for the primal's kernel), reads no camera pose back
+                # (backward_checks_camera)
                 # (in the order the primal's state is in: TILE_GRADIENT's tiles, or rows; the one pass has none)
                 self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
-                           camera_checked=kept_state and not self.backward_checks_camera,
+                           camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
                            lanes=True if one_pass else lanes[0])
                 return replay, plan, attached, rgba
 
@@ -3071,7 +3085,7 @@ class VolumeRenderer:
         with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
             if any(dr.grad_enabled(v) for v in self.gradient_arrays.values()):  # (the TF's, Phong's)
                 return None, None
-        plan = self.plan(scene)
+        plan = self._prepared_plans(scene)[0] if MARK_PREPARED_PLAN else self.plan(scene)
         grid = plan.grid
         seen = getattr(self, "_compact_grid", None)
         if seen is None or seen() is not grid:  # the grid's first gradient: through AD (see below)
@@ -3202,7 +3216,8 @@ class VolumeRenderer:
     packed_cells = None
     #: :meth:`backward`'s replay of the rays whose render kept their state (or pieces) checks the camera again
     #: (:meth:`_warn_camera_outside`, a read-back of its pose that waits for the kernels in flight); False (the
-    #: default): that render's check holds (the kept state's key: the same scene, sensor and pose; review139).
+    #: default): that render's check holds (the kept state's key: the same scene, sensor and pose; review139), as the
+    #: check of the primal march that the backward ran itself, just before, does (review222).
     #: Kept as the code before for A/B (benchmarks/review139_grad.py, tests/test_review139.py: the same gradient)
     backward_checks_camera = False
     #: the packet flush's cells in bricks of this many cells a side (:class:`rcq.volume.packed.CellBricks`: the
