@@ -415,6 +415,29 @@ def _unknown_hints(unknown) -> str:
     return f" ({'; '.join(said)})" if said else ""
 
 
+
+def _is_plugin(value) -> bool:
+    """Whether a property's value is a Mitsuba object (a nested plugin: an ``rfilter``, another integrator, a
+    spectrum...), which Mitsuba's ``Object`` says by its ``class_name()``; the options' own values (numbers,
+    strings, an ``mi.TensorXf`` of TF points) have none."""
+    return callable(getattr(value, "class_name", None)) and not isinstance(value, str)
+
+
+def _nested_message(nested: dict) -> str:
+    """The OptionError's text for objects nested in raycast's XML element or ``mi.load_dict`` entry (review224:
+    ``<integrator type="raycast"><rfilter type="box"/></integrator>`` was told of an unknown option '_arg_0',
+    Mitsuba's name for an unnamed child, followed by the 36 option names; Mitsuba's own plugins say
+    'unreferenced property ... object "_arg_0": BoxFilter')."""
+    said = []
+    for k, v in nested.items():
+        kind = v.class_name() or type(v).__name__
+        said.append(f"a {kind} {'without a name' if k.startswith('_arg_') else f'named {k!r}'}")
+    return (f"raycast: takes no nested objects, and holds {', '.join(said)}: a reconstruction filter (rfilter) "
+            "belongs in the sensor's <film>, a sampler in the <sensor>; an integrator that wraps another (aov, "
+            "moment) holds raycast, not the other way round; textures, spectra and volumes belong to the shape, "
+            "medium or emitter that uses them; raycast's own options are <float>, <integer>, <boolean> and "
+            "<string> values (the README's table, or help(scene.integrator()), lists them)")
+
 def _tf_file_names(changes: dict) -> set:
     """The relative ``.json`` TF file names ``changes`` (options by name) give: ``tf``'s and a ``volume_tf``'s (a JSON
     object's or a dict's values, names or options with a ``tf``); one that does not parse gives none (it is refused
@@ -476,6 +499,9 @@ class RaycastOptions:
     def parse(cls, props) -> "RaycastOptions":
         """From a ``mi.Properties`` (or any mapping with ``keys()`` and ``[]``)."""
         values = {k: props[k] for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES}
+        nested = {k: v for k, v in values.items() if _is_plugin(v)}
+        if nested:
+            raise OptionError(_nested_message(nested))
         for k, v in values.items():
             if k in BY_NAME and BY_NAME[k].type == "boolean" and isinstance(v, str):
                 # Mitsuba's own plugins refuse a <string> for a boolean property ("The property 'hide_emitters'

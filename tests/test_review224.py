@@ -209,3 +209,33 @@ def test_bad_input_from_python_names_the_parameter():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert np.isfinite(np.array(mi.render(scene, spp=1))).all()
+
+
+@pytest.mark.parametrize("child, said", [
+    ('<rfilter type="box"/>', "a BoxFilter without a name"),
+    ('<integrator type="path" name="inner"/>', "a PathIntegrator named 'inner'"),
+])
+def test_an_object_nested_in_raycast_is_named_as_such(child, said):
+    """A user moves a film's ``<rfilter type="box"/>`` into the integrator by mistake (or nests another
+    integrator in raycast, as aov nests one): ``mi.load_string`` of
+    ``<integrator type="raycast"><rfilter type="box"/></integrator>``.
+
+    Before: "raycast: unknown option(s) '_arg_0'; known: accumulation_bits, ..." (Mitsuba's internal name of
+    an unnamed child, then the 36 option names: nothing said that a nested object was the fault). Now:
+    "raycast: takes no nested objects, and holds a BoxFilter without a name: a reconstruction filter
+    (rfilter) belongs in the sensor's <film> ...", the object's kind and name (Mitsuba's own plugins say
+    'unreferenced property ... object "_arg_0": BoxFilter'); ``mi.load_dict`` with a nested dict alike."""
+    xml = f'<scene version="3.0.0"><integrator type="raycast">{child}</integrator></scene>'
+    with pytest.raises(RuntimeError) as err:
+        mi.load_string(xml)
+    text = str(err.value)
+    assert "takes no nested objects" in text and said in text, text
+    assert "_arg_0" not in text.splitlines()[-1] and "known: accumulation_bits" not in text, text
+    if "PathIntegrator" in said:
+        with pytest.raises(RuntimeError) as err:
+            mi.load_dict({"type": "raycast", "inner": {"type": "path"}})
+        assert "takes no nested objects, and holds a PathIntegrator named 'inner'" in str(err.value)
+    # the options' own values are not objects: a TF's points given as a tensor still load
+    rc = mi.load_dict({"type": "raycast", "tf": "linear",
+                       "tf_points": mi.TensorXf(np.array([[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]], np.float32))})
+    assert rc.options.tf is not None
