@@ -22,6 +22,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import MAX_LANES
 from rcq.errors import OptionError, RcqError
 from rcq.options import RaycastOptions, plugin_table
 from rcq.renderer import ALBEDO_KEYS, PHONG_ARRAYS, TF_ARRAYS, VolumeRenderer, refuse_spectral
@@ -138,12 +139,24 @@ def _refuse_frozen(what: str) -> None:
             "compiles nothing the second time)")
 
 
-def _refuse_nothing_to_render(scene, sensor, spp) -> None:
+def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None) -> None:
     """OptionError where the rendered sensor's film has no pixels or its sample count is 0 (``spp`` 0 or not
     given: the sampler's): Mitsuba's own render of either fails inside its kernels (Dr.Jit's "jit_var_shr(...):
     operands have incompatible sizes" of a 0-pixel film) or kills the process (a sample count of 0 divides by
     0: SIGFPE, exit 136), for volpath too. ``rcq render`` says the same before loading (``check_scene``);
-    here ``mi.render`` from Python does. An index out of range is left to Mitsuba's own error."""
+    here ``mi.render`` from Python does. An index out of range is left to Mitsuba's own error.
+
+    Also a sample count Mitsuba's render cannot take (review224; volpath's is refused alike, in Mitsuba's
+    words): ``spp`` below 0 or from 2^32 on (nanobind's "render(): incompatible function arguments" and the
+    list of its two signatures), and more than 2^32 - 1 samples of the image, which Mitsuba splits into
+    passes of ``spp // k`` samples (k the fewest that fit) and refuses where those do not make ``spp``
+    ("[Sampler] sample_count should be a multiple of samples_per_wavefront!": 16x16 pixels at 2^31 spp); and a
+    pass of more than :data:`rcq.backend.MAX_LANES` lanes, whose image Dr.Jit returns all zeros, silently
+    (16x16 pixels at 16777215 spp: 0.0 in 0.05 s, where 2^20 spp took 33 s). ``samples_per_pass``: the
+    integrator's own (Mitsuba then takes passes of that many, and checks them)."""
+    if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or not 0 <= int(spp) < 2**32:
+        raise OptionError(f"raycast: mi.render's spp must be an integer from 1 to 2^32 - 1, or 0 for the "
+                          f"sensor's sampler's sample_count (got {spp!r})")
     if isinstance(sensor, int):
         sensors = scene.sensors()
         if not 0 <= sensor < len(sensors):
@@ -159,6 +172,28 @@ def _refuse_nothing_to_render(scene, sensor, spp) -> None:
         raise OptionError("raycast: the sensor's sample count is 0 (its sampler's sample_count): it must be a "
                           "positive integer (or give mi.render(scene, spp=N)); Mitsuba's render would divide by it "
                           "(SIGFPE)")
+    n = int(spp) or int(sensor.sampler().sample_count())
+    limit = 2**32 - 1  # Mitsuba's wavefront_size_limit (0xffffffff)
+    lanes = w * h * n
+    if samples_per_pass is not None:
+        n_pass = min(int(samples_per_pass), n)
+    elif lanes > limit:
+        k = -(-lanes // limit)
+        n_pass = n // k
+        if n_pass == 0 or n % n_pass:
+            raise OptionError(
+                f"raycast: {w}x{h} pixels x {n} samples = {lanes:.3g} samples, more than the 2^32 - 1 Mitsuba traces "
+                f"at once; it would split them into passes of {n} // {k} = {n_pass} samples, which do not make {n} "
+                f"(Mitsuba's \"sample_count should be a multiple of samples_per_wavefront\"): give an spp of at "
+                f"most {MAX_LANES // (w * h)} (one pass), or render several images with other seeds and average them")
+    else:
+        n_pass = n
+    if w * h * n_pass > MAX_LANES:
+        raise OptionError(
+            f"raycast: {w}x{h} pixels x {n_pass} samples = {w * h * n_pass} lanes in one pass, more than the "
+            f"{MAX_LANES} (2^32 - 16384) a Dr.Jit kernel can launch: its LLVM backend counts the lanes' blocks in "
+            f"32 bits, which wrap, and the image comes back all zeros (Mitsuba's own integrators' too); give an spp "
+            f"of at most {MAX_LANES // (w * h)}, or render several images with other seeds and average them")
 
 
 def _refuse_other_variant(integrator) -> None:
@@ -501,6 +536,8 @@ def _forward_flags(seeded, outputs=()) -> dr.ADFlag:
 class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
+        # Mitsuba's base class reads it (its passes of that many samples), Python cannot: kept for the spp check
+        self._samples_per_pass = int(props["samples_per_pass"]) if "samples_per_pass" in props else None
         options = RaycastOptions.parse(props)
         refuse_spectral(options)  # a TF in a spectral variant: refused at load, not at the first render
         self.renderer = VolumeRenderer(options)
@@ -608,7 +645,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     # -- gradients --------------------------------------------------------------
     def _rays(self, scene, sensor, seed, spp):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
-        _refuse_nothing_to_render(scene, sensor, spp)
+        _refuse_nothing_to_render(scene, sensor, spp, self._samples_per_pass)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self.renderer.sensor = sensor
@@ -931,7 +968,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
-        _refuse_nothing_to_render(scene, sensor, spp)
+        _refuse_nothing_to_render(scene, sensor, spp, self._samples_per_pass)
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render

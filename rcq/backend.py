@@ -356,6 +356,14 @@ def no_cuda_message(variant: str, origin: str = "", detail: str = "") -> str:
 #: where Dr.Jit's LLVM backend wants an array that it reads in packets to start (16 float32 lanes)
 DEVICE_ALIGN = 64
 
+#: the most lanes one kernel launch of a render may have (review224). Dr.Jit's LLVM backend splits a launch
+#: into blocks of ``jitc_llvm_block_size`` = 16384 lanes as ``(size + 16383) / 16384`` in uint32 arithmetic,
+#: which wraps past 2^32 - 16384 lanes: the kernel then runs no block and the image comes back all zeros, in
+#: milliseconds, for Mitsuba's own integrators too (path, 16x16 pixels at 16777215 spp = 2^32 - 256 lanes:
+#: 0.0 in 0.13 s; at 2^31 lanes 0.5, the environment's radiance, in 49 s; zeros from 2^32 - 14336 lanes, not
+#: at 2^32 - 16384). CUDA's launches round to blocks of at most 1024 threads, within this bound
+MAX_LANES = 2**32 - 16384
+
 
 def device_array(cls, values):
     """``cls(values)`` (a Dr.Jit array type) from a copy of the NumPy array ``values`` that starts on a

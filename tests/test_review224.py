@@ -239,3 +239,43 @@ def test_an_object_nested_in_raycast_is_named_as_such(child, said):
     rc = mi.load_dict({"type": "raycast", "tf": "linear",
                        "tf_points": mi.TensorXf(np.array([[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]], np.float32))})
     assert rc.options.tf is not None
+
+
+def test_a_sample_count_dr_jit_cannot_launch_is_refused_not_rendered_black(tmp_path):
+    """``mi.render(scene, spp=16777215)`` of a 16x16 film: 2^32 - 256 lanes, below the 2^32 - 1 that
+    Mitsuba splits into passes. Dr.Jit's LLVM backend counts a launch's blocks of 16384 lanes as
+    ``(size + 16383) / 16384`` in uint32, which wraps to 0 blocks: the image came back all zeros in 0.05 s
+    (2^20 spp took 33 s and gave the mean 0.1596), and Mitsuba's own ``path`` does the same (0.0 in 0.13 s).
+    Now an OptionError naming the lanes, the bound 2^32 - 16384 and the largest spp that fits
+    (16777152), before anything is traced; ``rcq render --spp 16777215`` exits 2 alike (it took lanes up to
+    2^32 - 1). Also refused, in rcq's words: ``spp=-1`` and ``spp=2**32`` (nanobind's "incompatible function
+    arguments" and both signatures), ``spp=2**31`` (Mitsuba's passes of 2^31 // 129 samples, which do not
+    make 2^31: "sample_count should be a multiple of samples_per_wavefront!"). The bound itself renders:
+    the check at 16777152 spp passes (not rendered here: 4.3e9 lanes)."""
+    from rcq import cli
+    from rcq.plugins.raycast import _refuse_nothing_to_render
+
+    scene = _scene(False)
+    for spp, said in [(16777215, "16x16 pixels x 16777215 samples = 4294967040 lanes in one pass"),
+                      (-1, "spp must be an integer from 1 to 2^32 - 1"),
+                      (2**32, "spp must be an integer from 1 to 2^32 - 1"),
+                      (2**31, "passes of 2147483648 // 129 = 16647160 samples, which do not make 2147483648")]:
+        with pytest.raises(RuntimeError) as err:
+            mi.render(scene, spp=spp)
+        cause = err.value.__cause__
+        assert isinstance(cause, rcq.OptionError) and said in str(cause), (spp, str(err.value), cause)
+    assert "at most 16777152" in str(cause)
+    _refuse_nothing_to_render(scene, 0, 16777152)  # 16x16 x 16777152 = 2^32 - 16384 lanes: launched whole
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert np.array(mi.render(scene, spp=4)).mean() > 0.05  # the scene renders at an ordinary count
+    scene_file = tmp_path / "s.xml"
+    scene_file.write_text(
+        '<scene version="3.0.0"><integrator type="raycast"/><sensor type="perspective"><film type="hdrfilm">'
+        '<integer name="width" value="16"/><integer name="height" value="16"/></film></sensor>'
+        '<shape type="cube"><bsdf type="null"/><medium type="heterogeneous" name="interior">'
+        '<volume type="constvolume" name="sigma_t"><float name="value" value="1"/></volume></medium></shape>'
+        '</scene>')
+    out = tmp_path / "o.exr"
+    assert cli.main(["render", str(scene_file), "-o", str(out), "--spp", "16777215"]) == 2
+    assert not out.exists()

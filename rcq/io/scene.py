@@ -13,6 +13,7 @@ import os
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import MAX_LANES
 from rcq.errors import OptionError, SceneError
 
 #: What one pixel of a render takes, the film, the developed image and rcq render's EXR and PNG writes
@@ -1176,9 +1177,10 @@ def check_scene(scene, spp=None, sensor: int = 0) -> None:
     lanes = pixels * n
     memory = available_memory()
     need = pixels * PIXEL_BYTES
-    if lanes >= 2**32:
+    if lanes > MAX_LANES:  # (review224: 2^32 - 16384 to 2^32 - 1 were rendered, all zeros, by Dr.Jit)
         raise OptionError(f"{size[0]}x{size[1]} pixels x {n} samples = {lanes:.3g} samples at once: mi.render "
-                          f"traces at most 2^32 = 4.29e+09 in one pass: lower the image size or the sample count "
+                          f"traces at most 2^32 - 16384 = {MAX_LANES} in one pass (Dr.Jit's kernels count "
+                          f"their blocks of lanes in 32 bits): lower the image size or the sample count "
                           f"(or render several passes with other seeds and average them)")
     if memory is not None and need > memory:
         raise OptionError(f"{size[0]}x{size[1]} pixels need about {need / 2**30:.3g} GiB, {memory / 2**30:.3g} GiB "
