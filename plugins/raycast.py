@@ -139,7 +139,7 @@ def _refuse_frozen(what: str) -> None:
             "compiles nothing the second time)")
 
 
-def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None) -> None:
+def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes: bool = True) -> None:
     """OptionError where the rendered sensor's film has no pixels or its sample count is 0 (``spp`` 0 or not
     given: the sampler's): Mitsuba's own render of either fails inside its kernels (Dr.Jit's "jit_var_shr(...):
     operands have incompatible sizes" of a 0-pixel film) or kills the process (a sample count of 0 divides by
@@ -153,7 +153,8 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None) -> None
     ("[Sampler] sample_count should be a multiple of samples_per_wavefront!": 16x16 pixels at 2^31 spp); and a
     pass of more than :data:`rcq.backend.MAX_LANES` lanes, whose image Dr.Jit returns all zeros, silently
     (16x16 pixels at 16777215 spp: 0.0 in 0.05 s, where 2^20 spp took 33 s). ``samples_per_pass``: the
-    integrator's own (Mitsuba then takes passes of that many, and checks them)."""
+    integrator's own (Mitsuba then takes passes of that many, and checks them). ``passes=False``: the
+    derivative's render (Mitsuba's ``ADIntegrator.prepare``), one wavefront of every sample whatever those."""
     if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or not 0 <= int(spp) < 2**32:
         raise OptionError(f"raycast: mi.render's spp must be an integer from 1 to 2^32 - 1, or 0 for the "
                           f"sensor's sampler's sample_count (got {spp!r})")
@@ -175,7 +176,9 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None) -> None
     n = int(spp) or int(sensor.sampler().sample_count())
     limit = 2**32 - 1  # Mitsuba's wavefront_size_limit (0xffffffff)
     lanes = w * h * n
-    if samples_per_pass is not None:
+    if not passes:
+        n_pass = n
+    elif samples_per_pass is not None:
         n_pass = min(int(samples_per_pass), n)
     elif lanes > limit:
         k = -(-lanes // limit)
@@ -645,7 +648,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     # -- gradients --------------------------------------------------------------
     def _rays(self, scene, sensor, seed, spp):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
-        _refuse_nothing_to_render(scene, sensor, spp, self._samples_per_pass)
+        _refuse_nothing_to_render(scene, sensor, spp, passes=False)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self.renderer.sensor = sensor
