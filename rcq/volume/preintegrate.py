@@ -244,32 +244,41 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
         raise TypeError(f"tf_adjoint: a linear TF (got {type(tf).__name__})")
     pts = tf.points
     K = pts.shape[0]
-    G = np.asarray(g, np.float32).reshape(n * n, 4)
-    Gt = None if g_tau is None else np.asarray(g_tau, np.float32).ravel()
-    # (review191) an entry's four "!= 0" bytes read as one uint32: 2.5 times np.any(axis=1)'s speed, the same mask
-    used = (G != 0.0).view(np.uint32).ravel() != 0
-    if Gt is not None:
-        used |= Gt != 0.0
-    ent = np.flatnonzero(used)
-    grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
-    if ent.size == 0:
-        return grad_c, grad_a
     method = TF_ADJOINT if method is None else method
     if method not in ("lanes", "pieces", "reverse", "shared", "auto"):
         raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' or 'shared' or 'auto' (the "
                          f"default: reverse or shared, by the whole TF intervals the entries cross) (got {method!r})")
-    if method == "auto":
-        method = "shared" if whole_intervals(tf, lo, hi, n, ent) >= SHARED_FROM else "reverse"
+    fused = totals if FUSED_WALK and PACKET_SCATTER else None
+    grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
+    if DEVICE_ENTRIES and fused is not None and method in ("reverse", "shared", "auto"):
+        # (review217) the entries' mask, their indices and adjoints in Dr.Jit: no copy of the 4 n^2 adjoints to NumPy
+        G, Gt = _on_device(g, 4 * n * n), None if g_tau is None else _on_device(g_tau, n * n)
+        ent = _device_entries(G, Gt, n)
+        if dr.width(ent) == 0:
+            return grad_c, grad_a
+        if method == "auto":
+            method = "shared" if _whole_intervals_device(tf, lo, hi, n, ent) >= SHARED_FROM else "reverse"
+    else:
+        G = np.asarray(g, np.float32).reshape(n * n, 4)
+        Gt = None if g_tau is None else np.asarray(g_tau, np.float32).ravel()
+        # (review191) an entry's four "!= 0" bytes read as one uint32: 2.5 times np.any(axis=1)'s speed, the same mask
+        used = (G != 0.0).view(np.uint32).ravel() != 0
+        if Gt is not None:
+            used |= Gt != 0.0
+        ent = np.flatnonzero(used)
+        if ent.size == 0:
+            return grad_c, grad_a
+        if method == "auto":
+            method = "shared" if whole_intervals(tf, lo, hi, n, ent) >= SHARED_FROM else "reverse"
     if method == "shared":
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
-        return _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes,
-                                  totals if FUSED_WALK and PACKET_SCATTER else None)
+        return _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, fused)
     if method in ("pieces", "reverse"):
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
         return _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes,
-                                  method == "reverse", totals if FUSED_WALK and PACKET_SCATTER else None)
+                                  method == "reverse", fused)
     # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
     # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
     # to the first at or above the largest
@@ -346,6 +355,83 @@ def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
     return int(np.maximum(crossed - 1, 0).sum(dtype=np.int64))
 
 
+#: (review217) :func:`tf_adjoint`, where it carries the pieces in their walk (``totals`` given, :data:`FUSED_WALK`),
+#: keeps the entries' adjoint in Dr.Jit: the mask of the entries used, their indices (``dr.compress``), the count of
+#: whole intervals that decides ``"auto"`` (:func:`_whole_intervals_device`) and each entry's adjoint (gathered where
+#: the walk needs it), so no copy of the 4 n^2 adjoints (16 MiB at n = 1024) to NumPy, no NumPy mask, ``flatnonzero``
+#: or fancy indexing per gradient, and the entries whose reverse pass was not finite found by ``dr.compress``. The
+#: same entries in the same order and the same float32 values: the same bits (on one thread). False: NumPy (the code
+#: before).
+DEVICE_ENTRIES = True
+
+
+def _on_device(values, size: int):
+    """``values`` (``mi.Float`` or NumPy, ``size`` of them) as a ``mi.Float``: a Dr.Jit array as it is, NumPy copied
+    to aligned memory (:func:`~rcq.backend.device_array`)."""
+    if isinstance(values, mi.Float):
+        if dr.width(values) != size:
+            raise ValueError(f"tf_adjoint: {size} adjoints expected (got {dr.width(values)})")
+        return values
+    return device_array(mi.Float, np.asarray(values, np.float32).reshape(size))
+
+
+def _device_entries(G, Gt, n: int):
+    """The row-major indices (``mi.UInt32``, ascending: NumPy's ``flatnonzero`` order) of the entries whose adjoint
+    (``G``: 4 per entry, ``Gt``: 1 per entry or None) has a component that is not 0 (NaN counts, -0 does not: the
+    NumPy mask's ``!= 0``)."""
+    i = dr.arange(mi.UInt32, n * n)
+    used = mi.Bool(False)
+    for ch in range(4):
+        used |= dr.gather(mi.Float, G, 4 * i + ch) != 0.0
+    if Gt is not None:
+        used |= Gt != 0.0
+    return dr.compress(used)
+
+
+def _whole_intervals_device(tf, lo: float, hi: float, n: int, ent) -> int:
+    """:func:`whole_intervals` of the entries ``ent`` (``mi.UInt32``) in Dr.Jit: the same break counts of the n grid
+    values (NumPy, n of them), gathered per entry and summed (one read-back)."""
+    x = np.asarray(tf.points[:, 0], np.float32)
+    step = np.float32((hi - lo) / max(n - 1, 1))
+    v = np.float32(lo) + np.arange(n, dtype=np.float32) * step
+    below = device_array(mi.Int32, np.searchsorted(x, v, "left").astype(np.int32))
+    at_most = device_array(mi.Int32, np.searchsorted(x, v, "right").astype(np.int32))
+    i = ent // n
+    j = ent - i * n
+    crossed = dr.select(i < j, dr.gather(mi.Int32, at_most, j) - dr.gather(mi.Int32, at_most, i),
+                        dr.gather(mi.Int32, below, i) - dr.gather(mi.Int32, below, j))
+    return int(dr.sum(mi.UInt64(dr.maximum(crossed - 1, 0)))[0])
+
+
+def _size(ent) -> int:
+    """How many entries ``ent`` holds (NumPy or ``mi.UInt32``)."""
+    return int(ent.size) if isinstance(ent, np.ndarray) else dr.width(ent)
+
+
+def _take(ent, start: int, stop: int):
+    """``ent[start:stop]`` (NumPy or ``mi.UInt32``)."""
+    if isinstance(ent, np.ndarray):
+        return ent[start:stop]
+    stop = min(stop, dr.width(ent))
+    return ent if (start, stop) == (0, dr.width(ent)) else dr.gather(mi.UInt32, ent, dr.arange(mi.UInt32, start, stop))
+
+
+def _entry_adjoint(ent, G, Gt):
+    """``(idx, gC, g_a, g_t)`` of the entries ``ent``: their indices (``mi.UInt32``), colours' adjoint
+    (``mi.Color3f``), opacity's and depth's (``mi.Float``; ``g_t`` None without ``Gt``): uploaded from NumPy's
+    ``G[ent]`` (the code before), or gathered in Dr.Jit (:data:`DEVICE_ENTRIES`: ``ent``, ``G``, ``Gt`` Dr.Jit
+    arrays): the same float32 values."""
+    if isinstance(ent, np.ndarray):
+        idx = device_array(mi.UInt32, ent.astype(np.uint32))
+        Ge = G[ent]
+        gC = _device_colour(Ge[:, :3].astype(np.float32))
+        g_a = device_array(mi.Float, Ge[:, 3].astype(np.float32))
+        g_t = None if Gt is None else device_array(mi.Float, Gt[ent].astype(np.float32))
+        return idx, gC, g_a, g_t
+    gC = mi.Color3f(*[dr.gather(mi.Float, G, 4 * ent + ch) for ch in range(3)])
+    return ent, gC, dr.gather(mi.Float, G, 4 * ent + 3), None if Gt is None else dr.gather(mi.Float, Gt, ent)
+
+
 def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False,
                        totals=None):
     r""":func:`tf_adjoint` by one lane per entry used (review171). A first walk of each entry's pieces (the build's
@@ -378,12 +464,12 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
     C0, A0 = _device_colour(col), device_array(mi.Float, alp)
-    counts = np.zeros(ent.size, np.int64)
     if reverse and totals is not None:  # (review205) each piece carried in the walk that makes it
-        for start in range(0, ent.size, int(lanes)):
-            _fused_block(tf, lo, hi, n, length_over_h, substeps, ent[start:start + int(lanes)], G, Gt, C0, A0, None,
-                         None, None, None, None, None, grad_c, grad_a, totals)
+        for start in range(0, _size(ent), int(lanes)):
+            _fused_block(tf, lo, hi, n, length_over_h, substeps, _take(ent, start, start + int(lanes)), G, Gt, C0, A0,
+                         None, None, None, None, None, None, grad_c, grad_a, totals)
         return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+    counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
         block = device_array(mi.UInt32, ent[start:start + int(lanes)].astype(np.uint32))
         if reverse:
@@ -747,6 +833,64 @@ def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=N
     return C, count
 
 
+@dr.syntax
+def _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, A, B, Cc, pts):
+    """``bad``: :func:`_walk_composites`' recording walk of its lanes ``k`` recording nothing, each piece carried as
+    it is made (:func:`_fused_piece`, into ``pts``, (K, 4) float64) with the lane's sums ``A`` (``mi.Color3f``) and
+    ``B`` as the entries' colour adjoint and depth coefficient and ``Cc``, the lane's composite colour (kept,
+    :func:`_interval_composites`'), as the entry's colour; ``bad``: the lanes with a piece whose reverse pass was not
+    finite."""
+    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
+    _, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    K = int(tf.points.shape[0])
+    lam = dr.opaque(mi.Float, length_over_h)
+    width_e = dr.width(k)
+    wq0 = dr.gather(mi.Float, WQ, q)
+    opq = dr.gather(mi.Bool, OPQ, q)
+    u = dr.zeros(mi.Float, width_e)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    bad = dr.full(mi.Bool, False, width_e)
+    lookup = tf.lookup_arrays
+    while u < u_end:
+        u_next = dr.minimum(u + dr.select(tau > DEPTH_DONE, 2.0, wq0), u_end)
+        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, A, B, Cc, K, pts)
+        bad |= worse
+        u = u_next
+    return bad
+
+
+#: (review217) :func:`_tf_adjoint_shared`'s composite lanes (the whole TF intervals the entries crossed, their sums A
+#: and B) carried in the walk that makes their pieces (:func:`_walk_composites_fused`), as review205's fused walk
+#: carries an entry's own, each piece's depth coefficient :math:`B - A\cdot(c_q - c_{\le j})` from the kept
+#: composite's colour :math:`c_q` (:func:`_interval_composites`', within review183's 1e-6 of the walk's own): no count
+#: walk, no record, no flat pass. Where a piece's reverse pass is not finite, the fused sums are dropped and the lanes
+#: take the walk that records (the code before). With ``totals`` (the fused walk) alone. Also the lanes' mask of B
+#: uploaded as an aligned array, not a Python list. False: counted, recorded, then carried (the code before).
+FUSED_COMPOSITES = True
+
+
+def _composites_fused(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0, acc, B_np, Cq, grad_c, grad_a) -> bool:
+    """:data:`FUSED_COMPOSITES`: the composite lanes ``kk`` carried by :func:`_walk_composites_fused` and added to
+    ``grad_c``, ``grad_a``; False (nothing added) where some piece's reverse pass was not finite."""
+    K = tf.points.shape[0]
+    pts = dr.zeros(mi.Float64, 4 * K)
+    with dr.suspend_grad():
+        A = mi.Color3f(*[mi.Float(dr.gather(mi.Float64, acc[ch], kk)) for ch in range(3)])
+        B = dr.gather(mi.Float, device_array(mi.Float, B_np.astype(np.float32)), kk)
+        Cc = dr.gather(mi.Color3f, Cq, kk)
+        bad = _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0, A, B, Cc, pts)
+        dr.eval(bad, pts)
+        if dr.any(bad)[0]:
+            return False
+        i = dr.arange(mi.UInt32, 3 * K)
+        dr.scatter_add(grad_c, dr.gather(mi.Float64, pts, 4 * (i % K) + i // K), i)
+        dr.scatter_add(grad_a, dr.gather(mi.Float64, pts, 4 * dr.arange(mi.UInt32, K) + 3), dr.arange(mi.UInt32, K))
+        dr.eval(grad_c, grad_a)
+    return True
+
+
 #: :func:`_walk_shared`'s k_first of an entry that crosses no interval whole
 NO_LANE = 0xFFFFFFFF
 
@@ -874,30 +1018,36 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     # A (3) and sum g_C . C_after, per composite lane (PACKET_SCATTER: one array, 4 per lane)
     acc = [dr.zeros(mi.Float64, 4 * lanes_c)] if PACKET_SCATTER else [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]
     diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
-    counts = np.zeros(ent.size, np.int64)
-    for start in range(0, ent.size if totals is None else 0, int(lanes)):
-        block = device_array(mi.UInt32, ent[start:start + int(lanes)].astype(np.uint32))
-        with dr.suspend_grad():
-            cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
-        counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
-    for start in range(0, ent.size if totals is not None else 0, int(lanes)):
-        _fused_block(tf, lo, hi, n, length_over_h, substeps, ent[start:start + int(lanes)], G, Gt, C0, A0, Cq, Eq,
-                     Tq, good, acc[0], diff, grad_c, grad_a, totals)
-    start = 0 if totals is None else ent.size
-    while start < ent.size:
-        csum = np.cumsum(counts[start:start + int(lanes)])
-        stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
-        _shared_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0, A0,
-                      Cq, Eq, Tq, good, acc, diff, grad_c, grad_a)
-        start = stop
+    if totals is not None:  # (review205) the entries' own pieces carried in their walk
+        for start in range(0, _size(ent), int(lanes)):
+            _fused_block(tf, lo, hi, n, length_over_h, substeps, _take(ent, start, start + int(lanes)), G, Gt, C0,
+                         A0, Cq, Eq, Tq, good, acc[0], diff, grad_c, grad_a, totals)
+    else:  # counted, recorded, then carried (review185)
+        counts = np.zeros(ent.size, np.int64)
+        for start in range(0, ent.size, int(lanes)):
+            block = device_array(mi.UInt32, ent[start:start + int(lanes)].astype(np.uint32))
+            with dr.suspend_grad():
+                cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
+            counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
+        start = 0
+        while start < ent.size:
+            csum = np.cumsum(counts[start:start + int(lanes)])
+            stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
+            _shared_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0,
+                          A0, Cq, Eq, Tq, good, acc, diff, grad_c, grad_a)
+            start = stop
     if len(acc) == 1:
         acc = [dr.gather(mi.Float64, acc[0], 4 * dr.arange(mi.UInt32, lanes_c) + ch) for ch in range(4)]
     B_np = np.array(acc[3], np.float64) + np.cumsum(np.array(diff, np.float64))[:lanes_c]
     # the composite lanes some entry crossed whole
     with dr.suspend_grad():
-        used = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0) | mi.Bool((B_np != 0.0).tolist())
+        nonzero = device_array(mi.Bool, B_np != 0.0) if FUSED_COMPOSITES else mi.Bool((B_np != 0.0).tolist())
+        used = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0) | nonzero
         kk = dr.compress(used)
     if dr.width(kk) == 0:
+        return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+    if FUSED_COMPOSITES and totals is not None and _composites_fused(tf, lo, hi, n, length_over_h, substeps, kk, C0,
+                                                                      A0, acc, B_np, Cq, grad_c, grad_a):
         return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
     with dr.suspend_grad():
         _, cnt = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0)
@@ -1165,24 +1315,24 @@ def _walk_pieces_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, gC, 
 
 
 def _entry_terms(ent, G, Gt, totals):
-    """``(idx, gC, g_tau, Ct)`` of :func:`_fused_block`'s entries ``ent``: their indices, colours' adjoint, the depth's
-    coefficient :math:`g_\\alpha e^{-\\tau} + g_\\tau` (0 where the depth is capped, 1e30) and colour, both from the
-    table's ``totals`` ((rgba, depth or None), ``mi.Float``: 4 and 1 per entry; without depths every entry's is below
-    ln 2 and :math:`e^{-\\tau} = 1 - \\alpha`)."""
-    idx = device_array(mi.UInt32, ent.astype(np.uint32))
-    Ge = G[ent]
-    gC = _device_colour(Ge[:, :3].astype(np.float32))
-    rgba, depth = totals
-    Ct = mi.Color3f(*[dr.gather(mi.Float, rgba, idx * 4 + ch) for ch in range(3)])
+    """``(idx, gC, g_tau, Ct, g_a, g_t)`` of :func:`_fused_block`'s entries ``ent``: their indices, colours' adjoint,
+    the depth's coefficient :math:`g_\\alpha e^{-\\tau} + g_\\tau` (0 where the depth is capped, 1e30) and colour,
+    both from the table's ``totals`` ((rgba, depth or None), ``mi.Float``: 4 and 1 per entry; without depths every
+    entry's is below ln 2 and :math:`e^{-\\tau} = 1 - \\alpha`; a third item, review217's: the index in them of the
+    table's first entry, a leveled table's level), and the opacity's and depth's adjoints (:func:`_entry_adjoint`)."""
+    idx, gC, g_a, g_t = _entry_adjoint(ent, G, Gt)
+    rgba, depth, *at = totals
+    at = idx if not at or at[0] == 0 else idx + at[0]  # (review217: a leveled table's level, its first entry)
+    Ct = mi.Color3f(*[dr.gather(mi.Float, rgba, at * 4 + ch) for ch in range(3)])
     if depth is not None:
-        tau_t = dr.gather(mi.Float, depth, idx)
+        tau_t = dr.gather(mi.Float, depth, at)
         open_, ex = tau_t < 1e30, dr.exp(-tau_t)
     else:
-        open_, ex = mi.Bool(True), 1.0 - dr.gather(mi.Float, rgba, idx * 4 + 3)
-    g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * ex, 0.0)
-    if Gt is not None:
-        g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
-    return idx, gC, g_tau, Ct
+        open_, ex = mi.Bool(True), 1.0 - dr.gather(mi.Float, rgba, at * 4 + 3)
+    g_tau = dr.select(open_, g_a * ex, 0.0)
+    if g_t is not None:
+        g_tau += dr.select(open_, g_t, 0.0)
+    return idx, gC, g_tau, Ct, g_a, g_t
 
 
 def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq, Eq, Tq, good, acc, diff, grad_c,
@@ -1194,7 +1344,7 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
     reverse (:func:`_pieces_block`) by :func:`_walk_pieces_fused`, no whole intervals (``acc``, ``diff`` None)."""
     K = tf.points.shape[0]
     shared = Cq is not None
-    idx, gC, g_tau_t, Ct = _entry_terms(ent, G, Gt, totals)
+    idx, gC, g_tau_t, Ct, g_a, g_t = _entry_terms(ent, G, Gt, totals)
     pts = dr.zeros(mi.Float64, 4 * K)
     with dr.suspend_grad():
         if not shared:
@@ -1205,10 +1355,10 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
             dr.scatter_add(grad_a, dr.gather(mi.Float64, pts, 4 * dr.arange(mi.UInt32, K) + 3),
                            dr.arange(mi.UInt32, K))
             dr.eval(grad_c, grad_a)
-            sel = np.flatnonzero(np.array(bad, np.bool_))
+            sel = _flagged(ent, bad)
     if not shared:
-        if sel.size:
-            _fused_fallback(tf, lo, hi, n, length_over_h, substeps, ent[sel], G, Gt, C0, A0, None, None, None, None,
+        if sel is not None:
+            _fused_fallback(tf, lo, hi, n, length_over_h, substeps, sel, G, Gt, C0, A0, None, None, None, None,
                             grad_c, grad_a, totals)
         return
     pts2 = dr.zeros(mi.Float64, 4 * K)
@@ -1217,11 +1367,10 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
                                                            Eq, Tq, good, gC, acc, g_tau_t, Ct, (pts, pts2))
         dr.eval(C_tot, tau_tot, k_first, k_last, bad, pts, pts2, acc)
         pts = pts + pts2
-        Ge = G[ent]
         open_ = tau_tot < 1e30
-        g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
-        if Gt is not None:
-            g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
+        g_tau = dr.select(open_, g_a * dr.exp(-tau_tot), 0.0)
+        if g_t is not None:
+            g_tau += dr.select(open_, g_t, 0.0)
         has = k_first != NO_LANE
         x = mi.Float64(g_tau - dr.dot(gC, C_tot))
         dr.scatter_add(diff, x, dr.minimum(k_first, k_last), has)
@@ -1230,10 +1379,20 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
         dr.scatter_add(grad_c, dr.gather(mi.Float64, pts, 4 * (i % K) + i // K), i)
         dr.scatter_add(grad_a, dr.gather(mi.Float64, pts, 4 * dr.arange(mi.UInt32, K) + 3), dr.arange(mi.UInt32, K))
         dr.eval(diff, grad_c, grad_a)
-        sel = np.flatnonzero(np.array(bad, np.bool_))
-    if sel.size:
-        _fused_fallback(tf, lo, hi, n, length_over_h, substeps, ent[sel], G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c,
+        sel = _flagged(ent, bad)
+    if sel is not None:
+        _fused_fallback(tf, lo, hi, n, length_over_h, substeps, sel, G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c,
                         grad_a, totals)
+
+
+def _flagged(ent, bad):
+    """The entries of ``ent`` where ``bad`` (``mi.Bool`` per entry) holds, as ``ent`` is held (NumPy or
+    ``mi.UInt32``: ``dr.compress``, :data:`DEVICE_ENTRIES`), or None where none."""
+    if isinstance(ent, np.ndarray):
+        sel = np.flatnonzero(np.array(bad, np.bool_))
+        return ent[sel] if sel.size else None
+    sel = dr.compress(bad)
+    return dr.gather(mi.UInt32, ent, sel) if dr.width(sel) else None
 
 
 def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c, grad_a,
@@ -1242,7 +1401,7 @@ def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq
     recorded (:func:`_walk_shared`, or :func:`_piece_bound` and :func:`_walk_pieces` where ``Cq`` is None), the
     forward passes on those pieces alone (:func:`_carry_pieces`' ``forward_only``), with :func:`_fused_piece`'s
     coefficients (the table's C and depth)."""
-    idx, gC, g_tau_t, Ct = _entry_terms(e, G, Gt, totals)
+    idx, gC, g_tau_t, Ct = _entry_terms(e, G, Gt, totals)[:4]
     shared = Cq is not None
     with dr.suspend_grad():
         if shared:
@@ -1253,7 +1412,7 @@ def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq
     total = int(counts.sum())
     offsets = device_array(mi.UInt32, (np.cumsum(counts) - counts).astype(np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = device_array(mi.Float, np.repeat(np.arange(e.size, dtype=np.float32), counts))
+    rec[7] = device_array(mi.Float, np.repeat(np.arange(_size(e), dtype=np.float32), counts))
     with dr.suspend_grad():
         if shared:
             scratch = [dr.zeros(mi.Float64, 4 * dr.width(good))]  # (the whole intervals' shares: already in acc)
@@ -2133,28 +2292,32 @@ class PreintegrationTable:
         ``(g, g_tau)``, the entries' adjoint summed by the replay itself (:class:`rcq.march.adjoint_tf.TableAdjoint`:
         4 per entry, and 1 per entry by its depth or None) instead of Z's gradient."""
         Z, Zt, color, alpha = self._tf_delta
-        if given is not None:
+        if given is None:
+            with dr.resume_grad():
+                given = (dr.grad(Z), None if Zt is None else dr.grad(Zt))
+        if DEVICE_ENTRIES:  # (review217) kept in Dr.Jit: tf_adjoint reads them there where it walks fused
+            g, gt = mi.Float(given[0]), None if given[1] is None else mi.Float(given[1])
+        else:
             g = np.array(given[0], np.float32)
             gt = None if given[1] is None else np.array(given[1], np.float32)
-        else:
-            with dr.resume_grad():
-                g = np.array(dr.grad(Z), np.float32)
-                gt = None if Zt is None else np.array(dr.grad(Zt), np.float32)
         K = self.tf.points.shape[0]
         gc, ga = np.zeros((K, 3)), np.zeros(K)
         block, block_t = self.n * self.n * 4, self.n * self.n
-        # (review205) the table's own entries for the fused walk (FUSED_WALK; a leveled table's levels keep none)
-        totals = None
-        if type(self) is PreintegrationTable and self.texture is not None:
-            totals = (self.texture.tensor().array, None if self.depth is None else self.depth.tensor().array)
         for k, length in enumerate(self._tf_lengths()):
             # (review191: the NumPy slices as they are; mi.Float of them was copied back to NumPy by tf_adjoint)
-            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, g[k * block:(k + 1) * block],
-                              None if gt is None else gt[k * block_t:(k + 1) * block_t], self.substeps,
-                              color=color, alpha=alpha, totals=totals)
+            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, _block(g, k, block),
+                              None if gt is None else _block(gt, k, block_t), self.substeps,
+                              color=color, alpha=alpha, totals=self._totals(k))
             gc += c
             ga += a
         return gc, ga
+
+    def _totals(self, level: int):
+        """(review205) The table's own entries for :func:`tf_adjoint`'s fused walk (:data:`FUSED_WALK`):
+        ``(rgba, depth or None)``, as it holds them."""
+        if self.texture is None:
+            return None
+        return self.texture.tensor().array, None if self.depth is None else self.depth.tensor().array
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: textures of :func:`range_derivatives` (8 channels, bilinear as the table; 2 channels,
@@ -2282,6 +2445,16 @@ def depth_shares(W, t, m, S):
     return [dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0) * inv for w_k, t_k in zip(W, t, strict=True)]
 
 
+def _block(values, k: int, size: int):
+    """``values[k size:(k + 1) size]`` (NumPy or ``mi.Float``, a leveled table's level k; the whole array where it
+    is one block)."""
+    if isinstance(values, np.ndarray):
+        return values[k * size:(k + 1) * size]
+    if k == 0 and dr.width(values) == size:
+        return values
+    return dr.gather(mi.Float, values, dr.arange(mi.UInt32, k * size, (k + 1) * size))
+
+
 def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell, tf_delta=None):
     r""":math:`-\ln(1 - \alpha)` of the bilinear lookup at the table position ``p`` of the depth texture
     ``depth`` (``nx`` by ``ny`` texels), from its entries' depths by a log-sum-exp
@@ -2397,6 +2570,8 @@ class LeveledTable:
         self._inv_count = dr.opaque(mi.Float, 1.0 / self.count)
         self._top = dr.opaque(mi.Float, 1.0 - 0.5 / self.n)
         self.bytes = sum(t.bytes for t in self.levels) + base.bytes
+        #: which levels keep depths (review217: the fused walk's totals, :meth:`_totals`)
+        self._level_depths = [t.depth is not None for t in self.levels]
         for t in self.levels[1:]:  # in the stack now: only level 0's own texture is read (the flags)
             t.texture = t.depth = None
         dr.sync_thread()
@@ -2437,6 +2612,16 @@ class LeveledTable:
     def tf_gradient(self, given=None):
         """:meth:`PreintegrationTable.tf_gradient`, summed over the levels."""
         return PreintegrationTable.tf_gradient(self, given)
+
+    def _totals(self, level: int):
+        """(review217) The level's entries in the stack for :func:`tf_adjoint`'s fused walk: ``(rgba, depth or None,
+        first)``, the stack's arrays as they are and the level's first entry in them (its depth None where the level
+        kept none: its entries are then below ln 2, and the stack's zeros there are no depths). False
+        (:data:`LEVELED_FUSED`): None, the walk that counts, records, then carries (the code before)."""
+        if not LEVELED_FUSED:
+            return None
+        depth = self.depth.tensor().array if self.depth is not None and self._level_depths[level] else None
+        return self.stack.tensor().array, depth, level * self.n * self.n
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: :meth:`PreintegrationTable.range_derivative_textures` of every level, stacked along
@@ -2513,6 +2698,12 @@ class LeveledTable:
         return _depth_lookup(self.depth, None if ends is None else self._derivatives[1], p, self._attached, ends,
                              float(self.n), float(self.n * self.count), lambda p: self._cell(p, level),
                              None if self._tf_delta is None else self._tf_delta[1])
+
+
+#: (review217) a :class:`LeveledTable`'s levels take :func:`tf_adjoint`'s fused walk (review205's, with each level's
+#: entries from the stack, :meth:`LeveledTable._totals`); False: none (the code before: the walk that counts, records,
+#: then carries)
+LEVELED_FUSED = True
 
 
 def level_count(samples_per_voxel: float, f_max: float = 64.0) -> int:
