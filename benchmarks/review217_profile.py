@@ -22,7 +22,7 @@ from common import add_variant, gradient_timers, save_rows
 from review205_profile import STAGES as STAGES_205
 from review217_grad import DEFAULT_ARMS, parse_arm
 
-STAGES = STAGES_205 + ("_device_entries", "_whole_intervals_device", "_entry_terms", "_walk_fused",
+STAGES = STAGES_205 + ("_device_entries", "_whole_intervals_device", "_entry_terms", "_walk_fused", "_composites_fused",
                        "_walk_pieces_fused")
 
 

@@ -250,12 +250,13 @@ def _pts64():
 def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, monkeypatch):
     """The 64-point TF (hard values, :func:`_pts64`) with order="preintegrated", f = 1, table 64, through
     renderer.backward (the replay, TableAdjoint, tf_gradient, tf_adjoint with the switches on: the entries in Dr.Jit,
-    the fused walk and fused composites, a spy sees them): 16 opacities and 12 colours across the TF (the opacities'
-    neighbours of 0 and 1 among them), within review159's 2e-4 of max|fd| of the float64 twin's central differences (h = 1e-4; review159's
-    derivation of the tolerance: the twin's entries agree with the float32 table to 2e-5, the build's derivative is
-    that of a quadrature with its cuts held; the opacity of 1 and the 0s are left out of the FD set: one-sided there,
-    review159's own test). And a wrong adjoint fails it: the composite lanes' share dropped (their carry said done),
-    the opacities err by more than the tolerance."""
+    the fused walk, the known segments and the fused composites, a spy sees them): 16 opacities and 12 colours across
+    the TF (the opacities' neighbours of 0 and 1 among them) within review159's 2e-4 of max|fd| of the float64 twin's
+    central differences (h = 1e-4; review159's derivation of the tolerance: the twin's entries agree with the float32
+    table to 2e-5, the build's derivative is that of a quadrature with its cuts held; the opacity of 1 and the 0s are
+    left out of the FD set: one-sided there, review159's own test). Measured 3.0e-6 (opacities), 1.7e-6 (colours).
+    And a wrong adjoint fails it: the composite lanes' share dropped (their carry said done), the opacities err by
+    more than the tolerance."""
     from rcq.volume import preintegrate as P
     from tests.test_gradients import _clear_preintegrated_rays, _reverse, _scene, _twin_loss
 
@@ -307,3 +308,58 @@ def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, mon
             wrong = _reverse(scene2, f"integrator.{kind}", o, d, dL)[pick_a]
             monkeypatch.setattr(P, "_composites_fused", spy)
             assert np.abs(wrong - fd).max() / np.abs(fd).max() > 2e-4
+
+
+@pytest.mark.parametrize("K", [5, 64, 300])
+def test_lookup_near_finds_the_counts_segment_from_any_guess(rng, K):
+    """KNOWN_SEGMENT: _lookup_near (the segment from the piece's interval, moved up or down where the value lies past
+    a break) against LinearTF.lookup_arrays (the count of breaks at or below the value; from 256 points its binary
+    search), bit for bit in every output (k, k1, t, colour, opacity; compared as uint32, so NaN's bits too), for
+    every guess q in 0 .. K from each value: values random, exactly at each break and one float32 ulp either side,
+    below the first and above the last, -inf, +inf and NaN, on a TF whose positions include a float32 tie (1/3 and
+    1/3 + 1e-12: one float32 value, the count takes the later point). Checked to fail: with the loop's downward step
+    left out, a guess above the value keeps its wrong segment."""
+    from rcq.optics.transfer import LinearTF
+    from rcq.volume.preintegrate import _lookup_near
+
+    x = np.r_[0.0, np.sort(rng.uniform(0.01, 0.99, K - 4)), 1 / 3, 1 / 3 + 1e-12, 1.0]
+    x = np.unique(x)
+    x = np.sort(np.r_[x, np.linspace(0.001, 0.002, K - x.size)]) if x.size < K else x
+    assert x.size == K and np.any(np.diff(x.astype(np.float32)) == 0)
+    tf = LinearTF(np.c_[x, rng.uniform(0, 1, (K, 3)), rng.uniform(0, 1, K)])
+    x32 = x.astype(np.float32)
+    v = np.r_[rng.uniform(-0.1, 1.1, 64), x32, np.nextafter(x32, np.float32(-1)), np.nextafter(x32, np.float32(2)),
+              -np.inf, np.inf, np.nan].astype(np.float32)
+    C0 = mi.Color3f(*[mi.Float(tf.points[:, 1 + c].astype(np.float32)) for c in range(3)])
+    A0 = mi.Float(tf.points[:, 4].astype(np.float32))
+    X = mi.Float(x32)
+    vv = mi.Float(np.tile(v, K + 1))
+    qq = mi.UInt32(np.repeat(np.arange(K + 1, dtype=np.uint32), v.size))
+    ref = tf.lookup_arrays(vv, C0, A0)
+    out = _lookup_near(X, K, qq, vv, C0, A0)
+
+    def bits(a):
+        return np.asarray(a).view(np.uint32) if np.asarray(a).dtype == np.float32 else np.asarray(a)
+
+    for r, o in zip(ref, out, strict=True):
+        assert np.array_equal(bits(r), bits(o))
+    assert np.asarray(ref[0]).max() == K - 1 and np.asarray(ref[0]).min() == 0
+
+
+def test_known_segment_changes_no_bit_of_the_adjoint(rng, monkeypatch, one_thread):
+    """KNOWN_SEGMENT on against off in tf_adjoint's fused walks (shared and reverse) and the fused composites, on
+    review185's six cases with the hard adjoints above: the same bits (one thread)."""
+    from rcq.volume import preintegrate as P
+
+    mod = _mod("test_review185")
+    for case in range(6):
+        K, n, length, hard, x = mod.CASES[case]
+        tf = mod._tf(rng, K, hard, x)
+        table = P.PreintegrationTable(tf, 0.0, 1.0, n, length)
+        g, gt = _hard_adjoints(rng, n, table.depth is not None)
+        for method in ("shared", "reverse"):
+            monkeypatch.setattr(P, "KNOWN_SEGMENT", False)
+            ref = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=table._totals(0))
+            monkeypatch.setattr(P, "KNOWN_SEGMENT", True)
+            out = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=table._totals(0))
+            assert np.array_equal(out[0], ref[0]) and np.array_equal(out[1], ref[1]), (case, method)

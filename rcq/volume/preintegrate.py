@@ -841,7 +841,7 @@ def _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, A,
     :func:`_interval_composites`'), as the entry's colour; ``bad``: the lanes with a piece whose reverse pass was not
     finite."""
     s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
-    _, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
     K = int(tf.points.shape[0])
     lam = dr.opaque(mi.Float, length_over_h)
     width_e = dr.width(k)
@@ -855,7 +855,8 @@ def _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, A,
     lookup = tf.lookup_arrays
     while u < u_end:
         u_next = dr.minimum(u + dr.select(tau > DEPTH_DONE, 2.0, wq0), u_end)
-        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, A, B, Cc, K, pts)
+        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, A, B, Cc, K, pts,
+                                        (X, q))
         bad |= worse
         u = u_next
     return bad
@@ -1218,15 +1219,51 @@ def _sent_also(u):
 PHASE0_EVAL = True
 
 
-def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K, pts):
+#: (review217) :func:`_fused_piece` finds its quarter points' TF segments from the interval its piece lies in
+#: (:func:`_lookup_near`: a guess checked against the segment's two breaks, which the lookup gathers anyway, and moved
+#: where a value rounded past one), not by :meth:`~rcq.optics.transfer.LinearTF.lookup_arrays`' count of the breaks
+#: at or below the value (K - 1 compares a lookup, two lookups a piece: 126 of a 64-point TF's loop body); the same
+#: segment, so the same bits. False: the count (the code before).
+KNOWN_SEGMENT = True
+
+
+@dr.syntax
+def _lookup_near(X, K: int, q, v, color, alpha):
+    """:meth:`~rcq.optics.transfer.LinearTF.lookup_arrays` of ``v`` (``(k, k1, t, raw_c, raw_a)``, the same arithmetic
+    and bits) with its segment k found from the interval q (between breaks q - 1 and q) the value lies in: k = q - 1
+    (within [0, K - 1]), moved up while ``v >= X[k + 1]`` and down while not ``v >= X[k]`` (NaN too), which ends at
+    the largest k >= 1 with X[k] <= v, else 0: the count's k for sorted X (ties included). A walk's quarter point
+    lies inside its piece's interval but where rounding moves it past a break (a piece within rounding of one) or
+    the entry's d is 0 (q from no break): a step or a few."""
+    k = dr.minimum(dr.select(q > 0, q - 1, 0), K - 1)
+    up = (k < K - 1) & (v >= dr.gather(mi.Float, X, dr.minimum(k + 1, K - 1)))
+    down = (k > 0) & ~(v >= dr.gather(mi.Float, X, k))
+    while up | down:
+        k = dr.select(up, k + 1, dr.select(down, k - 1, k))
+        up = (k < K - 1) & (v >= dr.gather(mi.Float, X, dr.minimum(k + 1, K - 1)))
+        down = (k > 0) & ~(v >= dr.gather(mi.Float, X, k))
+    k1 = dr.minimum(k + 1, K - 1)
+    x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
+    span = x1 - x0
+    t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
+    c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
+    a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
+    return k, k1, t, dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0)
+
+
+def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K, pts, near=None):
     r""":func:`_adjoint_piece`'s piece (the same arithmetic, so the walk's C, T and tau keep their bits) with
     :func:`_carry_pieces`' carry of it (reverse, packet) done at once: its loss part :math:`T\,g_C\cdot P +
     c_\tau\,\Delta\tau`, :math:`c_\tau = g_\tau - g_C\cdot(C_t - C_{\le i})` (``Ct`` the entry's colour from the
     table), differentiated by the quarter points' opacities (one reverse pass of the piece's own primal), and the
     colours' closed form, scatter-added into ``pts`` ((K, 4) float64, point-major, :func:`_hat_scatter_points`).
     Returns ``(C, T, tau, bad)``: after the piece, and where its reverse pass was not finite (its opacities' share
-    left out here, as :func:`_reverse_opacities` leaves it: the forward passes take those pieces)."""
+    left out here, as :func:`_reverse_opacities` leaves it: the forward passes take those pieces). ``near``: ``(X,
+    q)``, the TF's breaks and the piece's interval, for :func:`_lookup_near` (:data:`KNOWN_SEGMENT`)."""
     width = u_next - u
+    if near is not None and KNOWN_SEGMENT:
+        def lookup(v, C0, A0):
+            return _lookup_near(near[0], K, near[1], v, C0, A0)
     k_1, k1_1, t_1, rc1, ra1 = lookup(dr.fma(dr.fma(0.25, width, u), d, s0), C0, A0)
     k_3, k1_3, t_3, rc3, ra3 = lookup(dr.fma(dr.fma(0.75, width, u), d, s0), C0, A0)
     c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
@@ -1271,7 +1308,7 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
-                                        pts[0])
+                                        pts[0], (X, q))
         bad |= worse
         ib, u, phase, k_first = _past_piece(X, K, rising, row, good, s_f, d, u_end, u_brk, u_next, ib, phase, k_first)
     # (phase 0's state evaluated here: else its loop ran in a kernel of its own for its scatter-adds, and the next
@@ -1285,7 +1322,7 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
-                                        pts[1])
+                                        pts[1], (X, q))
         bad |= worse
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
@@ -1307,7 +1344,7 @@ def _walk_pieces_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, gC, 
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
-                                        pts)
+                                        pts, (X, q))
         bad |= worse
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
