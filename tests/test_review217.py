@@ -100,7 +100,7 @@ def test_device_entries_change_no_bit(rng, monkeypatch, one_thread, method, case
 
 def test_device_entries_of_no_adjoint_and_wrong_sizes(rng, monkeypatch):
     """No entry used (every adjoint 0 or -0.0): zeros, as before; an adjoint array of the wrong size: a ValueError
-    that says how many were expected (before: NumPy's reshape error)."""
+    that names the array and how many it must hold (before: NumPy's reshape error)."""
     from rcq.volume import preintegrate as P
 
     mod = _mod("test_review185")
@@ -111,8 +111,10 @@ def test_device_entries_of_no_adjoint_and_wrong_sizes(rng, monkeypatch):
     g[::7] = -0.0
     gc, ga = P.tf_adjoint(tf, 0.0, 1.0, n, 1.0, mi.Float(g), None, totals=totals)
     assert not gc.any() and not ga.any() and gc.shape == (6, 3)
-    with pytest.raises(ValueError, match=f"{4 * n * n} adjoints expected"):
+    with pytest.raises(ValueError, match=f"g must hold {4 * n * n} adjoints"):
         P.tf_adjoint(tf, 0.0, 1.0, n, 1.0, mi.Float(g[:-4]), None, totals=totals)
+    with pytest.raises(ValueError, match=f"g_tau must hold {n * n} adjoints"):
+        P.tf_adjoint(tf, 0.0, 1.0, n, 1.0, mi.Float(g), mi.Float(g[:n * n - 1]), totals=totals)
 
 
 @pytest.mark.parametrize("case", range(6))

@@ -252,7 +252,7 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
     if DEVICE_ENTRIES and fused is not None and method in ("reverse", "shared", "auto"):
         # (review217) the entries' mask, their indices and adjoints in Dr.Jit: no copy of the 4 n^2 adjoints to NumPy
-        G, Gt = _on_device(g, 4 * n * n), None if g_tau is None else _on_device(g_tau, n * n)
+        G, Gt = _on_device(g, 4 * n * n, "g"), None if g_tau is None else _on_device(g_tau, n * n, "g_tau")
         ent = _device_entries(G, Gt, n)
         if dr.width(ent) == 0:
             return grad_c, grad_a
@@ -365,12 +365,12 @@ def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
 DEVICE_ENTRIES = True
 
 
-def _on_device(values, size: int):
-    """``values`` (``mi.Float`` or NumPy, ``size`` of them) as a ``mi.Float``: a Dr.Jit array as it is, NumPy copied
-    to aligned memory (:func:`~rcq.backend.device_array`)."""
+def _on_device(values, size: int, name: str):
+    """``values`` (``mi.Float`` or NumPy, ``size`` of them: ``name``'s, for the error) as a ``mi.Float``: a Dr.Jit
+    array as it is, NumPy copied to aligned memory (:func:`~rcq.backend.device_array`)."""
     if isinstance(values, mi.Float):
         if dr.width(values) != size:
-            raise ValueError(f"tf_adjoint: {size} adjoints expected (got {dr.width(values)})")
+            raise ValueError(f"tf_adjoint: {name} must hold {size} adjoints (got {dr.width(values)})")
         return values
     return device_array(mi.Float, np.asarray(values, np.float32).reshape(size))
 
