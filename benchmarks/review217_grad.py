@@ -11,7 +11,11 @@ saved: medians (and every time), each arm's ratio to the forward render and to t
 time in each gradient (synced around it, median), and each arm's gradient's largest difference from the first's
 over its largest.
 
-    python benchmarks/review217_grad.py [--res 256] [--repeats 9] [--points 0 64] [--arms new old:...] [--json FILE]
+``--error-target E`` adds ``error_target`` E to the integrator (a leveled table: one table per step length,
+``rcq.volume.preintegrate.LeveledTable``; its arms ``new old:rcq.volume.preintegrate.LEVELED_FUSED=False``).
+
+    python benchmarks/review217_grad.py [--res 256] [--repeats 9] [--points 0 64] [--arms new old:...]
+        [--error-target E] [--json FILE]
 """
 
 from __future__ import annotations
@@ -41,15 +45,45 @@ def parse_arm(spec: str):
     return name, sets
 
 
-def measure(points: int, res: int, repeats: int, arms: list) -> dict:
+def _scene_with(res: int, points: int, error_target: float):
+    """``grad_cost_preintegrated._scene``, with ``error_target`` added to the integrator where it is above 0."""
+    import re
+    import tempfile
+
+    from grad_cost_preintegrated import _scene
+
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+
+    if error_target <= 0.0:
+        return _scene(res, points)
+    path = rcq.scenes.path("mni.xml")
+    text = open(path, encoding="utf-8").read()
+    if points:
+        import numpy as np
+
+        rows = re.search(r'name="tf_points" value="([^"]*)"', text).group(1)
+        pts = np.array([[float(x) for x in r.split()] for r in rows.split(";") if r.strip()])
+        x = np.linspace(pts[0, 0], pts[-1, 0], points)
+        new = np.column_stack([x] + [np.interp(x, pts[:, 0], pts[:, c]) for c in range(1, 5)])
+        text = text.replace(rows, "; ".join(" ".join(f"{v:.6g}" for v in r) for r in new))
+    text = text.replace('value="data/mni.vol"', f'value="{os.path.join(os.path.dirname(path), "data", "mni.vol")}"')
+    tag = '<integrator type="raycast" id="integrator">'
+    text = text.replace(tag, f'{tag}\n        <float name="error_target" value="{error_target}"/>')
+    out = os.path.join(tempfile.mkdtemp(), "mni_et.xml")
+    with open(out, "w", encoding="utf-8") as f:
+        f.write(text)
+    return load_scene(out, res=str(res), shading="none", order="preintegrated")
+
+
+def measure(points: int, res: int, repeats: int, arms: list, error_target: float = 0.0) -> dict:
     import drjit as dr
     import numpy as np
-    from grad_cost_preintegrated import _scene
 
     from rcq.analysis import fit
     from rcq.volume import preintegrate as P
 
-    scene = _scene(res, points)
+    scene = _scene_with(res, points, error_target)
     forward, grad = gradient_timers(scene, fit.tf_keys(scene))
     adj = []
     orig_adj = P.tf_adjoint
@@ -99,8 +133,9 @@ def measure(points: int, res: int, repeats: int, arms: list) -> dict:
                 adj_s[name].append(sum(adj))
     med = {n: statistics.median(v) for n, v in times.items()}
     first = names[0]
-    out = {"points": points or 7, "table_n": scene.integrator().renderer.plan(scene).table.n,
-           "forward_s": med["forward"], "times": times}
+    table = scene.integrator().renderer.plan(scene).table
+    out = {"points": points or 7, "table_n": table.n, "levels": getattr(table, "count", 1),
+           "error_target": error_target, "forward_s": med["forward"], "times": times}
     for n in names:
         out[n] = {"gradient_s": med[n], "ratio": med[n] / med["forward"], "over_first": med[n] / med[first],
                   "tf_adjoint_s": statistics.median(adj_s[n]),
@@ -114,6 +149,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--points", type=int, nargs="+", default=[0, 64], help="0: the scan's own 7-point TF")
     ap.add_argument("--arms", nargs="+", default=DEFAULT_ARMS)
+    ap.add_argument("--error-target", type=float, default=0.0)
     ap.add_argument("--json", default="results-review217-grad.json")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     add_variant(ap)
@@ -122,19 +158,21 @@ def main(argv=None) -> int:
 
     rcq.set_variant(args.variant)
     if args.child is not None:
-        print(json.dumps(measure(args.child, args.res, args.repeats, args.arms)))
+        print(json.dumps(measure(args.child, args.res, args.repeats, args.arms, args.error_target)))
         return 0
     rows = []
     for points in args.points:
         with open("/proc/loadavg") as f:
             load = " ".join(f.read().split()[:3])
         cmd = [sys.executable, os.path.abspath(__file__), "--child", str(points), "--res", str(args.res),
-               "--repeats", str(args.repeats), "--variant", args.variant, "--arms", *args.arms]
+               "--repeats", str(args.repeats), "--variant", args.variant, "--error-target", str(args.error_target),
+               "--arms", *args.arms]
         r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
         with open("/proc/loadavg") as f:
             r["load"] = [load, " ".join(f.read().split()[:3])]
         rows.append(r)
-        print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']} (load {r['load'][0]} -> "
+        print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']} x {r['levels']} (load {r['load'][0]} "
+              f"-> "
               f"{r['load'][1]}): forward {r['forward_s'] * 1e3:.1f} ms", flush=True)
         for spec in args.arms:
             n = parse_arm(spec)[0]
