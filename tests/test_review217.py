@@ -14,11 +14,15 @@ carried by two walks and a flat pass, their mask uploaded from a Python list. No
   from the kept composite's colour (within review183's 1e-6 of the walk's own): within review185's bound of before;
   a lane with a piece whose reverse pass is not finite sends all of them back to the walk that records (bit for bit);
 * ``LEVELED_FUSED``: a leveled table's levels (``error_target``) take review205's fused walk, each level's entries
-  read from the stack (a level without depths: 1 - alpha), where before they took the walk that counts and records.
+  read from the stack (a level without depths: 1 - alpha), where before they took the walk that counts and records;
+* ``KNOWN_SEGMENT``: the fused walks' TF lookups take their segment from the piece's interval, checked against its two
+  breaks and moved where rounding passed one (``_lookup_near``), not by 63 compares a lookup at 64 points: the same
+  segment, so the same bits.
 
-Measured (BENCHMARKS.md review217, loaded, alternated): ``tf_gradient`` on a gradient's captured adjoints 373 -> 326 ms
-(0.87, A/A 0.95), the host's share 195 -> 125 ms. The reference: central differences of the float64 twin on a 64-point
-TF (a wrong composite carry, dropped on purpose, fails them).
+Measured (BENCHMARKS.md review217, loaded, alternated): ``tf_gradient`` on a gradient's captured 64-point adjoints 698
+-> 511 ms (0.73, A/A 0.96), the host's share 351 -> 168 ms; the 64-point gradient 6.59 -> 5.33 forward renders (0.81);
+7 points unchanged. The reference: central differences of the float64 twin on a 64-point TF (a wrong composite carry,
+dropped on purpose, fails them).
 """
 
 from __future__ import annotations
@@ -276,6 +280,17 @@ def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, mon
         return taken[-1]
 
     monkeypatch.setattr(P, "_composites_fused", spy)
+    seen = {"entries": 0, "near": 0}
+    orig_entries, orig_near = P._device_entries, P._lookup_near
+
+    def count(name, fn):
+        def run(*a):
+            seen[name] += 1
+            return fn(*a)
+        return run
+
+    monkeypatch.setattr(P, "_device_entries", count("entries", orig_entries))
+    monkeypatch.setattr(P, "_lookup_near", count("near", orig_near))
     pick_a = np.r_[0, 5, 9, 12, 18, 25, 30, 33, 39, 41, 47, 50, 55, 58, 61, 63]
     # (colours inside (h, 1 - h): a colour of 1 cannot be raised, review159's own test takes it one-sided)
     pick_c = [(0, 3), (0, 19), (0, 44), (1, 7), (1, 30), (1, 63), (2, 0), (2, 15), (2, 36), (2, 52), (0, 60), (1, 50)]
@@ -304,7 +319,7 @@ def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, mon
         assert np.abs(fd).max() > 1e-2
         assert err < 2e-4, kind
         if kind == "tf_points_alpha":  # a wrong adjoint: the composites' share dropped
-            assert taken and all(taken)
+            assert taken and all(taken) and seen["entries"] and seen["near"]
             monkeypatch.setattr(P, "_composites_fused", lambda *a: True)
             scene2, _ = _scene(rng, integrator, data=data)
             wrong = _reverse(scene2, f"integrator.{kind}", o, d, dL)[pick_a]

@@ -1009,7 +1009,9 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     :func:`_pieces_block`'s lane with g_C = A, g_tau = B, C_tot = c_q, carried by one reverse pass per composite
     piece (:func:`_carry_pieces`). B's :math:`g_\tau - g_C\cdot C` part is the entry's alone, added over its
     consecutive whole intervals by a difference array and a prefix sum. ``totals`` (the table's entries, review205):
-    the entries' own pieces carried in their walk (:func:`_fused_block`)."""
+    the entries' own pieces carried in their walk (:func:`_fused_block`), and (review217, :data:`FUSED_COMPOSITES`)
+    the composite lanes' in theirs (:func:`_composites_fused`); ``ent``, ``G``, ``Gt``: NumPy, or Dr.Jit arrays
+    (:data:`DEVICE_ENTRIES`, with ``totals``)."""
     K = tf.points.shape[0]
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
