@@ -8,14 +8,15 @@ again (A/A). Each version's image is compared with ``before``'s bit for bit. ``-
 march kernel IR there, to be counted by ``kernel_asm.py`` (LLVM 19 -O3, the march's loop).
 
 * ``before``: every review207 switch off (the code before);
-* ``now``: the switches as the code ships them (all but ``apron``); ``same``: ``now`` again; ``all``: every switch on;
-* ``apron``: only :data:`rcq.volume.packed.APRON` (bricks stored with their cells' far corners);
+* ``now``: the switches as the code ships them; ``same``: ``now`` again; ``all``: every switch on;
+* (``apron``, :data:`rcq.volume.packed.APRON`, bricks stored with their cells' far corners: removed by review219,
+  no win in five A/B runs at 1.42 times the memory; ``benchmarks/review219_ab.py`` timed it)
 * ``count``: only :data:`rcq.march.march.COUNT_FROM_VISITS` (the samples counted after the loop);
 * ``guard``: only :data:`rcq.optics.composite.floating.GUARD_NONZERO` (the compensated sums' guard in the loop
   mask's polarity);
 * ``exp``: only :data:`rcq.optics.composite.floating.EXP_NONPOSITIVE` (the exponential without its overflow case);
 * ``tiled``: only :data:`rcq.renderer.TILED_COUNT_ASKED` (the tiled march evaluates the counts only where asked);
-* ``all_but_X``: every switch but X (``all_but_apron`` is ``now``); ``on_X_Y``: only X and Y.
+* ``all_but_X``: every switch but X; ``on_X_Y``: only X and Y.
 
     python review207_body.py [--rounds 11] [--res 512] [--versions before now same ...] [--dump DIR] [--json out.json]
 """
@@ -30,7 +31,7 @@ import time
 from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 #: each switch (module, name) and its value in ``now``
-SWITCHES = {"apron": ("rcq.volume.packed", "APRON"), "count": ("rcq.march.march", "COUNT_FROM_VISITS"),
+SWITCHES = {"count": ("rcq.march.march", "COUNT_FROM_VISITS"),
             "guard": ("rcq.optics.composite.floating", "GUARD_NONZERO"),
             "exp": ("rcq.optics.composite.floating", "EXP_NONPOSITIVE"),
             "tiled": ("rcq.renderer", "TILED_COUNT_ASKED")}
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
     import rcq.volume.packed as packed
 
     @contextlib.contextmanager
-    def bricks(v):  # a probe_b16 version: 16^3 bricks (17^3 stored with the apron)
+    def bricks(v):  # a probe_b16 version: 16^3 bricks
         edge = 16 if "b16" in v else packed.BRICK
         old = packed.BRICK, packed._SHIFT
         packed.BRICK, packed._SHIFT = edge, edge.bit_length() - 1

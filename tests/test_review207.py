@@ -8,10 +8,8 @@ image and the same per-ray sample counts bit for bit:
   the old sum where the sample is empty, ``select(zero, s, t)``; Dr.Jit's loop then selects
   ``select(active, new, old)``. With the guard written the loop mask's way round, ``select(~zero, t, s)``, LLVM
   folds the two into one masked operation per sum: 419 -> 396.
-* ``rcq.volume.packed.APRON`` (off: a float32 render's peak 4.20 -> 6.04 bytes a voxel for a gain the loaded
-  machine did not resolve): the bricks are stored with the voxels their cells' far corners reach (9^3 per 8^3
-  brick), so a cell's eight corners are at constant offsets from its first corner and each axis's brick term is
-  taken once: 419 -> 404.
+* (``rcq.volume.packed.APRON``, bricks stored with their cells' far corners, 419 -> 404, shipped off and removed
+  by review219: no win in five alternated A/B runs, at 1.42 times the grid's memory; BENCHMARKS.md "review219".)
 * ``rcq.march.march.COUNT_FROM_VISITS``: the per-ray sample count, a float of loop state and an add a sample, is
   counted after the loop from where the visit counter stopped: 419 -> 412. (And a user's tiled render, which never
   reads the counts, no longer evaluates them: ``rcq.renderer.TILED_COUNT_ASKED``.)
@@ -31,7 +29,7 @@ from tests.conftest import grid_scene
 
 _TF = "0 0 0 0 0; 0.5 1 0.5 0 0.4; 3 0 0.5 1 0.9"
 
-_SWITCHES = [("rcq.volume.packed", "APRON"), ("rcq.march.march", "COUNT_FROM_VISITS"),
+_SWITCHES = [("rcq.march.march", "COUNT_FROM_VISITS"),
              ("rcq.optics.composite.floating", "GUARD_NONZERO"), ("rcq.optics.composite.floating", "EXP_NONPOSITIVE")]
 
 
@@ -110,10 +108,10 @@ def _grid(rng, shape=(26, 21, 19)):
     {"order": "pre"},
 ])
 def test_shorter_loop_changes_no_pixel_and_no_sample(rng, monkeypatch, options):
-    """A user renders with any option set; with review207's four switches on, the image and every ray's sample
-    count are those of the loop before bit for bit (the apron's bricks hold the same values, the guards select the
-    same operands, the exponential is ``dr.exp``'s polynomial, the counts are integers). The throughput loop is 419
-    instructions before, 394 with the three that ship on and 380 with all four. Here the unshaded post-classified
+    """A user renders with any option set; with review207's switches on, the image and every ray's sample count
+    are those of the loop before bit for bit (the guards select the same operands, the exponential is
+    ``dr.exp``'s polynomial, the counts are integers). The throughput loop is 419 instructions before, 394 with the
+    three that ship on (review219 removed the fourth, the apron). Here the unshaded post-classified
     loop carries one float fewer (the counter) where its visits step by one but for one gap (no lazy walk, no
     per-sample jumps, one gap), and the same number elsewhere."""
     from rcq.march.skip import Skipper
@@ -151,100 +149,6 @@ def test_shorter_loop_changes_no_pixel_and_no_sample(rng, monkeypatch, options):
     assert bool(visits) == (not (lazy and skips))
     assert any(visits) == (skips and bool(visits))  # (a gap jumped: the subtraction is traced)
     assert _loop_phis(now_ir) == _loop_phis(before_ir) - (1 if visits else 0)
-
-
-def test_apron_bricks_hold_every_cells_far_corners(rng, monkeypatch):
-    """The device array of a 19 x 21 x 18 grid (25 x 27 x 24 padded: 4, 4 and 3 bricks an axis, the last ones cut)
-    holds, in brick (bx, by, bz) at local (i, j, k), i, j, k in 0..8, the padded voxel (8 bx + i, 8 by + j, 8 bz + k),
-    clipped to the padded grid: so local 8 is the next brick's first voxel, and every cell of the brick has its
-    eight corners in it. Every element is checked against that formula, in float32, float16 (two halves a word)
-    and uint8 (four codes a word). Before review207 (APRON off) a brick held 8^3 voxels and a cell at local 7 had
-    its far corners in the next brick: this test fails there (``stored_edge`` 8). (APRON ships off: set here.)"""
-    import rcq.volume.packed as packed
-    from rcq.volume.lookup import PAD
-
-    monkeypatch.setattr(packed, "APRON", True)
-    data = rng.uniform(0, 1, (18, 21, 19)).astype(np.float32)
-    for fmt, dtype in (("float32", np.float32), ("float16", np.float16), ("uint8", np.uint8)):
-        lut = packed.PackedLookup(data, fmt)
-        assert lut.stored_edge == 9
-        nbx, nby, nbz = lut.bricks
-        padded = np.pad(data, PAD, mode="edge")
-        Zp, Yp, Xp = padded.shape
-        assert (nbx, nby, nbz) == (-(-Xp // 8), -(-Yp // 8), -(-Zp // 8)) == (4, 4, 3)
-        words = np.array(lut.array)
-        stored = words.view(dtype) if fmt != "float32" else words
-        j = np.arange(9**3 * nbx * nby * nbz)
-        b, r = j // 729, j % 729
-        x = np.minimum((b % nbx) * 8 + r % 9, Xp - 1)
-        y = np.minimum((b // nbx % nby) * 8 + r // 9 % 9, Yp - 1)
-        z = np.minimum((b // (nbx * nby)) * 8 + r // 81, Zp - 1)
-        want = lut._encode(padded[z, y, x]) if fmt != "float32" else padded[z, y, x]
-        np.testing.assert_array_equal(stored[:j.size], want)
-
-
-@pytest.mark.parametrize("fmt", ["float32", "float16", "uint8"])
-@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
-def test_apron_lookup_is_the_rows_lookup(rng, monkeypatch, fmt, wrap):
-    """The apron bricks' lookup equals the row-by-row DataLookup and the 8^3 bricks' bit for bit, values and
-    central-difference gradients, at random points in and around the grid, at exact voxel centres and cell
-    corners, and at the cells whose first corner is at a brick's last local coordinate (padded 7, 15: the far
-    corners in the apron), each a hard case for the corners' offsets."""
-    import rcq.volume.packed as packed
-    from rcq.volume.lookup import DataLookup
-
-    data = rng.uniform(0, 1, (18, 21, 19)).astype(np.float32)
-    data[3:6, 3:6, 3:6] = 0.5
-    res = np.array([19, 21, 18], dtype=np.float64)
-    pts = [rng.uniform(-0.1, 1.1, (3000, 3))]
-    centres = (rng.integers(0, 18, (500, 3)) + 0.5) / res
-    corners = rng.integers(0, 19, (500, 3)) / res
-    # padded coordinate X0 = floor(p n - 0.5) + 3 = 7 or 15: p n - 0.5 in [4, 5) or [12, 13)
-    edge = (rng.choice([4.0, 12.0], (500, 3)) + rng.uniform(0, 1, (500, 3)) + 0.5) / res
-    pts += [centres, corners, edge, np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.5, 0.5, 0.5]])]
-    p_np = np.concatenate(pts).astype(np.float32)
-    p = mi.Point3f(*(mi.Float(p_np[:, i]) for i in range(3)))
-    rows = DataLookup(data, fmt, wrap=wrap)
-    monkeypatch.setattr(packed, "APRON", False)
-    plain = packed.PackedLookup(data, fmt, wrap=wrap)
-    monkeypatch.setattr(packed, "APRON", True)
-    apron = packed.PackedLookup(data, fmt, wrap=wrap)
-    assert apron.stored_edge == 9 and plain.stored_edge == 8
-    want = np.array(rows.eval(p)[0])
-    assert np.unique(want).size > 100
-    for lut in (plain, apron):
-        np.testing.assert_array_equal(np.array(lut.eval(p)[0]).view(np.uint32), want.view(np.uint32))
-    g_want = [np.array(c) for c in rows.eval_gradient(p)[1]] if hasattr(rows, "eval_gradient") else None
-    if g_want is not None:
-        got = apron.eval_gradient(p)
-        np.testing.assert_array_equal(np.array(got[0]), np.array(rows.eval_gradient(p)[0]))
-        for a, b in zip(got[1], g_want, strict=True):
-            np.testing.assert_array_equal(np.array(a), b)
-
-
-def test_apron_lookup_takes_fewer_operations(rng, monkeypatch):
-    """The clamped trilinear lookup's traced kernel: with the apron, each axis's brick term is taken once and the
-    far corners are constant offsets, so the kernel of 4096 lookups has fewer operations than the 8^3 bricks'
-    (which take a second term for x0 + 1 on every axis). Fails with APRON off (the same kernel)."""
-    import rcq.volume.packed as packed
-
-    data = rng.uniform(0, 1, (18, 21, 19)).astype(np.float32)
-    p_np = rng.uniform(0, 1, (4096, 3)).astype(np.float32)
-
-    def ops(apron: bool):
-        monkeypatch.setattr(packed, "APRON", apron)
-        lut = packed.PackedLookup(data, "float32")
-        p = mi.Point3f(*(mi.Float(p_np[:, i]) for i in range(3)))
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        try:
-            dr.kernel_history()
-            dr.eval(lut.eval(p)[0])
-            return max(k.get("operation_count", 0) for k in dr.kernel_history())
-        finally:
-            dr.set_flag(dr.JitFlag.KernelHistory, False)
-
-    before, now = ops(False), ops(True)
-    assert now <= before - 12, (now, before)
 
 
 def test_tiled_user_render_has_no_counter(rng, monkeypatch):

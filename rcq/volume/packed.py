@@ -28,8 +28,7 @@ stored value per corner (the same encoding, the same 32-bit word per 8- or
 16-bit value), the same weights, the same nested ``lerp`` in the same
 order, the same wrap modes (each corner's coordinate wrapped per axis before
 its term is taken), so the images are equal bit for bit. The memory is the
-same up to rounding each padded axis up to a multiple of :data:`BRICK`
-(:data:`APRON`, off, stores each brick with its cells' far corners: 1.42 times it).
+same up to rounding each padded axis up to a multiple of :data:`BRICK`.
 
 Records that pack neighbours (two float32 in one 64-bit word, two halves or
 a 2x2 quad of uint8 codes in one 32-bit word, one gather for several
@@ -60,16 +59,6 @@ from rcq.volume.lookup import PAD, DataLookup, _stencil_gradient, clamped_cell, 
 BRICK = 8
 _SHIFT = BRICK.bit_length() - 1
 
-#: (review207) each brick stored with an apron: the (BRICK + 1)^3 voxels its BRICK^3 cells' corners reach, so that
-#: a cell's eight corners lie in one stored brick at the constant offsets 0, 1, E, E + 1, E^2, ... (E = BRICK + 1)
-#: from its lower corner, and the clamped trilinear lookup takes each axis's brick term once (not again for
-#: x0 + 1); the same values, so the same bits, in (9/8)^3 = 1.42 times the memory. Off: the throughput loop's 419
-#: instructions became 404, but its time moved by less than the loaded machine's spread (0.97 to 0.99 of the
-#: kernel's), while a float32 render's peak rose from 4.20 to 6.04 bytes a voxel (``GRID_BYTES`` 4.5 would have to
-#: be 6.1: grids a fifth smaller refused); BENCHMARKS.md, "review207". False: bricks of BRICK^3 voxels (the code
-#: before)
-APRON = False
-
 
 def half_to_float(w, high: bool, signed: bool = True):
     """The half in the low (``high`` False) or high 16 bits of the UInt32 ``w``, as an exact float32
@@ -93,8 +82,6 @@ class PackedLookup(DataLookup):
 
     #: the march may read its values one iteration ahead (rcq.march.march.READ_AHEAD)
     read_ahead = True
-    #: the stored bricks' edge: BRICK, or BRICK + 1 with :data:`APRON` (set by :meth:`_store_rows`)
-    stored_edge = BRICK
 
     def cell(self, p):
         raise NotImplementedError("PackedLookup has no row-by-row cell index: the replay by cells needs "
@@ -108,10 +95,9 @@ class PackedLookup(DataLookup):
             raise OptionError(f"PackedLookup reads the trilinear filter only (got filter {self.filter!r}); "
                               "use DataLookup")
         nb = [-(-s // BRICK) for s in shape]
-        E = BRICK + 1 if APRON else BRICK
-        if E**3 * nb[0] * nb[1] * nb[2] >= 2**32:
+        if BRICK**3 * nb[0] * nb[1] * nb[2] >= 2**32:
             raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
-                              f"{E}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
+                              f"{BRICK}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
 
     def _store(self, padded) -> None:
         self._check_layout(padded.shape)  # before the rows go to the device
@@ -119,13 +105,11 @@ class PackedLookup(DataLookup):
 
     def _store_rows(self, rows, shape, itemsize: int) -> None:
         B = BRICK
-        E = self.stored_edge = B + 1 if APRON else B
         # shape: (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
         nb = [-(-s // B) for s in shape]
         self.bricks = (nb[2], nb[1], nb[0])
-        #: per axis (x, y, z): the index step from one brick to the next, and from one voxel to the next in a brick
-        self.brick_strides = (E**3, E**3 * nb[2], E**3 * nb[2] * nb[1])
-        self.local_strides = (1, E, E * E)
+        #: per axis (x, y, z): the index step from one brick to the next
+        self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
         # The rows go to the device as DataLookup stores them (8- and 16-bit values in the
         # 32-bit words that hold them), and one kernel reorders them into bricks there (on the
         # host, a transposed copy would be a second host copy and single-threaded). Beyond the
@@ -133,16 +117,15 @@ class PackedLookup(DataLookup):
         per_word = 4 // itemsize
         bits = 32 // per_word
         Zp, Yp, Xp = shape
-        w = dr.arange(mi.UInt32, -(-E**3 * nb[0] * nb[1] * nb[2] // per_word))
+        w = dr.arange(mi.UInt32, B**3 * nb[0] * nb[1] * nb[2] // per_word)
         out = None
         for k in range(per_word):
             j = w * per_word + k  # the element's place in brick order
-            b, r = j // E**3, j % E**3
+            b = j >> (3 * _SHIFT)
             bx, by, bz = b % nb[2], (b // nb[2]) % nb[1], b // (nb[2] * nb[1])
-            # (with the apron, local coordinate B is the next brick's first voxel: its cells' upper corners)
-            x = dr.minimum(bx * B + r % E, Xp - 1)
-            y = dr.minimum(by * B + (r // E) % E, Yp - 1)
-            z = dr.minimum(bz * B + r // (E * E), Zp - 1)
+            x = dr.minimum(bx * B + (j & (B - 1)), Xp - 1)
+            y = dr.minimum(by * B + ((j >> _SHIFT) & (B - 1)), Yp - 1)
+            z = dr.minimum(bz * B + ((j >> (2 * _SHIFT)) & (B - 1)), Zp - 1)
             i = (z * Yp + y) * Xp + x  # its place in the rows
             if per_word == 1:
                 out = dr.gather(mi.Float, rows, i)
@@ -165,8 +148,6 @@ class PackedLookup(DataLookup):
     def _term(self, X, axis: int):
         """The part of a voxel's index that its padded coordinate X along ``axis`` gives."""
         local = X & (BRICK - 1)
-        if self.stored_edge != BRICK:  # (every voxel also sits in its own brick, at local coordinates 0 .. B - 1)
-            return (X >> _SHIFT) * self.brick_strides[axis] + (local * self.local_strides[axis] if axis else local)
         return (X >> _SHIFT) * self.brick_strides[axis] + (local << (_SHIFT * axis) if axis else local)
 
     def _coords(self, p, axis: int, offsets):
@@ -195,19 +176,6 @@ class PackedLookup(DataLookup):
     def _voxels(self, p, offsets):
         """``(at, w)``: ``at(ix, iy, iz)`` reads the voxel at those offsets (each in ``offsets``) from
         the cell's corner; w the weights."""
-        if self.stored_edge != BRICK and self.wrap == "clamp" and tuple(offsets) == (0, 1):
-            # the apron: the cell's corners in one stored brick, at constant offsets from its lower corner's index
-            w, base = [], None
-            for axis in range(3):
-                wa, X = self._coords(p, axis, (0,))
-                w.append(wa)
-                t = self._term(X[0], axis)
-                base = t if base is None else base + t
-            S = self.local_strides
-            def at(ix, iy, iz):
-                off = ix * S[0] + iy * S[1] + iz * S[2]
-                return self._fetch(base + off if off else base)
-            return at, w
         w, terms = [], []
         for axis in range(3):
             wa, X = self._coords(p, axis, offsets)

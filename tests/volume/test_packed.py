@@ -89,17 +89,15 @@ def test_constant_grids_are_exact(rng, fmt):
 
 def test_layout_is_bricked(rng):
     """The device array holds the grid in bricks: voxel (x, y, z) of the padded grid at the brick index
-    (so a row-by-row copy, the feature switched off, fails this). A brick stores E^3 voxels, E = BRICK, or
-    BRICK + 1 with review207's apron (``tests/test_review207.py`` checks the apron's own voxels)."""
+    (so a row-by-row copy, the feature switched off, fails this)."""
     data = rng.uniform(0, 1, (10, 11, 13)).astype(np.float32)
     lut = PackedLookup(data, "float32")
     arr = np.array(lut.array)
     padded = np.pad(data, 3, mode="edge")
-    E = lut.stored_edge
     for z, y, x in rng.integers(0, [16, 17, 19], (200, 3)):
         B = BRICK
-        idx = (((z // B) * lut.bricks[1] + (y // B)) * lut.bricks[0] + (x // B)) * E**3 \
-            + (z % B) * E * E + (y % B) * E + (x % B)
+        idx = (((z // B) * lut.bricks[1] + (y // B)) * lut.bricks[0] + (x // B)) * B**3 \
+            + (z % B) * B * B + (y % B) * B + (x % B)
         assert arr[idx] == padded[z, y, x]
     assert not np.array_equal(arr[:padded.size], padded.ravel())
 

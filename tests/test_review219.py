@@ -1,0 +1,68 @@
+"""review219: the throughput frame's fixed and per-sample parts (issue 19); review207's apron bricks removed.
+
+Review207 left ``rcq.volume.packed.APRON`` in the code, switched off: each 8^3 brick stored with its cells' far
+corners, 9^3 voxels, so that the trilinear lookup took each axis's brick term once (419 -> 404 instructions a
+sample), at (9/8)^3 = 1.42 times the grid's memory (a float32 render's peak 4.20 -> 6.04 bytes a voxel). Review219
+timed it against the shipped bricks in five alternated A/B runs of 61 to 81 rounds (``benchmarks/review207_body.py``
+and ``benchmarks/review219_ab.py``; BENCHMARKS.md, "review219"): frame 0.987, 1.032, 0.988, 0.994 and 1.014 of the
+shipped bricks' time against A/A runs of 1.002, 1.013, 0.987, 0.971 and 0.982; the march kernel 0.987, 1.020,
+0.985, 1.017 and 1.023 against 1.001, 1.012, 1.006, 1.021 and 0.990. No win the machine resolves, for 1.42 times
+the memory: the path is deleted and the bricks are stored as before review207, with shifts and masks again.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+def test_bricks_hold_no_apron(rng):
+    """A user stores a 19 x 21 x 18 float32 grid (padded by 3 a side: 25 x 27 x 24, in 4 x 4 x 3 bricks of 8^3,
+    the last ones cut): the device array holds exactly 8^3 voxels a brick, 4 * 4 * 3 * 512 = 24576 words, the
+    rows' 16200 rounded up to whole bricks, not the apron's 9^3 a brick (34992 words, 1.42 times). Each word is
+    the padded voxel its brick index names (brick (bx, by, bz) at local (i, j, k), i, j, k in 0..7, holds voxel
+    (8 bx + i, 8 by + j, 8 bz + k) clipped to the padded grid), written here from that formula, not read from the
+    lookup's strides. Fails with the apron on (review207's code with APRON True: 34992 words)."""
+    from rcq.volume.lookup import PAD
+    from rcq.volume.packed import BRICK, PackedLookup
+
+    packed = importlib.import_module("rcq.volume.packed")
+    assert not hasattr(packed, "APRON")
+    data = rng.uniform(0, 1, (18, 21, 19)).astype(np.float32)
+    data[0, 0, 0], data[-1, -1, -1] = 0.0, 1.0  # (exact ends: the edge copies of the padding hold them)
+    lut = PackedLookup(data, "float32")
+    padded = np.pad(data, PAD, mode="edge")
+    Zp, Yp, Xp = padded.shape
+    assert (Zp, Yp, Xp) == (24, 27, 25) and BRICK == 8
+    assert lut.bricks == (4, 4, 3)
+    words = np.array(lut.array)
+    assert words.size == 4 * 4 * 3 * 512 == 24576
+    j = np.arange(words.size)
+    b, r = j // 512, j % 512
+    x = np.minimum((b % 4) * 8 + r % 8, Xp - 1)
+    y = np.minimum((b // 4 % 4) * 8 + r // 8 % 8, Yp - 1)
+    z = np.minimum((b // 16) * 8 + r // 64, Zp - 1)
+    np.testing.assert_array_equal(words, padded[z, y, x])
+
+
+def test_bricked_lookup_is_the_rows_lookup_at_brick_edges(rng):
+    """The lookup from the bricks equals the row-by-row DataLookup bit for bit (the images are the same) at the
+    points where a cell's far corners lie in the next brick (padded X0 = 7 and 15 on every axis: p n - 0.5 in [4, 5)
+    and [12, 13)), which is what the apron had changed, at exact voxel centres and at the box's corners."""
+    from rcq.volume.lookup import DataLookup
+    from rcq.volume.packed import PackedLookup
+
+    data = rng.uniform(0, 1, (18, 21, 19)).astype(np.float32)
+    res = np.array([19, 21, 18], dtype=np.float64)
+    edge = (rng.choice([4.0, 12.0], (2000, 3)) + rng.uniform(0, 1, (2000, 3)) + 0.5) / res
+    centres = (rng.integers(0, 18, (500, 3)) + 0.5) / res
+    p_np = np.concatenate([edge, centres, [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]]).astype(np.float32)
+    p = mi.Point3f(*(mi.Float(p_np[:, i]) for i in range(3)))
+    want = np.array(DataLookup(data, "float32").eval(p)[0])
+    got = np.array(PackedLookup(data, "float32").eval(p)[0])
+    assert np.unique(want).size > 1000
+    np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
+    dr.sync_thread()
