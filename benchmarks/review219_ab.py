@@ -7,7 +7,11 @@ grid's lookup is built again for each version with its switches (:data:`rcq.volu
 Paired medians over the rounds of the frame's time and of the march kernel's own (Dr.Jit's kernel history), b
 over a and a2 over a; each version's image and per-ray counts compared with a's bit for bit.
 
-    python review219_ab.py --b rcq.volume.packed.APRON=True [--rounds 41] [--json out.json]
+``--fresh``: b renders a scene of its own, loaded and first rendered with its switches (for switches read when the
+skipper is made, ``rcq.march.skip.Skipper.LEAD_DEEP=0.0``); ``--scene mni``: a bundled scene in place of the
+throughput scene (implies ``--fresh``).
+
+    python review219_ab.py --b rcq.volume.packed.APRON=True [--rounds 41] [--fresh] [--scene NAME] [--json out.json]
 """
 
 from __future__ import annotations
@@ -26,8 +30,22 @@ def _parse(pairs):
     for s in pairs:
         name, val = s.split("=")
         mod, attr = name.rsplit(".", 1)
-        out.append((mod, attr, {"True": True, "False": False}.get(val, val)))
+        out.append((mod, attr, {"True": True, "False": False}.get(val, float(val) if val[:1].isdigit() else val)))
     return out
+
+
+def _resolve(path: str):
+    """The module or class named by a dotted path (``rcq.march.skip.Skipper``)."""
+    parts = path.split(".")
+    for k in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:k]))
+        except ImportError:
+            continue
+        for name in parts[k:]:
+            obj = getattr(obj, name)
+        return obj
+    raise ImportError(path)
 
 
 @contextlib.contextmanager
@@ -35,7 +53,7 @@ def _switched(sw):
     old = []
     try:
         for mod, attr, val in sw:
-            m = importlib.import_module(mod)
+            m = _resolve(mod)
             old.append((m, attr, getattr(m, attr)))
             setattr(m, attr, val)
         yield
@@ -51,6 +69,11 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--f", type=float, default=2.0)
     ap.add_argument("--rounds", type=int, default=41)
+    ap.add_argument("--scene", default=None, help="a bundled scene (mni, demo, ...) at its own film in place of the "
+                    "throughput scene (implies --fresh)")
+    ap.add_argument("--fresh", action="store_true",
+                    help="b renders its own scene, loaded and first rendered with its switches (switches read when "
+                         "the grid's skipper or plans are made: rcq.march.skip.Skipper.LEAD_DEEP)")
     ap.add_argument("--json", default=None)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -63,14 +86,28 @@ def main(argv=None) -> int:
 
     rcq.set_variant(args.variant)
     sw = {"a": [], "a2": [], "b": _parse(args.b)}
-    data = sphere_density(args.n)
+    data = sphere_density(args.n) if args.scene is None else None
     integ = {"type": "raycast", "samples_per_voxel": args.f, "tf": "linear", "tf_points": BENCH_TF,
              "order": "post", "interpolation": "trilinear", "shading": "none"}
-    scene = mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
+    def load():
+        if args.scene is None:
+            return mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
+        from rcq.io.scene import load_scene_with
+        from rcq.scenes import path
+        return load_scene_with(path(args.scene))
+
+    args.fresh = args.fresh or args.scene is not None
+    scene = load()
     renderer = scene.integrator().renderer
+    scenes = {"a": scene, "a2": scene, "b": scene}
+    current = ["a"]
+    if args.fresh:
+        with _switched(sw["b"]):
+            scenes["b"] = load()
+            dr.eval(mi.render(scenes["b"], spp=1))
 
     def frame():
-        img = mi.render(scene, spp=1)
+        img = mi.render(scenes[current[0]], spp=1)
         dr.eval(img)
         dr.sync_thread()
         return img
@@ -78,7 +115,7 @@ def main(argv=None) -> int:
     frame()
     grid = renderer._grid
     lookups = {}
-    for v in sw:
+    for v in ([] if args.fresh else sw):
         with _switched(sw[v]):
             lookups[v] = type(grid.lookup)(np.asarray(grid.data, dtype=np.float32), "float32", wrap=grid.wrap,
                                            filter=grid.filter)
@@ -86,20 +123,24 @@ def main(argv=None) -> int:
     @contextlib.contextmanager
     def version(v):
         old = grid.lookup
-        grid.lookup = lookups[v]
+        if not args.fresh:
+            grid.lookup = lookups[v]
+        current[0] = v
         try:
             with _switched(sw[v]):
                 yield
         finally:
             grid.lookup = old
+            current[0] = "a"
 
     images, counts = {}, {}
     for v in sw:
         with version(v):
-            renderer.count_samples, renderer.last_steps = True, None
+            rv = scenes[v].integrator().renderer
+            rv.count_samples, rv.last_steps = True, None
             images[v] = np.array(frame())
-            counts[v] = np.array(renderer.last_steps)
-            renderer.count_samples = False
+            counts[v] = np.array(rv.last_steps)
+            rv.count_samples = False
             frame()
     names = list(sw)
     t = {v: [] for v in names}
@@ -118,17 +159,18 @@ def main(argv=None) -> int:
     def paired(x, y, d):
         return statistics.median([p / q for p, q in zip(d[x], d[y], strict=True)])
 
-    load = open("/proc/loadavg").read().split()[:3]
+    loadavg = open("/proc/loadavg").read().split()[:3]
     samples = float(counts["a"].sum())
     res = {"benchmark": "review219_ab", "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine(),
-           "commit": git_rev(), "load": load, "b": args.b, "rounds": args.rounds, "samples": samples,
+           "commit": git_rev(), "load": loadavg, "b": args.b, "scene": args.scene, "rounds": args.rounds,
+           "samples": samples,
            "times_s": t, "kernel_times_s": kt,
            "b_over_a": paired("b", "a", t), "b_over_a_kernel": paired("b", "a", kt),
            "a2_over_a": paired("a2", "a", t), "a2_over_a_kernel": paired("a2", "a", kt),
            "msamples_per_s": {v: samples / statistics.median(t[v]) / 1e6 for v in names},
            "image_equal": {v: bool(np.array_equal(images[v], images["a"])) for v in names},
            "counts_equal": {v: bool(np.array_equal(counts[v], counts["a"])) for v in names}}
-    print(f"load {' '.join(load)}, {args.rounds} rounds, b: {' '.join(args.b)}")
+    print(f"load {' '.join(loadavg)}, {args.scene or 'throughput'} scene, {args.rounds} rounds, b: {' '.join(args.b)}")
     rates = ", ".join(f"{v} {x:.0f}" for v, x in res["msamples_per_s"].items())
     print(f"b/a frame {res['b_over_a']:.4f} (kernel {res['b_over_a_kernel']:.4f}); A/A {res['a2_over_a']:.4f} "
           f"(kernel {res['a2_over_a_kernel']:.4f}); M samples/s {rates}; "

@@ -29,6 +29,10 @@ stored value per corner (the same encoding, the same 32-bit word per 8- or
 order, the same wrap modes (each corner's coordinate wrapped per axis before
 its term is taken), so the images are equal bit for bit. The memory is the
 same up to rounding each padded axis up to a multiple of :data:`BRICK`.
+Bricks stored with their cells' far corners (9^3 a brick, so that a cell's
+corners sit at constant offsets: 419 -> 404 instructions a sample) were
+timed too (review207, review219): no gain the machine resolved in five A/B
+runs, for 1.42 times the memory; removed (BENCHMARKS.md, "review219").
 
 Records that pack neighbours (two float32 in one 64-bit word, two halves or
 a 2x2 quad of uint8 codes in one 32-bit word, one gather for several
