@@ -802,6 +802,15 @@ TF_CHECK_KEPT = True
 #: float of loop state and an add a sample); False: always, the code before (review194)
 TILED_COUNT_ASKED = True
 
+#: (review219) the tiled march's permutation and its inverse (:meth:`VolumeRenderer._lane_order`) handed to Dr.Jit
+#: from 64-byte aligned copies (:func:`rcq.backend.device_array`): Dr.Jit's LLVM backend maps a NumPy array's
+#: memory and marks it unaligned unless it starts on 64 bytes, so the march kernel's and the splat's IR (their
+#: vector load of the permutation, ``align 1`` or ``align 64``) came in two variants by where NumPy had allocated
+#: the arrays: two hashes for one kernel from process to process (the throughput frame's march kernel in 4 of 11
+#: processes, its splat in 2 of 11), a kernel cache miss and a compile where the other was cached.
+#: False: ``mi.UInt32`` of the NumPy arrays (the code before)
+TILES_ALIGNED = True
+
 #: (review215) ``skip_gaps`` auto's camera position in the gradient plan of a render whose state the backward pass
 #: keeps (:meth:`VolumeRenderer.backward`'s ``final``: the render of these very rays, which read the position in its
 #: own :meth:`VolumeRenderer._gap_counts` before launching its kernel) is the render's, not read again: the read
@@ -2439,7 +2448,8 @@ class VolumeRenderer:
             perm = _tile_lanes(*key)
             inverse = np.empty_like(perm)
             inverse[perm] = np.arange(n, dtype=np.uint32)
-            held = (key, mi.UInt32(perm), mi.UInt32(inverse))
+            as_device = (lambda a: backend.device_array(mi.UInt32, a)) if TILES_ALIGNED else mi.UInt32
+            held = (key, as_device(perm), as_device(inverse))
             self._lane_tiles = held
         return held[1], held[2]
 

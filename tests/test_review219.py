@@ -66,3 +66,66 @@ def test_bricked_lookup_is_the_rows_lookup_at_brick_edges(rng):
     assert np.unique(want).size > 1000
     np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
     dr.sync_thread()
+
+
+def _misaligned(a: np.ndarray) -> np.ndarray:
+    """A copy of ``a`` (uint32) that starts 4 bytes past a 64-byte boundary: where NumPy may allocate it."""
+    buf = np.empty(a.size + 32, np.uint32)
+    start = ((4 - buf.ctypes.data) % 64) // 4
+    view = buf[start:start + a.size]
+    view[...] = a
+    assert view.ctypes.data % 64 == 4
+    return view
+
+
+def _tiled_march_ir(data, monkeypatch, aligned: bool):
+    """(image, the tiled render's march and splat kernels' IR) of a 20 x 13 render, every render tiled
+    (``tile_lanes_min`` 1), the permutation handed over from misaligned NumPy memory."""
+    import rcq.renderer as R
+    from tests.conftest import grid_scene
+
+    integ = {"type": "raycast", "samples_per_voxel": 1.7, "tf": "linear",
+             "tf_points": "0 0 0 0 0; 0.5 1 0.5 0 0.4; 1 0 0.5 1 0.9"}
+    scene = mi.load_dict(grid_scene(data, integrator=integ, res=(20, 13)))
+    renderer = scene.integrator().renderer
+    monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+    monkeypatch.setattr(R, "TILES_ALIGNED", aligned)
+    tiles = R._tile_lanes
+    monkeypatch.setattr(R, "_tile_lanes", lambda *a: _misaligned(tiles(*a)))
+    renderer._lane_tiles = None
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        img = mi.render(scene, spp=1)
+        dr.eval(img)
+        dr.sync_thread()
+        irs = [k.get("ir") for k in dr.kernel_history((dr.KernelType.JIT,))]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    irs = [ir if isinstance(ir, str) else ir.getvalue() for ir in irs if ir is not None]
+    return np.array(img), irs
+
+
+def test_tiles_permutation_is_read_aligned(rng, monkeypatch, one_thread):
+    """A user renders a tiled frame (review194's tiles): Dr.Jit maps the permutation's NumPy memory and marks a
+    vector load of it ``align 1`` unless it starts on 64 bytes, so the march kernel's and the splat's IR, and
+    their hashes, depended on where NumPy had allocated the permutation: the throughput frame's march kernel had
+    two hashes, one in 4 of 11 processes, its splat in 2 of 11, and a process whose variant was not in the kernel
+    cache compiled it again. Now (``rcq.renderer.TILES_ALIGNED``) the permutation and its inverse are 64-byte
+    aligned copies: from NumPy memory 4 bytes past a boundary, every vector load of 32-bit lanes in the tiled
+    kernels is ``align 64``, and the image is the one before bit for bit. Fails with TILES_ALIGNED off (the march
+    kernel's load of the permutation ``align 1``)."""
+    data = rng.uniform(0.0, 1.0, (9, 10, 11)).astype(np.float32)
+    data[:, :, :3] = 0.0  # (an empty slab: the walk skips it)
+    img, irs = _tiled_march_ir(data, monkeypatch, True)
+    before, irs_before = _tiled_march_ir(data, monkeypatch, False)
+    np.testing.assert_array_equal(img, before)
+    assert np.abs(img).max() > 0
+
+    def loads(ir_list):
+        import re
+        return [m for ir in ir_list if "rcq_march" in ir
+                for m in re.findall(r"load <16 x i32>, ptr %\w+, align (\d+)", ir)]
+
+    assert loads(irs) and set(loads(irs)) == {"64"}
+    assert "1" in loads(irs_before)  # (the twin: the misaligned permutation does show in the IR before)
