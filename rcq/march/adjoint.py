@@ -392,7 +392,12 @@ class Replay:
                         terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in corner_weights(w))
                     # (inside the march's loop, which masks the scatter with its own active lanes; flush_nonzero:
                     # and with the samples whose shares are not all 0)
-                    flush(base, terms, (gv != 0.0) if nonzero else mi.Bool(True))
+                    write = (gv != 0.0) if nonzero else mi.Bool(True)
+                    if FLUSH_BRANCH and nonzero and color is not None:  # (TF mode: skipped by a packet none of
+                        # whose lanes writes)
+                        dr.if_stmt((base, terms, write), write, flush, _no_flush)
+                    else:
+                        flush(base, terms, write)
                     return new
 
                 return step_sample
@@ -435,6 +440,22 @@ class Replay:
             return new
 
         return step
+
+
+#: (review225) the packet flush of :attr:`Replay.flush_nonzero` in a branch (``dr.if_stmt`` on the samples that write):
+#: a packet none of whose lanes writes skips it, the slot table's gather and the packet scatters' walk over their 16
+#: lanes (drjit-core's ``Expand`` scatter tests each lane's mask in turn, 64 tests a sample with :data:`PAIR_LAYOUT`'s
+#: four packets). On the MNI scan in TF mode 45.5 % of the replay's packet iterations have no lane that writes (the
+#: samples of opacity 0), and the replay's loop runs 887 instructions an iteration against 1055 (LLVM 19, AVX-512;
+#: benchmarks/review225_replay_asm.py --lanes). TF mode only: in physical mode (dL/dv is 0 only where the value is
+#: not positive) every lane of the box case's packets writes, and the branch's test would be 3 instructions more. The
+#: same stores of the same values: the same gradient bit for bit. False: the flush traced in the loop's body, its
+#: lanes walked at every sample (the code before)
+FLUSH_BRANCH = True
+
+
+def _no_flush(base, terms, write):
+    """The branch of :data:`FLUSH_BRANCH` taken where no lane writes: nothing."""
 
 
 #: an absorbing volume's segment (no colour) in a coloured state, several media's replay: its depth's weight takes
