@@ -1,4 +1,5 @@
-"""review225 (issue 17, goal 3): the replay's packet flush in a branch that a packet with no writing lane skips.
+"""review225 (issue 17, goal 3): the replay's packet flush in a branch that a packet with no writing lane skips, and the
+replay reads its next cell ahead.
 
 A user differentiates the MNI scan's grid data in TF mode (``mi.render(scene, params)``, ``dr.backward``;
 ``benchmarks/grad_cost_scan.py``'s "mni post none: grid data"). From a grid's second gradient on the replay writes
@@ -12,11 +13,17 @@ flush sits in a ``dr.if_stmt`` on the writing samples, a real branch on the LLVM
 lane skips: 573 instructions there (1250 where all write). The same stores of the same values in the same order: the
 gradient is the code before's bit for bit (on one thread: the threads' copies are summed in the threads' order).
 
+Second (:data:`rcq.march.march.REPLAY_READ_AHEAD`): the replay by cells looked each visit's cell up (8 gathers of the
+35 MB tensor) where it used it, while the forward march reads the next visit's value one iteration ahead, its cache
+misses overlapping with the iteration's work. Now the replay in TF mode does the same (the next cell's value, place and
+weights carried: 5 values of loop state a ray), from the loop's own expression of the next visit's bounds: the same
+points, cells, and gradient bit for bit. On one thread at load 10 the replay's kernel took 0.90 of before's (paired).
+
 Checked here on review160's scene (a 16^3 grid in a turned box, 32^2, values with exact 0 and 1 and on the TF's
 points, a transparent corner whose rays' packets write nothing): five successive gradients (the grid's first through
 AD, its second the compact flush from the marks read back, then review176's device slots) bit for bit against the
-switch off; that the switch reaches the replay's kernel (its operation count differs); and the gradient, the switch on
-and off, against central differences.
+switch off, each switch apart; that each switch reaches the replay's kernel (its operation count differs); and the
+gradient, with both on and with the branch off, against central differences.
 """
 
 from __future__ import annotations
@@ -27,14 +34,16 @@ import numpy as np
 import pytest
 
 import rcq.march.adjoint as adj
+import rcq.march.march as mm
 from tests.test_review160 import DATA, PTS, _scene
 
 
-def _gradients(monkeypatch, on: bool, data=None, n: int = 5, weights_seed: int = 7):
+def _gradients(monkeypatch, on: bool, data=None, n: int = 5, weights_seed: int = 7,
+               switch=(adj, "FLUSH_BRANCH")):
     """The grid data's gradient of ``n`` successive gradients of sum(w * image) (w in [0.2, 1] per pixel and channel)
-    with :data:`~rcq.march.adjoint.FLUSH_BRANCH` ``on``, the number of replays that took the compact packet flush, and
-    the operation counts of the JIT kernels the last gradient launched."""
-    monkeypatch.setattr(adj, "FLUSH_BRANCH", on)
+    with ``switch`` (a module and a name: :data:`~rcq.march.adjoint.FLUSH_BRANCH`) ``on``, the number of replays that
+    took the compact packet flush, and the operation counts of the JIT kernels the last gradient launched."""
+    monkeypatch.setattr(*switch, on)
     flushed = []
     real = adj.Replay.by_cells
     monkeypatch.setattr(adj.Replay, "by_cells",
@@ -79,6 +88,21 @@ def test_the_same_gradients_bit_for_bit(one_thread, monkeypatch):
         assert np.array_equal(a, b)
     assert ops_new != ops_old, (ops_new, ops_old)
     assert max(ops_new) > 500  # (the marches were in the history)
+
+
+def test_reading_ahead_the_same_gradients_bit_for_bit(one_thread, monkeypatch):
+    """Five gradients, :data:`~rcq.march.march.REPLAY_READ_AHEAD` on and off: the compact flush taken from the second
+    on, each gradient nonzero and the same bits; the replay's kernel differs. Can fail: a read-ahead from another point
+    than the visit's own gives other values and cells (broken on purpose, the cell read at the point scaled by 1.001 in
+    the unit cube: this test failed)."""
+    switch = (mm, "REPLAY_READ_AHEAD")
+    new, n_new, ops_new = _gradients(monkeypatch, True, switch=switch)
+    old, n_old, ops_old = _gradients(monkeypatch, False, switch=switch)
+    assert n_new == n_old == 4, (n_new, n_old)
+    for a, b in zip(new, old, strict=True):
+        assert float(np.abs(a).max()) > 0.0 and np.count_nonzero(a) > 1000
+        assert np.array_equal(a, b)
+    assert ops_new != ops_old, (ops_new, ops_old)
 
 
 def _loss(data, w):

@@ -320,6 +320,16 @@ READ_AHEAD = True
 #: lookup (8 gathers a sample) for nothing; False: only where the lookup is attached
 REPLAY_FRONT_ALWAYS = False
 
+#: (review225) TF mode's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`, the data's compact flush) reads
+#: ahead as the forward march does: the next visit's cell (``lookup.cell``: its value, place and weights) is looked up
+#: while this one is composited and back-propagated, and carried (5 values of loop state a ray, not a step), so that
+#: its 8 gathers' cache misses overlap with an iteration's work; with :data:`LEAN` the segment's length is carried too.
+#: The read-ahead's point is the loop's own expression of the same bounds: the same cells, the same gradient bit for
+#: bit. MNI scan, one thread, load 10: the replay's kernel 0.90 of before's (paired, A/A 1.005), its loop 917 against
+#: 887 instructions an iteration. Not in physical mode: on the box case's 64^3 grid (in cache) no gain (0.996, 0.957;
+#: 20 instructions more). False: the cell looked up at each visit's own point (the code before)
+REPLAY_READ_AHEAD = True
+
 #: (review177) where the march reads ahead, carry the next segment's length from the read-ahead's bounds instead of
 #: computing the segment's bounds again, and classify the value with the TF's finite-value form
 #: (``classify.from_finite_value``: no infinity guard; its clipped opacity's depth by
@@ -410,6 +420,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     # (the TF's explicit replay reads ahead too: rcq.march.adjoint_tf)
     ahead = (READ_AHEAD and (replay is None or replay.tf is not None) and table_lookup is None
              and getattr(lookup, "read_ahead", False) and (classify is None or value_of is not None))
+    # (the replay by cells reads the next visit's cell ahead: REPLAY_READ_AHEAD)
+    cells_ahead = (REPLAY_READ_AHEAD and READ_AHEAD and replay is not None and replay.cells is not None
+                   and replay.tf is None and table_lookup is None and source is None and classify is not None)
+    ahead = ahead or cells_ahead
+    read = lookup.cell if cells_ahead else (lambda p: lookup.eval(p)[0])
 
     # LEAN: where nothing else in the body needs the segment's bounds (no marks, no source), the read-ahead's
     # length is carried; the value's classifier is the TF's finite-value form where the classifier offers it
@@ -438,7 +453,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     if ahead:
         s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
         p_first = a + b * (0.5 * (s + e))
-        v_ahead = lookup.eval(p_first)[0]
+        v_ahead = read(p_first)
         len_ahead = e - s
         if mark_ahead:
             marked = mark_index(p_first)
@@ -464,7 +479,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             i_next, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
             p_next = a + b * (0.5 * (s_next + e_next))
-            v_ahead = lookup.eval(p_next)[0]
+            v_ahead = read(p_next)
             if dr.hint(carry, mode="scalar"):
                 len_ahead = e_next - s_next
             if mark_ahead:  # (the next visit's point: t_mid's bits there, as the replay takes it)
@@ -558,7 +573,7 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
             color, alpha = table_lookup(v_front, v_back)
             tau = table_depth(v_front, v_back, alpha, length / dt, partial)
     elif cells and classify is not None:  # TF mode's replay by cells: the value's derivative, by the TF's slopes
-        v, base, w = lookup.cell(a + b * t_mid)
+        v, base, w = ahead[1] if ahead is not None else lookup.cell(a + b * t_mid)
         color, alpha, dc, da = classify.with_slopes(v)
         r = (length * inv_h) if corrected else 1.0
         tau = neg_log1m(alpha) * r
@@ -578,7 +593,7 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         if tf_explicit:
             after = (*after, r)
     elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
-        v, base, w = lookup.cell(a + b * t_mid)
+        v, base, w = ahead[1] if ahead is not None else lookup.cell(a + b * t_mid)
         step = sigma_scale * (length if corrected else h)
         tau = max_of(v, 0.0) * step
         after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
