@@ -731,10 +731,11 @@ def _bundled_alike(held: str, here: str) -> bool:
 
 
 def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=(),
-                  write: bool = True) -> None:
+                  write: bool = True, notice=None) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
     ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves.
-    ``write=False``: the refusals only, nothing made, moved or said (before a local cluster is started)."""
+    ``write=False``: the refusals only, nothing made, moved or said (before a local cluster is started). ``notice``:
+    where a finding goes (what ``--fresh`` left in ``earlier/``), ``progress`` where None."""
     from rcq.analysis.provenance import file_digest
 
     here, sha = os.path.realpath(scene_path), file_digest(scene_path)
@@ -808,9 +809,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
         for n in _sweep_outputs(out_dir):
             os.remove(os.path.join(out_dir, n))
         if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
-            import shutil
-
-            shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
+            _clear_earlier(os.path.join(out_dir, EARLIER), progress if notice is None else notice)
     record = {"scene": here, "scene_sha256": sha}
     try:
         with open(manifest, encoding="utf-8") as fh:
@@ -824,6 +823,44 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
 
 #: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
 EARLIER = "earlier"
+
+
+def _clear_earlier(earlier: str, progress=None) -> None:
+    """``--fresh``: the files that earlier sweeps set aside in ``earlier/`` removed (their records with their
+    images, their tables and references, as :func:`_sweep_outputs` finds them, and images named as a
+    combination of raycast's options or of the parameters those records and tables name: :func:`_tidy`'s
+    images cut short before their records), and the folder with them where nothing else is left. Anything else
+    there is not a sweep's and stays, said in a line: a folder of the user's own that happens to be named
+    ``earlier/`` (review223: its notes and renders were removed with it, the folder taken away whole)."""
+    try:
+        names = set(os.listdir(earlier))
+    except OSError:
+        return
+    gone = set(_sweep_outputs(earlier))
+    params = set(OPTION_NAMES)
+    for n in gone:
+        if n.endswith(".json"):
+            rec = _read_record(os.path.join(earlier, n), need=())
+            if rec is not None and isinstance(rec.get("config"), dict):
+                params |= {str(k) for k in rec["config"]}
+            if rec is not None and isinstance(rec.get("params"), list):
+                params |= {str(p[0]) for p in rec["params"] if isinstance(p, list) and p}
+    alt = "|".join(re.escape(k) for k in sorted(params, key=len, reverse=True))
+    combo = re.compile(rf"^(?:{alt})-.*?(?:_(?:{alt})-.*?)*$")
+    gone |= {n for n in names if os.path.splitext(n)[1] in (".exr", ".png")
+             and combo.match(os.path.splitext(n)[0].removeprefix("diff_"))}
+    for n in sorted(gone):
+        if os.path.isfile(os.path.join(earlier, n)):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(os.path.join(earlier, n))
+    left = sorted(os.listdir(earlier))
+    if not left:
+        with contextlib.suppress(OSError):
+            os.rmdir(earlier)
+    elif progress is not None:
+        shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
+        progress(f"--fresh: {earlier} keeps {len(left)} {'entries' if len(left) > 1 else 'entry'} that no sweep "
+                 f"set there ({shown}); removed only the earlier sweeps' files")
 
 
 def _config_id(config: dict) -> tuple:
@@ -1052,7 +1089,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         if not serial:  # its refusals before a cluster starts (not seconds of a start and stop, then refused)
             _claim_folder(out_dir, scene_path, fresh, None, progress, stems, write=False)
         started = distribute.Started(workers, scheduler)
-        _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
+        _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems, notice=notice)
         configs = [dict(zip([n for n, _ in params], values, strict=True))
                    for values in itertools.product(*(v for _, v in params))]
         # a skipped combination's stored image (of an earlier sweep whose -D made it valid) is not this sweep's
