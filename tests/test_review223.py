@@ -1,6 +1,9 @@
 """Review 223: the open world, part 1: scenes, scans and the command line as other people write them (a user's
 project folder that already holds things, Mitsuba scenes written from Mitsuba's own docs)."""
 
+import numpy as np
+import pytest
+
 import rcq.cli as cli
 
 # ---------------------------------------------------------------------------------------------------------
@@ -49,3 +52,60 @@ def test_fresh_keeps_the_users_own_earlier_folder(tmp_path, capsys):
                      "--fresh"]) == 0
     assert not (other / "earlier").exists()
     assert "no sweep set there" not in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. a cylinder capped by disks the user turned by hand
+
+
+_CYLINDER = """<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <medium type="heterogeneous" id="m">
+        <float name="albedo" value="0"/>
+        <volume type="gridvolume" name="sigma_t"><string name="filename" value="blob.vol"/>
+            <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform></volume>
+    </medium>
+    <shape type="cylinder" id="cyl"><float name="radius" value="0.7"/>
+        <point name="p0" value="0, -0.8, 0"/><point name="p1" value="0, 0.8, 0"/>
+        <bsdf type="null"/><ref id="m" name="interior"/></shape>
+    <shape type="disk"><transform name="to_world"><scale value="0.7"/><rotate x="1" angle="TOP"/>
+        <translate value="0, 0.8, 0"/></transform><bsdf type="null"/><ref id="m" name="interior"/></shape>
+    <shape type="disk"><transform name="to_world"><scale value="0.7"/><rotate x="1" angle="BOTTOM"/>
+        <translate value="0, -0.8, 0"/></transform><bsdf type="null"/><ref id="m" name="interior"/></shape>
+</scene>
+"""
+
+
+@pytest.mark.parametrize("top, bottom, rims", [
+    (90, -90, ["p0 (0, -0.8, 0)", "p1 (0, 0.8, 0)"]),  # both turned in
+    (90, 90, ["p1 (0, 0.8, 0)"]),                     # the top one alone
+])
+def test_a_cylinder_with_caps_rotated_by_hand_names_each_cap_facing_in(tmp_path, capsys, top, bottom, rims):
+    """A user caps a y-axis ``cylinder`` (p0 at y = -0.8, p1 at y = 0.8) with two ``disk`` shapes turned
+    onto the rims by ``<rotate x="1" angle=.../>``, as Mitsuba's docs place a disk, and turns them the wrong
+    way. A disk faces its local +z, which ``rotate x 90`` takes to -y (y cos - z sin, with z = 1: -1): at the
+    top rim that faces into the cylinder, and ``rotate x -90`` (+y) at the bottom one does too. Before, the
+    error named one cap, as 'Disk', on no rim, and advised "flip_normals=true on the disk at p0, none at p1",
+    which for the top cap facing in is the wrong way round. Now it names every cap facing in by its rim (p0 or
+    p1 and its centre) and gives each the same remedy, with what a disk's facing is; the right turns (-90 at
+    the top, 90 at the bottom) render."""
+    import mitsuba as mi
+
+    mi.VolumeGrid(np.full((4, 4, 4, 1), 0.5, np.float32)).write(str(tmp_path / "blob.vol"))
+    xml = tmp_path / "tube.xml"
+    xml.write_text(_CYLINDER.replace("TOP", str(top)).replace("BOTTOM", str(bottom)), encoding="utf-8")
+    assert cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "face" in err and "into the cylinder" in err and "'cyl'" in err, err
+    for rim in rims:
+        assert f"{rim}" in err, err
+    assert len(rims) == 2 or "p0 (0, -0.8, 0)" not in err, err
+    assert "none at p1" not in err and "flip_normals=true on that disk" in err, err
+    xml.write_text(_CYLINDER.replace("TOP", "-90").replace("BOTTOM", "90"), encoding="utf-8")
+    assert cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr"), "-q"]) == 0

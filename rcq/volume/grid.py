@@ -945,7 +945,7 @@ def _caps(tube, disks) -> list:
             f"the medium's shape {name!r} (Cylinder) faces inwards (flip_normals, or a to_world that mirrors): "
             "volpath's rays leaving it take it as entering and escape in the medium, rendering black; "
             "remove flip_normals from it (or the mirror from its to_world)")
-    caps = []
+    caps, inward = [], []
     for (z, end), found in zip(((0.0, "p0"), (1.0, "p1")), rim_disks(tube, disks), strict=True):
         rim = ", ".join(f"{round(float(c), 6) + 0.0:g}" for c in _world(m, (0.0, 0.0, z)))
         if found is None:
@@ -958,12 +958,23 @@ def _caps(tube, disks) -> list:
                 "with the cylinder's interior and exterior and facing out (flip_normals on the p0 end), or "
                 "bound the medium by one closed mesh")
         if not _leaving(found, centre, _world(m, (0.0, 0.0, z))):
-            raise SceneError(
-                f"the cap {found.id() or 'Disk'!r} of the medium's shape {name!r} faces into the cylinder (its "
-                "normal points inwards): volpath's rays leaving through it take it as entering and escape in "
-                "the medium, rendering black; turn it out (flip_normals=true on the disk at p0, none at p1, "
-                "for a disk whose to_world does not mirror)")
+            inward.append((found.id(), f"{end} ({rim})"))
         caps.append(found)
+    if inward:
+        # review223: the advice was "flip_normals=true on the disk at p0, none at p1", right for disks placed in
+        # the cylinder's own frame, wrong for a user's disks each rotated by hand (both caps facing in, the
+        # one at p1 told to have none), and it named one cap of two facing in, without its rim
+        two = len(inward) > 1
+        ids = " and ".join(repr(n) for n, _ in inward if n)
+        raise SceneError(
+            f"the cap{'s' if two else ''}{' ' + ids if ids else ''} of the medium's shape {name!r} "
+            f"face{'' if two else 's'} into the cylinder (the "
+            f"disk{'s' if two else ''} on its rim{'s' if two else ''} at {' and '.join(r for _, r in inward)}; "
+            f"{'their normals point' if two else 'its normal points'} "
+            "inwards): volpath's rays leaving through it take it as entering and escape in the medium, rendering "
+            f"black; turn {'each' if two else 'it'} out: flip_normals=true on that disk, or remove the "
+            "flip_normals it has, or turn its to_world the other way (a disk faces its local +z: placed in the "
+            "cylinder's own frame, that is out of the rim at p1 and into the one at p0)")
     return caps
 
 
