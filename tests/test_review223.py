@@ -109,3 +109,60 @@ def test_a_cylinder_with_caps_rotated_by_hand_names_each_cap_facing_in(tmp_path,
     assert "none at p1" not in err and "flip_normals=true on that disk" in err, err
     xml.write_text(_CYLINDER.replace("TOP", "-90").replace("BOTTOM", "90"), encoding="utf-8")
     assert cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr"), "-q"]) == 0
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. compare on a scene of two cameras
+
+
+_TWO_CAMERAS = """<scene version="3.0.0">
+    <default name="res" value="12"/>
+    <integrator type="raycast"/>
+    <medium type="heterogeneous" id="fog">
+        <float name="albedo" value="0"/> <float name="scale" value="2"/>
+        <volume type="gridvolume" name="sigma_t"><string name="filename" value="data/fog.vol"/>
+            <boolean name="accel" value="false"/>
+            <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform></volume>
+    </medium>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    SECOND
+    <emitter type="constant"/>
+    <shape type="cube"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+</scene>
+"""
+_INSIDE = """<sensor type="perspective" id="inside"><float name="fov" value="70"/>
+        <transform name="to_world"><lookat origin="0.2, 0.1, 0.5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <ref id="fog" name="medium"/>
+        <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/></film>
+    </sensor>"""
+
+
+def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsys):
+    """A user's volpath scene has two cameras, the first outside the fog's cube and a second, ``inside``,
+    in it (``<ref id="fog" name="medium"/>``), and runs ``rcq compare`` on it. compare renders the first sensor
+    only (it has no ``-s``), and before it said nothing of the second: the PASS read as the scene's. Now a NOTE
+    says how many sensors there are and which one was tested (printed under ``-q`` too, and in compare.json's
+    findings); a scene of one camera gets no such NOTE."""
+    import json
+
+    import mitsuba as mi
+
+    (tmp_path / "data").mkdir()
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
+    mi.VolumeGrid(np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.1).astype(np.float32)[..., None]
+                  ).write(str(tmp_path / "data" / "fog.vol"))
+    for second, said in ((_INSIDE, True), ("", False)):
+        xml = tmp_path / "two.xml"
+        xml.write_text(_TWO_CAMERAS.replace("SECOND", second), encoding="utf-8")
+        out = tmp_path / ("two" if said else "one")
+        assert cli.main(["compare", str(xml), "-o", str(out), "--quick", "--res", "12", "-q"]) == 0
+        text = capsys.readouterr().out
+        findings = json.loads((out / "compare.json").read_text(encoding="utf-8"))["findings"]
+        note = "NOTE: the scene has 2 sensors: compare renders and tests its first (sensor 0"
+        assert (note in text) == said and any(note in f for f in findings) == said, (text, findings)
+        assert "PASS" in text, text

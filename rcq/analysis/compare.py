@@ -947,6 +947,13 @@ OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
 
 
 @warnings_once()  # each warning's text once per comparison (review195)
+def _sensor_label(sensor) -> str:
+    """A sensor as its XML names it: its id where it has one, else its type and where it sits."""
+    if sensor.id():
+        return f"{sensor.id()!r}, the first <sensor> of the file"
+    return f"the first <sensor> of the file, a {sensor.class_name()}"
+
+
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
                 allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
@@ -1149,6 +1156,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if media_only:
         scene = load_scene_with(scene_path, defines, size=res, media_only=True)
         progress(media_only_line(dropped))
+    if len(scene.sensors()) > 1:
+        # review223: a scene of two cameras (one outside the medium, one inside it) passed on its first alone,
+        # nothing said of the other, whose view (inside the medium, through other shapes) it never rendered
+        finding(f"NOTE: the scene has {len(scene.sensors())} sensors: compare renders and tests its first (sensor 0, "
+                f"{_sensor_label(scene.sensors()[0])}) alone, as rcq render does without -s; to test another, "
+                "declare it first in the scene file")
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
     independent = sampler != "IndependentSampler"
     if independent:
