@@ -166,3 +166,46 @@ def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsy
         note = "NOTE: the scene has 2 sensors: compare renders and tests its first (sensor 0"
         assert (note in text) == said and any(note in f for f in findings) == said, (text, findings)
         assert "PASS" in text, text
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. compare on a scene that renders black
+
+
+_SUN_ONLY = _TWO_CAMERAS.replace("SECOND", "").replace(
+    '<emitter type="constant"/>',
+    '<emitter type="directional"><vector name="direction" value="-0.3, -1, -0.5"/>'
+    '<rgb name="irradiance" value="3"/></emitter>')
+
+
+@pytest.mark.parametrize("albedo, sky, code", [
+    ("0", False, 2),    # absorbs only, lit by a sun alone: black in both renderers
+    ("0", True, 0),     # the same with a sky behind it: the transmittance is tested
+    ("0.8", False, 0),  # scattering the sun: its single scattering is tested
+])
+def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys, albedo, sky, code):
+    """A user compares an absorbing fog (albedo 0) lit by a directional light alone, no environment. A
+    directional light is never seen directly and an absorbing medium sends none of it to the camera, so both
+    renderers' images are exactly 0 in every pixel and batch. Before, compare said "agree: ... max|t|=0.00 over
+    0 values" and PASS, exit 0: a verdict on nothing (any raycast would pass). Now it refuses (exit 2), saying
+    that both images are 0 and why (no environment, no scattering), and what gives it something to test. The
+    same fog under a sky, or scattering the sun (albedo 0.8), is tested as before and agrees."""
+    import mitsuba as mi
+
+    (tmp_path / "data").mkdir()
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
+    mi.VolumeGrid(np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.1).astype(np.float32)[..., None]
+                  ).write(str(tmp_path / "data" / "fog.vol"))
+    text = _SUN_ONLY.replace('<float name="albedo" value="0"/>', f'<float name="albedo" value="{albedo}"/>')
+    if sky:
+        text = text.replace("<shape", '<emitter type="constant"/>\n    <shape')
+    xml = tmp_path / "sun.xml"
+    xml.write_text(text, encoding="utf-8")
+    assert cli.main(["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "12", "-q"]) == code
+    got = capsys.readouterr()
+    if code == 2:
+        assert "compare: nothing to test: both images are 0 in all 144 pixels" in got.err, got.err
+        assert "no environment emitter" in got.err and "albedo 0" in got.err, got.err
+        assert "PASS" not in got.out, got.out
+    else:
+        assert "PASS: raycast and volpath agree" in got.out and "nothing to test" not in got.err, (got.out, got.err)

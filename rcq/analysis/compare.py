@@ -1438,6 +1438,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                                        "agreement": agree_scene.sensors()[0].film().rfilter().class_name()}
     rho = pixel_correlation(agree_scene.sensors()[0].film().rfilter())
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
+    if verdict.pixels == 0 and verdict.passed:
+        raise OptionError(nothing_to_test(scene, grids, rc_t, vp_t, W * H))
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
@@ -1717,6 +1719,25 @@ def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> l
                           "both renders would be 0 and the test pass whatever raycast does; give a copy of the "
                           "scene another emitter (e.g. <emitter type=\"constant\"/>)")
     return dropped
+
+
+def nothing_to_test(scene, grids, rc, vp, pixels: int) -> str:
+    """The refusal of an agreement that tested no value: every pixel the same in every batch of both renderers
+    (0 where no light reaches the camera, or left out of the test), so that it would pass whatever raycast
+    does. review223: an absorbing medium (albedo 0) lit by a sun alone, no environment behind it, rendered 0
+    everywhere in both, and compare said "agree ... max|t|=0.00 over 0 values" and PASS."""
+    dark = not (np.any(np.asarray(rc)) or np.any(np.asarray(vp)))
+    why = []
+    if scene.environment() is None:
+        why.append("no environment emitter lights it from behind")
+    if all(not g.albedo_max for g in grids):
+        why.append("its medium does not scatter (albedo 0), and a directional, point or spot light is never "
+                   "seen directly")
+    said = (f"both images are 0 in all {pixels} pixels" + (f" ({'; '.join(why)})" if why else "")) if dark else \
+        f"every one of the {pixels} pixels is the same in every batch of both renders, or left out above"
+    return (f"compare: nothing to test: {said}, so the agreement would pass whatever raycast does; give the scene "
+            "light the camera sees through the medium (an environment behind it, e.g. <emitter type=\"constant\"/>)"
+            " or an albedo above 0 under its lights")
 
 
 def media_only_line(dropped: list[str]) -> str:
