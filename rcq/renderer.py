@@ -269,6 +269,25 @@ def grid_label(g) -> str:
     return f"{label} (medium {mid!r})" if mid else label
 
 
+
+def dark_scene_message(scene, grids) -> str | None:
+    """Why every pixel of a physical-mode render is 0, where it is bound to be: no environment emitter, every
+    emitter a delta light (directional, point, spot: never seen directly, and no area light whose surface a ray
+    could meet) and no medium that scatters (albedo 0 everywhere), so no light reaches the camera (volpath
+    renders the same black image). None otherwise. review223: an absorbing fog under a sun alone rendered black
+    with nothing said; compare passed it on 0 values."""
+    if scene.environment() is not None or any(g.albedo_max > 0 for g in grids):
+        return None
+    if any(not mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters()):
+        return None  # an area light (or another kind) that the rays may meet
+    lights = ", ".join(sorted({e.class_name() for e in scene.emitters()})) or "no emitter at all"
+    return (f"every pixel's colour is 0 (R, G, B; an opacity channel is not): the scene has {lights}, no "
+            "environment emitter behind the medium, and its media do not scatter (albedo 0): a directional, "
+            "point or spot light is never seen directly, and an absorbing medium sends none of it to the camera "
+            "(volpath renders the same); add an environment (e.g. <emitter type=\"constant\"/>) to see the "
+            "medium's transmittance, or give the medium an albedo above 0 to see it lit")
+
+
 class _Given:
     """A cache that holds one given value whatever the key (:meth:`VolumeRenderer.gradient_plan`)."""
 
@@ -1125,6 +1144,9 @@ class VolumeRenderer:
                 if previous is None:  # a scene new to this renderer (not new data in the same one)
                     warn_undrawn_shapes(scene, "raycast", stacklevel=4,
                                         scattering=any(g.albedo_max > 0 for g in grids))
+                    dark = dark_scene_message(scene, grids) if self.options.physical else None
+                    if dark is not None:
+                        warnings.warn("raycast: " + dark, stacklevel=4)
                     for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):
                         warnings.warn("raycast: " + unenclosed_exterior_message(sh, m), stacklevel=4)
                     for sh, outer in unnested_interiors(scene):  # a sphere of smoke in a cube of fog, no exterior

@@ -209,3 +209,46 @@ def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys,
         assert "PASS" not in got.out, got.out
     else:
         assert "PASS: raycast and volpath agree" in got.out and "nothing to test" not in got.err, (got.out, got.err)
+
+
+_AREA = ('<shape type="rectangle"><transform name="to_world"><translate value="0, 0, -2"/></transform>'
+         '<emitter type="area"/></shape>\n    <shape')
+
+
+@pytest.mark.parametrize("albedo, extra, dark", [
+    ("0", "", True),                                    # absorbs only, a sun alone: black
+    ("0", '<emitter type="constant"/>\n    <shape', False),  # a sky behind it
+    ("0.8", "", False),                                 # it scatters the sun
+    ("0", _AREA, False),                                # an area light behind it, seen through it
+])
+def test_render_of_a_scene_bound_to_be_black_says_why(tmp_path, capsys, albedo, extra, dark):
+    """The user of the test above renders the scene with ``rcq render``: before, a black image and nothing
+    said (the image is right: volpath's is black too). Now raycast warns, once, that every pixel's colour is
+    0 and why (a directional light is never seen directly; an absorbing medium sends none of it to the camera),
+    naming what shows the medium. Not said where the image can hold light: under a sky, with scattering, or
+    with an area light (a rectangle behind the fog: volpath sees it through the fog; raycast, which draws
+    media only, warns of that shape instead and renders black here); the black image is checked to be black,
+    and the sky's and the sun's not, so that the warning's claim is the image's."""
+    import mitsuba as mi
+
+    from rcq.io import images as io
+
+    (tmp_path / "data").mkdir()
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
+    mi.VolumeGrid(np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.1).astype(np.float32)[..., None]
+                  ).write(str(tmp_path / "data" / "fog.vol"))
+    text = _SUN_ONLY.replace('<float name="albedo" value="0"/>', f'<float name="albedo" value="{albedo}"/>')
+    if extra:
+        text = text.replace("<shape", extra, 1)
+    xml = tmp_path / "sun.xml"
+    xml.write_text(text, encoding="utf-8")
+    assert cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr"), "-q"]) == 0
+    err = capsys.readouterr().err
+    img = io.read_exr(str(tmp_path / "x.exr"))
+    assert ("every pixel's colour is 0" in err) == dark, err
+    if extra != _AREA:
+        assert (float(np.abs(img[..., :3]).max()) == 0.0) == dark, float(np.abs(img[..., :3]).max())
+    else:
+        assert "draws media only" in err, err
+    if dark:
+        assert err.count("every pixel's colour is 0") == 1 and "DirectionalEmitter" in err, err

@@ -1733,8 +1733,11 @@ def nothing_to_test(scene, grids, rc, vp, pixels: int) -> str:
     if all(not g.albedo_max for g in grids):
         why.append("its medium does not scatter (albedo 0), and a directional, point or spot light is never "
                    "seen directly")
-    said = (f"both images are 0 in all {pixels} pixels" + (f" ({'; '.join(why)})" if why else "")) if dark else \
-        f"every one of the {pixels} pixels is the same in every batch of both renders, or left out above"
+    if not dark:  # (no extinction, or no pixel on the medium, is refused before the renders)
+        return (f"compare: nothing to test: every one of the {pixels} pixels is the same in every batch of both "
+                "renders, or left out of the test (the NOTEs above), so the agreement would pass whatever raycast "
+                "does; frame more of the medium, or give it light the camera sees through it")
+    said = f"both images are 0 in all {pixels} pixels" + (f" ({'; '.join(why)})" if why else "")
     return (f"compare: nothing to test: {said}, so the agreement would pass whatever raycast does; give the scene "
             "light the camera sees through the medium (an environment behind it, e.g. <emitter type=\"constant\"/>)"
             " or an albedo above 0 under its lights")
