@@ -178,19 +178,28 @@ _SUN_ONLY = _TWO_CAMERAS.replace("SECOND", "").replace(
     '<rgb name="irradiance" value="3"/></emitter>')
 
 
-@pytest.mark.parametrize("albedo, sky, code", [
-    ("0", False, 2),    # absorbs only, lit by a sun alone: black in both renderers
-    ("0", True, 0),     # the same with a sky behind it: the transmittance is tested
-    ("0.8", False, 0),  # scattering the sun: its single scattering is tested
+@pytest.mark.parametrize("albedo, sky, code, early", [
+    ("0", False, 2, True),     # absorbs only, lit by a sun alone: black in both renderers
+    ("0", False, 2, False),    # the same, its check before the renders switched off: the check after them
+    ("0", True, 0, True),      # the same with a sky behind it: the transmittance is tested
+    ("0.8", False, 0, True),   # scattering the sun: its single scattering is tested
 ])
-def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys, albedo, sky, code):
+def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys, monkeypatch, albedo, sky, code,
+                                                               early):
     """A user compares an absorbing fog (albedo 0) lit by a directional light alone, no environment. A
     directional light is never seen directly and an absorbing medium sends none of it to the camera, so both
     renderers' images are exactly 0 in every pixel and batch. Before, compare said "agree: ... max|t|=0.00 over
-    0 values" and PASS, exit 0: a verdict on nothing (any raycast would pass). Now it refuses (exit 2), saying
-    that both images are 0 and why (no environment, no scattering), and what gives it something to test. The
-    same fog under a sky, or scattering the sun (albedo 0.8), is tested as before and agrees."""
+    0 values" and PASS, exit 0: a verdict on nothing (any raycast would pass). Now it refuses (exit 2) before
+    rendering, saying that every pixel's colour is 0 and why (no environment, no scattering) and what gives it
+    something to test; and an agreement that tested no value is refused after the renders too (``early``
+    False: the check before them switched off, as for a scene it does not foresee), saying that both images
+    are 0. The same fog under a sky, or scattering the sun (albedo 0.8), is tested as before and agrees."""
     import mitsuba as mi
+
+    import rcq.analysis.compare as compare
+
+    if not early:
+        monkeypatch.setattr(compare, "dark_scene_message", lambda scene, grids: None)
 
     (tmp_path / "data").mkdir()
     z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
@@ -204,9 +213,11 @@ def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys,
     assert cli.main(["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "12", "-q"]) == code
     got = capsys.readouterr()
     if code == 2:
-        assert "compare: nothing to test: both images are 0 in all 144 pixels" in got.err, got.err
-        assert "no environment emitter" in got.err and "albedo 0" in got.err, got.err
-        assert "PASS" not in got.out, got.out
+        said = "compare: every pixel's colour is 0" if early else \
+            "compare: nothing to test: both images are 0 in all 144 pixels"
+        assert said in got.err and "PASS on nothing" in got.err or not early, got.err
+        assert said in got.err and "no environment emitter" in got.err and "albedo 0" in got.err, got.err
+        assert "PASS" not in got.out and got.err.count("every pixel's colour is 0") <= 1, (got.out, got.err)
     else:
         assert "PASS: raycast and volpath agree" in got.out and "nothing to test" not in got.err, (got.out, got.err)
 

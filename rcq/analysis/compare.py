@@ -68,7 +68,7 @@ from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
 from rcq.optics.phase import hg_ref
-from rcq.renderer import grid_label
+from rcq.renderer import dark_scene_message, grid_label
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -1214,6 +1214,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # on a homogeneous sphere, none of them about a render the test looked at: review73), is left to the NOTE
     # below, said where the agreement's own f is low (the scene's XML or --raycast set it)
     warnings.filterwarnings("ignore", message=r"the .*medium of .* too few for its single scattering")
+    warnings.filterwarnings("ignore", message=r"raycast: every pixel's colour is 0")  # refused below, saying so
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
@@ -1280,6 +1281,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "light), so raycast and volpath both render 0 in every pixel and the test would PASS on "
                           "nothing; add a light, e.g. <emitter type=\"constant\"/> (a white sky, the light an "
                           "absorbing medium shows through itself) or a directional one for the medium to scatter")
+    dark = dark_scene_message(scene, grids)
+    if dark is not None:  # lights that no ray sees and no medium scatters (review223: a PASS on 0 values)
+        raise OptionError(f"compare: {dark}; so the test would PASS on nothing whatever raycast does")
     # its NOTE of volpath's cost a finding too (review127: -q lost it, compare.json's findings did not hold it)
     nulls = dense_medium_check(scene, grids, mask, quick, finding, volpath_spp=volpath_spp, allow=allow_slow)
     outside = sensor_medium_outside(scene)
