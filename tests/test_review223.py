@@ -263,3 +263,51 @@ def test_render_of_a_scene_bound_to_be_black_says_why(tmp_path, capsys, albedo, 
         assert "draws media only" in err, err
     if dark:
         assert err.count("every pixel's colour is 0") == 1 and "DirectionalEmitter" in err, err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 5. an RGB extinction grid in one of two media
+
+
+_TWO_MEDIA = """<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0, 0.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="cube"><transform name="to_world"><scale value="0.4"/><translate value="-0.6, 0, 0"/></transform>
+        <bsdf type="null"/>
+        <medium type="heterogeneous" name="interior"><float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="grey.vol"/>
+                <transform name="to_world"><scale value="0.8"/><translate value="-1, -0.4, -0.4"/></transform>
+            </volume></medium></shape>
+    <shape type="sphere"><float name="radius" value="0.4"/><point name="center" value="0.6, 0, 0"/>
+        <bsdf type="null"/>
+        <medium type="heterogeneous" name="interior"><float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="rgb.vol"/>
+                <transform name="to_world"><scale value="0.8"/><translate value="0.2, -0.4, -0.4"/></transform>
+            </volume></medium></shape>
+</scene>
+"""
+
+
+def test_an_rgb_extinction_grid_of_two_media_is_named_by_its_shape(tmp_path, capsys):
+    """A user's scene holds two media without ids, a cube's (one channel) and a sphere's, whose grid they wrote
+    from an RGB array of three different channels (a coloured smoke, as volpath renders it). raycast needs one
+    channel and refuses it; before, the error said "the 'sigma_t' grid has 3 channels" and named it only by
+    mi.traverse's key, 'object_<address>.interior_medium.sigma_t.data' (an XML element of no name, a number
+    that changes each run): which of the two? Now it names the element, ``<shape type="sphere">``, and keeps
+    the key for Python (said so); the cube's grid is not named."""
+    import mitsuba as mi
+
+    z, y, x = np.mgrid[0:4, 0:4, 0:4] / 3.0
+    grey = (0.5 + 0.5 * x).astype(np.float32)
+    mi.VolumeGrid(grey[..., None]).write(str(tmp_path / "grey.vol"))
+    mi.VolumeGrid(np.stack([grey, 0.5 * grey, 2.0 * grey], -1)).write(str(tmp_path / "rgb.vol"))
+    xml = tmp_path / "two.xml"
+    xml.write_text(_TWO_MEDIA, encoding="utf-8")
+    assert cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "the 'sigma_t' grid of <shape type=\"sphere\"> has 3 channels" in err, err
+    assert "cube" not in err and "(from Python) give mi.traverse's" in err, err

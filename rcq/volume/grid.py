@@ -1462,10 +1462,11 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
     if data.shape[3] != 1 and not channels_equal(data):
+        # review223: a scene of several media, none with an id, was told of mi.traverse's 'object_1400...' alone
         raise SceneError(
-            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "
-            "channels equal in every voxel are taken as it), and these differ. Select one channel when writing "
-            "the .vol file, or give "
+            f"the 'sigma_t' grid of {shape_label(shape)} has {data.shape[3]} channels; the ray caster needs one (a "
+            "scalar field; channels equal in every voxel are taken as it), and these differ. Select one channel "
+            "when writing the .vol file, or (from Python) give "
             f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
     if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
