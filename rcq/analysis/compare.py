@@ -68,7 +68,7 @@ from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
 from rcq.optics.phase import hg_ref
-from rcq.renderer import grid_label
+from rcq.renderer import dark_scene_message, grid_label
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -947,6 +947,13 @@ OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
 
 
 @warnings_once()  # each warning's text once per comparison (review195)
+def _sensor_label(sensor) -> str:
+    """A sensor as its XML names it: its id where it has one, else its type and where it sits."""
+    if sensor.id():
+        return f"{sensor.id()!r}, the first <sensor> of the file"
+    return f"the first <sensor> of the file, a {sensor.class_name()}"
+
+
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
                 allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
@@ -1149,6 +1156,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if media_only:
         scene = load_scene_with(scene_path, defines, size=res, media_only=True)
         progress(media_only_line(dropped))
+    if len(scene.sensors()) > 1:
+        # review223: a scene of two cameras (one outside the medium, one inside it) passed on its first alone,
+        # nothing said of the other, whose view (inside the medium, through other shapes) it never rendered
+        finding(f"NOTE: the scene has {len(scene.sensors())} sensors: compare renders and tests its first (sensor 0, "
+                f"{_sensor_label(scene.sensors()[0])}) alone, as rcq render does without -s; to test another, "
+                "declare it first in the scene file")
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
     independent = sampler != "IndependentSampler"
     if independent:
@@ -1201,6 +1214,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # on a homogeneous sphere, none of them about a render the test looked at: review73), is left to the NOTE
     # below, said where the agreement's own f is low (the scene's XML or --raycast set it)
     warnings.filterwarnings("ignore", message=r"the .*medium of .* too few for its single scattering")
+    warnings.filterwarnings("ignore", message=r"raycast: every pixel's colour is 0")  # refused below, saying so
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
@@ -1267,6 +1281,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "light), so raycast and volpath both render 0 in every pixel and the test would PASS on "
                           "nothing; add a light, e.g. <emitter type=\"constant\"/> (a white sky, the light an "
                           "absorbing medium shows through itself) or a directional one for the medium to scatter")
+    dark = dark_scene_message(scene, grids)
+    if dark is not None:  # lights that no ray sees and no medium scatters (review223: a PASS on 0 values)
+        raise OptionError(f"compare: {dark}; so the test would PASS on nothing whatever raycast does")
     # its NOTE of volpath's cost a finding too (review127: -q lost it, compare.json's findings did not hold it)
     nulls = dense_medium_check(scene, grids, mask, quick, finding, volpath_spp=volpath_spp, allow=allow_slow)
     outside = sensor_medium_outside(scene)
@@ -1425,6 +1442,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                                        "agreement": agree_scene.sensors()[0].film().rfilter().class_name()}
     rho = pixel_correlation(agree_scene.sensors()[0].film().rfilter())
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
+    if verdict.pixels == 0 and verdict.passed:
+        raise OptionError(nothing_to_test(scene, grids, rc_t, vp_t, W * H))
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
@@ -1704,6 +1723,28 @@ def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> l
                           "both renders would be 0 and the test pass whatever raycast does; give a copy of the "
                           "scene another emitter (e.g. <emitter type=\"constant\"/>)")
     return dropped
+
+
+def nothing_to_test(scene, grids, rc, vp, pixels: int) -> str:
+    """The refusal of an agreement that tested no value: every pixel the same in every batch of both renderers
+    (0 where no light reaches the camera, or left out of the test), so that it would pass whatever raycast
+    does. review223: an absorbing medium (albedo 0) lit by a sun alone, no environment behind it, rendered 0
+    everywhere in both, and compare said "agree ... max|t|=0.00 over 0 values" and PASS."""
+    dark = not (np.any(np.asarray(rc)) or np.any(np.asarray(vp)))
+    why = []
+    if scene.environment() is None:
+        why.append("no environment emitter lights it from behind")
+    if all(not g.albedo_max for g in grids):
+        why.append("its medium does not scatter (albedo 0), and a directional, point or spot light is never "
+                   "seen directly")
+    if not dark:  # (no extinction, or no pixel on the medium, is refused before the renders)
+        return (f"compare: nothing to test: every one of the {pixels} pixels is the same in every batch of both "
+                "renders, or left out of the test (the NOTEs above), so the agreement would pass whatever raycast "
+                "does; frame more of the medium, or give it light the camera sees through it")
+    said = f"both images are 0 in all {pixels} pixels" + (f" ({'; '.join(why)})" if why else "")
+    return (f"compare: nothing to test: {said}, so the agreement would pass whatever raycast does; give the scene "
+            "light the camera sees through the medium (an environment behind it, e.g. <emitter type=\"constant\"/>)"
+            " or an albedo above 0 under its lights")
 
 
 def media_only_line(dropped: list[str]) -> str:
