@@ -167,6 +167,14 @@ def _reason(why: str, most: int = 60) -> str:
     return short if len(short) <= most else short[:most - 3].rstrip() + "..."
 
 
+def _reference_label(result) -> str:
+    """A sweep's reference as its charts name it: its settings and the scene's values of the swept parameters it
+    does not set (review226: "samples_per_voxel=64" where it was also order=post, the scene's)."""
+    from rcq.analysis.sweep import reference_label
+
+    return reference_label(getattr(result, "reference", None), getattr(result, "reference_scene", None))
+
+
 def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
@@ -243,7 +251,7 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
                          "in the folder and results.csv)", 30 * len(first_vals))
     errs = [r for r in result.records if "rmse_vs_reference" in r]
     if errs:  # what the cells' RMSE is against, and over which pixels
-        ref = ", ".join(f"{n}={v}" for n, v in (getattr(result, "reference", None) or {}).items())
+        ref = _reference_label(result)
         where = "the medium's pixels" if all("rmse_vs_reference_medium" in r for r in errs) else \
             "the medium's pixels (the whole frame where a cell's film has no medium mask)" \
             if any("rmse_vs_reference_medium" in r for r in errs) else "the whole frame"
@@ -388,8 +396,13 @@ def speed_vs_error_plot(rows, path: str, reference: str | None = None) -> None:
             ax.annotate(label, (s, e), fontsize=7, xytext=(0, 6) if k % 2 == 0 else (0, -7),
                         va="bottom" if k % 2 == 0 else "top", textcoords="offset points", ha="center")
     ax.margins(x=0.12, y=0.15)
-    for target in (1e-2, 1e-3):
+    for target in (1e-2, 1e-3):  # the RMSEs the report's "time to RMSE" lines are read at, named (review226)
         ax.axhline(target, color="grey", lw=0.6, ls=":")
+        ax.annotate(f"RMSE {target:g}", (1.0, target), xycoords=("axes fraction", "data"), fontsize=7,
+                    color="grey", ha="right", va="bottom", xytext=(-2, 1), textcoords="offset points")
+    # review226: a span of under a decade had matplotlib label every minor tick, "3x10^-2" and "4x10^-2" run
+    # together (a compare of a 48x30 scene, 0.029 to 0.26 s); plain numbers at 1, 2 and 5, as a sweep's chart
+    _seconds_ticks(ax.xaxis)
     ax.set_xlabel("seconds per image (after warm-up)")
     ax.set_ylabel("RMSE against the reference (whole frame)")
     if reference:
@@ -397,6 +410,10 @@ def speed_vs_error_plot(rows, path: str, reference: str | None = None) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=100)
+
+
+#: a sweep chart's curves that its legend may hold inside the axes; more are named beside them (review226)
+LEGEND_INSIDE_MAX = 3
 
 
 def sweep_speed_vs_error_plot(result, path: str) -> None:
@@ -411,11 +428,16 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     medium = all("rmse_vs_reference_medium" in r for r in done)
     key = "rmse_vs_reference_medium" if medium else "rmse_vs_reference"
     zero = min([r[key] for r in done if r[key] > 0], default=1.0) / 10
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    short = len(first) <= 4  # (f, res, spp: "f=2" beside each point)
-    if not short:
-        ax.set_title(f"each point named by its {first}", fontsize=9)
     rows = list(itertools.product(*(v for _, v in others))) or [()]
+    # review226: more curves than a corner holds (6: two compositing orders by three buffer widths) had the legend
+    # drawn over the points it names (order=front_to_back's at f = 8 hidden under it); beside the axes there
+    outside = len(rows) > LEGEND_INSIDE_MAX
+    fig, ax = plt.subplots(figsize=(9.6 if outside else 6.4, 4.4))
+    short = len(first) <= 4  # (f, res, spp: "f=2" beside each point)
+    # the reference named in full above the axes (review226: the swept values it takes from the scene too)
+    ax.set_title(_wrap(f"reference: {_reference_label(result)}" + ("" if short else
+                                                                  f"; each point named by its {first}"), 80),
+                 fontsize=9)
     for rest in rows:
         pts = [r for r in done if all(r["config"][n] == v for (n, _), v in zip(others, rest, strict=True))]
         if not pts:
@@ -431,14 +453,16 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
                         xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top",
                         textcoords="offset points")
     ax.margins(x=0.12, y=0.15)
-    ref = ", ".join(f"{n}={v}" for n, v in (result.reference or {}).items())
     _seconds_ticks(ax.xaxis)
     ax.set_xlabel("seconds per image (warm: median of the repeated renders)")
     where = "the medium's pixels" if medium else "the whole frame"
-    ax.set_ylabel(f"RMSE against the reference {ref}\n(linear radiance, over {where})", fontsize=9)
+    ax.set_ylabel(f"RMSE against the reference\n(linear radiance, over {where})", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     if any(ln.get_label() != "_" for ln in ax.get_lines()):
-        ax.legend(fontsize=8)
+        if outside:
+            ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+        else:
+            ax.legend(fontsize=8)
     _save(fig, path, dpi=100)
 
 

@@ -111,6 +111,10 @@ class SweepResult:
     scene: str = ""
 
     reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
+    # review226: the values the reference renders of the swept parameters it does not set (the scene's own:
+    # --param order=post,pre,preintegrated with --reference samples_per_voxel=64 measured all three orders against
+    # post's image, and the chart and contact sheet named the reference "samples_per_voxel=64" alone)
+    reference_scene: dict = field(default_factory=dict)
     # the integrator that rendered (its XML name: "raycast", "volpath"; a list where the combinations' differ),
     # whether --integrator raycast put it in place of the scene's own, and that one's name where it did
     # (review74: "raycast" was written only where --integrator raycast was given, also on a raycast scene that
@@ -127,6 +131,8 @@ class SweepResult:
     def to_json(self) -> dict:
         out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
                "records": self.records}
+        if self.reference_scene:
+            out["reference_scene_values"] = self.reference_scene
         if self.integrator is not None:
             out["integrator"] = self.integrator
             out["integrator_overridden"] = self.integrator_overridden
@@ -161,6 +167,41 @@ def config_name(config: dict) -> str:
 
 
 MANIFEST = "sweep.json"
+
+
+def reference_label(reference: dict | None, scene_values: dict | None = None) -> str:
+    """The reference as a chart names it: its own settings, then the scene's values it renders of the swept
+    parameters it does not set, said as the scene's (``samples_per_voxel=64, order=post (the scene's)``)."""
+    text = ", ".join(f"{n}={v}" for n, v in (reference or {}).items())
+    if scene_values:
+        text += ", " + ", ".join(f"{n}={v}" for n, v in scene_values.items()) + " (the scene's)"
+    return text
+
+
+def _reference_scene(scene_path: str, params, reference: dict, defines: dict, key: dict | None) -> dict:
+    """The values the reference renders of the swept parameters ``reference`` does not set: a raycast option's
+    from the reference's resolved options (``key["integrator"]``), a scene default's from ``-D`` or the XML;
+    one it cannot tell (another integrator's options) is left out."""
+    try:
+        resolved = json.loads((key or {}).get("integrator") or "{}")
+    except (TypeError, ValueError):
+        resolved = {}
+    resolved = resolved if isinstance(resolved, dict) else {}
+    declared = None
+    out = {}
+    for n, _ in params:
+        if n in reference:
+            continue
+        if n in OPTION_NAMES:
+            v = resolved.get(n)
+        else:
+            if declared is None:
+                declared = scene_parameters(scene_path)
+            v = (defines or {}).get(n, declared.get(n))
+        if v is None or isinstance(v, (dict, list)):
+            continue
+        out[n] = f"{v:g}" if isinstance(v, float) else str(v).lower() if isinstance(v, bool) else str(v)
+    return out
 
 
 def _split(config: dict, defines: dict, tf_files: dict | None = None) -> tuple[dict, dict]:
@@ -1120,6 +1161,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
+                result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
+                                                          out.get("key"))
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
             costs = [job_cost(sp, roles) for sp in specs]

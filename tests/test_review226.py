@@ -1,0 +1,226 @@
+"""review226: a researcher's comparison, sweep and study of a scene of their own (a synthetic CT-like volume, a
+linear TF in a .json file, a camera and a 96x60 film of their own), read as a person reads the pictures.
+
+1. ``rcq sweep ct.xml --param samples_per_voxel=0.5,1,2,4 --param order=post,pre,preintegrated --reference
+   samples_per_voxel=64``: every order was measured against post's image (the scene's order, which the reference
+   does not set: pre's RMSE lay flat at 0.071 from f = 1 to 4, its distance from post's picture), and the chart's
+   axis and the contact sheet's title named the reference "samples_per_voxel=64" alone. Now both name
+   "samples_per_voxel=64, order=post (the scene's)", and results.json says it (``reference_scene_values``).
+2. The same sweep's chart with six curves (``--param compositing=front_to_back,back_to_front --param
+   accumulation_bits=0,8,12``): the legend, in the axes' corner, hid the points of f = 8 it names. With more than
+   three curves the legend now stands beside the axes.
+3. ``rcq compare phys.xml``: the speed-against-error chart's seconds axis spanned 0.029 to 0.26 s, and
+   matplotlib labelled its minor ticks "3x10^-2" and "4x10^-2", run together; the two dotted lines (RMSE 0.01 and
+   0.001, where the report reads its "time to RMSE") were unnamed. Now plain numbers at 1, 2 and 5 of a decade
+   (as a sweep's chart) and each line named.
+4. ``rcq study ct.xml --quick``: samples.png titled each image with its seconds alone, interpolation.png with its
+   RMSE alone; now each image has its seconds and its RMSE (the brief: every quality option as speed against
+   error).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+
+import numpy as np
+import pytest
+
+from rcq.analysis import plots
+from rcq.analysis import sweep as sw
+
+TF = {"type": "linear", "points": [[0.0, 0, 0, 0, 0], [0.2, 0.8, 0.4, 0.3, 0.0], [0.35, 0.9, 0.5, 0.4, 0.05],
+                                   [0.6, 1.0, 0.1, 0.1, 0.5], [0.9, 1, 1, 1, 0.8], [1.0, 1, 1, 1, 0.9]]}
+
+
+def _write_ct(folder, n=(14, 10, 12), w=24, h=15):
+    """The researcher's own scene: an ellipsoid of soft tissue in a bone shell, a denser ball off-centre, noise;
+    a TF file beside it; a camera off every axis, a non-square film."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, k) for k in (n[2], n[1], n[0])], indexing="ij")
+    r = np.sqrt((x / 0.9) ** 2 + (y / 0.8) ** 2 + (z / 0.85) ** 2)
+    v = np.where(r < 1, 0.3, 0.0)
+    v[(r > 0.75) & (r < 0.95)] = 0.9
+    v[np.sqrt((x - 0.2) ** 2 + y**2 + (z + 0.1) ** 2) < 0.3] = 0.6
+    v = np.clip(v + 0.03 * np.random.default_rng(3).standard_normal(v.shape) * (r < 1), 0, 1).astype(np.float32)
+    with open(os.path.join(folder, "ct.vol"), "wb") as fh:
+        fh.write(b"VOL" + bytes([3]) + struct.pack("<i", 1) + struct.pack("<3i", *n) + struct.pack("<i", 1)
+                 + struct.pack("<6f", -1, -1, -1, 1, 1, 1) + v.tobytes())
+    with open(os.path.join(folder, "tf.json"), "w") as fh:
+        json.dump(TF, fh)
+    xml = f"""<scene version="3.0.0">
+    <integrator type="raycast"><float name="samples_per_voxel" value="2"/><string name="tf" value="tf.json"/>
+    </integrator>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="3.0, -1.2, 2.0" target="0, 0, 0" up="0, 0, 1"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    <emitter type="constant"><rgb name="radiance" value="0.05, 0.05, 0.08"/></emitter>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="heterogeneous" name="interior"><float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="ct.vol"/>
+                <boolean name="accel" value="false"/>
+                <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/>
+                    <scale x="1" y="0.8" z="0.9"/></transform></volume>
+        </medium>
+        <transform name="to_world"><scale x="1" y="0.8" z="0.9"/></transform>
+    </shape>
+</scene>
+"""
+    path = os.path.join(folder, "ct.xml")
+    with open(path, "w") as fh:
+        fh.write(xml)
+    return path
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written."""
+    kept = []
+    save = plots._save
+
+    def keep(fig, path, dpi=100):
+        if not getattr(fig, "rcq_fixed_layout", False):
+            fig.tight_layout()
+        fig.canvas.draw()
+        kept.append((os.path.basename(path), fig, [t.get_text() for t in fig.findobj(
+            lambda a: hasattr(a, "get_text") and a.get_visible())]))
+        fig.rcq_fixed_layout = True
+        save(fig, path, dpi)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    return kept
+
+
+def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, figures):
+    """The orders swept, the reference setting samples_per_voxel alone: results.json says the reference renders
+    order=post (the scene's: its XML sets none, raycast's default), and the speed-against-error chart and the
+    contact sheet name it so. Before: ``reference_scene_values`` absent, both named "samples_per_voxel=8" alone
+    (the chart's y label "RMSE against the reference samples_per_voxel=8")."""
+    scene = _write_ct(str(tmp_path))
+    out = str(tmp_path / "sweep")
+    result = sw.run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["post", "pre"])], out,
+                          reference={"samples_per_voxel": "8"}, progress=lambda *a, **k: None)
+    with open(os.path.join(out, "results.json")) as fh:
+        stored = json.load(fh)
+    assert stored["reference"] == {"samples_per_voxel": "8"}
+    assert stored["reference_scene_values"] == {"order": "post"} == result.reference_scene
+    named = {name: " ".join(texts).replace("\n", " ") for name, _, texts in figures}
+    assert "samples_per_voxel=8, order=post (the scene's)" in named[sw.SPEED_VS_ERROR], named[sw.SPEED_VS_ERROR]
+    # the contact sheet is drawn as pixels (no matplotlib texts): its title from the same label
+    assert sw.reference_label(result.reference, result.reference_scene) == \
+        "samples_per_voxel=8, order=post (the scene's)"
+    # pre's error does not fall with f against post's image (why the order must be named): RMSE at f = 2 is not
+    # below half of f = 1's, while post's falls (the same reference)
+    rm = {(r["config"]["samples_per_voxel"], r["config"]["order"]): r["rmse_vs_reference"] for r in result.records}
+    assert rm[("2", "pre")] > 0.5 * rm[("1", "pre")] and rm[("2", "post")] < rm[("1", "post")]
+
+
+def test_reference_scene_values_of_options_and_defaults(tmp_path):
+    """The values taken from the scene: a raycast option's from the reference's resolved options (hard values:
+    a float 2.0 said "2", a boolean "false"), a scene default's from -D, else the XML's default; a parameter the
+    reference sets is not among them; an option the key does not hold (another integrator's) is left out."""
+    path = tmp_path / "s.xml"
+    path.write_text('<scene version="3.0.0"><default name="res" value="32"/><default name="g" value="a"/></scene>')
+    key = {"integrator": json.dumps({"order": "pre", "samples_per_voxel": 2.0, "jitter": False})}
+    params = [("samples_per_voxel", [1]), ("order", ["post"]), ("jitter", ["true"]), ("res", ["16"]),
+              ("g", ["b"]), ("shading", ["none"])]
+    got = sw._reference_scene(str(path), params, {"samples_per_voxel": "64"}, {"g": "c"}, key)
+    assert got == {"order": "pre", "jitter": "false", "res": "32", "g": "c"}
+    assert sw._reference_scene(str(path), params[:1], {"samples_per_voxel": "64"}, {}, key) == {}
+    assert sw.reference_label({"samples_per_voxel": "64"}, {}) == "samples_per_voxel=64"
+
+
+def _overlaps(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+MEASURED = [(f, {"f": "front_to_back", "b": "back_to_front"}[c], b, t, e) for f, c, b, t, e in (
+    ("0.5", "f", "0", 0.0471, 0.0917), ("0.5", "f", "8", 0.0579, 0.0914), ("0.5", "f", "12", 0.0478, 0.0917),
+    ("0.5", "b", "0", 0.036, 0.0917), ("0.5", "b", "8", 0.0417, 0.0917), ("0.5", "b", "12", 0.0459, 0.0917),
+    ("1", "f", "0", 0.0422, 0.0597), ("1", "f", "8", 0.0508, 0.0594), ("1", "f", "12", 0.04, 0.0596),
+    ("1", "b", "0", 0.0361, 0.0597), ("1", "b", "8", 0.0399, 0.0597), ("1", "b", "12", 0.036, 0.0597),
+    ("2", "f", "0", 0.0358, 0.0321), ("2", "f", "8", 0.069, 0.0322), ("2", "f", "12", 0.072, 0.0321),
+    ("2", "b", "0", 0.0361, 0.0321), ("2", "b", "8", 0.0675, 0.0322), ("2", "b", "12", 0.07, 0.0321),
+    ("4", "f", "0", 0.0518, 0.00944), ("4", "f", "8", 0.0826, 0.0111), ("4", "f", "12", 0.0835, 0.00947),
+    ("4", "b", "0", 0.0498, 0.00945), ("4", "b", "8", 0.1071, 0.01), ("4", "b", "12", 0.0891, 0.00945),
+    ("8", "f", "0", 0.0596, 0.00232), ("8", "f", "8", 0.1142, 0.0104), ("8", "f", "12", 0.1068, 0.00345),
+    ("8", "b", "0", 0.0579, 0.00235), ("8", "b", "8", 0.1324, 0.00885), ("8", "b", "12", 0.1153, 0.00235))]
+
+
+def test_six_curves_leave_their_points_unhidden(tmp_path, figures):
+    """Six curves (compositing by three buffer widths), the researcher's measured points: no point lies under the
+    legend, and the legend's box is right of the axes. Before: the legend sat in the axes (matplotlib's 'best'
+    place), over 2 of these 30 points, both float buffers' f = 8 (0.0596 s, RMSE 0.00232 and 0.0579 s,
+    0.00235), the most accurate setting of the sweep."""
+    result = sw.SweepResult([("samples_per_voxel", ["0.5", "1", "2", "4", "8"]),
+                             ("compositing", ["front_to_back", "back_to_front"]),
+                             ("accumulation_bits", ["0", "8", "12"])])
+    result.reference = {"samples_per_voxel": "64"}
+    # the researcher's own sweep of ct.xml (96x60, load 12): (f, compositing, bits, warm s, RMSE over the medium)
+    for f, c, b, t, e in MEASURED:
+        result.records.append({"config": {"samples_per_voxel": f, "compositing": c, "accumulation_bits": b},
+                               "seconds": t, "rmse_vs_reference_medium": e})
+    plots.sweep_speed_vs_error_plot(result, str(tmp_path / "chart.png"))
+    (_, fig, _), = figures
+    ax = fig.axes[0]
+    legend = ax.get_legend().get_window_extent()
+    assert legend.x0 >= ax.get_window_extent().x1, (legend, ax.get_window_extent())
+    for line in ax.get_lines():
+        for x, y in zip(*line.get_data(), strict=True):
+            px, py = ax.transData.transform((x, y))
+            assert not (legend.x0 <= px <= legend.x1 and legend.y0 <= py <= legend.y1), (line.get_label(), x, y)
+    # three curves keep theirs inside (a chart of a plain sweep unchanged)
+    result.params = result.params[:2]
+    result.records = [r for r in result.records if r["config"]["accumulation_bits"] == "0"]
+    plots.sweep_speed_vs_error_plot(result, str(tmp_path / "chart3.png"))
+    ax = figures[-1][1].axes[0]
+    assert ax.get_legend().get_window_extent().x1 <= ax.get_window_extent().x1 + 1
+
+
+def test_compares_seconds_axis_labels_do_not_run_together(tmp_path, figures):
+    """The researcher's compare rows (seconds 0.029 to 0.26, under a decade and a half): no two of the seconds
+    axis' visible tick labels overlap, none is in matplotlib's 'x10^' form, and the dotted lines are named "RMSE
+    0.01" and "RMSE 0.001". Before: "3x10^-2" and "4x10^-2" overlapped, the lines unnamed."""
+    rows = [{"method": "raycast", "setting": f"f={f:g}", "seconds": s, "rmse": e}
+            for f, s, e in ((0.5, 0.0287, 2.2e-4), (1, 0.0310, 2.8e-5), (2, 0.0320, 9.0e-6), (4, 0.0323, 1.8e-6))]
+    rows += [{"method": "volpath", "setting": f"spp={n}", "seconds": s, "rmse": e}
+             for n, s, e in ((4, 0.072, 7.3e-3), (16, 0.120, 3.6e-3), (64, 0.260, 1.8e-3))]
+    plots.speed_vs_error_plot(rows, str(tmp_path / "speed_vs_error.png"), reference="raycast f=64")
+    (_, fig, texts), = figures
+    ax = fig.axes[0]
+    lo, hi = ax.get_xlim()
+    labels = [t for t in ax.xaxis.get_ticklabels(minor=False) + ax.xaxis.get_ticklabels(minor=True)
+              if t.get_text() and lo <= t.get_position()[0] <= hi]
+    assert len(labels) >= 2, [t.get_text() for t in labels]
+    assert not any("times" in t.get_text() or "^" in t.get_text() for t in labels), [t.get_text() for t in labels]
+    boxes = [t.get_window_extent() for t in labels]
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            assert not _overlaps(boxes[i], boxes[j]), (labels[i].get_text(), labels[j].get_text())
+    assert "RMSE 0.01" in texts and "RMSE 0.001" in texts
+
+
+def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
+    """The scene study's two image grids, samples.png and interpolation.png: every image's title gives its
+    seconds a frame and its RMSE against the reference, the same numbers as results.json's. Before: samples.png
+    "post, f = 0.5: 0.052 s" (no error), interpolation.png "pre + goss, f = 1: RMSE 0.134" (no time)."""
+    from rcq.analysis import study as st
+
+    scene = _write_ct(str(tmp_path))
+    titled = {}
+    monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: titled.setdefault(name, titles)
+                        and name)
+    s = st.Study(str(tmp_path / "study"), True, progress=lambda *a, **k: None, scene=scene, res=16)
+    s.samples()
+    s.interpolation()
+    nums = s.results["sections"]["samples"]["numbers"]
+    expect = [f"{o}, f = {f:g}: {nums['seconds'][o][k]:.3f} s, RMSE {nums['rmse'][o][k]:.3g}"
+              for o in nums["orders"] for k, f in enumerate(nums["rates"])]
+    assert titled["samples.png"] == expect
+    rows = s.results["sections"]["interpolation"]["numbers"]["rows"]
+    assert titled["interpolation.png"] == [
+        f"pre + {r['interpolation']}, f = {r['f']:g}: {r['seconds']:.3f} s, RMSE {r['rmse']:.3g}" for r in rows]
+    assert len(rows) == 4 and {r["interpolation"] for r in rows} == {"trilinear", "goss"}
