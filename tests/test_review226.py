@@ -75,11 +75,17 @@ def _write_ct(folder, n=(14, 10, 12), w=24, h=15):
     return path
 
 
+#: each figure's texts not wholly inside its canvas (plots.overflowing_text), by file name, as drawn
+OVERFLOW: dict = {}
+
+
 @pytest.fixture
 def figures(monkeypatch):
     """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written."""
     kept = []
     save = plots._save
+    overflow = OVERFLOW
+    overflow.clear()
 
     def keep(fig, path, dpi=100):
         if not getattr(fig, "rcq_fixed_layout", False):
@@ -87,6 +93,7 @@ def figures(monkeypatch):
         fig.canvas.draw()
         kept.append((os.path.basename(path), fig, [t.get_text() for t in fig.findobj(
             lambda a: hasattr(a, "get_text") and a.get_visible())]))
+        overflow[os.path.basename(path)] = plots.overflowing_text(fig)
         fig.rcq_fixed_layout = True
         save(fig, path, dpi)
 
@@ -109,6 +116,7 @@ def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, fi
     assert stored["reference_scene_values"] == {"order": "post"} == result.reference_scene
     named = {name: " ".join(texts).replace("\n", " ") for name, _, texts in figures}
     assert "samples_per_voxel=8, order=post (the scene's)" in named[sw.SPEED_VS_ERROR], named[sw.SPEED_VS_ERROR]
+    assert OVERFLOW[sw.SPEED_VS_ERROR] == []
     # the contact sheet is drawn as pixels (no matplotlib texts): its title from the same label
     assert sw.reference_label(result.reference, result.reference_scene) == \
         "samples_per_voxel=8, order=post (the scene's)"
@@ -172,6 +180,7 @@ def test_six_curves_leave_their_points_unhidden(tmp_path, figures):
         for x, y in zip(*line.get_data(), strict=True):
             px, py = ax.transData.transform((x, y))
             assert not (legend.x0 <= px <= legend.x1 and legend.y0 <= py <= legend.y1), (line.get_label(), x, y)
+    assert OVERFLOW["chart.png"] == []
     # three curves keep theirs inside (a chart of a plain sweep unchanged)
     result.params = result.params[:2]
     result.records = [r for r in result.records if r["config"]["accumulation_bits"] == "0"]
@@ -201,6 +210,25 @@ def test_compares_seconds_axis_labels_do_not_run_together(tmp_path, figures):
         for j in range(i + 1, len(boxes)):
             assert not _overlaps(boxes[i], boxes[j]), (labels[i].get_text(), labels[j].get_text())
     assert "RMSE 0.01" in texts and "RMSE 0.001" in texts
+    assert OVERFLOW["speed_vs_error.png"] == []
+
+
+def test_a_long_reference_name_stays_on_the_chart(tmp_path, figures):
+    """``--param storage_bits=0,8,12 --param order=pre --reference samples_per_voxel=64`` (the researcher's bits
+    sweep, measured: 0.0709 at every width, the distance of pre's picture from post's): the chart's title names
+    the reference in full, "samples_per_voxel=64, storage_bits=0, order=post (the scene's)", and no text leaves
+    the canvas. Before this fix's title wrap (80 characters at 9 pt) its last words ran off the right edge."""
+    result = sw.SweepResult([("storage_bits", ["0", "8", "12"]), ("order", ["pre"])])
+    result.reference = {"samples_per_voxel": "64"}
+    result.reference_scene = {"storage_bits": "0", "order": "post"}
+    for b, t, e in (("0", 0.0279, 0.0708924), ("8", 0.0242, 0.0708991), ("12", 0.0281, 0.0708925)):
+        result.records.append({"config": {"storage_bits": b, "order": "pre"}, "seconds": t,
+                               "rmse_vs_reference_medium": e})
+    plots.sweep_speed_vs_error_plot(result, str(tmp_path / "bits.png"))
+    (_, fig, texts), = figures
+    title = fig.axes[0].get_title().replace("\n", " ")
+    assert "reference: samples_per_voxel=64, storage_bits=0, order=post (the scene's)" in title, title
+    assert OVERFLOW["bits.png"] == []
 
 
 def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):

@@ -436,7 +436,7 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     short = len(first) <= 4  # (f, res, spp: "f=2" beside each point)
     # the reference named in full above the axes (review226: the swept values it takes from the scene too)
     ax.set_title(_wrap(f"reference: {_reference_label(result)}" + ("" if short else
-                                                                  f"; each point named by its {first}"), 80),
+                                                                  f"; each point named by its {first}"), 64),
                  fontsize=9)
     for rest in rows:
         pts = [r for r in done if all(r["config"][n] == v for (n, _), v in zip(others, rest, strict=True))]
