@@ -233,7 +233,8 @@ def test_a_long_reference_name_stays_on_the_chart(tmp_path, figures):
 
 def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
     """The scene study's two image grids, samples.png and interpolation.png: every image's title gives its
-    seconds a frame and its RMSE against the reference, the same numbers as results.json's. Before: samples.png
+    seconds a frame and its RMSE against the reference, the same numbers as results.json's, on a line of their
+    own (a wrap inside "0.036 s" broke it at 48 px). Before: samples.png
     "post, f = 0.5: 0.052 s" (no error), interpolation.png "pre + goss, f = 1: RMSE 0.134" (no time)."""
     from rcq.analysis import study as st
 
@@ -245,10 +246,10 @@ def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
     s.samples()
     s.interpolation()
     nums = s.results["sections"]["samples"]["numbers"]
-    expect = [f"{o}, f = {f:g}: {nums['seconds'][o][k]:.3f} s, RMSE {nums['rmse'][o][k]:.3g}"
+    expect = [f"{o}, f = {f:g}\n{nums['seconds'][o][k]:.3f} s, RMSE {nums['rmse'][o][k]:.3g}"
               for o in nums["orders"] for k, f in enumerate(nums["rates"])]
     assert titled["samples.png"] == expect
     rows = s.results["sections"]["interpolation"]["numbers"]["rows"]
     assert titled["interpolation.png"] == [
-        f"pre + {r['interpolation']}, f = {r['f']:g}: {r['seconds']:.3f} s, RMSE {r['rmse']:.3g}" for r in rows]
+        f"pre + {r['interpolation']}, f = {r['f']:g}\n{r['seconds']:.3f} s, RMSE {r['rmse']:.3g}" for r in rows]
     assert len(rows) == 4 and {r["interpolation"] for r in rows} == {"trilinear", "goss"}

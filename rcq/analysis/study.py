@@ -497,7 +497,7 @@ class Study:
                 imgs.append(img)
                 # review226: its error beside its time (the strip gave the seconds alone, the interpolation's
                 # strip the error alone: speed against error is what a reader of either picture asks)
-                titles.append(f"{order}, f = {f:g}: {warm:.3f} s, RMSE {rmse[order][-1]:.3g}")
+                titles.append(f"{order}, f = {f:g}\n{warm:.3f} s, RMSE {rmse[order][-1]:.3g}")
         strip = self.strip("samples.png", imgs, titles, columns=len(rates))
         curve = "samples_speed_vs_error.png"
         rate_error_plot(rates, {o: [max(e, 1e-9) for e in v] for o, v in rmse.items()},
@@ -538,7 +538,7 @@ class Study:
                 rows.append({"interpolation": interp, "f": f, "rmse": float(np.sqrt(np.mean(err**2))),
                              "max_lsb": float(np.abs(err).max() * 255.0), "seconds": warm, "first_s": first})
                 imgs.append(img)
-                titles.append(f"pre + {interp}, f = {f:g}: {warm:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
+                titles.append(f"pre + {interp}, f = {f:g}\n{warm:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
         name = self.strip("interpolation.png", imgs, titles, columns=len(INTERPOLATIONS))
         self.section("interpolation", "Interpolation of classified colours: trilinear against Goss",
                      f"order='pre' at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
