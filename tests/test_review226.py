@@ -253,3 +253,20 @@ def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
     assert titled["interpolation.png"] == [
         f"pre + {r['interpolation']}, f = {r['f']:g}\n{r['seconds']:.3f} s, RMSE {r['rmse']:.3g}" for r in rows]
     assert len(rows) == 4 and {r["interpolation"] for r in rows} == {"trilinear", "goss"}
+
+
+def test_precision_on_a_scene_without_fog_says_what_to_do(tmp_path, capsys):
+    """``rcq precision ct.xml`` (the researcher's bits question on their own scene): refused, exit 2, nothing
+    written, and the line says what to do: add a fog default used as the TF's opacity, or study the bits on the
+    scene as it is (``rcq study ct.xml -o DIR``, ``rcq sweep ct.xml --param accumulation_bits=...``). Before: it
+    named the missing default and the scene's defaults, nothing more."""
+    from rcq import cli
+
+    scene = _write_ct(str(tmp_path))
+    rc = cli.main(["precision", scene, "-o", str(tmp_path / "prec"), "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.startswith("rcq: error: precision: scene 'ct.xml' has no <default name='fog'>"), err
+    assert "write $fog as the TF's opacity" in err and "rcq study ct.xml -o DIR" in err, err
+    assert "rcq sweep ct.xml --param accumulation_bits=" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "prec").exists()

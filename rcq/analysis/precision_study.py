@@ -76,10 +76,14 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
     from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
     declared = scene_parameters(scene_path)  # its included files' defaults too, as a -D fills them
-    if "fog" not in declared:
+    if "fog" not in declared:  # what to do said too (review226: the bits of a scene of one's own)
         raise SceneError(f"precision: scene {os.path.basename(scene_path)!r} has no <default name='fog'> (the fog "
                          f"opacity per voxel it varies), as scenes/fog.xml has; its defaults: "
-                         f"{', '.join(declared) or 'none'}")
+                         f"{', '.join(declared) or 'none'}. Add one and write $fog as the TF's opacity "
+                         f"(scenes/fog.xml's tf_points), or, for the buffer's and storage's bits on this scene as it "
+                         f"is, run rcq study "
+                         f"{os.path.basename(scene_path)} -o DIR (its bits section) or rcq sweep "
+                         f"{os.path.basename(scene_path)} --param accumulation_bits=0,8,12,16 ...")
     if not 0.5 <= f <= 64:
         from rcq.errors import OptionError
 
