@@ -270,3 +270,30 @@ def test_precision_on_a_scene_without_fog_says_what_to_do(tmp_path, capsys):
     assert "write $fog as the TF's opacity" in err and "rcq study ct.xml -o DIR" in err, err
     assert "rcq sweep ct.xml --param accumulation_bits=" in err and err.count("\n") == 1, err
     assert not (tmp_path / "prec").exists()
+
+
+def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path):
+    """``rcq study ct.xml -o DIR --quick``, then ``rcq study phys.xml -o DIR --quick`` (the same volume in physical
+    mode, whose interpolation section is "not applicable", no figure): every section is redone (said), and the
+    folder holds no figure its page does not show. Before: ct.xml's interpolation.png stayed beside phys.xml's
+    page. A file of the user's in the folder stays."""
+    from rcq.analysis import study as st
+
+    ct = _write_ct(str(tmp_path))
+    with open(ct) as fh:
+        text = fh.read()
+    phys = tmp_path / "phys.xml"
+    phys.write_text(text.replace('<string name="tf" value="tf.json"/>', '<string name="tf" value="none"/>'))
+    out = tmp_path / "study"
+    quiet = lambda *a, **k: None  # noqa: E731
+    st.run_study(str(out), quick=True, scene=ct, res=12, progress=quiet)
+    assert (out / "interpolation.png").is_file()
+    (out / "notes.txt").write_text("mine")
+    said = []
+    results = st.run_study(str(out), quick=True, scene=str(phys), res=12, progress=said.append)
+    assert results["sections"]["interpolation"]["numbers"]["applicable"] is False
+    assert sum("(redone: " in line for line in said) == 3, said
+    shown = {src for sec in results["sections"].values() for src, _ in sec["images"]}
+    pngs = {p.name for p in out.iterdir() if p.suffix == ".png"}
+    assert pngs == shown and "interpolation.png" not in pngs, (pngs, shown)
+    assert (out / "notes.txt").read_text() == "mine"

@@ -978,7 +978,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started,
                notice=None) -> dict:
     """:func:`run_study` once its executor (``started``: None in this process) is running."""
-    from rcq.analysis.provenance import differences
+    from rcq.analysis.provenance import differences, file_digest
 
     os.makedirs(out_dir, exist_ok=True)
     _lock.take(out_dir)  # before anything in it is removed or written
@@ -1011,6 +1011,14 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
                 if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            # review226: the earlier run's figures of this section go too, those still as it wrote them: a section
+            # redone without them (the interpolation of a physical-mode scene, "not applicable") left the earlier
+            # scene's interpolation.png in the folder of the new study, beside its page
+            for stale, sha in ((saved or {}).get("files") or {}).items():
+                path = os.path.join(out_dir, stale)
+                with contextlib.suppress(OSError):
+                    if os.path.isfile(path) and file_digest(path) == sha:
+                        os.remove(path)
             # an earlier run's page and results.json go before a section writes its figures over theirs
             # (review68: a redone study interrupted left the earlier page, its numbers beside new figures)
             for stale in ("index.html", "results.json"):
