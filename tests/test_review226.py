@@ -104,8 +104,8 @@ def figures(monkeypatch):
 def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, figures):
     """The orders swept, the reference setting samples_per_voxel alone: results.json says the reference renders
     order=post (the scene's: its XML sets none, raycast's default), and the speed-against-error chart and the
-    contact sheet name it so. Before: ``reference_scene_values`` absent, both named "samples_per_voxel=8" alone
-    (the chart's y label "RMSE against the reference samples_per_voxel=8")."""
+    contact sheet name it so (the chart in its title, its y label keeping the reference's own settings). Before:
+    ``reference_scene_values`` absent, both named "samples_per_voxel=8" alone."""
     scene = _write_ct(str(tmp_path))
     out = str(tmp_path / "sweep")
     result = sw.run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["post", "pre"])], out,
@@ -117,9 +117,9 @@ def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, fi
     named = {name: " ".join(texts).replace("\n", " ") for name, _, texts in figures}
     assert "samples_per_voxel=8, order=post (the scene's)" in named[sw.SPEED_VS_ERROR], named[sw.SPEED_VS_ERROR]
     assert OVERFLOW[sw.SPEED_VS_ERROR] == []
-    # the contact sheet is drawn as pixels (no matplotlib texts): its title from the same label
-    assert sw.reference_label(result.reference, result.reference_scene) == \
-        "samples_per_voxel=8, order=post (the scene's)"
+    assert "RMSE: against the reference samples_per_voxel=8, order=post (the scene's), linear" in \
+        named["contact_sheet.png"], named["contact_sheet.png"]
+    assert OVERFLOW["contact_sheet.png"] == []
     # pre's error does not fall with f against post's image (why the order must be named): RMSE at f = 2 is not
     # below half of f = 1's, while post's falls (the same reference)
     rm = {(r["config"]["samples_per_voxel"], r["config"]["order"]): r["rmse_vs_reference"] for r in result.records}

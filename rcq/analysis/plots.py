@@ -434,10 +434,12 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     outside = len(rows) > LEGEND_INSIDE_MAX
     fig, ax = plt.subplots(figsize=(9.6 if outside else 6.4, 4.4))
     short = len(first) <= 4  # (f, res, spp: "f=2" beside each point)
-    # the reference named in full above the axes (review226: the swept values it takes from the scene too)
-    ax.set_title(_wrap(f"reference: {_reference_label(result)}" + ("" if short else
-                                                                  f"; each point named by its {first}"), 64),
-                 fontsize=9)
+    # the reference named in full above the axes where it takes swept values from the scene (review226: the
+    # orders all measured against order=post's image, the label "samples_per_voxel=64" alone)
+    said = ([f"reference: {_reference_label(result)}"] if getattr(result, "reference_scene", None) else []) + \
+        ([] if short else [f"each point named by its {first}"])
+    if said:
+        ax.set_title(_wrap("; ".join(said), 64), fontsize=9)
     for rest in rows:
         pts = [r for r in done if all(r["config"][n] == v for (n, _), v in zip(others, rest, strict=True))]
         if not pts:
@@ -456,7 +458,8 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     _seconds_ticks(ax.xaxis)
     ax.set_xlabel("seconds per image (warm: median of the repeated renders)")
     where = "the medium's pixels" if medium else "the whole frame"
-    ax.set_ylabel(f"RMSE against the reference\n(linear radiance, over {where})", fontsize=9)
+    ref = ", ".join(f"{n}={v}" for n, v in (result.reference or {}).items())  # its own settings (the title: all)
+    ax.set_ylabel(f"RMSE against the reference {ref}\n(linear radiance, over {where})", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     if any(ln.get_label() != "_" for ln in ax.get_lines()):
         if outside:
