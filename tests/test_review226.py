@@ -297,3 +297,23 @@ def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path):
     pngs = {p.name for p in out.iterdir() if p.suffix == ".png"}
     assert pngs == shown and "interpolation.png" not in pngs, (pngs, shown)
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_scene_studys_bits_section_says_each_buffers_seconds(tmp_path):
+    """The scene study's bits section: its text gives each compositing order's float buffer's seconds and each
+    width's, the numbers of results.json (``float_seconds`` new, ``seconds`` as before), and says they are the
+    emulation's. Before: the text gave errors alone, the float buffer's time was not measured."""
+    from rcq.analysis import study as st
+
+    scene = _write_ct(str(tmp_path))
+    s = st.Study(str(tmp_path / "study"), True, progress=lambda *a, **k: None, scene=scene, res=12)
+    s.bits()
+    sec = s.results["sections"]["bits"]
+    nums = sec["numbers"]
+    assert set(nums["float_seconds"]) == {"front_to_back", "back_to_front"}
+    for comp, secs in nums["seconds"].items():
+        said = f"{comp}: float {nums['float_seconds'][comp]:.3f} s, " + ", ".join(
+            f"{b} bits {t:.3f} s" for b, t in zip(nums["bits"][comp]["bits"], secs, strict=True))
+        assert said in sec["text"], (said, sec["text"])
+        assert all(t > 0 for t in secs) and nums["float_seconds"][comp] > 0
+    assert "the emulation's, not a hardware buffer's" in sec["text"]

@@ -554,11 +554,12 @@ class Study:
 
         _, base, _ = self.user_scene()
         bits = SCENE_BITS["quick" if self.quick else "full"]
-        curves, seconds = {}, {}
+        curves, seconds, float_s = {}, {}, {}
         for comp in COMPOSITINGS:
             # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it)
             aov = {"opacity_aov": False} if comp == "back_to_front" else {}
-            exact = io.colour(self._timed(compositing=comp, **aov)[0]).astype(np.float64)
+            exact_img, _, float_s[comp] = self._timed(compositing=comp, **aov)
+            exact = io.colour(exact_img).astype(np.float64)
             mx, mean, secs = [], [], []
             for b in bits:
                 img, _, warm = self._timed(compositing=comp, accumulation_bits=b, **aov)
@@ -574,9 +575,16 @@ class Study:
                   for c, v in curves.items()}
         self.section("bits", "Accumulation buffer bits: error against float",
                      f"The scene's own options at f = {base.samples_per_voxel:g}, both compositing orders; each "
-                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs.",
+                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs. Seconds a frame "
+                     "(rcq emulates the fixed-point buffer in exact integer arithmetic, 64-bit limbs, so these are "
+                     "the emulation's, not a hardware buffer's): " + "; ".join(
+                         f"{c}: float {float_s[c]:.3f} s, " + ", ".join(
+                             f"{b} bits {t:.3f} s" for b, t in zip(bits, seconds[c], strict=True))
+                         for c in curves) + ".",
                      [(name, "max and mean error against the buffer's bits")],
-                     {"bits": curves, "seconds": seconds, "max_within_1_lsb_from_bits": within})
+                     # review226: the seconds were in the numbers alone, the float buffer's not measured
+                     {"bits": curves, "seconds": seconds, "float_seconds": float_s,
+                      "max_within_1_lsb_from_bits": within})
         for comp, b in within.items():
             self.claim(f"the fewest buffer bits ({comp}) within one LSB of float", "none tried" if b is None else
                        f"{b} bits", "-")
