@@ -865,6 +865,12 @@ def cmd_sweep(args) -> int:
         if result.skipped else ""
     figure = ", sweep_speed_vs_error.png" if result.reference else ""  # review104
     print(f"{rendered} renders{skipped} -> {args.output}/results.json, results.csv, contact_sheet.png{figure}")
+    if not result.reference:  # review226: a sweep of rates with no error measured, and no word of how to get one
+        _say(args)(f"(no --reference: the only differences measured are between consecutive values of "
+                   f"{params[0][0]}; for each "
+                   "image's error against a reference render and sweep_speed_vs_error.png, its seconds against "
+                   "that error, run it again with --reference samples_per_voxel=64, or the setting you trust: "
+                   "the images are kept)")
     return 0
 
 

@@ -317,3 +317,25 @@ def test_a_scene_studys_bits_section_says_each_buffers_seconds(tmp_path):
         assert said in sec["text"], (said, sec["text"])
         assert all(t > 0 for t in secs) and nums["float_seconds"][comp] > 0
     assert "the emulation's, not a hardware buffer's" in sec["text"]
+
+
+def test_a_sweep_without_reference_says_how_to_get_errors(tmp_path, capsys):
+    """``rcq sweep ct.xml --param samples_per_voxel=1,2`` (no ``--reference``): after its last line a line says
+    that only consecutive values were differenced and how to get each image's error (``--reference
+    samples_per_voxel=64``), the images kept; ``-q`` leaves it out, and a sweep with a reference does not say it.
+    Before: the sweep ended on its files, no error against anything and no word of --reference."""
+    from rcq import cli
+
+    scene = _write_ct(str(tmp_path))
+    out = str(tmp_path / "sw")
+    assert cli.main(["sweep", scene, "--param", "samples_per_voxel=1,2", "-o", out]) == 0
+    said = capsys.readouterr().out
+    hint = "(no --reference: the only differences measured are between consecutive values of samples_per_voxel"
+    assert hint in said and "--reference samples_per_voxel=64" in said, said
+    assert said.rstrip().splitlines()[-1].startswith(hint), said
+    assert cli.main(["sweep", scene, "--param", "samples_per_voxel=1,2", "-o", out, "-q"]) == 0
+    assert "--reference" not in capsys.readouterr().out
+    assert cli.main(["sweep", scene, "--param", "samples_per_voxel=1,2", "-o", out, "-q",
+                     "--reference", "samples_per_voxel=8"]) == 0
+    said = capsys.readouterr().out
+    assert "no --reference" not in said and "sweep_speed_vs_error.png" in said, said
