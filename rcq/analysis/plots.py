@@ -363,10 +363,10 @@ def _log_ticks(axis, values) -> None:
 
 
 def _seconds_ticks(axis) -> None:
-    """A log axis of seconds labelled in plain numbers at 1, 2 and 5 of each decade, at every tick where the
-    view spans under 0.8 of a decade (its few ticks have room): matplotlib's own labelled every minor tick of a
-    span under a decade (3x10^-3 and 4x10^-3 overlapped), and minor labels off left a span between two powers of
-    ten without a label."""
+    """A log axis of seconds labelled in plain numbers at 1, 2 and 5 of each decade (at 1 alone where the view
+    spans 2 decades or more), at every tick where the view spans under 0.8 of a decade (its few ticks have
+    room): matplotlib's own labelled every minor tick of a span under a decade (3x10^-3 and 4x10^-3
+    overlapped), and minor labels off left a span between two powers of ten without a label."""
     import math
 
     def label(x, pos):
@@ -374,8 +374,11 @@ def _seconds_ticks(axis) -> None:
             return ""
         lo, hi = sorted(axis.get_view_interval())
         m = x / 10 ** math.floor(math.log10(x) + 1e-9)
-        narrow = lo > 0 and math.log10(hi / lo) < 0.8
-        return f"{x:g}" if narrow or any(abs(m - k) < 1e-6 for k in (1, 2, 5)) else ""
+        span = math.log10(hi / lo) if lo > 0 else math.inf
+        # 1, 2 and 5 where the view spans under 2 decades; past that the powers of ten alone (review226: a
+        # compare's 0.001 to 1 s, three decades, ran 0.001, 0.002, 0.005, 0.01, ... into each other)
+        marks = (1, 2, 5) if span < 2 else (1,)
+        return f"{x:g}" if span < 0.8 or any(abs(m - k) < 1e-6 for k in marks) else ""
 
     axis.set_major_formatter(label)
     axis.set_minor_formatter(label)
