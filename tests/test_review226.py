@@ -5,7 +5,7 @@ linear TF in a .json file, a camera and a 96x60 film of their own), read as a pe
    samples_per_voxel=64``: every order was measured against post's image (the scene's order, which the reference
    does not set: pre's RMSE lay flat at 0.071 from f = 1 to 4, its distance from post's picture), and the chart's
    axis and the contact sheet's title named the reference "samples_per_voxel=64" alone. Now both name
-   "samples_per_voxel=64, order=post (the scene's)", and results.json says it (``reference_scene_values``).
+   "samples_per_voxel=64; the scene's order=post", and results.json says it (``reference_scene_values``).
 2. The same sweep's chart with six curves (``--param compositing=front_to_back,back_to_front --param
    accumulation_bits=0,8,12``): the legend, in the axes' corner, hid the points of f = 8 it names. With more than
    three curves the legend now stands beside the axes.
@@ -115,9 +115,9 @@ def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, fi
     assert stored["reference"] == {"samples_per_voxel": "8"}
     assert stored["reference_scene_values"] == {"order": "post"} == result.reference_scene
     named = {name: " ".join(texts).replace("\n", " ") for name, _, texts in figures}
-    assert "samples_per_voxel=8, order=post (the scene's)" in named[sw.SPEED_VS_ERROR], named[sw.SPEED_VS_ERROR]
+    assert "samples_per_voxel=8; the scene's order=post" in named[sw.SPEED_VS_ERROR], named[sw.SPEED_VS_ERROR]
     assert OVERFLOW[sw.SPEED_VS_ERROR] == []
-    assert "RMSE: against the reference samples_per_voxel=8, order=post (the scene's), linear" in \
+    assert "RMSE: against the reference samples_per_voxel=8; the scene's order=post, linear" in \
         named["contact_sheet.png"], named["contact_sheet.png"]
     assert OVERFLOW["contact_sheet.png"] == []
     # pre's error does not fall with f against post's image (why the order must be named): RMSE at f = 2 is not
@@ -139,6 +139,8 @@ def test_reference_scene_values_of_options_and_defaults(tmp_path):
     assert got == {"order": "pre", "jitter": "false", "res": "32", "g": "c"}
     assert sw._reference_scene(str(path), params[:1], {"samples_per_voxel": "64"}, {}, key) == {}
     assert sw.reference_label({"samples_per_voxel": "64"}, {}) == "samples_per_voxel=64"
+    assert sw.reference_label({"samples_per_voxel": "64"}, {"order": "post", "jitter": "false"}) == \
+        "samples_per_voxel=64; the scene's order=post, jitter=false"
 
 
 def _overlaps(a, b) -> bool:
@@ -216,7 +218,7 @@ def test_compares_seconds_axis_labels_do_not_run_together(tmp_path, figures):
 def test_a_long_reference_name_stays_on_the_chart(tmp_path, figures):
     """``--param storage_bits=0,8,12 --param order=pre --reference samples_per_voxel=64`` (the researcher's bits
     sweep, measured: 0.0709 at every width, the distance of pre's picture from post's): the chart's title names
-    the reference in full, "samples_per_voxel=64, storage_bits=0, order=post (the scene's)", and no text leaves
+    the reference in full, "samples_per_voxel=64; the scene's storage_bits=0, order=post", and no text leaves
     the canvas. Before this fix's title wrap (80 characters at 9 pt) its last words ran off the right edge."""
     result = sw.SweepResult([("storage_bits", ["0", "8", "12"]), ("order", ["pre"])])
     result.reference = {"samples_per_voxel": "64"}
@@ -227,7 +229,7 @@ def test_a_long_reference_name_stays_on_the_chart(tmp_path, figures):
     plots.sweep_speed_vs_error_plot(result, str(tmp_path / "bits.png"))
     (_, fig, texts), = figures
     title = fig.axes[0].get_title().replace("\n", " ")
-    assert "reference: samples_per_voxel=64, storage_bits=0, order=post (the scene's)" in title, title
+    assert "reference: samples_per_voxel=64; the scene's storage_bits=0, order=post" in title, title
     assert OVERFLOW["bits.png"] == []
 
 

@@ -171,10 +171,10 @@ MANIFEST = "sweep.json"
 
 def reference_label(reference: dict | None, scene_values: dict | None = None) -> str:
     """The reference as a chart names it: its own settings, then the scene's values it renders of the swept
-    parameters it does not set, said as the scene's (``samples_per_voxel=64, order=post (the scene's)``)."""
+    parameters it does not set, said as the scene's (``samples_per_voxel=64; the scene's order=post``)."""
     text = ", ".join(f"{n}={v}" for n, v in (reference or {}).items())
     if scene_values:
-        text += ", " + ", ".join(f"{n}={v}" for n, v in scene_values.items()) + " (the scene's)"
+        text += ("; " if text else "") + "the scene's " + ", ".join(f"{n}={v}" for n, v in scene_values.items())
     return text
 
 
