@@ -108,8 +108,11 @@ def test_a_sweeps_reference_names_the_order_it_takes_from_the_scene(tmp_path, fi
     ``reference_scene_values`` absent, both named "samples_per_voxel=8" alone."""
     scene = _write_ct(str(tmp_path))
     out = str(tmp_path / "sweep")
+    said = []
     result = sw.run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["post", "pre"])], out,
-                          reference={"samples_per_voxel": "8"}, progress=lambda *a, **k: None)
+                          reference={"samples_per_voxel": "8"}, progress=said.append)
+    line, = [ln for ln in said if ln.startswith("reference ")]
+    assert line.startswith("reference samples_per_voxel-8: ") and line.endswith("; the scene's order=post"), line
     with open(os.path.join(out, "results.json")) as fh:
         stored = json.load(fh)
     assert stored["reference"] == {"samples_per_voxel": "8"}

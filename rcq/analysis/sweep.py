@@ -1147,8 +1147,13 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
                         unreadable = str(exc) or type(exc).__name__
                         out = render_combination(spec(dict(reference)))
+                result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
+                                                          out.get("key"))
+                # (what it takes from the scene said after its own line: review226)
+                takes = "; the scene's " + ", ".join(f"{n}={v}" for n, v in result.reference_scene.items()) \
+                    if result.reference_scene else ""
                 if "img" not in out:
-                    progress(f"reference {config_name(reference)}: done before, kept")
+                    progress(f"reference {config_name(reference)}: done before, kept{takes}")
                 else:
                     _stale_tables(out_dir, stems, cleared)
                     ref_img = _write(ref_exr, os.path.join(out_dir, "reference.png"), out["img"], out)
@@ -1160,9 +1165,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         "" if old_ref is None else \
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
-                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
-                result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
-                                                          out.get("key"))
+                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}{takes}")
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
             costs = [job_cost(sp, roles) for sp in specs]
