@@ -344,3 +344,26 @@ def test_a_sweep_without_reference_says_how_to_get_errors(tmp_path, capsys):
                      "--reference", "samples_per_voxel=8"]) == 0
     said = capsys.readouterr().out
     assert "no --reference" not in said and "sweep_speed_vs_error.png" in said, said
+
+
+def test_compares_rows_line_says_raycast_flags_are_the_agreements_alone():
+    """``rcq compare phys.xml --raycast compositing=back_to_front --raycast accumulation_bits=8``: the agreement
+    (of that raycast) DISAGREEd, and the rows beside it said "raycast's rows: the scene's options
+    (samples_per_voxel=2.0, tf='none') ..." alone, so the float, front-to-back speed rows read as the 8-bit
+    buffer's. Now the line says the --raycast options are the agreement check's alone, and where to get their
+    speed against error; without --raycast it is as before, and a scene of no options of its own says
+    raycast's defaults (before: no line, though --raycast set some)."""
+    from rcq.analysis import compare
+
+    own = {"samples_per_voxel": 2.0, "tf": "none"}
+    flags = {"compositing": "back_to_front", "accumulation_bits": 8}
+    before = ("raycast's rows: the scene's options (samples_per_voxel=2.0, tf='none') at each f, against the same "
+              "at f=64")
+    assert compare.rows_line(own, {}) == before
+    line = compare.rows_line(own, flags)
+    assert line.startswith(before + " (not --raycast's compositing='back_to_front', accumulation_bits=8: the "
+                           "agreement check's alone; for their speed against error, rcq sweep"), line
+    lines = compare.note_lines({"scene_raycast_options": own, "raycast_options": flags})
+    assert line in lines
+    assert compare.note_lines({"scene_raycast_options": {}, "raycast_options": {}}) == []
+    assert compare.rows_line({}, flags).startswith("raycast's rows: raycast's defaults at each f")

@@ -1481,9 +1481,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     env_n = _raycast(1.0, own).renderer.options.env_samples
     raycast_mc = bool(scattering and scene.environment() is not None and env_n > 0)
     result["raycast_monte_carlo"] = raycast_mc
-    if own:
-        progress(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
-                 "each f, against the same at f=64")
+    if own or raycast_options:
+        progress(rows_line(own, raycast_options))
     rows = []
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f, own), spp_rc, 0)
@@ -1714,16 +1713,28 @@ def media_only_line(dropped: list[str]) -> str:
             f"{' ...' if len(dropped) > 6 else ''}): what is compared is the media alone, not the scene")
 
 
+def rows_line(own: dict, raycast_options: dict | None) -> str:
+    """What raycast's speed rows render: the scene's options at each f; ``--raycast``'s, where given, said to be
+    the agreement's alone (review226: ``--raycast accumulation_bits=8 --raycast compositing=back_to_front`` made
+    the agreement DISAGREE, and the rows beside it, of the float buffer front to back, named only the scene's
+    options: read as the 8-bit buffer's speed against error)."""
+    line = f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at " \
+        "each f, against the same at f=64" if own else \
+        "raycast's rows: raycast's defaults at each f, against the same at f=64"
+    if raycast_options:
+        line += (f" (not --raycast's {', '.join(f'{k}={v!r}' for k, v in raycast_options.items())}: the agreement "
+                 "check's alone; for their speed against error, rcq sweep SCENE --param ... --reference ...)")
+    return line
+
+
 def note_lines(result: dict) -> list[str]:
     """The lines of the report that :func:`run_compare` also says as progress, as they were said (its
     ``findings`` first: the verdict's line, the NOTEs, the sampler or filter replaced)."""
     lines = list(result.get("findings", []))
     if "media_only" in result:
         lines.append(media_only_line(result["media_only"]["dropped"]))
-    if result.get("scene_raycast_options"):
-        own = result["scene_raycast_options"]
-        lines.append(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
-                     "each f, against the same at f=64")
+    if result.get("scene_raycast_options") or result.get("raycast_options"):
+        lines.append(rows_line(result.get("scene_raycast_options") or {}, result.get("raycast_options")))
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
     if result.get("raycast_monte_carlo"):
