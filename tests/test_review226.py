@@ -367,3 +367,35 @@ def test_compares_rows_line_says_raycast_flags_are_the_agreements_alone():
     assert line in lines
     assert compare.note_lines({"scene_raycast_options": {}, "raycast_options": {}}) == []
     assert compare.rows_line({}, flags).startswith("raycast's rows: raycast's defaults at each f")
+
+
+def test_a_long_reference_render_says_a_line_in_a_log(tmp_path, capsys, monkeypatch):
+    """``rcq sweep ct.xml --param samples_per_voxel=0.5 -D w=1600 -D h=1000 --reference samples_per_voxel=64
+    2> log``: the reference took 66 s (a first render and a warm one, 33 s each, load 12) and the log held no
+    line until it was done. Now the reference has a step of its own, and its heartbeat line names it while it
+    renders. Here LINE_EVERY is 0.2 s and the reference's task made to take 1.2 s longer (a sleep), so at least
+    one line comes; the sweep's own lines and stdout are as before, and -q says nothing on stderr."""
+    import time
+
+    from rcq import cli
+    from rcq.analysis import progress
+
+    scene = _write_ct(str(tmp_path))
+    real = sw.render_combination
+
+    def slow(spec):
+        if spec["opts"].get("samples_per_voxel") == 8.0:  # the reference's
+            time.sleep(1.2)
+        return real(spec)
+
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.2)
+    monkeypatch.setattr(sw, "render_combination", slow)
+    out = str(tmp_path / "sw")
+    argv = ["sweep", scene, "--param", "samples_per_voxel=1", "--reference", "samples_per_voxel=8", "-o", out]
+    assert cli.main(argv) == 0
+    got = capsys.readouterr()
+    lines = [ln for ln in got.err.splitlines() if ln.startswith("rcq: sweep: reference samples_per_voxel-8: 0/1 ")]
+    assert lines and lines[0].endswith("(rendering)"), got.err
+    assert "reference samples_per_voxel-8: " in got.out and "1 renders -> " in got.out, got.out
+    assert cli.main(argv + ["-q", "--fresh"]) == 0
+    assert capsys.readouterr().err == ""

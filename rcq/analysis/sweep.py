@@ -1138,15 +1138,19 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
             if reference:  # kept, as the images are, while its key matches (reference.json)
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
-                _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
-                _unchanged(scene_path, data, out["key"])
-                unreadable = None
-                if "img" not in out:
-                    try:
-                        ref_img = _read_exr(ref_exr)
-                    except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
-                        unreadable = str(exc) or type(exc).__name__
-                        out = render_combination(spec(dict(reference)))
+                # review226: a bar of its own (on a log, a line every 20 s while it renders): a reference at
+                # f = 64 on a 1600x1000 film took 66 s (a first render and a warm one, 33 s each) with no line
+                with bars.bar(1, f"sweep: reference {config_name(reference)}", waiting=" (rendering)") as ref_bar:
+                    _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                    _unchanged(scene_path, data, out["key"])
+                    unreadable = None
+                    if "img" not in out:
+                        try:
+                            ref_img = _read_exr(ref_exr)
+                        except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
+                            unreadable = str(exc) or type(exc).__name__
+                            out = render_combination(spec(dict(reference)))
+                    ref_bar.update(1)
                 result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
                                                           out.get("key"))
                 # (what it takes from the scene said after its own line: review226)
