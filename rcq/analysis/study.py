@@ -495,7 +495,9 @@ class Study:
                 seconds[order].append(warm)
                 first_s[order].append(first)
                 imgs.append(img)
-                titles.append(f"{order}, f = {f:g}: {warm:.3f} s")
+                # review226: its error beside its time (the strip gave the seconds alone, the interpolation's
+                # strip the error alone: speed against error is what a reader of either picture asks)
+                titles.append(f"{order}, f = {f:g}\n{warm:.3f} s, RMSE {rmse[order][-1]:.3g}")
         strip = self.strip("samples.png", imgs, titles, columns=len(rates))
         curve = "samples_speed_vs_error.png"
         rate_error_plot(rates, {o: [max(e, 1e-9) for e in v] for o, v in rmse.items()},
@@ -536,11 +538,11 @@ class Study:
                 rows.append({"interpolation": interp, "f": f, "rmse": float(np.sqrt(np.mean(err**2))),
                              "max_lsb": float(np.abs(err).max() * 255.0), "seconds": warm, "first_s": first})
                 imgs.append(img)
-                titles.append(f"pre + {interp}, f = {f:g}: RMSE {rows[-1]['rmse']:.3g}")
+                titles.append(f"pre + {interp}, f = {f:g}\n{warm:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
         name = self.strip("interpolation.png", imgs, titles, columns=len(INTERPOLATIONS))
         self.section("interpolation", "Interpolation of classified colours: trilinear against Goss",
                      f"order='pre' at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
-                     f"{reference_said()}.", [(name, "each row a rate: trilinear, Goss")],
+                     f"{reference_said()}, and its seconds a frame.", [(name, "each row a rate: trilinear, Goss")],
                      {"applicable": True, "rows": rows, "reference": dict(REFERENCE)})
         best = min(rows, key=lambda r: (r["rmse"], r["seconds"]))
         self.claim("the interpolation of pre-classified colours nearer the reference",
@@ -552,11 +554,12 @@ class Study:
 
         _, base, _ = self.user_scene()
         bits = SCENE_BITS["quick" if self.quick else "full"]
-        curves, seconds = {}, {}
+        curves, seconds, float_s = {}, {}, {}
         for comp in COMPOSITINGS:
             # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it)
             aov = {"opacity_aov": False} if comp == "back_to_front" else {}
-            exact = io.colour(self._timed(compositing=comp, **aov)[0]).astype(np.float64)
+            exact_img, _, float_s[comp] = self._timed(compositing=comp, **aov)
+            exact = io.colour(exact_img).astype(np.float64)
             mx, mean, secs = [], [], []
             for b in bits:
                 img, _, warm = self._timed(compositing=comp, accumulation_bits=b, **aov)
@@ -572,9 +575,16 @@ class Study:
                   for c, v in curves.items()}
         self.section("bits", "Accumulation buffer bits: error against float",
                      f"The scene's own options at f = {base.samples_per_voxel:g}, both compositing orders; each "
-                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs.",
+                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs. Seconds a frame "
+                     "(rcq emulates the fixed-point buffer in exact integer arithmetic, 64-bit limbs, so these are "
+                     "the emulation's, not a hardware buffer's): " + "; ".join(
+                         f"{c}: float {float_s[c]:.3f} s, " + ", ".join(
+                             f"{b} bits {t:.3f} s" for b, t in zip(bits, seconds[c], strict=True))
+                         for c in curves) + ".",
                      [(name, "max and mean error against the buffer's bits")],
-                     {"bits": curves, "seconds": seconds, "max_within_1_lsb_from_bits": within})
+                     # review226: the seconds were in the numbers alone, the float buffer's not measured
+                     {"bits": curves, "seconds": seconds, "float_seconds": float_s,
+                      "max_within_1_lsb_from_bits": within})
         for comp, b in within.items():
             self.claim(f"the fewest buffer bits ({comp}) within one LSB of float", "none tried" if b is None else
                        f"{b} bits", "-")
@@ -976,7 +986,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started,
                notice=None) -> dict:
     """:func:`run_study` once its executor (``started``: None in this process) is running."""
-    from rcq.analysis.provenance import differences
+    from rcq.analysis.provenance import differences, file_digest
 
     os.makedirs(out_dir, exist_ok=True)
     _lock.take(out_dir)  # before anything in it is removed or written
@@ -1009,6 +1019,14 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
                 if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            # review226: the earlier run's figures of this section go too, those still as it wrote them: a section
+            # redone without them (the interpolation of a physical-mode scene, "not applicable") left the earlier
+            # scene's interpolation.png in the folder of the new study, beside its page
+            for stale, sha in ((saved or {}).get("files") or {}).items():
+                path = os.path.join(out_dir, stale)
+                with contextlib.suppress(OSError):
+                    if os.path.isfile(path) and file_digest(path) == sha:
+                        os.remove(path)
             # an earlier run's page and results.json go before a section writes its figures over theirs
             # (review68: a redone study interrupted left the earlier page, its numbers beside new figures)
             for stale in ("index.html", "results.json"):
