@@ -204,6 +204,14 @@ TILE_GRADIENT = True
 #: packets are already 4 pixels of a row times their 4 samples; at 1 and 2, 0.91 to 0.99 in TF mode, 0.99 to 1.01 in
 #: physical (BENCHMARKS.md, "review203"). The forward render tiles at every spp (review194)
 TILE_GRADIENT_SPP = 2
+#: :meth:`VolumeRenderer.grids` reads a medium's one-value albedo (physical mode: its key, review107) once per
+#: JIT variable: the value is kept with the variable itself (:class:`~rcq.volume.grid.HeldArray`, so that its index
+#: names no other array), and a later key of the same variable takes it without reading it back (review227). A read
+#: waits for every kernel in flight: the backward pass's first ``grids()`` waited for the render's kernel (the box's
+#: 64^3 grid at 256^2: 56 ms of a 230 ms gradient under load) before the replay was traced, the cores then idle while
+#: it was. ``params.update()`` of a new albedo gives the medium a new variable, read as before. False: read at every
+#: key (the code before)
+HOLD_CONSTANT_READS = True
 #: :meth:`VolumeRenderer._lane_order` keeps the tile orders of several films and spp (review221), the one used
 #: longest ago dropped while they hold more than :attr:`VolumeRenderer.tile_lanes_max` lanes together (8 bytes a
 #: lane: 16 MiB), so that renders alternating spp (a preview at 1, then at 4) find theirs. False: the last order
@@ -962,6 +970,11 @@ def _camera_pose(sensor):
     return (matrix, *clips)
 
 
+def _read_values(array) -> tuple:
+    """A small Dr.Jit array's values read back (a wait for the kernels in flight), as a tuple of floats."""
+    return tuple(np.array(array, dtype=np.float64).ravel().tolist())
+
+
 class VolumeRenderer:
     """Ray-casts one scene volume with a set of options."""
 
@@ -1051,6 +1064,23 @@ class VolumeRenderer:
         finally:
             self._held = None
 
+    def _constant_values(self, array) -> tuple:
+        """The values of a medium's one-value constant ``array`` (its albedo) as a tuple of floats, read back once per
+        JIT variable (:data:`HOLD_CONSTANT_READS`): the read values kept with the variable held, at most 16 of
+        them (the oldest let go)."""
+        if not HOLD_CONSTANT_READS:
+            return _read_values(array)
+        held = HeldArray(array)
+        memo = self.__dict__.setdefault("_constant_reads", {})
+        hit = memo.get(held.index)
+        if hit is not None:
+            return hit[1]
+        values = _read_values(held.array)
+        if len(memo) >= 16:
+            del memo[next(iter(memo))]
+        memo[held.index] = (held, values)
+        return values
+
     def grids(self, scene) -> list[Grid]:
         """The scene's grids, one per medium in the order of their shapes, rebuilt when the scene or its
         data changed."""
@@ -1070,7 +1100,7 @@ class VolumeRenderer:
         # during a gradient), and TF modes do not use it
         physical = self.options.tf is None
         constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
-                           tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
+                           self._constant_values(p["albedo.value.value"])
                            if physical and "albedo.value.value" in p else None,
                            # an albedo gridvolume's data (a constant one is read as its value)
                            HeldArray(p["albedo.data"].array) if physical and "albedo.data" in p else None,
