@@ -1070,15 +1070,19 @@ class VolumeRenderer:
         them (the oldest let go)."""
         if not HOLD_CONSTANT_READS:
             return _read_values(array)
-        held = HeldArray(array)
+        # (an rgb albedo, ``mi.Color3f``, is three variables: its own ``index`` is 0, each channel's is its own)
+        held = tuple(HeldArray(a) for a in ((array,) if dr.depth_v(array) <= 1 else array))
+        key = tuple(h.index for h in held)
+        if 0 in key:  # (no variable: nothing to hold)
+            return _read_values(array)
         memo = self.__dict__.setdefault("_constant_reads", {})
-        hit = memo.get(held.index)
+        hit = memo.get(key)
         if hit is not None:
             return hit[1]
-        values = _read_values(held.array)
+        values = _read_values(array)
         if len(memo) >= 16:
             del memo[next(iter(memo))]
-        memo[held.index] = (held, values)
+        memo[key] = (held, values)
         return values
 
     def grids(self, scene) -> list[Grid]:

@@ -128,6 +128,24 @@ def test_a_new_albedo_is_read(monkeypatch, one_thread):
     np.testing.assert_array_equal(np.array(mi.render(scene, seed=2)), first)
 
 
+def test_a_new_rgb_albedo_is_read(monkeypatch, one_thread):
+    """An ``<rgb>`` albedo (``mi.Color3f``: three variables, whose own ``index`` is 0 for every colour) changed (0.6 to
+    0.3 in each channel: single scattering takes a grey albedo) through ``params.update()``: the render is a fresh scene's with that albedo, bit for bit, not the first's
+    (a memo keyed by the colour's ``index`` took every colour for the first; test_review143's central differences of
+    an rgb albedo then saw no change)."""
+    monkeypatch.setattr(R, "HOLD_CONSTANT_READS", True)
+    rgb = {"type": "rgb", "value": [0.6, 0.6, 0.6]}
+    scene = _scene(albedo=rgb)
+    params = mi.traverse(scene)
+    first = np.array(mi.render(scene, seed=2))
+    params[ALBEDO] = mi.Color3f(0.3, 0.3, 0.3)
+    params.update()
+    second = np.array(mi.render(scene, seed=2))
+    expect = np.array(mi.render(_scene(albedo={"type": "rgb", "value": [0.3, 0.3, 0.3]}), seed=2))
+    assert np.abs(second - first).max() > 1e-3
+    np.testing.assert_array_equal(second, expect)
+
+
 def test_a_freed_albedo_index_given_again_is_not_taken_for_the_old_value(monkeypatch):
     """Dr.Jit hands a freed variable's index to the next one made: a memo keyed by the index alone (the albedo 0.25
     freed, then 0.75 made, the same index) would return 0.25. The memo holds the variable, so its index is not

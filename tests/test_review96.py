@@ -80,7 +80,8 @@ def test_the_backward_pass_reads_the_media_once_and_waits_for_no_kernel(monkeypa
     traversed the medium 7 times (``volume_shapes``, the first step of ``grids``, counted) and read 8 Dr.Jit
     values back to the host (7 albedos, 1 camera matrix); now 1 traversal and 1 read-back (the albedo, for the
     scene's key, before any kernel of the backward pass; review96 left the camera matrix's too, which review139 took
-    away: the render of the same rays checked the camera). The camera's matrix is read anew where
+    away: the render of the same rays checked the camera), none since review227 (the albedo's variable read by the
+    render's key, kept). The camera's matrix is read anew where
     ``params.update()`` set a new pose (a new variable): a camera check keyed on the new pose."""
     scene = _scene()
     params = mi.traverse(scene)
@@ -102,8 +103,9 @@ def test_the_backward_pass_reads_the_media_once_and_waits_for_no_kernel(monkeypa
     monkeypatch.undo()
     assert shapes[0] == 1
     # the albedo (review96 read the camera's pose too; since review139 the replay of the render's kept rays does
-    # not check the camera again: that render checked the same scene, sensor and pose)
-    assert sorted(counting.reads) == ["Float"], counting.reads
+    # not check the camera again: that render checked the same scene, sensor and pose); since review227 not the
+    # albedo either (rcq.renderer.HOLD_CONSTANT_READS: read once per variable, by the render's key before)
+    assert sorted(counting.reads) == ([] if rcq.renderer.HOLD_CONSTANT_READS else ["Float"]), counting.reads
     assert np.abs(np.array(dr.grad(params[DATA]))).max() > 0
     # a new pose: read (a new variable), so that the camera check sees where the camera is now
     renderer = scene.integrator().renderer
