@@ -129,10 +129,10 @@ def test_a_new_albedo_is_read(monkeypatch, one_thread):
 
 
 def test_a_new_rgb_albedo_is_read(monkeypatch, one_thread):
-    """An ``<rgb>`` albedo (``mi.Color3f``: three variables, whose own ``index`` is 0 for every colour) changed (0.6 to
-    0.3 in each channel: single scattering takes a grey albedo) through ``params.update()``: the render is a fresh scene's with that albedo, bit for bit, not the first's
-    (a memo keyed by the colour's ``index`` took every colour for the first; test_review143's central differences of
-    an rgb albedo then saw no change)."""
+    """An ``<rgb>`` albedo (``mi.Color3f``: three variables, whose own ``index`` is 0 for every colour) changed
+    (0.6 to 0.3 in each channel: single scattering takes a grey albedo) through ``params.update()``: the render is a
+    fresh scene's with that albedo, bit for bit, not the first's (a memo keyed by the colour's ``index`` took every
+    colour for the first; test_review143's central differences of an rgb albedo then saw no change)."""
     monkeypatch.setattr(R, "HOLD_CONSTANT_READS", True)
     rgb = {"type": "rgb", "value": [0.6, 0.6, 0.6]}
     scene = _scene(albedo=rgb)
