@@ -117,6 +117,7 @@ import mitsuba as mi
 from rcq.march.adjoint import PACKED_BUDGET, colour_weight, expand_copies, packet_mode, segment_weights
 from rcq.optics.opacity import TAU_MAX, neg_log1m
 from rcq.optics.shade import blinn_phong_factors, view_vector
+from rcq.volume.channels import scatter_channels
 from rcq.volume.classify import voxel_values
 from rcq.volume.gradient import gradient
 from rcq.volume.lookup import PAD, ChannelLookup, corner_weights
@@ -584,9 +585,7 @@ def _per_voxel(channels):
     """Three per-voxel arrays as one of 4 per voxel (r, g, b, 0: one packet gather)."""
     n = dr.width(channels[0])
     flat = dr.zeros(mi.Float, 4 * n)
-    base = dr.arange(mi.UInt32, n) * 4
-    for c in range(3):
-        dr.scatter(flat, channels[c], base + c)
+    scatter_channels(flat, (channels[0], channels[1], channels[2], None), dr.arange(mi.UInt32, n))  # (review220)
     return flat
 
 

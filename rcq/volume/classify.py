@@ -27,6 +27,7 @@ from rcq.errors import OptionError
 from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm, view_vector
 from rcq.optics.transfer import LinearTF
 from rcq.options import RaycastOptions
+from rcq.volume.channels import scatter_channels
 from rcq.volume.gradient import gradient, gradient_ref, world_gradient
 from rcq.volume.grid import Grid, check_pre_memory
 from rcq.volume.lookup import PAD, ChannelLookup
@@ -194,9 +195,8 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0
         color = color * alpha
     X, Y, Z = (n + 2 * pad for n in grid.resolution)
     flat = dr.zeros(mi.Float, X * Y * Z * 4)
-    base = dr.arange(mi.UInt32, X * Y * Z) * 4
-    for c, val in enumerate((color[0], color[1], color[2], alpha)):
-        dr.scatter(flat, val, base + c)
+    # one kernel classifies and shades every voxel once for the four channels (review220)
+    scatter_channels(flat, (color[0], color[1], color[2], alpha), dr.arange(mi.UInt32, X * Y * Z))
     return flat if pad else mi.TensorXf(flat, shape=(Z, Y, X, 4))
 
 

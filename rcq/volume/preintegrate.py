@@ -73,6 +73,7 @@ import numpy as np
 
 from rcq.backend import device_array
 from rcq.optics.opacity import neg_log1m, one_minus_exp
+from rcq.volume.channels import scatter_channels
 
 
 def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
@@ -199,8 +200,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
     g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
     flat = dr.zeros(mi.Float, 4 * w)
     k = dr.arange(mi.UInt32, w)
-    for ch in range(4):
-        dr.scatter(flat, g[ch] + (Cc[ch] if ch < 3 else 0.0), 4 * k + ch)
+    scatter_channels(flat, [g[ch] + (Cc[ch] if ch < 3 else 0.0) for ch in range(4)], k)  # one kernel (review220)
     d_tau = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
     dr.eval(flat, d_tau)
     return flat, d_tau
@@ -1757,8 +1757,7 @@ def _entries(lo: float, hi: float, n: int, wrt=None, idx=None):
 def _tensor(idx, n: int, C, alpha):
     """The (n, n, 4) table of the entries' colours ``C`` and opacities ``alpha``."""
     flat = dr.zeros(mi.Float, n * n * 4)
-    for c, val in enumerate((C[0], C[1], C[2], alpha)):
-        dr.scatter(flat, val, idx * 4 + c)
+    scatter_channels(flat, (C[0], C[1], C[2], alpha), idx)  # one kernel for the four (review220)
     return mi.TensorXf(flat, shape=(n, n, 4))
 
 
