@@ -13,17 +13,20 @@ from __future__ import annotations
 
 import argparse
 
+from common import add_variant
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("case", choices=["box", "sphere", "cube", "torus"])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=15)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import drjit as dr
     import mitsuba as mi
     from common import gradient_timers
