@@ -311,3 +311,28 @@ def test_an_rgb_extinction_grid_of_two_media_is_named_by_its_shape(tmp_path, cap
     err = capsys.readouterr().err
     assert "the 'sigma_t' grid of <shape type=\"sphere\"> has 3 channels" in err, err
     assert "cube" not in err and "(from Python) give mi.traverse's" in err, err
+
+
+def test_run_compare_keeps_its_warnings_once(monkeypatch, tmp_path):
+    """review223's ``_sensor_label`` was inserted between review195's ``@warnings_once()`` and ``run_compare``, so
+    the decorator moved onto the label and a Python caller of ``run_compare`` got each repeated warning again
+    (``rcq compare`` hid it: the CLI wraps every command in ``warnings_once``). The comparison itself is replaced
+    by one that warns the same text three times: ``run_compare`` must show it once (before the fix: three times)."""
+    import warnings
+
+    import rcq.analysis.compare as C
+
+    def fake(*args, **kwargs):
+        for _ in range(3):
+            warnings.warn("the same text", UserWarning, stacklevel=1)
+        return {}
+
+    monkeypatch.setattr(C, "_compare", fake)
+    shown = []
+    monkeypatch.setattr(warnings, "showwarning", lambda m, *a, **k: shown.append(str(m)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        monkeypatch.setattr(warnings, "showwarning", lambda m, *a, **k: shown.append(str(m)))
+        C.run_compare("unused.xml", str(tmp_path / "out"))
+    assert shown == ["the same text"], shown
+    assert C._sensor_label.__name__ == "_sensor_label" and not hasattr(C._sensor_label, "__wrapped__")

@@ -946,14 +946,14 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
 OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
 
 
-@warnings_once()  # each warning's text once per comparison (review195)
 def _sensor_label(sensor) -> str:
-    """A sensor as its XML names it: its id where it has one, else its type and where it sits."""
+    """A sensor as its XML names it: its id where it has one, else its type."""
     if sensor.id():
         return f"{sensor.id()!r}, the first <sensor> of the file"
     return f"the first <sensor> of the file, a {sensor.class_name()}"
 
 
+@warnings_once()  # each warning's text once per comparison (review195)
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
                 allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
