@@ -174,29 +174,33 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes:
                           "positive integer (or give mi.render(scene, spp=N)); Mitsuba's render would divide by it "
                           "(SIGFPE)")
     n = int(spp) or int(sensor.sampler().sample_count())
+    film, size = sensor.film(), f"{w}x{h} pixels"
+    if film.sample_border():  # Mitsuba's wavefront holds the filter's border too (SamplingIntegrator::render)
+        border = 2 * int(film.rfilter().border_size())
+        w, h = w + border, h + border
+        size = f"{w}x{h} pixels (the film's {size} and its filter's border)"
     limit = 2**32 - 1  # Mitsuba's wavefront_size_limit (0xffffffff)
-    lanes = w * h * n
-    if not passes:
-        n_pass = n
-    elif samples_per_pass is not None:
-        n_pass = min(int(samples_per_pass), n)
-    elif lanes > limit:
+    n_pass = min(int(samples_per_pass), n) if passes and samples_per_pass is not None else n
+    lanes = w * h * n_pass
+    if passes and lanes > limit:  # Mitsuba splits the pass (after samples_per_pass) into k of n_pass // k samples
         k = -(-lanes // limit)
-        n_pass = n // k
-        if n_pass == 0 or n % n_pass:
+        split = n_pass // k
+        if split == 0 or n % split:
             raise OptionError(
-                f"raycast: {w}x{h} pixels x {n} samples = {lanes:.3g} samples, more than the 2^32 - 1 Mitsuba traces "
-                f"at once; it would split them into passes of {n} // {k} = {n_pass} samples, which do not make {n} "
-                f"(Mitsuba's \"sample_count should be a multiple of samples_per_wavefront\"): give an spp of at "
-                f"most {MAX_LANES // (w * h)} (one pass), or render several images with other seeds and average them")
-    else:
-        n_pass = n
+                f"raycast: {size} x {n_pass} samples = {lanes:.3g} samples, more than the 2^32 - 1 Mitsuba "
+                f"traces at once; it would split them into passes of {n_pass} // {k} = {split} samples, which do not "
+                f"make {n} (Mitsuba's \"sample_count should be a multiple of samples_per_wavefront\"): give an spp "
+                f"of at most {MAX_LANES // (w * h)} (one pass), or render several images with other seeds and "
+                f"average them")
+        n_pass = split
     if w * h * n_pass > MAX_LANES:
+        fix = (f"give the integrator a samples_per_pass of at most {MAX_LANES // (w * h)}"
+               if passes and samples_per_pass is not None else f"give an spp of at most {MAX_LANES // (w * h)}")
         raise OptionError(
-            f"raycast: {w}x{h} pixels x {n_pass} samples = {w * h * n_pass} lanes in one pass, more than the "
+            f"raycast: {size} x {n_pass} samples = {w * h * n_pass} lanes in one pass, more than the "
             f"{MAX_LANES} (2^32 - 16384) a Dr.Jit kernel can launch: its LLVM backend counts the lanes' blocks in "
-            f"32 bits, which wrap, and the image comes back all zeros (Mitsuba's own integrators' too); give an spp "
-            f"of at most {MAX_LANES // (w * h)}, or render several images with other seeds and average them")
+            f"32 bits, which wrap, and the image comes back all zeros (Mitsuba's own integrators' too); {fix}, or "
+            f"render several images with other seeds and average them")
 
 
 def _refuse_other_variant(integrator) -> None:

@@ -279,3 +279,31 @@ def test_a_sample_count_dr_jit_cannot_launch_is_refused_not_rendered_black(tmp_p
     out = tmp_path / "o.exr"
     assert cli.main(["render", str(scene_file), "-o", str(out), "--spp", "16777215"]) == 2
     assert not out.exists()
+
+
+def test_the_lane_bound_follows_mitsubas_passes_and_border():
+    """session 25's reader: the one-pass lane bound took ``samples_per_pass`` without Mitsuba's wavefront split
+    and the film's size without its filter's border. Mitsuba's ``SamplingIntegrator::render``
+    (src/render/integrator.cpp) first takes passes of min(samples_per_pass, spp), then splits a pass of more than
+    2^32 - 1 lanes into k passes of spp_per_pass // k, over the crop's size plus 2 * the filter's border where the
+    film samples its border. So:
+    - 16x16 at samples_per_pass = 2^24 (2^32 lanes) and spp 2^25: Mitsuba splits it into passes of 2^23 (2^31
+      lanes): launched; before, refused as 2^32 lanes in one pass;
+    - samples_per_pass = 16777215 (2^32 - 256 lanes, under Mitsuba's split, over MAX_LANES): refused, and the
+      fix named is samples_per_pass, not spp;
+    - the 10x7 camera's gaussian film with sample_border (border 2 * 2 = 4: 14x11 lanes a sample) at 27889292 spp:
+      14 * 11 * 27889292 = 4294950968 lanes, over MAX_LANES (4294950912) and under Mitsuba's split (2^32 - 1),
+      though 10 * 7 * 27889292 is 1.95e9: refused (before, let through); 27889291 spp (4294950814 lanes) passes."""
+    from rcq.plugins.raycast import _refuse_nothing_to_render
+
+    scene = _scene(False)
+    _refuse_nothing_to_render(scene, 0, 2**25, samples_per_pass=2**24)
+    with pytest.raises(rcq.OptionError, match="samples_per_pass of at most 16777152"):
+        _refuse_nothing_to_render(scene, 0, 16777215, samples_per_pass=16777215)
+    bordered = _scene(False, film={"rfilter": {"type": "gaussian"}, "sample_border": True})
+    film = bordered.sensors()[1].film()
+    assert film.sample_border() and int(film.rfilter().border_size()) == 2, film
+    _refuse_nothing_to_render(bordered, 1, 27889291)
+    said = r"14x11 pixels \(the film.s 10x7 pixels and its filter.s border\) x 27889292 samples"
+    with pytest.raises(rcq.OptionError, match=said):
+        _refuse_nothing_to_render(bordered, 1, 27889292)
