@@ -3,7 +3,7 @@
 The throughput scene (256^3, 512^2, f = 2, post, unshaded, ``throughput.py``'s; timed as a user renders, the
 counter off), three versions alternated frame by frame (each round starts with the next): ``a`` (the code as it
 ships), ``a2`` (the same again: the A/A) and ``b`` (the switches of ``--b`` set: ``module.NAME=True/False``). The
-grid's lookup is built again for each version with its switches (:data:`rcq.volume.packed.APRON` is a layout).
+grid's lookup is built again for each version with its switches (a layout switch, as review207's apron bricks were).
 Paired medians over the rounds of the frame's time and of the march kernel's own (Dr.Jit's kernel history), b
 over a and a2 over a; each version's image and per-ray counts compared with a's bit for bit.
 
@@ -11,7 +11,7 @@ over a and a2 over a; each version's image and per-ray counts compared with a's 
 skipper is made, ``rcq.march.skip.Skipper.LEAD_DEEP=0.0``); ``--scene mni``: a bundled scene in place of the
 throughput scene (implies ``--fresh``).
 
-    python review219_ab.py --b rcq.volume.packed.APRON=True [--rounds 41] [--fresh] [--scene NAME] [--json out.json]
+    python review219_ab.py --b rcq.renderer.TILES_ALIGNED=False [--rounds 41] [--fresh] [--scene NAME] [--json out.json]
 """
 
 from __future__ import annotations

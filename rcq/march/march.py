@@ -406,8 +406,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             t_start, _ = segments.bounds(j_lo, t0, t1, dt, n, offset)
         v_carried = lookup.eval(a + b * t_start)[0]
 
-    # Read ahead (post-classified without gradients, and physical mode; not replaying, and only
-    # from a lookup that says it is meant to, rcq.volume.packed): the next segment's value is
+    # Read ahead (post-classified without gradients, and physical mode; replaying only TF mode's replay by
+    # cells, REPLAY_READ_AHEAD, and the TF's explicit replay; only from a lookup that says it is meant to,
+    # rcq.volume.packed, or the replay's cells): the next segment's value is
     # looked up while this one is composited, and carried; its cache misses then overlap with
     # an iteration's work instead of stalling it (BENCHMARKS.md, issue 19). The same values
     # in the same arithmetic: the images are equal bit for bit.
@@ -532,7 +533,8 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
-    ``from_value`` (None in physical mode) and the value. ``sample``: ``(piece, j)``, the march sample's name
+    ``from_value`` (None in physical mode) and the value; in TF mode's replay by cells (:data:`REPLAY_READ_AHEAD`)
+    ``v`` is ``lookup.cell``'s ``(v, base, w)``. ``sample``: ``(piece, j)``, the march sample's name
     along its ray (:func:`_march_interval`), handed to the single-scattering source. ``clipped``: the classifier's
     opacity is already clipped to [0, 1] (:func:`rcq.optics.opacity.neg_log1m`'s ``clipped``).
 

@@ -971,7 +971,8 @@ def _caps(tube, disks) -> list:
             f"face{'' if two else 's'} into the cylinder (the "
             f"disk{'s' if two else ''} on its rim{'s' if two else ''} at {' and '.join(r for _, r in inward)}; "
             f"{'their normals point' if two else 'its normal points'} "
-            "inwards): volpath's rays leaving through it take it as entering and escape in the medium, rendering "
+            f"inwards): volpath's rays leaving through {'them' if two else 'it'} take {'them' if two else 'it'} as "
+            "entering and escape in the medium, rendering "
             f"black; turn {'each' if two else 'it'} out: flip_normals=true on that disk, or remove the "
             "flip_normals it has, or turn its to_world the other way (a disk faces its local +z: placed in the "
             "cylinder's own frame, that is out of the rim at p1 and into the one at p0)")

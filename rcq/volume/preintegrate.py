@@ -227,7 +227,7 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     of the entries whose adjoint is not 0 (the segments some ray took): a segment within one interval of the TF
     reaches 2 points, so the lanes are a few times the entries taken, not 2 K times (the MNI scan's 64^2 view:
     17108 of 65536 entries). Memory: the build's loop state (and tangents) per lane, at most ``lanes`` lanes at
-    once, and NumPy copies of ``g``: no table per parameter.
+    once, and ``g`` itself (on the device with :data:`DEVICE_ENTRIES`, else NumPy copies): no table per parameter.
 
     ``method``: ``"lanes"`` (the above, review159's: the reference), ``"pieces"`` (one lane per entry used, its
     pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171) or ``"reverse"`` (those pieces
@@ -835,11 +835,11 @@ def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=N
 
 @dr.syntax
 def _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, A, B, Cc, pts):
-    """``bad``: :func:`_walk_composites`' recording walk of its lanes ``k`` recording nothing, each piece carried as
-    it is made (:func:`_fused_piece`, into ``pts``, (K, 4) float64) with the lane's sums ``A`` (``mi.Color3f``) and
-    ``B`` as the entries' colour adjoint and depth coefficient and ``Cc``, the lane's composite colour (kept,
-    :func:`_interval_composites`'), as the entry's colour; ``bad``: the lanes with a piece whose reverse pass was not
-    finite."""
+    """Returns ``bad``. :func:`_walk_composites`' recording walk of its lanes ``k`` recording nothing, each
+    piece carried as it is made (:func:`_fused_piece`, into ``pts``, (K, 4) float64) with the lane's sums ``A``
+    (``mi.Color3f``) and ``B`` as the entries' colour adjoint and depth coefficient and ``Cc``, the lane's
+    composite colour (kept, :func:`_interval_composites`'), as the entry's colour; ``bad``: the lanes with a
+    piece whose reverse pass was not finite."""
     s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
     X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
     K = int(tf.points.shape[0])
@@ -2342,7 +2342,7 @@ class PreintegrationTable:
         gc, ga = np.zeros((K, 3)), np.zeros(K)
         block, block_t = self.n * self.n * 4, self.n * self.n
         for k, length in enumerate(self._tf_lengths()):
-            # (review191: the NumPy slices as they are; mi.Float of them was copied back to NumPy by tf_adjoint)
+            # (review191's NumPy slices where DEVICE_ENTRIES is off; with it, mi.Float blocks gathered by _block)
             c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, _block(g, k, block),
                               None if gt is None else _block(gt, k, block_t), self.substeps,
                               color=color, alpha=alpha, totals=self._totals(k))
