@@ -183,6 +183,21 @@ def flushed_opacities(tf, ratio: float) -> list[tuple[str, float, float]]:
     return out
 
 
+def segment_interpolants(X, K: int, k, v, color, alpha):
+    """``(k, k1, t, raw_c, raw_a)`` of :meth:`LinearTF.lookup_arrays` once the segment ``k`` of ``v`` is known:
+    ``k1 = min(k + 1, K - 1)``, the weight t clamped to [0, 1] (0 on a segment of width 0) and the unclipped
+    interpolants of the point arrays ``color`` and ``alpha``. One function for every way of finding k (the count
+    here, the walk's known segment in :func:`rcq.volume.preintegrate._lookup_near`), so that they give the same
+    bits."""
+    k1 = dr.minimum(k + 1, K - 1)
+    x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
+    span = x1 - x0
+    t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
+    c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
+    a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
+    return k, k1, t, dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0)
+
+
 @dataclass(frozen=True)
 class LinearTF:
     """Piecewise-linear transfer function through control points.
@@ -367,13 +382,7 @@ class LinearTF:
             k = mi.UInt32(0)
             for j in range(1, K):
                 k += dr.select(v >= dr.opaque(mi.Float, float(pts[j, 0])), mi.UInt32(1), mi.UInt32(0))
-        k1 = dr.minimum(k + 1, K - 1)
-        x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
-        span = x1 - x0
-        t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
-        c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
-        a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
-        return k, k1, t, dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0)
+        return segment_interpolants(X, K, k, v, color, alpha)
 
     # -- float64 twin -----------------------------------------------------
     def eval_ref(self, v):

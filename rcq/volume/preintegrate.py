@@ -73,6 +73,7 @@ import numpy as np
 
 from rcq.backend import device_array
 from rcq.optics.opacity import neg_log1m, one_minus_exp
+from rcq.optics.transfer import segment_interpolants
 from rcq.volume.channels import scatter_channels
 
 
@@ -1244,13 +1245,7 @@ def _lookup_near(X, K: int, q, v, color, alpha):
         k = dr.select(up, k + 1, dr.select(down, k - 1, k))
         up = (k < K - 1) & (v >= dr.gather(mi.Float, X, dr.minimum(k + 1, K - 1)))
         down = (k > 0) & ~(v >= dr.gather(mi.Float, X, k))
-    k1 = dr.minimum(k + 1, K - 1)
-    x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
-    span = x1 - x0
-    t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
-    c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
-    a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
-    return k, k1, t, dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0)
+    return segment_interpolants(X, K, k, v, color, alpha)
 
 
 def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K, pts, near=None):
