@@ -337,6 +337,12 @@ def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None)
     return ("sweep", files, tuple(sorted(scene_defs.items())), integrator)
 
 
+#: a sweep's reference rendered once (``spec["timed"]`` False): its time is on no chart or table, so the warm
+#: renders that time a combination were wasted on it (review230: 2 renders of 33 s each at 1600x1000, f = 64);
+#: False: the code before, a first and warm renders, its warm time in reference.json's ``seconds``
+REFERENCE_ONCE = True
+
+
 def render_combination(spec: dict) -> dict:
     """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
     unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
@@ -346,7 +352,13 @@ def render_combination(spec: dict) -> dict:
     key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
     if spec.get("old_key") == key:
         return {"key": key}
-    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
+    if spec.get("timed", True) or not REFERENCE_ONCE:
+        img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
+    else:  # the reference: one render, its time (with compilation) on no chart
+        kw = {} if integ is None else {"integrator": integ}
+        t0 = time.perf_counter()
+        img = render(scene, spp=spec["spp"], seed=spec["seed"], **kw)
+        first, warm = time.perf_counter() - t0, None
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
@@ -1153,12 +1165,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result.scene_integrator = one(sorted(info.get("scene_integrator", ())))
     result.skipped = {config_name(dict(zip(names, v, strict=True))): why for v, why in skipped.items()}
 
-    def spec(config: dict, old_key=None) -> dict:
+    def spec(config: dict, old_key=None, timed: bool = True) -> dict:
         scene_defs, opts = _split(config, defines, tf_paths)
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
         return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
                 "opts": distribute.portable(opts), "spp": spp,
-                "seed": seed, "old_key": old_key, "integrator": integrator}
+                "seed": seed, "old_key": old_key, "integrator": integrator, "timed": timed}
 
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
@@ -1178,7 +1190,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 # review226: a bar of its own (on a log, a line every 20 s while it renders): a reference at
                 # f = 64 on a 1600x1000 film took 66 s (a first render and a warm one, 33 s each) with no line
                 with bars.bar(1, f"sweep: reference {config_name(reference)}", waiting=" (rendering)") as ref_bar:
-                    _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                    ref_spec = spec(dict(reference), (old_ref or {}).get("key"), timed=False)  # rendered once
+                    _, out = next(ex.run(render_combination, [ref_spec]))
                     _unchanged(scene_path, data, out["key"])
                     unreadable = None
                     if "img" not in out:
@@ -1186,7 +1199,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             ref_img = _read_exr(ref_exr)
                         except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
                             unreadable = str(exc) or type(exc).__name__
-                            out = render_combination(spec(dict(reference)))
+                            out = render_combination(spec(dict(reference), timed=False))
                     ref_bar.update(1)
                 result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
                                                           out.get("key"))
@@ -1206,7 +1219,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         "" if old_ref is None else \
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
-                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}{takes}")
+                    took = f"{out['warm']:.3f} s" if out["warm"] is not None else \
+                        f"rendered once in {out['first']:.3f} s (with compilation; untimed: its time is on no chart)"
+                    progress(f"reference {config_name(reference)}: {took}{changed}{takes}")
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
             costs = [job_cost(sp, roles) for sp in specs]
