@@ -5,16 +5,23 @@
    is on no chart or table (reference.json alone): 2 x 33 s at 1600x1000, f = 64. Now it is rendered once
    (:data:`rcq.analysis.sweep.REFERENCE_ONCE`); the combinations are timed as before (a first render and at
    least :data:`~rcq.analysis.sweep.WARM_MIN` warm ones where they are fast).
+2. ``rcq compare``: the volpath rows said "compile 0.000" (the first render's excess over the warm ones, clipped
+   at 0): volpath's kernel had been compiled by the agreement's volpath renders before the speed rows. Now a row
+   whose first render compiled nothing (every kernel a hit in Dr.Jit's memory cache: ``dr.kernel_history``) has
+   ``compile_s`` None and says "earlier", with a line saying where it was compiled.
 """
 
 from __future__ import annotations
 
 import json
 
+import drjit as dr
 import pytest
 
+from rcq.analysis import compare
 from rcq.analysis import sweep as sw
-from tests.conftest import homogeneous_cube_xml
+from rcq.io.scene import load_scene_with
+from tests.conftest import homogeneous_cube_xml, scene_path
 
 
 def _count_renders(monkeypatch):
@@ -53,3 +60,40 @@ def test_reference_rendered_once(tmp_path, monkeypatch, once):
         assert said and "rendered once" in said[0] and "on no chart" in said[0], lines
     else:
         assert ref >= 1 + sw.WARM_MIN, seen
+
+
+def test_timed_says_a_cached_kernel(tmp_path):
+    """compare's ``_timed`` of one scene twice, Dr.Jit's memory cache flushed before the first: the first render
+    compiles or loads its kernels from the disk cache (compile_s a float >= 0), the second's first render finds
+    every kernel in memory (compile_s None; before, max(first - warm, 0), a number near 0 or 0.000)."""
+    scene = load_scene_with(homogeneous_cube_xml(tmp_path / "cube.xml", width=6, height=6), {})
+    dr.flush_kernel_cache()
+    _, sec, comp = compare._timed(scene, None, 1, 0)
+    assert comp is not None and comp >= 0 and sec > 0
+    _, sec, comp = compare._timed(scene, None, 1, 0)
+    assert comp is None and sec > 0
+
+
+def test_compiled_here_rule():
+    """The rule on ``dr.kernel_history`` entries: one miss is a compile; one loaded from the disk cache (Dr.Jit
+    says cache_hit 1 and cache_disk 1) a load in this render, counted so; all memory hits none; no kernel
+    counts as compiled (the number as before)."""
+    assert compare._compiled_here([{"cache_hit": 1, "cache_disk": 0}, {"cache_hit": 0, "cache_disk": 0}])
+    assert compare._compiled_here([{"cache_hit": 1, "cache_disk": 0}, {"cache_hit": 1, "cache_disk": 1}])
+    assert not compare._compiled_here([{"cache_hit": 1, "cache_disk": 0}, {"cache_hit": 1, "cache_disk": 0}])
+    assert compare._compiled_here([])
+
+
+def test_compare_volpath_rows_say_earlier(tmp_path):
+    """``rcq compare absorb --quick`` at 8x8: the volpath rows (compiled by the agreement) say "earlier" in the
+    table and hold compile_s None in compare.json; the note line names the agreement."""
+    r = compare.run_compare(scene_path("absorb.xml"), str(tmp_path / "out"), res=8, quick=True,
+                            progress=lambda *a, **k: None)
+    vp = [row for row in r["rows"] if row["method"] == "volpath"]
+    assert vp and all(row["compile_s"] is None for row in vp), vp
+    table = compare.format_table(r, notes=False)
+    rows = [ln for ln in table.splitlines() if ln.startswith("volpath ")]
+    assert rows and all(ln.split()[3] == "earlier" for ln in rows), table
+    assert "volpath's by the agreement's volpath renders" in table, table
+    with open(tmp_path / "out" / "compare.json") as fh:
+        assert all(row["compile_s"] is None for row in json.load(fh)["rows"] if row["method"] == "volpath")

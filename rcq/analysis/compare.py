@@ -833,24 +833,38 @@ def _reach(rows, key, method, target, raycast_mc=False):
                          monte_carlo=method == "volpath" or raycast_mc)
 
 
+def _compiled_here(hist) -> bool:
+    """Whether a render's kernels (``dr.kernel_history``'s entries) hold one this process had not compiled
+    before: one not found in Dr.Jit's memory cache (``cache_hit`` 0: compiled; ``cache_hit`` and ``cache_disk``
+    1: loaded from its disk cache, which counts as compiled here, its loading in the first render's excess);
+    none recorded counts as compiled here, as before."""
+    return not hist or any(not e.get("cache_hit") or e.get("cache_disk") for e in hist)
+
+
 def _timed(scene, integrator, spp, seed):
     """``(image, seconds, compile_s)``: the median of warm renders repeated as the sweep times them
     (:func:`rcq.analysis.sweep.more_warm`: 0.2 s in all, at most 5, at least 3 under 1/3 s each); the
     first render's excess over it is the compilation. (One warm render was the time before: at compare's
     48^2 a raycast render of 0.01-0.03 s varied 3x from one to the next, f = 1 timed slower than f = 2, and
-    the speed ratios with it.)"""
+    the speed ratios with it.) ``compile_s`` is None where every kernel of the first render was in Dr.Jit's
+    memory cache, compiled by an earlier render of this run (review230: volpath's rows said "compile 0.000",
+    their kernel compiled by the agreement's volpath renders before them)."""
     from rcq.analysis.sweep import more_warm
 
-    t0 = time.perf_counter()
-    render(scene, integrator=integrator, spp=spp, seed=seed)
-    first = time.perf_counter() - t0
+    dr.kernel_history()  # cleared: the first render's kernels alone
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        t0 = time.perf_counter()
+        render(scene, integrator=integrator, spp=spp, seed=seed)
+        first = time.perf_counter() - t0
+        dr.sync_thread()
+        compiled = _compiled_here(dr.kernel_history((dr.KernelType.JIT,)))
     times = []
     while more_warm(times):
         t0 = time.perf_counter()
         img = render(scene, integrator=integrator, spp=spp, seed=seed)
         times.append(time.perf_counter() - t0)
     sec = float(np.median(times))
-    return img, sec, max(first - sec, 0.0)
+    return img, sec, max(first - sec, 0.0) if compiled else None
 
 
 def few_voxels(grids) -> int | None:
@@ -1797,11 +1811,20 @@ def format_table(result: dict, notes: bool = True) -> str:
     or (``--quiet``, no progress) here (review78: both, so each came twice)."""
     lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
              f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
+    earlier = set()
     for r in result["rows"]:
         flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
         med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
-        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
+        comp = f"{r['compile_s']:8.3f}" if r.get("compile_s") is not None else f"{'earlier':>8s}"
+        if r.get("compile_s") is None:
+            earlier.add(r["method"])
+        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {comp} "
                      f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+    if earlier:  # (review230: a misleading "compile 0.000")
+        by = {"volpath": "volpath's by the agreement's volpath renders",
+              "raycast": "raycast's by the agreement's raycast renders or an earlier row's"}
+        lines.append("compile 'earlier': the row's first render compiled nothing, its kernels compiled before it "
+                     f"in this run ({'; '.join(by[m] for m in sorted(earlier) if m in by)}): not timed there")
     if "XYZ" in result.get("colour_space", ""):
         lines.append(f"errors and FLIP in {result['colour_space']}")
     if notes:
