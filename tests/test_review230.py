@@ -9,6 +9,10 @@
    at 0): volpath's kernel had been compiled by the agreement's volpath renders before the speed rows. Now a row
    whose first render compiled nothing (every kernel a hit in Dr.Jit's memory cache: ``dr.kernel_history``) has
    ``compile_s`` None and says "earlier", with a line saying where it was compiled.
+3. A sweep rerun with other values moves the earlier sweep's tables into ``earlier/``, a folder review223's
+   ``--fresh`` fix lets hold the user's own files: ``os.replace`` overwrote a user's ``earlier/results.csv``
+   (or results.json) there. Now a file there that no sweep wrote (by its content) is never overwritten: the
+   sweep is refused, saying what to move; an earlier sweep's own tables there are replaced as before.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import pytest
 
 from rcq.analysis import compare
 from rcq.analysis import sweep as sw
+from rcq.errors import OptionError
 from rcq.io.scene import load_scene_with
 from tests.conftest import homogeneous_cube_xml, scene_path
 
@@ -97,3 +102,45 @@ def test_compare_volpath_rows_say_earlier(tmp_path):
     assert "volpath's by the agreement's volpath renders" in table, table
     with open(tmp_path / "out" / "compare.json") as fh:
         assert all(row["compile_s"] is None for row in json.load(fh)["rows"] if row["method"] == "volpath")
+
+
+def _sweep(scene, out, values):
+    sw.run_sweep(scene, [("samples_per_voxel", values)], str(out), progress=lambda *a, **k: None)
+
+
+def test_earlier_keeps_a_users_results_csv(tmp_path):
+    """Sweep f = 0.5, 1, then (the user's results.csv and results.json put in out/earlier/) f = 0.5 alone:
+    the first sweep's tables are to go to earlier/; before, they replaced the user's two files (their bytes
+    lost); now the sweep is refused naming both, nothing moved, and the user's bytes are as written."""
+    scene = homogeneous_cube_xml(tmp_path / "cube.xml", width=6, height=6)
+    out = tmp_path / "out"
+    _sweep(scene, out, ["0.5", "1"])
+    (out / "earlier").mkdir()
+    mine = {"results.csv": "patient,dose\n1,2.5\n", "results.json": '{"patient": 1}'}
+    for n, text in mine.items():
+        (out / "earlier" / n).write_text(text)
+    before = sorted(p.name for p in out.iterdir())
+    with pytest.raises(OptionError) as exc:
+        _sweep(scene, out, ["0.5"])
+    said = str(exc.value)
+    assert "results.csv" in said and "results.json" in said and "move or rename them" in said, said
+    for n, text in mine.items():
+        assert (out / "earlier" / n).read_text() == text
+    assert sorted(p.name for p in out.iterdir()) == before  # the first sweep's tables still in out/
+    assert sorted(p.name for p in (out / "earlier").iterdir()) == ["results.csv", "results.json"]
+
+
+def test_earlier_sweeps_tables_replaced_as_before(tmp_path):
+    """Three sweeps (f = 0.5, 1; 0.5; 1): the second moves the first's tables into earlier/, the third moves the
+    second's over them (a sweep's own, recognised by content: results.json's params and records, results.csv's
+    header): no refusal, earlier/results.json now the second sweep's (params [0.5])."""
+    scene = homogeneous_cube_xml(tmp_path / "cube.xml", width=6, height=6)
+    out = tmp_path / "out"
+    _sweep(scene, out, ["0.5", "1"])
+    _sweep(scene, out, ["0.5"])
+    with open(out / "earlier" / "results.json") as fh:
+        assert json.load(fh)["params"] == [["samples_per_voxel", ["0.5", "1"]]]
+    _sweep(scene, out, ["1"])
+    with open(out / "earlier" / "results.json") as fh:
+        assert json.load(fh)["params"] == [["samples_per_voxel", ["0.5"]]]
+    assert sw._sweeps_by_content(str(out / "earlier")) >= {"results.json", "results.csv", "contact_sheet.png"}

@@ -916,6 +916,26 @@ def _clear_earlier(earlier: str, progress=None) -> None:
                  f"set there ({shown}); removed only the earlier sweeps' files")
 
 
+def _sweeps_by_content(folder: str) -> set:
+    """The files in ``folder`` (``earlier/``) that a sweep wrote, by what they hold: records (a config and a key)
+    with their images and difference images (:func:`_sweep_outputs`, the reference's with its record), a
+    results.json of a sweep's (its params and records) with the contact sheet and chart beside it, a results.csv
+    whose header is a sweep's. A user's own results.csv or results.json there (review223 keeps them) is not one:
+    :func:`_tidy` moves no file over it (review230)."""
+    tables = {"results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR, MANIFEST}
+    out = {n for n in _sweep_outputs(folder) if n not in tables}
+    if _read_record(os.path.join(folder, "results.json"), need=("params", "records")) is not None:
+        out |= {"results.json", "contact_sheet.png", SPEED_VS_ERROR}
+    try:
+        with open(os.path.join(folder, "results.csv"), newline="", encoding="utf-8") as fh:
+            header = next(csv.reader(fh), [])
+        if {"seconds", "first_s", "kept", "diff_to"} <= set(header):
+            out.add("results.csv")
+    except (OSError, UnicodeDecodeError, csv.Error):
+        pass
+    return out
+
+
 def _config_id(config: dict) -> tuple:
     """A combination whatever the order of its parameters (``--param`` flags in another order)."""
     return tuple(sorted((str(k), str(v)) for k, v in config.items()))
@@ -986,6 +1006,18 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
             raise OptionError(f"{earlier!r} is a file, not a folder: rcq sweep sets an earlier sweep's files there "
                               f"({len(files)} in {out_dir!r} that this sweep does not make); move or rename that file "
                               "and run the command again (nothing was moved)")
+        if os.path.isdir(earlier):  # never over a file no sweep wrote (review230: the user's own results.csv)
+            ours = _sweeps_by_content(earlier)
+            theirs = [m for m in files if os.path.lexists(os.path.join(earlier, m)) and m not in ours]
+            if theirs:
+                from rcq.errors import OptionError
+
+                shown = ", ".join(theirs[:4]) + (f" and {len(theirs) - 4} more" if len(theirs) > 4 else "")
+                raise OptionError(f"sweep: {earlier!r} holds {shown}, not an earlier sweep's; this sweep sets an "
+                                  f"earlier sweep's files there ({len(files)} in {out_dir!r}) and would overwrite "
+                                  f"{'them' if len(theirs) > 1 else 'it'}: move or rename "
+                                  f"{'them' if len(theirs) > 1 else 'it'} (or that folder) and run the command "
+                                  "again (nothing was moved there)")
         os.makedirs(earlier, exist_ok=True)
         for m in files:
             os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
