@@ -13,6 +13,9 @@
    ``--fresh`` fix lets hold the user's own files: ``os.replace`` overwrote a user's ``earlier/results.csv``
    (or results.json) there. Now a file there that no sweep wrote (by its content) is never overwritten: the
    sweep is refused, saying what to move; an earlier sweep's own tables there are replaced as before.
+4. ``rcq study -o DIR --scene sphere.xml`` after a study of cylinder.xml into DIR said "redone: file
+   cylinder.xml, sphere.xml changed" (read as two files changed); now "redone: the scene changed: sphere.xml
+   instead of cylinder.xml" (:func:`rcq.analysis.provenance.said_changes`).
 """
 
 from __future__ import annotations
@@ -144,3 +147,66 @@ def test_earlier_sweeps_tables_replaced_as_before(tmp_path):
     with open(out / "earlier" / "results.json") as fh:
         assert json.load(fh)["params"] == [["samples_per_voxel", ["0.5"]]]
     assert sw._sweeps_by_content(str(out / "earlier")) >= {"results.json", "results.csv", "contact_sheet.png"}
+
+
+def _two_scenes(tmp_path, vol_b="a.vol"):
+    """cylinder.xml (its medium's grid a.vol) and sphere.xml (its grid ``vol_b``), with both grid files."""
+    import struct
+
+    import numpy as np
+
+    for name in ("a.vol", "b.vol"):
+        v = np.full((4, 4, 4), 0.5 if name == "a.vol" else 0.25, np.float32)
+        with open(tmp_path / name, "wb") as fh:
+            fh.write(b"VOL" + bytes([3]) + struct.pack("<i", 1) + struct.pack("<3i", 4, 4, 4) + struct.pack("<i", 1)
+                     + struct.pack("<6f", -1, -1, -1, 1, 1, 1) + v.tobytes())
+    paths = []
+    for name, vol, shape in (("cylinder.xml", "a.vol", "cylinder"), ("sphere.xml", vol_b, "sphere")):
+        (tmp_path / name).write_text(f"""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="4"/>
+        <integer name="height" value="4"/></film></sensor>
+    <emitter type="constant"/>
+    <shape type="{shape}"><bsdf type="null"/>
+        <medium type="heterogeneous" name="interior">
+            <volume name="sigma_t" type="gridvolume"><string name="filename" value="{vol}"/></volume>
+        </medium>
+    </shape>
+</scene>""")
+        paths.append(str(tmp_path / name))
+    return paths
+
+
+def test_study_key_of_another_scene_said_as_such(tmp_path):
+    """Study keys (:func:`rcq.analysis.study.scene_section_key`, the scene first in its files) of cylinder.xml
+    and sphere.xml reading one a.vol: "the scene changed: sphere.xml instead of cylinder.xml" (before: "file
+    cylinder.xml, sphere.xml changed"); with sphere.xml reading b.vol, the volume said too."""
+    from rcq.analysis.provenance import differences, said_changes
+    from rcq.analysis.study import scene_section_key
+
+    cyl, sph = _two_scenes(tmp_path)
+    a, b = (scene_section_key(p, {}, 16, "samples", True) for p in (cyl, sph))
+    assert list(a["files"]) == ["cylinder.xml", "a.vol"] and list(b["files"]) == ["sphere.xml", "a.vol"]
+    assert ", ".join(differences(a, b)) + " changed" == "file cylinder.xml, sphere.xml changed"  # the words before
+    assert said_changes(a, b) == "the scene changed: sphere.xml instead of cylinder.xml"
+    (tmp_path / "x").mkdir()
+    cyl, sph = _two_scenes(tmp_path / "x", vol_b="b.vol")
+    a, b = (scene_section_key(p, {}, 16, "samples", True) for p in (cyl, sph))
+    assert said_changes(a, b) == "the scene changed: sphere.xml instead of cylinder.xml; it reads b.vol now, not a.vol"
+    b2 = dict(b, res=24)
+    assert said_changes(a, b2) == ("the scene changed: sphere.xml instead of cylinder.xml; it reads b.vol now, not "
+                                   "a.vol; res changed")
+
+
+def test_said_changes_as_before_where_no_file_is_another():
+    """The same files, one's content changed, or no file at all: the words of :func:`differences` and "changed",
+    as ever (review127's "rcq changed", test_study's)."""
+    from rcq.analysis.provenance import said_changes
+
+    old = {"rcq": "1", "files": {"s.xml": "x", "a.vol": "1"}, "res": 16}
+    assert said_changes(old, dict(old, rcq="2")) == "rcq changed"
+    assert said_changes(old, dict(old, files={"s.xml": "x", "a.vol": "2"})) == "file a.vol changed"
+    assert said_changes(None, old) == "no key changed"
+    assert said_changes(old, dict(old, files={"s.xml": "x"})) == "it no longer reads a.vol"
+    assert said_changes(old, dict(old, files={"s.xml": "x", "a.vol": "1", "t.json": "3"})) == \
+        "it reads t.json now too"

@@ -131,3 +131,36 @@ def differences(old: dict | None, new: dict) -> list[str]:
             else:
                 out.append({"scene_sha256": "scene file", "integrator": "integrator options"}.get(k, k))
     return out
+
+
+def said_changes(old: dict | None, new: dict) -> str:
+    """What changed from key ``old`` to ``new``, as a person says it: ``"file a.vol, samples changed"``
+    (:func:`differences`, then "changed"), and where the files the key names are others, which ones:
+    ``"the scene changed: sphere.xml instead of cylinder.xml"`` (the scene: the first file of each key, a
+    study's, or the files of a key whose ``scene`` differs), ``"it reads b.vol now, not a.vol"``. Before
+    (review230), a study rerun on another scene said "redone: file cylinder.xml, sphere.xml changed", as
+    if two files had changed."""
+    of, nf = (old or {}).get("files"), (new or {}).get("files")
+    if not old or not isinstance(of, dict) or not isinstance(nf, dict):
+        return ", ".join(differences(old, new)) + " changed"
+    gone, added = [f for f in of if f not in nf], [f for f in nf if f not in of]
+    if not gone and not added:
+        return ", ".join(differences(old, new)) + " changed"
+    both = lambda files: {f: v for f, v in files.items() if f in of and f in nf}  # noqa: E731
+    rest = differences(dict(old, files=both(of)), dict(new, files=both(nf)))
+    scene = gone and added and (old.get("scene") != new.get("scene") if "scene" in old or "scene" in new
+                                else next(iter(of)) == gone[0] and next(iter(nf)) == added[0])
+    parts = []
+    if scene:
+        parts.append(f"the scene changed: {added[0]} instead of {gone[0]}")
+        gone, added = gone[1:], added[1:]
+        rest = [r for r in rest if r not in ("scene", "scene file")]
+    if added and gone:
+        parts.append(f"it reads {', '.join(added)} now, not {', '.join(gone)}")
+    elif added:
+        parts.append(f"it reads {', '.join(added)} now too")
+    elif gone:
+        parts.append(f"it no longer reads {', '.join(gone)}")
+    if rest:
+        parts.append(", ".join(rest) + " changed")
+    return "; ".join(parts)

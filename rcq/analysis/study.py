@@ -986,7 +986,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started,
                notice=None) -> dict:
     """:func:`run_study` once its executor (``started``: None in this process) is running."""
-    from rcq.analysis.provenance import differences, file_digest
+    from rcq.analysis.provenance import file_digest, said_changes
 
     os.makedirs(out_dir, exist_ok=True)
     _lock.take(out_dir)  # before anything in it is removed or written
@@ -1018,7 +1018,7 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                 progress(f"[{k}/{len(names)}] {saved['section']['title']}: done before, kept")
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
-                if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+                if replaced else f" (redone: {said_changes(saved.get('key'), key)})"
             # review226: the earlier run's figures of this section go too, those still as it wrote them: a section
             # redone without them (the interpolation of a physical-mode scene, "not applicable") left the earlier
             # scene's interpolation.png in the folder of the new study, beside its page
