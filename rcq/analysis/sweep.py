@@ -337,6 +337,12 @@ def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None)
     return ("sweep", files, tuple(sorted(scene_defs.items())), integrator)
 
 
+#: a sweep's reference rendered once (``spec["timed"]`` False): its time is on no chart or table, so the warm
+#: renders that time a combination were wasted on it (review230: 2 renders of 33 s each at 1600x1000, f = 64);
+#: False: the code before, a first and warm renders, its warm time in reference.json's ``seconds``
+REFERENCE_ONCE = True
+
+
 def render_combination(spec: dict) -> dict:
     """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
     unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
@@ -346,7 +352,13 @@ def render_combination(spec: dict) -> dict:
     key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
     if spec.get("old_key") == key:
         return {"key": key}
-    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
+    if spec.get("timed", True) or not REFERENCE_ONCE:
+        img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
+    else:  # the reference: one render, its time (with compilation) on no chart
+        kw = {} if integ is None else {"integrator": integ}
+        t0 = time.perf_counter()
+        img = render(scene, spp=spec["spp"], seed=spec["seed"], **kw)
+        first, warm = time.perf_counter() - t0, None
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
@@ -904,6 +916,26 @@ def _clear_earlier(earlier: str, progress=None) -> None:
                  f"set there ({shown}); removed only the earlier sweeps' files")
 
 
+def _sweeps_by_content(folder: str) -> set:
+    """The files in ``folder`` (``earlier/``) that a sweep wrote, by what they hold: records (a config and a key)
+    with their images and difference images (:func:`_sweep_outputs`, the reference's with its record), a
+    results.json of a sweep's (its params and records) with the contact sheet and chart beside it, a results.csv
+    whose header is a sweep's. A user's own results.csv or results.json there (review223 keeps them) is not one:
+    :func:`_tidy` moves no file over it (review230)."""
+    tables = {"results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR, MANIFEST}
+    out = {n for n in _sweep_outputs(folder) if n not in tables}
+    if _read_record(os.path.join(folder, "results.json"), need=("params", "records")) is not None:
+        out |= {"results.json", "contact_sheet.png", SPEED_VS_ERROR}
+    try:
+        with open(os.path.join(folder, "results.csv"), newline="", encoding="utf-8") as fh:
+            header = next(csv.reader(fh), [])
+        if {"seconds", "first_s", "kept", "diff_to"} <= set(header):
+            out.add("results.csv")
+    except (OSError, UnicodeDecodeError, csv.Error):
+        pass
+    return out
+
+
 def _config_id(config: dict) -> tuple:
     """A combination whatever the order of its parameters (``--param`` flags in another order)."""
     return tuple(sorted((str(k), str(v)) for k, v in config.items()))
@@ -974,6 +1006,18 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
             raise OptionError(f"{earlier!r} is a file, not a folder: rcq sweep sets an earlier sweep's files there "
                               f"({len(files)} in {out_dir!r} that this sweep does not make); move or rename that file "
                               "and run the command again (nothing was moved)")
+        if os.path.isdir(earlier):  # never over a file no sweep wrote (review230: the user's own results.csv)
+            ours = _sweeps_by_content(earlier)
+            theirs = [m for m in files if os.path.lexists(os.path.join(earlier, m)) and m not in ours]
+            if theirs:
+                from rcq.errors import OptionError
+
+                shown = ", ".join(theirs[:4]) + (f" and {len(theirs) - 4} more" if len(theirs) > 4 else "")
+                raise OptionError(f"sweep: {earlier!r} holds {shown}, not an earlier sweep's; this sweep sets an "
+                                  f"earlier sweep's files there ({len(files)} in {out_dir!r}) and would overwrite "
+                                  f"{'them' if len(theirs) > 1 else 'it'}: move or rename "
+                                  f"{'them' if len(theirs) > 1 else 'it'} (or that folder) and run the command "
+                                  "again (nothing was moved there)")
         os.makedirs(earlier, exist_ok=True)
         for m in files:
             os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
@@ -1153,12 +1197,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result.scene_integrator = one(sorted(info.get("scene_integrator", ())))
     result.skipped = {config_name(dict(zip(names, v, strict=True))): why for v, why in skipped.items()}
 
-    def spec(config: dict, old_key=None) -> dict:
+    def spec(config: dict, old_key=None, timed: bool = True) -> dict:
         scene_defs, opts = _split(config, defines, tf_paths)
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
         return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
                 "opts": distribute.portable(opts), "spp": spp,
-                "seed": seed, "old_key": old_key, "integrator": integrator}
+                "seed": seed, "old_key": old_key, "integrator": integrator, "timed": timed}
 
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
@@ -1178,7 +1222,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 # review226: a bar of its own (on a log, a line every 20 s while it renders): a reference at
                 # f = 64 on a 1600x1000 film took 66 s (a first render and a warm one, 33 s each) with no line
                 with bars.bar(1, f"sweep: reference {config_name(reference)}", waiting=" (rendering)") as ref_bar:
-                    _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                    ref_spec = spec(dict(reference), (old_ref or {}).get("key"), timed=False)  # rendered once
+                    _, out = next(ex.run(render_combination, [ref_spec]))
                     _unchanged(scene_path, data, out["key"])
                     unreadable = None
                     if "img" not in out:
@@ -1186,7 +1231,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             ref_img = _read_exr(ref_exr)
                         except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
                             unreadable = str(exc) or type(exc).__name__
-                            out = render_combination(spec(dict(reference)))
+                            out = render_combination(spec(dict(reference), timed=False))
                     ref_bar.update(1)
                 result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
                                                           out.get("key"))
@@ -1206,7 +1251,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         "" if old_ref is None else \
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
-                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}{takes}")
+                    took = f"{out['warm']:.3f} s" if out["warm"] is not None else \
+                        f"rendered once in {out['first']:.3f} s (with compilation; untimed: its time is on no chart)"
+                    progress(f"reference {config_name(reference)}: {took}{changed}{takes}")
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
             costs = [job_cost(sp, roles) for sp in specs]
