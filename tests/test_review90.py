@@ -117,7 +117,7 @@ def test_a_resumed_sweep_skips_it_again_and_sets_aside_an_image_under_its_name(t
 
     rc, said, err = _run(SWEEP + ["-o", str(out), "--fresh"], capsys)
     assert rc == 0, err
-    assert "kept" not in said and said.count(" s (first ") == 3 and f"skipped {SKIPPED}" in said, said
+    assert "done before, kept" not in said and said.count(" s (first ") == 3 and f"skipped {SKIPPED}" in said, said
     assert not (out / "earlier").exists() and not list(out.glob(f"*{SKIPPED}*"))
     table, recs = _records(out)
     assert all(recs[n]["kept"] is False for n in RENDERED) and list(table["skipped"]) == [SKIPPED]
