@@ -336,3 +336,29 @@ def test_run_compare_keeps_its_warnings_once(monkeypatch, tmp_path):
         C.run_compare("unused.xml", str(tmp_path / "out"))
     assert shown == ["the same text"], shown
     assert C._sensor_label.__name__ == "_sensor_label" and not hasattr(C._sensor_label, "__wrapped__")
+
+
+def test_fresh_keeps_a_users_files_named_like_an_option(tmp_path, capsys):
+    """session 25's reader: ``--fresh`` took any image in ``earlier/`` whose name starts with an option's name
+    and a '-' for a sweep's (a pattern of ``option-anything``): the user's ``earlier/tf-notes.png`` and
+    ``earlier/shading-draft.png`` were removed with the sweeps' files. Now only images named as a combination
+    that the earlier sweeps' records or tables name go: here also an image whose record was lost (a render cut
+    short between its image and its record: ``samples_per_voxel-2.exr`` without its .json, named by the moved
+    results.json's params)."""
+    out = tmp_path / "project"
+    mine = out / "earlier"
+    mine.mkdir(parents=True)
+    for name in ("tf-notes.png", "shading-draft.png"):
+        (mine / name).write_bytes(b"the user's")
+
+    def sweep(*args):
+        assert cli.main(["sweep", "iso", "-D", "res=8", "-o", str(out), *args]) == 0
+        return capsys.readouterr().out
+
+    sweep("--param", "samples_per_voxel=1,2")
+    sweep("--param", "termination=0,0.1")
+    assert (mine / "samples_per_voxel-2.json").is_file() and (mine / "results.json").is_file()
+    (mine / "samples_per_voxel-2.json").unlink()  # the record lost: its image is named by the table alone
+    said = sweep("--param", "samples_per_voxel=1,2", "--fresh")
+    assert {p.name for p in mine.iterdir()} == {"tf-notes.png", "shading-draft.png"}, said
+    assert all((mine / n).read_bytes() == b"the user's" for n in ("tf-notes.png", "shading-draft.png"))

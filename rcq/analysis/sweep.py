@@ -880,28 +880,31 @@ EARLIER = "earlier"
 
 def _clear_earlier(earlier: str, progress=None) -> None:
     """``--fresh``: the files that earlier sweeps set aside in ``earlier/`` removed (their records with their
-    images, their tables and references, as :func:`_sweep_outputs` finds them, and images named as a
-    combination of raycast's options or of the parameters those records and tables name: :func:`_tidy`'s
-    images cut short before their records), and the folder with them where nothing else is left. Anything else
+    images, their tables and references, as :func:`_sweep_outputs` finds them, and images named as one of the
+    combinations those records and tables name: :func:`_tidy`'s images cut short before their records), and the
+    folder with them where nothing else is left. Anything else
     there is not a sweep's and stays, said in a line: a folder of the user's own that happens to be named
     ``earlier/`` (review223: its notes and renders were removed with it, the folder taken away whole)."""
-    try:
-        names = set(os.listdir(earlier))
-    except OSError:
+    if not os.path.isdir(earlier):
         return
     gone = set(_sweep_outputs(earlier))
-    params = set(OPTION_NAMES)
+    stems = set()  # the combinations the earlier sweeps' records and tables name (session 25's reader: a pattern
+    # of "option-anything" took a user's earlier/tf-notes.png for a sweep's image and removed it)
     for n in gone:
         if n.endswith(".json"):
             rec = _read_record(os.path.join(earlier, n), need=())
-            if rec is not None and isinstance(rec.get("config"), dict):
-                params |= {str(k) for k in rec["config"]}
-            if rec is not None and isinstance(rec.get("params"), list):
-                params |= {str(p[0]) for p in rec["params"] if isinstance(p, list) and p}
-    alt = "|".join(re.escape(k) for k in sorted(params, key=len, reverse=True))
-    combo = re.compile(rf"^(?:{alt})-.*?(?:_(?:{alt})-.*?)*$")
-    gone |= {n for n in names if os.path.splitext(n)[1] in (".exr", ".png")
-             and combo.match(os.path.splitext(n)[0].removeprefix("diff_"))}
+            if rec is None:
+                continue
+            if isinstance(rec.get("config"), dict):
+                stems.add(config_name(rec["config"]))
+            swept = rec.get("params")
+            if isinstance(swept, list) and all(isinstance(p, list) and len(p) == 2 and isinstance(p[1], list)
+                                               for p in swept):
+                keys = [str(p[0]) for p in swept]
+                stems |= {config_name(dict(zip(keys, v, strict=True)))
+                          for v in itertools.product(*(p[1] for p in swept))}
+    gone |= {n for n in os.listdir(earlier) if os.path.splitext(n)[1] in (".exr", ".png")
+             and os.path.splitext(n)[0].removeprefix("diff_") in stems}
     for n in sorted(gone):
         if os.path.isfile(os.path.join(earlier, n)):
             with contextlib.suppress(FileNotFoundError):
