@@ -1239,8 +1239,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
                                                           out.get("key"))
                 # (what it takes from the scene said after its own line: review226)
-                takes = "; the scene's " + ", ".join(f"{n}={v}" for n, v in result.reference_scene.items()) \
-                    if result.reference_scene else ""
+                takes = "; " + reference_label(None, result.reference_scene) if result.reference_scene else ""
                 if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept{takes}")
                 else:
