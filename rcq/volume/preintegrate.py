@@ -799,22 +799,27 @@ def _composite_lanes(tf, lo, hi, n, k, X=None):
     return s0, d, q, dr.select(inner & (span <= 1.0 + 1e-3), span, 0.0)
 
 
+def _composite_start(tf, lo, hi, n, length_over_h, substeps, k):
+    """The opening of :func:`_walk_composites` and :func:`_walk_composites_fused` (one walk's start written once):
+    ``(s0, d, q, u_end, X, lam, wq0, opq, u, tau, T, C)``, the lanes ``k``'s interval (:func:`_composite_lanes`),
+    the TF's breaks and the piece constants of the interval q (:func:`_piece_constants`), the opaque length over
+    h, and the walk's state at its start (u 0, depth 0, transmittance 1, colour 0)."""
+    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    width_e = dr.width(k)
+    return (s0, d, q, u_end, X, dr.opaque(mi.Float, length_over_h), dr.gather(mi.Float, WQ, q),
+            dr.gather(mi.Bool, OPQ, q), dr.zeros(mi.Float, width_e), dr.zeros(mi.Float, width_e),
+            dr.full(mi.Float, 1.0, width_e), dr.zeros(mi.Color3f, width_e))
+
+
 @dr.syntax
 def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=None, rec=None):
     """``(C, count)``: :func:`_interval_composites`' loop for its lanes ``k`` (review185), each piece by the
     adjoint's arithmetic (:func:`_piece_terms`, the unclipped interpolants) and, with ``rec`` and ``offset``,
     recorded as :func:`_walk_pieces` records (u, u_next, q, T before, C after, lane). Without ``rec`` the count
     is a bound (the cuts alone: the loop's widening past :data:`DEPTH_DONE` only merges pieces)."""
-    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
-    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
-    lam = dr.opaque(mi.Float, length_over_h)
+    s0, d, q, u_end, X, lam, wq0, opq, u, tau, T, C = _composite_start(tf, lo, hi, n, length_over_h, substeps, k)
     width_e = dr.width(k)
-    wq0 = dr.gather(mi.Float, WQ, q)
-    opq = dr.gather(mi.Bool, OPQ, q)
-    u = dr.zeros(mi.Float, width_e)
-    tau = dr.zeros(mi.Float, width_e)
-    T = dr.full(mi.Float, 1.0, width_e)
-    C = dr.zeros(mi.Color3f, width_e)
     count = dr.zeros(mi.UInt32, width_e)
     lane = dr.arange(mi.UInt32, width_e)
     recording = rec is not None
@@ -841,18 +846,9 @@ def _walk_composites_fused(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, A,
     (``mi.Color3f``) and ``B`` as the entries' colour adjoint and depth coefficient and ``Cc``, the lane's
     composite colour (kept, :func:`_interval_composites`'), as the entry's colour; ``bad``: the lanes with a
     piece whose reverse pass was not finite."""
-    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
-    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    s0, d, q, u_end, X, lam, wq0, opq, u, tau, T, C = _composite_start(tf, lo, hi, n, length_over_h, substeps, k)
     K = int(tf.points.shape[0])
-    lam = dr.opaque(mi.Float, length_over_h)
-    width_e = dr.width(k)
-    wq0 = dr.gather(mi.Float, WQ, q)
-    opq = dr.gather(mi.Bool, OPQ, q)
-    u = dr.zeros(mi.Float, width_e)
-    tau = dr.zeros(mi.Float, width_e)
-    T = dr.full(mi.Float, 1.0, width_e)
-    C = dr.zeros(mi.Color3f, width_e)
-    bad = dr.full(mi.Bool, False, width_e)
+    bad = dr.full(mi.Bool, False, dr.width(k))
     lookup = tf.lookup_arrays
     while u < u_end:
         u_next = dr.minimum(u + dr.select(tau > DEPTH_DONE, 2.0, wq0), u_end)
