@@ -34,7 +34,7 @@ import pytest
 from rcq.errors import OptionError
 from rcq.march import segments
 from rcq.march.intervals import unit_box_interval_ref
-from rcq.march.march_ref import goss_or_trilinear_ref, march_ref
+from rcq.march.march_ref import PreintegratedRef, goss_or_trilinear_ref, march_ref
 from rcq.volume.classify import classify_voxels_ref
 from rcq.volume.gradient import gradient_ref
 from rcq.volume.grid import lookup_ref
@@ -254,12 +254,12 @@ def _clear_rays(rng, scene, h, n=48):
 # accumulated depth; measured at most 4.4e-6 of tau_stop against this walk, 24000 rays of depth below 8 through
 # test_review159's grid, the hard TF and PTS, f = 0.5, 1, 3), so that the kernel at the TF's own values takes the
 # twin's segments (the failing ray's depth lay 4.6e-6 of tau_stop from it: either side).
-def _preintegrated_taken(scene, o, d, alpha, tau_stop):
+def _preintegrated_taken(scene, o, d, alpha, tau_stop, visit=None):
     """``(taken, T)``: the number of segments each ray composites in the twin (march_ref's pre-integrated loop:
     uniform steps, maxt infinite) with the TF's opacities ``alpha`` and early termination at depth ``tau_stop``,
-    and its transmittance after them (march_ref's T where tau_stop is the scene's)."""
-    from rcq.march.march_ref import PreintegratedRef
-
+    and its transmittance after them (march_ref's T where tau_stop is the scene's). ``visit(live, v_f, v_b,
+    table)``, where given, sees each segment's end values (``live``: the rays that composite it) and the twin's
+    table."""
     R = scene.integrator().renderer
     grid, opts = R.grid(scene), R.options.with_traversed({"tf_points_alpha": alpha})
     assert opts.order == "preintegrated" and opts.error_target == 0.0
@@ -280,6 +280,8 @@ def _preintegrated_taken(scene, o, d, alpha, tau_stop):
         v_f = lookup_ref(data, a + b * s[:, None], grid.wrap, grid.filter)
         v_b = lookup_ref(data, a + b * e[:, None], grid.wrap, grid.filter)
         _, depth = table.lookup(v_f, v_b, depth=True)
+        if visit is not None:
+            visit(live, v_f, v_b, table)
         with np.errstate(divide="ignore", invalid="ignore"):
             tau = np.where(live & (e - s > 0.0), depth * ((e - s) / dt), 0.0)
         taken += live
@@ -301,16 +303,62 @@ def _clear_of_termination(scene, o, d, h):
     return most == least
 
 
+# -- pre-integrated rays clear of the table's entries of opacity 0 (review228) ---------------------------------
+# A table entry whose opacity is 0 at the TF's values and rises within h of them (entry (0, 0) where a point of
+# opacity 0 sits on the data's least value: its segment is the constant s_f = s_b = 0, alpha = clip(alpha_0) = 0)
+# is a kink of the loss: the README's Gradients convention gives an opacity of 0 the derivative of the clamped
+# side, 0 (the build's tangent of that entry is 0, tf_tangents; the replay's lookup of opacity 0 scatters
+# nothing), where the twin's forward difference reads the side above. RCQ_SEED=874913983 (test_review190's
+# zero-at-least case, ray 27 of 48): the ray enters the box in the clamped corner of the voxel of value 0, its
+# first segment reads entry (0, 0) alone; the twin's loss is smooth on [0, 1e-3] (forward differences -0.7341478
+# at h = 1e-3 to -0.7341553 at 1e-6 and 1e-7), the replay -0.6848462: the difference, -0.0493089, is that segment's
+# share from above, Lambda (dL.c_0 - L_rest) = 0.5 (0.5821950 - 0.6808128) (review228). So the rays whose
+# segments read such an entry are drawn again, as those near a kink are. A segment reads the entry (i, j) with a
+# weight > 0 where its ends' texel coordinates X = (v - lo) / step lie within 1 of i and j (bilinear, clamped to
+# the table); the kernel's ends deviate from the twin's by its sample position's (<= NEAREST_FACE / MARGIN
+# voxels: _kink_free's derivation) times the data's largest step between neighbours (<= hi - lo), plus the
+# lookup's float32 rounding (1e-6), so the guard keeps MARGIN times that, in texels, besides the 1.
+def _clear_of_empty_entries(scene, o, d, h):
+    """Whether no segment of each ray of a pre-integrated scene reads (with a weight > 0, in the twin or the
+    float32 kernel) a table entry whose opacity is 0 at every TF opacity lowered by h and above 0 at every one
+    raised by h (see above)."""
+    opts = scene.integrator().renderer.options
+    a0 = opts.tf.points[:, 4].astype(np.float64)
+    lo_a, hi_a = np.clip(a0 - h, 0.0, 1.0), np.clip(a0 + h, 0.0, 1.0)
+    tau_stop = -np.log(opts.termination) if opts.termination > 0.0 else np.inf
+    R = scene.integrator().renderer
+    high = PreintegratedRef(R.grid(scene), opts.with_traversed({"tf_points_alpha": hi_a}))
+    ok = np.ones(len(o), bool)
+
+    def visit(live, v_f, v_b, table):  # table: the twin's at the opacities lowered
+        near = (NEAREST_FACE * (table.hi - table.lo) + MARGIN * 1e-6) / table.step  # texels
+        X = [np.clip((np.asarray(v, np.float64) - table.lo) / table.step, 0.0, table.n - 1.0) for v in (v_f, v_b)]
+        for di in (-1, 0, 1, 2):
+            i = np.clip(np.floor(X[0]).astype(np.int64) + di, 0, table.n - 1)
+            for dj in (-1, 0, 1, 2):
+                j = np.clip(np.floor(X[1]).astype(np.int64) + dj, 0, table.n - 1)
+                reads = live & (np.abs(X[0] - i) < 1.0 + near) & (np.abs(X[1] - j) < 1.0 + near)
+                if reads.any():
+                    empty = table.entries(i[reads], j[reads])[1] == 0.0
+                    rises = high.entries(i[reads], j[reads])[1] > 0.0
+                    ok[np.flatnonzero(reads)[empty & rises]] = False
+
+    # the most segments any stencil takes (_clear_of_termination's lowered walk)
+    _preintegrated_taken(scene, o, d, lo_a, tau_stop * (1.0 + 1e-4), visit=visit)
+    return ok
+
+
 def _clear_preintegrated_rays(rng, scene, h, n=48):
     """Random rays (as :func:`_rays`) of a pre-integrated scene, those whose segments change within h of the
-    TF's values (:func:`_clear_of_termination`) drawn again."""
+    TF's values (:func:`_clear_of_termination`) or read a table entry of opacity 0 that rises within h
+    (:func:`_clear_of_empty_entries`, review228) drawn again."""
     o, d = _rays(rng, n)
     for _ in range(50):
-        bad = ~_clear_of_termination(scene, o, d, h)
+        bad = ~(_clear_of_termination(scene, o, d, h) & _clear_of_empty_entries(scene, o, d, h))
         if not bad.any():
             return o, d
         o[bad], d[bad] = _rays(rng, int(bad.sum()))
-    raise AssertionError("no rays clear of the early termination's jump in 50 draws")
+    raise AssertionError("no rays clear of the early termination's jump and of entries of opacity 0 in 50 draws")
 
 
 KEYS = {"data": "cube.interior_medium.sigma_t.data"}

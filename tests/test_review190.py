@@ -177,7 +177,11 @@ def test_hard_cases_against_the_twin_on_rays_clear_of_termination(rng, name):
     central differences, each of 0 against the forward difference (h = 1e-6, the side the opacities can take),
     within 1e-3 of the largest; an opacity of 1 finite. Measured 2e-8 to 3.5e-6 of max|fd| (3 seeds each);
     before, on rays drawn without the guard, a seed in some hundreds (one ray of 48 within 1e-4 of the
-    termination's jump; RCQ_SEED=1452110437) failed by 1.06 of max|fd|."""
+    termination's jump; RCQ_SEED=1452110437) failed by 1.06 of max|fd|. The guard also draws again the rays that
+    read a table entry of opacity 0 which an opacity within h raises (review228: zero-at-least, RCQ_SEED=874913983,
+    a ray entering in the clamped corner of the voxel of value 0 read entry (0, 0) alone, whose derivative is the
+    clamped side's, 0, by the README's convention, where the forward difference reads the side above: 0.049 of
+    the replay's -0.685 against 4.4e-3 allowed; tests/test_review228.py)."""
     tf, make = HARD_CASES[name]
     integrator = {"tf": "linear", "tf_points": tf, "order": "preintegrated"}
     data = make()
