@@ -1,10 +1,11 @@
 r"""review228: test_review190's zero-at-least case read the README's opacity-0 convention as a gradient error.
 
-``RCQ_SEED=874913983 pytest tests/test_review190.py`` failed (and RCQ_SEED=2; 4 of the first 35 seeds tried,
-below): ``test_hard_cases_against_the_twin_on_rays_clear_of_termination[zero-at-least]``, the TF
-``0 0.1 0.2 0.9 0; ...`` (a point of opacity 0 on the data's least value, 0, the table's first row and column): the
-replay's gradient of that opacity was -0.684846, the float64 twin's forward difference (h = 1e-6) -0.734155, over
-the tolerance 1e-3 of the largest (4.4e-3); the other opacities agreed to 6 digits.
+``RCQ_SEED=874913983 pytest tests/test_review190.py`` failed (as did RCQ_SEED=2, 27 and 29: 4 of 35 seeds tried,
+1 .. 30 and 5 large ones; 27 and 29 in the zero-at-greatest case, the same cause at the table's last entry):
+``test_hard_cases_against_the_twin_on_rays_clear_of_termination[zero-at-least]``, the TF ``0 0.1 0.2 0.9 0; ...``
+(a point of opacity 0 on the data's least value, 0, the table's first row and column): the replay's gradient of
+that opacity was -0.684846, the float64 twin's forward difference (h = 1e-6) -0.734155, over the tolerance 1e-3 of
+the largest (4.4e-3); the other opacities agreed to 6 digits.
 
 Neither the gradient nor the twin is wrong; the test compared two sides of a kink. The twin's loss is smooth on
 [0, 1e-3] (its forward differences -0.7341478 at h = 1e-3, -0.7341546 at 1e-4, -0.7341553 at 1e-6 and 1e-7: no
@@ -79,14 +80,17 @@ def _held_at_zero(monkeypatch):
     monkeypatch.setattr(march_ref_module.PreintegratedRef, "entries", entries)
 
 
-@pytest.mark.parametrize("seed", [874913983, 2])
-def test_the_failing_seeds_pass(seed):
-    """The exact replays: test_review190's zero-at-least case with the rng of RCQ_SEED=874913983 and 2. Before:
-    AssertionError, alpha_0's gradient -0.684846 against the twin's forward difference -0.734155 (874913983), and
-    alike for 2. Now the ray reading entry (0, 0) is drawn again: -0.315854 against -0.315854 (874913983), -0.521493
-    against -0.521493 (2)."""
-    test_review190.test_hard_cases_against_the_twin_on_rays_clear_of_termination(np.random.default_rng(seed),
-                                                                                 "zero-at-least")
+@pytest.mark.parametrize("seed, case", [(874913983, "zero-at-least"), (2, "zero-at-least"),
+                                        (27, "zero-at-greatest"), (29, "zero-at-greatest")])
+def test_the_failing_seeds_pass(seed, case):
+    """The exact replays: test_review190's hard cases with the rng of the seeds that failed (4 of 35 tried, RCQ_SEED
+    = 1 .. 30 and 5 large ones). Before: AssertionError, the gradient of the point of opacity 0 against the twin's
+    forward difference: zero-at-least alpha_0 -0.684846 against -0.734155 (874913983), -0.498758 against -0.531813
+    (2); zero-at-greatest alpha_3 (the point at the data's greatest value, entry (255, 255)) 0.556517 against
+    0.794675 (27: ray 17 of 48 alone, 0.2535166 against 0.4916752) and 0.502924 against 0.610291 (29). Now the rays
+    reading the entry of opacity 0 are drawn again: -0.315854 against -0.315854 (874913983), -0.521493 against
+    -0.521493 (2), 0.228301 against 0.2283 (27), 0.453752 against 0.453752 (29)."""
+    test_review190.test_hard_cases_against_the_twin_on_rays_clear_of_termination(np.random.default_rng(seed), case)
 
 
 def test_the_ray_reads_the_empty_entry_and_the_replay_takes_its_clamped_side(monkeypatch):
