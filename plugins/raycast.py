@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import sys
 import threading
 import types
@@ -148,11 +149,13 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes:
 
     Also a sample count Mitsuba's render cannot take (review224; volpath's is refused alike, in Mitsuba's
     words): ``spp`` below 0 or from 2^32 on (nanobind's "render(): incompatible function arguments" and the
-    list of its two signatures), and more than 2^32 - 1 samples of the image, which Mitsuba splits into
-    passes of ``spp // k`` samples (k the fewest that fit) and refuses where those do not make ``spp``
+    list of its two signatures), and more than 2^32 - 1 samples in a pass (the film's crop and, where it samples
+    its border, the filter's border, times min(samples_per_pass, spp)), which Mitsuba splits into passes of
+    ``n_pass // k`` samples (k the fewest that fit) and refuses where those do not make ``spp``
     ("[Sampler] sample_count should be a multiple of samples_per_wavefront!": 16x16 pixels at 2^31 spp); and a
     pass of more than :data:`rcq.backend.MAX_LANES` lanes, whose image Dr.Jit returns all zeros, silently
-    (16x16 pixels at 16777215 spp: 0.0 in 0.05 s, where 2^20 spp took 33 s). ``samples_per_pass``: the
+    (16x16 pixels at 16777215 spp: 0.0 in 0.05 s, where 2^20 spp took 33 s). ``spp`` is the count the sampler
+    takes (rounded up by stratified samplers, as Mitsuba's ``set_sample_count`` does). ``samples_per_pass``: the
     integrator's own (Mitsuba then takes passes of that many, and checks them). ``passes=False``: the
     derivative's render (Mitsuba's ``ADIntegrator.prepare``), one wavefront of every sample whatever those."""
     if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or not 0 <= int(spp) < 2**32:
@@ -173,7 +176,11 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes:
         raise OptionError("raycast: the sensor's sample count is 0 (its sampler's sample_count): it must be a "
                           "positive integer (or give mi.render(scene, spp=N)); Mitsuba's render would divide by it "
                           "(SIGFPE)")
-    n = int(spp) or int(sensor.sampler().sample_count())
+    sampler = sensor.sampler()
+    if spp:  # the count the sampler takes: stratified, ldsampler, multijitter, orthogonal round it up
+        sampler = sampler.clone()
+        sampler.set_sample_count(int(spp))
+    n = int(sampler.sample_count())
     film, size = sensor.film(), f"{w}x{h} pixels"
     if film.sample_border():  # Mitsuba's wavefront holds the filter's border too (SamplingIntegrator::render)
         border = 2 * int(film.rfilter().border_size())
@@ -182,6 +189,16 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes:
     limit = 2**32 - 1  # Mitsuba's wavefront_size_limit (0xffffffff)
     n_pass = min(int(samples_per_pass), n) if passes and samples_per_pass is not None else n
     lanes = w * h * n_pass
+    most = MAX_LANES // (w * h)
+
+    def fix() -> str:  # (only for the message: the divisors' search is up to 2^16 steps)
+        if not (passes and samples_per_pass is not None):
+            return f"give an spp of at most {most} (one pass)"
+        # the largest pass that fits and makes n (Mitsuba: n % pass == 0)
+        fit = max((d for i in range(1, math.isqrt(n) + 1) if n % i == 0 for d in (i, n // i) if d <= most),
+                  default=0)
+        return (f"give the integrator a samples_per_pass that divides {n} and is at most {most}"
+                + (f" (e.g. {fit})" if fit else ""))
     if passes and lanes > limit:  # Mitsuba splits the pass (after samples_per_pass) into k of n_pass // k samples
         k = -(-lanes // limit)
         split = n_pass // k
@@ -189,17 +206,14 @@ def _refuse_nothing_to_render(scene, sensor, spp, samples_per_pass=None, passes:
             raise OptionError(
                 f"raycast: {size} x {n_pass} samples = {lanes:.3g} samples, more than the 2^32 - 1 Mitsuba "
                 f"traces at once; it would split them into passes of {n_pass} // {k} = {split} samples, which do not "
-                f"make {n} (Mitsuba's \"sample_count should be a multiple of samples_per_wavefront\"): give an spp "
-                f"of at most {MAX_LANES // (w * h)} (one pass), or render several images with other seeds and "
-                f"average them")
+                f"make {n} (Mitsuba's \"sample_count should be a multiple of samples_per_wavefront\"): {fix()}, or "
+                f"render several images with other seeds and average them")
         n_pass = split
     if w * h * n_pass > MAX_LANES:
-        fix = (f"give the integrator a samples_per_pass of at most {MAX_LANES // (w * h)}"
-               if passes and samples_per_pass is not None else f"give an spp of at most {MAX_LANES // (w * h)}")
         raise OptionError(
             f"raycast: {size} x {n_pass} samples = {w * h * n_pass} lanes in one pass, more than the "
             f"{MAX_LANES} (2^32 - 16384) a Dr.Jit kernel can launch: its LLVM backend counts the lanes' blocks in "
-            f"32 bits, which wrap, and the image comes back all zeros (Mitsuba's own integrators' too); {fix}, or "
+            f"32 bits, which wrap, and the image comes back all zeros (Mitsuba's own integrators' too); {fix()}, or "
             f"render several images with other seeds and average them")
 
 
@@ -545,6 +559,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         super().__init__(props)
         # Mitsuba's base class reads it (its passes of that many samples), Python cannot: kept for the spp check
         self._samples_per_pass = int(props["samples_per_pass"]) if "samples_per_pass" in props else None
+        if self._samples_per_pass is not None and self._samples_per_pass < 1:  # Mitsuba's spp % 0: SIGFPE
+            raise OptionError(f"raycast: samples_per_pass must be a positive integer (got {self._samples_per_pass}); "
+                              "leave it out for one pass of every sample")
         options = RaycastOptions.parse(props)
         refuse_spectral(options)  # a TF in a spectral variant: refused at load, not at the first render
         self.renderer = VolumeRenderer(options)

@@ -290,7 +290,8 @@ def test_the_lane_bound_follows_mitsubas_passes_and_border():
     - 16x16 at samples_per_pass = 2^24 (2^32 lanes) and spp 2^25: Mitsuba splits it into passes of 2^23 (2^31
       lanes): launched; before, refused as 2^32 lanes in one pass;
     - samples_per_pass = 16777215 (2^32 - 256 lanes, under Mitsuba's split, over MAX_LANES): refused, and the
-      fix named is samples_per_pass, not spp;
+      fix named is samples_per_pass, not spp: one that divides spp (Mitsuba refuses any other), the largest
+      that fits given (the largest divisor of 16777215 at most 16777152: 16777215 / 3 = 5592405);
     - the 10x7 camera's gaussian film with sample_border (border 2 * 2 = 4: 14x11 lanes a sample) at 27889292 spp:
       14 * 11 * 27889292 = 4294950968 lanes, over MAX_LANES (4294950912) and under Mitsuba's split (2^32 - 1),
       though 10 * 7 * 27889292 is 1.95e9: refused (before, let through); 27889291 spp (4294950814 lanes) passes."""
@@ -298,7 +299,8 @@ def test_the_lane_bound_follows_mitsubas_passes_and_border():
 
     scene = _scene(False)
     _refuse_nothing_to_render(scene, 0, 2**25, samples_per_pass=2**24)
-    with pytest.raises(rcq.OptionError, match="samples_per_pass of at most 16777152"):
+    with pytest.raises(rcq.OptionError, match=r"samples_per_pass that divides 16777215 and is at most 16777152 "
+                                              r"\(e.g. 5592405\)"):  # 16777215 = 3 * 5592405: the largest that fits
         _refuse_nothing_to_render(scene, 0, 16777215, samples_per_pass=16777215)
     bordered = _scene(False, film={"rfilter": {"type": "gaussian"}, "sample_border": True})
     film = bordered.sensors()[1].film()
@@ -307,3 +309,29 @@ def test_the_lane_bound_follows_mitsubas_passes_and_border():
     said = r"14x11 pixels \(the film.s 10x7 pixels and its filter.s border\) x 27889292 samples"
     with pytest.raises(rcq.OptionError, match=said):
         _refuse_nothing_to_render(bordered, 1, 27889292)
+
+
+def test_the_lane_bound_takes_the_samplers_count_and_refuses_a_pass_of_0(tmp_path):
+    """session 25's second reader: the bound took the spp asked of ``mi.render``, while Mitsuba renders the count
+    the sampler takes (``set_sample_count``: a stratified sampler rounds up to a square). A 1x41 film at
+    104750000 spp is 4294750000 lanes, under MAX_LANES (2^32 - 16384 = 4294950912), but stratified takes
+    10235^2 = 104755225 (4294964225 lanes: over MAX_LANES, under Mitsuba's split at 2^32 - 1, so one pass of
+    zeros): refused now, let through before. And ``samples_per_pass`` 0 passed the check (min(0, spp) = 0 lanes)
+    and then Mitsuba's ``spp % 0`` killed the process (SIGFPE): refused when the integrator is made."""
+    from rcq.plugins.raycast import _refuse_nothing_to_render
+
+    def scene(sampler, integrator=None):
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast", **(integrator or {})},
+            "s": {"type": "perspective", "film": {"type": "hdrfilm", "width": 1, "height": 41,
+                                                   "rfilter": {"type": "box"}}, "sampler": {"type": sampler}},
+            "cube": {"type": "cube", "bsdf": {"type": "null"},
+                     "interior": {"type": "heterogeneous", "albedo": 0.0,
+                                  "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_ball(4))}}}})
+
+    _refuse_nothing_to_render(scene("independent"), 0, 104750000)
+    with warnings.catch_warnings(), pytest.raises(rcq.OptionError, match="1x41 pixels x 104755225 samples"):
+        warnings.simplefilter("ignore")
+        _refuse_nothing_to_render(scene("stratified"), 0, 104750000)
+    with pytest.raises(RuntimeError, match="samples_per_pass must be a positive integer"):
+        scene("independent", {"samples_per_pass": 0})
