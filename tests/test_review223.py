@@ -362,3 +362,32 @@ def test_fresh_keeps_a_users_files_named_like_an_option(tmp_path, capsys):
     said = sweep("--param", "samples_per_voxel=1,2", "--fresh")
     assert {p.name for p in mine.iterdir()} == {"tf-notes.png", "shading-draft.png"}, said
     assert all((mine / n).read_bytes() == b"the user's" for n in ("tf-notes.png", "shading-draft.png"))
+
+
+def test_fresh_and_tidy_judge_a_sweeps_files_by_their_contents(tmp_path, capsys):
+    """session 25's second reader: ``--fresh`` still removed ``earlier/``'s results.csv, results.json and
+    reference.png by their names (a user's own ``patient,dose`` table and notes went with the folder), and a
+    sweep moved a user's ``tf-notes.png`` and ``shading-draft.png`` from the folder itself into ``earlier/`` as
+    "image files of renders cut short before their records" (one pattern of any option's name, then anything).
+    Now a sweep's files are told by what they hold (records, a sweep's results.json and results.csv header, a
+    reference.json record) and a record-less image by the orders of parameter names the folder's records and
+    tables hold: the user's five files stay where they are, byte for byte."""
+    out = tmp_path / "project"
+    mine = out / "earlier"
+    mine.mkdir(parents=True)
+    theirs = {mine / "results.csv": b"patient,dose\n1,2\n", mine / "results.json": b'{"mine": 1}',
+              mine / "reference.png": b"my reference photo", out / "tf-notes.png": b"notes",
+              out / "shading-draft.png": b"draft"}
+    for path, data in theirs.items():
+        path.write_bytes(data)
+
+    def sweep(*args):
+        assert cli.main(["sweep", "iso", "-D", "res=8", "-o", str(out), *args]) == 0
+        return capsys.readouterr().out
+
+    said = sweep("--param", "samples_per_voxel=1,2")
+    assert "cut short" not in said, said
+    assert all(path.read_bytes() == data for path, data in theirs.items())
+    said = sweep("--param", "samples_per_voxel=1,2", "--fresh")
+    assert all(path.read_bytes() == data for path, data in theirs.items()), said
+    assert {p.name for p in mine.iterdir()} == {"results.csv", "results.json", "reference.png"}

@@ -146,7 +146,7 @@ def test_earlier_sweeps_tables_replaced_as_before(tmp_path):
     _sweep(scene, out, ["1"])
     with open(out / "earlier" / "results.json") as fh:
         assert json.load(fh)["params"] == [["samples_per_voxel", ["0.5"]]]
-    assert sw._sweeps_by_content(str(out / "earlier")) >= {"results.json", "results.csv", "contact_sheet.png"}
+    assert sw._sweep_files(str(out / "earlier")) >= {"results.json", "results.csv", "contact_sheet.png"}
 
 
 def _two_scenes(tmp_path, vol_b="a.vol"):

@@ -859,7 +859,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
     if lock is not None:
         lock.take(out_dir)
     if fresh:
-        for n in _sweep_outputs(out_dir):
+        for n in sorted(_sweep_files(out_dir)):  # by content: a user's own results.csv there stays
             os.remove(os.path.join(out_dir, n))
         if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
             _clear_earlier(os.path.join(out_dir, EARLIER), progress if notice is None else notice)
@@ -879,32 +879,14 @@ EARLIER = "earlier"
 
 
 def _clear_earlier(earlier: str, progress=None) -> None:
-    """``--fresh``: the files that earlier sweeps set aside in ``earlier/`` removed (their records with their
-    images, their tables and references, as :func:`_sweep_outputs` finds them, and images named as one of the
-    combinations those records and tables name: :func:`_tidy`'s images cut short before their records), and the
-    folder with them where nothing else is left. Anything else
+    """``--fresh``: the files that earlier sweeps set aside in ``earlier/`` removed (what :func:`_sweep_files`
+    finds a sweep's by its contents, not by its name alone), and the folder with them where nothing else is left.
+    Anything else
     there is not a sweep's and stays, said in a line: a folder of the user's own that happens to be named
     ``earlier/`` (review223: its notes and renders were removed with it, the folder taken away whole)."""
     if not os.path.isdir(earlier):
         return
-    gone = set(_sweep_outputs(earlier))
-    stems = set()  # the combinations the earlier sweeps' records and tables name (session 25's reader: a pattern
-    # of "option-anything" took a user's earlier/tf-notes.png for a sweep's image and removed it)
-    for n in gone:
-        if n.endswith(".json"):
-            rec = _read_record(os.path.join(earlier, n), need=())
-            if rec is None:
-                continue
-            if isinstance(rec.get("config"), dict):
-                stems.add(config_name(rec["config"]))
-            swept = rec.get("params")
-            if isinstance(swept, list) and all(isinstance(p, list) and len(p) == 2 and isinstance(p[1], list)
-                                               for p in swept):
-                keys = [str(p[0]) for p in swept]
-                stems |= {config_name(dict(zip(keys, v, strict=True)))
-                          for v in itertools.product(*(p[1] for p in swept))}
-    gone |= {n for n in os.listdir(earlier) if os.path.splitext(n)[1] in (".exr", ".png")
-             and os.path.splitext(n)[0].removeprefix("diff_") in stems}
+    gone = _sweep_files(earlier)
     for n in sorted(gone):
         if os.path.isfile(os.path.join(earlier, n)):
             with contextlib.suppress(FileNotFoundError):
@@ -919,14 +901,41 @@ def _clear_earlier(earlier: str, progress=None) -> None:
                  f"set there ({shown}); removed only the earlier sweeps' files")
 
 
-def _sweeps_by_content(folder: str) -> set:
-    """The files in ``folder`` (``earlier/``) that a sweep wrote, by what they hold: records (a config and a key)
-    with their images and difference images (:func:`_sweep_outputs`, the reference's with its record), a
+def _combination_patterns(folder: str, orders=()) -> list:
+    """Regexes of the image stems a sweep names (:func:`config_name`: ``name-value`` joined by ``_``) for each
+    order of parameter names that a record in ``folder`` (its config), a table there (results.json's params) or
+    ``orders`` (this sweep's) holds: an image whose record was lost (a render cut short between its image and its
+    record, written last) is one of them by its name. A user's ``tf-notes.png`` is not, unless a sweep there swept
+    ``tf`` alone (session 25's reader: one pattern of "any option's name, then anything" took it for a sweep's)."""
+    seen = {tuple(o) for o in orders if o}
+    for n in os.listdir(folder):
+        if not n.endswith(".json"):
+            continue
+        rec = _read_record(os.path.join(folder, n), need=())
+        if rec is None:
+            continue
+        if isinstance(rec.get("config"), dict) and rec["config"]:
+            seen.add(tuple(str(k) for k in rec["config"]))
+        swept = rec.get("params")
+        if isinstance(swept, list) and swept and all(isinstance(q, list) and q for q in swept):
+            seen.add(tuple(str(q[0]) for q in swept))
+    return [re.compile("^" + "_".join(re.escape(k) + "-.+?" for k in o) + "$") for o in sorted(seen)]
+
+
+def _sweep_files(folder: str) -> set:
+    """The files in ``folder`` that a sweep wrote, by what they hold, not by their names alone (what ``--fresh``
+    removes, what :func:`_tidy` may move a file over): records (a config and a key) with their images and
+    difference images (:func:`_sweep_outputs`), the reference's files where reference.json is a record, a
     results.json of a sweep's (its params and records) with the contact sheet and chart beside it, a results.csv
-    whose header is a sweep's. A user's own results.csv or results.json there (review223 keeps them) is not one:
-    :func:`_tidy` moves no file over it (review230)."""
-    tables = {"results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR, MANIFEST}
-    out = {n for n in _sweep_outputs(folder) if n not in tables}
+    whose header is a sweep's, a sweep.json that names a scene and its digest alone, and images named as one of
+    :func:`_combination_patterns`' combinations. A user's own results.csv, results.json, reference.png or
+    ``option-notes.png`` there is not one (review223, review230, session 25's reader)."""
+    names = set(os.listdir(folder))
+    fixed = {MANIFEST, "results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR, "reference.exr",
+             "reference.png", "reference.json"}
+    out = {n for n in _sweep_outputs(folder) if n not in fixed}
+    if _read_record(os.path.join(folder, "reference.json")) is not None:
+        out |= {"reference.json", "reference.exr", "reference.png"}
     if _read_record(os.path.join(folder, "results.json"), need=("params", "records")) is not None:
         out |= {"results.json", "contact_sheet.png", SPEED_VS_ERROR}
     try:
@@ -936,7 +945,13 @@ def _sweeps_by_content(folder: str) -> set:
             out.add("results.csv")
     except (OSError, UnicodeDecodeError, csv.Error):
         pass
-    return out
+    manifest = _read_record(os.path.join(folder, MANIFEST), need=("scene",))
+    if manifest is not None and set(manifest) <= {"scene", "scene_sha256"}:
+        out.add(MANIFEST)
+    patterns = _combination_patterns(folder)
+    out |= {n for n in names if os.path.splitext(n)[1] in (".exr", ".png") and n not in fixed
+            and any(p.match(os.path.splitext(n)[0].removeprefix("diff_")) for p in patterns)}
+    return {n for n in out if n in names and os.path.isfile(os.path.join(folder, n))}
 
 
 def _config_id(config: dict) -> tuple:
@@ -944,7 +959,7 @@ def _config_id(config: dict) -> tuple:
     return tuple(sorted((str(k), str(v)) for k, v in config.items()))
 
 
-def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_declared=()) -> None:
+def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> None:
     """Make the folder this sweep's before it renders (review26). An image stored under the name of the same
     combination with its parameters in another order (``--param`` flags swapped) is renamed, its record
     with it, so that it is kept as any stored image is (its key decides); the images of combinations this
@@ -984,12 +999,12 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
     # an image without its record (a render cut short between its image and its record, the record written last),
     # named as a combination of known parameters that this sweep has not: left beside this sweep's images before
     # (review74: samples_per_voxel-4_order-pre.exr and .png, and its difference, stayed after a rerun without it)
-    known = sorted(OPTION_NAMES | {n for n, _ in params} | set(names_declared or ()), key=len, reverse=True)
-    alt = "|".join(re.escape(k) for k in known)
-    combo = re.compile(rf"^(?:{alt})-.*?(?:_(?:{alt})-.*?)*$")
+    # (named by the orders of parameter names the folder's records and tables hold, and this sweep's: a user's
+    # tf-notes.png is none of them, session 25's reader)
+    patterns = _combination_patterns(out_dir, [[n for n, _ in params]])
     orphans = sorted({m for m in names if os.path.splitext(m)[1] in (".exr", ".png") and m not in files
                       for stem in [os.path.splitext(m)[0].removeprefix("diff_")]
-                      if stem not in wanted and stem not in stored and combo.match(stem)})
+                      if stem not in wanted and stem not in stored and any(p.match(stem) for p in patterns)})
     files += orphans
     if not reference:
         files += ["reference.json", "reference.exr", "reference.png", SPEED_VS_ERROR]
@@ -1010,7 +1025,7 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
                               f"({len(files)} in {out_dir!r} that this sweep does not make); move or rename that file "
                               "and run the command again (nothing was moved)")
         if os.path.isdir(earlier):  # never over a file no sweep wrote (review230: the user's own results.csv)
-            ours = _sweeps_by_content(earlier)
+            ours = _sweep_files(earlier)
             theirs = [m for m in files if os.path.lexists(os.path.join(earlier, m)) and m not in ours]
             if theirs:
                 from rcq.errors import OptionError
@@ -1181,8 +1196,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         configs = [dict(zip([n for n, _ in params], values, strict=True))
                    for values in itertools.product(*(v for _, v in params))]
         # a skipped combination's stored image (of an earlier sweep whose -D made it valid) is not this sweep's
-        _tidy(out_dir, [c for c in configs if tuple(c.values()) not in skipped], params, reference, notice,
-              scene_parameters(scene_path))
+        _tidy(out_dir, [c for c in configs if tuple(c.values()) not in skipped], params, reference, notice)
     except BaseException as exc:
         if started is not None:
             started.close(exc)
