@@ -329,7 +329,6 @@ def test_run_compare_keeps_its_warnings_once(monkeypatch, tmp_path):
 
     monkeypatch.setattr(C, "_compare", fake)
     shown = []
-    monkeypatch.setattr(warnings, "showwarning", lambda m, *a, **k: shown.append(str(m)))
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         monkeypatch.setattr(warnings, "showwarning", lambda m, *a, **k: shown.append(str(m)))

@@ -210,3 +210,19 @@ def test_said_changes_as_before_where_no_file_is_another():
     assert said_changes(old, dict(old, files={"s.xml": "x"})) == "it no longer reads a.vol"
     assert said_changes(old, dict(old, files={"s.xml": "x", "a.vol": "1", "t.json": "3"})) == \
         "it reads t.json now too"
+
+
+def test_said_changes_names_a_keys_own_scene():
+    """session 25's second reader: for a key that names its scene apart from the files it reads (render_key's
+    ``scene``), said_changes took the first added and gone files for the scene: "the scene changed: b.vol
+    instead of a.vol" where the scene changed from one XML to another and the data file with it. Now the scene
+    is the key's own, and the data files are said as files."""
+    from rcq.analysis.provenance import said_changes
+
+    old = {"scene": "/p/cylinder.xml", "files": {"a.vol": "1"}}
+    new = {"scene": "/p/sphere.xml", "files": {"b.vol": "2"}}
+    said = said_changes(old, new)
+    assert said.startswith("the scene changed: sphere.xml instead of cylinder.xml"), said
+    assert "it reads b.vol now, not a.vol" in said, said
+    study_old, study_new = {"files": {"cylinder.xml": "1", "a.vol": "2"}}, {"files": {"sphere.xml": "3", "a.vol": "2"}}
+    assert said_changes(study_old, study_new) == "the scene changed: sphere.xml instead of cylinder.xml"

@@ -848,16 +848,19 @@ def _timed(scene, integrator, spp, seed):
     48^2 a raycast render of 0.01-0.03 s varied 3x from one to the next, f = 1 timed slower than f = 2, and
     the speed ratios with it.) ``compile_s`` is None where every kernel of the first render was in Dr.Jit's
     memory cache, compiled by an earlier render of this run (review230: volpath's rows said "compile 0.000",
-    their kernel compiled by the agreement's volpath renders before them)."""
+    their kernel compiled by the agreement's volpath renders before them). Where the caller already collects
+    Dr.Jit's kernel history (a profile), it is left whole and ``compile_s`` is the first render's excess."""
     from rcq.analysis.sweep import more_warm
 
-    dr.kernel_history()  # cleared: the first render's kernels alone
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+    probe = not dr.flag(dr.JitFlag.KernelHistory)  # (a caller collecting the history keeps it whole: no probe)
+    if probe:
+        dr.kernel_history()  # cleared: the first render's kernels alone
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, probe or dr.flag(dr.JitFlag.KernelHistory)):
         t0 = time.perf_counter()
         render(scene, integrator=integrator, spp=spp, seed=seed)
         first = time.perf_counter() - t0
         dr.sync_thread()
-        compiled = _compiled_here(dr.kernel_history((dr.KernelType.JIT,)))
+        compiled = _compiled_here(dr.kernel_history((dr.KernelType.JIT,))) if probe else True
     times = []
     while more_warm(times):
         t0 = time.perf_counter()
@@ -1824,7 +1827,7 @@ def format_table(result: dict, notes: bool = True) -> str:
         by = {"volpath": "volpath's by the agreement's volpath renders",
               "raycast": "raycast's by the agreement's raycast renders or an earlier row's"}
         lines.append("compile 'earlier': the row's first render compiled nothing, its kernels compiled before it "
-                     f"in this run ({'; '.join(by[m] for m in sorted(earlier) if m in by)}): not timed there")
+                     f"in this process ({'; '.join(by[m] for m in sorted(earlier) if m in by)}): not timed there")
     if "XYZ" in result.get("colour_space", ""):
         lines.append(f"errors and FLIP in {result['colour_space']}")
     if notes:

@@ -136,8 +136,8 @@ def differences(old: dict | None, new: dict) -> list[str]:
 def said_changes(old: dict | None, new: dict) -> str:
     """What changed from key ``old`` to ``new``, as a person says it: ``"file a.vol, samples changed"``
     (:func:`differences`, then "changed"), and where the files the key names are others, which ones:
-    ``"the scene changed: sphere.xml instead of cylinder.xml"`` (the scene: the first file of each key, a
-    study's, or the files of a key whose ``scene`` differs), ``"it reads b.vol now, not a.vol"``. Before
+    ``"the scene changed: sphere.xml instead of cylinder.xml"`` (the scene: a key's own ``scene`` where it has
+    one, else the first file of each key, a study's), ``"it reads b.vol now, not a.vol"``. Before
     (review230), a study rerun on another scene said "redone: file cylinder.xml, sphere.xml changed", as
     if two files had changed."""
     of, nf = (old or {}).get("files"), (new or {}).get("files")
@@ -148,10 +148,13 @@ def said_changes(old: dict | None, new: dict) -> str:
         return ", ".join(differences(old, new)) + " changed"
     both = lambda files: {f: v for f, v in files.items() if f in of and f in nf}  # noqa: E731
     rest = differences(dict(old, files=both(of)), dict(new, files=both(nf)))
-    scene = gone and added and (old.get("scene") != new.get("scene") if "scene" in old or "scene" in new
-                                else next(iter(of)) == gone[0] and next(iter(nf)) == added[0])
     parts = []
-    if scene:
+    if "scene" in old or "scene" in new:  # a key naming its scene apart from the files it reads (render_key)
+        if old.get("scene") != new.get("scene"):
+            parts.append(f"the scene changed: {os.path.basename(str(new.get('scene')))} instead of "
+                         f"{os.path.basename(str(old.get('scene')))}")
+            rest = [r for r in rest if r not in ("scene", "scene file")]
+    elif gone and added and next(iter(of)) == gone[0] and next(iter(nf)) == added[0]:  # a study's: the first file
         parts.append(f"the scene changed: {added[0]} instead of {gone[0]}")
         gone, added = gone[1:], added[1:]
         rest = [r for r in rest if r not in ("scene", "scene file")]
