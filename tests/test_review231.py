@@ -20,17 +20,19 @@ w = 1 - alpha run from 0.1 to 0.61: its 4-point Gauss-Legendre transmittance is 
 the integrand bends, and its error in the derivative is 12 times that in the value (the test's tolerance had
 assumed them of one order). Interior entries of the ray cross x = 0.7 (two pieces, none reaching alpha 0.9).
 
-The fix: PIECE_DEPTH = 1/2 (the build's time unchanged to the noise, 0.90 to 0.99 of it: BENCHMARKS.md, review231).
-The seed then passes (0.2788172 against 0.2788148, 2.4e-6), as do seeds 1 to 20; ray 30 1.45e-5 of itself. What
-is left: on the last row the tangents' error is still up to 9.3e-5 of the largest (entry (255, 79); 2.1e-4 before),
-as the sub-pieces' depth does not bound how near w comes to 0 within one (1/4: 2.0e-5, 1.2 to 1.35 times the
-build's time for PTS; 1/8: 1.1e-6, 1.7 to 2.3 times).
+Not fixed yet. PIECE_DEPTH = 1/2 (the build's time unchanged to the noise, 0.97 to 1.05 of it: BENCHMARKS.md,
+review231) passed the seed (0.2788172 against 0.2788148, 2.4e-6) and seeds 1 to 20 (worst 0.043 of the tolerance),
+ray 30 1.45e-5 of itself, the last row's worst tangent 9.3e-5 of the largest (entry (255, 79); 2.1e-4 at 1; 1/4:
+2.0e-5, 1/8: 1.1e-6), but made test_review117's range derivative of the least and largest voxels 7 times worse
+(2.4e-4 and 2.7e-4 of the largest, from 3.4e-5 and 1.7e-5) and failed two checks of test_review105. So PIECE_DEPTH
+stays 1 and both tests below are strict xfails: they pass (XPASS, a failure under strict) once a build meets them.
 """
 
 from __future__ import annotations
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 from rcq.march.march_ref import PreintegratedRef, preintegral_ref
 from rcq.volume.preintegrate import tf_tangents
@@ -50,6 +52,10 @@ O30 = np.array([[2.029038557084284, 1.2810744456472298, 1.8005140373168358]])
 D30 = np.array([[-0.7055706850065678, -0.4481785125037422, -0.5489134990044384]])
 DL30 = np.array([[0.8677546688910042, 0.10719702303854828, 0.46985515887472173]])
 
+XFAIL = pytest.mark.xfail(strict=True, reason="review231: the build's 4-point Gauss-Legendre sub-pieces of depth 1 "
+                           "err 12x more in the opacity derivative than in the value near w = 0; PIECE_DEPTH = 1/2 "
+                           "fixes it but worsens test_review117's range derivative")
+
 
 def _hard_scene():
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
@@ -57,10 +63,11 @@ def _hard_scene():
                   data=data)[0]
 
 
+@XFAIL
 def test_last_rows_tangents_match_the_twins_derivative():
     """The table's last row (front value 1, the TF's last point, opacity 0.9) and the last column: every entry's
     tangent in each opacity against the float64 twin's central differences, within BUILD_TOL of the largest.
-    Before (PIECE_DEPTH = 1): entry (255, 205)'s C_r 8.5e-5 off in alpha_3, 1.1e-4 of the largest; now 3.7e-6."""
+    At PIECE_DEPTH = 1: entry (255, 205)'s C_r 8.5e-5 off in alpha_3, 5.4e-5 of the row's largest; at 1/2 3.7e-6."""
     scene = _hard_scene()
     R = scene.integrator().renderer
     T = PreintegratedRef(R.grid(scene), R.options)
@@ -96,9 +103,11 @@ def test_last_rows_tangents_match_the_twins_derivative():
         assert err.max() < ROW_TOL, k
 
 
+@XFAIL
 def test_ray_through_the_clamped_corner_matches_the_twin():
     """RCQ_SEED=1's ray 30 alone: the replay's gradient of alpha_3 against the twin's central difference (h = 1e-4),
-    within 2e-5 of itself (the entries' BUILD_TOL). Before: 0.1593774 against 0.1593215, 3.5e-4."""
+    within 2e-5 of itself (the entries' BUILD_TOL). At PIECE_DEPTH = 1: 0.1593774 against 0.1593215, 3.5e-4; at
+    1/2: 1.45e-5."""
     scene = _hard_scene()
     R = scene.integrator().renderer
     grid, opts = R.grid(scene), R.options

@@ -23,7 +23,7 @@ entries' :math:`\tau` (for partial segments, below).
 a window's ends), so alpha and colour are affine on every piece (their ends
 extrapolated from the piece's quarter points, which lie inside it; a window's
 constant), and a linear TF's pieces into sub-pieces of optical depth at most
-1/2 (:data:`PIECE_DEPTH`, :func:`_build_table_linear`). A piece's optical depth is in closed form
+1 (:data:`PIECE_DEPTH`, :func:`_build_table_linear`). A piece's optical depth is in closed form
 (the mean of :math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`);
 its colour by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`,
 with S the mean transmittance over the piece, by 4-point Gauss-Legendre at
@@ -160,7 +160,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
     clipped to [0, 1], lost the derivative where a colour of 1 rounded above it.) The pieces' cuts (the
     sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they place the quadrature, not
     the integral, whose derivative this is to the build's accuracy (2e-5 of the colour, module docstring; the
-    derivative's is larger where w = 1 - alpha nears 0 within a sub-piece: up to 9.3e-5 of the largest on
+    derivative's is larger where w = 1 - alpha nears 0 within a sub-piece: up to 2.1e-4 of the largest on
     tests/test_review159's hard TF's last row, review231, :data:`PIECE_DEPTH`)."""
     from rcq.optics.transfer import LinearTF
 
@@ -1621,15 +1621,15 @@ def _const(values, wrt):
 
 
 #: The largest optical depth of a sub-piece of :func:`_build_table_linear` (its 4-point Gauss-Legendre S).
-#: review231: 1/2, was 1. At 1 the quadrature's error in an entry's derivative by a point's opacity was 12 times
-#: its error in the entry: the hard TF of tests/test_review159 (opacity 0.9 at x = 1, step 0.5 opacity units),
-#: entry (255, 205) (value 1 down to 0.804, one sub-piece 0.87 wide where w = 1 - alpha runs from 0.1 to 0.61, the
-#: Gauss points near the zero of w that -ln w and the transmittance bend towards): C_r 3.5e-6 from the float64
-#: twin, its derivative in alpha_3 8.5e-5 (1.3e-4 of it), and the TF gradient of a ray reading it 3.5e-4 of
-#: itself from the twin's central difference (RCQ_SEED=1 of test_review185). At 1/2: 2.0e-7 and 3.7e-6 (23 times
-#: less); at 1/4: 1.4e-7 and 1.0e-7. The build's time is the same to the noise (0.90 to 0.99 of it, PTS and the
-#: hard TF, tables 256 and 1024: the shared build, review183, composites a diagonal's whole intervals once).
-PIECE_DEPTH = 0.5
+#: review231: at 1 the quadrature's error in an entry's derivative by a point's opacity is 12 times its error in
+#: the entry: the hard TF of tests/test_review159 (opacity 0.9 at x = 1, step 0.5 opacity units), entry (255, 205)
+#: (value 1 down to 0.804, one sub-piece 0.87 wide where w = 1 - alpha runs from 0.1 to 0.61): C_r 3.5e-6 from the
+#: float64 twin, its derivative in alpha_3 8.5e-5, and a ray reading it 3.5e-4 of its TF gradient off the twin
+#: (test_review185 fails at RCQ_SEED=1). 1/2 cut those to 2.0e-7, 3.7e-6 and 1.45e-5 at the same build time, but
+#: made the range's derivative (range_derivatives) of test_review117's least and largest voxels 7 times worse
+#: (2.4e-4 and 2.7e-4 of the largest against the twin, from 3.4e-5 and 1.7e-5) and failed two checks of
+#: test_review105; not understood yet, so 1 is kept (tests/test_review231.py: xfail, strict).
+PIECE_DEPTH = 1.0
 #: The depth past which :func:`_build_table_linear` takes whole affine pieces (their colour is below e^-25)
 DEPTH_DONE = 25.0
 #: The mean of -ln w over w from 0 to 2^-24 (1 + 24 ln 2): the depth per unit of a piece that lies within
