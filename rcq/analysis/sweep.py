@@ -352,13 +352,9 @@ def render_combination(spec: dict) -> dict:
     key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
     if spec.get("old_key") == key:
         return {"key": key}
-    if spec.get("timed", True) or not REFERENCE_ONCE:
-        img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
-    else:  # the reference: one render, its time (with compilation) on no chart
-        kw = {} if integ is None else {"integrator": integ}
-        t0 = time.perf_counter()
-        img = render(scene, spp=spec["spp"], seed=spec["seed"], **kw)
-        first, warm = time.perf_counter() - t0, None
+    # the reference (untimed): one render, its time (with compilation) on no chart (REFERENCE_ONCE)
+    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ,
+                                     warm=spec.get("timed", True) or not REFERENCE_ONCE)
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
@@ -658,13 +654,16 @@ def more_warm(times: list) -> bool:
         sum(times) < WARM_SECONDS or (len(times) < WARM_MIN and times[0] < WARM_BUDGET / WARM_MIN)))
 
 
-def _render_twice(scene, spp, seed: int, integrator=None):
+def _render_twice(scene, spp, seed: int, integrator=None, warm: bool = True):
     """``(image, first, warm)``: the first render's time (with compilation) and the median warm one.
-    ``integrator``: one in place of the scene's own (None: its own)."""
+    ``integrator``: one in place of the scene's own (None: its own). ``warm=False``: the first render alone,
+    ``warm`` None."""
     kw = {} if integrator is None else {"integrator": integrator}
     t0 = time.perf_counter()
     img = render(scene, spp=spp, seed=seed, **kw)
     first = time.perf_counter() - t0
+    if not warm:
+        return img, first, None
     times = []
     while more_warm(times):
         t0 = time.perf_counter()
