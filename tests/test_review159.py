@@ -29,14 +29,6 @@ import pytest
 from tests.test_gradients import PTS, _clear_preintegrated_rays, _fd, _reverse, _scene, _twin_loss
 
 TOL = 2e-4
-# The hard TF's opacities inside (0, 1) against the twin: the gradient is exact for the table it replays, and the
-# table's own tangents in an opacity carry the build's quadrature error (PIECE_DEPTH = 1, 4-point Gauss-Legendre on
-# pieces where w = 1 - alpha bends near 0: review231 measured up to 2.1e-4 of the largest tangent of the table's
-# last row and column, 8.5e-5 at the entry (255, 205) of the ray that failed RCQ_SEED=1 of test_review185 by 1.003
-# of TOL). A weighted sum of tangents errs by at most the largest relative error when its weights share a sign, so
-# the bound here is that measured error with a factor 2 of margin, until the build meets TOL (test_review231's
-# strict xfails).
-TOL_TABLE_ALPHA = 2 * 2.1e-4
 # opacity 1 at the second point and 0 at the third: the hard cases
 HARD = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 1; 0.7 0.3 0.8 0.5 0; 1 0.95 0.9 0.2 0.9"
 
@@ -157,7 +149,7 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
         fd_k = (loss(p) - loss(m)) / (2 * h)
         scale.append(abs(fd_k))
         print(f"alpha[{k}] = {a0[k]}: g {ga[k]:.7g} fd {fd_k:.7g}")
-        assert abs(ga[k] - fd_k) < TOL_TABLE_ALPHA * max(scale)
+        assert abs(ga[k] - fd_k) < TOL * max(scale)
     # (fd_2: the twin's forward difference on these rays, taken as they were drawn; the twin is deterministic)
     print(f"alpha[2] = 0: g {ga[2]:.7g} forward difference {fd_2:.7g}")
     assert abs(fd_2) > 1e-3  # the point's opacity matters
