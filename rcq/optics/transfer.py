@@ -287,12 +287,15 @@ class LinearTF:
         return lo, hi
 
     # -- kernel ------------------------------------------------------------
-    def eval(self, v, finite: bool = False):
+    def eval(self, v, finite: bool = False, literal: bool = False):
         """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``; ``finite``: the caller's word that
-        v is never infinite (a finite grid's lookup), which drops the guard for v = +-inf (:meth:`_finish`)."""
-        return self.eval_with_slopes(v, finite)[:2]
+        v is never infinite (a finite grid's lookup), which drops the guard for v = +-inf (:meth:`_finish`).
+        ``literal``: the control points enter the kernel as literals, not opaque values (review234: the same
+        float32 values in the same operations, so the same bits; a kernel per TF instead of one per number of
+        points, see :data:`rcq.volume.classify.LITERAL_TF`)."""
+        return self.eval_with_slopes(v, finite, literal)[:2]
 
-    def eval_with_slopes(self, v, finite: bool = False):
+    def eval_with_slopes(self, v, finite: bool = False, literal: bool = False):
         r"""Dr.Jit: ``(colour, opacity, dcolour/dv, dopacity/dv)`` at ``v``; colour and opacity are
         :meth:`eval`'s, bit for bit (it is this with the slopes dropped).
 
@@ -302,10 +305,10 @@ class LinearTF:
         lies strictly inside (0, 1) and 0 where it is clipped, at the bounds included: the derivative
         Dr.Jit's AD takes of the same expression (``clip`` is ``maximum(minimum(x, 1), 0)``, whose ties pass
         the gradient to the bound). At a control point the segment to its right is taken, as the
-        selection does; a TF of one point is constant (slopes 0)."""
+        selection does; a TF of one point is constant (slopes 0). ``literal``: as :meth:`eval`'s."""
         pts = self.points
         K = pts.shape[0]
-        op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
+        op = (lambda x: mi.Float(float(x))) if literal else (lambda x: dr.opaque(mi.Float, float(x)))  # noqa: E731
         if K == 1:
             c = mi.Color3f(op(pts[0, 1]), op(pts[0, 2]), op(pts[0, 3]))
             zero = mi.Float(0.0)

@@ -37,6 +37,16 @@ from rcq.volume.lookup import PAD, ChannelLookup
 #: before).
 OPAQUE_BITS = True
 
+#: (review234) the forward march's read-ahead classifies with the linear TF's control points as kernel literals
+#: (:meth:`rcq.optics.transfer.LinearTF.eval`'s ``literal``): the same float32 values in the same operations, the
+#: same bits. Opaque, the TF's 5 x 9 selected constants (positions, colours and opacities, slopes) are 45 loop
+#: invariants that LLVM keeps in vector registers and, with the loop's other state, spills: the throughput loop
+#: reloads them from the stack (404 instructions an iteration, 97 stack references); as literals they are folded
+#: into the selects as constant-pool broadcasts (371, 50). Its cost: a kernel per TF, not one per number of points
+#: (``tests/march/test_kernel_reuse.py``: a TF edit then compiles the march again, about 1 s), which is why it is
+#: off. False: opaque points (the code before)
+LITERAL_TF = False
+
 
 def _matrix3(grid: Grid):
     return grid.to_local[:3, :3].tolist()
@@ -96,7 +106,7 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights):
             # (review177) the same values with less work, for the march's read-ahead: the lookup interpolates
             # finite values below 1e38, so v is finite (no infinity guard in the TF), and the opacity is the
             # TF's clip (rcq.optics.opacity.neg_log1m(alpha, clipped=True) skips its own)
-            classify.from_finite_value = lambda v: opts.tf.eval(v, finite=True)
+            classify.from_finite_value = lambda v: opts.tf.eval(v, finite=True, literal=LITERAL_TF)
             classify.alpha_clipped = True
         if hasattr(type(opts.tf), "eval_with_slopes"):  # a linear TF (not one of attached arrays)
             # the replay by cells' explicit adjoint (rcq.march.adjoint.Replay.by_cells): the TF's slopes too
