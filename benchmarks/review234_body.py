@@ -8,7 +8,8 @@ trilinear loop (main's row lookup, ``throughput.py``'s yardstick) and of the sam
 
 * ``opaque``: as shipped (:data:`rcq.volume.classify.LITERAL_TF` off); ``same``: ``opaque`` again (A/A);
 * ``literal``: the TF's control points as kernel literals (the same bits);
-* probes, counted with ``--probes`` (their images differ, so do their sample counts; not timed): ``notf``, the TF's
+* probes, with ``--probes`` (their images differ, so do their sample counts: timed per sample, the frame's time over
+  its samples against ``opaque``'s, which holds the frame's fixed part, about a fifth, too): ``notf``, the TF's
   segment search replaced by a line (colour (v, v/2, v/4), opacity v/10): what the select chain costs; ``nolog``,
   the optical depth ``alpha * r`` instead of ``-ln(1 - alpha) r``: what the logarithm costs.
 
@@ -40,7 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=21)
     ap.add_argument("--versions", nargs="+", default=VERSIONS, choices=VERSIONS)
     ap.add_argument("--dump", default=None, help="write each kernel's LLVM IR here (for kernel_asm.py)")
-    ap.add_argument("--probes", action="store_true", help="also dump the probes' kernels (with --dump)")
+    ap.add_argument("--probes", action="store_true", help="also count and time the probes (notf, nolog)")
     ap.add_argument("--json", default=None)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -98,9 +99,9 @@ def main(argv=None) -> int:
         with open(path, "w") as fh:
             fh.write(max(irs, key=len))
 
-    versions = list(dict.fromkeys(["opaque", *args.versions]))
+    versions = list(dict.fromkeys(["opaque", *args.versions, *(PROBES if args.probes else [])]))
     images, counts, samples = {}, {}, {}
-    for v in versions + (PROBES if args.probes and args.dump else []):
+    for v in versions:
         with version(v):
             renderer.count_samples, renderer.last_steps = True, None
             images[v] = np.array(frame())
@@ -144,11 +145,14 @@ def main(argv=None) -> int:
               "msamples_per_s": {v: samples[v] / statistics.median(t[v]) / 1e6 for v in versions},
               "time_over_opaque": {v: paired(v, "opaque", t) for v in versions},
               "kernel_time_over_opaque": {v: paired(v, "opaque", kt) for v in versions},
+              "time_per_sample_over_opaque": {v: paired(v, "opaque", t) * samples["opaque"] / samples[v]
+                                              for v in versions},
               "image_equal_to_opaque": {v: bool(np.array_equal(images[v], images["opaque"])) for v in images},
               "samples_equal_to_opaque": {v: bool(np.array_equal(counts[v], counts["opaque"])) for v in counts}}
     print(f"load {' '.join(load)}")
     for v in versions:
-        print(f"{v:8s} time/opaque {result['time_over_opaque'][v]:.3f} (kernel "
+        print(f"{v:8s} time/opaque {result['time_over_opaque'][v]:.3f} (per sample "
+              f"{result['time_per_sample_over_opaque'][v]:.3f}; kernel "
               f"{result['kernel_time_over_opaque'][v]:.3f})  {result['msamples_per_s'][v]:.0f} M samples/s  "
               f"samples {samples[v] / 1e6:.2f} M  image, counts equal {result['image_equal_to_opaque'][v]}, "
               f"{result['samples_equal_to_opaque'][v]}")

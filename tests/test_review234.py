@@ -6,9 +6,10 @@ march's 199 (16 gathers) and the lookup-only loop's 84. The linear TF's select c
 replaces it by a line: 288), and 33 of those are the reloads of its 45 opaque control-point constants, which LLVM
 keeps as loop-invariant vector registers and spills. ``rcq.volume.classify.LITERAL_TF`` (off: it costs a march
 kernel per TF, where ``tests/march/test_kernel_reuse.py`` asks for one per number of points) gives the forward
-march's read-ahead the points as kernel literals: 371 instructions, 50 stack references; the frame 0.94 of the
-opaque one's time (A/A 1.03, load 7; BENCHMARKS.md "review234"). The same float32 values in the same operations:
-the same colours and opacities, images and sample counts bit for bit, checked here.
+march's read-ahead the points as kernel literals: 371 instructions, 50 stack references; the frame 0.85 to 0.94 of
+the opaque one's time in three alternated runs (A/A 0.94 to 1.03, load 7 to 11; BENCHMARKS.md "review234"). The same
+float32 values in the same operations: the same colours and opacities, images and sample counts bit for bit, checked
+here.
 """
 
 from __future__ import annotations

@@ -42,9 +42,10 @@ OPAQUE_BITS = True
 #: same bits. Opaque, the TF's 5 x 9 selected constants (positions, colours and opacities, slopes) are 45 loop
 #: invariants that LLVM keeps in vector registers and, with the loop's other state, spills: the throughput loop
 #: reloads them from the stack (404 instructions an iteration, 97 stack references); as literals they are folded
-#: into the selects as constant-pool broadcasts (371, 50). Its cost: a kernel per TF, not one per number of points
-#: (``tests/march/test_kernel_reuse.py``: a TF edit then compiles the march again, about 1 s), which is why it is
-#: off. False: opaque points (the code before)
+#: into the selects as constant-pool broadcasts (371, 50): the frame 0.85 to 0.94 of the opaque one's time
+#: (BENCHMARKS.md, "review234"). Its cost: a kernel per TF, not one per number of points
+#: (``tests/march/test_kernel_reuse.py``: a TF edit then compiles the march again), which is why it is off.
+#: False: opaque points (the code before)
 LITERAL_TF = False
 
 
