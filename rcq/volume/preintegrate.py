@@ -253,7 +253,7 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
                          f"default: reverse or shared, by the whole TF intervals the entries cross) (got {method!r})")
     fused = totals if FUSED_WALK and PACKET_SCATTER else None
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
-    if DEVICE_ENTRIES and fused is not None and method in ("reverse", "shared", "auto"):
+    if _device_walk(totals, method):
         # (review217) the entries' mask, their indices and adjoints in Dr.Jit: no copy of the 4 n^2 adjoints to NumPy
         G, Gt = _on_device(g, 4 * n * n, "g"), None if g_tau is None else _on_device(g_tau, n * n, "g_tau")
         ent = _device_entries(G, Gt, n)
@@ -366,6 +366,15 @@ def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
 #: same entries in the same order and the same float32 values: the same bits (on one thread). False: NumPy (the code
 #: before).
 DEVICE_ENTRIES = True
+
+
+def _device_walk(totals, method=None) -> bool:
+    """(review238) Whether :func:`tf_adjoint` keeps the entries' adjoint in Dr.Jit (:data:`DEVICE_ENTRIES`: where it
+    walks fused, ``totals`` given, by ``method``, None: :data:`TF_ADJOINT`); else it reads them as NumPy, and
+    :meth:`PreintegrationTable.tf_gradient` hands it NumPy copies (the code before), not ``mi.Float`` copied back."""
+    method = TF_ADJOINT if method is None else method
+    return (DEVICE_ENTRIES and FUSED_WALK and PACKET_SCATTER and totals is not None
+            and method in ("reverse", "shared", "auto"))
 
 
 def _on_device(values, size: int, name: str):
@@ -2334,8 +2343,9 @@ class PreintegrationTable:
         if given is None:
             with dr.resume_grad():
                 given = (dr.grad(Z), None if Zt is None else dr.grad(Zt))
-        if DEVICE_ENTRIES:  # (review217) kept in Dr.Jit: tf_adjoint reads them there where it walks fused
-            g, gt = mi.Float(given[0]), None if given[1] is None else mi.Float(given[1])
+        levels = range(len(self._tf_lengths()))
+        if any(_device_walk(self._totals(k)) for k in levels):  # (review217) kept in Dr.Jit where tf_adjoint
+            g, gt = mi.Float(given[0]), None if given[1] is None else mi.Float(given[1])  # walks fused
         else:
             g = np.array(given[0], np.float32)
             gt = None if given[1] is None else np.array(given[1], np.float32)
