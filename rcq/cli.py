@@ -893,7 +893,7 @@ def cmd_compare(args) -> int:
     res = run_compare(path, args.output, res=args.res, quick=args.quick,
                       defines=_defines(args.define), raycast_options=opts, progress=_say(args),
                       volpath_spp=args.volpath_spp, allow_slow_volpath=args.allow_slow_volpath,
-                      media_only=args.media_only)
+                      media_only=args.media_only, sensor=args.sensor)
     # the offsets, coverage and reference lines were said as progress (--quiet: not, and the table has them)
     print(format_table(res, notes=bool(getattr(args, "quiet", False))))
     verdict = res["agreement"]
@@ -1302,6 +1302,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compare the media alone: both renders drop the scene's shapes that are no medium's "
                         "boundary (a floor, a backdrop rectangle, a mesh; area lights with their shapes), which "
                         "raycast does not draw; the report says which")
+    c.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
+                   help="the index of the scene's sensor that raycast and volpath render and the agreement tests, "
+                        "in declaration order (default 0), as Mitsuba's -s")
     _common(c)
     c.set_defaults(func=cmd_compare)
 

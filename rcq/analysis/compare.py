@@ -771,7 +771,8 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
 
 
-def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool, media_only: bool = False):
+def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool, media_only: bool = False,
+                     sensor: int | None = None):
     """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
     A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
     ``mitchell``, ...) splats each sample into the pixels within its radius: where volpath's escaping samples
@@ -780,14 +781,14 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
     agreement renders a copy of the scene whose films have ``<rfilter type="box"/>`` (the same expectation, the
     pixel's own area, in both renderers), where a sample reaches its own pixel alone; the speed rows keep the
     scene's filter. Where the film is not in the scene file nor in a file it includes of its version, the scene's
-    filter is kept."""
+    filter is kept. ``sensor``: the scene's sensor kept alone (:func:`rcq.io.scene.load_scene_with`'s)."""
     rf = scene.sensors()[0].film().rfilter()
     if rf.class_name() == "BoxFilter":
         return scene, None
     name = {"GaussianFilter": "gaussian", "TentFilter": "tent", "MitchellNetravaliFilter": "mitchell",
             "CatmullRomFilter": "catmullrom", "LanczosSincFilter": "lanczos"}.get(rf.class_name(), rf.class_name())
     boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True,
-                            media_only=media_only)
+                            media_only=media_only, sensor=sensor)
     if boxed.sensors()[0].film().rfilter().class_name() != "BoxFilter":
         return scene, (f"compare: the film's reconstruction filter ({name}, radius {float(rf.radius()):g} pixels) "
                        "is kept for the agreement (its film is not in the scene file to give a box filter): "
@@ -963,17 +964,18 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
 OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
 
 
-def _sensor_label(sensor) -> str:
-    """A sensor as its XML names it: its id where it has one, else its type."""
+def _sensor_label(sensor, index: int = 0) -> str:
+    """A sensor as its XML names it: its id where it has one, else its type; ``index``: its place in the file."""
+    place = "the first <sensor> of the file" if index == 0 else f"<sensor> {index} of the file, from 0"
     if sensor.id():
-        return f"{sensor.id()!r}, the first <sensor> of the file"
-    return f"the first <sensor> of the file, a {sensor.class_name()}"
+        return f"{sensor.id()!r}, {place}"
+    return f"{place}, a {sensor.class_name()}"
 
 
 @warnings_once()  # each warning's text once per comparison (review195)
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
-                allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
+                allow_slow_volpath: bool = False, media_only: bool = False, sensor: int | None = None) -> dict:
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one.
@@ -981,6 +983,9 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     the largest of the speed rows' spp (the sweep's counts up to it, or it alone) and half (a quarter without
     ``quick``) of the unlimited-depth render's: volpath's cost, in proportion (:func:`volpath_paths`).
     ``allow_slow_volpath``: run where volpath's null collisions would refuse it (:func:`dense_medium_check`).
+    ``sensor`` (review238, ``rcq compare -s``): the index of the scene's sensor that both renderers render and the
+    agreement tests (declaration order, as Mitsuba's ``-s``; the others left out of every scene loaded here); None:
+    the first, with a NOTE where the scene has several.
     The files land in ``out_dir`` together at the end (:func:`rcq.io.images.staged`): an interrupted
     compare leaves an earlier one's files there whole."""
     from rcq.analysis import progress as bars
@@ -991,7 +996,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
                         progress=progress, volpath_spp=volpath_spp, allow_slow=allow_slow_volpath,
-                        media_only=media_only)
+                        media_only=media_only, sensor_index=sensor)
 
 
 def check_volpath_spp(volpath_spp) -> None:
@@ -1153,7 +1158,7 @@ def volpath_counts(quick: bool, volpath_spp: int | None = None) -> tuple:
 
 
 def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress,
-             volpath_spp=None, allow_slow=False, media_only=False) -> dict:
+             volpath_spp=None, allow_slow=False, media_only=False, sensor_index=None) -> dict:
     from rcq.analysis import progress as bars
     from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
     from rcq.analysis.provenance import render_key
@@ -1168,17 +1173,24 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         progress(line)
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
-    dropped = media_only_scene_check(scene, scene_path, defines, res) if media_only else None
+    index = sensor_index
+    if index is not None and (isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0):
+        raise OptionError(f"compare: sensor (-s/--sensor) must be a sensor index, 0 or more (got {index!r})")
+    # the film set directly where no res default; -s: the one sensor kept (its index checked against the scene's)
+    scene = load_scene_with(scene_path, defines, size=res, sensor=index)
+    dropped = media_only_scene_check(scene, scene_path, defines, res, index) if media_only else None
     if media_only:
-        scene = load_scene_with(scene_path, defines, size=res, media_only=True)
+        scene = load_scene_with(scene_path, defines, size=res, media_only=True, sensor=index)
         progress(media_only_line(dropped))
     if len(scene.sensors()) > 1:
         # review223: a scene of two cameras (one outside the medium, one inside it) passed on its first alone,
         # nothing said of the other, whose view (inside the medium, through other shapes) it never rendered
         finding(f"NOTE: the scene has {len(scene.sensors())} sensors: compare renders and tests its first (sensor 0, "
                 f"{_sensor_label(scene.sensors()[0])}) alone, as rcq render does without -s; to test another, "
-                "declare it first in the scene file")
+                f"give -s N (0 to {len(scene.sensors()) - 1})")
+    elif index is not None:
+        finding(f"compare: sensor {index} of the scene file ({_sensor_label(scene.sensors()[0], index)}) rendered "
+                "and tested, by raycast and volpath alike")
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
     independent = sampler != "IndependentSampler"
     if independent:
@@ -1188,7 +1200,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         # with a stratified sampler: volpath's image mean 0.6136 +- 0.0006 against the exact 0.6068; 0.6068
         # with independent), so compare failed on volpath's error. Every render here takes the independent
         # sampler at the scene's sample count: the same expectation (pixel filter and all) for both renderers.
-        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True, media_only=media_only)
+        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True, media_only=media_only,
+                                sensor=index)
         kept = scene.sensors()[0].sampler().class_name()
         finding(f"compare: the sensor's sampler ({sampler}) replaced by an independent one for every render "
                  "here: volpath is biased under samplers whose dimensions are correlated (Mitsuba 3.9.1's "
@@ -1212,7 +1225,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
                           "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
                           "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
-    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent, media_only)
+    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent, media_only, index)
     if filter_line:
         finding(filter_line)
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
@@ -1387,14 +1400,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # the scene's real path, as sweep's results.json has it (review68: the path as typed, relative, could not be
     # followed from another folder)
     result: dict = {"findings": findings, "scene": os.path.realpath(scene_path), "res": res, "albedo": albedo,
-                    "volpath_max_depth": max_depth,
+                    "volpath_max_depth": max_depth, **({"sensor": int(index)} if index is not None else {}),
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
                     **({"media_only": {"dropped": dropped}} if media_only else {}),
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath),
                                              **({"volpath_spp": volpath_spp} if volpath_spp else {}),
-                                             **({"media_only": True} if media_only else {})})}
+                                             **({"media_only": True} if media_only else {}),
+                                             **({"sensor": int(index)} if index is not None else {})})}
 
     B_vp, spp_vp, spp_sweep, spp_full = volpath_counts(quick, volpath_spp)
     result["volpath_samples"] = {"batches": B_vp, "spp": spp_vp, "speed_spp": list(spp_sweep),
@@ -1716,12 +1730,12 @@ def json_safe(value):
     return value
 
 
-def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> list[str]:
+def media_only_scene_check(scene, scene_path: str, defines: dict, res: int, sensor: int | None = None) -> list[str]:
     """``--media-only``: the shapes the scene's renders leave out (:func:`rcq.volume.grid.undrawn_shapes` of the
     scene as it is), refused where some stay (in an included file, a shape group) or where no light is left (a
     backdrop area light the only one: both images would be 0 and the test pass whatever raycast does)."""
     dropped = undrawn_shapes(scene)
-    kept = load_scene_with(scene_path, defines, size=res, media_only=True)
+    kept = load_scene_with(scene_path, defines, size=res, media_only=True, sensor=sensor)
     left = undrawn_shapes(kept)
     if left:
         from rcq.io.scene import media_only_includes

@@ -601,7 +601,8 @@ def load_scene(path: str, **defaults):
 
 
 def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None,
-                    independent_sampler: bool = False, box_filter: bool = False, media_only: bool = False):
+                    independent_sampler: bool = False, box_filter: bool = False, media_only: bool = False,
+                    sensor: int | None = None):
     """:func:`load_scene` with ``defines`` as a dict, and optionally the film's longer side made ``size``
     pixels, its aspect ratio kept (the other side ``round(size * short / long)``, at least 1): through the
     scene's ``res`` default where its film's width and height are both ``$res`` (a square film the scene
@@ -610,7 +611,10 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     file made ``independent``, its ``sample_count`` and ``seed`` kept (:func:`_independent_samplers`).
     ``box_filter``: every sensor's film of the scene file given ``<rfilter type="box"/>`` in place of its own
     (:func:`_box_filters`). ``media_only``: the scene file's shapes that are no medium's boundary left out, with
-    the area lights they carry (:func:`_media_only`)."""
+    the area lights they carry (:func:`_media_only`). ``sensor``: the scene file's sensor of that index (declaration
+    order, as Mitsuba's ``-s``) kept alone, the others left out (:func:`_one_sensor`), so that the scene's first
+    sensor is that one for every tool that renders ``scene.sensors()[0]`` (``rcq compare -s``; an index past the
+    last: an OptionError naming how many the scene has); its film is the one ``size`` sets."""
     from rcq.backend import require_variant
     from rcq.io.volfile import check_vol
 
@@ -627,12 +631,12 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         _through_link(path, vol)
         _not_in_path_folders(path, defines, vol)
         check_vol(vol)
-    text = None
+    text = None if sensor is None else _one_sensor(path, int(sensor), defines)
     if size is not None:
-        if "res" in scene_defaults(path) and _film_side_values(path) in (None, ("$res", "$res")):
+        if "res" in scene_defaults(path) and _film_side_values(path, text) in (None, ("$res", "$res")):
             defines.setdefault("res", str(int(size)))
         else:
-            text = _resized(path, int(size), defines)
+            text = _resized(path, int(size), defines, text)
     if independent_sampler:
         text = _independent_samplers(text if text is not None else _xml_text(path))
     if box_filter:
@@ -767,6 +771,35 @@ def _sensor_inlined(path: str, root=None, defines: dict | None = None, _seen=Non
     return _inlined(path, root, defines, _has_film, every=False, _seen=_seen)
 
 
+def _has_sensor(root) -> bool:
+    return any(el.tag == "sensor" for el in root.iter())
+
+
+def _one_sensor(path: str, index: int, defines: dict | None = None) -> str:
+    """(review238) The scene's XML with its sensor ``index`` alone (the top-level ``<sensor>``s in declaration
+    order, those of ``<include>``d files inlined in their place, :func:`_inlined`: Mitsuba's order of
+    ``scene.sensors()``, as its ``-s`` counts them), the others left out. An index past the last: an OptionError
+    naming how many sensors the scene has. A sensor inside another element (a shape's) is refused where the scene has
+    several: its place in Mitsuba's order is not the file's."""
+    import xml.etree.ElementTree as ET
+
+    root = _inlined(path, None, defines, _has_sensor, every=True)
+    top = [el for el in root if el.tag == "sensor"]
+    every = sum(1 for el in root.iter("sensor"))
+    if every > len(top) and every > 1:
+        raise OptionError(f"-s/--sensor {index}: {os.path.basename(path)!r} has a <sensor> inside another element "
+                          "(a shape's): rcq picks a sensor among the scene's top-level <sensor>s only; move it to "
+                          "the top level of the scene, or leave -s out to render the first")
+    if index >= len(top):
+        n = len(top)
+        raise OptionError(f"-s/--sensor {index}: the scene has {n} sensor{'s' if n != 1 else ''}"
+                          + (f" (indices 0 to {n - 1}, in declaration order)" if n else ""))
+    for i, el in enumerate(top):
+        if i != index:
+            root.remove(el)
+    return ET.tostring(root, encoding="unicode")
+
+
 def _has_shape(root) -> bool:
     return any(el.tag == "shape" for el in root.iter())
 
@@ -857,10 +890,13 @@ def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=No
     return root
 
 
-def _film_side_values(path: str):
+def _film_side_values(path: str, text: str | None = None):
     """The film's width and height as written in the XML (an included file's where it holds the sensor:
-    :func:`_sensor_inlined`; ``None`` for one not written), or ``None`` where neither has a film."""
-    root = _sensor_inlined(path)
+    :func:`_sensor_inlined`; ``None`` for one not written), or ``None`` where neither has a film. ``text``: the
+    scene's XML as :func:`_one_sensor` left it, read in place of the file."""
+    import xml.etree.ElementTree as ET
+
+    root = _sensor_inlined(path) if text is None else ET.fromstring(text)
     film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
     if film is None:
         return None
@@ -1023,13 +1059,14 @@ def _box_filters(text: str) -> str:
 _FILM_DEFAULTED = ("perspective", "thinlens", "orthographic")
 
 
-def _resized(path: str, size: int, defines: dict | None = None) -> str:
+def _resized(path: str, size: int, defines: dict | None = None, text: str | None = None) -> str:
     """The scene's XML with its film's longer side ``size`` pixels and the other scaled to keep the film's
-    aspect ratio (at least 1 pixel); ``$name`` sizes read from the scene's defaults and ``defines``."""
+    aspect ratio (at least 1 pixel); ``$name`` sizes read from the scene's defaults and ``defines``. ``text``: the
+    scene's XML as :func:`_one_sensor` left it (its sensors' includes inlined), in place of the file's."""
     import re
     import xml.etree.ElementTree as ET
 
-    root = _sensor_inlined(path, defines=defines)
+    root = _sensor_inlined(path, defines=defines) if text is None else ET.fromstring(text)
     first = next(root.iter("sensor"), None)
     if first is not None and first.get("type") in _FILM_DEFAULTED and next(first.iter("film"), None) is None:
         # a camera without <film>: Mitsuba gives it its default, an hdrfilm of 768 x 576 (gaussian filter), which
@@ -1043,6 +1080,8 @@ def _resized(path: str, size: int, defines: dict | None = None) -> str:
                          "(nor has a file it includes); give its <sensor> a <film type=\"hdrfilm\"> (its integers "
                          "\"width\" and \"height\")")
     if sensor.get("type") == "radiancemeter":  # one ray, a 1x1 film (Mitsuba refuses any other size): kept
+        if text is not None:
+            return text
         with open(path, encoding="utf-8") as fh:
             return fh.read()
     ints = {i.get("name"): i for i in film.iter("integer")}
