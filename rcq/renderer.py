@@ -107,6 +107,7 @@ from rcq.march.scatter import (
 )
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
+from rcq.optics.phase import MediumPhase
 from rcq.options import CACHES, OPTIONS, ROUNDING_WARN_BITS, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
 from rcq.volume.grid import (
@@ -682,6 +683,18 @@ def _light_bound(light, grid: Grid) -> float:
     return top / d2 if d2 > 0.0 else float("inf")
 
 
+def _phase_values(params) -> tuple:
+    """``((key, value), ...)``: a medium's phase function's scalar parameters (its ``phase_function.g``; a
+    blendphase's ``phase_function.weight.value.value`` and its children's), read as floats, by name."""
+    out = []
+    for key in sorted(k for k in params.keys() if k.startswith("phase_function.")):
+        value = params[key]
+        if isinstance(value, (int, float)) or (dr.is_array_v(value) and dr.width(value) == 1
+                                               and not isinstance(value, mi.TensorXf)):
+            out.append((key, float(np.array(value).ravel()[0])))
+    return tuple(out)
+
+
 def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
     """An upper bound on the colour channels a sample of ``plan`` hands the compositor: the TF's colours,
     times Blinn-Phong's ambient and diffuse factors plus its highlight (``rcq.optics.shade``), or physical
@@ -693,8 +706,11 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
         if plan.source is None:
             return 0.0
         sc = plan.grid
-        g = abs(float(sc.phase_g or 0.0))
-        peak = (1.0 + g) / (4.0 * np.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
+        if isinstance(sc.phase_g, MediumPhase):  # (review238) its largest value over the sphere
+            peak = sc.phase_g.peak
+        else:
+            g = abs(float(sc.phase_g or 0.0))
+            peak = (1.0 + g) / (4.0 * np.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
         return abs(sc.albedo_max) * (peak * sum(_light_bound(li, sc) for li in lights)
                                                + 2.0 * environment)
     tf = opts.tf
@@ -1136,9 +1152,9 @@ class VolumeRenderer:
                            if physical and "albedo.value.value" in p else None,
                            # an albedo gridvolume's data (a constant one is read as its value)
                            HeldArray(p["albedo.data"].array) if physical and "albedo.data" in p else None,
-                           # the phase function's g (Henyey-Greenstein): it scatters in physical mode alone
-                           float(np.array(p["phase_function.g"]).ravel()[0])
-                           if physical and "phase_function.g" in p else None) for p in media)
+                           # the phase function's g (Henyey-Greenstein), a blendphase's weight and its children's
+                           # (review238): they scatter in physical mode alone
+                           _phase_values(p) if physical else None) for p in media)
         # the shapes' boxes: a shape moved or resized by params.update() (its vertex_positions) changes the
         # medium's extent and whether the box test suffices (_box_path)
         boxes = tuple(tuple(float(c) for c in (*sh.bbox().min, *sh.bbox().max)) for sh in shapes)
@@ -1425,11 +1441,12 @@ class VolumeRenderer:
             who = (f"the medium of {g.shape_id!r}" if g.shape_id else f"the medium {mid!r}" if mid
                    else "a medium")
             phase = f'<phase type="{xml}">' if xml else "its phase function"
+            why = f": {g.phase_why}" if g.phase_why else ""
             raise SceneError(
-                f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name} "
-                f"({phase}, of {who}): give it "
-                "<phase type=\"hg\"> (its <float name=\"g\" .../> in (-1, 1)) or <phase type=\"isotropic\"/> "
-                "(the default), or albedo 0 for absorption alone"
+                f"single scattering knows the 'isotropic', 'hg', 'rayleigh' and 'blendphase' phase functions, not "
+                f"{g.phase_name} ({phase}, of {who}{why}): give it "
+                "<phase type=\"hg\"> (its <float name=\"g\" .../> in (-1, 1)), <phase type=\"rayleigh\"/>, a "
+                "blendphase of these, or <phase type=\"isotropic\"/> (the default), or albedo 0 for absorption alone"
             )
         exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium, self.exact_shadows)
         if len(self._grids) > 1 or len(g.shapes) > 1:
@@ -1440,7 +1457,8 @@ class VolumeRenderer:
             from rcq.march.scatter import ChannelMeanAlbedo
 
             medium = ChannelMeanAlbedo(g.medium)  # channels within GREY_ALBEDO_SPREAD: their mean scatters
-        return Scattering(g.albedo_max, float(g.phase_g), exit, environment, medium=medium, albedo_ad=g.albedo_ad,
+        phase = g.phase_g if isinstance(g.phase_g, MediumPhase) else float(g.phase_g)
+        return Scattering(g.albedo_max, phase, exit, environment, medium=medium, albedo_ad=g.albedo_ad,
                           exact=self.exact_shadows)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
@@ -2141,8 +2159,8 @@ class VolumeRenderer:
             out[f"{medium}.scale"] = scale
             if albedo is not None or albedo_data is not None:
                 out[f"{medium}.albedo"] = albedo if albedo_data is None else albedo_data
-            if g is not None:
-                out[f"{medium}.phase_function.g"] = g
+            for key, value in g or ():
+                out[f"{medium}.{key}"] = value
             out[f"{name} (its shape's box)"] = boxes[i]
         opts = self.options
         traversed = opts.traversable()

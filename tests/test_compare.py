@@ -71,7 +71,8 @@ def test_compare_refuses_what_volpath_cannot_render(tmp_path, capsys):
     assert "volpath has no notion of" in err and "tf='none'" in err
 
 
-@pytest.mark.parametrize("phase", [{"type": "rayleigh"}])
+# (review238: rayleigh is taken now, by Mitsuba's own eval and sample; a tabphase is not)
+@pytest.mark.parametrize("phase", [{"type": "tabphase", "values": "0.5, 1.0, 1.5"}])
 def test_unsupported_phase_function_is_refused(phase):
     from rcq.errors import SceneError
     from rcq.io.scene import render
@@ -79,7 +80,8 @@ def test_unsupported_phase_function_is_refused(phase):
     d = grid_scene(np.ones((4, 4, 4)), albedo=0.5)
     d["cube"]["interior"]["phase"] = phase
     d["sun"] = {"type": "directional", "direction": [0, 0, -1]}
-    with pytest.raises(SceneError, match="'isotropic' and 'hg' phase functions, not RayleighPhaseFunction"):
+    with pytest.raises(SceneError, match="'isotropic', 'hg', 'rayleigh' and 'blendphase' phase functions, not "
+                                         "TabulatedPhaseFunction"):
         render(mi.load_dict(d))
 
 

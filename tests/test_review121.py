@@ -160,10 +160,12 @@ def test_a_phase_function_raycast_does_not_scatter_is_refused_naming_the_medium_
     ``<phase type="rayleigh"/>``, rendered by raycast. Before: ``single scattering knows the 'isotropic' and
     'hg' phase functions, not RayleighPhaseFunction``: Mitsuba's class name, no medium, nothing to write
     instead. Now the XML type, the medium's id, and the three ways on (hg, isotropic, albedo 0); albedo 0
-    renders (no scattering, no phase function read)."""
-    path = _user_scene(tmp_path, '<integrator type="raycast"/>', phase='<phase type="rayleigh"/>')
-    with pytest.raises(SceneError, match=r"not RayleighPhaseFunction \(<phase type=\"rayleigh\">, of the medium "
+    renders (no scattering, no phase function read). (review238: rayleigh scatters now, by Mitsuba's own eval and
+    sample; a tabphase is the phase function refused here.)"""
+    tab = '<phase type="tabphase"><string name="values" value="0.5, 1.0, 1.5"/></phase>'
+    path = _user_scene(tmp_path, '<integrator type="raycast"/>', phase=tab)
+    with pytest.raises(SceneError, match=r"not TabulatedPhaseFunction \(<phase type=\"tabphase\">, of the medium "
                                          r"'smoke'\): give it <phase type=\"hg\">.*isotropic.*or albedo 0"):
         render(load_scene(path), spp=1)
-    path = _user_scene(tmp_path, '<integrator type="raycast"/>', albedo=0.0, phase='<phase type="rayleigh"/>')
+    path = _user_scene(tmp_path, '<integrator type="raycast"/>', albedo=0.0, phase=tab)
     assert np.isfinite(render(load_scene(path), spp=1)).all()

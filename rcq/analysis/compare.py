@@ -67,7 +67,7 @@ from rcq.errors import OptionError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
-from rcq.optics.phase import hg_ref
+from rcq.optics.phase import MediumPhase, hg_ref
 from rcq.renderer import dark_scene_message, grid_label
 from rcq.volume.grid import undrawn_shapes
 
@@ -106,8 +106,7 @@ def sample_bound(scene, grid) -> float:
     # of a scale-4 envmap's, and the test's floor with them)
     bound = environment_bound(scene)
     if grid.albedo_max:
-        g = abs(grid.phase_g or 0.0)
-        p_max = (1 + g) / (4 * math.pi * (1 - g) ** 2)
+        p_max = phase_peak(grid.phase_g)
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
         lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
         E = 0.0
@@ -120,6 +119,15 @@ def sample_bound(scene, grid) -> float:
                 E += max(light.color) / max(r * r, 1e-4)
         bound += grid.albedo_max * p_max * E
     return max(bound, 1e-6)
+
+
+def phase_peak(g) -> float:
+    """The phase function's largest value over the sphere: Henyey-Greenstein's of g (a number; 0: isotropic),
+    (1 + |g|) / (4 pi (1 - |g|)^2), or a medium's own phase function's (:class:`rcq.optics.phase.MediumPhase`)."""
+    if isinstance(g, MediumPhase):
+        return g.peak
+    g = abs(g or 0.0)
+    return (1 + g) / (4 * math.pi * (1 - g) ** 2)
 
 
 def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
@@ -164,14 +172,15 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     for g in grids:
         if not g.albedo_max:
             continue
-        gg = abs(g.phase_g or 0.0)
-        p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
+        p_max = phase_peak(g.phase_g)
+        own = isinstance(g.phase_g, MediumPhase)  # (review238) its largest value over the sphere at every angle
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
         lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
         E = np.zeros((H * sub, W * sub))  # the lights' irradiance times the phase function's bound
         for light in lights:
             if light.kind == "directional":  # one angle along the ray: the phase function there
-                E += max(light.color) * directional_phase_bound(d, dd, light.vector, g.phase_g or 0.0)
+                E += max(light.color) * (p_max if own else directional_phase_bound(d, dd, light.vector,
+                                                                                    g.phase_g or 0.0))
                 continue
             pos = np.array(light.vector, np.float64)
             q = pos - o
@@ -179,7 +188,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
             # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
             r = np.maximum(np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi))), 1e-2)
-            p = p_max if not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
+            p = p_max if own or not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
             E += p * max(light.color) / r**2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
         bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)

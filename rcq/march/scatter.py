@@ -98,7 +98,7 @@ from rcq.march.extent import (
     transition_table,
 )
 from rcq.march.intervals import unit_box_interval
-from rcq.optics.phase import hg, opaque
+from rcq.optics.phase import MediumPhase, hg, opaque
 from rcq.volume.grid import Grid
 
 
@@ -619,7 +619,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
             else:
                 t_max = mi.Float(dr.inf)
             T_l = shadow(x, L, t_max)
-            J += hg(dr.dot(wi, L), g) * T_l * E
+            J += phase_value(g, wi, L, x) * T_l * E
         return J * alb_at(x)
 
     def backward(x, wi, w_c, sample=None):
@@ -633,15 +633,24 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
             L, E = light.at(x)
             t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind != "directional" else mi.Float(dr.inf)
             T_l = shadow(x, L, t_max)
-            coef = -dr.sum(w_c * (hg(dr.dot(wi, L), g) * E * alb)) * T_l
+            coef = -dr.sum(w_c * (phase_value(g, wi, L, x) * E * alb)) * T_l
             shadow(x, L, t_max, weight=coef)
             if albedo_ad is not None:
-                K += hg(dr.dot(wi, L), g) * T_l * E
+                K += phase_value(g, wi, L, x) * T_l * E
         _albedo_backward(albedo_ad, x, w_c, K)
 
     source.backward = backward
     source.exit = exit  # (the environment's shadow rays leave the same way: with_environment, review196)
     return source
+
+
+def phase_value(g, wi, wo, x):
+    r"""The phase function from ``wi`` (back along the camera ray) toward ``wo`` at the world points ``x``: :func:`hg`
+    of :math:`\omega_i\cdot\omega_o` for a number g (isotropic: 0; the code before), Mitsuba's own ``eval`` for a
+    medium's :class:`~rcq.optics.phase.MediumPhase` (review238: rayleigh, blendphase)."""
+    if isinstance(g, MediumPhase):
+        return g.eval(wi, wo, x)
+    return hg(dr.dot(wi, wo), g)
 
 
 def sample_hg(wi, g: float, u):
@@ -774,7 +783,25 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
         return env.pdf_direction(it, ds, active)
 
     inv_k = 1.0 / k
+    own = isinstance(g, MediumPhase)
     for _ in range(k):
+        if own:  # (review238) Mitsuba's sample: its weight value / pdf (1 where exact), the blend's choice a 3rd number
+            u2 = next_2d()
+            w, w_p, pdf = g.sample(wi, next_2d().x, u2, o)
+            p = g.eval(wi, w, o)
+            if both:
+                q = pdf + env_pdf(w)
+                weight = radiance(w) * dr.select(q > 0.0, p / q, 0.0)
+            else:
+                weight = radiance(w) * dr.select(pdf > 0.0, w_p, 0.0)
+            out.append((w, weight * inv_k))
+            if both:
+                ds, _ = env.sample_direction(it, next_2d(), active)
+                p, pdf = g.eval_pdf(wi, ds.d, o)
+                q = pdf + ds.pdf
+                weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+                out.append((ds.d, weight * inv_k))
+            continue
         w = sample_hg(wi, g, next_2d())
         p = hg(dr.dot(wi, w), g)
         if both:

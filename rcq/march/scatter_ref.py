@@ -22,7 +22,7 @@ import numpy as np
 
 from rcq.march import segments
 from rcq.march.intervals import unit_box_interval_ref
-from rcq.optics.phase import hg_ref
+from rcq.optics.phase import phase_ref
 from rcq.volume.grid import Grid, trilinear_ref
 
 
@@ -124,7 +124,8 @@ def media_shadow_transmittance_ref(volumes, x, w, t_max):
 
 def source_ref(grid: Grid, x, wi, albedo: float, g: float, dt, lights=(), directions=(), sphere=None):
     """J(x, wi) (N, 3) in float64: the delta ``lights``' and the environment's ``directions``
-    (``[(w (N, 3), weight (N, 3)), ...]``) single scattering at points x (N, 3)."""
+    (``[(w (N, 3), weight (N, 3)), ...]``) single scattering at points x (N, 3). ``g``: HG's g, or the phase
+    function's float64 formula, a function of cos theta (:func:`rcq.optics.phase.rayleigh_ref`, ``blend_ref``)."""
     x = np.asarray(x, dtype=np.float64)
     wi = np.asarray(wi, dtype=np.float64)
     J = np.zeros_like(x)
@@ -132,7 +133,7 @@ def source_ref(grid: Grid, x, wi, albedo: float, g: float, dt, lights=(), direct
         L, E = light.at_ref(x)
         t_max = np.inf if light.kind == "directional" else np.linalg.norm(np.asarray(light.vector) - x, axis=1)
         T = shadow_transmittance_ref(grid, x, L, t_max, dt, sphere)
-        J += (hg_ref(np.sum(wi * L, axis=1), g) * T)[:, None] * E
+        J += (phase_ref(np.sum(wi * L, axis=1), g) * T)[:, None] * E
     for w, weight in directions:
         J += shadow_transmittance_ref(grid, x, w, np.inf, dt, sphere)[:, None] * np.asarray(weight, np.float64)
     return albedo * J

@@ -37,3 +37,128 @@ def hg_ref(cos_theta, g: float):
     c = np.asarray(cos_theta, dtype=np.float64)
     denom = 1.0 + g * g + 2.0 * g * c
     return (1.0 - g * g) / (4 * np.pi * denom**1.5)
+
+
+# -- (review238) a medium's own Mitsuba phase function -----------------------------------------------------------
+#: the Mitsuba phase functions single scattering evaluates and samples through the medium's own object
+#: (:class:`MediumPhase`), each checked against volpath by ``rcq compare`` (tests/test_review238.py); ``isotropic`` and
+#: ``hg`` keep their formulas above (:func:`hg`, the same bits as before). A ``blendphase`` of these, its ``weight`` a
+#: constant, is one too (:func:`medium_phase`).
+OWN_PHASES = ("RayleighPhaseFunction", "BlendPhaseFunction")
+
+
+def _grey(value):
+    """A phase function's value (Mitsuba's Spectrum; a Mueller matrix in a polarized variant: its intensity) as
+    one ``mi.Float``: Mitsuba's phase functions are grey (the same value in every channel)."""
+    import mitsuba as mi
+
+    if mi.is_polarized:
+        value = mi.unpolarized_spectrum(value)
+    return value[0] if dr.depth_v(value) > 1 else value
+
+
+class MediumPhase:
+    r"""(review238) A medium's phase function evaluated and sampled by Mitsuba itself, as volpath does
+    (``phase.eval_pdf`` at a scattering point toward a light, ``phase.sample`` for the next direction): Mitsuba's
+    ``rayleigh`` (:math:`\frac{3}{16\pi}(1+\cos^2\theta)`, ``src/phase/rayleigh.cpp``) and ``blendphase``
+    (:math:`(1-w)\,p_0 + w\,p_1`, ``src/phase/blendphase.cpp``, its children any of these or ``hg``,
+    ``isotropic``). ``wi`` points back along the camera ray (Mitsuba's ``mi.wi``), ``wo`` toward the light: its
+    :math:`\cos\theta = \omega_i\cdot\omega_o`, as :func:`hg`'s. The float64 twin computes these from their formulas
+    (:func:`rayleigh_ref`, :func:`blend_ref`), not by this. ``peak``: the largest value over the sphere (the
+    fixed-point colour bound's)."""
+
+    def __init__(self, phase, name: str, peak: float):
+        self.phase, self.name, self.peak = phase, name, float(peak)
+
+    def _interaction(self, wi, x):
+        import mitsuba as mi
+
+        width = dr.width(wi)
+        mei = dr.zeros(mi.MediumInteraction3f, width)
+        mei.wi = mi.Vector3f(wi)
+        mei.sh_frame = mi.Frame3f(mei.wi)
+        if x is not None:
+            mei.p = mi.Point3f(x)
+        return mei
+
+    def eval_pdf(self, wi, wo, x=None):
+        """``(value, pdf)`` (``mi.Float``) of the phase function at the points ``x`` (world) from ``wi`` toward
+        ``wo``."""
+        import mitsuba as mi
+
+        value, pdf = self.phase.eval_pdf(mi.PhaseFunctionContext(None), self._interaction(wi, x), mi.Vector3f(wo),
+                                         True)
+        return _grey(value), pdf
+
+    def eval(self, wi, wo, x=None):
+        return self.eval_pdf(wi, wo, x)[0]
+
+    def sample(self, wi, sample1, sample2, x=None):
+        """``(wo, weight, pdf)``: Mitsuba's ``phase.sample`` (``sample1``: ``mi.Float``, the component's choice of a
+        blend; ``sample2``: ``mi.Point2f``), ``weight`` the value over the pdf (1 where it samples exactly)."""
+        import mitsuba as mi
+
+        wo, w, pdf = self.phase.sample(mi.PhaseFunctionContext(None), self._interaction(wi, x), mi.Float(sample1),
+                                       mi.Point2f(sample2), True)
+        return wo, _grey(w), pdf
+
+    def __repr__(self):
+        return f"MediumPhase({self.name})"
+
+
+#: the phase functions a ``blendphase`` may blend (its children, nested blends too), by Mitsuba's class names
+BLENDABLE = ("IsotropicPhaseFunction", "HGPhaseFunction", "RayleighPhaseFunction", "BlendPhase")
+
+
+def medium_phase(phase) -> tuple[MediumPhase | None, str | None]:
+    """``(MediumPhase, None)`` for a medium's ``rayleigh`` or ``blendphase`` (:data:`OWN_PHASES`), else ``(None,
+    why)``: why a blend is not taken (a child single scattering has not been checked with, or a ``weight`` that is
+    not a constant: what to write instead), None for any other phase function. Its peak: the largest of its values
+    at 4097 cos theta in [-1, 1] (both ends, where these functions peak: each is monotone in cos theta, or in its
+    square, between them), times 1 + 1e-6."""
+    import re
+
+    import mitsuba as mi
+
+    name = phase.class_name()
+    if name not in OWN_PHASES:
+        return None, None
+    if name == "BlendPhaseFunction":
+        text = str(phase)
+        children = re.findall(r"nested_phase\[\d\] = (\w+)\[", text)
+        other = sorted({c for c in children if c not in BLENDABLE})
+        if other:
+            return None, (f"a blendphase of {', '.join(other)}: single scattering blends 'isotropic', 'hg', "
+                          "'rayleigh' and blendphases of them")
+        weights = set(re.findall(r"weight = (\w+)\[", text))
+        if weights - {"ConstVolume"}:
+            return None, ("a blendphase whose weight is a volume that varies (a gridvolume): single scattering "
+                          "takes a constant weight (<float name=\"weight\" value=\"...\"/>)")
+    own = MediumPhase(phase, name, 0.0)
+    c = np.linspace(-1.0, 1.0, 4097)
+    wo = mi.Vector3f(np.sqrt(np.maximum(1.0 - c * c, 0.0)), np.zeros_like(c), c)
+    wi = dr.zeros(mi.Vector3f, c.size)
+    wi.z = 1.0
+    own.peak = float(np.max(np.asarray(own.eval(wi, wo, dr.zeros(mi.Point3f, c.size))))) * (1.0 + 1e-6)
+    return own, None
+
+
+def rayleigh_ref(cos_theta):
+    r"""float64 twin of Mitsuba's ``rayleigh``: :math:`\frac{3}{16\pi}(1+\cos^2\theta)` (normalised: its integral
+    over the sphere, :math:`2\pi\int_{-1}^{1}\frac{3}{16\pi}(1+\mu^2)\,d\mu = \frac{3}{8}\cdot\frac{8}{3} = 1`)."""
+    c = np.asarray(cos_theta, dtype=np.float64)
+    return 3.0 / (16.0 * np.pi) * (1.0 + c * c)
+
+
+def blend_ref(weight: float, p0, p1):
+    """float64 twin of Mitsuba's ``blendphase`` of a constant ``weight`` (clamped to [0, 1], as its
+    ``eval_weight``): ``cos -> (1 - w) p0(cos) + w p1(cos)``, ``p0``, ``p1`` the children's twins (functions of
+    cos theta)."""
+    w = min(max(float(weight), 0.0), 1.0)
+    return lambda c: (1.0 - w) * p0(c) + w * p1(c)
+
+
+def phase_ref(cos_theta, g):
+    """The float64 phase function of ``g``: Henyey-Greenstein's of that g (a number), or ``g`` itself (a function
+    of cos theta, :func:`rayleigh_ref`, :func:`blend_ref`)."""
+    return g(cos_theta) if callable(g) else hg_ref(cos_theta, g)

@@ -91,6 +91,9 @@ class Grid:
     shapes: list = field(default_factory=list, repr=False)
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
+    #: (review238) why single scattering does not take the phase function (phase_g None): a blendphase's child or
+    #: weight it does not take, said by the renderer; None: a phase function it does not know
+    phase_why: str | None = None
     #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
     lookup: object = field(default=None, repr=False)
     data_format: str | None = None
@@ -1139,12 +1142,12 @@ def _rebound(old: Grid, data_format: str, scene=None) -> Grid | None:
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb, albedo_grid = _albedo(params, old.albedo)
-    phase_name, phase_g = _phase(med, params)
+    phase_name, phase_g, phase_why = _phase(med, params)
     grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
                 albedo=albedo, albedo_rgb=albedo_rgb, albedo_grid=albedo_grid, shape_id=old.shape_id,
                 wrap=old.wrap, filter=old.filter,
                 shape=old.shape, shapes=[old.shape], medium=med, phase_g=phase_g, phase_name=phase_name,
-                packed=old.packed)
+                phase_why=phase_why, packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     # the medium's box: the same volume object with the same world box (its signature, checked above)
     grid._aabb = old._aabb
@@ -1235,18 +1238,24 @@ def _device_values(tensor):
 
 
 def _phase(med, params):
-    """``(name, g)`` of the medium's phase function: g 0 (isotropic) or Henyey-Greenstein's, None for one
-    raycast does not know."""
+    """``(name, g, why)`` of the medium's phase function: g 0 (isotropic) or Henyey-Greenstein's, the medium's own
+    (:class:`rcq.optics.phase.MediumPhase`: rayleigh, blendphase; review238), None for one raycast does not know
+    (``why``: what of a blendphase it does not take, else None)."""
+    from rcq.optics.phase import medium_phase
+
     phase_name = med.phase_function().class_name()
     phase_g = None
-    if phase_name == "IsotropicPhaseFunction":
+    own, why = medium_phase(med.phase_function())
+    if own is not None:  # (review238) rayleigh, blendphase: Mitsuba's own eval and sample, as volpath's
+        phase_g = own
+    elif phase_name == "IsotropicPhaseFunction":
         phase_g = 0.0
     elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
         # hg's own check, g <= -1 || g >= 1, lets NaN through, and params.update() checks nothing
         if not -1.0 < phase_g < 1.0:
             raise SceneError(f"the medium's phase function 'g' must be a finite number in (-1, 1) (got {phase_g:g})")
-    return phase_name, phase_g
+    return phase_name, phase_g, why
 
 
 def _scale(params) -> float:
@@ -1480,7 +1489,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
     _check_finite(data, extremes, key)
     albedo, albedo_rgb, albedo_grid = _albedo(params, None)
     scale = _scale(params)
-    phase_name, phase_g = _phase(med, params)
+    phase_name, phase_g, phase_why = _phase(med, params)
     grid = Grid(
         data=data,
         to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
@@ -1494,6 +1503,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
         medium=med,
         phase_g=phase_g,
         phase_name=phase_name,
+        phase_why=phase_why,
     )
     grid._value_range = extremes  # finite: checked
     del data  # the grid holds it; store() may replace it by a view of the padded copy
