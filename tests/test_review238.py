@@ -5,7 +5,7 @@ r"""review238: what last session's users found refused, made to work or refused 
 2. Physical mode's single scattering refused the ``rayleigh`` and ``blendphase`` phase functions; now their values
    come from their formulas (Mitsuba's ``src/phase/rayleigh.cpp``, ``blendphase.cpp``), in the kernel and in the
    float64 twin (which shares no code with it), checked against ``volpath`` by ``rcq compare``.
-3. ``DEVICE_ENTRIES`` (review217): ``tf_gradient`` converted the replay's entries' adjoint to ``mi.Float`` whatever
+4. ``DEVICE_ENTRIES`` (review217): ``tf_gradient`` converted the replay's entries' adjoint to ``mi.Float`` whatever
    path ``tf_adjoint`` then took, so where it took its NumPy branch (no fused walk: ``FUSED_WALK`` off, a leveled
    table without ``LEVELED_FUSED``, ``method`` "lanes" or "pieces") the arrays were copied to NumPy there again;
    now it hands NumPy where the NumPy branch reads them (the code before), the same values.
@@ -243,7 +243,8 @@ def test_blendphase_of_what_single_scattering_does_not_take_is_refused(rng):
 def test_rayleigh_data_gradient_matches_central_differences(rng):
     """Reverse mode with a rayleigh medium (a sun, no sky: the render is deterministic at a seed): the gradient
     of the image's weighted sum by sigma_t's data along a random direction v against central differences of the
-    same renders (h = 1e-3 along v): within 2 % (float32 renders' rounding over 2h), and not 0."""
+    same renders (h = 1e-3 along v): within 2 % (float32 renders' rounding over 2h), and not 0; forward mode along
+    v within 1e-3 of it."""
     sc_dict = grid_scene(rng.uniform(0.2, 1.0, (4, 5, 6)), integrator={"type": "raycast"}, scale=2.0, albedo=0.8,
                          res=(12, 12))
     sc_dict["cube"]["interior"]["phase"] = {"type": "rayleigh"}
@@ -270,6 +271,47 @@ def test_rayleigh_data_gradient_matches_central_differences(rng):
     dr.backward(dr.sum(dr.sum(img[..., :3] * wts)))
     g = float(np.sum(np.array(dr.grad(params[key])) * v))
     assert abs(fd) > 1e-2 and abs(g - fd) < 0.02 * abs(fd), (g, fd)
+    # forward mode along v: the same derivative (the shadow marches' tangents, rcq.march.scatter.ShadowTangent)
+    params[key] = mi.TensorXf(x0.astype(np.float32))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(sc, params, spp=4, seed=1)
+    dr.set_grad(params[key], mi.TensorXf(v.astype(np.float32)))
+    dr.forward_to(img)
+    f = float(np.sum(np.array(dr.grad(img))[..., :3] * np.array(wts)))
+    assert abs(f - g) < 1e-3 * abs(g), (f, g)
+
+
+def test_blend_weight_through_params_update_renders_as_a_fresh_load(rng, one_thread):
+    """A user fits a blendphase's weight (``mi.traverse``'s ``...phase_function.weight.value.value``) and its hg
+    child's g: after ``params.update()`` the render is that of the scene loaded with the new values, bit for bit
+    (one thread; Mitsuba's phase object is evaluated as it is now), and the grid's key holds every phase_function
+    value, so the phase's peak is read again (the key held ``phase_function.g`` alone)."""
+    data = rng.uniform(0.2, 1.0, (4, 5, 6)).astype(np.float32)
+
+    def load(weight, g):
+        d = grid_scene(data, integrator={"type": "raycast"}, scale=2.0, albedo=0.8, res=(8, 8), env=[0.5, 0.5, 0.5])
+        d["cube"]["interior"]["phase"] = {"type": "blendphase", "weight": weight, "phase_0": {"type": "rayleigh"},
+                                          "phase_1": {"type": "hg", "g": g}}
+        d["sun"] = {"type": "directional", "direction": [1.1, -0.9, -0.4]}
+        return mi.load_dict(d)
+
+    sc = load(0.3, 0.8)
+    before = np.array(mi.render(sc, spp=4, seed=1))
+    params = mi.traverse(sc)
+    params["cube.interior_medium.phase_function.weight.value.value"] = 0.9
+    params["cube.interior_medium.phase_function.phase_1.g"] = -0.5
+    params.update()
+    after = np.array(mi.render(sc, spp=4, seed=1))
+    fresh = np.array(mi.render(load(0.9, -0.5), spp=4, seed=1))
+    assert np.abs(after - before).mean() > 0.01 * before.mean()
+    assert np.array_equal(after, fresh)
+    # the phase's peak (the fixed-point colour bound's) is the new phase's (0.442: hg g = -0.5 at weight 0.9),
+    # not the old (checked to fail with the key's phase_function.g alone: the grid kept, its peak 1.158)
+    new = load(0.9, -0.5)
+    peak, want = (s.integrator().renderer.grids(s)[0].phase_g.peak for s in (sc, new))
+    print(f"peak after params.update {peak:.6g}, of a fresh load {want:.6g}")
+    assert peak == want
 
 
 # -- 4. DEVICE_ENTRIES' False path and tf_gradient's NumPy branch ----------------------------------------------------
