@@ -684,14 +684,17 @@ def _light_bound(light, grid: Grid) -> float:
 
 
 def _phase_values(params) -> tuple:
-    """``((key, value), ...)``: a medium's phase function's scalar parameters (its ``phase_function.g``; a
-    blendphase's ``phase_function.weight.value.value`` and its children's), read as floats, by name."""
+    """``((key, value), ...)``: a medium's phase function's parameters (its ``phase_function.g``; a blendphase's
+    ``phase_function.weight.value.value`` and its children's; a tabphase's ``values``, a tuple), read as floats
+    (one: a float), by name; a tensor (a gridvolume weight, which single scattering refuses) left out."""
     out = []
     for key in sorted(k for k in params.keys() if k.startswith("phase_function.")):
         value = params[key]
-        if isinstance(value, (int, float)) or (dr.is_array_v(value) and dr.width(value) == 1
-                                               and not isinstance(value, mi.TensorXf)):
-            out.append((key, float(np.array(value).ravel()[0])))
+        if isinstance(value, (int, float)):
+            out.append((key, float(value)))
+        elif dr.is_array_v(value) and not isinstance(value, mi.TensorXf):
+            v = np.array(value, np.float64).ravel()
+            out.append((key, float(v[0]) if v.size == 1 else tuple(float(x) for x in v)))
     return tuple(out)
 
 
@@ -1443,10 +1446,11 @@ class VolumeRenderer:
             phase = f'<phase type="{xml}">' if xml else "its phase function"
             why = f": {g.phase_why}" if g.phase_why else ""
             raise SceneError(
-                f"single scattering knows the 'isotropic', 'hg', 'rayleigh' and 'blendphase' phase functions, not "
-                f"{g.phase_name} ({phase}, of {who}{why}): give it "
+                f"single scattering knows the 'isotropic', 'hg', 'rayleigh', 'tabphase' and 'blendphase' phase "
+                f"functions, not {g.phase_name} ({phase}, of {who}{why}): give it "
                 "<phase type=\"hg\"> (its <float name=\"g\" .../> in (-1, 1)), <phase type=\"rayleigh\"/>, a "
-                "blendphase of these, or <phase type=\"isotropic\"/> (the default), or albedo 0 for absorption alone"
+                "tabphase, a blendphase of these, or <phase type=\"isotropic\"/> (the default), or albedo 0 for "
+                "absorption alone"
             )
         exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium, self.exact_shadows)
         if len(self._grids) > 1 or len(g.shapes) > 1:

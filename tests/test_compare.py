@@ -71,17 +71,20 @@ def test_compare_refuses_what_volpath_cannot_render(tmp_path, capsys):
     assert "volpath has no notion of" in err and "tf='none'" in err
 
 
-# (review238: rayleigh is taken now, by Mitsuba's own eval and sample; a tabphase is not)
-@pytest.mark.parametrize("phase", [{"type": "tabphase", "values": "0.5, 1.0, 1.5"}])
-def test_unsupported_phase_function_is_refused(phase):
+# (review238: rayleigh and tabphase are taken now, by Mitsuba's own eval and sample; an sggx is not)
+@pytest.mark.parametrize("kind", ["sggx"])
+def test_unsupported_phase_function_is_refused(kind):
     from rcq.errors import SceneError
     from rcq.io.scene import render
 
+    S = np.concatenate([np.ones((2, 2, 2, 3)), np.zeros((2, 2, 2, 3))], axis=3).astype(np.float32)
+    phase = {"type": kind, "S": {"type": "gridvolume", "data": mi.TensorXf(S)}}
+    # (a homogeneous medium: in a heterogeneous one an sggx's extinction depends on the direction, refused so)
+
     d = grid_scene(np.ones((4, 4, 4)), albedo=0.5)
-    d["cube"]["interior"]["phase"] = phase
+    d["cube"]["interior"] = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.5, "phase": phase}
     d["sun"] = {"type": "directional", "direction": [0, 0, -1]}
-    with pytest.raises(SceneError, match="'isotropic', 'hg', 'rayleigh' and 'blendphase' phase functions, not "
-                                         "TabulatedPhaseFunction"):
+    with pytest.raises(SceneError, match="'tabphase' and 'blendphase' phase functions, not SGGXPhaseFunction"):
         render(mi.load_dict(d))
 
 

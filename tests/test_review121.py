@@ -161,10 +161,27 @@ def test_a_phase_function_raycast_does_not_scatter_is_refused_naming_the_medium_
     'hg' phase functions, not RayleighPhaseFunction``: Mitsuba's class name, no medium, nothing to write
     instead. Now the XML type, the medium's id, and the three ways on (hg, isotropic, albedo 0); albedo 0
     renders (no scattering, no phase function read). (review238: rayleigh scatters now, by Mitsuba's own eval and
-    sample; a tabphase is the phase function refused here.)"""
-    tab = '<phase type="tabphase"><string name="values" value="0.5, 1.0, 1.5"/></phase>'
+    sample, as tabphase; an sggx, in a homogeneous medium here, is the phase function refused: in a heterogeneous one
+    its extinction depends on the direction, refused as such, test_review238.)"""
+    import re
+
+    S = np.zeros((2, 2, 2, 6), np.float32)
+    S[..., :3] = 1.0
+    mi.VolumeGrid(S).write(str(tmp_path / "S.vol"))
+    tab = (f'<phase type="sggx"><volume type="gridvolume" name="S"><string name="filename" '
+           f'value="{tmp_path / "S.vol"}"/></volume></phase>')
+
+    def _user_scene(tmp_path, integrator, **kw):  # the medium homogeneous: its sigma_t one value
+        path = globals()["_user_scene"](tmp_path, integrator, **kw)
+        text = re.sub(r'<medium type="heterogeneous" id="smoke">\s*<volume name="sigma_t".*?</volume>',
+                      '<medium type="heterogeneous" id="smoke"><float name="sigma_t" value="1.5"/>',
+                      open(path, encoding="utf-8").read(), flags=re.S)
+        open(path, "w", encoding="utf-8").write(text.replace('type="heterogeneous" id="smoke"',
+                                                              'type="homogeneous" id="smoke"'))
+        return path
+
     path = _user_scene(tmp_path, '<integrator type="raycast"/>', phase=tab)
-    with pytest.raises(SceneError, match=r"not TabulatedPhaseFunction \(<phase type=\"tabphase\">, of the medium "
+    with pytest.raises(SceneError, match=r"not SGGXPhaseFunction \(<phase type=\"sggx\">, of the medium "
                                          r"'smoke'\): give it <phase type=\"hg\">.*isotropic.*or albedo 0"):
         render(load_scene(path), spp=1)
     path = _user_scene(tmp_path, '<integrator type="raycast"/>', albedo=0.0, phase=tab)

@@ -2,9 +2,15 @@ r"""review238: what last session's users found refused, made to work or refused 
 
 1. ``rcq compare -s/--sensor``: a scene with several sensors was tested on its first sensor alone (a NOTE); now
    ``-s N`` picks the sensor for both rcq's render and volpath's, an index out of range names the number of sensors.
-2. Physical mode's single scattering refused the ``rayleigh`` and ``blendphase`` phase functions; now their values
-   come from their formulas (Mitsuba's ``src/phase/rayleigh.cpp``, ``blendphase.cpp``), in the kernel and in the
-   float64 twin (which shares no code with it), checked against ``volpath`` by ``rcq compare``.
+2. Physical mode's single scattering refused the ``rayleigh``, ``tabphase`` and ``blendphase`` phase functions; now
+   the kernel evaluates and samples the medium's own Mitsuba phase object (as volpath does), the float64 twin their
+   formulas (Mitsuba's ``src/phase/rayleigh.cpp``, ``tabphase.cpp``, ``blendphase.cpp``; no call of Mitsuba's eval),
+   each checked against ``volpath`` by ``rcq compare``; a heterogeneous medium with an ``sggx`` (its extinction
+   depends on the direction) is refused saying so (it failed rcq's own grid check, "please report this scene").
+3. A coloured ``sigma_t`` (a 3-channel gridvolume, an ``<rgb>`` of unequal channels): volpath estimates each
+   channel with its own extinction and a ray caster's per-channel transmittance would be exact too, but rcq's march
+   composites one opacity for every channel: still refused, the message now says how to render the image exactly
+   (one render per channel, that channel kept; checked against volpath) or with volpath.
 4. ``DEVICE_ENTRIES`` (review217): ``tf_gradient`` converted the replay's entries' adjoint to ``mi.Float`` whatever
    path ``tf_adjoint`` then took, so where it took its NumPy branch (no fused walk: ``FUSED_WALK`` off, a leveled
    table without ``LEVELED_FUSED``, ``method`` "lanes" or "pieces") the arrays were copied to NumPy there again;
@@ -102,16 +108,21 @@ PHASES = {
                    '<phase type="hg"><float name="g" value="0.7"/></phase></phase>',
                    {"type": "blendphase", "weight": 0.35, "phase_0": {"type": "rayleigh"},
                     "phase_1": {"type": "hg", "g": 0.7}}),
+    # a forward-peaked table (Mitsuba's mu = 1 is forward scattering)
+    "tabphase": ('<phase type="tabphase"><string name="values" value="0.2, 0.3, 0.6, 1.5, 4.0"/></phase>',
+                 {"type": "tabphase", "values": "0.2, 0.3, 0.6, 1.5, 4.0"}),
 }
 
 
 def _formula(name):
     """The float64 twin's phase function of PHASES[name], from Mitsuba's formulas (rcq.optics.phase's twins): a
     blend is (1 - w) p_0 + w p_1, its children in their order in the file."""
-    from rcq.optics.phase import blend_ref, hg_ref, rayleigh_ref
+    from rcq.optics.phase import blend_ref, hg_ref, rayleigh_ref, tab_ref
 
     if name == "rayleigh":
         return rayleigh_ref
+    if name == "tabphase":
+        return tab_ref([0.2, 0.3, 0.6, 1.5, 4.0])
     return blend_ref(0.35, rayleigh_ref, lambda c: hg_ref(c, 0.7))
 
 
@@ -124,7 +135,8 @@ def _grid_scene(rng, phase: dict):
 
 @pytest.mark.parametrize("name", sorted(PHASES))
 def test_own_phase_source_matches_the_twins_formula(rng, name):
-    """A user's medium has ``<phase type="rayleigh"/>`` (or a blendphase of rayleigh and hg g = 0.7, weight 0.35):
+    """A user's medium has ``<phase type="rayleigh"/>`` (or a blendphase of rayleigh and hg g = 0.7, weight 0.35, or
+    a tabphase of 5 values, forward-peaked: its twin Mitsuba's normalised table at mu = -cos, tab_ref):
     before, physical mode refused it ("knows the 'isotropic' and 'hg' phase functions"). The kernel's source J(x, wi)
     of a sun and a point light (Mitsuba's own phase eval, MediumPhase) against the float64 twin's (source_ref with
     the formula: 3/(16 pi) (1 + cos^2), the blend's lerp; no call of Mitsuba's eval), at 3000 points in the cube,
@@ -187,14 +199,15 @@ def _scatter_xml(tmp_path, phase_xml: str, env: bool):
     return path
 
 
-@pytest.mark.parametrize("name, env", [("rayleigh", False), ("blendphase", True)])
+@pytest.mark.parametrize("name, env", [("rayleigh", False), ("blendphase", True), ("tabphase", False)])
 def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypatch, name, env):
-    """``rcq compare`` of scatter.xml with the user's rayleigh (a sun alone) or blendphase (a sun and a constant
-    sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number): before,
+    """``rcq compare`` of scatter.xml with the user's rayleigh or tabphase (a sun alone) or blendphase (a sun and a
+    constant sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number): before,
     refused (exit 2, "knows the 'isotropic' and 'hg' phase functions"); now raycast's single scattering agrees with
     volpath (max_depth 2, the existing physical-mode tests' statistical check: PASS, exit 0; measured p(pixel)
     0.98 and 1.0, 16x16 --quick). The check can fail: with the phase function's value made isotropic's (a
-    monkeypatched MediumPhase.eval_pdf) it FAILs (exit 1), the sun's light 4/3 of rayleigh's at cos 0."""
+    monkeypatched MediumPhase.eval_pdf) it FAILs (exit 1), the sun's light 4/3 of rayleigh's at cos 0, 1.9 times
+    the table's."""
     import rcq.cli as cli
     from rcq.optics import phase as P
 
@@ -216,28 +229,53 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
 
 
 def test_blendphase_of_what_single_scattering_does_not_take_is_refused(rng):
-    """A blendphase whose weight is a gridvolume, or one that blends a tabphase: refused when the medium scatters,
-    naming what single scattering takes (a constant weight; isotropic, hg, rayleigh), not a crash; in a TF mode
-    (the phase function unused) it renders."""
+    """A blendphase whose weight is a gridvolume: refused when the medium scatters, naming what single scattering
+    takes (a constant weight), not a crash; in a TF mode (the phase function unused) it renders. One that blends an
+    sggx: refused as a microflake model (its extinction depends on the direction)."""
     from rcq.errors import SceneError
 
     grid_weight = {"type": "blendphase", "weight": {"type": "gridvolume", "data": mi.TensorXf(np.full((2, 2, 2, 1),
                                                                                                 0.3, np.float32))},
                    "phase_0": {"type": "rayleigh"}, "phase_1": {"type": "isotropic"}}
-    tab = {"type": "blendphase", "weight": 0.5, "phase_0": {"type": "rayleigh"},
-           "phase_1": {"type": "tabphase", "values": "0.5, 1.0, 1.5"}}
-    for phase, said in ((grid_weight, "takes a constant weight"), (tab, "TabulatedPhaseFunction")):
+    S = np.zeros((2, 2, 2, 6), np.float32)
+    S[..., :3] = 1.0
+    sggx = {"type": "blendphase", "weight": 0.5, "phase_0": {"type": "rayleigh"},
+            "phase_1": {"type": "sggx", "S": {"type": "gridvolume", "data": mi.TensorXf(S)}}}
+    # (an sggx child makes the blend a microflake model: in this heterogeneous medium its extinction depends on the
+    # direction, refused at load in every mode, test_a_heterogeneous_sggx_medium_is_refused_saying_why)
+    for phase, said in ((grid_weight, "takes a constant weight"), (sggx, "microflake model (BlendPhaseFunction")):
         sc = _grid_scene(rng, phase)
         with pytest.raises((SceneError, RuntimeError)) as exc:  # (mi.render's custom op wraps it)
             mi.render(sc, spp=1)
         e = exc.value
         while e is not None and not isinstance(e, SceneError):
             e = e.__cause__ or e.__context__
-        assert e is not None and said in str(e) and "albedo 0 for absorption alone" in str(e), exc.value
+        assert e is not None and said in str(e), exc.value
+        assert ("albedo 0 for absorption alone" if phase is grid_weight else "render it with volpath") in str(e)
         d = grid_scene(rng.uniform(0, 1, (3, 3, 3)), integrator={"type": "raycast", "tf": "linear",
                                                                  "tf_points": PTS})
         d["cube"]["interior"]["phase"] = phase
-        assert np.isfinite(np.array(mi.render(mi.load_dict(d), spp=1))).all()
+        if phase is grid_weight:
+            assert np.isfinite(np.array(mi.render(mi.load_dict(d), spp=1))).all()
+
+
+def test_a_heterogeneous_sggx_medium_is_refused_saying_why(rng):
+    """A user's heterogeneous medium with ``<phase type="sggx">`` (microflakes): Mitsuba scales its sigma_t by the
+    flakes' projected area along each ray, so the extinction depends on the direction. Before: rcq's check of its
+    grid against Mitsuba's lookups failed with "the grid as reconstructed disagrees with Mitsuba's own gridvolume
+    ...; please report this scene" (in every mode, TF ones too). Now a SceneError that says so and what to do."""
+    from rcq.errors import SceneError
+
+    S = np.zeros((2, 2, 2, 6), np.float32)
+    S[..., :3] = 1.0
+    d = grid_scene(rng.uniform(0.2, 1.0, (3, 3, 3)), integrator={"type": "raycast"}, albedo=0.5, env=[1, 1, 1])
+    d["cube"]["interior"]["phase"] = {"type": "sggx", "S": {"type": "gridvolume", "data": mi.TensorXf(S)}}
+    with pytest.raises((SceneError, RuntimeError)) as exc:
+        mi.render(mi.load_dict(d), spp=1)
+    e = exc.value
+    while e is not None and not isinstance(e, SceneError):
+        e = e.__cause__ or e.__context__
+    assert e is not None and "microflake" in str(e) and "render it with volpath" in str(e), exc.value
 
 
 def test_rayleigh_data_gradient_matches_central_differences(rng):
@@ -312,6 +350,61 @@ def test_blend_weight_through_params_update_renders_as_a_fresh_load(rng, one_thr
     peak, want = (s.integrator().renderer.grids(s)[0].phase_g.peak for s in (sc, new))
     print(f"peak after params.update {peak:.6g}, of a fresh load {want:.6g}")
     assert peak == want
+
+
+# -- 3. a coloured sigma_t: refused, saying how to render it exactly ----------------------------------------------
+def _rgb_fog(sigma, integrator, spp=1):
+    """A fog cube whose sigma_t is a 3-channel gridvolume of ``sigma`` ((Z, Y, X, 3)), albedo 0, under a sky of
+    (0.9, 0.8, 0.7), seen by grid_scene's orthographic camera along z: every pixel's ray crosses the cube's 2."""
+    d = grid_scene(np.ones((2, 2, 2)), integrator=integrator, env=[0.9, 0.8, 0.7], res=(6, 6))
+    d["cube"]["interior"]["sigma_t"]["data"] = mi.TensorXf(np.asarray(sigma, np.float32))
+    d["sensor"]["sampler"]["sample_count"] = spp
+    return mi.load_dict(d)
+
+
+def test_coloured_sigma_t_is_refused_saying_how_to_render_it_exactly(rng):
+    """A user's fog has a coloured extinction: a 3-channel sigma_t gridvolume (0.2, 0.5, 0.9 in every voxel), or a
+    homogeneous ``<rgb name="sigma_t" value="0.2, 0.5, 0.9"/>``. rcq's march composites one opacity for every channel,
+    so it refuses them (as before); its message now says how to get the image exactly (Mitsuba's volpath estimates
+    each channel with its own extinction, and so is each channel of a ray caster's composite): one render per channel
+    with that channel as sigma_t, its channel c kept. That claim checked: the three rcq renders give exp(-2 sigma_c)
+    times the sky in every pixel (1e-5: a float32 march of a constant grid), and volpath's render of the coloured
+    fog, 1024 spp, agrees with them within 4 standard errors of its pixel mean in each channel (a grey sigma_t
+    of the channels' mean, what the message offered before, is 0.29 and 0.12 off in red and blue, 44 and 87 of
+    volpath's standard errors, measured)."""
+    from rcq.errors import SceneError
+
+    sig = np.array([0.2, 0.5, 0.9])
+    sky = np.array([0.9, 0.8, 0.7])
+    grid = np.broadcast_to(sig, (2, 2, 2, 3))
+    with pytest.raises((SceneError, RuntimeError)) as exc:
+        mi.render(_rgb_fog(grid, {"type": "raycast"}), spp=1)
+    e = exc.value
+    while e is not None and not isinstance(e, SceneError):
+        e = e.__cause__ or e.__context__
+    assert e is not None and "has 3 channels" in str(e) and "render once per channel c" in str(e), exc.value
+    d = {"type": "scene", "sky": {"type": "constant"}, "integrator": {"type": "raycast"},
+         "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}},
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "homogeneous", "albedo": 0.0,
+                               "sigma_t": {"type": "rgb", "value": [0.2, 0.5, 0.9]}}}}
+    with pytest.raises((SceneError, RuntimeError)) as exc:
+        mi.render(mi.load_dict(d), spp=1)
+    e = exc.value
+    while e is not None and not isinstance(e, SceneError):
+        e = e.__cause__ or e.__context__
+    assert e is not None and "render once per channel c" in str(e) and "<rgb>'s value c" in str(e), exc.value
+    # the recipe: channel c of a render with channel c alone
+    img = np.stack([np.array(mi.render(_rgb_fog(grid[..., c:c + 1], {"type": "raycast"}), spp=1))[..., c]
+                    for c in range(3)], axis=-1)
+    want = np.exp(-2.0 * sig) * sky
+    assert np.abs(img - want).max() < 1e-5, (img.reshape(-1, 3).mean(0), want)
+    vp = np.array(mi.render(_rgb_fog(grid, {"type": "volpath", "max_depth": 2}), spp=1024, seed=3))[..., :3]
+    mean = vp.reshape(-1, 3).mean(0)
+    se = vp.reshape(-1, 3).std(0, ddof=1) / np.sqrt(vp.shape[0] * vp.shape[1]) + 1e-4 / 1024
+    assert np.all(np.abs(mean - want) < 4 * se + 1e-6), (mean, want, se)
+    grey = np.exp(-2.0 * sig.mean()) * sky
+    assert np.all((np.abs(grey - mean) > 20 * se)[[0, 2]]), (grey, mean, se)
 
 
 # -- 4. DEVICE_ENTRIES' False path and tf_gradient's NumPy branch ----------------------------------------------------

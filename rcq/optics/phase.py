@@ -43,8 +43,9 @@ def hg_ref(cos_theta, g: float):
 #: the Mitsuba phase functions single scattering evaluates and samples through the medium's own object
 #: (:class:`MediumPhase`), each checked against volpath by ``rcq compare`` (tests/test_review238.py); ``isotropic`` and
 #: ``hg`` keep their formulas above (:func:`hg`, the same bits as before). A ``blendphase`` of these, its ``weight`` a
-#: constant, is one too (:func:`medium_phase`).
-OWN_PHASES = ("RayleighPhaseFunction", "BlendPhaseFunction")
+#: constant, is one too (:func:`medium_phase`). ``tabphase``: Mitsuba's table of values over the cosine, linear
+#: between its points, normalised (:func:`tab_ref`).
+OWN_PHASES = ("RayleighPhaseFunction", "TabulatedPhaseFunction", "BlendPhaseFunction")
 
 
 def _grey(value):
@@ -60,12 +61,13 @@ def _grey(value):
 class MediumPhase:
     r"""(review238) A medium's phase function evaluated and sampled by Mitsuba itself, as volpath does
     (``phase.eval_pdf`` at a scattering point toward a light, ``phase.sample`` for the next direction): Mitsuba's
-    ``rayleigh`` (:math:`\frac{3}{16\pi}(1+\cos^2\theta)`, ``src/phase/rayleigh.cpp``) and ``blendphase``
+    ``rayleigh`` (:math:`\frac{3}{16\pi}(1+\cos^2\theta)`, ``src/phase/rayleigh.cpp``), ``tabphase``
+    (:func:`tab_ref`) and ``blendphase``
     (:math:`(1-w)\,p_0 + w\,p_1`, ``src/phase/blendphase.cpp``, its children any of these or ``hg``,
     ``isotropic``). ``wi`` points back along the camera ray (Mitsuba's ``mi.wi``), ``wo`` toward the light: its
     :math:`\cos\theta = \omega_i\cdot\omega_o`, as :func:`hg`'s. The float64 twin computes these from their formulas
-    (:func:`rayleigh_ref`, :func:`blend_ref`), not by this. ``peak``: the largest value over the sphere (the
-    fixed-point colour bound's)."""
+    (:func:`rayleigh_ref`, :func:`tab_ref`, :func:`blend_ref`), not by this. ``peak``: the largest value over the
+    sphere (the fixed-point colour bound's)."""
 
     def __init__(self, phase, name: str, peak: float):
         self.phase, self.name, self.peak = phase, name, float(peak)
@@ -107,15 +109,17 @@ class MediumPhase:
 
 
 #: the phase functions a ``blendphase`` may blend (its children, nested blends too), by Mitsuba's class names
-BLENDABLE = ("IsotropicPhaseFunction", "HGPhaseFunction", "RayleighPhaseFunction", "BlendPhase")
+BLENDABLE = ("IsotropicPhaseFunction", "HGPhaseFunction", "RayleighPhaseFunction", "TabulatedPhaseFunction",
+             "BlendPhase")
 
 
 def medium_phase(phase) -> tuple[MediumPhase | None, str | None]:
-    """``(MediumPhase, None)`` for a medium's ``rayleigh`` or ``blendphase`` (:data:`OWN_PHASES`), else ``(None,
-    why)``: why a blend is not taken (a child single scattering has not been checked with, or a ``weight`` that is
-    not a constant: what to write instead), None for any other phase function. Its peak: the largest of its values
-    at 4097 cos theta in [-1, 1] (both ends, where these functions peak: each is monotone in cos theta, or in its
-    square, between them), times 1 + 1e-6."""
+    """``(MediumPhase, None)`` for a medium's ``rayleigh``, ``tabphase`` or ``blendphase`` (:data:`OWN_PHASES`), else
+    ``(None, why)``: why a blend is not taken (a child single scattering has not been checked with, or a
+    ``weight`` that is not a constant: what to write instead), None for any other phase function. Its peak: the
+    largest of its values at cos theta -1 and 1, at every tabphase's points and at 4097 cos theta in [-1, 1], times
+    1 + 1e-6: exact, as hg and rayleigh are convex in cos theta and a tabphase linear between its points, so their
+    blend is convex between the points and takes its largest at one of them or an end."""
     import re
 
     import mitsuba as mi
@@ -129,13 +133,17 @@ def medium_phase(phase) -> tuple[MediumPhase | None, str | None]:
         other = sorted({c for c in children if c not in BLENDABLE})
         if other:
             return None, (f"a blendphase of {', '.join(other)}: single scattering blends 'isotropic', 'hg', "
-                          "'rayleigh' and blendphases of them")
+                          "'rayleigh', 'tabphase' and blendphases of them")
         weights = set(re.findall(r"weight = (\w+)\[", text))
+        sizes = [int(n) for n in re.findall(r"TabulatedPhaseFunction\[\s*distr = \w+\[\s*size = (\d+)", text)]
         if weights - {"ConstVolume"}:
             return None, ("a blendphase whose weight is a volume that varies (a gridvolume): single scattering "
                           "takes a constant weight (<float name=\"weight\" value=\"...\"/>)")
+    else:
+        found = re.findall(r"size = (\d+)", str(phase))[:1] if name == "TabulatedPhaseFunction" else []
+        sizes = [int(n) for n in found]
     own = MediumPhase(phase, name, 0.0)
-    c = np.linspace(-1.0, 1.0, 4097)
+    c = np.unique(np.concatenate([np.linspace(-1.0, 1.0, 4097)] + [np.linspace(-1.0, 1.0, n) for n in sizes]))
     wo = mi.Vector3f(np.sqrt(np.maximum(1.0 - c * c, 0.0)), np.zeros_like(c), c)
     wi = dr.zeros(mi.Vector3f, c.size)
     wi.z = 1.0
@@ -156,6 +164,17 @@ def blend_ref(weight: float, p0, p1):
     cos theta)."""
     w = min(max(float(weight), 0.0), 1.0)
     return lambda c: (1.0 - w) * p0(c) + w * p1(c)
+
+
+def tab_ref(values):
+    r"""float64 twin of Mitsuba's ``tabphase`` (``src/phase/tabphase.cpp``): its ``values`` at n points evenly
+    spaced over :math:`\mu \in [-1, 1]`, linear between them, divided by their integral over :math:`\mu` (the
+    trapezoids') and by :math:`2\pi`, at :math:`\mu = -\omega_i\cdot\omega_o` (Mitsuba's ``eval`` takes
+    ``-dot(wo, mi.wi)``: :math:`\mu = 1` is forward scattering, ``wo`` along the ray)."""
+    v = np.asarray(values, dtype=np.float64)
+    x = np.linspace(-1.0, 1.0, v.size)
+    integral = float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(x)))
+    return lambda c: np.interp(-np.asarray(c, dtype=np.float64), x, v) / integral / (2.0 * np.pi)
 
 
 def phase_ref(cos_theta, g):

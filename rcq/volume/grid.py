@@ -792,6 +792,19 @@ def _constvolume_box(params):
     return vol.bbox() if isinstance(vol, mi.Volume) else None
 
 
+#: (review238) what a coloured extinction's refusal adds: the image it asks for, exactly, by one render per channel.
+#: volpath estimates each channel's radiance with that channel's extinction (it draws free flights by one channel and
+#: weights the throughput by the others' ratios, ``src/integrators/volpath.cpp``: unbiased in each), and the
+#: emission-absorption march is exact per channel too (each channel's transmittance exp(-tau_c) its own product), so
+#: channel c of the scene's image depends on channel c of sigma_t (and of the albedo and the lights) alone; rcq's
+#: march composites one opacity for every channel, so it takes one extinction, and the three renders give the image.
+RGB_EXTINCTION_HINT = (
+    " For the coloured extinction's image exactly: render once per channel c with that channel alone as sigma_t "
+    "(a gridvolume's data[..., c:c+1]; an <rgb>'s value c as a <float>) and keep channel c of each image (each "
+    "channel's light depends on its own extinction alone, in volpath's estimate as in the ray caster's), or render "
+    "the scene with volpath")
+
+
 def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`). ``box``: the
@@ -822,6 +835,8 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
         elif sigma.size > 1:
             fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
                    "of equal values (with 'scale' for values above 1)")
+        if sigma.size > 1 and np.all(np.isfinite(sigma)) and not mi.is_spectral:
+            fix += "." + RGB_EXTINCTION_HINT
         got = [float(f"{v:.6g}") for v in sigma]
         what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
         raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
@@ -1244,6 +1259,15 @@ def _phase(med, params):
     from rcq.optics.phase import medium_phase
 
     phase_name = med.phase_function().class_name()
+    if not med.is_homogeneous() and mi.has_flag(med.phase_function().flags(), mi.PhaseFunctionFlags.Microflake):
+        # (review238) Mitsuba's heterogeneous medium scales sigma_t by the microflakes' projected area along the
+        # ray (an sggx): the extinction depends on the direction; its lookups failed rcq's check against Mitsuba
+        # before ("the grid as reconstructed disagrees ...; please report this scene")
+        raise SceneError(f"the medium's phase function is a microflake model ({phase_name}: an sggx, or a blendphase "
+                         "of one): "
+                         "Mitsuba scales its extinction by the flakes' projected area along each ray, so it depends "
+                         "on the direction, and the ray caster takes one extinction field; render it with volpath, "
+                         "or give the medium an hg, rayleigh, tabphase or isotropic phase function")
     phase_g = None
     own, why = medium_phase(med.phase_function())
     if own is not None:  # (review238) rayleigh, blendphase: Mitsuba's own eval and sample, as volpath's
@@ -1477,7 +1501,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
             f"the 'sigma_t' grid of {shape_label(shape)} has {data.shape[3]} channels; the ray caster needs one (a "
             "scalar field; channels equal in every voxel are taken as it), and these differ. Select one channel "
             "when writing the .vol file, or (from Python) give "
-            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
+            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})." + RGB_EXTINCTION_HINT
         )
     if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
         data, device = np.ascontiguousarray(data[..., :1]), None
