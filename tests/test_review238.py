@@ -176,7 +176,7 @@ def test_own_phase_source_matches_the_twins_formula(rng, name):
     assert _formula(name)(c).max() <= peak <= _formula(name)(c).max() * (1 + 1e-5)
 
 
-def _scatter_xml(tmp_path, phase_xml: str, env: bool):
+def _scatter_xml(tmp_path, phase_xml: str, env):
     """The bundled scatter.xml (volpath, max_depth 2, albedo 0.8) as a user edits it: its hg replaced by
     ``phase_xml``, the sun moved across the view (its direction 1.1, -0.9, 0 at right angles to the camera's
     0.9, 1.1, 3.4: cos theta 0, where rayleigh's 3/(16 pi) is 0.75 of isotropic's and the blend's hg part 0.42
@@ -190,22 +190,29 @@ def _scatter_xml(tmp_path, phase_xml: str, env: bool):
     text = re.sub(r'<phase type="hg">.*?</phase>', phase_xml, text, flags=re.S)
     text = text.replace('<vector name="direction" value="-0.5, -1, -0.3"/>',
                         '<vector name="direction" value="1.1, -0.9, 0"/>')
+    if env == "envmap":  # a sky brighter toward one side: the balance heuristic of phase and emitter samples
+        from tests.march.env_scenes import envmap_exr
+
+        exr = envmap_exr(tmp_path / "sky.exr")
+        sky = f'<emitter type="envmap"><string name="filename" value="{exr}"/></emitter>'
+    elif env:
+        sky = '<emitter type="constant"><rgb name="radiance" value="0.4, 0.5, 0.6"/></emitter>'
     if env:
-        text = text.replace('<emitter type="directional">',
-                            '<emitter type="constant"><rgb name="radiance" value="0.4, 0.5, 0.6"/></emitter>\n'
-                            '    <emitter type="directional">')
+        text = text.replace('<emitter type="directional">', sky + '\n    <emitter type="directional">')
     path = tmp_path / "scene.xml"
     path.write_text(text, encoding="utf-8")
     return path
 
 
-@pytest.mark.parametrize("name, env", [("rayleigh", False), ("blendphase", True), ("tabphase", False)])
+@pytest.mark.parametrize("name, env", [("rayleigh", False), ("blendphase", True), ("tabphase", False),
+                                       ("tabphase", "envmap")])
 def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypatch, name, env):
     """``rcq compare`` of scatter.xml with the user's rayleigh or tabphase (a sun alone) or blendphase (a sun and a
-    constant sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number): before,
-    refused (exit 2, "knows the 'isotropic' and 'hg' phase functions"); now raycast's single scattering agrees with
-    volpath (max_depth 2, the existing physical-mode tests' statistical check: PASS, exit 0; measured p(pixel)
-    0.98 and 1.0, 16x16 --quick). The check can fail: with the phase function's value made isotropic's (a
+    constant sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number), or
+    tabphase under an envmap (phase and emitter samples by the balance heuristic, each weighed by Mitsuba's pdfs):
+    before, refused (exit 2, "knows the 'isotropic' and 'hg' phase functions"); now raycast's single scattering
+    agrees with volpath (max_depth 2, the existing physical-mode tests' statistical check: PASS, exit 0; measured
+    p(pixel) 0.98 and 1.0, 16x16 --quick). The check can fail: with the phase function's value made isotropic's (a
     monkeypatched MediumPhase.eval_pdf) it FAILs (exit 1), the sun's light 4/3 of rayleigh's at cos 0, 1.9 times
     the table's."""
     import rcq.cli as cli
