@@ -858,7 +858,8 @@ def cmd_sweep(args) -> int:
     result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
                        reference=_defines(args.reference, "--reference") or None, progress=_say(args),
                        fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
-                       integrator=args.integrator, notice=progress.say)  # findings, said under -q too
+                       integrator=args.integrator, notice=progress.say,  # findings, said under -q too
+                       sensor=args.sensor)
     rendered = sum("skipped" not in r for r in result.records)
     skipped = f" ({len(result.skipped)} combination{'s' if len(result.skipped) > 1 else ''} skipped: " \
         f"{', '.join(list(result.skipped)[:3])}{', ...' if len(result.skipped) > 3 else ''}; why in results.json)" \
@@ -1241,6 +1242,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sweep with raycast in place of the scene's own integrator (e.g. volpath's: its settings "
                         "such as max_depth are not used; said in a line), its options from --param")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
+    w.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
+                   help="the index of the scene's sensor every combination renders, in declaration order (default "
+                        "0), as Mitsuba's -s")
     w.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--fresh", action="store_true",
                    help="render everything again: remove the sweep files DIR holds (images, records, tables, "

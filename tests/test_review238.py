@@ -74,6 +74,36 @@ def test_compare_tests_the_sensor_that_s_names(tmp_path, capsys):
     assert "-s/--sensor: must be a sensor index, 0 or more (got '-1')" in capsys.readouterr().err
 
 
+def test_sweep_renders_the_sensor_that_s_names(tmp_path, capsys):
+    """``rcq sweep two.xml -s 1 --param f=1,2``: every combination renders sensor 1 (the camera inside the fog:
+    its image is that of ``rcq render -s 1``, bit for bit at f = 1, a scene of that sensor alone being what both
+    render), the records' keys say ``sensor: 1``; a sweep into the same folder without -s renders again (its keys
+    differ, nothing of sensor 1's kept), and -s 2 is refused naming the 2 sensors. Before: no -s (exit 2)."""
+    import json
+
+    import rcq.cli as cli
+    from rcq.io.images import read_exr
+
+    xml = _two_cameras(tmp_path)
+    out = tmp_path / "sw"
+    base = ["sweep", str(xml), "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(out), "-q"]
+    assert cli.main(base + ["-s", "1"]) == 0
+    capsys.readouterr()
+    rec = json.loads((out / "samples_per_voxel-1.json").read_text(encoding="utf-8"))
+    assert rec["key"]["extra"] == {"sensor": 1}
+    swept = read_exr(str(out / "samples_per_voxel-1.exr"))
+    assert cli.main(["render", str(xml), "-s", "1", "-D", "res=8", "--raycast", "samples_per_voxel=1",
+                     "-o", str(tmp_path / "one.exr"), "-q"]) == 0
+    assert np.array_equal(swept, read_exr(str(tmp_path / "one.exr")))
+    assert cli.main(base) == 0
+    first = read_exr(str(out / "samples_per_voxel-1.exr"))
+    assert "extra" not in json.loads((out / "samples_per_voxel-1.json").read_text(encoding="utf-8"))["key"]
+    assert not np.array_equal(first, swept)
+    capsys.readouterr()
+    assert cli.main(base[:-3] + ["-o", str(tmp_path / "bad"), "-s", "2"]) == 2
+    assert "-s/--sensor 2: the scene has 2 sensors" in capsys.readouterr().err
+
+
 def test_one_sensor_keeps_the_chosen_sensor_of_an_included_file(tmp_path):
     """load_scene_with(sensor=N) counts the sensors as Mitsuba does, in declaration order with those of an
     ``<include>``d file in its place: a scene whose second sensor comes from ``cams.xml`` (with a third after the

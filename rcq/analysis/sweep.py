@@ -301,21 +301,23 @@ def _found_here_only(scene_path: str, params, defines: dict) -> None:
                               f"own and would not find it: give its absolute path ({os.path.abspath(here[0])})")
 
 
-def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None, integrator: str | None = None):
+def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None, integrator: str | None = None,
+           sensor: int | None = None):
     """``(scene, integrator)``: the scene loaded with ``scene_defs`` (kept loaded in this process,
     :func:`rcq.analysis.distribute.cached`) and the integrator it is rendered with (:func:`_integrator`), its
     raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
-    not on which renders this process did before (on a worker, any)."""
+    not on which renders this process did before (on a worker, any). ``sensor``: the scene's sensor kept alone
+    (review238, ``rcq sweep -s``: :func:`rcq.io.scene.load_scene_with`'s)."""
     from rcq.analysis import distribute
 
     def load():
         distribute.check_file(scene_path, sha256)
-        scene = load_scene_with(scene_path, scene_defs)
+        scene = load_scene_with(scene_path, scene_defs, sensor=sensor)
         integ = _integrator(scene, integrator)
         renderer = getattr(integ or scene.integrator(), "renderer", None)
         return scene, integ, renderer, None if renderer is None else renderer.options
 
-    scene, integ, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs, integrator), load)
+    scene, integ, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs, integrator, sensor), load)
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
@@ -327,14 +329,14 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
     return scene, integ
 
 
-def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None) -> tuple:
+def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None, sensor: int | None = None) -> tuple:
     """What a loaded scene is kept by in this process (:func:`rcq.analysis.distribute.cached`): the scene file
     and every file it loads, unchanged (a long-lived worker sees edits), and its defines."""
     from rcq.analysis import distribute
     from rcq.io.scene import scene_files
 
     files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
-    return ("sweep", files, tuple(sorted(scene_defs.items())), integrator)
+    return ("sweep", files, tuple(sorted(scene_defs.items())), integrator) + (() if sensor is None else (sensor,))
 
 
 #: a sweep's reference rendered once (``spec["timed"]`` False): its time is on no chart or table, so the warm
@@ -346,10 +348,13 @@ REFERENCE_ONCE = True
 def render_combination(spec: dict) -> dict:
     """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
     unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
-    scene, integ = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"), spec.get("integrator"))
+    sensor = spec.get("sensor")
+    scene, integ = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"), spec.get("integrator"),
+                          sensor)
     # the integrator rendered with is in the key (its options, raycast's or volpath's): a sweep with
-    # --integrator raycast and one without, into one folder, keep each other's images apart
-    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
+    # --integrator raycast and one without, into one folder, keep each other's images apart; so is -s's sensor
+    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ,
+                     extra=None if sensor is None else {"sensor": int(sensor)})
     if spec.get("old_key") == key:
         return {"key": key}
     # the reference (untimed): one render, its time (with compilation) on no chart (REFERENCE_ONCE)
@@ -450,7 +455,8 @@ def _check_names(scene_path: str, names) -> None:
 
 
 def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False,
-             integrator: str | None = None, info: dict | None = None, notice=None, tf_files=None) -> dict:
+             integrator: str | None = None, info: dict | None = None, notice=None, tf_files=None,
+             sensor: int | None = None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
     covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
@@ -459,7 +465,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     (review26: every scene was loaded twice, to check and to render). ``integrator``: :data:`INTEGRATORS`.
     ``info`` (a dict) gets ``rendered_with`` (the names of the integrators the combinations render with),
     ``overridden`` (whether ``integrator`` replaced the scene's own) and ``scene_integrator`` (the names of
-    the scene's own where it did)."""
+    the scene's own where it did). ``sensor``: :func:`_scene`'s."""
     if integrator not in INTEGRATORS:
         raise OptionError(f"sweep: integrator must be 'raycast' (raycast in place of the scene's own) or None "
                           f"(the scene's own), not {integrator!r}")
@@ -555,7 +561,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                      f"{len(seen)} of {loads} times in {time.perf_counter() - t0:.0f} s ...")
         if renderer is False:
             try:
-                scene = load_scene_with(scene_path, scene_defs)
+                scene = load_scene_with(scene_path, scene_defs, sensor=sensor)
             except OptionError as exc:  # a swept <default>'s value the scene passes to raycast, out of its range
                 swept = [k for k in config if k not in OPTION_NAMES]
                 if not swept:
@@ -588,7 +594,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             seen.append((scene_defs, renderer, size))
             if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
                 loaded = (scene, integ, renderer, None if renderer is None else renderer.options)
-                distribute.cached(_cache_key(scene_path, scene_defs, integrator), lambda loaded=loaded: loaded)
+                distribute.cached(_cache_key(scene_path, scene_defs, integrator, sensor), lambda loaded=loaded: loaded)
             del scene, integ
         sizes.append(size)
         is_reference = bool(reference) and config is configs[-1]
@@ -1134,7 +1140,7 @@ CHECK_SAID_S = 5.0
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
               workers: int | None = None, scheduler: str | None = None, integrator: str | None = None,
-              notice=None, _lock=None) -> SweepResult:
+              notice=None, _lock=None, sensor: int | None = None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -1145,6 +1151,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     serial run's, only the times and the order of the progress lines differ.
     ``integrator="raycast"``: a scene whose integrator is another (volpath) rendered with raycast in place of
     it, as by ``rcq render --integrator raycast`` (its options the swept ones; the records' keys name it).
+    ``sensor`` (review238, ``rcq sweep -s``): the index of the scene's sensor every render takes (declaration
+    order, as Mitsuba's ``-s``; in the records' keys), None: the first.
     ``notice``: where the lines go that say a finding rather than a step (the integrator replaced, an earlier
     sweep's files moved or copied back, a parameter of no effect); ``progress`` where None (``rcq sweep -q``
     silences ``progress`` alone: review125).
@@ -1170,7 +1178,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         info = {}
         tf_paths = tf_files(scene_path, params, reference, notice)  # a TF file beside the scene (review156)
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
-                         integrator=integrator, info=info, notice=notice, tf_files=tf_paths)
+                         integrator=integrator, info=info, notice=notice, tf_files=tf_paths, sensor=sensor)
         skipped = info.get("skipped", {})
         total = math.prod(len(v) for _, v in params)
         for values, why in skipped.items():
@@ -1218,7 +1226,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
         return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
                 "opts": distribute.portable(opts), "spp": spp,
-                "seed": seed, "old_key": old_key, "integrator": integrator, "timed": timed}
+                "seed": seed, "old_key": old_key, "integrator": integrator, "timed": timed,
+                **({} if sensor is None else {"sensor": int(sensor)})}
 
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
