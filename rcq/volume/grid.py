@@ -91,6 +91,9 @@ class Grid:
     shapes: list = field(default_factory=list, repr=False)
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
+    #: (review238) why single scattering does not take the phase function (phase_g None): a blendphase's child or
+    #: weight it does not take, said by the renderer; None: a phase function it does not know
+    phase_why: str | None = None
     #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
     lookup: object = field(default=None, repr=False)
     data_format: str | None = None
@@ -789,6 +792,19 @@ def _constvolume_box(params):
     return vol.bbox() if isinstance(vol, mi.Volume) else None
 
 
+#: (review238) what a coloured extinction's refusal adds: the image it asks for, exactly, by one render per channel.
+#: volpath estimates each channel's radiance with that channel's extinction (it draws free flights by one channel and
+#: weights the throughput by the others' ratios, ``src/integrators/volpath.cpp``: unbiased in each), and the
+#: emission-absorption march is exact per channel too (each channel's transmittance exp(-tau_c) its own product), so
+#: channel c of the scene's image depends on channel c of sigma_t (and of the albedo and the lights) alone; rcq's
+#: march composites one opacity for every channel, so it takes one extinction, and the three renders give the image.
+RGB_EXTINCTION_HINT = (
+    " For the coloured extinction's image exactly: render once per channel c with that channel alone as sigma_t "
+    "(a gridvolume's data[..., c:c+1]; an <rgb>'s value c as a <float>) and keep channel c of each image (each "
+    "channel's light depends on its own extinction alone, in volpath's estimate as in the ray caster's), or render "
+    "the scene with volpath")
+
+
 def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`). ``box``: the
@@ -819,6 +835,8 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
         elif sigma.size > 1:
             fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
                    "of equal values (with 'scale' for values above 1)")
+        if sigma.size > 1 and np.all(np.isfinite(sigma)) and not mi.is_spectral:
+            fix += "." + RGB_EXTINCTION_HINT
         got = [float(f"{v:.6g}") for v in sigma]
         what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
         raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
@@ -1139,12 +1157,12 @@ def _rebound(old: Grid, data_format: str, scene=None) -> Grid | None:
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb, albedo_grid = _albedo(params, old.albedo)
-    phase_name, phase_g = _phase(med, params)
+    phase_name, phase_g, phase_why = _phase(med, params)
     grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
                 albedo=albedo, albedo_rgb=albedo_rgb, albedo_grid=albedo_grid, shape_id=old.shape_id,
                 wrap=old.wrap, filter=old.filter,
                 shape=old.shape, shapes=[old.shape], medium=med, phase_g=phase_g, phase_name=phase_name,
-                packed=old.packed)
+                phase_why=phase_why, packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     # the medium's box: the same volume object with the same world box (its signature, checked above)
     grid._aabb = old._aabb
@@ -1235,18 +1253,33 @@ def _device_values(tensor):
 
 
 def _phase(med, params):
-    """``(name, g)`` of the medium's phase function: g 0 (isotropic) or Henyey-Greenstein's, None for one
-    raycast does not know."""
+    """``(name, g, why)`` of the medium's phase function: g 0 (isotropic) or Henyey-Greenstein's, the medium's own
+    (:class:`rcq.optics.phase.MediumPhase`: rayleigh, blendphase; review238), None for one raycast does not know
+    (``why``: what of a blendphase it does not take, else None)."""
+    from rcq.optics.phase import medium_phase
+
     phase_name = med.phase_function().class_name()
+    if not med.is_homogeneous() and mi.has_flag(med.phase_function().flags(), mi.PhaseFunctionFlags.Microflake):
+        # (review238) Mitsuba's heterogeneous medium scales sigma_t by the microflakes' projected area along the
+        # ray (an sggx): the extinction depends on the direction; its lookups failed rcq's check against Mitsuba
+        # before ("the grid as reconstructed disagrees ...; please report this scene")
+        raise SceneError(f"the medium's phase function is a microflake model ({phase_name}: an sggx, or a blendphase "
+                         "of one): "
+                         "Mitsuba scales its extinction by the flakes' projected area along each ray, so it depends "
+                         "on the direction, and the ray caster takes one extinction field; render it with volpath, "
+                         "or give the medium an hg, rayleigh, tabphase or isotropic phase function")
     phase_g = None
-    if phase_name == "IsotropicPhaseFunction":
+    own, why = medium_phase(med.phase_function())
+    if own is not None:  # (review238) rayleigh, blendphase: Mitsuba's own eval and sample, as volpath's
+        phase_g = own
+    elif phase_name == "IsotropicPhaseFunction":
         phase_g = 0.0
     elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
         # hg's own check, g <= -1 || g >= 1, lets NaN through, and params.update() checks nothing
         if not -1.0 < phase_g < 1.0:
             raise SceneError(f"the medium's phase function 'g' must be a finite number in (-1, 1) (got {phase_g:g})")
-    return phase_name, phase_g
+    return phase_name, phase_g, why
 
 
 def _scale(params) -> float:
@@ -1468,7 +1501,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
             f"the 'sigma_t' grid of {shape_label(shape)} has {data.shape[3]} channels; the ray caster needs one (a "
             "scalar field; channels equal in every voxel are taken as it), and these differ. Select one channel "
             "when writing the .vol file, or (from Python) give "
-            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
+            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})." + RGB_EXTINCTION_HINT
         )
     if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
         data, device = np.ascontiguousarray(data[..., :1]), None
@@ -1480,7 +1513,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
     _check_finite(data, extremes, key)
     albedo, albedo_rgb, albedo_grid = _albedo(params, None)
     scale = _scale(params)
-    phase_name, phase_g = _phase(med, params)
+    phase_name, phase_g, phase_why = _phase(med, params)
     grid = Grid(
         data=data,
         to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
@@ -1494,6 +1527,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
         medium=med,
         phase_g=phase_g,
         phase_name=phase_name,
+        phase_why=phase_why,
     )
     grid._value_range = extremes  # finite: checked
     del data  # the grid holds it; store() may replace it by a view of the padded copy
