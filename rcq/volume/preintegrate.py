@@ -72,6 +72,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.backend import device_array
+from rcq.optics.clamp import max_of
 from rcq.optics.opacity import neg_log1m, one_minus_exp
 from rcq.optics.transfer import segment_interpolants
 from rcq.volume.channels import scatter_channels
@@ -1263,17 +1264,23 @@ def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_ta
     k_3, k1_3, t_3, rc3, ra3 = lookup(dr.fma(dr.fma(0.75, width, u), d, s0), C0, A0)
     c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
     c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-    with dr.resume_grad():
-        r1, r3 = mi.Float(dr.detach(ra1)), mi.Float(dr.detach(ra3))
-        dr.enable_grad(r1, r3)
-        P, dtau, ex, w_a, w_b, scale = _piece_terms(r1, r3, c_a, c_b, d, width, lam, opq)
-        P0, dtau0, ex0 = mi.Color3f(dr.detach(P)), mi.Float(dr.detach(dtau)), mi.Float(dr.detach(ex))
+    if HAND_REVERSE:
+        P0, dtau0, ex0, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
         C_after = C + T * P0
         coef = g_tau - dr.dot(gC, Ct - C_after)
-        loss = T * dr.dot(gC, P) + dr.select(coef != 0.0, coef * dtau, 0.0)
-        dr.backward_from(loss, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
-        g1, g3 = dr.grad(r1), dr.grad(r3)
-        w_a, w_b, scale = dr.detach(w_a), dr.detach(w_b), dr.detach(scale)
+        g1, g3 = _piece_reverse(ra1, ra3, c_a, c_b, d, width, lam, opq, T * gC, dr.select(coef != 0.0, coef, 0.0))
+    else:
+        with dr.resume_grad():
+            r1, r3 = mi.Float(dr.detach(ra1)), mi.Float(dr.detach(ra3))
+            dr.enable_grad(r1, r3)
+            P, dtau, ex, w_a, w_b, scale = _piece_terms(r1, r3, c_a, c_b, d, width, lam, opq)
+            P0, dtau0, ex0 = mi.Color3f(dr.detach(P)), mi.Float(dr.detach(dtau)), mi.Float(dr.detach(ex))
+            C_after = C + T * P0
+            coef = g_tau - dr.dot(gC, Ct - C_after)
+            loss = T * dr.dot(gC, P) + dr.select(coef != 0.0, coef * dtau, 0.0)
+            dr.backward_from(loss, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+            g1, g3 = dr.grad(r1), dr.grad(r3)
+            w_a, w_b, scale = dr.detach(w_a), dr.detach(w_b), dr.detach(scale)
     ok = dr.isfinite(g1) & dr.isfinite(g3)
     sent = _sent_also(u)
     if sent is not None:
@@ -1285,6 +1292,185 @@ def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_ta
               for ch in range(3)]
     _hat_scatter_points(K, shares + [(g1, g3)], (k_1, k1_1, t_1), (k_3, k1_3, t_3), pts)
     return C_after, T * ex0, tau + dtau0, ~ok
+
+
+#: (review232) :func:`_fused_piece` takes its piece's opacity derivatives from :func:`_piece_reverse`, a hand-written
+#: reverse pass of :func:`_piece_terms` (the same derivative conventions as Dr.Jit's AD of it, within a few float32
+#: roundings of the terms; ``tests/test_review232.py``); False: Dr.Jit's AD traces the reverse pass in each walk
+#: kernel (the code before: 1476 of the fused walk kernels' 3422 operations, review229)
+HAND_REVERSE = True
+
+
+def _ome_slope(t):
+    """The derivative Dr.Jit's AD gives :func:`~rcq.optics.opacity.one_minus_exp` at t: 0 where t <= 0 (its
+    ``dr.maximum(t, 0)`` passes no derivative at the tie), else :math:`e^{-t}` (the series below 1/16 differentiates
+    to :math:`\\sum_{k<6} (-t)^k/k!`, within :math:`t^6/720 < 10^{-10}` of it), by the function's own expression
+    (``exp(-max(t, 0))``: the same variable as the primal's in the kernel)."""
+    return dr.select(t > 0.0, dr.exp(-max_of(t, 0.0)), 0.0)
+
+
+def _piece_reverse(ra1, ra3, c_a, c_b, d, width, lam, opq, gP, gD):
+    r"""``(g1, g3)``: the derivatives of :math:`L = g_P\cdot P + g_D\,\Delta\tau` (``gP`` a colour, ``gD`` a
+    float, both constants) by the piece's quarter points' unclipped opacities ``ra1``, ``ra3``, where ``(P,
+    dtau)`` are :func:`_piece_terms`' of the same arguments; the reverse pass written out (review232), which
+    :func:`_fused_piece` took from Dr.Jit's AD before (:data:`HAND_REVERSE`).
+
+    It recomputes the forward's values by the forward's own expressions (Dr.Jit merges the equal ones with the
+    primal's in the kernel) and carries the adjoints back through them, :math:`\bar v` for
+    :math:`\partial L/\partial v`. With :math:`G_a = g_P\cdot c_a`, :math:`G_b = g_P\cdot c_b` and P = scale
+    (W_a c_a + W_b c_b): :math:`\bar W_a = \mathrm{scale}\,G_a`, :math:`\bar W_b = \mathrm{scale}\,G_b`, and
+    :math:`\bar x \mathrel{+}= W_a G_a + W_b G_b` where scale = x (small x). Each Gauss-Legendre node t of
+    :func:`_linear_weights` (weight w_g, depth :math:`\tau_g = \lambda w\,t_g`, :math:`e_g = e^{-\tau_g}`):
+    W_a's term :math:`w_g w_a` and W_b's :math:`w_g e_g w_b` (where e_g > 0) give :math:`\bar w_a = w_g\bar W_a`,
+    :math:`\bar w_b = w_g e_g\bar W_b`, :math:`\bar e_g = w_g w_b\bar W_b`; small x: :math:`w_a = \rho\,g(x\rho)`,
+    :math:`w_b = \sigma g(x\sigma)` (:math:`\sigma = 1 - \rho`) give :math:`\bar\rho = \bar w_a(g + y g')(x\rho) -
+    \bar w_b(g + y g')(x\sigma)` and :math:`\bar x \mathrel{+}= \bar w_a\rho^2 g'(x\rho) + \bar w_b\sigma^2
+    g'(x\sigma)`, :math:`g' = -1/2 + y/3 - y^2/8`; else :math:`w_a = 1 - e^{-\tau_g}`, :math:`w_b = 1 -
+    e^{-(x - \tau_g)}` give :math:`\bar\tau_g = \bar w_a e^{-\tau_g} - \bar w_b e^{-(x-\tau_g)}` and :math:`\bar x
+    \mathrel{+}= \bar w_b e^{-(x-\tau_g)}` (:func:`_ome_slope`: 0 at a depth <= 0, as the AD's maximum), and
+    :math:`\bar\tau_g \mathrel{-}= \bar e_g e_g`. :math:`\rho = \mathrm{clip}(t_g/\bar m)` passes :math:`\bar\rho /
+    \bar m` to t_g and :math:`\bar\rho\,t_g` to :math:`1/\bar m` where the clip passes a derivative (Dr.Jit's clip,
+    a maximum then a minimum: on (0, 1], not at 0, at 1 yes). :math:`\bar t_g = \lambda w\,\bar\tau_g +` that, to
+    :math:`t_\mathrm{near} = t(B + r^2/6 + r^4/20)` (``near``, m > 0; B the node's :math:`-\ln(1 - h)` by the
+    series, derivative :math:`1/(1 - h)` for h > 0, 0 at h = 0 as the AD's clip, else :math:`-\ln m`) or to
+    :math:`t_\mathrm{far} = t - (w_t\ln w_t - w_a\ln w_a)/\Delta w`, and on through :math:`\ln`, r = (t/2)Δw/m,
+    :math:`m = w_a + (t/2)\Delta w`, :math:`w_t = w_a + t\,\Delta w` and :math:`h = a_a + (t/2)(a_b - a_a)` to
+    :math:`w_a = 1 - a_a` and :math:`\Delta w = a_a - a_b`. The depth :math:`x = \lambda w\,\bar m` (w > 0) then
+    takes :math:`\bar x + g_D` to the mean :math:`\bar m`, as does :math:`1/\bar m` (:math:`-\overline{1/\bar m}
+    /\bar m^2`, m > 0); none where the mean was set to :data:`SLIVER_MEAN`. :func:`_mean_neg_log1m`: its series
+    :math:`-\ln(1 - (a_a + a_b)/2) + r^2/6 + r^4/20 + r^6/42 + r^8/72`, r = (a_a - a_b)/(w_a + w_b), or its
+    direct :math:`1 - (w_b\ln w_b - w_a\ln w_a)/(w_b - w_a)` (:math:`(w\ln w)' = \ln w + 1`, w > 0), nothing
+    where both ends are opaque. The ends' clips (``clip01``) pass 1; :math:`a_a = 1.5 a_1 - 0.5 a_3`, :math:`a_b
+    = 1.5 a_3 - 0.5 a_1` (both a_1 where d = 0) and the quarter points' ``dr.clip`` (derivative on (0, 1]) give g1
+    and g3. Where the AD multiplied an adjoint of 0 by an infinite partial (a branch not taken), Dr.Jit gives 0;
+    here the branches not taken are selected out, so the same 0."""
+    xs, ws = _gauss_legendre(4)
+    # the forward (the expressions of _piece_terms, _mean_neg_log1m and _linear_weights)
+    a1, a3 = dr.clip(ra1, 0.0, 1.0), dr.clip(ra3, 0.0, 1.0)
+    flat = d == 0.0
+    a_a = dr.select(flat, a1, clip01(1.5 * a1 - 0.5 * a3))
+    a_b = dr.select(flat, a1, clip01(1.5 * a3 - 0.5 * a1))
+    aa, ab = clip01(a_a), clip01(a_b)
+    wa, wb = 1.0 - aa, 1.0 - ab
+    s = wa + wb
+    pos = s > 0.0
+    s1 = dr.select(pos, s, 1.0)
+    r = dr.select(pos, (aa - ab) / s1, 0.0)
+    r2 = r * r
+    hs = 0.5 * (aa + ab)
+    series = neg_log1m(hs) + r2 * (1.0 / 6.0 + r2 * (1.0 / 20.0 + r2 * (1.0 / 42.0 + r2 / 72.0)))
+    lwa = dr.log(dr.select(wa > 0.0, wa, 1.0))
+    lwb = dr.log(dr.select(wb > 0.0, wb, 1.0))
+    xla = dr.select(wa > 0.0, wa * lwa, 0.0)
+    den = dr.select(wb != wa, wb - wa, 1.0)
+    num = dr.select(wb > 0.0, wb * lwb, 0.0) - xla
+    use_series = dr.abs(r) < 0.1
+    mean0 = dr.select(s <= 0.0, dr.inf, dr.select(use_series, series, 1.0 - num / den))
+    sliver = (mean0 == dr.inf) & (d != 0.0) & ~opq
+    mean = dr.select(sliver, SLIVER_MEAN, mean0)
+    lw = mi.Float(lam * width)
+    x = dr.select(width > 0.0, lw * mean, 0.0)
+    small = x < 1e-2
+    inv_mean = dr.select(mean > 0.0, dr.rcp(dr.select(mean > 0.0, mean, 1.0)), 0.0)
+    dw = aa - ab
+    g = lambda y: dr.fma(y, dr.fma(y, dr.fma(y, -1.0 / 24.0, 1.0 / 6.0), -0.5), 1.0)  # noqa: E731
+    g_slope = lambda y: dr.fma(y, dr.fma(y, -1.0 / 8.0, 1.0 / 3.0), -0.5)  # noqa: E731
+    nodes, W_a, W_b = [], mi.Float(0.0), mi.Float(0.0)
+    for xg, wg in zip((0.5 * (xs + 1.0)).tolist(), (0.5 * ws).tolist(), strict=True):
+        wt = dr.fma(xg, dw, wa)
+        m = wa + 0.5 * xg * dw
+        m1 = dr.select(m > 0.0, m, 1.0)
+        rn = dr.select(m > 0.0, 0.5 * xg * dw / m1, 0.0)
+        near = dr.abs(rn) < 0.1
+        arg = dr.select(near, m, wt)
+        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
+        rn2 = rn * rn
+        hm = aa + 0.5 * xg * (ab - aa)
+        low = hm < 0.0625
+        t_near = xg * (dr.select(low, neg_log1m(hm), -lg) + rn2 * (1.0 / 6.0 + rn2 / 20.0))
+        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
+        dwn = dr.select(near, 1.0, dw)
+        quot = (xlt - xla) / dwn
+        tg = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), xg - quot)
+        tau_g = dr.select(lw > 0.0, lw * tg, 0.0)
+        eg = dr.exp(-tau_g)
+        v = tg * inv_mean
+        rho = dr.select(inv_mean > 0.0, dr.clip(v, 0.0, 1.0), 0.0)
+        y1, y2 = x * rho, x * (1.0 - rho)
+        w_a = dr.select(small, rho * g(y1), one_minus_exp(tau_g))
+        yb = x - tau_g
+        w_b = dr.select(small, (1.0 - rho) * g(y2), one_minus_exp(yb))
+        W_a += wg * w_a
+        W_b += dr.select(eg > 0.0, wg * eg * w_b, 0.0)
+        nodes.append((xg, wg, wt, m, m1, rn, near, arg, lg, hm, low, xlt, dwn, quot, tg, tau_g, eg, v, rho, y1, y2,
+                      w_b, yb))
+    # the reverse
+    G_a, G_b = dr.dot(gP, c_a), dr.dot(gP, c_b)
+    scale = dr.select(small, x, 1.0)
+    bWa, bWb = scale * G_a, scale * G_b
+    bx = dr.select(small, W_a * G_a + W_b * G_b, 0.0)
+    b_inv, b_xla, b_wa, b_dw, b_aa, b_ab = (mi.Float(0.0) for _ in range(6))
+    for (xg, wg, wt, m, m1, rn, near, arg, lg, hm, low, xlt, dwn, quot, tg, tau_g, eg, v, rho, y1, y2, w_b,
+         yb) in nodes:
+        bwa = wg * bWa
+        seen = eg > 0.0
+        bwb = dr.select(seen, wg * eg * bWb, 0.0)
+        b_eg = dr.select(seen, wg * w_b * bWb, 0.0)
+        s1p, s2p = g_slope(y1), g_slope(y2)
+        b_rho = dr.select(small, bwa * dr.fma(y1, s1p, g(y1)) - bwb * dr.fma(y2, s2p, g(y2)), 0.0)
+        sig = 1.0 - rho
+        b_y = dr.select(small, 0.0, bwb * _ome_slope(yb))
+        bx += dr.select(small, bwa * rho * rho * s1p + bwb * sig * sig * s2p, b_y)
+        b_tau = dr.select(small, 0.0, bwa * _ome_slope(tau_g) - b_y) - b_eg * eg
+        live = (inv_mean > 0.0) & (v > 0.0) & (v <= 1.0)
+        b_tg = dr.select(live, b_rho * inv_mean, 0.0) + dr.select(lw > 0.0, b_tau * lw, 0.0)
+        b_inv += dr.select(live, b_rho * tg, 0.0)
+        b_tn = dr.select(near & (m > 0.0), b_tg, 0.0)
+        b_tf = dr.select(near, 0.0, b_tg)
+        # t_far = t - quot, quot = (xlt - xla) / dw (~near: dwn = dw)
+        b_num = -b_tf / dwn
+        b_dw -= b_num * quot
+        b_xla -= b_num
+        ok_t = wt > 0.0
+        b_wt = dr.select(ok_t, b_num * lg, 0.0)
+        b_lg = dr.select(ok_t, b_num * wt, 0.0)
+        # t_near = t (B + r^2/6 + r^4/20) (near, m > 0: there arg = m, so one reciprocal of arg serves ln and rn)
+        b_B = xg * b_tn
+        b_r = 2.0 * rn * (b_B * (1.0 / 6.0 + rn * rn / 10.0))
+        b_hm = dr.select(low & (hm > 0.0), b_B / (1.0 - hm), 0.0)
+        b_lg -= dr.select(low, 0.0, b_B)
+        inv_arg = dr.select(arg > 0.0, dr.rcp(dr.select(arg > 0.0, arg, 1.0)), 0.0)
+        b_arg = b_lg * inv_arg
+        b_m = dr.select(near, b_arg, 0.0)
+        b_wt += dr.select(near, 0.0, b_arg)
+        # rn = (t/2) dw / m (b_r is 0 but where near and m > 0)
+        u_r = b_r * inv_arg
+        b_dw += (0.5 * xg) * u_r
+        b_m -= u_r * rn
+        b_wa += b_m + b_wt
+        b_dw += (0.5 * xg) * b_m + xg * b_wt
+        b_aa += b_hm * (1.0 - 0.5 * xg)
+        b_ab += b_hm * (0.5 * xg)
+    b_mean = dr.select(mean > 0.0, -b_inv * inv_mean * inv_mean, 0.0)
+    b_wa += dr.select(wa > 0.0, b_xla * (lwa + 1.0), 0.0)
+    b_mean += dr.select(width > 0.0, (bx + gD) * lw, 0.0)
+    b_m0 = dr.select(sliver, 0.0, b_mean)
+    # _mean_neg_log1m: the series or the direct form
+    ser, dire = pos & use_series, pos & ~use_series
+    b_hs = dr.select(ser & (hs > 0.0), b_m0 / (1.0 - hs), 0.0)
+    b_rm = 2.0 * r * dr.select(ser, b_m0 * (1.0 / 6.0 + r2 * (1.0 / 10.0 + r2 * (1.0 / 14.0 + r2 / 18.0))), 0.0)
+    b_n = dr.select(pos, b_rm / s1, 0.0)
+    b_s = dr.select(pos, -b_rm * r / s1, 0.0)
+    b_N = dr.select(dire, -b_m0 / den, 0.0)
+    b_den = dr.select(dire, b_m0 * (num / den) / den, 0.0)
+    b_wb = dr.select(wb > 0.0, b_N * (lwb + 1.0), 0.0) + b_den
+    b_wa += dr.select(wa > 0.0, -b_N * (lwa + 1.0), 0.0) - b_den + b_s
+    b_wb += b_s
+    b_aa += 0.5 * b_hs + b_n + b_dw - b_wa
+    b_ab += 0.5 * b_hs - b_n - b_dw - b_wb
+    b_a1 = dr.select(flat, b_aa + b_ab, 1.5 * b_aa - 0.5 * b_ab)
+    b_a3 = dr.select(flat, 0.0, 1.5 * b_ab - 0.5 * b_aa)
+    return (dr.select((ra1 > 0.0) & (ra1 <= 1.0), b_a1, 0.0), dr.select((ra3 > 0.0) & (ra3 <= 1.0), b_a3, 0.0))
 
 
 @dr.syntax
