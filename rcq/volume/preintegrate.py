@@ -1402,16 +1402,14 @@ def _piece_reverse(ra1, ra3, c_a, c_b, d, width, lam, opq, gP, gD):
         w_b = dr.select(small, (1.0 - rho) * g(y2), one_minus_exp(yb))
         W_a += wg * w_a
         W_b += dr.select(eg > 0.0, wg * eg * w_b, 0.0)
-        nodes.append((xg, wg, wt, m, m1, rn, near, arg, lg, hm, low, xlt, dwn, quot, tg, tau_g, eg, v, rho, y1, y2,
-                      w_b, yb))
+        nodes.append((xg, wg, wt, m, rn, near, arg, lg, hm, low, dwn, quot, tg, tau_g, eg, v, rho, y1, y2, w_b, yb))
     # the reverse
     G_a, G_b = dr.dot(gP, c_a), dr.dot(gP, c_b)
     scale = dr.select(small, x, 1.0)
     bWa, bWb = scale * G_a, scale * G_b
     bx = dr.select(small, W_a * G_a + W_b * G_b, 0.0)
     b_inv, b_xla, b_wa, b_dw, b_aa, b_ab = (mi.Float(0.0) for _ in range(6))
-    for (xg, wg, wt, m, m1, rn, near, arg, lg, hm, low, xlt, dwn, quot, tg, tau_g, eg, v, rho, y1, y2, w_b,
-         yb) in nodes:
+    for xg, wg, wt, m, rn, near, arg, lg, hm, low, dwn, quot, tg, tau_g, eg, v, rho, y1, y2, w_b, yb in nodes:
         bwa = wg * bWa
         seen = eg > 0.0
         bwb = dr.select(seen, wg * eg * bWb, 0.0)

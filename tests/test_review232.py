@@ -1,0 +1,241 @@
+r"""review232: the fused walk's piece reverse pass written out, not traced by Dr.Jit's AD (issue 17, goal 3).
+
+A user differentiates a 64-point TF's colours and opacities with ``order="preintegrated"`` (the MNI scan, 256^2,
+``benchmarks/grad_cost_preintegrated.py``): the gradient cost 4.71 forward renders idle (session 25; goal 3: at most
+3). In the table adjoint's two fused walk kernels, Dr.Jit's AD of each piece's :func:`_piece_terms` (the reverse
+pass of ``_mean_neg_log1m``, ``_linear_weights``' quadrature and the clips) was 1476 of 3422 operations and 38 % of
+their time (BENCHMARKS.md review229). ``rcq.volume.preintegrate.HAND_REVERSE`` takes the two quarter points'
+opacity derivatives from :func:`_piece_reverse`, the reverse pass written out (derived in its docstring): the piece
+and its reverse pass 1848 operations, not 2744; the walk kernels 2631 and 2605 operations (BENCHMARKS.md review232
+for the times). False: the AD, as before.
+
+What must not change: the derivative conventions of the AD path at the clamps (Dr.Jit's ``dr.clip`` passes a
+derivative on (0, 1], not at 0; ``clip01`` passes 1; a ``dr.maximum`` at a tie passes none; a branch a select did
+not take adds nothing, as Dr.Jit's zero adjoint times an infinite partial is 0) and where the pass is not finite
+(those pieces go to the forward passes). Checked here:
+
+- **The derivation**, in float64 (the module's ``mi.Float`` taken as ``mi.Float64`` for both: no float32 rounding
+  hides an error): the hand pass against Dr.Jit's AD of the same :func:`_piece_terms` on 30 000 pieces, random and
+  hard (opacities 0, 1, an ulp inside them, 1/16, equal and nearly equal ends, below 0 and above 1, d = 0, width 0,
+  opaque intervals): within :math:`(10^{-8} + 64\cdot 2^{-53}/(1 - a))(|g| + S)`, :math:`S = (\sum|g_P| +
+  |g_D|)\,\lambda w` the scale of the piece's terms, a its largest opacity: the two differ by the series'
+  derivatives (``neg_log1m``'s series differentiates to :math:`(1 - a^7)/(1 - a)` where this pass takes
+  :math:`1/(1 - a)`, :math:`a^7 < 3.8\cdot10^{-9}` below 1/16; ``one_minus_exp``'s within :math:`10^{-10}`) and
+  by float64 roundings amplified by the depth's condition near opaque; measured 2.6e-9 of |g| + S away from
+  opaque, 1.3e-8 at a = 1 - 6e-8. Finite in the same pieces.
+- **Float32**: the same pieces in float32 against the float64 AD: the hand pass no further than the float32 AD
+  (its error over the AD's in quantiles, within 1 % of it and 8 ulps of the scale).
+- **tf_adjoint** with the switch on against off (review185's six cases and a 64-point one, both methods): within
+  :math:`2^{-20}` of the largest component: each piece's two derivatives are float32 sums of the same terms in
+  another order (a few roundings of the terms, which a random sign makes cancel in the float64 sums); measured
+  up to 2.4e-7 (4 float32 ulps of the largest), and up to 1.3e-6 at a point of opacity exactly 1, where
+  the condition 1/(1 - alpha) of the pieces next to it amplifies each rounding (allowed 2^-14 there).
+- **Against the float64 twin**: review159's central differences with a 64-point TF (f = 1, table 32), the switch
+  on, every colour and opacity within review159's TOL of max|fd|.
+
+How the tests were checked to fail (BENCHMARKS.md review232): the reverse broken on purpose (a clip's derivative
+taken at 0 too, the :math:`w_a\ln w_a` term's adjoint left out, a sign in the mean's series) fails the float64
+check by orders of magnitude; without :data:`HAND_REVERSE` the tests of the switch compare AD with AD.
+"""
+
+from __future__ import annotations
+
+import types
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+HARD = np.array([0.0, 1.0, 1e-7, 1.0 - 6e-8, 0.5, -0.1, 1.2, 0.03, 0.0625, 0.999, 0.9999999, 1e-3])
+
+
+def _pieces(rng, N=30_000):
+    """Random and hard pieces: (ra1, ra3, d, width, opq, c_a, c_b, gP, gD) as float64 NumPy (float32 values)."""
+
+    def pick():
+        v = rng.uniform(-0.05, 1.05, N)
+        h = rng.uniform(size=N) < 0.3
+        v[h] = rng.choice(HARD, h.sum())
+        return v
+
+    ra1 = pick()
+    ra3 = np.where(rng.uniform(size=N) < 0.15, ra1, pick())
+    near = rng.uniform(size=N) < 0.2
+    ra3[near] = np.clip(ra1[near] * (1 + rng.normal(0, 0.03, near.sum())), -0.01, 1.01)
+    d = rng.choice([0.0, 0.3, -0.2, 1e-3], N)
+    width = np.where(rng.uniform(size=N) < 0.1, 0.0, 10 ** rng.uniform(-5, 0, N))
+    opq = rng.uniform(size=N) < 0.1
+    c_a, c_b = rng.uniform(0, 1, (3, N)), rng.uniform(0, 1, (3, N))
+    gP = rng.normal(size=(3, N))
+    gD = np.where(rng.uniform(size=N) < 0.2, 0.0, rng.normal(size=N))
+    f32 = lambda a: a.astype(np.float32).astype(np.float64)  # noqa: E731
+    return [f32(v) for v in (ra1, ra3, d, width)] + [opq] + [f32(v) for v in (c_a, c_b, gP, gD)]
+
+
+def _both(pieces, lam, wide: bool):
+    """``(AD (g1, g3), hand (g1, g3))`` of the pieces, in float64 (``wide``: the module's mi.Float as Float64) or
+    float32."""
+    from rcq.volume import preintegrate as P
+
+    ra1, ra3, d, width, opq, c_a, c_b, gP, gD = pieces
+    Fl, Col = (mi.Float64, mi.Color3d) if wide else (mi.Float, mi.Color3f)
+    F = lambda a: Fl(a)  # noqa: E731
+    C3 = lambda a: Col(F(a[0]), F(a[1]), F(a[2]))  # noqa: E731
+    L = dr.opaque(Fl, float(np.float32(lam)))
+    real = P.mi
+    if wide:
+        P.mi = types.SimpleNamespace(Float=mi.Float64, Color3f=mi.Color3d, Bool=mi.Bool)
+    try:
+        r1, r3 = F(ra1), F(ra3)
+        dr.enable_grad(r1, r3)
+        Pc, dtau, *_ = P._piece_terms(r1, r3, C3(c_a), C3(c_b), F(d), F(width), L, mi.Bool(opq))
+        loss = dr.dot(C3(gP), Pc) + dr.select(F(gD) != 0.0, F(gD) * dtau, 0.0)
+        dr.backward_from(loss)
+        ad = np.array(dr.grad(r1)), np.array(dr.grad(r3))
+        with dr.suspend_grad():
+            hand = [np.array(v) for v in P._piece_reverse(F(ra1), F(ra3), C3(c_a), C3(c_b), F(d), F(width), L,
+                                                          mi.Bool(opq), C3(gP), F(gD))]
+    finally:
+        P.mi = real
+    return ad, hand
+
+
+def _scale(pieces, lam):
+    ra1, ra3, d, width, opq, c_a, c_b, gP, gD = pieces
+    return (np.abs(gP).sum(axis=0) + np.abs(gD)) * np.float32(lam) * width
+
+
+def _condition(pieces):
+    """1/(1 - a) of the piece's largest opacity (its quarter points' and ends', clipped; 1e300 where opaque)."""
+    a1, a3 = np.clip(pieces[0], 0, 1), np.clip(pieces[1], 0, 1)
+    a = np.max([a1, a3, np.clip(1.5 * a1 - 0.5 * a3, 0, 1), np.clip(1.5 * a3 - 0.5 * a1, 0, 1)], axis=0)
+    with np.errstate(divide="ignore"):
+        return np.minimum(1.0 / (1.0 - a), 1e300)
+
+
+@pytest.mark.parametrize("lam", [1.7, 0.25, 6.0])
+def test_the_hand_reverse_is_the_ads_derivative_in_float64(rng, lam):
+    """The derivation (module docstring): float64, hand against AD, the same finite pieces, within (1e-8 + 64
+    2^-53 / (1 - a)) (|g| + S), a the piece's largest opacity: the float64 roundings of the two passes, amplified by
+    the depth's condition 1/(1 - a) near opaque (measured 1.3e-8 of |g| + S at a = 1 - 6e-8)."""
+    pieces = _pieces(rng)
+    ad, hand = _both(pieces, lam, wide=True)
+    S = _scale(pieces, lam)
+    bound = 1e-8 + 64 * 2.0 ** -53 * _condition(pieces)
+    worst = 0.0
+    for a, h in zip(ad, hand, strict=True):
+        assert np.array_equal(np.isfinite(a), np.isfinite(h))
+        ok = np.isfinite(a)
+        assert ok.mean() > 0.9
+        worst = max(worst, float((np.abs(h - a) / ((np.abs(a) + S + 1e-300) * bound))[ok].max()))
+        assert np.abs(a[ok]).max() > 1.0 and (a[ok] == 0).mean() < 0.5  # (the pieces' derivatives are not all 0)
+    print(f"lam {lam}: max |hand - AD| / ((|AD| + S) bound) = {worst:.2e}")
+    assert worst <= 1.0
+
+
+def test_the_hand_reverse_in_float32_is_as_near_the_float64_as_the_ad(rng):
+    """Float32: the hand pass and the AD against the float64 AD, their errors over |g| + S: the hand's median,
+    99th and largest within 1 % of the AD's plus 8 ulps (each evaluates the same float32 terms in another order)."""
+    pieces = _pieces(rng)
+    ref = _both(pieces, 1.7, wide=True)[0]
+    ad, hand = _both(pieces, 1.7, wide=False)
+    S = _scale(pieces, 1.7)
+    for r, a, h in zip(ref, ad, hand, strict=True):
+        ok = np.isfinite(r) & np.isfinite(a)
+        assert np.array_equal(np.isfinite(a), np.isfinite(h))
+        ea, eh = [(np.abs(v - r) / (np.abs(r) + S + 1e-30))[ok] for v in (a, h)]
+        for q in (0.5, 0.99, 1.0):
+            assert np.quantile(eh, q) <= 1.01 * np.quantile(ea, q) + 8 * 2.0 ** -24, q
+
+
+def _review185():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_review185_for_232", Path(__file__).with_name("test_review185.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _tf64(rng, hard=True):
+    """A 64-point linear TF; ``hard``: opacities 0 and 1 and colours 0 and 1 at some points (else all inside
+    (0.05, 0.95): central differences step both ways)."""
+    from rcq.optics.transfer import LinearTF
+
+    K = 64
+    x = np.r_[0.0, np.sort(rng.uniform(0.02, 0.98, K - 2)), 1.0]
+    a = rng.uniform(0.05, 0.9, K)
+    c = rng.uniform(0.05, 0.95, (K, 3))
+    if hard:
+        a[[3, 17, 40]] = 0.0
+        a[[9, 30]] = 1.0
+        c[[5, 22], 0] = 1.0
+        c[[6, 23], 1] = 0.0
+    return LinearTF(np.c_[x, c, a])
+
+
+@pytest.mark.parametrize("method", ["shared", "reverse"])
+@pytest.mark.parametrize("case", list(range(6)) + ["K64"])
+def test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad(rng, monkeypatch, method, case):
+    """tf_adjoint given the table (the fused walk), HAND_REVERSE on against off: within 2^-20 of the largest
+    component (module docstring), on review185's six cases and a 64-point TF (table 48, step 1.3); at a point of
+    opacity exactly 1 (review185: its derivative integrates 1/(1 - alpha) up to the point, each rounding amplified
+    by that condition) finite and within 2^-14 (measured up to 1.3e-6; elsewhere 2.4e-7); the colours' share does not
+    take the pass (the same bits)."""
+    from rcq.volume import preintegrate as P
+    from rcq.volume.preintegrate import PreintegrationTable
+
+    mod = _review185()
+    if case == "K64":
+        tf, n, length = _tf64(rng), 48, 1.3
+    else:
+        K, n, length, hard, x = mod.CASES[case]
+        tf = mod._tf(rng, K, hard, x)
+    g, gt = mod._adjoints(rng, n)
+    table = PreintegrationTable(tf, 0.0, 1.0, n, length)
+    totals = (table.texture.tensor().array, None if table.depth is None else table.depth.tensor().array)
+    gt = gt if table.depth is not None else None
+    monkeypatch.setattr(P, "HAND_REVERSE", False)
+    before = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    monkeypatch.setattr(P, "HAND_REVERSE", True)
+    after = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    big = max(np.abs(before[0]).max(), np.abs(before[1]).max())
+    assert np.abs(before[1]).max() > 0.1 * big
+    one = tf.points[:, 4] >= 1.0
+    diff = np.abs(after[1] - before[1])[~one].max() / big
+    at_one = np.abs(after[1] - before[1])[one].max() / big if one.any() else 0.0
+    print(f"case {case} {method}: opacities {diff:.2e} of the largest, at an opacity of 1 {at_one:.2e}")
+    assert diff <= 2.0 ** -20
+    assert np.isfinite(after[1]).all() and at_one <= 2.0 ** -14
+    assert np.abs(after[0] - before[0]).max() <= 1e-12 * big
+    assert not np.array_equal(after[1], before[1])  # (the switch took the other pass)
+
+
+def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
+    """review159's check (mi.render's TF gradient against the float64 twin's central differences, every colour and
+    opacity within its TOL of max|fd|; f = 1, table 32) with a 64-point TF and the switch on, both table adjoints."""
+    from rcq.volume import preintegrate as P
+    from tests.test_gradients import _clear_preintegrated_rays, _fd, _reverse, _scene
+    from tests.test_review159 import TOL
+
+    tf = _tf64(np.random.default_rng(7), hard=False)
+    pts = "; ".join(" ".join(f"{v:.9g}" for v in row) for row in tf.points)
+    integrator = {"tf": "linear", "tf_points": pts, "order": "preintegrated", "preintegration_table": 32}
+    data = np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32)
+    data[0, 0, 0], data[-1, -1, -1] = 0.0, 1.0
+    o, d = _clear_preintegrated_rays(rng, _scene(rng, integrator, data=data)[0], h=1e-4)
+    dL = rng.uniform(0, 1, (48, 3))
+    monkeypatch.setattr(P, "HAND_REVERSE", True)
+    for method in ("shared", "reverse"):
+        monkeypatch.setattr(P, "TF_ADJOINT", method)
+        for kind in ("tf_points_alpha", "tf_points_color"):
+            scene, _ = _scene(rng, integrator, data=data)
+            g = _reverse(scene, f"integrator.{kind}", o, d, dL)
+            fd = _fd(scene, kind, o, d, dL, h=1e-4)
+            g = g.reshape(fd.shape)
+            err = np.abs(g - fd).max() / np.abs(fd).max()
+            print(f"{method} {kind}: max|g - fd| / max|fd| = {err:.2e} (max|fd| {np.abs(fd).max():.3g})")
+            assert np.abs(fd).max() > 1e-3
+            assert err < TOL, (method, kind)
