@@ -9,6 +9,10 @@ ratio, the walk kernels' time and operation counts (Dr.Jit's kernel history insi
 gradients over the largest component.
 
     python benchmarks/review232_ab.py [--points 64] [--repeats 7] [--json results-review232-ab-64.json]
+        [--switch HAND_REVERSE]
+
+``--switch``: the module-level switch of ``rcq.volume.preintegrate`` alternated (False against True), by default
+``HAND_REVERSE``; the other switches as shipped.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=64, help="the TF's points (0: the scan's own 7)")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--switch", default="HAND_REVERSE", help="the rcq.volume.preintegrate switch alternated")
     add_variant(ap)
     args = ap.parse_args(argv)
     import rcq
@@ -61,13 +66,16 @@ def main(argv=None) -> int:
         walk.append((sum(x["execution_time"] for x in big) / 1e3, [x.get("operation_count") for x in big]))
         return out
 
+    if not isinstance(getattr(P, args.switch, None), bool):
+        raise SystemExit(f"--switch: {args.switch!r} is not a switch (a bool) of rcq.volume.preintegrate")
+    shipped = getattr(P, args.switch)
     P.tf_adjoint = timed
     arms = {"off": False, "on": True}
     fw, gr, wk, ops, grads = [], {a: [] for a in arms}, {a: [] for a in arms}, {}, {}
     try:
         forward()
         for a, v in arms.items():
-            P.HAND_REVERSE = v
+            setattr(P, args.switch, v)
             grads[a] = np.concatenate([np.ravel(x) for x in grad(arrays=True)])
         del walk[:]
         for i in range(args.repeats):
@@ -75,7 +83,7 @@ def main(argv=None) -> int:
             forward()
             fw.append(time.perf_counter() - t0)
             for a in (list(arms) if i % 2 == 0 else list(arms)[::-1]):
-                P.HAND_REVERSE = arms[a]
+                setattr(P, args.switch, arms[a])
                 t0 = time.perf_counter()
                 grad()
                 gr[a].append(time.perf_counter() - t0)
@@ -84,10 +92,11 @@ def main(argv=None) -> int:
                 del walk[:]
     finally:
         P.tf_adjoint = orig
-        P.HAND_REVERSE = True
+        setattr(P, args.switch, shipped)
     f = statistics.median(fw)
     med = {a: statistics.median(gr[a]) for a in arms}
-    out = {"points": args.points, "load": load0 + " -> " + load(), "forward_s": f, "forward_all": fw,
+    out = {"switch": args.switch, "points": args.points, "load": load0 + " -> " + load(), "forward_s": f,
+           "forward_all": fw,
            "max_diff_over_max": float(np.abs(grads["on"] - grads["off"]).max() / np.abs(grads["off"]).max())}
     for a in arms:
         out[a] = {"gradient_s": med[a], "ratio": med[a] / f, "gradient_all": gr[a],
@@ -96,7 +105,7 @@ def main(argv=None) -> int:
     print(f"{args.points} points, {args.res}^2, load {out['load']}: forward {f * 1e3:.1f} ms")
     for a in arms:
         q = out[a]
-        print(f"  HAND_REVERSE {a}: gradient {q['gradient_s'] * 1e3:.1f} ms = {q['ratio']:.2f}x forward; walk "
+        print(f"  {args.switch} {a}: gradient {q['gradient_s'] * 1e3:.1f} ms = {q['ratio']:.2f}x forward; walk "
               f"kernels {q['walk_kernels_least_s'] * 1e3:.1f} / {q['walk_kernels_s'] * 1e3:.1f} ms (least / median), "
               f"operations {q['walk_operations']}")
     print(f"  on / off: gradient {med['on'] / med['off']:.3f}, walk kernels "

@@ -239,3 +239,39 @@ def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
             print(f"{method} {kind}: max|g - fd| / max|fd| = {err:.2e} (max|fd| {np.abs(fd).max():.3g})")
             assert np.abs(fd).max() > 1e-3
             assert err < TOL, (method, kind)
+
+
+@pytest.mark.parametrize("case", [1, 4, "K64"])
+def test_node_series_changes_no_bit_of_the_table_its_derivatives_or_the_adjoints(rng, monkeypatch, one_thread, case):
+    """NODE_SERIES (_linear_weights' node depth below 1/16 by neg_log1m's clip and series alone, not neg_log1m,
+    whose logarithm that select never took): the table, its range derivatives (AD of the build, forward mode),
+    review159's lanes adjoint (forward mode), the fused walk's adjoint with the hand pass and with the AD, and
+    review175's reverse (AD, not fused) all bit for bit as with False (review185's hard cases, opacities 0 and 1,
+    and the 64-point TF; on one thread: the scatter-adds' order)."""
+    from rcq.volume import preintegrate as P
+
+    mod = _review185()
+    if case == "K64":
+        tf, n, length = _tf64(rng), 40, 1.3
+    else:
+        K, n, length, hard, x = mod.CASES[case]
+        tf = mod._tf(rng, K, hard, x)
+    g, gt = mod._adjoints(rng, n)
+
+    def adjoint(method, fused, hand=True):
+        monkeypatch.setattr(P, "HAND_REVERSE", hand)
+        table = P.PreintegrationTable(tf, 0.0, 1.0, n, length)
+        totals = (table.texture.tensor().array, None if table.depth is None else table.depth.tensor().array)
+        return P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt if table.depth is not None else None, method=method,
+                            totals=totals if fused else None)
+
+    runs = [lambda: P.build_tables(tf, 0.0, 1.0, n, length), lambda: P.range_derivatives(tf, 0.0, 1.0, n, length),
+            lambda: adjoint("lanes", False), lambda: adjoint("shared", True), lambda: adjoint("reverse", True),
+            lambda: adjoint("shared", True, hand=False), lambda: adjoint("reverse", False)]
+    for run in runs:
+        out = {}
+        for v in (False, True):
+            monkeypatch.setattr(P, "NODE_SERIES", v)
+            out[v] = [np.array(a) for a in run() if a is not None]
+        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(out[False], out[True], strict=True))
+        assert any(np.abs(np.nan_to_num(a)).max() > 0 for a in out[True])

@@ -72,7 +72,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.backend import device_array
-from rcq.optics.clamp import max_of
+from rcq.optics.clamp import clip_of, max_of
 from rcq.optics.opacity import neg_log1m, one_minus_exp
 from rcq.optics.transfer import segment_interpolants
 from rcq.volume.channels import scatter_channels
@@ -1387,7 +1387,7 @@ def _piece_reverse(ra1, ra3, c_a, c_b, d, width, lam, opq, gP, gD):
         rn2 = rn * rn
         hm = aa + 0.5 * xg * (ab - aa)
         low = hm < 0.0625
-        t_near = xg * (dr.select(low, neg_log1m(hm), -lg) + rn2 * (1.0 / 6.0 + rn2 / 20.0))
+        t_near = xg * (dr.select(low, _node_depth(hm), -lg) + rn2 * (1.0 / 6.0 + rn2 / 20.0))
         xlt = dr.select(wt > 0.0, wt * lg, 0.0)
         dwn = dr.select(near, 1.0, dw)
         quot = (xlt - xla) / dwn
@@ -2064,6 +2064,32 @@ def _gauss_legendre(nodes: int):
     return np.polynomial.legendre.leggauss(nodes)
 
 
+#: (review232) :func:`_linear_weights` takes a node's small mean opacity's depth (below 1/16) from
+#: :func:`_neg_log1m_small`, ``neg_log1m``'s clip and series alone: the same bits and derivatives there, without
+#: the logarithm of its other branch, which that select never took (4 logarithms a piece: 232 of the piece's 1382
+#: operations). False: ``neg_log1m`` (the code before)
+NODE_SERIES = True
+
+
+def _neg_log1m_small(a):
+    """:func:`~rcq.optics.opacity.neg_log1m` of an opacity below 1/16 (its ``LOG1P_SWITCH``): its clip to [0, 1] and
+    series, the same expressions, so the same bits and, under AD, the same derivative (the clip's: none at 0);
+    neg_log1m's logarithm, its final clamp and its selects pass these values through unchanged there."""
+    a = clip_of(a, 0.0, 1.0)
+    p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
+    p = dr.fma(a, p, 1.0 / 5.0)
+    p = dr.fma(a, p, 1.0 / 4.0)
+    p = dr.fma(a, p, 1.0 / 3.0)
+    p = dr.fma(a, p, 1.0 / 2.0)
+    p = dr.fma(a, p, 1.0)
+    return a * p
+
+
+def _node_depth(a):
+    """A node's depth of a mean opacity ``a`` below 1/16 (:data:`NODE_SERIES`)."""
+    return _neg_log1m_small(a) if NODE_SERIES else neg_log1m(a)
+
+
 def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
     r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
     from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
@@ -2100,7 +2126,7 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
         r2 = r * r
         # near: the mean of -ln w over [0, t] by its series about the mean m; small opacities through
         # neg_log1m (-ln m loses them where m rounds near 1)
-        t_near = xg * (dr.select(aa + 0.5 * xg * (ab - aa) < 0.0625, neg_log1m(aa + 0.5 * xg * (ab - aa)), -lg)
+        t_near = xg * (dr.select(aa + 0.5 * xg * (ab - aa) < 0.0625, _node_depth(aa + 0.5 * xg * (ab - aa)), -lg)
                        + r2 * (1.0 / 6.0 + r2 / 20.0))
         xlt = dr.select(wt > 0.0, wt * lg, 0.0)
         t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
