@@ -12,7 +12,8 @@ gradients over the largest component.
         [--switch HAND_REVERSE]
 
 ``--switch``: the module-level switch of ``rcq.volume.preintegrate`` alternated (False against True), by default
-``HAND_REVERSE``; the other switches as shipped.
+``HAND_REVERSE``, or a comma list of them, set together (``HAND_REVERSE,NODE_SERIES``: review232 against the code
+before); the other switches as shipped.
 """
 
 from __future__ import annotations
@@ -66,16 +67,22 @@ def main(argv=None) -> int:
         walk.append((sum(x["execution_time"] for x in big) / 1e3, [x.get("operation_count") for x in big]))
         return out
 
-    if not isinstance(getattr(P, args.switch, None), bool):
-        raise SystemExit(f"--switch: {args.switch!r} is not a switch (a bool) of rcq.volume.preintegrate")
-    shipped = getattr(P, args.switch)
+    names = args.switch.split(",")
+    for name in names:
+        if not isinstance(getattr(P, name, None), bool):
+            raise SystemExit(f"--switch: {name!r} is not a switch (a bool) of rcq.volume.preintegrate")
+    shipped = {name: getattr(P, name) for name in names}
+
+    def switch(v):
+        for name in names:
+            setattr(P, name, v)
     P.tf_adjoint = timed
     arms = {"off": False, "on": True}
     fw, gr, wk, ops, grads = [], {a: [] for a in arms}, {a: [] for a in arms}, {}, {}
     try:
         forward()
         for a, v in arms.items():
-            setattr(P, args.switch, v)
+            switch(v)
             grads[a] = np.concatenate([np.ravel(x) for x in grad(arrays=True)])
         del walk[:]
         for i in range(args.repeats):
@@ -83,7 +90,7 @@ def main(argv=None) -> int:
             forward()
             fw.append(time.perf_counter() - t0)
             for a in (list(arms) if i % 2 == 0 else list(arms)[::-1]):
-                setattr(P, args.switch, arms[a])
+                switch(arms[a])
                 t0 = time.perf_counter()
                 grad()
                 gr[a].append(time.perf_counter() - t0)
@@ -92,7 +99,8 @@ def main(argv=None) -> int:
                 del walk[:]
     finally:
         P.tf_adjoint = orig
-        setattr(P, args.switch, shipped)
+        for name, v in shipped.items():
+            setattr(P, name, v)
     f = statistics.median(fw)
     med = {a: statistics.median(gr[a]) for a in arms}
     out = {"switch": args.switch, "points": args.points, "load": load0 + " -> " + load(), "forward_s": f,
