@@ -1252,7 +1252,8 @@ def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_ta
     :func:`_carry_pieces`' carry of it (reverse, packet) done at once: its loss part :math:`T\,g_C\cdot P +
     c_\tau\,\Delta\tau`, :math:`c_\tau = g_\tau - g_C\cdot(C_t - C_{\le i})` (``Ct`` the entry's colour from the
     table), differentiated by the quarter points' opacities (one reverse pass of the piece's own primal: written out,
-    :func:`_piece_reverse`, with :data:`HAND_REVERSE`, else Dr.Jit's AD), and the colours' closed form, scatter-added into ``pts`` ((K, 4) float64, point-major, :func:`_hat_scatter_points`).
+    :func:`_piece_reverse`, with :data:`HAND_REVERSE`, else Dr.Jit's AD), and the colours' closed form,
+    scatter-added into ``pts`` ((K, 4) float64, point-major, :func:`_hat_scatter_points`).
     Returns ``(C, T, tau, bad)``: after the piece, and where its reverse pass was not finite (its opacities' share
     left out here, as :func:`_reverse_opacities` leaves it: the forward passes take those pieces). ``near``: ``(X,
     q)``, the TF's breaks and the piece's interval, for :func:`_lookup_near` (:data:`KNOWN_SEGMENT`)."""
