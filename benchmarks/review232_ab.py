@@ -4,9 +4,9 @@ The MNI scan (``grad_cost_preintegrated._scene``: its 7-point TF or that TF resa
 unshaded, f = 1): a forward render, then the gradient with ``rcq.volume.preintegrate.HAND_REVERSE`` off (Dr.Jit's AD
 traces the piece's reverse pass in the fused walk kernels, the code before) and on, alternated (the order turning
 each repeat) after a warm-up of each, ``--repeats`` times; medians, each arm's ratio over the forward render, their
-ratio, the walk kernels' time and operation counts (Dr.Jit's kernel history inside ``tf_adjoint``: the kernels over
-1000 operations and under 65 536 lanes, which are the replay's), and the largest difference of the two arms'
-gradients over the largest component.
+ratio (wall and the process's CPU seconds, all threads: less moved by other jobs' load), the walk kernels' time and
+operation counts (Dr.Jit's kernel history inside ``tf_adjoint``: the kernels over 1000 operations but the replay's,
+of 65 536 lanes), and the largest difference of the two arms' gradients over the largest component.
 
     python benchmarks/review232_ab.py [--points 64] [--repeats 7] [--json results-review232-ab-64.json]
         [--switch HAND_REVERSE]
@@ -79,6 +79,7 @@ def main(argv=None) -> int:
     P.tf_adjoint = timed
     arms = {"off": False, "on": True}
     fw, gr, wk, ops, grads = [], {a: [] for a in arms}, {a: [] for a in arms}, {}, {}
+    fw_cpu, gr_cpu = [], {a: [] for a in arms}
     try:
         forward()
         for a, v in arms.items():
@@ -86,14 +87,16 @@ def main(argv=None) -> int:
             grads[a] = np.concatenate([np.ravel(x) for x in grad(arrays=True)])
         del walk[:]
         for i in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             forward()
             fw.append(time.perf_counter() - t0)
+            fw_cpu.append(time.process_time() - c0)
             for a in (list(arms) if i % 2 == 0 else list(arms)[::-1]):
                 switch(arms[a])
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 grad()
                 gr[a].append(time.perf_counter() - t0)
+                gr_cpu[a].append(time.process_time() - c0)
                 wk[a].append(sum(w[0] for w in walk))
                 ops[a] = [o for w in walk for o in w[1]]
                 del walk[:]
@@ -101,22 +104,27 @@ def main(argv=None) -> int:
         P.tf_adjoint = orig
         for name, v in shipped.items():
             setattr(P, name, v)
-    f = statistics.median(fw)
+    f, f_cpu = statistics.median(fw), statistics.median(fw_cpu)
     med = {a: statistics.median(gr[a]) for a in arms}
     out = {"switch": args.switch, "points": args.points, "load": load0 + " -> " + load(), "forward_s": f,
-           "forward_all": fw,
+           "forward_all": fw, "forward_cpu_s": f_cpu,
            "max_diff_over_max": float(np.abs(grads["on"] - grads["off"]).max() / np.abs(grads["off"]).max())}
     for a in arms:
-        out[a] = {"gradient_s": med[a], "ratio": med[a] / f, "gradient_all": gr[a],
+        c = statistics.median(gr_cpu[a])
+        out[a] = {"gradient_s": med[a], "ratio": med[a] / f, "gradient_all": gr[a], "gradient_cpu_s": c,
+                  "ratio_cpu": c / f_cpu, "gradient_cpu_all": gr_cpu[a],
                   "walk_kernels_s": statistics.median(wk[a]), "walk_kernels_least_s": min(wk[a]),
                   "walk_kernels_all": wk[a], "walk_operations": ops[a]}
-    print(f"{args.points} points, {args.res}^2, load {out['load']}: forward {f * 1e3:.1f} ms")
+    print(f"{args.points} points, {args.res}^2, load {out['load']}: forward {f * 1e3:.1f} ms ({f_cpu * 1e3:.1f} ms "
+          "CPU)")
     for a in arms:
         q = out[a]
-        print(f"  {args.switch} {a}: gradient {q['gradient_s'] * 1e3:.1f} ms = {q['ratio']:.2f}x forward; walk "
+        print(f"  {args.switch} {a}: gradient {q['gradient_s'] * 1e3:.1f} ms = {q['ratio']:.2f}x forward (CPU "
+              f"{q['gradient_cpu_s'] * 1e3:.1f} ms = {q['ratio_cpu']:.2f}x); walk "
               f"kernels {q['walk_kernels_least_s'] * 1e3:.1f} / {q['walk_kernels_s'] * 1e3:.1f} ms (least / median), "
               f"operations {q['walk_operations']}")
-    print(f"  on / off: gradient {med['on'] / med['off']:.3f}, walk kernels "
+    cpu = out["on"]["gradient_cpu_s"] / out["off"]["gradient_cpu_s"]
+    print(f"  on / off: gradient {med['on'] / med['off']:.3f} (CPU {cpu:.3f}), walk kernels "
           f"{out['on']['walk_kernels_s'] / out['off']['walk_kernels_s']:.3f}; gradients' largest difference "
           f"{out['max_diff_over_max']:.2e} of the largest")
     if args.json:
