@@ -1298,7 +1298,9 @@ def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_ta
 #: (review232) :func:`_fused_piece` takes its piece's opacity derivatives from :func:`_piece_reverse`, a hand-written
 #: reverse pass of :func:`_piece_terms` (the same derivative conventions as Dr.Jit's AD of it, within a few float32
 #: roundings of the terms; ``tests/test_review232.py``); False: Dr.Jit's AD traces the reverse pass in each walk
-#: kernel (the code before: 1476 of the fused walk kernels' 3422 operations, review229)
+#: kernel (the code before: 1476 of the fused walk kernels' 3422 operations, review229). Measured (BENCHMARKS.md
+#: review232, loaded): the walk kernels 3422 and 3396 -> 2524 and 2498 operations, 0.80 to 0.83 of their time; the
+#: 64-point gradient 0.965 of before, the table adjoint alone 0.871 of its CPU seconds
 HAND_REVERSE = True
 
 
