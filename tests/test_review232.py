@@ -35,7 +35,9 @@ not take adds nothing, as Dr.Jit's zero adjoint times an infinite partial is 0) 
 
 How the tests were checked to fail (BENCHMARKS.md review232): the reverse broken on purpose (a clip's derivative
 taken at 0 too, the :math:`w_a\ln w_a` term's adjoint left out, a sign in the mean's series) fails the float64
-check by orders of magnitude; without :data:`HAND_REVERSE` the tests of the switch compare AD with AD.
+check by orders of magnitude (5e7, 3e10, 1e6 times its bound), the last two the tf_adjoint test (5e-2 and 9e-4 of the
+largest), the sign the central differences (5.9e-4 of max|fd|); without :data:`HAND_REVERSE` the tests of the
+switch compare AD with AD (and fail their check that the switch took the other pass).
 """
 
 from __future__ import annotations
