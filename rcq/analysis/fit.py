@@ -125,8 +125,8 @@ def read_targets(paths, sensors, black_background: bool = False, resize=None) ->
     An alpha below 1 (a cut-out target) is the image over black: an EXR's colour is premultiplied by
     its alpha (OpenEXR's convention, Mitsuba's ``rgba`` films), a PNG's straight colour is multiplied by
     it. That is the render only where the scene's background is black (``black_background``: no
-    environment emitter); else such a target is refused. An EXR whose A is raycast's opacity AOV (rcq
-    render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already.
+    environment emitter, or one of radiance 0); else such a target is refused. An EXR whose A is raycast's
+    opacity AOV (rcq render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already.
     ``resize(width, height)``: the flags that give the film a target's size (e.g. ``-D res=128``), said where a
     target's size is not the film's; None: none said."""
     from rcq.io import images as io
@@ -904,7 +904,11 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
 
     # the scene's film sized through its defaults (demo's $res): the -D that fits the targets, named in a refusal
     resize = (lambda w, h: film_size_flags(scene_path, w, h)) if poses or len(sensors) == 1 else None
-    targets = read_targets(target_paths, sensors, black_background=scene.environment() is None, resize=resize)
+    from rcq.renderer import environment_bound
+
+    # review239: black also where the environment's radiance is 0, as the one rcq scene writes (constant, 0):
+    # such a scene's targets with an alpha were refused as "not black (an environment emitter)"
+    targets = read_targets(target_paths, sensors, black_background=environment_bound(scene) == 0.0, resize=resize)
     _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)

@@ -1,0 +1,158 @@
+"""review239: a researcher optimising with rcq (TF and density reconstruction, the Mitsuba way).
+
+Each test is a failure met while fitting a synthetic CT (an oblique NIfTI through ``rcq scene``) and
+Mitsuba's volume tutorial with raycast; its docstring says what was done, what went wrong, and the
+numbers before and after.
+"""
+
+import json
+import os
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.analysis import fit
+from rcq.io.images import write_exr
+from rcq.io.scene import load_scene
+from rcq.scenes import path as scene_path
+
+DK = "sigma_t.data"
+
+
+def _black_demo(tmp_path):
+    """The bundled demo with its environment made black (radiance 0) and the opacity AOV on, as ``rcq scene``
+    writes every scan's scene (``<emitter type="constant"><rgb name="radiance" value="0, 0, 0"/>``,
+    ``opacity_aov`` true)."""
+    src = scene_path("demo.xml")
+    text = open(src, encoding="utf-8").read()
+    assert '<rgb name="radiance" value="0.02, 0.025, 0.04"/>' in text
+    text = text.replace('<rgb name="radiance" value="0.02, 0.025, 0.04"/>', '<rgb name="radiance" value="0, 0, 0"/>')
+    base = os.path.dirname(src)
+    text = text.replace('value="data/', f'value="{base}/data/')
+    assert text.count('<integrator type="$integrator" id="integrator">') == 1
+    text = text.replace('<integrator type="$integrator" id="integrator">',
+                        '<integrator type="$integrator" id="integrator">\n<boolean name="opacity_aov" value="true"/>')
+    out = tmp_path / "black.xml"
+    out.write_text(text, encoding="utf-8")
+    return str(out)
+
+
+def test_fit_takes_a_cut_out_target_over_a_black_environment(tmp_path):
+    """A user wrote the scan's scene with ``rcq scene`` (its environment a ``constant`` of radiance 0), rendered
+    8 targets with ``mi.render`` and saved them with ``mi.util.write_bitmap`` (RGBA: raycast's opacity AOV as A,
+    no rcq mark), then ran ``rcq fit scene.xml t?.exr --poses poses.json``. Before: refused, "985 of 1024
+    pixels not fully opaque ... the scene's background, which is not black (an environment emitter)", though
+    it is black: the check asked whether there was an environment emitter, not whether it gives light. Now a
+    target's colour over black is the render's wherever the environment's radiance is 0: the fit runs and its
+    first loss is that of the scene's own TF against its own image (0 but for the pixel samples)."""
+    path = _black_demo(tmp_path)
+    scene = load_scene(path, res="16")
+    img = np.array(mi.render(scene, spp=8), dtype=np.float32)
+    assert img.shape[2] == 4  # RGB and the opacity AOV
+    alpha = img[..., 3]
+    assert np.count_nonzero(alpha < 1.0) > 0  # a cut-out target: the case that was refused
+    target = tmp_path / "t0.exr"
+    write_exr(str(target), img)  # RGBA, not marked as the opacity AOV: Mitsuba's write_bitmap writes this
+    fit.run_fit(path, [str(target)], str(tmp_path / "out"), defines={"res": "16"}, iterations=1, start="scene")
+    assert os.path.isfile(tmp_path / "out" / "tf.json")
+    with open(tmp_path / "out" / "fit.json", encoding="utf-8") as fh:
+        loss = json.load(fh)["loss"]
+    # the scene's own TF against its own render: the fit's first render is mi.render(scene, spp=1, seed=0), and
+    # its loss that render's mean squared error over RGB against the target's colour as written (over black)
+    one = np.array(mi.render(load_scene(path, res="16"), spp=1, seed=0), dtype=np.float64)
+    expected = float(np.mean((one[..., :3] - img[..., :3]) ** 2))
+    assert abs(loss[0] - expected) <= 1e-3 * expected, (loss, expected)
+
+
+def test_fit_still_refuses_a_cut_out_target_over_a_lit_environment(tmp_path):
+    """The twin of the above: the bundled demo's environment gives light (0.02, 0.025, 0.04), so a cut-out
+    target is not its render and stays refused, naming the pixels."""
+    from rcq.errors import OptionError
+
+    scene = load_scene(scene_path("demo.xml"), res="16")
+    img = np.array(mi.render(scene, spp=2), dtype=np.float32)
+    img = np.concatenate([img, np.full(img.shape[:2] + (1,), 0.5, np.float32)], axis=2)  # RGBA, a cut-out
+    target = tmp_path / "t0.exr"
+    write_exr(str(target), img)
+    with pytest.raises(OptionError, match="not fully opaque"):
+        fit.run_fit(scene_path("demo.xml"), [str(target)], str(tmp_path / "out"), defines={"res": "16"},
+                    iterations=1)
+
+
+def _coarse_demo():
+    """The demo (post, a linear TF, opacities per voxel length, no early termination) with a constant 8^3 grid of
+    0.3, a control point's value (opacity 0.02 per voxel length): resampled, the field is the same constant
+    everywhere, so only the opacity unit can change the image."""
+    scene = load_scene(scene_path("demo.xml"), res="16", f="1")
+    scene.integrator().set_options(termination=0, opacity_aov=True)
+    params = mi.traverse(scene)
+    key = fit.find_key(params, DK)
+    params[key] = dr.full(mi.TensorXf, 0.3, (8, 8, 8, 1))
+    params.update()
+    return scene, params, key
+
+
+def test_a_grid_resampled_mid_fit_warns_that_the_opacity_unit_moved():
+    """Mitsuba's volume tutorial grows its grid mid-run (``opt[key] = dr.upsample(opt[key], shape=...)``). Done on
+    a TF scene, whose opacities are per voxel length (opacity_unit_distance 0, the default), the image changed
+    with the resolution alone and said nothing: on review239's scan, an 8x9x10 grid resampled to 32x36x40 (the
+    same interpolated values) took its mean opacity from 0.141 to 0.323, and the fit's loss jumped from 0.067
+    to 0.178. Now a warning names the voxel lengths before and after and the assignment that keeps the TF's
+    meaning. On a constant field (below), the resampled grid's transmittance is the coarse one's to the 4th power
+    (4 times as many voxels a side, each at the TF's full per-voxel opacity); with the unit the warning names
+    pinned, the coarse picture comes back pixel for pixel."""
+    scene, params, key = _coarse_demo()
+    coarse = mi.render(scene, params, spp=1, seed=0)
+    a0 = np.array(coarse)[..., 3]
+    h0 = scene.integrator().renderer.grid(scene).voxel_length
+    params[key] = dr.resample(params[key], (32, 32, 32, 1))
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        a1 = np.array(mi.render(scene, params, spp=1, seed=0))[..., 3]
+    said = [str(w.message) for w in caught if "voxel length h" in str(w.message)]
+    assert len(said) == 1, [str(w.message) for w in caught]
+    h1 = scene.integrator().renderer.grid(scene).voxel_length
+    assert abs(h1 - h0 / 4) < 1e-5 * h0  # the same box in 4 times as many voxels a side
+    assert f"{h0:.9g}" in said[0] and "opacity_unit_distance" in said[0]
+    # a constant field of opacity a per unit u: a ray of length L keeps T = (1 - a)^(L / u) whatever its steps, so
+    # the unit shrunk 4 times gives T^4 in each pixel (the float32 correction and sums: within 2e-5 here)
+    t0, t1 = 1.0 - a0.astype(np.float64), 1.0 - a1.astype(np.float64)
+    inside = t0 < 0.999  # pixels whose rays cross the medium
+    assert inside.sum() > 20
+    assert np.abs(t1[inside] - t0[inside] ** 4).max() < 2e-5, np.abs(t1 - t0 ** 4).max()
+    # the fix the warning names: the unit pinned at the length before, the resampled grid renders the coarse picture
+    ukey = next(k for k in params.keys() if k.endswith(".opacity_unit_distance"))
+    params[ukey] = h0
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        a2 = np.array(mi.render(scene, params, spp=1, seed=0))[..., 3]
+    assert not [w for w in caught if "voxel length h" in str(w.message)]  # a unit given: nothing to say
+    assert np.abs(a2.astype(np.float64) - a0).max() < 2e-5  # the coarse grid's picture, pixel by pixel
+
+
+def test_new_data_of_the_same_shape_and_physical_mode_do_not_warn():
+    """New values at the grid's own resolution (every optimiser step) keep h: no warning. Physical mode's
+    extinction is per world unit: a resampled grid there is the tutorial's own recipe, and no warning either."""
+    scene, params, key = _coarse_demo()
+    mi.render(scene, params, spp=1, seed=0)
+    params[key] = params[key] * 0.5
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(scene, params, spp=1, seed=0)
+    assert not [w for w in caught if "voxel length h" in str(w.message)]
+    phys = load_scene(scene_path("absorb.xml"), res="8")
+    pp = mi.traverse(phys)
+    pkey = fit.find_key(pp, DK)
+    mi.render(phys, spp=1)
+    pp[pkey] = dr.resample(pp[pkey], tuple(2 * s for s in pp[pkey].shape[:3]) + (1,))
+    pp.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(phys, spp=1)
+    assert not [w for w in caught if "voxel length h" in str(w.message)]
