@@ -1197,6 +1197,8 @@ class VolumeRenderer:
                     and only_transition(scene, grids[0].shape))
                 for g in grids:
                     self._warn_about(scene, g)
+                if previous is not None:
+                    self._warn_unit_moved(previous, grids)
                 if previous is None:  # a scene new to this renderer (not new data in the same one)
                     warn_undrawn_shapes(scene, "raycast", stacklevel=4,
                                         scattering=any(g.albedo_max > 0 for g in grids))
@@ -1255,6 +1257,31 @@ class VolumeRenderer:
         several shapes is one volume), else its first shape's."""
         overrides = self.options.volume_overrides()
         return next((s.id() for s in g.shapes if s.id() in overrides), g.shape_id)
+
+    def _warn_unit_moved(self, previous, grids) -> None:
+        """Warn where new data of another resolution (``dr.resample`` of ``sigma_t.data`` mid-fit, as Mitsuba's volume
+        tutorial grows its grid) changed the voxel length h that a TF's opacities are per (opacity_unit_distance 0):
+        the same TF then gives each unit of length another opacity, so the image changes with the resolution alone
+        (review239: a 8x9x10 grid resampled to 32x36x40, the same values, mean opacity 0.141 -> 0.323; at a fixed
+        unit 0.108 -> 0.104). Physical mode's extinction is per world unit and takes no such change."""
+        o = self.options
+        if o.physical or not o.opacity_correction or o.opacity_unit_distance > 0.0 or len(previous) != len(grids):
+            return
+        for old, new in zip(previous, grids, strict=True):
+            h0, h1 = old.voxel_length, new.voxel_length
+            if h0 > 0.0 and abs(h1 - h0) > 1e-6 * h0:
+                named = repr(new.shape_id) if new.shape_id else "the volume"
+                warnings.warn(
+                    f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (new data of "
+                    f"shape {tuple(new.data.shape)}, Z, Y, X); the TF's opacities are per voxel length "
+                    f"(opacity_unit_distance=0), so each now holds over {h1:.6g} world units instead of {h0:.6g}: the "
+                    f"image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque); to keep the "
+                    f"TF's meaning across the change, give its unit in world units: "
+                    f"params['integrator.opacity_unit_distance'] = {h0:.9g} (the length "
+                    f"before), then params.update()",
+                    stacklevel=5,
+                )
+                return
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:
