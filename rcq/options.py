@@ -841,8 +841,11 @@ class RaycastOptions:
             if o.tf is None:
                 raise OptionError("raycast: order='preintegrated' integrates a transfer function; set 'tf'")
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
+                # review239: said what to change (rcq fit --raycast order=preintegrated on a scan's Phong scene)
+                change = (f"shading={o.shading!r} here: give shading='none' with it" if o.shading != "none"
+                          else "the TF here is 2D: give a 1D one (linear, window) with it")
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
-                                  "takes neither a 2D TF (levoy) nor shading")
+                                  f"takes neither a 2D TF (levoy) nor shading ({change})")
         if o.opacity_aov and o.compositing == "back_to_front":
             # review179: said only when the kernel ran, as "opacity_aov needs compositing='front_to_back'", and from
             # Python as Dr.Jit's "error while performing a custom differentiable operation. (see above)"

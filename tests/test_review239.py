@@ -156,3 +156,20 @@ def test_new_data_of_the_same_shape_and_physical_mode_do_not_warn():
         warnings.simplefilter("always")
         mi.render(phys, spp=1)
     assert not [w for w in caught if "voxel length h" in str(w.message)]
+
+
+def test_preintegrated_with_shading_says_what_to_change():
+    """``rcq fit scan.xml ... --raycast order=preintegrated`` on the scene ``rcq scene`` wrote (its preset shades
+    with Phong). Before: "order='preintegrated' tabulates a 1D TF of the value only: it takes neither a 2D TF
+    (levoy) nor shading", not saying that the scene shades or what to set. Now the line names the scene's
+    shading and the option to give with it; with that option the scene takes the order."""
+    from rcq.errors import OptionError
+
+    scene = load_scene(scene_path("demo.xml"), res="8")
+    integ = scene.integrator()
+    integ.set_options(shading="phong")
+    with pytest.raises(OptionError, match=r"neither a 2D TF \(levoy\) nor shading \(shading='phong' here: give "
+                                          r"shading='none' with it\)"):
+        integ.set_options(order="preintegrated")
+    integ.set_options(order="preintegrated", shading="none")
+    assert integ.options.order == "preintegrated"

@@ -237,7 +237,9 @@ def _with_raycast(options, raycast: dict, apply):
         # order=preintegrated on mr-generic said "it takes neither a 2D TF (levoy) nor shading")
         shading = options.shading
         if shading != "none" and "shading" not in raycast and "shading" in str(exc):
-            raise OptionError(f"{exc} (the scan's preset sets shading={shading!r}: add --raycast shading=none, or "
+            # (the option's own advice, review239, replaced by the scan's: the preset set it, not the user)
+            said = str(exc).replace(f" (shading={shading!r} here: give shading='none' with it)", "")
+            raise OptionError(f"{said} (the scan's preset sets shading={shading!r}: add --raycast shading=none, or "
                               "pick a preset without shading)") from None
         raise
 
