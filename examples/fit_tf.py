@@ -9,7 +9,8 @@ Run:  python examples/fit_tf.py [--res 64] [--iterations 80]   (RCQ_VARIANT=cuda
 3. Replace the TF's colours and opacities by a flat start (grey, faint).
 4. Fit them with Adam: render each view with ``mi.render(scene, params)``,
    take the squared error against its target, ``dr.backward``; one Adam step
-   per iteration; clamp to [0, 1] (the TF's allowed range) and
+   per iteration; clamp to the TF's allowed range, the opacities to [1e-6, 1]
+   (at 0 a point's gradient is 0 and it could not rise again), and
    ``params.update(opt)``.
 5. Print how close the fitted TF is and write ``fit_tf.png`` (opacity
    curves) and ``fit_tf.json`` (the fitted TF, usable as ``tf="fit_tf.json"``
@@ -87,7 +88,9 @@ for it in range(args.iterations):
         dr.backward(loss)  # gradients accumulate over the views
         total += float(loss.array[0])
     opt.step()
-    opt[kc], opt[ka] = dr.clip(opt[kc], 0.0, 1.0), dr.clip(opt[ka], 0.0, 1.0)
+    # opacities floored at 1e-6, not 0: at 0 a point's gradient is the clamped side's, 0, and a point at 0 between
+    # points at 0 could never rise again (rcq fit's --alpha-floor; README, "Fitting")
+    opt[kc], opt[ka] = dr.clip(opt[kc], 0.0, 1.0), dr.clip(opt[ka], 1e-6, 1.0)
     params.update(opt)
     if it % 10 == 0 or it == args.iterations - 1:
         print(f"iteration {it:3d}: image MSE {total:.3g}")

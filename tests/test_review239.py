@@ -173,3 +173,24 @@ def test_preintegrated_with_shading_says_what_to_change():
         integ.set_options(order="preintegrated")
     integ.set_options(order="preintegrated", shading="none")
     assert integ.options.order == "preintegrated"
+
+
+def test_the_fit_example_keeps_opacities_off_zero(tmp_path):
+    """``python examples/fit_tf.py`` (the Dr.Jit loop spelled out, which a researcher copies): it clamped the
+    opacities to [0, 1], where the README's "Fitting" (and ``rcq fit``) floor them at 1e-6 because at 0 a point's
+    gradient is the clamped side's, 0, and a point at 0 could never rise again. Before: after 6 iterations at
+    8^2 from one view the first point's opacity was exactly 0. Now it is floored at 1e-6 (float32), as rcq fit's;
+    no opacity lies below it."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = subprocess.run([sys.executable, os.path.join(root, "examples", "fit_tf.py"), "--res", "8", "--views", "1",
+                          "--iterations", "6"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    with open(tmp_path / "fit_tf.json", encoding="utf-8") as fh:
+        alphas = np.array([row[4] for row in json.load(fh)["points"]])
+    floor = float(np.float32(1e-6))
+    assert alphas.min() >= floor, alphas
+    assert np.isclose(alphas.min(), floor, rtol=1e-6, atol=0), alphas  # the floor was reached: the case of the fix
