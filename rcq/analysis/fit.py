@@ -394,8 +394,10 @@ POSE_KEYS = ("origin", "target", "up", "fov")
 
 
 def sensors_from_poses(poses, like) -> list:
-    """Sensors (perspective, the film and sampler of ``like``) at the given poses:
-    dicts with ``origin``, ``target``, ``up`` and optionally ``fov`` (degrees)."""
+    """Perspective sensors at the given poses: dicts with ``origin``, ``target``, ``up`` and optionally ``fov``
+    (degrees). Of ``like`` only the film's size is taken: each has an RGB ``hdrfilm`` of that size with a box
+    filter, an ``independent`` sampler and Mitsuba's default clip planes (review239: this said "the film and
+    sampler of ``like``")."""
     w, h = film_size(like)
     out = []
     for i, pose in enumerate(poses):
