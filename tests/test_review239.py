@@ -194,3 +194,27 @@ def test_the_fit_example_keeps_opacities_off_zero(tmp_path):
     floor = float(np.float32(1e-6))
     assert alphas.min() >= floor, alphas
     assert np.isclose(alphas.min(), floor, rtol=1e-6, atol=0), alphas  # the floor was reached: the case of the fix
+
+
+def test_poses_of_a_luminance_scene_are_compared_in_luminance(tmp_path):
+    """``rcq fit lum.xml target.exr --poses poses.json`` where the scene's film is ``pixel_format="luminance"``
+    (the README: "any target of a scene whose film is luminance is compared in luminance"). Before: the poses'
+    cameras had an RGB film, so an RGB target was compared in R, G, B. Now a pose's film is a luminance film
+    where the scene's first sensor's is: the first loss is the mean squared difference of the luminances
+    (Y = 0.212671 R + 0.715160 G + 0.072169 B, in float64 here) of a plain render at the fit's first seed."""
+    src = scene_path("demo.xml")
+    text = open(src, encoding="utf-8").read().replace('value="data/', f'value="{os.path.dirname(src)}/data/')
+    assert text.count('<film type="hdrfilm">') == 1
+    text = text.replace('<film type="hdrfilm">', '<film type="hdrfilm"><string name="pixel_format" value="luminance"/>')
+    (tmp_path / "lum.xml").write_text(text, encoding="utf-8")
+    scene = load_scene(str(tmp_path / "lum.xml"), res="8")
+    pose = {"origin": [0.5, 0.8, 4.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 35}
+    sensors = fit.sensors_from_poses([pose], scene.sensors()[0])
+    assert fit.film_channels(sensors[0]) == 1
+    rgb_target = np.random.default_rng(5).uniform(0.0, 0.6, (8, 8, 3)).astype(np.float32)
+    w = np.array([0.212671, 0.715160, 0.072169])
+    render = np.array(mi.render(scene, sensor=sensors[0], spp=1, seed=0), dtype=np.float64)
+    assert render.shape[2] == 1  # Y
+    expected = np.mean((render[..., 0] - rgb_target.astype(np.float64) @ w) ** 2)
+    res, _ = fit.fit_tf(scene, [rgb_target], sensors=sensors, iterations=1, spp=1, start=None)
+    assert abs(res.loss[0] - expected) <= 1e-5 * expected, (res.loss[0], expected)

@@ -395,10 +395,13 @@ POSE_KEYS = ("origin", "target", "up", "fov")
 
 def sensors_from_poses(poses, like) -> list:
     """Perspective sensors at the given poses: dicts with ``origin``, ``target``, ``up`` and optionally ``fov``
-    (degrees). Of ``like`` only the film's size is taken: each has an RGB ``hdrfilm`` of that size with a box
-    filter, an ``independent`` sampler and Mitsuba's default clip planes (review239: this said "the film and
-    sampler of ``like``")."""
+    (degrees). Of ``like`` the film's size is taken, and whether it is a luminance film (Y, so that the fit
+    compares luminance as on the scene's own sensors; review239: an RGB film was given, and an RGB target of
+    a luminance scene was compared in R, G, B): each has an ``hdrfilm`` of that size and kind with a box
+    filter, an ``independent`` sampler and Mitsuba's default clip planes (this said "the film and sampler of
+    ``like``")."""
     w, h = film_size(like)
+    pixel_format = "luminance" if film_channels(like) == 1 else "rgb"
     out = []
     for i, pose in enumerate(poses):
         try:
@@ -430,7 +433,8 @@ def sensors_from_poses(poses, like) -> list:
         out.append(mi.load_dict({
             "type": "perspective", "fov": float(fov),
             "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
-            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+            "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": pixel_format,
+                     "rfilter": {"type": "box"}},
             "sampler": {"type": "independent", "sample_count": 1},
         }))
     return out
