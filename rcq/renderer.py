@@ -1272,8 +1272,8 @@ class VolumeRenderer:
             if h0 > 0.0 and abs(h1 - h0) > 1e-6 * h0:
                 named = repr(new.shape_id) if new.shape_id else "the volume"
                 warnings.warn(
-                    f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (new data of "
-                    f"shape {tuple(new.data.shape)}, Z, Y, X); the TF's opacities are per voxel length "
+                    f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (its data "
+                    f"now of shape {tuple(new.data.shape)}, Z, Y, X); the TF's opacities are per voxel length "
                     f"(opacity_unit_distance=0), so each now holds over {h1:.6g} world units instead of {h0:.6g}: the "
                     f"image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque); to keep the "
                     f"TF's meaning across the change, give its unit in world units: "
