@@ -218,3 +218,35 @@ def test_poses_of_a_luminance_scene_are_compared_in_luminance(tmp_path):
     expected = np.mean((render[..., 0] - rgb_target.astype(np.float64) @ w) ** 2)
     res, _ = fit.fit_tf(scene, [rgb_target], sensors=sensors, iterations=1, spp=1, start=None)
     assert abs(res.loss[0] - expected) <= 1e-5 * expected, (res.loss[0], expected)
+
+
+def test_fit_entries_are_spread_where_the_data_are(tmp_path):
+    """``rcq fit scan.xml ... --entries 64`` on the scene of a CT whose preset (Slicer's CT-Bone) spans [-3024,
+    3071] HU while the scan's values span [-1000, 760]: the 64 points were spread over the TF's whole range, 18
+    of them within the data, and the other 46 at values no voxel takes (they show in no image and cannot be
+    fitted). Now they are spread over the TF's range clipped to the data's: here the demo's data with a TF
+    written over [-1, 2], 8 entries run from the data's least to its largest value, evenly; the resampled TF
+    takes the scene's TF's values there (np.interp of its points, a linear TF being that interpolation)."""
+    scene = load_scene(scene_path("demo.xml"), res="8")
+    params = mi.traverse(scene)
+    data = np.array(params[fit.find_key(params, DK)])
+    lo, hi = float(data.min()), float(data.max())
+    assert hi > lo
+    tf = np.array([[-1.0, 0, 0, 0, 0], [0.5, 0.2, 0.6, 1.0, 0.3], [2.0, 1, 1, 1, 0.9]])
+    text = "; ".join(" ".join(f"{x:.9g}" for x in row) for row in tf)
+    img = np.array(mi.render(scene, spp=1), dtype=np.float32)  # any target of the film's size
+    target = tmp_path / "t.exr"
+    write_exr(str(target), img)
+    fit.run_fit(scene_path("demo.xml"), [str(target)], str(tmp_path / "out"), defines={"res": "8"},
+                raycast_options={"tf_points": text}, entries=8, iterations=1, start="scene")
+    with open(tmp_path / "out" / "tf.json", encoding="utf-8") as fh:
+        values = np.array([row[0] for row in json.load(fh)["points"]])
+    want = np.linspace(lo, hi, 8)
+    assert np.allclose(values, want, rtol=0, atol=1e-6 * (hi - lo)), (values, want)
+    # the twin: resample_tf alone, without a range, keeps the TF's own ends; a range that misses the TF keeps them
+    assert np.allclose(fit.resample_tf(tf, 4)[:, 0], [-1, 0, 1, 2])
+    assert np.allclose(fit.resample_tf(tf, 4, within=(5.0, 6.0))[:, 0], [-1, 0, 1, 2])
+    clipped = fit.resample_tf(tf, 3, within=(0.0, 1.0))
+    assert np.allclose(clipped[:, 0], [0.0, 0.5, 1.0])
+    assert np.allclose(clipped[1, 1:], tf[1, 1:])  # 0.5 is the TF's own point
+    assert np.allclose(clipped[0, 1:], tf[0, 1:] + (tf[1, 1:] - tf[0, 1:]) * (1.0 / 1.5))  # 0 is 1/1.5 along

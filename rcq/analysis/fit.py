@@ -491,12 +491,20 @@ def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
     return [find_key(params, TF_PARTS[p]) for p in parts]
 
 
-def resample_tf(points: np.ndarray, entries: int) -> np.ndarray:
-    """A linear TF's points at ``entries`` evenly spaced values over the same range (np.interp)."""
+def resample_tf(points: np.ndarray, entries: int, within: tuple[float, float] | None = None) -> np.ndarray:
+    """A linear TF's points at ``entries`` evenly spaced values over the same range (np.interp).
+
+    ``within``: ``(lo, hi)``, the range clipped to it where the two overlap with some width (``rcq fit --entries``
+    gives the data's least and largest values: a point at a value no voxel takes shows in no image and cannot be
+    fitted, and the TF holds its end values beyond its points, so the data render as with the TF's whole range;
+    review239: a CT preset's [-3024, 3071] HU over a scan of [-1000, 760] put 18 of 64 points where the data are)."""
     pts = np.asarray(points, dtype=np.float64)
     if entries < 2:
         raise OptionError(f"fit: 'entries' must be at least 2 (got {entries})")
-    v = np.linspace(pts[0, 0], pts[-1, 0], entries) if len(pts) > 1 else np.linspace(0.0, 1.0, entries)
+    lo, hi = (pts[0, 0], pts[-1, 0]) if len(pts) > 1 else (0.0, 1.0)
+    if within is not None and min(hi, within[1]) > max(lo, within[0]):
+        lo, hi = max(lo, float(within[0])), min(hi, float(within[1]))
+    v = np.linspace(lo, hi, entries)
     cols = [np.interp(v, pts[:, 0], pts[:, j]) for j in range(1, 5)]
     return np.column_stack([v, *cols])
 
@@ -869,10 +877,11 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
             order of the scene's sensors, or of ``poses``.
         poses: a JSON file: a list of ``{"origin": [x, y, z], "target": [...],
             "up": [...], "fov": degrees}``, one per target (the film's size
-            and filter are the scene's first sensor's).
+            and kind are the scene's first sensor's, its filter a box).
         parts: ``color``, ``alpha`` or both.
         entries: resample the scene's TF to this many evenly spaced control
-            points before fitting (``None``: keep its points).
+            points before fitting, over its range where the data's values lie
+            (``None``: keep its points).
         start: ``"flat"`` (colour 0.5 grey, opacity 0.05 everywhere), ``"scene"``
             (the scene's TF), or (colour, opacity).
     Writes ``tf.json`` (a linear TF: ``tf="tf.json"`` in a scene, ``--preset
@@ -917,8 +926,10 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     targets = read_targets(target_paths, sensors, black_background=environment_bound(scene) == 0.0, resize=resize)
     _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
+        ranges = [g.value_range() for g in integ.renderer.grids(scene)]  # the data's values: where points can be fitted
+        within = (min(r[0] for r in ranges), max(r[1] for r in ranges))
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)
-                                              for row in resample_tf(integ.options.tf.points, entries)))
+                                              for row in resample_tf(integ.options.tf.points, entries, within)))
     before = np.array(integ.options.tf.points)
     if start == "flat":
         start = (0.5, 0.05)
