@@ -1333,7 +1333,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--lr", type=float, default=0.02, help="Adam's learning rate (default 0.02)")
     f.add_argument("--spp", type=_positive, default=1, help="samples per pixel while fitting (default 1)")
     f.add_argument("--entries", type=_positive, default=None,
-                   help="resample the TF to N evenly spaced control points first (default: keep the scene's)")
+                   help="resample the TF to N evenly spaced control points first, over its range where the "
+                        "data's values lie (default: keep the scene's)")
     f.add_argument("--start", default="flat",
                    help="flat (grey 0.5, opacity 0.05), scene (the scene's TF), or 'COLOR,OPACITY' (default flat)")
     f.add_argument("--alpha-floor", type=float, default=None, metavar="A",
