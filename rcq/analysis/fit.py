@@ -125,8 +125,8 @@ def read_targets(paths, sensors, black_background: bool = False, resize=None) ->
     An alpha below 1 (a cut-out target) is the image over black: an EXR's colour is premultiplied by
     its alpha (OpenEXR's convention, Mitsuba's ``rgba`` films), a PNG's straight colour is multiplied by
     it. That is the render only where the scene's background is black (``black_background``: no
-    environment emitter); else such a target is refused. An EXR whose A is raycast's opacity AOV (rcq
-    render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already.
+    environment emitter, or one of radiance 0); else such a target is refused. An EXR whose A is raycast's
+    opacity AOV (rcq render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already.
     ``resize(width, height)``: the flags that give the film a target's size (e.g. ``-D res=128``), said where a
     target's size is not the film's; None: none said."""
     from rcq.io import images as io
@@ -394,9 +394,14 @@ POSE_KEYS = ("origin", "target", "up", "fov")
 
 
 def sensors_from_poses(poses, like) -> list:
-    """Sensors (perspective, the film and sampler of ``like``) at the given poses:
-    dicts with ``origin``, ``target``, ``up`` and optionally ``fov`` (degrees)."""
+    """Perspective sensors at the given poses: dicts with ``origin``, ``target``, ``up`` and optionally ``fov``
+    (degrees). Of ``like`` the film's size is taken, and whether it is a luminance film (Y, so that the fit
+    compares luminance as on the scene's own sensors; review239: an RGB film was given, and an RGB target of
+    a luminance scene was compared in R, G, B): each has an ``hdrfilm`` of that size and kind with a box
+    filter, an ``independent`` sampler and Mitsuba's default clip planes (this said "the film and sampler of
+    ``like``")."""
     w, h = film_size(like)
+    pixel_format = "luminance" if film_channels(like) == 1 else "rgb"
     out = []
     for i, pose in enumerate(poses):
         try:
@@ -428,7 +433,8 @@ def sensors_from_poses(poses, like) -> list:
         out.append(mi.load_dict({
             "type": "perspective", "fov": float(fov),
             "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
-            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+            "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": pixel_format,
+                     "rfilter": {"type": "box"}},
             "sampler": {"type": "independent", "sample_count": 1},
         }))
     return out
@@ -485,12 +491,20 @@ def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
     return [find_key(params, TF_PARTS[p]) for p in parts]
 
 
-def resample_tf(points: np.ndarray, entries: int) -> np.ndarray:
-    """A linear TF's points at ``entries`` evenly spaced values over the same range (np.interp)."""
+def resample_tf(points: np.ndarray, entries: int, within: tuple[float, float] | None = None) -> np.ndarray:
+    """A linear TF's points at ``entries`` evenly spaced values over the same range (np.interp).
+
+    ``within``: ``(lo, hi)``, the range clipped to it where the two overlap with some width (``rcq fit --entries``
+    gives the data's least and largest values: a point at a value no voxel takes shows in no image and cannot be
+    fitted, and the TF holds its end values beyond its points, so the data render as with the TF's whole range;
+    review239: a CT preset's [-3024, 3071] HU over a scan of [-1000, 760] put 18 of 64 points where the data are)."""
     pts = np.asarray(points, dtype=np.float64)
     if entries < 2:
         raise OptionError(f"fit: 'entries' must be at least 2 (got {entries})")
-    v = np.linspace(pts[0, 0], pts[-1, 0], entries) if len(pts) > 1 else np.linspace(0.0, 1.0, entries)
+    lo, hi = (pts[0, 0], pts[-1, 0]) if len(pts) > 1 else (0.0, 1.0)
+    if within is not None and min(hi, within[1]) > max(lo, within[0]):
+        lo, hi = max(lo, float(within[0])), min(hi, float(within[1]))
+    v = np.linspace(lo, hi, entries)
     cols = [np.interp(v, pts[:, 0], pts[:, j]) for j in range(1, 5)]
     return np.column_stack([v, *cols])
 
@@ -863,10 +877,11 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
             order of the scene's sensors, or of ``poses``.
         poses: a JSON file: a list of ``{"origin": [x, y, z], "target": [...],
             "up": [...], "fov": degrees}``, one per target (the film's size
-            and filter are the scene's first sensor's).
+            and kind are the scene's first sensor's, its filter a box).
         parts: ``color``, ``alpha`` or both.
         entries: resample the scene's TF to this many evenly spaced control
-            points before fitting (``None``: keep its points).
+            points before fitting, over its range where the data's values lie
+            (``None``: keep its points).
         start: ``"flat"`` (colour 0.5 grey, opacity 0.05 everywhere), ``"scene"``
             (the scene's TF), or (colour, opacity).
     Writes ``tf.json`` (a linear TF: ``tf="tf.json"`` in a scene, ``--preset
@@ -904,11 +919,17 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
 
     # the scene's film sized through its defaults (demo's $res): the -D that fits the targets, named in a refusal
     resize = (lambda w, h: film_size_flags(scene_path, w, h)) if poses or len(sensors) == 1 else None
-    targets = read_targets(target_paths, sensors, black_background=scene.environment() is None, resize=resize)
+    from rcq.renderer import environment_bound
+
+    # review239: black also where the environment's radiance is 0, as the one rcq scene writes (constant, 0):
+    # such a scene's targets with an alpha were refused as "not black (an environment emitter)"
+    targets = read_targets(target_paths, sensors, black_background=environment_bound(scene) == 0.0, resize=resize)
     _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
+        ranges = [g.value_range() for g in integ.renderer.grids(scene)]  # the data's values: where points can be fitted
+        within = (min(r[0] for r in ranges), max(r[1] for r in ranges))
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)
-                                              for row in resample_tf(integ.options.tf.points, entries)))
+                                              for row in resample_tf(integ.options.tf.points, entries, within)))
     before = np.array(integ.options.tf.points)
     if start == "flat":
         start = (0.5, 0.05)
