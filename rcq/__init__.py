@@ -37,14 +37,30 @@ if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is No
     _checkout = _os.path.dirname(__path__[0])
     _on_path = [p for p in _os.environ.get("PYTHONPATH", "").split(_os.pathsep)
                 if p and _os.path.realpath(p) == _os.path.realpath(_checkout)]
-    _message = (
-        f"rcq is not installed: {_checkout} is a source checkout whose plugins/ and scenes/ "
-        "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
-        "or `pip install .` in the checkout, or "
-        + ("take the checkout off PYTHONPATH (it hides an installed rcq)" if _on_path else
-           "start Python outside the checkout to use an installed rcq")
-    )
     import sys as _sys
+    from importlib.machinery import PathFinder as _PathFinder
+
+    # review237: after `pip install .`, `python -c "import rcq"` in the checkout imports the checkout's rcq/
+    # (the working folder comes first on sys.path), and this said "rcq is not installed" of an installed rcq
+    _elsewhere = _PathFinder.find_spec("rcq", [p for p in _sys.path if p and _os.path.isdir(p) and
+                                               _os.path.realpath(p) != _os.path.realpath(_checkout)])
+    _installed = (_os.path.dirname(_elsewhere.origin) if _elsewhere is not None and _elsewhere.origin else None)
+    if _installed is not None:
+        _message = (
+            f"this Python imports rcq from the source checkout {_checkout}, which has no rcq.plugins or rcq.scenes "
+            f"(plugins/ and scenes/ become them when installed), and hides the rcq installed at {_installed}: "
+            + ("take the checkout off PYTHONPATH" if _on_path else
+               "start Python outside the checkout (its folder comes first on sys.path)")
+            + " to use the installed one, or `pip install -e .` in the checkout to make the checkout the installed rcq"
+        )
+    else:
+        _message = (
+            f"rcq is not installed: {_checkout} is a source checkout whose plugins/ and scenes/ "
+            "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
+            "or `pip install .` in the checkout, or "
+            + ("take the checkout off PYTHONPATH (it hides an installed rcq)" if _on_path else
+               "start Python outside the checkout to use an installed rcq")
+        )
 
     if _os.path.basename(getattr(_sys.modules.get("__main__"), "__file__", None) or "") == "rcq":
         # the `rcq` console script, whose `from rcq.cli import main` is this import: rcq's one line, not a

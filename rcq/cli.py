@@ -869,9 +869,20 @@ def cmd_sweep(args) -> int:
         _say(args)(f"(no --reference: the only differences measured are between consecutive values of "
                    f"{params[0][0]}; for each "
                    "image's error against a reference render and sweep_speed_vs_error.png, its seconds against "
-                   "that error, run it again with --reference samples_per_voxel=64, or the setting you trust: "
-                   "the images are kept)")
+                   f"that error, run it again with {_reference_hint(result)}: the images are kept)")
     return 0
+
+
+def _reference_hint(result) -> str:
+    """The ``--reference`` that the end of a sweep without one suggests: raycast's own finest rate where raycast
+    rendered; else (the scene's path tracer, which has no ``samples_per_voxel``: review237, a sweep of volpath's
+    ``max_depth`` was told to rerun with ``--reference samples_per_voxel=64``, which the sweep then refused)
+    a setting of the scene's own."""
+    names = result.integrator if isinstance(result.integrator, list) else [result.integrator]
+    if all(n == "raycast" for n in names):
+        return "--reference samples_per_voxel=64, or the setting you trust"
+    return (f"--reference NAME=VALUE, a setting you trust of the scene's defaults (its {', '.join(map(str, names))} "
+            "has no samples_per_voxel: e.g. the default that sets its sample count, at 16 times the sweep's)")
 
 
 def _typed(value: str):

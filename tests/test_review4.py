@@ -541,7 +541,9 @@ def test_an_area_light_with_single_scattering_is_refused_for_what_it_is():
         mi.render(scene(0.8), spp=1)
     inner = _cause(info.value)
     assert isinstance(inner, SceneError) and str(inner).startswith("single scattering (physical mode, albedo > 0)")
-    assert "AreaLight" in str(inner) and "albedo 0" in str(inner) and "shading" not in str(inner)
+    # review237: named by its XML name and its shape (it said "not AreaLight", a class name)
+    assert "<emitter type=\"area\"> of shape 'lamp'" in str(inner) and "albedo 0" in str(inner)
+    assert "shading" not in str(inner)
     # absorption only: the lamp is not needed and nothing is refused
     assert np.isfinite(np.array(mi.render(scene(0.0), spp=1))).all()
 

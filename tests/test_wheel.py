@@ -154,5 +154,6 @@ def test_a_bare_checkout_says_it_is_not_installed(installed):
     proc = subprocess.run([venv / "bin" / "python", "-c", "import rcq"], cwd=src, env=env,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
-    assert "rcq is not installed" in proc.stderr and "pip install" in proc.stderr, proc.stderr
+    # review237: this venv has rcq installed (the wheel), which the tree's rcq/ hides: said so, not "not installed"
+    assert "hides the rcq installed at" in proc.stderr and "pip install" in proc.stderr, proc.stderr
     assert "libLLVM" not in proc.stderr

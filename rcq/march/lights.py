@@ -45,16 +45,35 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
         else:
+            said = _emitter_said(emitter)
             if purpose == "scattering":
                 raise SceneError(
                     f"single scattering (physical mode, albedo > 0) knows 'directional', 'point' and 'spot' emitters "
-                    f"and the environment, not {name}; remove it or give the medium albedo 0 (absorption only)"
+                    f"and the environment, not {said}; remove it{_AREA_FIX if name == 'AreaLight' else ''} or give "
+                    "the medium albedo 0 (absorption only)"
                 )
             raise SceneError(
-                f"shading knows 'directional', 'point' and 'spot' emitters, not {name}; "
-                "remove it or use shading='none'"
+                f"shading knows 'directional', 'point' and 'spot' emitters, not {said}; "
+                f"remove it{_AREA_FIX if name == 'AreaLight' else ''} or use shading='none'"
             )
     return lights
+
+
+#: Mitsuba's plugin names (``<emitter type="...">``) of its emitters' classes that are no light here
+_PLUGIN_NAMES = {"AreaLight": "area", "ProjectiveLight": "projector", "DirectionalArea": "directionalarea"}
+_AREA_FIX = " (a 'point' light at its place, a 'spot' aimed as it faces, or a 'directional' for a far one)"
+
+
+def _emitter_said(emitter) -> str:
+    """An emitter by its XML name and where it is: review237, an area light on a ``rectangle`` was refused as
+    "not AreaLight", a class name no scene file holds, without the shape it lights."""
+    name = emitter.class_name()
+    plugin = _PLUGIN_NAMES.get(name)
+    said = f"<emitter type=\"{plugin}\">" if plugin else name
+    shape = emitter.get_shape() if hasattr(emitter, "get_shape") else None
+    if shape is not None:
+        return f"the {said} of shape {shape.id()!r}"
+    return f"{said} {emitter.id()!r}" if emitter.id() else said
 
 
 #: sensors whose rays have no one direction: several cameras, a hemisphere of directions
