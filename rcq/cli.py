@@ -714,9 +714,16 @@ def cmd_render(args) -> int:
         # max_depth; now raycast (its defaults, --raycast on top) renders it, in place of the scene's own
         import mitsuba as mi
 
+        from rcq.analysis.compare import scene_path_tracer_settings
+        from rcq.analysis.sweep import CARRIED_HIDE
+
+        # review237: a volpath with hide_emitters=true rendered with the sky raycast showed (image mean 0.890 in
+        # place of volpath's 0.092): the one setting both share is carried, as rcq compare carries it
+        carried = scene_path_tracer_settings(integrator, opts)
         _warn(f"--integrator raycast: rendering with raycast (its defaults and any --raycast options) in place of "
-              f"the scene's integrator, {integrator_name(integrator)}, whose settings are not used")
-        integrator = mi.load_dict({"type": "raycast"})
+              f"the scene's integrator, {integrator_name(integrator)}, whose settings are not used"
+              + (CARRIED_HIDE.format(flag="--raycast") if carried else ""))
+        integrator = mi.load_dict({"type": "raycast", **(carried[0] if carried else {})})
     if opts:
         renderer = getattr(integrator, "renderer", None)
         if renderer is None:

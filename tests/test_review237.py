@@ -154,3 +154,48 @@ def test_an_area_light_over_a_scattering_medium_is_named_as_the_scene_file_has_i
     said = str(inner)
     assert "not the <emitter type=\"area\"> of shape 'lamp'" in said, said
     assert "AreaLight" not in said and "a 'point' light at its place" in said and "albedo 0" in said, said
+
+
+def _read_exr(path) -> np.ndarray:
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        return np.asarray(f.channels()["RGB"].pixels, np.float64)
+
+
+def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path):
+    """The user's volpath scene hides the emitters seen directly (``<boolean name="hide_emitters" value="true"/>``
+    on its volpath, as Mitsuba's scenes of a medium over a transparent background do) and they render it with
+    ``rcq render user.xml --integrator raycast``. Before: raycast's default, the constant sky drawn, image mean
+    0.890 (32x32, 16 spp) where volpath's own render is 0.092 (its 64 spp), with a warning that the scene's
+    integrator's settings are not used; ``rcq compare`` already carried it (review121). Now render and sweep carry
+    it, said in the warning: the corner pixels, whose rays miss the cube (its silhouette is inside the 40 degree
+    view from 4 away), are 0 exactly, as volpath's, and ``--raycast hide_emitters=false`` shows the sky (1 there:
+    the constant emitter's radiance, nothing in front of it)."""
+    z, y, x = np.mgrid[0:8, 0:8, 0:8]
+    _write_vol(tmp_path / "blob.vol", np.clip(1 - np.sqrt((x - 3.5) ** 2 + (y - 3.5) ** 2 + (z - 3.5) ** 2) / 4, 0, 1))
+    xml = VOLPATH_XML.replace('<integer name="rr_depth" value="5"/>',
+                              '<integer name="rr_depth" value="5"/><boolean name="hide_emitters" value="true"/>')
+    (tmp_path / "user.xml").write_text(xml, encoding="utf-8")
+
+    def render(out, *more):
+        proc = subprocess.run([RCQ, "render", "user.xml", "--integrator", "raycast", "-o", out, *more],
+                              capture_output=True, cwd=tmp_path, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return _read_exr(tmp_path / out), proc.stderr.decode()
+
+    img, err = render("hidden.exr")
+    assert "but its hide_emitters=true, which raycast takes (--raycast hide_emitters=false shows them)" in err, err
+    corners = img[[0, 0, -1, -1], [0, -1, 0, -1]]
+    assert np.all(corners == 0.0), corners
+    assert img.max() > 0.05  # the fog's scattered light is still drawn
+    img, err = render("shown.exr", "--raycast", "hide_emitters=false")
+    assert "hide_emitters=true" not in err, err
+    assert np.all(img[[0, 0, -1, -1], [0, -1, 0, -1]] == 1.0)
+    proc = subprocess.run([RCQ, "sweep", "user.xml", "--integrator", "raycast", "--param", "samples_per_voxel=1,2",
+                           "-o", "sw"], capture_output=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = proc.stdout.decode() + proc.stderr.decode()
+    assert "which raycast takes (--param hide_emitters=false shows them)" in out, out
+    swept = _read_exr(next((tmp_path / "sw").rglob("*samples_per_voxel-1*.exr")))
+    assert np.all(swept[[0, 0, -1, -1], [0, -1, 0, -1]] == 0.0)

@@ -282,8 +282,22 @@ def _integrator(scene, integrator: str | None):
     if integrator == "raycast" and getattr(scene.integrator(), "renderer", None) is None:
         import mitsuba as mi
 
-        return mi.load_dict({"type": "raycast"})
+        return mi.load_dict({"type": "raycast", **_carried(scene)})
     return None
+
+
+#: what ``--integrator raycast`` says where the scene's path tracer hides the emitters seen directly (``{flag}``:
+#: how the command sets a raycast option)
+CARRIED_HIDE = " but its hide_emitters=true, which raycast takes ({flag} hide_emitters=false shows them)"
+
+
+def _carried(scene) -> dict:
+    """The scene's path tracer's settings that raycast takes in its place (review237: ``hide_emitters=true``,
+    as ``rcq render --integrator raycast`` and ``rcq compare`` carry it; a swept ``hide_emitters`` overrides it)."""
+    from rcq.analysis.compare import scene_path_tracer_settings
+
+    carried = scene_path_tracer_settings(scene.integrator(), None)
+    return carried[0] if carried else {}
 
 
 def _found_here_only(scene_path: str, params, defines: dict) -> None:
@@ -571,7 +585,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             if integ is not None and not seen and say is not None:  # as rcq render says it
                 say(f"--integrator raycast: rendering with raycast (its defaults and the swept options) in "
                          f"place of the scene's integrator, {_integrator_name(scene.integrator())}, whose "
-                         "settings are not used")
+                         "settings are not used" + (CARRIED_HIDE.format(flag="--param") if _carried(scene) else ""))
             renderer = getattr(integ or scene.integrator(), "renderer", None)
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
