@@ -199,3 +199,41 @@ def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path):
     assert "which raycast takes (--param hide_emitters=false shows them)" in out, out
     swept = _read_exr(next((tmp_path / "sw").rglob("*samples_per_voxel-1*.exr")))
     assert np.all(swept[[0, 0, -1, -1], [0, -1, 0, -1]] == 0.0)
+
+
+@pytest.mark.parametrize("tf", [{}, {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.9, "shading": "phong"}])
+def test_a_blackbody_lamp_in_an_rgb_variant_is_refused_by_name(tf):
+    """The user lights their fog with a warm lamp written as in their spectral scenes, ``<emitter type="point">``
+    with ``<spectrum type="blackbody" name="intensity">`` (3000 K), and renders it in ``llvm_ad_rgb`` (single
+    scattering, albedo 0.7; and a Phong-shaded TF). Mitsuba's volpath stops there too ("[BlackBodySpectrum] Not
+    implemented for non-spectral modes"). Before: raycast raised a bare ``KeyError: 'intensity.value'`` (the
+    traversal holds ``intensity.temperature``). Now a SceneError names the light, what it holds and what to
+    write; a directional light's irradiance goes through the same check (its ``<rgb>`` renders)."""
+    from rcq.errors import SceneError
+
+    T = mi.ScalarTransform4f
+
+    def scene(lamp):
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast", **tf},
+            "fog": {"type": "heterogeneous", "albedo": 0.7,
+                    "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(np.full((4, 4, 4, 1), 0.5, np.float32)),
+                                "to_world": T().translate(-1).scale(2)}},
+            "cam": {"type": "perspective", "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 4, "height": 4}},
+            "lamp": lamp,
+            "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
+
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene({"type": "point", "position": [2, 2, 2],
+                         "intensity": {"type": "blackbody", "temperature": 3000}}), spp=1)
+    inner = info.value
+    while inner.__cause__ is not None:
+        inner = inner.__cause__
+    assert isinstance(inner, SceneError), repr(inner)
+    said = str(inner)
+    assert "a point light's intensity as one RGB value; 'lamp' has none (intensity.temperature" in said, said
+    assert '<rgb name="intensity" value="..."/>' in said, said
+    img = np.array(mi.render(scene({"type": "directional", "direction": [0, -1, -1],
+                                    "irradiance": {"type": "rgb", "value": [0.5, 0.7, 0.9]}}), spp=1))
+    assert np.isfinite(img).all() and img.max() > 0

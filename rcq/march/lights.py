@@ -36,10 +36,11 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
             m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
             direction = m[:3, 2] / np.linalg.norm(m[:3, 2])
             vec = tuple(float(v) for v in direction)
-            lights.append(Light("directional", vec, _rgb(params["irradiance.value"])))
+            lights.append(Light("directional", vec, _rgb(_one_value(emitter, params, "irradiance", purpose))))
         elif name == "PointLight":
             pos = np.array(params["position"], dtype=np.float64).ravel()
-            lights.append(Light("point", tuple(float(v) for v in pos[:3]), _rgb(params["intensity.value"])))
+            lights.append(Light("point", tuple(float(v) for v in pos[:3]),
+                                _rgb(_one_value(emitter, params, "intensity", purpose))))
         elif name == "SpotLight":  # shading takes it as single scattering does: Light.at gives its falloff
             lights.append(_spot(emitter, params, purpose))
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
@@ -57,6 +58,23 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
                 f"remove it{_AREA_FIX if name == 'AreaLight' else ''} or use shading='none'"
             )
     return lights
+
+
+def _one_value(emitter, params, name: str, purpose: str):
+    """The RGB value of a light's ``name`` (``intensity``, ``irradiance``); SceneError where it has none, naming the
+    light and what to write (review237: a ``point`` light of ``<spectrum type="blackbody">`` intensity, in an RGB
+    variant, raised a bare ``KeyError: 'intensity.value'``; its traversal holds ``intensity.temperature``)."""
+    key = f"{name}.value"
+    if key in params:
+        return params[key]
+    what, fix = (("shading", "use shading='none'") if purpose == "shading" else
+                 ("single scattering", "give the medium albedo 0 (absorption only)"))
+    kind = {"DirectionalEmitter": "directional", "PointLight": "point"}.get(emitter.class_name(), emitter.class_name())
+    held = sorted(k for k in params.keys() if k.startswith(f"{name}."))
+    raise SceneError(f"{what} takes a {kind} light's {name} as one RGB value; {emitter.id() or f'the {kind} light'!r} "
+                     f"has none ({', '.join(held) or f'its {name} is of another kind'}: a spectrum of its own, as a "
+                     f"blackbody's, which Mitsuba's RGB variants do not render either): give it <rgb name=\"{name}\" "
+                     f"value=\"...\"/> or {fix}")
 
 
 #: Mitsuba's plugin names (``<emitter type="...">``) of its emitters' classes that are no light here
