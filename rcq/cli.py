@@ -714,9 +714,16 @@ def cmd_render(args) -> int:
         # max_depth; now raycast (its defaults, --raycast on top) renders it, in place of the scene's own
         import mitsuba as mi
 
+        from rcq.analysis.compare import scene_path_tracer_settings
+        from rcq.analysis.sweep import CARRIED_HIDE
+
+        # review237: a volpath with hide_emitters=true rendered with the sky raycast showed (image mean 0.890 in
+        # place of volpath's 0.092): the one setting both share is carried, as rcq compare carries it
+        carried = scene_path_tracer_settings(integrator, opts)
         _warn(f"--integrator raycast: rendering with raycast (its defaults and any --raycast options) in place of "
-              f"the scene's integrator, {integrator_name(integrator)}, whose settings are not used")
-        integrator = mi.load_dict({"type": "raycast"})
+              f"the scene's integrator, {integrator_name(integrator)}, whose settings are not used"
+              + (CARRIED_HIDE.format(flag="--raycast") if carried else ""))
+        integrator = mi.load_dict({"type": "raycast", **(carried[0] if carried else {})})
     if opts:
         renderer = getattr(integrator, "renderer", None)
         if renderer is None:
@@ -870,9 +877,20 @@ def cmd_sweep(args) -> int:
         _say(args)(f"(no --reference: the only differences measured are between consecutive values of "
                    f"{params[0][0]}; for each "
                    "image's error against a reference render and sweep_speed_vs_error.png, its seconds against "
-                   "that error, run it again with --reference samples_per_voxel=64, or the setting you trust: "
-                   "the images are kept)")
+                   f"that error, run it again with {_reference_hint(result)}: the images are kept)")
     return 0
+
+
+def _reference_hint(result) -> str:
+    """The ``--reference`` that the end of a sweep without one suggests: raycast's own finest rate where raycast
+    rendered; else (the scene's path tracer, which has no ``samples_per_voxel``: review237, a sweep of volpath's
+    ``max_depth`` was told to rerun with ``--reference samples_per_voxel=64``, which the sweep then refused)
+    a setting of the scene's own."""
+    names = result.integrator if isinstance(result.integrator, list) else [result.integrator]
+    if all(n == "raycast" for n in names):
+        return "--reference samples_per_voxel=64, or the setting you trust"
+    return (f"--reference NAME=VALUE, a setting you trust of the scene's defaults (its {', '.join(map(str, names))} "
+            "has no samples_per_voxel: e.g. the default that sets its sample count, at 16 times the sweep's)")
 
 
 def _typed(value: str):
