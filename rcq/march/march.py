@@ -315,6 +315,11 @@ COUNT_FROM_VISITS = True
 
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
+#: (review235) the march's first read-ahead (before its loop) takes, on a ray that visits no segment (one that misses
+#: the box, or whose block walk met no non-empty block: 55 % of the throughput frame's), the cube's centre instead of
+#: its chord's end, so that a packet of such rays reads one cell, not one a lane; the value is never used (the loop
+#: does not run for that ray). Forward renders without marks. False: the chord's end (the code before)
+FIRST_READ_IDLE = True
 #: (review225) TF mode's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`, the data's compact flush) reads
 #: ahead as the forward march does: the next visit's cell (``lookup.cell``: its value, place and weights) is looked up
 #: while this one is composited and back-propagated, and carried (5 values of loop state a ray, not a step), so that
@@ -449,6 +454,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     if ahead:
         s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
         p_first = a + b * (0.5 * (s + e))
+        if FIRST_READ_IDLE and replay is None and mark is None:
+            # (review235) a ray that visits nothing reads the cube's centre: one cell a packet, not a cell a lane
+            p_first = dr.select(active, p_first, mi.Point3f(0.5))
         v_ahead = read(p_first)
         len_ahead = e - s
         if mark_ahead:

@@ -389,6 +389,7 @@ class Skipper:
             distance = empty_distance(empty)
             if np.mean(distance >= 3.0) >= self.LEAD_DEEP:
                 self.distance = mi.Float(distance.ravel())
+        self._cells = {}  # MACRO -> macro_cells' device array (the cells property)
 
     #: whether the walk of :func:`occupied_interval` first crosses a ray's leading empty blocks by boxes of
     #: empty blocks (:meth:`lead`; BENCHMARKS.md, "review151")
@@ -513,14 +514,27 @@ class Skipper:
             return mi.Float(t0)
         return _lead_walk(self, a, b, t0, t1, nudge, active)
 
-    def for_ray(self, a, b):
+    @property
+    def cells(self):
+        """Per block, its flag with its macro cell's (:func:`macro_cells`: 1 empty, 0 not, 2 empty and -1 not empty in
+        a cell of :data:`MACRO`^3 blocks all alike), made at the first walk that asks; None where the walk takes
+        every block (:data:`MACRO_WALK` off, a wrapped grid, nothing to skip, or the error target's rated walk)."""
+        if not (MACRO_WALK and self.wrap == "clamp" and self.skips and self.rates is None):
+            return None
+        if MACRO not in self._cells:
+            self._cells[MACRO] = mi.Float(macro_cells(self.empty, MACRO).ravel())
+        return self._cells[MACRO]
+
+    def for_ray(self, a, b, macro: bool = False):
         """A callable ``step(p) -> (empty, t, index)`` for the rays ``a + t b`` (unit-cube frame).
 
         ``empty``: whether the block holding p is empty; ``t``: where the ray
-        leaves it.
+        leaves it. ``macro`` (with :attr:`cells`): ``step(p) -> (empty, t, index, blk, alike)``, also the block's
+        coordinates (floats) and whether its macro cell's blocks are all alike (:data:`MACRO_WALK`), from the same
+        arithmetic and one gather of :attr:`cells` in place of the flags'.
         """
         k, nb, res = self.k, self.nb, self.res
-        flags = self.flags
+        flags = self.cells if macro else self.flags
         per_axis = []
         for i in range(3):
             flat = b[i] == 0.0
@@ -542,12 +556,15 @@ class Skipper:
             blk = [min_of(dr.select(v > 0.0, v, 0.0), ax[5]) for v, ax in zip(blk, per_axis, strict=True)]
             bx, by, bz = (mi.UInt32(v) for v in blk)
             index = (bz * nb[1] + by) * nb[0] + bx
-            empty = dr.gather(mi.Float, flags, index) > 0.5
+            flag = dr.gather(mi.Float, flags, index)
+            empty = flag > 0.5
             t = None
             for i, (flat, inv, side, size, _, _) in enumerate(per_axis):
                 plane = min_of((blk[i] + side) * size, 1.0)
                 t_i = dr.select(flat, dr.inf, (plane - a[i]) * inv)
                 t = t_i if t is None else min_of(t, t_i)
+            if macro:
+                return empty, t, index, blk, (flag > 1.5) | (flag < -0.5)
             return empty, t, index
 
         return step
@@ -902,7 +919,92 @@ def _coords(p, axes, scale: int, last: int):
     return out
 
 
-@dr.syntax
+#: (review235) the block walk of :func:`occupied_interval` (the one walk: :data:`SPLIT_WALK` off or not taken) crosses a
+#: macro cell of MACRO^3 blocks whose blocks are all empty, or all not empty, in one step (:func:`_macro_crossing`), to
+#: a state the walk itself takes, so that its results are the same bits; it descends to single blocks only in cells
+#: that mix both. Off: on the throughput scene it took 0.60 of the walk's iterations (21.0 against 35.2 a packet, at 2^3
+#: or 4^3 blocks a cell) at 2.35 times the instructions an iteration (209 against 89), and its march kernel without
+#: samples took 1.06 to 1.12 of its time (BENCHMARKS.md, "review235"). False: every block (the code before)
+MACRO_WALK = False
+
+#: the macro cell's side in blocks (:data:`MACRO_WALK`)
+MACRO = 4
+
+
+def macro_cells(empty: np.ndarray, m: int) -> np.ndarray:
+    """(BZ, BY, BX) float32: each block's flag (1 empty, 0 not) with its macro cell's: 2 for an empty block and -1
+    for a non-empty one where every block of its cell of m^3 blocks (the grid's last cells ragged: the blocks the
+    grid has) is alike. ``> 0.5`` is empty and ``> 0.0`` too, as the flags read."""
+    out = empty.astype(np.float32)
+    shape = tuple(-(-n // m) * m for n in empty.shape)
+    for value, blocks in ((2.0, empty), (-1.0, ~empty)):
+        pad = np.ones(shape, bool)
+        pad[:empty.shape[0], :empty.shape[1], :empty.shape[2]] = blocks
+        cells = pad.reshape(shape[0] // m, m, shape[1] // m, m, shape[2] // m, m).all(axis=(1, 3, 5))
+        alike = np.repeat(np.repeat(np.repeat(cells, m, 0), m, 1), m, 2)[:empty.shape[0], :empty.shape[1],
+                                                                          :empty.shape[2]]
+        out[alike] = value
+    return out
+
+
+def _macro_crossing(skipper: "Skipper", a, b, t1, nudge):
+    r"""``cross(blk, probe, alike, empty) -> (jump, c, done)`` for :func:`occupied_interval`'s macro walk
+    (:data:`MACRO_WALK`): from the state whose probe lies in block blk, the walk may go on from c, its macro cell's
+    exit, where ``jump``; its probes left are all empty where ``done``.
+
+    Between two probes that meet a non-empty block and an empty one, the walk's results change only at probes whose
+    block is of the other kind than the last probe's: ``first``, ``run_end`` and a gap are set where the kind changes,
+    and ``last`` takes every non-empty probe's exit, which only grows. So where the probe at the state t lies in a
+    macro cell of blocks all alike, its own step taken as the walk takes it, the walk may go on from any later state
+    it takes whose probes in between all lie in that cell: their kind is the probe's, and a run of non-empty probes
+    leaves ``last`` at its own last probe's exit, which is the state after it. c is such a state by
+    :func:`_lead_walk`'s argument, which holds for any box of blocks holding the probe (its exit planes are blocks'
+    planes, computed with the walk's arithmetic, a block's coordinate times ``k / res``): its test (the block at
+    :math:`t_b = c - \text{nudge} - 5\sigma` leaves at c, the probe before :math:`t_b`, c < t1) and its end (the ray
+    leaves the grid inside the box, :math:`t_1 < c - 2\sigma`, c counting only the cell's planes inside the grid),
+    the latter for a cell of empty blocks alone (the last of a run of non-empty probes is then not known)."""
+    k, res, nb, m = skipper.k, skipper.res, skipper.nb, float(MACRO)
+    axes = []
+    sigma = None
+    for i in range(3):
+        flat = b[i] == 0.0
+        mag = dr.abs(b[i])
+        inv = dr.select(flat, 0.0, dr.rcp(dr.select(flat, 1.0, b[i])))
+        side = dr.select(b[i] > 0.0, 1.0, 0.0)
+        slack = dr.select(flat, 0.0, (1.0 + dr.abs(a[i]) + mag * t1) * dr.rcp(dr.select(flat, 1.0, mag)))
+        sigma = slack if sigma is None else dr.maximum(sigma, slack)
+        axes.append((flat, inv, side, k / res[i], res[i] / k, float(nb[i] - 1)))
+    sigma = sigma * 2.0 ** -18
+    back = nudge + 5.0 * sigma
+
+    def cross(blk, probe, alike, empty):
+        c = None
+        for i, (flat, inv, side, size, _, last) in enumerate(axes):
+            face = (dr.floor(blk[i] * (1.0 / m)) + side) * m  # (blk an integer below 2^24, 1/m a power of two)
+            inner = ~flat & dr.select(side > 0.0, face <= last, face > 0.0)
+            t_i = dr.select(inner, (min_of(face * size, 1.0) - a[i]) * inv, dr.inf)
+            c = t_i if c is None else min_of(c, t_i)
+        t_b = c - back
+        e = None  # the exit of the block holding the point at t_b, as the walk's step computes it
+        for i, ((flat, inv, side, size, _, _), v) in enumerate(zip(axes, _coords(a + b * t_b, axes, 4, 5),
+                                                                   strict=True)):
+            t_i = dr.select(flat, dr.inf, (min_of((v + side) * size, 1.0) - a[i]) * inv)
+            e = t_i if e is None else min_of(e, t_i)
+        jump = alike & (probe < t_b) & (c < t1) & (e == c)
+        done = alike & empty & (t1 < c - 2.0 * sigma)
+        return jump, c, done
+
+    return cross
+
+
+#: (review235) the block walk of :func:`occupied_interval` (the longest gap alone, no lead, no error target) walks each
+#: ray's chord as two halves in one loop, each iteration a step of each (:func:`_split_walk`): the walk is a chain of
+#: dependent operations a step (its probe, block, exit planes, next state), so two independent chains take about the
+#: time of one, in about half the iterations; the same results, bit for bit. False: one walk over the whole chord
+#: (the code before)
+SPLIT_WALK = True
+
+
 def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest",
                       count: int = 1):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
@@ -937,7 +1039,101 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     longest gap, the first and the last run of empty blocks between two
     non-empty ones, ``(t_first, t_last, first_start, first_end, last_start,
     last_end)`` (+inf where there is none; the same run where there is one).
+
+    :data:`SPLIT_WALK`: the longest gap alone, without a lead or ``rates``, walked in two halves
+    (:func:`_split_walk`), the same results.
     """
+    if SPLIT_WALK and not rates and gaps == "longest" and count == 1 and skipper.distance is None:
+        return _split_walk(skipper, a, b, t0, t1, active)
+    return _walk(skipper, a, b, t0, t1, active, rates, gaps, count)
+
+
+def _nudge(skipper: "Skipper", b):
+    """The walk's nudge: a quarter of the ray's shortest voxel crossing (:func:`occupied_interval`)."""
+    res = skipper.res
+    crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
+    return 0.25 * dr.rcp(crossings)  # |b| > 0: at least one axis crosses voxels
+
+
+@dr.syntax
+def _split_walk(skipper: "Skipper", a, b, t0, t1, active):
+    r""":func:`occupied_interval`'s walk (the longest gap) as two halves walked side by side (:data:`SPLIT_WALK`).
+
+    The walk's states depend on the geometry alone (the flags only decide what is recorded at each probe), and by
+    :func:`_lead_walk`'s argument it lands on c, a crossing of an exit plane, wherever the block holding the point at
+    :math:`t_b = c - \text{nudge} - 5\sigma` leaves at c (the walk's own arithmetic), its first probe lies before
+    :math:`t_b` and c < t1. Here c is the exit of the block holding the chord's midpoint, tested so once a ray; where
+    it holds, the walk from t0 to c (stopped at c) and the walk from c to t1 are the one walk's two parts, probe for
+    probe, taken in one loop, a step of each an iteration; elsewhere the first part is the whole walk and the second
+    none. The parts' records join as the one walk's do (front to back, a gap the longest when strictly longer than
+    those before it): the first non-empty block is the first part's, else the second's; the last the second's, else
+    the first's; the gaps are the first part's, then the one across c (from the run open at c, or from c itself
+    where the first part ended on a non-empty block and the second begins on an empty one, to the second part's first
+    non-empty block), then the second part's own.
+    """
+    step = skipper.for_ray(a, b)
+    nudge = _nudge(skipper, b)
+    width = dr.width(t0)
+    sigma = None
+    for i in range(3):
+        flat = b[i] == 0.0
+        mag = dr.abs(b[i])
+        slack = dr.select(flat, 0.0, (1.0 + dr.abs(a[i]) + mag * t1) * dr.rcp(dr.select(flat, 1.0, mag)))
+        sigma = slack if sigma is None else dr.maximum(sigma, slack)
+    sigma = sigma * 2.0 ** -18
+    c = step(a + b * (0.5 * (t0 + t1)))[1]
+    t_b = c - (nudge + 5.0 * sigma)
+    split = mi.Bool(active) & (min_of(t0 + nudge, t1) < t_b) & (c < t1) & (step(a + b * t_b)[1] == c)
+    inf = dr.full(mi.Float, dr.inf, width)
+    # the first part (to c where split, else to t1) and the second (from c)
+    end1 = dr.select(split, c, t1)
+    t, first, last, g_s, g_e, run = mi.Float(t0), mi.Float(inf), -inf, mi.Float(inf), mi.Float(inf), mi.Float(inf)
+    u, first2, last2, h_s, h_e, run2 = (dr.select(split, c, t1), mi.Float(inf), -inf, mi.Float(inf),
+                                        mi.Float(inf), mi.Float(inf))
+    live1 = mi.Bool(active) & (t < end1)
+    live2 = mi.Bool(split)
+    live = live1 | live2
+    while live:
+        empty, t_exit, _ = step(a + b * min_of(t + nudge, t1))
+        t_exit = max_of(t_exit, t + nudge)
+        seen = first < dr.inf
+        longer = ~empty & seen & (run < dr.inf) & ((t - run) > dr.select(g_s < dr.inf, g_e - g_s, 0.0)) & live1
+        g_s = dr.select(longer, run, g_s)
+        g_e = dr.select(longer, t, g_e)
+        run = dr.select(live1, dr.select(~empty, dr.inf, dr.select(seen & (run == dr.inf), t, run)), run)
+        first = dr.select(live1 & ~empty & ~seen, t, first)
+        last = dr.select(live1 & ~empty, max_of(t_exit, last), last)
+        t = dr.select(live1, t_exit, t)
+        live1 &= t < end1
+        # the second part: the same step
+        empty2, u_exit, _ = step(a + b * min_of(u + nudge, t1))
+        u_exit = max_of(u_exit, u + nudge)
+        seen2 = first2 < dr.inf
+        longer2 = ~empty2 & seen2 & (run2 < dr.inf) & ((u - run2) > dr.select(h_s < dr.inf, h_e - h_s, 0.0)) & live2
+        h_s = dr.select(longer2, run2, h_s)
+        h_e = dr.select(longer2, u, h_e)
+        run2 = dr.select(live2, dr.select(~empty2, dr.inf, dr.select(seen2 & (run2 == dr.inf), u, run2)), run2)
+        first2 = dr.select(live2 & ~empty2 & ~seen2, u, first2)
+        last2 = dr.select(live2 & ~empty2, max_of(u_exit, last2), last2)
+        u = dr.select(live2, u_exit, u)
+        live2 &= u < t1
+        live = live1 | live2
+    seen = first < dr.inf
+    found2 = first2 < dr.inf
+    # the gap across c: from the run open at c (or c) to the second part's first non-empty block
+    across_s = dr.select(run < dr.inf, run, c)
+    across = seen & found2 & ((first2 - across_s) > dr.select(g_s < dr.inf, g_e - g_s, 0.0))
+    g_s = dr.select(across, across_s, g_s)
+    g_e = dr.select(across, first2, g_e)
+    later = (h_s < dr.inf) & ((h_e - h_s) > dr.select(g_s < dr.inf, g_e - g_s, 0.0))
+    g_s = dr.select(later, h_s, g_s)
+    g_e = dr.select(later, h_e, g_e)
+    return dr.select(seen, first, first2), dr.select(found2, last2, last), g_s, g_e
+
+
+@dr.syntax
+def _walk(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest", count: int = 1):
+    """:func:`occupied_interval`'s walk over the whole chord, one block a step."""
     step = skipper.for_ray(a, b)
     res = skipper.res
     crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
@@ -964,10 +1160,20 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
         # before the first non-empty block only t moves: the leading empty blocks by boxes (Skipper.lead)
         t = skipper.lead(a, b, t0, t1, nudge, active)
         live &= (t == t0) | (t < t1)  # a lead that walked to t1 met only empty blocks: no step left
+    macro = table is None and skipper.cells is not None
+    # (MACRO_WALK) the macro cell's exit, where its blocks are all alike
+    cross = _macro_crossing(skipper, a, b, t1, nudge) if macro else None
+    step = skipper.for_ray(a, b, macro=True) if macro else step
     while live:
         # (rcq.optics.clamp's selects, dr.minimum's and dr.maximum's bits: t + nudge > 0 and finite, t1 finite)
-        empty, t_exit, index = step(a + b * min_of(t + nudge, t1))
+        probe = min_of(t + nudge, t1)
+        found = step(a + b * probe)
+        empty, t_exit, index = found[:3]
         t_exit = max_of(t_exit, t + nudge)
+        done = None
+        if dr.hint(macro, mode="scalar"):
+            jump, c, done = cross(found[3], probe, found[4], empty)
+            t_exit = dr.select(jump, c, t_exit)  # the walk's state at c; the cell's last probe leaves at c
         if table is not None:
             length = dr.minimum(t_exit, t1) - t
             base = index * 5
@@ -996,6 +1202,8 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
         first = dr.select(~empty & ~seen, t, first)
         last = dr.select(~empty, max_of(t_exit, last), last)
         t = t_exit
+        if dr.hint(macro, mode="scalar"):
+            t = dr.select(done, t1, t)  # the ray leaves the grid in a cell of empty blocks: every probe left is empty
         live &= t < t1
     out = (first, last, gap_start, gap_end) + ((last_start, last_end) if ends else ())
     return (out + (sum_a, sum_b)) if rates else out
