@@ -38,6 +38,11 @@ def main(argv=None) -> int:
     ap.add_argument("--noloop", action="store_true", help="also each version with no sample taken")
     ap.add_argument("--macro", type=int, default=None, help="rcq.march.skip.MACRO (the macro cell's side in blocks)")
     ap.add_argument("--scene", default=None, help="a bundled scene (mni, demo, ...) in place of the throughput scene")
+    ap.add_argument("--iterations", action="store_true",
+                    help="count each version's block-walk iterations a 16-ray packet (a counter in the walk's step) "
+                         "and exit")
+    ap.add_argument("--asm", default=None, help="write each version's march kernel IR and assembly into this folder "
+                    "and count its loops' instructions (kernel_asm.py, LLVM 19), and exit")
     ap.add_argument("--json", default=None)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -88,6 +93,10 @@ def main(argv=None) -> int:
             for k, v in old.items():
                 setattr(module(k), k, v)
 
+    if args.iterations:
+        return _iterations(args, frame, skip, mi, dr, np)
+    if args.asm:
+        return _asm(args, frame, dr)
     images, counts = {}, {}
     for v in args.versions:
         renderer.count_samples, renderer.last_steps = True, None
@@ -136,6 +145,74 @@ def main(argv=None) -> int:
               f"kernel {kr:.4f}")
     print(f"images equal {out['image_equal']}, counts equal {out['counts_equal']}")
     save_json(args.json, out)
+    return 0
+
+
+def _iterations(args, frame, skip, mi, dr, np) -> int:
+    """Each version's walk iterations a packet of 16 lanes (the kernel's lanes in order: review194's tiles): a counter
+    added to by the walk's step at every call (inside the loop, on the loop's live lanes); the split walk calls it
+    twice an iteration and twice before its loop, so its count is (calls - 2) / 2."""
+    original = skip.Skipper.for_ray
+    box = {}
+
+    def counted(self, a, b, macro=False):
+        step = original(self, a, b, macro)
+        w = dr.width(a[0])
+        calls, lane = dr.zeros(mi.Float, w), dr.arange(mi.UInt32, w)
+        box["calls"] = calls
+
+        def step_counted(p):
+            dr.scatter_add(calls, 1.0, lane)
+            return step(p)
+        return step_counted
+
+    skip.Skipper.for_ray = counted
+    out = {}
+    try:
+        for v in args.versions:
+            dr.eval(frame(v))
+            n = np.array(box["calls"])
+            if SWITCHES[v].get("SPLIT_WALK"):
+                n = (n - 2.0) / 2.0
+            packets = n.reshape(-1, 16).max(axis=1)
+            out[v] = {"lane_iterations": float(n.sum()), "packet_iterations": float(packets.sum()),
+                      "per_packet": float(packets.mean()), "lane_use": float(n.sum() / (16.0 * packets.sum()))}
+            print(f"{v:10s} walk iterations: {out[v]['per_packet']:.2f} a packet ({out[v]['packet_iterations']:.0f} "
+                  f"in all, lanes busy {out[v]['lane_use']:.3f}), {out[v]['lane_iterations'] / n.size:.2f} a ray")
+    finally:
+        skip.Skipper.for_ray = original
+    save_json(args.json, {"benchmark": "review235_walk --iterations", "date": time.strftime("%Y-%m-%d %H:%M"),
+                          "commit": git_rev(), "macro": skip.MACRO, "iterations": out})
+    return 0
+
+
+def _asm(args, frame, dr) -> int:
+    """Each version's march kernel (the frame's largest) as LLVM IR and x86 assembly (LLVM 19 at -O3,
+    ``kernel_asm.compile_ir``), and its single-block loops' instruction counts: the block walk's, then the
+    march's."""
+    import os
+
+    import kernel_asm
+
+    os.makedirs(args.asm, exist_ok=True)
+    out = {}
+    for v in args.versions:
+        dr.kernel_history()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            frame(v)
+            hist = dr.kernel_history((dr.KernelType.JIT,))
+        ir = max(hist, key=lambda h: h.get("operation_count", 0))["ir"]
+        ir = ir if isinstance(ir, str) else ir.getvalue()
+        src = os.path.join(args.asm, f"{v}.ll")
+        with open(src, "w") as fh:
+            fh.write(ir)
+        kernel_asm.compile_ir("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", src, src[:-3] + ".s")
+        loops = [kernel_asm.counts(b) for b in kernel_asm.single_block_loops(open(src[:-3] + ".s").read(), 10)]
+        out[v] = loops
+        print(f"{v:10s} loops (instructions, stack references, gathers): "
+              + "; ".join(f"{c['instructions']}, {c['stack_refs']}, {c['gathers']}" for c in loops))
+    save_json(args.json, {"benchmark": "review235_walk --asm", "date": time.strftime("%Y-%m-%d %H:%M"),
+                          "commit": git_rev(), "loops": out})
     return 0
 
 

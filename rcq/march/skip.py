@@ -1000,8 +1000,8 @@ def _macro_crossing(skipper: "Skipper", a, b, t1, nudge):
 #: (review235) the block walk of :func:`occupied_interval` (the longest gap alone, no lead, no error target) walks each
 #: ray's chord as two halves in one loop, each iteration a step of each (:func:`_split_walk`): the walk is a chain of
 #: dependent operations a step (its probe, block, exit planes, next state), so two independent chains take about the
-#: time of one, in about half the iterations; the same results, bit for bit. False: one walk over the whole chord
-#: (the code before)
+#: time of one, in about half the iterations; the same results, bit for bit. On the LLVM backend only (a GPU overlaps
+#: other warps' chains instead; not measured there). False: one walk over the whole chord (the code before)
 SPLIT_WALK = True
 
 
@@ -1040,10 +1040,11 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     non-empty ones, ``(t_first, t_last, first_start, first_end, last_start,
     last_end)`` (+inf where there is none; the same run where there is one).
 
-    :data:`SPLIT_WALK`: the longest gap alone, without a lead or ``rates``, walked in two halves
+    :data:`SPLIT_WALK` (LLVM): the longest gap alone, without a lead or ``rates``, walked in two halves
     (:func:`_split_walk`), the same results.
     """
-    if SPLIT_WALK and not rates and gaps == "longest" and count == 1 and skipper.distance is None:
+    if (SPLIT_WALK and not rates and gaps == "longest" and count == 1 and skipper.distance is None
+            and dr.backend_v(mi.Float) == dr.JitBackend.LLVM):
         return _split_walk(skipper, a, b, t0, t1, active)
     return _walk(skipper, a, b, t0, t1, active, rates, gaps, count)
 
