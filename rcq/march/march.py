@@ -318,7 +318,9 @@ READ_AHEAD = True
 #: (review235) the march's first read-ahead (before its loop) takes, on a ray that visits no segment (one that misses
 #: the box, or whose block walk met no non-empty block: 55 % of the throughput frame's), the cube's centre instead of
 #: its chord's end, so that a packet of such rays reads one cell, not one a lane; the value is never used (the loop
-#: does not run for that ray). Forward renders without marks. False: the chord's end (the code before)
+#: does not run for that ray). Forward renders without marks. Not resolved in time on its own (a select a ray; the
+#: throughput frame's no-sample march kernel 1.00 to 1.07 of before's at load 9 to 23, A/A 0.96 to 1.03: BENCHMARKS.md,
+#: "review235"). False: the chord's end (the code before)
 FIRST_READ_IDLE = True
 #: (review225) TF mode's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`, the data's compact flush) reads
 #: ahead as the forward march does: the next visit's cell (``lookup.cell``: its value, place and weights) is looked up
