@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from rcq.march import segments
+from rcq.march import scatter, segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray, local_ray64, point_at
 from rcq.march.skip import Skipper, gap_count, jump_gaps, occupied_interval, visit_range
@@ -603,7 +603,10 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         color = None
         if source is not None:
             x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
-            if replaying:
+            if replaying and scatter.SHARE_REPLAY_T and hasattr(source, "replay"):
+                with dr.suspend_grad():
+                    color, after = source.replay(x, V, sample)
+            elif replaying:
                 with dr.suspend_grad():
                     color = source(x, V, sample)
                 after = lambda w_c, x=x: source.backward(x, V, w_c, sample)  # noqa: E731

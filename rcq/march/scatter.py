@@ -382,6 +382,12 @@ def _media_frames(exit: MediaExit, ray):
     return frames
 
 
+#: reverse mode's replay of a scattering sample (:func:`make_source`'s and :func:`with_environment`'s ``replay``):
+#: the shadow transmittances T of the sample's source, walked for its colour, kept for its adjoint's weights
+#: -(w_c . alb p E) T (review241: two walks per shadow ray instead of three); False: the source walked for the
+#: colour, then ``backward`` walking each shadow ray twice, its T again and its adjoint (the code before)
+SHARE_REPLAY_T = True
+
 #: reverse mode of the media's shadow walk (:func:`media_shadow_transmittance`): the adjoint into the pieces of every
 #: medium the shadow ray crosses (review188: several media's single scattering); False: the sample's own medium's
 #: pieces alone (the code before, where several media's scattering was refused)
@@ -639,7 +645,33 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
                 K += phase_value(g, wi, L, x) * T_l * E
         _albedo_backward(albedo_ad, x, w_c, K)
 
+    def replay(x, wi, sample=None):
+        """Reverse mode's replay of a sample: ``(J, after)``, ``J`` as :func:`source` gives it (detached) and
+        ``after(w_c)`` :func:`backward`'s back-propagation with the shadow transmittances T_l of that ``J``
+        (:data:`SHARE_REPLAY_T`): one shadow walk per light fewer."""
+        alb = alb_at(x)
+        J = dr.zeros(mi.Color3f, dr.width(x))
+        kept = []
+        for light in lights:
+            L, E = light.at(x)
+            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind != "directional" else mi.Float(dr.inf)
+            T_l = shadow(x, L, t_max)
+            p = phase_value(g, wi, L, x)
+            J += p * T_l * E  # (source's and backward's order of products: the same bits)
+            kept.append((L, t_max, p, E, T_l))
+
+        def after(w_c):
+            K = dr.zeros(mi.Color3f, dr.width(x))
+            for L, t_max, p, E, T_l in kept:
+                shadow(x, L, t_max, weight=-dr.sum(w_c * (p * E * alb)) * T_l)
+                if albedo_ad is not None:
+                    K += p * T_l * E
+            _albedo_backward(albedo_ad, x, w_c, K)
+
+        return J * alb, after
+
     source.backward = backward
+    source.replay = replay
     source.exit = exit  # (the environment's shadow rays leave the same way: with_environment, review196)
     return source
 
@@ -866,6 +898,34 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
                 K += weight * T
         _albedo_backward(albedo_ad, x, w_c, K)
 
+    def replay(x, wi, sample=None):
+        """:func:`make_source`'s ``replay`` (``(J, after)``, the shadow transmittances shared) with the
+        environment's directions."""
+        if hasattr(source, "replay"):
+            J, after_src = source.replay(x, wi, sample)
+        else:
+            J, after_src = source(x, wi, sample), lambda w_c: source.backward(x, wi, w_c, sample)
+        alb = alb_at(x)
+        J_env = dr.zeros(mi.Color3f, dr.width(x))
+        kept = []
+        for w, weight in draw(x, wi, sample):
+            T = shadow(x, w, mi.Float(dr.inf))
+            J_env += weight * T
+            kept.append((w, weight, T))
+
+        def after(w_c):
+            if hasattr(source, "backward"):
+                after_src(w_c)
+            K = dr.zeros(mi.Color3f, dr.width(x))
+            for w, weight, T in kept:
+                shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)
+                if albedo_ad is not None:
+                    K += weight * T
+            _albedo_backward(albedo_ad, x, w_c, K)
+
+        return J + J_env * alb, after
+
     env_source.backward = backward
+    env_source.replay = replay
     env_source.exit = exit
     return env_source
