@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import mitsuba as mi
 import numpy as np
-import pytest
 
 from rcq.march.march_ref import PreintegratedRef, preintegral_ref
 from rcq.volume.preintegrate import tf_tangents
@@ -52,18 +51,12 @@ O30 = np.array([[2.029038557084284, 1.2810744456472298, 1.8005140373168358]])
 D30 = np.array([[-0.7055706850065678, -0.4481785125037422, -0.5489134990044384]])
 DL30 = np.array([[0.8677546688910042, 0.10719702303854828, 0.46985515887472173]])
 
-XFAIL = pytest.mark.xfail(strict=True, reason="review231: the build's 4-point Gauss-Legendre sub-pieces of depth 1 "
-                           "err 12x more in the opacity derivative than in the value near w = 0; PIECE_DEPTH = 1/2 "
-                           "fixes it but worsens test_review117's range derivative")
-
-
 def _hard_scene():
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
     return _scene(np.random.default_rng(0), {"tf": "linear", "tf_points": HARD, "order": "preintegrated"},
                   data=data)[0]
 
 
-@XFAIL
 def test_last_rows_tangents_match_the_twins_derivative():
     """The table's last row (front value 1, the TF's last point, opacity 0.9) and the last column: every entry's
     tangent in each opacity against the float64 twin's central differences, within BUILD_TOL of the largest.
@@ -103,7 +96,6 @@ def test_last_rows_tangents_match_the_twins_derivative():
         assert err.max() < ROW_TOL, k
 
 
-@XFAIL
 def test_ray_through_the_clamped_corner_matches_the_twin():
     """RCQ_SEED=1's ray 30 alone: the replay's gradient of alpha_3 against the twin's central difference (h = 1e-4),
     within 2e-5 of itself (the entries' BUILD_TOL). At PIECE_DEPTH = 1: 0.1593774 against 0.1593215, 3.5e-4; at

@@ -1625,11 +1625,43 @@ def _const(values, wrt):
 #: the entry: the hard TF of tests/test_review159 (opacity 0.9 at x = 1, step 0.5 opacity units), entry (255, 205)
 #: (value 1 down to 0.804, one sub-piece 0.87 wide where w = 1 - alpha runs from 0.1 to 0.61): C_r 3.5e-6 from the
 #: float64 twin, its derivative in alpha_3 8.5e-5, and a ray reading it 3.5e-4 of its TF gradient off the twin
-#: (test_review185 fails at RCQ_SEED=1). 1/2 cut those to 2.0e-7, 3.7e-6 and 1.45e-5 at the same build time, but
-#: made the range's derivative (range_derivatives) of test_review117's least and largest voxels 7 times worse
-#: (2.4e-4 and 2.7e-4 of the largest against the twin, from 3.4e-5 and 1.7e-5) and failed two checks of
-#: test_review105; not understood yet, so 1 is kept (tests/test_review231.py: xfail, strict).
-PIECE_DEPTH = 1.0
+#: (test_review185 failed at RCQ_SEED=1). review233: 1/2 (every walk of the pieces takes it, :func:`_linear_constants`,
+#: :func:`_piece_constants`): 2.0e-7, 3.7e-6 and 1.45e-5, the build's time unchanged to the noise (BENCHMARKS.md).
+#: What review231 saw worsen at 1/2 was float32 rounding, not the quadrature: test_review117's range share of the
+#: least voxel is a sum whose terms cancel to 1/n of themselves, so the entries' rounding, 1.9 ulp rms in alpha
+#: (one_minus_exp's 1 - e^-tau below tau = ln 2), moved it by -1.4e-4 at 1/2 and +5e-5 at 1; the entries' opacity is
+#: now :func:`_opacity_of_depth`'s (:data:`EXACT_OPACITY`). 1: the sub-pieces before.
+PIECE_DEPTH = 0.5
+#: review233: a linear TF's entries (:func:`_build_table_linear`, :func:`_build_table_shared`) take their opacity
+#: from their optical depth by :func:`_opacity_of_depth`; False: ``one_minus_exp`` (the code before)
+EXACT_OPACITY = True
+#: :func:`_opacity_of_depth`'s series: 1/k! for k = 1 .. 10
+_INV_FACT = tuple(1.0 / math.factorial(k) for k in range(1, 11))
+
+
+def _opacity_of_depth(tau):
+    r"""An entry's opacity :math:`1 - e^{-\tau}` (tau >= 0, up to 1e30) within about an ulp: below
+    :math:`\ln 2` the series :math:`\sum_{k=1}^{10} (-1)^{k+1}\tau^k/k!` in Horner form (the first omitted term
+    over the sum, :math:`\tau^{10}/(11!\,(1 - e^{-\tau})/\tau) \le 0.0256/(3.99\cdot10^7 \cdot 0.72) = 9\cdot
+    10^{-10}`, the inner sums alternate from 1 down to 0.72, so a few roundings of about half an ulp); above it
+    :math:`1 - e^{-\tau}` with :math:`e^{-\tau} \le 1/2`, whose rounding is then at most about an ulp of the result.
+    ``one_minus_exp`` (the march's) takes :math:`1 - e^{-\tau}` from 1/16 on, which loses up to 1e-6 relatively
+    there (16 ulp of alpha) and several ulp up to ln 2: the table's alpha carried 1.9 ulp rms of rounding noise
+    (high-passed, against the float64 twin, test_review117's TF), 1.1 with this (review233). The derivative is the
+    series' or the exponential's, :math:`e^{-\tau}` to rounding."""
+    t = dr.maximum(tau, 0.0)
+    p = mi.Float(-_INV_FACT[-1])
+    for k in range(len(_INV_FACT) - 2, -1, -1):
+        p = dr.fma(t, p, _INV_FACT[k] if k % 2 == 0 else -_INV_FACT[k])
+    return dr.select(t < math.log(2.0), t * p, 1.0 - dr.exp(-t))
+
+
+def _entry_opacity(tau):
+    """The opacity of a linear TF's entries from their depths: :func:`_opacity_of_depth`, or ``one_minus_exp`` where
+    :data:`EXACT_OPACITY` is False."""
+    return _opacity_of_depth(tau) if EXACT_OPACITY else one_minus_exp(tau)
+
+
 #: The depth past which :func:`_build_table_linear` takes whole affine pieces (their colour is below e^-25)
 DEPTH_DONE = 25.0
 #: The mean of -ln w over w from 0 to 2^-24 (1 + 24 ln 2): the depth per unit of a piece that lies within
@@ -1686,7 +1718,8 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         u, ib, C, T, tau, _ = _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau, clip_c, clip_a)
     tau = mi.Float(dr.minimum(tau, 1e30))
     # by_lane (tf_tangents, tf_adjoint): lane k's (C, alpha), lane k entry idx[k]
-    out = (C, one_minus_exp(tau)) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, one_minus_exp(tau))
+    alpha = _entry_opacity(tau)
+    out = (C, alpha) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, alpha)
     return out, tau
 
 
@@ -1863,7 +1896,7 @@ def _build_table_shared(tf, lo: float, hi: float, n: int, length_over_h: float, 
     while u < u_end:
         u, ib, C, T, tau, _ = _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau)
     tau = mi.Float(dr.minimum(tau, 1e30))
-    return _tensor(idx, n, C, one_minus_exp(tau)), tau
+    return _tensor(idx, n, C, _entry_opacity(tau)), tau
 
 
 def clip01(a):
