@@ -20,12 +20,13 @@ w = 1 - alpha run from 0.1 to 0.61: its 4-point Gauss-Legendre transmittance is 
 the integrand bends, and its error in the derivative is 12 times that in the value (the test's tolerance had
 assumed them of one order). Interior entries of the ray cross x = 0.7 (two pieces, none reaching alpha 0.9).
 
-Not fixed yet. PIECE_DEPTH = 1/2 (the build's time unchanged to the noise, 0.97 to 1.05 of it: BENCHMARKS.md,
-review231) passed the seed (0.2788172 against 0.2788148, 2.4e-6) and seeds 1 to 20 (worst 0.043 of the tolerance),
-ray 30 1.45e-5 of itself, the last row's worst tangent 9.3e-5 of the largest (entry (255, 79); 2.1e-4 at 1; 1/4:
-2.0e-5, 1/8: 1.1e-6), but made test_review117's range derivative of the least and largest voxels 7 times worse
-(2.4e-4 and 2.7e-4 of the largest, from 3.4e-5 and 1.7e-5) and failed two checks of test_review105. So PIECE_DEPTH
-stays 1 and both tests below are strict xfails: they pass (XPASS, a failure under strict) once a build meets them.
+Fixed by review233 (tests/test_review233.py): PIECE_DEPTH = 1/2 (the build's time unchanged to the noise:
+BENCHMARKS.md, review231 and review233) passes the seed (0.2788172 against 0.2788148, 2.4e-6), ray 30 1.46e-5 of
+itself, the last row's worst tangent 9.25e-5 of the largest (entry (255, 79); 2.1e-4 at 1; 1/4: 2.0e-5, 1/8:
+1.1e-6). review231 had kept 1 because test_review117's range derivative of the least and largest voxels grew 7 times
+(2.4e-4 and 2.7e-4 of the largest) and two checks of test_review105 failed: float32 rounding, not the quadrature
+(the entries' opacity, one_minus_exp's, up to 14 ulp from its own depth; now 1.33), see test_review233. Both tests
+below were strict xfails until then.
 """
 
 from __future__ import annotations

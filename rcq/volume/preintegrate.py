@@ -23,11 +23,12 @@ entries' :math:`\tau` (for partial segments, below).
 a window's ends), so alpha and colour are affine on every piece (their ends
 extrapolated from the piece's quarter points, which lie inside it; a window's
 constant), and a linear TF's pieces into sub-pieces of optical depth at most
-1 (:data:`PIECE_DEPTH`, :func:`_build_table_linear`). A piece's optical depth is in closed form
+1/2 (:data:`PIECE_DEPTH`, :func:`_build_table_linear`). A piece's optical depth is in closed form
 (the mean of :math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`);
 its colour by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`,
 with S the mean transmittance over the piece, by 4-point Gauss-Legendre at
-closed-form depths (:func:`_linear_weights`; a window's in closed form).
+closed-form depths (:func:`_linear_weights`; a window's in closed form); a
+linear TF's entry's opacity from its depth within 1.5 ulp (:func:`_opacity_of_depth`, review233).
 review66 cut a linear TF's entries at 64 uniform points besides: 2 to 3.5
 times the build time of review62's 64 midpoints; per piece, 10 to 12 times
 faster than review66 and as accurate or more (review72; BENCHMARKS.md).
@@ -84,7 +85,8 @@ def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps
 
 def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None):
     """``(table, tau)``: :func:`build_table`'s (n, n, 4) TensorXf and the entries' optical depths (``mi.Float``,
-    n * n, row-major; at most 1e30), of which its alpha is ``one_minus_exp``.
+    n * n, row-major; at most 1e30), of which its alpha is ``one_minus_exp`` (a linear TF's:
+    :func:`_opacity_of_depth`, :data:`EXACT_OPACITY`).
 
     ``wrt`` (``"lo"`` or ``"hi"``): the same build with the tangent 1 on that end of the range, so that a
     ``dr.forward_to`` of the result gives every entry's derivative with respect to it (:func:`range_derivatives`;
@@ -160,8 +162,8 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
     clipped to [0, 1], lost the derivative where a colour of 1 rounded above it.) The pieces' cuts (the
     sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they place the quadrature, not
     the integral, whose derivative this is to the build's accuracy (2e-5 of the colour, module docstring; the
-    derivative's is larger where w = 1 - alpha nears 0 within a sub-piece: up to 2.1e-4 of the largest on
-    tests/test_review159's hard TF's last row, review231, :data:`PIECE_DEPTH`)."""
+    derivative's is larger where w = 1 - alpha nears 0 within a sub-piece: up to 9.3e-5 of the largest on
+    tests/test_review159's hard TF's last row, 2.1e-4 at review231's sub-pieces of depth 1, :data:`PIECE_DEPTH`)."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
