@@ -355,8 +355,15 @@ def test_preintegrated_data_gradient(tf):
     spread over the pixels as rounding is)."""
     scene = _scene({**tf, "termination": 0, "order": "preintegrated"}, data=SMOOTH)
     fwd, rev, fd = _three(scene, DATA, h=1e-4, umask=_range_kept)
-    e_f, e_r, e_fr = _errors(fwd, rev, fd)
-    print(f"fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e}")
+    e_fr = _errors(fwd, rev, fd)[2]
+    # review233: the central difference is the mean of eight, at h = 1e-4 (1 + k/32), k = 0 .. 7. At one h it is a
+    # draw of the float32 image's rounding (below): over 16 steps within 25 % of 1e-4 its error's sd measured
+    # 1.1e-2 (PIECE_DEPTH 1) and 1.3e-2 (review233's table), against the 2e-2 held here, and a table's new bits
+    # drew another (8.5e-3, 4.2e-2, 4.4e-3 at PIECE_DEPTH 1, 1/2, 1/4; 3.1e-2 at review233's); the mean's sd is a
+    # third of that (measured 1.35e-3 and 3.4e-5 off). Its truncation is the steps' (within 25 % of 1e-4).
+    fds = [fd] + [_three(scene, DATA, h=1e-4 * (1.0 + k / 32.0), umask=_range_kept)[2] for k in range(1, 8)]
+    e_f, e_r, _ = _errors(fwd, rev, float(np.mean(fds)))
+    print(f"fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e} (at h = 1e-4 alone: {_errors(fwd, rev, fd)[0]:.1e})")
     assert e_fr <= 1e-4
     # The float32 image's central difference at h = 1e-4 is near its rounding floor: after review120 (samples
     # marched from each interval's start) it measured 1.1e-2, 8.5e-3, 4.7e-3, 4.6e-3 off at h = 5e-5, 1e-4,
