@@ -8,7 +8,8 @@ opacity) and now (PIECE_DEPTH 1/2, ``_opacity_of_depth``: ``EXACT_OPACITY``), al
   error), one scene per configuration (its table built under it and cached, as a fit's step with an unchanged
   range reuses it), the two alternated.
 
-Medians, and the ratio now / before.
+Medians, and the ratio now / before (of wall time, and of the process's CPU seconds, all threads: less moved by other
+jobs' load).
 
     cd benchmarks && python review233_build.py [--repeats 7] [--res 256]
 """
@@ -53,17 +54,20 @@ def main(argv=None) -> int:
             tf = LinearTF(np.array([[float(x) for x in p.split()] for p in text.split(";")]))
             for n in (256, 1024):
                 t = {c: [] for c in CONFIGS}
+                cpu = {c: [] for c in CONFIGS}
                 for _ in range(args.repeats + 1):  # the first round warms each kernel up, and is dropped
                     for c in CONFIGS:
                         use(c)
-                        t0 = time.perf_counter()
+                        t0, c0 = time.perf_counter(), time.process_time()
                         table, tau = P.build_tables(tf, 0.0, 1.0, n, 0.5)
                         dr.eval(table.array, tau)
                         dr.sync_thread()
                         t[c].append(time.perf_counter() - t0)
+                        cpu[c].append(time.process_time() - c0)
                 b, w = statistics.median(t["before"][1:]), statistics.median(t["now"][1:])
-                print(f"build {label} n={n}: before {b * 1e3:.1f} ms, now {w * 1e3:.1f} ms, ratio {w / b:.3f}",
-                      flush=True)
+                bc, wc = statistics.median(cpu["before"][1:]), statistics.median(cpu["now"][1:])
+                print(f"build {label} n={n}: before {b * 1e3:.1f} ms, now {w * 1e3:.1f} ms, ratio {w / b:.3f} "
+                      f"(CPU seconds, all threads: ratio {wc / bc:.3f})", flush=True)
         if not args.no_gradient:
             from grad_cost_preintegrated import _scene
 
@@ -77,14 +81,18 @@ def main(argv=None) -> int:
                 timers[c]()  # warm-up: the table built under this configuration, the kernels compiled
                 timers[c]()
             t = {c: [] for c in CONFIGS}
+            cpu = {c: [] for c in CONFIGS}
             for _ in range(args.repeats):
                 for c in CONFIGS:
                     use(c)
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     timers[c]()
                     t[c].append(time.perf_counter() - t0)
+                    cpu[c].append(time.process_time() - c0)
             b, w = statistics.median(t["before"]), statistics.median(t["now"])
-            print(f"64-point MNI gradient (res {args.res}): before {b:.3f} s, now {w:.3f} s, ratio {w / b:.3f}")
+            bc, wc = statistics.median(cpu["before"]), statistics.median(cpu["now"])
+            print(f"64-point MNI gradient (res {args.res}): before {b:.3f} s, now {w:.3f} s, ratio {w / b:.3f} "
+                  f"(CPU seconds: ratio {wc / bc:.3f})")
     finally:
         P.PIECE_DEPTH, P.EXACT_OPACITY = keep
     return 0

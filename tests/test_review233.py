@@ -3,7 +3,7 @@ r"""review233: the pre-integration table's sub-pieces of depth 1/2, and its opac
 A user ran CI's default suite with random seeds: about 1 seed in 15 of test_review185's hard-TF check failed
 (RCQ_SEED=1: 1.003 of its tolerance), the table's 4-point Gauss-Legendre sub-pieces of optical depth 1 erring in
 the opacity tangents where 1 - alpha nears 0 (review231). ``PIECE_DEPTH = 1/2`` removed that (entry (255, 205) of
-the hard TF: 8.5e-5 -> 2.3e-6 of the row's largest tangent; tests/test_review231.py, now plain tests), but made
+the hard TF: 5.4e-5 -> 2.3e-6 of the row's largest tangent; tests/test_review231.py, now plain tests), but made
 test_review117's range derivative of the least and largest voxels 7 times further from the float64 twin
 (2.4e-4 and 2.7e-4 of the largest, TOL 2e-4).
 
