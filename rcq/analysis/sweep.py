@@ -127,6 +127,8 @@ class SweepResult:
     # contents: review107)
     same_settings: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)  # a combination's name -> why its options cannot be combined
+    # review243: -s's sensor, written where given (as compare.json's "sensor"); None: the scene's first
+    sensor: int | None = None
 
     def to_json(self) -> dict:
         out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
@@ -144,6 +146,8 @@ class SweepResult:
             out["same_settings"] = self.same_settings
         if self.skipped:
             out["skipped"] = self.skipped
+        if self.sensor is not None:
+            out["sensor"] = self.sensor
         return out
 
 
@@ -366,9 +370,11 @@ def render_combination(spec: dict) -> dict:
     scene, integ = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"), spec.get("integrator"),
                           sensor)
     # the integrator rendered with is in the key (its options, raycast's or volpath's): a sweep with
-    # --integrator raycast and one without, into one folder, keep each other's images apart; so is -s's sensor
+    # --integrator raycast and one without, into one folder, keep each other's images apart; so is -s's sensor,
+    # other than 0 (review243: -s 0 renders what no -s does, the scene's first sensor; keyed, a folder swept
+    # without -s was rendered again, every combination)
     key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ,
-                     extra=None if sensor is None else {"sensor": int(sensor)})
+                     extra={"sensor": int(sensor)} if sensor else None)
     if spec.get("old_key") == key:
         return {"key": key}
     # the reference (untimed): one render, its time (with compilation) on no chart (REFERENCE_ONCE)
@@ -1166,7 +1172,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     ``integrator="raycast"``: a scene whose integrator is another (volpath) rendered with raycast in place of
     it, as by ``rcq render --integrator raycast`` (its options the swept ones; the records' keys name it).
     ``sensor`` (review238, ``rcq sweep -s``): the index of the scene's sensor every render takes (declaration
-    order, as Mitsuba's ``-s``; in the records' keys), None: the first.
+    order, as Mitsuba's ``-s``; in the records' keys where not 0, in results.json where given), None: the first.
     ``notice``: where the lines go that say a finding rather than a step (the integrator replaced, an earlier
     sweep's files moved or copied back, a parameter of no effect); ``progress`` where None (``rcq sweep -q``
     silences ``progress`` alone: review125).
@@ -1177,6 +1183,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
 
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
+    from rcq.io.scene import check_sensor_index
+
+    check_sensor_index(sensor)  # before the check's renders, and before the specs' int() (1.5 was sensor 1)
     notice = progress if notice is None else notice
     distribute.check_flags(workers, scheduler)
     # A worker checks it reads the client's scene file (paths and digests travel, not volume data); this
@@ -1234,6 +1243,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result.integrator_overridden = info["overridden"]
     result.scene_integrator = one(sorted(info.get("scene_integrator", ())))
     result.skipped = {config_name(dict(zip(names, v, strict=True))): why for v, why in skipped.items()}
+    result.sensor = None if sensor is None else int(sensor)
 
     def spec(config: dict, old_key=None, timed: bool = True) -> dict:
         scene_defs, opts = _split(config, defines, tf_paths)

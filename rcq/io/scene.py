@@ -600,6 +600,14 @@ def load_scene(path: str, **defaults):
     return load_scene_with(path, defaults)
 
 
+def check_sensor_index(sensor) -> None:
+    """Refuse a ``sensor=`` (:func:`load_scene_with`, ``run_sweep``) that is not None nor an integer 0 or more
+    (review243: ``sensor=-1`` left out every sensor, "the scene has no sensor"; ``sensor=1.5`` rendered sensor 1;
+    the command line's ``-s`` had argparse's check alone)."""
+    if sensor is not None and (isinstance(sensor, bool) or not isinstance(sensor, (int, np.integer)) or sensor < 0):
+        raise OptionError(f"sensor: an index of the scene's sensors, an integer 0 or more (got {sensor!r})")
+
+
 def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None,
                     independent_sampler: bool = False, box_filter: bool = False, media_only: bool = False,
                     sensor: int | None = None):
@@ -619,6 +627,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     from rcq.io.volfile import check_vol
 
     require_variant("load_scene")  # (Mitsuba's "No variant was set!" after rcq's checks, or a TypeError)
+    check_sensor_index(sensor)
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
@@ -662,6 +671,11 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         if ours is exc:
             raise
         raise ours from exc
+    if sensor is not None and len(scene.sensors()) != 1:
+        # review243: a sensor that _one_sensor could not see (its scene's XML as Mitsuba reads it is not the file's)
+        raise OptionError(f"-s/--sensor {sensor}: {os.path.basename(path)!r} loaded with {len(scene.sensors())} "
+                          "sensors where rcq kept one (a sensor Mitsuba adds or reads where rcq does not see it): "
+                          "move the scene's <sensor>s into the scene file, or leave -s out to render the first")
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
 
 
@@ -776,28 +790,54 @@ def _has_sensor(root) -> bool:
 
 
 def _one_sensor(path: str, index: int, defines: dict | None = None) -> str:
-    """(review238) The scene's XML with its sensor ``index`` alone (the top-level ``<sensor>``s in declaration
-    order, those of ``<include>``d files inlined in their place, :func:`_inlined`: Mitsuba's order of
-    ``scene.sensors()``, as its ``-s`` counts them), the others left out. An index past the last: an OptionError
-    naming how many sensors the scene has. A sensor inside another element (a shape's) is refused where the scene has
-    several: its place in Mitsuba's order is not the file's."""
+    """(review238) The scene's XML with its sensor ``index`` alone (its ``<sensor>``s in document order, those of
+    ``<include>``d files inlined in their place, :func:`_inlined`, a sensor inside a shape among them: Mitsuba's
+    order of ``scene.sensors()``, as its ``-s`` counts them; review243 checked it in 3.9.1, a sensor inside a
+    shape between two top-level ones is its sensor 1), the others left out, each from the element it is in. An
+    index past the last: an OptionError naming how many sensors the scene has. An ``<include>`` that
+    :func:`_inlined` leaves as it is (a file of another version, which Mitsuba upgrades) and that holds a sensor:
+    an OptionError naming it, since that sensor's place and count are Mitsuba's alone (review243: before, ``-s 1``
+    on a scene whose first sensor was in a 0.6.0 include loaded two sensors and rendered Mitsuba's sensor 0)."""
     import xml.etree.ElementTree as ET
 
     root = _inlined(path, None, defines, _has_sensor, every=True)
-    top = [el for el in root if el.tag == "sensor"]
-    every = sum(1 for el in root.iter("sensor"))
-    if every > len(top) and every > 1:
-        raise OptionError(f"-s/--sensor {index}: {os.path.basename(path)!r} has a <sensor> inside another element "
-                          "(a shape's): rcq picks a sensor among the scene's top-level <sensor>s only; move it to "
-                          "the top level of the scene, or leave -s out to render the first")
-    if index >= len(top):
-        n = len(top)
+    kept = _kept_sensor_includes(path, root, defines)
+    if kept:
+        raise OptionError(f"-s/--sensor {index}: {os.path.basename(path)!r} includes {kept[0]!r}, a file of another "
+                          "version (which Mitsuba upgrades) that holds a <sensor>: rcq cannot count its sensors "
+                          "among the scene's; give the included file the scene's version, or move its <sensor> "
+                          "into the scene file, or leave -s out to render the first")
+    parent = {child: el for el in root.iter() for child in el}
+    every = [el for el in root.iter("sensor")]
+    if index >= len(every):
+        n = len(every)
         raise OptionError(f"-s/--sensor {index}: the scene has {n} sensor{'s' if n != 1 else ''}"
                           + (f" (indices 0 to {n - 1}, in declaration order)" if n else ""))
-    for i, el in enumerate(top):
+    for i, el in enumerate(every):
         if i != index:
-            root.remove(el)
+            parent[el].remove(el)
     return ET.tostring(root, encoding="unicode")
+
+
+def _kept_sensor_includes(path: str, root, defines: dict | None) -> list[str]:
+    """The files of the ``<include>``s left in ``root`` (the scene's tree as :func:`_inlined` left it) that hold a
+    ``<sensor>`` (their own includes inlined), as the include names them."""
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in (defines or {}).items()})
+    folder = os.path.dirname(os.path.abspath(path))
+    out = []
+    for el in root.iter("include"):
+        full = _include_file(el, values, folder)
+        if full is None or not os.path.isfile(full):
+            continue
+        try:
+            inner = _inlined(full, None, values, _has_sensor, every=True,
+                             _seen={os.path.abspath(path), os.path.abspath(full)})
+        except SceneError:
+            continue  # Mitsuba says what is wrong with it
+        if _has_sensor(inner):
+            out.append(el.get("filename"))
+    return out
 
 
 def _has_shape(root) -> bool:

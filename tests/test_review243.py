@@ -1,0 +1,127 @@
+r"""review243: a reader's findings on review238's ``-s/--sensor`` and phase work.
+
+1. ``load_scene_with(sensor=)`` (``rcq compare -s``, ``rcq sweep -s``, ``rcq render -s``) left an ``<include>`` of a
+   file of another version (which Mitsuba upgrades) as it was, its sensor neither counted nor left out: the wrong
+   sensor rendered, silently. Now such an include that holds a sensor is refused naming it, and a scene that loads
+   with other than one sensor is refused.
+2. ``sensor=`` from Python was unchecked: -1 left out every sensor ("the scene has no sensor"), 1.5 was sensor 1.
+3. ``rcq sweep -s 0`` put ``sensor: 0`` into the records' keys: a folder swept without -s was rendered again.
+4. The coloured extinction's per-channel recipe was added to the refusal in TF mode too, where it does not hold.
+5. A sensor inside a shape was refused; Mitsuba 3.9.1 counts it in document order (checked here), so now -s takes it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+
+
+def _cam(width: int, kind: str = "perspective") -> str:
+    """A sensor told apart by its film's width (its height 4; an irradiancemeter's 1)."""
+    return (f'<sensor type="{kind}"><film type="hdrfilm"><integer name="width" value="{width}"/>'
+            f'<integer name="height" value="{1 if kind == "irradiancemeter" else 4}"/></film></sensor>')
+
+
+def _widths(scene) -> list[int]:
+    return [int(s.film().size()[0]) for s in scene.sensors()]
+
+
+# -- 1. an include of another version that holds a sensor ---------------------------------------------------------
+def test_a_sensor_in_an_old_version_include_is_refused_naming_it(tmp_path):
+    """A user's scene ``d.xml`` includes ``old.xml`` (``version="0.6.0"``, its camera W=31) and then has two cameras
+    of its own, W=30 and W=32; Mitsuba's order is 31, 30, 32 (read back here). Before: ``sensor=1`` loaded two
+    sensors [31, 32] and rendered 31 (Mitsuba's sensor 0, not 1), ``sensor=2`` said "the scene has 2 sensors".
+    Now every index is refused naming ``old.xml`` and what to do; giving old.xml the scene's version makes -s
+    count it (sensor 1 is W=30, as Mitsuba's -s 1)."""
+    from rcq.io.scene import load_scene_with
+
+    old = tmp_path / "old.xml"
+    old.write_text(f'<scene version="0.6.0">{_cam(31)}</scene>', encoding="utf-8")
+    xml = tmp_path / "d.xml"
+    xml.write_text(f'<scene version="3.0.0"><include filename="old.xml"/>{_cam(30)}{_cam(32)}</scene>',
+                   encoding="utf-8")
+    assert _widths(mi.load_file(str(xml))) == [31, 30, 32]
+    for i in range(4):
+        with pytest.raises(OptionError, match=rf"-s/--sensor {i}: 'd.xml' includes 'old.xml', a file of another "
+                                              r"version .* holds a <sensor>"):
+            load_scene_with(str(xml), sensor=i)
+    assert _widths(load_scene_with(str(xml))) == [31, 30, 32]  # without sensor: as before
+    old.write_text(f'<scene version="3.0.0">{_cam(31)}</scene>', encoding="utf-8")
+    assert [_widths(load_scene_with(str(xml), sensor=i)) for i in range(3)] == [[31], [30], [32]]
+
+
+def test_a_scene_that_loads_with_several_sensors_is_refused(tmp_path, monkeypatch):
+    """The check after loading, for a sensor rcq cannot see in the XML: with ``_one_sensor`` made to keep every
+    sensor (as it did with an old-version include), a scene of 2 sensors loaded with ``sensor=0`` is refused
+    naming the 2 sensors it loaded, not rendered on its first."""
+    import rcq.io.scene as scene
+
+    xml = tmp_path / "two.xml"
+    xml.write_text(f'<scene version="3.0.0">{_cam(30)}{_cam(32)}</scene>', encoding="utf-8")
+    monkeypatch.setattr(scene, "_one_sensor", lambda path, index, defines=None: open(path).read())
+    with pytest.raises(OptionError, match=r"-s/--sensor 0: 'two.xml' loaded with 2 sensors where rcq kept one"):
+        scene.load_scene_with(str(xml), sensor=0)
+
+
+# -- 2. sensor= from Python ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "1", np.float64(1.0)])
+def test_sensor_must_be_an_index(tmp_path, bad):
+    """``load_scene_with(path, sensor=-1)``: before, every sensor was left out ("the scene has no sensor", untrue:
+    it has 2); ``sensor=1.5`` rendered sensor 1 (``int()``). Now an OptionError naming ``sensor`` and what is
+    allowed, for ``run_sweep`` too (before its scene check renders anything); ``np.int64(1)`` is taken."""
+    from rcq.analysis.sweep import run_sweep
+    from rcq.io.scene import load_scene_with
+
+    xml = tmp_path / "two.xml"
+    xml.write_text(f'<scene version="3.0.0">{_cam(30)}{_cam(32)}</scene>', encoding="utf-8")
+    with pytest.raises(OptionError, match=r"sensor: an index of the scene's sensors, an integer 0 or more"):
+        load_scene_with(str(xml), sensor=bad)
+    with pytest.raises(OptionError, match=r"sensor: an index of the scene's sensors, an integer 0 or more"):
+        run_sweep(str(xml), [("f", [1, 2])], str(tmp_path / "sw"), sensor=bad, progress=lambda s: None)
+    assert _widths(load_scene_with(str(xml), sensor=np.int64(1))) == [32]
+
+
+# -- 3. rcq sweep -s 0 keeps what a sweep without -s rendered --------------------------------------------------------
+def test_sweep_s_0_keeps_the_images_of_a_sweep_without_s(tmp_path):
+    """A user sweeps ``demo.xml`` (one sensor) into a folder, then again with ``-s 0``: the same images (sensor 0 is
+    the first, the one rendered without -s). Before: "stored image re-rendered (extra changed)" for both
+    combinations (the keys held ``sensor: 0``). Now both are "done before, kept", the keys hold no ``extra``, and
+    results.json says ``"sensor": 0`` (written where -s is given, as compare.json's; absent without it)."""
+    from rcq.analysis.sweep import run_sweep
+    from rcq.scenes import path
+
+    out = tmp_path / "sw"
+    lines: list[str] = []
+    run_sweep(path("demo.xml"), [("f", [1, 2])], str(out), defines={"res": "8"}, progress=lines.append)
+    assert "sensor" not in json.loads((out / "results.json").read_text(encoding="utf-8"))
+    lines.clear()
+    run_sweep(path("demo.xml"), [("f", [1, 2])], str(out), defines={"res": "8"}, sensor=0, progress=lines.append)
+    kept = [line for line in lines if "done before, kept" in line]
+    assert len(kept) == 2 and not any("re-rendered" in line for line in lines), lines
+    assert "extra" not in json.loads((out / "f-1.json").read_text(encoding="utf-8"))["key"]
+    assert json.loads((out / "results.json").read_text(encoding="utf-8"))["sensor"] == 0
+
+
+# -- 5. a sensor inside a shape -----------------------------------------------------------------------------------
+def test_a_sensor_inside_a_shape_is_counted_in_document_order(tmp_path):
+    """A user's scene has a camera (W=21), a sphere holding an irradiancemeter (W=22), and a camera (W=23); Mitsuba
+    3.9.1's ``scene.sensors()`` is 21, 22, 23 (read back here: the nested one keeps its place in the file). Before:
+    every ``-s`` on it was refused ("has a <sensor> inside another element"). Now ``sensor=i`` keeps Mitsuba's
+    sensor i alone, the irradiancemeter in its shape; ``sensor=3`` names the 3 sensors."""
+    from rcq.io.scene import load_scene_with
+
+    xml = tmp_path / "b.xml"
+    xml.write_text(f'<scene version="3.0.0">{_cam(21)}<shape type="sphere">{_cam(22, "irradiancemeter")}</shape>'
+                   f'{_cam(23)}</scene>', encoding="utf-8")
+    assert _widths(mi.load_file(str(xml))) == [21, 22, 23]
+    for i, w in enumerate((21, 22, 23)):
+        sc = load_scene_with(str(xml), sensor=i)
+        assert _widths(sc) == [w]
+        assert len(sc.shapes()) == 1
+    with pytest.raises(OptionError, match=r"-s/--sensor 3: the scene has 3 sensors"):
+        load_scene_with(str(xml), sensor=3)
