@@ -107,6 +107,48 @@ def test_sweep_s_0_keeps_the_images_of_a_sweep_without_s(tmp_path):
     assert json.loads((out / "results.json").read_text(encoding="utf-8"))["sensor"] == 0
 
 
+# -- 4. the coloured extinction's hint in TF mode ---------------------------------------------------------------
+PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+
+
+def _refusal(scene) -> str:
+    from rcq.errors import SceneError
+
+    with pytest.raises((SceneError, RuntimeError)) as exc:
+        mi.render(scene, spp=1)
+    e = exc.value
+    while e is not None and not isinstance(e, SceneError):
+        e = e.__cause__ or e.__context__
+    assert e is not None, exc.value
+    return str(e)
+
+
+@pytest.mark.parametrize("kind", ["grid", "rgb"])
+def test_tf_mode_refusal_of_coloured_data_gives_no_per_channel_recipe(kind):
+    """A user's scene under a linear TF (``tf="linear"``) has a 3-channel sigma_t gridvolume (0.2, 0.5, 0.9 in every
+    voxel), or a homogeneous ``<rgb>`` sigma_t (0.2, 0.5, 0.9). In TF mode sigma_t is the data the TF classifies
+    (one scalar to one colour and opacity), so "render once per channel c ... keep channel c" does not give the
+    scene's image (each render colours its channel's data with all of the TF's colours). Before: that recipe was in
+    the refusal in every mode. Now TF mode's says the TF classifies one scalar per voxel and what to write, with no
+    recipe; physical mode's keeps the recipe (test_review238's check of it)."""
+    from tests.conftest import grid_scene
+
+    def scene(integrator):
+        d = grid_scene(np.ones((2, 2, 2)), integrator=integrator, env=[0.9, 0.8, 0.7], res=(6, 6))
+        if kind == "grid":
+            d["cube"]["interior"]["sigma_t"]["data"] = mi.TensorXf(np.broadcast_to(
+                np.array([0.2, 0.5, 0.9], np.float32), (2, 2, 2, 3)).copy())
+        else:
+            d["cube"]["interior"] = {"type": "homogeneous", "albedo": 0.0,
+                                     "sigma_t": {"type": "rgb", "value": [0.2, 0.5, 0.9]}}
+        return mi.load_dict(d)
+
+    tf = _refusal(scene({"type": "raycast", "tf": "linear", "tf_points": PTS}))
+    assert "render once per channel c" not in tf and "In TF mode the transfer function classifies one scalar" in tf
+    physical = _refusal(scene({"type": "raycast"}))
+    assert "render once per channel c" in physical and "In TF mode" not in physical
+
+
 # -- 5. a sensor inside a shape -----------------------------------------------------------------------------------
 def test_a_sensor_inside_a_shape_is_counted_in_document_order(tmp_path):
     """A user's scene has a camera (W=21), a sphere holding an irradiancemeter (W=22), and a camera (W=23); Mitsuba

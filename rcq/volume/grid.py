@@ -804,11 +804,21 @@ RGB_EXTINCTION_HINT = (
     "channel's light depends on its own extinction alone, in volpath's estimate as in the ray caster's), or render "
     "the scene with volpath")
 
+#: (review243) what the refusal adds in TF mode in place of :data:`RGB_EXTINCTION_HINT`, whose recipe holds in
+#: physical mode alone: there sigma_t is an extinction, each channel's light its own; in TF mode it is the data the
+#: transfer function classifies, one scalar per voxel mapped to one colour and opacity, so a render of channel c
+#: colours channel c's data by the whole TF (all three of its colours), and no per-channel image is the scene's.
+TF_CHANNELS_HINT = (
+    " In TF mode the transfer function classifies one scalar value per voxel: write the value to classify as the "
+    "one channel (one of the channels, or a combination of them such as their mean); a render per channel does not "
+    "give a coloured field's image here, since the TF colours each channel's data with all of its colours")
 
-def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
+
+def _homogeneous(shape, med, params, box=None, physical: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`). ``box``: the
-    grid's box instead (a heterogeneous medium's constvolume: :func:`_constvolume_box`)."""
+    grid's box instead (a heterogeneous medium's constvolume: :func:`_constvolume_box`). ``physical``: whether
+    the renderer's mode is physical (its refusal of a coloured extinction's hint, :func:`_grid_of`)."""
     sigma = constant_values(params, "sigma_t")
     if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
         sigma = sigma[:1]
@@ -836,7 +846,7 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
             fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
                    "of equal values (with 'scale' for values above 1)")
         if sigma.size > 1 and np.all(np.isfinite(sigma)) and not mi.is_spectral:
-            fix += "." + RGB_EXTINCTION_HINT
+            fix += "." + (RGB_EXTINCTION_HINT if physical else TF_CHANNELS_HINT)
         got = [float(f"{v:.6g}") for v in sigma]
         what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
         raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
@@ -1072,7 +1082,7 @@ def _no_volume() -> SceneError:
     )
 
 
-def find_grid(scene, data_format: str = "float32") -> Grid:
+def find_grid(scene, data_format: str = "float32", physical: bool = True) -> Grid:
     """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup.
 
     A scene with several media is refused here (naming their shapes); the
@@ -1089,16 +1099,17 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
             "takes exactly one (the renderer reads several with find_grids)"
         )
-    return _grid_of(shapes[0], data_format, scene)
+    return _grid_of(shapes[0], data_format, scene, physical)
 
 
-def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None = None) -> list[Grid]:
+def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None = None,
+               physical: bool = True) -> list[Grid]:
     """Every medium of the scene as a grid, in the order of its shapes: one per medium (a medium that is
     the interior of several shapes is read once; its ``shape`` is the first, ``shapes`` all).
 
     ``previous``: the grids of an earlier call on the same scene; a medium whose
     gridvolume only holds new values is rebound to them (:func:`_rebound`)
-    instead of being placed and checked anew."""
+    instead of being placed and checked anew. ``physical``: :func:`_grid_of`'s (the renderer's mode)."""
     shapes = volume_shapes(scene)
     _check_instanced_media(scene, shapes)
     if not shapes:
@@ -1116,7 +1127,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
         old = [g for g in previous or () if g.medium is not None and g.medium.ptr == ptr and g.shape is not None
                and g.shape.ptr == shape.ptr]
         grid = _rebound(old[0], data_format, scene) if old else None
-        grids.append(grid if grid is not None else _grid_of(shape, data_format, scene))
+        grids.append(grid if grid is not None else _grid_of(shape, data_format, scene, physical))
     return grids
 
 
@@ -1466,8 +1477,11 @@ def _check_float32_range(data: np.ndarray, scale: float, extremes: tuple | None 
             f"unit is opaque at any voxel size)")
 
 
-def _grid_of(shape, data_format: str, scene=None) -> Grid:
-    """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
+def _grid_of(shape, data_format: str, scene=None, physical: bool = True) -> Grid:
+    """The interior medium of ``shape`` as a grid, checked, stored for its lookup. ``physical``: whether the
+    renderer's mode is physical (sigma_t an extinction) or TF (sigma_t the data its TF classifies): a coloured
+    sigma_t's refusal says how to render it per channel in the first, what to write in the second (review243:
+    the per-channel recipe was given in TF mode too, where it does not hold)."""
     med = shape.interior_medium()
     params = mi.traverse(med)
     homogeneous = med.class_name() == "HomogeneousMedium"
@@ -1477,7 +1491,7 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
         and _constant_key(params, "sigma_t") is not None else None
     device = None  # the data's values on the device (a gridvolume's), for the lookup made there
     if homogeneous or const_box is not None:
-        data, to_local = _homogeneous(shape, med, params, const_box)
+        data, to_local = _homogeneous(shape, med, params, const_box, physical)
         data = data[..., None]
         homogeneous = True  # placed and checked as one
     elif "sigma_t.data" not in params:
@@ -1501,7 +1515,8 @@ def _grid_of(shape, data_format: str, scene=None) -> Grid:
             f"the 'sigma_t' grid of {shape_label(shape)} has {data.shape[3]} channels; the ray caster needs one (a "
             "scalar field; channels equal in every voxel are taken as it), and these differ. Select one channel "
             "when writing the .vol file, or (from Python) give "
-            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})." + RGB_EXTINCTION_HINT
+            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
+            + (RGB_EXTINCTION_HINT if physical else TF_CHANNELS_HINT)
         )
     if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
         data, device = np.ascontiguousarray(data[..., :1]), None
