@@ -107,7 +107,7 @@ from rcq.march.scatter import (
 )
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
-from rcq.optics.phase import MediumPhase
+from rcq.optics.phase import MediumPhase, phase_peak
 from rcq.options import CACHES, OPTIONS, ROUNDING_WARN_BITS, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
 from rcq.volume.grid import (
@@ -709,11 +709,7 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
         if plan.source is None:
             return 0.0
         sc = plan.grid
-        if isinstance(sc.phase_g, MediumPhase):  # (review238) its largest value over the sphere
-            peak = sc.phase_g.peak
-        else:
-            g = abs(float(sc.phase_g or 0.0))
-            peak = (1.0 + g) / (4.0 * np.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
+        peak = phase_peak(sc.phase_g)  # (review238's own phase functions: its largest value over the sphere)
         return abs(sc.albedo_max) * (peak * sum(_light_bound(li, sc) for li in lights)
                                                + 2.0 * environment)
     tf = opts.tf

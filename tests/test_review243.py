@@ -167,3 +167,43 @@ def test_a_sensor_inside_a_shape_is_counted_in_document_order(tmp_path):
         assert len(sc.shapes()) == 1
     with pytest.raises(OptionError, match=r"-s/--sensor 3: the scene has 3 sensors"):
         load_scene_with(str(xml), sensor=3)
+
+
+# -- 6. one phase peak --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("g", [None, 0.0, 0.5, -0.5, 0.9, -0.95, 1.0, -1.0])
+def test_one_phase_peak_for_compare_and_the_colour_bound(g):
+    """``rcq.analysis.compare.phase_peak`` and ``rcq.renderer.colour_bound``'s Henyey-Greenstein peak were one
+    formula written twice (compare's divided by 0 at |g| = 1, ZeroDivisionError; the renderer's gave inf). Now both
+    are ``rcq.optics.phase.phase_peak``. Its value checked against the HG formula (``hg_ref``, a twin it does not
+    call) at cos theta = -1 and 1, the peak being at one of the two ends (the density is monotonic in cos theta):
+    g = 0.5 gives 1.5 / (4 pi 0.25) = 0.4775; |g| = 1 gives inf; None and 0 give 1 / (4 pi)."""
+    import math
+
+    import rcq.analysis.compare as compare
+    from rcq.optics.phase import hg_ref, phase_peak
+
+    assert compare.phase_peak is phase_peak
+    peak = phase_peak(g)
+    if g is not None and abs(g) >= 1.0:
+        assert peak == math.inf
+        return
+    want = max(float(hg_ref(np.float64(c), float(g or 0.0))) for c in (-1.0, 1.0))
+    assert abs(peak - want) <= 1e-12 * want, (peak, want)
+    if g == 0.5:
+        assert abs(peak - 1.5 / math.pi) < 1e-12
+
+
+def test_colour_bound_uses_the_phase_peak(monkeypatch):
+    """colour_bound's physical-mode bound is albedo x peak x lights + 2 albedo x environment: with phase_peak
+    replaced by one returning 7 (and no light), a plan of albedo 0.5 and environment 3 gives 0.5 x 2 x 3 = 3 (no
+    peak, no lights); with a light bound of 1 (``_light_bound`` replaced), 0.5 x (7 x 1 + 6) = 6.5."""
+    import types
+
+    import rcq.renderer as renderer
+
+    monkeypatch.setattr(renderer, "phase_peak", lambda g: 7.0)
+    monkeypatch.setattr(renderer, "_light_bound", lambda li, sc: 1.0)
+    plan = types.SimpleNamespace(opts=types.SimpleNamespace(physical=True), source=object(),
+                                 grid=types.SimpleNamespace(phase_g=0.3, albedo_max=0.5))
+    assert renderer.colour_bound(plan, [], 3.0) == 3.0
+    assert renderer.colour_bound(plan, ["light"], 3.0) == 6.5

@@ -67,7 +67,7 @@ from rcq.errors import OptionError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
-from rcq.optics.phase import MediumPhase, hg_ref
+from rcq.optics.phase import MediumPhase, hg_ref, phase_peak  # (phase_peak: review243 moved it there)
 from rcq.renderer import dark_scene_message, grid_label
 from rcq.volume.grid import undrawn_shapes
 
@@ -119,15 +119,6 @@ def sample_bound(scene, grid) -> float:
                 E += max(light.color) / max(r * r, 1e-4)
         bound += grid.albedo_max * p_max * E
     return max(bound, 1e-6)
-
-
-def phase_peak(g) -> float:
-    """The phase function's largest value over the sphere: Henyey-Greenstein's of g (a number; 0: isotropic),
-    (1 + |g|) / (4 pi (1 - |g|)^2), or a medium's own phase function's (:class:`rcq.optics.phase.MediumPhase`)."""
-    if isinstance(g, MediumPhase):
-        return g.peak
-    g = abs(g or 0.0)
-    return (1 + g) / (4 * math.pi * (1 - g) ** 2)
 
 
 def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:

@@ -113,6 +113,18 @@ BLENDABLE = ("IsotropicPhaseFunction", "HGPhaseFunction", "RayleighPhaseFunction
              "BlendPhase")
 
 
+def phase_peak(g) -> float:
+    """The phase function's largest value over the sphere: Henyey-Greenstein's of g (a number; None or 0:
+    isotropic), at the scattering angle it favours (cos theta = -sign(g) in this convention), (1 - g^2) /
+    (4 pi (1 - |g|)^3) = (1 + |g|) / (4 pi (1 - |g|)^2), infinite at |g| >= 1; or a medium's own phase function's
+    (:class:`MediumPhase`'s ``peak``). (review243: ``rcq.analysis.compare`` and ``rcq.renderer.colour_bound`` had
+    a copy each, the first dividing by 0 at |g| = 1.)"""
+    if isinstance(g, MediumPhase):
+        return g.peak
+    g = abs(float(g or 0.0))
+    return (1.0 + g) / (4.0 * math.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
+
+
 def medium_phase(phase) -> tuple[MediumPhase | None, str | None]:
     """``(MediumPhase, None)`` for a medium's ``rayleigh``, ``tabphase`` or ``blendphase`` (:data:`OWN_PHASES`), else
     ``(None, why)``: why a blend is not taken (a child single scattering has not been checked with, or a
