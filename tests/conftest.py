@@ -22,14 +22,76 @@ import pytest
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-import rcq
-import rcq.scenes
+#: review236: the test processes build their kernels with LLVM's ``default<O0>`` pipeline, not Dr.Jit 1.5's
+#: ``default<O2>`` (``jitc_llvm_compile`` runs that string through ``LLVMRunPasses`` before code generation,
+#: which stays at Dr.Jit's own level, ``LLVMCodeGenLevelAggressive``). The middle-end was 41 % of a kernel's
+#: build (thread CPU over 188 kernels of two test files, 5.9 to 7.0 of 14.8 to 17.0 s; O0: 0.03 to 0.05 s):
+#: the build takes 0.57 to 0.59 of its time. No pass of the pipeline changes a float result (Dr.Jit's IR has
+#: no fast-math flags, and ``dr.fma`` is an explicit ``llvm.fma``), so every value a test checks is the same,
+#: bit for bit (tests/test_review236.py: renders, AOVs and gradients of both builds compared); the code runs
+#: slower, which these small scenes do not feel. Only the pytest processes: a user's rcq, and the subprocesses
+#: the tests start (``rcq render``, the device check, the study), keep O2. The kernels go to their own cache
+#: (``DRJIT_CACHE_DIR``: ``~/.drjit-rcq-tests-O0``, beside ``~/.drjit``), not into the user's, which Dr.Jit keys by the
+#: IR alone. ``RCQ_TEST_LLVM_O2=1`` or False here: Dr.Jit's own O2 and cache, the run before review236.
+LLVM_PIPELINE_O0 = os.environ.get("RCQ_TEST_LLVM_O2") != "1"
+_O0_CACHE = ".drjit-rcq-tests-O0"
+
+if LLVM_PIPELINE_O0:
+    _cache = os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit")
+    if os.path.basename(os.path.normpath(_cache)) != _O0_CACHE:  # (xdist's workers inherit the controller's)
+        _cache = os.path.join(os.path.dirname(os.path.normpath(_cache)), _O0_CACHE)
+    os.makedirs(_cache, exist_ok=True)
+    os.environ["DRJIT_CACHE_DIR"] = _cache
+
+import rcq  # noqa: E402
+import rcq.scenes  # noqa: E402
 
 rcq.set_variant("llvm_ad_rgb")
 
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 import numpy as np  # noqa: E402
+
+
+def llvm_pipeline(level: str | None = None) -> str | None:
+    """The LLVM pass pipeline Dr.Jit's LLVM backend runs on each kernel it builds, read from the one copy of the
+    string ``default<O2>`` in ``libdrjit-core.so``'s mapped read-only data; with ``level`` (``"O0"`` ...
+    ``"O3"``) that copy is overwritten first (``mprotect``, same length). None where the string is not found
+    (another Dr.Jit): nothing is changed, the tests run at Dr.Jit's own level."""
+    import ctypes
+
+    path = os.path.realpath(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    found = []
+    with open("/proc/self/maps", encoding="utf-8") as maps:
+        for line in maps:
+            f = line.split()
+            if len(f) < 6 or f[1] != "r--p" or os.path.realpath(f[5]) != path:
+                continue
+            lo, hi = (int(x, 16) for x in f[0].split("-"))
+            mem = ctypes.string_at(lo, hi - lo)
+            i = mem.find(b"default<O")
+            while i >= 0:
+                if mem[i + 10:i + 12] == b">\0" and mem[i + 9:i + 10] in b"0123":
+                    found.append(lo + i)
+                i = mem.find(b"default<O", i + 1)
+    if len(found) != 1:
+        return None
+    addr = found[0]
+    if level is not None:
+        if level not in ("O0", "O1", "O2", "O3"):
+            raise ValueError(f"level: one of O0, O1, O2, O3, not {level!r}")
+        page = addr & ~0xFFF
+        if libc.mprotect(page, addr + 12 - page, 3) != 0:  # PROT_READ | PROT_WRITE
+            return None
+        ctypes.memmove(addr + 8, level.encode(), 2)
+        libc.mprotect(page, addr + 12 - page, 1)  # PROT_READ, as mapped
+    return ctypes.string_at(addr, 11).decode()
+
+
+if LLVM_PIPELINE_O0:
+    llvm_pipeline("O0")
 
 
 def pytest_report_header(config):
