@@ -26,13 +26,14 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 #: ``default<O2>`` (``jitc_llvm_compile`` runs that string through ``LLVMRunPasses`` before code generation,
 #: which stays at Dr.Jit's own level, ``LLVMCodeGenLevelAggressive``). The middle-end was 41 % of a kernel's
 #: build (thread CPU over 188 kernels of two test files, 5.9 to 7.0 of 14.8 to 17.0 s; O0: 0.03 to 0.05 s):
-#: the build takes 0.57 to 0.59 of its time. No pass of the pipeline changes a float result (Dr.Jit's IR has
-#: no fast-math flags, and ``dr.fma`` is an explicit ``llvm.fma``), so every value a test checks is the same,
-#: bit for bit (tests/test_review236.py: renders, AOVs and gradients of both builds compared); the code runs
-#: slower, which these small scenes do not feel. Only the pytest processes: a user's rcq, and the subprocesses
-#: the tests start (``rcq render``, the device check, the study), keep O2. The kernels go to their own cache
-#: (``DRJIT_CACHE_DIR``: ``~/.drjit-rcq-tests-O0``, beside ``~/.drjit``), not into the user's, which Dr.Jit keys by the
-#: IR alone. ``RCQ_TEST_LLVM_O2=1`` or False here: Dr.Jit's own O2 and cache, the run before review236.
+#: a build takes 0.57 to 0.60 of its time, three test files' CPU 0.75 to 0.87 (BENCHMARKS.md, review236).
+#: No pass of the pipeline changes a float result (Dr.Jit's IR has no fast-math flags, and ``dr.fma`` is an
+#: explicit ``llvm.fma``), so every value a test checks is the same, bit for bit (tests/test_review236.py:
+#: renders, an AOV and gradients of both builds compared); the code runs slower, which these small scenes do
+#: not feel. Only the pytest processes: a user's rcq, and the subprocesses the tests start (``rcq render``, the
+#: device check, the study), keep O2. The kernels go to their own cache (``DRJIT_CACHE_DIR``:
+#: ``~/.drjit-rcq-tests-O0``, beside ``~/.drjit``), not into the user's, which Dr.Jit keys by the IR alone.
+#: ``RCQ_TEST_LLVM_O2=1`` or False here: Dr.Jit's own O2 and cache, the run before review236.
 LLVM_PIPELINE_O0 = os.environ.get("RCQ_TEST_LLVM_O2") != "1"
 _O0_CACHE = ".drjit-rcq-tests-O0"
 
@@ -40,8 +41,11 @@ if LLVM_PIPELINE_O0:
     _cache = os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit")
     if os.path.basename(os.path.normpath(_cache)) != _O0_CACHE:  # (xdist's workers inherit the controller's)
         _cache = os.path.join(os.path.dirname(os.path.normpath(_cache)), _O0_CACHE)
-    os.makedirs(_cache, exist_ok=True)
-    os.environ["DRJIT_CACHE_DIR"] = _cache
+    try:
+        os.makedirs(_cache, exist_ok=True)
+        os.environ["DRJIT_CACHE_DIR"] = _cache
+    except OSError:  # (no writable place beside the cache: Dr.Jit's own O2 and cache, as before)
+        LLVM_PIPELINE_O0 = False
 
 import rcq  # noqa: E402
 import rcq.scenes  # noqa: E402
