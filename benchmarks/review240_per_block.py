@@ -10,9 +10,9 @@ pixel centres of ``error_target.py``'s scenes (demo, MNI, synthetic CT; unshaded
   rule of :func:`rcq.march.march_ref.block_terms_ref`: the chords tile the ray), and the chord of length L in a
   block is marched at rate f_k by ``n = ceil(L f_k / h)`` midpoint segments of length L / n, composited with
   ``march_ref``'s formulas (``tau = -log1p(-alpha) len / u``, post-classified, the TF's ``eval_ref``). Each
-  block's ``(C_b, T_b)`` is kept per rate f_k (``RATES``: 0.5 2^(j/4) up to 16, then 32 and 64), so **the colour
-  of any per-block allocation is exact**: the front-to-back composite of its blocks' pairs, with the constant
-  background behind (``C + T bg``). The reference is every block at f = 64.
+  block's ``(C_b, T_b)`` is kept per rate f_k (``RATES``: 0.125, 0.25, then 0.5 2^(j/4) up to 16, 32 and
+  64), so **the colour of any per-block allocation is exact**: the front-to-back composite of its blocks'
+  pairs, with the constant background behind (``C + T bg``). The reference is every block at f = 64.
 * **counting, in the per-block allocation's favour**: a block whose TF opacity is 0 over its data range costs
   no sample (the skipper's), nor a block behind the point where the reference's transmittance falls under the
   termination threshold; every other block costs its n.
@@ -55,7 +55,9 @@ from common import add_variant, git_rev, machine, save_json
 
 LSB = 1.0 / 255.0
 TARGETS = (4.0, 1.0, 0.25)
-RATES = [0.5 * 2.0 ** (j / 4.0) for j in range(21)] + [32.0, 64.0]  # 0.5 .. 16, 32, 64
+RATES = [0.125, 0.25] + [0.5 * 2.0 ** (j / 4.0) for j in range(21)] + [32.0, 64.0]  # 0.125, 0.25, 0.5 .. 16, 32, 64
+#: the coarsest rate an allocation may take: rcq's least samples_per_voxel (0.5, a step of 2h), and below it
+FLOORS = (0.5, 0.125)
 CHUNK = 1 << 21  # samples per NumPy pass
 
 
@@ -313,6 +315,7 @@ def run_scene(name, scene, res, with_rcq, check=False):
     dense = np.zeros((N, S, K, 4), np.float32)  # float32: 6e-8 of a colour, far under 0.25 LSB
     dense[..., 3] = 1.0
     dense[ri, si] = tab
+    del tab
     n_dense = np.zeros((N, S, K), np.float32)
     n_dense[ri, si] = cnt
     t_tab = time.perf_counter() - t_start
@@ -339,104 +342,124 @@ def run_scene(name, scene, res, with_rcq, check=False):
     live = occ & (T_front >= opts.termination)
     cost = np.where(live[..., None], n_dense, np.float32(0.0))  # (N, S, K)
     # each chord's first-order share of the pixel's error, per rate (largest channel)
-    dC = dense[..., :3] - ref_tab[:, :, None, :3]
-    dT = dense[..., 3] - ref_tab[:, :, None, 3]
-    share = np.abs(T_front[:, :, None, None].astype(np.float32)
-                   * (dC + dT[..., None] * R_after[:, :, None, :].astype(np.float32))).max(-1)
-    share = np.where(occ[..., None], share, np.float32(0.0))
-    del dC, dT
+    share = np.zeros((N, S, K), np.float32)
+    for lo in range(0, N, 4096):  # in pieces of rays: (N, S, K, 3) temporaries at 256^2 are gigabytes
+        sl = slice(lo, lo + 4096)
+        dC = dense[sl, :, :, :3] - ref_tab[sl, :, None, :3].astype(np.float32)
+        dT = dense[sl, :, :, 3] - ref_tab[sl, :, None, 3].astype(np.float32)
+        part = np.abs(T_front[sl, :, None, None].astype(np.float32)
+                      * (dC + dT[..., None] * R_after[sl, :, None, :].astype(np.float32))).max(-1)
+        share[sl] = np.where(occ[sl, :, None], part, np.float32(0.0))
+    del dC, dT, part
     envelope = np.flip(np.maximum.accumulate(np.flip(share, 2), 2), 2)  # the largest over every finer rate
     idx_n = np.arange(N)[:, None]
     idx_s = np.arange(S)[None, :]
 
-    def pick(levels):
-        """(N, S) level per chord -> (pixel (N, 3), samples)."""
-        sel = dense[idx_n, idx_s, levels]
-        return composite(sel.astype(np.float64), occ, bg), float(cost[idx_n, idx_s, levels].sum(dtype=np.float64))
-
-    def err_of(img):
-        return np.abs(img - ref).max(axis=-1)  # per pixel
-
-    # uniform levels (anchored)
-    uni = [pick(np.full((N, S), k, np.int64)) for k in range(K)]
-    uerr = np.array([err_of(img) for img, _ in uni])  # (K, N)
-    # the strict bound's per-block terms along the same chords
-    rates_b = block_rates(grid, opts, behind=float(bg.max())).reshape(-1, 5)
-    rr = rates_b[np.maximum(blk, 0)]
-    L = np.where(blk >= 0, tout - tin, 0.0)
-    tau_b = np.cumsum(rr[..., 4] * L, axis=1) - rr[..., 4] * L
-    w = np.where((blk >= 0) & (L > 0.0), np.exp(-tau_b), 0.0)
-    A = w * (rr[..., 0] * L + rr[..., 1])
-    B = w * (rr[..., 2] * L + rr[..., 3])
-    lmin, lmax = h / F_MAX, h / 0.5
-    steps_of = np.array([h / f for f in RATES])
-
-    def level_of(step):  # the cheapest rate whose step is no longer than ``step``
-        return np.clip(np.searchsorted(-steps_of, -step, side="left"), 0, K - 1)
-
     out = []
     rcq_u = rcq_uniform(scene, TARGETS) if with_rcq else {}
-    for eps in TARGETS:
-        tgt = eps * LSB
-        ku = next((k for k in range(K) if uerr[k].max() <= tgt), K - 1)
-        # per-ray oracle (robust)
-        ok = uerr <= tgt
-        tail = np.flip(np.logical_and.accumulate(np.flip(ok, 0), 0), 0)
-        kr = np.where(tail.any(0), np.argmax(tail, 0), K - 1)
-        per_ray_img, per_ray_n = pick(np.broadcast_to(kr[:, None], (N, S)))
-        # strict shape x c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            l_strict = block_steps(np.where(A + B > 0, L, 0.0), np.where(A + B > 0, A, 0.0),
-                                   np.where(A + B > 0, B, 0.0), tgt, 0.0, np.inf)
-        best_c = None
-        lo_c, hi_c = -12.0, 12.0  # log c
-        for _ in range(40):
-            mid = 0.5 * (lo_c + hi_c)
-            lv = level_of(np.clip(np.exp(mid) * l_strict, lmin, lmax))
-            img, n = pick(lv)
-            if err_of(img).max() <= tgt:
-                lo_c, best_c = mid, (mid, err_of(img).max(), n)
-            else:
-                hi_c = mid
-        # per-block oracles (Lagrange on n + lambda E, lambda per ray)
-        res_lag = {}
-        for kind, E in (("robust", envelope), ("any", share)):
-            exact = None if kind == "robust" else (lambda lv: err_of(pick(lv)[0]))
-            lv, hi_l = lagrange_levels(cost, E, np.full(N, tgt), exact=exact, return_lambda=True)
+    L_all = np.where(blk >= 0, tout - tin, 0.0)
+    dense_all, cost_all, share_all, envelope_all = dense, cost, share, envelope
+    for floor in FLOORS:
+        k0 = RATES.index(floor)
+        rates_v = RATES[k0:]
+        K = len(rates_v)
+        dense, cost, share, envelope = (x[:, :, k0:] for x in (dense_all, cost_all, share_all, envelope_all))
+        # the continuous count, L f / h a chord (what a layout not cut at the faces takes on average; the errors
+        # stay the anchored layout's, whose segments are no longer: in the allocation's favour again)
+        cost_c = np.where(live[..., None], (L_all[..., None] * (np.array(rates_v) / h)).astype(np.float32),
+                          np.float32(0.0))
+        costs = {"n": cost, "cont": cost_c}
 
-            def choose(loglam, E=E):
-                return _choose(cost, E, loglam)
+        def pick(levels, dense=dense, costs=costs):
+            """(N, S) level per chord -> (pixel (N, 3), {count kind: samples})."""
+            sel = dense[idx_n, idx_s, levels]
+            return composite(sel.astype(np.float64), occ, bg), {
+                c: float(arr[idx_n, idx_s, levels].sum(dtype=np.float64)) for c, arr in costs.items()}
 
-            img, n = pick(lv)
-            e = err_of(img)
-            raised = 0
-            while (e > tgt).any() and raised < 60:  # first order let these pixels over: finer for them
-                hi_l = np.where(e > tgt, hi_l + 0.5, hi_l)
-                lv = choose(hi_l)
+        def err_of(img):
+            return np.abs(img - ref).max(axis=-1)  # per pixel
+
+        def rmse(img):
+            return float(np.sqrt(np.mean((img - ref) ** 2))) / LSB
+
+        # uniform levels (anchored)
+        uni = [pick(np.full((N, S), k, np.int64)) for k in range(K)]
+        uerr = np.array([err_of(img) for img, _ in uni])  # (K, N)
+        # the strict bound's per-block terms along the same chords
+        rates_b = block_rates(grid, opts, behind=float(bg.max())).reshape(-1, 5)
+        rr = rates_b[np.maximum(blk, 0)]
+        L = L_all
+        tau_b = np.cumsum(rr[..., 4] * L, axis=1) - rr[..., 4] * L
+        w = np.where((blk >= 0) & (L > 0.0), np.exp(-tau_b), 0.0)
+        A = w * (rr[..., 0] * L + rr[..., 1])
+        B = w * (rr[..., 2] * L + rr[..., 3])
+        lmin, lmax = h / F_MAX, h / floor
+        steps_of = np.array([h / f for f in rates_v])
+
+        def level_of(step, steps_of=steps_of, K=K):  # the cheapest rate whose step is no longer than ``step``
+            return np.clip(np.searchsorted(-steps_of, -step, side="left"), 0, K - 1)
+
+        for eps in TARGETS:
+            tgt = eps * LSB
+            ku = next((k for k in range(K) if uerr[k].max() <= tgt), K - 1)
+            # per-ray oracle (robust)
+            ok = uerr <= tgt
+            tail = np.flip(np.logical_and.accumulate(np.flip(ok, 0), 0), 0)
+            kr = np.where(tail.any(0), np.argmax(tail, 0), K - 1)
+            per_ray_img, per_ray_n = pick(np.broadcast_to(kr[:, None], (N, S)))
+            # strict shape x c
+            with np.errstate(divide="ignore", invalid="ignore"):
+                l_strict = block_steps(np.where(A + B > 0, L, 0.0), np.where(A + B > 0, A, 0.0),
+                                       np.where(A + B > 0, B, 0.0), tgt, 0.0, np.inf)
+            best_c = None
+            lo_c, hi_c = -12.0, 12.0  # log c
+            for _ in range(40):
+                mid = 0.5 * (lo_c + hi_c)
+                lv = level_of(np.clip(np.exp(mid) * l_strict, lmin, lmax))
                 img, n = pick(lv)
-                e = err_of(img)
-                raised += 1
-            res_lag[kind] = {"msamples": n / 1e6, "max_lsb": float(e.max()) / LSB,
-                             "rmse_lsb": float(np.sqrt(np.mean((img - ref) ** 2))) / LSB, "raised": raised,
-                             "f_mean": float(n / max(cost[..., 0].sum(), 1.0) * RATES[0])}
-        un = uni[ku][1]
-        row = {"scene": name, "res": res, "target_lsb": eps,
-               "uniform": {"f": RATES[ku], "msamples": un / 1e6, "max_lsb": float(uerr[ku].max()) / LSB},
-               "per_ray_oracle": {"msamples": per_ray_n / 1e6, "max_lsb": float(err_of(per_ray_img).max()) / LSB},
-               "strict_shape": None if best_c is None else {"c": math.exp(best_c[0]), "max_lsb": best_c[1] / LSB,
-                                                             "msamples": best_c[2] / 1e6},
-               "per_block_robust": res_lag["robust"], "per_block_any": res_lag["any"],
-               "rcq_uniform": rcq_u.get(eps)}
-        out.append(row)
-        sc, ru, rb = row["strict_shape"], row["rcq_uniform"], res_lag["robust"]
-        print(f"{name:5s} {res} {eps:5.2f} LSB: uniform f={RATES[ku]:.3g} {un / 1e6:.3f} M | per ray "
-              f"{per_ray_n / 1e6:.3f} M (x{un / per_ray_n:.2f}) | strict shape "
-              + ("none" if sc is None else f"{sc['msamples']:.3f} M (x{un / 1e6 / sc['msamples']:.2f}, "
-                                           f"c={sc['c']:.3g})")
-              + f" | per block robust {rb['msamples']:.3f} M (x{un / 1e6 / rb['msamples']:.2f},"
-              f" max {rb['max_lsb']:.2f}) any {res_lag['any']['msamples']:.3f} M "
-              f"(x{un / 1e6 / res_lag['any']['msamples']:.2f})"
-              + ("" if ru is None else f" | rcq uniform f={ru['f']:.3g} {ru['msamples']:.3f} M"), flush=True)
+                if err_of(img).max() <= tgt:
+                    lo_c, best_c = mid, {"c": math.exp(mid), "max_lsb": float(err_of(img).max()) / LSB,
+                                         "rmse_lsb": rmse(img), "msamples": {c: v / 1e6 for c, v in n.items()}}
+                else:
+                    hi_c = mid
+            # per-block oracles (Lagrange on n + lambda E, lambda per ray), for either count
+            lag = {}
+            for kind, E in (("robust", envelope), ("any", share)):
+                for ck, carr in costs.items():
+                    exact = None if kind == "robust" else (lambda lv: err_of(pick(lv)[0]))
+                    lv, hi_l = lagrange_levels(carr, E, np.full(N, tgt), exact=exact, return_lambda=True)
+                    img, n = pick(lv)
+                    e = err_of(img)
+                    raised = 0
+                    while (e > tgt).any() and raised < 60:  # first order let these pixels over: finer for them
+                        hi_l = np.where(e > tgt, hi_l + 0.5, hi_l)
+                        lv = _choose(carr, E, hi_l)
+                        img, n = pick(lv)
+                        e = err_of(img)
+                        raised += 1
+                    lag[f"{kind}_{ck}"] = {"msamples": n[ck] / 1e6, "max_lsb": float(e.max()) / LSB,
+                                           "rmse_lsb": rmse(img), "raised": raised,
+                                           "mean_f": float(n["cont"] / max(cost_c[..., 0].sum(dtype=np.float64), 1.0)
+                                                           * rates_v[0])}
+            un = uni[ku][1]
+            row = {"scene": name, "res": res, "floor": floor, "target_lsb": eps,
+                   "uniform": {"f": rates_v[ku], "msamples": {c: v / 1e6 for c, v in un.items()},
+                               "max_lsb": float(uerr[ku].max()) / LSB, "rmse_lsb": rmse(uni[ku][0])},
+                   "per_ray_oracle": {"msamples": {c: v / 1e6 for c, v in per_ray_n.items()},
+                                      "max_lsb": float(err_of(per_ray_img).max()) / LSB},
+                   "strict_shape": best_c, "per_block": lag, "rcq_uniform": rcq_u.get(eps)}
+            out.append(row)
+            ru = row["rcq_uniform"]
+            for ck in costs:
+                u0 = un[ck] / 1e6
+                sc = "none" if best_c is None else f"x{u0 / best_c['msamples'][ck]:.2f} (c={best_c['c']:.3g})"
+                rb, ra = lag[f"robust_{ck}"], lag[f"any_{ck}"]
+                print(f"{name:5s} {res} {eps:5.2f} LSB f>={floor:g} [{ck:4s}]: uniform f={rates_v[ku]:.3g} {u0:.3f} M "
+                      f"(max {uerr[ku].max() / LSB:.2f}) | per ray x{u0 / (per_ray_n[ck] / 1e6):.2f} | strict shape "
+                      f"{sc}"
+                      f" | per block robust x{u0 / rb['msamples']:.2f} (max {rb['max_lsb']:.2f}, rmse "
+                      f"{rb['rmse_lsb']:.3f}, mean f {rb['mean_f']:.2f}) any x{u0 / ra['msamples']:.2f}"
+                      + ("" if ru is None else f" | rcq uniform f={ru['f']:.3g} {ru['msamples']:.3f} M"), flush=True)
     print(f"{name}: tables {t_tab:.0f} s, all {time.perf_counter() - t_start:.0f} s; chords {len(ri)} of {N * S}",
           flush=True)
     return out
