@@ -170,7 +170,7 @@ def _choose(cost, E, loglam):
     return np.argmin(cost + lam * E * 1e3, axis=2)
 
 
-def lagrange_levels(cost, E, budget, exact=None, iters: int = 50, return_lambda: bool = False):
+def lagrange_levels(cost, E, budget, exact=None, iters: int = 30, return_lambda: bool = False):
     """The per-block oracle's rule: ``cost`` and ``E`` (N rays, S chords, K rates), per chord its samples and
     its share of the error at each rate; per ray the least lambda (bisection on log lambda in [-30, 40]) for
     which the rates minimising ``n + lambda E`` meet ``budget`` (N,): ``sum E <= budget``, or with ``exact``
@@ -413,7 +413,7 @@ def run_scene(name, scene, res, with_rcq, check=False):
                                        np.where(A + B > 0, B, 0.0), tgt, 0.0, np.inf)
             best_c = None
             lo_c, hi_c = -12.0, 12.0  # log c
-            for _ in range(40):
+            for _ in range(30):
                 mid = 0.5 * (lo_c + hi_c)
                 lv = level_of(np.clip(np.exp(mid) * l_strict, lmin, lmax))
                 img, n = pick(lv)
