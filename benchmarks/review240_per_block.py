@@ -209,6 +209,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default="demo,mni,ct")
     ap.add_argument("--json", default=None)
     ap.add_argument("--no-rcq", action="store_true", help="skip rcq's own uniform search")
+    ap.add_argument("--floors", default=",".join(f"{f:g}" for f in FLOORS), help="the floors to allocate under")
     ap.add_argument("--check", action="store_true",
                     help="also march_ref at f = 64 (rcq's layout, no termination) against the anchored reference")
     add_variant(ap)
@@ -222,7 +223,8 @@ def main(argv=None) -> int:
     rows = []
     for name, scene in scenes(args.res):
         if name in args.scenes.split(","):
-            rows.extend(run_scene(name, scene, args.res, not args.no_rcq, args.check))
+            rows.extend(run_scene(name, scene, args.res, not args.no_rcq, args.check,
+                                  tuple(float(f) for f in args.floors.split(","))))
     if args.json:
         save_json(args.json, {"machine": machine(), "rev": git_rev(), "res": args.res, "rates": RATES, "rows": rows})
     return 0
@@ -283,7 +285,7 @@ def rcq_uniform(scene, targets):
     return out
 
 
-def run_scene(name, scene, res, with_rcq, check=False):
+def run_scene(name, scene, res, with_rcq, check=False, floors=FLOORS):
     import sys
 
     sys.path.insert(0, __file__.rsplit("/", 1)[0])
@@ -359,7 +361,7 @@ def run_scene(name, scene, res, with_rcq, check=False):
     rcq_u = rcq_uniform(scene, TARGETS) if with_rcq else {}
     L_all = np.where(blk >= 0, tout - tin, 0.0)
     dense_all, cost_all, share_all, envelope_all = dense, cost, share, envelope
-    for floor in FLOORS:
+    for floor in floors:
         k0 = RATES.index(floor)
         rates_v = RATES[k0:]
         K = len(rates_v)
@@ -431,8 +433,10 @@ def run_scene(name, scene, res, with_rcq, check=False):
                     img, n = pick(lv)
                     e = err_of(img)
                     raised = 0
-                    while (e > tgt).any() and raised < 60:  # first order let these pixels over: finer for them
-                        hi_l = np.where(e > tgt, hi_l + 0.5, hi_l)
+                    # first order let these pixels over: finer for them (lambda x e^2 a round: from the bisection's
+                    # least, e^-30, the finest rates are reached within the 60 rounds; e^0.5 a round was not enough)
+                    while (e > tgt).any() and raised < 60:
+                        hi_l = np.where(e > tgt, hi_l + 2.0, hi_l)
                         lv = _choose(carr, E, hi_l)
                         img, n = pick(lv)
                         e = err_of(img)
