@@ -137,7 +137,13 @@ under 6 %. A tighter estimate cannot make a per-ray step meet issue 19's
 speed goal on those scenes: a per-ray oracle saves only 1.9x (demo, 4 LSB)
 to 4.9x (MNI, 1 LSB) over the cheapest uniform rate, and the tightened
 estimates and a Richardson estimate from two pilots measured far from it
-(BENCHMARKS.md "review141").
+(BENCHMARKS.md "review141"). Nor can this bound's shape with a step per
+block (review240, exact per-block composites at 128^2): with the best
+constant for each scene and target, the strict bound's per-block steps
+save 1.7x over the cheapest uniform rate on the demo at 1 LSB and lose on
+MNI (0.95x) and the CT (0.6x), where an oracle that knows each block's share
+of the error saves 2.8x, 5.0x and 5.2x (only 1.1 to 1.2x more than the
+per-ray oracle at the floor f >= 0.5, where most blocks already sit).
 **Where it is not a bound:** it is first order in the errors (fine at
 the small errors it is used for); a segment straddling a block face is
 charged by the parts in each block; the walk's nudge (a quarter voxel)
