@@ -8,7 +8,8 @@ rate by its own midpoint segments, the pairs composited front to back) and finds
 allocation needs (BENCHMARKS.md "review240"; no option of rcq changes): at 1 LSB and 128^2 an oracle that knows
 each block's share of the error saves 2.8x (demo), 5.0x (MNI) and 5.2x (CT) of the cheapest uniform rate's
 samples at rcq's floor f >= 0.5 (1.09 to 1.21x more than the per-ray oracle), and the strict bound's per-block
-shape with its best constant 1.7x, 0.95x and 0.6x. These tests pin what those figures rest on: that the chords tile the ray exactly as the walk of error_target's bound cuts it, that a chord's
+shape with its best constant 1.7x, 0.95x and 0.6x. These tests pin what those figures rest on: that the
+chords tile the ray exactly as the walk of error_target's bound cuts it, that a chord's
 composite is the plain march of its segments, that the composite of the pairs is the ray's march where the
 layouts coincide, that the skipped blocks see nothing, and the selection rule of the per-block oracle.
 """
