@@ -7,7 +7,8 @@ r"""review243: a reader's findings on review238's ``-s/--sensor`` and phase work
 2. ``sensor=`` from Python was unchecked: -1 left out every sensor ("the scene has no sensor"), 1.5 was sensor 1.
 3. ``rcq sweep -s 0`` put ``sensor: 0`` into the records' keys: a folder swept without -s was rendered again.
 4. The coloured extinction's per-channel recipe was added to the refusal in TF mode too, where it does not hold.
-5. A sensor inside a shape was refused; Mitsuba 3.9.1 counts it in document order (checked here), so now -s takes it.
+5. A sensor inside a shape: review243 counted it in document order, but Mitsuba 3.9.1 orders it by the shape's kind
+   (a rectangle's after the others): ``-s`` on such a scene is refused again, saying what to do.
 """
 
 from __future__ import annotations
@@ -150,23 +151,28 @@ def test_tf_mode_refusal_of_coloured_data_gives_no_per_channel_recipe(kind):
 
 
 # -- 5. a sensor inside a shape -----------------------------------------------------------------------------------
-def test_a_sensor_inside_a_shape_is_counted_in_document_order(tmp_path):
-    """A user's scene has a camera (W=21), a sphere holding an irradiancemeter (W=22), and a camera (W=23); Mitsuba
-    3.9.1's ``scene.sensors()`` is 21, 22, 23 (read back here: the nested one keeps its place in the file). Before:
-    every ``-s`` on it was refused ("has a <sensor> inside another element"). Now ``sensor=i`` keeps Mitsuba's
-    sensor i alone, the irradiancemeter in its shape; ``sensor=3`` names the 3 sensors."""
+@pytest.mark.parametrize("shape", ["sphere", "rectangle"])
+def test_a_sensor_inside_a_shape_is_refused_with_what_to_do(tmp_path, shape):
+    """A user's scene has a camera (W=21), a shape holding an irradiancemeter (W=22), and a camera (W=23). Mitsuba
+    3.9.1's ``scene.sensors()`` is 21, 22, 23 inside a sphere but 21, 23, 22 inside a rectangle (read back here:
+    the order depends on the shape's kind). review243 had counted every sensor in document order, so ``-s 1`` of
+    the rectangle's scene rendered the irradiancemeter (W=22) where Mitsuba's sensor 1 is the camera W=23 (the
+    session's second reader). Now ``-s`` on a scene with a sensor inside a shape is refused, for every index,
+    naming the shape and what to do; without ``-s`` the scene loads as Mitsuba loads it."""
     from rcq.io.scene import load_scene_with
 
     xml = tmp_path / "b.xml"
-    xml.write_text(f'<scene version="3.0.0">{_cam(21)}<shape type="sphere">{_cam(22, "irradiancemeter")}</shape>'
-                   f'{_cam(23)}</scene>', encoding="utf-8")
-    assert _widths(mi.load_file(str(xml))) == [21, 22, 23]
-    for i, w in enumerate((21, 22, 23)):
-        sc = load_scene_with(str(xml), sensor=i)
-        assert _widths(sc) == [w]
-        assert len(sc.shapes()) == 1
-    with pytest.raises(OptionError, match=r"-s/--sensor 3: the scene has 3 sensors"):
-        load_scene_with(str(xml), sensor=3)
+    xml.write_text(f'<scene version="3.0.0">{_cam(21)}<shape type="{shape}">{_cam(22, "irradiancemeter")}'
+                   f'</shape>{_cam(23)}</scene>', encoding="utf-8")
+    order = _widths(mi.load_file(str(xml)))
+    assert sorted(order) == [21, 22, 23]
+    if shape == "rectangle":
+        assert order == [21, 23, 22], order  # Mitsuba's own order: why document order cannot be used
+    for i in range(4):
+        with pytest.raises(OptionError, match=rf"-s/--sensor {i}: the scene has a <sensor> inside a <shape "
+                                              rf"type='{shape}'>.*move that sensor to the scene's top level"):
+            load_scene_with(str(xml), sensor=i)
+    assert _widths(load_scene_with(str(xml))) == order
 
 
 # -- 6. one phase peak --------------------------------------------------------------------------------------------

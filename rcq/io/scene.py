@@ -790,10 +790,13 @@ def _has_sensor(root) -> bool:
 
 
 def _one_sensor(path: str, index: int, defines: dict | None = None) -> str:
-    """(review238) The scene's XML with its sensor ``index`` alone (its ``<sensor>``s in document order, those of
-    ``<include>``d files inlined in their place, :func:`_inlined`, a sensor inside a shape among them: Mitsuba's
-    order of ``scene.sensors()``, as its ``-s`` counts them; review243 checked it in 3.9.1, a sensor inside a
-    shape between two top-level ones is its sensor 1), the others left out, each from the element it is in. An
+    """(review238) The scene's XML with its sensor ``index`` alone (its top-level ``<sensor>``s in document order,
+    those of ``<include>``d files inlined in their place, :func:`_inlined`: Mitsuba's order of ``scene.sensors()``,
+    as its ``-s`` counts them), the others left out. A sensor inside a shape (an irradiancemeter): an OptionError
+    saying what to do, since Mitsuba 3.9.1 orders it by the shape's kind (the session's second reader: inside a
+    ``sphere``, ``disk`` or ``cylinder`` in its place in the file, inside a ``rectangle`` or ``cube`` after every
+    other sensor; review243 had counted every one in document order, and ``-s 1`` rendered a rectangle's
+    irradiancemeter where Mitsuba's sensor 1 is the camera after it). An
     index past the last: an OptionError naming how many sensors the scene has. An ``<include>`` that
     :func:`_inlined` leaves as it is (a file of another version, which Mitsuba upgrades) and that holds a sensor:
     an OptionError naming it, since that sensor's place and count are Mitsuba's alone (review243: before, ``-s 1``
@@ -809,6 +812,15 @@ def _one_sensor(path: str, index: int, defines: dict | None = None) -> str:
                           "into the scene file, or leave -s out to render the first")
     parent = {child: el for el in root.iter() for child in el}
     every = [el for el in root.iter("sensor")]
+    nested = [el for el in every if parent[el] is not root]
+    if nested:
+        holder = parent[nested[0]]
+        kind = holder.get("type") or holder.tag
+        raise OptionError(f"-s/--sensor {index}: the scene has a <sensor> inside a <{holder.tag} type={kind!r}>: "
+                          "Mitsuba 3.9.1 places such a sensor in its list by the shape's kind (a sphere's where it "
+                          "stands in the file, a rectangle's or a cube's after the others), so rcq cannot tell which "
+                          f"is its sensor {index}; move that sensor to the scene's top level, or leave -s out to "
+                          "render the first")
     if index >= len(every):
         n = len(every)
         raise OptionError(f"-s/--sensor {index}: the scene has {n} sensor{'s' if n != 1 else ''}"
