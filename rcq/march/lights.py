@@ -71,7 +71,8 @@ def _one_value(emitter, params, name: str, purpose: str):
                  ("single scattering", "give the medium albedo 0 (absorption only)"))
     kind = {"DirectionalEmitter": "directional", "PointLight": "point"}.get(emitter.class_name(), emitter.class_name())
     held = sorted(k for k in params.keys() if k.startswith(f"{name}."))
-    raise SceneError(f"{what} takes a {kind} light's {name} as one RGB value; {emitter.id() or f'the {kind} light'!r} "
+    who = repr(emitter.id()) if emitter.id() else f"the {kind} light"  # (the fallback unquoted)
+    raise SceneError(f"{what} takes a {kind} light's {name} as one RGB value; {who} "
                      f"has none ({', '.join(held) or f'its {name} is of another kind'}: a spectrum of its own, as a "
                      f"blackbody's, which Mitsuba's RGB variants do not render either): give it <rgb name=\"{name}\" "
                      f"value=\"...\"/> or {fix}")
@@ -89,8 +90,8 @@ def _emitter_said(emitter) -> str:
     plugin = _PLUGIN_NAMES.get(name)
     said = f"<emitter type=\"{plugin}\">" if plugin else name
     shape = emitter.get_shape() if hasattr(emitter, "get_shape") else None
-    if shape is not None:
-        return f"the {said} of shape {shape.id()!r}"
+    if shape is not None:  # (a shape without an id: its kind, not "shape ''")
+        return f"the {said} of shape {shape.id()!r}" if shape.id() else f"the {said} of a {shape.class_name().lower()}"
     return f"{said} {emitter.id()!r}" if emitter.id() else said
 
 
