@@ -12,6 +12,7 @@ from __future__ import annotations
 import gc
 import os
 import signal
+import sys
 
 import pytest
 
@@ -30,17 +31,21 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 #: No pass of the pipeline changes a float result (Dr.Jit's IR has no fast-math flags, and ``dr.fma`` is an
 #: explicit ``llvm.fma``), so every value a test checks is the same, bit for bit (tests/test_review236.py:
 #: renders, an AOV and gradients of both builds compared); the code runs slower, which these small scenes do
-#: not feel. Only the pytest processes: a user's rcq, and the subprocesses the tests start (``rcq render``, the
-#: device check, the study), keep O2. The kernels go to their own cache (``DRJIT_CACHE_DIR``:
-#: ``~/.drjit-rcq-tests-O0``, beside ``~/.drjit``), not into the user's, which Dr.Jit keys by the IR alone.
+#: not feel. Only the pytest processes build at O0: a user's rcq, and the subprocesses the tests start (``rcq
+#: render``, the device check, the study, Dask workers), build at O2, but they inherit ``DRJIT_CACHE_DIR`` and so
+#: share the tests' cache (each loads kernels the other built: the same bits, test_review236). The kernels go to
+#: that cache (``~/.drjit-rcq-tests-O0``, beside ``~/.drjit``; inside a ``DRJIT_CACHE_DIR`` the user set), not
+#: into the user's, which Dr.Jit keys by the IR alone (an O0 kernel there would be loaded by a user's rcq).
 #: ``RCQ_TEST_LLVM_O2=1`` or False here: Dr.Jit's own O2 and cache, the run before review236.
 LLVM_PIPELINE_O0 = os.environ.get("RCQ_TEST_LLVM_O2") != "1"
 _O0_CACHE = ".drjit-rcq-tests-O0"
 
 if LLVM_PIPELINE_O0:
-    _cache = os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit")
-    if os.path.basename(os.path.normpath(_cache)) != _O0_CACHE:  # (xdist's workers inherit the controller's)
-        _cache = os.path.join(os.path.dirname(os.path.normpath(_cache)), _O0_CACHE)
+    _cache = os.path.abspath(os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit"))
+    if os.path.basename(_cache) != _O0_CACHE:  # (xdist's workers inherit the controller's)
+        # beside Dr.Jit's default ~/.drjit; inside a cache folder the user named (DRJIT_CACHE_DIR=/tmp: not in /)
+        _cache = (os.path.join(_cache, _O0_CACHE) if os.environ.get("DRJIT_CACHE_DIR")
+                  else os.path.join(os.path.dirname(_cache), _O0_CACHE))
     try:
         os.makedirs(_cache, exist_ok=True)
         os.environ["DRJIT_CACHE_DIR"] = _cache
@@ -62,6 +67,17 @@ def llvm_pipeline(level: str | None = None) -> str | None:
     string ``default<O2>`` in ``libdrjit-core.so``'s mapped read-only data; with ``level`` (``"O0"`` ...
     ``"O3"``) that copy is overwritten first (``mprotect``, same length). None where the string is not found
     (another Dr.Jit): nothing is changed, the tests run at Dr.Jit's own level."""
+    if not sys.platform.startswith("linux"):
+        return None  # (the mapping is read from /proc/self/maps: elsewhere Dr.Jit's own level)
+    try:
+        return _llvm_pipeline(level)
+    except (OSError, AttributeError, TypeError, ValueError) as exc:
+        if isinstance(exc, ValueError) and str(exc).startswith("level:"):
+            raise
+        return None  # (no /proc, no libc, no such library: Dr.Jit's own level, nothing changed)
+
+
+def _llvm_pipeline(level: str | None) -> str | None:
     import ctypes
 
     path = os.path.realpath(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
@@ -104,7 +120,8 @@ def pytest_report_header(config):
 
     url = json.loads(importlib.metadata.distribution("rcq").read_text("direct_url.json") or "{}")
     how = "editable install" if url.get("dir_info", {}).get("editable") else "installed, not editable"
-    return f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how})"
+    return (f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how}); Dr.Jit's LLVM pipeline "
+            f"{llvm_pipeline() or 'not found (Dr.Jit own level)'}, kernel cache {os.environ.get('DRJIT_CACHE_DIR')}")
 
 
 #: Tests that take 15 s or more on an idle 2-core machine (``--durations``): started first, so that neither

@@ -87,8 +87,9 @@ def test_o0_builds_give_the_same_bits_as_drjits_o2(tmp_path):
     o2 = _child(tmp_path, "o2", o2=True)
     assert o0["pipeline"] == "default<O0>", o0["pipeline"]
     assert o2["pipeline"] == "default<O2>", o2["pipeline"]
-    # conftest's own cache for the O0 build, beside the one it was given; the O2 build keeps it
-    assert o0["cache"] == str(tmp_path / "o0" / ".drjit-rcq-tests-O0"), o0["cache"]
+    # conftest's own cache for the O0 build, inside the DRJIT_CACHE_DIR it was given (beside it, as before the
+    # second reader's mend, a DRJIT_CACHE_DIR=/tmp put it in /); the O2 build keeps the one it was given
+    assert o0["cache"] == str(tmp_path / "o0" / "cache" / ".drjit-rcq-tests-O0"), o0["cache"]
     assert o2["cache"] == str(tmp_path / "o2" / "cache"), o2["cache"]
     # each built its kernels (an empty cache; the counts may differ by a kernel or two between processes:
     # 53 against 51 seen under -n 2)
