@@ -1041,7 +1041,10 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     last_end)`` (+inf where there is none; the same run where there is one).
 
     :data:`SPLIT_WALK` (LLVM): the longest gap alone, without a lead or ``rates``, walked in two halves
-    (:func:`_split_walk`), the same results.
+    (:func:`_split_walk`), the same results on every active ray with t0 < t1. An active ray with t0 == t1 differs
+    (the one walk takes one step and records that block, the split walk none: +inf / -inf; the session's second
+    reader): rcq's callers pass ``active & (length > 0)``, so no image depends on it; a caller of its own with
+    empty chords should mask them off.
     """
     if (SPLIT_WALK and not rates and gaps == "longest" and count == 1 and skipper.distance is None
             and dr.backend_v(mi.Float) == dr.JitBackend.LLVM):
