@@ -1185,7 +1185,7 @@ class VolumeRenderer:
             self._gradient_skip.clear()
             # each shape's orientation probed once in all of the load's checks (review119)
             with probe_once(self._probed):
-                grids = find_grids(scene, self.options.data_format, previous, physical=self.options.tf is None)
+                grids = find_grids(scene, self.options.data_format, previous, physical=self.options.physical)
                 check_unseen_media(scene, grids)
                 self._check_volume_tf(grids)
                 kept = self._volume_caches  # (cleared above but for their tables)
