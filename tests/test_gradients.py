@@ -612,6 +612,8 @@ def test_single_scattering_against_central_differences_of_the_kernel(rng, monkey
         plan = make_plan(*args, **kwargs)
         if plan.source is not None:
             plan.source.backward = lambda *a: None
+            if hasattr(plan.source, "replay"):  # (SHARE_REPLAY_T's replay: its adjoint left out too)
+                del plan.source.replay
         return plan
 
     make_plan = rcq.renderer.make_plan
@@ -808,7 +810,8 @@ def test_tf_by_cells_is_used_and_a_wrong_slope_or_carry_is_detected(rng, monkeyp
     assert seen, "the TF case did not take the replay by cells"
     real = LinearTF.eval_with_slopes
     monkeypatch.setattr(LinearTF, "eval_with_slopes",  # (finite: the primal march's read-ahead form, review177)
-                        lambda self, v, finite=False: (*real(self, v, finite)[:3], 0.5 * real(self, v, finite)[3]))
+                        lambda self, v, finite=False, literal=False: (*real(self, v, finite, literal)[:3],
+                                                                      0.5 * real(self, v, finite, literal)[3]))
     assert np.abs(grad(True) - ad).max() > 1e-2 * np.abs(ad).max()
     monkeypatch.setattr(LinearTF, "eval_with_slopes", real)
     real_carry = A.Replay._carry

@@ -185,9 +185,10 @@ def test_the_fit_example_keeps_opacities_off_zero(tmp_path):
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # (the rcq under test, as test_review35 runs the examples: the checkout put first on PYTHONPATH hid the
+    # installed rcq in a fresh clone, whose checkout has no rcq.plugins)
     run = subprocess.run([sys.executable, os.path.join(root, "examples", "fit_tf.py"), "--res", "8", "--views", "1",
-                          "--iterations", "6"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+                          "--iterations", "6"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     with open(tmp_path / "fit_tf.json", encoding="utf-8") as fh:
         alphas = np.array([row[4] for row in json.load(fh)["points"]])

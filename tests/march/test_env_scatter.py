@@ -301,6 +301,8 @@ def test_environment_scattering_gradient_reverse_agrees_with_forward(rng, shape)
     def without_env_adjoint(*a, **k):
         src = original(*a, **k)
         src.backward = lambda *b: None
+        if hasattr(src, "replay"):  # (SHARE_REPLAY_T's replay: its adjoint left out too)
+            del src.replay
         return src
 
     try:
