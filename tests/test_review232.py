@@ -230,12 +230,17 @@ def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
     o, d = _clear_preintegrated_rays(rng, _scene(rng, integrator, data=data)[0], h=1e-4)
     dL = rng.uniform(0, 1, (48, 3))
     monkeypatch.setattr(P, "HAND_REVERSE", True)
+    # the twin's central differences once per kind: they depend on the scene (built from the same data and
+    # options each time), the rays and dL alone, not on the table adjoint's method (half of this test's 72 s)
+    fds = {}
     for method in ("shared", "reverse"):
         monkeypatch.setattr(P, "TF_ADJOINT", method)
         for kind in ("tf_points_alpha", "tf_points_color"):
             scene, _ = _scene(rng, integrator, data=data)
             g = _reverse(scene, f"integrator.{kind}", o, d, dL)
-            fd = _fd(scene, kind, o, d, dL, h=1e-4)
+            if kind not in fds:
+                fds[kind] = _fd(scene, kind, o, d, dL, h=1e-4)
+            fd = fds[kind]
             g = g.reshape(fd.shape)
             err = np.abs(g - fd).max() / np.abs(fd).max()
             print(f"{method} {kind}: max|g - fd| / max|fd| = {err:.2e} (max|fd| {np.abs(fd).max():.3g})")
