@@ -100,6 +100,18 @@ def exp_nonpositive(x):
     return dr.select(x < -88.3762588501, 0.0, z * scale)
 
 
+def neg_log1m_series(a):
+    """:func:`neg_log1m`'s series for an opacity ``a`` in [0, LOG1P_SWITCH): ``a (1 + a/2 + ... + a^6/7)`` in Horner
+    form (its expressions, so its bits; also :func:`rcq.volume.preintegrate._neg_log1m_small`'s)."""
+    p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
+    p = dr.fma(a, p, 1.0 / 5.0)
+    p = dr.fma(a, p, 1.0 / 4.0)
+    p = dr.fma(a, p, 1.0 / 3.0)
+    p = dr.fma(a, p, 1.0 / 2.0)
+    p = dr.fma(a, p, 1.0)
+    return a * p
+
+
 def neg_log1m(a, clipped: bool = False):
     r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
 
@@ -124,14 +136,7 @@ def neg_log1m(a, clipped: bool = False):
     """
     if not clipped:
         a = clip_of(a, 0.0, 1.0)
-    # Horner form of a*(1 + a/2 + a^2/3 + ... + a^6/7)
-    p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
-    p = dr.fma(a, p, 1.0 / 5.0)
-    p = dr.fma(a, p, 1.0 / 4.0)
-    p = dr.fma(a, p, 1.0 / 3.0)
-    p = dr.fma(a, p, 1.0 / 2.0)
-    p = dr.fma(a, p, 1.0)
-    series = a * p
+    series = neg_log1m_series(a)
     direct = -(log_normal if clipped else dr.log)(max_of(1.0 - a, 1e-38))
     tau = dr.select(a < LOG1P_SWITCH, series, direct)
     # a = 1 is opaque at any step: TAU_MAX, not -log(1e-38) = 87.5, which

@@ -74,7 +74,7 @@ import numpy as np
 
 from rcq.backend import device_array
 from rcq.optics.clamp import clip_of, max_of
-from rcq.optics.opacity import neg_log1m, one_minus_exp
+from rcq.optics.opacity import neg_log1m, neg_log1m_series, one_minus_exp
 from rcq.optics.transfer import segment_interpolants
 from rcq.volume.channels import scatter_channels
 
@@ -2122,14 +2122,7 @@ def _neg_log1m_small(a):
     """:func:`~rcq.optics.opacity.neg_log1m` of an opacity below 1/16 (its ``LOG1P_SWITCH``): its clip to [0, 1] and
     series, the same expressions, so the same bits and, under AD, the same derivative (the clip's: none at 0);
     neg_log1m's logarithm, its final clamp and its selects pass these values through unchanged there."""
-    a = clip_of(a, 0.0, 1.0)
-    p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
-    p = dr.fma(a, p, 1.0 / 5.0)
-    p = dr.fma(a, p, 1.0 / 4.0)
-    p = dr.fma(a, p, 1.0 / 3.0)
-    p = dr.fma(a, p, 1.0 / 2.0)
-    p = dr.fma(a, p, 1.0)
-    return a * p
+    return neg_log1m_series(clip_of(a, 0.0, 1.0))
 
 
 def _node_depth(a):
