@@ -13,7 +13,9 @@ the bricked :class:`rcq.volume.packed.PackedLookup`, and no read-ahead,
 ``rcq.march.march.READ_AHEAD``),
 the loop that only does main's trilinear lookup, and the plain Dr.Jit
 march (benchmarks/baseline.py). Issue 19's goals are the ratios to these. Also the render with its rays in
-Mitsuba's row order (``VolumeRenderer.tile_lanes`` off: before review194), its image checked equal.
+Mitsuba's row order (``VolumeRenderer.tile_lanes`` off: before review194), its image checked equal, and (review247)
+the same scene with the option ``kernel_tf="literal"`` (the TF's points compiled into the march: a kernel per TF),
+its image checked equal, its rate and ratios reported beside the default's.
 
     python benchmarks/throughput.py [--n 256] [--res 512] [--f 2] [--frames 5] [--json out.json]
 """
@@ -57,6 +59,8 @@ def main(argv=None) -> int:
              "compositing": args.compositing, "accumulation_bits": args.bits, "data_format": args.data_format}
     scene = mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
     renderer = scene.integrator().renderer
+    # (review247) the user's option: the TF's control points compiled into the march kernel
+    scene_literal = mi.load_dict(volume_scene(data, res=args.res, integrator={**integ, "kernel_tf": "literal"}))
     renderer.count_samples = True
 
     def frame():
@@ -110,8 +114,17 @@ def main(argv=None) -> int:
             renderer.tile_lanes = type(renderer).tile_lanes
 
     img_rows = np.array(rows())
-    runs = {"packed": frame, "rows": rows, "main_lookup": as_main(frame), "lookup_only": lookup_only,
-            "nearest_only": nearest_only, "plain_march": plain,
+
+    def literal():
+        img = mi.render(scene_literal, spp=1)
+        dr.eval(img)
+        dr.sync_thread()
+        return img
+
+    first_literal, _ = timed(literal, 0)
+    img_literal = np.array(literal())
+    runs = {"packed": frame, "literal": literal, "rows": rows, "main_lookup": as_main(frame),
+            "lookup_only": lookup_only, "nearest_only": nearest_only, "plain_march": plain,
             "plain_march_same_grid": plain_same}
     t = {k: [] for k in runs}
     names = list(runs)
@@ -142,6 +155,10 @@ def main(argv=None) -> int:
     same_rate = same_samples / statistics.median(t["plain_march_same_grid"]) / 1e6
     vs_main = paired("main_lookup", "packed")
     vs_rows = paired("rows", "packed")
+    literal_rate = samples / statistics.median(t["literal"]) / 1e6
+    literal_vs_lookup = paired("lookup_only", "literal") * samples / lookup_samples
+    literal_vs_plain = paired("plain_march", "literal") * samples / base_samples
+    literal_over_packed = paired("literal", "packed")
     result = {
         "benchmark": "throughput",
         "date": time.strftime("%Y-%m-%d"),
@@ -177,6 +194,13 @@ def main(argv=None) -> int:
         "rows_msamples_per_s": samples / statistics.median(t["rows"]) / 1e6,
         "speedup_vs_rows": vs_rows,
         "image_equal_to_rows": bool(np.array_equal(img_packed, img_rows)),
+        "literal_first_frame_s": first_literal,
+        "literal_msamples_per_s": literal_rate,
+        "literal_rate_vs_lookup_only": literal_vs_lookup,
+        "literal_rate_vs_baseline": literal_vs_plain,
+        "literal_time_over_packed": literal_over_packed,
+        "image_equal_literal": bool(np.array_equal(img_packed, img_literal)),
+        "load": open("/proc/loadavg").read().split()[:3],
         "times_s": t,
     }
     print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, "
@@ -191,7 +215,10 @@ def main(argv=None) -> int:
           f"{ceiling['nearest']:.0f} M samples/s; as main's march {result['main_lookup_msamples_per_s']:.0f} "
           f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']}); "
           f"the rays in rows (review194's tiles off) {result['rows_msamples_per_s']:.0f} M samples/s (tiles "
-          f"{vs_rows:.3f}x as fast; image equal: {result['image_equal_to_rows']})")
+          f"{vs_rows:.3f}x as fast; image equal: {result['image_equal_to_rows']}); kernel_tf=\"literal\" "
+          f"{literal_rate:.0f} M samples/s (ratio to lookup-only {literal_vs_lookup:.2f}, to the plain march "
+          f"{literal_vs_plain:.2f}; its frame {literal_over_packed:.3f} of the default's; first frame "
+          f"{first_literal:.3f} s; image equal: {result['image_equal_literal']}); load {' '.join(result['load'])}")
     save_json(args.json, result)
     return 0
 

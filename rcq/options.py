@@ -37,6 +37,7 @@ SHADINGS = ("none", "phong")
 ALPHA_ENCODINGS = ("linear", "sqrt")
 DATA_FORMATS = ("float32", "float16", "uint8")
 TF_KINDS = ("none", "linear", "window", "levoy")
+TF_KERNELS = ("parameter", "literal")
 
 #: Options of Mitsuba's path tracers (``path``, ``volpath``, ``prbvolpath``) that a scene switched from them to
 #: raycast still carries: refused like any unknown option, with a hint.
@@ -119,6 +120,16 @@ OPTIONS: tuple[Option, ...] = (
            affects=_TF, traverse=True),
     Option("tf_radius", "float", 1.0, "`levoy`: opacity falls to 0 this many voxels from the iso-surface "
            "(> 0)", affects=_TF, traverse=True),
+    Option("kernel_tf", "string", "parameter",
+           "how a `linear` TF's control points enter the forward march's kernel: `parameter` (kernel inputs: one "
+           "kernel per number of points, so a TF edit, by `params.update()` or `set_options`, renders without "
+           "compiling) or `literal` (compiled into the kernel as constants, for renders of a fixed TF: a CLI "
+           "render, a sweep over other options, a flythrough): the same image bit for bit and on the CPU about "
+           "0.85 to 0.94 of the frame's time (BENCHMARKS.md, review234, review247), but every TF edit then "
+           "compiles the march again, 1 to 2 s on 2 cores. Takes effect with `order=\"post\"`, `shading=\"none\"` "
+           "and a linear TF of at most 31 points (a longer one is searched, not selected); a gradient's kernels "
+           "take the points as attached arrays either way",
+           choices=TF_KERNELS),
     Option("shading", "string", "none",
            "`none` (no gradient or lighting work in the kernel) or `phong`: two-sided Blinn-Phong with normals "
            "from central differences of the data, lit by the scene's `directional`, `point` and `spot` emitters",
@@ -729,6 +740,12 @@ class RaycastOptions:
             return "compositing='back_to_front' has no early termination (it starts from the background)"
         if name == "preintegration_table" and self.order != "preintegrated":
             return f"order={self.order!r} looks up no pre-integration table (set order='preintegrated')"
+        if name == "kernel_tf" and not (self.order == "post" and type(self.tf) is transfer.LinearTF
+                                        and not self.needs_gradient
+                                        and len(self.tf.points) < transfer.SEARCH_FROM):
+            return ("only a post-classified, unshaded linear TF of at most "
+                    f"{transfer.SEARCH_FROM - 1} points has its control points selected in the march's kernel "
+                    "(the others are tables, arrays or a search)")
         if name in ("shadow_samples_per_voxel", "env_samples") and self.tf is not None:
             return "a transfer function's colours are emitted, not scattered: only physical mode (tf='none') " \
                    "scatters light"

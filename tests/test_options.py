@@ -27,6 +27,7 @@ CHANGED = {
     "tf_outside_color": ((0.25, 0.25, 0.25), {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}),
     "tf_iso": (0.75, {"tf": "levoy"}),
     "tf_radius": (2.0, {"tf": "levoy", "tf_iso": 0.3}),
+    "kernel_tf": ("literal", {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 1"}),
     "shading": ("phong", {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}),
     "ambient": (0.1, {}),
     "diffuse": (0.5, {}),

@@ -45,7 +45,8 @@ OPAQUE_BITS = True
 #: into the selects as constant-pool broadcasts (371, 50): the frame 0.85 to 0.94 of the opaque one's time
 #: (BENCHMARKS.md, "review234"). Its cost: a kernel per TF, not one per number of points
 #: (``tests/march/test_kernel_reuse.py``: a TF edit then compiles the march again), which is why it is off.
-#: False: opaque points (the code before)
+#: The user's choice is the option ``kernel_tf`` (``"literal"``: this, for one scene; review247); the switch forces
+#: it for every render (benchmarks, tests). False: opaque points unless ``kernel_tf="literal"`` (the code before)
 LITERAL_TF = False
 
 
@@ -107,7 +108,9 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights):
             # (review177) the same values with less work, for the march's read-ahead: the lookup interpolates
             # finite values below 1e38, so v is finite (no infinity guard in the TF), and the opacity is the
             # TF's clip (rcq.optics.opacity.neg_log1m(alpha, clipped=True) skips its own)
-            classify.from_finite_value = lambda v: opts.tf.eval(v, finite=True, literal=LITERAL_TF)
+            # (review247) the user's kernel_tf="literal", or this module's switch, compiles the points in
+            literal = LITERAL_TF or opts.kernel_tf == "literal"
+            classify.from_finite_value = lambda v: opts.tf.eval(v, finite=True, literal=literal)
             classify.alpha_clipped = True
         if hasattr(type(opts.tf), "eval_with_slopes"):  # a linear TF (not one of attached arrays)
             # the replay by cells' explicit adjoint (rcq.march.adjoint.Replay.by_cells): the TF's slopes too
