@@ -156,3 +156,58 @@ def test_set_options_literal_on_a_loaded_scene(rng):
     now, k1 = _march_kernels(lambda: np.array(render(scene)))
     assert np.array_equal(now, before)
     assert {h for h, _ in k1}.isdisjoint({h for h, _ in k0})
+
+
+def _fog(rng):
+    """review247's fog: 160^3 values in [0.2, 0.8], a TF of constant opacity a_h = 1 - (1 - 1e-6)^64 per voxel and
+    colours varying with the value, f = 64: 1e-6 an opacity a sample, 10240 samples along each of 64 rays (+z, the
+    chord 2 world units = 160 voxels), no termination."""
+    from rcq.volume.grid import Grid
+
+    M = np.eye(4)
+    M[:3, :3] *= 0.5
+    M[:3, 3] = 0.5  # world [-1, 1]^3 -> the unit cube
+    grid = Grid(data=rng.uniform(0.2, 0.8, (160, 160, 160)).astype(np.float32), to_local=M)
+    grid.store()
+    a_h = 1.0 - (1.0 - 1e-6) ** 64
+    opts = RaycastOptions(tf="linear", tf_points=f"0 1 0 0 {a_h!r}; 1 0 0.5 1 {a_h!r}", samples_per_voxel=64.0,
+                          termination=0.0)
+    xy = rng.uniform(-0.9, 0.9, (64, 2))
+    return grid, opts, np.column_stack([xy, np.full(64, -3.0)]), np.tile([0.0, 0.0, 1.0], (64, 1))
+
+
+def test_each_exact_piece_guards_thin_fog(monkeypatch):
+    """The exact compositing's pieces, each stripped by its test-only switch (BENCHMARKS.md "review247": none of
+    them is where the throughput frame's time goes), against the float64 twin (``march_ref``, which shares no code
+    with the kernel) in fog of 1e-6 a sample over 10240 samples (the opacity 1 - T = 0.0102): as shipped the
+    opacity is within 9.5e-7 relatively and the colour within 5.3e-7 (seeds 1 to 3; the float32 T = 0.99 itself
+    holds A to 3e-6). Without the logarithm's series (``LOG1M_SERIES``: ``1 - a`` rounds each sample's 1e-6) both
+    are 2.7e-4 off; without the depth's compensation (``COMPENSATED_DEPTH``) the opacity 7.1e-5; without the
+    colours' (``COMPENSATED_COLOR``) the colour 4.1e-6 to 5.3e-6; with the weight ``T_k - T_{k+1}`` for thin
+    samples too (``WEIGHT_SERIES``: it cancels) the colour 4.5e-6 to 5.0e-6. The splits, 1e-5 and 2e-6, lie
+    between."""
+    import rcq.optics.composite.floating as floating
+    import rcq.optics.opacity as opacity
+    from rcq.march.march import march
+    from rcq.march.march_ref import march_ref
+    from rcq.renderer import make_plan
+
+    grid, opts, o, d = _fog(np.random.default_rng(247))
+    C_ref, T_ref = march_ref(grid, opts, o, d)
+    A_ref = 1.0 - T_ref
+    assert np.all((A_ref > 0.0101) & (A_ref < 0.0103))  # 1 - (1 - 1e-6)^10240 = 0.01019
+
+    def errors():
+        C, T, _ = march(make_plan(grid, opts), mi.Point3f(*o.T.astype(np.float32)),
+                        mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
+        C, T = np.array(C, np.float64).T, np.array(T, np.float64)
+        return np.max(np.abs((1.0 - T) - A_ref) / A_ref), np.max(np.abs(C - C_ref) / C_ref)
+
+    a_err, c_err = errors()
+    assert a_err < 1e-5 and c_err < 2e-6, (a_err, c_err)
+    for module, switch, which, split in ((opacity, "LOG1M_SERIES", 0, 1e-4), (floating, "COMPENSATED_DEPTH", 0, 1e-5),
+                                         (floating, "COMPENSATED_COLOR", 1, 2e-6),
+                                         (floating, "WEIGHT_SERIES", 1, 2e-6)):
+        with monkeypatch.context() as m:
+            m.setattr(module, switch, False)
+            assert errors()[which] > split, switch

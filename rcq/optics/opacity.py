@@ -112,6 +112,12 @@ def neg_log1m_series(a):
     return a * p
 
 
+#: (review247, test-only: the exact compositing's pieces measured) :func:`neg_log1m` takes its series below
+#: ``LOG1P_SWITCH``. False: :math:`-\ln(1 - a)` everywhere (the naive formula, whose ``1 - a`` rounds thin fog's
+#: opacities: a = 1e-6 is 0.9999990 +- 3e-8, 3 % off in the depth)
+LOG1M_SERIES = True
+
+
 def neg_log1m(a, clipped: bool = False):
     r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
 
@@ -138,7 +144,7 @@ def neg_log1m(a, clipped: bool = False):
         a = clip_of(a, 0.0, 1.0)
     series = neg_log1m_series(a)
     direct = -(log_normal if clipped else dr.log)(max_of(1.0 - a, 1e-38))
-    tau = dr.select(a < LOG1P_SWITCH, series, direct)
+    tau = dr.select(a < LOG1P_SWITCH, series, direct) if LOG1M_SERIES else direct
     # a = 1 is opaque at any step: TAU_MAX, not -log(1e-38) = 87.5, which
     # divided by f = 64 would leave a fully opaque voxel 25 % transparent.
     return dr.select(a >= 1.0, TAU_MAX, tau if clipped else min_of(tau, TAU_MAX))

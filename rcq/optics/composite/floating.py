@@ -94,6 +94,17 @@ GUARD_NONZERO = True
 EXP_NONPOSITIVE = True
 
 
+#: (review247, test-only: the exact compositing's pieces measured, BENCHMARKS.md "review247") front to back's
+#: optical depth summed with Kahan's compensation (:func:`kahan_add`). False: ``tau + tau_k`` (no compensation; its
+#: error is the pieces' benchmark's to measure, never a user's render)
+COMPENSATED_DEPTH = True
+#: (review247, test-only) front to back's colour summed with Kahan's compensation. False: ``C + w_k c_k``
+COMPENSATED_COLOR = True
+#: (review247, test-only) the weight of a thin sample (:math:`\tau_k < 1/16`) by the series of
+#: :math:`1 - e^{-\tau_k}` (:func:`ftb_weight`). False: :math:`T_k - T_{k+1}` for every sample (it cancels in fog)
+WEIGHT_SERIES = True
+
+
 @dataclass
 class FrontToBack:
     """Loop state of float front-to-back compositing (a Dr.Jit PyTree).
@@ -123,6 +134,8 @@ def ftb_weight(T_k, T_next, tau_k):
     """:math:`w_k = T_k \\alpha_k` of a sample of optical depth ``tau_k`` (clamped at ``TAU_MAX``) between
     the transmittances before and after it: :math:`T_k - T_{k+1}` from :math:`\\tau_k = 1/16` on, else
     :math:`T_k` times the series of :math:`1 - e^{-\\tau_k}` (the module docstring derives both)."""
+    if not WEIGHT_SERIES:  # (review247's stripped variant, test-only)
+        return T_k - T_next
     return dr.select(tau_k < EXPM1_SWITCH, T_k * one_minus_exp_series(tau_k), T_k - T_next)
 
 
@@ -133,12 +146,17 @@ def ftb_step(state: FrontToBack, tau_k, color_k=None) -> FrontToBack:
     """
     tau_k = min_of(tau_k, TAU_MAX)  # (rcq.optics.clamp: Dr.Jit's bits for non-NaN tau_k)
     empty = tau_k == 0.0
-    tau, tau_err = kahan_add(state.tau, state.tau_err, tau_k, empty)
+    if COMPENSATED_DEPTH:
+        tau, tau_err = kahan_add(state.tau, state.tau_err, tau_k, empty)
+    else:  # (review247's stripped variant, test-only: adding 0 leaves the sum's bits)
+        tau, tau_err = state.tau + tau_k, state.tau_err
     # an empty sample leaves tau, so T, as they were: dr.exp(-tau) of the same bits
     # (tau >= 0: a sum of depths in [0, TAU_MAX]; exp_nonpositive is dr.exp's bits there)
     T = None if state.T is None else (exp_nonpositive if EXP_NONPOSITIVE else dr.exp)(-tau)
     if color_k is None:  # (several volumes: an absorbing one in a state with colour keeps T up to date)
         return FrontToBack(tau, tau_err, state.C, state.C_err, T)
+    if not COMPENSATED_COLOR:  # (review247's stripped variant, test-only)
+        return FrontToBack(tau, tau_err, dr.fma(ftb_weight(state.T, T, tau_k), color_k, state.C), state.C_err, T)
     C, C_err = kahan_add(state.C, state.C_err, ftb_weight(state.T, T, tau_k) * color_k, empty)
     return FrontToBack(tau, tau_err, C, C_err, T)
 
