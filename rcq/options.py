@@ -124,9 +124,10 @@ OPTIONS: tuple[Option, ...] = (
            "how a `linear` TF's control points enter the forward march's kernel: `parameter` (kernel inputs: one "
            "kernel per number of points, so a TF edit, by `params.update()` or `set_options`, renders without "
            "compiling) or `literal` (compiled into the kernel as constants, for renders of a fixed TF: a CLI "
-           "render, a sweep over other options, a flythrough): the same image bit for bit and on the CPU about "
-           "0.85 to 0.94 of the frame's time (BENCHMARKS.md, review234, review247), but every TF edit then "
-           "compiles the march again, 1 to 2 s on 2 cores. Takes effect with `order=\"post\"`, `shading=\"none\"` "
+           "render, a sweep over other options, a flythrough): the same image bit for bit and on the CPU 0.86 to "
+           "0.90 of the frame's time (the throughput benchmark; BENCHMARKS.md, review234, review247), but every TF "
+           "edit then compiles the march kernel again (0.11 to 0.17 s an edit there, 2 cores; a scene's first "
+           "frame compiles all its kernels either way). Takes effect with `order=\"post\"`, `shading=\"none\"` "
            "and a linear TF of at most 31 points (a longer one is searched, not selected); a gradient's kernels "
            "take the points as attached arrays either way",
            choices=TF_KERNELS),
