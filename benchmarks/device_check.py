@@ -580,6 +580,7 @@ CASES = (
     {"order": "post", "termination": 0.0},
     {"order": "post", "termination": 0.05},
     {"order": "post", "jitter": True},
+    {"order": "post", "kernel_tf": "literal"},  # review247: the TF's points compiled into the march (CUDA: literals)
     {"order": "post", "opacity_correction": False},
     {"order": "post", "opacity_unit_distance": 0.05},
     {"order": "post", "data_format": "float16"},
