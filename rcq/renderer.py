@@ -2146,8 +2146,17 @@ class VolumeRenderer:
             dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)  # as backward() has it
             dr.eval(acc, T, dC, dT)
             replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None), T)
-            self.trace(scene, ray, mi.Bool(True), sampler, plan=plans, replay=replay,
-                       camera_checked=not self.backward_checks_camera)
+            # (review245) every asked medium's shadow adjoint by corner sums, where a medium scatters (its shadow rays
+            # cross the others)
+            shares = (adjoint_module.attach_shadow_shares([p.grid for p in plans])
+                      if any(p.source is not None for p in plans) else [])
+            try:
+                self.trace(scene, ray, mi.Bool(True), sampler, plan=plans, replay=replay,
+                           camera_checked=not self.backward_checks_camera)
+            finally:
+                adjoint_module.release_shadow_shares(shares)
+            for s in shares:
+                s.finish()
             dr.eval()
             for p in plans:  # each asked medium's padded leaf's gradient to its tensor (media_padded_leaf)
                 tensor = getattr(p.grid.lookup, "leaf_of", None)
@@ -2983,9 +2992,15 @@ class VolumeRenderer:
                 # read again, a read-back that waited for the primal's kernel), reads no camera pose back
                 # (backward_checks_camera)
                 # (in the order the primal's state is in: TILE_GRADIENT's tiles, or rows; the one pass has none)
-                self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
-                           camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
-                           lanes=True if one_pass else lanes[0])
+                # (review245) the shadow walks' data adjoint by corner sums, handed to the data after the passes
+                replay.shadow_shares = (adjoint_module.attach_shadow_shares([plan.grid]) if plan.source is not None
+                                        else [])
+                try:
+                    self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
+                               camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
+                               lanes=True if one_pass else lanes[0])
+                finally:
+                    adjoint_module.release_shadow_shares(replay.shadow_shares)
                 return replay, plan, attached, rgba
 
             self._piece_checks = [] if guess_one else None
@@ -3002,6 +3017,8 @@ class VolumeRenderer:
             finally:
                 self._piece_checks = None
             plan = replay_plan
+            for shares in replay.shadow_shares:  # (the last pass's: review245)
+                shares.finish()
             # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
             # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
             if rgba is not None and replay.tf.direct is None and not (tf_inputs <= set(TF_ARRAYS)

@@ -74,7 +74,7 @@ import numpy as np
 from rcq.errors import OptionError
 from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
 from rcq.optics.opacity import TAU_MAX
-from rcq.volume.lookup import PAD, clamped_cell, corner_weights
+from rcq.volume.lookup import PAD, DataLookup, clamped_cell, corner_weights
 from rcq.volume.packed import CellBricks
 
 
@@ -145,6 +145,8 @@ class Replay:
         self.slots_overflow = False
         #: with slots: :func:`compact_corner_sums`' ``kept`` (the caller's, from one gradient to the next), or None
         self.kept_gradient = None
+        #: the shadow walks' :class:`ShadowShares` of this replay (review245; the renderer's, finished after it)
+        self.shadow_shares = []
 
     def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
                  slots: "CellSlots | None" = None) -> "Replay":
@@ -993,3 +995,155 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
         kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks,
                                                    out_bricks_host=getattr(slots, "out_bricks_host", None)))
     return out
+
+
+#: (review245) reverse mode's shadow walks (single scattering, physical mode): each shadow segment's optical depth
+#: back-propagated by its corner shares written out (:class:`ShadowShares`): the segment's value read from the detached
+#: lookup, its eight shares written as one packet into a cell-major array (``8 c + k``, :func:`corner_sums`; on LLVM
+#: in ``Expand`` mode, :func:`packet_mode`) and the summed grid adjoint handed to the data's gradient once after the
+#: replay, as the camera rays' :meth:`Replay.by_cells` does. The same terms as AD's, in another order and with other
+#: roundings of each term (the class says why). False: the segment's depth recomputed attached and
+#: ``dr.backward_from``'d inside the walk (:func:`rcq.march.scatter._segment_tau`; Dr.Jit's 8 scalar scatter-adds per
+#: shadow lookup: the code before)
+SHADOW_SHARES = True
+
+
+class ShadowShares:
+    r"""The shadow walks' data adjoint of one attached grid, by corner sums (:data:`SHADOW_SHARES`, review245).
+
+    A shadow ray from a camera sample toward light (or environment direction) l has :math:`T_l = e^{-\sum_k
+    \tau_k}`, :math:`\tau_k = \max(v_k, 0)\,s\,\ell_k`: :math:`v_k` the trilinear value at segment k's midpoint
+    :math:`p_k` (unit-cube frame: the grid's ``to_local`` applied once to the ray, :func:`rcq.march.scatter
+    ._shadow_frame`), s the medium's ``scale``, :math:`\ell_k = e_k - s_k` the segment's length (unit-cube units, the
+    walk's own ``segments.bounds``). The replay's ``after(w_c)`` back-propagates :math:`w_c\cdot J` through it with
+    the weight :math:`\omega = \partial(w_c\cdot J)/\partial\tau_k = -(w_c\cdot\varpi\,p\,E_l)\,T_l` (the same for
+    every k of the ray; ``weight``). With the clamped lookup (:func:`rcq.volume.lookup.clamped_cell`: the cell's base
+    :math:`b_k` in the padded grid and the fractions f), :math:`v_k = \sum_c W_c(f_k)\,D_{b_k + o_c}` over the eight
+    corners c at offsets :math:`o_c` (:meth:`~rcq.volume.lookup.DataLookup.corner_offsets`), :math:`W_c` the products
+    of :math:`f` or :math:`1 - f` per axis (:func:`~rcq.volume.lookup.corner_weights`: the nested lerps are
+    multilinear, and their derivative in a corner is exactly that product), D the padded array, itself a gather of the
+    scene's tensor (:meth:`~rcq.volume.lookup.DataLookup.attached`). So
+
+    .. math::
+
+        \frac{\partial(w_c\cdot J)}{\partial D_j} = \sum_k \omega\,[v_k > 0]\,s\,\ell_k
+            \sum_c W_c(f_k)\,[b_k + o_c = j], \qquad
+        \frac{\partial(w_c\cdot J)}{\partial s} = \sum_k \omega\,\max(v_k, 0)\,\ell_k .
+
+    Dr.Jit's AD of ``backward_from(omega * tau_k)`` computes the same chain term by term: ``maximum(v, 0)``'s
+    derivative is :math:`[v > 0]` (checked: 0 at v = 0 and below), the products' partials :math:`s\,\ell_k`, each
+    lerp's partials :math:`1 - t` and t (formed as :math:`g - g t` and :math:`g t`), each gather's adjoint a
+    scatter-add of its term into the padded array's gradient at :math:`b_k + o_c`. :meth:`add` writes term c of
+    segment k at ``8 b_k + c`` (one packet), and :func:`corner_sums` gives padded element j the sum over c of the
+    entries at ``8 (j - o_c) + c``: every term AD adds to j, no other. :meth:`finish` hands that padded gradient to
+    D's gradient (the padding gather's adjoint, AD's or the renderer's explicit fold, takes it to the tensor) and the
+    scale's sum to the attached scale, once. The terms differ from AD's by their roundings (a product of three
+    factors and two more products here, AD's chain of five to six operations: a few float32 ulps each) and the sums by
+    their order (Dr.Jit's per-thread copies): tests/test_review245.py bounds both. The returned depth is the
+    forward's expression on the same values (the detached array), the same bits.
+
+    Taken where the lookup is a float32 :class:`~rcq.volume.lookup.DataLookup` with clamped borders and trilinear
+    filtering (:meth:`takes`; its corners are one base index plus offsets), attached (a gradient asked of its data);
+    elsewhere (``repeat``, ``mirror``, ``nearest``) the walk keeps AD's back-propagation."""
+
+    #: tests only: each segment writes its terms' magnitudes (``"abs"``), the segment's own |omega [v > 0] s l| for
+    #: each corner of nonzero weight (``"segment"``: the scale of AD's lerp partials' roundings) or 1 per corner
+    #: (``"count"``) in place of its terms, for a rounding bound (as :attr:`Replay.term_magnitude`)
+    term_magnitude = None
+
+    def __init__(self, lookup, scale=None):
+        #: the attached lookup (its padded array receives the gradient) and its detached copy (the values read)
+        self.lookup, self.rows = lookup, lookup.detached()
+        #: the grid's attached scale (``Grid.scale_ad``), or None: its sum is kept where the walk's scale is it
+        self.scale = scale if scale is not None and _attached(scale) else None
+        self.n = dr.width(lookup.array)
+        self.offsets = self.rows.corner_offsets()
+        # (the packet array where it fits the budget with Expand's copies; else 8 scalar scatter-adds, no AD)
+        self.packed = 4 * 8 * self.n * expand_copies() <= PACKED_BUDGET
+        self.sums = dr.zeros(mi.Float, 8 * self.n if self.packed else self.n)
+        self.scale_sum = None if self.scale is None else dr.zeros(mi.Float, 1)
+
+    @staticmethod
+    def takes(lookup) -> bool:
+        """Whether :data:`SHADOW_SHARES` applies to the attached ``lookup``."""
+        return (SHADOW_SHARES and type(lookup) is DataLookup and lookup.format == "float32" and lookup.wrap == "clamp"
+                and lookup.filter == "trilinear" and _attached(lookup.array))
+
+    def add(self, p, weight, sigma_scale, length):
+        """The detached optical depth of the segments of midpoints ``p`` (unit cube) and ``length``, their shares
+        for the weight ``weight`` written (inside the walk's loop, which masks the scatters with its own lanes)."""
+        v, base, w = self.rows.cell(p)
+        scale = dr.detach(sigma_scale)
+        tau = dr.maximum(v, 0.0) * scale * length  # (_segment_tau's expression: its bits)
+        gv = dr.select(v > 0.0, weight * scale * length, 0.0)
+        weights = corner_weights(w)
+        if self.term_magnitude == "count":
+            terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in weights)
+            write = mi.Bool(True)
+        elif self.term_magnitude == "segment":
+            terms = tuple(dr.select(wk != 0.0, dr.abs(gv), 0.0) for wk in weights)
+            write = gv != 0.0
+        else:
+            terms = tuple(gv * wk for wk in weights)
+            if self.term_magnitude == "abs":
+                terms = tuple(dr.abs(t) for t in terms)
+            write = gv != 0.0
+        if self.packed:
+            dr.scatter_reduce(dr.ReduceOp.Add, self.sums, _array_x(terms), base, write, mode=packet_mode())
+        else:
+            for off, t in zip(self.offsets, terms, strict=True):
+                dr.scatter_reduce(dr.ReduceOp.Add, self.sums, t, base + off, write & (t != 0.0))
+        if sigma_scale is self.scale and self.scale is not None:  # the scale's share, one float (Local: per packet)
+            dr.scatter_reduce(dr.ReduceOp.Add, self.scale_sum, weight * dr.maximum(v, 0.0) * length, mi.UInt32(0),
+                              weight != 0.0, mode=dr.ReduceMode.Local)
+        elif _attached(sigma_scale):  # another attached scale: AD's, for it alone
+            with dr.resume_grad():
+                dr.backward_from(weight * dr.detach(dr.maximum(v, 0.0) * length) * sigma_scale)
+        return tau
+
+    def padded_gradient(self):
+        """The padded grid's gradient of the shares written (per element j, :func:`corner_sums`)."""
+        return corner_sums(self.sums, self.offsets, self.n) if self.packed else self.sums
+
+    def finish(self) -> None:
+        """The summed adjoint to the data's gradient (the padded array's: a leaf of its own, ``leaf_of``, is folded by
+        the renderer after; else through its padding gather's adjoint now) and the scale's to the scale."""
+        padded = self.padded_gradient()
+        dr.eval(padded)
+        with dr.resume_grad():
+            dr.accum_grad(self.lookup.array, padded)
+            if getattr(self.lookup, "leaf_of", None) is None:
+                dr.enqueue(dr.ADMode.Backward, self.lookup.array)
+                dr.traverse(dr.ADMode.Backward, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            if self.scale_sum is not None:
+                dr.backward_from(self.scale * self.scale_sum, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+
+
+def _attached(value) -> bool:
+    """Whether ``value`` is attached to the AD graph (the replay runs with gradients suspended, where
+    ``dr.grad_enabled`` says False)."""
+    with dr.resume_grad():
+        return dr.grad_enabled(value)
+
+
+def attach_shadow_shares(grids) -> list:
+    """:class:`ShadowShares` for each of ``grids`` (:class:`~rcq.volume.grid.Grid`) whose lookup :meth:`ShadowShares
+    .takes`, set on the lookup as ``shadow_shares`` (what :func:`rcq.march.scatter._segment_tau` reads while the
+    replay is traced; :func:`release_shadow_shares` takes it off). One per lookup, however many grids hold it."""
+    out, seen = [], set()
+    for g in grids:
+        lookup = g.lookup
+        if id(lookup) in seen or not ShadowShares.takes(lookup):
+            continue
+        seen.add(id(lookup))
+        shares = ShadowShares(lookup, g.scale_ad)
+        lookup.shadow_shares = shares
+        out.append(shares)
+    return out
+
+
+def release_shadow_shares(shares) -> None:
+    """The lookups of ``shares`` without their ``shadow_shares`` (after the replay is traced: the shares' sums are
+    then in its kernel, :meth:`ShadowShares.finish` to come)."""
+    for s in shares:
+        s.lookup.__dict__.pop("shadow_shares", None)

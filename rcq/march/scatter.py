@@ -348,7 +348,9 @@ def _segment_tau(lookup, a, b, s, e, sigma_scale, weight=None, tangent=None):
 
     ``weight`` (reverse mode): the adjoint of this depth; its gradient is
     back-propagated here and the depth returned detached, so that the
-    shadow march's state holds no AD graph. ``tangent`` (:class:`ShadowTangent`, forward mode; ``lookup`` and
+    shadow march's state holds no AD graph: through AD, or where the replay set the lookup's ``shadow_shares``
+    (:class:`rcq.march.adjoint.ShadowShares`, review245) by its corner shares written out.
+    ``tangent`` (:class:`ShadowTangent`, forward mode; ``lookup`` and
     ``sigma_scale`` are then its detached ones): the pair (depth, its tangent along the parameters')."""
     if tangent is not None:
         p = a + b * (0.5 * (s + e))
@@ -362,6 +364,9 @@ def _segment_tau(lookup, a, b, s, e, sigma_scale, weight=None, tangent=None):
         return dr.maximum(sigma, 0.0) * sigma_scale * length, d_tau
     if weight is None:
         return dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+    shares = getattr(lookup, "shadow_shares", None)
+    if shares is not None:  # (review245) the corner shares written out, no AD graph: rcq.march.adjoint.ShadowShares
+        return shares.add(a + b * (0.5 * (s + e)), weight, sigma_scale, e - s)
     with dr.resume_grad():
         tau = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
         if dr.grad_enabled(tau):
