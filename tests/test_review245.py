@@ -185,6 +185,23 @@ def test_the_shadow_shares_are_ads_terms_within_their_rounding(case, monkeypatch
     assert np.all(diff <= bound)
 
 
+def test_a_grid_past_the_packet_budget_flushes_by_scalar_scatter_adds_within_the_bound(monkeypatch):
+    """Where the packed array (8 floats a padded voxel, one copy per thread) would exceed ``PACKED_BUDGET`` (a large
+    grid), the shares go by eight scalar scatter-adds into the padded grid's gradient (no AD): the same terms, the
+    bound above holds (the blob under a sun, the budget set to 0)."""
+    monkeypatch.setattr(adjoint_module, "PACKED_BUDGET", 0)
+    made = []
+    real = adjoint_module.ShadowShares.__init__
+
+    def init(self, *args):
+        real(self, *args)
+        made.append(self.packed)
+
+    monkeypatch.setattr(adjoint_module.ShadowShares, "__init__", init)
+    test_the_shadow_shares_are_ads_terms_within_their_rounding("sun", monkeypatch)
+    assert made and not any(made)
+
+
 @pytest.mark.parametrize("planted", ["a corner dropped", "the segment 5 % long"])
 @pytest.mark.parametrize("case", ["sun", "two media"])
 def test_a_planted_error_breaks_the_bound(case, planted, monkeypatch):
