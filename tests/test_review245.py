@@ -321,3 +321,31 @@ def test_an_attached_scale_has_the_ad_paths_gradient(monkeypatch):
     assert s_off != 0.0 and np.max(np.abs(g_off)) > 0.0
     assert abs(s_on - s_off) <= 1e-5 * abs(s_off)
     assert np.max(np.abs(g_on - g_off)) <= 1e-5 * np.max(np.abs(g_off))
+
+
+def test_a_wrapped_grid_keeps_ads_back_propagation(monkeypatch):
+    """A gridvolume with ``wrap_mode`` 'repeat' (each corner's index wrapped on its own, not one base index plus
+    offsets) is not taken by the shares (:meth:`ShadowShares.takes`): no share written, and its gradient is the AD
+    path's (the same code: equal within the scatter-adds' reordering, 1e-5 of the largest |g|) and nonzero."""
+    def wrapped():
+        scene = _blob()
+        medium = scene.shapes()[0].interior_medium()
+        params = mi.traverse(medium)
+        data = np.array(params["sigma_t.data"])
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast", "env_samples": 0},
+            "object": {"type": "cube", "bsdf": {"type": "null"},
+                       "interior": {"type": "heterogeneous", "albedo": 0.6,
+                                    "sigma_t": {"type": "gridvolume", "wrap_mode": "repeat",
+                                                "to_world": T().translate(-1).scale(2.0),
+                                                "grid": mi.VolumeGrid(data.astype(np.float32))}}},
+            "sensor": scene.sensors()[0],
+            "sun": {"type": "directional", "direction": [0.3, -1, -0.5], "irradiance": 2.0}})
+
+    calls = _counting(monkeypatch)
+    on = _gradient(wrapped(), [MED + "sigma_t.data"])[0]
+    assert calls[0] == 0
+    monkeypatch.setattr(adjoint_module, "SHADOW_SHARES", False)
+    off = _gradient(wrapped(), [MED + "sigma_t.data"])[0]
+    assert np.max(np.abs(off)) > 0.0
+    assert np.max(np.abs(on - off)) <= 1e-5 * np.max(np.abs(off))
