@@ -349,3 +349,15 @@ def test_a_wrapped_grid_keeps_ads_back_propagation(monkeypatch):
     off = _gradient(wrapped(), [MED + "sigma_t.data"])[0]
     assert np.max(np.abs(off)) > 0.0
     assert np.max(np.abs(on - off)) <= 1e-5 * np.max(np.abs(off))
+
+
+def test_the_padded_leaf_folded_by_the_renderer_takes_the_shares():
+    """With ``explicit_fold`` (the padded array a leaf of its own, folded to the tensor by the renderer after the
+    replay) the shares reach the tensor through that fold, not the padding gather: the same gradient within the
+    reordering's 1e-5 of the largest |g| (measured 9e-8)."""
+    a = _gradient(_blob(), [MED + "sigma_t.data"])[0]
+    scene = _blob()
+    scene.integrator().renderer.explicit_fold = True
+    b = _gradient(scene, [MED + "sigma_t.data"])[0]
+    assert np.max(np.abs(a)) > 0.0
+    assert np.max(np.abs(a - b)) <= 1e-5 * np.max(np.abs(a))
