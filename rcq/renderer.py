@@ -46,6 +46,7 @@ import mitsuba as mi
 import numpy as np
 
 import rcq.march.adjoint as adjoint_module
+import rcq.march.adjoint_tf as adjoint_tf_module
 import rcq.march.march as march_module
 import rcq.march.skip as skip
 from rcq import backend
@@ -2942,10 +2943,10 @@ class VolumeRenderer:
                     replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                            absolute=self.tf_explicit_absolute, direct=direct)
                     plan = dataclasses.replace(plan, classify=classify)
-                elif (self.table_explicit and type(plan.table) is PreintegrationTable and not plan.table._attached
-                      and getattr(plan.table, "_tf_delta", None) is not None and set(inputs) <= set(TF_ARRAYS)):
-                    # pre-integrated, the TF's arrays alone: the table entries' adjoint written out (review192)
-                    replay.tf = TableAdjoint(plan.table)
+                elif self._table_adjoint_applies(plan, inputs):
+                    # pre-integrated, the TF's arrays alone: the table entries' adjoint written out (review192), into
+                    # the entries the render of these rays marked where it did (review246, adjoint_tf.COMPACT_TABLE)
+                    replay.tf = TableAdjoint(plan.table, None if final is None else final.get("table_marks"))
                     plan = dataclasses.replace(plan, table=replay.tf.explicit_table())
                 elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                     tf = plan.opts.tf
@@ -3152,6 +3153,13 @@ class VolumeRenderer:
                   and plan.grid.filter == "trilinear" and hasattr(plan.classify, "rgba"))
             return inputs if ok else None
         return inputs if plan.opts.order == "post" else None
+
+    def _table_adjoint_applies(self, plan, inputs) -> bool:
+        """Whether the replay of ``plan`` writes the pre-integration table entries' adjoint out
+        (:class:`~rcq.march.adjoint_tf.TableAdjoint`, :attr:`table_explicit`: one table, the TF's arrays alone
+        asked, no data gradient)."""
+        return (self.table_explicit and type(plan.table) is PreintegrationTable and not plan.table._attached
+                and getattr(plan.table, "_tf_delta", None) is not None and set(inputs) <= set(TF_ARRAYS))
 
     def _forward_primal(self, scene, inputs: dict):
         """The forward render's own plan for the gradient's primal march, where it composites the same
@@ -3363,6 +3371,11 @@ class VolumeRenderer:
                 plan = (self._final_pre_plan(scene, inputs) if self.options.order == "pre"
                         else self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold))
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
+                if self._table_adjoint_applies(plan, inputs) and adjoint_tf_module.COMPACT_TABLE:
+                    # (review246) the entries this render reads, marked: the replay sums their adjoint alone
+                    plan = dataclasses.replace(plan, table=plan.table.marked())
+                    final["table_marks"] = plan.table._marks
+                    dr.schedule(final["table_marks"])
         marks = None
         if final is not None and state and plan is None and self.tf_compact_cells:
             plan, marks = self._marked_plan(scene)

@@ -110,3 +110,31 @@ def test_the_gradient_after_a_forward_of_the_same_tf_builds_no_table(rng, monkey
     assert len(built) == 3, built
     assert R.plan(scene).table is not table
     assert np.abs(moved[1] - g[1]).max() > 0
+
+
+def test_compact_table_sums_change_no_bit_of_the_gradient(rng, monkeypatch, one_thread):
+    """(review246, ``rcq.march.adjoint_tf.COMPACT_TABLE``) The gradient's render marks the cells its lookups read
+    and the replay sums the entries' adjoint into their tiles alone: the same terms in the same order into the same
+    float32 sums, so on one thread the same bits as the whole table's sums, at both TFs' tables (the entries the
+    compacted sums hold must be every entry the replay reaches: a miss drops a sample's terms, and this fails)."""
+    from rcq.march import adjoint_tf as AT
+
+    scene = _fit_scene(rng)
+    params = mi.traverse(scene)
+    _edit(params, 0.9)
+    seen = []
+    orig = AT.TableAdjoint.gradient
+
+    def kept(self):
+        seen.append(self.entries is not None)
+        return orig(self)
+
+    monkeypatch.setattr(AT.TableAdjoint, "gradient", kept)
+    out = {}
+    for on in (False, True):
+        monkeypatch.setattr(AT, "COMPACT_TABLE", on)
+        out[on] = _gradient(scene, params)
+    assert seen == [False, True]  # (the switch took the compacted sums)
+    for a, b in zip(out[True], out[False], strict=True):
+        assert np.abs(b).max() > 0
+        np.testing.assert_array_equal(a, b)

@@ -634,6 +634,29 @@ def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba
 
 
 # -- pre-integrated: the table entries' adjoint, written out (review192) ---------------------------------------------
+
+#: (review246) :class:`TableAdjoint` given the cells the gradient's render read (its marks,
+#: :meth:`~rcq.volume.preintegrate.PreintegrationTable.marked`, one store a lookup) sums the replay's adjoint into
+#: the entries of their :data:`COMPACT_TILE`^2 tiles alone (4 and 1 floats each, a place per entry of a marked tile,
+#: :attr:`TableAdjoint.slots`), not into all n^2: ``Expand``'s copies per thread to clear and sum shrink with them
+#: (the 64-point TF's table of 1024^2: 272 089 entries read of 1 048 576, their tiles 40 % of the table). The same
+#: terms in the same order into the same float32 sums (the same bits on one thread; ``tests/test_review246.py``).
+#: **Off** (False: the whole table's sums, the code before; also where no marks came, a backward pass that marched its
+#: own primal): measured no faster (BENCHMARKS.md review246, ``benchmarks/review246_compact.py``, loads 4.8 to 10):
+#: Expand's copies 25.8 -> 13.0 ms at load 8.4, but the tiles' set-up (a pass over the n^2 marks, two compresses) and
+#: a sync before the replay is traced took it back: the 64-point gradient 1.047 of off (all threads' CPU 1.037), the
+#: 7-point one 0.985 (CPU 1.073). To be measured idle before it is turned on.
+COMPACT_TABLE = False
+#: :attr:`TableAdjoint.slots`' value of a tile the render did not mark
+NO_SLOT = 0xFFFFFFFF
+#: (review246) the compacted sums' tiles: :data:`COMPACT_TILE` x :data:`COMPACT_TILE` entries, a place for each in a
+#: tile the render read: a corner's place is its tile's slot (a gather from the tiles' map, 64 KiB at n = 1024: in
+#: the cache) and its place in it. A place per entry (a 4 MiB map) cost the replay's kernel a fifth more, its two
+#: gathers a sample mostly cache misses; the 8 x 8 tiles the MNI scan's 64-point TF's samples read hold 40 % of the
+#: table's entries, the entries themselves 26 %
+COMPACT_TILE = 8
+
+
 class TableAdjoint:
     r"""The pre-integration table's explicit adjoint (review192): the replay's gradient of each table entry (its
     :math:`(C_r, C_g, C_b, \alpha)`, :attr:`grad`, 4 per entry, and, with the table's depths, its optical depth
@@ -689,11 +712,49 @@ class TableAdjoint:
             return dr.ReduceMode.Expand
         return dr.ReduceMode.Auto
 
-    def __init__(self, table):
+    def __init__(self, table, marks=None):
+        """``marks`` (review246, :data:`COMPACT_TABLE`): ``mi.Bool`` per entry, the first corners of the cells the
+        render's lookups read (:meth:`~rcq.volume.preintegrate.PreintegrationTable.marked`): :attr:`grad` and
+        :attr:`grad_tau` then hold the entries of those cells' tiles alone, :attr:`entries` the cells' corners
+        (ascending) and their places."""
         self.table = table
         n = table.n
-        self.grad = dr.zeros(mi.Float, 4 * n * n)
-        self.grad_tau = None if table.depth is None else dr.zeros(mi.Float, n * n)
+        #: (review246) the marked entries (``mi.UInt32``, ascending) and their places in :attr:`grad` (``(entries,
+        #: places)``), and each tile's slot (NO_SLOT: not marked); None: the whole table's sums
+        self.entries = self.slots = None
+        size = n * n
+        b = COMPACT_TILE
+        self._tiles_x = -(-n // b)
+        if marks is not None and COMPACT_TABLE:
+            # an entry is a corner of the cells at it, one column, one row and both before it (the marks are
+            # each lookup's first corner; its others the next column's and row's, or itself where clamped)
+            i = dr.arange(mi.UInt32, n * n)
+            col, row = i % n, i // n
+            used = dr.gather(mi.Bool, marks, i) | dr.gather(mi.Bool, marks, i - 1, col > 0)
+            used |= dr.gather(mi.Bool, marks, i - n, row > 0)
+            used |= dr.gather(mi.Bool, marks, i - n - 1, (row > 0) & (col > 0))
+            ent = dr.compress(used)
+            if dr.width(ent):
+                tile = self._tile(ent)
+                tiles = dr.zeros(mi.Bool, self._tiles_x * self._tiles_x)
+                dr.scatter(tiles, True, tile)
+                kept = dr.compress(tiles)
+                self.slots = dr.full(mi.UInt32, NO_SLOT, self._tiles_x * self._tiles_x)
+                dr.scatter(self.slots, dr.arange(mi.UInt32, dr.width(kept)), kept)
+                self.entries, size = (ent, self._place(ent)), dr.width(kept) * b * b
+        self.grad = dr.zeros(mi.Float, 4 * size)
+        self.grad_tau = None if table.depth is None else dr.zeros(mi.Float, size)
+
+    def _tile(self, e):
+        """The tile of the entries ``e`` (row-major tiles of :data:`COMPACT_TILE`^2 entries)."""
+        n, b = self.table.n, COMPACT_TILE
+        return (e // n // b) * self._tiles_x + (e % n) // b
+
+    def _place(self, e):
+        """The places in :attr:`grad` (compacted) of the entries ``e``: their tile's slot, then row-major in it
+        (NO_SLOT's product where the tile is not marked: masked by the caller)."""
+        n, b = self.table.n, COMPACT_TILE
+        return dr.gather(mi.UInt32, self.slots, self._tile(e)) * (b * b) + ((e // n) % b) * b + (e % n) % b
 
     def wrap(self, acc):
         return acc
@@ -711,13 +772,17 @@ class TableAdjoint:
 
     def gradient(self):
         """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): :attr:`grad` carried to the TF's points."""
-        return self.table.tf_gradient(given=(self.grad, self.grad_tau))
+        given = (self.grad, self.grad_tau)
+        if self.entries is None:  # (the whole table's sums: the call as before review246)
+            return self.table.tf_gradient(given=given)
+        return self.table.tf_gradient(given=given, entries=self.entries)
 
     def stepper(self, replay, comp):
         """``step(acc, tau, color, info) -> acc``: the compositing step and the entries' adjoint scattered
         (``info``: :class:`_ExplicitTable`'s ``(p, inv, da, we)``)."""
         n, magnitude = self.table.n, self.magnitude
         mode = self.reduce_mode if self.reduce_mode is not None else self.default_mode(n)
+        slots = self.slots
 
         def step(acc, tau, color, info):
             p, inv, da, we = info
@@ -738,6 +803,13 @@ class TableAdjoint:
             # (inside the march's loop, which masks the scatters with its own active lanes; an entry of opacity 0
             # has inv = 0 and da = 0, its adjoint 0: left out where SKIP_CLEAR)
             live = (inv > 0.0) if self.SKIP_CLEAR else True
+            if slots is not None:  # (review246) each corner's place in the marked tiles (all there: the render
+                # marked each lookup's cell at opacity > 0, and the replay's lookups are its own)
+                ok = mi.Bool(True)
+                for i_k in idx:
+                    ok &= dr.gather(mi.UInt32, slots, self._tile(i_k)) != NO_SLOT
+                live = live & ok
+                idx = tuple(self._place(i_k) for i_k in idx)
             for i_k, w_k in zip(idx, W, strict=True):
                 dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(g_c.x * w_k, g_c.y * w_k, g_c.z * w_k,
                                                                           g_a * w_k), i_k, live, mode=mode)

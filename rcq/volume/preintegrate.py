@@ -213,7 +213,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
 
 
 def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
-               color=None, alpha=None, lanes: int = 1 << 21, method=None, totals=None):
+               color=None, alpha=None, lanes: int = 1 << 21, method=None, totals=None, entries=None):
     r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
     control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
     + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
@@ -243,7 +243,10 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     entries cross at least :data:`SHARED_FROM` whole TF intervals, :func:`whole_intervals`, else reverse); None:
     :data:`TF_ADJOINT`. ``totals`` (review205): the table itself, ``(rgba, depth)`` (``mi.Float``, 4 per entry and
     1 per entry or None, row-major, as :class:`PreintegrationTable` holds them): ``"shared"`` then carries the pieces
-    in their walk (:data:`FUSED_WALK`)."""
+    in their walk (:data:`FUSED_WALK`). ``entries`` (review246, with ``totals``): the entries ``g`` and ``g_tau`` hold,
+    ``(indices, places)`` (``mi.UInt32``, the indices ascending: a compacted adjoint, the entries a render marked,
+    :meth:`PreintegrationTable.marked`, and where ``g`` holds each, 4 per place, ``g_tau`` 1); those whose adjoint
+    is not 0 are walked, in the same order as from the whole table's."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -256,14 +259,29 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
                          f"default: reverse or shared, by the whole TF intervals the entries cross) (got {method!r})")
     fused = totals if FUSED_WALK and PACKET_SCATTER else None
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
+    if entries is not None and not _device_walk(totals, method):
+        raise ValueError("tf_adjoint: entries (a compacted adjoint) needs the fused walk on the device (totals given, "
+                         "DEVICE_ENTRIES, FUSED_WALK and PACKET_SCATTER on, a method but 'lanes' or 'pieces')")
     if _device_walk(totals, method):
         # (review217) the entries' mask, their indices and adjoints in Dr.Jit: no copy of the 4 n^2 adjoints to NumPy
-        G, Gt = _on_device(g, 4 * n * n, "g"), None if g_tau is None else _on_device(g_tau, n * n, "g_tau")
-        ent = _device_entries(G, Gt, n)
-        if dr.width(ent) == 0:
+        if entries is not None:  # (review246) the compacted adjoint: (the entries, their places in G) where not 0
+            ent, at = entries
+            G = mi.Float(g)
+            Gt = None if g_tau is None else mi.Float(g_tau)
+            used = mi.Bool(False)
+            for ch in range(4):
+                used |= dr.gather(mi.Float, G, 4 * at + ch) != 0.0
+            if Gt is not None:
+                used |= dr.gather(mi.Float, Gt, at) != 0.0
+            sel = dr.compress(used)
+            ent = (dr.gather(mi.UInt32, ent, sel), dr.gather(mi.UInt32, at, sel))
+        else:
+            G, Gt = _on_device(g, 4 * n * n, "g"), None if g_tau is None else _on_device(g_tau, n * n, "g_tau")
+            ent = _device_entries(G, Gt, n)
+        if _size(ent) == 0:
             return grad_c, grad_a
         if method == "auto":
-            method = "shared" if _whole_intervals_device(tf, lo, hi, n, ent) >= SHARED_FROM else "reverse"
+            method = "shared" if _whole_intervals_device(tf, lo, hi, n, _index(ent)) >= SHARED_FROM else "reverse"
     else:
         G = np.asarray(g, np.float32).reshape(n * n, 4)
         Gt = None if g_tau is None else np.asarray(g_tau, np.float32).ravel()
@@ -419,12 +437,19 @@ def _whole_intervals_device(tf, lo: float, hi: float, n: int, ent) -> int:
 
 
 def _size(ent) -> int:
-    """How many entries ``ent`` holds (NumPy or ``mi.UInt32``)."""
-    return int(ent.size) if isinstance(ent, np.ndarray) else dr.width(ent)
+    """How many entries ``ent`` holds (NumPy, ``mi.UInt32`` or review246's ``(indices, places)``)."""
+    return int(ent.size) if isinstance(ent, np.ndarray) else dr.width(_index(ent))
+
+
+def _index(ent):
+    """The table indices of ``ent``: itself, or of review246's ``(indices, places in a compacted G)`` the first."""
+    return ent[0] if isinstance(ent, tuple) else ent
 
 
 def _take(ent, start: int, stop: int):
-    """``ent[start:stop]`` (NumPy or ``mi.UInt32``)."""
+    """``ent[start:stop]`` (NumPy, ``mi.UInt32`` or review246's pair, both taken)."""
+    if isinstance(ent, tuple):
+        return tuple(_take(e, start, stop) for e in ent)
     if isinstance(ent, np.ndarray):
         return ent[start:stop]
     stop = min(stop, dr.width(ent))
@@ -443,8 +468,9 @@ def _entry_adjoint(ent, G, Gt):
         g_a = device_array(mi.Float, Ge[:, 3].astype(np.float32))
         g_t = None if Gt is None else device_array(mi.Float, Gt[ent].astype(np.float32))
         return idx, gC, g_a, g_t
-    gC = mi.Color3f(*[dr.gather(mi.Float, G, 4 * ent + ch) for ch in range(3)])
-    return ent, gC, dr.gather(mi.Float, G, 4 * ent + 3), None if Gt is None else dr.gather(mi.Float, Gt, ent)
+    ent, at = ent if isinstance(ent, tuple) else (ent, ent)  # (review246: a compacted G, read at its places)
+    gC = mi.Color3f(*[dr.gather(mi.Float, G, 4 * at + ch) for ch in range(3)])
+    return ent, gC, dr.gather(mi.Float, G, 4 * at + 3), None if Gt is None else dr.gather(mi.Float, Gt, at)
 
 
 def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False,
@@ -1622,7 +1648,11 @@ def _flagged(ent, bad):
         sel = np.flatnonzero(np.array(bad, np.bool_))
         return ent[sel] if sel.size else None
     sel = dr.compress(bad)
-    return dr.gather(mi.UInt32, ent, sel) if dr.width(sel) else None
+    if not dr.width(sel):
+        return None
+    if isinstance(ent, tuple):  # (review246) the pair, both taken
+        return tuple(dr.gather(mi.UInt32, e, sel) for e in ent)
+    return dr.gather(mi.UInt32, ent, sel)
 
 
 def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c, grad_a,
@@ -2469,6 +2499,8 @@ class PreintegrationTable:
         self._derivatives = None
         #: the TF's gradients (:meth:`tf_carried`): (Z, Z_tau), zero-valued AD arrays of the entries
         self._tf_delta = None
+        #: (review246, :meth:`marked`) ``mi.Bool`` per entry: set at the first corner of each lookup at opacity > 0
+        self._marks = None
         tensor, tau = build_tables(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
         dr.eval(tensor, tau)
         self.texture = mi.Texture2f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
@@ -2520,7 +2552,10 @@ class PreintegrationTable:
         if self._attached:
             r, g, b, alpha = self._attached_rgba(s_f, s_b)
         else:
-            r, g, b, alpha = self.texture.eval(self._position(s_f, s_b))
+            p = self._position(s_f, s_b)
+            r, g, b, alpha = self.texture.eval(p)
+            if self._marks is not None:  # (review246) the cell (its first corner) TableAdjoint's replay adds into
+                dr.scatter(self._marks, True, _corner_indices(p, self.n, self.n)[0][0], alpha > 0.0)
         if self._tf_delta is not None:
             r, g, b, alpha = _add_tf_delta(self._tf_delta[0], self._position(s_f, s_b), self.n, self.n,
                                            (r, g, b, alpha))
@@ -2542,6 +2577,20 @@ class PreintegrationTable:
 
     def _tf_lengths(self):
         return [self.length_over_h]
+
+    def marked(self) -> "PreintegrationTable":
+        """(review246) This table (its textures shared) whose lookups mark the cells they read: :attr:`_marks`, one
+        ``mi.Bool`` per entry, set at the first of the four bilinear corners (:func:`_corner_indices`, as
+        :class:`~rcq.march.adjoint_tf.TableAdjoint`'s replay takes them; the other three are it, the next column and
+        the next row, or the same where clamped) of each lookup at opacity > 0, by plain stores (every writer stores
+        True: no reduction, no copies; one store a lookup, not four: 4 cost the primal's kernel a fifth more). The
+        gradient's render marks them, so that its replay sums the entries' adjoint into the entries of those cells
+        alone (:data:`rcq.march.adjoint_tf.COMPACT_TABLE`)."""
+        import copy
+
+        out = copy.copy(self)
+        out._marks = dr.zeros(mi.Bool, self.n * self.n)
+        return out
 
     def tf_carried(self, color, alpha, d_color=None, d_alpha=None):
         r"""This table (its textures shared) with lookups that carry the derivative by its entries, for gradients
@@ -2575,12 +2624,17 @@ class PreintegrationTable:
         out._tf_delta = (Z, Zt, color, alpha)
         return out
 
-    def tf_gradient(self, given=None):
+    def tf_gradient(self, given=None, entries=None):
         """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): what the replay accumulated into the entries
         (:meth:`tf_carried`) carried to the TF's points, summed over the tables (:func:`tf_adjoint`). ``given``:
         ``(g, g_tau)``, the entries' adjoint summed by the replay itself (:class:`rcq.march.adjoint_tf.TableAdjoint`:
-        4 per entry, and 1 per entry by its depth or None) instead of Z's gradient."""
+        4 per entry, and 1 per entry by its depth or None) instead of Z's gradient. ``entries`` (review246): the
+        entries ``given`` holds and their places in it (``(indices, places)``, ``mi.UInt32``, the indices ascending;
+        4 and 1 per place): a compacted adjoint (:data:`rcq.march.adjoint_tf.COMPACT_TABLE`)."""
         Z, Zt, color, alpha = self._tf_delta
+        if entries is not None:
+            return tf_adjoint(self.tf, self.lo, self.hi, self.n, self.length_over_h, given[0], given[1],
+                              self.substeps, color=color, alpha=alpha, totals=self._totals(0), entries=entries)
         if given is None:
             with dr.resume_grad():
                 given = (dr.grad(Z), None if Zt is None else dr.grad(Zt))
