@@ -18,6 +18,11 @@ of the same TF builds nothing and takes the forward's table object; its gradient
 afresh for it bit for bit (one thread: the build is deterministic, so reuse changes no bit); an edit before a
 gradient builds once, in it. How the test was checked to fail: the table cache cleared between the forward and
 the gradient (a stand-in for a key that tells the two renders apart) makes the gradient build (2 builds, not 1).
+
+And ``rcq.march.adjoint_tf.COMPACT_TABLE`` (shipped off: measured no faster under load, BENCHMARKS.md review246):
+the replay's sums into the tiles of the cells the render marked equal the whole table's bit for bit on one thread
+(the same terms in the same order). Checked to fail: marks set at opacity > 0.5 instead of > 0 (a sample's terms
+dropped where its cell is not marked) differ in 27 of the 27 components.
 """
 
 from __future__ import annotations
