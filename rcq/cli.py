@@ -446,6 +446,15 @@ def _scan_options(args) -> dict:
     return kw
 
 
+def _refuse_sensor_of_scan(args) -> None:
+    """``-s`` given with a scan (``rcq render SCAN``, ``rcq study SCAN``): refused, its scene has one camera."""
+    if args.sensor is not None:
+        from rcq.errors import OptionError
+
+        raise OptionError("-s/--sensor picks a sensor of an XML scene; a scan's render has one camera "
+                          "(--view, --azimuth, --elevation)")
+
+
 def _preset_file(preset: str, scan: str) -> str:
     """``--preset``'s file (``FILE``, ``FILE#NAME``, ``FILE@data``, ``FILE@LO,HI``) found as a TF file typed with a
     scene is (:func:`rcq.io.scene.user_file`): the working folder's, else the one beside the scan (review162:
@@ -674,9 +683,7 @@ def cmd_render(args) -> int:
                           + ("(.mp4 or .gif)" if args.orbit else "(.exr, .png, .jpg)"))
     io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene) and not _bundled_name(args.scene):
-        if args.sensor is not None:
-            raise OptionError("-s/--sensor picks a sensor of an XML scene; a scan's render has one camera "
-                              "(--view, --azimuth, --elevation)")
+        _refuse_sensor_of_scan(args)
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
@@ -933,7 +940,7 @@ def cmd_study(args) -> int:
         _study_scan_flags_refused(args)
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
                     scheduler=args.scheduler, notice=progress.say,  # a section redone, and why: said under -q
-                    scene=scene, defines=_defines(args.define), res=args.res)
+                    scene=scene, defines=_defines(args.define), res=args.res, sensor=args.sensor)
     if scene is not None:
         print(f"{len(res['sections'])} sections of {os.path.basename(scene)}; {time_said(res)} -> "
               f"{args.output}/index.html, results.json")
@@ -970,6 +977,7 @@ def _study_scan(args) -> str | None:
     arg, out_dir = args.scene, args.output
     if _bundled_name(arg) or not os.path.exists(arg) or not is_scan(arg):
         return None
+    _refuse_sensor_of_scan(args)
     from rcq import scan as rs
     from rcq.analysis.study import refuse_taken
 
@@ -1286,6 +1294,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--res", type=_positive, default=None,
                     help="with SCENE: the film's longer side in pixels, its aspect ratio kept (default 48 with "
                          "--quick, else 192)")
+    st.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
+                    help="with SCENE: the index of the scene's sensor every image of the study is of, in "
+                         "declaration order (default 0), as Mitsuba's -s")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "

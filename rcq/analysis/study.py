@@ -54,18 +54,22 @@ class Study:
     """The report's sections on the bundled scenes (``scene`` None: :data:`SECTIONS`), or the study of one
     scene of the user's (``scene``, its ``defines``; :data:`SCENE_SECTIONS`: classification order and samples,
     interpolation, buffer bits, each as speed against error with its pictures), its film's longer side ``res``
-    pixels (default 48 quick, 192 full)."""
+    pixels (default 48 quick, 192 full), its sensor ``sensor`` (``rcq study -s``: that sensor of the file kept
+    alone, :func:`rcq.io.scene.load_scene_with`'s; None: the scene as it loads, its first sensor rendered)."""
 
     def __init__(self, out_dir: str, quick: bool, progress=print, scene: str | None = None, defines=None,
-                 res: int | None = None):
+                 res: int | None = None, sensor: int | None = None):
         self.out, self.quick, self.progress = out_dir, quick, progress
         self.res = int(res) if res is not None else 48 if quick else 192
         self.scene_path = None if scene is None else os.path.abspath(scene)
         self.defines = {k: str(v) for k, v in (defines or {}).items()}
+        self.sensor = None if sensor is None else int(sensor)
         self.sections = SECTIONS if scene is None else SCENE_SECTIONS
         self.results: dict = {"quick": quick, "res": self.res, "sections": {}, "claims": []}
         if scene is not None:
             self.results.update(scene=os.path.realpath(scene), defines=self.defines)
+            if self.sensor is not None:  # (written where -s is given, as a sweep's results.json and compare.json)
+                self.results["sensor"] = self.sensor
         self._loaded = None
         self.t0 = time.perf_counter()
         os.makedirs(out_dir, exist_ok=True)
@@ -74,7 +78,7 @@ class Study:
         """What section ``name``'s results depend on (its checkpoint is kept while this is the same)."""
         if self.scene_path is None:
             return section_key(name, self.quick)
-        return scene_section_key(self.scene_path, self.defines, self.res, name, self.quick)
+        return scene_section_key(self.scene_path, self.defines, self.res, name, self.quick, self.sensor)
 
     # -- helpers -----------------------------------------------------------
     def strip(self, name, images, titles, columns=None, linear=None):
@@ -434,7 +438,7 @@ class Study:
         """``(scene, base options, physical)``: the user's scene loaded once at ``self.res`` and the raycast options
         its renders start from (its own raycast's; another integrator's scene: raycast's defaults, physical mode)."""
         if self._loaded is None:
-            self._loaded = study_scene(self.scene_path, self.defines, self.res, self.progress)
+            self._loaded = study_scene(self.scene_path, self.defines, self.res, self.progress, self.sensor)
         return self._loaded[:3]
 
     def _raycast(self, **changes):
@@ -598,6 +602,10 @@ class Study:
         self.results["sections"] = {k: finite_section(v) for k, v in self.results["sections"].items()}
         if any("non_finite" in v for v in self.results["sections"].values()):
             self.results["note"] = NON_FINITE_NOTE
+        if self.scene_path is not None:  # the sensor every image is of, as the page names it (review249)
+            from rcq.analysis.compare import _sensor_label
+
+            self.results["sensor_said"] = _sensor_label(self.user_scene()[0].sensors()[0], self.sensor or 0)
         self.results = finite_json(self.results)
         with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, \
                  open(tmp, "w", encoding="utf-8") as fh:
@@ -686,7 +694,9 @@ def render_html(results: dict) -> str:
              "<h1>rcq study: HPL-96-130 reproduced</h1>" if "scene" not in results else
              f"<h1>rcq study of {e(os.path.basename(results['scene']))}</h1><p>{e(results['scene'])}"
              + (f", -D {e(' '.join(f'{k}={v}' for k, v in results['defines'].items()))}" if results.get("defines")
-                else "") + "</p>",
+                else "")
+             + (f"; every image of its sensor {results.get('sensor', 0)} ({e(results['sensor_said'])})"
+                if results.get("sensor_said") else "") + "</p>",
              f"<p>{'Quick run' if results['quick'] else 'Full run'}, images "
              + (f"{results['res']} pixels on their longer side, " if "scene" in results else
                 f"{results['res']}&sup2;, ") +
@@ -760,18 +770,30 @@ def best_said(best: dict | None) -> str:
     return f"{best['order']}, f = {best['f']:g}: {best['seconds']:.3g} s a frame (RMSE {best['rmse']:.3g})"
 
 
-def study_scene(path: str, defines: dict, res: int, notice=None):
+def study_scene(path: str, defines: dict, res: int, notice=None, sensor: int | None = None):
     """``(scene, options, physical, voxels across its largest grid)`` for a study of the user's scene
     (:class:`Study`), refused with a
     :class:`~rcq.errors.SceneError` naming what is missing where it cannot be studied: a scene without a medium
-    (nothing to ray-cast), physical mode (tf='none') without an emitter (every pixel 0)."""
+    (nothing to ray-cast), physical mode (tf='none') without an emitter (every pixel 0). ``sensor``: the scene
+    file's sensor of that index kept alone (:func:`rcq.io.scene.load_scene_with`: its checks, an index past the
+    last, a sensor inside a shape, refused), said in a line; None, on a scene of several sensors: a line saying the
+    first is studied and how to study another (review249: ``rcq study`` had no ``-s``; a scene of two cameras was
+    studied on its first, nothing said of the other)."""
     import mitsuba as mi
 
+    from rcq.analysis.compare import _sensor_label
     from rcq.io.scene import integrator_name, load_scene_with
 
-    scene = load_scene_with(path, defines, size=res)
+    scene = load_scene_with(path, defines, size=res, sensor=sensor)
     renderer = getattr(scene.integrator(), "renderer", None)
     name = os.path.basename(path)
+    say = notice or print
+    if sensor is not None:
+        say(f"study: sensor {sensor} of {name} ({_sensor_label(scene.sensors()[0], sensor)}) studied")
+    elif len(scene.sensors()) > 1:
+        say(f"study: {name} has {len(scene.sensors())} sensors: the study renders its first (sensor 0, "
+            f"{_sensor_label(scene.sensors()[0])}) alone, as rcq render does without -s; to study another, give "
+            f"-s N (0 to {len(scene.sensors()) - 1})")
     if renderer is None:
         renderer = mi.load_dict({"type": "raycast"}).renderer
         (notice or print)(f"study: {name}'s integrator is {integrator_name(scene.integrator())}: studied with "
@@ -803,9 +825,11 @@ def study_scene(path: str, defines: dict, res: int, notice=None):
     return scene, options, options.physical, max(max(g.resolution) for g in grids)
 
 
-def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool) -> dict:
+def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool,
+                      sensor: int | None = None) -> dict:
     """:func:`section_key` of a study of the user's scene: its file and every file it loads (their content),
-    its defines and the film's size."""
+    its defines, the film's size and ``-s``'s sensor other than 0 (0 studies what no -s does, the first: review243's
+    rule for a sweep's keys, so a folder studied without -s is kept by -s 0)."""
     import mitsuba as mi
 
     from rcq.analysis.provenance import code_version, file_digest
@@ -817,7 +841,7 @@ def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool
             files[os.path.relpath(f, os.path.dirname(path))] = file_digest(f)
     # (the files by content, not the scene's path: a project folder moved or reached another way resumes)
     return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files,
-            "defines": dict(sorted(defines.items())), "res": int(res)}
+            "defines": dict(sorted(defines.items())), "res": int(res), **({"sensor": int(sensor)} if sensor else {})}
 
 
 SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
@@ -857,7 +881,7 @@ def run_section(spec: dict) -> dict:
 
     with tempfile.TemporaryDirectory(prefix="rcq-study-") as tmp:
         study = Study(tmp, spec["quick"], progress=lambda line: None, scene=spec.get("scene"),
-                      defines=spec.get("defines"), res=spec.get("res"))
+                      defines=spec.get("defines"), res=spec.get("res"), sensor=spec.get("sensor"))
         t0 = time.perf_counter()
         getattr(study, spec["name"])()
         seconds = time.perf_counter() - t0
@@ -936,7 +960,7 @@ def section_files(out_dir: str, section: dict) -> dict:
 @io.one_run_at_a_time("study")  # one study at a time in a folder (review31)
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
               workers: int | None = None, scheduler: str | None = None, _lock=None, notice=None,
-              scene: str | None = None, defines=None, res: int | None = None) -> dict:
+              scene: str | None = None, defines=None, res: int | None = None, sensor: int | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
@@ -946,8 +970,9 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     finishes. ``notice``: where a redone section's line goes (it says why its
     stored result was not kept: a finding, said under ``rcq study -q`` too,
     review127); ``progress`` where None. ``scene``: the study of that scene (with its ``defines``, its film's
-    longer side ``res`` pixels) in place of the report's on the bundled scenes (:data:`SCENE_SECTIONS`); one
-    it cannot study (:func:`study_scene`) is refused before the folder is touched."""
+    longer side ``res`` pixels, its sensor ``sensor``: :class:`Study`'s) in place of the report's on the bundled
+    scenes (:data:`SCENE_SECTIONS`); one it cannot study (:func:`study_scene`) is refused before the folder is
+    touched."""
     from rcq.analysis import distribute
 
     if res is not None and scene is None:
@@ -956,6 +981,12 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     if defines and scene is None:
         raise OptionError("study: -D fills the defaults of your scene (rcq study SCENE -o DIR -D NAME=VALUE); the "
                           "report's study renders its bundled scenes with their own")
+    if sensor is not None and scene is None:
+        raise OptionError("study: -s/--sensor picks the sensor of your scene that its study renders (rcq study "
+                          "SCENE -o DIR -s INDEX); the report's study renders its bundled scenes' own")
+    from rcq.io.scene import check_sensor_index
+
+    check_sensor_index(sensor)  # (load_scene_with's check, before the folder is touched)
     if res is not None and not 1 <= int(res) <= 4096:
         raise OptionError(f"study: --res must lie in [1, 4096] pixels (got {res})")
     distribute.check_flags(workers, scheduler)
@@ -966,8 +997,8 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     loaded = None
     if scene is not None:  # a scene it cannot study refused before the folder is made
         loaded = study_scene(scene, defines or {}, res if res is not None else 48 if quick else 192,
-                             progress if notice is None else notice)
-    study = Study(out_dir, quick, progress, scene=scene, defines=defines, res=res)
+                             progress if notice is None else notice, sensor)
+    study = Study(out_dir, quick, progress, scene=scene, defines=defines, res=res, sensor=sensor)
     study._loaded = loaded
     # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
     # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)
@@ -1099,7 +1130,7 @@ def _run_sections(study, pending, store, quick, workers, scheduler, out_dir, sta
     else:
         started = started if started is not None else distribute.Started(workers, scheduler)
         specs = [{"name": t[1], "quick": quick, "scene": study.scene_path, "defines": study.defines,
-                  "res": study.res if study.scene_path is not None else None} for t in todo]
+                  "res": study.res if study.scene_path is not None else None, "sensor": study.sensor} for t in todo]
         finished, t_last = set(), time.perf_counter()
         with started as ex, bars.bar(len(todo), "study", unit="section", eta=False) as bar:
             for i, out in ex.run(run_section, specs):
