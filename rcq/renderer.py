@@ -382,6 +382,25 @@ ENV_PLAN_EXIT = True
 #: raycast renders without a warning
 SCATTER_ERROR_TARGET = 0.005
 
+#: (review249) the least change of a ray's opacity that new data of another voxel length h is said for
+#: (:meth:`Renderer._warn_unit_moved`): one 8-bit LSB, 1/255 (a pixel's colour moves by the opacity's change times
+#: its colours' spread, at most 1 for TF colours in [0, 1]). :func:`unit_moved_change`: h changed by a factor outside
+#: [0.9894, 1.0107] (every resample by a whole factor: 2x, 0.25 of opacity)
+UNIT_MOVED_CHANGE = 1.0 / 255.0
+#: samples_per_voxel's range (the option's lo and hi), for the rate the warning above offers
+_RATE = next(o for o in OPTIONS if o.name == "samples_per_voxel")
+
+
+def unit_moved_change(k: float) -> float:
+    """The largest change of a ray's opacity 1 - T when its optical depth is multiplied by ``k`` (T becomes T^k),
+    over every T in [0, 1]: T^k - T is extreme where k T^(k-1) = 1, at T* = k^(1/(1-k)), where it is
+    T* (1/k - 1); ``|.|`` of that (0 at k = 1; about |k - 1| / e near 1; 4^(-1/3) 3/4 = 0.4725 at k = 4)."""
+    if not k > 0.0 or abs(k - 1.0) < 1e-12:
+        return 0.0
+    t = k ** (1.0 / (1.0 - k))
+    return abs(t * (1.0 / k - 1.0))
+
+
 
 def scatter_step_error(x: float) -> float:
     r"""The relative error (a loss) of single scattering's quadrature on a step of optical depth
@@ -1278,25 +1297,58 @@ class VolumeRenderer:
         tutorial grows its grid) changed the voxel length h that a TF's opacities are per (opacity_unit_distance 0):
         the same TF then gives each unit of length another opacity, so the image changes with the resolution alone
         (review239: a 8x9x10 grid resampled to 32x36x40, the same values, mean opacity 0.141 -> 0.323; at a fixed
-        unit 0.108 -> 0.104). Physical mode's extinction is per world unit and takes no such change."""
+        unit 0.108 -> 0.104). Physical mode's extinction is per world unit and takes no such change.
+
+        review249: with opacity_correction=false too (before: silent). There every sample composites the TF's
+        opacity alpha whatever its length, and the step is h / f, so a unit of length holds f / h samples, optical
+        depth -ln(1 - alpha) f / h: from h0 to h1 it is multiplied by k = h0 / h1, as with the correction on and
+        the unit h (-ln(1 - alpha) / h). (Physical mode without the correction weighs each sample by h, sigma_t h
+        over f / h samples a unit: sigma_t f, h gone; no change to say.) Said where the change is material
+        (:func:`unit_moved_change`, one 8-bit LSB of opacity), for both, naming the options that keep the
+        picture."""
         o = self.options
-        if o.physical or not o.opacity_correction or o.opacity_unit_distance > 0.0 or len(previous) != len(grids):
+        if o.physical or o.opacity_unit_distance > 0.0 or len(previous) != len(grids):
             return
         for old, new in zip(previous, grids, strict=True):
             h0, h1 = old.voxel_length, new.voxel_length
-            if h0 > 0.0 and abs(h1 - h0) > 1e-6 * h0:
-                named = repr(new.shape_id) if new.shape_id else "the volume"
+            if not (h0 > 0.0 and h1 > 0.0) or unit_moved_change(h0 / h1) < UNIT_MOVED_CHANGE:
+                continue
+            named = repr(new.shape_id) if new.shape_id else "the volume"
+            moved = (f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (its data "
+                     f"now of shape {tuple(new.data.shape)}, Z, Y, X); ")
+            change = (f"the image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque: a "
+                      f"ray's transmittance T becomes T^{h0 / h1:.4g}, its opacity moved by up to "
+                      f"{unit_moved_change(h0 / h1):.3g})")
+            if o.opacity_correction or o.order == "preintegrated":
+                # (pre-integration's table is corrected for the step whatever opacity_correction says: its image
+                # with the correction off is the corrected one, measured; opacity_unit_distance needs it on)
+                fix = (f"params['integrator.opacity_unit_distance'] = {h0:.9g} (the length before), then "
+                       "params.update()" if o.opacity_correction else
+                       f"scene.integrator().set_options(opacity_correction=True, opacity_unit_distance={h0:.9g}) "
+                       "(the length before; order='preintegrated' corrects its table for the step whatever "
+                       "opacity_correction says, so its picture stays that of the correction on)")
                 warnings.warn(
-                    f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (its data "
-                    f"now of shape {tuple(new.data.shape)}, Z, Y, X); the TF's opacities are per voxel length "
-                    f"(opacity_unit_distance=0), so each now holds over {h1:.6g} world units instead of {h0:.6g}: the "
-                    f"image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque); to keep the "
-                    f"TF's meaning across the change, give its unit in world units: "
-                    f"params['integrator.opacity_unit_distance'] = {h0:.9g} (the length "
-                    f"before), then params.update()",
+                    moved + f"the TF's opacities are per voxel length (opacity_unit_distance=0), so each now holds "
+                    f"over {h1:.6g} world units instead of {h0:.6g}: {change}; to keep the TF's meaning across the "
+                    f"change, give its unit in world units: {fix}",
                     stacklevel=5,
                 )
                 return
+            f0 = o.samples_per_voxel
+            f1 = f0 * h1 / h0
+            keep_rate = (f"params['integrator.samples_per_voxel'] = {f1:.9g} (f h1 / h0: the step's length "
+                         f"before, {h0 / f0:.6g}), then params.update(); or " if _RATE.lo <= f1 <= _RATE.hi else
+                         f"(samples_per_voxel {f1:.4g}, the step's length before, lies outside [{_RATE.lo:g}, "
+                         f"{_RATE.hi:g}]) ")
+            warnings.warn(
+                moved + f"with opacity_correction=false every sample composites the TF's opacity whatever its "
+                f"length, and the step is h / samples_per_voxel, so each unit of length now holds {h0 / h1:.4g} "
+                f"times the samples: {change}; to keep the picture, {keep_rate}turn the correction on with the "
+                f"step before as the TF's unit: scene.integrator().set_options(opacity_correction=True, "
+                f"opacity_unit_distance={h0 / f0:.9g})",
+                stacklevel=5,
+            )
+            return
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:

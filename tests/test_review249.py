@@ -54,7 +54,7 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
     without -s the study measured the first camera alone, nothing said of the second. Now the study's errors are
     those of sensor 1: post's RMSE at f = 1 and f = 4 against post at f = 64 equals the RMSE of ``rcq render -s 1``'s
     images at those rates against its image at 64 (the twin: three renders through the command line and NumPy,
-    to 1e-6 relative), and differs from the study without -s (sensor 0's view: the rmse lists are not equal);
+    to 1e-7), and differs from the study without -s (sensor 0's view: by over 1e-5);
     results.json says ``"sensor": 1``, the page names sensor 1 by its id, ``'inside'``, and the line said names
     it too. The study without -s says the scene has 2 sensors and that its first is studied."""
     xml = _two_cameras(tmp_path)
@@ -70,7 +70,9 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
     ref = _render(xml, tmp_path, 1, 64)
     twin = [float(np.sqrt(np.mean((_render(xml, tmp_path, 1, f) - ref) ** 2))) for f in (1, 4)]
     assert min(twin) > 0
-    np.testing.assert_allclose(rmse, twin, rtol=1e-6)
+    # (to 1e-7: the renders' float32 rounding, under 6e-8 of values below 1 in a pixel, moves an RMSE by no more;
+    # measured 8e-9 apart in one run of three, the same bits in the others)
+    np.testing.assert_allclose(rmse, twin, rtol=0, atol=1e-7)
     capsys.readouterr()
     first = tmp_path / "s0"
     assert cli.main(["study", str(xml), "-o", str(first), "--quick", "--res", "8"]) == 0
@@ -79,7 +81,8 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
            "PerspectiveCamera) alone, as rcq render does without -s; to study another, give -s N (0 to 1)" \
            in text.err + text.out, text
     res0 = json.loads((first / "results.json").read_text(encoding="utf-8"))
-    assert "sensor" not in res0 and res0["sections"]["samples"]["numbers"]["rmse"]["post"] != rmse
+    assert "sensor" not in res0
+    assert np.abs(np.subtract(res0["sections"]["samples"]["numbers"]["rmse"]["post"], twin)).max() > 1e-5
     assert "every image of its sensor 0 (the first &lt;sensor&gt; of the file, a PerspectiveCamera)" in \
         (first / "index.html").read_text(encoding="utf-8")
 
@@ -140,3 +143,168 @@ def test_study_s_is_refused_as_render_s_is(tmp_path, capsys):
     with pytest.raises(OptionError, match=r"sensor: an index of the scene's sensors, an integer 0 or more"):
         st.run_study(str(bad), quick=True, scene=str(xml), sensor=1.5, progress=lambda s: None)
     assert not bad.exists()
+
+
+# -- 2. a resample with opacity_correction=false ------------------------------------------------------------------
+def _constant_demo(f: float, n: int = 8, **options):
+    """test_review239's reproducer: the demo (post, a linear TF, no early termination, the opacity AOV) with a
+    constant n^3 grid of 0.3, a control point's value of the demo's TF (opacity 0.02), at ``samples_per_voxel``
+    f: resampled, the field is the same constant everywhere, so only the step's weighing can change the image."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    scene = load_scene(scene_path("demo.xml"), res="16", f=str(f))
+    scene.integrator().set_options(termination=0, opacity_aov=True, **options)
+    params = mi.traverse(scene)
+    key = fit.find_key(params, "sigma_t.data")
+    params[key] = dr.full(mi.TensorXf, 0.3, (n, n, n, 1))
+    params.update()
+    return scene, params, key
+
+
+def _opacity(scene, params, caught=None) -> np.ndarray:
+    """The opacity AOV of a render (spp 1, seed 0), in float64; the unit warnings said into ``caught``."""
+    import warnings
+
+    import mitsuba as mi
+
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        a = np.array(mi.render(scene, params, spp=1, seed=0))[..., 3].astype(np.float64)
+    if caught is not None:
+        caught.extend(str(w.message) for w in got if "voxel length h" in str(w.message))
+    return a
+
+
+def _resampled(params, key, n: int) -> None:
+    import drjit as dr
+
+    params[key] = dr.resample(params[key], (n, n, n, 1))
+    params.update()
+
+
+def test_a_resample_with_the_correction_off_warns_and_names_what_keeps_the_picture():
+    """A user fits with ``opacity_correction=false`` (samples_per_voxel 4) and grows the grid mid-fit, as Mitsuba's
+    volume tutorial does (``dr.resample`` of sigma_t.data, 8^3 -> 32^3, the same constant 0.3). Before: no word
+    (review239's warning returned at once with the correction off), and the mean opacity went from 0.328 to 0.702.
+    The derivation: with the correction off every sample composites the TF's alpha (0.02 here) whatever its length,
+    and the step is h / f, so a chord of length L holds about f L / h samples: T = (1 - alpha)^n, n the ray's sample
+    count, which h0 / h1 = 4 multiplies (T -> T^4), up to the chord's two partial segments (n = 1 + ceil((L - o) / dt)
+    with the first segment o = (1 - jitter) dt: n1 - 4 n0 = ceil(4x + 3y) - 4 ceil(x) - 3 with x = (L - o) / dt0, y
+    = o / dt0 in [0, 1), so within [-6, 3]). The twin reads each pixel's n = ln T / ln 0.98 (an integer, to 1e-3) and
+    checks that bound. Now one warning names h before and after, T^4, and the two ways back: samples_per_voxel = 1
+    (f h1 / h0: the step's length before, 0.0625), which renders the coarse picture (to 1e-5: the same sample count
+    in every pixel), or the correction on with the TF's unit at that step (opacity_unit_distance 0.0625), which
+    renders it without the partial segments' whole weights (each pixel's n within 2 of the coarse one's)."""
+    scene, params, key = _constant_demo(4, opacity_correction=False)
+    a0 = _opacity(scene, params)
+    h0 = scene.integrator().renderer.grid(scene).voxel_length
+    assert h0 == 0.25
+    said: list[str] = []
+    _resampled(params, key, 32)
+    a1 = _opacity(scene, params, said)
+    assert len(said) == 1, said
+    assert "changed its voxel length h from 0.25 to 0.0625" in said[0] and "opacity_correction=false" in said[0]
+    assert "transmittance T becomes T^4" in said[0]
+    assert "params['integrator.samples_per_voxel'] = 1 " in said[0], said[0]
+    assert "set_options(opacity_correction=True, opacity_unit_distance=0.0625)" in said[0]
+    inside = a0 > 1e-3
+    assert inside.sum() > 20
+    n0, n1 = (np.log1p(-a[inside]) / np.log1p(-0.02) for a in (a0, a1))
+    assert np.abs(n0 - np.rint(n0)).max() < 1e-3 and np.abs(n1 - np.rint(n1)).max() < 1e-3
+    assert n0.max() > 20  # chords of many samples, not a few
+    d = np.rint(n1) - 4 * np.rint(n0)
+    assert d.min() >= -6 and d.max() <= 3, (d.min(), d.max())
+    assert a1.mean() > 2 * a0.mean()  # 0.328 -> 0.702: the image changed with the resolution alone
+    # the first way back: the step's length before
+    ukey = next(k for k in params.keys() if k.endswith(".samples_per_voxel"))
+    params[ukey] = 1.0
+    params.update()
+    again: list[str] = []
+    a2 = _opacity(scene, params, again)
+    assert not again and np.abs(a2 - a0).max() < 1e-5
+    # the second: the correction on, the unit at the step before
+    scene.integrator().set_options(samples_per_voxel=4.0, opacity_correction=True, opacity_unit_distance=0.0625)
+    a3 = _opacity(scene, params, again)
+    assert not again
+    n3 = np.log1p(-a3[inside]) / np.log1p(-0.02)
+    assert np.abs(n3 - n0).max() <= 2.0, np.abs(n3 - n0).max()
+
+
+def test_the_unit_warning_is_said_where_the_change_is_material():
+    """When a change of h is material: the same TF on data of voxel length h1 in place of h0 multiplies each ray's
+    optical depth by k = h0 / h1 (either way: the correction off, f / h samples a unit; on, a unit of h), so a ray's
+    opacity 1 - T becomes 1 - T^k. Its largest change over T in [0, 1] is at T* = k^(1/(1-k)): T*(1/k - 1) (from
+    d/dT (T^k - T) = 0); the warning is said where that reaches one 8-bit LSB, 1/255 (k outside [0.9894, 1.0107]).
+    The twin: the largest |T^k - T| over 200001 values of T. Hard inputs: 100^3 -> 101^3 (k = 1.01, 0.00368 < 1/255:
+    not said; review239's warning said every change of h over 1e-6 relative) and 100^3 -> 102^3 (k = 1.02, 0.00728:
+    said), with the correction off and on; and back 102^3 -> 100^3 (k = 0.98, said)."""
+    for corrected in (False, True):
+        for n, warned in ((101, False), (102, True)):
+            scene, params, key = _constant_demo(1, n=100, opacity_correction=corrected)
+            _opacity(scene, params)
+            said: list[str] = []
+            _resampled(params, key, n)
+            _opacity(scene, params, said)
+            assert len(said) == int(warned), (corrected, n, said)
+            if warned:
+                _resampled(params, key, 100)
+                _opacity(scene, params, said)
+                assert len(said) == 2 and "from 0.0196078 to 0.02" in said[1], said
+
+    from rcq.renderer import UNIT_MOVED_CHANGE, unit_moved_change
+
+    assert UNIT_MOVED_CHANGE == 1.0 / 255.0
+    t = np.linspace(0.0, 1.0, 200001)
+    for k in (0.25, 0.5, 0.98, 0.99, 1.0, 1.01, 1.0107, 1.02, 2.0, 4.0):
+        assert abs(unit_moved_change(k) - np.abs(t**k - t).max()) < 1e-6, k
+    assert unit_moved_change(1.0) == 0.0 and abs(unit_moved_change(4.0) - 0.75 * 4 ** (-1 / 3)) < 1e-12
+
+
+def test_physical_mode_without_the_correction_takes_no_change_from_a_resample():
+    """Physical mode with the correction off weighs each sample by h (sigma_t h), over f / h samples a unit: sigma_t
+    f a unit, h gone. absorb.xml's grid made a constant 8^3 of 0.3, f = 4, resampled to 32^3: no warning, and the
+    mean opacity moves by under 1 % (0.8008 -> 0.7984, the chords' partial segments), where the TF scene's doubles
+    (the test above)."""
+
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    scene = load_scene(scene_path("absorb.xml"), res="16")
+    scene.integrator().set_options(termination=0, opacity_aov=True, opacity_correction=False, samples_per_voxel=4)
+    params = mi.traverse(scene)
+    key = fit.find_key(params, "sigma_t.data")
+    params[key] = dr.full(mi.TensorXf, 0.3, (8, 8, 8, 1))
+    params.update()
+    a0 = _opacity(scene, params)
+    said: list[str] = []
+    _resampled(params, key, 32)
+    a1 = _opacity(scene, params, said)
+    assert not said
+    assert a0.mean() > 0.5 and abs(a1.mean() / a0.mean() - 1.0) < 0.01, (a0.mean(), a1.mean())
+
+
+def test_preintegrated_with_the_correction_off_is_told_the_corrected_fix():
+    """order='preintegrated' corrects its table for the step whatever opacity_correction says (measured: its mean
+    opacity 0.0980 at f = 1 and 4, the correction on or off), so its image moves as the corrected one does, with
+    the unit h: the warning offers opacity_unit_distance at h before, with the correction on (it is refused with
+    the correction off); set so, the coarse picture comes back (to 2e-5, test_review239's bound)."""
+    scene, params, key = _constant_demo(4, opacity_correction=False, order="preintegrated", shading="none")
+    a0 = _opacity(scene, params)
+    said: list[str] = []
+    _resampled(params, key, 32)
+    a1 = _opacity(scene, params, said)
+    assert len(said) == 1 and a1.mean() > 2 * a0.mean()
+    assert "set_options(opacity_correction=True, opacity_unit_distance=0.25)" in said[0], said[0]
+    assert "samples_per_voxel'] =" not in said[0]
+    scene.integrator().set_options(opacity_correction=True, opacity_unit_distance=0.25)
+    a2 = _opacity(scene, params, said)
+    assert len(said) == 1 and np.abs(a2 - a0).max() < 2e-5
