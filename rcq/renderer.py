@@ -91,13 +91,14 @@ from rcq.march.extent import (
     unnested_interior_message,
     unnested_interiors,
 )
-from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
+from rcq.march.lights import MANY_VIEWS, area_lights, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import (
     MediaExit,
     Scattering,
     ShadowTangent,
     ShapeExit,
+    area_draw,
     env_draw,
     make_source,
     ray_seed,
@@ -1417,10 +1418,11 @@ class VolumeRenderer:
                 "more than a physical medium's); give an albedo in [0, 1]",
                 stacklevel=3,
             )
-        if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
+        if albedo and not scene_lights(scene, "scattering") and scene.environment() is None and \
+                not area_lights(scene):
             warnings.warn(
-                f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', "
-                "'constant', 'envmap'), so no scattered light is added",
+                f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', 'spot', "
+                "'area', 'constant', 'envmap'), so no scattered light is added",
                 stacklevel=3,
             )
         elif albedo and scene.environment() is not None and self.options.env_samples == 0:
@@ -1443,7 +1445,7 @@ class VolumeRenderer:
             sigma_h = scatter_voxel_depth(g)
             loss = scatter_step_error(sigma_h / f)
         if albedo and g.medium is not None and loss > SCATTER_ERROR_TARGET and not self.options.error_target and (
-                self._volume_lights(g, scene_lights(scene, "scattering"))
+                self._volume_lights(g, scene_lights(scene, "scattering")) or area_lights(scene)
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             need = scatter_samples_per_voxel(sigma_h)
             x, y, z = (int(v) for v in g.resolution)
@@ -1483,7 +1485,8 @@ class VolumeRenderer:
         if not self.options.physical or not (g.albedo_max or g.albedo_ad is not None):
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
+        area = area_lights(scene)  # (review249: sampled as the environment is, whatever sample_emitters says)
+        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment and not area:
             return None
         # it scatters: RGB only, refused here, before the march (review164: an environment's scattering in a
         # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
@@ -1538,7 +1541,7 @@ class VolumeRenderer:
             medium = ChannelMeanAlbedo(g.medium)  # channels within GREY_ALBEDO_SPREAD: their mean scatters
         phase = g.phase_g if isinstance(g.phase_g, MediumPhase) else float(g.phase_g)
         return Scattering(g.albedo_max, phase, exit, environment, medium=medium, albedo_ad=g.albedo_ad,
-                          exact=self.exact_shadows)
+                          exact=self.exact_shadows, area=area)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
         """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""
@@ -1755,12 +1758,15 @@ class VolumeRenderer:
         volumes share one; :mod:`rcq.march.scatter`), or ``plan`` as it is where the scene has none (no
         environment, albedo 0, ``env_samples=0``, no sampler)."""
         sc = self.scattering(scene, plan.grid) if plan.source is not None else None
-        if sc is None or not sc.environment or sampler is None:
+        if sc is None or not (sc.environment or sc.area) or sampler is None:
             return plan
         opts, grid = self.options, plan.grid
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         seed = ray_seed(sampler, active) if seed is None else seed
-        draw = env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)
+        # the environment's directions and (review249) a point on each area light, per march sample
+        draws = ([env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)] if sc.environment else []) \
+            + ([area_draw(sc.area, sc.g, seed, active)] if sc.area else [])
+        draw = draws[0] if len(draws) == 1 else (lambda x, wi, sample: [d for f in draws for d in f(x, wi, sample)])
         # the environment's shadow rays leave as the plan's light shadows do: several media's gradient plan walks
         # them through every volume's attached grid (review196: the scene's own exit here left the other media's
         # pieces out of the reverse gradient, a medium's 0.3 to 0.5 % off where another scattered the sky)
@@ -2213,8 +2219,10 @@ class VolumeRenderer:
 
     def random_beyond_pixels(self, scene) -> bool:
         """The image has Monte Carlo randomness besides its pixel samples and jitter: the environment's single
-        scattering (directions drawn per sample, :meth:`_with_environment`)."""
-        return any(sc is not None and sc.environment for sc in (self.scattering(scene, g) for g in self.grids(scene)))
+        scattering (directions drawn per sample, :meth:`_with_environment`), an area light's (review249: a point on
+        it drawn per sample)."""
+        return any(sc is not None and (sc.environment or sc.area)
+                   for sc in (self.scattering(scene, g) for g in self.grids(scene)))
 
     def image_inputs(self, scene) -> dict:
         """What the image the renderer traces now depends on besides its sensor and rays, by the names a user
@@ -2499,7 +2507,7 @@ class VolumeRenderer:
         else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
             env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
             seed = None
-            if sampler is not None and any(sc is not None and sc.environment for sc in env):
+            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
                 seed = ray_seed(sampler, active)
             plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]

@@ -128,13 +128,17 @@ def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
-def test_an_area_light_over_a_scattering_medium_is_named_as_the_scene_file_has_it():
+def test_an_area_light_over_a_scattering_medium_is_named_as_the_scene_file_has_it(monkeypatch):
     """The user's scene, written as Mitsuba's are: a ``rectangle`` with an ``area`` emitter above a ball of
     scattering fog (albedo 0.7), raycast in physical mode. Area lights are not among single scattering's lights
     (``directional``, ``point``, ``spot``, the environment). Before, the cause of mi.render's error said "not
     AreaLight" (Mitsuba's C++ class name, in no scene file), not which emitter. Now it names
-    ``<emitter type="area">`` and the shape 'lamp' it is on, and the lights that can stand in for it."""
+    ``<emitter type="area">`` and the shape 'lamp' it is on, and the lights that can stand in for it. (review249:
+    single scattering takes area lights now; the refusal checked here is that of ``AREA_SCATTERING`` off.)"""
     from rcq.errors import SceneError
+    from rcq.march import lights
+
+    monkeypatch.setattr(lights, "AREA_SCATTERING", False)
 
     T = mi.ScalarTransform4f
     scene = mi.load_dict({

@@ -31,10 +31,14 @@ def _cause(info) -> str:
     return str(inner)
 
 
-def test_an_area_light_on_an_unnamed_shape_is_named_by_its_kind():
+def test_an_area_light_on_an_unnamed_shape_is_named_by_its_kind(monkeypatch):
     """An XML scene with ``<shape type="rectangle"><emitter type="area"/></shape>`` (no id, Mitsuba's own
     examples' way) over a scattering fog: the refusal names "the <emitter type="area"> of a rectangle", not
-    "of shape ''" (review237's wording for a shape without an id)."""
+    "of shape ''" (review237's wording for a shape without an id). (review249: single scattering takes area lights
+    now; the refusal checked here is that of ``AREA_SCATTERING`` off.)"""
+    from rcq.march import lights
+
+    monkeypatch.setattr(lights, "AREA_SCATTERING", False)
     scene = mi.load_string(f'<scene version="3.0.0"><integrator type="raycast"/>{_CAM}{_FOG}'
                            '<shape type="rectangle"><transform name="to_world"><translate y="3"/></transform>'
                            '<emitter type="area"><rgb name="radiance" value="5"/></emitter></shape></scene>')

@@ -308,3 +308,113 @@ def test_preintegrated_with_the_correction_off_is_told_the_corrected_fix():
     scene.integrator().set_options(opacity_correction=True, opacity_unit_distance=0.25)
     a2 = _opacity(scene, params, said)
     assert len(said) == 1 and np.abs(a2 - a0).max() < 2e-5
+
+
+# -- 3. area lights in single scattering --------------------------------------------------------------------------
+def _lamp_scene(integrator, lamps: dict):
+    """test_review52's spot scene with ``lamps`` in place of the spot: a 16^3 Gaussian blob (scale 4, albedo 0.8,
+    isotropic) in a cube on [-1, 1]^3, seen from (0.9, 1.1, 3.4) on a 16x16 film, no other emitter."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator, **lamps,
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 4.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(blob), "accel": False,
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}}}})
+
+
+def _rect(angle: float) -> dict:
+    """A 1.4 x 1.4 ``rectangle`` at y = 3 (out of the camera's view) with an ``area`` emitter of radiance
+    (5, 4, 3): turned 90 degrees about x it faces down, onto the blob; -90 it faces away (Mitsuba's area light is
+    one-sided)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    return {"lamp": {"type": "rectangle", "to_world": T().translate([0, 3, 0]).rotate([1, 0, 0], angle).scale(0.7),
+                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [5, 4, 3]}}}}
+
+
+_BALL = {"ball": {"type": "sphere", "center": [1.8, 1.2, -1.5], "radius": 0.4,
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [2, 3, 4]}}}}
+
+
+@pytest.mark.parametrize("lamps", ["rect", "ball", "both"])
+def test_single_scattering_of_an_area_light_is_volpaths(lamps):
+    """A Mitsuba user's scattering scene lit the Mitsuba way, by an ``area`` emitter on a shape (a rectangle above
+    the medium; a sphere behind it; both), rendered by raycast in physical mode. Before: refused (review237's
+    message: "knows 'directional', 'point' and 'spot' emitters and the environment, not the <emitter
+    type="area"> of shape 'lamp'"). Now a point on each area light is drawn per march sample by the emitter's own
+    ``sample_direction`` (radiance over the pdf in solid angle), its shadow march up to it: each channel's image
+    mean (16x16, 4 x 16 spp, f = 8) within 1 % and 5 standard errors (both renderers') of volpath's at max_depth 2
+    (single scattering; 4 x 512 spp). Measured: the rectangle 0.3 % under volpath, the sphere 0.28 %, both
+    0.45 %, as a point light's -0.36 % (test_review52: the shadow march's quadrature)."""
+    import mitsuba as mi
+
+    chosen = {"rect": _rect(90), "ball": _BALL, "both": dict(_rect(90), **_BALL)}[lamps]
+    rc = [np.array(mi.render(_lamp_scene({"type": "raycast", "samples_per_voxel": 8, "termination": 0.0}, chosen),
+                             spp=16, seed=20 + k), np.float64).mean(axis=(0, 1)) for k in range(4)]
+    vp_scene = _lamp_scene({"type": "volpath", "max_depth": 2}, chosen)
+    vp = [np.array(mi.render(vp_scene, spp=512, seed=10 + k), np.float64).mean(axis=(0, 1)) for k in range(4)]
+    m_rc, m_vp = np.mean(rc, axis=0), np.mean(vp, axis=0)
+    se = np.hypot(np.std(rc, axis=0, ddof=1), np.std(vp, axis=0, ddof=1)) / 2.0
+    assert np.all(m_vp > 1e-4), m_vp  # lit: something to agree on
+    assert np.all(np.abs(m_rc - m_vp) < 5 * se), (m_rc, m_vp, se)
+    assert np.all(np.abs(m_rc - m_vp) < 0.01 * m_vp), (m_rc, m_vp)
+
+
+def test_an_area_light_facing_away_lights_nothing_and_the_switch_off_refuses_it(monkeypatch):
+    """The rectangle turned to face away from the medium: Mitsuba's area light is one-sided, so volpath's image
+    is 0, and raycast's is 0 in every pixel (sample_direction's weight is 0 behind it). With
+    ``AREA_SCATTERING`` off (the code before) the scene is refused with review237's words."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+    from rcq.march import lights
+
+    away = _rect(-90)
+    assert np.all(np.array(mi.render(_lamp_scene({"type": "raycast"}, away), spp=4)) == 0.0)
+    assert np.array(mi.render(_lamp_scene({"type": "volpath", "max_depth": 2}, away), spp=16)).max() == 0.0
+    monkeypatch.setattr(lights, "AREA_SCATTERING", False)
+    with pytest.raises(RuntimeError) as info:
+        mi.render(_lamp_scene({"type": "raycast"}, _rect(90)), spp=1)
+    inner = info.value
+    while inner.__cause__ is not None:
+        inner = inner.__cause__
+    assert isinstance(inner, SceneError) and "not the <emitter type=\"area\"> of shape 'lamp'" in str(inner)
+
+
+def test_the_gradient_through_an_area_lights_shadow_rays_is_the_central_difference():
+    """Reverse mode of the area lights' term: the adjoint walks the same shadow rays (the points drawn from the
+    ray's seed and the sample's (piece, j), as the environment's directions). The derivative of the image mean
+    along sigma_t.data's own direction (the data times 1 + e) against the central difference at e = +-0.01 of the
+    same realization (mi.render's seed_grad 4 is the primal seed 4 of the differences): within 1e-3 relative
+    (measured 4e-5 for the rectangle, 1e-4 for the sphere; a point light's 4e-5)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.analysis import fit
+
+    scene = _lamp_scene({"type": "raycast", "samples_per_voxel": 4, "termination": 0.0}, dict(_rect(90), **_BALL))
+    params = mi.traverse(scene)
+    key = fit.find_key(params, "sigma_t.data")
+    d0 = mi.TensorXf(params[key])
+
+    def loss(e: float) -> float:
+        params[key] = d0 * (1.0 + e)
+        params.update()
+        return float(np.array(mi.render(scene, params, spp=4, seed=4), np.float64).mean())
+
+    fd = (loss(0.01) - loss(-0.01)) / 0.02
+    params[key] = mi.TensorXf(d0)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(dr.mean(mi.render(scene, params, spp=4, seed=3, seed_grad=4), axis=None))
+    ad = float((np.array(dr.grad(params[key]), np.float64) * np.array(d0, np.float64)).sum())
+    assert fd > 0 and abs(ad / fd - 1.0) < 1e-3, (ad, fd)

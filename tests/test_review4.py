@@ -522,10 +522,14 @@ def test_a_non_finite_scale_is_refused_by_name_and_a_negative_one_warns():
     assert np.allclose(img, 1.0)  # clamped at 0: the unit sky, as the warning says
 
 
-def test_an_area_light_with_single_scattering_is_refused_for_what_it_is():
+def test_an_area_light_with_single_scattering_is_refused_for_what_it_is(monkeypatch):
     # Before: physical mode (shading none) with albedo 0.8 and an area light said "shading knows 'directional'
     # and 'point' emitters, not AreaLight; remove it or use shading='none'": shading was already 'none'.
+    # (review249: single scattering takes area lights now; the refusal checked here is that of AREA_SCATTERING off)
     from rcq.errors import SceneError
+    from rcq.march import lights
+
+    monkeypatch.setattr(lights, "AREA_SCATTERING", False)
 
     def scene(albedo):
         return mi.load_dict({

@@ -1,4 +1,5 @@
-"""The scene's delta lights (``directional``, ``point``, ``spot``) for shading and scattering."""
+"""The scene's delta lights (``directional``, ``point``, ``spot``) for shading and scattering, and its area lights
+for scattering (:func:`area_lights`)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,8 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
             lights.append(_spot(emitter, params, purpose))
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
+        elif name == "AreaLight" and purpose == "scattering" and AREA_SCATTERING:
+            continue  # sampled on its shape at each march sample (area_lights, rcq.march.scatter.area_draw)
         else:
             said = _emitter_said(emitter)
             if purpose == "scattering":
@@ -76,6 +79,19 @@ def _one_value(emitter, params, name: str, purpose: str):
                      f"has none ({', '.join(held) or f'its {name} is of another kind'}: a spectrum of its own, as a "
                      f"blackbody's, which Mitsuba's RGB variants do not render either): give it <rgb name=\"{name}\" "
                      f"value=\"...\"/> or {fix}")
+
+
+#: (review249) area emitters (``<emitter type="area">`` on a shape) in physical mode's single scattering: a point
+#: of each drawn on its shape at every march sample (Mitsuba's own ``sample_direction``), with a shadow march up to
+#: it (:func:`rcq.march.scatter.area_draw`). False: refused, as before (the message saying what stands in for one)
+AREA_SCATTERING = True
+
+
+def area_lights(scene) -> tuple:
+    """The scene's area emitters that single scattering samples (:data:`AREA_SCATTERING`; empty where off)."""
+    if not AREA_SCATTERING:
+        return ()
+    return tuple(e for e in scene.emitters() if e.class_name() == "AreaLight")
 
 
 #: Mitsuba's plugin names (``<emitter type="...">``) of its emitters' classes that are no light here

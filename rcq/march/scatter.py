@@ -196,6 +196,9 @@ class Scattering:
     #: the grid's box march (``exit`` None): its unit-cube frame in float64 (:func:`shadow_transmittance`,
     #: review157; the renderer's ``exact_shadows``)
     exact: bool = True
+    #: (review249) the scene's area emitters that scatter (:func:`rcq.march.lights.area_lights`): sampled per
+    #: march sample (:func:`area_draw`) as the environment's directions are
+    area: tuple = ()
 
     def __getitem__(self, i):  # (albedo, g) as before
         return (self.albedo, self.g)[i]
@@ -868,6 +871,44 @@ def env_draw(env, g: float, k: int, seed, active):
     return draw
 
 
+def _with_reach(drawn) -> list:
+    """``draw``'s ``(w, weight)`` (the environment's: shadow rays to infinity) and ``(w, weight, t_max)`` (an area
+    light's point, :func:`area_draw`: up to it) as triples."""
+    return [d if len(d) == 3 else (d[0], d[1], mi.Float(dr.inf)) for d in drawn]
+
+
+#: (review249) the area lights' random numbers: :func:`sample_rng` of the ray's seed xor this (a stream apart from
+#: the environment's, which takes the seed itself)
+AREA_STREAM = 0x5851F42D4C957F2D
+
+
+def area_draw(emitters, g, seed, active):
+    r"""draw(x, wi, sample): a point on each area emitter of ``emitters`` per march sample x, from Mitsuba's own
+    ``sample_direction`` (the shape's sampling of its area, by solid angle where the shape offers it), as volpath's
+    emitter sampling draws one: ``[(w, weight, t_max), ...]``, w towards the point, t_max its distance, weight
+    :math:`p(\omega_i, w)\,L_e\,/\,q(w)` (``sample_direction``'s value, the radiance over the pdf in solid angle,
+    0 behind a one-sided emitter), so that the area light's source is albedo times the sum of weight times the
+    shadow transmittance up to the point: an unbiased estimate of :math:`\int_A p L_e T \cos	heta_e / r^2\,dA`.
+    Each sample's numbers from :func:`sample_rng` of the ray's seed xor :data:`AREA_STREAM`."""
+    seed = mi.UInt64(seed) ^ mi.UInt64(AREA_STREAM)
+
+    def draw(x, wi, sample):
+        if sample is None:
+            raise ValueError("an area light's single scattering draws its points from the march sample's "
+                             "(piece, j) along its ray: call the source with its sample")
+        rng = sample_rng(seed, sample)
+        it = dr.zeros(mi.Interaction3f, dr.width(x))
+        it.p = mi.Point3f(x)
+        out = []
+        for emitter in emitters:
+            ds, spec = emitter.sample_direction(it, mi.Point2f(rng.next_float32(), rng.next_float32()), active)
+            weight = _color(spec) * phase_value(g, wi, ds.d, x)
+            out.append((ds.d, dr.select(ds.pdf > 0.0, weight, 0.0), ds.dist))
+        return out
+
+    return draw
+
+
 def with_environment(source, grid: Grid, draw, albedo: float, dt,
                      exit: ShapeExit | MediaExit | None = None, medium=None, albedo_ad=None, exact: bool = True):
     """J(x, wi, sample) of ``source`` plus the environment's in-scattered light along the directions
@@ -879,8 +920,8 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
     def env_source(x, wi, sample=None):
         J = source(x, wi, sample)
         J_env = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight in draw(x, wi, sample):
-            J_env += weight * shadow(x, w, mi.Float(dr.inf))
+        for w, weight, t_max in _with_reach(draw(x, wi, sample)):
+            J_env += weight * shadow(x, w, t_max)
         return J + J_env * alb_at(x)
 
     def backward(x, wi, w_c, sample=None):
@@ -891,9 +932,9 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
             source.backward(x, wi, w_c, sample)
         alb = alb_at(x)
         K = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight in draw(x, wi, sample):
-            T = shadow(x, w, mi.Float(dr.inf))
-            shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)
+        for w, weight, t_max in _with_reach(draw(x, wi, sample)):
+            T = shadow(x, w, t_max)
+            shadow(x, w, t_max, weight=-dr.sum(w_c * weight * alb) * T)
             if albedo_ad is not None:
                 K += weight * T
         _albedo_backward(albedo_ad, x, w_c, K)
@@ -908,17 +949,17 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
         alb = alb_at(x)
         J_env = dr.zeros(mi.Color3f, dr.width(x))
         kept = []
-        for w, weight in draw(x, wi, sample):
-            T = shadow(x, w, mi.Float(dr.inf))
+        for w, weight, t_max in _with_reach(draw(x, wi, sample)):
+            T = shadow(x, w, t_max)
             J_env += weight * T
-            kept.append((w, weight, T))
+            kept.append((w, weight, t_max, T))
 
         def after(w_c):
             if hasattr(source, "backward"):
                 after_src(w_c)
             K = dr.zeros(mi.Color3f, dr.width(x))
-            for w, weight, T in kept:
-                shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)
+            for w, weight, t_max, T in kept:
+                shadow(x, w, t_max, weight=-dr.sum(w_c * weight * alb) * T)
                 if albedo_ad is not None:
                     K += weight * T
             _albedo_backward(albedo_ad, x, w_c, K)
