@@ -418,3 +418,51 @@ def test_the_gradient_through_an_area_lights_shadow_rays_is_the_central_differen
     dr.backward(dr.mean(mi.render(scene, params, spp=4, seed=3, seed_grad=4), axis=None))
     ad = float((np.array(dr.grad(params[key]), np.float64) * np.array(d0, np.float64)).sum())
     assert fd > 0 and abs(ad / fd - 1.0) < 1e-3, (ad, fd)
+
+
+_LAMP_XML = """<scene version="3.0.0">
+    <integrator type="volpath"><integer name="max_depth" value="2"/></integrator>
+    <shape type="rectangle" id="lamp">
+        <transform name="to_world"><scale value="0.7"/><rotate x="1" angle="90"/><translate y="3"/></transform>
+        <emitter type="area"><rgb name="radiance" value="5, 4, 3"/></emitter>
+    </shape>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="heterogeneous" name="interior"><float name="albedo" value="0.8"/><float name="scale" value="4"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="data/blob.vol"/>
+                <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform></volume>
+        </medium>
+    </shape>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+            <rfilter type="box"/></film>
+    </sensor>
+</scene>
+"""
+
+
+def test_rcq_compare_of_an_area_lit_volpath_scene(tmp_path, capsys):
+    """The user's volpath scene (max_depth 2) of the blob under the rectangle's area light, as an XML file, and
+    ``rcq compare lamp.xml -o DIR --quick --res 16``. Before: exit 2 (raycast refused the area light). With the
+    area light scattered but no bound of one volpath sample's value from it (the agreement's floor, which the
+    delta lights and the environment have: ``sample_bound_image``), pixels whose 6 volpath batches were all 0 had
+    a floor of 0: DISAGREE at max|t| 157 (p(pixel) 1.3e-4) where the image means agreed (p 0.79). Now
+    :func:`rcq.analysis.compare.area_bound` (2 p_max L A / r^2, derived there) floors them: PASS (max|t| 2.67 in
+    the run measured); and the test keeps its power: ``--raycast opacity_correction=false --raycast
+    samples_per_voxel=4`` (the README's wrong raycast) FAILs (exit 1; max|t| 37.6, p(image mean) 4.5e-14)."""
+    import mitsuba as mi
+
+    (tmp_path / "data").mkdir()
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+    mi.VolumeGrid(np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]).write(
+        str(tmp_path / "data" / "blob.vol"))
+    xml = tmp_path / "lamp.xml"
+    xml.write_text(_LAMP_XML, encoding="utf-8")
+    base = ["compare", str(xml), "--quick", "--res", "16", "-q"]
+    assert cli.main(base + ["-o", str(tmp_path / "ok")]) == 0
+    assert "PASS: raycast and volpath agree" in capsys.readouterr().out
+    report = json.loads((tmp_path / "ok" / "compare.json").read_text(encoding="utf-8"))
+    assert report["agreement"]["max_abs_t"] < 5.0, report["agreement"]
+    assert cli.main(base + ["-o", str(tmp_path / "wrong"), "--raycast", "opacity_correction=false",
+                            "--raycast", "samples_per_voxel=4"]) == 1
+    assert "FAIL: raycast and volpath disagree" in capsys.readouterr().out

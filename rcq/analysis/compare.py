@@ -117,8 +117,45 @@ def sample_bound(scene, grid) -> float:
                 pos = np.array(light.vector)
                 r = np.linalg.norm(pos - np.clip(pos, lo, hi))
                 E += max(light.color) / max(r * r, 1e-4)
-        bound += grid.albedo_max * p_max * E
+        bound += grid.albedo_max * (p_max * E + area_bound(scene, lo, hi, p_max))
     return max(bound, 1e-6)
+
+
+def area_bound(scene, lo, hi, p_max: float) -> float:
+    r"""(review249) The most one volpath sample at ``max_depth = 2`` takes, over the albedo, from the scene's area
+    lights (:func:`rcq.march.lights.area_lights`) at a scattering vertex in the box [``lo``, ``hi``]: its emitter
+    sample :math:`p L_e \cos\theta_e A / r^2 \le p_{max} L_e A / r^2` (uniform by area; a sphere's solid angle
+    :math:`\Omega \le A / r^2` too), r the distance between the box and the shape's bounding box (at least 0.01),
+    twice: a phase sample that meets the emitter weighs :math:`p L_e / (p_{phase} + p_{em})` under volpath's MIS,
+    at most the emitter sample's :math:`p L_e / p_{em}` (its phase weight p / p_phase). L_e: the
+    largest of 4096 radiances drawn by ``sample_direction`` from the box's centre (the value times its pdf). Before,
+    an area light had no bound: a pixel whose volpath batches were all 0 got a floor of 0, and ``rcq compare``'s
+    t reached 157 on a rectangle-lit blob whose image means agreed (p 0.79)."""
+    from rcq.march.lights import area_lights
+
+    out = 0.0
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    for emitter in area_lights(scene):
+        shape = emitter.get_shape()
+        box = shape.bbox()
+        s_lo, s_hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+        r = max(float(np.linalg.norm(np.maximum(0.0, np.maximum(s_lo - hi, lo - s_hi)))), 1e-2)
+        n = 4096
+        it = dr.zeros(mi.Interaction3f, n)
+        it.p = mi.Point3f(*(float(c) for c in 0.5 * (lo + hi)))
+        rng = np.random.default_rng(249)
+        u = mi.Point2f(*(mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)))
+        ds, spec = emitter.sample_direction(it, u, True)
+        L = float(np.max(np.asarray(_rgb_max(spec)) * np.asarray(ds.pdf, np.float64), initial=0.0))
+        out += 2.0 * L * p_max * float(shape.surface_area()[0]) / (r * r)
+    return out
+
+
+def _rgb_max(spec):
+    """The largest channel of a spectrum (Color3f, a mono Float), per lane."""
+    if isinstance(spec, mi.Float) or dr.size_v(spec) == 1:
+        return np.asarray(spec[0] if dr.size_v(spec) == 1 and not isinstance(spec, mi.Float) else spec, np.float64)
+    return np.max(np.stack([np.asarray(spec[i], np.float64) for i in range(dr.size_v(spec))]), axis=0)
 
 
 def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
@@ -181,7 +218,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.maximum(np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi))), 1e-2)
             p = p_max if own or not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
             E += p * max(light.color) / r**2
-        E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
+        E = E.reshape(H, sub, W, sub).max(axis=(1, 3)) + area_bound(scene, lo, hi, p_max)  # (review249)
         bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)
     return np.maximum(bound, 1e-6)
 
