@@ -466,3 +466,27 @@ def test_rcq_compare_of_an_area_lit_volpath_scene(tmp_path, capsys):
     assert cli.main(base + ["-o", str(tmp_path / "wrong"), "--raycast", "opacity_correction=false",
                             "--raycast", "samples_per_voxel=4"]) == 1
     assert "FAIL: raycast and volpath disagree" in capsys.readouterr().out
+
+
+def test_rcq_compare_refuses_a_shape_between_the_medium_and_an_area_light(tmp_path, capsys):
+    """The same scene with a plain rectangle 'shade' (1 x 1, Mitsuba's default diffuse BSDF) between the blob
+    and the lamp, at y = 2: volpath's shadow rays to the lamp meet it, raycast's cross it (raycast draws media only),
+    so the two render different scenes. compare refuses such scenes for delta lights and the environment
+    (``undrawn_shadows``), naming what to do; for an area light it checked no shadow ray and would have run to a
+    FAIL whatever raycast does. Now its shadow probes include 16 points drawn on each area light from every probe
+    point (each ray ending short of the light's own surface): exit 2, "shadow rays from the medium to a light meet
+    them"; the unshaded scene still compares (the test above: the lamp's own shape blocks nothing)."""
+    import mitsuba as mi
+
+    (tmp_path / "data").mkdir()
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+    mi.VolumeGrid(np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]).write(
+        str(tmp_path / "data" / "blob.vol"))
+    xml = tmp_path / "shaded.xml"
+    shade = ('<shape type="rectangle" id="shade"><transform name="to_world"><scale value="0.5"/><rotate x="1" '
+             'angle="90"/><translate y="2"/></transform></shape>\n    <shape type="cube">')
+    assert _LAMP_XML.count('<shape type="cube">') == 1
+    xml.write_text(_LAMP_XML.replace('<shape type="cube">', shade), encoding="utf-8")
+    assert cli.main(["compare", str(xml), "--quick", "--res", "16", "-q", "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "'shade' (Rectangle)" in err and "shadow rays from the medium to a light meet them" in err, err

@@ -697,10 +697,9 @@ def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL
 def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
     with an environment emitter (the shape hides part of its sphere of directions from the medium), else
-    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light (walked through
-    the media's shapes) meets such a shape first. (A floor under a cloud lit from above blocks nothing.)"""
-    from rcq.march.lights import scene_lights
-
+    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light, or to points of an
+    area light (:func:`_shadow_probes`), walked through the media's shapes, meets such a shape first. (A floor under
+    a cloud lit from above blocks nothing.)"""
     if scene.environment() is not None:
         return True
     u = (np.arange(n) + 0.5) / n
@@ -713,15 +712,8 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
         return False
     p = np.concatenate(pts)
     passes = _through(scene, camera=False)  # (a shadow ray stops at an index-matched dielectric)
-    for light in scene_lights(scene, "scattering"):
-        if light.kind == "directional":
-            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
-            far = np.full(len(p), np.inf)
-        else:
-            d = np.array(light.vector, np.float64) - p
-            far = np.linalg.norm(d, axis=1)
-        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
-        ray = mi.Ray3f(mi.Point3f(*(mi.Float(p[:, i].astype(np.float32)) for i in range(3))),
+    for o, d, far in _shadow_probes(scene, p):
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, i].astype(np.float32)) for i in range(3))),
                        mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3))))
         ray.maxt = mi.Float(np.minimum(far, 3.4e38).astype(np.float32))
         live, blocked = mi.Bool(True), mi.Bool(False)
@@ -738,6 +730,35 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
         if bool(dr.any(blocked)):
             return True
     return False
+
+
+def _shadow_probes(scene, p: np.ndarray, k: int = 16):
+    """:func:`undrawn_shadows`' shadow rays ``(origins, unit directions, lengths)`` from the points ``p`` (N, 3): to
+    each delta light, and (review249) to ``k`` points drawn on each area light (its ``sample_direction`` from every
+    point), each ray ending 1e-4 of its length short of the emitter's surface (its own shape blocks nothing)."""
+    from rcq.march.lights import area_lights, scene_lights
+
+    out = []
+    for light in scene_lights(scene, "scattering"):
+        if light.kind == "directional":
+            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
+            far = np.full(len(p), np.inf)
+        else:
+            d = np.array(light.vector, np.float64) - p
+            far = np.linalg.norm(d, axis=1)
+        out.append((p, d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30), far))
+    rng = np.random.default_rng(249)
+    for emitter in area_lights(scene):
+        o = np.repeat(p, k, axis=0)
+        it = dr.zeros(mi.Interaction3f, len(o))
+        it.p = mi.Point3f(*(mi.Float(o[:, i].astype(np.float32)) for i in range(3)))
+        u = mi.Point2f(*(mi.Float(rng.random(len(o)).astype(np.float32)) for _ in range(2)))
+        ds, _ = emitter.sample_direction(it, u, True)
+        d = np.stack([np.asarray(c, np.float64) for c in (ds.d.x, ds.d.y, ds.d.z)], axis=-1)
+        far = np.asarray(ds.dist, np.float64) * (1.0 - 1e-4)
+        keep = np.asarray(ds.pdf, np.float64) > 0.0
+        out.append((o[keep], d[keep], far[keep]))
+    return [(o, d, far) for o, d, far in out if len(o)]
 
 
 def _filter_reach(hit: np.ndarray, sub: int, radius: float, cracks: bool = True) -> np.ndarray:
