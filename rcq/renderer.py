@@ -1930,8 +1930,9 @@ class VolumeRenderer:
                 warnings.warn(
                     f"raycast: a gradient is asked of the medium's {key!r}, but nothing in this scene scatters "
                     "light into the camera (single scattering takes a 'directional', 'point' or 'spot' emitter the "
-                    "medium samples, or an environment with env_samples > 0, in physical mode; a volume given a TF "
-                    "by volume_tf scatters none): the image does not depend on the albedo, and its gradient is 0 "
+                    "medium samples, an 'area' emitter, or an environment with env_samples > 0, in physical mode; a "
+                    "volume given a TF by volume_tf scatters none): the image does not depend on the albedo, and its "
+                    "gradient is 0 "
                     "(as it is)", stacklevel=4)
             # the skip flags from the forward's cache where the gradient's rule is the forward's (TF modes,
             # rcq.march.skip "Gradients": its key holds the options and the grid's scale), else from the

@@ -51,8 +51,10 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
         else:
             said = _emitter_said(emitter)
             if purpose == "scattering":
+                kinds = "'directional', 'point', 'spot' and 'area'" if AREA_SCATTERING else \
+                    "'directional', 'point' and 'spot'"
                 raise SceneError(
-                    f"single scattering (physical mode, albedo > 0) knows 'directional', 'point' and 'spot' emitters "
+                    f"single scattering (physical mode, albedo > 0) knows {kinds} emitters "
                     f"and the environment, not {said}; remove it{_AREA_FIX if name == 'AreaLight' else ''} or give "
                     "the medium albedo 0 (absorption only)"
                 )
