@@ -92,13 +92,14 @@ from rcq.march.extent import (
     unnested_interior_message,
     unnested_interiors,
 )
-from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
+from rcq.march.lights import MANY_VIEWS, area_lights, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import (
     MediaExit,
     Scattering,
     ShadowTangent,
     ShapeExit,
+    area_draw,
     env_draw,
     make_source,
     ray_seed,
@@ -382,6 +383,25 @@ ENV_PLAN_EXIT = True
 #: the largest relative error of a ray's single scattering (the quadrature's, :func:`scatter_step_error`) that
 #: raycast renders without a warning
 SCATTER_ERROR_TARGET = 0.005
+
+#: (review249) the least change of a ray's opacity that new data of another voxel length h is said for
+#: (:meth:`Renderer._warn_unit_moved`): one 8-bit LSB, 1/255 (a pixel's colour moves by the opacity's change times
+#: its colours' spread, at most 1 for TF colours in [0, 1]). :func:`unit_moved_change`: h changed by a factor outside
+#: [0.9894, 1.0107] (every resample by a whole factor: 2x, 0.25 of opacity)
+UNIT_MOVED_CHANGE = 1.0 / 255.0
+#: samples_per_voxel's range (the option's lo and hi), for the rate the warning above offers
+_RATE = next(o for o in OPTIONS if o.name == "samples_per_voxel")
+
+
+def unit_moved_change(k: float) -> float:
+    """The largest change of a ray's opacity 1 - T when its optical depth is multiplied by ``k`` (T becomes T^k),
+    over every T in [0, 1]: T^k - T is extreme where k T^(k-1) = 1, at T* = k^(1/(1-k)), where it is
+    T* (1/k - 1); ``|.|`` of that (0 at k = 1; about |k - 1| / e near 1; 4^(-1/3) 3/4 = 0.4725 at k = 4)."""
+    if not k > 0.0 or abs(k - 1.0) < 1e-12:
+        return 0.0
+    t = k ** (1.0 / (1.0 - k))
+    return abs(t * (1.0 / k - 1.0))
+
 
 
 def scatter_step_error(x: float) -> float:
@@ -1279,25 +1299,58 @@ class VolumeRenderer:
         tutorial grows its grid) changed the voxel length h that a TF's opacities are per (opacity_unit_distance 0):
         the same TF then gives each unit of length another opacity, so the image changes with the resolution alone
         (review239: a 8x9x10 grid resampled to 32x36x40, the same values, mean opacity 0.141 -> 0.323; at a fixed
-        unit 0.108 -> 0.104). Physical mode's extinction is per world unit and takes no such change."""
+        unit 0.108 -> 0.104). Physical mode's extinction is per world unit and takes no such change.
+
+        review249: with opacity_correction=false too (before: silent). There every sample composites the TF's
+        opacity alpha whatever its length, and the step is h / f, so a unit of length holds f / h samples, optical
+        depth -ln(1 - alpha) f / h: from h0 to h1 it is multiplied by k = h0 / h1, as with the correction on and
+        the unit h (-ln(1 - alpha) / h). (Physical mode without the correction weighs each sample by h, sigma_t h
+        over f / h samples a unit: sigma_t f, h gone; no change to say.) Said where the change is material
+        (:func:`unit_moved_change`, one 8-bit LSB of opacity), for both, naming the options that keep the
+        picture."""
         o = self.options
-        if o.physical or not o.opacity_correction or o.opacity_unit_distance > 0.0 or len(previous) != len(grids):
+        if o.physical or o.opacity_unit_distance > 0.0 or len(previous) != len(grids):
             return
         for old, new in zip(previous, grids, strict=True):
             h0, h1 = old.voxel_length, new.voxel_length
-            if h0 > 0.0 and abs(h1 - h0) > 1e-6 * h0:
-                named = repr(new.shape_id) if new.shape_id else "the volume"
+            if not (h0 > 0.0 and h1 > 0.0) or unit_moved_change(h0 / h1) < UNIT_MOVED_CHANGE:
+                continue
+            named = repr(new.shape_id) if new.shape_id else "the volume"
+            moved = (f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (its data "
+                     f"now of shape {tuple(new.data.shape)}, Z, Y, X); ")
+            change = (f"the image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque: a "
+                      f"ray's transmittance T becomes T^{h0 / h1:.4g}, its opacity moved by up to "
+                      f"{unit_moved_change(h0 / h1):.3g})")
+            if o.opacity_correction or o.order == "preintegrated":
+                # (pre-integration's table is corrected for the step whatever opacity_correction says: its image
+                # with the correction off is the corrected one, measured; opacity_unit_distance needs it on)
+                fix = (f"params['integrator.opacity_unit_distance'] = {h0:.9g} (the length before), then "
+                       "params.update()" if o.opacity_correction else
+                       f"scene.integrator().set_options(opacity_correction=True, opacity_unit_distance={h0:.9g}) "
+                       "(the length before; order='preintegrated' corrects its table for the step whatever "
+                       "opacity_correction says, so its picture stays that of the correction on)")
                 warnings.warn(
-                    f"raycast: the grid of {named} changed its voxel length h from {h0:.6g} to {h1:.6g} (its data "
-                    f"now of shape {tuple(new.data.shape)}, Z, Y, X); the TF's opacities are per voxel length "
-                    f"(opacity_unit_distance=0), so each now holds over {h1:.6g} world units instead of {h0:.6g}: the "
-                    f"image changes with the resolution alone ({'more' if h1 < h0 else 'less'} opaque); to keep the "
-                    f"TF's meaning across the change, give its unit in world units: "
-                    f"params['integrator.opacity_unit_distance'] = {h0:.9g} (the length "
-                    f"before), then params.update()",
+                    moved + f"the TF's opacities are per voxel length (opacity_unit_distance=0), so each now holds "
+                    f"over {h1:.6g} world units instead of {h0:.6g}: {change}; to keep the TF's meaning across the "
+                    f"change, give its unit in world units: {fix}",
                     stacklevel=5,
                 )
                 return
+            f0 = o.samples_per_voxel
+            f1 = f0 * h1 / h0
+            keep_rate = (f"params['integrator.samples_per_voxel'] = {f1:.9g} (f h1 / h0: the step's length "
+                         f"before, {h0 / f0:.6g}), then params.update(); or " if _RATE.lo <= f1 <= _RATE.hi else
+                         f"(samples_per_voxel {f1:.4g}, the step's length before, lies outside [{_RATE.lo:g}, "
+                         f"{_RATE.hi:g}]) ")
+            warnings.warn(
+                moved + f"with opacity_correction=false every sample composites the TF's opacity whatever its "
+                f"length, and the step is h / samples_per_voxel, so each unit of length now holds {h0 / h1:.4g} "
+                f"times the samples: {change}; to keep the picture, {keep_rate}turn the correction on with the "
+                f"step before as the TF's unit: scene.integrator().set_options(opacity_correction=True, "
+                f"opacity_unit_distance={h0 / f0:.9g})",
+                stacklevel=5,
+            )
+            return
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:
@@ -1366,10 +1419,11 @@ class VolumeRenderer:
                 "more than a physical medium's); give an albedo in [0, 1]",
                 stacklevel=3,
             )
-        if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
+        if albedo and not scene_lights(scene, "scattering") and scene.environment() is None and \
+                not area_lights(scene):
             warnings.warn(
-                f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', "
-                "'constant', 'envmap'), so no scattered light is added",
+                f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', 'spot', "
+                "'area', 'constant', 'envmap'), so no scattered light is added",
                 stacklevel=3,
             )
         elif albedo and scene.environment() is not None and self.options.env_samples == 0:
@@ -1392,7 +1446,7 @@ class VolumeRenderer:
             sigma_h = scatter_voxel_depth(g)
             loss = scatter_step_error(sigma_h / f)
         if albedo and g.medium is not None and loss > SCATTER_ERROR_TARGET and not self.options.error_target and (
-                self._volume_lights(g, scene_lights(scene, "scattering"))
+                self._volume_lights(g, scene_lights(scene, "scattering")) or area_lights(scene)
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             need = scatter_samples_per_voxel(sigma_h)
             x, y, z = (int(v) for v in g.resolution)
@@ -1432,7 +1486,8 @@ class VolumeRenderer:
         if not self.options.physical or not (g.albedo_max or g.albedo_ad is not None):
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
+        area = area_lights(scene)  # (review249: sampled as the environment is, whatever sample_emitters says)
+        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment and not area:
             return None
         # it scatters: RGB only, refused here, before the march (review164: an environment's scattering in a
         # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
@@ -1487,7 +1542,7 @@ class VolumeRenderer:
             medium = ChannelMeanAlbedo(g.medium)  # channels within GREY_ALBEDO_SPREAD: their mean scatters
         phase = g.phase_g if isinstance(g.phase_g, MediumPhase) else float(g.phase_g)
         return Scattering(g.albedo_max, phase, exit, environment, medium=medium, albedo_ad=g.albedo_ad,
-                          exact=self.exact_shadows)
+                          exact=self.exact_shadows, area=area)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
         """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""
@@ -1704,12 +1759,15 @@ class VolumeRenderer:
         volumes share one; :mod:`rcq.march.scatter`), or ``plan`` as it is where the scene has none (no
         environment, albedo 0, ``env_samples=0``, no sampler)."""
         sc = self.scattering(scene, plan.grid) if plan.source is not None else None
-        if sc is None or not sc.environment or sampler is None:
+        if sc is None or not (sc.environment or sc.area) or sampler is None:
             return plan
         opts, grid = self.options, plan.grid
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         seed = ray_seed(sampler, active) if seed is None else seed
-        draw = env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)
+        # the environment's directions and (review249) a point on each area light, per march sample
+        draws = ([env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)] if sc.environment else []) \
+            + ([area_draw(sc.area, sc.g, seed, active)] if sc.area else [])
+        draw = draws[0] if len(draws) == 1 else (lambda x, wi, sample: [d for f in draws for d in f(x, wi, sample)])
         # the environment's shadow rays leave as the plan's light shadows do: several media's gradient plan walks
         # them through every volume's attached grid (review196: the scene's own exit here left the other media's
         # pieces out of the reverse gradient, a medium's 0.3 to 0.5 % off where another scattered the sky)
@@ -1873,8 +1931,9 @@ class VolumeRenderer:
                 warnings.warn(
                     f"raycast: a gradient is asked of the medium's {key!r}, but nothing in this scene scatters "
                     "light into the camera (single scattering takes a 'directional', 'point' or 'spot' emitter the "
-                    "medium samples, or an environment with env_samples > 0, in physical mode; a volume given a TF "
-                    "by volume_tf scatters none): the image does not depend on the albedo, and its gradient is 0 "
+                    "medium samples, an 'area' emitter, or an environment with env_samples > 0, in physical mode; a "
+                    "volume given a TF by volume_tf scatters none): the image does not depend on the albedo, and its "
+                    "gradient is 0 "
                     "(as it is)", stacklevel=4)
             # the skip flags from the forward's cache where the gradient's rule is the forward's (TF modes,
             # rcq.march.skip "Gradients": its key holds the options and the grid's scale), else from the
@@ -2171,8 +2230,10 @@ class VolumeRenderer:
 
     def random_beyond_pixels(self, scene) -> bool:
         """The image has Monte Carlo randomness besides its pixel samples and jitter: the environment's single
-        scattering (directions drawn per sample, :meth:`_with_environment`)."""
-        return any(sc is not None and sc.environment for sc in (self.scattering(scene, g) for g in self.grids(scene)))
+        scattering (directions drawn per sample, :meth:`_with_environment`), an area light's (review249: a point on
+        it drawn per sample)."""
+        return any(sc is not None and (sc.environment or sc.area)
+                   for sc in (self.scattering(scene, g) for g in self.grids(scene)))
 
     def image_inputs(self, scene) -> dict:
         """What the image the renderer traces now depends on besides its sensor and rays, by the names a user
@@ -2457,7 +2518,7 @@ class VolumeRenderer:
         else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
             env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
             seed = None
-            if sampler is not None and any(sc is not None and sc.environment for sc in env):
+            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
                 seed = ray_seed(sampler, active)
             plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]

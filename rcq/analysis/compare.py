@@ -117,8 +117,45 @@ def sample_bound(scene, grid) -> float:
                 pos = np.array(light.vector)
                 r = np.linalg.norm(pos - np.clip(pos, lo, hi))
                 E += max(light.color) / max(r * r, 1e-4)
-        bound += grid.albedo_max * p_max * E
+        bound += grid.albedo_max * (p_max * E + area_bound(scene, lo, hi, p_max))
     return max(bound, 1e-6)
+
+
+def area_bound(scene, lo, hi, p_max: float) -> float:
+    r"""(review249) The most one volpath sample at ``max_depth = 2`` takes, over the albedo, from the scene's area
+    lights (:func:`rcq.march.lights.area_lights`) at a scattering vertex in the box [``lo``, ``hi``]: its emitter
+    sample :math:`p L_e \cos\theta_e A / r^2 \le p_{max} L_e A / r^2` (uniform by area; a sphere's solid angle
+    :math:`\Omega \le A / r^2` too), r the distance between the box and the shape's bounding box (at least 0.01),
+    twice: a phase sample that meets the emitter weighs :math:`p L_e / (p_{phase} + p_{em})` under volpath's MIS,
+    at most the emitter sample's :math:`p L_e / p_{em}` (its phase weight p / p_phase). L_e: the
+    largest of 4096 radiances drawn by ``sample_direction`` from the box's centre (the value times its pdf). Before,
+    an area light had no bound: a pixel whose volpath batches were all 0 got a floor of 0, and ``rcq compare``'s
+    t reached 157 on a rectangle-lit blob whose image means agreed (p 0.79)."""
+    from rcq.march.lights import area_lights
+
+    out = 0.0
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    for emitter in area_lights(scene):
+        shape = emitter.get_shape()
+        box = shape.bbox()
+        s_lo, s_hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+        r = max(float(np.linalg.norm(np.maximum(0.0, np.maximum(s_lo - hi, lo - s_hi)))), 1e-2)
+        n = 4096
+        it = dr.zeros(mi.Interaction3f, n)
+        it.p = mi.Point3f(*(float(c) for c in 0.5 * (lo + hi)))
+        rng = np.random.default_rng(249)
+        u = mi.Point2f(*(mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)))
+        ds, spec = emitter.sample_direction(it, u, True)
+        L = float(np.max(np.asarray(_rgb_max(spec)) * np.asarray(ds.pdf, np.float64), initial=0.0))
+        out += 2.0 * L * p_max * float(shape.surface_area()[0]) / (r * r)
+    return out
+
+
+def _rgb_max(spec):
+    """The largest channel of a spectrum (Color3f, a mono Float), per lane."""
+    if isinstance(spec, mi.Float) or dr.size_v(spec) == 1:
+        return np.asarray(spec[0] if dr.size_v(spec) == 1 and not isinstance(spec, mi.Float) else spec, np.float64)
+    return np.max(np.stack([np.asarray(spec[i], np.float64) for i in range(dr.size_v(spec))]), axis=0)
 
 
 def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
@@ -181,7 +218,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.maximum(np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi))), 1e-2)
             p = p_max if own or not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
             E += p * max(light.color) / r**2
-        E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
+        E = E.reshape(H, sub, W, sub).max(axis=(1, 3)) + area_bound(scene, lo, hi, p_max)  # (review249)
         bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)
     return np.maximum(bound, 1e-6)
 
@@ -660,10 +697,9 @@ def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL
 def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
     with an environment emitter (the shape hides part of its sphere of directions from the medium), else
-    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light (walked through
-    the media's shapes) meets such a shape first. (A floor under a cloud lit from above blocks nothing.)"""
-    from rcq.march.lights import scene_lights
-
+    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light, or to points of an
+    area light (:func:`_shadow_probes`), walked through the media's shapes, meets such a shape first. (A floor under
+    a cloud lit from above blocks nothing.)"""
     if scene.environment() is not None:
         return True
     u = (np.arange(n) + 0.5) / n
@@ -676,15 +712,8 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
         return False
     p = np.concatenate(pts)
     passes = _through(scene, camera=False)  # (a shadow ray stops at an index-matched dielectric)
-    for light in scene_lights(scene, "scattering"):
-        if light.kind == "directional":
-            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
-            far = np.full(len(p), np.inf)
-        else:
-            d = np.array(light.vector, np.float64) - p
-            far = np.linalg.norm(d, axis=1)
-        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
-        ray = mi.Ray3f(mi.Point3f(*(mi.Float(p[:, i].astype(np.float32)) for i in range(3))),
+    for o, d, far in _shadow_probes(scene, p):
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, i].astype(np.float32)) for i in range(3))),
                        mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3))))
         ray.maxt = mi.Float(np.minimum(far, 3.4e38).astype(np.float32))
         live, blocked = mi.Bool(True), mi.Bool(False)
@@ -701,6 +730,35 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
         if bool(dr.any(blocked)):
             return True
     return False
+
+
+def _shadow_probes(scene, p: np.ndarray, k: int = 16):
+    """:func:`undrawn_shadows`' shadow rays ``(origins, unit directions, lengths)`` from the points ``p`` (N, 3): to
+    each delta light, and (review249) to ``k`` points drawn on each area light (its ``sample_direction`` from every
+    point), each ray ending 1e-4 of its length short of the emitter's surface (its own shape blocks nothing)."""
+    from rcq.march.lights import area_lights, scene_lights
+
+    out = []
+    for light in scene_lights(scene, "scattering"):
+        if light.kind == "directional":
+            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
+            far = np.full(len(p), np.inf)
+        else:
+            d = np.array(light.vector, np.float64) - p
+            far = np.linalg.norm(d, axis=1)
+        out.append((p, d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30), far))
+    rng = np.random.default_rng(249)
+    for emitter in area_lights(scene):
+        o = np.repeat(p, k, axis=0)
+        it = dr.zeros(mi.Interaction3f, len(o))
+        it.p = mi.Point3f(*(mi.Float(o[:, i].astype(np.float32)) for i in range(3)))
+        u = mi.Point2f(*(mi.Float(rng.random(len(o)).astype(np.float32)) for _ in range(2)))
+        ds, _ = emitter.sample_direction(it, u, True)
+        d = np.stack([np.asarray(c, np.float64) for c in (ds.d.x, ds.d.y, ds.d.z)], axis=-1)
+        far = np.asarray(ds.dist, np.float64) * (1.0 - 1e-4)
+        keep = np.asarray(ds.pdf, np.float64) > 0.0
+        out.append((o[keep], d[keep], far[keep]))
+    return [(o, d, far) for o, d, far in out if len(o)]
 
 
 def _filter_reach(hit: np.ndarray, sub: int, radius: float, cracks: bool = True) -> np.ndarray:
