@@ -74,7 +74,7 @@ import numpy as np
 from rcq.analysis.provenance import differences, digest, render_key
 from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space, warnings_once
 from rcq.io import images as io
-from rcq.io.scene import check_scene, load_scene_with, render, scene_parameters
+from rcq.io.scene import check_scene, drawn_defaults, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
 
 OPTION_NAMES = set(BY_NAME)
@@ -523,6 +523,19 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                 f"the images of another {n} is the difference between two pictures, not their sampling's (it does "
                 f"not fall with samples_per_voxel); for each {n}'s own error run a sweep per value with --reference "
                 f"{n}=VALUE, or give --reference {n}=... to measure them all against that one", stacklevel=2)
+    # review248: the same for a scene's <default> that fills such an option (iso.xml's lo, tf_lo's) or what the
+    # scene holds (absorb.xml's scale): --param lo=45,49.5 said nothing where --param tf_lo=45,49.5 warned
+    fills = drawn_defaults(scene_path, DRAWN) if reference else {}
+    for n, values in params:
+        if n in fills and n not in DRAWN and n not in reference:
+            listed = ",".join(str(v) for v in values)
+            warnings.warn(
+                f"sweep: --param {n}={listed} fills {' and '.join(fills[n])}, which changes what is drawn, and "
+                f"--reference does not set {n!r}: the one reference renders the scene's own {n}, and every image is "
+                f"measured against it, so the error of the images of another {n} is the difference between two "
+                f"pictures, not their sampling's (it does not fall with samples_per_voxel); for each {n}'s own error "
+                f"run a sweep per value with --reference {n}=VALUE, or give --reference {n}=... to measure them all "
+                "against that one", stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:

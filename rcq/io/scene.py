@@ -1272,3 +1272,55 @@ def integrator_only_defaults(path: str) -> list[str]:
             with open(f, encoding="utf-8", errors="replace") as fh:
                 outside |= set(re.findall(r"\$(\w+)", fh.read()))
     return [n for n in declared if n in inside and n not in outside]
+
+
+#: the scene elements that are plugins: a ``$name`` is a property of the innermost one around it
+_PLUGIN_TAGS = frozenset({"integrator", "sensor", "sampler", "film", "rfilter", "emitter", "shape", "bsdf", "medium",
+                          "phase", "volume", "texture"})
+
+
+def drawn_defaults(path: str, drawn_options) -> dict:
+    """The scene's ``$name``s that choose what the image shows, each with the places it fills (``"the raycast
+    integrator's tf_lo"``, ``"<medium type="heterogeneous">'s scale"``): a property of a raycast integrator (its
+    ``type`` written or a ``$name``) named in ``drawn_options``, or one of any plugin but an integrator, sampler,
+    film or reconstruction filter (a medium's ``scale``, a grid's ``filename``, an emitter's radiance, the sensor's
+    pose), or a ``<path>`` or ``<include>`` (other files). A name whose every use is the sample count, the film or
+    an option of how exactly the image is computed (``samples_per_voxel``, ``order``) is not one of them, nor a name
+    used in an included file alone. review248: ``rcq sweep iso --param lo=45,49.5 --reference f=16`` (iso.xml's
+    ``lo`` fills ``tf_lo``) measured the lo=45 images against the scene's lo=49.5 picture (RMSE 0.163 at f = 1
+    and 0.164 at f = 4) without the warning that ``--param tf_lo=...`` gives."""
+    import re
+
+    root = _root(path)
+    parent = {id(c): p for p in root.iter() for c in p}
+    out: dict = {}
+    for el in root.iter():
+        if el.tag == "default":
+            continue
+        for attr, text in el.attrib.items():
+            names = re.findall(r"\$(\w+)", text)
+            if not names:
+                continue
+            owner = el if el.tag in _PLUGIN_TAGS and attr == "type" else None
+            if owner is not None and el.tag == "integrator":
+                continue  # it chooses the integrator (``$integrator``): raycast or the scene's own, not the picture
+            p = el if owner is not None else parent.get(id(el))
+            while p is not None and p.tag not in _PLUGIN_TAGS:
+                p = parent.get(id(p))
+            prop = el.get("name", el.tag)
+            if p is None:
+                place = None if el.tag not in ("path", "include") else f"the scene's <{el.tag}>"
+            elif p.tag == "integrator":
+                kind = p.get("type", "")
+                place = (f"the raycast integrator's {prop}" if prop in drawn_options
+                         and (kind == "raycast" or kind.startswith("$")) else None)
+            elif p.tag in ("sampler", "film", "rfilter"):
+                place = None
+            else:
+                place = f"<{p.tag} type=\"{p.get('type', '')}\">'s {prop if owner is None else 'type'}"
+            if place is not None:
+                for n in names:
+                    out.setdefault(n, [])
+                    if place not in out[n]:
+                        out[n].append(place)
+    return out
