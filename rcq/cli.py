@@ -25,7 +25,8 @@ class _Parser(argparse.ArgumentParser):
         words = getattr(self, "argv", None) or []
         hint = next((h for (cmd, flag), h in _FLAG_HINTS.items()
                      if (self.prog.endswith(" " + cmd) or words[:1] == [cmd])
-                     and f"unrecognized arguments: {flag}" in message), "") or _raycast_hint(message, words)
+                     and f"unrecognized arguments: {flag}" in message), "") or _raycast_hint(message, words) \
+            or _mitsuba_hint(message, words)
         self.exit(2, f"rcq: error: {message}{hint} (see {self.prog} --help)\n")
 
 
@@ -56,6 +57,33 @@ def _raycast_hint(message: str, words) -> str:
     where = (" (a scan's study; an XML scene's study takes them from its XML: edit it, or fill its <default>s "
              "with -D)") if words[:1] == ["study"] else ""
     return f"; raycast options are given as --raycast NAME=VALUE{where}: --raycast {name}={value}"
+
+
+#: the flags of Mitsuba's own ``mitsuba`` command that rcq spells otherwise (or takes no flag for): what to give
+#: instead (review248: ``rcq render scene.xml -m llvm_ad_rgb -o x.exr``, as one renders with ``mitsuba``, was told
+#: "unrecognized arguments: -m llvm_ad_rgb" alone)
+_MITSUBA_FLAGS = {
+    ("-m", "--mode"): lambda v: f"Mitsuba's variant flag (mitsuba -m); rcq's is --variant {v or 'VARIANT'}",
+    ("-a", "--append"): lambda v: ("Mitsuba's resource search path (mitsuba -a); rcq finds a scene's files as Mitsuba "
+                                   "does, in its <path> folders, beside it, then in the working folder: add "
+                                   f"<path value=\"{v or 'FOLDER'}\"/> to the scene"),
+    ("-v", "--verbose"): lambda v: "Mitsuba's verbosity flag (mitsuba -v); rcq says its steps by default (-q: fewer)",
+}
+
+
+def _mitsuba_hint(message: str, words) -> str:
+    """An unknown flag of Mitsuba's own command line (``-m``, ``-a``, ``-v``) given to a command that renders
+    (those that take ``--variant``): what rcq takes instead."""
+    rest = message.partition("unrecognized arguments:")[2].split()
+    if not rest or words[:1] not in (["render"], ["sweep"], ["study"], ["compare"], ["precision"], ["fit"]):
+        return ""
+    flag, eq, value = rest[0].partition("=")
+    for flags, said in _MITSUBA_FLAGS.items():
+        if flag in flags:
+            value = value if eq else (rest[1] if len(rest) > 1 and not rest[1].startswith("-")
+                                      and flag not in ("-v", "--verbose") else "")
+            return f"; {flag} is {said(value)}"
+    return ""
 
 
 def _defines(pairs, flag: str = "-D") -> dict:

@@ -72,3 +72,29 @@ def test_a_swept_default_that_fills_the_tf_is_said_as_its_option_is(tmp_path, ca
     assert "changes what is drawn" not in capsys.readouterr().err
     assert cli.main(base + ["--reference", "f=8", "-o", str(tmp_path / "c")]) == 0
     assert "changes what is drawn" not in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. the flags of Mitsuba's own command line
+
+
+def test_mitsubas_own_flags_are_told_what_rcq_takes(capsys):
+    """A user who renders with ``mitsuba -m llvm_ad_rgb -a ../data scene.xml`` typed the same flags to rcq. Before:
+    ``rcq: error: unrecognized arguments: -m llvm_ad_rgb`` alone (exit 2), and so for ``-a DIR`` (Mitsuba's resource
+    search path) and ``-v``. Now the line says what they are and what rcq takes: ``--variant``, a ``<path>`` in the
+    scene, nothing for ``-v``; still exit 2 and nothing rendered. Commands that take no ``--variant`` (``bits``)
+    get no such hint."""
+    cases = {("-m", "llvm_ad_mono"): "; -m is Mitsuba's variant flag (mitsuba -m); rcq's is --variant llvm_ad_mono",
+             ("--mode=llvm_ad_mono",): ("; --mode is Mitsuba's variant flag (mitsuba -m); rcq's is --variant "
+                                        "llvm_ad_mono"),
+             ("-a", "../data"): ("; -a is Mitsuba's resource search path (mitsuba -a); rcq finds a scene's files as "
+                                 "Mitsuba does, in its <path> folders, beside it, then in the working folder: add "
+                                 '<path value="../data"/> to the scene'),
+             ("-v",): "; -v is Mitsuba's verbosity flag (mitsuba -v); rcq says its steps by default (-q: fewer)"}
+    for flags, said in cases.items():
+        for command in (["render", "demo", "-o", "x.exr"], ["sweep", "demo", "--param", "f=1,2", "-o", "d"]):
+            assert cli.main([*command, *flags]) == 2
+            err = capsys.readouterr().err
+            assert err.startswith(f"rcq: error: unrecognized arguments: {' '.join(flags)}{said} (see "), err
+    assert cli.main(["bits", "--epsilon", "0.1", "--samples-per-voxel", "1", "-m", "x"]) == 2
+    assert "Mitsuba's" not in capsys.readouterr().err
