@@ -452,6 +452,54 @@ def _warn_flushed_opacities(grid: Grid, opts: RaycastOptions) -> None:
             f"takes this opacity; use 0 for it, or at least {least:.4g}", stacklevel=4)
 
 
+#: the error a TF feature may be estimated to take from the automatic pre-integration table before
+#: :func:`_warn_coarse_table` says so
+COARSE_TABLE_ERROR = 1.0 / 255.0
+
+
+def _warn_coarse_table(grid: Grid, opts: RaycastOptions) -> None:
+    """``order="preintegrated"`` with the automatic table: a warning where the data's range is so much wider than a
+    feature of the TF that the largest table (4096 entries over the range) cannot resolve it.
+    Each feature (a linear TF's interval between two control points inside the range, a window) is charged
+    ``c / k**2``: ``c`` its contrast (the change of opacity across it, or of colour times its larger opacity; a
+    window's opacity) and ``k`` the entries across it, the error of bilinear interpolation over a feature that
+    ``k`` entries sample (the table's rule, 12 entries across the narrowest, took k >= 12). Measured (review248,
+    ``tests/test_review248.py``): a 12^3 blob of values in [0, 0.95] holding one voxel of 1e4 (a simulation's
+    spike, a scanner's fill value) under a 3-point linear TF over [0, 1] (k = 0.2, c = 0.5) rendered 0.70 off the
+    converged image (post at f = 64), at f = 2 and at f = 16 alike, without a word before; one voxel of 1e3 (k = 2):
+    0.096; of 300 (k = 6.8): 0.015; of 30 (the rule met): 0.0053 at f = 16. The bundled self-occlusion scene (k =
+    4.1 across its [0, 0.001] step, c = 0.001): 0.0025, not said."""
+    from rcq.volume.preintegrate import auto_resolution
+
+    tf = opts.tf
+    if opts.preintegration_table or tf is None or tf.kind not in ("linear", "window"):
+        return
+    lo, hi = table_range(grid)
+    n = auto_resolution(tf, lo, hi)
+    per = n / max(hi - lo, 1e-300)  # entries per unit of value
+    if tf.kind == "window":
+        features = [(float(tf.lo), float(tf.hi), float(tf.alpha))]
+    else:
+        x, rgb, a = tf.points[:, 0], tf.points[:, 1:4], tf.points[:, 4]
+        features = [(float(x[i]), float(x[i + 1]), max(abs(float(a[i + 1] - a[i])),
+                                                       float(np.abs(rgb[i + 1] - rgb[i]).max() * max(a[i], a[i + 1]))))
+                    for i in range(len(x) - 1) if x[i + 1] >= lo and x[i] <= hi]
+    charged = [(c / max((b - a) * per, 1e-300) ** 2, a, b, (b - a) * per) for a, b, c in features]
+    if not charged or min(k for *_, k in charged) >= 12:
+        return  # the table's rule met (auto_resolution: 12 entries or more across the narrowest feature)
+    est, a, b, k = max(charged)
+    if est <= COARSE_TABLE_ERROR:
+        return
+    warnings.warn(
+        f"raycast: order='preintegrated' tabulates the TF over the data's range [{lo:g}, {hi:g}], {n} entries at most, "
+        f"and the TF's feature from value {a:g} to {b:g} gets {k:.2g} of them, where the table's rule takes 12: "
+        "segments that end inside it are interpolated across that coarse table, whatever samples_per_voxel (a blob "
+        "of values in [0, 0.95] holding one voxel of 1e4, under a TF over [0, 1], rendered 0.70 off the converged "
+        "image; one of 1e3, 2 entries: 0.096); the data's values beyond the TF's points stretch the table: use "
+        "order='post' (or 'pre'), "
+        "or data whose range is near the TF's", stacklevel=4)
+
+
 def _tf_opacities(tf) -> list[tuple[str, float]]:
     """``(where, alpha)`` of the TF's positive opacities: a linear TF's control points, a window's or a Levoy
     TF's ``alpha``; other kinds (differentiated arrays): none."""
@@ -616,6 +664,7 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
                                         lambda: classified_lookup(grid, opts, lights, view),
                                         family=opts.key("classified") + viewless)
     if opts.order == "preintegrated":
+        _warn_coarse_table(grid, opts)
         # keyed by the range too: the table cache outlives new data (VolumeRenderer.grids), so a fit's step whose
         # data keep their least and largest values keeps the table and its range derivatives (review131)
         table = caches["table"].get(opts.key("table") + (f", h {grid.voxel_length!r}" if opts.opacity_unit_distance

@@ -98,3 +98,85 @@ def test_mitsubas_own_flags_are_told_what_rcq_takes(capsys):
             assert err.startswith(f"rcq: error: unrecognized arguments: {' '.join(flags)}{said} (see "), err
     assert cli.main(["bits", "--epsilon", "0.1", "--samples-per-voxel", "1", "-m", "x"]) == 2
     assert "Mitsuba's" not in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. order="preintegrated" on data whose range is far wider than the TF's
+
+
+def _blob_scene(spike, integrator):
+    import mitsuba as mi
+    import numpy as np
+
+    T = mi.ScalarTransform4f
+    z, y, x = np.mgrid[0:12, 0:12, 0:12].astype(np.float64)
+    grid = (np.exp(-(((x - 5.5) / 3) ** 2 + ((y - 5.5) / 3) ** 2 + ((z - 5.5) / 3) ** 2)) * 0.95).astype(np.float32)
+    if spike is not None:
+        grid[0, 0, 0] = spike  # one voxel (a simulation's spike, a scanner's fill value)
+    return mi.load_dict({
+        "type": "scene", "integrator": dict({"type": "raycast", "termination": 0.0}, **integrator),
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.3, 0.4, -3.5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "sampler": {"type": "independent", "sample_count": 2},
+                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}},
+        "env": {"type": "constant"},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous",
+                              "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None]),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+
+
+def test_a_preintegration_table_stretched_by_outliers_is_said():
+    """A user renders a 12^3 blob of values in [0, 0.95] holding one voxel of 1e4 (their simulation's spike) with
+    ``order="preintegrated"`` and a 3-point linear TF over [0, 1]. The table spans the data's range [0, 1e4]: its
+    4096 entries put 0.2 of them across each of the TF's two intervals, and the image was 0.70 off the converged
+    one (post-classified at f = 64) at f = 2 and at f = 16 alike (one voxel of 1e3: 0.096), without a word. Now a
+    warning names the table's range, the TF's feature and the entries it gets, and order='post' (whose image here is
+    within 0.06 of f = 64's at f = 2). Not warned: the blob without the spike (the table's own rule met), and a
+    narrow step of little contrast the largest table leaves coarse (4.3 entries across [0, 0.001], opacity 0 to
+    0.001: the bundled self-occlusion scene's TF, there 0.0025 off)."""
+    import warnings
+
+    import mitsuba as mi
+    import numpy as np
+
+    ramp = {"tf": "linear", "tf_points": "0 0 0 0 0; 0.5 1 0.5 0.2 0.5; 1 0.2 0.4 1 0.2"}
+
+    def render(spike, **options):
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            img = np.array(mi.render(_blob_scene(spike, dict(ramp, **options)), seed=0))
+        return img, [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+
+    converged, _ = render(1e4, samples_per_voxel=64)
+    img, said = render(1e4, order="preintegrated")
+    assert np.abs(img - converged).max() > 0.3  # the premise: the coarse table's image
+    # the range: the spike, and the blob's least value at its other corners, 0.95 exp(-3 (5.5 / 3)^2) = 3.96815e-05;
+    # entries across [0, 0.5]: 0.5 * 4096 / 1e4 = 0.2
+    assert len(said) == 1 and ("order='preintegrated' tabulates the TF over the data's range [3.96815e-05, 10000], "
+                               "4096 entries at most, and the TF's feature from value 0 to 0.5 gets 0.2 of them, "
+                               "where the table's rule takes 12") in said[0], said
+    assert "use order='post'" in said[0]
+    post, _ = render(1e4)
+    assert np.abs(post - converged).max() < 0.06
+    assert render(None, order="preintegrated")[1] == []
+    # the step on the blob's range, read by the warning's own function (a render would build a 4096-entry table
+    # for nothing: 20 s on a loaded machine); the ramp on the spiked range through it too, as the render said
+    from rcq.options import RaycastOptions
+    from rcq.renderer import _warn_coarse_table
+
+    class Range:  # what the warning reads of a grid: its values' range
+        def __init__(self, hi):
+            self.hi = hi
+
+        def value_range(self):
+            return (3.96815e-05, self.hi)
+
+    def warned(points, hi):
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            _warn_coarse_table(Range(hi), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
+        return [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+
+    assert warned("0 0 0 0 0; 0.001 1 1 1 0.001; 1 1 1 1 1", 0.95) == []
+    assert warned(ramp["tf_points"], 1e4) == said
