@@ -180,3 +180,57 @@ def test_a_preintegration_table_stretched_by_outliers_is_said():
 
     assert warned("0 0 0 0 0; 0.001 1 1 1 0.001; 1 1 1 1 1", 0.95) == []
     assert warned(ramp["tf_points"], 1e4) == said
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. data_format="uint8" on data whose range a few outliers stretch
+
+
+def test_uint8_levels_merged_by_outliers_are_said():
+    """A user halves and halves again their grid's memory with ``data_format="uint8"`` (256 levels over the data's
+    range) on the 12^3 blob of values in [0, 0.95] that holds one voxel of 1e3: the levels are 3.92 apart, the
+    blob's 37 distinct values fall on 2 of them, and the image was 0.84 off float32's under the 3-point TF over
+    [0, 1] (0.55 in physical mode), silently. Now a warning names the range, the step and the levels the values fall
+    on, and float16 (whose image here is within 1e-3 of float32's). Not said: the blob without the spike (its values
+    on 32 levels or more), a 0/1 mask and labels 0 to 10 (each value a level of its own)."""
+    import warnings
+
+    import mitsuba as mi
+    import numpy as np
+
+    ramp = {"tf": "linear", "tf_points": "0 0 0 0 0; 0.5 1 0.5 0.2 0.5; 1 0.2 0.4 1 0.2"}
+
+    def render(spike, **options):
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            img = np.array(mi.render(_blob_scene(spike, dict(ramp, **options)), seed=0))
+        return img, [str(w.message) for w in said if "data_format='uint8' spreads" in str(w.message)]
+
+    full, _ = render(1e3)
+    img, said = render(1e3, data_format="uint8")
+    assert np.abs(img - full).max() > 0.5  # the premise: the merged levels' image
+    # the step: (1e3 - 3.96815e-05) / 255 = 3.92; the blob's values (below 0.95 < step / 2) all code 0, the spike 255
+    assert len(said) == 1 and ("data_format='uint8' spreads its 256 levels over the data's range [3.96815e-05, 1000] "
+                               "(steps of 3.92), and the grid's 37 distinct values fall on 2 of them") in said[0], said
+    assert "use data_format='float16'" in said[0]
+    half, none = render(1e3, data_format="float16")
+    assert np.abs(half - full).max() < 1e-3 and none == []
+    assert render(None, data_format="uint8")[1] == []
+
+    from rcq.volume.lookup import _warn_merged_levels
+
+    def warned(values):
+        lo, hi = float(values.min()), float(values.max())
+        step = (hi - lo) / 255.0
+        codes = np.clip(np.rint((values - lo) / step), 0, 255).astype(np.uint8)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            _warn_merged_levels(values, codes, lo, step)
+        return [str(w.message) for w in said]
+
+    rng = np.random.default_rng(248)
+    assert warned(rng.integers(0, 2, (8, 8, 8)).astype(np.float32)) == []  # a mask
+    assert warned(rng.integers(0, 11, (8, 8, 8)).astype(np.float32)) == []  # labels
+    spiked = rng.random((8, 8, 8)).astype(np.float32)
+    spiked[0, 0, 0] = 1e3
+    assert len(warned(spiked)) == 1  # 511 distinct values on 2 levels

@@ -168,6 +168,34 @@ def nearest_terms(p, res, strides, wrap: str, offsets=(0,)):
     return idx
 
 
+
+#: :func:`_warn_merged_levels`: a grid whose distinct values fall on fewer of uint8's 256 levels than this (and on
+#: fewer than half as many levels as it has distinct values) is said to have lost them
+MERGED_LEVELS = 32
+
+
+def _warn_merged_levels(data: np.ndarray, codes: np.ndarray, lo: float, step: float) -> None:
+    """``data_format="uint8"``: a warning where the data's distinct values fall on few of the 256 levels, merged,
+    as where a few outliers stretch the range the levels span (review248: a blob of values in [0, 0.95] holding one
+    voxel of 1e3 fell on 2 levels, and its image was 0.84 off float32's under a TF over [0, 1], 0.55 in physical
+    mode; with a voxel of 30, on 9: 0.17 and 0.032; silently). Data of few values (labels, a mask) keep them all
+    and are not said. Read from at most 2^20 voxels, evenly strided (the levels used and the values there)."""
+    flat, enc = data.reshape(-1), codes.reshape(-1)
+    stride = max(1, flat.size >> 20)
+    used = np.unique(enc[::stride]).size
+    distinct = np.unique(flat[::stride]).size
+    if used >= MERGED_LEVELS or distinct <= 2 * used:
+        return
+    import warnings
+
+    hi = lo + 255.0 * step
+    warnings.warn(
+        f"data_format='uint8' spreads its 256 levels over the data's range [{lo:g}, {hi:g}] (steps of {step:.3g}), "
+        f"and the grid's {distinct}{'+' if stride > 1 else ''} distinct values fall on {used} of them: a few values "
+        "far from the rest (outliers) stretch the range, and the image loses what the merged values told apart (a "
+        "blob of values in [0, 0.95] holding one voxel of 1e3 rendered 0.84 off float32's image); use "
+        "data_format='float16' (or 'float32')", stacklevel=5)
+
 class ChannelLookup:
     """Trilinear lookup of a padded, interleaved float32 grid of C channels (the pre-classified RGBA).
 
@@ -392,8 +420,11 @@ class DataLookup:
             del data
             self._store_rows(padded_gather(device, self.res), shape, 4)
             return
-        padded = np.pad(data if data_format == "float32" and data.dtype == np.float32 else self._encode(data),
-                        PAD, mode="edge")
+        encoded = data if data_format == "float32" and data.dtype == np.float32 else self._encode(data)
+        if data_format == "uint8":
+            _warn_merged_levels(data, encoded, self.lo, self.step)
+        padded = np.pad(encoded, PAD, mode="edge")
+        del encoded
         if adopt is not None and data_format == "float32":
             adopt(padded)
         del data
