@@ -170,7 +170,8 @@ OPTIONS: tuple[Option, ...] = (
            "with `empty_space_skipping`: how many of each ray's longest empty gaps (runs of empty blocks between "
            "two non-empty ones) the block walk keeps for the march to jump, 1 to 8; 1 = the longest alone; 0 = auto: "
            "per scene and camera, the K whose estimated time (from the block flags, one compare per sample per gap "
-           "kept) is least, 1 where no K saves more than it costs (BENCHMARKS.md, review208); pre-integrated: none",
+           "kept) is least, 1 where no K is estimated to save more than 5 % of K = 1's time "
+           "(rcq.march.skip.GAP_MARGIN; BENCHMARKS.md, review208); pre-integrated: none",
            lo=1, hi=8, zero="auto"),
     Option("data_format", "string", "float32",
            "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits; a grid whose "
@@ -407,6 +408,30 @@ _POINT_KEYS = ("tf_points_value",) + ("tf_points_color",) * 3 + ("tf_points_alph
 _OPTIMISED_PLAIN = ("ambient", "diffuse", "specular", "shininess")
 
 
+#: the shortest common part (and share of the unknown word's length) that :func:`_sharing` suggests by
+SHARED_MIN, SHARED_SHARE = 4, 0.5
+
+
+def _sharing(word: str, most: int = 3) -> list:
+    """The options (at most ``most``) whose name holds the longest part ``word`` shares with any option's name, those
+    that start with it first; none where that part is shorter than :data:`SHARED_MIN` characters or than
+    :data:`SHARED_SHARE` of ``word`` (a word that matches nothing gets no suggestion). review253: the README's typo,
+    ``--raycast sampels=2``, was offered nothing (difflib's ratio to 'samples_per_voxel' is 0.58, under its cutoff
+    of 0.75); its longest shared part, 'samp', starts 'samples_per_voxel'."""
+    import difflib
+
+    def part(name):
+        m = difflib.SequenceMatcher(None, word, name, autojunk=False).find_longest_match(0, len(word), 0, len(name))
+        return word[m.a:m.a + m.size]
+
+    parts = [part(n) for n in BY_NAME]
+    best = max(parts, key=len, default="")
+    if len(best) < max(SHARED_MIN, SHARED_SHARE * len(word)):
+        return []
+    holding = [n for n in BY_NAME if best in n]
+    return sorted(holding, key=lambda n: (not n.startswith(best), n.index(best), n))[:most]
+
+
 def _unknown_hints(unknown) -> str:
     """What the unknown option names ``unknown`` may have meant, after the list of known ones (review91: a typo,
     ``set_options(samples_per_voxle=8)``, or mi.traverse's name of a TF's control points given to set_options,
@@ -421,9 +446,10 @@ def _unknown_hints(unknown) -> str:
                     "as an option the control points are tf_points ('value r g b alpha' rows)")
     for k in unknown:
         if k not in _TRAVERSED_ONLY:
-            near = difflib.get_close_matches(k, BY_NAME, n=1, cutoff=0.75)
+            near = difflib.get_close_matches(k, BY_NAME, n=1, cutoff=0.75) or _sharing(k)
             if near:
-                said.append(f"{k!r}: did you mean {near[0]!r}?")
+                said.append(f"{k!r}: did you mean {near[0]!r}?"
+                            + (f" (or {', '.join(map(repr, near[1:]))})" if len(near) > 1 else ""))
     return f" ({'; '.join(said)})" if said else ""
 
 
@@ -739,6 +765,11 @@ class RaycastOptions:
             return "accumulation_bits=0 accumulates in float32 and rounds nothing (set accumulation_bits 1 to 32)"
         if name == "termination" and self.compositing == "back_to_front":
             return "compositing='back_to_front' has no early termination (it starts from the background)"
+        if name == "skip_gaps" and not self.empty_space_skipping:  # review253: said to jump gaps it never did
+            return "empty_space_skipping=false walks every block and jumps no gap (set empty_space_skipping=true)"
+        if name == "skip_gaps" and self.order == "preintegrated":  # rcq.march.skip: a jump breaks the end value
+            return ("order='preintegrated' jumps no gap (its segments carry their end value; only the leading and "
+                    "trailing empty space is dropped): set order='post' or 'pre'")
         if name == "preintegration_table" and self.order != "preintegrated":
             return f"order={self.order!r} looks up no pre-integration table (set order='preintegrated')"
         if name == "kernel_tf" and not (self.order == "post" and type(self.tf) is transfer.LinearTF
@@ -780,9 +811,15 @@ class RaycastOptions:
         used = _TF_PARAMS.get(kind, ())
         stray = sorted((given & set(_TF_NAMES)) - set(used))
         if stray:
+            # review253: only tf='none' named the TFs to set ("'tf_color' given but tf='linear' does not use it")
+            def users(n):
+                ks = [repr(k) for k in _TF_PARAMS if n in _TF_PARAMS[k]]
+                return "tf=" + " or ".join(", ".join(ks).rsplit(", ", 1))
             raise OptionError(f"raycast: {', '.join(map(repr, stray))} given but tf={kind!r} does not use "
-                              + ("them" if len(stray) > 1 else "it")
-                              + ("; set tf='linear', 'window' or 'levoy'" if kind == "none" else ""))
+                              + (f"it; set {users(stray[0])} (which use"
+                                 f"{'' if ' or ' in users(stray[0]) else 's'} it), or remove it" if len(stray) == 1 else
+                                 "them; " + "; ".join(f"{n!r} is used by {users(n)}" for n in stray)
+                                 + "; or remove them"))
         for name in used:
             if v[name] is None:
                 raise OptionError(f"raycast: tf={kind!r} needs '{name}'"

@@ -1652,7 +1652,10 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
 #: swept options that change a render's time and never its image (their sameness is said as meant)
 TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is meant to be the same, the time "
                                      "differs",
-             "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs"}
+             "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs",
+             # review253: its sweep was told "it has no effect ...: sweep another", though it is swept for its time
+             "kernel_tf": "it compiles a linear TF's control points into the kernel or passes them in: the image "
+                          "is meant to be the same, the time differs"}
 #: why a swept option of no effect may have none, where the generic words would mislead (review165: a sweep of
 #: error_target=0,0.004 at samples_per_voxel=64 was said to be "an option the integrator does not use in this mode")
 NO_EFFECT_WHY = {"error_target": "error_target chooses each ray's step between h/64 and h/samples_per_voxel, so at "
