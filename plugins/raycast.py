@@ -38,8 +38,10 @@ BSDF whose ``interior`` is a ``heterogeneous`` medium with a ``gridvolume``
 ``volpath`` renders the same scene both ways. Other shapes are not drawn;
 the environment emitter is seen through the volume. Bad input (unknown
 options, wrong values, NaN/Inf in the grid, malformed TFs, multi-channel
-grids, scenes without one heterogeneous medium) is rejected with an error
-that names the option or file; see the README's "Limits".
+grids, scenes without a volume: no shape whose ``interior`` is a medium)
+is rejected with an error that names the option or file; see the README's
+"Limits". A ``homogeneous`` medium (bounded by its shapes' box) and several
+volumes in one scene are rendered too.
 
 Gradients, as Mitsuba's AD integrators take them (README, "Gradients")::
 

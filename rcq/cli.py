@@ -1093,18 +1093,26 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+#: the scans ``render`` and ``scene`` take, as their --help says them (review253: TIFF, MRC, PAR/REC, .pvd and .vtm
+#: were read, and listed in the README, but not here); tests/test_review253.py holds it to rcq.io.readers'
+#: SCAN_EXTENSIONS (not imported here: --help would load the readers)
+SCAN_FORMATS = ("a scan: .nii, .nii.gz, .hdr/.img, .mgz, .mgh, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, .pvd, "
+                ".vtm, .vtk, .npy, .vol, a TIFF stack (.tif, .tiff), an MRC map (.mrc, .map, .rec), a Philips "
+                "PAR/REC pair (.PAR), a DICOM .dcm, .ima or folder, or raw voxels (.raw, .img, .bin, .dat)")
+
+
 def _add_scan_flags(p, res: bool = True, title: str = "scans") -> list:
     """The flags of ``render`` (for a scan), ``scene`` and ``study`` (``res``: False, its own ``--res``): preset,
     view, image, reading raw data. Returns their argparse actions (``rcq study`` reads their defaults)."""
+    from rcq.scan.presets import FORMS
     from rcq.scan.views import VIEWS
 
     g = p.add_argument_group(title)
     g.add_argument("--preset", default="auto",
                    help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
                         "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
-                        "a preset or TF .json file, a 3D Slicer .vp, .vp.json, presets.xml or .mrml, or a "
-                        "ParaView preset .json or colour-map .xml (FILE#NAME: one of several), or window:W,L (a "
-                        "radiology window, grey and opacity ramps over L-W/2..L+W/2, as Slicer's); a suffix @data "
+                        f"{FORMS} (a radiology window, grey and opacity ramps over L-W/2..L+W/2, as Slicer's); "
+                        "a suffix @data "
                         "rescales it to the scan's range, @LO,HI to LO..HI, as ParaView's Rescale (default auto)")
     g.add_argument("--view", default=None, choices=list(VIEWS),
                    help="named view (default anterior); --azimuth and --elevation, where given, replace its angles")
@@ -1202,10 +1210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
-                                 "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
-                                 ".vtk, .npy, .vol, a DICOM "
-                                 ".dcm or folder, or raw voxels (with --shape and --dtype)")
+                                 f"of that name is ./NAME), or {SCAN_FORMATS} (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
                         "with --orbit .mp4 or .gif")
@@ -1234,8 +1239,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
-                                 ".vtk, .npy, .vol, a DICOM .dcm or folder, or raw voxels (--shape, --dtype)")
+    sc.add_argument("scan", help=f"{SCAN_FORMATS} (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")
     sc.add_argument("--raycast", action="append", metavar="OPTION=VALUE",

@@ -80,6 +80,26 @@ def _tiff_hint(path: str) -> str:
             f"rcq reads TIFF stacks named .tif or .tiff: name it {stem!r} (rcq render {stem}{flag})")
 
 
+def shadow_hint(path: str) -> str:
+    """``"; this file ... hides the bundled scene ..."`` where ``path`` is a bare name (no folder) of a file in the
+    working folder that a bundled scene also has (``demo``, ``demo.xml``), else ``""``: a file's name comes first
+    (rcq.cli's _scene_file), so ``rcq render demo`` read the file. review253: with a file named ``demo`` in the
+    working folder, ``rcq render demo`` said only "scene file 'demo' is not valid XML"."""
+    if os.sep in path or "/" in path or not os.path.isfile(path):
+        return ""
+    import rcq.scenes
+
+    names = rcq.scenes.names()
+    name = path if path in names else f"{path}.xml" if f"{path}.xml" in names else None
+    if name is None:
+        return ""
+    other = name[:-4] if path == name else name  # the bundled scene's other name (demo <-> demo.xml)
+    reach = (f"give {other!r} (no file of that name here) for the bundled scene" if not os.path.exists(other)
+             else f"rename or move {path!r} to render the bundled scene")
+    return (f"; the file {path!r} in the working folder hides the bundled scene {name[:-4]!r} (a file's name comes "
+            f"first): {reach}, or give ./{path} to mean this file")
+
+
 def not_xml_hint(path: str, misnamed: bool = False) -> str:
     """``"; it is ...: ..."`` where the first bytes of ``path`` say what it is (an image, a scan misnamed), else
     ``""``: the end of a message for a file rcq cannot read as it was given. ``misnamed``: only where its name
@@ -172,7 +192,8 @@ def _volume_names(path: str, defaults: dict) -> list[tuple[str, str, str]]:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}{shadow_hint(path)}") \
+            from None
     strings = [s for vol in root.iter("volume") for s in vol.iter("string") if s.get("name") == "filename"]
     return [f for f in _found_names(root, path, defaults, strings) if f[0].endswith(".vol")]
 
@@ -248,7 +269,8 @@ def _root(path: str):
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}{shadow_hint(path)}") \
+            from None
     if root.tag == "VTKFile":  # else Mitsuba's "invalid version number" for VTK's version="1.0"
         kind = root.get("type", "?")
         todo = ("name it .vti: rcq reads VTK image data as a scan" if kind == "ImageData" else

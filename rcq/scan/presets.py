@@ -93,6 +93,12 @@ class Preset:
         return self.opacity_unit_distance
 
 
+#: the preset files and forms ``--preset`` takes besides the bundled names, as ``--help`` and the error for an unknown
+#: name both say them (review253: the error named ".json file or window:W,L" alone, not Slicer's and ParaView's)
+FORMS = ("a preset or TF .json file, a 3D Slicer .vp, .vp.json, presets.xml or .mrml, or a ParaView preset .json "
+         "or colour-map .xml (FILE#NAME: one of several), or window:W,L")
+
+
 def names() -> list[str]:
     """The bundled presets' names, and ``auto``."""
     folder = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets")
@@ -278,8 +284,7 @@ def _named(name_or_path: str) -> Preset:
             obj = foreign.read(name_or_path, obj)
         return from_json(obj, where=name_or_path)
     if name_or_path not in names():
-        raise OptionError(f"'preset' must be one of {', '.join(names())}, a .json file or window:W,L (got "
-                          f"{name_or_path!r})")
+        raise OptionError(f"'preset' must be one of {', '.join(names())}, {FORMS} (got {name_or_path!r})")
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
     text = path.read_text(encoding="utf-8")
     return from_json(json.loads(text), where=name_or_path)
