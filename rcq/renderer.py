@@ -284,38 +284,40 @@ def grid_label(g) -> str:
 
 
 
-def dark_scene_message(scene, grids, hide_emitters: bool = False, draws_surfaces: bool = True) -> str | None:
+def dark_scene_message(scene, grids, hide_emitters: bool = False) -> str | None:
     """Why every pixel of a physical-mode render is 0, where it is bound to be: no medium that scatters (albedo 0
-    everywhere), and no environment emitter seen behind the medium (none, or ``hide_emitters`` leaves it out of
-    the image), and every other emitter a delta light (directional, point, spot: never seen directly) or, where
-    the renderer draws no surfaces (``draws_surfaces`` False: raycast draws media only), an area light too, so no
-    light reaches the camera. None otherwise. review223: an absorbing fog under a sun alone rendered black with
-    nothing said; compare passed it on 0 values. review253: ``absorb`` with ``hide_emitters=true`` rendered 0 in
-    every pixel with nothing said (the environment returned None here, hidden or not)."""
+    everywhere), no environment emitter seen behind the medium (none, or ``hide_emitters`` leaves it out of the
+    image), and every other emitter a delta light (directional, point, spot: never seen directly, and no area light
+    whose surface a ray could meet), so no light reaches the camera (volpath renders the same black image); or
+    media that scatter in a scene of no emitter at all. None otherwise. review223: an absorbing fog under a sun
+    alone rendered black with nothing said; compare passed it on 0 values (an area light stays None: volpath sees
+    it, and raycast warns of its undrawn shape instead). review253: ``absorb`` with ``hide_emitters=true`` rendered
+    0 in every pixel with nothing said (any environment returned None here, hidden or not), and so did a
+    scattering medium without any emitter (a warning per medium said no scattered light is added, not that the
+    image is black)."""
     if any(g.albedo_max > 0 for g in grids):
-        return None
+        if scene.emitters():
+            return None
+        return ("every pixel's colour is 0 (R, G, B; an opacity channel is not): the scene has no emitter at all, "
+                "so its scattering media have no light to scatter and none behind them to show; add an environment "
+                "(e.g. <emitter type=\"constant\"/>) or a directional, point or spot light")
     env = scene.environment()
     if env is not None and not hide_emitters:
         return None
-    others = [e for e in scene.emitters() if not mi.has_flag(e.flags(), mi.EmitterFlags.Infinite)]
-    areas = [e for e in others if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
-    if draws_surfaces and areas:
+    if any(not (mi.has_flag(e.flags(), mi.EmitterFlags.Delta) or mi.has_flag(e.flags(), mi.EmitterFlags.Infinite))
+           for e in scene.emitters()):
         return None  # an area light (or another kind) that the rays may meet
     if env is not None:
         return ("every pixel's colour is 0 (R, G, B; an opacity channel is not): hide_emitters=true leaves the "
                 "environment seen through the medium out of the image, and that is the only light a medium that "
-                "only absorbs (albedo 0) shows" + (" (raycast draws media only, not an area light's surface)"
-                                                   if areas else "")
-                + "; set hide_emitters=false to see the medium's transmittance against the environment, or give "
-                "the medium an albedo above 0 to see it lit (the hidden environment still lights it)")
+                "only absorbs (albedo 0) shows; set hide_emitters=false to see the medium's transmittance against "
+                "the environment, or give the medium an albedo above 0 to see it lit (the hidden environment still "
+                "lights it)")
     lights = ", ".join(sorted({e.class_name() for e in scene.emitters()})) or "no emitter at all"
     return (f"every pixel's colour is 0 (R, G, B; an opacity channel is not): the scene has {lights}, no "
             "environment emitter behind the medium, and its media do not scatter (albedo 0): a directional, "
-            "point or spot light is never seen directly"
-            + (", raycast draws media only (not an area light's surface)," if areas else "")
-            + " and an absorbing medium sends none of it to the camera"
-            + ("" if areas else " (volpath renders the same)")
-            + "; add an environment (e.g. <emitter type=\"constant\"/>) to see the "
+            "point or spot light is never seen directly, and an absorbing medium sends none of it to the camera "
+            "(volpath renders the same); add an environment (e.g. <emitter type=\"constant\"/>) to see the "
             "medium's transmittance, or give the medium an albedo above 0 to see it lit")
 
 
@@ -1234,8 +1236,8 @@ class VolumeRenderer:
                 if previous is None:  # a scene new to this renderer (not new data in the same one)
                     warn_undrawn_shapes(scene, "raycast", stacklevel=4,
                                         scattering=any(g.albedo_max > 0 for g in grids))
-                    dark = (dark_scene_message(scene, grids, self.options.hide_emitters, draws_surfaces=False)
-                            if self.options.physical else None)
+                    dark = (dark_scene_message(scene, grids, self.options.hide_emitters) if self.options.physical
+                            else None)
                     if dark is not None:
                         warnings.warn("raycast: " + dark, stacklevel=4)
                     for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):

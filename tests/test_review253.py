@@ -51,17 +51,16 @@ def _area_light():
             "to_world": mi.ScalarTransform4f().translate([0, 0, -3]).scale(4)}  # behind the cube, facing the camera
 
 
-@pytest.mark.parametrize("case", ["hidden sky", "area light alone", "hidden sky and area light"])
+@pytest.mark.parametrize("case", ["hidden sky", "scattering, no emitter"])
 def test_a_render_bound_to_be_black_says_why(case):
-    """Absorption only (albedo 0) with nothing an absorbing medium shows: the environment hidden
-    (``hide_emitters=true``: the sky behind the medium is its only light), or an area light alone (raycast draws
-    media only; single scattering takes no area light, and albedo 0 scatters nothing anyway). Before: the hidden
-    sky said nothing (max pixel 0.0, no warning), the area light the undrawn-shape warning alone. Now one warning
-    says every pixel is 0, why, and what to change. The image is asserted 0 too: the warning's claim."""
-    d = grid_scene(np.full((4, 4, 4), 1.0), env=None if case == "area light alone" else [1.0, 0.8, 0.6],
-                   integrator={"type": "raycast", "hide_emitters": case != "area light alone"})
-    if "area" in case:
-        d["light"] = _area_light()
+    """Nothing an absorbing medium (albedo 0) shows: the environment hidden (``hide_emitters=true``: the sky
+    behind the medium is its only light); or a scattering medium (albedo 0.5) in a scene of no emitter. Before:
+    the hidden sky said nothing (max pixel 0.0, no warning); the scattering medium a warning that no scattered
+    light is added. Now one warning says every pixel is 0, why, and what to change. The image is asserted 0
+    too: the warning's claim."""
+    d = grid_scene(np.full((4, 4, 4), 1.0), env=[1.0, 0.8, 0.6] if "sky" in case else None,
+                   albedo=0.5 if "scattering" in case else 0.0,
+                   integrator={"type": "raycast", "hide_emitters": "hidden" in case})
     img, said = _render(d)
     assert float(img.max()) == 0.0
     assert len(said) == 1, said
@@ -69,8 +68,7 @@ def test_a_render_bound_to_be_black_says_why(case):
         assert "hide_emitters=true leaves the environment seen through the medium out" in said[0], said
         assert "set hide_emitters=false" in said[0] and "albedo above 0" in said[0], said
     else:
-        assert "AreaLight" in said[0] and "raycast draws media only" in said[0], said
-        assert "add an environment" in said[0], said
+        assert "no emitter at all, so its scattering media have no light to scatter" in said[0], said
 
 
 @pytest.mark.parametrize("case", ["sky shown", "hidden sky, scattering"])
@@ -83,18 +81,19 @@ def test_a_render_that_is_not_black_does_not_warn(case):
     assert float(img.max()) > 0.01 and said == []
 
 
-def test_compare_keeps_area_lights_as_seen():
-    """compare's use (volpath draws an area light's surface): unchanged, None for an area light, where the
-    renderer's own (draws_surfaces=False) names it."""
-    from rcq.renderer import dark_scene_message
-    from rcq.volume.grid import find_grids
-
-    d = grid_scene(np.full((4, 4, 4), 1.0))
+def test_a_hidden_sky_with_an_area_light_keeps_review223s_rule():
+    """An area light (review223's rule, kept): volpath sees its surface, raycast draws media only and warns of the
+    undrawn shape instead of the black image, hidden sky or not (the hidden environment is no area light: before
+    this fix the check never got that far with any environment)."""
+    d = grid_scene(np.full((4, 4, 4), 1.0), env=[1.0, 0.8, 0.6], integrator={"type": "raycast", "hide_emitters": True})
     d["light"] = _area_light()
-    scene = mi.load_dict(d)
-    grids = find_grids(scene)
-    assert dark_scene_message(scene, grids) is None
-    assert "raycast draws media only" in dark_scene_message(scene, grids, draws_surfaces=False)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(mi.load_dict(d)))[..., :3]
+    said = [str(x.message) for x in w]
+    assert float(img.max()) == 0.0
+    assert any("raycast draws media only" in m and "an area light" in m for m in said), said
+    assert not any("every pixel's colour is 0" in m for m in said), said
 
 
 def test_the_readme_command_warns():
