@@ -416,8 +416,8 @@ def _sharing(word: str, most: int = 3) -> list:
     """The options (at most ``most``) whose name holds the longest part ``word`` shares with any option's name, those
     that start with it first; none where that part is shorter than :data:`SHARED_MIN` characters or than
     :data:`SHARED_SHARE` of ``word`` (a word that matches nothing gets no suggestion). review253: the README's typo,
-    ``--raycast sampels=2``, was offered nothing (difflib's ratio to 'samples_per_voxel' is 0.58, under its cutoff
-    of 0.75); its longest shared part, 'samp', starts 'samples_per_voxel'."""
+    ``--raycast sampels=2``, was offered nothing (difflib's ratio to 'samples_per_voxel' is 2*6/24 = 0.5, under its
+    cutoff of 0.75); its longest shared part, 'samp', starts 'samples_per_voxel'."""
     import difflib
 
     def part(name):
