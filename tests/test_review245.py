@@ -190,6 +190,7 @@ def test_a_grid_past_the_packet_budget_flushes_by_scalar_scatter_adds_within_the
     grid), the shares go by eight scalar scatter-adds into the padded grid's gradient (no AD): the same terms, the
     bound above holds (the blob under a sun, the budget set to 0)."""
     monkeypatch.setattr(adjoint_module, "PACKED_BUDGET", 0)
+    monkeypatch.setattr(adjoint_module, "SHADOW_PACKED_BUDGET", None)  # (review252: PACKED_BUDGET the shares' limit)
     made = []
     real = adjoint_module.ShadowShares.__init__
 

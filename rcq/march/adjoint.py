@@ -1007,6 +1007,21 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
 #: shadow lookup: the code before)
 SHADOW_SHARES = True
 
+#: (review252) the most memory (bytes) the shadow shares' packed array (:class:`ShadowShares`: 8 floats a padded voxel,
+#: one copy per :func:`expand_copies`) may take, in place of :data:`PACKED_BUDGET`: past it, eight scalar scatter-adds
+#: a segment (atomics into the padded grid's gradient). The camera rays' flush skips its array where the samples do not
+#: pay for clearing it (:func:`packed_pays`); the shadow walks write some 100 segments a camera sample, and a large grid
+#: missed the array: the blob at 128^3 (130^3 padded, 141 MB on 2 threads), sigma_t.data under a sun, 64^2 at 4 spp,
+#: gradient / forward 16.8 by the scalar scatter-adds, 4.4 by the packet (BENCHMARKS.md, "review252"). 1 GiB, as
+#: ``keep_final_bytes``. None: :data:`PACKED_BUDGET` (the code before)
+SHADOW_PACKED_BUDGET = 1 << 30
+
+
+def shadow_budget() -> int:
+    """The bytes :class:`ShadowShares`' packed array may take (:data:`SHADOW_PACKED_BUDGET`, else
+    :data:`PACKED_BUDGET`)."""
+    return PACKED_BUDGET if SHADOW_PACKED_BUDGET is None else SHADOW_PACKED_BUDGET
+
 
 class ShadowShares:
     r"""The shadow walks' data adjoint of one attached grid, by corner sums (:data:`SHADOW_SHARES`, review245).
@@ -1058,8 +1073,9 @@ class ShadowShares:
         self.scale = scale if scale is not None and _attached(scale) else None
         self.n = dr.width(lookup.array)
         self.offsets = self.rows.corner_offsets()
-        # (the packet array where it fits the budget with Expand's copies; else 8 scalar scatter-adds, no AD)
-        self.packed = 4 * 8 * self.n * expand_copies() <= PACKED_BUDGET
+        # (the packet array where it fits the budget with Expand's copies, shadow_budget; else 8 scalar scatter-adds,
+        # no AD)
+        self.packed = 4 * 8 * self.n * expand_copies() <= shadow_budget()
         self.sums = dr.zeros(mi.Float, 8 * self.n if self.packed else self.n)
         self.scale_sum = None if self.scale is None else dr.zeros(mi.Float, 1)
 
