@@ -5,10 +5,11 @@ A user differentiates a scattering medium of 128^3 voxels (physical mode, albedo
 shares (:class:`rcq.march.adjoint.ShadowShares`) write each shadow segment's eight corner terms as one packet into a
 cell-major array of 8 floats a padded voxel, one copy per thread; past ``PACKED_BUDGET`` (64 MiB: 1 M padded voxels
 on 2 threads, a 100^3 grid) they fell back to eight scalar atomic scatter-adds a segment, as costly as AD's: the
-gradient cost 16.8 forward renders (the replay's kernel 17-22 s against 1.9 s with the shadow adjoint detached),
-against 3.1-4.0 at 24^3; at 256^3 27.8. Now the shares take their own budget
+gradient cost 14.7 forward renders (the replay's kernel 17-22 s against 1.9 s with the shadow adjoint detached),
+against 3.1-4.0 at 24^3; at 256^3 17.8. Now the shares take their own budget
 (:data:`rcq.march.adjoint.SHADOW_PACKED_BUDGET`, 2 GiB; the 130^3 padded grid's array is 141 MB on 2 threads, the
-258^3 one's 1.10 GB): 4.4 and 4.7 forward renders (BENCHMARKS.md, "review252").
+258^3 one's 1.10 GB): 4.2 and 4.2 forward renders (BENCHMARKS.md, "review252": alternated in one process, load
+8-12).
 
 The tests stand a small grid in for the large one by setting ``PACKED_BUDGET`` to 0 (the camera rays' rule, which
 the large grid passed): (1) the shares are then packed (they were not before: the switch None, the code before,
@@ -54,7 +55,7 @@ def test_a_grid_past_the_camera_budget_keeps_the_packet_within_the_bound(case, m
 
 def test_the_code_before_fell_back_to_scalar_scatter_adds(monkeypatch):
     """SHADOW_PACKED_BUDGET None (the code before): the same grid's shares go by scalar scatter-adds (what cost the
-    128^3 grid 16.8 forward renders)."""
+    128^3 grid 14.7 forward renders)."""
     monkeypatch.setattr(adjoint_module, "PACKED_BUDGET", 0)
     monkeypatch.setattr(adjoint_module, "SHADOW_PACKED_BUDGET", None)
     made = _recording(monkeypatch)

@@ -1011,9 +1011,9 @@ SHADOW_SHARES = True
 #: one copy per :func:`expand_copies`) may take, in place of :data:`PACKED_BUDGET`: past it, eight scalar scatter-adds
 #: a segment (atomics into the padded grid's gradient). The shadow walks write some 100 segments a camera sample, and a
 #: large grid missed the array: the blob of ``grad_albedo_cost.py`` under a sun, sigma_t.data, 64^2 at 4 spp, gradient /
-#: forward at 128^3 (130^3 padded: 141 MB on 2 threads) 16.8 by the scalar scatter-adds, 4.4 by the packet; at 256^3
-#: (1.10 GB) 27.8 and 4.7 (BENCHMARKS.md, "review252"). 2 GiB: a 256^3 grid on up to 3 threads, a 128^3 one on up to 30. None:
-#: :data:`PACKED_BUDGET` (the code before)
+#: forward at 128^3 (130^3 padded: 141 MB on 2 threads) 14.7 by the scalar scatter-adds, 4.2 by the packet; at 256^3
+#: (1.10 GB) 17.8 and 4.2 (BENCHMARKS.md, "review252"). 2 GiB: a 256^3 grid on up to 3 threads, a 128^3 one on up
+#: to 30. None: :data:`PACKED_BUDGET` (the code before)
 SHADOW_PACKED_BUDGET = 2 << 30
 
 
