@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import weakref
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -100,6 +101,36 @@ def _count_at_most(v, X, K: int):
         n = dr.select(ok, cand, n)
         step >>= 1
     return n
+
+
+#: the kernel's opaque copies of a :class:`LinearTF`'s numbers (its values, colours, opacities and slopes) made once
+#: per TF object and variant and reused by every later :meth:`LinearTF.eval_with_slopes` (False: made again at every
+#: call, the code before: one ``dr.opaque`` per number, each a one-element buffer and its memset, 126 a frame for the
+#: MNI scan's 7 points, 252 a grid-data gradient, 89 % of the Memset kernels in Dr.Jit's history; review254). The
+#: same variables' values, so the same kernel and the same bits. A TF is immutable (frozen, its points read-only):
+#: an edit (``params.update()``) makes a new object, which misses the cache.
+CACHE_OPAQUE = True
+_OPAQUE: dict = {}  # (id(tf), mi.Float) -> (X, Cs, S) or (X, table); dropped when the TF is collected
+
+
+def _opaque_of(tf, build):
+    """``build()`` for ``tf`` in the current variant, made once (:data:`CACHE_OPAQUE`)."""
+    if not CACHE_OPAQUE:
+        return build()
+    key = (id(tf), mi.Float)
+    hit = _OPAQUE.get(key)
+    if hit is not None and hit[0] is tf.points:  # (the points object too: a reused id of a collected TF misses)
+        return hit[1]
+    out = build()
+    if hit is None:
+        weakref.finalize(tf, _drop_opaque, id(tf))
+    _OPAQUE[key] = (tf.points, out)
+    return out
+
+
+def _drop_opaque(ident: int) -> None:
+    for key in [k for k in _OPAQUE if k[0] == ident]:
+        _OPAQUE.pop(key, None)
 
 
 #: float32's largest value and its smallest normal (the CPU backend flushes smaller magnitudes to 0)
@@ -316,9 +347,10 @@ class LinearTF:
         slopes = np.diff(pts[:, 1:], axis=0) / np.diff(pts[:, 0])[:, None]
         slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
         if K >= SEARCH_FROM:  # the segment k of the chain below (the last with v >= x_k), searched
-            X = mi.Float(pts[:, 0].astype(np.float32))
             # (K, 8): c, s; gathered four at a time, so from aligned memory (rcq.backend.device_array)
-            table = device_array(mi.Float, np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())
+            X, table = _opaque_of(self, lambda: (
+                mi.Float(pts[:, 0].astype(np.float32)),
+                device_array(mi.Float, np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())))
             n = _count_at_most(v, X, K)
             k = dr.maximum(n, 1) - 1
             x_sel = dr.gather(mi.Float, X, k)
@@ -326,9 +358,11 @@ class LinearTF:
             s_sel = dr.select(n == 0, 0.0, dr.gather(mi.Vector4f, table, 2 * k + 1))  # below the first: flat
             c_sel, s_sel = [c_sel[j] for j in range(4)], [s_sel[j] for j in range(4)]
             return self._finish(v, x_sel, c_sel, s_sel, finite)
-        X = [op(x) for x in pts[:, 0]]
-        Cs = [[op(c) for c in row] for row in pts[:, 1:]]
-        S = [[op(c) for c in row] for row in slopes]
+        def numbers():
+            return ([op(x) for x in pts[:, 0]], [[op(c) for c in row] for row in pts[:, 1:]],
+                    [[op(c) for c in row] for row in slopes])
+
+        X, Cs, S = numbers() if literal else _opaque_of(self, numbers)
         # Select, per sample, the segment [x_k, x_k+1) it falls into; below
         # the first point the first value holds, above the last the last.
         x_sel, c_sel, s_sel = X[0], list(Cs[0]), [mi.Float(0.0)] * 4
