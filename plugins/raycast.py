@@ -1003,7 +1003,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # the sensor's values (pose, film, field of view) this image is rendered with: its derivative warns
             # where they changed before it (review95: _sensor_changes)
             op._rcq_view = _held_values(mi.traverse(op.sensor))
-        with self._lock:
+        with self._lock, self.renderer.render_grids():  # (the media read once in the render: review254)
             sensors = scene.sensors()
             if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)
                 self.renderer.sensor = sensors[sensor] if 0 <= sensor < len(sensors) else None

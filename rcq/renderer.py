@@ -1019,6 +1019,14 @@ def _read_values(array) -> tuple:
     return tuple(np.array(array, dtype=np.float64).ravel().tolist())
 
 
+
+#: one ``mi.render`` reads the scene's media once (:meth:`VolumeRenderer.render_grids`): the plugin's checks before
+#: the render (``check_gradients``, ``image_inputs``, ``keeps_final``, ``keeps_pieces``, ``prepare_plans``) and its
+#: ``sample`` calls take the grids the first read (False: each :meth:`VolumeRenderer.grids` outside a backward pass
+#: traverses the media and builds their key again, the code before: 10 ``mi.traverse`` a gradient of the MNI scan's
+#: grid data; review254). No ``params.update()`` can come between them, as in a backward pass (review96).
+HOLD_RENDER_GRIDS = True
+
 class VolumeRenderer:
     """Ray-casts one scene volume with a set of options."""
 
@@ -1107,6 +1115,11 @@ class VolumeRenderer:
             yield
         finally:
             self._held = None
+
+    def render_grids(self):
+        """:meth:`held_grids` for one ``mi.render`` (the plugin's checks before it and its ``sample`` calls):
+        :data:`HOLD_RENDER_GRIDS`."""
+        return self.held_grids() if HOLD_RENDER_GRIDS else contextlib.nullcontext()
 
     def _constant_values(self, array) -> tuple:
         """The values of a medium's one-value constant ``array`` (its albedo) as a tuple of floats, read back once per

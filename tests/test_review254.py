@@ -1,4 +1,4 @@
-r"""review254: a linear TF's opaque numbers made once per TF, not at every render (issue 17, goal 3).
+r"""review254: a linear TF's opaque numbers made once per TF, and a render's media read once (issue 17, goal 3).
 
 A user differentiates the MNI scan's grid data (``benchmarks/grad_cost_scan.py``, 256^2): the gradient costs 2.85 to
 3.16 forward renders idle (session 26), a few ms of host work deciding goal 3. Dr.Jit's kernel history of one
@@ -18,6 +18,14 @@ would render the TF before the edit); a collected TF leaves no entry. How the te
 the cache keyed on the variant alone (``_opaque_of``'s key without ``id(tf)`` and the points' check: a stale
 entry after a TF edit), the edit test fails (the image differs from a fresh scene's); with ``CACHE_OPAQUE`` False
 the count test fails (126 opaque numbers, not 0).
+
+``rcq.renderer.HOLD_RENDER_GRIDS`` (True; False: the code before): the plugin's checks before ``mi.render`` and its
+``sample`` calls take the grids that the render's first ``VolumeRenderer.grids`` read (``held_grids``, as a backward
+pass has since review96): a gradient of the MNI scan's grid data called ``mi.traverse`` 25 times, now 17, a forward 8,
+now 4. Checked here: a render's ``grids`` traverses the medium once (the code before: 4 here), the image and the
+data gradient the same bits off and on, and new data between two renders is read (it renders as a fresh scene). How
+checked to fail: the grids left held after the render (``held_grids`` not resetting) fails both render-as-fresh
+tests (a stale grid); the switch off fails the count (4, not 1).
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ def _points(rng, k):
 
 
 def _text(pts):
-    return "; ".join(" ".join(f"{v:.9g}" for v in r) for r in pts)
+    return "; ".join(" ".join(f"{v:.17g}" for v in r) for r in pts)  # (exact: a fresh scene has the same float64s)
 
 
 def _data(rng):
@@ -141,12 +149,12 @@ def test_edit_new_data_new_resolution_render_as_fresh(rng, one_thread):
     a[inner] *= np.float32(0.5)
     params[ALPHA] = mi.Float(a)
     params.update()
-    edited = pts.copy()
-    edited[:, 4] = a
+    tf = scene.integrator().options.tf
+    edited = np.array(tf.points)  # (the TF as the scene holds it: its points from the traversed float32 arrays)
+    assert np.array_equal(edited[:, 4], a)
     after = _image(scene)
     assert not np.array_equal(after, before)  # (the edit changes the image, so a stale TF would be seen)
     assert np.array_equal(after, _image(_load(rng, edited, data)))
-    tf = scene.integrator().options.tf
     hit = [v for (ident, _), v in T._OPAQUE.items() if ident == id(tf)]
     assert len(hit) == 1 and hit[0][0] is tf.points
     X, Cs, _S = hit[0][1]
@@ -183,3 +191,74 @@ def test_collected_tf_leaves_no_entry(rng):
     del tf
     gc.collect()
     assert not any(k[0] == ident for k in T._OPAQUE)
+
+
+def _medium_traversals(monkeypatch):
+    """A list that gets one item per ``mi.traverse`` of a medium by ``VolumeRenderer.grids`` (``gradient_inputs``
+    traverses it once a render too, for its parameters' AD state, which no key holds)."""
+    import sys
+
+    calls, orig = [], mi.traverse
+
+    def counted(obj, *a, **kw):
+        caller = sys._getframe(1)  # (grids' list comprehension, then grids)
+        if isinstance(obj, mi.Medium) and "grids" in (caller.f_code.co_name, caller.f_back.f_code.co_name):
+            calls.append(obj)
+        return orig(obj, *a, **kw)
+
+    monkeypatch.setattr(mi, "traverse", counted)
+    return calls
+
+
+def test_render_reads_media_once(rng, monkeypatch):
+    """``HOLD_RENDER_GRIDS``: one forward render's ``grids`` traverses its medium once (the code before: once per
+    ``grids`` call outside a backward pass, more with gradients enabled); a gradient's render and backward pass
+    once each."""
+    import rcq.renderer as R
+
+    scene = _load(rng, _points(rng, 7), _data(rng))
+    _image(scene)
+    calls = _medium_traversals(monkeypatch)
+    _image(scene)
+    assert len(calls) == 1
+    del calls[:]
+    from rcq.analysis import fit
+
+    params = mi.traverse(scene)
+    key = fit.find_key(params, "sigma_t.data")
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=3)
+    rendered = len(calls)
+    dr.backward(dr.mean(dr.square(img), axis=None))
+    assert (rendered, len(calls) - rendered) == (1, 1)
+    dr.disable_grad(params[key])
+    params.update()
+    monkeypatch.setattr(R, "HOLD_RENDER_GRIDS", False)  # the code before: read again at each call
+    del calls[:]
+    _image(scene)
+    assert len(calls) > 1
+
+
+def test_held_grids_off_and_on_bit_for_bit_and_released(rng, one_thread, monkeypatch):
+    """With the switch off and on the image and the data gradient are the same bits; after a render the grids are
+    no longer held, so new data (``params.update()``) between two renders is read: it renders as a fresh scene."""
+    import rcq.renderer as R
+    from rcq.analysis import fit
+
+    pts, data = _points(rng, 7), _data(rng)
+    out = {}
+    for on in (False, True):
+        monkeypatch.setattr(R, "HOLD_RENDER_GRIDS", on)
+        scene = _load(rng, pts, data)
+        out[on] = (_image(scene), _data_gradient(scene))
+        assert scene.integrator().renderer._held is None
+        data2 = np.ascontiguousarray(data[::-1])
+        params = mi.traverse(scene)
+        params[fit.find_key(params, "sigma_t.data")] = mi.TensorXf(data2[..., None])
+        params.update()
+        img = _image(scene)
+        assert not np.array_equal(img, out[on][0])
+        assert np.array_equal(img, _image(_load(rng, pts, data2)))
+    for a, b in zip(out[False], out[True], strict=True):
+        assert np.any(a != 0.0) and np.array_equal(a, b)
