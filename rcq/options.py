@@ -770,6 +770,10 @@ class RaycastOptions:
         if name == "skip_gaps" and self.order == "preintegrated":  # rcq.march.skip: a jump breaks the end value
             return ("order='preintegrated' jumps no gap (its segments carry their end value; only the leading and "
                     "trailing empty space is dropped): set order='post' or 'pre'")
+        if name == "opacity_correction" and self.order == "preintegrated":  # (review249's finding)
+            return ("order='preintegrated' integrates the TF over each segment's own length: its opacities are "
+                    "corrected for the step whatever opacity_correction says (set order='post' or 'pre' to see "
+                    "the uncorrected error)")
         if name == "preintegration_table" and self.order != "preintegrated":
             return f"order={self.order!r} looks up no pre-integration table (set order='preintegrated')"
         if name == "kernel_tf" and not (self.order == "post" and type(self.tf) is transfer.LinearTF
