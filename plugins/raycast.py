@@ -697,14 +697,19 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         film.put_block(block)
         return film.develop()
 
-    def _refuse_underived(self, scene, params) -> None:
+    def _refuse_underived(self, scene, params, reverse: bool = False) -> None:
         """OptionError naming the parameters with gradients enabled that the image depends on but
         that raycast does not differentiate (the environment's radiance, the medium's albedo, the camera,
         a non-differentiable option...): their gradient would be 0 silently. The shapes without a medium
-        are not drawn (their parameters' gradient is 0 indeed)."""
+        are not drawn (their parameters' gradient is 0 indeed), but for an area light's shape in reverse mode
+        (``reverse``) where single scattering samples it: it lights the medium (review249), forward mode derives
+        its radiance and pose through the march, while the backward pass gives them no adjoint (review255: 0 for
+        'lamp.emitter.radiance.value', whose central difference is 0.00838, and for 'lamp.to_world')."""
         if not hasattr(params, "keys"):
             return
-        undrawn = tuple(sh.id() + "." for sh in scene.shapes() if sh.interior_medium() is None and sh.id())
+        lit = _area_shapes_lighting(self.renderer, scene) if reverse else set()
+        undrawn = tuple(sh.id() + "." for sh in scene.shapes()
+                        if sh.interior_medium() is None and sh.id() and sh.id() not in lit)
         # the integrator's key prefix is its id ("integrator" from a dict, object_<address> from XML)
         ours = tuple("." + name for name in sorted(DIFFERENTIABLE)) + (".sigma_t.data", ".sigma_t.value.value")
         if self.renderer.options.physical:  # the albedo grid's data, a constant albedo's value: single scattering's
@@ -724,9 +729,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             phong = opts.shading == "phong"
             now = sorted(n for n in DIFFERENTIABLE if (n not in PHONG_ARRAYS or phong)
                          and (n not in TF_ARRAYS or getattr(opts.tf, "kind", None) == "linear"))
+            lamps = [k for k in asked if k.split(".", 1)[0] in lit]
             raise OptionError(
                 f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
-                "(it would leave their gradient 0, whether or not the image depends on them)"
+                + ("in reverse mode " if lamps else "")
+                + "(it would leave their gradient 0, whether or not the image depends on them)"
+                + (f"; an area light's parameters ({', '.join(map(repr, lamps))}: its shape lights the medium "
+                   "by single scattering) are derived in forward mode alone (dr.forward_to / render_forward), "
+                   "not by dr.backward" if lamps else "")
                 + (f"; the medium's albedo ({', '.join(map(repr, albedo))}) stays fixed in raycast's gradients "
                    "(Mitsuba's prbvolpath differentiates it; raycast differentiates an albedo gridvolume's data and "
                    "a constant albedo's value in physical mode)" if albedo else "")
@@ -876,7 +886,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
         _refuse_other_variant(self)
         _refuse_frozen("a reverse-mode derivative (render_backward)")
-        self._refuse_underived(scene, params)
+        self._refuse_underived(scene, params, reverse=True)
         with self.renderer.held_grids():  # the media read once in the backward pass (review96)
             calling = _render_op_calling(sys._getframe(1), "backward")
             changed = _sensor_changes(calling)
@@ -1264,6 +1274,25 @@ def _differentiable(op) -> bool:
         return False
     with dr.resume_grad():  # mi.render suspends gradients while integrators run
         return any(_grad_enabled(params[k]) for k in params.keys())
+
+
+def _area_shapes_lighting(renderer, scene) -> set:
+    """The ids of the shapes whose area light single scattering samples in a medium that scatters (physical
+    mode, an albedo above 0 or with a gradient): the image depends on their parameters (review249's area
+    lights), which :meth:`Raycast._refuse_underived` then does not take for undrawn shapes in reverse mode."""
+    from rcq.march.lights import area_lights
+
+    if not renderer.options.physical:
+        return set()
+    shapes = {e.get_shape().id() for e in area_lights(scene) if e.get_shape() is not None}
+    shapes.discard("")
+    if not shapes:
+        return set()
+    try:
+        scatters = any(renderer.scattering(scene, g) is not None for g in renderer.grids(scene))
+    except Exception:  # (a scene the render refuses itself: it says so there, not here)
+        return set()
+    return shapes if scatters else set()
 
 
 def _grad_enabled(value) -> bool:

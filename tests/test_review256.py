@@ -1,0 +1,92 @@
+"""review256: review255's findings on review249 (area lights' gradients), review248 (the coarse-table warning) and
+rcq compare's area-light bound."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_review249 import _BALL, _lamp_scene, _rect
+
+
+def _lamp_params(lamps, key):
+    import mitsuba as mi
+
+    scene = _lamp_scene({"type": "raycast", "samples_per_voxel": 4, "termination": 0.0}, lamps)
+    params = mi.traverse(scene)
+    return scene, params, type(params[key])(params[key])
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("key", ["lamp.emitter.radiance.value", "lamp.to_world", "ball.emitter.radiance.value"])
+def test_an_area_lights_reverse_gradient_is_refused_not_0(key):
+    """A user of review249's area lights (test_review249's lamp scene: the rectangle lamp facing down onto the blob,
+    and the sphere lamp beside it, albedo 0.8, physical mode) enabled the gradient of the lamp's radiance and
+    called dr.backward on the image's mean. Before: the gradient was 0 silently (central difference along the
+    radiance 0.00838 for the rectangle, 0.00184 for the sphere; 'lamp.to_world' 0 too), while a point light's
+    'pt.intensity.value' was refused: _refuse_underived took every shape without a medium for undrawn. Now
+    reverse mode refuses each of them with an OptionError naming the key and what is differentiable."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.errors import OptionError
+
+    scene, params, v0 = _lamp_params(dict(_rect(90), **_BALL), key)
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=4, seed=3, seed_grad=4)  # (the primal: either mode may follow)
+    with pytest.raises(Exception) as said:
+        dr.backward(dr.mean(img, axis=None))
+    inner = said.value
+    while inner.__cause__ is not None and not isinstance(inner, OptionError):
+        inner = inner.__cause__
+    assert isinstance(inner, OptionError), repr(said.value)
+    text = str(inner)
+    assert repr(key) in text and "sigma_t.data" in text and "forward mode" in text, text
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_an_area_lights_forward_derivative_is_kept():
+    """Forward mode derives the lamp's radiance through the march (review255: 0.008353 against the central
+    difference's 0.008353): the reverse-mode refusal above leaves it. The image is linear in the radiance (the
+    only emitter: L = radiance * a transport that does not depend on it), so the derivative along the radiance
+    itself equals the image's mean at that radiance, with the same rays (seed 4 both)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    key = "lamp.emitter.radiance.value"
+    scene, params, v0 = _lamp_params(_rect(90), key)
+    mean = float(np.array(mi.render(scene, params, spp=4, seed=4), np.float64).mean())
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], v0)
+    img = mi.render(scene, params, spp=4, seed=3, seed_grad=4)
+    dr.forward_to(img)
+    fwd = float(np.array(dr.grad(img), np.float64).mean())
+    assert mean > 1e-3
+    assert fwd == pytest.approx(mean, rel=1e-3), (fwd, mean)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_a_lamp_without_scattering_stays_undrawn():
+    """Albedo 0 (absorption alone): nothing the lamp emits reaches the camera through the medium, the lamp's
+    gradient is 0 indeed, and reverse mode does not refuse it (the shape is undrawn, as before)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4}, **_rect(90),
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 4.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((4, 4, 4, 1), np.float32)),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40, "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                             up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1, 1, 1]}}})
+    params = mi.traverse(scene)
+    key = "lamp.emitter.radiance.value"
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(dr.mean(mi.render(scene, params, spp=2, seed=1), axis=None))
+    assert float(dr.max(dr.abs(dr.grad(params[key])))[0]) == 0.0
