@@ -90,3 +90,40 @@ def test_a_lamp_without_scattering_stays_undrawn():
     params.update()
     dr.backward(dr.mean(mi.render(scene, params, spp=2, seed=1), axis=None))
     assert float(dr.max(dr.abs(dr.grad(params[key])))[0]) == 0.0
+
+
+def _beside(translate_y: float, angle: float):
+    """A 1.2 x 1.2 one-sided ``rectangle`` lamp (radiance 5, 4, 3) turned ``angle`` about x, at x in [1.6, 2.8],
+    y = ``translate_y``, beside the cube [-1, 1]^3 of test_review249's blob (review255's beside.xml)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "volpath", "max_depth": 2},
+        "lamp": {"type": "rectangle",
+                 "to_world": T().translate([2.2, translate_y, 0]).rotate([1, 0, 0], angle).scale(0.6),
+                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [5, 4, 3]}}}})
+
+
+@pytest.mark.parametrize("y, angle, expected", [
+    (0.4, -90.0, 40.0),  # faces up (+y), its plane at y = 0.4: the box's centre behind it, its top corners before
+    (0.4, 90.0, 40.0),  # faces down: the centre before it (the bound before the fix too)
+    (3.0, -90.0, 0.0),  # at y = 3 facing up: every point of the box behind it, no light reaches the box
+])
+def test_area_bound_of_a_lamp_facing_away_from_the_boxs_centre(y, angle, expected):
+    """review255: ``rcq compare beside.xml --quick --res 16``, a lamp beside the blob's box facing up (away from
+    the box's centre, towards its upper half) said DISAGREE, max|t| 45.8, p 0.675, exit 1: area_bound read the
+    lamp's radiance by ``sample_direction`` from the box's centre alone, where a one-sided emitter gives 0, and the
+    pixels it lights got a floor of 0. Now the largest over the 8 corners and the centre: compare says PASS.
+    Expected (the bound's formula, p_max = 1/(4 pi), isotropic): 2 L_e p_max A / r^2 with L_e = 5 (the largest
+    channel), A = 1.2^2 = 1.44, r = 0.6 (the gap in x between the box's x <= 1 and the lamp's x >= 1.6; its y and z
+    overlap the box's): 2 * 5 * 1.44 / 0.36 = 40 p_max. At y = 3 facing up no corner lies before its plane: 0."""
+    from rcq.analysis.compare import area_bound
+
+    scene = _beside(y, angle)
+    p_max = 1.0 / (4.0 * np.pi)
+    got = area_bound(scene, [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], p_max)
+    if y == 3.0:  # r = 2 there, but the lamp faces away from every point: 0 exactly
+        assert got == 0.0
+    else:
+        assert got == pytest.approx(expected * p_max, rel=1e-4), got / p_max

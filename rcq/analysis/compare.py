@@ -128,9 +128,12 @@ def area_bound(scene, lo, hi, p_max: float) -> float:
     :math:`\Omega \le A / r^2` too), r the distance between the box and the shape's bounding box (at least 0.01),
     twice: a phase sample that meets the emitter weighs :math:`p L_e / (p_{phase} + p_{em})` under volpath's MIS,
     at most the emitter sample's :math:`p L_e / p_{em}` (its phase weight p / p_phase). L_e: the
-    largest of 4096 radiances drawn by ``sample_direction`` from the box's centre (the value times its pdf). Before,
-    an area light had no bound: a pixel whose volpath batches were all 0 got a floor of 0, and ``rcq compare``'s
-    t reached 157 on a rectangle-lit blob whose image means agreed (p 0.79)."""
+    largest of 4096 radiances drawn by ``sample_direction`` from each of the box's 8 corners and its centre (the
+    value times its pdf). Before, an area light had no bound: a pixel whose volpath batches were all 0 got a floor
+    of 0, and ``rcq compare``'s t reached 157 on a rectangle-lit blob whose image means agreed (p 0.79). From the
+    centre alone (review255): a one-sided lamp beside the box facing away from its centre (yet lighting part of
+    it) gave 0 there, and compare said DISAGREE at max|t| 45.8 where the means agreed (p 0.675); where any of the
+    box lies in front of a flat emitter's plane, one of its corners does."""
     from rcq.march.lights import area_lights
 
     out = 0.0
@@ -141,10 +144,12 @@ def area_bound(scene, lo, hi, p_max: float) -> float:
         s_lo, s_hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
         r = max(float(np.linalg.norm(np.maximum(0.0, np.maximum(s_lo - hi, lo - s_hi)))), 1e-2)
         n = 4096
-        it = dr.zeros(mi.Interaction3f, n)
-        it.p = mi.Point3f(*(float(c) for c in 0.5 * (lo + hi)))
+        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)] + [0.5 * (lo + hi)])
+        probes = np.repeat(corners, n, axis=0).astype(np.float32)  # (each probe: n lanes)
+        it = dr.zeros(mi.Interaction3f, len(probes))
+        it.p = mi.Point3f(*(mi.Float(probes[:, a]) for a in range(3)))
         rng = np.random.default_rng(249)
-        u = mi.Point2f(*(mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)))
+        u = mi.Point2f(*(mi.Float(np.tile(rng.random(n), len(corners)).astype(np.float32)) for _ in range(2)))
         ds, spec = emitter.sample_direction(it, u, True)
         L = float(np.max(np.asarray(_rgb_max(spec)) * np.asarray(ds.pdf, np.float64), initial=0.0))
         out += 2.0 * L * p_max * float(shape.surface_area()[0]) / (r * r)
