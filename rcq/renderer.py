@@ -508,13 +508,43 @@ def _warn_coarse_table(grid: Grid, opts: RaycastOptions) -> None:
     spike, a scanner's fill value) under a 3-point linear TF over [0, 1] (k = 0.2, c = 0.5) rendered 0.70 off the
     converged image (post at f = 64), at f = 2 and at f = 16 alike, without a word before; one voxel of 1e3 (k = 2):
     0.096; of 300 (k = 6.8): 0.015; of 30 (the rule met): 0.0053 at f = 16. The bundled self-occlusion scene (k =
-    4.1 across its [0, 0.001] step, c = 0.001): 0.0025, not said."""
-    from rcq.volume.preintegrate import auto_resolution
-
+    4.1 across its [0, 0.001] step, c = 0.001): 0.0025, not said. Said only where the data's range is the cause
+    (review255): a table over the TF's own span would meet the rule (a ramp too sharp for any table is not helped
+    by post, which rendered it 11x worse)."""
     tf = opts.tf
     if opts.preintegration_table or tf is None or tf.kind not in ("linear", "window"):
         return
     lo, hi = table_range(grid)
+    coarse = _coarse_feature(tf, lo, hi)
+    if coarse is None:
+        return
+    n, est, a, b, k = coarse
+    # the data's range the cause (review255): the TF's own span, [first point, last point] (a window's) within the
+    # data's, tabulated alone would clear the rule; a ramp too sharp for 4096 entries over the TF's own span (0.5
+    # to 0.501 over [0, 1], k = 4.1) is not the range's doing, and order='post', advised there, rendered it 11x
+    # worse (test_review248's blob without its spike: max|diff| from post at f = 64 0.0498 by post at f = 2 where
+    # the table's was 0.0044; 0.0079 and 0.0012 at f = 16)
+    t_lo, t_hi = (float(tf.lo), float(tf.hi)) if tf.kind == "window" else (float(tf.points[0, 0]),
+                                                                             float(tf.points[-1, 0]))
+    t_lo, t_hi = max(lo, t_lo), min(hi, t_hi)
+    if t_hi <= t_lo or (t_lo, t_hi) == (lo, hi) or _coarse_feature(tf, t_lo, t_hi) is not None:
+        return
+    warnings.warn(
+        f"raycast: order='preintegrated' tabulates the TF over the data's range [{lo:g}, {hi:g}], {n} entries at most, "
+        f"and the TF's feature from value {a:g} to {b:g} gets {k:.2g} of them, where the table's rule takes 12: "
+        "segments that end inside it are interpolated across that coarse table, whatever samples_per_voxel (a blob "
+        "of values in [0, 0.95] holding one voxel of 1e4, under a TF over [0, 1], rendered 0.70 off the converged "
+        "image; one of 1e3, 2 entries: 0.096); the data's values beyond the TF's points stretch the table: use "
+        "order='post' (or 'pre'), "
+        "or data whose range is near the TF's", stacklevel=4)
+
+
+def _coarse_feature(tf, lo: float, hi: float):
+    """``(entries, estimate, start, end, entries across it)`` of the worst feature of ``tf`` (a linear TF or a
+    window) in a table over [``lo``, ``hi``] where it breaks the table's rule and its estimate exceeds
+    :data:`COARSE_TABLE_ERROR` (:func:`_warn_coarse_table`), else None."""
+    from rcq.volume.preintegrate import auto_resolution
+
     n = auto_resolution(tf, lo, hi)
     per = n / max(hi - lo, 1e-300)  # entries per unit of value
     if tf.kind == "window":
@@ -526,18 +556,9 @@ def _warn_coarse_table(grid: Grid, opts: RaycastOptions) -> None:
                     for i in range(len(x) - 1) if x[i + 1] >= lo and x[i] <= hi]
     charged = [(c / max((b - a) * per, 1e-300) ** 2, a, b, (b - a) * per) for a, b, c in features]
     if not charged or min(k for *_, k in charged) >= 12:
-        return  # the table's rule met (auto_resolution: 12 entries or more across the narrowest feature)
+        return None  # the table's rule met (auto_resolution: 12 entries or more across the narrowest feature)
     est, a, b, k = max(charged)
-    if est <= COARSE_TABLE_ERROR:
-        return
-    warnings.warn(
-        f"raycast: order='preintegrated' tabulates the TF over the data's range [{lo:g}, {hi:g}], {n} entries at most, "
-        f"and the TF's feature from value {a:g} to {b:g} gets {k:.2g} of them, where the table's rule takes 12: "
-        "segments that end inside it are interpolated across that coarse table, whatever samples_per_voxel (a blob "
-        "of values in [0, 0.95] holding one voxel of 1e4, under a TF over [0, 1], rendered 0.70 off the converged "
-        "image; one of 1e3, 2 entries: 0.096); the data's values beyond the TF's points stretch the table: use "
-        "order='post' (or 'pre'), "
-        "or data whose range is near the TF's", stacklevel=4)
+    return None if est <= COARSE_TABLE_ERROR else (n, est, a, b, k)
 
 
 def _tf_opacities(tf) -> list[tuple[str, float]]:

@@ -127,3 +127,50 @@ def test_area_bound_of_a_lamp_facing_away_from_the_boxs_centre(y, angle, expecte
         assert got == 0.0
     else:
         assert got == pytest.approx(expected * p_max, rel=1e-4), got / p_max
+
+
+class _Range:
+    """A grid as _warn_coarse_table reads it: its value range alone."""
+
+    def __init__(self, lo, hi):
+        self.r = (lo, hi)
+
+    def value_range(self):
+        return self.r
+
+
+def _coarse_said(points, lo, hi):
+    import warnings
+
+    from rcq.options import RaycastOptions
+    from rcq.renderer import _warn_coarse_table
+
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        _warn_coarse_table(_Range(lo, hi), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
+    return [str(w.message) for w in said if "order='preintegrated' tabulates" in str(w.message)]
+
+
+_NEAR_STEP = "0 0 0 0 0; 0.5 0 0 0 0; 0.501 1 1 1 0.8; 1 1 1 1 0.8"
+_RAMP = "0 0 0 0 0; 0.5 1 0.5 0.2 0.5; 1 0.2 0.4 1 0.2"  # (test_review248's)
+
+
+@pytest.mark.parametrize("points, lo, hi, warns", [
+    (_NEAR_STEP, 0.0, 1.0, False),  # review255's case: the TF's own span is the data's range
+    (_NEAR_STEP, 0.0, 1e4, False),  # a spike too, but the ramp stays too sharp over [0, 1] alone
+    (_NEAR_STEP, 0.2, 0.9, False),  # data inside the TF's span: clipped, the same range
+    (_RAMP, 0.0, 1e4, True),  # review248's true case: 0.2 entries across [0, 0.5] over [0, 1e4], 4096 over [0, 1]
+    (_RAMP, 0.0, 1e3, True),  # 2 entries (review248: 0.096 off)
+    (_RAMP, 0.0, 1.0, False),
+])
+def test_coarse_table_warns_only_where_the_range_is_the_cause(points, lo, hi, warns):
+    """review255: a TF with a ramp 0.001 wide (opacity 0 to 0.8 from 0.5 to 0.501) over data of the TF's own range
+    [0, 1] was told "the data's values beyond the TF's points stretch the table: use order='post'": 4096 entries
+    over [0, 1] give the ramp 4.1, whatever the range, and post rendered test_review248's blob (no spike) 11x
+    farther from the converged image (0.0498 against the table's 0.0044 at f = 2). Now the warning comes where the
+    table over the TF's own span ([first point, last point] within the data's range) would meet the rule and the
+    data's range breaks it; review248's spike (data [0, 1e4] under a ramp over [0, 1]) still warns."""
+    said = _coarse_said(points, lo, hi)
+    assert bool(said) == warns, said
+    if warns:
+        assert "order='post'" in said[0] and f"[{lo:g}, {hi:g}]" in said[0]
