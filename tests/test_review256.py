@@ -174,3 +174,14 @@ def test_coarse_table_warns_only_where_the_range_is_the_cause(points, lo, hi, wa
     assert bool(said) == warns, said
     if warns:
         assert "order='post'" in said[0] and f"[{lo:g}, {hi:g}]" in said[0]
+
+
+def test_area_draws_docstring_has_theta_not_a_tab():
+    """review255: area_draw's docstring read ``\\cos<TAB>heta_e`` (a ``\\t`` typed into the file as a TAB): the
+    source holds no TAB now and the docstring reads ``\\cos\\theta_e``."""
+    import inspect
+
+    from rcq.march import scatter
+
+    assert "\t" not in inspect.getsource(scatter)
+    assert "\\cos\\theta_e" in scatter.area_draw.__doc__

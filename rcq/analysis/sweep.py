@@ -514,28 +514,20 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     # against the one reference, of the scene's TF: the other TFs' "errors" (0.20 to 0.34 at every f, not falling
     # with it) were the distance between two pictures, charted as the speed against error of each. Said, not
     # refused: one reference for every value may be what is meant (the orders against post's image)
+    # review248: the same for a scene's <default> that fills such an option (iso.xml's lo, tf_lo's) or what the
+    # scene holds (absorb.xml's scale): --param lo=45,49.5 said nothing where --param tf_lo=45,49.5 warned (one
+    # warning for both, the default's saying what it fills: review255)
+    fills = drawn_defaults(scene_path, DRAWN) if reference else {}
     for n, values in params:
-        if reference and n in DRAWN and n not in reference:
+        if reference and n not in reference and (n in DRAWN or n in fills):
             listed = ",".join(str(v) for v in values)
+            filled = f"fills {' and '.join(fills[n])}, which " if n not in DRAWN else ""
             warnings.warn(
-                f"sweep: --param {n}={listed} changes what is drawn, and --reference does not set {n!r}: the one "
-                f"reference renders the scene's own {n}, and every image is measured against it, so the error of "
+                f"sweep: --param {n}={listed} {filled}changes what is drawn, and --reference does not set {n!r}: the "
+                f"one reference renders the scene's own {n}, and every image is measured against it, so the error of "
                 f"the images of another {n} is the difference between two pictures, not their sampling's (it does "
                 f"not fall with samples_per_voxel); for each {n}'s own error run a sweep per value with --reference "
                 f"{n}=VALUE, or give --reference {n}=... to measure them all against that one", stacklevel=2)
-    # review248: the same for a scene's <default> that fills such an option (iso.xml's lo, tf_lo's) or what the
-    # scene holds (absorb.xml's scale): --param lo=45,49.5 said nothing where --param tf_lo=45,49.5 warned
-    fills = drawn_defaults(scene_path, DRAWN) if reference else {}
-    for n, values in params:
-        if n in fills and n not in DRAWN and n not in reference:
-            listed = ",".join(str(v) for v in values)
-            warnings.warn(
-                f"sweep: --param {n}={listed} fills {' and '.join(fills[n])}, which changes what is drawn, and "
-                f"--reference does not set {n!r}: the one reference renders the scene's own {n}, and every image is "
-                f"measured against it, so the error of the images of another {n} is the difference between two "
-                f"pictures, not their sampling's (it does not fall with samples_per_voxel); for each {n}'s own error "
-                f"run a sweep per value with --reference {n}=VALUE, or give --reference {n}=... to measure them all "
-                "against that one", stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:

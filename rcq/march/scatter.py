@@ -893,7 +893,7 @@ def area_draw(emitters, g, seed, active):
     emitter sampling draws one: ``[(w, weight, t_max), ...]``, w towards the point, t_max its distance, weight
     :math:`p(\omega_i, w)\,L_e\,/\,q(w)` (``sample_direction``'s value, the radiance over the pdf in solid angle,
     0 behind a one-sided emitter), so that the area light's source is albedo times the sum of weight times the
-    shadow transmittance up to the point: an unbiased estimate of :math:`\int_A p L_e T \cos	heta_e / r^2\,dA`.
+    shadow transmittance up to the point: an unbiased estimate of :math:`\int_A p L_e T \cos\theta_e / r^2\,dA`.
     Each sample's numbers from :func:`sample_rng` of the ray's seed xor :data:`AREA_STREAM`."""
     seed = mi.UInt64(seed) ^ mi.UInt64(AREA_STREAM)
 
