@@ -732,7 +732,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             lamps = [k for k in asked if k.split(".", 1)[0] in lit]
             raise OptionError(
                 f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
-                + ("in reverse mode " if lamps else "")
+                + ("in reverse mode " if len(lamps) == len(asked) else "")
                 + "(it would leave their gradient 0, whether or not the image depends on them)"
                 + (f"; an area light's parameters ({', '.join(map(repr, lamps))}: its shape lights the medium "
                    "by single scattering) are derived in forward mode alone (dr.forward_to / render_forward), "
