@@ -173,7 +173,10 @@ def test_single_scattering_of_a_spot_light_is_volpaths():
     SpotLight"). Now the spot is a point light times Mitsuba's falloff (``src/emitters/spot.cpp``): image
     mean (16x16, 16 spp, f = 8) within 1 % and 5 standard errors of volpath at max_depth 2 (measured: raycast
     0.008264 against volpath 0.008294 +- 0.000018 at 4 x 1024 spp, the same -0.36 % as the point light at the
-    spot's place, 0.009333 against 0.009367; the default cone 0.00901 against 0.00903; a spot inside the
+    spot's place, 0.009333 against 0.009367, both the pixel noise of raycast's one 16-spp render at seed 1
+    (review250: the same pixel samples for both, 0.22 % over seeds; at 8 x 256 spp raycast's spot gives 0.0082921
+    +- 0.0000028, 0.34 % above its seed-1 render, and the point light -0.006 % +- 0.05 % of volpath); the
+    default cone 0.00901 against 0.00903; a spot inside the
     medium, the pixels away from the light: 0.0018485 against 0.0018506 +- 0.000013); a spot whose cone
     misses the volume lights nothing (0 exactly), and a spot with a projected texture is refused, naming it."""
     from rcq.errors import SceneError

@@ -17,6 +17,23 @@ source J is treated as constant over a segment, so the compositor's
 :math:`T_i(1-e^{-\tau_i})J_i` is the segment's exact contribution for
 constant J and :math:`\sigma_t`. Multiple scattering is not modelled.
 
+**The quadrature's error** (review250). Both marches take each segment's
+midpoint. A shadow ray's optical depth at the step :math:`h_s = h/f_s` is off
+by at most :math:`\frac{h_s^2}{8}\,\mathrm{TV}(\sigma')` along it (on either
+side of a segment's midpoint the integrand's departure from its tangent there
+is at most the distance times :math:`\sigma'`'s variation; the trilinear
+field's kinks at the cells' faces count in it), and for a smooth
+:math:`\sigma` the composite rule's leading term is
+:math:`-\frac{h_s^2}{24}[\sigma'(t_1) - \sigma'(t_0)]`: O(h^2) either way. The
+camera march's source, taken at a segment's middle, loses about
+:math:`x^2/8` (x the step's optical depth, :func:`rcq.renderer.scatter_step_error`).
+On test_review52's 16^3 blob (scale 4, a point light) the image is +0.018 %
+off at the default ``shadow_samples_per_voxel`` 2 (+0.0044 % at 4, each halving
+of the step a quarter of the error) and -0.016 % at ``samples_per_voxel`` 2
+(-0.002 % at 8); against volpath, with both sides' standard errors below
+0.05 %, it agrees at every rate under point, directional and ``sunsky`` light
+(tests/test_review250.py; BENCHMARKS.md, "review250").
+
 **Where a shadow ray leaves the medium.** As in volpath: where it leaves the
 medium's shape, within the medium's world-axis-aligned box
 (:mod:`rcq.march.extent`); a non-convex shape may be re-entered. When the

@@ -1,0 +1,177 @@
+"""Review 250: physical mode's single scattering against volpath under a point light and ``sunsky``: the recorded
+gaps (-0.36 % for point and spot lights in test_review52; 0.3-0.4 % under sunsky, 4 standard errors, in the
+session's notes) measured again with standard errors below 0.05 % on both sides, and the quadrature's error
+derived and measured (BENCHMARKS.md, "review250")."""
+
+import math
+import warnings
+
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+
+#: test_review52's blob: a 16^3 Gaussian on the grid's unit cube, exp(-r^2/0.08), in a cube on [-1, 1]^3
+_Z, _Y, _X = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+BLOB = np.exp(-(_X ** 2 + _Y ** 2 + _Z ** 2) / 0.08)
+SCALE = 4.0
+LIGHT = np.array([2.0, 2.5, 1.5])
+#: the voxel length h (world units): 2 / 16
+H = 0.125
+
+
+def _scene(integrator, light="point", film=16):
+    d = {"type": "scene", "integrator": integrator,
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": SCALE,
+                               "sigma_t": {"type": "gridvolume",
+                                           "data": mi.TensorXf(BLOB.astype(np.float32)[..., None]),
+                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": film, "height": film, "rfilter": {"type": "box"}}}}
+    if light == "point":
+        d["light"] = {"type": "point", "position": LIGHT.tolist(), "intensity": {"type": "rgb", "value": [10] * 3}}
+    else:  # sunsky's sun alone
+        d["sky"] = {"type": "sunsky", "sky_scale": 0.0}
+    return mi.load_dict(d)
+
+
+def _raycast(f, fs, spp, seed, light="point", film=16):
+    sc = _scene({"type": "raycast", "samples_per_voxel": f, "shadow_samples_per_voxel": fs, "termination": 0.0},
+                light, film)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return float(np.array(mi.render(sc, spp=spp, seed=seed), np.float64).mean())
+
+
+def _trilinear(p):
+    """NumPy twin of the gridvolume's lookup (scale times the trilinear blob), at world points p (..., 3): cell
+    centred samples at (i + 0.5) / 16 of the unit cube, clamped at the border."""
+    u = (p + 1.0) / 2.0 * 16 - 0.5
+    i0 = np.clip(np.floor(u), 0, 15).astype(int)
+    i1 = np.minimum(i0 + 1, 15)
+    w = np.clip(u - i0, 0.0, 1.0)
+    out = 0.0
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                iz = (i0, i1)[cz][..., 2]
+                iy = (i0, i1)[cy][..., 1]
+                ix = (i0, i1)[cx][..., 0]
+                wt = ((w[..., 2] if cz else 1 - w[..., 2]) * (w[..., 1] if cy else 1 - w[..., 1])
+                      * (w[..., 0] if cx else 1 - w[..., 0]))
+                out = out + wt * BLOB[iz, iy, ix]
+    return SCALE * out
+
+
+def _shadow_tv_max(n=10, step=H / 64):
+    r"""The largest total variation of :math:`\sigma'(t)` along the shadow rays from an n^3 lattice of points in the
+    cube to the point light, up to where they leave it (finite differences at ``step``)."""
+    g = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    w = LIGHT - pts
+    w /= np.linalg.norm(w, axis=1)[:, None]
+    with np.errstate(divide="ignore"):  # the exit of the box [-1, 1]^3 along w
+        t_exit = np.min(np.where(w > 0, (1.0 - pts) / w, (-1.0 - pts) / w), axis=1)
+    t = np.arange(0.0, float(t_exit.max()) + step, step)
+    inside = t[None, :] <= t_exit[:, None]
+    sig = _trilinear(pts[:, None, :] + t[None, :, None] * w[:, None, :])
+    d = np.diff(sig, axis=1) / step
+    jumps = np.abs(np.diff(d, axis=1)) * inside[:, 2:]
+    return float(jumps.sum(axis=1).max())
+
+
+def test_the_shadow_marchs_error_is_the_midpoint_rules_h_squared_within_its_bound():
+    r"""The shadow march's quadrature, derived and measured (the error test_review52 put its -0.36 % down to,
+    never checked).
+
+    The march's optical depth :math:`\tau_h` sums :math:`\sigma` at the midpoints of segments of length
+    :math:`h_s = h/f_s`. On a segment :math:`[s, e]` of midpoint m, :math:`\int(\sigma(t) - \sigma(m))\,dt =
+    \int(\sigma(t) - \sigma(m) - c\,(t - m))\,dt` for any c (the linear term integrates to 0); with c =
+    :math:`\sigma'(m)` the integrand is at most :math:`|t - m|` times the total variation of :math:`\sigma'` on
+    that side of m, so the segment's error is at most :math:`h_s^2/8` times :math:`\sigma'`'s variation over it
+    (kinks of the trilinear field at the cells' faces included), and the ray's
+
+    .. math:: |\tau_h - \tau| \le \frac{h_s^2}{8}\,\mathrm{TV}(\sigma'),
+
+    O(h^2) (for a smooth :math:`\sigma` the composite rule's leading term is :math:`-\frac{h_s^2}{24}
+    [\sigma'(e) - \sigma'(s)]`, the same order). The camera march's samples being the same at every shadow rate
+    (camera f = 32, one seed: the same pixel samples), the image's change is a non-negative mix of
+    :math:`T_h/T - 1 = e^{-(\tau_h - \tau)} - 1`, so :math:`|I_h/I - 1| \le e^{B} - 1`, B the bound's largest
+    over the shadow rays (taken here from a 10^3 lattice of points to the light, on a NumPy twin of the
+    trilinear lookup). Measured (4 spp): 0.072 %, 0.018 %, 0.0044 %, 0.0010 % at f_s = 1, 2, 4, 8 against
+    f_s = 32 (ratios 4.0 each: h^2), far inside the bounds (TV = 35 a world unit, B = 1.9 % at f_s = 2; the
+    rays' errors, of both signs, average out over the image). At the default f_s = 2 the shadow march's share
+    of the gap is +0.018 % of the image: not the -0.36 % recorded."""
+    fs_list = (1, 2, 4, 8)
+    ref = _raycast(32, 32, 4, 7)
+    d = {fs: _raycast(32, fs, 4, 7) / ref - 1.0 for fs in fs_list}
+    for fs in fs_list[:-1]:  # h^2: each halving of the step divides the error by 4 (the reference's own 1/1024 off)
+        want = (1 / fs ** 2 - 1 / 32 ** 2) / (1 / (2 * fs) ** 2 - 1 / 32 ** 2)
+        assert abs(d[fs] / d[2 * fs] / want - 1.0) < 0.1, (fs, d)
+    tv = 1.1 * _shadow_tv_max()  # (differences at h/64 read the variation from below: 34.67, at h/256 35.40)
+    for fs in fs_list:
+        bound = math.expm1((H / fs) ** 2 / 8 * tv) + math.expm1((H / 32) ** 2 / 8 * tv)
+        assert abs(d[fs]) <= bound, (fs, d[fs], bound, tv)
+    assert 0.0 < d[2] < 3e-4, d  # the default rate's share: +0.017 %, brighter (the light's side of the blob)
+
+
+def test_the_camera_marchs_step_error_falls_with_the_step():
+    r"""The camera march's part at shadow rate 1 (camera f = 1..32 against f = 64, one seed): its source is
+    taken at each segment's middle and its own depth by the midpoint rule, both O(h^2) per unit length
+    (review132's :math:`1 - \mathrm{sech}(x/2) \approx x^2/8`, x the step's optical depth, at most
+    :math:`\sigma_{max} h/f` = 0.25 here at f = 2: a bound of 0.78 %). Measured (4 spp) -0.016 %, -0.0067 %, -0.0020 %,
+    -0.00035 % at f = 2, 4, 8, 16 (an h^4 term shows below f = 8: the ratio over two octaves, 4 to 16, is 18);
+    at test_review52's f = 8 -0.002 %: not the -0.36 % either."""
+    from rcq.renderer import scatter_step_error
+
+    ref = _raycast(64, 1, 4, 7)
+    d = {f: _raycast(f, 1, 4, 7) / ref - 1.0 for f in (2, 4, 8, 16)}
+    assert all(abs(d[f]) <= scatter_step_error(SCALE * H / f) for f in d), d
+    assert abs(d[2]) > abs(d[4]) > abs(d[8]) > abs(d[16]), d
+    assert abs(d[4]) / abs(d[16]) > 8.0, d  # at least h^1.5 over two octaves (h^2 gives 16)
+    assert abs(d[8]) < 1e-4, d
+
+
+def _agreement(light, f, fs, vp_passes, vp_spp, rc_passes, rc_spp):
+    vp_scene = _scene({"type": "volpath", "max_depth": 2}, light)
+    vp = [np.array(mi.render(vp_scene, spp=vp_spp, seed=100 + k), np.float64).mean() for k in range(vp_passes)]
+    rc = [_raycast(f, fs, rc_spp, k, light) for k in range(rc_passes)]
+    m, r = np.mean(vp), np.mean(rc)
+    se = math.hypot(np.std(vp, ddof=1) / math.sqrt(vp_passes), np.std(rc, ddof=1) / math.sqrt(rc_passes)) / m
+    return r / m - 1.0, se
+
+
+def test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error():
+    """test_review52's scene and rates (a point light at (2, 2.5, 1.5), f = 8, the shadow march at its default
+    2): it recorded raycast 0.009333 against volpath 0.009367 (-0.36 %) and put it down to the shadow march.
+    That raycast figure was one render of 16 spp, whose image mean carries its own pixel-sampling noise: 0.223 %
+    over 32 seeds (seed 1 is 0.33 % below the 32 seeds' mean), which the check's standard error (volpath's
+    alone) left out. With both sides' noise counted and below 0.05 %: raycast 4 x 256 spp against volpath
+    24 x 4096 spp, -0.006 % +- 0.051 % (f = 8, shadow 2), -0.022 % +- 0.051 % (8 / 8), -0.020 % (2 / 2)
+    (BENCHMARKS.md, "review250"). Here 16 x 256 against 12 x 4096: the gap within 4 standard errors, and the
+    old -0.36 % outside them."""
+    gap, se = _agreement("point", 8, 2, 12, 4096, 16, 256)
+    print(f"point light: gap {gap:+.5f} +- {se:.5f}")
+    assert se < 8.5e-4, se  # (expected 0.06 %: volpath's 0.055 %, raycast's 0.023 %)
+    assert abs(gap) < 4 * se, (gap, se)
+    assert 0.0036 > 4 * se, se  # the recorded gap would fail this check
+
+
+def test_sunskys_sun_scatters_as_in_volpath_to_its_standard_error():
+    """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 46 degrees up),
+    the blob, albedo 0.8: the gap recorded under sunsky (0.3-0.4 % low, 4 standard errors) is not there at
+    f = 8, shadow 2: raycast 8 x 256 spp 0.01280363 +- 0.000004 against volpath 24 x 4096 spp 0.01280264 +-
+    0.000004, +0.008 % +- 0.045 % (shadow 8: -0.012 %; sky alone and sun and sky: BENCHMARKS.md, "review250").
+    Both integrators take the sun through Mitsuba's own ``sample_direction`` and ``pdf_direction`` (the balance
+    heuristic with the phase function's samples), so they share sunsky's float32 disc: its pdf's solid angle
+    (6.8535e-5 sr) is 0.51 % below the disc where its ``eval`` is non-zero (6.889e-5 sr; the cosine of the
+    0.268-degree half-aperture is 183 float32 ulps below 1), and both read the sun 0.5 % below the integral of
+    its own ``eval``: a float64 twin integrating ``eval`` would see that, volpath does not. Here 16 x 256 spp
+    against 12 x 4096: within 4 standard errors (about 0.05 %)."""
+    gap, se = _agreement("sun", 8, 2, 12, 4096, 16, 256)
+    print(f"sunsky's sun: gap {gap:+.5f} +- {se:.5f}")
+    assert se < 7e-4, se  # (expected 0.05 %: volpath's 0.045 %, raycast's 0.022 %)
+    assert abs(gap) < 4 * se, (gap, se)
+    assert 0.003 > 4 * se, se  # the recorded 0.3 % would fail this check
