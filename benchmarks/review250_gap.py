@@ -4,6 +4,7 @@ standard errors of both sides; and the quadrature's order (raycast against itsel
 
     PYTHONPATH=. python benchmarks/review250_gap.py --variant llvm_ad_rgb [--lights point,dir,sun,sky,sunsky]
         [--rates 2:2,8:2,8:8,32:32] [--vp-passes 24] [--rc-passes 8] [--order] [--out FILE]
+        [--albedo 0.8] [--scale 4] [--g 0] [--env-samples 1] [--hour 15]
 
 The scene: test_review52's 16^3 Gaussian blob (exp(-r^2/0.08) on the grid's unit cube, scale 4, albedo 0.8,
 isotropic) in a cube on [-1, 1]^3, camera at (0.9, 1.1, 3.4) looking at the centre, 16x16, box filter. volpath:
@@ -26,6 +27,9 @@ p.add_argument("--lights", default="point,dir,sun,sky,sunsky")
 p.add_argument("--rates", default="2:2,8:2,8:8,32:32")
 p.add_argument("--albedo", type=float, default=0.8)
 p.add_argument("--scale", type=float, default=4.0)
+p.add_argument("--g", type=float, default=0.0, help="the medium's HG g (0: isotropic)")
+p.add_argument("--env-samples", type=int, default=1)
+p.add_argument("--hour", type=float, default=15.0, help="sunsky's hour (Mitsuba's default date and place)")
 p.add_argument("--vp-passes", type=int, default=24)
 p.add_argument("--rc-passes", type=int, default=8)
 p.add_argument("--order", action="store_true")
@@ -47,6 +51,7 @@ def scene(integrator, light, albedo=a.albedo, scale=a.scale):
     d = {"type": "scene", "integrator": integrator,
          "cube": {"type": "cube", "bsdf": {"type": "null"},
                   "interior": {"type": "heterogeneous", "albedo": albedo, "scale": scale,
+                               **({"phase": {"type": "hg", "g": a.g}} if a.g else {}),
                                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(blob),
                                            "to_world": T().translate([-1, -1, -1]).scale(2)}}},
          "sensor": {"type": "perspective", "fov": 40,
@@ -58,7 +63,7 @@ def scene(integrator, light, albedo=a.albedo, scale=a.scale):
         d["light"] = {"type": "directional", "direction": [-0.5, -0.8, -0.3], "irradiance": {"type": "rgb",
                                                                                              "value": [1] * 3}}
     else:
-        env = {"type": "sunsky"}
+        env = {"type": "sunsky", "hour": a.hour}
         if light == "sky":
             env["sun_scale"] = 0.0
         if light == "sun":
@@ -80,13 +85,14 @@ for light in a.lights.split(","):
     for rate in a.rates.split(","):
         f, fs = (float(v) for v in rate.split(":"))
         t = time.time()
-        rc = scene({"type": "raycast", "samples_per_voxel": f, "shadow_samples_per_voxel": fs, "termination": 0.0},
-                   light)
+        rc = scene({"type": "raycast", "samples_per_voxel": f, "shadow_samples_per_voxel": fs, "termination": 0.0,
+                    "env_samples": a.env_samples}, light)
         r, rse = mean_se(rc, 256, range(a.rc_passes))
         gap, gse = (r / m - 1) * 100, np.hypot(se / m, rse / m) * 100
         print(f"  f {f:g} / shadow {fs:g}: {r:.7g} +- {rse:.2g}  gap {gap:+.3f} % +- {gse:.3f} (z {gap / gse:+.1f})"
               f" [{time.time() - t:.0f} s]", flush=True)
-        rows.append(dict(light=light, f=f, fs=fs, volpath=m, volpath_se=se, raycast=r, raycast_se=rse, gap_pct=gap,
+        rows.append(dict(light=light, f=f, fs=fs, albedo=a.albedo, scale=a.scale, g=a.g, env_samples=a.env_samples,
+                         hour=a.hour, volpath=m, volpath_se=se, raycast=r, raycast_se=rse, gap_pct=gap,
                          gap_se_pct=gse))
 
 if a.order:

@@ -160,13 +160,13 @@ def test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error():
 
 
 def test_sunskys_sun_scatters_as_in_volpath_to_its_standard_error():
-    """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 46 degrees up),
+    """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 44 degrees up),
     the blob, albedo 0.8: the gap recorded under sunsky (0.3-0.4 % low, 4 standard errors) is not there at
     f = 8, shadow 2: raycast 8 x 256 spp 0.01280363 +- 0.000004 against volpath 24 x 4096 spp 0.01280264 +-
     0.000004, +0.008 % +- 0.045 % (shadow 8: -0.012 %; sky alone and sun and sky: BENCHMARKS.md, "review250").
     Both integrators take the sun through Mitsuba's own ``sample_direction`` and ``pdf_direction`` (the balance
     heuristic with the phase function's samples), so they share sunsky's float32 disc: its pdf's solid angle
-    (6.8535e-5 sr) is 0.51 % below the disc where its ``eval`` is non-zero (6.889e-5 sr; the cosine of the
+    (6.8535e-5 sr) is 0.49 % below the disc where its ``eval`` is non-zero (6.8875e-5 sr; the cosine of the
     0.268-degree half-aperture is 183 float32 ulps below 1), and both read the sun 0.5 % below the integral of
     its own ``eval``: a float64 twin integrating ``eval`` would see that, volpath does not. Here 16 x 256 spp
     against 12 x 4096: within 4 standard errors (about 0.05 %)."""
@@ -175,3 +175,43 @@ def test_sunskys_sun_scatters_as_in_volpath_to_its_standard_error():
     assert se < 7e-4, se  # (expected 0.05 %: volpath's 0.045 %, raycast's 0.022 %)
     assert abs(gap) < 4 * se, (gap, se)
     assert 0.003 > 4 * se, se  # the recorded 0.3 % would fail this check
+
+
+def test_sunskys_sun_is_sampled_over_a_disc_half_a_percent_smaller_than_its_eval():
+    """Why a twin that integrates ``sunsky``'s ``eval`` over the sun would read 0.5 % above raycast and volpath
+    alike (both sample the sun with Mitsuba's ``sample_direction`` and weigh by its pdf): in Mitsuba 3.9.1's
+    float32 sun (aperture 0.5358 degrees, the cosine of its half, 1 - 1.09e-5, 183 float32 ulps below 1) the
+    pdf is uniform over 6.8535e-5 sr, while ``eval`` (and ``pdf_direction``) are non-zero over 6.8875e-5 sr
+    (their edge blurred by the float32 dot product, from 0.2675 to 0.2688 degrees); the float64 cone of the
+    half-aperture is 6.8683e-5. So E[L/pdf] = L x 6.8535e-5, 0.49 % below L times eval's disc (a Monte Carlo of
+    raycast's sun directions, 2^24 of them, against a quadrature of eval: 0.497 % below). Measured here on
+    rings of 2^14 directions each, 0.26 to 0.27 degrees from the sun's centre (inside 0.26 every direction is
+    on the disc)."""
+    import drjit as dr
+
+    env = mi.load_dict({"type": "sunsky", "sky_scale": 0.0})
+    n = 1 << 14
+    u = (np.arange(n) + 0.5) / n
+    ds, _ = env.sample_direction(dr.zeros(mi.Interaction3f, n), mi.Point2f(u, np.roll(u, 7)), True)
+    pdf = np.array(ds.pdf, np.float64)
+    assert np.all(pdf == pdf[0]), (pdf.min(), pdf.max())
+    sun = np.array(mi.traverse(env)["sun_direction"], np.float64).ravel()
+    sun /= np.linalg.norm(sun)
+    a = np.cross(sun, [0.0, 0.0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(sun, a)
+    t0, t1, m = math.radians(0.26), math.radians(0.27), 200
+    phi = (np.arange(n) + 0.5) / n * 2 * np.pi
+    ring = np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b
+    rim = 0.0
+    for t in t0 + (np.arange(m) + 0.5) / m * (t1 - t0):
+        d = (math.cos(t) * sun + math.sin(t) * ring).astype(np.float32)
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.wi = mi.Vector3f(-d[:, 0], -d[:, 1], -d[:, 2])
+        si.t = dr.inf
+        lit = np.array(env.eval(si), np.float64)[0] > 0.0
+        rim += lit.mean() * 2 * np.pi * math.sin(t) * (t1 - t0) / m
+    disc = 2 * np.pi * (1 - math.cos(t0)) + rim
+    assert abs(1.0 / pdf[0] / 6.8535e-5 - 1.0) < 1e-3, 1.0 / pdf[0]
+    print(f"disc {disc:.6g} sr, 1/pdf {1.0 / pdf[0]:.6g} sr: {(disc * pdf[0] - 1.0) * 100:.3f} %")
+    assert 0.003 < disc * pdf[0] - 1.0 < 0.007, (disc, 1.0 / pdf[0])
