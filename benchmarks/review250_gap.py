@@ -81,7 +81,10 @@ rows = []
 for light in a.lights.split(","):
     t = time.time()
     m, se = mean_se(scene({"type": "volpath", "max_depth": 2}, light), 4096, range(100, 100 + a.vp_passes))
-    print(f"{light}: volpath {m:.7g} +- {se:.2g} ({se / m * 100:.3f} %) [{time.time() - t:.0f} s]", flush=True)
+    print(f"{light}: volpath {m:.7g} +- {se:.2g} [{time.time() - t:.0f} s]", flush=True)
+    if m == 0.0:  # (albedo 0 under sunsky: this view's background is the black ground below the horizon)
+        print("  volpath's image is 0: no gap to take", flush=True)
+        continue
     for rate in a.rates.split(","):
         f, fs = (float(v) for v in rate.split(":"))
         t = time.time()

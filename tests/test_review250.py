@@ -8,6 +8,7 @@ import warnings
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 T = mi.ScalarTransform4f
 
@@ -159,6 +160,7 @@ def test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error():
     assert 0.0036 > 4 * se, se  # the recorded gap would fail this check
 
 
+@pytest.mark.slow  # (12 x 4096 spp of volpath under the sun: 100 to 300 s on the shared 2-core machine)
 def test_sunskys_sun_scatters_as_in_volpath_to_its_standard_error():
     """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 44 degrees up),
     the blob, albedo 0.8: the gap recorded under sunsky (0.3-0.4 % low, 4 standard errors) is not there at
