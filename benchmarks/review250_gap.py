@@ -30,6 +30,7 @@ p.add_argument("--scale", type=float, default=4.0)
 p.add_argument("--g", type=float, default=0.0, help="the medium's HG g (0: isotropic)")
 p.add_argument("--env-samples", type=int, default=1)
 p.add_argument("--hour", type=float, default=15.0, help="sunsky's hour (Mitsuba's default date and place)")
+p.add_argument("--dir-from-sun", action="store_true", help="the directional light from sunsky's sun at --hour")
 p.add_argument("--vp-passes", type=int, default=24)
 p.add_argument("--rc-passes", type=int, default=8)
 p.add_argument("--order", action="store_true")
@@ -60,8 +61,11 @@ def scene(integrator, light, albedo=a.albedo, scale=a.scale):
     if light == "point":
         d["light"] = {"type": "point", "position": [2.0, 2.5, 1.5], "intensity": {"type": "rgb", "value": [10] * 3}}
     elif light == "dir":
-        d["light"] = {"type": "directional", "direction": [-0.5, -0.8, -0.3], "irradiance": {"type": "rgb",
-                                                                                             "value": [1] * 3}}
+        w = [-0.5, -0.8, -0.3]
+        if a.dir_from_sun:
+            sky = mi.load_dict({"type": "sunsky", "hour": a.hour})
+            w = [-float(c) for c in np.array(mi.traverse(sky)["sun_direction"]).ravel()]
+        d["light"] = {"type": "directional", "direction": w, "irradiance": {"type": "rgb", "value": [1] * 3}}
     else:
         env = {"type": "sunsky", "hour": a.hour}
         if light == "sky":

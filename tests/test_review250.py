@@ -162,8 +162,8 @@ def test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error():
 
 @pytest.mark.slow  # (12 x 4096 spp of volpath under the sun: 100 to 300 s on the shared 2-core machine)
 def test_sunskys_sun_scatters_as_in_volpath_to_its_standard_error():
-    """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 44 degrees up),
-    the blob, albedo 0.8: the gap recorded under sunsky (0.3-0.4 % low, 4 standard errors) is not there at
+    """``sunsky``'s sun alone (its sky_scale 0; Mitsuba 3.9.1's default date and place, the sun 46 degrees above
+    its horizon), the blob, albedo 0.8: the gap recorded under sunsky (0.3-0.4 % low, 4 standard errors) is not there at
     f = 8, shadow 2: raycast 8 x 256 spp 0.01280363 +- 0.000004 against volpath 24 x 4096 spp 0.01280264 +-
     0.000004, +0.008 % +- 0.045 % (shadow 8: -0.012 %; sky alone and sun and sky: BENCHMARKS.md, "review250").
     Both integrators take the sun through Mitsuba's own ``sample_direction`` and ``pdf_direction`` (the balance
@@ -217,3 +217,39 @@ def test_sunskys_sun_is_sampled_over_a_disc_half_a_percent_smaller_than_its_eval
     assert abs(1.0 / pdf[0] / 6.8535e-5 - 1.0) < 1e-3, 1.0 / pdf[0]
     print(f"disc {disc:.6g} sr, 1/pdf {1.0 / pdf[0]:.6g} sr: {(disc * pdf[0] - 1.0) * 100:.3f} %")
     assert 0.003 < disc * pdf[0] - 1.0 < 0.007, (disc, 1.0 / pdf[0])
+
+
+def test_a_low_sunsky_suns_sampled_directions_weigh_what_volpaths_do():
+    r"""A user renders the blob (scale 16, HG g = 0.7) under ``sunsky`` at hour 18.5, the sun 4.5 degrees above its
+    horizon: raycast read the sun's scattered light 0.22 % +- 0.06 % below volpath (z -3.8; f = 8, shadow 2,
+    8 x 256 spp against 8 x 4096; the whole sunsky -0.18 % +- 0.04 %, z -4.2, and -0.22 % at shadow 8: no
+    quadrature's, a directional light along the same sun 0.015 % +- 0.055 %). Mitsuba 3.9.1's sun returns its
+    radiance over the pdf for every direction its ``sample_direction`` draws, while its float32 ``eval`` is 0 on
+    0.26 % of them there (0.002 % at hour 15), and raycast took ``eval`` at the sampled direction; volpath's
+    emitter sampling takes the returned weight. Now raycast takes it too
+    (:data:`rcq.march.scatter.EMITTER_WEIGHT`): the sun 0.046 % +- 0.059 % of volpath.
+
+    Checked here on the environment's directions themselves (env_samples 1: one from HG, one from the sun,
+    balance heuristic) at one point, 2^20 of them: their weights' mean against :math:`E[p\,W_e]` of the same
+    sun samples, :math:`W_e` Mitsuba's weight and p a NumPy twin of HG (the balance heuristic's
+    :math:`p_e/(p_p + p_e)` differs from 1 by :math:`p_p/p_e` < 1e-3 and the HG samples put back about as much).
+    Before: 0.99737 (the lost 0.26 %); now 1.000003."""
+    import drjit as dr
+
+    from rcq.march import scatter
+    from rcq.optics.phase import hg_ref
+
+    env = mi.load_dict({"type": "sunsky", "sky_scale": 0.0, "hour": 18.5})
+    n, g = 1 << 20, 0.7
+    rng = np.random.default_rng(5)
+    u = rng.random((n, 4)).astype(np.float32)
+    pairs = iter([mi.Point2f(u[:, 0], u[:, 1]), mi.Point2f(u[:, 2], u[:, 3])])
+    wi = np.array([0.9, 1.1, 3.4]) / np.linalg.norm([0.9, 1.1, 3.4])
+    W = mi.Vector3f(*(dr.full(mi.Float, float(c), n) for c in wi))
+    out = scatter.env_directions(env, W, mi.Point3f(0.0, 0.0, 0.0), g, lambda: next(pairs), 1, mi.Bool(True))
+    got = sum(np.array(w, np.float64) for _, w in out).mean(axis=1)
+    ds, w_e = env.sample_direction(dr.zeros(mi.Interaction3f, n), mi.Point2f(u[:, 2], u[:, 3]), True)
+    p = hg_ref(np.array(ds.d, np.float64).T @ wi, g)
+    want = (p * np.array(w_e, np.float64)).mean(axis=1)
+    print("got / want", got / want)
+    assert np.all(np.abs(got / want - 1.0) < 1e-3), (got, want, got / want)

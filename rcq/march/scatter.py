@@ -799,6 +799,14 @@ def ray_seed(sampler, active):
     return (hi << 32) | lo
 
 
+#: an emitter-sampled direction of the environment takes ``sample_direction``'s own weight times its pdf as its
+#: radiance, as volpath's emitter sampling does (review250: Mitsuba 3.9.1's float32 ``sunsky`` sun returns its
+#: radiance for every direction it samples, while its ``eval`` is 0 on 0.26 % of them at hour 18.5, the sun 4.5
+#: degrees above its horizon: raycast read that sun 0.22 % +- 0.06 % below volpath, now +0.05 % +- 0.06 %);
+#: False: ``eval`` at the sampled direction (the code before)
+EMITTER_WEIGHT = True
+
+
 def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool | None = None):
     r"""The environment's K directions and their weights at points ``o``: ``[(w, weight), ...]``.
 
@@ -826,6 +834,13 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
         si.t = dr.inf
         return _color(env.eval(si, active))
 
+    def sampled_radiance(ds, w_e):
+        """The radiance of an emitter-sampled direction: ``sample_direction``'s own weight times its pdf, the
+        value volpath's emitter sampling takes (:data:`EMITTER_WEIGHT`), or ``eval`` there."""
+        if not EMITTER_WEIGHT:
+            return radiance(ds.d)
+        return _color(w_e) * ds.pdf
+
     def env_pdf(w):
         ds = dr.zeros(mi.DirectionSample3f, width)
         ds.d = w
@@ -845,10 +860,10 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
                 weight = radiance(w) * dr.select(pdf > 0.0, w_p, 0.0)
             out.append((w, weight * inv_k))
             if both:
-                ds, _ = env.sample_direction(it, next_2d(), active)
+                ds, w_e = env.sample_direction(it, next_2d(), active)
                 p, pdf = g.eval_pdf(wi, ds.d, o)
                 q = pdf + ds.pdf
-                weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+                weight = sampled_radiance(ds, w_e) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
                 out.append((ds.d, weight * inv_k))
             continue
         w = sample_hg(wi, g, next_2d())
@@ -860,10 +875,10 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
             weight = radiance(w)  # p L / p
         out.append((w, weight * inv_k))
         if both:
-            ds, _ = env.sample_direction(it, next_2d(), active)
+            ds, w_e = env.sample_direction(it, next_2d(), active)
             p = hg(dr.dot(wi, ds.d), g)
             q = p + ds.pdf
-            weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+            weight = sampled_radiance(ds, w_e) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
             out.append((ds.d, weight * inv_k))
     return out
 
