@@ -71,7 +71,9 @@ directions at every march sample, each with its own shadow march:
   samples by the balance heuristic: a direction :math:`\omega` drawn by
   either strategy weighs :math:`p(\omega)L_{env}(\omega)/(p_p(\omega)+p_e(\omega))`.
   A ``constant`` environment is sampled from the phase function alone (its
-  weight :math:`p\,L/p_p = L` is then exact; only visibility varies).
+  weight :math:`p\,L/p_p = L` is then exact; only visibility varies). An
+  emitter-sampled direction's :math:`L_{env}` is ``sample_direction``'s own
+  weight times its pdf, as in volpath (:data:`EMITTER_WEIGHT`, review250).
 
 The random numbers come from the sampler Mitsuba passes to ``sample()``,
 which cannot be called inside the recorded march (its state would have to be
