@@ -17,6 +17,23 @@ source J is treated as constant over a segment, so the compositor's
 :math:`T_i(1-e^{-\tau_i})J_i` is the segment's exact contribution for
 constant J and :math:`\sigma_t`. Multiple scattering is not modelled.
 
+**The quadrature's error** (review250). Both marches take each segment's
+midpoint. A shadow ray's optical depth at the step :math:`h_s = h/f_s` is off
+by at most :math:`\frac{h_s^2}{8}\,\mathrm{TV}(\sigma')` along it (on either
+side of a segment's midpoint the integrand's departure from its tangent there
+is at most the distance times :math:`\sigma'`'s variation; the trilinear
+field's kinks at the cells' faces count in it), and for a smooth
+:math:`\sigma` the composite rule's leading term is
+:math:`-\frac{h_s^2}{24}[\sigma'(t_1) - \sigma'(t_0)]`: O(h^2) either way. The
+camera march's source, taken at a segment's middle, loses about
+:math:`x^2/8` (x the step's optical depth, :func:`rcq.renderer.scatter_step_error`).
+On test_review52's 16^3 blob (scale 4, a point light) the image is +0.018 %
+off at the default ``shadow_samples_per_voxel`` 2 (+0.0044 % at 4, each halving
+of the step a quarter of the error) and -0.016 % at ``samples_per_voxel`` 2
+(-0.002 % at 8); against volpath, with both sides' standard errors below
+0.05 %, it agrees at every rate under point, directional and ``sunsky`` light
+(tests/test_review250.py; BENCHMARKS.md, "review250").
+
 **Where a shadow ray leaves the medium.** As in volpath: where it leaves the
 medium's shape, within the medium's world-axis-aligned box
 (:mod:`rcq.march.extent`); a non-convex shape may be re-entered. When the
@@ -54,7 +71,9 @@ directions at every march sample, each with its own shadow march:
   samples by the balance heuristic: a direction :math:`\omega` drawn by
   either strategy weighs :math:`p(\omega)L_{env}(\omega)/(p_p(\omega)+p_e(\omega))`.
   A ``constant`` environment is sampled from the phase function alone (its
-  weight :math:`p\,L/p_p = L` is then exact; only visibility varies).
+  weight :math:`p\,L/p_p = L` is then exact; only visibility varies). An
+  emitter-sampled direction's :math:`L_{env}` is ``sample_direction``'s own
+  weight times its pdf, as in volpath (:data:`EMITTER_WEIGHT`, review250).
 
 The random numbers come from the sampler Mitsuba passes to ``sample()``,
 which cannot be called inside the recorded march (its state would have to be
@@ -790,6 +809,14 @@ def ray_seed(sampler, active):
     return (hi << 32) | lo
 
 
+#: an emitter-sampled direction of the environment takes ``sample_direction``'s own weight times its pdf as its
+#: radiance, as volpath's emitter sampling does (review250: Mitsuba 3.9.1's float32 ``sunsky`` sun returns its
+#: radiance for every direction it samples, while its ``eval`` is 0 on 0.26 % of them at hour 18.5, the sun 4.5
+#: degrees above its horizon: raycast read that sun 0.22 % +- 0.06 % below volpath, now +0.05 % +- 0.06 %);
+#: False: ``eval`` at the sampled direction (the code before)
+EMITTER_WEIGHT = True
+
+
 def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool | None = None):
     r"""The environment's K directions and their weights at points ``o``: ``[(w, weight), ...]``.
 
@@ -817,6 +844,13 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
         si.t = dr.inf
         return _color(env.eval(si, active))
 
+    def sampled_radiance(ds, w_e):
+        """The radiance of an emitter-sampled direction: ``sample_direction``'s own weight times its pdf, the
+        value volpath's emitter sampling takes (:data:`EMITTER_WEIGHT`), or ``eval`` there."""
+        if not EMITTER_WEIGHT:
+            return radiance(ds.d)
+        return _color(w_e) * ds.pdf
+
     def env_pdf(w):
         ds = dr.zeros(mi.DirectionSample3f, width)
         ds.d = w
@@ -836,10 +870,10 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
                 weight = radiance(w) * dr.select(pdf > 0.0, w_p, 0.0)
             out.append((w, weight * inv_k))
             if both:
-                ds, _ = env.sample_direction(it, next_2d(), active)
+                ds, w_e = env.sample_direction(it, next_2d(), active)
                 p, pdf = g.eval_pdf(wi, ds.d, o)
                 q = pdf + ds.pdf
-                weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+                weight = sampled_radiance(ds, w_e) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
                 out.append((ds.d, weight * inv_k))
             continue
         w = sample_hg(wi, g, next_2d())
@@ -851,10 +885,10 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
             weight = radiance(w)  # p L / p
         out.append((w, weight * inv_k))
         if both:
-            ds, _ = env.sample_direction(it, next_2d(), active)
+            ds, w_e = env.sample_direction(it, next_2d(), active)
             p = hg(dr.dot(wi, ds.d), g)
             q = p + ds.pdf
-            weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+            weight = sampled_radiance(ds, w_e) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
             out.append((ds.d, weight * inv_k))
     return out
 
