@@ -317,11 +317,13 @@ def test_a_raw_file_of_another_layout_gets_the_layouts_its_size_fits(tmp_path):
     with pytest.raises(SceneError, match=r"needs 3840 bytes after an offset of 0, but the file has 3904: a header "
                                          r"of 64 bytes before the voxels \(--offset 64; Python: offset=\.\.\.\)\?$"):
         read_scan(str(path), **raw)
-    with pytest.raises(SceneError, match=r"needs 4160 bytes after an offset of 64, but the file has 3840: 12 "
+    with pytest.raises(SceneError, match=r"needs 4160 bytes after an offset of 64, but the file has 3904 "
+                                         r"\(3840 after the offset\): 12 "
                                          r"slices of 8x10 \(--shape 8,10,12\)\?$"):
         read_scan(str(path), **dict(raw, shape=(8, 10, 13)), offset=64)
-    with pytest.raises(SceneError, match=r"needs 1920 bytes after an offset of 64, but the file has 3840: 24 slices "
-                                         r"of 8x10 \(--shape 8,10,24\); or voxels of 4 bytes \(--dtype float32"):
+    with pytest.raises(SceneError, match=r"needs 1920 bytes after an offset of 64, but the file has 3904 "
+                                         r"\(3840 after the offset\): 24 slices of 8x10 \(--shape 8,10,24\); "
+                                         r"or voxels of 4 bytes \(--dtype float32"):
         read_scan(str(path), **dict(raw, dtype="int16"), offset=64)
     scan = read_scan(str(path), **raw, offset=64)
     assert [tuple(int(v) for v in a[::-1]) for a in np.argwhere(scan.data == 1.0)] == [(5, 4, 3)]

@@ -2436,22 +2436,32 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         raise SceneError(f"raw: 'shape' must be three positive voxel counts and 'offset' a byte count >= 0 "
                          f"(got shape {x},{y},{z}, offset {offset})")
     need = x * y * z * dt.itemsize
-    have = os.path.getsize(path) - offset
+    size = os.path.getsize(path)
+    have = size - offset
+    if have < 0:  # review257: an offset past the file's end was said as "the file has -3938557" bytes
+        raise SceneError(f"raw {path!r}: 'offset' (--offset) {offset} lies past the file's end (the file has {size} "
+                         f"bytes; shape {x}x{y}x{z} of {dt.name} needs {need})"
+                         + (f": a header of {size - need} bytes before the voxels (--offset {size - need})?"
+                            if size > need else ""))
     if have != need:
         # review179: the numbers alone; a scanner's raw export often has a header before the voxels (the file 64
         # bytes longer: --offset 64), or another slice count or voxel size than the one given
         guess = []
-        if need < have < 2 * need:  # (a header smaller than the voxels)
-            guess.append(f"a header of {have - need} bytes before the voxels (--offset {offset + have - need}; "
-                         "Python: offset=...)")
         per_slice = x * y * dt.itemsize
         if have > 0 and have % per_slice == 0 and have // per_slice != z:
             guess.append(f"{have // per_slice} slices of {x}x{y} (--shape {x},{y},{have // per_slice})")
         sizes = {1: "uint8", 2: "int16", 4: "float32", 8: "float64"}
         guess += [f"voxels of {n} bytes (--dtype {name} or another of that size)" for n, name in sizes.items()
                   if n != dt.itemsize and x * y * z * n == have]
+        if have > need:  # a header before the voxels, of any size (review257: one of 1000003 bytes before 61440
+            # bytes of voxels got no guess, where only headers smaller than the voxels were guessed); said first
+            # where it is smaller than the voxels, else after the shape's and dtype's guesses
+            header = (f"a header of {offset + have - need} bytes before the voxels (--offset {offset + have - need}; "
+                      "Python: offset=...)")
+            guess.insert(0 if have < 2 * need else len(guess), header)
+        after = f" ({have} after the offset)" if offset else ""
         raise SceneError(f"raw {path!r}: shape {x}x{y}x{z} of {dt.name} needs {need} bytes after an offset of "
-                         f"{offset}, but the file has {have}" + (f": {'; or '.join(guess)}?" if guess else ""))
+                         f"{offset}, but the file has {size}{after}" + (f": {'; or '.join(guess)}?" if guess else ""))
     return np.fromfile(path, dtype=dt, offset=offset).reshape(z, y, x).astype(dt.newbyteorder("="))
 
 
