@@ -147,3 +147,21 @@ def test_one_volume_written_by_nibabel_simpleitk_pydicom_and_tifffile_is_placed_
         assert np.abs(np.asarray(scan.data, float).max() - 1000) < 1e-3, name  # the rescale applied: HU
     scan = read_scan(str(tmp_path / "stack.tif"))
     assert np.abs(_marker_ras(scan) - sp * [7, 5.5, 4]).max() < 1e-4, _marker_ras(scan)
+
+
+@pytest.mark.parametrize("spacing, said", [((-1, 1, 1), "-1, 1, 1"), (0, "0"),
+                                           ((1, float("nan"), 1), "1, nan, 1")])
+def test_a_spacing_given_by_the_user_that_is_not_positive_names_the_option(tmp_path, spacing, said):
+    """``rcq render ras.npy --spacing=-1,1,1`` (a user meaning to mirror x) or ``rcq render stack.tif
+    --spacing=0``: before, "scan 'ras.npy': voxel spacing must be positive (got [-1.0, 1.0, 1.0])", naming
+    neither the option nor how to mirror an axis. Now "'spacing' (--spacing) must be positive millimetres ...
+    (got -1, 1, 1): to mirror an axis, flip the array (numpy.flip) or write the scan with an affine that says
+    so". A positive spacing still reads: (0.7, 1.3, 2) back as given."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    np.save(tmp_path / "ras.npy", _volume())
+    with pytest.raises(SceneError, match=rf"'spacing' \(--spacing\) must be positive millimetres, one number or "
+                                         rf"three \(x, y, z\) \(got {said}\): to mirror an axis, flip the array"):
+        read_scan(str(tmp_path / "ras.npy"), spacing=spacing)
+    assert read_scan(str(tmp_path / "ras.npy"), spacing=(0.7, 1.3, 2)).spacing.tolist() == [0.7, 1.3, 2.0]

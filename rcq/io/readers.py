@@ -2335,6 +2335,12 @@ def _spacing(spacing, source: str) -> np.ndarray:
         sp = None
     if sp is None or sp.size not in (1, 3):
         raise SceneError(f"scan {source!r}: 'spacing' must be one number or three (x, y, z) in mm (got {spacing!r})")
+    if not (np.all(np.isfinite(sp)) and np.all(sp > 0)):
+        # review257: the user's own --spacing=-1,1,1 or --spacing=0 was "voxel spacing must be positive", naming
+        # neither the option nor what a flip needs
+        raise SceneError(f"scan {source!r}: 'spacing' (--spacing) must be positive millimetres, one number or three "
+                         f"(x, y, z) (got {', '.join(f'{v:g}' for v in sp)}): to mirror an axis, flip the array "
+                         "(numpy.flip) or write the scan with an affine that says so (a NIfTI's, an MHA's direction)")
     return np.broadcast_to(sp, (3,)).copy()
 
 
