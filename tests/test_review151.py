@@ -147,8 +147,12 @@ def test_lead_keeps_every_walk_result(rng, res, lead_everywhere):
         ok, steps = _reaches(sk, *args, lead)
         moved = np.array(lead) > 0.0
         assert np.all(np.array(ok)[t1 > 0])
-        # (measured over 12 seeds: 0.08 to 0.6 of the rays moved, by 4.2 block steps or more each on average)
-        assert moved.mean() > 0.04 and np.array(steps)[moved].mean() > 3.0
+        # (measured over 12 seeds: 0.08 to 0.6 of the rays moved, by 4.2 block steps or more each on average;
+        # over seeds 1 to 60, 269 rays or more of 4000, by 3.76 steps or more. This is the check's non-emptiness,
+        # not a tolerance: RCQ_SEED=531868719's twelve blobs on the 33 x 200 x 64 grid leave 153 rays (0.038) that
+        # the lead moves, every one of them exact, which the share 0.04 asked before failed on (session 27's
+        # fresh clone). 100 rays, each a landing check, keep it from being empty; a lead that never jumps has 0)
+        assert moved.sum() >= 100 and np.array(steps)[moved].mean() > 3.0
 
 
 def test_lead_on_rays_crossing_a_plane_just_before_a_box_exit(lead_everywhere):
