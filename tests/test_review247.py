@@ -10,6 +10,8 @@ through ``mi.traverse`` under ``"literal"`` compiles a new kernel and renders th
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -142,7 +144,9 @@ def test_kernel_tf_is_validated_and_documented():
     assert RaycastOptions(tf="window", tf_lo=0.1, tf_hi=0.5).unused("kernel_tf")
     long = "; ".join(f"{i / 40} 0.5 0.5 0.5 0.1" for i in range(40))
     assert RaycastOptions(tf="linear", tf_points=long).unused("kernel_tf")
-    readme = open("README.md").read()
+    # (the checkout's README, as UTF-8 whatever the locale: test_review14's GDCM writer sets the C locale, and
+    # in that order the default ascii decoding failed on the first non-ASCII character)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     assert "| `kernel_tf` | string | `parameter`, `literal` | `parameter` |" in readme
 
 
