@@ -155,7 +155,7 @@ def test_edit_new_data_new_resolution_render_as_fresh(rng, one_thread):
     after = _image(scene)
     assert not np.array_equal(after, before)  # (the edit changes the image, so a stale TF would be seen)
     assert np.array_equal(after, _image(_load(rng, edited, data)))
-    hit = [v for (ident, _), v in T._OPAQUE.items() if ident == id(tf)]
+    hit = [v for (ident, _kind, _), v in T._OPAQUE.items() if ident == id(tf)]
     assert len(hit) == 1 and hit[0][0] is tf.points
     X, Cs, _S = hit[0][1]
     assert np.array_equal([float(x[0]) for x in X], edited[:, 0].astype(np.float32))

@@ -113,11 +113,14 @@ CACHE_OPAQUE = True
 _OPAQUE: dict = {}  # (id(tf), mi.Float) -> (X, Cs, S) or (X, table); dropped when the TF is collected
 
 
-def _opaque_of(tf, build):
-    """``build()`` for ``tf`` in the current variant, made once (:data:`CACHE_OPAQUE`)."""
+def _opaque_of(tf, kind: str, build):
+    """``build()`` for ``tf`` in the current variant, made once (:data:`CACHE_OPAQUE`); ``kind`` names what
+    ``build`` makes (``"search"``: the searched table, ``"chain"``: the chain's numbers), so that one TF evaluated
+    both ways (a ``SEARCH_FROM`` changed between renders, as tests/optics/test_transfer_search.py does) is given
+    each its own (before: the chain's numbers handed to the search, "too many values to unpack")."""
     if not CACHE_OPAQUE:
         return build()
-    key = (id(tf), mi.Float)
+    key = (id(tf), kind, mi.Float)
     hit = _OPAQUE.get(key)
     if hit is not None and hit[0] is tf.points:  # (the points object too: a reused id of a collected TF misses)
         return hit[1]
@@ -348,7 +351,7 @@ class LinearTF:
         slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
         if K >= SEARCH_FROM:  # the segment k of the chain below (the last with v >= x_k), searched
             # (K, 8): c, s; gathered four at a time, so from aligned memory (rcq.backend.device_array)
-            X, table = _opaque_of(self, lambda: (
+            X, table = _opaque_of(self, "search", lambda: (
                 mi.Float(pts[:, 0].astype(np.float32)),
                 device_array(mi.Float, np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())))
             n = _count_at_most(v, X, K)
@@ -362,7 +365,7 @@ class LinearTF:
             return ([op(x) for x in pts[:, 0]], [[op(c) for c in row] for row in pts[:, 1:]],
                     [[op(c) for c in row] for row in slopes])
 
-        X, Cs, S = numbers() if literal else _opaque_of(self, numbers)
+        X, Cs, S = numbers() if literal else _opaque_of(self, "chain", numbers)
         # Select, per sample, the segment [x_k, x_k+1) it falls into; below
         # the first point the first value holds, above the last the last.
         x_sel, c_sel, s_sel = X[0], list(Cs[0]), [mi.Float(0.0)] * 4
