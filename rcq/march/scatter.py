@@ -659,18 +659,9 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
         """Reverse mode: back-propagate ``w_c . J(x, wi)`` through the shadow marches (J detached).
 
         d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray; with
-        ``albedo_ad``, d(w_c . J)/d alb = w_c . sum_l p E_l T_l (:func:`_albedo_backward`)."""
-        alb = alb_at(x)
-        K = dr.zeros(mi.Color3f, dr.width(x))
-        for light in lights:
-            L, E = light.at(x)
-            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind != "directional" else mi.Float(dr.inf)
-            T_l = shadow(x, L, t_max)
-            coef = -dr.sum(w_c * (phase_value(g, wi, L, x) * E * alb)) * T_l
-            shadow(x, L, t_max, weight=coef)
-            if albedo_ad is not None:
-                K += phase_value(g, wi, L, x) * T_l * E
-        _albedo_backward(albedo_ad, x, w_c, K)
+        ``albedo_ad``, d(w_c . J)/d alb = w_c . sum_l p E_l T_l (:func:`_albedo_backward`). :func:`replay`'s
+        ``after`` (its walks for T_l, then their adjoint; the J it forms unused: no kernel work)."""
+        replay(x, wi, sample)[1](w_c)
 
     def replay(x, wi, sample=None):
         """Reverse mode's replay of a sample: ``(J, after)``, ``J`` as :func:`source` gives it (detached) and
@@ -966,17 +957,8 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
     def backward(x, wi, w_c, sample=None):
         """Reverse mode: ``source``'s, then the environment's shadow marches along the same directions
         (``draw`` is deterministic in the ray's seed and the sample's (piece, j)): d(w_c . J)/d tau_k =
-        -(w_c . alb W) T."""
-        if hasattr(source, "backward"):
-            source.backward(x, wi, w_c, sample)
-        alb = alb_at(x)
-        K = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight, t_max in _with_reach(draw(x, wi, sample)):
-            T = shadow(x, w, t_max)
-            shadow(x, w, t_max, weight=-dr.sum(w_c * weight * alb) * T)
-            if albedo_ad is not None:
-                K += weight * T
-        _albedo_backward(albedo_ad, x, w_c, K)
+        -(w_c . alb W) T. :func:`replay`'s ``after`` (the J it forms unused: no kernel work)."""
+        replay(x, wi, sample)[1](w_c)
 
     def replay(x, wi, sample=None):
         """:func:`make_source`'s ``replay`` (``(J, after)``, the shadow transmittances shared) with the
