@@ -168,7 +168,6 @@ def nearest_terms(p, res, strides, wrap: str, offsets=(0,)):
     return idx
 
 
-
 #: :func:`_warn_merged_levels`: a grid whose distinct values fall on fewer of uint8's 256 levels than this (and on
 #: fewer than half as many levels as it has distinct values) is said to have lost them
 MERGED_LEVELS = 32
@@ -195,6 +194,7 @@ def _warn_merged_levels(data: np.ndarray, codes: np.ndarray, lo: float, step: fl
         "far from the rest (outliers) stretch the range, and the image loses what the merged values told apart (a "
         "blob of values in [0, 0.95] holding one voxel of 1e3 rendered 0.84 off float32's image); use "
         "data_format='float16' (or 'float32')", stacklevel=5)
+
 
 class ChannelLookup:
     """Trilinear lookup of a padded, interleaved float32 grid of C channels (the pre-classified RGBA).
