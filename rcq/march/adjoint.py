@@ -1177,15 +1177,14 @@ class ShadowShares:
         :func:`flush_kept`'s entries kept by the walk: review260) for the weight ``weight``."""
         scale = dr.detach(sigma_scale)
         gv = dr.select(v > 0.0, weight * scale * length, 0.0)
-        weights = corner_weights(w)
         if self.term_magnitude == "count":
-            terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in weights)
+            terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in corner_weights(w))
             write = mi.Bool(True)
         elif self.term_magnitude == "segment":
-            terms = tuple(dr.select(wk != 0.0, dr.abs(gv), 0.0) for wk in weights)
+            terms = tuple(dr.select(wk != 0.0, dr.abs(gv), 0.0) for wk in corner_weights(w))
             write = gv != 0.0
         else:
-            terms = tuple(gv * wk for wk in weights)
+            terms = folded_terms(gv, w) if SHADOW_FOLDED_TERMS else tuple(gv * wk for wk in corner_weights(w))
             if self.term_magnitude == "abs":
                 terms = tuple(dr.abs(t) for t in terms)
             write = gv != 0.0
@@ -1217,6 +1216,16 @@ class ShadowShares:
                 dr.traverse(dr.ADMode.Backward, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             if self.scale_sum is not None:
                 dr.backward_from(self.scale * self.scale_sum, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+
+
+def folded_terms(gv, w):
+    """The eight terms gv W_c of :func:`~rcq.volume.lookup.corner_weights`' corners (x fastest) as (w_x w_y) (gv
+    w_z) (:data:`SHADOW_FOLDED_TERMS`): 14 multiplications."""
+    fx, fy, fz = w
+    gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    lo, hi = gv * gz, gv * fz
+    xy = (gx * gy, fx * gy, gx * fy, fx * fy)
+    return tuple(q * lo for q in xy) + tuple(q * hi for q in xy)
 
 
 def _attached(value) -> bool:
@@ -1286,6 +1295,22 @@ SHADOW_KEPT_SIZE = 1024
 #: hold (t, length, value) and the flush forms each cell from p = a + b t (review260's, the code before)
 SHADOW_KEPT_CELLS = True
 
+#: (review284) where the walk's scale is not an attached one (the shadow shares need v only for [v > 0]), a kept
+#: entry of :data:`SHADOW_KEPT_CELLS` holds its length times [v > 0] (``dr.select(v > 0, length, 0)``) in place of
+#: the length and the value: two local arrays an entry, not three, and the flush reads one array and forms one select
+#: less. gv = weight s (l [v > 0]) is then the switch off's select(v > 0, weight s l, 0) bit for bit where v > 0, and
+#: a zero not written (``gv != 0``) elsewhere: the same terms in the same order. False: the value kept and the select
+#: formed in the flush (review273's, the code before)
+SHADOW_KEPT_MASKED = True
+
+#: (review284) :meth:`ShadowShares.write`'s eight terms g_c = gv W_c formed as (gv w_z) (w_x w_y): the two factors
+#: gv (1 - f_z) and gv f_z, the four products of the x and y weights, their eight products: 14 multiplications, where
+#: :func:`~rcq.volume.lookup.corner_weights` and gv W_c take 20 (12 for the weights, 8 for the terms). Each term is
+#: the same product of four factors rounded three times either way, so it moves by at most 2 gamma_3 (6u) of itself
+#: and a voxel's sum by 6u of its terms' magnitudes (tests/test_review284.py). False: gv * corner_weights(w) (the code
+#: before)
+SHADOW_FOLDED_TERMS = True
+
 
 def kept_size(grid, dt) -> int:
     """The entries of a shadow walk's local array through ``grid``'s box at the step ``dt`` (world units: a float or a
@@ -1315,8 +1340,10 @@ class KeptFrame:
     (:func:`kept_size`) and ``cells``, whether the entries hold their cells (:data:`SHADOW_KEPT_CELLS` when they were
     allocated)."""
 
-    def __init__(self, shares, a, b, scale, size, cells=False):
+    def __init__(self, shares, a, b, scale, size, cells=False, masked=False):
         self.shares, self.a, self.b, self.scale, self.size, self.cells = shares, a, b, scale, size, cells
+        #: the entries hold l [v > 0] in place of l and v (:data:`SHADOW_KEPT_MASKED`, with ``cells``)
+        self.masked = masked
 
 
 @dataclass(eq=False)
@@ -1324,7 +1351,8 @@ class KeptSegments:  # (not frozen: Dr.Jit's loops rebuild the dataclasses they 
     """One shadow ray's segments in one medium, kept by its walk (:data:`SHADOW_KEPT`): ``entries`` (``dr.Local``,
     :func:`kept_size` of them: with ``frame.cells`` (:data:`SHADOW_KEPT_CELLS`) three arrays, of ``mi.Vector4f`` (the
     cell's fractions f and the segment's length), ``mi.Float`` (its value v) and ``mi.UInt32`` (the cell's base in
-    the padded grid); else one of ``mi.Vector3f``: the segment's midpoint t, its length, its value v), ``count``
+    the padded grid), with ``frame.masked`` (:data:`SHADOW_KEPT_MASKED`) the first holding l [v > 0] for the length
+    and the second None; else one of ``mi.Vector3f``: the segment's midpoint t, its length, its value v), ``count``
     (``mi.UInt32``: the segments walked, kept or not) and ``frame`` (:class:`KeptFrame`)."""
 
     entries: object
@@ -1345,9 +1373,16 @@ def kept_segments(lookup, a, b, sigma_scale, size: int):
     # begun from a literal keeps that size: the lanes of a shape's or the media's walk, whose counts part at their
     # pieces, wrote over each other's entries; checked: benchmarks/review260_local.py --pieces)
     cells = bool(SHADOW_KEPT_CELLS)
-    entries = ((dr.alloc_local(mi.Vector4f, size), dr.alloc_local(mi.Float, size), dr.alloc_local(mi.UInt32, size))
-               if cells else dr.alloc_local(mi.Vector3f, size))
-    return KeptSegments(entries, dr.zeros(mi.UInt32, dr.width(a)), KeptFrame(shares, a, b, sigma_scale, size, cells))
+    # (SHADOW_KEPT_MASKED: the value is needed for [v > 0] alone where the scale is not attached)
+    masked = cells and bool(SHADOW_KEPT_MASKED) and not _attached(sigma_scale)
+    if masked:  # (entries[1] None: the base stays entries[2], as with the value kept)
+        entries = (dr.alloc_local(mi.Vector4f, size), None, dr.alloc_local(mi.UInt32, size))
+    elif cells:
+        entries = (dr.alloc_local(mi.Vector4f, size), dr.alloc_local(mi.Float, size), dr.alloc_local(mi.UInt32, size))
+    else:
+        entries = dr.alloc_local(mi.Vector3f, size)
+    return KeptSegments(entries, dr.zeros(mi.UInt32, dr.width(a)),
+                        KeptFrame(shares, a, b, sigma_scale, size, cells, masked))
 
 
 def walks_again(lookup) -> bool:
@@ -1366,7 +1401,11 @@ def keep_segment(kept: KeptSegments, mid, length, v) -> KeptSegments:
     frame = kept.frame
     n = frame.size
     at, room = dr.minimum(kept.count, n - 1), kept.count < n
-    if frame.cells:
+    if frame.masked:  # (SHADOW_KEPT_MASKED: l [v > 0], the cell)
+        base, w = frame.shares.rows._cell(frame.a + frame.b * mid)
+        kept.entries[0].write(mi.Vector4f(w[0], w[1], w[2], dr.select(v > 0.0, length, 0.0)), at, room)
+        kept.entries[2].write(base, at, room)
+    elif frame.cells:
         base, w = frame.shares.rows._cell(frame.a + frame.b * mid)
         kept.entries[0].write(mi.Vector4f(w[0], w[1], w[2], length), at, room)
         kept.entries[1].write(v, at, room)
@@ -1396,7 +1435,10 @@ def _flush_one(kept: KeptSegments, weight, active):
     i = mi.UInt32(0)
     go = mi.Bool(active) & (n > 0)
     while dr.hint(go, label="rcq_shadow_kept"):
-        if dr.hint(frame.cells, mode="scalar"):  # (SHADOW_KEPT_CELLS: the walk's cell, kept)
+        if dr.hint(frame.masked, mode="scalar"):  # (SHADOW_KEPT_MASKED: l [v > 0] stands for v and l)
+            c = kept.entries[0].read(i)
+            shares.write(c[3], kept.entries[2].read(i), (c[0], c[1], c[2]), weight, frame.scale, c[3])
+        elif dr.hint(frame.cells, mode="scalar"):  # (SHADOW_KEPT_CELLS: the walk's cell, kept)
             c = kept.entries[0].read(i)
             shares.write(kept.entries[1].read(i), kept.entries[2].read(i), (c[0], c[1], c[2]), weight, frame.scale,
                          c[3])
