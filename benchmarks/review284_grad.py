@@ -5,16 +5,21 @@ under its sun), ``const`` (its constant albedo + sigma_t.data), ``sky`` (sigma_t
 ``env_samples`` 1, no sun). A gradient is ``common.gradient_timers``' (``mi.render(scene, params)`` +
 ``dr.backward``) against a forward render in the same process. Modes, each a setting of ``rcq.march.adjoint``'s
 switches, alternated round by round after a warm-up (medians of ``--repeats``): ``off`` (``SHADOW_KEPT_MASKED`` and
-``SHADOW_FOLDED_TERMS`` off: the code before), ``masked``, ``folded``, ``on`` (both) and ``on2`` (both again: the
-A/A spread), ``none`` (no shadow scatter at all: the flush's whole cost, wrong gradients). Prints the gradient's wall
-time and CPU time over the forward's, the replay's kernel (the gradient's largest, Dr.Jit's kernel history) and its
-paired ratio to ``off``'s, and the largest difference of each mode's gradient from ``off``'s.
+``SHADOW_FOLDED_TERMS`` off: the code before), ``masked`` (as shipped), ``folded``, ``on`` (both), ``on2`` and
+``off2`` (``on``'s and ``off``'s again: the A/A spread), ``none`` (no shadow scatter at all: the flush's whole cost,
+wrong gradients). Prints the gradient's wall time and CPU time over the forward's (and the wall time's paired ratio
+to ``off``'s), the replay's kernel (the gradient's largest, Dr.Jit's kernel history) and its paired ratio to
+``off``'s, and the largest difference of each mode's gradient from ``off``'s.
+
+``pad2``: the flush loop run to twice each lane's entries, the second half writing nothing (its weight 0; entries
+read at ``i mod K``: a uniform index): the same shares with half the lanes of every packet iteration idle, what
+idle lane-iterations cost (the sky's flush runs 0.41 of its lanes writing, the sun's 0.87: ``--count``).
 
 ``--profile``: every kernel over 0.3 ms of a forward render and of a gradient (ms / operations), three rounds.
 ``--dump DIR``: each mode's replay kernel's LLVM IR (Dr.Jit's kernel history) as ``DIR/CASE_MODE.ll``, counted by
 ``review274_ir.py --label rcq_shadow_kept`` (the flush loop) or ``--label rcq_shadow_march`` (the walk).
 ``--count M``: the flush loop's share of writing lanes (its packets of 16 run their lanes' most entries), and what it
-would be were M consecutive flushes of a lane (its camera samples in turn) run as one loop.
+would be were 2, 4, ... M consecutive flushes of a lane (its camera samples in turn) run as one loop (a queue).
 
     PYTHONPATH=<checkout> python benchmarks/review284_grad.py [--cases sun,sky] [--modes off,on,...] [--repeats 7]
     PYTHONPATH=<checkout> python benchmarks/review284_grad.py --profile | --count 4 | --dump DIR
@@ -32,8 +37,9 @@ import mitsuba as mi
 from common import add_variant
 
 SETTINGS = {"off": (False, False), "masked": (True, False), "folded": (False, True), "on": (True, True),
-            "on2": (True, True), "none": (True, True)}
+            "on2": (True, True), "off2": (False, False), "none": (True, True), "pad2": (True, True)}
 _NONE = [False]
+_PAD = [False]
 _STATS = {}
 
 
@@ -70,6 +76,27 @@ def main(argv=None) -> int:
         return None if _NONE[0] else orig_write(self, *a, **k)
 
     adjoint.ShadowShares.write = write
+    orig_one = adjoint._flush_one
+
+    @dr.syntax
+    def padded(kept, weight, active):
+        """``adjoint._flush_one`` (the masked entries) over 2 n iterations, the last n writing nothing."""
+        frame = kept.frame
+        n = kept.count
+        i = mi.UInt32(0)
+        go = mi.Bool(active) & (n > 0)
+        while dr.hint(go, label="rcq_shadow_kept"):
+            k = i & (frame.size - 1)
+            c = kept.entries[0].read(k)
+            frame.shares.write(c[3], kept.entries[2].read(k), (c[0], c[1], c[2]), dr.select(i < n, weight, 0.0),
+                               frame.scale, c[3])
+            i += 1
+            go &= i < 2 * n
+
+    def flush_one(kept, weight, active):
+        return (padded if _PAD[0] and kept.frame.masked else orig_one)(kept, weight, active)
+
+    adjoint._flush_one = flush_one
 
     def counting_flush(kept, weight):
         """flush_kept, each lane's entries at each of its flushes stored (lane-major, up to S flushes)."""
@@ -109,11 +136,12 @@ def main(argv=None) -> int:
         def grad(mode, arrays=False, gradient=gradient):
             adjoint.SHADOW_KEPT_MASKED, adjoint.SHADOW_FOLDED_TERMS = SETTINGS[mode]
             _NONE[0] = mode == "none"
+            _PAD[0] = mode == "pad2"
             try:
                 return gradient(arrays=arrays)
             finally:
                 adjoint.SHADOW_KEPT_MASKED = adjoint.SHADOW_FOLDED_TERMS = True
-                _NONE[0] = False
+                _NONE[0] = _PAD[0] = False
 
         if args.count:
             _STATS.clear()
@@ -127,7 +155,7 @@ def main(argv=None) -> int:
             lanes = (c.shape[0] // 16) * 16
             c = c[:lanes]
             out = []
-            for m in sorted({1, args.count, 2}):
+            for m in [2**k for k in range(args.count.bit_length()) if 2**k <= args.count]:
                 f = c.shape[1] // m * m
                 q = c[:, :f].reshape(lanes, -1, m).sum(axis=2)  # (m consecutive flushes of a lane as one)
                 runs = 16 * q.reshape(lanes // 16, 16, -1).max(axis=1).sum()

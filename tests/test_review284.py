@@ -13,8 +13,12 @@ take work out of each entry (BENCHMARKS.md, "review284", for the figures):
   three; one select less in the flush). Where v > 0, gv is weight s l, the switch off's bits; elsewhere gv is 0
   either way (written by neither: ``gv != 0``). The same terms flushed in the same order: on one thread (one copy of
   the packed array, the packets in order) the whole gradient is the switch off's bit for bit.
-* :data:`rcq.march.adjoint.SHADOW_FOLDED_TERMS`: the eight terms as :math:`(w_x w_y)(gv\,w_z)` (14
-  multiplications) in place of :math:`gv\,((w_x w_y) w_z)` (20: the corner weights, then gv times each).
+* :data:`rcq.march.adjoint.SHADOW_FOLDED_TERMS` (tried; shipped off): the eight terms as :math:`(w_x w_y)(gv\,w_z)`
+  (14 multiplications) in place of :math:`gv\,((w_x w_y) w_z)` (20: the corner weights, then gv times each).
+
+Neither is a measurable speed on the loaded 2-core box: after LLVM's -O3 the flush loop is 226 x86 instructions a
+packet iteration with the masked entries as without (220 with the folded terms), some 130 of them the packet
+scatter's 16 lanes; the masked entries stay on for their memory (20 bytes an entry, not 24) at no cost.
 
 **The bound of the folded terms.** Both forms are the same product of four floats (gv, w_x, w_y, w_z: each w the
 fraction f or 1 - f, the same rounded float in both) with three roundings, so each is within :math:`\gamma_3 \le
@@ -108,8 +112,10 @@ def holes(monkeypatch):
     return "holes"
 
 
-def test_the_switches_ship_on():
-    assert adjoint_module.SHADOW_KEPT_MASKED and adjoint_module.SHADOW_FOLDED_TERMS
+def test_the_switches_ship_as_measured():
+    """The masked entries on (the same bits, a sixth less local memory), the folded terms off (tried: no measurable
+    gain for other bits; BENCHMARKS.md, "review284"), on review260's and review273's kept cells."""
+    assert adjoint_module.SHADOW_KEPT_MASKED and not adjoint_module.SHADOW_FOLDED_TERMS
     assert adjoint_module.SHADOW_KEPT and adjoint_module.SHADOW_KEPT_CELLS
 
 
@@ -201,7 +207,6 @@ def _folded_pair(case, monkeypatch):
         monkeypatch.setattr(adjoint_module.ShadowShares, "term_magnitude", mode)
         mags[mode] = _one_thread(lambda: _shadow_gradient(case))
     monkeypatch.setattr(adjoint_module.ShadowShares, "term_magnitude", None)
-    monkeypatch.setattr(adjoint_module, "SHADOW_FOLDED_TERMS", True)
     S, m = mags["abs"], mags["count"]
     assert np.all(S >= 0.0) and np.all(m == np.round(m)) and np.max(m) > 1
     return out[True], out[False], (2.0 * m + 5.0) * EPS * S
@@ -248,6 +253,7 @@ def test_a_planted_error_breaks_the_folded_bound(planted, case, monkeypatch):
         _PAIRS[case] = (off, bound)
     off, bound = _PAIRS[case]
     _camera_detached(monkeypatch)
+    monkeypatch.setattr(adjoint_module, "SHADOW_FOLDED_TERMS", True)
     planted_terms = _swapped_z if planted == "z-halves swapped" else _dropped_corner
     monkeypatch.setattr(adjoint_module, "folded_terms", planted_terms)
     wrong = _one_thread(lambda: _shadow_gradient(case))

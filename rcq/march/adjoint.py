@@ -1297,19 +1297,25 @@ SHADOW_KEPT_CELLS = True
 
 #: (review284) where the walk's scale is not an attached one (the shadow shares need v only for [v > 0]), a kept
 #: entry of :data:`SHADOW_KEPT_CELLS` holds its length times [v > 0] (``dr.select(v > 0, length, 0)``) in place of
-#: the length and the value: two local arrays an entry, not three, and the flush reads one array and forms one select
-#: less. gv = weight s (l [v > 0]) is then the switch off's select(v > 0, weight s l, 0) bit for bit where v > 0, and
-#: a zero not written (``gv != 0``) elsewhere: the same terms in the same order. False: the value kept and the select
-#: formed in the flush (review273's, the code before)
+#: the length and the value: two local arrays an entry, not three (20 bytes, not 24: a sixth less of the walk's stack,
+#: 20 x K x 16 lanes a packet on LLVM), one local store less a segment in the walk, one read and one select less an
+#: entry in the flush. gv = weight s (l [v > 0]) is then the switch off's select(v > 0, weight s l, 0) bit for bit
+#: where v > 0, and a zero not written (``gv != 0``) elsewhere: the same terms in the same order, the gradient the
+#: switch off's bit for bit on one thread (tests/test_review284.py). Not a measurable speed (BENCHMARKS.md,
+#: "review284"): after LLVM's -O3 the flush loop is 226 x86 instructions either way (the scatter's 16 lanes most of
+#: them) and the walk 154; kept for the memory, at no cost. False: the value kept and the select formed in the flush
+#: (review273's, the code before)
 SHADOW_KEPT_MASKED = True
 
-#: (review284) :meth:`ShadowShares.write`'s eight terms g_c = gv W_c formed as (gv w_z) (w_x w_y): the two factors
-#: gv (1 - f_z) and gv f_z, the four products of the x and y weights, their eight products: 14 multiplications, where
-#: :func:`~rcq.volume.lookup.corner_weights` and gv W_c take 20 (12 for the weights, 8 for the terms). Each term is
-#: the same product of four factors rounded three times either way, so it moves by at most 2 gamma_3 (6u) of itself
-#: and a voxel's sum by 6u of its terms' magnitudes (tests/test_review284.py). False: gv * corner_weights(w) (the code
-#: before)
-SHADOW_FOLDED_TERMS = True
+#: (review284, tried, off) :meth:`ShadowShares.write`'s eight terms g_c = gv W_c formed as (gv w_z) (w_x w_y): the
+#: two factors gv (1 - f_z) and gv f_z, the four products of the x and y weights, their eight products: 14
+#: multiplications, where :func:`~rcq.volume.lookup.corner_weights` and gv W_c take 20. Each term is the same product
+#: of four factors rounded three times either way, so it moves by at most 2 gamma_3 (6u) of itself and a voxel's sum
+#: by (2 m_v + 5) u of its terms' magnitudes (tests/test_review284.py: measured 0.04 to 0.27 of that). Measured
+#: (BENCHMARKS.md, "review284"): 6 of the flush loop's 226 x86 instructions (a packet iteration: the scatter's 16
+#: lanes' tests, loads, adds and stores are some 130 of them), under the machine's noise; not worth a gradient's other
+#: bits. True: the folded terms; False: gv * corner_weights(w) (the code before, shipped)
+SHADOW_FOLDED_TERMS = False
 
 
 def kept_size(grid, dt) -> int:
