@@ -104,6 +104,33 @@ def _count_at_most(v, X, K: int):
     return n
 
 
+#: (review286) a linear TF's chain (:meth:`LinearTF.eval_with_slopes`, opaque points) gives its numbers that are equal
+#: in float32 (their bits: 0 and -0 apart) one opaque value, not one each: the same values in the same operations, so
+#: the same bits. LLVM then folds a select between equal values and keeps fewer loop invariants: the throughput
+#: scene's TF holds 21 distinct values among its 45 numbers (0, 1, 2 and 0.9 repeat): its frame 0.93 to 0.99 of the
+#: time with the switch off in seven alternated runs at load 8 to 18 (resolved beyond the A/A's 0.98 to 1.04 in three),
+#: its CPU time 0.93 to 0.96 (A/A 0.98 to 1.01; ``kernel_tf="literal"``, which folds the same way and takes no
+#: registers, 0.85 to 0.93); on a TF of 39 distinct numbers nothing resolved (BENCHMARKS.md, "review286"). Its cost:
+#: the march kernel depends on which of the TF's numbers are equal, so a TF edit that makes two of them equal or
+#: unequal compiles again, where off keeps one kernel per number of points (``tests/march/test_kernel_reuse.py``,
+#: issue 17's reuse); which is why it is off. False: every number its own opaque value (the code before)
+SHARE_EQUAL_NUMBERS = False
+
+
+def _shared(make):
+    """``make`` (a float to a Dr.Jit value) memoized by the float32 bits of its argument
+    (:data:`SHARE_EQUAL_NUMBERS`): equal numbers one variable, 0 and -0 two."""
+    seen: dict = {}
+
+    def op(x):
+        key = np.float32(x).tobytes()
+        if key not in seen:
+            seen[key] = make(x)
+        return seen[key]
+
+    return op
+
+
 #: the kernel's opaque copies of a :class:`LinearTF`'s numbers (its values, colours, opacities and slopes) made once
 #: per TF object and variant and reused by every later :meth:`LinearTF.eval_with_slopes` (False: made again at every
 #: call, the code before: one ``dr.opaque`` per number, each a one-element buffer and its memset, 126 a frame for the
@@ -116,7 +143,8 @@ _OPAQUE: dict = {}  # (id(tf), mi.Float) -> (X, Cs, S) or (X, table); dropped wh
 
 def _opaque_of(tf, kind: str, build):
     """``build()`` for ``tf`` in the current variant, made once (:data:`CACHE_OPAQUE`); ``kind`` names what
-    ``build`` makes (``"search"``: the searched table, ``"chain"``: the chain's numbers), so that one TF evaluated
+    ``build`` makes (``"search"``: the searched table, ``"chain"``: the chain's numbers, ``"chain-shared"``: those of
+    :data:`SHARE_EQUAL_NUMBERS`), so that one TF evaluated
     both ways (a ``SEARCH_FROM`` changed between renders, as tests/optics/test_transfer_search.py does) is given
     each its own (before: the chain's numbers handed to the search, "too many values to unpack")."""
     if not CACHE_OPAQUE:
@@ -362,11 +390,14 @@ class LinearTF:
             s_sel = dr.select(n == 0, 0.0, dr.gather(mi.Vector4f, table, 2 * k + 1))  # below the first: flat
             c_sel, s_sel = [c_sel[j] for j in range(4)], [s_sel[j] for j in range(4)]
             return self._finish(v, x_sel, c_sel, s_sel, finite)
-        def numbers():
-            return ([op(x) for x in pts[:, 0]], [[op(c) for c in row] for row in pts[:, 1:]],
-                    [[op(c) for c in row] for row in slopes])
+        share = SHARE_EQUAL_NUMBERS and not literal  # (literals that are equal are one constant already)
 
-        X, Cs, S = numbers() if literal else _opaque_of(self, "chain", numbers)
+        def numbers():
+            mk = _shared(op) if share else op
+            return ([mk(x) for x in pts[:, 0]], [[mk(c) for c in row] for row in pts[:, 1:]],
+                    [[mk(c) for c in row] for row in slopes])
+
+        X, Cs, S = numbers() if literal else _opaque_of(self, "chain-shared" if share else "chain", numbers)
         # Select, per sample, the segment [x_k, x_k+1) it falls into; below
         # the first point the first value holds, above the last the last.
         x_sel, c_sel, s_sel = X[0], list(Cs[0]), [mi.Float(0.0)] * 4
