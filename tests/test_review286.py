@@ -9,8 +9,9 @@ live. ``benchmarks/review286_body.py`` times each such evaluation against the sh
 beside chains) took 1.00 to 1.22 of the frame's time, a lerp of 30 numbers (not the same bits) 1.08 to 1.16: not
 kept, patched over :meth:`rcq.optics.transfer.LinearTF.eval_with_slopes` by the script. What was faster:
 :data:`rcq.optics.transfer.SHARE_EQUAL_NUMBERS`, equal numbers one opaque value, on the benchmark's TF (21 distinct
-values among its 45 numbers) the frame 0.93 to 0.96 of its time (CPU time 0.93 to 0.95, A/A 0.99 to 1.00), at a
-march kernel per equality pattern of the TF instead of one per number of points, so it is shipped off.
+values among its 45 numbers) the frame 0.93 to 0.99 of its time in seven runs at load 8 to 18 (CPU time 0.93 to
+0.96, A/A 0.98 to 1.01), at a march kernel per equality pattern of the TF instead of one per number of points, so it
+is shipped off.
 
 These tests: the switch's colours, opacities, images and sample counts equal the code before's bit for bit; the
 switch is taken and costs what its docstring says (a kernel per equality pattern); and the script's tried versions
