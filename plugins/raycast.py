@@ -932,25 +932,34 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     if (options is self.renderer.options and key == self._final_key(scene, sensor, params, spp)
                             and width == dr.width(pos)):
                         final = state
-                # The adjoint radiance of each ray: the splatting and weight division differentiated.
-                with dr.resume_grad():
-                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
-                    dr.enable_grad(L)
-                    aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
-                    for a in aovs:
-                        dr.enable_grad(a)
-                    image = self._splat(film, spp, pos, ray, L, weight, aovs)
-                    _refuse_other_shape(image, grad_in, calling is not None)
-                    if changed:  # (after the refusal of another film size, which names the change itself)
+                # The adjoint radiance of each ray: read from grad_in where the splat is one sample a pixel on a box
+                # (review285, rcq.renderer.SPLAT_ADJOINT_DIRECT), else the splatting and weight division differentiated
+                dL = renderer_module.splat_adjoint_direct(film, spp, weight, grad_in, len(self.aov_names()))
+                daovs = []
+                if dL is not None:
+                    if changed:
                         _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
                     if inputs_changed:
                         _warn_inputs_changed(self, calling, inputs_changed, "backward pass (dr.backward)")
-                    dr.set_grad(image, grad_in)
-                    dr.enqueue(dr.ADMode.Backward, image)
-                    dr.traverse(dr.ADMode.Backward)
-                    dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
+                else:
+                    with dr.resume_grad():
+                        L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                        dr.enable_grad(L)
+                        aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                        for a in aovs:
+                            dr.enable_grad(a)
+                        image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                        _refuse_other_shape(image, grad_in, calling is not None)
+                        if changed:  # (after the refusal of another film size, which names the change itself)
+                            _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
+                        if inputs_changed:
+                            _warn_inputs_changed(self, calling, inputs_changed, "backward pass (dr.backward)")
+                        dr.set_grad(image, grad_in)
+                        dr.enqueue(dr.ADMode.Backward, image)
+                        dr.traverse(dr.ADMode.Backward)
+                        dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
+                    del image, L, aovs
                 film.clear()
-                del image, L, aovs
                 self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
                                        drop_rest=self._drop_rest, final=final)
                 # (after the replay is traced and launched: its read-back waits for no kernel the replay needs,

@@ -1251,6 +1251,45 @@ def render_film_direct(integrator, scene, sensor, seed, spp: int, develop: bool 
     return result
 
 
+#: (review285) reverse mode's adjoint radiance of the rays (``render_backward``'s ``dL``) read straight from the image's
+#: adjoint where the film is :data:`FILM_DIRECT`'s kind (a box filter, one sample a pixel, JIT RGB) with R, G, B and
+#: the weight alone (``pixel_format`` ``rgb``, no AOVs, no sampled border): ray i's pixel is pixel i (Mitsuba's
+#: ``sample_rays`` at one sample a pixel), the box splats it there with weight 1 and ``develop`` divides by that
+#: weight, so ``dL_i = grad_in[i] * weight_i`` (a -0 made +0, as the adjoint's scatter-add of it into the cleared block
+#: does; :func:`splat_adjoint_direct`). Before, the splat was rebuilt under AD and traversed backwards: the adjoint of
+#: ``develop``'s gathers (two ``Expand`` scatter-adds into a 262,144-entry block at 256^2: two 2 MiB memsets, two
+#: block reductions), the put's gather and the Python of an AD traversal, 7 kernels a gradient on the MNI scan's
+#: grid-data gradient (BENCHMARKS.md, "review285"). The same ``dL`` bit for bit (tests/test_review285.py). False:
+#: the splat differentiated by AD always (the code before)
+SPLAT_ADJOINT_DIRECT = True
+
+
+def splat_adjoint_direct(film, spp: int, weight, grad_in, n_aovs: int):
+    """``dL`` (``mi.Color3f``, a ray's adjoint radiance) from the image's adjoint ``grad_in`` where
+    :data:`SPLAT_ADJOINT_DIRECT` applies (see there; ``spp`` the rays' samples a pixel, ``weight`` their sensor
+    weights, ``n_aovs`` the integrator's AOVs), else None: the splat differentiated by AD instead (which also refuses
+    a ``grad_in`` of another shape than the film's image)."""
+    import re
+
+    if not SPLAT_ADJOINT_DIRECT or not dr.is_jit_v(mi.Float) or not mi.is_rgb or mi.is_polarized:
+        return None
+    if int(spp) != 1 or n_aovs or film.sample_border() or not film.rfilter().is_box_filter():
+        return None
+    flags = film.flags()
+    if mi.has_flag(flags, mi.FilmFlags.Special) or mi.has_flag(flags, mi.FilmFlags.Alpha):
+        return None
+    fmt = re.search(r"pixel_format\s*=\s*(\w+)", str(film))
+    if type(film).__name__ != "Film" or not str(film).startswith("HDRFilm[") or fmt is None or fmt.group(1) != "rgb":
+        return None  # (a film whose develop is not R, G, B over the weight: xyz, luminance, another plugin)
+    w, h = (int(v) for v in film.crop_size())
+    if tuple(getattr(grad_in, "shape", ())) != (h, w, 3) or dr.width(weight) not in (1, w * h):
+        return None
+    g = grad_in.array if isinstance(grad_in, mi.TensorXf) else mi.Float(grad_in)
+    base = dr.arange(mi.UInt32, w * h) * 3
+    channels = [dr.gather(mi.Float, g, base + c) for c in range(3)]
+    return mi.Color3f(*(dr.select(v == 0.0, 0.0, v) for v in channels)) * weight
+
+
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
     image is rendered with: the gradient
