@@ -1284,7 +1284,7 @@ def splat_adjoint_direct(film, spp: int, weight, grad_in, n_aovs: int):
     w, h = (int(v) for v in film.crop_size())
     if tuple(getattr(grad_in, "shape", ())) != (h, w, 3) or dr.width(weight) not in (1, w * h):
         return None
-    g = grad_in.array if isinstance(grad_in, mi.TensorXf) else mi.Float(grad_in)
+    g = (grad_in if isinstance(grad_in, mi.TensorXf) else mi.TensorXf(np.asarray(grad_in, np.float32))).array
     base = dr.arange(mi.UInt32, w * h) * 3
     channels = [dr.gather(mi.Float, g, base + c) for c in range(3)]
     return mi.Color3f(*(dr.select(v == 0.0, 0.0, v) for v in channels)) * weight

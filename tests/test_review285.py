@@ -155,3 +155,21 @@ def test_refusals_stay(monkeypatch):
     assert R.splat_adjoint_direct(film, 1, w, mi.TensorXf(np.ones((32, 31, 3), np.float32)), 0) is None
     monkeypatch.setattr(R, "SPLAT_ADJOINT_DIRECT", False)
     assert R.splat_adjoint_direct(film, 1, w, ones, 0) is None
+
+
+def test_render_backward_called_directly_with_a_numpy_adjoint(one_thread, monkeypatch):
+    """``render_backward`` called by a user with a NumPy image adjoint (not through ``mi.render``'s op): the direct path
+    takes it as AD's does, the same data gradient bit for bit as a ``TensorXf`` of it and as the switch off. Can fail:
+    the NumPy array read as a flat ``mi.Float`` (a raw conversion error) or in another order."""
+    G = _hard_adjoint()
+    out = []
+    for direct, adjoint in ((True, G), (True, mi.TensorXf(G)), (False, mi.TensorXf(G))):
+        monkeypatch.setattr(R, "SPLAT_ADJOINT_DIRECT", direct)
+        scene = _scene()
+        params = mi.traverse(scene)
+        dr.enable_grad(params[DATA])
+        params.update()
+        scene.integrator().render_backward(scene, params, adjoint, seed=3)
+        out.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
+    assert np.abs(out[0]).max() > 0.0
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
