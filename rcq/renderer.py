@@ -77,8 +77,10 @@ from rcq.march.extent import (
     clip_in_medium_message,
     convex_shape,
     escapes_to_zero,
+    exact_hits,
     first_segment_maxt,
     media_pieces,
+    medium_at,
     medium_intervals,
     most_pieces,
     only_transition,
@@ -104,6 +106,7 @@ from rcq.march.scatter import (
     area_draw,
     env_draw,
     make_source,
+    media_shadow_transmittance,
     occluders,
     ray_seed,
     refuse_spectral_scattering,
@@ -3067,6 +3070,10 @@ class VolumeRenderer:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
         # (review272) the first opaque surface ends the march (``stop``, its distance; None: the scene has none,
         # the march as before) and its light takes the environment's place behind the volume
+        sensor_medium = camera_medium
+        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+            sensor = self._sensor(scene)
+            sensor_medium = sensor.get_medium() if sensor is not None else None
         surf, stop = self._surfaces(scene), None
         if surf is not None:
             si, hit = first_surface(surf, ray, active)
@@ -3074,12 +3081,9 @@ class VolumeRenderer:
                 raise OptionError(self._surfaces_gradient_message(surf))
             stop = stop_distance(si, hit)
             behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
-            L_env = dr.select(hit, self._surface_light(scene, surf, si, hit, ray, sampler, plans), behind)
+            L_env = dr.select(hit, self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium),
+                              behind)
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
-        sensor_medium = camera_medium
-        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
-            sensor = self._sensor(scene)
-            sensor_medium = sensor.get_medium() if sensor is not None else None
         if not camera_checked:
             self._warn_camera_outside(scene, sensor_medium)
         if (len(plans) == 1 and len(plan.grid.shapes) > 1 and self.one_medium_as_intervals
@@ -3168,12 +3172,25 @@ class VolumeRenderer:
                 f"this scene has {shown}): give raycast surfaces=\"none\" (not drawn, the volume seen through them, "
                 "as before review272) to differentiate it")
 
-    def _surface_light(self, scene, surf, si, hit, ray, sampler, plans):
+    #: (review283) the opaque surfaces' shadow rays walked through every medium they cross, from the medium the
+    #: camera ray met the surface in, where the medium is not its grid's box or there are several volumes
+    #: (:meth:`_surface_light`); False: not attenuated there, warned of (the code before)
+    SURFACE_MEDIA_SHADOWS = True
+
+    def _surface_light(self, scene, surf, si, hit, ray, sampler, plans, sensor_medium=None):
         """(review272) The light the camera ray's first opaque surface sends it
-        (:func:`rcq.march.surfaces.surface_radiance`): in physical mode its shadow rays attenuated by the medium
-        (the single-scattering shadow march of the grid's box at the shadow step); in TF modes by none (module
-        docstring). A medium in a shape that is not its grid's box, or several volumes, do not attenuate them
-        (warned once: their walks start inside a medium)."""
+        (:func:`rcq.march.surfaces.surface_radiance`): in physical mode its shadow rays attenuated by the media
+        (module docstring of :mod:`rcq.march.surfaces`); in TF modes by none.
+
+        One medium in its grid's box: the single-scattering shadow march of the box at the shadow step (review272).
+        A medium in another shape (a sphere, a mesh, a concave one), one medium in several shapes or several volumes
+        (review283, :data:`SURFACE_MEDIA_SHADOWS`): what a scattering sample's shadow ray lacks is its start, a
+        medium it is inside; a surface point's ray may start outside every medium, or inside one (a surface inside
+        the medium), and may enter, leave and enter again. The medium where the camera ray meets the surface is
+        walked for (:func:`rcq.march.extent.medium_at`, from the sensor's medium, volpath's current medium there),
+        and the shadow rays walk the scene from it through every volume as the samples' do
+        (:func:`rcq.march.scatter.media_shadow_transmittance` with its ``start``), each volume at its own shadow
+        step."""
         shadow = None
         if self.options.physical:
             if self._box_path and len(plans) == 1:
@@ -3181,6 +3198,8 @@ class VolumeRenderer:
                 # attached lookups that its shadow march does not evaluate; the surface's light is no gradient's)
                 f = min(self.options.shadow_samples_per_voxel, self.options.samples_per_voxel)
                 shadow = _make_shadow(g, dr.opaque(mi.Float, g.voxel_length / f), None, self.exact_shadows)
+            elif self.SURFACE_MEDIA_SHADOWS:
+                shadow = self._surface_media_shadow(scene, si, hit, ray, plans, sensor_medium)
             elif not self.__dict__.get("_warned_surface_shadows"):
                 self._warned_surface_shadows = True
                 warnings.warn("raycast: the opaque surfaces' shadow rays are not attenuated by a medium in a shape "
@@ -3188,6 +3207,27 @@ class VolumeRenderer:
                               "a medium is lit as if it were not there", stacklevel=3)
         occ = Occluders(surf.scene, surf.names, surf.alone)
         return surface_radiance(surf, si, hit, ray, sampler, shadow, occ, self.options.hide_emitters)
+
+    def _surface_media_shadow(self, scene, si, hit, ray, plans, sensor_medium):
+        """(review283) ``shadow(x, w, t_max)`` of :meth:`_surface_light` off the box test: the walk through every
+        volume from the medium the camera ray meets its surface in."""
+        grids = list(self._grids) if self._grids else [p.grid for p in plans]
+        media = [g.medium for g in grids]
+        steps = []
+        for g in grids:
+            o = self.options.for_volume(self._tf_key(g))
+            steps.append(g.voxel_length / min(o.shadow_samples_per_voxel, o.samples_per_voxel))
+        table = tuple(transition_table(scene, media))
+        exit = MediaExit(scene, table, tuple(grids), tuple(steps), 0, self.exact_shadows)
+        refiners = (exact_hits(scene) or None) if self.exact_shadows else None
+        ptrs = [m.ptr for m in media]
+        first = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
+        t_stop = dr.select(hit, si.t, 0.0)
+        start = medium_at(scene, table, ray.o, ray.d, t_stop, hit, first, refiners)
+
+        def shadow(x, w, t_max):
+            return media_shadow_transmittance(exit, x, w, t_max, refiners, start=start)
+        return shadow
 
     def _lane_order(self, scene, ray, plan: MarchPlan, gradient: bool = False):
         """``(perm, inverse)`` (``mi.UInt32``): the camera rays' lanes in pixel tiles for :meth:`trace`'s box test

@@ -925,6 +925,36 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int, refiners=No
     return t_in, t_out, which, count
 
 
+@dr.syntax
+def medium_at(scene, table, o, d, t_stop, active, start, refiners=None):
+    """(review283) The medium the rays ``o + t d`` are in at ``t_stop`` (an index into ``table``'s media, -1: none):
+    volpath's current medium where the camera ray meets its opaque surface (:mod:`rcq.march.surfaces`), the ray
+    started in ``media[start]`` and walked through every medium-transition surface before ``t_stop`` as
+    :func:`_walk_media` walks it (its hits and spawned rays in float64 with ``refiners``; :func:`next_medium` at each).
+    A surface's shadow rays start there (:func:`rcq.march.scatter.media_shadow_transmittance`'s ``start``, which
+    mends a start that its ray's first crossing contradicts: a point within Mitsuba's spawn offset of a boundary)."""
+    width = dr.width(o)
+    Ft = mi.Float if refiners is None else dr.float64_array_t(mi.Float)
+    o64, d64 = _rays64(o, d, refiners)
+    current = dr.zeros(mi.Int32, width) + mi.Int32(start)
+    last = Ft(-dr.inf)
+    ray = mi.Ray3f(o, d)
+    t_acc = mi.Float(0.0)
+    stop = Ft(t_stop)
+    live = mi.Bool(active) & (mi.Float(t_stop) > 0.0)
+    while dr.hint(live, label="rcq_surface_medium"):
+        si = scene.ray_intersect(ray, live)
+        valid = si.is_valid()
+        t_hit = dr.select(valid, t_acc + si.t, dr.inf)
+        t_exact, spawned, t_spawned, _, _ = _exact(refiners, si, o64, d64, t_hit, ray, last)
+        live &= valid & (t_exact < stop)
+        current = dr.select(live, next_medium(table, si, ray.d, current), current)
+        t_acc = dr.select(live, t_spawned, t_acc)
+        last = dr.select(live, t_exact, last)
+        ray = dr.select(live, spawned, ray)
+    return current
+
+
 def next_medium(table, si, d, current):
     """The medium (an index into the walk's media, -1: none) after the hit ``si`` of rays of
     direction ``d`` that were in ``current``, by volpath's rule: crossing a medium-transition

@@ -465,6 +465,13 @@ def _media_frames(exit: MediaExit, ray):
 #: colour, then ``backward`` walking each shadow ray twice, its T again and its adjoint (the code before)
 SHARE_REPLAY_T = True
 
+#: (review283) :func:`media_shadow_transmittance` with a ``start`` mends it at the ray's first medium-transition
+#: crossing where that contradicts it (a surface point within Mitsuba's spawn offset of a boundary); False: the start
+#: as given (the code before)
+MEND_START = True
+#: the least |cos| between a crossing's normal and the ray that :data:`MEND_START` mends at (a tangent's is left)
+MEND_COS = 1e-3
+
 #: reverse mode of the media's shadow walk (:func:`media_shadow_transmittance`): the adjoint into the pieces of every
 #: medium the shadow ray crosses (review188: several media's single scattering); False: the sample's own medium's
 #: pieces alone (the code before, where several media's scattering was refused)
@@ -473,7 +480,7 @@ EVERY_PIECE = True
 
 @dr.syntax
 def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, weight=None, tangent=None,
-                               keep: bool = False):
+                               keep: bool = False, start=None):
     r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
     t_max through every volume of the scene, as volpath's shadow rays see them.
 
@@ -496,7 +503,20 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     float64 and the next ray spawned off them as the camera rays' walk does (:func:`rcq.march.extent._exact`;
     review152: Mitsuba's spawn offset, 0.089 at 1e3, moved a shadow ray's re-entry into a second ball of the medium
     and left its transmittance 0.42 off). ``keep``: as for :func:`shadow_transmittance`, ``kept`` a tuple of one
-    :class:`rcq.march.adjoint.KeptSegments` (or None) per volume, the volumes :data:`EVERY_PIECE` gives the weight."""
+    :class:`rcq.march.adjoint.KeptSegments` (or None) per volume, the volumes :data:`EVERY_PIECE` gives the weight.
+
+    ``start`` (review283, ``mi.Int32`` or an int; None: ``exit.index``, a scattering sample's own medium): the medium
+    each ray starts in, an index into ``exit.grids``, -1 where none: an opaque surface's shadow rays
+    (:meth:`rcq.renderer.VolumeRenderer._surface_light`) start where the camera ray met the surface, outside every
+    medium or inside one, and may enter, leave and enter again; the walk is the same (a piece begins at each entry,
+    as a sample's shadow ray re-entering a concave shape's medium or reaching another volume begins one). Not with
+    ``weight``, ``tangent`` or ``keep`` (the surface's light is no gradient's). A start that the ray's first
+    medium-transition crossing contradicts is mended there (:data:`MEND_START`): leaving a shape whose interior is
+    one of the media while in none, the ray was inside it from 0; entering the shape of its own medium, it was
+    outside until then. The camera ray's medium at the surface and the shadow ray's origin, Mitsuba's spawn offset
+    off the surface (2.4e-4 at 1), are on either side of a boundary within that offset of the surface (a floor
+    cutting a ball of fog, on the circle where they meet: 5 of 12 such points started outside the ball their rays
+    began inside, T 1 for the twin's 0.054 to 0.073)."""
     width = dr.width(x)
     ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
     frames = _media_frames(exit, ray)
@@ -511,7 +531,14 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     last = Ft(-dr.inf)  # the last hit's t
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
     far, last_shape, last_in = _crossing_state(refiners, Ft, width)
-    current = dr.full(mi.Int32, exit.index, width)
+    if start is None:
+        current = dr.full(mi.Int32, exit.index, width)
+    else:
+        if weight is not None or tangent is not None or keep:
+            raise NotImplementedError("rcq: a shadow walk from a given medium (start) with a gradient's weight")
+        current = dr.zeros(mi.Int32, width) + mi.Int32(start)
+    mend = start is not None and MEND_START
+    first = mi.Bool(True) if mend else None  # no medium-transition crossing met yet (mended at the first)
     index = exit.index  # (the loop reads no dataclass: Dr.Jit would rebuild it)
     kept = _media_kept(frames, index, exit) if keep else None
     live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
@@ -528,6 +555,22 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
         t_end = dr.minimum(dr.select(lost_out, last, t_end), t_max)
         t_begin = dr.select(lost_in, last, begin)
         medium = dr.select(lost_in, next_medium(table, si, -ray.d, current), current)
+        if dr.hint(mend, mode="scalar"):
+            crossing = first & valid & (next_medium(table, si, ray.d, mi.Int32(-2)) != -2)
+            cos = dr.dot(si.n, ray.d)
+            # (a crossing the ray clearly makes: not a tangent, where entry and exit are one, and with float64 hits
+            # a point on the surface, _exact's ``moved``; a tangent's crossing mended was a whole chord wrong)
+            clear = (dr.abs(cos) > MEND_COS) & (moved if refiners is not None else mi.Bool(True))
+            leaves = cos > 0.0
+            was_in = crossing & clear & leaves & (current < 0) & (next_medium(table, si, -ray.d, current) >= 0)
+            was_out = crossing & clear & ~leaves & (current >= 0) & (nxt == current)
+            ends |= live & was_in
+            t_begin = dr.select(was_in, Ft(0.0), t_begin)
+            medium = dr.select(was_in, next_medium(table, si, -ray.d, current), medium)
+            nxt = dr.select(was_in, next_medium(table, si, ray.d, medium), nxt)  # (past the exit: its exterior)
+            begin = dr.select(was_out, t_exact, begin)
+            ends &= ~was_out
+            first &= ~crossing
         for v, (lookup, a, b, box_in, box_out, sigma_scale, dt) in enumerate(frames):
             p0 = dr.maximum(t_begin, Ft(dr.maximum(box_in, 0.0)))
             p1 = dr.minimum(t_end, Ft(box_out))
