@@ -304,3 +304,105 @@ def _write_u(path):
     with open(path, "w") as f:
         f.writelines("v %r %r %r\n" % p for p in verts)
         f.writelines("f %d %d %d\n" % t for t in faces)
+
+
+_XML = """<scene version="3.0.0">
+  <integrator type="raycast"/>
+  {media}
+  {shapes}
+  <shape type="rectangle" id="floor"><transform name="to_world"><scale value="4"/>
+    <rotate x="1" angle="-90"/><translate y="-1.2"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.5"/></bsdf></shape>
+  {light}
+  <sensor type="perspective" id="cam">
+    <float name="fov" value="55"/>
+    <transform name="to_world"><lookat origin="0.9,1.6,4.4" target="0,-0.5,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/></film>
+  </sensor>
+</scene>
+"""
+_LIGHTS = {"point": '<emitter type="point"><point name="position" x="0.5" y="3" z="0.5"/>'
+                    '<rgb name="intensity" value="5,4,3"/></emitter>',
+           "sun": '<emitter type="directional"><vector name="direction" x="-0.3" y="-1" z="-0.25"/>'
+                  '<rgb name="irradiance" value="1.5,1.2,1"/></emitter>',
+           "sky": '<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'}
+
+
+def _medium_xml(tmp_path, mid, kind, sigma=1.0, albedo=0.5, lo=(-1, -1, -1), hi=(1, 1, 1)):
+    """A homogeneous medium (sigma_t ``sigma``) or a 16^3 Gaussian blob's gridvolume over [lo, hi] (scale 3 sigma)."""
+    import struct
+
+    if kind == "homogeneous":
+        s = f'<float name="sigma_t" value="{sigma}"/>'
+    else:
+        z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+        a = np.exp(-((x - 0.1) ** 2 + y ** 2 + (z + 0.05) ** 2) / 0.08)
+        with open(tmp_path / f"{mid}.vol", "wb") as f:
+            f.write(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, 16, 16, 16, 1) + struct.pack("<6f", *lo, *hi))
+            f.write(a.astype("<f4").tobytes())
+        s = (f'<volume name="sigma_t" type="gridvolume"><string name="filename" value="{mid}.vol"/>'
+             f'<boolean name="use_grid_bbox" value="true"/></volume><float name="scale" value="{3 * sigma}"/>')
+    return f'<medium type="{kind}" id="{mid}">{s}<rgb name="albedo" value="{albedo}"/></medium>'
+
+
+def _compare_xml(tmp_path, shape: str, kind: str, light: str) -> str:
+    """A diffuse floor (reflectance 0.5, y = -1.2) under a ball of fog (radius 1, albedo 0.5) or under two balls side
+    by side (radius 0.7 at x = -+0.9; sigma_t 1 and 0.7, albedo 0.5 and 0.7), each medium homogeneous or a blob."""
+    ref = '<bsdf type="null"/><ref id="{}" name="interior"/>'
+    if shape == "sphere":
+        media = _medium_xml(tmp_path, "fog", kind)
+        shapes = f'<shape type="sphere" id="ball">{ref.format("fog")}</shape>'
+    else:
+        media = (_medium_xml(tmp_path, "fogA", kind, lo=(-1.6, -0.7, -0.7), hi=(-0.2, 0.7, 0.7))
+                 + _medium_xml(tmp_path, "fogB", kind, 0.7, 0.7, lo=(0.2, -0.7, -0.7), hi=(1.6, 0.7, 0.7)))
+        shapes = "".join(f'<shape type="sphere" id="{n}"><point name="center" x="{x}" y="0" z="0"/>'
+                         f'<float name="radius" value="0.7"/>{ref.format(m)}</shape>'
+                         for n, x, m in (("a", -0.9, "fogA"), ("b", 0.9, "fogB")))
+    path = tmp_path / f"{shape}_{kind}_{light}.xml"
+    path.write_text(_XML.format(media=media, shapes=shapes, light=_LIGHTS[light]))
+    return str(path)
+
+
+@pytest.mark.parametrize("shape,kind,light", [("sphere", "homogeneous", "point"), ("sphere", "heterogeneous", "sun"),
+                                              ("two", "homogeneous", "sky"), ("two", "heterogeneous", "point")])
+def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath(tmp_path, shape, kind, light):
+    """``rcq compare --res 16 --quick`` of a floor under a ball of fog, and under two balls side by side (homogeneous
+    or a 16^3 blob, albedo 0.5): PASS, no review272 warning (measured max |t| 2.6 to 4.4 over these and the sky,
+    a turned cube mesh and a concave OBJ). Before (SURFACE_MEDIA_SHADOWS off, the code before: the floor lit as
+    if no medium were there): FAIL (max |t| 84 to 129 under a point light or the sun)."""
+    from rcq.analysis import compare
+    from rcq.renderer import VolumeRenderer
+
+    path = _compare_xml(tmp_path, shape, kind, light)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = compare.run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    assert not [m for m in caught if "not attenuated by a medium" in str(m.message)]
+    a = r["agreement"]
+    print(shape, kind, light, "now", {k: a[k] for k in ("passed", "max_abs_t", "p_pixel", "p_mean", "pixels")})
+    assert "undrawn_shapes" not in r and a["passed"] and a["pixels"] >= 150, a
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(VolumeRenderer, "SURFACE_MEDIA_SHADOWS", False)
+        before = compare.run_compare(path, str(tmp_path / "before"), res=16, quick=True, progress=lambda s: None)
+    b = before["agreement"]
+    print(shape, kind, light, "before", {k: b[k] for k in ("passed", "max_abs_t", "p_pixel", "p_mean", "pixels")})
+    assert not b["passed"], b
+
+
+def test_the_box_case_is_untouched():
+    """The box case (a fog cube on its grid's box over the floor, review272's shadow march) renders the same bits
+    with the switches of this review off (SURFACE_MEDIA_SHADOWS, MEND_START): its path does not reach them. (Against
+    main 60e8d90, out of process, BENCHMARKS.md "review283": the box's image the same bits; a ball of scattering fog
+    under a sky with no surface, and two such balls, build the same largest kernel, operation count and hash.)"""
+    from rcq.march import scatter
+    from rcq.renderer import VolumeRenderer
+
+    out = {}
+    for on in (True, False):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(VolumeRenderer, "SURFACE_MEDIA_SHADOWS", on)
+            mp.setattr(scatter, "MEND_START", on)
+            d = {"fog": {"type": "cube", "bsdf": {"type": "null"},
+                         "interior": {"type": "homogeneous", "sigma_t": 0.6, "albedo": 0.5}}}
+            out[on] = np.array(mi.render(_scene(d), spp=4, seed=2))
+    assert np.array_equal(out[True], out[False]) and out[True].max() > 0.01

@@ -1,0 +1,67 @@
+"""review283: the cost of a floor's shadow rays through a shaped medium against the box case.
+
+A diffuse floor under a homogeneous fog (sigma_t 1, albedo 0.5, a point light) held by its grid's box (review272's
+box march) or by a sphere of the same size (review283's walk: the camera ray's medium at the floor, then the shadow
+rays through the scene), each rendered at 64^2, 4 spp, alternated (A B A B ...), medians of REPS; and the sphere with
+``surfaces="none"`` (no floor drawn) for the floor's own share. Prints the ratios and the load.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/review283_surface_shadows.py
+"""
+
+from __future__ import annotations
+
+import time
+
+import drjit as dr
+import mitsuba as mi
+
+mi.set_variant("llvm_ad_rgb")
+import rcq  # noqa: E402,F401
+
+REPS = 7
+T4 = mi.ScalarTransform4f
+
+
+def scene(shape: str, surfaces: str = "lit"):
+    fog = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.5}
+    body = ({"type": "cube", "bsdf": {"type": "null"}, "interior": fog} if shape == "box" else
+            {"type": "sphere", "radius": 1.0, "bsdf": {"type": "null"}, "interior": fog})
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "surfaces": surfaces},
+        "sensor": {"type": "perspective", "fov": 55.0,
+                   "to_world": T4().look_at(origin=[0.9, 1.6, 4.4], target=[0, -0.5, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 64, "height": 64}},
+        "floor": {"type": "rectangle", "to_world": T4().translate([0, -1.2, 0]).rotate([1, 0, 0], -90).scale(4),
+                  "bsdf": {"type": "diffuse", "reflectance": 0.5}},
+        "light": {"type": "point", "position": [0.5, 3.0, 0.5], "intensity": 5.0}, "fog": body})
+
+
+def timed(s) -> float:
+    t = time.perf_counter()
+    img = mi.render(s, spp=4)
+    dr.eval(img)
+    dr.sync_thread()
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    scenes = {"box": scene("box"), "sphere": scene("sphere"), "sphere_no_floor": scene("sphere", "none")}
+    for s in scenes.values():  # compile
+        timed(s)
+        timed(s)
+    times = {k: [] for k in scenes}
+    for _ in range(REPS):
+        for k, s in scenes.items():
+            times[k].append(timed(s))
+    med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+    ratios = sorted(a / b for a, b in zip(times["sphere"], times["box"], strict=True))
+    print({k: round(v, 4) for k, v in med.items()})
+    print("sphere / box (alternated pairs):", [round(r, 3) for r in ratios], "median", round(ratios[REPS // 2], 3))
+    r2 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_no_floor"], strict=True))
+    print("sphere lit / sphere surfaces=none:", [round(r, 3) for r in r2], "median", round(r2[REPS // 2], 3))
+    with open("/proc/loadavg") as f:
+        print("load", f.read().strip())
+
+
+if __name__ == "__main__":
+    main()
