@@ -5,7 +5,7 @@ under two spheres of fog side by side, under a turned ``cube`` mesh and under a 
 floor (``surfaces="lit"``) but attenuated its shadow rays only where the medium is its grid's box and alone; here it
 warned "the opaque surfaces' shadow rays are not attenuated by a medium in a shape that is not its grid's box, nor
 by several volumes (not modelled): a floor under such a medium is lit as if it were not there", the floor had no
-shadow, and ``rcq compare`` against volpath FAILed (max |t| 84 to 129 at 16^2, --quick). Now
+shadow, and ``rcq compare`` against volpath FAILed (max |t| 6.5 to 129 at 16^2, --quick, on 8 such scenes). Now
 (:meth:`rcq.renderer.VolumeRenderer._surface_light`, :data:`~rcq.renderer.VolumeRenderer.SURFACE_MEDIA_SHADOWS`)
 the medium where the camera ray meets the surface is walked for (:func:`rcq.march.extent.medium_at`) and the
 shadow rays walk every volume from there (:func:`rcq.march.scatter.media_shadow_transmittance`'s ``start``): the
@@ -369,7 +369,7 @@ def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpat
     """``rcq compare --res 16 --quick`` of a floor under a ball of fog, and under two balls side by side (homogeneous
     or a 16^3 blob, albedo 0.5): PASS, no review272 warning (measured max |t| 2.6 to 4.4 over these and the sky,
     a turned cube mesh and a concave OBJ). Before (SURFACE_MEDIA_SHADOWS off, the code before: the floor lit as
-    if no medium were there): FAIL (max |t| 84 to 129 under a point light or the sun)."""
+    if no medium were there): FAIL (main 60e8d90 on 8 such scenes: max |t| 6.5 to 129)."""
     from rcq.analysis import compare
     from rcq.renderer import VolumeRenderer
 

@@ -20,7 +20,11 @@ ray: it is not drawn (the warning of :func:`rcq.volume.grid.warn_undrawn_shapes`
 (``scene.sample_emitter_direction`` without Mitsuba's visibility test, ``bsdf.eval``) and one BSDF sample
 (``bsdf.sample``, the emitter it meets: an area light or the environment), weighed by the power heuristic as
 ``direct`` weighs them. Each shadow ray is stopped by the opaque surfaces (:func:`rcq.march.scatter.shadow_visibility`)
-and, in physical mode, attenuated by the medium (the single-scattering shadow march of the grid's box). The
+and, in physical mode, attenuated by the media: the single-scattering shadow march of the grid's box where the
+medium is its grid's box and alone; elsewhere (review283: a sphere, a mesh, a concave one, several volumes) the
+medium where the camera ray meets the surface (:func:`rcq.march.extent.medium_at`, volpath's current medium there)
+starts a walk of the shadow ray through every volume (:func:`rcq.march.scatter.media_shadow_transmittance`'s
+``start``): it may start outside every medium or inside one, enter, leave and enter again. The
 camera ray's transmittance to the surface multiplies it (the compositing's ``T`` times the "environment" term,
 which is the surface's radiance where the ray meets one). One sample per camera sample: noisy at low spp, as
 ``direct``'s is.
