@@ -406,3 +406,27 @@ def test_the_box_case_is_untouched():
                          "interior": {"type": "homogeneous", "sigma_t": 0.6, "albedo": 0.5}}}
             out[on] = np.array(mi.render(_scene(d), spp=4, seed=2))
     assert np.array_equal(out[True], out[False]) and out[True].max() > 0.01
+
+
+def test_shadow_rays_through_nested_media_follow_volpaths_rule():
+    r"""A ball of thick fog (centre (0.1, 0, 0), radius 0.5, sigma_t 3) inside a ball of thin fog (centre 0, radius
+    1.1, sigma_t 0.5), the inner naming the outer's medium as its ``exterior`` (the nesting the rest of rcq allows:
+    review102's rule, the medium after a surface its interior entering and its exterior leaving): a floor's shadow
+    rays toward the light cross the outer, the inner and the outer again. Twin: chords l_O and l_I of the two balls
+    (the inner inside the outer), :math:`\tau = 0.5\,(l_O - l_I) + 3\,l_I`, within 2e-5. Before: T 1."""
+    thin = {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}
+    thick = {"type": "homogeneous", "sigma_t": 3.0, "albedo": 0.0}
+    media = {"thin": {**thin, "id": "thin"},
+             "outer": {"type": "sphere", "radius": 1.1, "bsdf": {"type": "null"},
+                       "interior": {"type": "ref", "id": "thin"}},
+             "inner": {"type": "sphere", "center": [0.1, 0.0, 0.0], "radius": 0.5, "bsdf": {"type": "null"},
+                       "interior": thick, "exterior": {"type": "ref", "id": "thin"}}}
+    scene = _scene(media, floor_y=-1.3)
+    g = np.linspace(-1.4, 1.4, 8)
+    X, Z = np.meshgrid(g, g + 0.05)
+    P = np.stack([X.ravel(), np.full(X.size, -1.3), Z.ravel()], axis=1)
+    x, w, t_max, T = _surface_shadows(scene, P, np.tile(LIGHT, (len(P), 1)))
+    lo, li = _sphere_chord(x, w, t_max, np.zeros(3), 1.1), _sphere_chord(x, w, t_max, np.array([0.1, 0, 0]), 0.5)
+    assert (li > 0.3).sum() >= 4 and (lo > li + 0.3).sum() >= 10
+    err = np.abs(T - np.exp(-0.5 * (lo - li) - 3.0 * li))
+    assert err.max() <= 2e-5, err.max()
