@@ -3199,7 +3199,7 @@ class VolumeRenderer:
                 f = min(self.options.shadow_samples_per_voxel, self.options.samples_per_voxel)
                 shadow = _make_shadow(g, dr.opaque(mi.Float, g.voxel_length / f), None, self.exact_shadows)
             elif self.SURFACE_MEDIA_SHADOWS:
-                shadow = self._surface_media_shadow(scene, si, hit, ray, plans, sensor_medium)
+                shadow = self._surface_media_shadow(scene, si, hit, ray, sensor_medium)
             elif not self.__dict__.get("_warned_surface_shadows"):
                 self._warned_surface_shadows = True
                 warnings.warn("raycast: the opaque surfaces' shadow rays are not attenuated by a medium in a shape "
@@ -3208,17 +3208,11 @@ class VolumeRenderer:
         occ = Occluders(surf.scene, surf.names, surf.alone)
         return surface_radiance(surf, si, hit, ray, sampler, shadow, occ, self.options.hide_emitters)
 
-    def _surface_media_shadow(self, scene, si, hit, ray, plans, sensor_medium):
+    def _surface_media_shadow(self, scene, si, hit, ray, sensor_medium):
         """(review283) ``shadow(x, w, t_max)`` of :meth:`_surface_light` off the box test: the walk through every
         volume from the medium the camera ray meets its surface in."""
-        grids = list(self._grids) if self._grids else [p.grid for p in plans]
-        media = [g.medium for g in grids]
-        steps = []
-        for g in grids:
-            o = self.options.for_volume(self._tf_key(g))
-            steps.append(g.voxel_length / min(o.shadow_samples_per_voxel, o.samples_per_voxel))
-        table = tuple(transition_table(scene, media))
-        exit = MediaExit(scene, table, tuple(grids), tuple(steps), 0, self.exact_shadows)
+        exit = self._media_exit(scene, self._grids[0])  # (every volume at its own shadow step; its index unused)
+        table, media = exit.table, [g.medium for g in exit.grids]
         refiners = (exact_hits(scene) or None) if self.exact_shadows else None
         ptrs = [m.ptr for m in media]
         first = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1

@@ -100,7 +100,8 @@ def _surface_shadows(scene, P, targets):
     ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.full(len(P), v)) for v in EYE)), mi.Vector3f(*(mi.Float(c) for c in d.T)))
     si, hit = first_surface(surf, ray, True)
     assert bool(dr.all(hit))
-    shadow = R._surface_media_shadow(scene, si, hit, ray, R.plans(scene), None)
+    R.plans(scene)
+    shadow = R._surface_media_shadow(scene, si, hit, ray, None)
     up = np.tile([0.0, 1.0, 0.0], (len(P), 1))
     # the rays' origins: Mitsuba's spawn offset off the floor, along its normal to the side w leaves on (every
     # direction here leaves upward); a callable ``targets`` is given them (a grazing line is one from its origin)
@@ -195,7 +196,8 @@ def test_a_floor_cutting_the_ball_starts_its_shadow_rays_inside_the_medium():
     sqrt(3)/2 lies in the medium (its camera ray entered the ball before the floor: :func:`rcq.march.extent.medium_at`
     finds it there), its shadow ray up leaves through the ball (chord from inside, t_- < 0); outside the circle it
     starts outside. Points on the circle itself and 1e-4, 1e-3 either side (the shadow rays starting on the boundary:
-    Mitsuba's spawn offset, 2.4e-4, puts their origins 8e-5 inside the ball where the camera ray's point is on it)
+    Mitsuba's spawn offset, (1 + max|p|) 8.9e-5 = 1.5e-4 there, puts their origins 8e-5 inside the ball where the
+    camera ray's point is on it)
     and a lattice: within 2e-5 of the twin. Without the start's mend (:data:`rcq.march.scatter.MEND_START` off) 5 of
     the 12 points on the circle start outside the ball their rays begin in (T 1, the twin's 0.054 to 0.073)."""
     from rcq.march import scatter

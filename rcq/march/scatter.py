@@ -514,7 +514,7 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     medium-transition crossing contradicts is mended there (:data:`MEND_START`): leaving a shape whose interior is
     one of the media while in none, the ray was inside it from 0; entering the shape of its own medium, it was
     outside until then. The camera ray's medium at the surface and the shadow ray's origin, Mitsuba's spawn offset
-    off the surface (2.4e-4 at 1), are on either side of a boundary within that offset of the surface (a floor
+    off the surface ((1 + max|p|) 8.9e-5), are on either side of a boundary within that offset of the surface (a floor
     cutting a ball of fog, on the circle where they meet: 5 of 12 such points started outside the ball their rays
     began inside, T 1 for the twin's 0.054 to 0.073)."""
     width = dr.width(x)
