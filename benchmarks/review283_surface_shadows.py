@@ -5,7 +5,7 @@ box march) or by a sphere of the same size (review283's walk: the camera ray's m
 rays through the scene), each rendered at 64^2, 4 spp, alternated (A B A B ...), medians of REPS; and the sphere with
 ``surfaces="none"`` (no floor drawn) for the floor's own share. Prints the ratios and the load.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/review283_surface_shadows.py
+    PYTHONPATH=. .venv/bin/python benchmarks/review283_surface_shadows.py [--variant llvm_ad_rgb]
 """
 
 from __future__ import annotations
@@ -13,10 +13,12 @@ from __future__ import annotations
 import time
 
 import drjit as dr
-import mitsuba as mi
+from common import variant_from_argv
 
-mi.set_variant("llvm_ad_rgb")
-import rcq  # noqa: E402,F401
+import rcq
+
+rcq.set_variant(variant_from_argv())
+import mitsuba as mi  # noqa: E402
 
 REPS = 7
 T4 = mi.ScalarTransform4f
