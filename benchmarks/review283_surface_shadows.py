@@ -46,21 +46,56 @@ def timed(s) -> float:
     return time.perf_counter() - t
 
 
+def no_walk(s) -> float:
+    """The sphere's render with the camera ray's walk to the floor (``medium_at``) left out, its start -1 (the
+    floor here is outside the medium: the same image), for that walk's share."""
+    import rcq.renderer as renderer
+
+    walk = renderer.medium_at
+    renderer.medium_at = lambda scene, table, o, d, t_stop, active, start, refiners=None: mi.Int32(-1)
+    try:
+        return timed(s)
+    finally:
+        renderer.medium_at = walk
+
+
+def every_ray(s) -> float:
+    """The sphere's render with every shadow ray walked (``SKIP_MISSED_BOXES`` off: the first version)."""
+    from rcq.march import scatter
+
+    scatter.SKIP_MISSED_BOXES = False
+    try:
+        return timed(s)
+    finally:
+        scatter.SKIP_MISSED_BOXES = True
+
+
 def main() -> None:
-    scenes = {"box": scene("box"), "sphere": scene("sphere"), "sphere_no_floor": scene("sphere", "none")}
-    for s in scenes.values():  # compile
-        timed(s)
-        timed(s)
+    scenes = {"box": scene("box"), "sphere": scene("sphere"), "box_no_floor": scene("box", "none"),
+              "sphere_no_floor": scene("sphere", "none"), "sphere_no_walk": scene("sphere"),
+              "sphere_every_ray": scene("sphere")}
+    run = {k: (no_walk if k == "sphere_no_walk" else every_ray if k == "sphere_every_ray" else timed) for k in scenes}
+    for k, s in scenes.items():  # compile
+        run[k](s)
+        run[k](s)
     times = {k: [] for k in scenes}
     for _ in range(REPS):
         for k, s in scenes.items():
-            times[k].append(timed(s))
+            times[k].append(run[k](s))
     med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
     ratios = sorted(a / b for a, b in zip(times["sphere"], times["box"], strict=True))
     print({k: round(v, 4) for k, v in med.items()})
     print("sphere / box (alternated pairs):", [round(r, 3) for r in ratios], "median", round(ratios[REPS // 2], 3))
     r2 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_no_floor"], strict=True))
     print("sphere lit / sphere surfaces=none:", [round(r, 3) for r in r2], "median", round(r2[REPS // 2], 3))
+    floor_box = sorted(a - b for a, b in zip(times["box"], times["box_no_floor"], strict=True))[REPS // 2]
+    floor_sphere = sorted(a - b for a, b in zip(times["sphere"], times["sphere_no_floor"], strict=True))[REPS // 2]
+    print("the floor's own time (lit - none), box %.4f s, sphere %.4f s, ratio %.3g"
+          % (floor_box, floor_sphere, floor_sphere / floor_box))
+    r4 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_every_ray"], strict=True))
+    print("sphere lit / every shadow ray walked:", [round(r, 3) for r in r4], "median", round(r4[REPS // 2], 3))
+    r3 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_no_walk"], strict=True))
+    print("sphere lit / without the walk to the floor:", [round(r, 3) for r in r3], "median", round(r3[REPS // 2], 3))
     with open("/proc/loadavg") as f:
         print("load", f.read().strip())
 

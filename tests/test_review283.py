@@ -86,7 +86,7 @@ def _ball(center, radius, sigma, albedo=0.0):
             "interior": {"type": "homogeneous", "sigma_t": sigma, "albedo": albedo}}
 
 
-def _surface_shadows(scene, P, targets):
+def _surface_shadows(scene, P, targets, sensor_medium=None, eye=None):
     """The kernel's shadow transmittance from the floor points P (seen from EYE) toward ``targets`` (one per point;
     t_max their distance): ``(x, w, t_max, T)``, x the shadow rays' origins (Mitsuba's ``spawn_ray`` off the
     floor's interaction, as :func:`rcq.march.surfaces.surface_radiance` spawns them)."""
@@ -95,13 +95,14 @@ def _surface_shadows(scene, P, targets):
     mi.render(scene, spp=1)
     R = scene.integrator().renderer
     surf = R._surfaces(scene)
-    d = P - EYE
+    eye = EYE if eye is None else np.asarray(eye, np.float64)
+    d = P - eye
     d /= np.linalg.norm(d, axis=1)[:, None]
-    ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.full(len(P), v)) for v in EYE)), mi.Vector3f(*(mi.Float(c) for c in d.T)))
+    ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.full(len(P), v)) for v in eye)), mi.Vector3f(*(mi.Float(c) for c in d.T)))
     si, hit = first_surface(surf, ray, True)
     assert bool(dr.all(hit))
     R.plans(scene)
-    shadow = R._surface_media_shadow(scene, si, hit, ray, None)
+    shadow = R._surface_media_shadow(scene, si, hit, ray, sensor_medium)
     up = np.tile([0.0, 1.0, 0.0], (len(P), 1))
     # the rays' origins: Mitsuba's spawn offset off the floor, along its normal to the side w leaves on (every
     # direction here leaves upward); a callable ``targets`` is given them (a grazing line is one from its origin)
@@ -432,3 +433,64 @@ def test_shadow_rays_through_nested_media_follow_volpaths_rule():
     assert (li > 0.3).sum() >= 4 and (lo > li + 0.3).sum() >= 10
     err = np.abs(T - np.exp(-0.5 * (lo - li) - 3.0 * li))
     assert err.max() <= 2e-5, err.max()
+
+
+def test_a_camera_inside_the_fog_and_a_floor_and_light_inside_it_too():
+    r"""A room of fog: a ball of radius 6 (sigma_t 0.2) holds the camera (the sensor's ``medium`` names it), the floor
+    and the point light; a ball of thick fog (radius 0.6, sigma_t 2, its exterior the room's medium) hangs in it.
+    The shadow rays cross no boundary before the light but the thick ball's: the camera ray's walk from the sensor's
+    medium (:func:`rcq.march.extent.medium_at`) starts them in the room's fog (and their first crossing, the hall's
+    wall past the light, agrees: :data:`rcq.march.scatter.MEND_START`). Twin: :math:`\tau = 0.2\,(t_{max} - l_I)
+    + 2\,l_I` (the room's chord is all of [0, t_max]), within 2e-5; with neither (the walk from -1, no mend) the
+    rays that miss the thick ball are off by 1 - e^(-0.2 t_max), over 0.3."""
+    import rcq.renderer as renderer
+    from rcq.march import scatter
+
+    room = {"type": "homogeneous", "sigma_t": 0.2, "albedo": 0.0, "id": "room"}
+    media = {"room": room,
+             "hall": {"type": "sphere", "radius": 6.0, "bsdf": {"type": "null"},
+                      "interior": {"type": "ref", "id": "room"}},
+             "ball": {"type": "sphere", "center": [0.0, 0.3, 0.0], "radius": 0.6, "bsdf": {"type": "null"},
+                      "interior": {"type": "homogeneous", "sigma_t": 2.0, "albedo": 0.0},
+                      "exterior": {"type": "ref", "id": "room"}}}
+    d = {"type": "scene", "integrator": {"type": "raycast"},
+         "sensor": {"type": "perspective", "fov": 55.0, "medium": {"type": "ref", "id": "room"},
+                    "to_world": T4().look_at(origin=EYE.tolist(), target=[0, -0.5, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+         "floor": {"type": "rectangle", "to_world": T4().translate([0, FLOOR_Y, 0]).rotate([1, 0, 0], -90).scale(4),
+                   "bsdf": {"type": "diffuse", "reflectance": 0.5}},
+         "light": {"type": "point", "position": LIGHT.tolist(), "intensity": 5.0}, **media}
+    scene = mi.load_dict(d)
+    g = np.linspace(-1.6, 1.6, 8)
+    X, Z = np.meshgrid(g, g + 0.05)
+    P = np.stack([X.ravel(), np.full(X.size, FLOOR_Y), Z.ravel()], axis=1)
+    camera_medium = scene.sensors()[0].get_medium()
+    x, w, t_max, T = _surface_shadows(scene, P, np.tile(LIGHT, (len(P), 1)), camera_medium)
+    li = _sphere_chord(x, w, t_max, np.array([0.0, 0.3, 0.0]), 0.6)
+    assert (li > 0.3).sum() >= 4 and (li == 0.0).sum() >= 20
+    err = np.abs(T - np.exp(-0.2 * (t_max - li) - 2.0 * li))
+    assert err.max() <= 2e-5, err.max()
+    with pytest.MonkeyPatch.context() as mp:  # the camera's medium not known: every walk from -1, not mended
+        mp.setattr(scatter, "MEND_START", False)
+        walk = renderer.medium_at
+        mp.setattr(renderer, "medium_at", lambda scene, table, o, d, t, a, start, ref=None:
+                   walk(scene, table, o, d, t, a, -1, ref))
+        x0, w0, t0, T0 = _surface_shadows(scene, P, np.tile(LIGHT, (len(P), 1)), camera_medium)
+    miss = li == 0.0
+    assert (np.abs(T0 - np.exp(-0.2 * t0))[miss] > 0.3).all()
+
+
+def test_skipping_the_rays_that_miss_every_box_keeps_the_bits():
+    """:data:`rcq.march.scatter.SKIP_MISSED_BOXES` (a floor's shadow rays that meet no medium's box are not walked)
+    is a speed change alone: a floor under two balls of fog, a point light and a sky, renders the same bits on and
+    off (a ray that misses every box gains depth 0 in the walk, e^0 = 1)."""
+    from rcq.march import scatter
+
+    imgs = []
+    for on in (True, False):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(scatter, "SKIP_MISSED_BOXES", on)
+            scene = _scene({"a": _ball([-0.9, 0, 0], 0.7, 1.0, 0.5), "b": _ball([0.9, 0, 0], 0.7, 0.7, 0.7),
+                            "sky": {"type": "constant", "radiance": 0.3}})
+            imgs.append(np.array(mi.render(scene, spp=4, seed=5)))
+    assert np.array_equal(imgs[0], imgs[1]) and imgs[0].max() > 0.01
