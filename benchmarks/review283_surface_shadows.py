@@ -59,22 +59,20 @@ def no_walk(s) -> float:
         renderer.medium_at = walk
 
 
-def every_ray(s) -> float:
-    """The sphere's render with every shadow ray walked (``SKIP_MISSED_BOXES`` off: the first version)."""
-    from rcq.march import scatter
-
-    scatter.SKIP_MISSED_BOXES = False
-    try:
-        return timed(s)
-    finally:
-        scatter.SKIP_MISSED_BOXES = True
-
-
 def main() -> None:
+    global REPS
+    import argparse
+
+    from common import add_variant
+
+    ap = argparse.ArgumentParser()
+    add_variant(ap)
+    ap.add_argument("--reps", type=int, default=REPS)
+    args = ap.parse_args()
+    REPS = args.reps
     scenes = {"box": scene("box"), "sphere": scene("sphere"), "box_no_floor": scene("box", "none"),
-              "sphere_no_floor": scene("sphere", "none"), "sphere_no_walk": scene("sphere"),
-              "sphere_every_ray": scene("sphere")}
-    run = {k: (no_walk if k == "sphere_no_walk" else every_ray if k == "sphere_every_ray" else timed) for k in scenes}
+              "sphere_no_floor": scene("sphere", "none"), "sphere_no_walk": scene("sphere")}
+    run = {k: (no_walk if k == "sphere_no_walk" else timed) for k in scenes}
     for k, s in scenes.items():  # compile
         run[k](s)
         run[k](s)
@@ -92,8 +90,6 @@ def main() -> None:
     floor_sphere = sorted(a - b for a, b in zip(times["sphere"], times["sphere_no_floor"], strict=True))[REPS // 2]
     print("the floor's own time (lit - none), box %.4f s, sphere %.4f s, ratio %.3g"
           % (floor_box, floor_sphere, floor_sphere / floor_box))
-    r4 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_every_ray"], strict=True))
-    print("sphere lit / every shadow ray walked:", [round(r, 3) for r in r4], "median", round(r4[REPS // 2], 3))
     r3 = sorted(a / b for a, b in zip(times["sphere"], times["sphere_no_walk"], strict=True))
     print("sphere lit / without the walk to the floor:", [round(r, 3) for r in r3], "median", round(r3[REPS // 2], 3))
     with open("/proc/loadavg") as f:

@@ -479,18 +479,3 @@ def test_a_camera_inside_the_fog_and_a_floor_and_light_inside_it_too():
     miss = li == 0.0
     assert (np.abs(T0 - np.exp(-0.2 * t0))[miss] > 0.3).all()
 
-
-def test_skipping_the_rays_that_miss_every_box_keeps_the_bits():
-    """:data:`rcq.march.scatter.SKIP_MISSED_BOXES` (a floor's shadow rays that meet no medium's box are not walked)
-    is a speed change alone: a floor under two balls of fog, a point light and a sky, renders the same bits on and
-    off (a ray that misses every box gains depth 0 in the walk, e^0 = 1)."""
-    from rcq.march import scatter
-
-    imgs = []
-    for on in (True, False):
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(scatter, "SKIP_MISSED_BOXES", on)
-            scene = _scene({"a": _ball([-0.9, 0, 0], 0.7, 1.0, 0.5), "b": _ball([0.9, 0, 0], 0.7, 0.7, 0.7),
-                            "sky": {"type": "constant", "radiance": 0.3}})
-            imgs.append(np.array(mi.render(scene, spp=4, seed=5)))
-    assert np.array_equal(imgs[0], imgs[1]) and imgs[0].max() > 0.01

@@ -471,9 +471,6 @@ SHARE_REPLAY_T = True
 MEND_START = True
 #: the least |cos| between a crossing's normal and the ray that :data:`MEND_START` mends at (a tangent's is left)
 MEND_COS = 1e-3
-#: (review283) a ``start`` given (a surface's shadow rays), the rays that meet no medium's box before t_max are not
-#: walked (T 1, the bits they had); False: every ray walked (the first version)
-SKIP_MISSED_BOXES = True
 
 #: reverse mode of the media's shadow walk (:func:`media_shadow_transmittance`): the adjoint into the pieces of every
 #: medium the shadow ray crosses (review188: several media's single scattering); False: the sample's own medium's
@@ -545,13 +542,6 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     index = exit.index  # (the loop reads no dataclass: Dr.Jit would rebuild it)
     kept = _media_kept(frames, index, exit) if keep else None
     live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
-    if start is not None and SKIP_MISSED_BOXES:
-        # (review283) a surface's ray that meets no medium's box before t_max gains no depth (every piece is clipped
-        # to its medium's box): not walked. A sample's own box holds it: its kernel as before
-        reach = mi.Bool(False)
-        for _, _, _, box_in, box_out, _, _ in frames:
-            reach |= Ft(dr.minimum(box_out, mi.Float(t_max))) > Ft(dr.maximum(box_in, 0.0))
-        live &= reach
     while dr.hint(live, label="rcq_media_shadow_walk"):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
