@@ -3,7 +3,8 @@
 A diffuse floor under a homogeneous fog (sigma_t 1, albedo 0.5, a point light) held by its grid's box (review272's
 box march) or by a sphere of the same size (review283's walk: the camera ray's medium at the floor, then the shadow
 rays through the scene), each rendered at 64^2, 4 spp, alternated (A B A B ...), medians of REPS; and the sphere with
-``surfaces="none"`` (no floor drawn) for the floor's own share. Prints the ratios and the load.
+``surfaces="none"`` (no floor drawn), the box likewise, for the floor's own share, and the sphere without the camera
+ray's walk to the floor (``medium_at``) for that walk's. Prints the ratios and the load.
 
     PYTHONPATH=. .venv/bin/python benchmarks/review283_surface_shadows.py [--variant llvm_ad_rgb]
 """
