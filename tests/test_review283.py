@@ -479,3 +479,22 @@ def test_a_camera_inside_the_fog_and_a_floor_and_light_inside_it_too():
     miss = li == 0.0
     assert (np.abs(T0 - np.exp(-0.2 * t0))[miss] > 0.3).all()
 
+
+
+def test_tf_modes_keep_review272s_light_unshadowed_by_the_volume():
+    """In a TF mode a floor under a ball is lit as review272 documents (the way VTK lights its geometry): its shadow
+    rays are not attenuated by the volume (a TF's opacity is no extinction), so the walk of this review is not
+    taken: the same bits with SURFACE_MEDIA_SHADOWS on and off, and no warning either way."""
+    from rcq.renderer import VolumeRenderer
+
+    out = []
+    for on in (True, False):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(VolumeRenderer, "SURFACE_MEDIA_SHADOWS", on)
+            scene = _scene({"ball": _ball(np.zeros(3), 1.0, SIGMA)},
+                           integrator={"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 3 1 0.6 0.2 0.9"})
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                out.append(np.array(mi.render(scene, spp=2, seed=4)))
+            assert not [m for m in caught if "not attenuated by a medium" in str(m.message)]
+    assert np.array_equal(out[0], out[1]) and out[0].max() > 0.01
