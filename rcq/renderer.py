@@ -199,6 +199,11 @@ def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
 #: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
 _SENSORS = object()
 
+#: (review287) an ``rgba`` film's A is 1 where the camera ray meets an opaque surface drawn (``surfaces="lit"``),
+#: as volpath's ``valid`` is there, behind no medium or a thin one (:meth:`VolumeRenderer.alpha_mask`); False: the
+#: medium's draw alone, 0 on a floor seen through no medium (the code before)
+SURFACE_ALPHA = True
+
 
 #: a reverse-mode gradient's render (the primal that keeps its state for the replay, and marks bricks) and its
 #: replay march in :func:`_tile_lanes`' 4 x 4 tiles as the forward render does (review203; where
@@ -3025,7 +3030,8 @@ class VolumeRenderer:
         return env.eval(si, active)
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
-              camera_medium=_SENSORS, intervals=None, camera_checked: bool = False, lanes=None):
+              camera_medium=_SENSORS, intervals=None, camera_checked: bool = False, lanes=None,
+              seen: dict | None = None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
@@ -3073,6 +3079,8 @@ class VolumeRenderer:
             if replay is not None and dr.any(hit):  # (a surface none of these rays sees changes no gradient)
                 raise OptionError(self._surfaces_gradient_message(surf))
             stop = stop_distance(si, hit)
+            if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
+                seen["surface"] = hit
             behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
             L_env = dr.select(hit, self._surface_light(scene, surf, si, hit, ray, sampler, plans), behind)
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
@@ -4063,8 +4071,9 @@ class VolumeRenderer:
             plan, marks = self._marked_plan(scene)
             if marks is not None:
                 final["cell_marks"] = marks
+        seen = {} if alpha else None
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
-                                        keep=keep, lanes=final is not None and state)
+                                        keep=keep, lanes=final is not None and state, seen=seen)
         # the kept state in the order its march took (TILE_GRADIENT: tiles, which the backward's replay takes too)
         lanes = None if keep is None else keep.get("lanes")
         if final is not None and state:
@@ -4097,11 +4106,12 @@ class VolumeRenderer:
             if lanes is not None:  # (a gradient's render in tiles: the opacity to Mitsuba's order)
                 aovs = [dr.gather(mi.Float, aovs[0], lanes[1])]
         if alpha:
-            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
+            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters,
+                                            surface=seen.get("surface") if SURFACE_ALPHA else None)
         return L, aovs
 
     @staticmethod
-    def alpha_mask(scene, T, active, sampler, sensor=None, hide_emitters=False):
+    def alpha_mask(scene, T, active, sampler, sensor=None, hide_emitters=False, surface=None):
         """The sample's ``valid`` mask, which Mitsuba's render averages into an alpha channel (A of an
         ``rgba`` or ``luminance_alpha`` film), by volpath's rule: every sample where the scene has an
         environment emitter (it is seen through the volume), else the samples whose ray meets the volume,
@@ -4109,13 +4119,17 @@ class VolumeRenderer:
         expectation is the opacity that the ``opacity_aov`` gives exactly. Back to front (no T) or without a
         sampler: every sample. ``sensor``: the one rendered (its film says whether A is kept; None: unknown,
         then any of the scene's films, and a scene without sensors draws). ``hide_emitters``: the environment
-        is not seen (volpath's rule as without one)."""
+        is not seen (volpath's rule as without one). ``surface`` (review287): where the camera ray meets an opaque
+        surface drawn (``surfaces="lit"``, :func:`rcq.march.surfaces.first_surface`), every sample counts, as in
+        volpath (``valid_ray |= non_null_bsdf`` at the surface; a real interaction before it counts too), however
+        thin the medium before it; None: no surface (the rule above alone)."""
         if (scene.environment() is not None and not hide_emitters) or T is None or sampler is None:
             return mi.Bool(active)
         films = [sensor.film()] if sensor is not None else [s.film() for s in scene.sensors()]
         if films and not any(mi.has_flag(f.flags(), mi.FilmFlags.Alpha) for f in films):
             return mi.Bool(active)  # no film takes A: no draw
-        return mi.Bool(active) & (sampler.next_1d(active) < 1.0 - T)
+        drawn = mi.Bool(active) & (sampler.next_1d(active) < 1.0 - T)
+        return drawn if surface is None else drawn | (mi.Bool(active) & surface)
 
     def aov_names(self) -> list[str]:
         return ["opacity"] if self.options.opacity_aov else []

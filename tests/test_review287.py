@@ -1,0 +1,77 @@
+"""review287: five small wrong results found in session 29 (the session's readers) and mended here."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq import renderer
+from tests.conftest import grid_scene
+
+T = mi.ScalarTransform4f
+
+# --- 1. an rgba film's A where the camera meets an opaque floor ---------------------------------------------------
+
+#: the floor: a rectangle (Mitsuba's default diffuse) in the plane z = FLOOR_Z, x in [-3, 0], y in [-3, 3]; the
+#: orthographic camera sees x, y in [-2, 2] looking down -z, the medium's cube [-1, 1]^3 in the middle
+FLOOR_Z, RES = -2.0, 8
+
+
+def _floor_scene(integrator: dict, spp: int = 16):
+    sensor = {"type": "orthographic",
+              "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]) @ T().scale([2, 2, 1]),
+              "film": {"type": "hdrfilm", "width": RES, "height": RES, "pixel_format": "rgba",
+                       "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": spp}}
+    # a thin medium: optical depth 0.1 across the cube (sigma_t 0.05 over a length of 2)
+    d = grid_scene(np.full((8, 8, 8), 0.05, np.float32), integrator=integrator, sensor=sensor, albedo=0.5)
+    d["floor"] = {"type": "rectangle", "to_world": T().translate([-1.5, 0, FLOOR_Z]).scale([1.5, 3, 1])}
+    d["light"] = {"type": "directional", "direction": [0, 0, -1], "irradiance": 1.0}
+    return mi.load_dict(d)
+
+
+def _pixel_classes(scene):
+    r"""``(floor, medium)`` masks of the RES x RES pixels, from the geometry alone: a pixel centre's ray (the
+    orthographic camera's: origin :math:`o`, direction :math:`-z`) meets the floor where its :math:`o_x \in (-3, 0)`
+    and :math:`|o_y| < 3` (the rectangle's extent; the plane z = -2 lies behind the cube), and the medium where
+    :math:`|o_x|, |o_y| < 1`. No pixel centre lies on an edge (they are at odd multiples of 0.25)."""
+    u = (np.arange(RES) + 0.5) / RES
+    x, y = np.meshgrid(u, u)
+    ray, _ = scene.sensors()[0].sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(x.ravel(), y.ravel()),
+                                           mi.Point2f(0.5, 0.5))
+    o, d = np.array(ray.o), np.array(ray.d)
+    assert np.allclose(d, [[0], [0], [-1]], atol=1e-6)
+    floor = (o[0] > -3) & (o[0] < 0) & (np.abs(o[1]) < 3)
+    medium = (np.abs(o[0]) < 1) & (np.abs(o[1]) < 1)
+    return floor.reshape(RES, RES), medium.reshape(RES, RES)
+
+
+@pytest.mark.parametrize("switch", [True, False])
+def test_an_rgba_films_alpha_is_one_where_the_camera_meets_an_opaque_floor(monkeypatch, switch):
+    """A user rendered a medium above a floor (``surfaces="lit"``, review272's default) on an ``rgba`` film: the floor
+    was drawn, but its A was 0 where no medium lay before it and the medium's draw where one did, so that a
+    composite over another picture showed the floor transparent. volpath writes A = 1 there (``valid_ray |=
+    non_null_bsdf`` at the floor's diffuse BSDF, src/integrators/volpath.cpp 3.9.1). On this 8 x 8 film at 16 spp,
+    before: A on the floor 0 without the medium, 0-0.25 behind it (16 draws of 1 - exp(-0.1) = 0.095); now 1, as
+    volpath's (rendered here, the twin: its A is 1 on every floor pixel). Pixels of the medium alone keep today's
+    draw bit for bit (the sampler's draw is the same); pixels that meet nothing keep 0. ``switch`` False
+    (:data:`rcq.renderer.SURFACE_ALPHA`): the code before, its floor without a medium at 0."""
+    monkeypatch.setattr(renderer, "SURFACE_ALPHA", switch)
+    scene = _floor_scene({"type": "raycast"})
+    floor, medium = _pixel_classes(scene)
+    assert floor.sum() == 32 and (floor & medium).sum() == 8 and (medium & ~floor).sum() == 8
+    A = np.array(mi.render(scene, seed=3))[..., 3]
+    ref = np.array(mi.render(_floor_scene({"type": "volpath", "max_depth": 2}), seed=3))[..., 3]
+    np.testing.assert_array_equal(ref[floor], 1.0)  # the twin: volpath's A on the floor
+    np.testing.assert_array_equal(A[~floor & ~medium], 0.0)
+    if switch:
+        np.testing.assert_array_equal(A[floor], 1.0)
+    else:
+        np.testing.assert_array_equal(A[floor & ~medium], 0.0)  # (the code before: what the user saw)
+        assert A[floor & medium].max() < 0.5
+    monkeypatch.setattr(renderer, "SURFACE_ALPHA", not switch)
+    other = np.array(mi.render(_floor_scene({"type": "raycast"}), seed=3))[..., 3]
+    # the medium's pixels without a floor: the same draw either way; the floor's: changed only by the switch
+    np.testing.assert_array_equal(A[medium & ~floor], other[medium & ~floor])
+    assert 0.0 < A[medium & ~floor].mean() < 0.5
