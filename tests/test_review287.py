@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -75,3 +77,50 @@ def test_an_rgba_films_alpha_is_one_where_the_camera_meets_an_opaque_floor(monke
     # the medium's pixels without a floor: the same draw either way; the floor's: changed only by the switch
     np.testing.assert_array_equal(A[medium & ~floor], other[medium & ~floor])
     assert 0.0 < A[medium & ~floor].mean() < 0.5
+
+
+# --- 2. the sweep's rmse_vs_reference_medium over the pixels the reference's opacity sees ------------------------
+
+
+@pytest.mark.parametrize("fmt", ["rgb", "luminance_alpha"])
+def test_the_sweeps_medium_rmse_is_over_the_pixels_the_reference_sees(tmp_path, monkeypatch, fmt):
+    """``rcq sweep ... --reference samples_per_voxel=16`` judged ``rmse_vs_reference_medium`` over the medium shape's
+    silhouette while ``rcq study`` (review279) judged over the silhouette's pixels where the reference's opacity is
+    above 0: a sparse grid's box (or a sphere's) counted its empty background, so the two disagreed. In review275's
+    small cube scene the silhouette is 64 of the 256 pixels but the grid fills one corner of it, 16 pixels
+    (review275's derivation; opacity 0 elsewhere, so the colour there is the sky's exactly at every rate and every
+    error lies in the 16): the medium's RMSE is sqrt(256 / 16) = 4 times the frame's. Before it was sqrt(256 / 64)
+    = 2 times (the switch off, :data:`rcq.analysis.sweep.REFERENCE_SEEN` False: the code before), now 4, on the first
+    run and on a resume that keeps reference.exr (its opacity read back from the EXR: an ``rgb`` film's marked A, a
+    ``luminance_alpha`` film's channel named ``opacity``). The reference's colour is the same bits either way; the
+    rule is :func:`rcq.analysis.compare.judged_pixels`, the study's."""
+    from rcq.analysis import compare, sweep
+    from rcq.io import images as io
+    from tests.test_review275 import _small_cube_scene
+
+    path = _small_cube_scene(str(tmp_path))
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read().replace('<rfilter type="box"/>', f'<string name="pixel_format" value="{fmt}"/><rfilter '
+                                 'type="box"/>')
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    calls = []
+    rule = compare.judged_pixels
+    monkeypatch.setattr(compare, "judged_pixels", lambda *a: calls.append(a) or rule(*a))
+    ratios, colours = {}, {}
+    for on in (False, True):
+        monkeypatch.setattr(sweep, "REFERENCE_SEEN", on)
+        out = str(tmp_path / f"sw{on}")
+        for run in range(2):  # the first run renders the reference, the second keeps it
+            res = sweep.run_sweep(path, [("samples_per_voxel", ["1", "2"])], out,
+                                  reference={"samples_per_voxel": "16"}, progress=lambda s: None)
+            assert all(r["kept"] for r in res.records) == (run == 1)
+            for r in res.records:
+                assert r["rmse_vs_reference"] > 1e-4 and r["medium_share"] == 0.25  # the premise; the silhouette's
+            ratios[on, run] = [r["rmse_vs_reference_medium"] / r["rmse_vs_reference"] for r in res.records]
+        colours[on] = io.colour(io.read_exr(os.path.join(out, "reference.exr")))
+    np.testing.assert_allclose(ratios[False, 0] + ratios[False, 1], 2.0, rtol=1e-6)
+    np.testing.assert_allclose(ratios[True, 0] + ratios[True, 1], 4.0, rtol=1e-6)
+    np.testing.assert_array_equal(colours[True], colours[False])
+    assert len(calls) == 4 and all(seen is not None and seen.sum() == 16 for _, seen in calls[2:]), calls
+

@@ -368,6 +368,21 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> np
     return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
 
 
+def judged_pixels(silhouette, seen=None) -> tuple:
+    """``(mask, by)``: the pixels an error against a reference is judged over, by one rule for the study's samples
+    (review275, review279) and a sweep's ``rmse_vs_reference_medium`` (review287): of the medium's silhouette
+    (:func:`medium_pixels`, a cube's is its whole box, mostly transparent air), those where the reference's
+    opacity 1 - T (raycast's opacity AOV) is above 0, ``seen`` (H, W), the pixels the medium changes; ``by``
+    ``"opacity"``. The silhouette alone (``by`` ``"silhouette"``) where ``seen`` is None (unknown: another
+    integrator, back-to-front compositing), of another size, or sees none of it; ``(None, None)`` where the
+    silhouette is None or empty (no pixel of a medium: judged over the whole frame)."""
+    if silhouette is None or not silhouette.any():
+        return None, None
+    if seen is not None and seen.shape == silhouette.shape and (seen & silhouette).any():
+        return seen & silhouette, "opacity"
+    return silhouette, "silhouette"
+
+
 def _through(scene, camera: bool = True):
     """``passes(si)``: whether a walk goes on through the hit ``si`` as volpath does: a medium-transition
     surface, or a null-BSDF shape of no medium (:func:`rcq.volume.grid.invisible_shape`, which volpath neither

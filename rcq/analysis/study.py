@@ -513,7 +513,7 @@ class Study:
 
     def samples(self):
         """Classification order and samples per voxel: each setting's error against the reference and its time."""
-        from rcq.analysis.compare import medium_pixels
+        from rcq.analysis.compare import judged_pixels, medium_pixels
         from rcq.analysis.plots import rate_error_plot
 
         scene, base, physical = self.user_scene()
@@ -527,15 +527,14 @@ class Study:
         # post f = 1 was "within 1 LSB" (0.95 over the frame, 1.44 over the medium), and the answer moved with
         # the camera's fov (fov 80: [0.53, 0.31, 0.13, 0.06] LSB, fov 35: [2.66, 0.97, 0.39, 0.17])
         mask = medium_pixels(scene) if MEDIUM_JUDGED else None
-        if mask is not None and (mask.shape != ref.shape[:2] or not mask.any()):
+        if mask is not None and mask.shape != ref.shape[:2]:
             mask = None  # (no pixel of a medium: the frame, as before, and said)
         # review279: the silhouette of a cube is the grid's box, mostly transparent (demo at 48 px: 2131 of 2304
         # pixels where 571 show anything, and f = 0.5 "within 1 LSB" at 0.64 LSB where its error where the medium
-        # shows was 1.28): judged where the reference's opacity (1 - T, the opacity AOV) is above 0
-        seen = self._medium_seen() if mask is not None and MEDIUM_SEEN else None
-        by = "silhouette"
-        if seen is not None and seen.shape == mask.shape and (seen & mask).any():
-            mask, by = seen & mask, "opacity"
+        # shows was 1.28): judged where the reference's opacity (1 - T, the opacity AOV) is above 0 (the rule a
+        # sweep's rmse_vs_reference_medium takes too: compare.judged_pixels)
+        seen = self._medium_seen() if mask is not None and mask.any() and MEDIUM_SEEN else None
+        mask, by = judged_pixels(mask, seen)
         rmse, rmse_medium, max_lsb, seconds, first_s = {}, {}, {}, {}, {}
         for order in orders:
             rmse[order], rmse_medium[order], max_lsb[order], seconds[order], first_s[order] = [], [], [], [], []

@@ -471,6 +471,12 @@ def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None,
 #: renders that time a combination were wasted on it (review230: 2 renders of 33 s each at 1600x1000, f = 64);
 #: False: the code before, a first and warm renders, its warm time in reference.json's ``seconds``
 REFERENCE_ONCE = True
+#: (review287) a sweep's ``rmse_vs_reference_medium`` is judged over the pixels the study judges its samples over
+#: (:func:`rcq.analysis.compare.judged_pixels`): of the medium's silhouette, those where the reference's opacity
+#: 1 - T is above 0, the reference rendered with raycast's ``opacity_aov`` for it (its EXR keeps the channel; its
+#: colour is the same); False: the silhouette alone, the reference without the AOV (the code before: a sphere's
+#: or a sparse grid's box counted its empty background, diluting the error)
+REFERENCE_SEEN = True
 
 
 def render_combination(spec: dict) -> dict:
@@ -683,6 +689,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
+    plain = {}  # whether raycast is the integrator itself (not nested in an aov), by the scene's defines
     from rcq.analysis import distribute
 
     first = []  # the defines of the scenes rendered first (the reference's first), kept loaded where ``keep``
@@ -740,6 +747,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
 
                 masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
+            plain[_defs_key(scene_defs)] = getattr(integ or scene.integrator(), "renderer", None) is not None
             if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
                 loaded = (scene, integ, renderer, None if renderer is None else renderer.options)
                 distribute.cached(_cache_key(scene_path, scene_defs, integrator, sensor), lambda loaded=loaded: loaded)
@@ -765,6 +773,17 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             if not is_reference:  # the sweep's combinations (not the reference)
                 for n in swept_options:
                     unused.setdefault(n, []).append(combined.unused(n))
+        if is_reference and renderer is not None and REFERENCE_SEEN and plain.get(_defs_key(scene_defs)):
+            # (review287) the reference rendered with the opacity AOV, where its options take it (back to front
+            # does not) and raycast is the integrator (in an aov its channel lies among the aov's): the pixels of
+            # rmse_vs_reference_medium are those the reference sees (compare.judged_pixels)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    renderer.options.with_(**opts).with_(opacity_aov=True)
+                info["reference_opacity"] = True
+            except OptionError:
+                pass
     combos = configs[:len(configs) - 1] if reference else configs
     _refuse_failures(params, combos, failed, tf_files)
     # a combination whose options cannot be combined (interpolation='goss' with order='post'): skipped, its
@@ -1612,7 +1631,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     # a skipped combination's record: its config and why, no image, times or differences
     records = [{"config": c, "name": config_name(c), "skipped": skipped[v]} if v in skipped else None
                for c, v in zip(configs, combos, strict=True)]
-    ref_img = None
+    ref_img = ref_seen = None  # ref_seen: the reference's opacity AOV (REFERENCE_SEEN), then where it is above 0
+    judged = {}  # the pixels rmse_vs_reference_medium is over, by the scene's defines (compare.judged_pixels)
     cleared = []  # the earlier run's tables, sheet and differences removed (at the first image rendered)
     try:
         with started as ex:
@@ -1623,16 +1643,26 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 # f = 64 on a 1600x1000 film took 66 s (a first render and a warm one, 33 s each) with no line
                 with bars.bar(1, f"sweep: reference {config_name(reference)}", waiting=" (rendering)") as ref_bar:
                     ref_spec = spec(dict(reference), (old_ref or {}).get("key"), timed=False)  # rendered once
+                    if info.get("reference_opacity"):  # (review287: the pixels it sees judge the medium's RMSE)
+                        ref_spec["opts"] = {**ref_spec["opts"], "opacity_aov": True}
                     _, out = next(ex.run(render_combination, [ref_spec]))
                     _unchanged(scene_path, data, out["key"])
                     unreadable = None
                     if "img" not in out:
                         try:
                             ref_img = _read_exr(ref_exr)
+                            if info.get("reference_opacity"):
+                                ref_seen = io.read_exr_opacity(ref_exr)
                         except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
                             unreadable = str(exc) or type(exc).__name__
-                            out = render_combination(spec(dict(reference), timed=False))
+                            out = render_combination({**ref_spec, "old_key": None})
                     ref_bar.update(1)
+                from rcq.analysis.compare import judged_pixels
+
+                if "img" in out and info.get("reference_opacity"):  # (the AOV is the image's last channel)
+                    ref_seen = np.asarray(out["img"])[..., -1]
+                ref_seen = None if ref_seen is None else np.asarray(ref_seen) > 0
+                judged = {k: judged_pixels(m, ref_seen)[0] for k, m in masks.items()}
                 result.reference_scene = _reference_scene(scene_path, params, dict(reference), defines,
                                                           out.get("key"))
                 # (what it takes from the scene said after its own line: review226)
@@ -1701,7 +1731,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
                                     "changed); " + state
                     if ref_img is not None and img is not None:  # a kept image's: with the differences, below
-                        record.update(_vs_reference(img, ref_img, masks.get(_defs_key(specs[j]["scene_defs"]))))
+                        record.update(_vs_reference(img, ref_img, judged.get(_defs_key(specs[j]["scene_defs"]))))
                         state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
                         medium = record.get("rmse_vs_reference_medium")
                         if medium is not None:
@@ -1749,11 +1779,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     progress(f"differences, tables and contact sheet: reading the {len(todo)} images back from {out_dir}")
     try:
         with bars.bar(len(todo), "differences", unit="image") as bar:
-            combo_masks = {v: masks.get(_defs_key(_split(dict(zip(names, v, strict=True)), defines)[0]))
-                           for v in combos}
+            keys_of = {v: _defs_key(_split(dict(zip(names, v, strict=True)), defines)[0]) for v in combos}
+            combo_masks = {v: masks.get(k) for v, k in keys_of.items()}
+            combo_judged = {v: judged.get(k) for v, k in keys_of.items()} if ref_img is not None else None
             digests = {}
             thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update, masks=combo_masks,
-                                             digests=digests)
+                                             digests=digests, judged=combo_judged)
         del ref_img
         keys = {v: r.get("key") for v, r in zip(combos, result.records, strict=True)}
         # where a combination's digests differ, its images are compared within float32 rounding (review158)
@@ -1964,14 +1995,16 @@ def _vs_reference(img, ref_img, mask=None) -> dict:
 
 
 def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, step=None,
-                     masks=None, digests=None) -> tuple[dict, dict]:
+                     masks=None, digests=None, judged=None) -> tuple[dict, dict]:
     """Each record's difference to the previous value of the first parameter (and, for a kept image, its
     error against ``ref_img``), its difference image written; returns the contact sheet's thumbnails and
     difference maps. The images are read back from the folder one row of the sheet at a time, the previous
     column's alone kept: two full-size images are held at once, however many the sweep has (review20:
     before, every image was held until the end). ``masks``: the pixels the medium covers, by combination
     (:func:`validate`): the mean difference and the error against the reference also over them. ``digests``
-    (a dict): each combination's image's SHA-256, by its values (:func:`no_effect`)."""
+    (a dict): each combination's image's SHA-256, by its values (:func:`no_effect`). ``judged``: the pixels the
+    error against ``ref_img`` is also given over, by combination (:func:`rcq.analysis.compare.judged_pixels`;
+    None: ``masks``)."""
     import hashlib
 
     from rcq.analysis.plots import sheet_cells, thumbnail
@@ -2004,7 +2037,7 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if shown:
                 thumbs[values] = thumbnail(img)
             if ref_img is not None and "rmse_vs_reference" not in record:
-                record.update(_vs_reference(img, ref_img, mask))
+                record.update(_vs_reference(img, ref_img, mask if judged is None else judged.get(values)))
             record["diff_to"] = None
             if ci > 0 and prev_img is None:  # the previous value's combination skipped: no image to difference
                 record["diff"] = (f"no difference: the previous value, {names[0]}={prev[0]} "
@@ -2295,8 +2328,7 @@ COLUMNS = {
     "max_abs_diff": "the largest absolute difference of any pixel's channel to diff_to's image, " + _LINEAR,
     "mean_abs_diff": "the mean absolute difference to diff_to's image over every pixel and channel, linear",
     "mean_abs_diff_medium": "mean_abs_diff over " + _MEDIUM,
-    "medium_share": "the share of the film's pixels that the medium covers (those of mean_abs_diff_medium and "
-                    "rmse_vs_reference_medium)",
+    "medium_share": "the share of the film's pixels that the medium covers (those of mean_abs_diff_medium)",
     "pixels_over_1_255": "how many pixels differ from diff_to's image by more than 1/255 (linear) in their largest "
                          "channel's absolute difference",
     "diff_to": "the name of the image the differences are to: the previous value of the first parameter, the "
@@ -2305,7 +2337,11 @@ COLUMNS = {
     "rmse_vs_reference": "with --reference: the root mean square of the differences to reference.exr over every "
                          "pixel and channel, linear (background pixels count, as zeros, so a small medium dilutes it)",
     "rmse_vs_reference_medium": "rmse_vs_reference over the medium's pixels alone (what the chart and contact "
-                                "sheet show)",
+                                "sheet show), those rcq study judges over: of the pixels the medium covers, "
+                                "where the reference's opacity 1 - T (raycast's opacity AOV, which reference.exr "
+                                "keeps as its last channel) is above 0; all the pixels the medium covers where "
+                                "the reference has no opacity (another integrator, back-to-front compositing) or "
+                                "it is 0 on all of them",
     "max_abs_vs_reference": "with --reference: the largest absolute difference of any pixel's channel to "
                             "reference.exr, linear",
     "skipped": "why the combination's options cannot be combined (interpolation=goss with order=post): no image, "

@@ -607,6 +607,20 @@ def read_exr_alpha(path: str, size=None, crop=None):
     return (None if alpha is None else _placed(alpha, header, path, size, crop)), marked
 
 
+def read_exr_opacity(path: str):
+    """raycast's opacity AOV in an EXR rcq wrote (a sweep's ``reference.exr``, review287), float32 (H, W), or None
+    where it has none: the channel named ``opacity`` (an ``rgba`` or ``luminance_alpha`` film's, written by the
+    film's channel names after its own A), else the A of an RGBA marked as the AOV (:data:`OPACITY_ATTRIBUTE`)."""
+    import OpenEXR
+
+    ch, header = _exr(path, OpenEXR)
+    if "opacity" in ch:
+        px = _values(ch["opacity"])
+        return _placed(px if px.ndim == 2 else px[..., -1], header, path, None)
+    alpha, marked = _alpha(path, ch, header)
+    return _placed(alpha, header, path, None) if alpha is not None and marked else None
+
+
 def _alpha(path: str, ch: dict, header: dict):
     """:func:`read_exr_alpha`'s, of the data window."""
     marked = str(header.get(OPACITY_ATTRIBUTE, "")) == "1"
