@@ -743,7 +743,10 @@ def cmd_render(args) -> int:
     opts = _raycast(args, path)
     scene = load_scene_with(path, _defines(args.define))
     integrator = scene.integrator()
-    if args.integrator == "raycast" and getattr(integrator, "renderer", None) is None:
+    from rcq.io.scene import nested_raycasts
+
+    # (review287: a raycast nested in an aov is the scene's raycast, as without the flag: its AOVs and options kept)
+    if args.integrator == "raycast" and not nested_raycasts(integrator):
         # review61: a volpath scene (scatter.xml) had no way to be rendered by raycast: --raycast was refused
         # ("this scene's integrator is MonteCarloIntegrator") and -D integrator=raycast failed on volpath's
         # max_depth; now raycast (its defaults, --raycast on top) renders it, in place of the scene's own
@@ -767,8 +770,6 @@ def cmd_render(args) -> int:
               + (CARRIED_HIDE.format(flag="--raycast") if carried else ""))
         integrator = mi.load_dict({"type": "raycast", **(carried[0] if carried else {})})
     if opts:
-        from rcq.io.scene import nested_raycasts
-
         # review277: a raycast nested in aov (or moment) takes --raycast too, the AOVs kept
         nested = nested_raycasts(integrator)
         if not nested:
@@ -789,6 +790,15 @@ def cmd_render(args) -> int:
     sensor = scene.sensors()[index]
     if args.alpha and ext in (".jpg", ".jpeg"):  # refused before rendering, not after it (review58)
         raise OptionError(f"--alpha: an alpha channel needs a .png or .exr -o (JPEG has none; got {out!r})")
+    if args.alpha and "opacity" not in integrator.aov_names() and integrator not in nested_raycasts(integrator):
+        # (review287) a raycast in an aov, opacity_aov=true given: its opacity is one of the aov's channels, not
+        # the fourth; before, the message below asked for the opacity_aov=true it had
+        inner = nested_raycasts(integrator)
+        if inner and inner[0].options.opacity_aov:
+            raise OptionError(f"--alpha: the scene's raycast is nested in its {integrator_name(integrator)}, whose "
+                              "image holds raycast's opacity among the AOVs (channel main.opacity, or that of "
+                              "the raycast's name), not as its fourth channel, which --alpha reads: render without "
+                              "--alpha (the EXR keeps that channel) or make raycast the scene's <integrator>")
     if args.alpha and "opacity" not in integrator.aov_names():  # what _colour_and_opacity looks for
         raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
                           "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "
@@ -798,7 +808,7 @@ def cmd_render(args) -> int:
 
     for line in scene_warnings(scene, integrator):
         _warn(line)
-    if getattr(integrator, "renderer", None) is None:  # volpath and the others (raycast says it itself)
+    if not nested_raycasts(integrator):  # volpath and the others (raycast says it itself, also in an aov)
         from rcq.march.extent import unnested_interior_message, unnested_interiors
 
         for sh, outer in unnested_interiors(scene):
@@ -975,7 +985,7 @@ def _reference_hint(result) -> str:
     ``max_depth`` was told to rerun with ``--reference samples_per_voxel=64``, which the sweep then refused)
     a setting of the scene's own."""
     names = result.integrator if isinstance(result.integrator, list) else [result.integrator]
-    if all(n == "raycast" for n in names):
+    if all(n == "raycast" or str(n).startswith("raycast (in ") for n in names):  # (review287: in an aov too)
         return "--reference samples_per_voxel=64, or the setting you trust"
     return (f"--reference NAME=VALUE, a setting you trust of the scene's defaults (its {', '.join(map(str, names))} "
             "has no samples_per_voxel: e.g. the default that sets its sample count, at 16 times the sweep's)")

@@ -124,3 +124,105 @@ def test_the_sweeps_medium_rmse_is_over_the_pixels_the_reference_sees(tmp_path, 
     np.testing.assert_array_equal(colours[True], colours[False])
     assert len(calls) == 4 and all(seen is not None and seen.sum() == 16 for _, seen in calls[2:]), calls
 
+
+# --- 3. the CLI's messages about a raycast nested in an aov name the raycast -------------------------------------
+
+
+def _aov_scene(tmp_path):
+    from tests.test_review277 import AOV_SCENE
+
+    path = tmp_path / "s.xml"
+    path.write_text(AOV_SCENE)
+    return str(path)
+
+
+def test_a_sweep_of_a_raycast_in_an_aov_is_told_raycasts_reference(tmp_path, capsys):
+    """review277 made ``rcq sweep sC_rc.xml --param samples_per_voxel=2,4`` sweep the raycast nested in the scene's
+    ``aov``, but its closing hint said "run it again with --reference NAME=VALUE, a setting you trust of the scene's
+    defaults (its aov has no samples_per_voxel ...)" and results.json's ``integrator`` was "aov": the swept raycast
+    has one. Now the hint is raycast's (``--reference samples_per_voxel=64``) and results.json says
+    "raycast (in aov)"; the advice works (the sweep with it runs). An aov around volpath is still refused for a
+    raycast option, named as the XML says it ("aov, with no raycast in it"; before "AOVIntegrator")."""
+    import json
+
+    from rcq.cli import main
+
+    scene = _aov_scene(tmp_path)
+    args = ["sweep", scene, "-D", "res=8", "--param", "samples_per_voxel=2,4", "--spp", "2"]
+    assert main(args + ["-o", str(tmp_path / "sw")]) == 0
+    out = capsys.readouterr()
+    said = out.out + out.err
+    assert "--reference samples_per_voxel=64" in said and "has no samples_per_voxel" not in said, said
+    with open(tmp_path / "sw" / "results.json", encoding="utf-8") as fh:
+        assert json.load(fh)["integrator"] == "raycast (in aov)"
+    assert main(args + ["-o", str(tmp_path / "sw"), "-q", "--reference", "samples_per_voxel=64"]) == 0
+    capsys.readouterr()
+    assert main(args + ["-o", str(tmp_path / "sw2"), "-D", "integ=volpath"]) == 2
+    err = capsys.readouterr().err
+    assert "the scene's integrator is not raycast (aov, with no raycast in it)" in err, err
+
+
+@pytest.mark.parametrize("command", ["render", "sweep"])
+def test_integrator_raycast_keeps_a_raycast_nested_in_an_aov(tmp_path, capsys, command):
+    """``--integrator raycast`` on the aov scene (raycast nested in it) said "rendering with raycast (its defaults and
+    any --raycast options) in place of the scene's integrator, aov, whose settings are not used" and rendered raycast
+    alone: the EXR's channels R, G, B, A where the scene's own render has 12 (its AOVs, dd.y.T, main.*, nn.*), and
+    the nested raycast's XML options dropped. A scene whose integrator is raycast ignores the flag; so now does one
+    whose raycast is in an aov: no such line, the AOVs kept (render), the sweep not ``integrator_overridden``."""
+    import json
+
+    import mitsuba as mi
+
+    from rcq.cli import main
+
+    scene = _aov_scene(tmp_path)
+    if command == "render":
+        rc = main(["render", scene, "-D", "res=8", "--spp", "2", "--integrator", "raycast",
+                   "-o", str(tmp_path / "x.exr")])
+    else:
+        rc = main(["sweep", scene, "-D", "res=8", "--param", "samples_per_voxel=2,4", "--spp", "2", "--integrator",
+                   "raycast", "-o", str(tmp_path / "sw")])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    assert "in place of the scene's integrator" not in out.out + out.err, out.err
+    if command == "render":
+        b = mi.Bitmap(str(tmp_path / "x.exr"))
+        names = [b.struct_()[i].name for i in range(b.channel_count())]
+        assert len(names) == 12 and {"dd.y.T", "main.R", "nn.X"} <= set(names), names
+    else:
+        with open(tmp_path / "sw" / "results.json", encoding="utf-8") as fh:
+            table = json.load(fh)
+        assert (table["integrator"], table["integrator_overridden"]) == ("raycast (in aov)", False)
+
+
+def test_fit_alpha_and_the_tf_checks_name_a_raycast_nested_in_an_aov(tmp_path, capsys):
+    """``rcq fit`` of the aov scene said "the scene has no raycast integrator" (and with --raycast "this scene's
+    integrator is AOVIntegrator"); it now says its raycast is nested in the aov, whose gradients are refused, and
+    what to do. ``rcq render --raycast opacity_aov=true --alpha`` was told to set the opacity_aov=true it had
+    (the aov holds the opacity among its AOVs, not as the fourth channel); now told so. A TF on a raycast in an
+    aov had none of the TF checks a raycast scene has (rcq.scan.check.scene_warnings returned []): now the same
+    warning as the raycast alone."""
+    import mitsuba as mi
+
+    from rcq.cli import main
+    from rcq.scan.check import scene_warnings
+
+    scene = _aov_scene(tmp_path)
+    target = tmp_path / "t.exr"
+    assert main(["render", scene, "-D", "res=8", "--spp", "1", "-o", str(target)]) == 0
+    capsys.readouterr()
+    for extra in ([], ["--raycast", "samples_per_voxel=4"]):
+        assert main(["fit", scene, str(target), "-o", str(tmp_path / "fit"), "--iterations", "1"] + extra) == 2
+        err = capsys.readouterr().err
+        assert "the scene's raycast is nested in its aov integrator" in err and "no raycast" not in err, err
+    assert main(["render", scene, "-D", "res=8", "--raycast", "opacity_aov=true", "--alpha",
+                 "-o", str(tmp_path / "a.png")]) == 2
+    err = capsys.readouterr().err
+    assert "nested in its aov" in err and "set raycast's opacity_aov=true" not in err, err
+    # a grid in CT-like units (0 to 1000) under a TF written for [0, 1]: review279's warning of other units
+    data = np.linspace(0, 1000, 8 ** 3, dtype=np.float32).reshape(8, 8, 8)
+    ray = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.5 1 1 1 0.5; 1 1 1 1 1"}
+    alone = scene_warnings(mi.load_dict(grid_scene(data, integrator=ray)))
+    nested = scene_warnings(mi.load_dict(grid_scene(data, integrator={"type": "aov", "aovs": "dd.y:depth",
+                                                                      "main": ray})))
+    assert len(alone) == 1 and "other units" in alone[0] and nested == alone, (alone, nested)

@@ -482,10 +482,25 @@ def check_parts(parts) -> list[str]:
     return parts
 
 
+def _refuse_nested(integ) -> None:
+    """(review287) A raycast nested in an ``aov`` or ``moment`` cannot be fitted through it (Mitsuba's derivative of
+    a C++ integrator is refused, README "What raycast reads"): said so, naming the nested raycast; before, fit said
+    "the scene has no raycast integrator" and, with --raycast, "this scene's integrator is AOVIntegrator"."""
+    from rcq.io.scene import integrator_name, nested_raycasts
+
+    if getattr(integ, "renderer", None) is None and nested_raycasts(integ):
+        own = integrator_name(integ)
+        raise OptionError(f"fit: the scene's raycast is nested in its {own} integrator, whose gradients rcq "
+                          f"refuses (Mitsuba's derivative of a C++ {own} records raycast's primal march, not "
+                          f"raycast's adjoint): make that raycast the scene's <integrator> to fit its TF (the "
+                          f"{own}'s AOVs play no part in the fit)")
+
+
 def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
     """The traversed keys of the scene's linear TF for ``parts`` (``color``, ``alpha``), checked."""
     parts = check_parts(parts)
     integ = scene.integrator()
+    _refuse_nested(integ)
     tf = getattr(getattr(integ, "options", None), "tf", None)
     if tf is None or getattr(tf, "kind", None) != "linear":
         what = "no raycast integrator" if getattr(integ, "options", None) is None else \
@@ -974,6 +989,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     scene = load_scene_with(scene_path, defines or {})
     integ = scene.integrator()
     if raycast_options:
+        _refuse_nested(integ)
         if getattr(integ, "renderer", None) is None:
             raise OptionError("fit: --raycast sets options of the raycast integrator; this scene's integrator is "
                               f"{type(integ).__name__}")

@@ -355,8 +355,10 @@ def _raycast_renderer(integrator):
 
 def _not_raycast(opts, scene) -> OptionError:
     """A raycast option swept on a scene that another integrator renders: what it is, and what to write."""
+    own = _integrator_name(scene.integrator())
+    held = ", with no raycast in it" if own in ("aov", "moment") else ""  # (review287: named as the XML says it)
     return OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast "
-                       f"({scene.integrator().class_name()}): add --integrator raycast to sweep it with raycast in "
+                       f"({own}{held}): add --integrator raycast to sweep it with raycast in "
                        "place of its own (or sweep that integrator's own parameters through <default>s)")
 
 
@@ -389,11 +391,22 @@ def _integrator_name(integrator) -> str:
     return name(integrator)
 
 
+def _rendering_name(integrator) -> str:
+    """What renders the combinations, as results.json's ``integrator`` and the messages say it: ``raycast``, or
+    ``raycast (in aov)`` for one nested in an aov (:func:`rcq.io.scene.rendering_name`; review287: the sweep's
+    hint named the aov, "its aov has no samples_per_voxel")."""
+    from rcq.io.scene import rendering_name
+
+    return rendering_name(integrator)
+
+
 def _integrator(scene, integrator: str | None):
     """The integrator a sweep renders ``scene`` with in place of its own: (``integrator="raycast"``, the
     scene's own being another) a raycast of its defaults, as ``rcq render --integrator raycast`` renders it;
     else None (the scene's own)."""
-    if integrator == "raycast" and getattr(scene.integrator(), "renderer", None) is None:
+    # (review287: a raycast nested in an aov is the scene's raycast, as without the flag: its options and AOVs kept;
+    # before, the whole aov was replaced, "whose settings are not used")
+    if integrator == "raycast" and _raycast_renderer(scene.integrator()) is None:
         import mitsuba as mi
 
         return mi.load_dict({"type": "raycast", **_carried(scene)})
@@ -736,7 +749,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             renderer = _raycast_renderer(integ or scene.integrator())
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
-            rendered_with.add(_integrator_name(integ or scene.integrator()))
+            rendered_with.add(_rendering_name(integ or scene.integrator()))
             if integ is not None:
                 info["overridden"] = True
                 info.setdefault("scene_integrator", set()).add(_integrator_name(scene.integrator()))

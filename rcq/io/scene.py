@@ -1252,6 +1252,16 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     return out
 
 
+def rendering_name(integrator) -> str:
+    """(review287) What renders for ``integrator``, as a message names it: ``raycast`` where it is raycast,
+    ``raycast (in aov)`` where raycast is nested in an ``aov`` or ``moment`` (its options are the nested raycast's:
+    a sweep's hint said "its aov has no samples_per_voxel"), else :func:`integrator_name` (``volpath``, ...)."""
+    nested = nested_raycasts(integrator)
+    if nested and nested[0] is not integrator:
+        return f"raycast (in {integrator_name(integrator)})"
+    return integrator_name(integrator)
+
+
 def nested_raycasts(integrator) -> list:
     """The raycast integrators that render for ``integrator``: itself where it is one, else those nested in it
     (Mitsuba's ``aov`` and ``moment`` hold theirs as child objects, found by its traversal), in their order.

@@ -303,9 +303,12 @@ def scene_warnings(scene, integrator=None) -> list[str]:
     in its place; empty for other integrators)."""
     import mitsuba as mi
 
+    from rcq.io.scene import nested_raycasts
     from rcq.volume.grid import volume_shapes
 
-    options = getattr(integrator if integrator is not None else scene.integrator(), "options", None)
+    # (review287: a raycast nested in an aov is checked as one alone; before, its TF was not)
+    nested = nested_raycasts(integrator if integrator is not None else scene.integrator())
+    options = nested[0].options if nested else None
     tf = getattr(options, "tf", None)
     shapes = volume_shapes(scene)
     if tf is None or len(shapes) != 1:
