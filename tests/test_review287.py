@@ -226,3 +226,46 @@ def test_fit_alpha_and_the_tf_checks_name_a_raycast_nested_in_an_aov(tmp_path, c
     nested = scene_warnings(mi.load_dict(grid_scene(data, integrator={"type": "aov", "aovs": "dd.y:depth",
                                                                       "main": ray})))
     assert len(alone) == 1 and "other units" in alone[0] and nested == alone, (alone, nested)
+
+
+# --- 4. the difference maps' colour bar says its scale -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("switch", [True, False])
+def test_the_contact_sheets_colour_bar_says_its_linear_scale_and_unit(tmp_path, monkeypatch, switch):
+    """A user reading a sweep's contact sheet (and the study's buffer strips) saw a colour bar "|diff| (1/255)",
+    0 to 8: whether that scale was linear (or logarithmic, or of the sRGB PNG's steps) was not said, nor that 8 is
+    a clip. It is linear in 1/255 of the EXR's linear radiance (README's unit for the sweep's columns): a pixel's
+    largest channel difference v is drawn as magma(v / 8), 8 and above the top colour (:func:`_magma8`, checked here
+    at 0, 4, 8 and 12). Now the bar says so ("linear scale 0 to 8", "1/255 of linear radiance", top tick "≥8"), and
+    its axis is linear from 0 to 8, as the maps are. ``switch`` False (:data:`rcq.analysis.plots.SCALE_LABELLED`):
+    the label before."""
+    import matplotlib
+
+    from rcq.analysis import plots
+    from rcq.analysis.sweep import SweepResult
+
+    monkeypatch.setattr(plots, "SCALE_LABELLED", switch)
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path, dpi=100: figs.append(fig))
+    res = SweepResult([("f", ["1", "2"])])
+    res.records = [{"config": {"f": v}, "name": f"f-{v}", "seconds": 0.1, "max_abs_diff": 4 / 255} for v in "12"]
+    img = np.zeros((8, 8, 3), np.float32)
+    plots.contact_sheet(res, {("1",): img, ("2",): img + 4 / 255}, str(tmp_path / "sheet.png"))
+    strip_path = str(tmp_path / "strip.png")
+    plots.image_strip([img, np.full((8, 8, 3), 4.0)], ["a", "|diff|"], strip_path, scales=[None, (8.0, None)])
+    bars = [ax for fig in figs for ax in fig.axes if ax.get_ylabel()]
+    assert len(bars) == 2, [ax.get_ylabel() for fig in figs for ax in fig.axes]
+    for ax in bars:
+        label = ax.get_ylabel()
+        ticks = [t.get_text() for t in ax.get_yticklabels()]
+        if switch:
+            assert "linear scale 0 to 8" in label and "1/255 of\nlinear radiance" in label, label
+            assert ticks[-1] == "\u22658" and ticks[0] == "0", ticks
+        else:
+            assert label in ("|diff| (1/255)", "|diff| (8-bit LSBs)"), label
+        assert ax.get_yscale() == "linear" and ax.get_ylim() == (0.0, 8.0), (ax.get_yscale(), ax.get_ylim())
+    magma = matplotlib.colormaps["magma"]
+    for v, at in ((0.0, 0.0), (4.0, 0.5), (8.0, 1.0), (12.0, 1.0)):  # the maps: linear, clipped at 8
+        want = np.array(magma(at, bytes=True)[:3])
+        np.testing.assert_array_equal(plots._magma8(np.array([[v]]))[0, 0], want)

@@ -151,6 +151,30 @@ def _fit_cell(pic, size: int) -> np.ndarray:
     return pic[rows][:, cols, :3]
 
 
+#: (review287) the difference maps' colour bar says its scale: a contact sheet's (and the study's strips') maps are
+#: linear in 1/255 of the EXR's linear radiance (README's unit, 1/255 one step of an 8-bit linear image, not of the
+#: sRGB PNG), from 0 to 8, clipped there; False: the label before, "|diff| (1/255)", its top tick "8"
+SCALE_LABELLED = True
+
+
+def diff_scale_label(vmax: float = 8.0) -> str:
+    """The colour bar's label of a difference map drawn linearly from 0 to ``vmax`` (1/255 units)."""
+    return (f"|diff|, largest channel, in 1/255 of\nlinear radiance (the EXR's, not the sRGB PNG's)\n"
+            f"linear scale 0 to {vmax:g}; {vmax:g} and above: the top colour")
+
+
+def _label_scale(cb, vmax: float, fontsize: int, before: str) -> None:
+    """A difference map's colour bar labelled with its scale and unit (:data:`SCALE_LABELLED`), its top tick
+    ``>=vmax`` (the map is clipped there)."""
+    if not SCALE_LABELLED:
+        cb.set_label(before, fontsize=fontsize)
+        return
+    ticks = np.linspace(0.0, vmax, 5)
+    cb.set_ticks(ticks)
+    cb.set_ticklabels([f"{t:g}" for t in ticks[:-1]] + [f"\u2265{vmax:g}"])
+    cb.set_label(diff_scale_label(vmax), fontsize=fontsize)
+
+
 def _magma8(d) -> np.ndarray:
     """A difference map in 1/255 (H, W) as RGB uint8 in magma from 0 to 8 (above 8: the top colour); a map
     that :func:`diff_thumbnail` coloured already (H, W, 3 uint8) as it is."""
@@ -291,7 +315,7 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
         cax = fig.add_axes([x0 / width, y0 / height, 16 / width, (height - head - y0) / height])
         cb = fig.colorbar(ScalarMappable(Normalize(0, 8), "magma"), cax=cax)
         cb.ax.tick_params(labelsize=7)
-        cb.set_label("|diff| (1/255)", fontsize=7)
+        _label_scale(cb, 8.0, 7, "|diff| (1/255)")
     _save(fig, path, dpi=SHEET_DPI)
 
 
@@ -320,7 +344,8 @@ def error_vs_bits_plot(curves: dict, path: str) -> None:
 def image_strip(images, titles, path: str, columns: int | None = None, linear=None, scales=None) -> None:
     """A grid of images with titles; ``linear[i]``: show image i as is (no sRGB);
     ``scales[i] = (vmax, label)``: image i is a difference, drawn as its largest channel in a colour map
-    from 0 to ``vmax`` with a colour bar labelled ``label`` (its unit)."""
+    from 0 to ``vmax`` with a colour bar labelled ``label`` (its unit; None: in 1/255 of linear radiance, labelled
+    by :func:`diff_scale_label`)."""
     from rcq.io import images as io
 
     plt = _plt()
@@ -344,7 +369,10 @@ def image_strip(images, titles, path: str, columns: int | None = None, linear=No
             im = ax.imshow(d.max(axis=-1) if d.ndim == 3 else d, cmap="magma", vmin=0, vmax=vmax)
             cb = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
             cb.ax.tick_params(labelsize=8)
-            cb.set_label(label, fontsize=8)
+            if label is None:  # (review287) a map in 1/255: its scale said as the contact sheet's
+                _label_scale(cb, vmax, 6, "|diff| (8-bit LSBs)")
+            else:
+                cb.set_label(label, fontsize=8)
         elif linear is not None and linear[k]:
             ax.imshow(np.clip(img, 0, 1))
         else:

@@ -152,7 +152,7 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
     image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| against float, {b} bits"
                                                                        for b in sizes],
                 put("fig12_13_buffers.png"), columns=len(sizes),
-                scales=[None] * len(sizes) + [(8.0, "|diff| (8-bit LSBs)")] * len(sizes))
+                scales=[None] * len(sizes) + [(8.0, None)] * len(sizes))
     results["fig12_13"] = stats
     progress("figs. 12-13: buffer sizes " + ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in stats)
              + " LSB max error")
