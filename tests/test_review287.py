@@ -269,3 +269,67 @@ def test_the_contact_sheets_colour_bar_says_its_linear_scale_and_unit(tmp_path, 
     for v, at in ((0.0, 0.0), (4.0, 0.5), (8.0, 1.0), (12.0, 1.0)):  # the maps: linear, clipped at 8
         want = np.array(magma(at, bytes=True)[:3])
         np.testing.assert_array_equal(plots._magma8(np.array([[v]]))[0, 0], want)
+
+
+# --- 5. earlier/ keeps one copy of each distinct earlier result ---------------------------------------------------
+
+
+def _results(folder):
+    """``{(combination, key digest): [file stems]}`` of the stored images and references in ``folder``."""
+    import json
+
+    from rcq.analysis.provenance import digest
+
+    out = {}
+    for n in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+        if not n.endswith(".json") or n in ("results.json", "sweep.json"):
+            continue
+        with open(os.path.join(folder, n), encoding="utf-8") as fh:
+            rec = json.load(fh)
+        if isinstance(rec, dict) and "config" in rec and "key" in rec and os.path.isfile(
+                os.path.join(folder, n[:-5] + ".exr")):
+            kind = "reference" if n[:-5].split("@")[0] == "reference" else "image"
+            cid = (kind,) + tuple(sorted((str(k), str(v)) for k, v in rec["config"].items()))
+            out.setdefault((cid, digest(rec["key"])), []).append(n[:-5])
+    return out
+
+
+@pytest.mark.parametrize("switch", [True, False])
+def test_earlier_keeps_one_copy_of_each_distinct_result(tmp_path, monkeypatch, switch):
+    """A sweep resumed in one folder, alternated with another sweep of other parameters (README: the images of
+    combinations a sweep has not are moved into ``earlier/``; a later sweep of them copies them back): A (order x
+    samples_per_voxel, a reference), B (samples_per_voxel alone), A with its --param flags swapped, B, then A at
+    another -D res and B. Before, earlier/ held each of A's images twice (under both orders' names: the copy back
+    leaves earlier/'s copy and the move back brings another; 7 EXRs for 5 results after the fourth sweep, 11 for 7
+    with a 4-combination A), and the res=6 run's files overwrote the res=8 run's of the same name there (here its
+    reference lost; its images survived only under the other order's names). Now every result the sweeps made (a
+    combination and its key: each run's folder read after it) is in earlier/ or the folder at the end, and
+    earlier/ holds each once (another key's of the same name as ``NAME@DIGEST``). ``switch`` False
+    (:data:`rcq.analysis.sweep.EARLIER_ONCE`): the code before, the duplicates and the loss seen."""
+    from rcq.analysis import sweep
+    from tests.test_review276 import _scene
+
+    monkeypatch.setattr(sweep, "EARLIER_ONCE", switch)
+    scene = _scene(tmp_path)
+    out = str(tmp_path / "sw")
+    A = [("samples_per_voxel", ["1"]), ("order", ["pre", "post"])]
+    swapped = [A[1], A[0]]
+    B = [("samples_per_voxel", ["1", "2"])]
+    ref = {"samples_per_voxel": "4"}
+    made = set()
+    counts = []
+    for params, reference, defines in ((A, ref, {}), (B, None, {}), (swapped, ref, {}), (B, None, {}),
+                                       (A, ref, {"res": "6"}), (B, None, {})):
+        sweep.run_sweep(scene, params, out, reference=reference, defines=defines, progress=lambda s: None)
+        made |= set(_results(out))
+        counts.append(sum(len(v) for v in _results(os.path.join(out, "earlier")).values()))
+    assert len(made) == 2 * (2 + 1) + 2  # A's 2 images and reference at res 8 and at res 6; B's 2 at res 8
+    held = _results(os.path.join(out, "earlier"))
+    kept = set(held) | set(_results(out))
+    if switch:
+        assert counts[3] == 5 and kept == made, (counts, made - kept)  # A's 2 images, its reference, B's 2
+        assert all(len(stems) == 1 for stems in held.values()), held
+        assert any("@" in s for stems in held.values() for s in stems)  # the res=8 run's, beside the res=6 one's
+    else:  # the code before: A's 2 images twice after the fourth sweep (7 for 5), and the res=8 reference lost
+        lost = made - kept
+        assert counts[3] == 7 and len(lost) == 1 and next(iter(lost))[0][0] == "reference", (counts, lost)

@@ -1360,6 +1360,8 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> Non
                                   f"{'them' if len(theirs) > 1 else 'it'} (or that folder) and run the command "
                                   "again (nothing was moved there)")
         os.makedirs(earlier, exist_ok=True)
+        if EARLIER_ONCE:
+            _make_room(earlier, out_dir, files)
         for m in files:
             os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
         progress(f"an earlier sweep's files in {out_dir} ({_moved_said(moved, orphans, files)}) moved to "
@@ -1404,6 +1406,60 @@ def _same_sweep(tables: dict, params, reference) -> bool:
     theirs = tables.get("reference")
     return swept == mine and (_config_id(theirs) if isinstance(theirs, dict) else theirs) == \
         (_config_id(ref) if ref else None)
+
+
+#: (review287) ``earlier/`` keeps one copy of each distinct earlier result (a combination and its key): an image moved
+#: there replaces the copy of the same combination and key under another name (a sweep resumed in another
+#: ``--param`` order copied it back under its own, then set it aside again), and a copy of the same name but another
+#: key (a run at another -D, a changed scene) is kept beside it as ``NAME@DIGEST`` (the first 8 hex digits of its
+#: key's), not overwritten. False: the code before, each move over the same name, copies under other names kept
+#: (3 resumes in alternation held 11 images for 7 results) and an earlier result of another key lost
+EARLIER_ONCE = True
+
+
+def _image_files(stem: str) -> tuple:
+    """A stored image's files, its record last (as a render writes them and a move takes them)."""
+    return stem + ".exr", stem + ".png", "diff_" + stem + ".png", stem + ".json"
+
+
+def _make_room(earlier: str, out_dir: str, files: list) -> None:
+    """(:data:`EARLIER_ONCE`) Before ``files`` are moved from ``out_dir`` into ``earlier``: for each record among
+    them (a combination's image, or the reference), earlier/'s copy of the same combination and key under another
+    name is removed (the one moved in takes its place, its times the newer), and earlier/'s image of the same name
+    but another key is renamed ``NAME@DIGEST`` beside it (a distinct result, kept). The reference is matched with
+    references only (a combination of the same settings is another file's name to copy back)."""
+    held = {}  # earlier/'s stored images and references: stem -> (combination, key digest)
+    for n in sorted(os.listdir(earlier)):
+        if not n.endswith(".json") or n in (MANIFEST, "results.json"):
+            continue
+        rec = _read_record(os.path.join(earlier, n))
+        if rec is not None and os.path.isfile(os.path.join(earlier, n[:-5] + ".exr")):
+            held[n[:-5]] = (_config_id(rec["config"]), digest(rec["key"]))
+
+    def is_reference(stem):
+        return stem.split("@")[0] == "reference"
+
+    for m in files:
+        if not m.endswith(".json") or m in (MANIFEST, "results.json"):
+            continue
+        rec = _read_record(os.path.join(out_dir, m))
+        if rec is None:
+            continue
+        stem, mine = m[:-5], (_config_id(rec["config"]), digest(rec["key"]))
+        for other, theirs in list(held.items()):
+            if is_reference(other) != is_reference(stem):
+                continue
+            if theirs == mine and other != stem:  # the same result under another name: one copy, the newer
+                for f in _image_files(other):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.remove(os.path.join(earlier, f))
+                del held[other]
+            elif other == stem and theirs != mine:  # another result under this name: kept beside it
+                kept = f"{stem}@{theirs[1][:8]}"
+                for old, new in zip(_image_files(other), _image_files(kept), strict=True):
+                    if os.path.isfile(os.path.join(earlier, old)):
+                        os.replace(os.path.join(earlier, old), os.path.join(earlier, new))
+                held[kept] = held.pop(other)
 
 
 def _moved_said(moved: list, orphans: list, files: list) -> str:
