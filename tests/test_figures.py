@@ -92,7 +92,8 @@ def test_every_figure_fits_its_canvas(tmp_path, drawn, rng):
     # Difference panels carry a colour bar with their unit; the sweep's too.
     assert "|diff| (8-bit LSBs)" in drawn["diff.png"]["texts"]
     assert len(drawn["diff.png"]["fig"].axes) == 4 + 2
-    assert "|diff| (1/255)" in drawn["contact_sheet.png"]["texts"]
+    # (review287: the sheet's bar says its scale, linear in 1/255 of linear radiance; it said "|diff| (1/255)")
+    assert plots.diff_scale_label(8.0) in drawn["contact_sheet.png"]["texts"]
 
 
 def test_the_checker_sees_a_clipped_title(tmp_path):
