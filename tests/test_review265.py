@@ -138,6 +138,11 @@ def test_a_serial_sweep_times_its_combinations_in_turn_and_writes_the_spread(tmp
         return real(sc, *a, integrator=integrator, **kw)
 
     monkeypatch.setattr(sweep, "render", logged)
+    # the number of warm renders follows the renders' times (sweep.more_warm: 5 where each takes under 1/3 s); the
+    # thresholds made unreachable, every combination takes WARM_MAX, however loaded the machine (at load 9 to 12 a
+    # render of this 8^2 film took over 1/3 s and the test counted 4)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 1e9)
+    monkeypatch.setattr(sweep, "WARM_BUDGET", 1e9)
     out = str(tmp_path / "sw")
     res = sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["post", "pre"])], out,
                           progress=lambda s: None)
