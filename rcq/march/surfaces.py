@@ -126,7 +126,10 @@ def seen_by_camera(surf: Surfaces, sensor, n: int = 32) -> bool:
         return True
     u = (dr.arange(mi.Float, n + 1)) / n
     x, y = dr.meshgrid(u, u)
-    ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(x, y), mi.Point2f(0.5, 0.5))
+    # (sample_ray_differential, as Mitsuba's own sample_rays calls it: an irradiancemeter implements only that one,
+    # and its sample_ray raised "Endpoint::sample_ray(): not implemented!" from every gradient: review293)
+    rd, _ = sensor.sample_ray_differential(mi.Float(0.0), mi.Float(0.5), mi.Point2f(x, y), mi.Point2f(0.5, 0.5))
+    ray = mi.Ray3f(rd.o, rd.d, rd.maxt, rd.time, rd.wavelengths)
     _, hit = first_surface(surf, ray, True)
     return bool(dr.any(hit))
 
