@@ -802,7 +802,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         calling = _render_op_calling(sys._getframe(1), "forward")
         changed = _sensor_changes(calling)
         inputs_changed = _input_changes(self, calling, scene)
-        op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
+        op, kept = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
         R = self.renderer
@@ -816,6 +816,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             inputs = R.gradient_inputs(scene)
             tangents = [(v, dr.grad(v)) for v in inputs.values()]
             _refuse_cleared_tangents(op, tangents)
+        # (review288: early termination, told by the final state the render kept)
+        R.warn_gradient_conventions(inputs, kept[2] if kept is not None and kept[1] is R.options else None)
         # dr.forward(params[key]) (Dr.Jit's forward_from) with gradients enabled on other parameters too: Dr.Jit
         # enqueues that one alone before it calls the op, and the march attached to another whose tangent was
         # never set is an edge from outside the op's isolate_grad scope (review123: "ad_traverse(): tried to

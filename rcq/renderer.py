@@ -2310,6 +2310,36 @@ class VolumeRenderer:
                     out[key] = value
         return out
 
+    #: (review288) the gradients' silent conventions already warned of by this renderer (one warning each per
+    #: integrator): "termination"
+    _gradient_warned: frozenset = frozenset()
+
+    def warn_gradient_conventions(self, inputs: dict, final: dict | None = None) -> None:
+        """Warn, once per integrator, of what a gradient asked of ``inputs`` silently leaves out (review288).
+
+        *Early termination* (``termination`` > 0): a ray stops where its transmittance falls below it, and what
+        lies behind the cut has no gradient; review281 measured a synthetic CT's bone points' opacity gradients
+        +45 % and +21 % off those at ``termination=0`` (the README's "Gradients" gives review239's 44 % to 166 %).
+        Where the forward render kept the rays' final state (``final`` with ``T``: a derivative through
+        ``mi.render``, forward or reverse) only a render in which some ray ended at or below the threshold warns;
+        elsewhere (the TF points' one pass, a primal marched again) every gradient with termination > 0 does, once.
+        """
+        warned = set(self._gradient_warned)
+        t = self.options.termination
+        if t > 0.0 and "termination" not in warned and self.options.compositing == "front_to_back":
+            T = None if final is None else final.get("T")
+            if T is None or bool(dr.any(T <= t)):
+                warned.add("termination")
+                warnings.warn(
+                    f"raycast: a gradient with termination={t:g}: rays stop where their transmittance falls below "
+                    "it and what lies behind the cut has no gradient, so parameters seen mostly there (a CT's bone "
+                    "behind soft tissue) take gradients off by 20 to 45 % or more (review281, review239; the image "
+                    f"itself moves by at most about {t:g}); termination=0 gives the gradient of the uncut image, "
+                    "each ray then marched to its end (the gradient 1.00 to 1.03 times its time on review281's CT, "
+                    "more where rays turn opaque early; this warning comes once per integrator)",
+                    stacklevel=caller_stacklevel())
+        self._gradient_warned = frozenset(warned)
+
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
                       classified=None, reclassified=None,
                       tangents: dict | None = None, tf_tangents: dict | None = None) -> MarchPlan:
@@ -3476,6 +3506,7 @@ class VolumeRenderer:
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
+        self.warn_gradient_conventions(inputs, final)  # (review288: early termination)
         if len(self.grids(scene)) > 1 and plan is None:  # several media, each one's sigma_t.data (review167)
             return self._media_backward(scene, ray, sampler, dL, d_opacity, inputs)
         # the rays' pieces inside the medium's shape, kept by the render of these very rays (with its state or

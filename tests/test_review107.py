@@ -124,6 +124,8 @@ def test_forward_mode_of_a_changed_tf_warns(one_thread):
         else:
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
+                # (review288: the termination warning is not this test's; its scenes keep termination=1e-3)
+                warnings.filterwarnings("ignore", message="raycast: a gradient with termination")
                 dr.forward(params[DATA])
         assert np.abs(np.array(dr.grad(img))).max() > 0
 
@@ -152,6 +154,8 @@ def test_a_light_the_image_takes_warns_one_it_does_not_take_does_not(one_thread)
     _change_sun(scene)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # (review288: the termination warning is not this test's; its scenes keep termination=1e-3)
+        warnings.filterwarnings("ignore", message="raycast: a gradient with termination")
         dr.backward(dr.sum(img * _weights(), axis=None))
     assert np.abs(_grad(params)).max() > 0
 

@@ -220,6 +220,8 @@ def test_the_film_s_crop_offset_and_the_fov_changed_warn_a_value_set_again_does_
         if key is None:
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
+                # (review288: the termination warning is not this test's; its scenes keep termination=1e-3)
+                warnings.filterwarnings("ignore", message="raycast: a gradient with termination")
                 dr.backward(dr.sum(img * w, axis=None))
         else:
             with pytest.warns(UserWarning, match=rf"\({key}\) between mi.render and the backward pass"):

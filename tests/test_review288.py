@@ -1,0 +1,141 @@
+"""review288: a DiffDVR researcher's gradient findings (review281), on a synthetic CT differentiated from Python.
+
+Each test is what the researcher did, what went wrong and the numbers before and after. The CT is review281's:
+32 x 32 x 12 int16 HU (soft tissue 40, a bone rod 1200, noise 20), oblique in a sphere, a 6-point linear TF
+whose top points are bone.
+"""
+
+import os
+import traceback
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.analysis import fit
+
+T = mi.ScalarTransform4f
+KA = "integrator.tf_points_alpha"
+DATA = "vol.interior_medium.sigma_t.data"
+#: review281's TF: value, r, g, b, opacity
+TF_POINTS = np.array([[-1000, 0, 0, 0, 0], [-200, 0, 0, 0, 0], [0, 0.8, 0.4, 0.3, 0.05],
+                      [200, 0.9, 0.5, 0.4, 0.08], [700, 0.95, 0.85, 0.75, 0.3], [1500, 1, 1, 1, 0.9]])
+#: the float32 just below 1
+BELOW_ONE = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
+
+
+def _ct():
+    """review281's CT as (z, y, x) float32 HU and its grid-to-world transform."""
+    nx, ny, nz, sp = 32, 32, 12, np.array([0.7, 0.7, 2.5])
+    x, y, z = np.meshgrid(*[(np.arange(n) + 0.5) * s for n, s in zip((nx, ny, nz), sp, strict=True)], indexing="ij")
+    c = np.array([nx * 0.7, ny * 0.7, nz * 2.5]) / 2
+    hu = np.full((nx, ny, nz), -1000.0)
+    hu[np.sqrt(((x - c[0]) / 10) ** 2 + ((y - c[1]) / 9) ** 2) < 1.0] = 40.0
+    hu[np.sqrt((x - c[0] - 3) ** 2 + (y - c[1]) ** 2) < 3.0] = 1200.0
+    hu = (hu + np.random.default_rng(0).normal(0, 20, hu.shape)).astype(np.int16)
+    ext, origin = np.array(hu.shape) * sp, np.array([-11.0, 7.0, 30.0])
+    tw = (T().scale(1 / 20) @ T().rotate([0, 0, 1], 20.0) @ T().translate((-(origin + ext / 2)).tolist())
+          @ T().translate(origin.tolist()) @ T().scale(ext.tolist()))
+    return np.transpose(hu, (2, 1, 0)).astype(np.float32), tw
+
+
+def _tf(points):
+    return "; ".join(" ".join(str(float(v)) for v in row) for row in points)
+
+
+def _scene(integrator, data=None, res=24, albedo=0.0, scale=1.0, light=False, tw=None):
+    if data is None:
+        data, tw = _ct()
+    d = {"type": "scene", "integrator": integrator,
+         "sensor": {"type": "perspective", "fov": 35,
+                    "to_world": T().look_at(origin=[0.3, -4.0, 1.0], target=[0, 0, 0], up=[0, 0, 1]),
+                    "sampler": {"type": "independent", "sample_count": 1},
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}},
+         "sky": {"type": "constant", "radiance": 0.3 if "tf" in integrator else 1.0},
+         "vol": {"type": "sphere", "radius": 0.75, "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": albedo, "scale": scale,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": tw}}}}
+    if light:
+        d["sun"] = {"type": "directional", "direction": [-0.3, 0.5, -1.0], "irradiance": 3.0}
+    return mi.load_dict(d)
+
+
+def _tf_scene(points=TF_POINTS, res=24, **options):
+    return _scene({"type": "raycast", "tf": "linear", "tf_points": _tf(points), **options}, res=res)
+
+
+def _weights(res):
+    return np.random.default_rng(1).uniform(0.5, 1.5, (res, res, 3))
+
+
+def _loss(scene, W, params=None, **kw):
+    """review281's loss: the image weighted by W, summed, over the pixels (float64 for the differences)."""
+    img = mi.render(scene, params, seed=0, **kw) if params is not None else mi.render(scene, seed=0, **kw)
+    if params is not None:
+        return dr.sum(img * mi.TensorXf(W.astype(np.float32)), axis=None) / W.shape[0] / W.shape[1]
+    return float(np.sum(np.array(img, dtype=np.float64) * W) / W.shape[0] / W.shape[1])
+
+
+def _alpha_gradient(scene, W):
+    p = mi.traverse(scene)
+    dr.enable_grad(p[KA])
+    p.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        dr.backward(_loss(scene, W, p))
+    g = np.array(dr.grad(p[KA]))
+    dr.disable_grad(p[KA])
+    p.update()
+    return g, [str(w.message) for w in caught]
+
+
+def _set_alpha(scene, i, value):
+    p = mi.traverse(scene)
+    a = np.array(p[KA], dtype=np.float32)
+    a[i] = value
+    p[KA] = mi.Float(a)
+    p.update()
+
+
+# -- 2. early termination -------------------------------------------------------------------------------------
+def test_a_gradient_with_early_termination_warns_once_where_rays_terminate():
+    """review281 took the opacity points' gradient at the default termination 1e-3: the bone points' were +45 %
+    and +21 % off those at termination 0, which the README documents (review239) but nothing said. Now: a
+    gradient whose render's rays end at or below the threshold warns, once per integrator, naming
+    ``termination=0``; the same at termination 0 does not, nor the data's gradient on a thin TF whose rays never
+    fall below 1e-3 (the render's kept final state tells); the TF points' one pass, which has no state before
+    the gradient, warns at its first; forward mode through ``mi.render`` reads the render's state too.
+    The bias itself is checked so that the warning has something to warn of: at 1e-3 point 4's gradient is off
+    that at termination 0 by over 10 % (review281: 45 %)."""
+    res = 24
+    W = _weights(res)
+    g_cut, said = _alpha_gradient(_tf_scene(res=res), W)
+    cut = [m for m in said if "a gradient with termination=0.001" in m]
+    assert len(cut) == 1 and "termination=0 gives the gradient of the uncut image" in cut[0], said
+    g0, said = _alpha_gradient(_tf_scene(res=res, termination=0.0), W)
+    assert not any("a gradient with termination" in m for m in said), said
+    assert abs(g_cut[4] - g0[4]) > 0.1 * abs(g0[4]), (g_cut[4], g0[4])
+    thin = TF_POINTS.copy()
+    thin[:, 4] *= 1e-4
+    for key, warns in ((DATA, False), (KA, True)):  # the data's replay has the render's state; the TF's one pass none
+        scene = _tf_scene(thin, res=res)
+        p = mi.traverse(scene)
+        dr.enable_grad(p[key])
+        p.update()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            dr.backward(_loss(scene, W, p))
+        assert any("a gradient with termination" in str(w.message) for w in caught) == warns, (key, caught)
+    scene = _tf_scene(res=res)
+    p = mi.traverse(scene)
+    dr.enable_grad(p[KA])
+    p.update()
+    img = mi.render(scene, p, seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        dr.forward(p[KA])
+        dr.eval(dr.grad(img))
+    assert sum("a gradient with termination=0.001" in str(w.message) for w in caught) == 1
