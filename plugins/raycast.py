@@ -816,7 +816,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             inputs = R.gradient_inputs(scene)
             tangents = [(v, dr.grad(v)) for v in inputs.values()]
             _refuse_cleared_tangents(op, tangents)
-        # (review288: early termination, told by the final state the render kept)
+        # (review288: early termination, told by the final state the render kept, and opacities of exactly 1)
         R.warn_gradient_conventions(inputs, kept[2] if kept is not None and kept[1] is R.options else None)
         # dr.forward(params[key]) (Dr.Jit's forward_from) with gradients enabled on other parameters too: Dr.Jit
         # enqueues that one alone before it calls the op, and the march attached to another whose tangent was

@@ -2311,7 +2311,7 @@ class VolumeRenderer:
         return out
 
     #: (review288) the gradients' silent conventions already warned of by this renderer (one warning each per
-    #: integrator): "termination"
+    #: integrator): "termination", "opaque"
     _gradient_warned: frozenset = frozenset()
 
     def warn_gradient_conventions(self, inputs: dict, final: dict | None = None) -> None:
@@ -2323,6 +2323,13 @@ class VolumeRenderer:
         Where the forward render kept the rays' final state (``final`` with ``T``: a derivative through
         ``mi.render``, forward or reverse) only a render in which some ray ended at or below the threshold warns;
         elsewhere (the TF points' one pass, a primal marched again) every gradient with termination > 0 does, once.
+
+        *Opacity exactly 1* (``tf_points_alpha`` asked with a point at 1): the sample's optical depth is the
+        constant ``TAU_MAX``, which transmits exactly 0, so its share of the points' gradient is 0 where the slope
+        of :math:`1 - (1-a)^{1/f}` is :math:`f^{-1}(1-a)^{1/f-1}`, unbounded as a -> 1 for f > 1, and the
+        radiance behind the sample, which that share weighs, is never marched (review281: -0.00874 at 1 against
+        -4.967 at :math:`1 - 2^{-24}`, central differences -4.853 there; f = 2). One float below 1 the gradient is
+        right: the warning says so (``rcq fit`` keeps its opacities there, :data:`rcq.analysis.fit.ALPHA_CEILING`).
         """
         warned = set(self._gradient_warned)
         t = self.options.termination
@@ -2337,6 +2344,20 @@ class VolumeRenderer:
                     f"itself moves by at most about {t:g}); termination=0 gives the gradient of the uncut image, "
                     "each ray then marched to its end (the gradient 1.00 to 1.03 times its time on review281's CT, "
                     "more where rays turn opaque early; this warning comes once per integrator)",
+                    stacklevel=caller_stacklevel())
+        alpha = inputs.get("tf_points_alpha")
+        if alpha is not None and "opaque" not in warned:
+            a = np.asarray(dr.detach(alpha), dtype=np.float32).ravel()
+            ones = np.flatnonzero(a >= 1.0)
+            if ones.size:
+                warned.add("opaque")
+                warnings.warn(
+                    f"raycast: a gradient of tf_points_alpha with point(s) {ones.tolist()} at opacity exactly 1: an "
+                    "opaque sample transmits exactly 0 (optical depth 1e6) and the radiance behind it is never "
+                    "marched, so its share of those points' gradient is 0 where the slope of the corrected opacity "
+                    "1-(1-a)^(1/f) is unbounded as a -> 1 (review281: -0.0087 at 1 against -4.97 at 1 - 2^-24, "
+                    "f = 2); clip the opacities to at most 1 - 2^-24 = 0.99999994 (dr.clip(a, 0, 0.99999994)), "
+                    "where the gradient is right (rcq fit does; this warning comes once per integrator)",
                     stacklevel=caller_stacklevel())
         self._gradient_warned = frozenset(warned)
 
@@ -3506,7 +3527,7 @@ class VolumeRenderer:
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
-        self.warn_gradient_conventions(inputs, final)  # (review288: early termination)
+        self.warn_gradient_conventions(inputs, final)  # (review288: early termination, opacities of exactly 1)
         if len(self.grids(scene)) > 1 and plan is None:  # several media, each one's sigma_t.data (review167)
             return self._media_backward(scene, ray, sampler, dL, d_opacity, inputs)
         # the rays' pieces inside the medium's shape, kept by the render of these very rays (with its state or

@@ -100,6 +100,67 @@ def _set_alpha(scene, i, value):
     p.update()
 
 
+# -- 1. a TF opacity of exactly 1 ------------------------------------------------------------------------------
+def test_an_opacity_of_exactly_1_warns_and_one_float_below_it_the_gradient_is_the_image_s():
+    """review281 set the top two points' opacity to exactly 1 (as ``dr.clip(a, 0, 1)`` and ``rcq fit`` leave
+    them) and took point 4's gradient at f = 2: -0.00874, where the one-sided difference over the last float32
+    step is -11.7 and one float below 1 the gradient is -4.967 (central differences -4.853), silently: an opaque
+    sample's optical depth is the constant 1e6, which transmits exactly 0, so its share is 0. Now the gradient
+    warns, once per integrator, naming the recipe (clip to 0.99999994), and not for points one float below; the
+    recipe is checked here: at 1 - 2^-24 and 1 - 2^-23 the gradients bracket the difference over the float32
+    step between them (at 24^2: 170.1 and 313.6 around 264.6), and at exactly 1 the gradient is far from it (the
+    convention the README states: the opaque samples' share left out), at termination 0 where the image is
+    smooth."""
+    res = 24
+    W = _weights(res)
+    P = TF_POINTS.copy()
+    P[4:, 4] = 1.0
+    scene = _tf_scene(P, res=res, termination=0.0)
+    g1, said = _alpha_gradient(scene, W)
+    opaque = [m for m in said if "at opacity exactly 1" in m]
+    assert len(opaque) == 1 and "[4, 5]" in opaque[0] and "0.99999994" in opaque[0], said
+    assert not any("at opacity exactly 1" in m for m in _alpha_gradient(scene, W)[1])  # once per integrator
+    for i in (4, 5):
+        _set_alpha(scene, i, BELOW_ONE)
+    g, said = _alpha_gradient(scene, W)
+    assert not any("at opacity exactly 1" in m for m in said)
+    # a fresh integrator one float below: no warning either
+    P[4:, 4] = BELOW_ONE
+    fresh = _tf_scene(P, res=res, termination=0.0)
+    g_fresh, said = _alpha_gradient(fresh, W)
+    assert not any("at opacity exactly 1" in m for m in said), said
+    np.testing.assert_array_equal(g, g_fresh)
+    # the difference over the last float32 step below 1 - 2^-24, [1 - 2u, 1 - u], lies between the gradients at
+    # its ends (the mean value theorem; the slope r (1-a)^(r-1) grows by sqrt(2) over it at r = 1/2: review281's
+    # -4.853 between -3.534 and -4.967), 5 % of slack each side
+    u = 2.0 ** -24
+    _set_alpha(fresh, 4, np.float32(1 - 2 * u))
+    L_lo, g_lo = _loss(fresh, W), _alpha_gradient(fresh, W)[0][4]
+    _set_alpha(fresh, 4, np.float32(1 - u))
+    fd = (_loss(fresh, W) - L_lo) / u
+    lo, hi = sorted((g_lo, g[4]), key=abs)
+    assert np.sign(lo) == np.sign(hi) == np.sign(fd) and 0.95 * abs(lo) <= abs(fd) <= 1.05 * abs(hi), (g_lo, fd, g[4])
+    assert abs(g1[4] - fd) > 0.5 * abs(fd), (g1[4], fd)  # at exactly 1: the convention, not the image's slope
+
+
+def test_rcq_fit_keeps_opacities_one_float_below_1():
+    """``rcq fit`` clamped opacities to [1e-6, 1]: a point that reached 1 stayed there with the gradient of the
+    other samples alone (above). Now its ceiling is 1 - 2^-24 (``fit.ALPHA_CEILING``): a fit from a TF with
+    points at exactly 1, its target its own render (a zero gradient: Adam's step is 0), leaves those points at
+    0.99999994 after the first step's clamp, where before they stayed at 1.0 (a learning rate of 1e-9: a step
+    either way from 1 rounds back to 1 in float32, so the clamp alone decides, whatever the gradient's sign)."""
+    assert fit.ALPHA_CEILING == 1.0 - 2.0 ** -24 == BELOW_ONE
+    P = TF_POINTS.copy()
+    P[4:, 4] = 1.0
+    scene = _tf_scene(P, res=8, termination=0.0)
+    target = [np.array(mi.render(scene, seed=0), dtype=np.float32)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, points = fit.fit_tf(scene, target, parts=("alpha",), iterations=2, lr=1e-9, start=None)
+    assert points[:, 4].max() == BELOW_ONE, points[:, 4]
+    assert np.all(points[4:, 4] == BELOW_ONE), points[:, 4]
+
+
 # -- 2. early termination -------------------------------------------------------------------------------------
 def test_a_gradient_with_early_termination_warns_once_where_rays_terminate():
     """review281 took the opacity points' gradient at the default termination 1e-3: the bone points' were +45 %

@@ -57,6 +57,17 @@ TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
 #: skipping, at the risk of such a point
 ALPHA_FLOOR = 1e-6
 
+#: (review288) the largest opacity a TF fit leaves a control point after every step: the float32 just below 1,
+#: :math:`1 - 2^{-24}` = 0.99999994. At exactly 1 raycast's gradient leaves out the opaque samples' share (their
+#: optical depth is the constant 1e6 and transmits exactly 0; the slope of the corrected opacity
+#: :math:`1 - (1-a)^{1/f}` is unbounded there and the radiance behind such a sample is never marched), so a point
+#: clamped to 1 got the gradient of the other samples alone (review281, f = 2: -0.0087 at 1 against -4.97 one float
+#: below, where central differences give -4.85) and could stick there. One float below, every sample transmits
+#: :math:`2^{-24/f}` and the march reaches what lies behind it: the gradient is the image's. The image moves by at
+#: most that transmittance times the radiance behind (:math:`2^{-12}` at f = 2; more at larger f, where an opacity
+#: of :math:`1 - 2^{-24}` per voxel is still far from opaque per sample: 0.23 at f = 64). 1.0 gives the bound before
+ALPHA_CEILING = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
+
 def _alpha_floor(value) -> float:
     """``alpha_floor`` checked: :data:`ALPHA_FLOOR` for None, else a number in [0, 1)."""
     value = ALPHA_FLOOR if value is None else float(value)
@@ -761,9 +772,10 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     from the scene's TF. ``truth``: the true (K, 5) points, to record
     :func:`tf_error` (against ``data``'s histogram too, when given) every
     ``flip_every`` iterations. Returns the result and the fitted (K, 5)
-    points (values kept, colours in [0, 1], opacities in [``alpha_floor``, 1], by default
+    points (values kept, colours in [0, 1], opacities in [``alpha_floor``, :data:`ALPHA_CEILING`], by default
     :data:`ALPHA_FLOOR`: a point at 0 between neighbours at 0 would get no gradient; 0 keeps empty blocks
-    skipped, about twice as fast). ``keep_best``: :func:`fit_parameters`'s (``rcq fit`` keeps the best).
+    skipped, about twice as fast; at exactly 1 the opaque samples' share of the gradient is missing).
+    ``keep_best``: :func:`fit_parameters`'s (``rcq fit`` keeps the best).
     """
     alpha_floor = _alpha_floor(alpha_floor)
     keys = tf_keys(scene, parts)
@@ -779,7 +791,7 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     if truth is not None:
         def evaluate(_params):
             return tf_error(scene.integrator().options.tf.points, truth, data)["color"]
-    bounds = {k: (alpha_floor if k.endswith(TF_PARTS["alpha"]) else 0.0, 1.0) for k in keys}
+    bounds = {k: (alpha_floor, ALPHA_CEILING) if k.endswith(TF_PARTS["alpha"]) else (0.0, 1.0) for k in keys}
     try:
         res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
                              bounds=bounds, flip_every=flip_every, evaluate=evaluate, progress=progress,
