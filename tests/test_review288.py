@@ -200,3 +200,50 @@ def test_a_gradient_with_early_termination_warns_once_where_rays_terminate():
         dr.forward(p[KA])
         dr.eval(dr.grad(img))
     assert sum("a gradient with termination=0.001" in str(w.message) for w in caught) == 1
+
+
+# -- 3. seed_grad=0 --------------------------------------------------------------------------------------------
+def test_seed_grad_0_is_not_given_and_the_integrator_s_own_render_pins_the_samples():
+    """review281 checked a single-scattering gradient (``env_samples=1``, the albedo) against central differences
+    of ``mi.render(scene, seed=0)`` and passed ``seed_grad=0`` to pin the gradient's samples to the image's: the
+    gradient was 7.7e-3 off, the same as without it (Mitsuba's ``mi.render`` takes 0 for "not given" and derives
+    an independent seed; ``seed_grad=seed`` it refuses). The README now gives the recipe that works: central
+    differences of ``scene.integrator().render(scene, sensor, seed=s)`` against ``render_backward(scene,
+    params, dL, sensor, seed=s)`` (review288 measured 2e-6 apart; bound 1e-4)."""
+    res = 16
+    data, tw = _ct()
+    scene = _scene({"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0, "env_samples": 1},
+                   data=np.maximum(data + 1000, 0), tw=tw, res=res, albedo=0.8, scale=2e-3, light=True)
+    key = "vol.interior_medium.albedo.value.value"
+    W = _weights(res)
+
+    def grad_of(**kw):
+        p = mi.traverse(scene)
+        dr.enable_grad(p[key])
+        p.update()
+        dr.backward(_loss(scene, W, p, **kw))
+        g = float(dr.grad(p[key])[0])
+        dr.disable_grad(p[key])
+        p.update()
+        return g
+
+    # 0: not given (the same rays; the threads' scatter-adds sum in any order: 4e-7 apart measured), where
+    # another seed_grad draws other rays (1: 3e-3 apart at 48^2)
+    g_none = grad_of()
+    assert abs(grad_of(seed_grad=0) - g_none) <= 1e-5 * abs(g_none)
+    assert abs(grad_of(seed_grad=1) - g_none) > 1e-4 * abs(g_none)
+    integrator, sensor, p = scene.integrator(), scene.sensors()[0], mi.traverse(scene)
+
+    def render(a):
+        p[key] = mi.Float(a)
+        p.update()
+        return float(np.sum(np.array(integrator.render(scene, sensor, seed=3), dtype=np.float64) * W) / res / res)
+
+    fd = (render(0.81) - render(0.79)) / 0.02
+    render(0.8)
+    p = mi.traverse(scene)
+    dr.enable_grad(p[key])
+    p.update()
+    integrator.render_backward(scene, p, mi.TensorXf((W / res / res).astype(np.float32)), sensor, seed=3)
+    g = float(dr.grad(p[key])[0])
+    assert abs(g - fd) <= 1e-4 * abs(fd), (g, fd)
