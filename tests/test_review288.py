@@ -247,3 +247,24 @@ def test_seed_grad_0_is_not_given_and_the_integrator_s_own_render_pins_the_sampl
     integrator.render_backward(scene, p, mi.TensorXf((W / res / res).astype(np.float32)), sensor, seed=3)
     g = float(dr.grad(p[key])[0])
     assert abs(g - fd) <= 1e-4 * abs(fd), (g, fd)
+
+
+# -- 4. a medium's scale assigned an mi.Float --------------------------------------------------------------------
+def test_assigning_an_mi_float_to_the_scale_fails_in_mitsuba_before_any_rcq_code():
+    """review281 assigned ``mi.Float`` to a medium's ``scale`` and got a bare ``RuntimeError: std::bad_cast``.
+    It is raised by the assignment itself, in Mitsuba's ``SceneParameters.__setitem__`` (the traversed value
+    is a Python float), with no rcq frame on the stack: rcq cannot catch it to name the ``data * s`` recipe. The
+    README said it failed in ``params.update()``; it now says where it fails and what the message is."""
+    scene = _tf_scene(res=4)
+    p = mi.traverse(scene)
+    key = "vol.interior_medium.scale"
+    assert isinstance(p[key], float)
+    with pytest.raises(RuntimeError, match="bad_cast") as info:
+        p[key] = mi.Float(2.0)
+    frames = [os.path.realpath(f.filename) for f in traceback.extract_tb(info.value.__traceback__)]
+    rcq_dir = os.path.dirname(os.path.realpath(fit.__file__)).rsplit(os.sep, 1)[0]
+    assert frames[-1].endswith(os.path.join("mitsuba", "python", "util.py")), frames
+    assert not any(f.startswith(rcq_dir) for f in frames), frames
+    readme = os.path.join(os.path.dirname(__file__), "..", "README.md")
+    if os.path.exists(readme):
+        assert "std::bad_cast`" in open(readme, encoding="utf-8").read()
