@@ -268,3 +268,34 @@ def test_assigning_an_mi_float_to_the_scale_fails_in_mitsuba_before_any_rcq_code
     readme = os.path.join(os.path.dirname(__file__), "..", "README.md")
     if os.path.exists(readme):
         assert "std::bad_cast`" in open(readme, encoding="utf-8").read()
+
+
+# -- 5. prbvolpath's gradient from a constant start --------------------------------------------------------------
+def test_prbvolpath_s_absorption_gradient_from_a_constant_grid_is_exactly_0():
+    """review281's tomography comparison: prbvolpath's gradient of an absorbing medium's data from a constant
+    start was exactly 0 (0 of 4096 voxels at 64 spp). Its source (Mitsuba 3.9.1, ``prbvolpath.py``) samples
+    free flights against the majorant (the grid's maximum times scale), and the data's derivative enters only
+    through the collisions' weights: sigma_n = majorant - sigma_t at null collisions, sigma_s at real ones,
+    sigma_n / majorant in the shadow rays' ratio tracking. A constant grid is its own majorant: no null collision
+    is ever drawn and every ratio is 0, and with albedo 0 sigma_s is 0 too. An uneven start or an albedo gives
+    gradients; raycast's replay gives one from the constant start (every voxel a ray crosses)."""
+    data, tw = _ct()
+    g_const = np.full((8, 8, 8), 0.04, np.float32)
+    g_noisy = (0.04 + 0.01 * np.random.default_rng(0).uniform(0, 1, (8, 8, 8))).astype(np.float32)
+    target = mi.TensorXf(np.full((12, 12, 3), 0.5, np.float32))
+
+    def nonzero(grid, integrator, albedo=0.0, spp=16):
+        scene = _scene(integrator, data=grid, tw=tw, res=12, albedo=albedo)
+        p = mi.traverse(scene)
+        dr.enable_grad(p[DATA])
+        p.update()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            dr.backward(dr.mean(dr.square(mi.render(scene, p, spp=spp, seed=1) - target), axis=None))
+        return int(np.count_nonzero(np.array(dr.grad(p[DATA]))))
+
+    prb = {"type": "prbvolpath", "max_depth": 2}
+    assert nonzero(g_const, prb) == 0
+    assert nonzero(g_noisy, prb) > 0
+    assert nonzero(g_const, prb, albedo=0.5) > 0
+    assert nonzero(g_const, {"type": "raycast", "termination": 0.0}, spp=1) > 0
