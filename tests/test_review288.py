@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from rcq.analysis import fit
+from rcq.errors import OptionError
 
 T = mi.ScalarTransform4f
 KA = "integrator.tf_points_alpha"
@@ -159,6 +160,9 @@ def test_rcq_fit_keeps_opacities_one_float_below_1():
         _, points = fit.fit_tf(scene, target, parts=("alpha",), iterations=2, lr=1e-9, start=None)
     assert points[:, 4].max() == BELOW_ONE, points[:, 4]
     assert np.all(points[4:, 4] == BELOW_ONE), points[:, 4]
+    # a floor above the ceiling (0.99999997: in [0, 1) as the check had it) is refused, naming the ceiling
+    with pytest.raises(OptionError, match=r"alpha_floor .* at most 0\.99999994"):
+        fit.fit_tf(scene, target, parts=("alpha",), iterations=1, start=None, alpha_floor=0.99999997)
 
 
 # -- 2. early termination -------------------------------------------------------------------------------------

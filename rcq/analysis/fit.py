@@ -69,10 +69,12 @@ ALPHA_FLOOR = 1e-6
 ALPHA_CEILING = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
 
 def _alpha_floor(value) -> float:
-    """``alpha_floor`` checked: :data:`ALPHA_FLOOR` for None, else a number in [0, 1)."""
+    """``alpha_floor`` checked: :data:`ALPHA_FLOOR` for None, else a number in [0, :data:`ALPHA_CEILING`] (review288:
+    a floor above the ceiling, 1 - 2^-24, would clamp every opacity to a range with its ends swapped)."""
     value = ALPHA_FLOOR if value is None else float(value)
-    if not 0.0 <= value < 1.0:  # NaN fails both
-        raise OptionError(f"fit: alpha_floor (--alpha-floor) must be in [0, 1), got {value!r}")
+    if not 0.0 <= value <= ALPHA_CEILING:  # NaN fails both
+        raise OptionError(f"fit: alpha_floor (--alpha-floor) must be in [0, 1), at most {ALPHA_CEILING!r} (the "
+                          f"opacities' ceiling, 1 - 2^-24), got {value!r}")
     return value
 
 
