@@ -3,7 +3,7 @@ review281's synthetic CT (32 x 32 x 12 int16 HU, a bone rod in soft tissue, 40^2
 gradient's bias at the default (the bone points' opacity gradients against those at termination 0).
 
 Alternated in one process (A B A B ..., 7 pairs), medians; prints the ratio and ``/proc/loadavg``.
-Run: PYTHONPATH=. python benchmarks/review288_termination.py
+Run: PYTHONPATH=. python benchmarks/review288_termination.py [--variant cuda_ad_rgb]
 """
 
 import time
@@ -11,10 +11,11 @@ import time
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 T = mi.ScalarTransform4f
 
 TF_POINTS = np.array([[-1000, 0, 0, 0, 0], [-200, 0, 0, 0, 0], [0, 0.8, 0.4, 0.3, 0.05],

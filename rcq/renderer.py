@@ -2342,8 +2342,8 @@ class VolumeRenderer:
                     "it and what lies behind the cut has no gradient, so parameters seen mostly there (a CT's bone "
                     "behind soft tissue) take gradients off by 20 to 45 % or more (review281, review239; the image "
                     f"itself moves by at most about {t:g}); termination=0 gives the gradient of the uncut image, "
-                    "each ray then marched to its end (the gradient 1.00 to 1.03 times its time on review281's CT, "
-                    "more where rays turn opaque early; this warning comes once per integrator)",
+                    "each ray then marched to its end (on review281's CT the gradient took 0.90 to 1.03 times its "
+                    "time; more where rays turn opaque early; this warning comes once per integrator)",
                     stacklevel=caller_stacklevel())
         alpha = inputs.get("tf_points_alpha")
         if alpha is not None and "opaque" not in warned:
