@@ -214,6 +214,9 @@ def test_an_interrupted_fit_writes_the_tf_fitted_so_far_and_says_so(tmp_path, ca
     assert main(["fit", "demo", str(tmp_path / "target.exr"), "-D", "res=16", "-o", str(out),
                  "--iterations", "500", "-q"]) == 130
     err = capsys.readouterr().err
+    # (review288: the fit's first gradient warns of its early termination, a line of its own before)
+    err = "".join(line for line in err.splitlines(keepends=True)
+                  if not line.startswith("rcq: warning: raycast: a gradient with termination="))
     assert err.startswith(f"rcq: interrupted: after 4 of 500 iterations: the TF fitted so far is in {out}/tf.json"), err
     fit = json.loads((out / "fit.json").read_text(encoding="utf-8"))
     assert fit["interrupted"] and fit["iterations"] == 4 and len(fit["loss"]) == len(fit["psnr_db"]) == 4
