@@ -101,16 +101,18 @@ def _twin_loss(scene, o, d, dL, grid, opts=None):
     cuts = [_sphere_interval(o, d, c, RADIUS) for c in CENTERS]
     order = np.argsort(np.stack([c[1] for c in cuts], 1), 1)
     for k in range(len(CENTERS)):
-        for i in range(n):
-            hit, t0, t1 = (c[i] for c in cuts[order[i, k]])
-            if not hit:
+        # (review280: each sphere's k-th pieces in one call, each ray its own start and maxt, not one call a ray:
+        # the same float64 march a ray, 0.05 of the time; 'pre' classifies the grid once a call)
+        for s, (hit, t_in, t_out) in enumerate(cuts):
+            i = np.nonzero(hit & (order[:, k] == s))[0]
+            if not i.size:
                 continue
-            t0 = max(t0, 0.0)
-            g = grid[order[i, k]] if isinstance(grid, list) else grid
-            Ci, Ti = march_ref(g, opts, (o[i] + t0 * d[i])[None], d[i][None], maxt=t1 - t0)
+            t0 = np.maximum(t_in[i], 0.0)
+            g = grid[s] if isinstance(grid, list) else grid
+            Ci, Ti = march_ref(g, opts, o[i] + t0[:, None] * d[i], d[i], maxt=t_out[i] - t0)
             if Ci is not None:
-                C[i] += Tr[i] * Ci[0]
-            Tr[i] *= Ti[0]
+                C[i] += Tr[i, None] * Ci
+            Tr[i] *= Ti
     return float(np.sum(dL * (C + Tr[:, None] * ENV)))
 
 
