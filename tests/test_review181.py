@@ -105,18 +105,18 @@ def _twin_radiance(scene, o, d, grids, opts):
     cuts = [_sphere_interval(o, d, c, RADIUS) for c, _ in SPHERES]
     order = np.argsort(np.stack([c[1] for c in cuts], 1), 1)
     for k in range(len(SPHERES)):
-        for i in range(n):
-            s = order[i, k]
-            hit, t0, t1 = (c[i] for c in cuts[s])
-            if not hit:
+        # (review280: each sphere's k-th pieces of all rays in one call, each ray its own start and maxt)
+        for s, (hit, t_in, t_out) in enumerate(cuts):
+            i = np.nonzero(hit & (order[:, k] == s))[0]
+            if not i.size:
                 continue
-            t0 = max(t0, 0.0)
+            t0 = np.maximum(t_in[i], 0.0)
             m = SPHERES[s][1]
-            Ci, Ti = march_ref(grids[m], opts[m], (o[i] + t0 * d[i])[None], d[i][None], maxt=t1 - t0,
+            Ci, Ti = march_ref(grids[m], opts[m], o[i] + t0[:, None] * d[i], d[i], maxt=t_out[i] - t0,
                                lights=lights, view=view)
             if Ci is not None:
-                C[i] += Tr[i] * Ci[0]
-            Tr[i] *= Ti[0]
+                C[i] += Tr[i, None] * Ci
+            Tr[i] *= Ti
     return C + Tr[:, None] * ENV
 
 
