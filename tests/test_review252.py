@@ -72,7 +72,10 @@ def test_the_shadow_budget_is_a_limit(monkeypatch):
     assert made and not any(made)
 
 
-@pytest.mark.parametrize("case", ["sun", "two media"])
+# slow: [two media] (its own bound, 4 gradients of the two media: 31 s loaded); the same packet's dropped corner in the
+# two media is seen by test_two_media_match_the_float64_twin_with_the_packet (more than 2e-4 off the twin, A and B),
+# the bound's sight of it by [sun] here and by test_review245::test_a_planted_error_breaks_the_bound[two media-...]
+@pytest.mark.parametrize("case", ["sun", pytest.param("two media", marks=pytest.mark.slow)])
 def test_a_planted_error_breaks_the_bound_with_the_packet(case, monkeypatch):
     """With the packet taken past PACKED_BUDGET, corner 3 of every cell dropped: some voxel exceeds the bound."""
     monkeypatch.setattr(adjoint_module, "PACKED_BUDGET", 0)
