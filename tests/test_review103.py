@@ -458,7 +458,10 @@ def test_a_constant_entry_of_opacity_1_stays_opaque(tf, front):
     assert np.all(img[:, 3] == 1.0)
 
 
-def test_combined_hard_cases_render_as_the_twin():
+# slow: [odd] (review280: the odd-numbered half of the 300 draws, 27 of 54 s loaded); [even] checks the same property
+# on the other 150, combination 266 (review103's table fix) among them
+@pytest.mark.parametrize("half", [pytest.param(0, id="even"), pytest.param(1, id="odd", marks=pytest.mark.slow)])
+def test_combined_hard_cases_render_as_the_twin(half):
     r"""300 combinations drawn with a fixed seed (7), each a user's scene: a grid of 1, 2, 3, 8 or 17 voxels
     along the ray whose values are exactly 0, 1, 0.25, 0.5, 0.75 (ties with the TF's control points, which sit
     at those values) or a random one; a linear TF of 2 to 4 points with opacities 0, 1e-12, 1e-8, 1e-3, 0.3 or
@@ -490,6 +493,8 @@ def test_combined_hard_cases_render_as_the_twin():
         term = float(rng.choice([0.0, 0.5, 0.999999])) if comp == "front_to_back" else 0.0
         skip = bool(rng.integers(0, 2))
         unit = float(rng.choice([0.0, 0.0, 1e-3, 10.0])) if oc else 0.0
+        if it % 2 != half:  # (every draw made, so that each combination is the same in both halves)
+            continue
         scene = _scene(data, {"tf": "linear", "tf_points": _points(pts), "order": order, "interpolation": interp,
                               "compositing": comp, "samples_per_voxel": f, "opacity_correction": oc,
                               "termination": term, "empty_space_skipping": skip, "opacity_unit_distance": unit,
