@@ -300,17 +300,68 @@ def _opacity_ramps(tf, values: np.ndarray) -> tuple[list, float]:
 
 def scene_warnings(scene, integrator=None) -> list[str]:
     """:func:`tf_warnings` for a loaded scene rendered by ``raycast`` (the scene's integrator, or ``integrator``
-    in its place; empty for other integrators)."""
-    import mitsuba as mi
+    in its place; empty for other integrators): every volume against its own TF (``volume_tf``'s, else the
+    integrator's), each warning of a scene of several volumes led by the volume's name.
 
+    review292: a scene of two or more volumes was checked not at all (``len(shapes) != 1``: no warning), so a
+    TF [1000, 1001] on data in [0, 1] rendered pure background silently in a scene of two spheres where the
+    one-sphere scene said "no voxel falls where the transfer function has opacity"."""
+    options = getattr(integrator if integrator is not None else scene.integrator(), "options", None)
+    if getattr(options, "tf", None) is None and not getattr(options, "volume_overrides", lambda: {})():
+        return []
+    volumes = _scene_volumes(scene)
+    if not PER_VOLUME and len(volumes) != 1:  # (the code before: only a scene of one volume checked)
+        return []
+    overrides = options.volume_overrides()
+    names = _volume_labels([shapes for _, shapes in volumes])
+    out = []
+    for (medium, shapes), name in zip(volumes, names, strict=True):
+        key = next((s.id() for s in shapes if s.id() in overrides), shapes[0].id())
+        opts = options.for_volume(key)
+        found = _medium_warnings(medium, opts)
+        out += found if len(volumes) == 1 else [f"volume {name}: {line}" for line in found]
+    return out
+
+
+#: review292: :func:`scene_warnings` checks every volume of a scene against its own TF; False: the code before,
+#: a scene of one volume checked, of two or more none
+PER_VOLUME = True
+
+
+def _scene_volumes(scene) -> list:
+    """``[(medium, shapes)]``: the scene's volumes, a medium in several shapes one volume (the renderer's rule),
+    in the order of their first shape."""
     from rcq.volume.grid import volume_shapes
 
-    options = getattr(integrator if integrator is not None else scene.integrator(), "options", None)
-    tf = getattr(options, "tf", None)
-    shapes = volume_shapes(scene)
-    if tf is None or len(shapes) != 1:
+    out, where = [], {}
+    for sh in volume_shapes(scene):
+        med = sh.interior_medium()
+        key = med.ptr if hasattr(med, "ptr") else id(med)
+        if key not in where:
+            where[key] = len(out)
+            out.append((med, []))
+        out[where[key]][1].append(sh)
+    return out
+
+
+def _volume_labels(groups) -> list[str]:
+    """A name for each volume (its shapes' list, :func:`_scene_volumes`): its first shape's label
+    (:func:`rcq.volume.grid.shape_label`, the id where it has one), with "(volume i of n)" where two volumes'
+    labels are the same (shapes without ids: ``<shape type="sphere">`` twice)."""
+    from rcq.volume.grid import shape_label
+
+    labels = [shape_label(shapes[0]) for shapes in groups]
+    n = len(labels)
+    return [f"{lab} (volume {i + 1} of {n})" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
+
+
+def _medium_warnings(medium, opts) -> list[str]:
+    """:func:`tf_warnings` for one medium's ``sigma_t`` grid under the options ``opts`` (one volume's)."""
+    import mitsuba as mi
+
+    if getattr(opts, "tf", None) is None:
         return []
-    params = mi.traverse(shapes[0].interior_medium())
+    params = mi.traverse(medium)
     if "sigma_t.data" not in params:
         return []
     tensor = params["sigma_t.data"]
@@ -322,6 +373,6 @@ def scene_warnings(scene, integrator=None) -> list[str]:
         return []
     # a TF classifies the grid's values (the medium's scale is physical); post and preintegrated classify the
     # values between them too
-    found = tf_warnings(data[..., 0], tf, interpolated=options.order != "pre")
+    found = tf_warnings(data[..., 0], opts.tf, interpolated=opts.order != "pre")
     del data, tensor
     return found
