@@ -3,6 +3,7 @@ answer, docs and messages). Each test says what a user did, what went wrong and 
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 from rcq.scan import check
 
@@ -90,3 +91,94 @@ def test_one_volume_and_fitting_tfs_warn_as_before(tmp_path):
     assert len(said) == 1 and said[0].startswith("no voxel falls where the transfer function has opacity"), said
     fits = _two_volumes(tmp_path, _tf(FITS_TF))
     assert check.scene_warnings(fits) == []
+
+
+def _narrow_ct(n=16, seed=3):
+    """review282's ct_narrow.nrrd in small: a scan whose values all lie in [1000, 1000.31] (float32: 1000 at a
+    corner voxel, 1000.31 at the opposite one, noise between)."""
+    from rcq.io.readers import Scan
+
+    rng = np.random.default_rng(seed)
+    d = (1000.0 + 0.31 * rng.random((n, n, n))).astype(np.float32)
+    d[0, 0, 0], d[-1, -1, -1] = 1000.0, np.float32(1000.31)
+    return Scan(data=d, spacing=(0.8, 0.8, 0.8), origin=(0, 0, 0), direction=np.eye(3))
+
+
+def test_a_narrow_band_scan_under_an_hu_preset_warns_of_a_flat_box(monkeypatch):
+    """``rcq render ct_narrow.nrrd --preset ct-bone`` (values in [1000, 1000.31]): a flat box, silently. ct-bone is
+    linear there between its points 641.385 (colour (0.906, 0.816, 0.553), opacity 0.715686) and 3071 ((1, 1, 1),
+    0.705882): over 0.31 HU its colour moves by 0.31 * (1 - 0.553) / 2429.6 = 5.7e-5 (blue, the steepest) and its
+    opacity by 0.31 * 0.0098 / 2429.6 = 1.25e-6: every voxel opacity 0.7147, under the opaque-faces warning's
+    0.9, and no voxel outside the TF's opacity. Now: "nearly constant over the data's range", with the bound on a
+    pixel's change (dc + dsigma / sigma_min: 5.7e-5 + 1.25e-6 / (0.2847 * 1.2572) = 6.1e-5, under 1/255) and the
+    hint --preset 'ct-bone@data'. Before (switch off): no warning."""
+    from rcq.scan.render import prepare
+
+    said = []
+    prepare(_narrow_ct(), preset="ct-bone", res=8, warn=said.append)
+    assert len(said) == 1 and "nearly constant over the data's range" in said[0], said
+    assert "--preset 'ct-bone@data'" in said[0] and "under one 8-bit step" in said[0], said
+    # the derivation's figures: blue's slope and the opacity's, over the scan's own range
+    dc, da, bound = check._flat_over(prepare(_narrow_ct(), preset="ct-bone", res=8, warn=lambda w: None).tf,
+                                     1000.0, float(np.float32(1000.31)))
+    assert dc == pytest.approx(0.31 * (1 - 0.552941) / (3071 - 641.385), rel=1e-3)
+    assert da == pytest.approx(0.31 * (0.715686 - 0.705882) / (3071 - 641.385), rel=1e-3)
+    a = 0.715686 - (1000 - 641.385) * (0.715686 - 0.705882) / (3071 - 641.385)  # ct-bone's opacity at 1000
+    assert bound == pytest.approx(dc + da / ((1 - a) * -np.log1p(-a)), rel=1e-2)
+    monkeypatch.setattr(check, "FLAT_WARNING", False)
+    said = []
+    prepare(_narrow_ct(), preset="ct-bone", res=8, warn=said.append)
+    assert said == []
+
+
+def test_the_flat_bound_at_its_edges():
+    """Hard inputs for _flat_over: a constant TF (opacity 0.5, grey) over [0, 1]: dc = da = 0, bound 0 (flat); a
+    TF with opacity 0 somewhere in the range (sigma_min 0: infinite bound) or 1 (sigma infinite): None (the
+    empty and opaque warnings' cases); a blue channel from 0 to 1/255 over the range: the bound 1/255, not under
+    the step: None (to 1/512: flat, dc 1/512); a window holding the whole range: flat; a window's edge inside the
+    range: its jump counts: None."""
+    from rcq.optics import transfer
+
+    lin = lambda rows: transfer.LinearTF(np.array(rows, np.float64))  # noqa: E731
+    assert check._flat_over(lin([[0, .5, .5, .5, .5], [1, .5, .5, .5, .5]]), 0.0, 1.0) == (0.0, 0.0, 0.0)
+    assert check._flat_over(lin([[0, .5, .5, .5, 0], [1, .5, .5, .5, .5]]), 0.0, 1.0) is None
+    assert check._flat_over(lin([[0, .5, .5, .5, .5], [1, .5, .5, .5, 1]]), 0.0, 1.0) is None
+    assert check._flat_over(lin([[0, .5, .5, 0, .5], [1, .5, .5, 1 / 255, .5]]), 0.0, 1.0) is None  # dc 1/255 exactly
+    assert check._flat_over(lin([[0, .5, .5, .5, .5], [1, .5, .5, .5 + 1 / 512, .5]]), 0.0, 1.0)[0] \
+        == pytest.approx(1 / 512)
+    w = transfer.WindowTF(lo=-1.0, hi=2.0, alpha=0.5, color=(1.0, 1.0, 1.0), outside_color=(0.0, 0.0, 0.0))
+    assert check._flat_over(w, 0.0, 1.0) == (0.0, 0.0, 0.0)
+    assert check._flat_over(w, 0.0, 3.0) is None  # beyond hi: transparent, black
+
+
+def test_no_flat_warning_on_the_bundled_scenes_the_mni_scan_or_the_presets_on_their_data(monkeypatch):
+    """The new warning must not fire where the TF shows the data: the bundled scenes (scene_warnings the same
+    with the switch on and off), the MNI template under every preset for MR and auto, and a CT phantom in HU
+    (tests/scan/test_scan_cli.py's) under every CT preset and auto."""
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+    from rcq.scan import presets
+    from rcq.scan.render import prepare
+    from tests.scan.test_readers import MNI
+    from tests.scan.test_scan_cli import _ct_phantom
+
+    for name in rcq.scenes.names():
+        try:
+            scene = load_scene(rcq.scenes.path(name), res="8")
+        except Exception as exc:  # noqa: BLE001 - a scene needing a file absent here is not this check's
+            print(f"{name}: skipped ({exc})")
+            continue
+        said = {}
+        for on in (True, False):
+            monkeypatch.setattr(check, "FLAT_WARNING", on)
+            said[on] = check.scene_warnings(scene)
+        assert said[True] == said[False], name
+    monkeypatch.setattr(check, "FLAT_WARNING", True)
+    scans = [("ct", _ct_phantom())] + ([("mr", MNI)] if MNI else [])
+    for kind, scan in scans:
+        for name in presets.names():
+            if name != "auto" and not name.startswith(kind):
+                continue
+            said = []
+            prepare(scan, preset=name, res=8, warn=said.append)
+            assert not any("nearly constant" in w for w in said), (kind, name, said)

@@ -13,6 +13,9 @@ million for large grids), and says, with the data's range and the TF's:
 * every voxel on the grid's faces is nearly opaque (opacity per voxel
   length >= :data:`OPAQUE`): each ray stops at the first voxel it meets and
   the image is the box's surface;
+* the TF is nearly constant over the data's own range (its variation there changes no pixel by one 8-bit
+  step, :func:`_flat_over`): every voxel looks alike and the image is a flat box (review292: a narrow-band scan,
+  values 1000 to 1000.31, under ``ct-bone``);
 * almost no voxel (under 1 %) lies between the TF's first and last control
   points, which span under 5 % of the data's range: the TF was likely
   written for other units (a TF for data scaled to [0, 1] on Hounsfield
@@ -218,6 +221,14 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
+        flat = _flat_over(tf, lo, hi) if FLAT_WARNING and lo < hi else None
+        if flat is not None:
+            dc, da, bound = flat
+            out.append(f"the transfer function is nearly constant over the data's range: between {lo:g} and {hi:g} "
+                       f"its colours differ by at most {dc:.2g} and its opacities by {da:.2g}, which changes a "
+                       f"pixel by at most {bound:.2g}, under one 8-bit step ({FLAT_STEP:.3g}): every voxel looks "
+                       "alike and the image shows only the volume's box (and its shading); give a preset or TF "
+                       f"whose range spans the data's ({where})")
     # beyond its points a TF holds its end values: the sign of other units is an opaque end over the data's bulk
     # (a [0, 1] TF ending opaque on Hounsfield units: a white block); a TF transparent beyond both ends (a window
     # or a hat around an iso-value, as scenes/iso.xml's) is narrow by design and shows the iso-surface
@@ -254,6 +265,48 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
                    f"reach it in {100 * cells:.2g}% of the cells, and {100 * beyond:.2g}% beyond its points, where it "
                    f"holds its end values: the TF may be written for other units ({where})")
     return out
+
+
+#: review292: :func:`tf_warnings` warns where the TF is nearly constant over the data's own range
+#: (:func:`_flat_over`); False: the code before, no such warning (a narrow-band scan, values 1000 to 1000.31,
+#: under ct-bone: every voxel opacity 0.7147, a flat box, said nothing)
+FLAT_WARNING = True
+#: the change of a pixel under which the TF's variation over the data's range is "nearly constant": one step of
+#: an 8-bit image
+FLAT_STEP = 1.0 / 255.0
+
+
+def _flat_over(tf, lo: float, hi: float):
+    """``(dc, da, bound)`` where the TF's variation over the values [lo, hi] changes no pixel by one 8-bit step
+    (:data:`FLAT_STEP`), else None. ``dc``: the largest spread of a colour channel, ``da``: of the opacity, over
+    [lo, hi]; the TF being piecewise linear (a window's piecewise constant), both extremes lie at lo, hi or a
+    control point (a window's end) inside, each taken from both sides (a jump at a point, or float32's tie).
+
+    ``bound``, the largest change of a pixel from the image of one constant colour and opacity: a ray composites
+    C = sum_k c_k a_k T_k (T_k the transmittance before sample k). Its derivative in a colour c_k is a_k T_k,
+    which sums to 1 - T <= 1 over the ray: colours within dc change C by at most dc. In the extinction
+    sigma_k = -ln(1 - a_k) (per the TF's unit of length; a sample of length ds has opacity 1 - exp(-sigma_k ds))
+    it is ds T_k (c_k - C_k), C_k the composite behind sample k, both in [0, 1]: at most ds T_k, which sums to at
+    most the integral of exp(-sigma_min s) ds, 1 / sigma_min. Extinctions within dsigma change C by at most
+    dsigma / sigma_min, a ratio free of the unit of length (the same with opacity_correction off, per sample):
+    bound = dc + dsigma / sigma_min, to first order. Where some value of the range is transparent (sigma_min 0)
+    or opaque (sigma infinite) the bound is infinite: None (the empty-image and opaque-faces warnings say those)."""
+    if isinstance(tf, transfer.WindowTF):
+        knots = np.array([tf.lo, tf.hi], np.float64)
+    else:
+        knots = np.asarray(tf.points[:, 0], np.float64)
+    inside = knots[(knots > lo) & (knots < hi)]
+    v = np.concatenate([[lo, hi], inside, np.nextafter(inside, -np.inf), np.nextafter(inside, np.inf)])
+    v = v[(v >= lo) & (v <= hi)]
+    rgb, a = tf.eval_ref(v)
+    rgb, a = np.asarray(rgb, np.float64), np.asarray(a, np.float64)
+    a_lo, a_hi = float(a.min()), float(a.max())
+    if not (0.0 < a_lo and a_hi < 1.0):
+        return None
+    s_lo, s_hi = -np.log1p(-a_lo), -np.log1p(-a_hi)
+    dc = float((rgb.max(axis=0) - rgb.min(axis=0)).max())
+    bound = dc + (s_hi - s_lo) / s_lo
+    return (dc, a_hi - a_lo, bound) if bound < FLAT_STEP else None
 
 
 #: review279: the least share of the voxels beyond a TF's points, at its end values, for :func:`tf_warnings`'s

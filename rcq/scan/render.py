@@ -86,7 +86,8 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     found = tf_warnings(scan.data, tf, padding=scan.padding)
     if p.units == "data" and not presets.is_rescaled(preset):  # ParaView's presets are often normalised (0 to 1)
         found = [w + f"; to stretch the preset over the scan's range, as ParaView's Rescale to data range does: "
-                 f"--preset '{preset}@data'" if "written for other units" in w else w for w in found]
+                 f"--preset '{preset}@data'" if "written for other units" in w
+                 or "nearly constant over the data's range" in w else w for w in found]
     for w in found:
         warn(f"preset {p.name}: {w}" + (f" ({p.chosen_by})" if p.chosen_by else ""))
     return Prepared(scan, tf, settings, info, found)
