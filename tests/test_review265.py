@@ -25,7 +25,7 @@ def _study_numbers():
     return rates, rmse, seconds
 
 
-def test_the_quickest_within_1_lsb_is_named_from_alternated_repeats():
+def test_the_quickest_within_1_lsb_is_named_from_alternated_repeats(monkeypatch):
     """`rcq study scan/ct.nii.gz -o study_full --res 128 --preset tf/good.json` named preintegrated f = 2 the
     quickest within 1 LSB (0.0169 s against post f = 2's 0.0339 s, each setting's repeats back to back), where 11
     alternated repeats gave preintegrated 0.0463 s and post 0.0320 s (1.45x the other way). Now the candidates
@@ -34,6 +34,10 @@ def test_the_quickest_within_1_lsb_is_named_from_alternated_repeats():
     times decided (preintegrated f = 2); fastest_within took no re-timing."""
     from rcq.analysis import study
 
+    # review265's rule, the three quickest re-timed and the least median named (review292's RETIME_ALL and
+    # FEWEST_TIED re-time all four passing and name the fewest samples of a tie: tests/test_review292.py)
+    monkeypatch.setattr(study, "RETIME_ALL", False)
+    monkeypatch.setattr(study, "FEWEST_TIED", False)
     rates, rmse, seconds = _study_numbers()
     asked = []
 
@@ -54,13 +58,15 @@ def test_the_quickest_within_1_lsb_is_named_from_alternated_repeats():
     assert study.candidates(rates, rmse, seconds, 1 / 255.0) == asked[0]
 
 
-def test_overlapping_alternated_repeats_are_said_tied():
+def test_overlapping_alternated_repeats_are_said_tied(monkeypatch):
     """Two candidates whose alternated repeats' quartiles overlap (post f = 2: 0.030, 0.031, 0.032, 0.033, 0.040;
     preintegrated f = 2: 0.031, 0.032, 0.033, 0.034, 0.035: quartiles 0.031 to 0.033 and 0.032 to 0.034) are
     "tied within noise", the one of the lower median first; one passing alone is not re-timed (nothing to
     compare it with)."""
     from rcq.analysis import study
 
+    monkeypatch.setattr(study, "RETIME_ALL", False)  # review265's rule (as above)
+    monkeypatch.setattr(study, "FEWEST_TIED", False)
     rates, rmse, seconds = _study_numbers()
     times = {("post", 2): [0.030, 0.031, 0.032, 0.033, 0.040], ("preintegrated", 2): [0.031, 0.032, 0.033, 0.034,
                                                                                       0.035],

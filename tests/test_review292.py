@@ -182,3 +182,95 @@ def test_no_flat_warning_on_the_bundled_scenes_the_mni_scan_or_the_presets_on_th
             said = []
             prepare(scan, preset=name, res=8, warn=said.append)
             assert not any("nearly constant" in w for w in said), (kind, name, said)
+
+
+#: review282's `rcq study s/sphere_study.xml -o st2 --quick --res 24`: post alone (the TF's shading refuses the
+#: others), its RMSE over the medium at f = 0.5 ... 8 (all within 0.25 LSB = 9.8e-4) and the first pass's seconds
+STUDY_RATES = [0.5, 1, 2, 4, 8]
+STUDY_RMSE = {"post": [4.3403e-4, 1.2404e-4, 2.6367e-5, 7.0037e-6, 1.8013e-6]}
+STUDY_SECONDS = {"post": [0.1341, 0.1345, 0.1001, 0.0879, 0.0960]}
+#: alternated repeats: f = 4 the least median (0.092), its quartiles 0.084 to 0.112; f = 0.5, 1 and 2 overlap
+#: them (q1 0.088 to 0.090 <= 0.112), f = 8's too (q1 0.094)
+STUDY_RETIMED = {0.5: [0.084, 0.090, 0.095, 0.110, 0.118], 1: [0.086, 0.089, 0.096, 0.112, 0.119],
+                 2: [0.085, 0.088, 0.096, 0.116, 0.118], 4: [0.080, 0.084, 0.092, 0.112, 0.120],
+                 8: [0.090, 0.094, 0.120, 0.122, 0.130]}
+
+
+@pytest.mark.parametrize("lsb", [1.0, 0.25])
+def test_the_study_re_times_every_passing_setting_and_names_the_fewest_samples_of_a_tie(lsb, monkeypatch):
+    """`rcq study sphere_study.xml --quick --res 24` answered post f = 4 "tied within noise" with f = 2 and 8 for
+    both thresholds, while f = 0.5 passed both (RMSE 4.3e-4, 0.11 LSB) and was never re-timed: only the three
+    quickest of the first pass were (that pass, each setting's repeats back to back: 0.134 s for f = 0.5 against
+    0.088 s for f = 4). Now every passing setting is re-timed (all five here), and of those tied with the
+    quickest re-timed (f = 4: quartiles 0.084 to 0.112 s; f = 0.5's q1 0.090 under 0.112) the fewest samples is
+    named, f = 0.5, its count said ("5 of the 5 settings passing re-timed"). Before (both switches off): f = 4,
+    from the three re-timed (f = 4, 8, 2 by the first pass)."""
+    from rcq.analysis import study
+
+    asked = []
+
+    def retime(cands):
+        asked.append(list(cands))
+        return [STUDY_RETIMED[f] for _, f in cands]
+
+    best = study.fastest_within(STUDY_RATES, STUDY_RMSE, STUDY_SECONDS, lsb / 255.0, retime)
+    assert asked == [[("post", 4), ("post", 8), ("post", 2), ("post", 0.5), ("post", 1)]]  # by the first pass
+    assert (best["order"], best["f"]) == ("post", 0.5)
+    assert best["seconds"] == pytest.approx(0.095) and best["quickest"] == "post, f = 4"
+    assert (best["retimed_count"], best["passing_count"]) == (5, 5)
+    assert sorted(best["tied"]) == ["post, f = 1", "post, f = 2", "post, f = 4", "post, f = 8"]
+    assert best["tied"][0] == "post, f = 4"  # (the others tied by their medians, the quickest first)
+    said = study.best_said(best)
+    assert said.startswith("tied within noise: post, f = 0.5: 0.095 s a frame") and \
+        "the fewest samples per voxel named; 5 of the 5 settings passing re-timed in turn" in said, said
+    assert study.candidates(STUDY_RATES, STUDY_RMSE, STUDY_SECONDS, lsb / 255.0) == asked[0]
+    monkeypatch.setattr(study, "RETIME_ALL", False)
+    monkeypatch.setattr(study, "FEWEST_TIED", False)
+    asked.clear()
+    before = study.fastest_within(STUDY_RATES, STUDY_RMSE, STUDY_SECONDS, lsb / 255.0, retime)
+    assert asked == [[("post", 4), ("post", 8), ("post", 2)]] and before["f"] == 4
+
+
+def test_a_setting_of_fewer_samples_beyond_the_noise_is_not_named():
+    """Hard input: f = 0.5 re-timed clearly slower (quartiles 0.20 to 0.22 s, above f = 4's q3 0.112): not tied,
+    so the quickest, f = 4, is named with the others it ties with (1, 2 and 8), the fewest samples among them
+    being f = 1: f = 1 named. And with no tie at all (every other setting's q1 above f = 4's q3): f = 4, said
+    "re-timed in turn" with its count."""
+    from rcq.analysis import study
+
+    times = {**STUDY_RETIMED, 0.5: [0.19, 0.20, 0.21, 0.22, 0.23]}
+    best = study.fastest_within(STUDY_RATES, STUDY_RMSE, STUDY_SECONDS, 1 / 255.0,
+                                lambda cands: [times[f] for _, f in cands])
+    assert best["f"] == 1 and "post, f = 0.5" not in best["tied"] and best["quickest"] == "post, f = 4"
+    apart = {f: [t + 0.1 for t in v] for f, v in STUDY_RETIMED.items() if f != 4}
+    apart[4] = STUDY_RETIMED[4]
+    best = study.fastest_within(STUDY_RATES, STUDY_RMSE, STUDY_SECONDS, 1 / 255.0,
+                                lambda cands: [apart[f] for _, f in cands])
+    assert best["f"] == 4 and best["tied"] == [] and "quickest" not in best
+    assert study.best_said(best).endswith(", 5 of the 5 settings passing re-timed in turn")
+
+
+def test_the_study_page_and_json_say_how_many_were_re_timed(tmp_path, monkeypatch):
+    """The study's samples section on demo.xml at 24 px (its own renders; the re-timing injected: each passing
+    setting's alternated times its f in ms, so that none ties and the fewest samples passing is the quickest):
+    fastest_within_lsb gives retimed_count = passing_count = the settings whose RMSE over the medium passes, and
+    the claims say "N of the N settings passing re-timed in turn"."""
+    from rcq.analysis import study as st
+    from rcq.scenes import path as scene_path
+
+    monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: name)
+    monkeypatch.setattr(st.Study, "_retime", lambda self, cands: {c: [c[1] * 1e-3 * (1 + k / 100) for k in range(5)]
+                                                                   for c in cands})
+    s = st.Study(str(tmp_path / "s"), True, progress=lambda *a, **k: None, scene=scene_path("demo.xml"), res=24)
+    s.samples()
+    nums = s.results["sections"]["samples"]["numbers"]
+    claims = " ".join(str(c) for c in s.results["claims"])
+    for t, best in nums["fastest_within_lsb"].items():
+        passing = sum(e <= float(t) / 255.0 for v in nums["rmse_medium"].values() for e in v)
+        if best is None or passing < 2:
+            continue
+        assert best["retimed_count"] == best["passing_count"] == passing, (t, best)
+        assert best["f"] == min(f for o, v in nums["rmse_medium"].items() for f, e in zip(nums["rates"], v,
+                                                                                       strict=True)
+                                if e <= float(t) / 255.0)
+        assert f"{passing} of the {passing} settings passing re-timed in turn" in claims, claims

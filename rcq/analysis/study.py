@@ -846,6 +846,18 @@ RETIME = True
 SHARE_GRIDS = True
 RETIME_CANDIDATES = 3
 RETIME_ROUNDS = 5
+#: review292: every setting that passes a threshold is re-timed (:func:`candidates`), not the
+#: :data:`RETIME_CANDIDATES` quickest of the first pass, whose times are each setting's repeats back to back and
+#: carry no spread that could tell two settings apart: `rcq study sphere_study.xml --quick --res 24` re-timed
+#: post f = 4, 2 and 8 (first pass 0.088, 0.100, 0.096 s) and answered f = 4 "tied within noise" with f = 2 and
+#: 8, while f = 0.5 passed both thresholds (0.11 LSB over the medium) and was never re-timed (first pass 0.134 s,
+#: a slow moment of the machine). False: the code before, the three quickest
+RETIME_ALL = True
+#: review292: of the settings tied within noise with the quickest re-timed one (their quartiles overlapping its
+#: own), :func:`fastest_within` names the one of the fewest samples per voxel (f; of equal f the least median):
+#: the noise cannot tell them apart, and fewer samples cost less wherever the machine is not the bottleneck the
+#: noise is. False: the code before, the least median
+FEWEST_TIED = True
 
 
 #: review275: a scene study's settings judged by their RMSE over the pixels the medium covers
@@ -863,7 +875,7 @@ def candidates(rates, rmse: dict, seconds: dict, target: float) -> list:
     passing = sorted(((s, order, f) for order, errs in rmse.items()
                       for f, e, s in zip(rates, errs, seconds[order], strict=True) if e <= target),
                      key=lambda c: c[0])
-    return [(order, f) for _, order, f in passing[:RETIME_CANDIDATES]]
+    return [(order, f) for _, order, f in (passing if RETIME_ALL else passing[:RETIME_CANDIDATES])]
 
 
 def fastest_within(rates, rmse: dict, seconds: dict, target: float, retime=None) -> dict | None:
@@ -880,15 +892,21 @@ def fastest_within(rates, rmse: dict, seconds: dict, target: float, retime=None)
     passing.sort(key=lambda c: c["seconds"])  # (stable: the first tried of equal times first, as before)
     if retime is None or len(passing) == 1:
         return passing[0]
-    cands = passing[:RETIME_CANDIDATES]
+    cands = passing if RETIME_ALL else passing[:RETIME_CANDIDATES]
     times = retime([(c["order"], c["f"]) for c in cands])
     for c, t in zip(cands, times, strict=True):
         q1, q3 = (float(v) for v in np.percentile(t, [25, 75]))
         c.update(seconds=float(np.median(t)), q1=q1, q3=q3, block_seconds=c["seconds"])
     cands.sort(key=lambda c: c["seconds"])
-    best = dict(cands[0])
+    quickest = cands[0]
+    tie = [c for c in cands if c is quickest or c["q1"] <= quickest["q3"]]  # (quartiles overlapping the quickest's)
+    chosen = min(tie, key=lambda c: (c["f"], c["seconds"])) if FEWEST_TIED else quickest
+    best = dict(chosen)
     best["retimed"] = {_setting_said(c): {k: c[k] for k in ("seconds", "q1", "q3", "rmse")} for c in cands}
-    best["tied"] = [_setting_said(c) for c in cands[1:] if c["q1"] <= best["q3"]]
+    best["retimed_count"], best["passing_count"] = len(cands), len(passing)
+    best["tied"] = [_setting_said(c) for c in tie if c is not chosen]
+    if chosen is not quickest:
+        best["quickest"] = _setting_said(quickest)
     return best
 
 
@@ -905,12 +923,21 @@ def best_said(best: dict | None) -> str:
         ("rmse" in best or "rmse_medium" in best) else ""
     said = (f"{best['order']}, f = {best['f']:g}: {best['seconds']:.3g} s a frame (RMSE {judged:.3g}, "
             f"{judged * 255:.2f} LSB{frame})")
+    # review292: how many of the passing settings were re-timed (all of them, :data:`RETIME_ALL`)
+    count = f"{best['retimed_count']} of the {best['passing_count']} settings passing re-timed in turn" \
+        if "retimed_count" in best else None
     if best.get("tied"):  # review265: its lead within the repeats' spread is noise, not a finding
         others = "; ".join(f"{n}: {best['retimed'][n]['seconds']:.3g} s" for n in best["tied"])
+        if "quickest" in best:  # review292: of those tied with the quickest, the fewest samples named
+            q = best["retimed"][best["quickest"]]
+            return (f"tied within noise: {said} and {others}; of those tied with the quickest ({best['quickest']}, "
+                    f"its alternated repeats' quartiles {q['q1']:.3g} to {q['q3']:.3g} s) the fewest samples per "
+                    f"voxel named" + (f"; {count}" if count else ""))
         return (f"tied within noise: {said} and {others} (their alternated repeats' quartiles overlap: "
-                f"{best['q1']:.3g} to {best['q3']:.3g} s for the first)")
+                f"{best['q1']:.3g} to {best['q3']:.3g} s for the first" + (f"; {count})" if count else ")"))
     if "retimed" in best:
-        return said + f", re-timed in turn against {len(best['retimed']) - 1} other(s) passing"
+        return said + (f", {count}" if count else
+                       f", re-timed in turn against {len(best['retimed']) - 1} other(s) passing")
     return said
 
 
