@@ -1185,7 +1185,11 @@ def cmd_scenes(args) -> int:
 
     folder = rcq.scenes.materialise(args.output)
     demo = shlex.quote(os.path.join(folder, "demo.xml"))
-    print(f"scenes in {folder}: {', '.join(n[:-4] for n in rcq.scenes.names())} "
+    # review292: a scene whose grid could not be made (mni without nilearn) was listed as the others
+    unmade = rcq.scenes.unmade_scenes(folder)
+    listed = [n[:-4] + (f" (not renderable here: {unmade[n[:-4]]})" if n[:-4] in unmade else "")
+              for n in rcq.scenes.names()]
+    print(f"scenes in {folder}: {', '.join(listed)} "
           f"(render these files, e.g. rcq render {demo} -o out/demo.exr; a name alone, "
           "rcq render demo, renders the packaged copy, not edits made here)")
     return 0

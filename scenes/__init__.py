@@ -27,6 +27,7 @@ import functools
 import hashlib
 import os
 import re
+import shlex
 from importlib import resources
 
 from rcq.errors import SceneError
@@ -175,6 +176,49 @@ def _ensure(folder: str, grids, *, skip_missing: bool, quiet: bool) -> list[str]
             if not quiet:
                 print(f"wrote {path}")
     return written
+
+
+def grid_unmade(grid: str) -> str | None:
+    """Why bundled grid ``grid`` (``mni``) cannot be made here (its source package missing: the message names
+    the install, README's exact command), else None."""
+    from rcq.scenes.generate import GRIDS, mni_path
+
+    if grid != "mni" or grid not in GRIDS:
+        return None
+    try:
+        mni_path()
+    except FileNotFoundError as exc:
+        return str(exc)
+    return None
+
+
+def missing_grid_hint(vol_path: str) -> str | None:
+    """For a missing ``.../data/<grid>.vol`` of a bundled grid (the scenes' folder that ``rcq scenes`` writes, or a
+    copy): what makes it, said after "does not exist" (review292: ``rcq scenes`` wrote and listed ``mni.xml``
+    without nilearn, and rendering it said only "volume file ... mni.vol does not exist"). None for another file."""
+    from rcq.scenes.generate import GRIDS
+
+    folder, name = os.path.split(os.path.abspath(vol_path))
+    m = re.fullmatch(r"(\w+)\.vol", name)
+    if m is None or m.group(1) not in GRIDS or os.path.basename(folder) != "data":
+        return None
+    scenes = shlex.quote(os.path.dirname(folder))
+    why = grid_unmade(m.group(1))
+    if why is not None:
+        return (f"it is the bundled grid {m.group(1)!r}, which rcq scenes could not make: {why}; then "
+                f"rcq scenes -o {scenes}")
+    return f"it is the bundled grid {m.group(1)!r}: rcq scenes -o {scenes} makes it"
+
+
+def unmade_scenes(folder: str) -> dict:
+    """``{scene name: why}``: the bundled scenes of ``folder`` whose grids it lacks, each with the reason its grid
+    could not be made (:func:`grid_unmade`), or that it is missing."""
+    out = {}
+    for name in names():
+        for grid in grids_of(name):
+            if not os.path.isfile(os.path.join(folder, "data", f"{grid}.vol")):
+                out[name[:-4]] = grid_unmade(grid) or f"data/{grid}.vol missing"
+    return out
 
 
 def materialise(out_dir: str | None = None, *, quiet: bool = False) -> str:

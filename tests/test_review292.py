@@ -274,3 +274,66 @@ def test_the_study_page_and_json_say_how_many_were_re_timed(tmp_path, monkeypatc
                                                                                        strict=True)
                                 if e <= float(t) / 255.0)
         assert f"{passing} of the {passing} settings passing re-timed in turn" in claims, claims
+
+
+def _no_nilearn(monkeypatch):
+    """nilearn as absent: importlib.util.find_spec answers None for it (what rcq.scenes.generate.mni_path asks)."""
+    import importlib.util
+
+    find = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, package=None: None if name.split(".")[0] == "nilearn" else find(name, package))
+
+
+#: README's install command for the MNI scan (its set-up section)
+NILEARN_PIP = "pip install --no-deps nilearn==0.14.1"
+
+
+def test_without_nilearn_rcq_scenes_and_the_render_of_mni_name_the_install(tmp_path, monkeypatch, capsys):
+    """`rcq scenes -o DIR` without nilearn wrote and listed mni.xml as the others, and `rcq render DIR/mni.xml`
+    said only "volume file '.../mni.vol' does not exist". Now the list says mni is not renderable here and why
+    (README's pip command), and so does the render's error, with the `rcq scenes` to run after; with nilearn a
+    missing bundled grid says `rcq scenes -o DIR makes it`. README gives that command (the twin: its text)."""
+    import os
+
+    from rcq import cli
+
+    with open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8") as fh:
+        assert NILEARN_PIP in fh.read()
+    _no_nilearn(monkeypatch)
+    folder = str(tmp_path / "sc")
+    assert cli.main(["scenes", "-o", folder]) == 0
+    out = capsys.readouterr().out
+    assert os.path.isfile(os.path.join(folder, "mni.xml")) and not os.path.exists(os.path.join(folder, "data",
+                                                                                              "mni.vol"))
+    assert f"mni (not renderable here: the MNI152 volume ships inside the nilearn wheel: {NILEARN_PIP})" in out, out
+    assert "demo, fog" in out  # the others listed bare
+    rc = cli.main(["render", os.path.join(folder, "mni.xml"), "-o", str(tmp_path / "m.png")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "mni.vol' does not exist: it is the bundled grid 'mni', which rcq scenes could not make" \
+        in err and NILEARN_PIP in err and f"then rcq scenes -o {folder}" in err, err
+    monkeypatch.undo()  # nilearn back: the missing grid is one rcq scenes makes
+    from rcq.scenes import missing_grid_hint
+
+    hint = missing_grid_hint(os.path.join(folder, "data", "mni.vol"))
+    assert hint == f"it is the bundled grid 'mni': rcq scenes -o {folder} makes it"
+    assert missing_grid_hint(str(tmp_path / "data" / "mine.vol")) is None  # not a bundled grid's name
+    assert missing_grid_hint(str(tmp_path / "mni.vol")) is None  # not in a scenes folder's data/
+
+
+def test_readme_says_what_rcq_is_and_how_the_study_judges():
+    """README's examples run `.venv/bin/rcq`, which a pip user lacks: it now says once, before them, that rcq is
+    `.venv/bin/rcq` in a clone and plain `rcq` after pip install. It said the study judges over the shape's
+    silhouette, where since review279 it judges over the pixels where the reference's opacity is above 0."""
+    import os
+    import re
+
+    with open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8") as fh:
+        text = fh.read()
+    use = text.index("## Use")
+    first = text.index("\n    .venv/bin/rcq", use)  # the first example (a code line)
+    said = " ".join(text[use:first].split())
+    assert "plain `rcq`" in said and "after `pip install" in said, said
+    study = " ".join(text[text.index("### The study of your own scene"):].split("\n## ")[0].split())
+    assert "where the reference's opacity (1 - T, raycast's opacity AOV) is above 0" in study
+    assert not re.search(r"pixels the medium covers \(the shape's silhouette", study)

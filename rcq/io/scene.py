@@ -617,6 +617,16 @@ def _parsed(path: str):
         return None
 
 
+def _bundled_grid_hint(vol: str) -> str | None:
+    """What makes a bundled scene's missing grid (:func:`rcq.scenes.missing_grid_hint`; review292: mni.vol without
+    nilearn, said "does not exist" alone)."""
+    try:
+        import rcq.scenes
+    except ImportError:  # (a checkout not installed has no rcq.scenes)
+        return None
+    return rcq.scenes.missing_grid_hint(vol)
+
+
 def load_scene(path: str, **defaults):
     """``mi.load_file`` with checks first (the file, its ``-D`` names, its ``.vol`` grids) and clean errors."""
     return load_scene_with(path, defaults)
@@ -661,7 +671,13 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     for vol in vols:  # the scene's grids and those of its included files
         _through_link(path, vol)
         _not_in_path_folders(path, defines, vol)
-        check_vol(vol)
+        try:
+            check_vol(vol)
+        except SceneError as exc:
+            hint = None if os.path.isfile(vol) else _bundled_grid_hint(vol)
+            if hint is None:
+                raise
+            raise SceneError(f"{exc}: {hint}") from None
     text = None if sensor is None else _one_sensor(path, int(sensor), defines)
     if size is not None:
         if "res" in scene_defaults(path) and _film_side_values(path, text) in (None, ("$res", "$res")):
