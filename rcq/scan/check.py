@@ -298,15 +298,26 @@ def _flat_over(tf, lo: float, hi: float):
     inside = knots[(knots > lo) & (knots < hi)]
     v = np.concatenate([[lo, hi], inside, np.nextafter(inside, -np.inf), np.nextafter(inside, np.inf)])
     v = v[(v >= lo) & (v <= hi)]
-    rgb, a = tf.eval_ref(v)
-    rgb, a = np.asarray(rgb, np.float64), np.asarray(a, np.float64)
+    a = np.asarray(tf.alpha_ref(v), np.float64)
     a_lo, a_hi = float(a.min()), float(a.max())
     if not (0.0 < a_lo and a_hi < 1.0):
         return None
+    rgb = _colours_at(tf, v)
     s_lo, s_hi = -np.log1p(-a_lo), -np.log1p(-a_hi)
     dc = float((rgb.max(axis=0) - rgb.min(axis=0)).max())
     bound = dc + (s_hi - s_lo) / s_lo
     return (dc, a_hi - a_lo, bound) if bound < FLAT_STEP else None
+
+
+def _colours_at(tf, v: np.ndarray) -> np.ndarray:
+    """The TF's colours (..., 3) at the few values ``v`` of :func:`_flat_over`, from its points (a window's: its
+    colours inside and outside [lo, hi]), not by ``eval_ref`` (review63: the checks compute no colours of the
+    voxels; these are at most 2 + 3K values)."""
+    if isinstance(tf, transfer.WindowTF):
+        inside = (v >= float(np.float32(tf.lo))) & (v <= float(np.float32(tf.hi)))
+        return np.where(inside[:, None], np.array(tf.color, np.float64), np.array(tf.outside_color, np.float64))
+    x = np.asarray(tf.points[:, 0], np.float64)
+    return np.stack([np.interp(v, x, np.asarray(tf.points[:, j], np.float64)) for j in (1, 2, 3)], axis=-1)
 
 
 #: review279: the least share of the voxels beyond a TF's points, at its end values, for :func:`tf_warnings`'s
