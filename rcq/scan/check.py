@@ -13,6 +13,9 @@ million for large grids), and says, with the data's range and the TF's:
 * every voxel on the grid's faces is nearly opaque (opacity per voxel
   length >= :data:`OPAQUE`): each ray stops at the first voxel it meets and
   the image is the box's surface;
+* the TF is nearly constant over the data's own range (its variation there changes no pixel by one 8-bit
+  step, :func:`_flat_over`): every voxel looks alike and the image is a flat box (review292: a narrow-band scan,
+  values 1000 to 1000.31, under ``ct-bone``);
 * almost no voxel (under 1 %) lies between the TF's first and last control
   points, which span under 5 % of the data's range: the TF was likely
   written for other units (a TF for data scaled to [0, 1] on Hounsfield
@@ -218,6 +221,14 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
+        flat = _flat_over(tf, lo, hi) if FLAT_WARNING and lo < hi else None
+        if flat is not None:
+            dc, da, bound = flat
+            out.append(f"the transfer function is nearly constant over the data's range: between {lo:g} and {hi:g} "
+                       f"its colours differ by at most {dc:.2g} and its opacities by {da:.2g}, which changes a "
+                       f"pixel by at most {bound:.2g}, under one 8-bit step ({FLAT_STEP:.3g}): every voxel looks "
+                       "alike and the image shows only the volume's box (and its shading); give a preset or TF "
+                       f"whose range spans the data's ({where})")
     # beyond its points a TF holds its end values: the sign of other units is an opaque end over the data's bulk
     # (a [0, 1] TF ending opaque on Hounsfield units: a white block); a TF transparent beyond both ends (a window
     # or a hat around an iso-value, as scenes/iso.xml's) is narrow by design and shows the iso-surface
@@ -254,6 +265,59 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
                    f"reach it in {100 * cells:.2g}% of the cells, and {100 * beyond:.2g}% beyond its points, where it "
                    f"holds its end values: the TF may be written for other units ({where})")
     return out
+
+
+#: review292: :func:`tf_warnings` warns where the TF is nearly constant over the data's own range
+#: (:func:`_flat_over`); False: the code before, no such warning (a narrow-band scan, values 1000 to 1000.31,
+#: under ct-bone: every voxel opacity 0.7147, a flat box, said nothing)
+FLAT_WARNING = True
+#: the change of a pixel under which the TF's variation over the data's range is "nearly constant": one step of
+#: an 8-bit image
+FLAT_STEP = 1.0 / 255.0
+
+
+def _flat_over(tf, lo: float, hi: float):
+    """``(dc, da, bound)`` where the TF's variation over the values [lo, hi] changes no pixel by one 8-bit step
+    (:data:`FLAT_STEP`), else None. ``dc``: the largest spread of a colour channel, ``da``: of the opacity, over
+    [lo, hi]; the TF being piecewise linear (a window's piecewise constant), both extremes lie at lo, hi or a
+    control point (a window's end) inside, each taken from both sides (a jump at a point, or float32's tie).
+
+    ``bound``, the largest change of a pixel from the image of one constant colour and opacity: a ray composites
+    C = sum_k c_k a_k T_k (T_k the transmittance before sample k). Its derivative in a colour c_k is a_k T_k,
+    which sums to 1 - T <= 1 over the ray: colours within dc change C by at most dc. In the extinction
+    sigma_k = -ln(1 - a_k) (per the TF's unit of length; a sample of length ds has opacity 1 - exp(-sigma_k ds))
+    it is ds T_k (c_k - C_k), C_k the composite behind sample k, both in [0, 1]: at most ds T_k, which sums to at
+    most the integral of exp(-sigma_min s) ds, 1 / sigma_min. Extinctions within dsigma change C by at most
+    dsigma / sigma_min, a ratio free of the unit of length (the same with opacity_correction off, per sample):
+    bound = dc + dsigma / sigma_min, to first order. Where some value of the range is transparent (sigma_min 0)
+    or opaque (sigma infinite) the bound is infinite: None (the empty-image and opaque-faces warnings say those)."""
+    if isinstance(tf, transfer.WindowTF):
+        knots = np.array([tf.lo, tf.hi], np.float64)
+    else:
+        knots = np.asarray(tf.points[:, 0], np.float64)
+    inside = knots[(knots > lo) & (knots < hi)]
+    v = np.concatenate([[lo, hi], inside, np.nextafter(inside, -np.inf), np.nextafter(inside, np.inf)])
+    v = v[(v >= lo) & (v <= hi)]
+    a = np.asarray(tf.alpha_ref(v), np.float64)
+    a_lo, a_hi = float(a.min()), float(a.max())
+    if not (0.0 < a_lo and a_hi < 1.0):
+        return None
+    rgb = _colours_at(tf, v)
+    s_lo, s_hi = -np.log1p(-a_lo), -np.log1p(-a_hi)
+    dc = float((rgb.max(axis=0) - rgb.min(axis=0)).max())
+    bound = dc + (s_hi - s_lo) / s_lo
+    return (dc, a_hi - a_lo, bound) if bound < FLAT_STEP else None
+
+
+def _colours_at(tf, v: np.ndarray) -> np.ndarray:
+    """The TF's colours (..., 3) at the few values ``v`` of :func:`_flat_over`, from its points (a window's: its
+    colours inside and outside [lo, hi]), not by ``eval_ref`` (review63: the checks compute no colours of the
+    voxels; these are at most 2 + 3K values)."""
+    if isinstance(tf, transfer.WindowTF):
+        inside = (v >= float(np.float32(tf.lo))) & (v <= float(np.float32(tf.hi)))
+        return np.where(inside[:, None], np.array(tf.color, np.float64), np.array(tf.outside_color, np.float64))
+    x = np.asarray(tf.points[:, 0], np.float64)
+    return np.stack([np.interp(v, x, np.asarray(tf.points[:, j], np.float64)) for j in (1, 2, 3)], axis=-1)
 
 
 #: review279: the least share of the voxels beyond a TF's points, at its end values, for :func:`tf_warnings`'s
@@ -300,20 +364,72 @@ def _opacity_ramps(tf, values: np.ndarray) -> tuple[list, float]:
 
 def scene_warnings(scene, integrator=None) -> list[str]:
     """:func:`tf_warnings` for a loaded scene rendered by ``raycast`` (the scene's integrator, or ``integrator``
-    in its place; empty for other integrators)."""
-    import mitsuba as mi
+    in its place; empty for other integrators): every volume against its own TF (``volume_tf``'s, else the
+    integrator's), each warning of a scene of several volumes led by the volume's name.
 
+    review292: a scene of two or more volumes was checked not at all (``len(shapes) != 1``: no warning), so a
+    TF [1000, 1001] on data in [0, 1] rendered pure background silently in a scene of two spheres where the
+    one-sphere scene said "no voxel falls where the transfer function has opacity"."""
     from rcq.io.scene import nested_raycasts
-    from rcq.volume.grid import volume_shapes
 
     # (review287: a raycast nested in an aov is checked as one alone; before, its TF was not)
     nested = nested_raycasts(integrator if integrator is not None else scene.integrator())
     options = nested[0].options if nested else None
-    tf = getattr(options, "tf", None)
-    shapes = volume_shapes(scene)
-    if tf is None or len(shapes) != 1:
+    if getattr(options, "tf", None) is None and not getattr(options, "volume_overrides", lambda: {})():
         return []
-    params = mi.traverse(shapes[0].interior_medium())
+    volumes = _scene_volumes(scene)
+    if not PER_VOLUME and len(volumes) != 1:  # (the code before: only a scene of one volume checked)
+        return []
+    overrides = options.volume_overrides()
+    names = _volume_labels([shapes for _, shapes in volumes])
+    out = []
+    for (medium, shapes), name in zip(volumes, names, strict=True):
+        key = next((s.id() for s in shapes if s.id() in overrides), shapes[0].id())
+        opts = options.for_volume(key)
+        found = _medium_warnings(medium, opts)
+        out += found if len(volumes) == 1 else [f"volume {name}: {line}" for line in found]
+    return out
+
+
+#: review292: :func:`scene_warnings` checks every volume of a scene against its own TF; False: the code before,
+#: a scene of one volume checked, of two or more none
+PER_VOLUME = True
+
+
+def _scene_volumes(scene) -> list:
+    """``[(medium, shapes)]``: the scene's volumes, a medium in several shapes one volume (the renderer's rule),
+    in the order of their first shape."""
+    from rcq.volume.grid import volume_shapes
+
+    out, where = [], {}
+    for sh in volume_shapes(scene):
+        med = sh.interior_medium()
+        key = med.ptr if hasattr(med, "ptr") else id(med)
+        if key not in where:
+            where[key] = len(out)
+            out.append((med, []))
+        out[where[key]][1].append(sh)
+    return out
+
+
+def _volume_labels(groups) -> list[str]:
+    """A name for each volume (its shapes' list, :func:`_scene_volumes`): its first shape's label
+    (:func:`rcq.volume.grid.shape_label`, the id where it has one), with "(volume i of n)" where two volumes'
+    labels are the same (shapes without ids: ``<shape type="sphere">`` twice)."""
+    from rcq.volume.grid import shape_label
+
+    labels = [shape_label(shapes[0]) for shapes in groups]
+    n = len(labels)
+    return [f"{lab} (volume {i + 1} of {n})" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
+
+
+def _medium_warnings(medium, opts) -> list[str]:
+    """:func:`tf_warnings` for one medium's ``sigma_t`` grid under the options ``opts`` (one volume's)."""
+    import mitsuba as mi
+
+    if getattr(opts, "tf", None) is None:
+        return []
+    params = mi.traverse(medium)
     if "sigma_t.data" not in params:
         return []
     tensor = params["sigma_t.data"]
@@ -325,6 +441,6 @@ def scene_warnings(scene, integrator=None) -> list[str]:
         return []
     # a TF classifies the grid's values (the medium's scale is physical); post and preintegrated classify the
     # values between them too
-    found = tf_warnings(data[..., 0], tf, interpolated=options.order != "pre")
+    found = tf_warnings(data[..., 0], opts.tf, interpolated=opts.order != "pre")
     del data, tensor
     return found
