@@ -311,6 +311,19 @@ def _rendered_sensor(frame, scene):
     return None
 
 
+def _render_op_above(frame):
+    """The render op whose ``eval`` is among ``frame`` and the few frames above it (as :func:`_rendered_sensor`
+    looks for it), else None."""
+    for _ in range(8):
+        if frame is None:
+            return None
+        op = _render_op(frame, "eval")
+        if op is not None:
+            return op
+        frame = frame.f_back
+    return None
+
+
 def _render_op_calling(frame, method: str):
     """The render op whose ``method`` (``forward``, ``backward``) called a derivative, ``frame`` being the
     derivative's caller (the decorators' wrappers between them are passed over); None where the derivative was
@@ -590,6 +603,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         options = RaycastOptions.parse(props)
         refuse_spectral(options)  # a TF in a spectral variant: refused at load, not at the first render
         self.renderer = VolumeRenderer(options)
+        # the AOVs it is built with: what an outer integrator built around it reads (see refuse_changed_aovs)
+        self._built_aovs = tuple(self.renderer.aov_names())
         # The renderer keeps the grids, caches and sensor of the scene it last traced: two Python threads
         # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
         # take turns while they trace. The kernels are recorded then, and run outside the lock.
@@ -1044,6 +1059,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render
         op = _render_op(sys._getframe(1))
+        if op is not None:  # (an outer integrator's render of its nested raycasts' own images: refused before it)
+            self.refuse_changed_aovs(getattr(op, "integrator", None))
         self._refuse_underived(scene, getattr(op, "params", None))
         if self.renderer.by_channel(scene):  # (review266) a coloured sigma_t: one render per channel
             return self._render_by_channel(scene, sensor, seed, spp, develop, evaluate, op)
@@ -1160,6 +1177,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         self.renderer._walk_first = not getattr(self._rendering, "depth", 0)
         if self.renderer._walk_first:
             _refuse_naive_ad(self, scene, sys._getframe(1))
+            op = _render_op_above(sys._getframe(1))
+            self.refuse_changed_aovs(op.integrator if getattr(op, "integrator", None) is not None
+                                      else scene.integrator())
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
                                                   final=final, state=self._keeping)
@@ -1194,6 +1214,39 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     def aov_names(self):
         return self.renderer.aov_names()
+
+    def refuse_changed_aovs(self, outer, now=None, given: str = "set_options") -> None:
+        """(review294) OptionError where ``outer``, the integrator rendering, is another (Mitsuba's ``aov``,
+        ``moment``) that holds this raycast, and raycast's AOVs (``now``: those it would have; ``given``: what
+        changes them, said in the message) are no longer those it was built with: ``set_options(opacity_aov=True)``
+        on a raycast nested in an ``aov`` loaded without it. Mitsuba 3.9.1's ``aov`` reads its nested integrators'
+        ``aov_names()`` once, when it is built, and sizes its film's channels (the array its ``sample`` fills, one
+        Float per channel) by them; its ``sample`` then writes the AOVs raycast returns one after another into that
+        array and steps on by raycast's ``aov_names()`` of now. One AOV more was written past the array's end: the
+        image came back (8, 8, 9) and Dr.Jit aborted the interpreter at exit ("jit_var_dec_ref(): variable r5 has
+        no references!", rc 134, 3 of 3 runs; also ``rcq render`` with ``--raycast opacity_aov=true``); one fewer
+        left a channel unwritten ("jit_var_scatter(r0, ...): operands have incompatible sizes!"). The AOVs are
+        fixed when the outer integrator is built, so the change is refused, not the render corrupted."""
+        built = getattr(self, "_built_aovs", None)
+        now = tuple(self.renderer.aov_names() if now is None else now)
+        if built is None or now == built or outer is None or outer is self:
+            return
+        from rcq.io.scene import integrator_name, nested_raycasts
+
+        if not any(r is self for r in nested_raycasts(outer)):
+            return
+
+        def said(names):
+            flag = "true" if "opacity" in names else "false"
+            return (", ".join(names) if names else "none") + f" (opacity_aov={flag})"
+
+        name = integrator_name(outer)
+        raise OptionError(
+            f"raycast nested in an {name} integrator: {given} makes its AOVs {said(now)}, not those it was loaded "
+            f"with, {said(built)}; the {name} integrator fixed its film's channels by raycast's AOVs when the scene "
+            "was loaded and cannot take others. Give opacity_aov in the scene (the nested "
+            "<integrator type=\"raycast\">'s <boolean name=\"opacity_aov\" value=\"true\"/>, or its dict entry) and "
+            "load it again" + (", or set it back with set_options" if given == "set_options" else ""))
 
     def to_string(self):
         """Mitsuba's layout (``print(scene)``, ``print(integrator)``): the options given, one a line, their

@@ -781,6 +781,11 @@ def cmd_render(args) -> int:
                                                                    in ("aov", "moment") else ""))
         for inner in nested:
             _refuse_unit_without_correction(scene, inner.renderer, opts)
+            # review294: --raycast opacity_aov=true on a raycast in an aov loaded without it aborted the
+            # interpreter after the render (the aov's channels are fixed at load): refused before rendering
+            from rcq.renderer import aov_names_of
+
+            inner.refuse_changed_aovs(integrator, aov_names_of(inner.options.with_(**opts)), given="--raycast")
             inner.renderer.set_options(**opts)
     index = args.sensor or 0
     if index >= len(scene.sensors()):

@@ -1461,6 +1461,13 @@ def _clipped(pieces, stop):
         out.append((p[0], t1, *p[2:]))
     return out
 
+
+def aov_names_of(options) -> list[str]:
+    """The AOVs (their names, in the order ``sample`` returns them) that raycast with ``options`` outputs after R, G,
+    B (and A): what :meth:`VolumeRenderer.aov_names` says, also for options not yet set (review294: the CLI asks it
+    of ``--raycast`` before setting them on a raycast nested in an ``aov``)."""
+    return ["opacity"] if options.opacity_aov else []
+
 class VolumeRenderer:
     """Ray-casts one scene volume with a set of options."""
 
@@ -4205,4 +4212,4 @@ class VolumeRenderer:
         return drawn if surface is None else drawn | (mi.Bool(active) & surface)
 
     def aov_names(self) -> list[str]:
-        return ["opacity"] if self.options.opacity_aov else []
+        return aov_names_of(self.options)
