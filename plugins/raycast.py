@@ -1225,8 +1225,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         array and steps on by raycast's ``aov_names()`` of now. One AOV more was written past the array's end: the
         image came back (8, 8, 9) and Dr.Jit aborted the interpreter at exit ("jit_var_dec_ref(): variable r5 has
         no references!", rc 134, 3 of 3 runs; also ``rcq render`` with ``--raycast opacity_aov=true``); one fewer
-        left a channel unwritten ("jit_var_scatter(r0, ...): operands have incompatible sizes!"). The AOVs are
-        fixed when the outer integrator is built, so the change is refused, not the render corrupted."""
+        left a channel unwritten ("jit_var_scatter(r0, ...): operands have incompatible sizes!"). ``moment`` steps
+        by the count it read when built: the one AOV more was overwritten by its own channel (the opacity asked
+        for dropped silently, rc 0). The AOVs are fixed when the outer integrator is built, so the change is
+        refused, not the render corrupted."""
         built = getattr(self, "_built_aovs", None)
         now = tuple(self.renderer.aov_names() if now is None else now)
         if built is None or now == built or outer is None or outer is self:
@@ -1241,10 +1243,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             return (", ".join(names) if names else "none") + f" (opacity_aov={flag})"
 
         name = integrator_name(outer)
+        article = "an" if name[:1] in "aeiou" else "a"
         raise OptionError(
-            f"raycast nested in an {name} integrator: {given} makes its AOVs {said(now)}, not those it was loaded "
-            f"with, {said(built)}; the {name} integrator fixed its film's channels by raycast's AOVs when the scene "
-            "was loaded and cannot take others. Give opacity_aov in the scene (the nested "
+            f"raycast nested in {article} {name} integrator: {given} makes its AOVs {said(now)}, not those it was "
+            f"loaded with, {said(built)}; the {name} integrator fixed its film's channels by raycast's AOVs when "
+            "the scene was loaded and cannot take others. Give opacity_aov in the scene (the nested "
             "<integrator type=\"raycast\">'s <boolean name=\"opacity_aov\" value=\"true\"/>, or its dict entry) and "
             "load it again" + (", or set it back with set_options" if given == "set_options" else ""))
 

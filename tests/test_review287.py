@@ -218,7 +218,10 @@ def test_fit_alpha_and_the_tf_checks_name_a_raycast_nested_in_an_aov(tmp_path, c
     assert main(["render", scene, "-D", "res=8", "--raycast", "opacity_aov=true", "--alpha",
                  "-o", str(tmp_path / "a.png")]) == 2
     err = capsys.readouterr().err
-    assert "nested in its aov" in err and "set raycast's opacity_aov=true" not in err, err
+    # (review294: --raycast opacity_aov=true on the nested raycast is refused first, before --alpha is read: the
+    # aov's channels are fixed at load, and rendering it aborted the interpreter; the --alpha message below is for
+    # opacity_aov=true given in the scene, test_review294)
+    assert "nested in an aov integrator" in err and "set raycast's opacity_aov=true" not in err, err
     # a grid in CT-like units (0 to 1000) under a TF written for [0, 1]: review279's warning of other units
     data = np.linspace(0, 1000, 8 ** 3, dtype=np.float32).reshape(8, 8, 8)
     ray = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.5 1 1 1 0.5; 1 1 1 1 1"}

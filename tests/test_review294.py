@@ -102,7 +102,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def _run(tmp_path, args):
-    (tmp_path / "s.xml").write_text(S_XML)
+    if not (tmp_path / "s.xml").exists():
+        (tmp_path / "s.xml").write_text(S_XML)
     (tmp_path / "run.py").write_text(SCRIPT)
     env = dict(os.environ, PYTHONPATH=_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path, env=env,
@@ -128,7 +129,20 @@ def test_changing_a_nested_raycasts_aovs_is_refused_not_an_abort(tmp_path, opac,
     assert "jit_var_dec_ref" not in proc.stderr
 
 
-def test_the_cli_refuses_raycast_opacity_aov_for_a_nested_raycast_before_rendering(tmp_path):
+def test_a_raycast_nested_in_moment_is_refused_too_not_its_opacity_dropped(tmp_path):
+    """Mitsuba 3.9.1's ``moment`` steps on by the AOV count it read when built: on main the opacity AOV set after
+    loading was overwritten by moment's own X channel, the image (8, 8, 10) without it, rc 0 (silently). Now the
+    same OptionError, naming the moment integrator (which prints itself "Scene[...]": it was named "Scene")."""
+    moment = S_XML.replace('<integrator type="aov">', '<integrator type="moment">').replace(
+        '<string name="aovs" value="dd.y:depth,nn:sh_normal"/>', "")
+    (tmp_path / "m.xml").write_text(moment)
+    proc = _run(tmp_path, ["run.py", "m.xml", "false", repr({"opacity_aov": True}), "mi.render"])
+    assert proc.returncode == 0, (proc.returncode, proc.stdout, proc.stderr[-2000:])
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith("REFUSED OptionError raycast nested in a moment integrator: set_options makes"), last
+
+
+def test_the_cli_refuses_raycast_opacity_aov_for_a_nested_raycast_before_rendering(tmp_path, capsys):
     """``rcq render s.xml --raycast opacity_aov=true``: rc 134 after the render on main; now rc 2, no EXR."""
     (tmp_path / "s.xml").write_text(S_XML)
     proc = _run(tmp_path, ["-m", "rcq", "render", "s.xml", "--spp", "2", "--raycast", "opacity_aov=true",
@@ -136,6 +150,13 @@ def test_the_cli_refuses_raycast_opacity_aov_for_a_nested_raycast_before_renderi
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "rcq: error: raycast nested in an aov integrator: --raycast makes its AOVs opacity" in proc.stderr
     assert not (tmp_path / "x.exr").exists()
+    # review287's --alpha message stays for opacity_aov given in the scene (its advice, to render without --alpha,
+    # holds there); refused before rendering, in this process
+    from rcq.cli import main
+
+    assert main(["render", str(tmp_path / "s.xml"), "-D", "opac=true", "--alpha", "-o", str(tmp_path / "a.png")]) == 2
+    err = capsys.readouterr().err
+    assert "the scene's raycast is nested in its aov" in err and "render without --alpha" in err, err
 
 
 def _python(tmp_path, script):

@@ -1301,7 +1301,9 @@ def integrator_name(integrator) -> str:
              "PRBVolpathIntegrator": "prbvolpath",
              "PathIntegrator": "path", "DirectIntegrator": "direct",
              "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth",
-             "RaycastIntegrator": "raycast", "ExactAbsorptionIntegrator": "rcq_exact"}
+             "RaycastIntegrator": "raycast", "ExactAbsorptionIntegrator": "rcq_exact",
+             # review294: Mitsuba 3.9.1's moment prints itself Scene[...]: a message named "an Scene integrator"
+             "MomentIntegrator": "moment"}
     name = known.get(text) or known.get(integrator.class_name())
     return name or text or integrator.class_name()
 
