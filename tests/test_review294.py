@@ -129,6 +129,31 @@ def test_changing_a_nested_raycasts_aovs_is_refused_not_an_abort(tmp_path, opac,
     assert "jit_var_dec_ref" not in proc.stderr
 
 
+def test_a_grid_without_lights_under_an_aov_is_refused_too(tmp_path):
+    """Not the sphere, the spot light, the homogeneous medium or the rgba film: review287's grid scene (an aov with
+    one AOV, dd.y:depth, around raycast, a 4^3 grid of 0.5, an rgb film, no emitter), opacity_aov set after
+    loading, aborted on main as well (rc 134, "jit_var(r96): unknown variable!"); review287 saw it render because
+    its raycast had opacity_aov in the dict it was loaded from."""
+    last = _python(tmp_path, """
+        import mitsuba as mi
+        mi.set_variant("llvm_ad_rgb")
+        import numpy as np
+        import rcq
+        from rcq.io.scene import nested_raycasts
+        from tests.conftest import grid_scene
+        integrator = {"type": "aov", "aovs": "dd.y:depth", "main": {"type": "raycast"}}
+        scene = mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5, np.float32), integrator=integrator))
+        nested_raycasts(scene.integrator())[0].set_options(opacity_aov=True)
+        try:
+            print("RENDERED", np.array(mi.render(scene, spp=2)).shape)
+        except Exception as e:
+            while e.__cause__ is not None or e.__context__ is not None:
+                e = e.__cause__ or e.__context__
+            print("REFUSED", type(e).__name__, str(e))
+    """)
+    assert last.startswith("REFUSED OptionError raycast nested in an aov integrator: set_options makes"), last
+
+
 def test_a_raycast_nested_in_moment_is_refused_too_not_its_opacity_dropped(tmp_path):
     """Mitsuba 3.9.1's ``moment`` steps on by the AOV count it read when built: on main the opacity AOV set after
     loading was overwritten by moment's own X channel, the image (8, 8, 10) without it, rc 0 (silently). Now the
