@@ -94,7 +94,7 @@ from rcq.march.extent import (
     unnested_interior_message,
     unnested_interiors,
 )
-from rcq.march.lights import MANY_VIEWS, area_lights, scene_lights, view_direction
+from rcq.march.lights import LIGHT_KEYS, MANY_VIEWS, area_lights, light_inputs, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import (
     MediaExit,
@@ -267,6 +267,8 @@ def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
 #: the keys of a medium's albedo that physical mode differentiates: a gridvolume's data (review126), a constant's
 #: value (``<float name="albedo">``, ``<rgb name="albedo">``, a ``constvolume``: review143)
 ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
+#: (review290) how the names of the delta lights' colours in :meth:`VolumeRenderer.gradient_inputs` end
+LIGHT_INPUT_ENDS = tuple("." + k for k in sorted(set(LIGHT_KEYS.values())))
 
 #: what to change where a gradient is asked of a scene with several volumes (review143: it says what is supported)
 _SEVERAL_VOLUMES_HINT = (
@@ -2350,6 +2352,8 @@ class VolumeRenderer:
             for key, value in self.gradient_arrays.items():
                 if dr.grad_enabled(value):
                     out[key] = value
+            if self.options.physical:  # (review290) the delta lights' colours, through single scattering
+                out.update(light_inputs(scene))
         return out
 
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
@@ -2435,6 +2439,8 @@ class VolumeRenderer:
             lights, view = self._lights_and_view(scene)
             if albedo_ad is not None and not lights and opts.shading == "none":
                 lights = scene_lights(scene, "scattering")  # an albedo of 0 everywhere: it scatters in the gradient
+            if lights and opts.physical and any(k.endswith(LIGHT_INPUT_ENDS) for k in inputs):
+                lights = scene_lights(scene, "scattering", attached=True)  # (review290) their colours attached
             scatter = self.scattering(scene, agrid)
             if tangents is not None and scatter is not None and opts.physical:  # (the march has shadow rays)
                 agrid = dataclasses.replace(agrid, shadow_tangent=self._shadow_tangent(grid, lookup, tangents))

@@ -3,8 +3,10 @@ for scattering (:func:`area_lights`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -19,9 +21,10 @@ def _rgb(value) -> tuple:
     return tuple(float(v) for v in arr[:3])
 
 
-def scene_lights(scene, purpose: str = "shading") -> list[Light]:
+def scene_lights(scene, purpose: str = "shading", attached: bool = False) -> list[Light]:
     """Lights for Blinn-Phong shading (or, ``purpose="scattering"``, physical mode's single scattering);
-    environment emitters are not lights here.
+    environment emitters are not lights here. ``attached`` (review290, a gradient plan): each light whose colour
+    has gradients enabled holds its attached value (:attr:`Light.ad`, :func:`light_inputs`).
 
     Raises SceneError for other emitters (``area``, ...), which neither knows; the message says what to
     change for ``purpose``.
@@ -62,7 +65,32 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
                 f"shading knows 'directional', 'point' and 'spot' emitters, not {said}; "
                 f"remove it{_AREA_FIX if name == 'AreaLight' else ''} or use shading='none'"
             )
+        if attached:
+            key = LIGHT_KEYS[name]
+            with dr.resume_grad():
+                if key in params and dr.grad_enabled(params[key]):
+                    lights[-1] = dataclasses.replace(lights[-1], ad=params[key])
     return lights
+
+
+#: (review290) the colour key of each delta light that single scattering differentiates (its traversed name)
+LIGHT_KEYS = {"DirectionalEmitter": "irradiance.value", "PointLight": "intensity.value", "SpotLight": "intensity.value"}
+
+
+def light_inputs(scene) -> dict:
+    """The delta lights' colours with gradients enabled (review290): ``{"<emitter id>.<key>": attached value}``, in
+    the scene's order (:data:`LIGHT_KEYS`)."""
+    out = {}
+    env = scene.environment()
+    with dr.resume_grad():
+        for i, emitter in enumerate(scene.emitters()):
+            key = LIGHT_KEYS.get(emitter.class_name())
+            if key is None or (env is not None and emitter.ptr == env.ptr):
+                continue
+            params = mi.traverse(emitter)
+            if key in params and dr.grad_enabled(params[key]):
+                out[f"{emitter.id() or f'emitter{i}'}.{key}"] = params[key]
+    return out
 
 
 def _one_value(emitter, params, name: str, purpose: str):

@@ -1070,6 +1070,7 @@ def make_source(grid: Grid, lights, albedo, g: float, dt, exit: ShapeExit | Medi
                 if albedo_ad is not None:
                     K += p * T_l * E
             _albedo_backward(albedo_ad, x, w_c, K, coloured)
+            _lights_backward(lights, kept, x, w_c * dr.detach(alb))
 
         return J * alb, after
 
@@ -1077,6 +1078,21 @@ def make_source(grid: Grid, lights, albedo, g: float, dt, exit: ShapeExit | Medi
     source.replay = replay
     source.exit = exit  # (the environment's shadow rays leave the same way: with_environment, review196)
     return source
+
+
+def _lights_backward(lights, kept, x, w_a):
+    """Reverse mode of the delta lights' colours (review290): back-propagate ``sum_l (w_a p_l T_l) . c_l u_l(x)``,
+    the source's share of light l being ``alb p_l T_l c_l u_l(x)`` (linear in its colour c_l, :meth:`Light.unit`
+    the rest): d(w_c . J)/d c_l = w_c alb p_l T_l u_l, channel by channel. ``w_a``: ``w_c`` times the albedo."""
+    with dr.resume_grad():
+        loss = None
+        for light, (_, _, p, _, T_l, _) in zip(lights, kept, strict=True):
+            if light.ad is None or not dr.grad_enabled(light.ad):
+                continue
+            term = dr.sum(dr.detach(w_a * p * T_l) * light.attached(x))
+            loss = term if loss is None else loss + term
+        if loss is not None and dr.grad_enabled(loss):
+            dr.backward_from(loss)
 
 
 def phase_value(g, wi, wo, x):

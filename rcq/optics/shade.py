@@ -20,7 +20,7 @@ half vector: it adds no highlight (and no diffuse term, since n faces V).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import drjit as dr
 import mitsuba as mi
@@ -52,6 +52,10 @@ class Light:
     vector: tuple
     color: tuple
     spot: tuple = ()
+    #: (review290) the scene's attached Dr.Jit value of the colour (its ``irradiance`` / ``intensity``) where a
+    #: gradient is asked of it, else None: :meth:`at` adds its derivative (zero in value) and :meth:`unit` gives
+    #: what it multiplies, for the reverse mode's adjoint (the light enters the source linearly)
+    ad: object = field(default=None, compare=False, repr=False)
 
     def at(self, x):
         """Dr.Jit: (unit direction towards the light, irradiance) at points x."""
@@ -59,7 +63,10 @@ class Light:
         E = mi.Color3f(*(op(c) for c in self.color))
         if self.kind == "directional":
             L = -mi.Vector3f(*(op(c) for c in self.vector))
-            return dr.normalize(L), E + 0.0 * x[0]
+            E = E + 0.0 * x[0]
+            if self.ad is not None and dr.grad_enabled(self.ad):
+                E = E + self.attached(x)
+            return dr.normalize(L), E
         delta = mi.Point3f(*(op(c) for c in self.vector)) - x
         r2 = dr.squared_norm(delta)
         # a point light exactly at x lights it from no direction: nothing (0 * inf would be NaN)
@@ -71,7 +78,38 @@ class Light:
             cos_theta = local[2] * dr.rsqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
             beam = dr.select(cos_theta >= cos_beam, 1.0, (cut - dr.acos(dr.clip(cos_theta, -1.0, 1.0))) * inv_tw)
             E = E * dr.select(at | ~(cos_theta > cos_cut), 0.0, beam)
-        return dr.select(at, 0.0, delta * dr.rsqrt(r2)), dr.select(at, 0.0, E / r2)
+        L, E = dr.select(at, 0.0, delta * dr.rsqrt(r2)), dr.select(at, 0.0, E / r2)
+        if self.ad is not None and dr.grad_enabled(self.ad):  # (suspended: the value alone, the same bits)
+            E = E + self.attached(x)
+        return L, E
+
+    def unit(self, x):
+        """Dr.Jit: what the colour multiplies at points x (detached): the irradiance of a light of colour 1, 1/r^2
+        and a spot's falloff, 0 where :meth:`at` gives nothing (review290)."""
+        if self.kind == "directional":
+            return 0.0 * x[0] + 1.0
+        op = lambda t: dr.opaque(mi.Float, float(t))  # noqa: E731
+        delta = mi.Point3f(*(op(c) for c in self.vector)) - dr.detach(x)
+        r2 = dr.squared_norm(delta)
+        f = mi.Float(1.0) + 0.0 * r2
+        at = r2 == 0.0
+        if self.kind == "spot":
+            m = [op(c) for c in self.spot[:9]]
+            cos_cut, cut, cos_beam, inv_tw = (op(c) for c in self.spot[9:13])
+            local = [-(m[3 * i] * delta.x + m[3 * i + 1] * delta.y + m[3 * i + 2] * delta.z) for i in range(3)]
+            cos_theta = local[2] * dr.rsqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
+            beam = dr.select(cos_theta >= cos_beam, 1.0, (cut - dr.acos(dr.clip(cos_theta, -1.0, 1.0))) * inv_tw)
+            f = dr.select(at | ~(cos_theta > cos_cut), 0.0, beam)
+        return dr.select(at, 0.0, f / r2)
+
+    def attached(self, x):
+        """The derivative part of the colour at points x (review290): ``(c - detach(c)) * unit(x)``, zero in value,
+        the scene's colour's derivative (``mi.Color3f``; a mono variant's one channel broadcast)."""
+        c = self.ad
+        if not isinstance(c, mi.Color3f):
+            v = c if isinstance(c, mi.Float) else c[0]
+            c = mi.Color3f(v, v, v)
+        return (c - dr.detach(c)) * self.unit(x)
 
     def at_ref(self, x):
         x = np.asarray(x, dtype=np.float64)
