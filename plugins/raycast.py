@@ -738,7 +738,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         if self.renderer.options.physical:  # the albedo grid's data, a constant albedo's value: single scattering's
             ours += (".albedo.data", ".albedo.value.value")  # (review126, review143)
             # (review290) a directional's irradiance, a point's or a spot's intensity: through single scattering
-            ours += tuple("." + k for k in renderer_module.light_inputs(scene))
+            ours += tuple("." + k for k in renderer_module.light_inputs(scene)) + ("." + renderer_module.PHASE_G_KEY,)
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
             # ("." + k: the keys of a traversed sub-object, mi.traverse(scene.integrator()) or of a medium, have
             # no prefix)

@@ -269,6 +269,8 @@ def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
 ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
 #: (review290) how the names of the delta lights' colours in :meth:`VolumeRenderer.gradient_inputs` end
 LIGHT_INPUT_ENDS = tuple("." + k for k in sorted(set(LIGHT_KEYS.values())))
+#: (review290) an ``hg`` phase function's g as a medium traverses it
+PHASE_G_KEY = "phase_function.g"
 
 #: what to change where a gradient is asked of a scene with several volumes (review143: it says what is supported)
 _SEVERAL_VOLUMES_HINT = (
@@ -787,7 +789,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         source = make_source(grid, lights, scatter[0], scatter[1],
                              dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None),
                              medium=getattr(scatter, "medium", None), albedo_ad=getattr(scatter, "albedo_ad", None),
-                             exact=getattr(scatter, "exact", True), occluders=getattr(scatter, "occluders", None))
+                             exact=getattr(scatter, "exact", True), occluders=getattr(scatter, "occluders", None),
+                             g_ad=getattr(scatter, "g_ad", None))
     skipper = None
     if opts.error_target > 0.0:
         if grid.wrap != "clamp":
@@ -2307,10 +2310,16 @@ class VolumeRenderer:
         out = {}
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
             if len(grids) > 1:
+                lamps = list(light_inputs(scene)) if self.options.physical else []
+                if lamps:  # (review290: several media's gradients take their sigma_t alone)
+                    raise OptionError(
+                        f"gradients of a scene with several volumes ({_volume_names(grids)}) are not supported of "
+                        f"the lights' colours (gradients enabled on {', '.join(map(repr, lamps))}): "
+                        + _SEVERAL_VOLUMES_HINT)
                 media = {}
                 for i, g in enumerate(grids):
                     p = mi.traverse(g.medium)
-                    asked = [k for k in ("sigma_t.data", "sigma_t.value.value", "scale") + ALBEDO_KEYS
+                    asked = [k for k in ("sigma_t.data", "sigma_t.value.value", "scale", PHASE_G_KEY) + ALBEDO_KEYS
                              if k in p and dr.grad_enabled(p[k])]
                     if asked == ["sigma_t.data"] and self.several_media:  # (review167: media_gradient_inputs)
                         media[f"sigma_t.data@{i}"] = p["sigma_t.data"]
@@ -2352,9 +2361,26 @@ class VolumeRenderer:
             for key, value in self.gradient_arrays.items():
                 if dr.grad_enabled(value):
                     out[key] = value
-            if self.options.physical:  # (review290) the delta lights' colours, through single scattering
+            if self.options.physical:  # (review290) the delta lights' colours and an hg's g, through single scattering
                 out.update(light_inputs(scene))
+                if PHASE_G_KEY in params and dr.grad_enabled(params[PHASE_G_KEY]):
+                    out[PHASE_G_KEY] = params[PHASE_G_KEY]
         return out
+
+    def _refuse_phase_g_sampled(self, scene, scatter) -> None:
+        """OptionError for a gradient of the phase's g where the medium scatters light along directions drawn at
+        random (the environment with ``env_samples`` > 0, an area light): their weights hold the phase over the
+        pdf it was drawn from, whose derivative raycast does not take (review290; the delta lights' phase value
+        it does)."""
+        what = (["the environment (env_samples > 0)"] if scatter.environment else []) + \
+            (["an area light"] if scatter.area else [])
+        if what:
+            raise OptionError(
+                f"a gradient of the medium's {PHASE_G_KEY!r} is taken through the phase's value toward the "
+                f"directional, point and spot lights, not toward {' and '.join(what)}, whose directions are drawn "
+                "at random (by the phase function, or by the emitter and weighed against the phase's pdf): its "
+                "gradient there would be left out; render the gradient with env_samples=0 and no area light, or "
+                "keep g fixed (dr.disable_grad)")
 
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
                       classified=None, reclassified=None,
@@ -2442,6 +2468,9 @@ class VolumeRenderer:
             if lights and opts.physical and any(k.endswith(LIGHT_INPUT_ENDS) for k in inputs):
                 lights = scene_lights(scene, "scattering", attached=True)  # (review290) their colours attached
             scatter = self.scattering(scene, agrid)
+            if PHASE_G_KEY in inputs and scatter is not None:  # (review290) the hg's g, toward the delta lights
+                self._refuse_phase_g_sampled(scene, scatter)
+                scatter = dataclasses.replace(scatter, g_ad=inputs[PHASE_G_KEY])
             if tangents is not None and scatter is not None and opts.physical:  # (the march has shadow rays)
                 agrid = dataclasses.replace(agrid, shadow_tangent=self._shadow_tangent(grid, lookup, tangents))
             if albedo_ad is not None and (scatter is None or not opts.physical):  # (volume_tf: a TF volume)

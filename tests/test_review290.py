@@ -24,10 +24,10 @@ T = mi.ScalarTransform4f
 KEYS = {"directional": "sun.irradiance.value", "point": "lamp.intensity.value", "spot": "lamp.intensity.value"}
 
 
-def _scene(kind, sky=None, g=0.0):
+def _scene(kind, sky=None, g=0.0, env_samples=0):
     rng = np.random.default_rng(1)
     data = ((0.5 + rng.random((6, 6, 6, 1))) * 1.5).astype(np.float32)
-    d = {"type": "scene", "integrator": {"type": "raycast", "env_samples": 0, "samples_per_voxel": 4},
+    d = {"type": "scene", "integrator": {"type": "raycast", "env_samples": env_samples, "samples_per_voxel": 4},
          "sensor": {"type": "perspective", "fov": 40,
                     "to_world": T().look_at(origin=[0.3, -3.5, 0.8], target=[0, 0, 0], up=[0, 0, 1]),
                     "sampler": {"type": "independent", "sample_count": 1},
@@ -158,10 +158,10 @@ def _scene_dict_both():
                      "intensity": {"type": "rgb", "value": [30.0, 20.0, 10.0]}}}
 
 
-@pytest.mark.parametrize("key", ["sky.radiance.value", "vol.interior_medium.phase_function.g"])
+@pytest.mark.parametrize("key", ["sky.radiance.value"])
 def test_still_refused_by_name(key):
-    """The environment's radiance and the phase's g are not derived: refused naming the key (no silent 0)."""
-    sc = _scene("directional", sky=0.5, g=0.3)
+    """The environment's radiance is not derived: refused naming the key (no silent 0)."""
+    sc = _scene("directional", sky=0.5, g=0.3, env_samples=1)
     p = mi.traverse(sc)
     dr.enable_grad(p[key])
     p.update()
@@ -169,3 +169,52 @@ def test_still_refused_by_name(key):
         img = mi.render(sc, p, seed=0, spp=1)
         dr.backward(dr.sum(img, axis=None))
     assert key in str(e.value) + str(e.value.__cause__)
+
+
+@pytest.mark.parametrize("kind,g", [("directional", 0.3), ("spot", 0.3), ("directional", 0.0), ("point", -0.5)])
+def test_phase_g_central_difference(kind, g):
+    """d loss / d g of an ``hg`` phase (toward the delta lights) against a central difference of the render at
+    h = 0.01 (hg is smooth in g: the difference's O(h^2) error is below 1e-4 relative here); g = 0, the isotropic
+    branch of the value (rcq.optics.phase.hg's INV_4PI), still has the derivative 3 cos / (4 pi) per light.
+    Before: refused ('phase_function.g' not differentiated); measured after at g = 0.3: the sun's -11.733109
+    (reverse), -11.733131 (forward) against -11.733092, the spot's -13.19955 against -13.19904."""
+    sc = _scene(kind, g=g)
+    key = "vol.interior_medium.phase_function.g"
+    p = mi.traverse(sc)
+    h, out = 0.01, []
+    for s in (1.0, -1.0):
+        p[key] = g + s * h
+        p.update()
+        out.append(_loss(mi.render(sc, seed=0, spp=2)))
+    p[key] = g
+    p.update()
+    fd = (out[0] - out[1]) / (2 * h)
+    assert abs(fd) > 0.1
+    p = mi.traverse(sc)
+    dr.enable_grad(p[key])
+    p.update()
+    img = mi.render(sc, p, seed=0, spp=2)
+    dr.backward(dr.sum(img * mi.TensorXf(W), axis=None))
+    assert float(np.array(dr.grad(p[key])).ravel()[0]) == pytest.approx(fd, rel=2e-4)
+    p = mi.traverse(sc)
+    dr.enable_grad(p[key])
+    p.update()
+    img = mi.render(sc, p, seed=0, spp=2)
+    dr.set_grad(p[key], 1.0)
+    dr.forward_to(img)
+    assert _loss(dr.grad(img)) == pytest.approx(fd, rel=2e-4)
+
+
+def test_phase_g_refused_with_the_environment_sampled():
+    """g with the environment's directions drawn (env_samples > 0): refused naming the key and why (those
+    weights' derivative is not taken: a part of the gradient would be missing silently)."""
+    sc = _scene("directional", sky=0.5, g=0.3, env_samples=1)
+    p = mi.traverse(sc)
+    key = "vol.interior_medium.phase_function.g"
+    dr.enable_grad(p[key])
+    p.update()
+    with pytest.raises(Exception) as e:
+        img = mi.render(sc, p, seed=0, spp=1)
+        dr.backward(dr.sum(img, axis=None))
+    text = str(e.value) + str(e.value.__cause__)
+    assert "phase_function.g" in text and "env_samples" in text

@@ -100,6 +100,7 @@ drawing as a function of the point and the sample, so the float64 twin
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import drjit as dr
@@ -228,6 +229,10 @@ class Scattering:
     area: tuple = ()
     #: (review261) the scene's opaque surfaces that stop shadow rays (:func:`occluders`; None: none, no ray test)
     occluders: object = None
+    #: (review290) a gradient asked of an ``hg`` phase function's g: its attached ``mi.Float`` (the medium's
+    #: ``phase_function.g``), through the phase's value toward each delta light (:func:`hg_attached`); None: g is
+    #: a constant of the gradient
+    g_ad: object = None
 
     def __getitem__(self, i):  # (albedo, g) as before
         return (self.albedo, self.g)[i]
@@ -1016,12 +1021,13 @@ def _albedo_backward(attached, x, w_c, K, coloured: bool = False):
 
 
 def make_source(grid: Grid, lights, albedo, g: float, dt, exit: ShapeExit | MediaExit | None = None,
-                medium=None, albedo_ad=None, exact: bool = True, occluders=None):
+                medium=None, albedo_ad=None, exact: bool = True, occluders=None, g_ad=None):
     """J(x, wi): the single-scattering source of the delta ``lights`` at world points x seen from direction
     wi (``mi.Color3f``); shadow rays leave through ``exit`` (None: the grid's box). ``medium``: a medium
     whose albedo varies, read at each x (:func:`albedo_at`; else ``albedo`` everywhere). ``albedo_ad``: the
     albedo gridvolume a gradient is asked of (:attr:`Scattering.albedo_ad`). ``exact``, ``occluders``:
-    :func:`make_shadow`'s.
+    :func:`make_shadow`'s. ``g_ad`` (:attr:`Scattering.g_ad`): the phase's g attached, its derivative added to
+    each light's phase value (zero in value: the bits without it).
     ``albedo`` a tuple or ``medium`` a :class:`ColouredAlbedo` (review262): each channel's light scattered by its
     own albedo, the shadow rays' adjoint weights -(w_c . alb p E) T taking the channels' product."""
     alb_at = _albedo_fn(albedo, medium, albedo_ad)
@@ -1037,7 +1043,10 @@ def make_source(grid: Grid, lights, albedo, g: float, dt, exit: ShapeExit | Medi
             else:
                 t_max = mi.Float(dr.inf)
             T_l = shadow(x, L, t_max)
-            J += phase_value(g, wi, L, x) * T_l * E
+            p = phase_value(g, wi, L, x)
+            if g_ad is not None and dr.grad_enabled(g_ad):  # (forward mode: the derivative along g's tangent)
+                p = p + hg_derivative(dr.dot(wi, L), g_ad)
+            J += p * T_l * E
         return J * alb_at(x)
 
     def backward(x, wi, w_c, sample=None):
@@ -1071,6 +1080,7 @@ def make_source(grid: Grid, lights, albedo, g: float, dt, exit: ShapeExit | Medi
                     K += p * T_l * E
             _albedo_backward(albedo_ad, x, w_c, K, coloured)
             _lights_backward(lights, kept, x, w_c * dr.detach(alb))
+            _phase_backward(g_ad, kept, x, wi, w_c * dr.detach(alb))
 
         return J * alb, after
 
@@ -1092,6 +1102,36 @@ def _lights_backward(lights, kept, x, w_a):
             term = dr.sum(dr.detach(w_a * p * T_l) * light.attached(x))
             loss = term if loss is None else loss + term
         if loss is not None and dr.grad_enabled(loss):
+            dr.backward_from(loss)
+
+
+def hg_attached(cos_theta, g):
+    r"""Henyey-Greenstein of an attached ``mi.Float`` g (review290): :math:`(1-g^2)/(4\pi(1+g^2+2g\cos)^{3/2})`,
+    :func:`rcq.optics.phase.hg`'s formula, for its derivative (the value is taken from ``hg`` of the number)."""
+    denom = 1.0 + g * g + 2.0 * g * cos_theta
+    return (1.0 - g * g) * (0.25 / math.pi) / (denom * dr.sqrt(denom))
+
+
+def hg_derivative(cos_theta, g):
+    """:func:`hg_attached` less its detached value: zero in value, the phase's derivative along g's."""
+    p = hg_attached(dr.detach(cos_theta), g)
+    return p - dr.detach(p)
+
+
+def _phase_backward(g_ad, kept, x, wi, w_a):
+    """Reverse mode of the phase's g (review290): back-propagate ``sum_l (w_a T_l E_l) p(wi . w_l; g)``: the
+    source's share of light l is ``alb p_l T_l E_l``, so d(w_c . J)/d g = sum_l w_c alb T_l E_l dp_l/dg. ``w_a``:
+    ``w_c`` times the albedo."""
+    if g_ad is None:
+        return
+    with dr.resume_grad():
+        if not dr.grad_enabled(g_ad):
+            return
+        loss = None
+        for L, _, _, E, T_l, _ in kept:
+            term = dr.sum(dr.detach(w_a * T_l * E)) * hg_attached(dr.detach(dr.dot(wi, L)), g_ad)
+            loss = term if loss is None else loss + term
+        if loss is not None:
             dr.backward_from(loss)
 
 
