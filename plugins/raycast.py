@@ -755,6 +755,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             now = sorted(n for n in DIFFERENTIABLE if (n not in PHONG_ARRAYS or phong)
                          and (n not in TF_ARRAYS or getattr(opts.tf, "kind", None) == "linear"))
             lamps = [k for k in asked if k.split(".", 1)[0] in lit]
+            env = scene.environment()
+            sky = [k for k in asked if env is not None and env.id() and k.startswith(env.id() + ".")]
             raise OptionError(
                 f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
                 + ("in reverse mode " if len(lamps) == len(asked) else "")
@@ -762,11 +764,17 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 + (f"; an area light's parameters ({', '.join(map(repr, lamps))}: its shape lights the medium "
                    "by single scattering) are derived in forward mode alone (dr.forward_to / render_forward), "
                    "not by dr.backward" if lamps else "")
+                + (f"; the environment's parameters ({', '.join(map(repr, sky))}) are not derived: its light enters "
+                   "the image seen through the medium (T L_env) and scattered along directions drawn at random, "
+                   "neither of which raycast's adjoint takes (review290: a directional's irradiance, a point's or a "
+                   "spot's intensity and an hg's g are derived in physical mode; a sun stands in for a far light)"
+                   if sky else "")
                 + (f"; the medium's albedo ({', '.join(map(repr, albedo))}) stays fixed in raycast's gradients "
                    "(Mitsuba's prbvolpath differentiates it; raycast differentiates an albedo gridvolume's data and "
                    "a constant albedo's value in physical mode)" if albedo else "")
                 + ": differentiable are the grid's sigma_t.data"
-                + (", the albedo's albedo.data (a gridvolume) or albedo.value.value (a constant)"
+                + (", the albedo's albedo.data (a gridvolume) or albedo.value.value (a constant), a directional's "
+                   "irradiance.value, a point's or a spot's intensity.value and an hg phase's phase_function.g"
                    if self.renderer.options.physical else "")
                 + (f" and {', '.join('integrator.' + n for n in now)}" if now else "")
                 + (f" (integrator.{', integrator.'.join(PHONG_ARRAYS)} with shading='phong')"

@@ -218,3 +218,62 @@ def test_phase_g_refused_with_the_environment_sampled():
         dr.backward(dr.sum(img, axis=None))
     text = str(e.value) + str(e.value.__cause__)
     assert "phase_function.g" in text and "env_samples" in text
+
+
+def test_environment_refusal_says_why():
+    """The constant environment's radiance: the refusal names the key and why (its two paths not derived)."""
+    sc = _scene("directional", sky=0.5, env_samples=1)
+    p = mi.traverse(sc)
+    dr.enable_grad(p["sky.radiance.value"])
+    p.update()
+    with pytest.raises(Exception) as e:
+        mi.render(sc, p, seed=0, spp=1)
+    text = str(e.value) + str(e.value.__cause__)
+    assert "'sky.radiance.value'" in text and "seen through the medium" in text and "irradiance.value" in text
+
+
+def test_sun_gradient_against_prbvolpath_in_expectation():
+    """The sun's irradiance gradient against Mitsuba's prbvolpath (max_depth=2: single scattering, the same scene)
+    in expectation: prbvolpath's mean of 8 renders at 1024 spp (its standard error about 0.1 %). Measured: raycast
+    0.31 to 0.61 % below it per channel (1.63684 against 1.64689 in red), the midpoint rule's step loss its own
+    warning bounds (about 1 % at samples_per_voxel 2, a quarter of it at 4); allowed 1.5 %."""
+    key = "sun.irradiance.value"
+    got = {}
+    for name, spp, reps in (("raycast", 64, 1), ("prbvolpath", 1024, 8)):
+        gs = []
+        for r in range(reps):
+            d = _scene_dict_both()
+            del d["lamp"]
+            if name == "prbvolpath":
+                d["integrator"] = {"type": "prbvolpath", "max_depth": 2}
+            sc = mi.load_dict(d)
+            p = mi.traverse(sc)
+            dr.enable_grad(p[key])
+            p.update()
+            img = mi.render(sc, p, seed=r, spp=spp)
+            dr.backward(dr.sum(img * mi.TensorXf(W), axis=None))
+            gs.append(np.array(dr.grad(p[key]), dtype=np.float64).ravel())
+        got[name] = np.mean(gs, axis=0)
+    assert np.all(got["prbvolpath"] > 0.5)
+    np.testing.assert_allclose(got["raycast"], got["prbvolpath"], rtol=0.015)
+
+
+def test_several_media_refuse_a_light_colour():
+    """Two media under a sun: several media's gradients take their sigma_t alone, so the sun's irradiance is
+    refused naming it (its gradient would have been dropped: 0 silently)."""
+    d = _scene_dict_both()
+    del d["lamp"]
+    data = np.random.default_rng(2).random((4, 4, 4, 1)).astype(np.float32)
+    d["vol2"] = {"type": "sphere", "radius": 0.3, "center": [0, 0, 1.6], "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.5,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                                          "to_world": T().translate([-0.3, -0.3, 1.3]).scale(0.6)}}}
+    sc = mi.load_dict(d)
+    p = mi.traverse(sc)
+    dr.enable_grad(p["sun.irradiance.value"])
+    p.update()
+    with pytest.raises(Exception) as e:
+        img = mi.render(sc, p, seed=0, spp=1)
+        dr.backward(dr.sum(img, axis=None))
+    text = str(e.value) + str(e.value.__cause__)
+    assert "several volumes" in text and "'sun.irradiance.value'" in text
