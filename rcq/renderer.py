@@ -110,7 +110,7 @@ from rcq.march.scatter import (
     samples_directions,
     with_environment,
 )
-from rcq.march.skip import Skipper, empty_blocks
+from rcq.march.skip import Skipper, empty_blocks, zero_blocks_kept
 from rcq.march.surfaces import camera_surfaces, first_surface, seen_by_camera, stop_distance, surface_radiance
 from rcq.optics import composite
 from rcq.optics.composite.floating import FloatFrontToBack
@@ -794,6 +794,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
                              "error_target=0")
         # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
         rest = ("rates, skipping" if opts.empty_space_skipping else "rates") + f", behind {float(behind)!r}"
+        if zero_blocks_kept(opts):  # (review289, as below)
+            rest += ", zero blocks kept"
         if rgba is not None:  # the bound is the classified grid's (its shading's coefficients included)
             rest += opts.key("classified")
         skipper = caches["skip"].get(opts.key("skip") + inputs + rest,
@@ -801,6 +803,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
                                      family=opts.key("skip") + viewless + rest)
     elif opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
         rest = opts.key("table") if table is not None else ""
+        if zero_blocks_kept(opts):  # (review289: a data gradient's flags keep the zero blocks; a scale's skip them)
+            rest += ", zero blocks kept"
         skipper = caches["skip"].get(
             opts.key("skip") + inputs + rest,
             lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,

@@ -4,7 +4,8 @@ Scenes with empty blocks: a 32^3 grid (4^3 blocks of 8^3) of zeros with
 random values in [0, 1] in the middle and one corner block of values just
 below the control point where the opacity starts to rise (0.29999; one voxel
 0.3 exactly, a one-sided slope, which the forward rule's float32 margin keeps),
-or negative values (physical mode: clamped to 0). With the TF below the
+or negative values (physical mode: clamped to 0; the data's gradient, taken from above at 0 since review289,
+skips only blocks of negative data, the scale's also the blocks of zeros). With the TF below the
 opacity is 0 on [0, 0.3] and rises after it. For each parameter kind the reverse-mode gradient with skipping on
 (the gradient plan's skipper must skip something: checked) equals the one
 with ``empty_space_skipping=false``.
@@ -62,7 +63,9 @@ def _data(rng, tf: bool):
         d[24:, :8, :8] = 0.29999  # just below the control point where the opacity begins to rise
         d[26, 3, 3] = 0.3  # that point exactly (a one-sided slope): this block is kept (the margin)
     else:
-        d[24:, :8, :8] = -rng.uniform(0, 1, (8, 8, 8))  # physical: clamped to 0
+        # physical: clamped to 0; block (3, 0, 0) with the voxel beyond it on every side (its flags' support), so
+        # that a data gradient, which marches the blocks of zeros (review289), skips it
+        d[22:, :10, :10] = -rng.uniform(0, 1, (10, 10, 10))
     return d
 
 
@@ -203,7 +206,8 @@ def test_skipping_a_block_the_rule_keeps_changes_the_gradient(key):
 def test_the_clip_derivative_at_its_bound_is_zero():
     """What the TF rule rests on (rcq.march.skip.empty_blocks, "Gradients"): the gradient through
     ``dr.clip(x, 0, 1)`` at x = 0 (and below) is 0, Dr.Jit's ``maximum`` passing a tie's gradient to its
-    second argument; so is ``dr.maximum(v, 0)``'s at v = 0 (physical mode's extinction)."""
+    second argument; so is ``dr.maximum(v, 0)``'s at v = 0 (physical mode's extinction took that side until review289;
+    now ``rcq.optics.clamp.density``, the derivative from above: tests/test_review289.py)."""
     x = mi.Float(0.0, -0.5, 0.25, 1.0, 1.5)
     dr.enable_grad(x)
     dr.backward(dr.clip(x * 1.0, 0.0, 1.0))
@@ -245,7 +249,10 @@ def test_the_gradients_skip_flags_are_built_once_and_follow_the_data(integrator,
     old_plan = g[0][1]
     assert all(np.abs(g[0][0] - gi[0]).max() <= RTOL * np.abs(g[0][0]).max() for gi in g)
     new = _data(np.random.default_rng(5), tf)
-    new[24:, 24:, 24:] = 0.6  # an empty corner block filled
+    if tf:
+        new[24:, 24:, 24:] = 0.6  # an empty corner block filled
+    else:
+        new[24:, :8, :8] = 0.6  # the negative block, the one a data gradient skips (review289), filled
     for sc in (scene, fresh_scene := _scene(integrator, tf=tf)):
         params = mi.traverse(sc)
         params[DATA] = mi.TensorXf(new[..., None])

@@ -87,9 +87,10 @@ def _one_thread(fn):
 
 
 def _holes():
-    """test_review245's blob under a sun and the sky with hard values: the voxels of x < 0 exactly 0 and every third
-    voxel of the rest's lowest z-layer -0.3, so that many shadow segments read v = 0 or v < 0 ([v > 0] = 0: the
-    select of :data:`~rcq.march.adjoint.SHADOW_KEPT_MASKED`) and the cells straddling them positive values."""
+    """test_review245's blob under a sun and the sky with hard values: the voxels of x < 0 exactly 0 (x < -1/2:
+    -0.3) and every third voxel of the rest's lowest z-layer -0.3, so that many shadow segments read v = 0 or v < 0
+    ([v >= 0] = 0 for these, review289: the select of :data:`~rcq.march.adjoint.SHADOW_KEPT_MASKED`) and the cells
+    straddling them positive values."""
     import mitsuba as mi
 
     scene = _blob(env=True)
@@ -98,6 +99,8 @@ def _holes():
     data = np.array(params[key], dtype=np.float32)
     n = data.shape[2]
     data[:, :, : n // 2] = 0.0
+    # (review289: [v >= 0] since, the derivative from above at 0: the select matters where v < 0, so a slab of them)
+    data[:, :, : n // 4] = -0.3
     low = data[0, :, n // 2:]
     low.reshape(-1)[::3] = -0.3
     params[key] = mi.TensorXf(data)

@@ -107,6 +107,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
+from rcq.optics.clamp import density_slope
 from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
 from rcq.optics.opacity import TAU_MAX
 from rcq.volume.lookup import PAD, DataLookup, clamped_cell, corner_weights
@@ -208,7 +209,8 @@ class Replay:
 
         :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
         :math:`v_i = \sum_k w_{ik} d_k`, so :math:`\partial\mathcal{L}/\partial d_k
-        = \sum_i w_\tau(i)\,s\,\ell\,[v_i > 0]\,w_{ik}`. A ray's consecutive
+        = \sum_i w_\tau(i)\,s\,\ell\,[v_i \ge 0]\,w_{ik}` (from above at :math:`v_i = 0`: review289,
+        :func:`rcq.optics.clamp.density_slope`). A ray's consecutive
         samples share a cell (f per voxel): the replay sums the eight corners'
         shares in registers while the cell stays the same and scatter-adds them
         when it changes (and at the end), instead of eight scatter-adds per
@@ -1120,21 +1122,22 @@ class ShadowShares:
 
     .. math::
 
-        \frac{\partial(w_c\cdot J)}{\partial D_j} = \sum_k \omega\,[v_k > 0]\,s\,\ell_k
+        \frac{\partial(w_c\cdot J)}{\partial D_j} = \sum_k \omega\,[v_k \ge 0]\,s\,\ell_k
             \sum_c W_c(f_k)\,[b_k + o_c = j], \qquad
         \frac{\partial(w_c\cdot J)}{\partial s} = \sum_k \omega\,\max(v_k, 0)\,\ell_k .
 
-    Dr.Jit's AD of ``backward_from(omega * tau_k)`` computes the same chain term by term: ``maximum(v, 0)``'s
-    derivative is :math:`[v > 0]` (checked: 0 at v = 0 and below), the products' partials :math:`s\,\ell_k`, each
-    lerp's partials :math:`1 - t` and t (formed as :math:`g - g t` and :math:`g t`), each gather's adjoint a
-    scatter-add of its term into the padded array's gradient at :math:`b_k + o_c`. :meth:`add` writes term c of
-    segment k at ``8 b_k + c`` (one packet), and :func:`corner_sums` gives padded element j the sum over c of the
-    entries at ``8 (j - o_c) + c``: every term AD adds to j, no other. :meth:`finish` hands that padded gradient to
-    D's gradient (the padding gather's adjoint, AD's or the renderer's explicit fold, takes it to the tensor) and the
-    scale's sum to the attached scale, once. The terms differ from AD's by their roundings (a product of three
-    factors and two more products here, AD's chain of five to six operations: a few float32 ulps each) and the sums by
-    their order (Dr.Jit's per-thread copies): tests/test_review245.py bounds both. The returned depth is the
-    forward's expression on the same values (the detached array), the same bits.
+    (:math:`[v_k \ge 0]`: the derivative from above at v = 0, :data:`rcq.optics.clamp.DENSITY_SLOPE_AT_ZERO`,
+    review289; :math:`[v_k > 0]` with it off.) Dr.Jit's AD of ``backward_from(omega * tau_k)`` computes the same
+    chain term by term: :func:`rcq.optics.clamp.density`'s derivative is that mask, the products' partials
+    :math:`s\,\ell_k`, each lerp's partials :math:`1 - t` and t (formed as :math:`g - g t` and :math:`g t`), each
+    gather's adjoint a scatter-add of its term into the padded array's gradient at :math:`b_k + o_c`. :meth:`add`
+    writes term c of segment k at ``8 b_k + c`` (one packet), and :func:`corner_sums` gives padded element j the sum
+    over c of the entries at ``8 (j - o_c) + c``: every term AD adds to j, no other. :meth:`finish` hands that
+    padded gradient to D's gradient (the padding gather's adjoint, AD's or the renderer's explicit fold, takes it to
+    the tensor) and the scale's sum to the attached scale, once. The terms differ from AD's by their roundings (a
+    product of three factors and two more products here, AD's chain of five to six operations: a few float32 ulps
+    each) and the sums by their order (Dr.Jit's per-thread copies): tests/test_review245.py bounds both. The
+    returned depth is the forward's expression on the same values (the detached array), the same bits.
 
     Taken where the lookup is a float32 :class:`~rcq.volume.lookup.DataLookup` with clamped borders and trilinear
     filtering (:meth:`takes`; its corners are one base index plus offsets), attached (a gradient asked of its data);
@@ -1176,7 +1179,7 @@ class ShadowShares:
         """The shares of segments of value ``v`` in the cell ``base`` at fractions ``w`` (:meth:`add`'s lookup, or
         :func:`flush_kept`'s entries kept by the walk: review260) for the weight ``weight``."""
         scale = dr.detach(sigma_scale)
-        gv = dr.select(v > 0.0, weight * scale * length, 0.0)
+        gv = dr.select(density_slope(v), weight * scale * length, 0.0)  # (review289: [v >= 0])
         if self.term_magnitude == "count":
             terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in corner_weights(w))
             write = mi.Bool(True)
@@ -1409,7 +1412,7 @@ def keep_segment(kept: KeptSegments, mid, length, v) -> KeptSegments:
     at, room = dr.minimum(kept.count, n - 1), kept.count < n
     if frame.masked:  # (SHADOW_KEPT_MASKED: l [v > 0], the cell)
         base, w = frame.shares.rows._cell(frame.a + frame.b * mid)
-        kept.entries[0].write(mi.Vector4f(w[0], w[1], w[2], dr.select(v > 0.0, length, 0.0)), at, room)
+        kept.entries[0].write(mi.Vector4f(w[0], w[1], w[2], dr.select(density_slope(v), length, 0.0)), at, room)
         kept.entries[2].write(base, at, room)
     elif frame.cells:
         base, w = frame.shares.rows._cell(frame.a + frame.b * mid)

@@ -43,7 +43,7 @@ from rcq.march import scatter, segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray, local_ray64, point_at
 from rcq.march.skip import Skipper, gap_count, jump_gaps, occupied_interval, visit_range
-from rcq.optics.clamp import max_of
+from rcq.optics.clamp import density, density_slope, max_of
 from rcq.optics.opacity import neg_log1m, one_minus_exp_f64, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
@@ -615,12 +615,13 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # for bit)
         tau = (max_of(v, 0.0) * sigma_scale * (length if corrected else h) if cells == "depths"
                else max_of(v, 0.0) * step)
-        after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
+        after = (base, w, dr.select(density_slope(v), step, 0.0))  # d tau / d v (from above at v = 0: review289)
         color = None
     else:
         v = ahead[1] if ahead is not None else lookup.eval(a + b * t_mid)[0]
-        # (rcq.optics.clamp's select: dr.maximum's bits for the finite v against +0)
-        tau = max_of(v, 0.0) * sigma_scale * (length if corrected else h)
+        # (rcq.optics.clamp's select: dr.maximum's bits for the finite v against +0; an attached v's derivative
+        # from above at v = 0, rcq.optics.clamp.density)
+        tau = density(v) * sigma_scale * (length if corrected else h)
         color = None
         if source is not None:
             x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))

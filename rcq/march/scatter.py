@@ -122,6 +122,7 @@ from rcq.march.extent import (
     transition_table,
 )
 from rcq.march.intervals import unit_box_interval
+from rcq.optics.clamp import density, density_slope
 from rcq.optics.phase import MediumPhase, hg, opaque
 from rcq.volume.grid import Grid
 
@@ -164,11 +165,12 @@ class ShadowTangent:  # (not frozen: Dr.Jit's loops rebuild the dataclasses they
     .nested_loops`) and forward mode's memory does not grow with the steps.
 
     A shadow ray's :math:`T = e^{-\tau}`, :math:`\tau = \sum_k \max(\sigma(x_k), 0)\,s\,\ell_k`, has the
-    tangent :math:`\dot T = -T\dot\tau`, :math:`\dot\tau = \sum_k ([\sigma(x_k) > 0]\,\dot\sigma(x_k)\,s
-    + \max(\sigma(x_k), 0)\,\dot s)\,\ell_k` (Dr.Jit's derivative of ``maximum(a, 0)`` is ``da`` where
-    a > 0, else 0): :math:`\dot\sigma` is the same lookup of the data's tangent (the lookup is linear in the
-    data: trilinear or nearest weights, the padding a gather), :math:`\dot s` the scale's. The march returns
-    :math:`T + c\,\dot T` with ``carrier`` c an AD leaf of value 0 whose tangent is 1: the value is T's bits,
+    tangent :math:`\dot T = -T\dot\tau`, :math:`\dot\tau = \sum_k ([\sigma(x_k) \ge 0]\,\dot\sigma(x_k)\,s
+    + \max(\sigma(x_k), 0)\,\dot s)\,\ell_k` (the derivative from above at :math:`\sigma = 0`,
+    :func:`rcq.optics.clamp.density_slope`, review289; the camera's AD takes it from
+    :func:`rcq.optics.clamp.density`): :math:`\dot\sigma` is the same lookup of the data's tangent (the lookup is
+    linear in the data: trilinear or nearest weights, the padding a gather), :math:`\dot s` the scale's. The march
+    returns :math:`T + c\,\dot T` with ``carrier`` c an AD leaf of value 0 whose tangent is 1: the value is T's bits,
     the derivative :math:`\dot T`, for the AD of the camera's loop to carry on."""
 
     #: the grid's lookup and scale (``mi.Float``), detached
@@ -408,17 +410,20 @@ def _segment_tau(lookup, a, b, s, e, sigma_scale, weight=None, tangent=None):
         length = e - s
         d_tau = mi.Float(0.0)
         if tangent.d_lookup is not None:
-            d_tau = dr.select(sigma > 0.0, tangent.d_lookup.eval(p)[0], 0.0) * sigma_scale * length
+            d_tau = dr.select(density_slope(sigma), tangent.d_lookup.eval(p)[0], 0.0) * sigma_scale * length
         if tangent.d_scale is not None:
             d_tau = d_tau + dr.maximum(sigma, 0.0) * tangent.d_scale * length
         return dr.maximum(sigma, 0.0) * sigma_scale * length, d_tau
     if weight is None:
-        return dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        v = lookup.eval(a + b * (0.5 * (s + e)))[0]
+        # (an attached lookup, forward mode's evaluated loop: the derivative from above at 0, rcq.optics.clamp
+        # .density; else dr.maximum, the forward render's bits and instructions)
+        return (density(v) if dr.grad_enabled(v) else dr.maximum(v, 0.0)) * sigma_scale * (e - s)
     shares = getattr(lookup, "shadow_shares", None)
     if shares is not None:  # (review245) the corner shares written out, no AD graph: rcq.march.adjoint.ShadowShares
         return shares.add(a + b * (0.5 * (s + e)), weight, sigma_scale, e - s)
     with dr.resume_grad():
-        tau = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        tau = density(lookup.eval(a + b * (0.5 * (s + e)))[0]) * sigma_scale * (e - s)
         if dr.grad_enabled(tau):
             dr.backward_from(weight * tau)
     return dr.detach(tau)

@@ -76,6 +76,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.optics import clamp
 from rcq.optics.clamp import max_of, min_of
 from rcq.volume.grid import Grid
 
@@ -271,6 +272,14 @@ def _zero_corner(table) -> float:
     return table.lo + (k - 1 - 1e-3) * step
 
 
+def zero_blocks_kept(opts) -> bool:
+    """Whether a gradient plan of ``opts`` (physical mode) marches the blocks whose data are all 0 (review289):
+    the data's gradient asked, its derivative from above at 0 (:data:`rcq.optics.clamp.DENSITY_SLOPE_AT_ZERO`;
+    :func:`empty_blocks`, "Gradients")."""
+    return bool(clamp.DENSITY_SLOPE_AT_ZERO and getattr(opts, "tf", None) is None
+                and any(k.startswith("sigma_t.data") for k in (getattr(opts, "gradient_of", None) or ())))
+
+
 def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=None) -> np.ndarray:
     r"""(BZ, BY, BX) bool: blocks where every sample has zero opacity.
 
@@ -313,16 +322,36 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
       table's TF gradients are refused): the table is 0 on every entry the
       bilinear lookup reads below the zero corner, so is its derivative.
     * Physical mode (the data, the medium's ``scale``):
-      :math:`\tau = \max(v, 0)\,s\,\ell`, so :math:`\partial\tau/\partial v
-      = s\,\ell\,[v > 0]` (Dr.Jit's ``maximum`` at a tie, and
-      :meth:`rcq.march.adjoint.Replay.by_cells`'s explicit ``v > 0``) and
-      :math:`\partial\tau/\partial s = \max(v, 0)\,\ell`. Both are 0 where
-      :math:`v \le 0`, which holds at every sample of a block whose data are
-      all :math:`\le 0` (a convex combination of non-positive numbers is
-      non-positive in float32 too), but not where only :math:`s = 0` makes
-      the block empty: the gradient keeps those (``empty &= max <= 0``). As
-      above, this is the derivative from the clamped side; from above
-      (increasing a zero density) no block would be skippable.
+      :math:`\tau = \max(v, 0)\,s\,\ell`, so :math:`\partial\tau/\partial s = \max(v, 0)\,\ell` (0 on both sides
+      where :math:`v \le 0`) and, for the data, the derivative is one-sided at :math:`v = 0`: 0 from below,
+      :math:`s\,\ell` from above. A datum at 0 raised by :math:`h > 0` raises every sample of its cells (all of
+      whose corners are :math:`\ge 0`) by :math:`W_c h`, linearly: the image's derivative in a voxel of datum 0
+      from above is :math:`\sum_i w_\tau(i)\,s\,\ell\,W_{ic}`, over every sample in the voxel's eight cells,
+      nonzero wherever a ray passes (prbvolpath's :math:`\sigma_t = s\,v` has it everywhere: review281 measured
+      4.3 % of the CT's gradient over its zero voxels, 27 standard errors, missing before). Since review289 rcq
+      takes that side (:data:`rcq.optics.clamp.DENSITY_SLOPE_AT_ZERO`: :math:`\partial\tau/\partial v
+      = s\,\ell\,[v \ge 0]`, in :meth:`rcq.march.adjoint.Replay.by_cells`' weights, the shadow shares and AD's
+      :func:`rcq.optics.clamp.density`), so that a fit clipping its data at 0 can leave 0 again. Which blocks a
+      data gradient may then skip: a block's samples interpolate its voxels and the one beyond on every side
+      (:func:`data_max`' support); where all of those are :math:`< 0` every sample is :math:`v < 0` (a convex
+      combination of negative numbers is negative in float32 too: the rounded sum of non-positive terms with one
+      negative is negative), and :math:`[v \ge 0] = 0` with both sides' derivatives 0: skipped exactly. A block
+      whose largest datum is 0 holds samples of :math:`v = 0` whose corners take :math:`s\,\ell\,W_c` each: it must
+      be marched and replayed (``empty &= max < 0``), every cell of it, not only those beside nonzero data (a
+      cell of eight zeros has the derivative :math:`s\,\ell\,W_c` at every sample: the voxels deep in an
+      all-zero region, seen by the rays through it, get theirs too). No cheaper exact rule: the gradient in
+      every such voxel is nonzero for every ray through it. A gradient of the scale alone (no data) keeps
+      skipping the blocks of data all :math:`\le 0` (:func:`zero_blocks_kept`), and the forward render keeps the
+      image's rule; neither changes any bit. With the switch off, the clamped side: :math:`[v > 0]` and the
+      blocks of data :math:`\le 0` skipped (the code before).
+    * TF modes, the data from above: :math:`\alpha(v)` is 0 on the block's value range; its derivative from above
+      at the largest value :math:`v_{max}` is the right derivative of the TF's opacity there, 0 where the TF is
+      flat zero on some :math:`[v_{max}, v_{max} + \epsilon)` (so skipping stays exact: the widened range of
+      :func:`empty_blocks` ends below the next rise), nonzero only where a rising segment begins exactly at
+      :math:`v_{max}` (a control point of opacity 0 on the block's largest value; the margin keeps a block
+      within 5e-7 relative of it, test_gradients_skip's 0.29999 block). There rcq keeps the clamped side
+      (``clip``'s bound, above): kept as it was, since a TF point on the data's largest value of a block is an
+      edge that the fit of the TF's opacities (the hats, above) does not reach either.
     """
     # Rounding to the stored format (float16, uint8) is monotone: a block's
     # stored extrema are the stored values of its extrema.
@@ -335,10 +364,11 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
             return np.zeros(tuple(-(-n // k) for n in grid.data.shape), bool)
         mx = data_max(grid, k)
         empty = stored(mx) * grid.scale <= 0.0
-        if getattr(opts, "gradient_of", None):
+        asked = getattr(opts, "gradient_of", None)
+        if asked:
             # a gradient of the data or the scale: tau = max(v, 0) s l, d tau/d s = max(v, 0) l, so a block
-            # whose data are all <= 0 (whatever s); see "Gradients" above
-            empty &= stored(mx) <= 0.0
+            # whose data are all <= 0 (whatever s); the data's from above (review289): all < 0. See "Gradients"
+            empty &= (stored(mx) < 0.0) if zero_blocks_kept(opts) else (stored(mx) <= 0.0)
         return empty
     if opts.order == "preintegrated":
         mx = data_max(grid, k)

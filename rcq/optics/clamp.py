@@ -67,3 +67,29 @@ def clip_of(x, lo, hi):
     if _plain(x, lo) or dr.grad_enabled(hi):
         return dr.clip(x, lo, hi)
     return dr.select(x <= lo, lo, dr.select(x >= hi, hi, x))
+
+
+#: (review289) physical mode's extinction :math:`\max(v, 0)\,s` differentiated in the data from above where the
+#: value is exactly 0: :math:`\partial\tau/\partial v = s\,\ell\,[v \ge 0]` (:func:`density_slope`,
+#: :func:`density`), the derivative of ``prbvolpath``'s :math:`\sigma_t = s\,v` (no clamp) wherever the data are not
+#: negative, and the gradient marches visit the skip blocks whose data are all 0 (:func:`rcq.march.skip.empty_blocks`,
+#: "Gradients"). False: :math:`[v > 0]`, the clamped side, and those blocks skipped (the code before: a density at 0
+#: got no gradient, a fit clipping at 0 stuck there; review281 measured 4.3 % of the gradient over the MNI scan's
+#: zero voxels missing, 27 standard errors of prbvolpath's)
+DENSITY_SLOPE_AT_ZERO = True
+
+
+def density_slope(v):
+    """The mask of :math:`\\partial \\max(v, 0) / \\partial v`: ``v >= 0`` (the derivative from above at v = 0,
+    :data:`DENSITY_SLOPE_AT_ZERO`), or ``v > 0`` (the switch off: the clamped side)."""
+    return v >= 0.0 if DENSITY_SLOPE_AT_ZERO else v > 0.0
+
+
+def density(v):
+    """:math:`\\max(v, 0)` (physical mode's clamped datum): :func:`max_of` where ``v`` is detached (its bits);
+    attached, with :data:`DENSITY_SLOPE_AT_ZERO`, ``select(v >= 0, v, 0)``, whose derivative is :math:`[v \\ge 0]`
+    (Dr.Jit's ``maximum`` passes a tie's derivative to the bound). The values are the same but a zero's sign (v = -0
+    gives -0 here, +0 there), which no optical depth's sum or exponential tells apart."""
+    if DENSITY_SLOPE_AT_ZERO and dr.grad_enabled(v):
+        return dr.select(v >= 0.0, v, 0.0)
+    return max_of(v, 0.0)

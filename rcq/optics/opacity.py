@@ -33,7 +33,7 @@ from __future__ import annotations
 import drjit as dr
 import numpy as np
 
-from rcq.optics.clamp import clip_of, max_of, min_of
+from rcq.optics.clamp import clip_of, density, max_of, min_of
 
 #: Below this opacity, log(1 - a) uses its Taylor series.
 LOG1P_SWITCH = 0.0625
@@ -160,7 +160,9 @@ def one_minus_exp(tau):
     about :math:`6\cdot10^{-8}`, relatively :math:`\le 10^{-6}` of the
     result at the switch-over and less beyond it.
     """
-    t = max_of(tau, 0.0)  # (rcq.optics.clamp: dr.maximum's bits for non-NaN tau against +0)
+    # (rcq.optics.clamp: dr.maximum's bits for non-NaN tau against +0; an attached tau, forward mode's camera march,
+    # keeps its derivative at tau = 0, the derivative from above of a density at 0: review289's density)
+    t = density(tau)
     direct = 1.0 - dr.exp(-t)
     return dr.select(t < EXPM1_SWITCH, one_minus_exp_series(t), direct)
 

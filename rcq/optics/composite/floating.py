@@ -60,6 +60,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.optics import clamp
 from rcq.optics.clamp import min_of
 from rcq.optics.opacity import EXPM1_SWITCH, TAU_MAX, exp_nonpositive, one_minus_exp, one_minus_exp_series
 
@@ -75,12 +76,19 @@ def kahan_add(s, err, x, zero=None):
     """
     y = x - err
     t = s + y
+    kept = s  # (the sum where x is 0)
     if zero is None:
         zero = x == 0.0
+    elif clamp.DENSITY_SLOPE_AT_ZERO and dr.grad_enabled(x):
+        # (review289) an attached x of value 0 (forward mode's camera march: a density of 0 has its derivative from
+        # above, rcq.optics.clamp.density) keeps its derivative: s + (x - detach(x)) is s's value (x - x = +0) and
+        # the derivative of s + x; the select alone passed s's and dropped x's. Where x's derivative is 0 (a TF's
+        # opacity 0: the clip's bound) it adds none
+        kept = s + (x - dr.detach(x))
     if GUARD_NONZERO:  # (the same selects, the mask the other way round)
         some = ~zero
-        return dr.select(some, t, s), dr.select(some, (t - s) - y, err)
-    return dr.select(zero, s, t), dr.select(zero, err, (t - s) - y)
+        return dr.select(some, t, kept), dr.select(some, (t - s) - y, err)
+    return dr.select(zero, kept, t), dr.select(zero, err, (t - s) - y)
 
 
 #: (review207) :func:`kahan_add`'s guard selects the new sum where x is not 0 (``select(~zero, t, s)``), the
