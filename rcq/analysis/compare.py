@@ -9,7 +9,9 @@ r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in spe
    ``volpath`` runs at ``max_depth = 2`` (exactly one scattering event in
    Mitsuba 3.9.1: ``max_depth`` counts real scatterings and non-null surface
    interactions; null-BSDF boundaries do not count), which is what the ray
-   caster models; for albedo 0 any depth gives the same image.
+   caster models; for albedo 0 any depth gives the same image of the media alone, and where raycast draws
+   surfaces (``surfaces="lit"``) volpath takes ``max_depth = 2`` at albedo 0 too: a surface's direct light
+   (emitter sample and one BSDF ray), as Mitsuba's ``direct`` (review291).
 2. **Speed against error.** The scene's ``raycast`` (its XML options) over a sweep of f and ``volpath`` over
    a sweep of spp, each timed after a warm-up render (compilation reported
    separately), each against a reference with the *same* pixel samples (the
@@ -1091,6 +1093,15 @@ def check_volpath_spp(volpath_spp) -> None:
                           f"samples per pixel in each of the agreement's batches (got {volpath_spp!r})")
 
 
+def drawn_surface(scene, drawn: bool) -> bool:
+    """(review291) Whether raycast draws a surface of ``scene`` (``drawn``: its ``surfaces="lit"``, under
+    :data:`rcq.march.surfaces.DRAW_SURFACES`; an opaque shape, :func:`rcq.volume.grid.opaque_surface`), so that
+    volpath's image depends on its ``max_depth`` although no medium scatters."""
+    from rcq.volume.grid import opaque_surface
+
+    return bool(drawn) and any(opaque_surface(sh) for sh in scene.shapes())
+
+
 def scene_max_depth(integrator) -> int | None:
     """A path tracer's ``max_depth`` (volpath and volpathmis print it, ``VolumetricSimplePathIntegrator[
     max_depth = 1, ...]``; prbvolpath has it as an attribute), None where it has none (raycast, rcq_exact)."""
@@ -1478,7 +1489,13 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"their camera rays pass by the {' and the '.join(lit_names)} inside the scattering medium, where "
             "both renderers' estimates have infinite variance; move the light out of the medium or the camera "
             "farther away (the light's pixels are then fewer)")
-    max_depth = 2 if scattering else -1
+    # (review291) max_depth 2 wherever raycast draws a surface, albedo 0 too: a camera ray's surface takes its
+    # emitter sample (depth + 1 < max_depth) and one BSDF ray (depth 1) whose emitter hit counts, and no further
+    # vertex (a second surface's emitter sample needs 2 < max_depth): Mitsuba's `direct`, which is what
+    # surfaces="lit" computes. -1 added the light between the surfaces (floorwall_cube2 --quick --res 32 FAILED
+    # at p(image mean) 5e-8, max|t| 22.75). Media alone (no drawn surface, albedo 0): any depth gives the same
+    # image, -1 kept (the line and the key as before)
+    max_depth = 2 if scattering or drawn_surface(scene, drawn) else -1
     note = max_depth_note(scene.integrator(), scattering)
     if note:
         progress(note)

@@ -1,0 +1,105 @@
+"""review291: rcq compare's wrong verdicts on a user's scenes (review282's findings 1, 2, 6, 7).
+
+1. An absorbing cube of fog over a floor and a wall FAILED (volpath at max_depth=-1 added the light between the
+   surfaces, which raycast's direct lighting leaves out): volpath takes max_depth=2 wherever raycast draws a surface.
+2. --quick's false FAILs: Welch's plug-in degrees of freedom too many in the far tail (at most the dominant
+   side's now), and the verdict's four tests each at alpha (up to 4 alpha in all; each at alpha / 4 now).
+3. ``rcq compare -o DIR`` replaced a user's own compare.csv: refused, as study refuses another run's files.
+4. A per-pixel test that could not have failed (a loose floor) passed without a word: a NOTE now.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+_FLOORWALL = """<scene version="3.0.0">
+  <integrator type="raycast"/>
+  <sensor type="perspective"><float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+      <rfilter type="box"/></film>
+  </sensor>
+  <emitter type="constant"><rgb name="radiance" value="1.0, 0.8, 0.6"/></emitter>
+  {surfaces}
+  <emitter type="directional"><vector name="direction" value="-0.3, -1, -0.5"/>
+    <rgb name="irradiance" value="2, 2, 2"/></emitter>
+  <shape type="cube"><bsdf type="null"/>
+    <medium type="heterogeneous" name="interior"><float name="albedo" value="0.0"/><float name="scale" value="4.0"/>
+      <volume type="gridvolume" name="sigma_t"><string name="filename" value="blob.vol"/>
+        <boolean name="accel" value="false"/>
+        <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform></volume></medium>
+  </shape>
+</scene>
+"""
+_SURFACES = """<shape type="rectangle"><transform name="to_world"><scale value="3"/><rotate x="1" angle="-90"/>
+    <translate y="-1.3"/></transform><bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.6, 0.6"/></bsdf></shape>
+  <shape type="rectangle"><transform name="to_world"><scale value="3"/><translate z="-1.5"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.5, 0.8"/></bsdf></shape>"""
+
+
+def _blob(n: int = 16) -> np.ndarray:
+    """review282's blob (two gaussians, peak 1) on an n^3 grid."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n)] * 3, indexing="ij")
+    b = np.exp(-((x - 0.2) ** 2 + (y + 0.1) ** 2 + z ** 2) / 0.3) \
+        + 0.5 * np.exp(-((x + 0.5) ** 2 + (y - 0.4) ** 2 + (z - 0.3) ** 2) / 0.08)
+    return (b / b.max()).astype("<f4")
+
+
+def _floorwall(tmp_path, surfaces: bool = True) -> str:
+    a = _blob()
+    with open(tmp_path / "blob.vol", "wb") as f:  # Mitsuba's .vol: float32, x fastest (here symmetric enough)
+        f.write(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, *a.shape, 1) + struct.pack("<6f", -1, -1, -1, 1, 1, 1))
+        f.write(a.tobytes())
+    path = tmp_path / ("floorwall.xml" if surfaces else "cube.xml")
+    path.write_text(_FLOORWALL.format(surfaces=_SURFACES if surfaces else ""))
+    return str(path)
+
+
+def test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2(tmp_path):
+    """review282: ``rcq compare floorwall_cube2.xml --quick --res 32`` (an absorbing cube of fog over a floor and a
+    wall, under a sky and a sun) FAILED, p(image mean) 5e-8, max|t| 22.75: volpath ran at max_depth=-1 (albedo 0),
+    its floor lit by the wall too, where raycast's surfaces="lit" takes Mitsuba's ``direct`` (one emitter and one
+    BSDF sample at the first surface). In Mitsuba's volpath a camera ray's surface at depth 0 samples an emitter
+    where depth + 1 < max_depth and its BSDF ray (depth 1) counts the emitter it meets; the next surface's emitter
+    sample needs 2 < max_depth: max_depth=2 is ``direct``. By hand (review282, 512 / 2048 spp) raycast against
+    volpath max_depth=2: the wall 0.4046 / 0.4044, the floor 0.4734 / 0.4739. Now PASS at 16x16 (res 32, after:
+    p(image mean) 0.994, max|t| 5.01); the code before (drawn_surface False: max_depth -1) FAILS here."""
+    from rcq.analysis import compare
+
+    path = _floorwall(tmp_path)
+    r = compare.run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    assert r["volpath_max_depth"] == 2
+    assert r["agreement"]["passed"], r["agreement"]
+    with pytest.MonkeyPatch.context() as mp:  # the code before: max_depth -1 at albedo 0
+        mp.setattr(compare, "drawn_surface", lambda *a: False)
+        before = compare.run_compare(path, str(tmp_path / "before"), res=16, quick=True, progress=lambda s: None)
+    assert before["volpath_max_depth"] == -1
+    assert not before["agreement"]["passed"], before["agreement"]
+
+
+def test_max_depth_stays_unlimited_for_media_alone(tmp_path):
+    """The same cube without the floor and the wall (media alone, albedo 0): any depth gives the same image; the
+    agreement's line and the render key keep max_depth=-1 (tests/test_review125.py reads it). With the surfaces,
+    drawn by raycast's surfaces="lit": 2; with surfaces="none" (not drawn, their pixels left out): -1."""
+    import mitsuba as mi
+
+    from rcq.analysis.compare import drawn_surface
+
+    assert not drawn_surface(mi.load_file(_floorwall(tmp_path, surfaces=False)), True)
+    scene = mi.load_file(_floorwall(tmp_path))
+    assert drawn_surface(scene, True)
+    assert not drawn_surface(scene, False)
+
+
+def _null_groups(rng, groups: int, shape=(24, 24)):
+    """Agreeing stacks: both sides normal about the same per-pixel means (volpath 6 batches, raycast 4, their
+    spreads unequal as compare's are), floor 0."""
+    mu = rng.uniform(0.2, 1.0, shape)
+    for _ in range(groups):
+        a = mu + 0.003 * rng.standard_normal((4, *shape))
+        b = mu + 0.02 * rng.standard_normal((6, *shape))
+        yield a, b
