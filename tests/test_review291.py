@@ -10,10 +10,13 @@
 
 from __future__ import annotations
 
+import json
 import struct
 
 import numpy as np
 import pytest
+
+from rcq.errors import OptionError
 
 _FLOORWALL = """<scene version="3.0.0">
   <integrator type="raycast"/>
@@ -103,3 +106,44 @@ def _null_groups(rng, groups: int, shape=(24, 24)):
         a = mu + 0.003 * rng.standard_normal((4, *shape))
         b = mu + 0.02 * rng.standard_normal((6, *shape))
         yield a, b
+
+
+def test_compare_refuses_a_users_own_compare_csv(tmp_path):
+    """review282: ``rcq compare scene.xml -o DIR`` replaced the user's own DIR/compare.csv without a word. Now
+    refused before any render, naming the file, as ``rcq study`` refuses another run's results.json (the same
+    function, rcq.io.images.refuse_others_files); an earlier compare's own output (its compare.json) is replaced
+    as before."""
+    from rcq.analysis import compare, study
+    from rcq.io import images
+
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "compare.csv").write_text("my,own,table\n1,2,3\n")
+    with pytest.raises(OptionError, match=r"compare\.csv of another run, not compare's own"):
+        compare.run_compare(_floorwall(tmp_path), str(out), res=8, quick=True, progress=lambda s: None)
+    assert (out / "compare.csv").read_text() == "my,own,table\n1,2,3\n"
+    # an earlier compare's files: its own
+    own = tmp_path / "own"
+    own.mkdir()
+    (own / "compare.json").write_text(json.dumps({"agreement": {}, "volpath_max_depth": -1}))
+    (own / "compare.csv").write_text(",".join(compare.CSV_COLUMNS) + "\n")
+    (own / "t_image.png").write_bytes(b"")
+    assert compare.compare_output(str(own))
+    (own / "compare.json").write_text(json.dumps({"my": "json"}))  # not compare's
+    assert not compare.compare_output(str(own))
+    (own / "compare.json").unlink()  # images without compare.json: nobody's known
+    assert not compare.compare_output(str(own))
+    (own / "t_image.png").unlink()
+    assert compare.compare_output(str(own))  # compare's csv header alone
+    assert compare.compare_output(str(tmp_path / "absent"))
+    # study's refusal goes through the same function
+    calls = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(images, "refuse_others_files", lambda *a, **k: calls.append(a[1]))
+        site = tmp_path / "site"
+        site.mkdir()
+        study._claim_folder(str(site), str(site / ".sections"))
+    assert calls == ["study"]
+    (site / "results.json").write_text("{}")
+    with pytest.raises(OptionError, match=r"results\.json of another run"):
+        study._claim_folder(str(site), str(site / ".sections"))

@@ -1077,11 +1077,47 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
 
     if os.path.isdir(out_dir):  # a folder where a file goes: said before the renders, not after them (review104)
         io.refuse_folders(out_dir, OUTPUTS)
+        # (review291) a user's own compare.csv (or another file of compare's names) replaced without a word
+        # before; an earlier compare's output (compare_output) is replaced as ever
+        io.refuse_others_files(out_dir, "compare", OUTPUTS, compare_output)
     # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
                         progress=progress, volpath_spp=volpath_spp, allow_slow=allow_slow_volpath,
                         media_only=media_only, sensor_index=sensor)
+
+
+#: compare.csv's header: the columns :func:`_compare` writes (and :func:`compare_output` recognises)
+CSV_COLUMNS = ("method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
+               "rmse_medium", "mean_abs_medium")
+
+
+def compare_output(out_dir: str) -> bool:
+    """(review291) Whether ``out_dir``'s files of compare's names (:data:`OUTPUTS`) are an earlier compare's own:
+    its compare.json a JSON object with compare's keys (``agreement``, ``volpath_max_depth``), or where there is
+    none its compare.csv headed by :data:`CSV_COLUMNS` and no image of its names beside it (the images alone say
+    nothing of who wrote them). Anything else (a user's own compare.csv, an unreadable compare.json) is not."""
+    def path(n):
+        return os.path.join(out_dir, n)
+
+    if os.path.isfile(path("compare.json")):
+        try:
+            with open(path("compare.json"), encoding="utf-8") as fh:
+                held = json.load(fh)
+        except (OSError, ValueError, UnicodeDecodeError):
+            return False
+        if not (isinstance(held, dict) and "agreement" in held and "volpath_max_depth" in held):
+            return False
+    elif any(os.path.isfile(path(n)) for n in OUTPUTS if n.endswith(".png")):
+        return False
+    if os.path.isfile(path("compare.csv")):
+        try:
+            with open(path("compare.csv"), newline="", encoding="utf-8") as fh:
+                header = next(csv.reader(fh), None)
+        except (OSError, UnicodeDecodeError, csv.Error):
+            return False
+        return header is not None and tuple(header) == CSV_COLUMNS
+    return True
 
 
 def check_volpath_spp(volpath_spp) -> None:
@@ -1741,8 +1777,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     tick.close()
     with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(json_safe(result), fh, indent=2, allow_nan=False)
-    cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
-            "rmse_medium", "mean_abs_medium"]
+    cols = list(CSV_COLUMNS)
     with io.atomic_path(put("compare.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)

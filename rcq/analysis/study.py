@@ -1055,10 +1055,9 @@ def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
     ``rcq study -o site`` wrote its page over the user's own site/index.html without a word)."""
     if not os.path.isdir(out_dir) or os.path.isdir(ckpt_dir):
         return
-    held = [n for n in ("sweep.json", "results.json") if os.path.isfile(os.path.join(out_dir, n))]
-    if held:
-        raise OptionError(f"study: {out_dir!r} holds {' and '.join(held)} of another run (a sweep's?), not a "
-                          "study's (no .sections/): the study would overwrite them; choose another folder")
+    # (review291: the check compare shares, io.refuse_others_files)
+    io.refuse_others_files(out_dir, "study", ("sweep.json", "results.json"), lambda d: os.path.isdir(ckpt_dir),
+                           whose="another run (a sweep's?; no .sections/)")
     if os.path.isfile(os.path.join(out_dir, "index.html")):
         raise OptionError(f"study: {out_dir!r} holds an index.html that is not a study's (no .sections/): the "
                           "study would write its page over it; choose another folder")

@@ -79,6 +79,23 @@ def refuse_folders(out_dir: str, names) -> None:
         refuse_folder(os.path.join(out_dir, name))
 
 
+def refuse_others_files(out_dir: str, tool: str, names, ours, whose: str = "another run") -> None:
+    """(review291) ``out_dir``'s files of ``names`` (those the command ``tool`` writes, or another tool's that it
+    would overwrite) refused before any work unless ``ours(out_dir)`` says an earlier run of ``tool`` left the folder
+    (its own output, which a rerun replaces): ``rcq study``'s sweep.json or results.json without its .sections/
+    (review47), ``rcq compare``'s compare.csv of a user's own (review282: replaced without a word). ``whose``: how
+    the refusal names the files' owner. Raises :class:`rcq.errors.OptionError` naming the files."""
+    if not os.path.isdir(out_dir) or ours(out_dir):
+        return
+    held = [n for n in names if os.path.isfile(os.path.join(out_dir, n))]
+    if held:
+        from rcq.errors import OptionError
+
+        raise OptionError(f"{tool}: {out_dir!r} holds {' and '.join(held)} of {whose}, not {tool}'s own: the "
+                          f"{tool} would overwrite {'it' if len(held) == 1 else 'them'}; choose another folder "
+                          "(or move them)")
+
+
 def refuse_file_above(path: str) -> None:
     """A file where a folder above ``path`` must be (``-o notes.txt/x.png``): refused before any work, as
     making the folder would be after it (a turntable's frames all rendered first)."""
