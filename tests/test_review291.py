@@ -147,3 +147,31 @@ def test_compare_refuses_a_users_own_compare_csv(tmp_path):
     (site / "results.json").write_text("{}")
     with pytest.raises(OptionError, match=r"results\.json of another run"):
         study._claim_folder(str(site), str(site / ".sections"))
+
+
+def test_a_powerless_per_pixel_test_is_said():
+    """review282: a bright envmap patch made the sample bound's floor dominate every pixel's standard error:
+    max|t| 1.01 over 2304 pixels, p(sum t^2) = 1, PASS without a word. floor_power says so (compare prints a NOTE,
+    measured on that scene at 32x32: the floor 100 % of se^2, a pixel fails only above a 152 % bias, the image
+    mean sees 0.21 %). Hard inputs: every pixel's two sides alternate +-s about the same mean (their t exactly 0
+    where s is the same: sum t^2 = 0, p 1), the floor f = 10 s (f^2 100 times the estimated variance: share
+    100/102 > 1/2); without the floor (f = 0) the same stacks give p(sum t^2) 1 too but no note (share 0), and
+    a floor of s / 10 no note either (share 0.005)."""
+    from rcq.analysis import stats
+
+    s = 0.01
+    base = np.full((16, 16), 0.5)
+    a = np.stack([base + s, base - s, base + s, base - s])
+    b = np.stack([base + s, base - s] * 3)
+    v, _ = stats.agreement(a, b, 0.01, floor=10 * s)
+    assert v.passed and v.p_sumsq > stats.POWERLESS_SUMSQ_P
+    power = stats.floor_power(a, b, 10 * s, v)
+    assert power is not None
+    # se^2 = s^2 4/3 / 4 + s^2 6/5 / 6 + 100 s^2: the share 100 / (100 + 1/3 + 1/5)
+    assert power["floor_share"] == pytest.approx(100 / (100 + 1 / 3 + 1 / 5), rel=1e-9)
+    assert power["pixel_bias"] > 10 * s / 0.5  # at least c f / mean, c > 1
+    assert power["mean_bias"] < power["pixel_bias"] / 10
+    v0, _ = stats.agreement(a, b, 0.01, floor=0.0)
+    assert stats.floor_power(a, b, 0.0, v0) is None
+    v1, _ = stats.agreement(a, b, 0.01, floor=s / 10)
+    assert stats.floor_power(a, b, s / 10, v1) is None

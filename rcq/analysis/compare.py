@@ -64,7 +64,7 @@ from rcq.analysis.collisions import slab_chords
 from rcq.analysis.collisions import time_range as _time_range
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
-from rcq.analysis.stats import agreement
+from rcq.analysis.stats import agreement, floor_power
 from rcq.errors import OptionError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
@@ -1629,6 +1629,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(nothing_to_test(scene, grids, rc_t, vp_t, W * H))
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
+    power = floor_power(rc_t, vp_t, floor, verdict)  # (review291) a per-pixel test that could not have failed
     result["raycast_options"] = raycast_options or {}
     result["scene_raycast_options"] = own
     opts_text = ", ".join(f"{k}={v!r}" for k, v in probe.renderer.options.given.items())
@@ -1636,6 +1637,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     finding(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
+    if power is not None:
+        result["agreement_power"] = power
+        finding(f"NOTE: the per-pixel and region tests could hardly have failed: p(sum t^2)={verdict.p_sumsq:.3g} "
+                f"and the sample bound's floor is {100 * power['floor_share']:.0f} % of a pixel's standard error "
+                f"squared (median; a loose bound, e.g. a bright emitter), so a pixel fails only for a bias above "
+                f"about {100 * power['pixel_bias']:.3g} % of its value (median); the image mean test keeps its "
+                f"power (its floor {W * H} times smaller): it sees a bias of {100 * power['mean_bias']:.2g} % of "
+                "the image mean")
     # every medium's offsets, traced in the scene the agreement rendered with that scene's own shapes: the grids of
     # `scene` name its shapes, which a box-filter copy's rays never meet (review73: every film with Mitsuba's
     # default gaussian filter was predicted a bias of exactly 0, e.g. absorb.xml so at 16x16: 0 against -1.8e-5)

@@ -356,3 +356,50 @@ def agreement(
     passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
     verdict = Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha, p_region)
     return (verdict, t_img) if not colour else _channels(a_c, b_c, floor, alpha, verdict, mismatch_exact)
+
+
+#: (review291) :func:`floor_power`'s thresholds: the sum of t^2 this far below its null (its p above it) and the
+#: floor this large a share of the pixels' standard errors squared (their median)
+POWERLESS_SUMSQ_P = 0.99
+POWERLESS_FLOOR_SHARE = 0.5
+
+
+def floor_power(a: np.ndarray, b: np.ndarray, floor, verdict: Agreement) -> dict | None:
+    r"""(review291) Where the per-pixel test (and the region test, whose tiles sum the same standard errors) could
+    not have failed: a dict of what it could still see, else None.
+
+    A pixel's :math:`se^2 = \hat v + f^2` holds the floor :math:`f` (one sample's step of the sample bound, loose
+    where the bound is: a bright envmap patch, review282: max|t| 1.01 over 2304 pixels, p(sum t^2) = 1). Under
+    the null, :math:`E[t^2] \approx \frac{\nu}{\nu-2}\,v/(v + f^2)`: where :math:`f^2` dominates, every
+    :math:`t^2` is small and :math:`\sum t^2` falls far below its null mean, so its p is near 1. The per-pixel
+    test fails only where :math:`|\Delta| > c\,se \ge c f`, :math:`c` the Šidák critical :math:`|t|` of the
+    pixels (level ``alpha`` over N values, at the median degrees of freedom): the smallest relative bias it can
+    see is about :math:`c\,se_i / |\bar x_i|` (its median over the tested pixels, ``pixel_bias``). Said where
+    p(sum t^2) > :data:`POWERLESS_SUMSQ_P` and the floor's median share of :math:`se^2` is at least
+    :data:`POWERLESS_FLOOR_SHARE`. The image mean's floor is :func:`image_mean_floor`, N times smaller than the
+    pixels' root-mean-square floor, under its batches' spread: the image mean keeps its power, ``mean_bias`` the
+    smallest relative bias it sees (:math:`c_m\,se_m/|\bar m|`, :math:`c_m` its two-sided critical t)."""
+    from scipy import special
+
+    if verdict.pixels == 0 or verdict.p_sumsq <= POWERLESS_SUMSQ_P:
+        return None
+    if a.ndim == 4:
+        a, b = a.mean(axis=-1), b.mean(axis=-1)
+    t, dof, diff, se2 = welch_t(a, b, floor)
+    use, _ = _exact(a, b, diff, se2)
+    f2 = np.broadcast_to(np.asarray(floor, dtype=np.float64) ** 2, se2.shape)
+    share = float(np.median(f2[use] / se2[use]))
+    if share < POWERLESS_FLOOR_SHARE:
+        return None
+    n = int(use.sum())
+    nu = float(np.median(np.clip(dof[use], 1.0, 1e6)))
+    q = -float(np.expm1(np.log1p(-verdict.alpha) / n))  # Šidák's level for each of the n values
+    c = -float(special.stdtrit(nu, q / 2.0))
+    m = np.abs(0.5 * (a.mean(axis=0) + b.mean(axis=0)))[use]
+    pixel_bias = float(np.median(c * np.sqrt(se2[use]) / np.maximum(m, 1e-30)))
+    ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
+    mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
+    _, dofm, _, se2m = welch_t(ma, mb, image_mean_floor(floor, use))
+    cm = float(-special.stdtrit(max(float(dofm), 1.0), verdict.alpha / 2.0))
+    mean_bias = float(cm * math.sqrt(float(se2m)) / max(abs(0.5 * (ma.mean() + mb.mean())), 1e-30))
+    return {"floor_share": share, "pixel_bias": pixel_bias, "mean_bias": mean_bias, "critical_t": c}
