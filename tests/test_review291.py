@@ -108,6 +108,82 @@ def _null_groups(rng, groups: int, shape=(24, 24)):
         yield a, b
 
 
+def test_side_by_side_pixel_reads_its_dominant_sides_degrees_of_freedom():
+    """review282: ``rcq compare side.xml --quick`` (two absorbing spheres side by side, 48x48) FAILED every run
+    (its seeds fixed) at p(pixel, Sidak) 0.00269, max|t| 12.85, in the pixel at row 26, col 29, whose raycast is
+    right (16384 spp: 0.8063 against volpath's 0.8054). Its R batches, rendered as compare renders them (volpath
+    seeds 10000-10005, 6 x 64 spp; raycast seeds 0-3, 4 x 32 at f = 16), are below: volpath's six read 55, 55,
+    55, 55, 54, 55 of 64 samples unabsorbed (its variance estimate small by chance, near raycast's), and
+    Satterthwaite's plug-in gave 7.99 degrees of freedom, a thin tail, where volpath's noise, dominant in truth,
+    has 5. Before (DOMINANT_DOF False): p 1.29e-6, Sidak over the 2088 values 0.00269 (the user's FAIL, to 3
+    digits). Now the larger estimate's side's B - 1 = 5: p 5.09e-5, Sidak 0.101."""
+    from rcq.analysis import stats
+
+    rc = np.array([0.79984504, 0.80732679, 0.80595702, 0.80019122])
+    vp = np.array([0.85937494, 0.85937494, 0.85937494, 0.85937494, 0.84374994, 0.859375])
+    floor = 1.0 / 384  # the sample bound 1 (the sky's R) over 6 x 64 samples
+
+    def sidak(switch):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(stats, "DOMINANT_DOF", switch)
+            t, dof, _, _ = stats.welch_t(rc, vp, floor)
+        return float(dof), stats._sidak(float(2.0 * stats._t_sf(abs(t), dof)), 2088)
+
+    dof_before, p_before = sidak(False)
+    dof_now, p_now = sidak(True)
+    assert dof_before == pytest.approx(7.987, abs=1e-3) and p_before == pytest.approx(0.00269, abs=5e-6)
+    assert dof_now == 5.0 and p_now == pytest.approx(0.1008, abs=1e-3)
+    # raycast's side the larger: its 4 batches' 3
+    t, dof, _, _ = stats.welch_t(vp[:4] * 0 + rc.mean() + 10 * (rc - rc.mean()), vp, floor)
+    assert float(dof) == 3.0
+
+
+def test_the_verdict_holds_its_level(rng):
+    """review282: 2 FAILs in 29 --quick runs of correct scenes (side.xml above; small_grid.xml p(regions) 0.0053),
+    where README said 0.3 % (one test's rate). On normal agreeing stacks (600 groups of 24x24, raycast 4 batches
+    of sd 0.003, volpath 6 of sd 0.02, compare's counts and unlike spreads) the verdict before (Satterthwaite's
+    plug-in, each of the four tests at alpha = 0.01) failed 21 to 30 of 600 (seeds 0-3: 3.5 % to 5 %; its per-
+    pixel test alone 3 to 10 at 0.0025, its level 1.5 a group); now (DOMINANT_DOF, each test at alpha / 4:
+    FAMILY_LEVEL) 1 to 2. Asserted: now at most 12 (2 %: the binomial's 99.9 % point of 600 x 1 % is 15), before
+    at least 13. Each test's level in the verdict: alpha / 4."""
+    from rcq.analysis import stats
+
+    groups = list(_null_groups(rng, 600))
+
+    def fails(switch):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(stats, "DOMINANT_DOF", switch)
+            mp.setattr(stats, "FAMILY_LEVEL", switch)
+            out = 0
+            for a, b in groups:
+                v = stats.agreement(a, b, 0.01)[0]
+                assert v.passed == (min(v.p_pixel, v.p_sumsq, v.p_region, v.p_mean) > stats.each_test_level(0.01))
+                out += not v.passed
+            return out, stats.each_test_level(0.01)
+
+    (now, level_now), (before, level_before) = fails(True), fails(False)
+    print("false FAILs of 600: now", now, "before", before)
+    assert level_now == 0.0025 and level_before == 0.01
+    assert now <= 12, now
+    assert before >= 13, before
+
+
+def test_a_wrong_raycast_still_fails(rng):
+    """The family's level (each test at 0.0025) keeps true FAILs: a raycast 5 % dark in a quarter of the image, and
+    one 1 % dark everywhere (a global bias, as env_samples=0 leaves the sky's scattered light out), on the same
+    stacks, FAIL in each of 20 groups (the image mean and region tests, p far below 0.0025); measured on rendered
+    scenes (benchmarks/review291_false_fail.py, --quick's counts): side.xml's raycast 5 % darker in the medium
+    FAILS at p(image mean) 9.8e-7, p(regions) 4e-81; the pair scattering (albedo 0.8) with env_samples=0 at
+    1.1e-11 and 0. Without DOMINANT_DOF and FAMILY_LEVEL these FAIL too (the change costs no power here)."""
+    from rcq.analysis import stats
+
+    for a, b in _null_groups(rng, 20):
+        dark = a.copy()
+        dark[:, :12, :12] *= 0.95
+        assert not stats.agreement(dark, b, 0.01)[0].passed
+        assert not stats.agreement(a * 0.99, b, 0.01)[0].passed
+
+
 def test_compare_refuses_a_users_own_compare_csv(tmp_path):
     """review282: ``rcq compare scene.xml -o DIR`` replaced the user's own DIR/compare.csv without a word. Now
     refused before any render, naming the file, as ``rcq study`` refuses another run's results.json (the same

@@ -87,6 +87,35 @@ spread was least known. Measured on a 48x36 absorbing slab (volpath 6 x 64 spp, 
 drawn from 120 volpath and 40 raycast batches): the per-pixel test failed 17.5 % of agreeing groups
 (level 1 %), 30 % at 6 x 16 spp; with the estimated part's degrees of freedom 0.3 % and 0 %, while a
 1 % bias of the medium's pixels still fails 99 % of groups (image mean) and a 2 % one all.
+
+**The degrees of freedom in the tail** (review291). Satterthwaite's :math:`\nu` is a plug-in of the two
+estimated variances. Where one side's variance dominates in truth (volpath's 6 batches against raycast's 4:
+volpath's binomial noise, raycast's only its pixel positions), :math:`t` follows Student's t with that side's
+:math:`B - 1` degrees of freedom; but the pixels in the far tail, which the Šidák correction over thousands of
+values reads (a per-value level near 1e-6), are those whose dominant side's estimate came out small by chance,
+near the other's, where the plug-in gives up to :math:`B_a + B_b - 2`, a thinner tail than the truth's.
+review282's side.xml pixel (row 26, col 29): volpath's six batches 55, 55, 55, 55, 54, 55 of 64 samples
+unabsorbed (its variance estimate 0.017 of its expectation), raycast's 4 batches' about half of it: :math:`\nu`
+7.99, max|t| 12.85, p(pixel) 0.00269 over 2088 values, a FAIL of a correct raycast (16384 spp: 0.8063 against
+0.8054). The degrees of freedom are now at most :math:`B_k - 1` of the side :math:`k` whose estimated variance
+is the larger (:data:`DOMINANT_DOF`): exact where that side dominates in truth, fewer where the two are alike
+(conservative). Measured on normal stacks (24x24, raycast 4 batches of sd 0.003, volpath 6 of sd 0.02, 600
+groups), the per-pixel test at the level 0.0025: 10 false FAILs before (1.7 %, 7 times its level), 0 now; on
+the groups resampled from the two rendered scenes below (400 each): 1 and 0 before, 0 and 0 now. Its power
+against a raycast 5 % dark in a quarter of those stacks: 36 of 50 groups before, 7 now (the region and image
+mean tests FAIL all 50).
+
+**The verdict's level** (review291). The verdict FAILs where any of its four tests does. Each held to
+``alpha``, its false-FAIL rate is :math:`P(\min_k p_k \le \alpha) \le \sum_k P(p_k \le \alpha) \le 4\alpha`
+(Bonferroni, whatever the tests' dependence); README's 0.3 % was one test's. Now each test is held to
+``alpha / 4`` (:data:`FAMILY_LEVEL`): the verdict's rate at most ``alpha``. Resampled from 72 volpath (64 spp)
+and 24 raycast (32 spp) batches of two correct scenes (review282's two absorbing spheres side by side, and an
+absorbing sphere holding its edge grid; 48x48, 2000 groups of 6 and 4 batches each; with the degrees of
+freedom above), the tests at 1 % failed: per pixel 0 / 0, sum of t^2 0 / 0, regions 0.55 % / 0.35 %, image mean
+0.30 % / 0.05 %, the verdict 0.85 % / 0.40 %; at alpha / 4 the verdict 0.25 % / 0.10 % (before either change,
+each test at 1 %: 1.25 % / 0.70 %). On the normal stacks above 3.5 % to 5 % of groups before both changes, 0.17 %
+to 0.33 % after (600 groups, seeds 0-3). review282's 29 --quick runs had 2 FAILs (6.9 %; 95 % interval 0.8 % to
+23 %).
 """
 
 from __future__ import annotations
@@ -95,6 +124,20 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+#: (review291) Welch's degrees of freedom at most those of the side whose estimated variance is the larger (the
+#: module's docstring, "The degrees of freedom in the tail"). False: Satterthwaite's plug-in alone (before)
+DOMINANT_DOF = True
+#: (review291) The verdict's four tests (per pixel, sum of t^2, regions, image mean) at ``alpha / TESTS`` each
+#: (Bonferroni): the verdict's false-FAIL rate at most ``alpha``. False: each at ``alpha`` (before review291), the
+#: verdict's rate up to ``TESTS * alpha``
+FAMILY_LEVEL = True
+TESTS = 4
+
+
+def each_test_level(alpha: float) -> float:
+    """The level each of the verdict's tests is held to (:data:`FAMILY_LEVEL`; the module's docstring)."""
+    return alpha / TESTS if FAMILY_LEVEL else alpha
 
 
 @dataclass
@@ -122,7 +165,7 @@ class Agreement:
             f"{verdict}: p(pixel, Sidak)={self.p_pixel:.3g}, p(sum t^2)={self.p_sumsq:.3g}, "
             f"p(regions, Sidak)={self.p_region:.3g}, p(image mean)={self.p_mean:.3g}, "
             f"max|t|={self.max_abs_t:.2f} over {self.pixels} values "
-            f"(level {self.alpha})"
+            f"(level {self.alpha}" + (f": each test at {each_test_level(self.alpha):.3g})" if FAMILY_LEVEL else ")")
             + ("" if self.worst_channel < 0 else
                f"; each channel tested, worst {('RGBA'[c] if (c := self.worst_channel) < 4 else c)}"
                f" (p pixel {self.channel_p[self.worst_channel][0]:.3g}, "
@@ -143,6 +186,8 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / np.sqrt(se2)
         dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
+        if DOMINANT_DOF:  # (review291) at most the degrees of freedom of the side whose estimate is the larger
+            dof = np.minimum(dof, np.where(va >= vb, na - 1, nb - 1))
     dof = np.where(est > 0, dof, min(na, nb) - 1)
     return t, dof, diff, se2
 
@@ -302,7 +347,7 @@ def _channels(a: np.ndarray, b: np.ndarray, floor, alpha: float, mean: Agreement
     p_pixel = _sidak(p_min_all, n_all) if n_all else 1.0
     p_mean = _sidak(min(q[1] for q in per), C)
     worst = int(np.argmin([min(q) for q in per]))
-    passed = (not mismatch) and min(p_pixel, mean.p_sumsq, p_mean, mean.p_region) > alpha
+    passed = (not mismatch) and min(p_pixel, mean.p_sumsq, p_mean, mean.p_region) > each_test_level(alpha)
     verdict = Agreement(passed, p_pixel, mean.p_sumsq, p_mean, max_t, mean.pixels, alpha, mean.p_region, worst,
                         tuple(per))
     return verdict, t_imgs[worst]
@@ -353,7 +398,7 @@ def agreement(
     p_sumsq = float(_norm_sf(z))
     p_region = region_test(diff, se2, dof, use, rho)
     p_mean = _image_mean_p(a, b, floor, use)
-    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
+    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > each_test_level(alpha)
     verdict = Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha, p_region)
     return (verdict, t_img) if not colour else _channels(a_c, b_c, floor, alpha, verdict, mismatch_exact)
 
