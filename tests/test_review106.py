@@ -125,7 +125,10 @@ def test_the_agreement_test_still_gives_its_p_values():
     0.5 and 1.5, each sample variance 1/3, se^2 = 1/3/4 * 2 = 1/6, t = -1/sqrt(1/6) = -2.449 on Welch's 6
     degrees of freedom for every pixel) fail; identical stacks pass. Student's t survival at 2.449 with 6
     degrees of freedom is 0.02494 (tables), so one pixel's two-sided p is 0.0499 and 16 pixels' Sidak
-    p_pixel = 1 - (1 - 0.0499)^16 = 0.559: the sum of t^2 (p 4e-8) and the tiles' test (p 0.002) fail it."""
+    p_pixel = 1 - (1 - 0.0499)^16 = 0.559: the sum of t^2 (p 4e-8) and the tiles' test (p 0.002) fail it.
+    (review291: the per-pixel test takes at most the larger estimate's side's B - 1 = 3 degrees of freedom, the
+    sides' estimates equal here: Student's t survival at 2.449 with 3 is 0.04586, the Sidak p 1 - (1 -
+    0.09172)^16 = 0.785; the sum of t^2 and the tiles keep Welch's 6.)"""
     from rcq.analysis.stats import agreement
 
     a = np.broadcast_to(np.array([0, 0, 1, 1], float)[:, None, None], (4, 4, 4)).copy()
@@ -133,7 +136,7 @@ def test_the_agreement_test_still_gives_its_p_values():
     res, t = agreement(a, b)
     assert not res.passed
     assert np.allclose(t, -np.sqrt(6.0), atol=1e-12)
-    assert abs(res.p_pixel - (1 - (1 - 2 * 0.024944) ** 16)) < 2e-3
+    assert abs(res.p_pixel - (1 - (1 - 2 * 0.045861) ** 16)) < 2e-3
     same, _ = agreement(a, a.copy())
     assert same.passed
 

@@ -11,14 +11,17 @@ from scipy import stats
 def _welch_sumsq(a: np.ndarray, b: np.ndarray, floor: float):
     """Welch t per value of (B, N) stacks with ``floor``^2 added to each standard error squared, the
     Welch-Satterthwaite degrees of freedom of the estimated variances (the floor, a constant, brings none;
-    at least min(B) - 1), and the sum-of-t^2 test's one-sided
+    at least min(B) - 1; the per-pixel p's at most the B - 1 of the side whose estimated variance is the larger,
+    review291), and the sum-of-t^2 test's one-sided
     p-value against sum E[F(1, nu)] with Var F(1, nu) (nu at least 4.5), as the stats module states."""
     na, nb = len(a), len(b)
     va, vb = a.var(0, ddof=1) / na, b.var(0, ddof=1) / nb
     se2 = va + vb + floor**2
     t = (a.mean(0) - b.mean(0)) / np.sqrt(se2)
     nu = np.maximum((va + vb) ** 2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
-    p_min = float((2 * stats.t.sf(np.abs(t), nu)).min())
+    # (review291) the per-pixel p at most the degrees of freedom of the side whose estimate is the larger
+    nu_pixel = np.minimum(nu, np.where(va >= vb, na - 1, nb - 1))
+    p_min = float((2 * stats.t.sf(np.abs(t), nu_pixel)).min())
     nu = np.maximum(nu, 4.5)
     z = (np.sum(t**2) - np.sum(nu / (nu - 2))) / np.sqrt(np.sum(2 * nu**2 * (nu - 1) / ((nu - 2) ** 2 * (nu - 4))))
     return t, 1 - (1 - p_min) ** t.size, float(stats.norm.sf(z))
@@ -33,7 +36,8 @@ def test_the_agreement_test_skips_background_both_render_exactly(capsys):
     makes them: 4 raycast, 6 volpath; floor 1e-3) 100 volume pixels carry a bias of +-0.03 (alternating,
     so the image mean does not see it; volpath's per-batch noise 0.05) beside 900 pixels of exact
     background 0.25: before, "agree" with p(sum t^2) = 1 and p(pixel) = 0.64 over 1000 values; now those
-    900 are skipped: the 100 are tested alone, "DISAGREE" with p(sum t^2) = 1.5e-10 and p(pixel) = 0.099,
+    900 are skipped: the 100 are tested alone, "DISAGREE" with p(sum t^2) = 1.5e-10 and p(pixel) = 0.099
+    (0.278 since review291's per-pixel degrees of freedom),
     both equal to the test recomputed here on the 100 values alone."""
     from rcq.analysis.stats import agreement
 

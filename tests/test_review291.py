@@ -127,6 +127,7 @@ def test_side_by_side_pixel_reads_its_dominant_sides_degrees_of_freedom():
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(stats, "DOMINANT_DOF", switch)
             t, dof, _, _ = stats.welch_t(rc, vp, floor)
+            dof = stats.pixel_dof(rc, vp, dof)
         return float(dof), stats._sidak(float(2.0 * stats._t_sf(abs(t), dof)), 2088)
 
     dof_before, p_before = sidak(False)
@@ -134,8 +135,9 @@ def test_side_by_side_pixel_reads_its_dominant_sides_degrees_of_freedom():
     assert dof_before == pytest.approx(7.987, abs=1e-3) and p_before == pytest.approx(0.00269, abs=5e-6)
     assert dof_now == 5.0 and p_now == pytest.approx(0.1008, abs=1e-3)
     # raycast's side the larger: its 4 batches' 3
-    t, dof, _, _ = stats.welch_t(vp[:4] * 0 + rc.mean() + 10 * (rc - rc.mean()), vp, floor)
-    assert float(dof) == 3.0
+    wide = rc.mean() + 10 * (rc - rc.mean())
+    t, dof, _, _ = stats.welch_t(wide, vp, floor)
+    assert float(dof) > 3.0 and float(stats.pixel_dof(wide, vp, dof)) == 3.0
 
 
 def test_the_verdict_holds_its_level(rng):
@@ -144,7 +146,7 @@ def test_the_verdict_holds_its_level(rng):
     of sd 0.003, volpath 6 of sd 0.02, compare's counts and unlike spreads) the verdict before (Satterthwaite's
     plug-in, each of the four tests at alpha = 0.01) failed 21 to 30 of 600 (seeds 0-3: 3.5 % to 5 %; its per-
     pixel test alone 3 to 10 at 0.0025, its level 1.5 a group); now (DOMINANT_DOF, each test at alpha / 4:
-    FAMILY_LEVEL) 1 to 2. Asserted: now at most 12 (2 %: the binomial's 99.9 % point of 600 x 1 % is 15), before
+    FAMILY_LEVEL) 3 to 7. Asserted: now at most 12 (2 %: the binomial's 99.9 % point of 600 x 1 % is 15), before
     at least 13. Each test's level in the verdict: alpha / 4."""
     from rcq.analysis import stats
 
@@ -173,8 +175,8 @@ def test_a_wrong_raycast_still_fails(rng):
     one 1 % dark everywhere (a global bias, as env_samples=0 leaves the sky's scattered light out), on the same
     stacks, FAIL in each of 20 groups (the image mean and region tests, p far below 0.0025); measured on rendered
     scenes (benchmarks/review291_false_fail.py, --quick's counts): side.xml's raycast 5 % darker in the medium
-    FAILS at p(image mean) 9.8e-7, p(regions) 4e-81; the pair scattering (albedo 0.8) with env_samples=0 at
-    1.1e-11 and 0. Without DOMINANT_DOF and FAMILY_LEVEL these FAIL too (the change costs no power here)."""
+    FAILS at p(image mean) 5.5e-7, p(regions) 1e-81; the pair scattering (albedo 0.8) with env_samples=0 at
+    3.3e-13 and 0. Without DOMINANT_DOF and FAMILY_LEVEL these FAIL too (the change costs no power here)."""
     from rcq.analysis import stats
 
     for a, b in _null_groups(rng, 20):

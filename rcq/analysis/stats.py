@@ -98,8 +98,11 @@ review282's side.xml pixel (row 26, col 29): volpath's six batches 55, 55, 55, 5
 unabsorbed (its variance estimate 0.017 of its expectation), raycast's 4 batches' about half of it: :math:`\nu`
 7.99, max|t| 12.85, p(pixel) 0.00269 over 2088 values, a FAIL of a correct raycast (16384 spp: 0.8063 against
 0.8054). The degrees of freedom are now at most :math:`B_k - 1` of the side :math:`k` whose estimated variance
-is the larger (:data:`DOMINANT_DOF`): exact where that side dominates in truth, fewer where the two are alike
-(conservative). Measured on normal stacks (24x24, raycast 4 batches of sd 0.003, volpath 6 of sd 0.02, 600
+is the larger (:data:`DOMINANT_DOF`, :func:`pixel_dof`): exact where that side dominates in truth, fewer where
+the two are alike (conservative: 3 for 6 where both sides' 4 batches are alike, tests/test_review106.py). The
+per-pixel test alone takes them: the sum of t^2, the tiles and the image mean read the bulk of many pixels (or one
+mean of them), where a pixel's chance plug-in averages out, and keep Satterthwaite's.
+Measured on normal stacks (24x24, raycast 4 batches of sd 0.003, volpath 6 of sd 0.02, 600
 groups), the per-pixel test at the level 0.0025: 10 false FAILs before (1.7 %, 7 times its level), 0 now; on
 the groups resampled from the two rendered scenes below (400 each): 1 and 0 before, 0 and 0 now. Its power
 against a raycast 5 % dark in a quarter of those stacks: 36 of 50 groups before, 7 now (the region and image
@@ -108,14 +111,16 @@ mean tests FAIL all 50).
 **The verdict's level** (review291). The verdict FAILs where any of its four tests does. Each held to
 ``alpha``, its false-FAIL rate is :math:`P(\min_k p_k \le \alpha) \le \sum_k P(p_k \le \alpha) \le 4\alpha`
 (Bonferroni, whatever the tests' dependence); README's 0.3 % was one test's. Now each test is held to
-``alpha / 4`` (:data:`FAMILY_LEVEL`): the verdict's rate at most ``alpha``. Resampled from 72 volpath (64 spp)
+``alpha / 4`` (:data:`FAMILY_LEVEL`): the verdict's rate at most ``alpha`` where each test holds its level.
+Resampled from 72 volpath (64 spp)
 and 24 raycast (32 spp) batches of two correct scenes (review282's two absorbing spheres side by side, and an
-absorbing sphere holding its edge grid; 48x48, 2000 groups of 6 and 4 batches each; with the degrees of
-freedom above), the tests at 1 % failed: per pixel 0 / 0, sum of t^2 0 / 0, regions 0.55 % / 0.35 %, image mean
-0.30 % / 0.05 %, the verdict 0.85 % / 0.40 %; at alpha / 4 the verdict 0.25 % / 0.10 % (before either change,
-each test at 1 %: 1.25 % / 0.70 %). On the normal stacks above 3.5 % to 5 % of groups before both changes, 0.17 %
-to 0.33 % after (600 groups, seeds 0-3). review282's 29 --quick runs had 2 FAILs (6.9 %; 95 % interval 0.8 % to
-23 %).
+absorbing sphere holding its edge grid; 48x48, 2000 groups of 6 and 4 batches each), the tests at 1 % failed
+before: per pixel 0.20 % / 0.10 %, sum of t^2 0 / 0, regions 0.60 % / 0.45 %, image mean 0.45 % / 0.20 %, the
+verdict 1.25 % / 0.70 %; now (the per-pixel degrees of freedom above, each test at 0.0025) per pixel 0 / 0, the
+verdict 0.35 % / 0.20 %. On the normal stacks above (600 groups, seeds 0-3) the verdict failed 21 to 30 before,
+3 to 7 now (0.5 % to 1.2 %: its sum of t^2 the largest share, its normal approximation thinner in the upper
+tail than a sum of F(1, 5) terms: it holds its own level only roughly).
+review282's 29 --quick runs had 2 FAILs (6.9 %; 95 % interval 0.8 % to 23 %).
 """
 
 from __future__ import annotations
@@ -186,10 +191,21 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / np.sqrt(se2)
         dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
-        if DOMINANT_DOF:  # (review291) at most the degrees of freedom of the side whose estimate is the larger
-            dof = np.minimum(dof, np.where(va >= vb, na - 1, nb - 1))
     dof = np.where(est > 0, dof, min(na, nb) - 1)
     return t, dof, diff, se2
+
+
+def pixel_dof(a: np.ndarray, b: np.ndarray, dof: np.ndarray) -> np.ndarray:
+    """(review291) The per-pixel test's degrees of freedom: Welch's ``dof`` (:func:`welch_t`) at most the B - 1 of
+    the side whose estimated variance is the larger (:data:`DOMINANT_DOF`; the module's docstring, "The degrees of
+    freedom in the tail"). The sum of t^2, the tiles and the image mean keep Satterthwaite's: they read the bulk
+    of many pixels' t (or one mean of many pixels), where a pixel's chance plug-in averages out."""
+    if not DOMINANT_DOF:
+        return dof
+    na, nb = a.shape[0], b.shape[0]
+    va = np.asarray(a, dtype=np.float64).var(axis=0, ddof=1) / na
+    vb = np.asarray(b, dtype=np.float64).var(axis=0, ddof=1) / nb
+    return np.minimum(dof, np.where(va >= vb, na - 1, nb - 1))
 
 
 #: The region test's tilings: the image cut into n x n tiles for each n (84 tiles)
@@ -340,7 +356,7 @@ def _channels(a: np.ndarray, b: np.ndarray, floor, alpha: float, mean: Agreement
         if n == 0:
             per.append((1.0, 1.0))
             continue
-        p_min = float((2.0 * _t_sf(np.abs(t[use]), np.clip(dof[use], 1.0, 1e6))).min())
+        p_min = float((2.0 * _t_sf(np.abs(t[use]), np.clip(pixel_dof(ac, bc, dof)[use], 1.0, 1e6))).min())
         n_all, p_min_all = n_all + n, min(p_min_all, p_min)
         max_t = max(max_t, float(np.abs(t[use]).max()))
         per.append((_sidak(p_min, n), _image_mean_p(ac, bc, floor, use)))
@@ -385,7 +401,7 @@ def agreement(
         verdict = Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha, 1.0)
         return (verdict, t_img) if not colour else _channels(a_c, b_c, floor, alpha, verdict, mismatch_exact)
     tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
-    p = 2.0 * _t_sf(np.abs(tt), nu)
+    p = 2.0 * _t_sf(np.abs(tt), np.clip(pixel_dof(a, b, dof)[use], 1.0, 1e6))
     p_pixel = _sidak(float(p.min()), n)
     # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
     nu_c = np.maximum(nu, 4.5)
@@ -437,7 +453,7 @@ def floor_power(a: np.ndarray, b: np.ndarray, floor, verdict: Agreement) -> dict
     if share < POWERLESS_FLOOR_SHARE:
         return None
     n = int(use.sum())
-    nu = float(np.median(np.clip(dof[use], 1.0, 1e6)))
+    nu = float(np.median(np.clip(pixel_dof(a, b, dof)[use], 1.0, 1e6)))
     q = -float(np.expm1(np.log1p(-verdict.alpha) / n))  # Šidák's level for each of the n values
     c = -float(special.stdtrit(nu, q / 2.0))
     m = np.abs(0.5 * (a.mean(axis=0) + b.mean(axis=0)))[use]
