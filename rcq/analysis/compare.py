@@ -9,7 +9,9 @@ r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in spe
    ``volpath`` runs at ``max_depth = 2`` (exactly one scattering event in
    Mitsuba 3.9.1: ``max_depth`` counts real scatterings and non-null surface
    interactions; null-BSDF boundaries do not count), which is what the ray
-   caster models; for albedo 0 any depth gives the same image.
+   caster models; for albedo 0 any depth gives the same image of the media alone, and where raycast draws
+   surfaces (``surfaces="lit"``) volpath takes ``max_depth = 2`` at albedo 0 too: a surface's direct light
+   (emitter sample and one BSDF ray), as Mitsuba's ``direct`` (review291).
 2. **Speed against error.** The scene's ``raycast`` (its XML options) over a sweep of f and ``volpath`` over
    a sweep of spp, each timed after a warm-up render (compilation reported
    separately), each against a reference with the *same* pixel samples (the
@@ -62,7 +64,7 @@ from rcq.analysis.collisions import slab_chords
 from rcq.analysis.collisions import time_range as _time_range
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
-from rcq.analysis.stats import agreement
+from rcq.analysis.stats import agreement, floor_power
 from rcq.errors import OptionError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
@@ -1090,11 +1092,47 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
 
     if os.path.isdir(out_dir):  # a folder where a file goes: said before the renders, not after them (review104)
         io.refuse_folders(out_dir, OUTPUTS)
+        # (review291) a user's own compare.csv (or another file of compare's names) replaced without a word
+        # before; an earlier compare's output (compare_output) is replaced as ever
+        io.refuse_others_files(out_dir, "compare", OUTPUTS, compare_output)
     # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
                         progress=progress, volpath_spp=volpath_spp, allow_slow=allow_slow_volpath,
                         media_only=media_only, sensor_index=sensor)
+
+
+#: compare.csv's header: the columns :func:`_compare` writes (and :func:`compare_output` recognises)
+CSV_COLUMNS = ("method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
+               "rmse_medium", "mean_abs_medium")
+
+
+def compare_output(out_dir: str) -> bool:
+    """(review291) Whether ``out_dir``'s files of compare's names (:data:`OUTPUTS`) are an earlier compare's own:
+    its compare.json a JSON object with compare's keys (``agreement``, ``volpath_max_depth``), or where there is
+    none its compare.csv headed by :data:`CSV_COLUMNS` and no image of its names beside it (the images alone say
+    nothing of who wrote them). Anything else (a user's own compare.csv, an unreadable compare.json) is not."""
+    def path(n):
+        return os.path.join(out_dir, n)
+
+    if os.path.isfile(path("compare.json")):
+        try:
+            with open(path("compare.json"), encoding="utf-8") as fh:
+                held = json.load(fh)
+        except (OSError, ValueError, UnicodeDecodeError):
+            return False
+        if not (isinstance(held, dict) and "agreement" in held and "volpath_max_depth" in held):
+            return False
+    elif any(os.path.isfile(path(n)) for n in OUTPUTS if n.endswith(".png")):
+        return False
+    if os.path.isfile(path("compare.csv")):
+        try:
+            with open(path("compare.csv"), newline="", encoding="utf-8") as fh:
+                header = next(csv.reader(fh), None)
+        except (OSError, UnicodeDecodeError, csv.Error):
+            return False
+        return header is not None and tuple(header) == CSV_COLUMNS
+    return True
 
 
 def check_volpath_spp(volpath_spp) -> None:
@@ -1104,6 +1142,15 @@ def check_volpath_spp(volpath_spp) -> None:
     if isinstance(volpath_spp, bool) or not isinstance(volpath_spp, (int, np.integer)) or volpath_spp < 1:
         raise OptionError(f"compare: volpath_spp (--volpath-spp) must be a whole number of at least 1, volpath's "
                           f"samples per pixel in each of the agreement's batches (got {volpath_spp!r})")
+
+
+def drawn_surface(scene, drawn: bool) -> bool:
+    """(review291) Whether raycast draws a surface of ``scene`` (``drawn``: its ``surfaces="lit"``, under
+    :data:`rcq.march.surfaces.DRAW_SURFACES`; an opaque shape, :func:`rcq.volume.grid.opaque_surface`), so that
+    volpath's image depends on its ``max_depth`` although no medium scatters."""
+    from rcq.volume.grid import opaque_surface
+
+    return bool(drawn) and any(opaque_surface(sh) for sh in scene.shapes())
 
 
 def scene_max_depth(integrator) -> int | None:
@@ -1493,7 +1540,13 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"their camera rays pass by the {' and the '.join(lit_names)} inside the scattering medium, where "
             "both renderers' estimates have infinite variance; move the light out of the medium or the camera "
             "farther away (the light's pixels are then fewer)")
-    max_depth = 2 if scattering else -1
+    # (review291) max_depth 2 wherever raycast draws a surface, albedo 0 too: a camera ray's surface takes its
+    # emitter sample (depth + 1 < max_depth) and one BSDF ray (depth 1) whose emitter hit counts, and no further
+    # vertex (a second surface's emitter sample needs 2 < max_depth): Mitsuba's `direct`, which is what
+    # surfaces="lit" computes. -1 added the light between the surfaces (floorwall_cube2 --quick --res 32 FAILED
+    # at p(image mean) 5e-8, max|t| 22.75). Media alone (no drawn surface, albedo 0): any depth gives the same
+    # image, -1 kept (the line and the key as before)
+    max_depth = 2 if scattering or drawn_surface(scene, drawn) else -1
     note = max_depth_note(scene.integrator(), scattering)
     if note:
         progress(note)
@@ -1591,6 +1644,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(nothing_to_test(scene, grids, rc_t, vp_t, W * H))
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
+    power = floor_power(rc_t, vp_t, floor, verdict)  # (review291) a per-pixel test that could not have failed
     result["raycast_options"] = raycast_options or {}
     result["scene_raycast_options"] = own
     opts_text = ", ".join(f"{k}={v!r}" for k, v in probe.renderer.options.given.items())
@@ -1598,6 +1652,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     finding(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
+    if power is not None:
+        result["agreement_power"] = power
+        finding(f"NOTE: the per-pixel and region tests could hardly have failed: p(sum t^2)={verdict.p_sumsq:.3g} "
+                f"and the sample bound's floor is {100 * power['floor_share']:.0f} % of a pixel's standard error "
+                f"squared (median; a loose bound, e.g. a bright emitter), so a pixel fails only for a bias above "
+                f"about {100 * power['pixel_bias']:.3g} % of its value (median); the image mean test keeps its "
+                f"power (its floor {W * H} times smaller): it sees a bias of {100 * power['mean_bias']:.2g} % of "
+                "the image mean")
     # every medium's offsets, traced in the scene the agreement rendered with that scene's own shapes: the grids of
     # `scene` name its shapes, which a box-filter copy's rays never meet (review73: every film with Mitsuba's
     # default gaussian filter was predicted a bias of exactly 0, e.g. absorb.xml so at 16x16: 0 against -1.8e-5)
@@ -1739,8 +1801,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     tick.close()
     with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(json_safe(result), fh, indent=2, allow_nan=False)
-    cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
-            "rmse_medium", "mean_abs_medium"]
+    cols = list(CSV_COLUMNS)
     with io.atomic_path(put("compare.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)

@@ -87,6 +87,40 @@ spread was least known. Measured on a 48x36 absorbing slab (volpath 6 x 64 spp, 
 drawn from 120 volpath and 40 raycast batches): the per-pixel test failed 17.5 % of agreeing groups
 (level 1 %), 30 % at 6 x 16 spp; with the estimated part's degrees of freedom 0.3 % and 0 %, while a
 1 % bias of the medium's pixels still fails 99 % of groups (image mean) and a 2 % one all.
+
+**The degrees of freedom in the tail** (review291). Satterthwaite's :math:`\nu` is a plug-in of the two
+estimated variances. Where one side's variance dominates in truth (volpath's 6 batches against raycast's 4:
+volpath's binomial noise, raycast's only its pixel positions), :math:`t` follows Student's t with that side's
+:math:`B - 1` degrees of freedom; but the pixels in the far tail, which the Šidák correction over thousands of
+values reads (a per-value level near 1e-6), are those whose dominant side's estimate came out small by chance,
+near the other's, where the plug-in gives up to :math:`B_a + B_b - 2`, a thinner tail than the truth's.
+review282's side.xml pixel (row 26, col 29): volpath's six batches 55, 55, 55, 55, 54, 55 of 64 samples
+unabsorbed (its variance estimate 0.017 of its expectation), raycast's 4 batches' about half of it: :math:`\nu`
+7.99, max|t| 12.85, p(pixel) 0.00269 over 2088 values, a FAIL of a correct raycast (16384 spp: 0.8063 against
+0.8054). The degrees of freedom are now at most :math:`B_k - 1` of the side :math:`k` whose estimated variance
+is the larger (:data:`DOMINANT_DOF`, :func:`pixel_dof`): exact where that side dominates in truth, fewer where
+the two are alike (conservative: 3 for 6 where both sides' 4 batches are alike, tests/test_review106.py). The
+per-pixel test alone takes them: the sum of t^2, the tiles and the image mean read the bulk of many pixels (or one
+mean of them), where a pixel's chance plug-in averages out, and keep Satterthwaite's.
+Measured on normal stacks (24x24, raycast 4 batches of sd 0.003, volpath 6 of sd 0.02, 600
+groups), the per-pixel test at the level 0.0025: 10 false FAILs before (1.7 %, 7 times its level), 0 now; on
+the groups resampled from the two rendered scenes below (400 each): 1 and 0 before, 0 and 0 now. Its power
+against a raycast 5 % dark in a quarter of those stacks: 36 of 50 groups before, 7 now (the region and image
+mean tests FAIL all 50).
+
+**The verdict's level** (review291). The verdict FAILs where any of its four tests does. Each held to
+``alpha``, its false-FAIL rate is :math:`P(\min_k p_k \le \alpha) \le \sum_k P(p_k \le \alpha) \le 4\alpha`
+(Bonferroni, whatever the tests' dependence); README's 0.3 % was one test's. Now each test is held to
+``alpha / 4`` (:data:`FAMILY_LEVEL`): the verdict's rate at most ``alpha`` where each test holds its level.
+Resampled from 72 volpath (64 spp)
+and 24 raycast (32 spp) batches of two correct scenes (review282's two absorbing spheres side by side, and an
+absorbing sphere holding its edge grid; 48x48, 2000 groups of 6 and 4 batches each), the tests at 1 % failed
+before: per pixel 0.20 % / 0.10 %, sum of t^2 0 / 0, regions 0.60 % / 0.45 %, image mean 0.45 % / 0.20 %, the
+verdict 1.25 % / 0.70 %; now (the per-pixel degrees of freedom above, each test at 0.0025) per pixel 0 / 0, the
+verdict 0.35 % / 0.20 %. On the normal stacks above (600 groups, seeds 0-3) the verdict failed 21 to 30 before,
+3 to 7 now (0.5 % to 1.2 %: its sum of t^2 the largest share, its normal approximation thinner in the upper
+tail than a sum of F(1, 5) terms: it holds its own level only roughly).
+review282's 29 --quick runs had 2 FAILs (6.9 %; 95 % interval 0.8 % to 23 %).
 """
 
 from __future__ import annotations
@@ -95,6 +129,20 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+#: (review291) Welch's degrees of freedom at most those of the side whose estimated variance is the larger (the
+#: module's docstring, "The degrees of freedom in the tail"). False: Satterthwaite's plug-in alone (before)
+DOMINANT_DOF = True
+#: (review291) The verdict's four tests (per pixel, sum of t^2, regions, image mean) at ``alpha / TESTS`` each
+#: (Bonferroni): the verdict's false-FAIL rate at most ``alpha``. False: each at ``alpha`` (before review291), the
+#: verdict's rate up to ``TESTS * alpha``
+FAMILY_LEVEL = True
+TESTS = 4
+
+
+def each_test_level(alpha: float) -> float:
+    """The level each of the verdict's tests is held to (:data:`FAMILY_LEVEL`; the module's docstring)."""
+    return alpha / TESTS if FAMILY_LEVEL else alpha
 
 
 @dataclass
@@ -122,7 +170,7 @@ class Agreement:
             f"{verdict}: p(pixel, Sidak)={self.p_pixel:.3g}, p(sum t^2)={self.p_sumsq:.3g}, "
             f"p(regions, Sidak)={self.p_region:.3g}, p(image mean)={self.p_mean:.3g}, "
             f"max|t|={self.max_abs_t:.2f} over {self.pixels} values "
-            f"(level {self.alpha})"
+            f"(level {self.alpha}" + (f": each test at {each_test_level(self.alpha):.3g})" if FAMILY_LEVEL else ")")
             + ("" if self.worst_channel < 0 else
                f"; each channel tested, worst {('RGBA'[c] if (c := self.worst_channel) < 4 else c)}"
                f" (p pixel {self.channel_p[self.worst_channel][0]:.3g}, "
@@ -145,6 +193,19 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
         dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
     dof = np.where(est > 0, dof, min(na, nb) - 1)
     return t, dof, diff, se2
+
+
+def pixel_dof(a: np.ndarray, b: np.ndarray, dof: np.ndarray) -> np.ndarray:
+    """(review291) The per-pixel test's degrees of freedom: Welch's ``dof`` (:func:`welch_t`) at most the B - 1 of
+    the side whose estimated variance is the larger (:data:`DOMINANT_DOF`; the module's docstring, "The degrees of
+    freedom in the tail"). The sum of t^2, the tiles and the image mean keep Satterthwaite's: they read the bulk
+    of many pixels' t (or one mean of many pixels), where a pixel's chance plug-in averages out."""
+    if not DOMINANT_DOF:
+        return dof
+    na, nb = a.shape[0], b.shape[0]
+    va = np.asarray(a, dtype=np.float64).var(axis=0, ddof=1) / na
+    vb = np.asarray(b, dtype=np.float64).var(axis=0, ddof=1) / nb
+    return np.minimum(dof, np.where(va >= vb, na - 1, nb - 1))
 
 
 #: The region test's tilings: the image cut into n x n tiles for each n (84 tiles)
@@ -295,14 +356,14 @@ def _channels(a: np.ndarray, b: np.ndarray, floor, alpha: float, mean: Agreement
         if n == 0:
             per.append((1.0, 1.0))
             continue
-        p_min = float((2.0 * _t_sf(np.abs(t[use]), np.clip(dof[use], 1.0, 1e6))).min())
+        p_min = float((2.0 * _t_sf(np.abs(t[use]), np.clip(pixel_dof(ac, bc, dof)[use], 1.0, 1e6))).min())
         n_all, p_min_all = n_all + n, min(p_min_all, p_min)
         max_t = max(max_t, float(np.abs(t[use]).max()))
         per.append((_sidak(p_min, n), _image_mean_p(ac, bc, floor, use)))
     p_pixel = _sidak(p_min_all, n_all) if n_all else 1.0
     p_mean = _sidak(min(q[1] for q in per), C)
     worst = int(np.argmin([min(q) for q in per]))
-    passed = (not mismatch) and min(p_pixel, mean.p_sumsq, p_mean, mean.p_region) > alpha
+    passed = (not mismatch) and min(p_pixel, mean.p_sumsq, p_mean, mean.p_region) > each_test_level(alpha)
     verdict = Agreement(passed, p_pixel, mean.p_sumsq, p_mean, max_t, mean.pixels, alpha, mean.p_region, worst,
                         tuple(per))
     return verdict, t_imgs[worst]
@@ -340,7 +401,7 @@ def agreement(
         verdict = Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha, 1.0)
         return (verdict, t_img) if not colour else _channels(a_c, b_c, floor, alpha, verdict, mismatch_exact)
     tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
-    p = 2.0 * _t_sf(np.abs(tt), nu)
+    p = 2.0 * _t_sf(np.abs(tt), np.clip(pixel_dof(a, b, dof)[use], 1.0, 1e6))
     p_pixel = _sidak(float(p.min()), n)
     # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
     nu_c = np.maximum(nu, 4.5)
@@ -353,6 +414,53 @@ def agreement(
     p_sumsq = float(_norm_sf(z))
     p_region = region_test(diff, se2, dof, use, rho)
     p_mean = _image_mean_p(a, b, floor, use)
-    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
+    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > each_test_level(alpha)
     verdict = Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha, p_region)
     return (verdict, t_img) if not colour else _channels(a_c, b_c, floor, alpha, verdict, mismatch_exact)
+
+
+#: (review291) :func:`floor_power`'s thresholds: the sum of t^2 this far below its null (its p above it) and the
+#: floor this large a share of the pixels' standard errors squared (their median)
+POWERLESS_SUMSQ_P = 0.99
+POWERLESS_FLOOR_SHARE = 0.5
+
+
+def floor_power(a: np.ndarray, b: np.ndarray, floor, verdict: Agreement) -> dict | None:
+    r"""(review291) Where the per-pixel test (and the region test, whose tiles sum the same standard errors) could
+    not have failed: a dict of what it could still see, else None.
+
+    A pixel's :math:`se^2 = \hat v + f^2` holds the floor :math:`f` (one sample's step of the sample bound, loose
+    where the bound is: a bright envmap patch, review282: max|t| 1.01 over 2304 pixels, p(sum t^2) = 1). Under
+    the null, :math:`E[t^2] \approx \frac{\nu}{\nu-2}\,v/(v + f^2)`: where :math:`f^2` dominates, every
+    :math:`t^2` is small and :math:`\sum t^2` falls far below its null mean, so its p is near 1. The per-pixel
+    test fails only where :math:`|\Delta| > c\,se \ge c f`, :math:`c` the Šidák critical :math:`|t|` of the
+    pixels (level ``alpha`` over N values, at the median degrees of freedom): the smallest relative bias it can
+    see is about :math:`c\,se_i / |\bar x_i|` (its median over the tested pixels, ``pixel_bias``). Said where
+    p(sum t^2) > :data:`POWERLESS_SUMSQ_P` and the floor's median share of :math:`se^2` is at least
+    :data:`POWERLESS_FLOOR_SHARE`. The image mean's floor is :func:`image_mean_floor`, N times smaller than the
+    pixels' root-mean-square floor, under its batches' spread: the image mean keeps its power, ``mean_bias`` the
+    smallest relative bias it sees (:math:`c_m\,se_m/|\bar m|`, :math:`c_m` its two-sided critical t)."""
+    from scipy import special
+
+    if verdict.pixels == 0 or verdict.p_sumsq <= POWERLESS_SUMSQ_P:
+        return None
+    if a.ndim == 4:
+        a, b = a.mean(axis=-1), b.mean(axis=-1)
+    t, dof, diff, se2 = welch_t(a, b, floor)
+    use, _ = _exact(a, b, diff, se2)
+    f2 = np.broadcast_to(np.asarray(floor, dtype=np.float64) ** 2, se2.shape)
+    share = float(np.median(f2[use] / se2[use]))
+    if share < POWERLESS_FLOOR_SHARE:
+        return None
+    n = int(use.sum())
+    nu = float(np.median(np.clip(pixel_dof(a, b, dof)[use], 1.0, 1e6)))
+    q = -float(np.expm1(np.log1p(-verdict.alpha) / n))  # Šidák's level for each of the n values
+    c = -float(special.stdtrit(nu, q / 2.0))
+    m = np.abs(0.5 * (a.mean(axis=0) + b.mean(axis=0)))[use]
+    pixel_bias = float(np.median(c * np.sqrt(se2[use]) / np.maximum(m, 1e-30)))
+    ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
+    mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
+    _, dofm, _, se2m = welch_t(ma, mb, image_mean_floor(floor, use))
+    cm = float(-special.stdtrit(max(float(dofm), 1.0), verdict.alpha / 2.0))
+    mean_bias = float(cm * math.sqrt(float(se2m)) / max(abs(0.5 * (ma.mean() + mb.mean())), 1e-30))
+    return {"floor_share": share, "pixel_bias": pixel_bias, "mean_bias": mean_bias, "critical_t": c}
