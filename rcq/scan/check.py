@@ -15,7 +15,8 @@ million for large grids), and says, with the data's range and the TF's:
   the image is the box's surface;
 * the TF is nearly constant over the data's own range (its variation there changes no pixel by one 8-bit
   step, :func:`_flat_over`): every voxel looks alike and the image is a flat box (review292: a narrow-band scan,
-  values 1000 to 1000.31, under ``ct-bone``);
+  values 1000 to 1000.31, under ``ct-bone``), unless it is flat out to the control points enclosing that range
+  too, constant on purpose (review297: a fog, :func:`_enclosing_points`);
 * almost no voxel (under 1 %) lies between the TF's first and last control
   points, which span under 5 % of the data's range: the TF was likely
   written for other units (a TF for data scaled to [0, 1] on Hounsfield
@@ -222,6 +223,8 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
         flat = _flat_over(tf, lo, hi) if FLAT_WARNING and lo < hi else None
+        if flat is not None and FLAT_BY_DESIGN and _flat_over(tf, *_enclosing_points(tf, lo, hi)) is not None:
+            flat = None  # review297: flat out to the enclosing points too: a fog, constant on purpose
         if flat is not None:
             dc, da, bound = flat
             out.append(f"the transfer function is nearly constant over the data's range: between {lo:g} and {hi:g} "
@@ -307,6 +310,27 @@ def _flat_over(tf, lo: float, hi: float):
     dc = float((rgb.max(axis=0) - rgb.min(axis=0)).max())
     bound = dc + (s_hi - s_lo) / s_lo
     return (dc, a_hi - a_lo, bound) if bound < FLAT_STEP else None
+
+
+#: review297: :func:`tf_warnings` gives the flat-TF warning only where the TF is not also flat out to the control
+#: points enclosing the data's range (:func:`_enclosing_points`): a TF constant between its own points is constant
+#: on purpose (scenes/fog.xml's fog, 1 to 100, on a noisy density in [1, 100]; a one-point TF); False: the code
+#: before, such fogs were told to "give a preset or TF whose range spans the data's"
+FLAT_BY_DESIGN = True
+
+
+def _enclosing_points(tf, lo: float, hi: float):
+    """``(lo', hi')``: the data's range [lo, hi] widened out to the TF's nearest control points (a window's ends)
+    at or beyond it: the largest point <= lo and the smallest >= hi; a side with no such point stays (beyond its
+    points a TF holds its end values: constant by its own rule). Review292's narrow scan under ct-bone, [1000,
+    1000.31], widens to ct-bone's points [641.385, 3071], over which its opacity and colour do change: still
+    warned; a fog constant from 1 to 100 over data in [1, 100] widens to [1, 100]: flat by design."""
+    if isinstance(tf, transfer.WindowTF):
+        knots = np.array([tf.lo, tf.hi], np.float64)
+    else:
+        knots = np.asarray(tf.points[:, 0], np.float64)
+    below, above = knots[knots <= lo], knots[knots >= hi]
+    return (float(below.max()) if below.size else lo), (float(above.min()) if above.size else hi)
 
 
 def _colours_at(tf, v: np.ndarray) -> np.ndarray:
