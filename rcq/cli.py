@@ -797,13 +797,22 @@ def cmd_render(args) -> int:
         raise OptionError(f"--alpha: an alpha channel needs a .png or .exr -o (JPEG has none; got {out!r})")
     if args.alpha and "opacity" not in integrator.aov_names() and integrator not in nested_raycasts(integrator):
         # (review287) a raycast in an aov, opacity_aov=true given: its opacity is one of the aov's channels, not
-        # the fourth; before, the message below asked for the opacity_aov=true it had
+        # the fourth; before, the message below asked for the opacity_aov=true it had. review297: also without
+        # opacity_aov: the message below sent it to --raycast opacity_aov=true, which review294 refuses on a nested
+        # raycast, whose advice (set it in the scene) then met this one: a loop
         inner = nested_raycasts(integrator)
-        if inner and inner[0].options.opacity_aov:
+        if inner:
+            has = inner[0].options.opacity_aov
             raise OptionError(f"--alpha: the scene's raycast is nested in its {integrator_name(integrator)}, whose "
-                              "image holds raycast's opacity among the AOVs (channel main.opacity, or that of "
-                              "the raycast's name), not as its fourth channel, which --alpha reads: render without "
-                              "--alpha (the EXR keeps that channel) or make raycast the scene's <integrator>")
+                              "image holds raycast's opacity among the AOVs (channel main.opacity in a dict, "
+                              "NAME.opacity for a nested <integrator name=\"NAME\"> in a scene file, _arg_0.opacity "
+                              "for one without a name"
+                              + ("" if has else ", once opacity_aov=true is set on the nested raycast in the "
+                                                "scene file: <boolean name=\"opacity_aov\" value=\"true\"/>") +
+                              "), never as its fourth channel, which --alpha reads: render without --alpha (an "
+                              ".exr -o keeps that channel), or make raycast the scene's <integrator> in place of "
+                              "the aov, with opacity_aov=true, for an alpha channel (the aov's other AOVs are "
+                              "then not written)")
     if args.alpha and "opacity" not in integrator.aov_names():  # what _colour_and_opacity looks for
         raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
                           "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "

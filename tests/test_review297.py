@@ -60,3 +60,33 @@ def test_a_ramp_narrower_than_the_data_still_warns():
     d = _noise(500.0, 500.01)
     assert check._enclosing_points(tf, 500.0, float(d.max())) == (0.0, 1000.0)
     assert len(_flat(check.tf_warnings(d, tf))) == 1
+
+
+def test_alpha_on_a_nested_raycast_gives_advice_that_works(tmp_path, capsys):
+    """``rcq render s.xml --alpha`` of a raycast nested in an aov without opacity_aov (review295) said "set raycast's
+    opacity_aov=true (--raycast opacity_aov=true)"; doing that is refused (review294: the aov fixed its channels at
+    load), whose advice, opacity_aov in the scene, met review287's "render without --alpha": a loop. Now the nested
+    message comes whenever the raycast is nested: set opacity_aov in the scene file's nested raycast, and render
+    without --alpha (its opacity is the aov's channel main.opacity, not a fourth channel) or with raycast as the
+    scene's integrator. Followed here: both render, main.opacity in the first's EXR, an RGBA PNG in the second's."""
+    import mitsuba as mi
+
+    from rcq.cli import main
+    from tests.test_review294 import S_XML
+
+    scene = tmp_path / "s.xml"
+    scene.write_text(S_XML)
+    assert main(["render", str(scene), "--alpha", "-o", str(tmp_path / "a.png")]) == 2
+    err = capsys.readouterr().err
+    assert "the scene's raycast is nested in its aov" in err and "--raycast opacity_aov=true" not in err, err
+    assert '<boolean name="opacity_aov" value="true"/>' in err and "render without --alpha" in err, err
+    # the advice, followed: opacity_aov in the scene, no --alpha: the opacity in channel main.opacity
+    assert main(["render", str(scene), "-D", "opac=true", "-o", str(tmp_path / "b.exr")]) == 0
+    names = [f.name for f in mi.Bitmap(str(tmp_path / "b.exr")).struct_()]
+    assert "main.opacity" in names, names
+    # or raycast as the scene's integrator, opacity_aov=true: --alpha writes an RGBA image
+    top = S_XML.replace('<string name="aovs" value="dd.y:depth,nn:sh_normal"/>', "")
+    top = top.replace('<integrator type="aov">', "").replace("</integrator>\n    </integrator>", "</integrator>")
+    (tmp_path / "t.xml").write_text(top)
+    assert main(["render", str(tmp_path / "t.xml"), "-D", "opac=true", "--alpha", "-o", str(tmp_path / "t.png")]) == 0
+    assert mi.Bitmap(str(tmp_path / "t.png")).pixel_format() == mi.Bitmap.PixelFormat.RGBA
