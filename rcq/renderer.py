@@ -2383,7 +2383,12 @@ class VolumeRenderer:
     #: integrator): "termination", "opaque"
     _gradient_warned: frozenset = frozenset()
 
-    def warn_gradient_conventions(self, inputs: dict, final: dict | None = None) -> None:
+    #: review297: :meth:`backward` decides the termination warning of the TF points' one pass after that pass,
+    #: from its own final transmittance (a thin TF whose rays never fall to ``termination``: no warning); False:
+    #: the code before, warned before the pass, whatever its rays did
+    termination_after_one_pass = True
+
+    def warn_gradient_conventions(self, inputs: dict, final: dict | None = None, termination: bool = True) -> None:
         """Warn, once per integrator, of what a gradient asked of ``inputs`` silently leaves out (review288).
 
         *Early termination* (``termination`` > 0): a ray stops where its transmittance falls below it, and what
@@ -2391,7 +2396,9 @@ class VolumeRenderer:
         +45 % and +21 % off those at ``termination=0`` (the README's "Gradients" gives review239's 44 % to 166 %).
         Where the forward render kept the rays' final state (``final`` with ``T``: a derivative through
         ``mi.render``, forward or reverse) only a render in which some ray ended at or below the threshold warns;
-        elsewhere (the TF points' one pass, a primal marched again) every gradient with termination > 0 does, once.
+        so does the TF points' one pass, from its own final transmittance, after it (review297: with ``termination``
+        False this call leaves the warning to that later one); elsewhere (a primal marched again) every gradient
+        with termination > 0 does, once.
 
         *Opacity exactly 1* (``tf_points_alpha`` asked with a point at 1): the sample's optical depth is the
         constant ``TAU_MAX``, which transmits exactly 0, so its share of the points' gradient is 0 where the slope
@@ -2402,7 +2409,7 @@ class VolumeRenderer:
         """
         warned = set(self._gradient_warned)
         t = self.options.termination
-        if t > 0.0 and "termination" not in warned and self.options.compositing == "front_to_back":
+        if termination and t > 0.0 and "termination" not in warned and self.options.compositing == "front_to_back":
             T = None if final is None else final.get("T")
             if T is None or bool(dr.any(T <= t)):
                 warned.add("termination")
@@ -3650,9 +3657,15 @@ class VolumeRenderer:
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
-        self.warn_gradient_conventions(inputs, final)  # (review288: early termination, opacities of exactly 1)
+        # (review288: early termination, opacities of exactly 1; review297: termination decided below, after the
+        # TF points' one pass where it runs, from the pass's own transmittance)
+        defer = self.termination_after_one_pass
+        self.warn_gradient_conventions(inputs, final, termination=not defer)
         if len(self.grids(scene)) > 1 and plan is None:  # several media, each one's sigma_t.data (review167)
+            if defer:
+                self.warn_gradient_conventions(inputs, final)
             return self._media_backward(scene, ray, sampler, dL, d_opacity, inputs)
+        given_final = final
         # the rays' pieces inside the medium's shape, kept by the render of these very rays (with its state or
         # alone): marched by whatever march follows, without walking the shape again
         pieces = None if final is None else final.get("intervals")
@@ -3682,6 +3695,9 @@ class VolumeRenderer:
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         one_pass = final is None and self._tf_one_pass(plan.opts, tf_inputs, rays)
+        if defer and not one_pass:  # (a kept state's T, or none: as review288 had it)
+            self.warn_gradient_conventions(inputs, given_final)
+        one_pass_T = [None]  # (review297: the one pass's final transmittance, for the termination warning)
         # (review259) no primal march of its own: the replay first, then a walk of the depths alone (TAU_WALK)
         tau_walk = not one_pass and final is None and self._tau_walk_applies(scene, plan, inputs, tf_inputs, pieces)
         walk_sampler = None if not tau_walk or sampler is None else sampler.clone()
@@ -3824,7 +3840,8 @@ class VolumeRenderer:
                 replay.shadow_shares = (adjoint_module.attach_shadow_shares([plan.grid]) if plan.source is not None
                                         else [])
                 try:
-                    self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
+                    one_pass_T[0] = self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay,
+                                               intervals=pieces,
                                camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
                                lanes=True if one_pass or tau_walk else lanes[0], keep=replay.ended)
                 finally:
@@ -3845,6 +3862,8 @@ class VolumeRenderer:
             finally:
                 self._piece_checks = None
             plan = replay_plan
+            if defer and one_pass:
+                self.warn_gradient_conventions(inputs, {"T": one_pass_T[0][1]})
             for shares in replay.shadow_shares:  # (the last pass's: review245)
                 shares.finish()
             # (review259) the final state's share, -K d tau, by a walk of the depths alone: by cells, its padded

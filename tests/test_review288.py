@@ -171,8 +171,9 @@ def test_a_gradient_with_early_termination_warns_once_where_rays_terminate():
     and +21 % off those at termination 0, which the README documents (review239) but nothing said. Now: a
     gradient whose render's rays end at or below the threshold warns, once per integrator, naming
     ``termination=0``; the same at termination 0 does not, nor the data's gradient on a thin TF whose rays never
-    fall below 1e-3 (the render's kept final state tells); the TF points' one pass, which has no state before
-    the gradient, warns at its first; forward mode through ``mi.render`` reads the render's state too.
+    fall below 1e-3 (the render's kept final state tells), nor the TF points' one pass on it (review297: its own
+    final state, after it; before, it warned at its first); forward mode through ``mi.render`` reads the render's
+    state too.
     The bias itself is checked so that the warning has something to warn of: at 1e-3 point 4's gradient is off
     that at termination 0 by over 10 % (review281: 45 %)."""
     res = 24
@@ -185,7 +186,8 @@ def test_a_gradient_with_early_termination_warns_once_where_rays_terminate():
     assert abs(g_cut[4] - g0[4]) > 0.1 * abs(g0[4]), (g_cut[4], g0[4])
     thin = TF_POINTS.copy()
     thin[:, 4] *= 1e-4
-    for key, warns in ((DATA, False), (KA, True)):  # the data's replay has the render's state; the TF's one pass none
+    # the data's replay has the render's state; the TF's one pass its own, after it (review297: warned before it)
+    for key, warns in ((DATA, False), (KA, False)):
         scene = _tf_scene(thin, res=res)
         p = mi.traverse(scene)
         dr.enable_grad(p[key])

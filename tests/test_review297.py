@@ -1,6 +1,5 @@
 """review297: review295's findings 2-4 (a false flat-TF warning on a fog, ...)."""
 import numpy as np
-import pytest
 
 from rcq.optics import transfer
 from rcq.scan import check
@@ -90,3 +89,32 @@ def test_alpha_on_a_nested_raycast_gives_advice_that_works(tmp_path, capsys):
     (tmp_path / "t.xml").write_text(top)
     assert main(["render", str(tmp_path / "t.xml"), "-D", "opac=true", "--alpha", "-o", str(tmp_path / "t.png")]) == 0
     assert mi.Bitmap(str(tmp_path / "t.png")).pixel_format() == mi.Bitmap.PixelFormat.RGBA
+
+
+def test_the_tf_points_one_pass_warns_of_termination_only_where_a_ray_terminates(monkeypatch):
+    """review288's termination warning came before the TF points' one pass (no render state of its own), so a
+    thin TF (review281's opacities x 1e-4: no ray's transmittance nears termination's 1e-3, each ray's optical
+    depth under 1e-4 per voxel over at most ~60 voxels) warned that rays stop where none did (review295). Now the
+    one pass's own final transmittance decides, after it: thin, no warning; review281's TF (the bone's opacity
+    0.9) still warns, once. Before (switch off): the thin TF warned."""
+    import mitsuba as mi
+
+    from rcq.renderer import VolumeRenderer
+    from tests.test_review288 import TF_POINTS, _alpha_gradient, _tf_scene, _weights
+
+    res = 16
+    W = _weights(res)
+    thin = TF_POINTS.copy()
+    thin[:, 4] *= 1e-4
+    cut = "a gradient with termination=0.001"
+    _, said = _alpha_gradient(_tf_scene(thin, res=res), W)
+    assert not any(cut in m for m in said), said
+    _, said = _alpha_gradient(_tf_scene(res=res), W)
+    assert sum(cut in m for m in said) == 1, said
+    # the pass's own transmittance, checked: the thin TF's image transmits nearly all (opacity AOV 1 - T tiny)
+    scene = _tf_scene(thin, res=res, opacity_aov=True)
+    img = np.array(mi.render(scene, seed=0))
+    assert float(img[..., -1].max()) < 0.1, float(img[..., -1].max())
+    monkeypatch.setattr(VolumeRenderer, "termination_after_one_pass", False)
+    _, said = _alpha_gradient(_tf_scene(thin, res=res), W)
+    assert any(cut in m for m in said), said
