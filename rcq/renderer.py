@@ -3303,7 +3303,7 @@ class VolumeRenderer:
         (:func:`rcq.march.surfaces.camera_surfaces`), or None: none, or the option ``surfaces="none"``."""
         if self.options.surfaces == "none":
             return None
-        return camera_surfaces(scene)
+        return camera_surfaces(scene, self.options.hide_emitters)
 
     @staticmethod
     def _surfaces_gradient_message(surf) -> str:

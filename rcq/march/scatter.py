@@ -633,7 +633,8 @@ PRELIMINARY_VISIBILITY = True
 #: shadow ray asks (an occlusion query; no walk through the media's boundaries, which it does not hold); False: the
 #: walk through the whole scene, a surface at a time (:func:`shadow_visibility`)
 OCCLUDER_SCENE = True
-#: :func:`_occluder_scene`'s last scene: the shapes' geometry keys, their held variables and that scene
+#: :func:`_occluder_scene`'s last scene of each slot ("last"; review296: "camera", the surfaces the camera rays meet
+#: with ``hide_emitters``): the shapes' geometry keys, their held variables and that scene
 _OCCLUDER_SCENES: dict[str, tuple] = {}
 
 
@@ -647,18 +648,18 @@ class Occluders:
     alone: object = None
 
 
-def _occluder_scene(shapes):
+def _occluder_scene(shapes, slot: str = "last"):
     """A scene of ``shapes`` alone (the objects themselves, not copies), kept while their geometry is unchanged
     (:func:`rcq.volume.grid._shape_geometry`: a ``params.update`` of a shape's ``to_world`` or vertices makes
     another), so that a render a frame asks for it once. None where one is an ``instance`` (the walk reads its
     shapes' BSDFs; review268: Mitsuba gives an instance a default diffuse, and ``load_dict`` of an instance
-    without its shapegroup raised "Couldn't find key")."""
+    without its shapegroup raised "Couldn't find key"). ``slot``: the cache it is kept in (one scene each)."""
     from rcq.volume.grid import _shape_geometry
 
     if any(sh.bsdf() is None or sh.class_name() == "Instance" for sh in shapes):
         return None
     keys, held = zip(*(_shape_geometry(sh) for sh in shapes), strict=True)
-    last = _OCCLUDER_SCENES.get("last")
+    last = _OCCLUDER_SCENES.get(slot)
     if last is not None and last[0] == keys:
         return last[2]
     ids = [sh.id() for sh in shapes]
@@ -667,7 +668,7 @@ def _occluder_scene(shapes):
     finally:  # (load_dict names each object by its key: the scene's keys kept, whether it loaded or raised)
         for sh, name in zip(shapes, ids, strict=True):
             sh.set_id(name)
-    _OCCLUDER_SCENES["last"] = (keys, held, alone)
+    _OCCLUDER_SCENES[slot] = (keys, held, alone)
     return alone
 
 

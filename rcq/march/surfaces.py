@@ -44,17 +44,28 @@ import mitsuba as mi
 #: (review272) camera rays stop at the scene's first opaque surface and draw its direct light (this module);
 #: False: surfaces are not drawn and do not block the volume, the environment seen through them (the code before)
 DRAW_SURFACES = True
+#: (review296) with ``hide_emitters`` the camera rays pass every area emitter's shape and meet what lies behind it,
+#: as volpath's first segment does (``volpath.cpp``: at ``depth == 0`` with ``m_hide_emitters`` a surface interaction
+#: whose shape has an emitter is replaced by ``skip_area_emitters``' next one; shadow rays still stop at the lamp:
+#: ``sample_emitter``'s walk multiplies ``eval_null_transmission``, 0 for its non-null BSDF); False: the camera rays
+#: stop at the lamp and only its own radiance is left out (the code before: alpha 1 where nothing is behind it)
+SKIP_HIDDEN_EMITTERS = True
 
 
 @dataclass(frozen=True)
 class Surfaces:
     """The scene's opaque surfaces the camera rays stop at. ``scene``: the whole scene; ``alone``: a scene of
     those surfaces alone (:func:`rcq.march.scatter._occluder_scene`), or None (the walk through ``scene``);
-    ``names``: their labels."""
+    ``names``: their labels. ``skip_emitters`` (review296, :data:`SKIP_HIDDEN_EMITTERS`): the camera rays pass the
+    area emitters' shapes (``hide_emitters``); ``seen``: then the scene of the other surfaces alone that the camera
+    rays search where ``alone`` is not None (None: every surface emits, the camera rays meet none). Shadow rays
+    read ``alone`` or ``scene``, the lamps among them."""
 
     scene: object
     names: tuple
     alone: object = None
+    skip_emitters: bool = False
+    seen: object = None
 
 
 def opaque(bsdf) -> bool:
@@ -64,9 +75,10 @@ def opaque(bsdf) -> bool:
     return bsdf is None or not int(bsdf.flags()) & int(mi.BSDFFlags.Null | mi.BSDFFlags.Transmission)
 
 
-def camera_surfaces(scene) -> Surfaces | None:
+def camera_surfaces(scene, hide_emitters: bool = False) -> Surfaces | None:
     """The scene's opaque surfaces (:func:`opaque`), or None where there are none or :data:`DRAW_SURFACES` is
-    off (then the camera rays' march is the one before: the same kernel)."""
+    off (then the camera rays' march is the one before: the same kernel). ``hide_emitters`` (review296): the camera
+    rays pass the area emitters' shapes (:data:`SKIP_HIDDEN_EMITTERS`); a scene without one is as before."""
     from rcq.march.scatter import _occluder_scene
 
     if not DRAW_SURFACES or scene is None:
@@ -77,7 +89,13 @@ def camera_surfaces(scene) -> Surfaces | None:
     if not shapes:
         return None
     names = tuple(f"{sh.id()!r} ({sh.class_name()})" if sh.id() else sh.class_name() for sh in shapes)
-    return Surfaces(scene, names, _occluder_scene(shapes))
+    alone = _occluder_scene(shapes)
+    lamps = [sh.emitter() is not None for sh in shapes]
+    if not (hide_emitters and SKIP_HIDDEN_EMITTERS and any(lamps)):
+        return Surfaces(scene, names, alone)
+    unlit = [sh for sh, lamp in zip(shapes, lamps, strict=True) if not lamp]
+    seen = _occluder_scene(unlit, slot="camera") if alone is not None and unlit else None
+    return Surfaces(scene, names, alone, skip_emitters=True, seen=seen)
 
 
 def first_surface(surf: Surfaces, ray, active):
@@ -88,19 +106,23 @@ def first_surface(surf: Surfaces, ray, active):
     active = mi.Bool(active)
     if surf.alone is not None:
         far = mi.Float(ray.maxt)
-        si = surf.alone.ray_intersect(mi.Ray3f(ray.o, ray.d), active)
+        own = surf.seen if surf.skip_emitters and surf.seen is not None else surf.alone
+        si = own.ray_intersect(mi.Ray3f(ray.o, ray.d), active)
         hit = active & si.is_valid()
+        if surf.skip_emitters and surf.seen is None:  # (review296) every surface emits, all passed: none met
+            hit &= False
         beyond = hit & (si.t >= far)  # (past a far_clip: seen where any surface comes before the clip)
         probe = surf.scene.ray_intersect(mi.Ray3f(ray.o, ray.d, far), beyond)
         hit &= ~beyond | probe.is_valid()
         return si, hit
-    return _walk_first(surf.scene, ray, active)
+    return _walk_first(surf.scene, ray, active, surf.skip_emitters)
 
 
 @dr.syntax
-def _walk_first(scene, ray, active):
+def _walk_first(scene, ray, active, skip_emitters=False):
     """:func:`first_surface` by volpath's walk through the whole scene (an ``instance`` among the surfaces): each
-    null surface met spawns the next ray (Mitsuba's ``spawn_ray``), the first with the camera ray's ``maxt``."""
+    null surface met spawns the next ray (Mitsuba's ``spawn_ray``), the first with the camera ray's ``maxt``;
+    ``skip_emitters`` (review296): an area emitter's shape is walked through as a null one is."""
     walked = mi.Float(0.0)
     r = mi.Ray3f(ray.o, ray.d, ray.maxt)
     live = mi.Bool(active)
@@ -109,6 +131,8 @@ def _walk_first(scene, ray, active):
         si = scene.ray_intersect(r, live)
         met = live & si.is_valid()
         stops = met & ~mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        if skip_emitters:
+            stops &= si.shape.emitter() == None  # noqa: E711 (a pointer array's test)
         hit |= stops
         live = met & ~stops
         walked = dr.select(live, walked + si.t, walked)
