@@ -122,3 +122,32 @@ def test_walk_passes_the_lamp_as_the_scene_alone_does():
     # (the wall at z = -1.5; the walk sums its spawned rays' t, each origin offset past the surface passed)
     stopped, hs = surfaces.first_surface(surfaces.Surfaces(sc, surf.names, None), ray, True)
     assert hs.numpy().all() and np.allclose(stopped.t.numpy(), 2.0)  # (without skipping: the lamp at z = 2)
+
+
+def test_compare_passes_with_hide_emitters(skip, tmp_path):
+    """review295's scene (test_review283's floor and point light, a ball of fog, the lamp between them and the
+    camera) under ``rcq.analysis.compare --quick`` with hide_emitters=true: PASS, max |t| 5.84 (as with
+    hide_emitters=false: 5.8); main's code FAIL, max |t| 24.4."""
+    from rcq.analysis import compare
+    from tests import test_review283 as t
+
+    med = ('<medium type="homogeneous" id="fog"><float name="sigma_t" value="1.0"/>'
+           '<rgb name="albedo" value="0.5"/></medium>')
+    ball = '<shape type="sphere" id="ball"><bsdf type="null"/><ref id="fog" name="interior"/></shape>'
+    lamp = ('<shape type="rectangle" id="lamp"><transform name="to_world"><scale value="0.35"/>'
+            '<translate x="0.3" y="-0.6" z="1.8"/></transform>'
+            '<emitter type="area"><rgb name="radiance" value="3"/></emitter></shape>')
+    x = t._XML.replace('<integrator type="raycast"/>',
+                       '<integrator type="raycast"><boolean name="hide_emitters" value="true"/></integrator>')
+    p = tmp_path / "lamp.xml"
+    p.write_text(x.format(media=med, shapes=ball + lamp, light=t._LIGHTS["point"]))
+
+    def agreement(name):
+        return compare.run_compare(str(p), str(tmp_path / name), res=16, quick=True,
+                                   progress=lambda s: None)["agreement"]
+
+    a = agreement("fixed")
+    assert a["passed"] and a["max_abs_t"] < 10.0
+    skip(False)
+    b = agreement("main")
+    assert not b["passed"] and b["max_abs_t"] > 15.0
