@@ -48,7 +48,10 @@ DRAW_SURFACES = True
 #: as volpath's first segment does (``volpath.cpp``: at ``depth == 0`` with ``m_hide_emitters`` a surface interaction
 #: whose shape has an emitter is replaced by ``skip_area_emitters``' next one; shadow rays still stop at the lamp:
 #: ``sample_emitter``'s walk multiplies ``eval_null_transmission``, 0 for its non-null BSDF); False: the camera rays
-#: stop at the lamp and only its own radiance is left out (the code before: alpha 1 where nothing is behind it)
+#: stop at the lamp and only its own radiance is left out (the code before: alpha 1 where nothing is behind it).
+#: Not matched: a lamp inside a medium. volpath's skip jumps to the next surface without marching the medium between
+#: (and its alpha there is 1.0); rcq's march goes on through it (review296, a lamp at a fog ball's centre, the
+#: centre 2 x 2 pixels: alpha 0.863 against volpath's 1.0, RGB 0.0787 against 0.0728)
 SKIP_HIDDEN_EMITTERS = True
 
 
