@@ -2415,7 +2415,9 @@ class VolumeRenderer:
         t = self.options.termination
         if termination and t > 0.0 and "termination" not in warned and self.options.compositing == "front_to_back":
             T = None if final is None else final.get("T")
-            if T is None or bool(dr.any(T <= t)):
+            # (read on the host: dr.any would launch a reduction kernel over the rays, one more a gradient until a
+            # ray terminates: test_review143 counts them)
+            if T is None or bool(np.any(np.asarray(T) <= t)):
                 warned.add("termination")
                 warnings.warn(
                     f"raycast: a gradient with termination={t:g}: rays stop where their transmittance falls below "

@@ -155,7 +155,9 @@ def test_a_forward_derivative_after_the_film_was_resized_is_refused_naming_the_c
     msg = str(err)
     assert "the image's derivative is 12 x 16 x 3" in msg and "the film now renders 6 x 8 x 3" in msg, msg
     assert "dr.forward_to on that image" in msg, msg
-    assert not [w for w in said if "raycast" in str(w.message)], [str(w.message) for w in said]
+    # (review288's once-per-integrator warning of early termination's effect on gradients is not the sensor's)
+    assert not [w for w in said if "raycast" in str(w.message) and "termination=" not in str(w.message)], \
+        [str(w.message) for w in said]
 
 
 def test_a_backward_pass_after_the_film_was_resized_names_mi_render_with_primal_rays_off():

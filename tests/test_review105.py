@@ -456,9 +456,17 @@ def test_environment_single_scattering_differentiates_an_independent_image():
     assert e_f > 10 * TOL_FD  # the estimator the README describes, seen (were it the image's own, this fails)
 
 
-def test_an_empty_voxel_gets_the_clamped_sides_derivative_with_and_without_skipping():
-    """Physical mode, an 8^3 block of zeros beside a full one: its voxels' gradient is 0 (the README's clamped
-    side), with skipping on and off alike, while the non-empty voxels' gradients agree to 1e-6."""
+@pytest.mark.parametrize("from_above", [True, False])
+def test_an_empty_voxel_gets_the_clamped_sides_derivative_with_and_without_skipping(monkeypatch, from_above):
+    """Physical mode, an 8^3 block of zeros beside a full one, skipping on and off alike. Since review289
+    (``rcq.optics.clamp.DENSITY_SLOPE_AT_ZERO``) a datum of exactly 0 takes its derivative from above, as
+    prbvolpath's does: every voxel a ray crosses has a nonzero gradient, and skipping leaves no zero block out of
+    a data gradient, so both agree to 1e-6 everywhere. With the switch off (the code before) the empty voxels'
+    gradient is 0 (the clamped side), voxel 7 apart (it neighbours the full block: its samples there have
+    extinction), again with skipping on and off alike."""
+    from rcq.optics import clamp
+
+    monkeypatch.setattr(clamp, "DENSITY_SLOPE_AT_ZERO", from_above)
     grads = []
     for skip in (True, False):
         scene = _scene({"empty_space_skipping": skip}, data=BLOCKS)
@@ -469,10 +477,13 @@ def test_an_empty_voxel_gets_the_clamped_sides_derivative_with_and_without_skipp
         dr.backward(dr.sum(mi.render(scene, params, seed=1), axis=None))
         grads.append(np.array(dr.grad(params[key]), dtype=np.float64)[..., 0])
     for g in grads:
-        assert np.all(g[:, :, :7] == 0.0)  # (voxel 7 neighbours the full block: its samples there have extinction)
+        if from_above:
+            assert np.count_nonzero(g[:, :, :7]) > 0.5 * g[:, :, :7].size  # (the rays cross most of the block)
+        else:
+            assert np.all(g[:, :, :7] == 0.0)
     full = grads[1][:, :, 8:]
     assert np.abs(full).max() > 0.0
-    assert np.abs(grads[0] - grads[1]).max() <= 1e-6 * np.abs(full).max()
+    assert np.abs(grads[0] - grads[1]).max() <= 1e-6 * np.abs(grads[1]).max()
 
 
 def test_two_views_in_one_loss_sum_their_gradients():

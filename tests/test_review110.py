@@ -372,7 +372,9 @@ def test_tf_warnings_of_the_bundled_scenes():
 def test_tf_warnings_look_up_one_slab_where_the_tf_shows_the_data(monkeypatch):
     """What the check cost: a 64^3 grid (262144 voxels) and a TF that shows it. Before, the opacities of every
     voxel and of the faces: 262144 + 24576 + 2 values. Now the first slab of 16 z-slices (65536 values) has
-    opacity, so the rest is not looked up: 65536 + 24576 + 2 (the faces, the TF's two end values)."""
+    opacity, so the rest is not looked up: 65536 + 24576 + 2 (the faces, the TF's two end values), and since
+    review292's flat-TF check 2 more (the TF at the data's least and greatest values: this TF has no point
+    strictly inside the data's range [0, 1])."""
     from rcq.optics import transfer
     from rcq.scan.check import tf_warnings
 
@@ -382,7 +384,7 @@ def test_tf_warnings_look_up_one_slab_where_the_tf_shows_the_data(monkeypatch):
     data = np.linspace(0, 1, 64 ** 3, dtype=np.float32).reshape(64, 64, 64)
     tf = transfer.LinearTF(np.array([[0, 1, 1, 1, 0.1], [1, 1, 1, 1, 0.5]]))
     assert tf_warnings(data, tf) == []
-    assert sum(counted) == 65536 + 6 * 64 * 64 + 2, counted
+    assert sum(counted) == 65536 + 6 * 64 * 64 + 2 + 2, counted
 
 
 # (3) `rcq compare`'s agreement test imported scipy.stats (1.1 s of `rcq compare absorb --quick`, review106) for
@@ -449,6 +451,10 @@ def test_agreement_does_not_import_scipy_stats(tmp_path):
     from rcq.analysis.stats import welch_t
 
     tt, dof, _, _ = welch_t(a, b, 1e-4)
+    # review291: the per-pixel test's dof at most B - 1 of the side whose estimated variance of the mean is the
+    # larger (written out here, not rcq's pixel_dof: 6 - 1 or 8 - 1 batches)
+    va, vb = a.var(axis=0, ddof=1) / a.shape[0], b.var(axis=0, ddof=1) / b.shape[0]
+    dof = np.minimum(dof, np.where(va >= vb, a.shape[0] - 1, b.shape[0] - 1))
     use = t != 0
     p_min = float((2.0 * stats.t.sf(np.abs(tt[use]), np.clip(dof[use], 1.0, 1e6))).min())
     assert res.p_pixel == float(-np.expm1(int(use.sum()) * np.log1p(-p_min)))

@@ -93,10 +93,14 @@ def test_second_sensor_crop_window_gaussian_three_derivatives_agree(physical, ke
         reverse = np.array(dr.grad(params[key])).ravel()
         dr.disable_grad(params[key])
         params.update()
-        i = int(np.argmax(np.abs(reverse)))
-        assert reverse[i] != 0.0
-
         h = 1e-2 if key == DATA else 1e-3
+        # the largest gradient where a central difference is the derivative: a datum of exactly 0 takes its
+        # derivative from above since review289 (the density's clamp max(v, 0) has a kink there, and a central
+        # difference across it averages the slope above with 0: voxel 223 of the ball's zero shell read -0.286
+        # reverse against -0.182 central), so the data's voxels within h of 0 are left to test_review289
+        smooth = np.ones(reverse.size, bool) if key != DATA else base.ravel() > h
+        i = int(np.argmax(np.where(smooth, np.abs(reverse), 0.0)))
+        assert reverse[i] != 0.0
 
         def render_loss(delta):
             moved = base.ravel().copy()

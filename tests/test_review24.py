@@ -287,13 +287,14 @@ def test_sweep_of_raycast_options_on_a_volpath_scene_says_what_to_write(tmp_path
     """A user's scene with ``<integrator type="volpath">``: ``rcq sweep slab.xml --param
     samples_per_voxel=1,4 --spp 4``. Before: "sweep: ['samples_per_voxel'] are raycast options but the
     scene's integrator is not raycast", naming neither the integrator nor a fix. Now it names it
-    (VolumetricPathIntegrator) and says what to add: since review68, ``--integrator raycast`` (raycast in
-    place of the scene's integrator, no XML to edit); exit 2, nothing written."""
+    (VolumetricPathIntegrator; since review287 by its XML name, volpath) and says what to add: since review68,
+    ``--integrator raycast`` (raycast in place of the scene's integrator, no XML to edit); exit 2, nothing
+    written."""
     out = tmp_path / "sw"
     assert cli.main(["sweep", _slab(tmp_path), "--param", "samples_per_voxel=1,4", "-o", str(out),
                      "--spp", "4", "-q"]) == 2
     err = capsys.readouterr().err
-    assert "(VolumetricPathIntegrator)" in err and "add --integrator raycast" in err, err
+    assert "(volpath)" in err and "add --integrator raycast" in err, err
     assert not out.exists()
 
 

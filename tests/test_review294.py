@@ -105,7 +105,8 @@ def _run(tmp_path, args):
     if not (tmp_path / "s.xml").exists():
         (tmp_path / "s.xml").write_text(S_XML)
     (tmp_path / "run.py").write_text(SCRIPT)
-    env = dict(os.environ, PYTHONPATH=_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=_ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               RCQ_TEST_DIR=os.path.dirname(os.path.abspath(__file__)))
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path, env=env,
                           timeout=600)
 
@@ -140,7 +141,9 @@ def test_a_grid_without_lights_under_an_aov_is_refused_too(tmp_path):
         import numpy as np
         import rcq
         from rcq.io.scene import nested_raycasts
-        from tests.conftest import grid_scene
+        import os, sys
+        sys.path.append(os.environ["RCQ_TEST_DIR"])  # (tests/ itself: under `bash run.sh test` rcq is the wheel's)
+        from conftest import grid_scene
         integrator = {"type": "aov", "aovs": "dd.y:depth", "main": {"type": "raycast"}}
         scene = mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5, np.float32), integrator=integrator))
         nested_raycasts(scene.integrator())[0].set_options(opacity_aov=True)

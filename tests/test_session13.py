@@ -43,7 +43,8 @@ def test_the_contact_sheet_is_one_picture_whose_cells_hold_the_images_and_their_
         result.records.append({"config": {"f": f, "order": o}, "seconds": 0.5})
         images[(f, o)] = np.broadcast_to(np.float32(c), (5, 7, 3)).copy()
     plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
-    assert len(drawn["axes"]) == 1 and "|diff| (1/255)" in drawn["texts"]  # one colour bar, not one a panel
+    # one colour bar, not one a panel; its label says the scale and units since review287 (plots.SCALE_LABELLED)
+    assert len(drawn["axes"]) == 1 and plots.diff_scale_label(8) in drawn["texts"]
     assert drawn["overflow"] == []
     sheet = np.round(mpimg.imread(tmp_path / "sheet.png")[..., :3] * 255).astype(int)
     H, W = sheet.shape[:2]
