@@ -323,7 +323,9 @@ def test_sweep_of_an_xyz_film_keeps_x_y_z_and_measures_in_srgb(tmp_path, capsys)
     def rgb(name):
         with OpenEXR.File(str(out / f"{name}.exr")) as f:
             ch = f.channels()
-            assert sorted(ch) == ["X", "Y", "Z"], sorted(ch)
+            # (the reference keeps its opacity beside them since review287: the sweep's medium pixels are read
+            # from it on a resume, sweep.REFERENCE_SEEN)
+            assert sorted(ch) == ["X", "Y", "Z"] + (["opacity"] if name == "reference" else []), sorted(ch)
             xyz = np.stack([np.asarray(ch[c].pixels, np.float64) for c in "XYZ"], axis=-1)
         return xyz @ images.XYZ_TO_SRGB.T
 
