@@ -1280,6 +1280,11 @@ def render_film_direct(integrator, scene, sensor, seed, spp: int, develop: bool 
 #: the splat differentiated by AD always (the code before)
 SPLAT_ADJOINT_DIRECT = True
 
+#: (review288's opacity-1 warning) the TF points' opacities are read for it at an integrator's first gradient and
+#: every this many after (each read waits for the render's kernels: read at every gradient, the MNI pre-integrated
+#: TF's gradient took 1.09-1.11 times as long)
+OPAQUE_CHECK_EVERY = 16
+
 
 def splat_adjoint_direct(film, spp: int, weight, grad_in, n_aovs: int):
     """``dL`` (``mi.Color3f``, a ray's adjoint radiance) from the image's adjoint ``grad_in`` where
@@ -2383,8 +2388,8 @@ class VolumeRenderer:
                     out[PHASE_G_KEY] = params[PHASE_G_KEY]
         return out
 
-    #: (review288) the gradients' silent conventions already warned of by this renderer (one warning each per
-    #: integrator): "termination", "opaque"
+    #: (review288) the gradients' silent conventions already warned of (termination: decided) by this renderer
+    #: (one warning each per integrator): "termination", "opaque"
     _gradient_warned: frozenset = frozenset()
 
     #: review297: :meth:`backward` decides the termination warning of the TF points' one pass after that pass,
@@ -2417,8 +2422,10 @@ class VolumeRenderer:
             T = None if final is None else final.get("T")
             # (read on the host: dr.any would launch a reduction kernel over the rays, one more a gradient until a
             # ray terminates: test_review143 counts them)
+            # decided at the integrator's first gradient (a host read waits for the render's kernels: each
+            # gradient's read cost it ~10 %, 1.09-1.11 of none on the MNI pre-integrated TF's, the lead's A/B)
+            warned.add("termination")
             if T is None or bool(np.any(np.asarray(T) <= t)):
-                warned.add("termination")
                 warnings.warn(
                     f"raycast: a gradient with termination={t:g}: rays stop where their transmittance falls below "
                     "it and what lies behind the cut has no gradient, so parameters seen mostly there (a CT's bone "
@@ -2428,7 +2435,10 @@ class VolumeRenderer:
                     "time; more where rays turn opaque early; this warning comes once per integrator)",
                     stacklevel=caller_stacklevel())
         alpha = inputs.get("tf_points_alpha")
-        if alpha is not None and "opaque" not in warned:
+        self._gradient_checks = getattr(self, "_gradient_checks", 0) + 1
+        # (the opacities read at the first gradient and every OPAQUE_CHECK_EVERY-th after it: a fit's points may
+        # reach 1 later, and each read waits for the render's kernels, as above)
+        if alpha is not None and "opaque" not in warned and (self._gradient_checks - 1) % OPAQUE_CHECK_EVERY == 0:
             a = np.asarray(dr.detach(alpha), dtype=np.float32).ravel()
             ones = np.flatnonzero(a >= 1.0)
             if ones.size:
