@@ -26,10 +26,16 @@ not take adds nothing, as Dr.Jit's zero adjoint times an infinite partial is 0) 
 - **Float32**: the same pieces in float32 against the float64 AD: the hand pass no further than the float32 AD
   (its quantiles no larger than the AD's at a rank 4 standard errors higher, its largest within 1 % and 8 ulps).
 - **tf_adjoint** with the switch on against off (review185's six cases and a 64-point one, both methods): within
-  :math:`2^{-20}` of the largest component: each piece's two derivatives are float32 sums of the same terms in
+  :math:`2^{-18}` of the largest component: each piece's two derivatives are float32 sums of the same terms in
   another order (a few roundings of the terms, which a random sign makes cancel in the float64 sums); measured
   up to 2.4e-7 (4 float32 ulps of the largest), and up to 1.3e-6 at a point of opacity exactly 1, where
   the condition 1/(1 - alpha) of the pieces next to it amplifies each rounding (allowed 2^-14 there).
+  The bound was :math:`2^{-20}` (16 ulps of the largest) until CI's machine measured 1.13e-6 on case 0 (no
+  opacity of 1; session 31): which roundings the two orders meet is the machine's (its vector width, the
+  LLVM code that fuses them), and on this one 2000 seeds of case 0 reached 7.8e-7, 900 of every case 1.10e-6 (a
+  point of opacity 0 next to one of 1). Now :math:`2^{-18}` (64 ulps, 3.8e-6): 3.4 times the largest seen, still
+  under the 1e-5 within which Dr.Jit's own AD agrees with itself across the three table adjoints
+  (test_review185), and 240 times below the smallest deliberate break below (9e-4).
 - **Against the float64 twin**: review159's central differences with a 64-point TF (f = 1, table 32), the switch
   on, every colour and opacity within review159's TOL of max|fd|.
 
@@ -194,7 +200,7 @@ def _tf64(rng, hard=True):
 @pytest.mark.parametrize("method", ["shared", "reverse"])
 @pytest.mark.parametrize("case", list(range(6)) + ["K64"])
 def test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad(rng, monkeypatch, method, case):
-    """tf_adjoint given the table (the fused walk), HAND_REVERSE on against off: within 2^-20 of the largest
+    """tf_adjoint given the table (the fused walk), HAND_REVERSE on against off: within 2^-18 of the largest
     component (module docstring), on review185's six cases and a 64-point TF (table 48, step 1.3); at a point of
     opacity exactly 1 (review185: its derivative integrates 1/(1 - alpha) up to the point, each rounding amplified
     by that condition) finite and within 2^-14 (measured up to 1.3e-6; elsewhere 2.4e-7); the colours' share does not
@@ -222,7 +228,7 @@ def test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad(rng, monkeypatch,
     diff = np.abs(after[1] - before[1])[~one].max() / big
     at_one = np.abs(after[1] - before[1])[one].max() / big if one.any() else 0.0
     print(f"case {case} {method}: opacities {diff:.2e} of the largest, at an opacity of 1 {at_one:.2e}")
-    assert diff <= 2.0 ** -20
+    assert diff <= 2.0 ** -18  # (module docstring: 2^-20 until CI's 1.13e-6)
     assert np.isfinite(after[1]).all() and at_one <= 2.0 ** -14
     assert np.abs(after[0] - before[0]).max() <= 1e-12 * big
     assert not np.array_equal(after[1], before[1])  # (the switch took the other pass)
