@@ -8,7 +8,12 @@ forward render.
 The scene: a 32^3 gridvolume (a ball of density 2 with noise) in a cube, albedo 0.7, hg g 0.3, under a sun, no
 environment (env_samples 0), 64x64 pixels, spp 4, samples_per_voxel 2.
 
-    PYTHONPATH=.. python review290_light_gradient.py [--rounds 7] [--res 64] [--variant V]
+Each timed call is followed by ``dr.sync_thread()`` (:data:`SYNC`): on the LLVM backend ``dr.eval`` returns once
+its kernels are launched, not run, so without it each call's last kernel was paid by the call timed after it
+(review301: the forward render, timed after the forward-mode derivative, took its tangent kernel and read 332.6 ms
+against the gradient's render's 158.6 ms, which took the forward render's kernel in its turn).
+
+    PYTHONPATH=.. python review290_light_gradient.py [--rounds 7] [--res 64] [--variant V] [--no-sync]
 """
 
 from __future__ import annotations
@@ -23,6 +28,22 @@ import numpy as np
 from common import add_variant
 
 import rcq
+
+#: review301: wait for each timed call's kernels (``dr.sync_thread()`` before the clock starts and before it
+#: stops); False (``--no-sync``): the code before, the clock stopped when ``dr.eval`` had launched them
+SYNC = True
+
+
+def timed(fn, sync: bool | None = None) -> float:
+    """Seconds ``fn()`` takes, its kernels run to the end where ``sync`` (default :data:`SYNC`)."""
+    sync = SYNC if sync is None else sync
+    if sync:
+        dr.sync_thread()  # (what an earlier call launched is not this one's)
+    t0 = time.perf_counter()
+    fn()
+    if sync:
+        dr.sync_thread()
+    return time.perf_counter() - t0
 
 
 def scene(res: int):
@@ -49,8 +70,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--no-sync", action="store_true", help="time as before review301: no dr.sync_thread()")
     add_variant(ap)
     args = ap.parse_args()
+    sync = not args.no_sync
     rcq.set_variant(args.variant)
     sc = scene(args.res)
     keys = {"sun": "sun.irradiance.value", "albedo": "vol.interior_medium.albedo.value.value",
@@ -100,12 +123,10 @@ def main():
     times = {k: [] for k in runs}
     for _ in range(args.rounds):
         for k, f in runs.items():
-            t0 = time.perf_counter()
-            f()
-            times[k].append(time.perf_counter() - t0)
+            times[k].append(timed(f, sync))
     with open("/proc/loadavg") as fh:
         load = fh.read().split()[:3]
-    print(f"load {' '.join(load)}; forward median {statistics.median(times['forward']) * 1e3:.1f} ms")
+    print(f"load {' '.join(load)}; sync {sync}; forward median {statistics.median(times['forward']) * 1e3:.1f} ms")
     for k in runs:
         ratios = [t / f for t, f in zip(times[k], times["forward"], strict=True)]
         print(f"{k:12s} median {statistics.median(times[k]) * 1e3:8.1f} ms  over forward: median "

@@ -595,9 +595,21 @@ def _clamped(value, lo, hi):
                                                             math.inf if hi is None else hi)
 
 
+#: review301: :func:`render_views` renders ``mi.render(scene, sensor=s)``, without the loop's ``params``: Mitsuba's
+#: render op holding them (one with its gradient enabled) is all raycast can see of a derivative to come (its render
+#: runs with gradients suspended either way; the ``dr.suspend_grad()`` around ``mi.render`` is not seen), so the
+#: fit's final and best renders kept their rays' final states for a replay no backward follows: the MNI scan's
+#: march kernel at 64^2 1512 ops against the plain render's 1462, review290's sun-lit ball 1053 against 1049 (7
+#: outputs stored against 0), the image the same bit for bit. False: the code before (``params`` passed)
+PLAIN_VIEWS = True
+
+
 def render_views(scene, sensors, *, spp: int = 1, seed: int = 0, params=None) -> list[np.ndarray]:
-    """Plain renders of every view (NumPy: R, G, B, or Y of a luminance film), no gradients."""
+    """Plain renders of every view (NumPy: R, G, B, or Y of a luminance film), no gradients. ``params``: the
+    scene's traversed parameters, which the render does not need (they are the scene's once ``params.update()``
+    wrote them); passed on to ``mi.render`` only with :data:`PLAIN_VIEWS` off."""
     out = []
+    params = None if PLAIN_VIEWS else params
     with dr.suspend_grad():
         for i, s in enumerate(sensors):
             img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + i)
