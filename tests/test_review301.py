@@ -2,26 +2,27 @@ r"""review301: a forward render holds only a forward render's work.
 
 Two findings of BENCHMARKS.md, looked into.
 
-1. ``benchmarks/review290_light_gradient.py --rounds 7 --res 64`` timed a user's plain ``mi.render(scene)`` at
-   332.6 ms against 158.6 ms for the gradient's own render of the same image (``mi.render(scene, params)``, the
-   sun's irradiance attached), in every round. Not rcq's: both launch the same kernels (the march 1049 ops plain
-   against 1053 attached, 0 outputs stored against 7, and the film's 18-op kernel; the image the same bit for
-   bit), and timed alone, each after a ``dr.sync_thread()``, they took 166.5 and 173.5 ms (load 5.6). On the LLVM
-   backend ``dr.eval`` returns once its kernels are launched, so each timed call's last kernel was paid by the call
-   timed after it: the forward render, timed first in a round, took the forward-mode derivative's tangent kernel
-   (a sync after it waited 319 ms; after the forward render's own call, 150 ms). The script now waits for each
-   call's kernels (``SYNC``; False: the code before). Tests: the plain render's kernels are the gradient's own
+1. ``benchmarks/review290_light_gradient.py --rounds 7 --res 64`` timed a user's plain ``mi.render(scene)`` at 332.6
+   ms against 158.6 ms for the gradient's own render of the same image (``mi.render(scene, params)``, the sun's
+   irradiance attached), in every round. Not rcq's: both launch the same kernels (the march 1049 ops plain against
+   1053 attached, out=0 against out=7 in Dr.Jit's log at 64^2, and the film's 18-op kernel; the image the same bit
+   for bit), and timed alone, each after a ``dr.sync_thread()``, they took 166.5 and 173.5 ms (load 5.6). On the
+   LLVM backend ``dr.eval`` returns once its kernels are launched, so each timed call's last kernel was paid by the
+   call timed after it: the forward render, timed first in a round, took the forward-mode derivative's tangent
+   kernel (a sync after it waited 319 ms; after the forward render's own call, 150 ms). The script now waits for
+   each call's kernels (``SYNC``; False: the code before). Tests: the plain render's kernels are the gradient's own
    render's or fewer, none larger; the script's clock waits.
 2. review160's "Found, not fixed: the baseline forward pays the marks": after a grid's first gradient, a plain
    ``mi.render(scene)`` under ``dr.suspend_grad`` marked its bricks and kept its final state (1252 ops against 1212
    before any gradient). review184 mended that one (the render op holds no parameter: the plain kernel); checked
    here in three modes (TF grid data, a sun's irradiance and the grid data in single scattering, physical
-   absorption): after three gradients the plain render launches a fresh scene's kernels, the same hashes, the
-   image the same bit for bit. What was left: ``rcq fit``'s final and best renders
-   (:func:`rcq.analysis.fit.render_views`) called ``mi.render(scene, params)`` under ``dr.suspend_grad``, and the
-   render op holding the parameters is all raycast sees (the op's own render runs with gradients suspended
-   either way), so they kept the rays' final states for a replay no backward follows: the MNI scan's march kernel
-   at 64^2 1512 ops against the plain render's 1462, the sun-lit ball's 1053 against 1049. Now
+   absorption): after three gradients the plain render launches the kernels it launched before them (the same
+   hashes), a fresh scene's work (the same ops and outputs), the image the same bit for bit. What was left: ``rcq
+   fit``'s final and best renders (:func:`rcq.analysis.fit.render_views`) called ``mi.render(scene, params)`` under
+   ``dr.suspend_grad``, and the render op holding the parameters is all raycast sees (the op's own render runs with
+   gradients suspended either way), so they kept the rays' final states for a replay no backward follows: the MNI
+   scan's march kernel (ops, outputs) at 256^2 (1305, 11) against the plain render's (1244, 4), the TF grid here
+   (1617, 12: its bricks marked too) against (1570, 2), the sun-lit ball here (1030, 8) against (1026, 1). Now
    (``fit.PLAIN_VIEWS``) they render without the parameters: the plain kernel, the same image, the same fit.
 """
 
@@ -36,6 +37,7 @@ import numpy as np
 import pytest
 
 from rcq.analysis import fit
+from rcq.io.images import colour
 from tests.test_review160 import DATA
 from tests.test_review160 import _scene as _tf_scene
 from tests.test_review290 import _scene as _sun_scene
@@ -116,8 +118,9 @@ def test_a_plain_render_after_gradients_is_a_fresh_scenes_plain_render(one_threa
     then renders ``mi.render(scene)`` under ``dr.suspend_grad``: it launches the kernels the same scene's plain
     render launched before any gradient (the same hashes, ops, outputs: no marks, no state kept), the work of a
     fresh scene's plain render (the same ops and outputs), and the same image bit for bit as both. Can fail: the
-    gradient's own render's kernel is another (test below: its march stores 7 outputs to the plain one's 0 under
-    the sun; review184 counted 1629 ops against 1582 for the marked TF render)."""
+    gradient's own render's kernel is another (test below: its march stores 8 outputs to the plain one's 1 under
+    the sun; with review184's fix undone, ``_differentiable`` answering True, all four cases fail here: TF data
+    1617 ops against 1570)."""
     make, key = CASES[case]
     first, scene = make(), make()
     _plain(first)  # (a scene's first render prepares its grid: kernels of their own, once)
@@ -135,8 +138,8 @@ def test_a_plain_render_after_gradients_is_a_fresh_scenes_plain_render(one_threa
 def test_a_plain_render_launches_no_more_than_the_gradients_own_render(one_thread):
     """Finding 1's structure: on review290's sun-lit ball the plain render launches as many kernels as the
     gradient's own render (the sun's irradiance attached, no backward), none with more ops or outputs, and its
-    march kernel is the smaller (1049 against 1053 ops, 0 against 7 outputs at the benchmark's 64^2; the kept
-    state for the replay), the image the same bit for bit. So a plain render that takes twice the gradient's render
+    march kernel is the smaller (here 1026 ops and 1 output against 1030 and 8; the state kept for the replay),
+    the image the same bit for bit. So a plain render that takes twice the gradient's render
     is the timing's, not the work's (the script timed without waiting for the kernels: next test)."""
     scene = _sun_scene("directional")
     params = mi.traverse(scene)
@@ -188,11 +191,14 @@ def test_the_fits_final_render_traces_the_plain_kernel(one_thread, monkeypatch, 
     """``rcq fit``'s final render (``render_views(..., params=params)`` after the loop's gradients, the
     parameters still attached): the plain render's kernels (hashes, ops, outputs) and its image bit for bit.
     With ``PLAIN_VIEWS`` False (the code before) its march kernel is the gradient's own render's, another: this
-    test fails there (the sun: 1053 ops and 7 outputs against 1049 and 0 at 64^2)."""
+    test fails there (TF data: 1617 ops and 12 outputs against 1570 and 2; the sun: 1030 and 8 against 1026 and
+    1)."""
     make, key = CASES[case]
     scene = make()
     params = _gradients(scene, key, times=2)
-    plain_img, plain = _views(scene, None)
+    with dr.suspend_grad():  # (the twin: Mitsuba's plain render, not render_views)
+        plain_img, plain = _kernels(lambda: mi.render(scene, sensor=scene.sensors()[0], spp=1, seed=1))
+    plain_img = colour(plain_img)
     img, seen = _views(scene, params)
     assert seen == plain, f"{case}: the final render's kernels {seen} against the plain {plain}"
     assert np.array_equal(img, plain_img)

@@ -598,9 +598,10 @@ def _clamped(value, lo, hi):
 #: review301: :func:`render_views` renders ``mi.render(scene, sensor=s)``, without the loop's ``params``: Mitsuba's
 #: render op holding them (one with its gradient enabled) is all raycast can see of a derivative to come (its render
 #: runs with gradients suspended either way; the ``dr.suspend_grad()`` around ``mi.render`` is not seen), so the
-#: fit's final and best renders kept their rays' final states for a replay no backward follows: the MNI scan's
-#: march kernel at 64^2 1512 ops against the plain render's 1462, review290's sun-lit ball 1053 against 1049 (7
-#: outputs stored against 0), the image the same bit for bit. False: the code before (``params`` passed)
+#: fit's final and best renders kept their rays' final states for a replay no backward follows, and a grid's data
+#: fit marked its bricks too: the march kernel (ops, outputs) of the MNI scan's data at 256^2 (1305, 11) against the
+#: plain render's (1244, 4), tests/test_review301.py's TF grid (1617, 12) against (1570, 2), review290's sun-lit
+#: ball (1041, 8) against (1037, 1); the image the same bit for bit. False: the code before (``params`` passed)
 PLAIN_VIEWS = True
 
 
