@@ -241,6 +241,8 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
     # computed for every TF before, four float64 passes over the sample)
     if not (0 < x1 - x0 < 0.05 * (hi - lo) and (a_ends[0] > 0 or a_ends[1] > 0)):
         return out
+    if FLAT_TF_ANY_UNITS and _flat_everywhere(tf):  # review302: a fog classifies every value alike, in any unit
+        return out
     sub = sub.astype(np.float64)
     own = sub if pad is None else sub[~is_padding(sub, pad)]
     inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
@@ -331,6 +333,26 @@ def _enclosing_points(tf, lo: float, hi: float):
         knots = np.asarray(tf.points[:, 0], np.float64)
     below, above = knots[knots <= lo], knots[knots >= hi]
     return (float(below.max()) if below.size else lo), (float(above.min()) if above.size else hi)
+
+
+#: review302: :func:`tf_warnings` says nothing of "other units" for a TF flat over all reals
+#: (:func:`_flat_everywhere`: a fog, constant by design), which classifies every value alike whatever the data's
+#: unit; False: the code before, a fog of two points 0 and 1 (colour (0.4, 0.4, 0.45), opacity 0.004) on data in
+#: [100, 1000] warned "no voxel lies between the TF's first and last points; the TF may be written for other units"
+FLAT_TF_ANY_UNITS = True
+
+
+def _flat_everywhere(tf) -> bool:
+    """Whether a linear TF gives every real value the same look: its control points all of one colour and opacity
+    (exactly: also an opaque fog, for which :func:`_flat_over` has no bound), or flat by :func:`_flat_over` (review297's
+    predicate, its pixel bound under one 8-bit step) over the span of its points, beyond which it holds its end
+    values, so over all reals. A window (transparent outside, opaque or not inside) is not; nor a Levoy TF."""
+    if not isinstance(tf, transfer.LinearTF):
+        return False
+    pts = np.asarray(tf.points, np.float64)
+    if np.all(pts[:, 1:5] == pts[0, 1:5]):
+        return True
+    return _flat_over(tf, float(pts[0, 0]), float(pts[-1, 0])) is not None
 
 
 def _colours_at(tf, v: np.ndarray) -> np.ndarray:
