@@ -1476,7 +1476,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
     b.set_defaults(func=cmd_bits)
 
-    f = sub.add_parser("fit", help="fit a scene's transfer function to target images (gradient descent, Adam)")
+    f = sub.add_parser("fit", help="fit a scene's transfer function to target images (gradient descent, Adam)",
+                       description="Fit a scene's transfer function to target images (gradient descent, Adam). "
+                                   "The fit renders at termination=0, every ray marched to its end, so that its "
+                                   "gradients are those of the uncut image, unless the scene's raycast or "
+                                   "--raycast termination=T gives a termination (kept then, with a warning that "
+                                   "the gradients leave out what lies behind the cut).")
     f.add_argument("scene", help="Mitsuba XML scene with raycast and a linear TF, or a bundled scene's name")
     f.add_argument("targets", nargs="+", help="target images, one per sensor of the scene in its order (or per "
                                               "--poses entry): .exr (linear) or .png/.jpg (sRGB), the film's size")
@@ -1499,7 +1504,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the smallest opacity a point keeps after each step (default 1e-6: a point at 0 between "
                         "points at 0 gets no gradient; 0 keeps empty space skipped, about twice as fast)")
     f.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
-    f.add_argument("--raycast", action="append", metavar="OPTION=VALUE", help="raycast options, e.g. shading=none")
+    f.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                   help="raycast options, e.g. shading=none (termination: 0 while fitting unless given here or in "
+                        "the scene)")
     _common(f)
     f.set_defaults(func=cmd_fit)
 

@@ -621,6 +621,14 @@ class RaycastOptions:
             files = {k: v for k, v in files.items() if not (k in named and v[1])}
         return RaycastOptions(_files=files, **{**keep, **changes})
 
+    def without(self, *names: str) -> "RaycastOptions":
+        """A copy with the options ``names`` back at their defaults and no longer :attr:`given` (review302: a fit
+        renders at ``termination=0`` where the scene gave no termination, and gives the scene its default back
+        after it: ``with_(termination=1e-3)`` would make the default a termination given, which the next fit would
+        keep)."""
+        keep = {k: self._values[k] for k in self._given if k not in names}
+        return RaycastOptions(_files=self._files, **keep)
+
     def key(self, cache: str | None = None) -> str:
         """A key of the options that affect ``cache`` (all of them if None), from their declaration."""
         if cache is not None and cache not in CACHES:

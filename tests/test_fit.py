@@ -219,6 +219,8 @@ def test_a_grey_target_or_film_is_fitted_on_the_luminance(tmp_path, film, target
     w = np.array([0.212671, 0.715160, 0.072169])
     y_target = rgb_target.astype(np.float64) @ w
     scene = _lum_scene(tmp_path, film)
+    # (review302: a fit renders at termination 0 where the scene gives none: given here, the plain render is its)
+    scene.integrator().set_options(termination=0.0)
     img = np.array(mi.render(scene, spp=1, seed=0), dtype=np.float64)
     y_render = img[..., 0] if img.shape[2] < 3 else img[..., :3] @ w
     given = rgb_target if target == "rgb" else y_target.astype(np.float32)[..., None]

@@ -209,6 +209,8 @@ def test_poses_of_a_luminance_scene_are_compared_in_luminance(tmp_path):
     text = text.replace('<film type="hdrfilm">', '<film type="hdrfilm"><string name="pixel_format" value="luminance"/>')
     (tmp_path / "lum.xml").write_text(text, encoding="utf-8")
     scene = load_scene(str(tmp_path / "lum.xml"), res="8")
+    # (review302: a fit renders at termination 0 where the scene gives none: given here, the plain render is its)
+    scene.integrator().set_options(termination=0.0)
     pose = {"origin": [0.5, 0.8, 4.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 35}
     sensors = fit.sensors_from_poses([pose], scene.sensors()[0])
     assert fit.film_channels(sensors[0]) == 1

@@ -112,6 +112,9 @@ def test_fit_keeps_an_earlier_step_only_where_it_renders_better_at_the_same_seed
     from rcq.scenes import path as scene_path
 
     target = np.array(mi.render(load_scene(scene_path("demo.xml"), res="16"), spp=64), dtype=np.float32)[..., :3]
+    # (the case as review278 measured it: the fit at termination 1e-3, which since review302 a fit takes only where
+    # the scene gives it; at 0 its trajectory differs and step 28's TF is 4.3 %, not 10 %, worse at 64 spp)
+    monkeypatch.setattr(fit, "UNCUT_FIT", False)
     kept = {}
     for on in (False, True):
         monkeypatch.setattr(fit, "SAME_SEED_BEST", on)

@@ -31,6 +31,8 @@ count, nothing to fit.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
 import time
@@ -76,6 +78,51 @@ def _alpha_floor(value) -> float:
         raise OptionError(f"fit: alpha_floor (--alpha-floor) must be in [0, 1), at most {ALPHA_CEILING!r} (the "
                           f"opacities' ceiling, 1 - 2^-24), got {value!r}")
     return value
+
+
+#: review302: a fit renders (its losses, gradients and final images) at ``termination=0``, every ray marched to its
+#: end, where the scene's raycast was given no ``termination`` (none in its XML, its ``mi.load_dict``, a
+#: ``set_options`` or ``rcq fit --raycast termination=...``: :attr:`rcq.options.RaycastOptions.given`), and gives
+#: the scene raycast's default (1e-3) back after it (:func:`uncut_renders`). At 1e-3 what lies behind the cut has
+#: no gradient (review281: a CT's bone points' opacity gradients +45 % and +21 % off those at 0) and every fit at
+#: the defaults printed review288's warning, which a user of the README's ``rcq fit demo ...`` could act on only by
+#: knowing the option; DiffDVR marches every ray to its end. A termination the scene or the command gives is kept,
+#: and warned of. False: the code before, the fit at the scene's termination, 1e-3 by default, and the warning.
+UNCUT_FIT = True
+
+
+@contextlib.contextmanager
+def uncut_renders(scene):
+    """Within it the scene's raycast renders at ``termination=0`` where it was given no termination
+    (:data:`UNCUT_FIT`; front-to-back compositing, the one that terminates); after it the option is the default
+    again, not given (:meth:`rcq.options.RaycastOptions.without`), unless something within set another. Yields the
+    termination the renders within take (None: not a raycast at the top of the scene, left as it is)."""
+    renderer = getattr(scene.integrator(), "renderer", None)
+    opts = getattr(renderer, "options", None)
+    if opts is None or not hasattr(opts, "given"):
+        yield None
+        return
+    if not (UNCUT_FIT and "termination" not in opts.given and opts.compositing == "front_to_back"
+            and opts.termination > 0.0):
+        yield opts.termination
+        return
+    renderer.set_options(termination=0.0)
+    try:
+        yield 0.0
+    finally:
+        now = renderer.options
+        if now.termination == 0.0:
+            renderer.options = now.without("termination")
+            mi.traverse(scene)  # (a SceneParameters taken before shows the default again, not the fit's 0)
+
+
+def _uncut(fit):
+    """``fit(scene, ...)`` within :func:`uncut_renders` of its scene."""
+    @functools.wraps(fit)
+    def wrapped(scene, *args, **kwargs):
+        with uncut_renders(scene):
+            return fit(scene, *args, **kwargs)
+    return wrapped
 
 
 #: the luminance of linear sRGB (Rec. 709) primaries, as Mitsuba's ``mi.luminance`` weighs R, G, B
@@ -605,11 +652,15 @@ def render_views(scene, sensors, *, spp: int = 1, seed: int = 0, params=None) ->
     return out
 
 
+@_uncut
 def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, lr: float = 0.02, spp: int = 1,
                    bounds: dict | None = None, schedule: dict | None = None, flip_every: int = 0,
                    evaluate=None, progress=None, seed: int = 0, step: str = "iteration",
                    keep_best: bool = False) -> FitResult:
     """Fit the traversed parameters ``keys`` of ``scene`` to ``targets`` with Adam.
+
+    A raycast given no ``termination`` renders the fit at 0, every ray to its end (the gradient of the uncut
+    image), and has its default back after it (:data:`UNCUT_FIT`); one given a termination keeps it.
 
     Args:
         targets: one (H, W, 3) or grey (H, W, 1) float array per sensor (linear radiance;
