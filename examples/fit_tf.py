@@ -3,7 +3,8 @@
 Run:  python examples/fit_tf.py [--res 64] [--iterations 80]   (RCQ_VARIANT=cuda_ad_rgb: on a GPU)
 
 1. Load a scene whose integrator is ``raycast`` with a linear TF (here the
-   bundled ``demo``: a blobby volume, six control points).
+   bundled ``demo``: a blobby volume, six control points), rays marched to
+   their end (``termination=0``: the gradient of the uncut image).
 2. Render target images from a few cameras with the TF as it is: this is the
    "known" TF we pretend not to know.
 3. Replace the TF's colours and opacities by a flat start (grey, faint).
@@ -60,6 +61,9 @@ args = ap.parse_args()
 
 # 1. The scene; the demo's camera looks along y-up, so orbit about y.
 scene = load_scene(rcq.scenes.path("demo.xml"), res=str(args.res), f="1")
+# Every ray marched to its end (termination 0), as DiffDVR and rcq fit do: at raycast's default (1e-3) what lies
+# behind the cut has no gradient (README, "Gradients") and raycast warns so.
+scene.integrator().set_options(termination=0.0)
 truth = np.array(scene.integrator().options.tf.points)  # (K, 5): value, r, g, b, opacity
 sensors = orbit_sensors(args.views, args.res, radius=4.5, elevation=20, fov=32, up=(0, 1, 0))
 # orbit_sensors circles the z axis; for a y-up scene that is a set of views from around and above.

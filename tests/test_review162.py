@@ -91,8 +91,10 @@ def test_fit_raycast_tf_file_beside_the_scene_is_found(tmp_path, capsys, monkeyp
     project, _ = _project(tmp_path, monkeypatch)
     (project / "start.json").write_text(json.dumps(
         {"type": "linear", "points": [[0, 0, 0, 0, 0], [0.5, 0.2, 0.9, 0.4, 0.5], [1, 1, 1, 1, 0.9]]}))
-    rc, said = _render(capsys, "../project/scene.xml", "--raycast", f"tf={project / 'start.json'}", "-o",
-                       "target.exr")
+    # (review302: the fit renders at termination 0 where the scene gives none; the target too, so that it is the
+    # fit's first image: at 1e-3 the first loss was 9.06e-9)
+    rc, said = _render(capsys, "../project/scene.xml", "--raycast", f"tf={project / 'start.json'}", "--raycast",
+                       "termination=0", "-o", "target.exr")
     assert rc == 0, said
     capsys.readouterr()
     rc = cli.main(["fit", "../project/scene.xml", "target.exr", "--raycast", "tf=start.json", "--start", "scene",

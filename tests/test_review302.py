@@ -116,7 +116,8 @@ def test_the_gradient_within_a_fit_is_the_uncut_ones():
 def test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned(tmp_path, capsys):
     """How "given" is told: the XML's ``<float name="termination" value="0.001"/>`` and ``rcq fit --raycast
     termination=0.001`` are options given (``RaycastOptions.given``), so the fit keeps them and warns once; the
-    same command without them renders uncut and warns nothing (before: every one of them warned)."""
+    same command without them renders uncut and warns nothing (before: every one of them warned); ``fit.json``
+    says the termination each fit rendered at (0, 1e-3)."""
     from rcq.cli import main
 
     target = tmp_path / "t.exr"
@@ -139,6 +140,10 @@ def test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned(tmp_pat
                  "-q"]) == 0
     err = capsys.readouterr().err
     assert CUT not in err, err
+    import json
+
+    assert json.loads((tmp_path / "d" / "fit.json").read_text(encoding="utf-8"))["termination"] == 0.0
+    assert json.loads((tmp_path / "c" / "fit.json").read_text(encoding="utf-8"))["termination"] == pytest.approx(1e-3)
 
 
 def test_fit_help_says_the_termination():

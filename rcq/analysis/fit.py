@@ -148,6 +148,8 @@ class FitResult:
     #: ``last_loss``: the loss of the last step's values (of ``final_images`` before a restore)
     best: tuple | None = None
     last_loss: float | None = None
+    #: the raycast's termination the fit rendered at (review302: 0 where the scene gave none); None: no raycast
+    termination: float | None = None
 
     def seconds_per_iteration(self, skip: int = 1) -> float:
         """Median seconds per iteration, the first ``skip`` (kernel tracing) left out when there are more."""
@@ -717,6 +719,7 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     params.update(opt)
     ref = [mi.TensorXf(t) for t in targets]
     res = FitResult(keys=list(keys))
+    res.termination = getattr(getattr(scene.integrator(), "options", None), "termination", None)
     n = len(sensors)
     best = [math.inf, 0, None]  # keep_best: the least loss, its steps and the values before that iteration's step
     try:
@@ -900,7 +903,8 @@ def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None =
                          # from the start (review275: the last step's were written, worse than the start)
                          **({"best_step": res.best[0], "best_loss": res.best[1], "last_loss": res.last_loss}
                             if res.best is not None else {}),
-                         "seconds_per_iteration": res.seconds_per_iteration()}, notes)
+                         "seconds_per_iteration": res.seconds_per_iteration(),
+                         **({"termination": res.termination} if res.termination is not None else {})}, notes)
     if notes:
         table["non_finite"] = notes  # each null that was Infinity (a PSNR of an exact match) or NaN, by path
     with io.atomic_path(out["json"], ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
