@@ -31,6 +31,8 @@ count, nothing to fit.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
 import time
@@ -78,6 +80,51 @@ def _alpha_floor(value) -> float:
     return value
 
 
+#: review302: a fit renders (its losses, gradients and final images) at ``termination=0``, every ray marched to its
+#: end, where the scene's raycast was given no ``termination`` (none in its XML, its ``mi.load_dict``, a
+#: ``set_options`` or ``rcq fit --raycast termination=...``: :attr:`rcq.options.RaycastOptions.given`), and gives
+#: the scene raycast's default (1e-3) back after it (:func:`uncut_renders`). At 1e-3 what lies behind the cut has
+#: no gradient (review281: a CT's bone points' opacity gradients +45 % and +21 % off those at 0) and every fit at
+#: the defaults printed review288's warning, which a user of the README's ``rcq fit demo ...`` could act on only by
+#: knowing the option; DiffDVR marches every ray to its end. A termination the scene or the command gives is kept,
+#: and warned of. False: the code before, the fit at the scene's termination, 1e-3 by default, and the warning.
+UNCUT_FIT = True
+
+
+@contextlib.contextmanager
+def uncut_renders(scene):
+    """Within it the scene's raycast renders at ``termination=0`` where it was given no termination
+    (:data:`UNCUT_FIT`; front-to-back compositing, the one that terminates); after it the option is the default
+    again, not given (:meth:`rcq.options.RaycastOptions.without`), unless something within set another. Yields the
+    termination the renders within take (None: not a raycast at the top of the scene, left as it is)."""
+    renderer = getattr(scene.integrator(), "renderer", None)
+    opts = getattr(renderer, "options", None)
+    if opts is None or not hasattr(opts, "given"):
+        yield None
+        return
+    if not (UNCUT_FIT and "termination" not in opts.given and opts.compositing == "front_to_back"
+            and opts.termination > 0.0):
+        yield opts.termination
+        return
+    renderer.set_options(termination=0.0)
+    try:
+        yield 0.0
+    finally:
+        now = renderer.options
+        if now.termination == 0.0:
+            renderer.options = now.without("termination")
+            mi.traverse(scene)  # (a SceneParameters taken before shows the default again, not the fit's 0)
+
+
+def _uncut(fit):
+    """``fit(scene, ...)`` within :func:`uncut_renders` of its scene."""
+    @functools.wraps(fit)
+    def wrapped(scene, *args, **kwargs):
+        with uncut_renders(scene):
+            return fit(scene, *args, **kwargs)
+    return wrapped
+
+
 #: the luminance of linear sRGB (Rec. 709) primaries, as Mitsuba's ``mi.luminance`` weighs R, G, B
 LUMINANCE = (0.212671, 0.715160, 0.072169)
 
@@ -101,6 +148,8 @@ class FitResult:
     #: ``last_loss``: the loss of the last step's values (of ``final_images`` before a restore)
     best: tuple | None = None
     last_loss: float | None = None
+    #: the raycast's termination the fit rendered at (review302: 0 where the scene gave none); None: no raycast
+    termination: float | None = None
 
     def seconds_per_iteration(self, skip: int = 1) -> float:
         """Median seconds per iteration, the first ``skip`` (kernel tracing) left out when there are more."""
@@ -618,11 +667,15 @@ def render_views(scene, sensors, *, spp: int = 1, seed: int = 0, params=None) ->
     return out
 
 
+@_uncut
 def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, lr: float = 0.02, spp: int = 1,
                    bounds: dict | None = None, schedule: dict | None = None, flip_every: int = 0,
                    evaluate=None, progress=None, seed: int = 0, step: str = "iteration",
                    keep_best: bool = False) -> FitResult:
     """Fit the traversed parameters ``keys`` of ``scene`` to ``targets`` with Adam.
+
+    A raycast given no ``termination`` renders the fit at 0, every ray to its end (the gradient of the uncut
+    image), and has its default back after it (:data:`UNCUT_FIT`); one given a termination keeps it.
 
     Args:
         targets: one (H, W, 3) or grey (H, W, 1) float array per sensor (linear radiance;
@@ -679,6 +732,7 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     params.update(opt)
     ref = [mi.TensorXf(t) for t in targets]
     res = FitResult(keys=list(keys))
+    res.termination = getattr(getattr(scene.integrator(), "options", None), "termination", None)
     n = len(sensors)
     best = [math.inf, 0, None]  # keep_best: the least loss, its steps and the values before that iteration's step
     try:
@@ -862,7 +916,8 @@ def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None =
                          # from the start (review275: the last step's were written, worse than the start)
                          **({"best_step": res.best[0], "best_loss": res.best[1], "last_loss": res.last_loss}
                             if res.best is not None else {}),
-                         "seconds_per_iteration": res.seconds_per_iteration()}, notes)
+                         "seconds_per_iteration": res.seconds_per_iteration(),
+                         **({"termination": res.termination} if res.termination is not None else {})}, notes)
     if notes:
         table["non_finite"] = notes  # each null that was Infinity (a PSNR of an exact match) or NaN, by path
     with io.atomic_path(out["json"], ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
