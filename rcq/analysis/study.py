@@ -636,9 +636,15 @@ class Study:
         _, base, _ = self.user_scene()
         bits = SCENE_BITS["quick" if self.quick else "full"]
         curves, seconds, float_s = {}, {}, {}
+        # review306: front to back rendered without early termination, float and fixed point alike: where the
+        # fixed-point opacity crossed 1 - termination a sample before or after the float one, up to termination x
+        # the light behind was kept or dropped whatever the bits (the phantom before a background of 5 at 48 px:
+        # 12 bits 1.036 LSB, 16 bits 0.818, "16 bits"; at termination 0: 0.678 and 0.032, "12 bits")
+        cut_off = BITS_TERMINATION_OFF and base.termination > 0
         for comp in COMPOSITINGS:
-            # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it)
-            aov = {"opacity_aov": False} if comp == "back_to_front" else {}
+            # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it; nor has
+            # it early termination)
+            aov = {"opacity_aov": False} if comp == "back_to_front" else {"termination": 0.0} if cut_off else {}
             exact_img, _, float_s[comp] = self._timed(compositing=comp, **aov)
             exact = io.colour(exact_img).astype(np.float64)
             mx, mean, secs = [], [], []
@@ -656,7 +662,12 @@ class Study:
                   for c, v in curves.items()}
         self.section("bits", "Accumulation buffer bits: error against float",
                      f"The scene's own options at f = {base.samples_per_voxel:g}, both compositing orders; each "
-                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs. Seconds a frame "
+                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs" + (
+                         f". Front to back is rendered without early termination (the scene's termination="
+                         f"{base.termination:g} off), float and fixed point alike: the question is the buffer's "
+                         "precision, not the cut (where a fixed-point ray's opacity crosses 1 - termination a "
+                         "sample before or after the float one's, up to termination x the light behind it is kept "
+                         "or dropped however many bits there are)" if cut_off else "") + ". Seconds a frame "
                      "(rcq emulates the fixed-point buffer in exact integer arithmetic, 64-bit limbs, so these are "
                      "the emulation's, not a hardware buffer's): " + "; ".join(
                          f"{c}: float {float_s[c]:.3f} s, " + ", ".join(
@@ -665,7 +676,9 @@ class Study:
                      [(name, "max and mean error against the buffer's bits")],
                      # review226: the seconds were in the numbers alone, the float buffer's not measured
                      {"bits": curves, "seconds": seconds, "float_seconds": float_s,
-                      "max_within_1_lsb_from_bits": within})
+                      "max_within_1_lsb_from_bits": within,
+                      "termination": {"front_to_back": 0.0 if cut_off else base.termination,
+                                      "scene": base.termination}})
         tried = ", ".join(map(str, bits))
         for comp, b in within.items():  # of the bits tried alone (review275: "the fewest" read as the least that works)
             self.claim(f"the fewest buffer bits ({comp}) of those tested ({tried}) whose maximum error is within "
@@ -857,6 +870,13 @@ RETIME_ALL = True
 #: the noise cannot tell them apart, and fewer samples cost less wherever the machine is not the bottleneck the
 #: noise is. False: the code before, the least median
 FEWEST_TIED = True
+
+
+#: review306: a scene study's bits section renders front to back at termination 0, its float buffer and each
+#: fixed-point one (the scene's termination decides where a ray stops on an opacity the buffer's bits round, so its
+#: cut, up to termination x the light behind, was counted as the buffer's error). False: the code before, the
+#: scene's termination (0.001 by default)
+BITS_TERMINATION_OFF = True
 
 
 #: review275: a scene study's settings judged by their RMSE over the pixels the medium covers
