@@ -6,7 +6,12 @@
    0.001 x the light behind (a background of 5: 1.3 LSB) was kept or dropped however many bits there were. Front to
    back answered "16 bits" (12: 1.036 LSB, 16: 0.818; the curve hardly falling); at termination 0 it answers
    "12 bits" (0.678, 0.032), as their caster (0.454, 0.028). Now the section renders front to back at
-   termination 0, float and fixed point alike, and says so on the page.
+   termination 0, float and fixed point alike, and says so on the page (here 0.680 and 0.032 LSB).
+5. The samples section judged pre against post at f = 64 alone, which it never approaches (its classification's
+   bias): how many samples pre needs was not on the page. Now each order's RMSE against its own f = 64 and the
+   fewest f within 1 LSB of it (own_convergence) stand beside it: pre f = 4 (0.60 LSB; 172 LSB from post's).
+4. The interpolation section's claim quoted the whole frame's RMSE where the samples section judges over the
+   medium's pixels: now the medium's, labelled, the frame's beside it.
 """
 
 from __future__ import annotations
@@ -99,3 +104,60 @@ def test_bits_section_measures_the_buffer_not_the_termination(phantom, tmp_path)
     assert "without early termination (the scene's termination=0.001 off)" in sec["text"], sec["text"]
     b2f = nums["bits"]["back_to_front"]
     assert nums["max_within_1_lsb_from_bits"]["back_to_front"] == 12, b2f
+
+
+@pytest.fixture(scope="module")
+def samples_study(phantom, tmp_path_factory):
+    """The phantom's samples and interpolation sections (quick: f = 0.5 to 8; pre at f = 1 and 4)."""
+    s = st.Study(str(tmp_path_factory.mktemp("study")), True, progress=lambda *a, **k: None, scene=phantom, res=48)
+    s.samples()
+    s.interpolation()
+    return s
+
+
+def test_samples_section_says_each_orders_own_convergence(samples_study):
+    """The researcher asked how many samples pre needs: judged against post at f = 64 it never passes (its
+    classification's bias: over the medium 170 to 175 LSB at every f before this background of 5), so the page
+    could not say. Now each order's RMSE against its own image at f = 64 (own_convergence) and the fewest f within
+    1 LSB of it stand beside the error against post: pre within 1 LSB of its own limit by f = 8 (here f = 4, 0.60
+    LSB; their float64 caster: converged by f = 8) while 170 LSB from post's; post's own limit is the reference
+    itself, so its figures are the section's own; the page and the claim say it."""
+    sec = samples_study.results["sections"]["samples"]
+    nums = sec["numbers"]
+    own = nums["own_convergence"]
+    assert set(own) == set(nums["orders"]) == {"post", "pre", "preintegrated"}
+    rates = nums["rates"]
+    # pre: never within 1 LSB of post's f = 64 over the medium, but within 1 LSB of its own by f = 8
+    assert min(nums["rmse_medium"]["pre"]) * 255 > 10, nums["rmse_medium"]["pre"]
+    f = own["pre"]["f_within_lsb"]["1"]
+    assert f is not None and f <= 8, own["pre"]
+    k = rates.index(f)
+    assert own["pre"]["rmse_lsb"][k] <= 1.0 and all(e > 1.0 for e in own["pre"]["rmse_lsb"][:k]), own["pre"]
+    assert own["pre"]["rmse_lsb"][0] > 10 * own["pre"]["rmse_lsb"][-1], own["pre"]  # it converges, to its own
+    # post's own limit is the reference: the same RMSEs as the section's (LSB = 1/255)
+    assert own["post"]["rmse_lsb"] == pytest.approx([e * 255 for e in nums["rmse_medium"]["post"]], rel=1e-9)
+    said = f"pre: f = {f:g} ({own['pre']['rmse_lsb'][k]:.3g} LSB; against the reference " \
+           f"{nums['rmse_medium']['pre'][k] * 255:.3g} LSB)"
+    assert said in sec["text"], sec["text"]
+    claim, = [c for c in samples_study.results["claims"] if c["report"].startswith("each order's own convergence")]
+    assert said in claim["measured"], claim
+
+
+def test_interpolation_claim_quotes_the_medium_rmse(samples_study):
+    """The interpolation section's claim quoted the whole frame's RMSE ("trilinear (RMSE 0.093 at f = 1)") where
+    the samples section judges over the medium's pixels (there 0.158): now each row has rmse_medium, over the
+    samples section's pixels, the best is chosen by it and the claim names it (and the frame's beside it; this
+    phantom: goss at f = 4, 0.594 over the medium, 0.450 over the frame). The
+    medium's pixels are fewer than the frame's and hold every error (the background's is 0 with a constant
+    background seen unattenuated), so the medium's RMSE is the frame's times sqrt(frame / medium pixels)."""
+    nums = samples_study.results["sections"]["interpolation"]["numbers"]
+    assert nums["judged_over"] == "medium"
+    med = samples_study.results["sections"]["samples"]["numbers"]["medium_pixels"]
+    ratio = np.sqrt(med["of"] / med["pixels"])
+    for r in nums["rows"]:
+        assert r["rmse_medium"] > r["rmse"], r
+        assert r["rmse_medium"] <= r["rmse"] * ratio * (1 + 1e-9), (r, ratio)
+    best = min(nums["rows"], key=lambda r: (r["rmse_medium"], r["seconds"]))
+    claim, = [c for c in samples_study.results["claims"] if c["report"].startswith("the interpolation of")]
+    assert claim["measured"] == (f"{best['interpolation']} (RMSE over the medium's pixels {best['rmse_medium']:.3g} "
+                                 f"at f = {best['f']:g}; whole frame {best['rmse']:.3g})"), claim

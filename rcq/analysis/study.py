@@ -494,6 +494,33 @@ class Study:
             self._seen = img[..., -1] > 0
         return self._seen
 
+    def _judged(self):
+        """``(mask, by)``: the pixels a scene study judges its settings over (None: the whole frame), and by what
+        (:func:`rcq.analysis.compare.judged_pixels`'s); the samples section's and, since review306, the
+        interpolation section's (its claim quoted the whole frame's RMSE beside the samples section's over the
+        medium: trilinear 0.093 over the frame, 0.158 over the medium)."""
+        from rcq.analysis.compare import judged_pixels, medium_pixels
+
+        if getattr(self, "_judged_by", None) is None:
+            scene = self.user_scene()[0]
+            ref = self._reference()
+            # review275: the settings judged over the pixels the medium covers (a sweep's rmse_vs_reference_medium,
+            # compare.medium_pixels: the shape's silhouette), not the whole frame, whose background (0 error at
+            # every setting) diluted the RMSE by the square root of the medium's share: at 48 px the engine block's
+            # post f = 1 was "within 1 LSB" (0.95 over the frame, 1.44 over the medium), and the answer moved with
+            # the camera's fov (fov 80: [0.53, 0.31, 0.13, 0.06] LSB, fov 35: [2.66, 0.97, 0.39, 0.17])
+            mask = medium_pixels(scene) if MEDIUM_JUDGED else None
+            if mask is not None and mask.shape != ref.shape[:2]:
+                mask = None  # (no pixel of a medium: the frame, as before, and said)
+            # review279: the silhouette of a cube is the grid's box, mostly transparent (demo at 48 px: 2131 of 2304
+            # pixels where 571 show anything, and f = 0.5 "within 1 LSB" at 0.64 LSB where its error where the medium
+            # shows was 1.28): judged where the reference's opacity (1 - T, the opacity AOV) is above 0 (the rule a
+            # sweep's rmse_vs_reference_medium takes too: compare.judged_pixels)
+            seen = self._medium_seen() if mask is not None and mask.any() and MEDIUM_SEEN else None
+            mask, by = judged_pixels(mask, seen)
+            self._judged_by = (mask, by)
+        return self._judged_by
+
     def orders(self) -> tuple[list, dict]:
         """``(orders, refused)``: the classification orders the scene's options take, and why each other is
         refused (physical mode: post alone; shading or a 2D TF: not preintegrated)."""
@@ -513,7 +540,6 @@ class Study:
 
     def samples(self):
         """Classification order and samples per voxel: each setting's error against the reference and its time."""
-        from rcq.analysis.compare import judged_pixels, medium_pixels
         from rcq.analysis.plots import rate_error_plot
 
         scene, base, physical = self.user_scene()
@@ -521,26 +547,15 @@ class Study:
         rates = SCENE_RATES["quick" if self.quick else "full"]
         orders, refused = self.orders()
         imgs, titles = [], []
-        # review275: the settings judged over the pixels the medium covers (a sweep's rmse_vs_reference_medium,
-        # compare.medium_pixels: the shape's silhouette), not the whole frame, whose background (0 error at
-        # every setting) diluted the RMSE by the square root of the medium's share: at 48 px the engine block's
-        # post f = 1 was "within 1 LSB" (0.95 over the frame, 1.44 over the medium), and the answer moved with
-        # the camera's fov (fov 80: [0.53, 0.31, 0.13, 0.06] LSB, fov 35: [2.66, 0.97, 0.39, 0.17])
-        mask = medium_pixels(scene) if MEDIUM_JUDGED else None
-        if mask is not None and mask.shape != ref.shape[:2]:
-            mask = None  # (no pixel of a medium: the frame, as before, and said)
-        # review279: the silhouette of a cube is the grid's box, mostly transparent (demo at 48 px: 2131 of 2304
-        # pixels where 571 show anything, and f = 0.5 "within 1 LSB" at 0.64 LSB where its error where the medium
-        # shows was 1.28): judged where the reference's opacity (1 - T, the opacity AOV) is above 0 (the rule a
-        # sweep's rmse_vs_reference_medium takes too: compare.judged_pixels)
-        seen = self._medium_seen() if mask is not None and mask.any() and MEDIUM_SEEN else None
-        mask, by = judged_pixels(mask, seen)
-        rmse, rmse_medium, max_lsb, seconds, first_s = {}, {}, {}, {}, {}
+        mask, by = self._judged()
+        rmse, rmse_medium, max_lsb, seconds, first_s, colours = {}, {}, {}, {}, {}, {}
         for order in orders:
             rmse[order], rmse_medium[order], max_lsb[order], seconds[order], first_s[order] = [], [], [], [], []
+            colours[order] = []
             for f in rates:
                 img, first, warm = self._timed(order=order, samples_per_voxel=float(f))
-                err = io.colour(img).astype(np.float64) - ref
+                colours[order].append(io.colour(img).astype(np.float64))
+                err = colours[order][-1] - ref
                 rmse[order].append(float(np.sqrt(np.mean(err**2))))
                 if mask is not None:
                     rmse_medium[order].append(float(np.sqrt(np.mean(err[mask] ** 2))))
@@ -577,13 +592,21 @@ class Study:
         said = {"post": "post (resample, then classify)", "pre": "pre (classify, then resample)",
                 "preintegrated": "preintegrated (a table of the TF integrated between each segment's ends)"}
         what = ", ".join(said[o] for o in orders) + "".join(f"; not {o}: {why}" for o, why in refused.items())
+        own = None
+        if OWN_CONVERGENCE:  # (post's own limit is the reference; each other order's rendered once, untimed)
+            own = {o: own_convergence(rates, colours[o], ref if o == REFERENCE["order"] else io.colour(
+                render(scene, integrator=self._raycast(**{**REFERENCE, "order": o}), seed=0)).astype(np.float64),
+                mask) for o in orders}
+        del colours
+        where_said = "the whole frame" if mask is None else "the medium's pixels"
         self.section("samples", "Classification order and samples per voxel: speed against error",
                      f"{what}, at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
                      f"{reference_said()} of the scene's own options, and its seconds a frame (the median of warm "
                      "renders, as a sweep times them; the first, with tracing and compiling, in first_s). "
                      f"The settings are judged by the RMSE over {over}, in LSB = 1/255 of the EXR's linear "
                      "radiance (not a step of the sRGB PNG); the images' titles (and rmse) give the whole "
-                     "frame's, background included.",
+                     "frame's, background included." + ("" if own is None else
+                                                        " " + own_convergence_said(own, rates, judged, where_said)),
                      [(strip, "each row an order, each column a rate; titles: the whole frame's RMSE"),
                       (curve, "RMSE over " + ("the whole frame" if mask is None else "the medium's pixels") +
                        " against the rate (left) and against the seconds a frame (right)")],
@@ -593,11 +616,16 @@ class Study:
                       "medium_pixels": None if mask is None else {"pixels": int(mask.sum()), "of": int(mask.size),
                                                                   "by": by},
                       "max_lsb": max_lsb, "seconds": seconds, "first_s": first_s, "reference": dict(REFERENCE),
-                      "fastest_within_lsb": fastest})
+                      "fastest_within_lsb": fastest, **({} if own is None else {"own_convergence": own})})
         where = "the whole frame" if mask is None else "the medium's pixels"
         for t, best in fastest.items():
             self.claim(f"the quickest setting whose RMSE over {where} is within {t} LSB (1/255 of linear "
                        "radiance)", best_said(best), "-")
+        if own is not None:
+            self.claim(f"each order's own convergence: the fewest samples per voxel whose RMSE over {where} against "
+                       f"the same order at samples_per_voxel={REFERENCE['samples_per_voxel']:g} is within 1 LSB "
+                       "(beside its RMSE against the reference)",
+                       "; ".join(own_said(o, c, rates, judged) for o, c in own.items()), "-")
 
     def interpolation(self):
         """Pre-classified colours interpolated trilinearly against Goss's (opacity-weighted): their errors."""
@@ -611,23 +639,33 @@ class Study:
             return
         ref = self._reference()
         rates = SCENE_INTERPOLATION_RATES["quick" if self.quick else "full"]
+        # review306: judged over the samples section's pixels (its claim quoted the whole frame's RMSE, "trilinear
+        # (RMSE 0.093 at f = 1)", where the samples section judges over the medium's: 0.158)
+        mask = self._judged()[0] if INTERPOLATION_MEDIUM else None
         imgs, titles, rows = [], [], []
         for f in rates:
             for interp in INTERPOLATIONS:
                 img, first, warm = self._timed(order="pre", interpolation=interp, samples_per_voxel=float(f))
                 err = io.colour(img).astype(np.float64) - ref
                 rows.append({"interpolation": interp, "f": f, "rmse": float(np.sqrt(np.mean(err**2))),
+                             **({} if mask is None else {"rmse_medium": float(np.sqrt(np.mean(err[mask] ** 2)))}),
                              "max_lsb": float(np.abs(err).max() * 255.0), "seconds": warm, "first_s": first})
                 imgs.append(img)
                 titles.append(f"pre + {interp}, f = {f:g}\n{warm:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
         name = self.strip("interpolation.png", imgs, titles, columns=len(INTERPOLATIONS))
+        judged = "rmse" if mask is None else "rmse_medium"
+        where = "the whole frame" if mask is None else "the medium's pixels"
         self.section("interpolation", "Interpolation of classified colours: trilinear against Goss",
                      f"order='pre' at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
-                     f"{reference_said()}, and its seconds a frame.", [(name, "each row a rate: trilinear, Goss")],
-                     {"applicable": True, "rows": rows, "reference": dict(REFERENCE)})
-        best = min(rows, key=lambda r: (r["rmse"], r["seconds"]))
+                     f"{reference_said()}, and its seconds a frame; judged by the RMSE over {where}"
+                     + ("" if mask is None else " (rmse_medium; the samples section's pixels), the images' titles "
+                        "giving the whole frame's (rmse)") + ".", [(name, "each row a rate: trilinear, Goss")],
+                     {"applicable": True, "rows": rows, "reference": dict(REFERENCE),
+                      "judged_over": "frame" if mask is None else "medium"})
+        best = min(rows, key=lambda r: (r[judged], r["seconds"]))
         self.claim("the interpolation of pre-classified colours nearer the reference",
-                   f"{best['interpolation']} (RMSE {best['rmse']:.3g} at f = {best['f']:g})", "-")
+                   f"{best['interpolation']} (RMSE over {where} {best[judged]:.3g} at f = {best['f']:g}"
+                   + ("" if mask is None else f"; whole frame {best['rmse']:.3g}") + ")", "-")
 
     def bits(self):
         """The accumulation buffer's bits: each setting's error against the float buffer, and its time."""
@@ -879,6 +917,15 @@ FEWEST_TIED = True
 BITS_TERMINATION_OFF = True
 
 
+#: review306: a scene study's interpolation section judges its settings over the samples section's pixels
+#: (:meth:`Study._judged`); False: the code before, over the whole frame
+INTERPOLATION_MEDIUM = True
+#: review306: a scene study's samples section says each order's convergence to its own limit
+#: (:func:`own_convergence`: against the same order at the reference's f, one render more of each order but post,
+#: untimed), beside the error against post at f = 64. False: the code before, the error against post alone
+OWN_CONVERGENCE = True
+
+
 #: review275: a scene study's settings judged by their RMSE over the pixels the medium covers
 #: (:func:`rcq.analysis.compare.medium_pixels`, a sweep's ``rmse_vs_reference_medium``); False: the code before,
 #: over the whole frame, background included
@@ -931,6 +978,45 @@ def fastest_within(rates, rmse: dict, seconds: dict, target: float, retime=None)
 
 def _setting_said(c: dict) -> str:
     return f"{c['order']}, f = {c['f']:g}"
+
+
+def own_convergence(rates, colours, limit, mask=None, thresholds=(1.0, 0.25)) -> dict:
+    """An order's convergence to its own limit (review306: judged against post at f = 64 alone, pre never passed:
+    its classification's bias, 45 LSB at every f on a CT phantom, hid that it had converged by f = 8): the images
+    of ``rates`` (``colours``, linear RGB) against ``limit``, the same order's image at the reference's f (LSB =
+    1/255 of linear radiance): ``rmse_lsb``, the RMSE over ``mask`` (the section's judged pixels; None: the frame),
+    ``max_lsb`` the largest pixel's error (any channel), and ``f_within_lsb``: the fewest samples per voxel whose
+    RMSE is within each threshold (LSB; None: none of those tried)."""
+    rms, mx = [], []
+    for c in colours:
+        d = c - limit
+        sel = d if mask is None else d[mask]
+        rms.append(float(np.sqrt(np.mean(sel**2)) * 255.0) if sel.size else 0.0)
+        mx.append(float(np.abs(d).max() * 255.0))
+    within = {f"{t:g}": next((float(f) for f, e in zip(rates, rms, strict=True) if e <= t), None)
+              for t in thresholds}
+    return {"rmse_lsb": rms, "max_lsb": mx, "f_within_lsb": within}
+
+
+def own_said(order: str, conv: dict, rates, rmse: dict) -> str:
+    """One order's own convergence as the page says it (within 1 LSB of its own limit), beside its RMSE against
+    the reference there (``rmse``: the section's judged RMSEs, linear radiance)."""
+    f = conv["f_within_lsb"]["1"]
+    if f is None:
+        return f"{order}: not by f = {rates[-1]:g} ({conv['rmse_lsb'][-1]:.3g} LSB there)"
+    k = rates.index(f)
+    return (f"{order}: f = {f:g} ({conv['rmse_lsb'][k]:.3g} LSB; against the reference {rmse[order][k] * 255:.3g} "
+            "LSB)")
+
+
+def own_convergence_said(own: dict, rates, rmse: dict, over: str) -> str:
+    """The samples section's sentence on each order's own convergence."""
+    return (f"Each order's own convergence (own_convergence): the fewest samples per voxel whose RMSE over {over} "
+            f"against the same order at samples_per_voxel={REFERENCE['samples_per_voxel']:g} (its own limit) is "
+            "within 1 LSB, beside its RMSE "
+            "against the reference: " + "; ".join(own_said(o, c, rates, rmse) for o, c in own.items())
+            + ". An order converged to its own limit whose error against the reference stays is the order's bias "
+            "(pre's: classified before resampling), not too few samples.")
 
 
 def best_said(best: dict | None) -> str:
