@@ -158,7 +158,9 @@ OPTIONS: tuple[Option, ...] = (
            lo=1, hi=32, zero="float"),
     Option("rounding", "string", "nearest", "fixed point: `nearest` (half up) or `truncate`", choices=ROUNDINGS),
     Option("storage_bits", "integer", 0,
-           "`order=\"pre\"` only: 0 = float, or 6 to 16: the RGBA grid stores k / (2^M - 1) per channel",
+           "`order=\"pre\"` only: 0 = float, or 6 to 16: the RGBA grid stores k / (2^M - 1) per channel, k the "
+           "nearest code to the float32 classified value (half up; `rounding` is the buffer's and does not apply "
+           "to the grid: 0.9 at M = 8 stores 229/255, float32 0.9 x 255 = 229.49999)",
            lo=6, hi=16, zero="float", affects=frozenset({"classified", "skip"})),
     Option("alpha_encoding", "string", "linear",
            "`linear` or `sqrt` (store sqrt(alpha) in `storage_bits` bits and use its square: thin fog "
@@ -180,7 +182,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("data_format", "string", "float32",
            "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits; a grid whose "
            "largest magnitude is above 65504 or below 2^-14 = 6.1e-5 refused) or `uint8` (a quarter; 256 levels "
-           "over the data's range, 0 stays 0)",
+           "min + k (max - min)/255 over the data's range, each value to the nearest: 0 stays 0 only where the "
+           "data's minimum is 0; CT in HU from -1000 to 1200 reads 0 as 0.784)",
            choices=DATA_FORMATS, affects=frozenset({"classified", "table", "skip"})),
     Option("jitter", "boolean", False,
            "shift each pixel sample's samples by a random fraction of the step (from the sampler): banding "

@@ -161,3 +161,117 @@ def test_interpolation_claim_quotes_the_medium_rmse(samples_study):
     claim, = [c for c in samples_study.results["claims"] if c["report"].startswith("the interpolation of")]
     assert claim["measured"] == (f"{best['interpolation']} (RMSE over the medium's pixels {best['rmse_medium']:.3g} "
                                  f"at f = {best['f']:g}; whole frame {best['rmse']:.3g})"), claim
+
+
+README = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+
+
+def _readme():
+    with open(README, encoding="utf-8") as fh:
+        return fh.read()
+
+
+def test_storage_bits_rounds_to_the_nearest_code_whatever_rounding_says():
+    """README said the grid "stores k/(2^M-1)" and no more. rcq rounds the float32 classified value to the nearest
+    code, and ``rounding`` (the buffer's) does not apply to the grid: an opacity and colour of 0.9 at M = 8 are
+    stored as 229/255 with rounding='nearest' and 'truncate' alike. Hand derivation: float32(0.9) = 0.89999998,
+    times 255 = 229.499994 (float64, exact), under 229.5: nearest 229 (truncation 229 too); 0.904 x 255 = 230.52
+    tells the two apart: nearest 231, truncation 230, and the grid stores 231 with either ``rounding``. README
+    now says so."""
+    import mitsuba as mi
+
+    from rcq.volume.classify import classify_voxels
+    from rcq.volume.grid import find_grid
+    from tests.conftest import grid_scene
+
+    got = {}
+    for rounding in ("nearest", "truncate"):
+        for value in (0.9, 0.904):
+            pts = f"0 {value} {value} {value} {value}; 1 {value} {value} {value} {value}"
+            sc = mi.load_dict(grid_scene(np.full((2, 2, 2), 0.5, np.float32), res=(2, 2), integrator={
+                "type": "raycast", "tf": "linear", "tf_points": pts, "order": "pre", "storage_bits": 8,
+                "accumulation_bits": 16, "rounding": rounding}))
+            R = sc.integrator().renderer
+            mi.render(sc, spp=1)
+            lights, view = R._lights_and_view(sc)
+            rgba = np.array(classify_voxels(find_grid(sc), R.options, lights, view), np.float64)
+            got[rounding, value] = np.unique(np.round(rgba * 255, 4))
+    assert list(got["nearest", 0.9]) == list(got["truncate", 0.9]) == [229.0], got
+    assert list(got["nearest", 0.904]) == list(got["truncate", 0.904]) == [231.0], got
+    text = _readme()
+    assert "k the nearest code to the float32 classified value (half up; `rounding` is the buffer's and does not " \
+           "apply to the grid: 0.9 at M = 8 stores 229/255" in text
+
+
+def test_uint8_keeps_zero_only_where_the_minimum_is_zero():
+    """README said of data_format='uint8' "0 stays 0": for CT in HU (-1000 to 1200) the levels are
+    -1000 + k 2200/255 and 0 reads 0.784: code rint(1000 / (2200/255)) = rint(115.909) = 116, and
+    -1000 + 116 x 2200/255 = 0.78431. Data from 0 keep 0 (code 0, 0 + 0 x step). README now says the levels and that 0
+    stays 0 only where the minimum is 0."""
+    from rcq.volume.lookup import DataLookup
+
+    hu = np.array([[[-1000.0, 0.0], [40.0, 1200.0]]], np.float32)
+    stored = DataLookup(hu, "uint8").stored(np.array([0.0]))
+    assert stored[0] == pytest.approx(-1000 + 116 * 2200 / 255, abs=1e-9) and abs(stored[0] - 0.78431) < 1e-5
+    assert DataLookup(np.array([[[0.0, 1.0]]], np.float32), "uint8").stored(np.array([0.0]))[0] == 0.0
+    text = _readme()
+    assert "0 stays 0)" not in text
+    assert "min + k (max - min)/255 over the data's range, each value to the nearest: 0 stays 0 only where the " \
+           "data's minimum is 0; CT in HU from -1000 to 1200 reads 0 as 0.784" in text
+
+
+def test_a_sweeps_csv_has_the_name_column_readme_lists(tmp_path):
+    """README's column table lists ``name`` (the images' file stem) and diff_to's values are names, but
+    results.csv had no name column (results.json's records alone): now it has, beside diff_to, and each row's name
+    is its record's and the stem of its image on disk."""
+    import csv
+    import json
+
+    from rcq.analysis import sweep
+
+    scene = _phantom(str(tmp_path))
+    out = tmp_path / "sw"
+    sweep.run_sweep(scene, [("samples_per_voxel", ["0.5", "1"])], str(out), defines={"res": "8"},
+                    progress=lambda s: None)
+    with open(out / "results.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    with open(out / "results.json", encoding="utf-8") as fh:
+        records = json.load(fh)["records"]
+    assert [r["name"] for r in rows] == [r["name"] for r in records] and len(rows) == 2, rows
+    assert rows[1]["diff_to"] == rows[0]["name"], rows
+    assert all((out / f"{r['name']}.exr").is_file() for r in rows)
+    assert "| `name` | the file stem of its images" in _readme()
+
+
+SECONDS = {"post": [0.0532, 0.0358, 0.0379, 0.065, 0.0581, 0.068, 0.0748],
+           "pre": [0.0397, 0.0399, 0.0413, 0.036, 0.054, 0.0726, 0.14],
+           "preintegrated": [0.0553, 0.0548, 0.044, 0.0482, 0.0521, 0.0834, 0.1147]}
+RMSE = {"post": [0.157, 0.0759, 0.016, 0.00449, 0.00102, 0.000338, 8.42e-05],
+        "pre": [0.213, 0.158, 0.177, 0.175, 0.175, 0.175, 0.175],
+        "preintegrated": [0.174, 0.0893, 0.0126, 0.00534, 0.00186, 0.000778, 0.000597]}
+
+
+def test_samples_chart_seconds_labels_do_not_run_together(tmp_path, monkeypatch):
+    """The researcher's full study (samples_speed_vs_error.png, their seconds 0.036 to 0.14 s, 0.6 of a decade):
+    every tick of the seconds axis was labelled and "0.07", "0.08", "0.09" ran together. Now no two visible labels'
+    boxes (as drawn) overlap, and at least three are left (the axis still reads)."""
+    from rcq.analysis import plots
+
+    drawn = []
+
+    def keep(fig, path, dpi=100):
+        fig.tight_layout()
+        fig.canvas.draw()
+        ax = fig.axes[1]
+        lo, hi = ax.get_xlim()
+        drawn.append([(t.get_text(), t.get_window_extent()) for t in ax.xaxis.get_ticklabels(minor=False)
+                      + ax.xaxis.get_ticklabels(minor=True) if t.get_text() and lo <= t.get_position()[0] <= hi])
+        plots._plt().close(fig)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    plots.rate_error_plot([0.5, 1, 2, 4, 8, 16, 32], RMSE, str(tmp_path / "s.png"), seconds=SECONDS)
+    labels, = drawn
+    assert len(labels) >= 3, labels
+    for i, (a, ba) in enumerate(labels):
+        for b, bb in labels[i + 1:]:
+            assert ba.x1 <= bb.x0 or bb.x1 <= ba.x0, (a, b)

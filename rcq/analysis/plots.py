@@ -390,23 +390,73 @@ def _log_ticks(axis, values) -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
+#: review306: a seconds axis labels only the ticks whose labels have room (:func:`_roomy_labels`); False: the code
+#: before, every tick of the rule labelled (a study's 0.03 to 0.13 s, 0.6 of a decade, ran "0.070.080.09" together)
+TICK_ROOM = True
+
+
+def _roomy_labels(axis, candidates, fontsize: float) -> set:
+    """Of the tick values ``candidates`` (in their order of precedence), those labelled greedily where a label's
+    estimated box (0.64 em a character, DejaVu Sans' digit width, with 0.6 em between) clears every label taken
+    before: the ticks' place along ``axis`` (a log axis) in pixels at the figure's dpi."""
+    import math
+
+    lo, hi = sorted(axis.get_view_interval())
+    if not lo > 0 or not hi > lo:
+        return set(candidates)
+    box = axis.axes.get_window_extent()
+    length = box.width if axis.axis_name == "x" else box.height
+    em = fontsize * axis.figure.dpi / 72.0
+    span = math.log10(hi / lo)
+    taken: dict = {}
+    for x in candidates:
+        at = math.log10(x / lo) / span * length
+        half = 0.32 * em * len(f"{x:g}")
+        if all(abs(at - a) >= half + h + 0.6 * em for a, h in taken.values()):
+            taken[x] = (at, half)
+    return set(taken)
+
+
 def _seconds_ticks(axis) -> None:
     """A log axis of seconds labelled in plain numbers at 1, 2 and 5 of each decade (at 1 alone where the view
     spans 2 decades or more), at every tick where the view spans under 0.8 of a decade (its few ticks have
     room): matplotlib's own labelled every minor tick of a span under a decade (3x10^-3 and 4x10^-3
-    overlapped), and minor labels off left a span between two powers of ten without a label."""
+    overlapped), and minor labels off left a span between two powers of ten without a label. Since review306 of
+    those, only the ticks whose labels have room (:data:`TICK_ROOM`; the powers of ten first, then 2 and 5, then
+    the rest): a study's 0.03 to 0.13 s ran "0.070.080.09" together."""
     import math
+
+    def marks_of(span):
+        # 1, 2 and 5 where the view spans under 2 decades; past that the powers of ten alone (review226: a
+        # compare's 0.001 to 1 s, three decades, ran 0.001, 0.002, 0.005, 0.01, ... into each other)
+        return (1, 2, 5) if span < 2 else (1,)
+
+    def mantissa(x):
+        return x / 10 ** math.floor(math.log10(x) + 1e-9)
+
+    def rule(x, lo, hi):
+        span = math.log10(hi / lo) if lo > 0 else math.inf
+        return span < 0.8 or any(abs(mantissa(x) - k) < 1e-6 for k in marks_of(span))
+
+    def roomy():
+        lo, hi = sorted(axis.get_view_interval())
+        locs = sorted({float(v) for v in list(axis.get_majorticklocs()) + list(axis.get_minorticklocs())
+                       if v > 0 and lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9) and rule(float(v), lo, hi)})
+        # the powers of ten first, then 2 and 5 of a decade, then the others, each left to right
+        rank = lambda x: 0 if abs(mantissa(x) - 1) < 1e-6 else 1 if any(  # noqa: E731
+            abs(mantissa(x) - k) < 1e-6 for k in (2, 5)) else 2
+        size = axis.get_major_ticks()[0].label1.get_fontsize() if axis.get_major_ticks() else 10.0
+        return _roomy_labels(axis, sorted(locs, key=rank), size)
 
     def label(x, pos):
         if x <= 0:
             return ""
         lo, hi = sorted(axis.get_view_interval())
-        m = x / 10 ** math.floor(math.log10(x) + 1e-9)
-        span = math.log10(hi / lo) if lo > 0 else math.inf
-        # 1, 2 and 5 where the view spans under 2 decades; past that the powers of ten alone (review226: a
-        # compare's 0.001 to 1 s, three decades, ran 0.001, 0.002, 0.005, 0.01, ... into each other)
-        marks = (1, 2, 5) if span < 2 else (1,)
-        return f"{x:g}" if span < 0.8 or any(abs(m - k) < 1e-6 for k in marks) else ""
+        if not rule(x, lo, hi):
+            return ""
+        if TICK_ROOM and lo > 0 and not any(math.isclose(x, v, rel_tol=1e-9) for v in roomy()):
+            return ""
+        return f"{x:g}"
 
     axis.set_major_formatter(label)
     axis.set_minor_formatter(label)

@@ -412,8 +412,9 @@ class Study:
         _, base, physical = self.user_scene()
         mode = "quick" if self.quick else "full"
         if name == "samples":
-            return len(self.orders()[0]) * sum(map(self.setting_cost, SCENE_RATES[mode])) + \
-                self.setting_cost(REFERENCE["samples_per_voxel"], timed=False)
+            n = len(self.orders()[0])  # (each order but post rendered at the reference's f: its own limit)
+            return n * sum(map(self.setting_cost, SCENE_RATES[mode])) + \
+                (1 + (n - 1) * OWN_CONVERGENCE) * self.setting_cost(REFERENCE["samples_per_voxel"], timed=False)
         if name == "interpolation":
             return 0.0 if "pre" not in self.orders()[0] else \
                 len(INTERPOLATIONS) * sum(map(self.setting_cost, SCENE_INTERPOLATION_RATES[mode]))

@@ -2418,6 +2418,11 @@ COLUMNS = {
 }
 
 
+#: review306: results.csv has a ``name`` column (after diff_to, whose values are names; README listed it, results.json
+#: alone had it). False: the code before, no name column
+CSV_NAME = True
+
+
 def _write_tables(result: SweepResult, out_dir: str) -> None:
     from rcq.analysis.study import finite_json
 
@@ -2430,11 +2435,12 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
     with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(table, fh, indent=2, allow_nan=False)
     names = [n for n, _ in result.params]
-    # (the warm renders' spread beside their median: review265)
+    # (the warm renders' spread beside their median: review265; review306: the name beside diff_to, which names
+    # the images by it: README listed a name column results.csv did not have)
     cols = names + ["seconds", "seconds_min", "seconds_max", "warm_renders", "first_s", "kept", "max_abs_diff",
-                    "mean_abs_diff", "pixels_over_1_255", "diff_to",
-                    "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",
-                    "rmse_vs_reference_medium", "diff", "skipped"]
+                    "mean_abs_diff", "pixels_over_1_255", "diff_to"] + (["name"] if CSV_NAME else []) + [
+                        "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",
+                        "rmse_vs_reference_medium", "diff", "skipped"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
