@@ -231,6 +231,14 @@ TAU_WALK = True
 #: packets are already 4 pixels of a row times their 4 samples; at 1 and 2, 0.91 to 0.99 in TF mode, 0.99 to 1.01 in
 #: physical (BENCHMARKS.md, "review203"). The forward render tiles at every spp (review194)
 TILE_GRADIENT_SPP = 2
+#: (review304, issue 17) gradients of a scene with opaque surfaces in the camera's view in TF modes: the camera ray's
+#: march ends at the surface (``stop``) and its pixel is :math:`L = C + T_{end} L_{surface}`; a TF's opacity is no
+#: extinction, so the surface's light reaches it through no medium (:meth:`VolumeRenderer._surface_light`) and is a
+#: constant of every parameter: the adjoints take it, detached, as each ray's light behind the medium (where the
+#: environment's radiance stood), from the same sampler draws as the render's. Physical mode stays refused (the
+#: surfaces' shadow rays cross the media, which no adjoint differentiates), with its own message. False: every
+#: gradient of a scene with a surface in view refused (the code before)
+SURFACE_GRADIENTS = True
 #: :meth:`VolumeRenderer.grids` reads a medium's one-value albedo (physical mode: its key, review107) once per
 #: JIT variable: the value is kept with the variable itself (:class:`~rcq.volume.grid.HeldArray`, so that its index
 #: names no other array), and a later key of the same variable takes it without reading it back (review227). A read
@@ -2662,7 +2670,8 @@ class VolumeRenderer:
         opts = self.options
         _check_differentiable(opts, inputs)
         surf = self._surfaces(scene) if inputs else None
-        if surf is not None and seen_by_camera(surf, self._sensor(scene)):
+        # (review304, SURFACE_GRADIENTS) TF modes take the surfaces' light as a constant behind the medium: no probe
+        if surf is not None and not self._surface_gradients() and seen_by_camera(surf, self._sensor(scene)):
             raise OptionError(self._surfaces_gradient_message(surf))
         grids = self.grids(scene)
         grid = grids[0]
@@ -3211,41 +3220,10 @@ class VolumeRenderer:
         state is in (its ``keep["lanes"]``), the replay's ``C``, ``C_err`` and ``T`` in it, its ``dC`` and ``dT`` in
         Mitsuba's order (gathered here), or True for a replay that keeps no state of a render (the one pass of the
         TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before)."""
-        plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
-        if len(plans) == 1:
-            # the environment's single scattering (a seed per ray from the sampler: the replay of
-            # backward() draws the same directions from its clone's state)
-            plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
-        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
-            env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
-            seed = None
-            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
-                seed = ray_seed(sampler, active)
-            plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
+        plans, L_env, jitter, sensor_medium, stop = self._trace_start(scene, ray, active, sampler, plan, replay,
+                                                                      camera_medium, seen)
         plan = plans[0]
-        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
-        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
         back_to_front = self.options.compositing == "back_to_front"
-        jitter = None
-        if self.options.jitter and sampler is not None:
-            jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
-        # (review272) the first opaque surface ends the march (``stop``, its distance; None: the scene has none,
-        # the march as before) and its light takes the environment's place behind the volume
-        sensor_medium = camera_medium
-        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
-            sensor = self._sensor(scene)
-            sensor_medium = sensor.get_medium() if sensor is not None else None
-        surf, stop = self._surfaces(scene), None
-        if surf is not None:
-            si, hit = first_surface(surf, ray, active)
-            if replay is not None and dr.any(hit):  # (a surface none of these rays sees changes no gradient)
-                raise OptionError(self._surfaces_gradient_message(surf))
-            stop = stop_distance(si, hit)
-            if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
-                seen["surface"] = hit
-            behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
-            L_env = dr.select(hit, self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium),
-                              behind)
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
         if not camera_checked:
             self._warn_camera_outside(scene, sensor_medium)
@@ -3321,6 +3299,60 @@ class VolumeRenderer:
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift, stop=stop)
         return C, T, L_env, steps
 
+    def _trace_start(self, scene, ray, active, sampler, plan, replay=None, camera_medium=_SENSORS, seen=None):
+        """:meth:`trace`'s start, every sampler draw before its march, in its order: ``(plans, L_env, jitter,
+        sensor_medium, stop)``, the plans with the environment's single scattering, the light behind the medium (the
+        environment's, or the first opaque surface's where the ray meets one: its march ends at ``stop``), the
+        jitter. (review304) :meth:`backward`'s passes that march no primal take ``L_env`` from it on a clone of the
+        replay's sampler: the same draws, the same surface light as the render's."""
+        plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
+        if len(plans) == 1:
+            # the environment's single scattering (a seed per ray from the sampler: the replay of
+            # backward() draws the same directions from its clone's state)
+            plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
+        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
+            env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
+            seed = None
+            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
+                seed = ray_seed(sampler, active)
+            plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
+        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
+        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
+        jitter = None
+        if self.options.jitter and sampler is not None:
+            jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
+        # (review272) the first opaque surface ends the march (``stop``, its distance; None: the scene has none,
+        # the march as before) and its light takes the environment's place behind the volume
+        sensor_medium = camera_medium
+        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+            sensor = self._sensor(scene)
+            sensor_medium = sensor.get_medium() if sensor is not None else None
+        surf, stop = self._surfaces(scene), None
+        if surf is not None:
+            si, hit = first_surface(surf, ray, active)
+            taken = self._surface_gradients()  # (review304: TF modes differentiate with surfaces in view)
+            if replay is not None and not taken and dr.any(hit):  # (a surface none of these rays sees changes none)
+                raise OptionError(self._surfaces_gradient_message(surf))
+            stop = stop_distance(si, hit)
+            if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
+                seen["surface"] = hit
+            behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
+            light = self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium)
+            if taken:  # (a constant of every parameter in TF modes: no derivative through it, forward mode's either)
+                light = dr.detach(light)
+            L_env = dr.select(hit, light, behind)
+        return plans, L_env, jitter, sensor_medium, stop
+
+    def _behind_light(self, scene, ray, sampler, plan):
+        """The light behind the medium of each camera ray, for :meth:`backward`'s passes that march no primal (the
+        one pass, a kept final state): the environment's (:meth:`_environment_radiance`; none with hide_emitters),
+        and (review304, :data:`SURFACE_GRADIENTS`) where the scene draws opaque surfaces :meth:`_trace_start`'s on a
+        clone of ``sampler``: the surfaces' light from the render's own draws, which the replay's trace draws again
+        (its march then stops at the surfaces)."""
+        if self._surfaces(scene) is None or not self._surface_gradients():  # (physical: a surface hit is refused)
+            return None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+        return self._trace_start(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(), plan)[1]
+
     def _surfaces(self, scene):
         """(review272) The scene's opaque surfaces the camera rays stop at
         (:func:`rcq.march.surfaces.camera_surfaces`), or None: none, or the option ``surfaces="none"``."""
@@ -3328,9 +3360,20 @@ class VolumeRenderer:
             return None
         return camera_surfaces(scene, self.options.hide_emitters)
 
-    @staticmethod
-    def _surfaces_gradient_message(surf) -> str:
+    def _surface_gradients(self) -> bool:
+        """(review304) Whether a gradient takes the opaque surfaces in view (:data:`SURFACE_GRADIENTS`): in TF modes,
+        where their light crosses no medium (:meth:`_surface_light`) and is a constant of every parameter."""
+        return SURFACE_GRADIENTS and not self.options.physical
+
+    def _surfaces_gradient_message(self, surf) -> str:
         shown = ", ".join(surf.names[:4]) + (f" and {len(surf.names) - 4} more" if len(surf.names) > 4 else "")
+        if SURFACE_GRADIENTS and self.options.physical:  # (review304: TF modes are differentiated)
+            return (f"gradients in physical mode (no tf) of a scene with opaque surfaces in the camera's view are not "
+                    f"supported (the option surfaces=\"lit\"; this scene has {shown}): a surface's light reaches it "
+                    "along shadow rays through the medium, so it depends on the medium's data, and no adjoint "
+                    "differentiates those rays. Give raycast surfaces=\"none\" (not drawn, the volume seen through "
+                    "them, as before review272), or render with a TF (tf=..., where the surfaces are lit through no "
+                    "medium and are differentiated), to differentiate it")
         return (f"gradients of a scene with opaque surfaces drawn are not supported (the option surfaces=\"lit\"; "
                 f"this scene has {shown}): give raycast surfaces=\"none\" (not drawn, the volume seen through them, "
                 "as before review272) to differentiate it")
@@ -3729,10 +3772,10 @@ class VolumeRenderer:
             if one_pass or tau_walk:  # TF mode or a colour; the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
-                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+                L_env = self._behind_light(scene, ray, sampler, plan)
             elif final is not None:  # the forward render's own final state of these rays (see keeps_final)
                 colour, T, acc = final["C"] is not None, final["T"], _Final(final["C"], final["C_err"])
-                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+                L_env = self._behind_light(scene, ray, sampler, plan)
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
