@@ -239,6 +239,11 @@ TILE_GRADIENT_SPP = 2
 #: surfaces' shadow rays cross the media, which no adjoint differentiates), with its own message. False: every
 #: gradient of a scene with a surface in view refused (the code before)
 SURFACE_GRADIENTS = True
+#: (review304) a replay's trace (its light behind the medium already in its ``dT``, from the primal's trace or
+#: :meth:`VolumeRenderer._behind_light`) leaves the surfaces' light out: no second trace of their emitter and BSDF
+#: samples (the last sampler draws before the march: the march's are the same), the ``L_env`` it returns the
+#: environment's alone, which no replay reads. False: traced again and left unused (the same gradient bits)
+SURFACE_LIGHT_ONCE = True
 #: :meth:`VolumeRenderer.grids` reads a medium's one-value albedo (physical mode: its key, review107) once per
 #: JIT variable: the value is kept with the variable itself (:class:`~rcq.volume.grid.HeldArray`, so that its index
 #: names no other array), and a later key of the same variable takes it without reading it back (review227). A read
@@ -3336,11 +3341,12 @@ class VolumeRenderer:
             stop = stop_distance(si, hit)
             if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
                 seen["surface"] = hit
-            behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
-            light = self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium)
-            if taken:  # (a constant of every parameter in TF modes: no derivative through it, forward mode's either)
-                light = dr.detach(light)
-            L_env = dr.select(hit, light, behind)
+            if replay is None or not taken or not SURFACE_LIGHT_ONCE:
+                behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
+                light = self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium)
+                if taken:  # (a constant of every parameter in TF modes: no derivative through it, nor forward mode's)
+                    light = dr.detach(light)
+                L_env = dr.select(hit, light, behind)
         return plans, L_env, jitter, sensor_medium, stop
 
     def _behind_light(self, scene, ray, sampler, plan):
