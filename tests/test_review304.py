@@ -46,8 +46,8 @@ PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.
 KEYS = {"color": "integrator.tf_points_color", "alpha": "integrator.tf_points_alpha",
         "data": "cube.interior_medium.sigma_t.data"}
 TOL = 1e-3
-MODES = {"post": {}, "pre": {"order": "pre"}, "phong": {"shading": "phong"}, "preintegrated": {"order": "preintegrated"},
-         "jitter": {"jitter": True}}
+MODES = {"post": {}, "pre": {"order": "pre"}, "phong": {"shading": "phong"},
+         "preintegrated": {"order": "preintegrated"}, "jitter": {"jitter": True}}
 
 
 def _data():
