@@ -1,8 +1,9 @@
 """review304: the gradients of a TF scene with a floor (and a wall, a point light) in view against its forward
 render, and against the same scene with surfaces="none" (the floor not drawn: the gradient before review304's
-only way), alternated in one process (A B A B ..., medians): the render, reverse mode of the TF points' colours
-and opacities (the one pass), reverse mode of the grid's data (the kept state's replay) and forward mode of the
-data, each timed with its kernels (dr.sync_thread).
+only way), and the floor's with rcq.renderer.SURFACE_LIGHT_ONCE and SURFACE_KEPT off ("lit, again": the surfaces
+searched and their light drawn again in the backward pass), alternated in one process (the order turned each round,
+medians): the render, reverse mode of the TF points' colours and opacities (the one pass), reverse mode of the
+grid's data (the kept state's replay) and forward mode of the data, each timed with its kernels (dr.sync_thread).
 
     PYTHONPATH=. python benchmarks/review304_surface_gradient.py [res] [reps]
 """
@@ -18,6 +19,7 @@ import rcq
 
 rcq.set_variant()
 
+import rcq.renderer as renderer_module  # noqa: E402
 from tests.test_review304 import KEYS, PTS, _scene  # noqa: E402
 
 
@@ -26,6 +28,7 @@ def main():
     reps = int(sys.argv[2]) if len(sys.argv) > 2 else 5
     warnings.simplefilter("ignore")
     scenes = {s: _scene({"tf": "linear", "tf_points": PTS, "surfaces": s}, res=res) for s in ("lit", "none")}
+    scenes["again"] = _scene({"tf": "linear", "tf_points": PTS}, res=res)
     w = mi.TensorXf(np.random.default_rng(1).uniform(0, 1, (res, res, 3)).astype(np.float32))
 
     def render(scene):
@@ -52,9 +55,11 @@ def main():
     tasks = {"render": render, "reverse TF": lambda s: reverse(s, [KEYS["color"], KEYS["alpha"]]),
              "reverse data": lambda s: reverse(s, [KEYS["data"]]), "forward data": forward}
     times = {(t, s): [] for t in tasks for s in scenes}
+    order = ["lit", "none", "again"]
     for i in range(reps + 1):
         for t, f in tasks.items():
-            for s in (("lit", "none") if i % 2 == 0 else ("none", "lit")):
+            for s in order[i % 3:] + order[:i % 3]:
+                renderer_module.SURFACE_LIGHT_ONCE = renderer_module.SURFACE_KEPT = s != "again"
                 dr.sync_thread()
                 t0 = time.perf_counter()
                 f(scenes[s])
@@ -64,9 +69,10 @@ def main():
     med = {k: float(np.median(v)) for k, v in times.items()}
     print(f"res {res}^2, spp 1, {reps} rounds, load {open('/proc/loadavg').read().split()[:3]}")
     for t in tasks:
-        lit, none = med[(t, "lit")], med[(t, "none")]
-        print(f"  {t:13s} lit {lit * 1e3:8.1f} ms ({lit / med[('render', 'lit')]:.2f} of its render)   "
-              f"none {none * 1e3:8.1f} ms ({none / med[('render', 'none')]:.2f})   lit/none {lit / none:.2f}")
+        lit, none, again = med[(t, "lit")], med[(t, "none")], med[(t, "again")]
+        print(f"  {t:13s} lit {lit * 1e3:7.1f} ms ({lit / med[('render', 'lit')]:.2f} of its render)  "
+              f"none {none * 1e3:7.1f} ms ({none / med[('render', 'none')]:.2f})  lit/none {lit / none:.2f}  "
+              f"lit/again {lit / again:.2f}")
 
 
 if __name__ == "__main__":

@@ -244,6 +244,11 @@ SURFACE_GRADIENTS = True
 #: samples (the last sampler draws before the march: the march's are the same), the ``L_env`` it returns the
 #: environment's alone, which no replay reads. False: traced again and left unused (the same gradient bits)
 SURFACE_LIGHT_ONCE = True
+#: (review304) the render that keeps its rays' final state for a gradient keeps their light behind the medium and the
+#: surfaces' stop too (16 bytes a ray), and the backward pass's replay takes them (or, in the one pass,
+#: :meth:`VolumeRenderer._behind_light`'s) instead of searching the surfaces again and drawing their light; False:
+#: searched and drawn again (the same bits)
+SURFACE_KEPT = True
 #: :meth:`VolumeRenderer.grids` reads a medium's one-value albedo (physical mode: its key, review107) once per
 #: JIT variable: the value is kept with the variable itself (:class:`~rcq.volume.grid.HeldArray`, so that its index
 #: names no other array), and a later key of the same variable takes it without reading it back (review227). A read
@@ -3203,7 +3208,7 @@ class VolumeRenderer:
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
               camera_medium=_SENSORS, intervals=None, camera_checked: bool = False, lanes=None,
-              seen: dict | None = None):
+              seen: dict | None = None, behind=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
@@ -3224,9 +3229,15 @@ class VolumeRenderer:
         ``C`` and ``T`` returned are in Mitsuba's order, gathered back). With ``replay``: the order its render's
         state is in (its ``keep["lanes"]``), the replay's ``C``, ``C_err`` and ``T`` in it, its ``dC`` and ``dT`` in
         Mitsuba's order (gathered here), or True for a replay that keeps no state of a render (the one pass of the
-        TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before)."""
+        TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before).
+
+        ``behind`` (review304, :data:`SURFACE_KEPT`): a replay's ``(L_env, stop)`` known (kept by the render of these
+        very rays, or :meth:`_behind_light`'s): its opaque surfaces not searched again. ``keep`` receives ``stop``
+        where the scene draws surfaces."""
         plans, L_env, jitter, sensor_medium, stop = self._trace_start(scene, ray, active, sampler, plan, replay,
-                                                                      camera_medium, seen)
+                                                                      camera_medium, seen, behind)
+        if keep is not None and stop is not None:
+            keep["stop"] = stop
         plan = plans[0]
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
@@ -3304,7 +3315,8 @@ class VolumeRenderer:
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift, stop=stop)
         return C, T, L_env, steps
 
-    def _trace_start(self, scene, ray, active, sampler, plan, replay=None, camera_medium=_SENSORS, seen=None):
+    def _trace_start(self, scene, ray, active, sampler, plan, replay=None, camera_medium=_SENSORS, seen=None,
+                     behind=None):
         """:meth:`trace`'s start, every sampler draw before its march, in its order: ``(plans, L_env, jitter,
         sensor_medium, stop)``, the plans with the environment's single scattering, the light behind the medium (the
         environment's, or the first opaque surface's where the ray meets one: its march ends at ``stop``), the
@@ -3333,7 +3345,9 @@ class VolumeRenderer:
             sensor = self._sensor(scene)
             sensor_medium = sensor.get_medium() if sensor is not None else None
         surf, stop = self._surfaces(scene), None
-        if surf is not None:
+        if behind is not None:  # (review304) a replay's light behind and stop known: the surfaces not searched again
+            L_env, stop = behind
+        elif surf is not None:
             si, hit = first_surface(surf, ray, active)
             taken = self._surface_gradients()  # (review304: TF modes differentiate with surfaces in view)
             if replay is not None and not taken and dr.any(hit):  # (a surface none of these rays sees changes none)
@@ -3354,10 +3368,13 @@ class VolumeRenderer:
         one pass, a kept final state): the environment's (:meth:`_environment_radiance`; none with hide_emitters),
         and (review304, :data:`SURFACE_GRADIENTS`) where the scene draws opaque surfaces :meth:`_trace_start`'s on a
         clone of ``sampler``: the surfaces' light from the render's own draws, which the replay's trace draws again
-        (its march then stops at the surfaces)."""
+        (its march then stops at the surfaces). ``(L_env, stop)``: the surfaces' stop (None without them) besides,
+        which the replay takes (:data:`SURFACE_KEPT`)."""
         if self._surfaces(scene) is None or not self._surface_gradients():  # (physical: a surface hit is refused)
-            return None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
-        return self._trace_start(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(), plan)[1]
+            return None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True)), None
+        clone = None if sampler is None else sampler.clone()
+        _, L_env, _, _, stop = self._trace_start(scene, ray, mi.Bool(True), clone, plan)
+        return L_env, stop
 
     def _surfaces(self, scene):
         """(review272) The scene's opaque surfaces the camera rays stop at
@@ -3770,18 +3787,22 @@ class VolumeRenderer:
 
         lanes = [None]  # the order the primal's state is in (TILE_GRADIENT: (perm, inverse) where tiled)
 
+        behind = [None]  # (review304, SURFACE_KEPT) the replay's (L_env, stop) where known: no surfaces searched
+
         def primal_adjoints():
             """The primal's final state and dC, dT (evaluated with it: the primal march's kernel)."""
             keep.clear()
+            stop = None
             kept = None
             lanes[0] = None if final is None else final.get("lanes")
             if one_pass or tau_walk:  # TF mode or a colour; the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
-                L_env = self._behind_light(scene, ray, sampler, plan)
+                L_env, stop = self._behind_light(scene, ray, sampler, plan)
             elif final is not None:  # the forward render's own final state of these rays (see keeps_final)
                 colour, T, acc = final["C"] is not None, final["T"], _Final(final["C"], final["C_err"])
-                L_env = self._behind_light(scene, ray, sampler, plan)
+                L_env, stop = ((final["L_env"], final["stop"]) if "stop" in final
+                               else self._behind_light(scene, ray, sampler, plan))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
@@ -3795,7 +3816,8 @@ class VolumeRenderer:
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T), per lane of Mitsuba's
             # wavefront (the replay gathers them into its lanes' order)
             dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)
-            dr.eval(acc, T, dC, dT, kept)
+            behind[0] = (L_env, stop) if stop is not None and SURFACE_KEPT else None
+            dr.eval(acc, T, dC, dT, kept, None if behind[0] is None else stop)
             return colour, T, acc, L_env, dC, dT
 
         # the primal march (no kept state of these rays, e.g. primal_rays=False): a medium in a shape that is not
@@ -3908,7 +3930,8 @@ class VolumeRenderer:
                     one_pass_T[0] = self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay,
                                                intervals=pieces,
                                camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
-                               lanes=True if one_pass or tau_walk else lanes[0], keep=replay.ended)
+                               lanes=True if one_pass or tau_walk else lanes[0], keep=replay.ended,
+                               behind=behind[0])
                 finally:
                     adjoint_module.release_shadow_shares(replay.shadow_shares)
                 return replay, plan, attached, rgba
@@ -4332,6 +4355,10 @@ class VolumeRenderer:
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None),
                          T=T if lanes is None else keep["T"], lanes=lanes)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
+            if keep.get("stop") is not None and SURFACE_KEPT and self._surface_gradients():
+                # (review304) the light behind the medium and the surfaces' stop: the backward pass searches none
+                final.update(L_env=L_env, stop=keep["stop"])
+                dr.schedule(final["L_env"], final["stop"])
             if marks is not None:
                 dr.schedule(marks.flags)
         if final is not None:

@@ -166,11 +166,13 @@ def test_the_backward_passs_own_primal(param):
 
 def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch):
     """:data:`rcq.renderer.SURFACE_LIGHT_ONCE` (the replay's trace leaves the surfaces' light out: its adjoint's
-    light behind came with dT, and those draws are the last before the march) on and off: the same gradient bits of
-    the TF's opacities (the one pass) and the data (the kept state's replay)."""
+    light behind came with dT, and those draws are the last before the march) and :data:`rcq.renderer.SURFACE_KEPT`
+    (the render keeps the light behind and the stop, the replay searches no surface) on and off: the same gradient
+    bits of the TF's opacities (the one pass) and the data (the kept state's replay)."""
     grads = {}
-    for once in (True, False):
+    for once, kept in ((True, True), (False, False)):
         monkeypatch.setattr(renderer_module, "SURFACE_LIGHT_ONCE", once)
+        monkeypatch.setattr(renderer_module, "SURFACE_KEPT", kept)
         for param in ("alpha", "data"):
             scene = _scene({"tf": "linear", "tf_points": PTS})
             params = mi.traverse(scene)
@@ -182,6 +184,18 @@ def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch):
     for param in ("alpha", "data"):
         assert np.abs(grads[(True, param)]).max() > 0.1
         assert np.array_equal(grads[(True, param)], grads[(False, param)])
+    # (and SURFACE_KEPT's state is there: the render of a data gradient keeps the stop and the light behind)
+    monkeypatch.setattr(renderer_module, "SURFACE_KEPT", True)
+    scene = _scene({"tf": "linear", "tf_points": PTS})
+    params = mi.traverse(scene)
+    dr.enable_grad(params[KEYS["data"]])
+    params.update()
+    mi.render(scene, params, spp=1, seed=2)
+    R = scene.integrator().renderer
+    final = {}
+    R.sample(scene, mi.Ray3f(mi.Point3f(0.9, 1.8, 4.4), dr.normalize(mi.Vector3f(-0.9, -2.2, -4.4))), True,
+             mi.load_dict({"type": "independent"}), final=final)
+    assert {"stop", "L_env"} <= set(final) and np.isfinite(np.array(final["stop"])).all()
 
 
 @pytest.mark.parametrize("param", ["alpha", "data"])
@@ -207,13 +221,16 @@ def test_a_wrong_light_behind_the_medium_is_detected(monkeypatch, param):
     R = renderer_module.VolumeRenderer
 
     def environment_alone(self, scene, ray, sampler, plan):
-        return None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+        return self._environment_radiance(scene, ray, mi.Bool(True)), None
 
     def other_draws(self, scene, ray, sampler, plan):
         s = sampler.clone()
         s.next_1d()
-        return self._trace_start(scene, ray, mi.Bool(True), s, plan)[1]
+        _, L_env, _, _, stop = self._trace_start(scene, ray, mi.Bool(True), s, plan)
+        return L_env, stop
 
+    # (the kept state's light behind, SURFACE_KEPT, is the render's own: off, the data's replay takes _behind_light's)
+    monkeypatch.setattr(renderer_module, "SURFACE_KEPT", False)
     for wrong in (environment_alone, other_draws):
         monkeypatch.setattr(R, "_behind_light", wrong)
         fd, rev, fwd = _derivatives(integrator, key)
