@@ -3321,7 +3321,8 @@ class VolumeRenderer:
         sensor_medium, stop)``, the plans with the environment's single scattering, the light behind the medium (the
         environment's, or the first opaque surface's where the ray meets one: its march ends at ``stop``), the
         jitter. (review304) :meth:`backward`'s passes that march no primal take ``L_env`` from it on a clone of the
-        replay's sampler: the same draws, the same surface light as the render's."""
+        replay's sampler: the same draws, the same surface light as the render's; ``behind`` (:meth:`trace`'s): the
+        ``(L_env, stop)`` a replay takes, the surfaces neither searched nor lit here."""
         plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
@@ -3356,11 +3357,11 @@ class VolumeRenderer:
             if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
                 seen["surface"] = hit
             if replay is None or not taken or not SURFACE_LIGHT_ONCE:
-                behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
+                sky = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
                 light = self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium)
                 if taken:  # (a constant of every parameter in TF modes: no derivative through it, nor forward mode's)
                     light = dr.detach(light)
-                L_env = dr.select(hit, light, behind)
+                L_env = dr.select(hit, light, sky)
         return plans, L_env, jitter, sensor_medium, stop
 
     def _behind_light(self, scene, ray, sampler, plan):
@@ -3809,6 +3810,7 @@ class VolumeRenderer:
                                             plan=plan if primal is None else primal, keep=keep, intervals=pieces,
                                             lanes=True)
                 kept = keep.get("intervals")
+                stop = keep.get("stop") if self._surface_gradients() else None  # (review304: the replay's too)
                 colour, acc = C is not None, keep["acc"]
                 lanes[0] = keep.get("lanes")
                 if lanes[0] is not None:  # (its state in tiles: the replay's T too)
