@@ -231,6 +231,24 @@ TAU_WALK = True
 #: packets are already 4 pixels of a row times their 4 samples; at 1 and 2, 0.91 to 0.99 in TF mode, 0.99 to 1.01 in
 #: physical (BENCHMARKS.md, "review203"). The forward render tiles at every spp (review194)
 TILE_GRADIENT_SPP = 2
+#: (review304, issue 17) gradients of a scene with opaque surfaces in the camera's view in TF modes: the camera ray's
+#: march ends at the surface (``stop``) and its pixel is :math:`L = C + T_{end} L_{surface}`; a TF's opacity is no
+#: extinction, so the surface's light reaches it through no medium (:meth:`VolumeRenderer._surface_light`) and is a
+#: constant of every parameter: the adjoints take it, detached, as each ray's light behind the medium (where the
+#: environment's radiance stood), from the same sampler draws as the render's. Physical mode stays refused (the
+#: surfaces' shadow rays cross the media, which no adjoint differentiates), with its own message. False: every
+#: gradient of a scene with a surface in view refused (the code before)
+SURFACE_GRADIENTS = True
+#: (review304) a replay's trace (its light behind the medium already in its ``dT``, from the primal's trace or
+#: :meth:`VolumeRenderer._behind_light`) leaves the surfaces' light out: no second trace of their emitter and BSDF
+#: samples (the last sampler draws before the march: the march's are the same), the ``L_env`` it returns the
+#: environment's alone, which no replay reads. False: traced again and left unused (the same gradient bits)
+SURFACE_LIGHT_ONCE = True
+#: (review304) the render that keeps its rays' final state for a gradient keeps their light behind the medium and the
+#: surfaces' stop too (16 bytes a ray), and the backward pass's replay takes them (or, in the one pass,
+#: :meth:`VolumeRenderer._behind_light`'s) instead of searching the surfaces again and drawing their light; False:
+#: searched and drawn again (the same bits)
+SURFACE_KEPT = True
 #: :meth:`VolumeRenderer.grids` reads a medium's one-value albedo (physical mode: its key, review107) once per
 #: JIT variable: the value is kept with the variable itself (:class:`~rcq.volume.grid.HeldArray`, so that its index
 #: names no other array), and a later key of the same variable takes it without reading it back (review227). A read
@@ -2662,7 +2680,8 @@ class VolumeRenderer:
         opts = self.options
         _check_differentiable(opts, inputs)
         surf = self._surfaces(scene) if inputs else None
-        if surf is not None and seen_by_camera(surf, self._sensor(scene)):
+        # (review304, SURFACE_GRADIENTS) TF modes take the surfaces' light as a constant behind the medium: no probe
+        if surf is not None and not self._surface_gradients() and seen_by_camera(surf, self._sensor(scene)):
             raise OptionError(self._surfaces_gradient_message(surf))
         grids = self.grids(scene)
         grid = grids[0]
@@ -3189,7 +3208,7 @@ class VolumeRenderer:
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
               camera_medium=_SENSORS, intervals=None, camera_checked: bool = False, lanes=None,
-              seen: dict | None = None):
+              seen: dict | None = None, behind=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
@@ -3210,42 +3229,17 @@ class VolumeRenderer:
         ``C`` and ``T`` returned are in Mitsuba's order, gathered back). With ``replay``: the order its render's
         state is in (its ``keep["lanes"]``), the replay's ``C``, ``C_err`` and ``T`` in it, its ``dC`` and ``dT`` in
         Mitsuba's order (gathered here), or True for a replay that keeps no state of a render (the one pass of the
-        TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before)."""
-        plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
-        if len(plans) == 1:
-            # the environment's single scattering (a seed per ray from the sampler: the replay of
-            # backward() draws the same directions from its clone's state)
-            plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
-        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
-            env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
-            seed = None
-            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
-                seed = ray_seed(sampler, active)
-            plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
+        TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before).
+
+        ``behind`` (review304, :data:`SURFACE_KEPT`): a replay's ``(L_env, stop)`` known (kept by the render of these
+        very rays, or :meth:`_behind_light`'s): its opaque surfaces not searched again. ``keep`` receives ``stop``
+        where the scene draws surfaces."""
+        plans, L_env, jitter, sensor_medium, stop = self._trace_start(scene, ray, active, sampler, plan, replay,
+                                                                      camera_medium, seen, behind)
+        if keep is not None and stop is not None:
+            keep["stop"] = stop
         plan = plans[0]
-        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
-        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
         back_to_front = self.options.compositing == "back_to_front"
-        jitter = None
-        if self.options.jitter and sampler is not None:
-            jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
-        # (review272) the first opaque surface ends the march (``stop``, its distance; None: the scene has none,
-        # the march as before) and its light takes the environment's place behind the volume
-        sensor_medium = camera_medium
-        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
-            sensor = self._sensor(scene)
-            sensor_medium = sensor.get_medium() if sensor is not None else None
-        surf, stop = self._surfaces(scene), None
-        if surf is not None:
-            si, hit = first_surface(surf, ray, active)
-            if replay is not None and dr.any(hit):  # (a surface none of these rays sees changes no gradient)
-                raise OptionError(self._surfaces_gradient_message(surf))
-            stop = stop_distance(si, hit)
-            if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
-                seen["surface"] = hit
-            behind = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
-            L_env = dr.select(hit, self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium),
-                              behind)
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
         if not camera_checked:
             self._warn_camera_outside(scene, sensor_medium)
@@ -3321,6 +3315,68 @@ class VolumeRenderer:
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift, stop=stop)
         return C, T, L_env, steps
 
+    def _trace_start(self, scene, ray, active, sampler, plan, replay=None, camera_medium=_SENSORS, seen=None,
+                     behind=None):
+        """:meth:`trace`'s start, every sampler draw before its march, in its order: ``(plans, L_env, jitter,
+        sensor_medium, stop)``, the plans with the environment's single scattering, the light behind the medium (the
+        environment's, or the first opaque surface's where the ray meets one: its march ends at ``stop``), the
+        jitter. (review304) :meth:`backward`'s passes that march no primal take ``L_env`` from it on a clone of the
+        replay's sampler: the same draws, the same surface light as the render's; ``behind`` (:meth:`trace`'s): the
+        ``(L_env, stop)`` a replay takes, the surfaces neither searched nor lit here."""
+        plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
+        if len(plans) == 1:
+            # the environment's single scattering (a seed per ray from the sampler: the replay of
+            # backward() draws the same directions from its clone's state)
+            plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
+        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
+            env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
+            seed = None
+            if sampler is not None and any(sc is not None and (sc.environment or sc.area) for sc in env):
+                seed = ray_seed(sampler, active)
+            plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
+        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
+        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
+        jitter = None
+        if self.options.jitter and sampler is not None:
+            jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
+        # (review272) the first opaque surface ends the march (``stop``, its distance; None: the scene has none,
+        # the march as before) and its light takes the environment's place behind the volume
+        sensor_medium = camera_medium
+        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+            sensor = self._sensor(scene)
+            sensor_medium = sensor.get_medium() if sensor is not None else None
+        surf, stop = self._surfaces(scene), None
+        if behind is not None:  # (review304) a replay's light behind and stop known: the surfaces not searched again
+            L_env, stop = behind
+        elif surf is not None:
+            si, hit = first_surface(surf, ray, active)
+            taken = self._surface_gradients()  # (review304: TF modes differentiate with surfaces in view)
+            if replay is not None and not taken and dr.any(hit):  # (a surface none of these rays sees changes none)
+                raise OptionError(self._surfaces_gradient_message(surf))
+            stop = stop_distance(si, hit)
+            if seen is not None:  # (review287) where a camera ray meets a surface drawn: an rgba film's A is 1 there
+                seen["surface"] = hit
+            if replay is None or not taken or not SURFACE_LIGHT_ONCE:
+                sky = L_env if L_env is not None else dr.zeros(mi.Spectrum, dr.width(ray.d))
+                light = self._surface_light(scene, surf, si, hit, ray, sampler, plans, sensor_medium)
+                if taken:  # (a constant of every parameter in TF modes: no derivative through it, nor forward mode's)
+                    light = dr.detach(light)
+                L_env = dr.select(hit, light, sky)
+        return plans, L_env, jitter, sensor_medium, stop
+
+    def _behind_light(self, scene, ray, sampler, plan):
+        """The light behind the medium of each camera ray, for :meth:`backward`'s passes that march no primal (the
+        one pass, a kept final state): the environment's (:meth:`_environment_radiance`; none with hide_emitters),
+        and (review304, :data:`SURFACE_GRADIENTS`) where the scene draws opaque surfaces :meth:`_trace_start`'s on a
+        clone of ``sampler``: the surfaces' light from the render's own draws, which the replay's trace draws again
+        (its march then stops at the surfaces). ``(L_env, stop)``: the surfaces' stop (None without them) besides,
+        which the replay takes (:data:`SURFACE_KEPT`)."""
+        if self._surfaces(scene) is None or not self._surface_gradients():  # (physical: a surface hit is refused)
+            return None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True)), None
+        clone = None if sampler is None else sampler.clone()
+        _, L_env, _, _, stop = self._trace_start(scene, ray, mi.Bool(True), clone, plan)
+        return L_env, stop
+
     def _surfaces(self, scene):
         """(review272) The scene's opaque surfaces the camera rays stop at
         (:func:`rcq.march.surfaces.camera_surfaces`), or None: none, or the option ``surfaces="none"``."""
@@ -3328,9 +3384,20 @@ class VolumeRenderer:
             return None
         return camera_surfaces(scene, self.options.hide_emitters)
 
-    @staticmethod
-    def _surfaces_gradient_message(surf) -> str:
+    def _surface_gradients(self) -> bool:
+        """(review304) Whether a gradient takes the opaque surfaces in view (:data:`SURFACE_GRADIENTS`): in TF modes,
+        where their light crosses no medium (:meth:`_surface_light`) and is a constant of every parameter."""
+        return SURFACE_GRADIENTS and not self.options.physical
+
+    def _surfaces_gradient_message(self, surf) -> str:
         shown = ", ".join(surf.names[:4]) + (f" and {len(surf.names) - 4} more" if len(surf.names) > 4 else "")
+        if SURFACE_GRADIENTS and self.options.physical:  # (review304: TF modes are differentiated)
+            return (f"gradients in physical mode (no tf) of a scene with opaque surfaces in the camera's view are not "
+                    f"supported (the option surfaces=\"lit\"; this scene has {shown}): a surface's light reaches it "
+                    "along shadow rays through the medium, so it depends on the medium's data, and no adjoint "
+                    "differentiates those rays. Give raycast surfaces=\"none\" (not drawn, the volume seen through "
+                    "them, as before review272), or render with a TF (tf=..., where the surfaces are lit through no "
+                    "medium and are differentiated), to differentiate it")
         return (f"gradients of a scene with opaque surfaces drawn are not supported (the option surfaces=\"lit\"; "
                 f"this scene has {shown}): give raycast surfaces=\"none\" (not drawn, the volume seen through them, "
                 "as before review272) to differentiate it")
@@ -3721,24 +3788,29 @@ class VolumeRenderer:
 
         lanes = [None]  # the order the primal's state is in (TILE_GRADIENT: (perm, inverse) where tiled)
 
+        behind = [None]  # (review304, SURFACE_KEPT) the replay's (L_env, stop) where known: no surfaces searched
+
         def primal_adjoints():
             """The primal's final state and dC, dT (evaluated with it: the primal march's kernel)."""
             keep.clear()
+            stop = None
             kept = None
             lanes[0] = None if final is None else final.get("lanes")
             if one_pass or tau_walk:  # TF mode or a colour; the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
-                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+                L_env, stop = self._behind_light(scene, ray, sampler, plan)
             elif final is not None:  # the forward render's own final state of these rays (see keeps_final)
                 colour, T, acc = final["C"] is not None, final["T"], _Final(final["C"], final["C_err"])
-                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+                L_env, stop = ((final["L_env"], final["stop"]) if "stop" in final
+                               else self._behind_light(scene, ray, sampler, plan))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
                                             plan=plan if primal is None else primal, keep=keep, intervals=pieces,
                                             lanes=True)
                 kept = keep.get("intervals")
+                stop = keep.get("stop") if self._surface_gradients() else None  # (review304: the replay's too)
                 colour, acc = C is not None, keep["acc"]
                 lanes[0] = keep.get("lanes")
                 if lanes[0] is not None:  # (its state in tiles: the replay's T too)
@@ -3746,7 +3818,8 @@ class VolumeRenderer:
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T), per lane of Mitsuba's
             # wavefront (the replay gathers them into its lanes' order)
             dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)
-            dr.eval(acc, T, dC, dT, kept)
+            behind[0] = (L_env, stop) if stop is not None and SURFACE_KEPT else None
+            dr.eval(acc, T, dC, dT, kept, None if behind[0] is None else stop)
             return colour, T, acc, L_env, dC, dT
 
         # the primal march (no kept state of these rays, e.g. primal_rays=False): a medium in a shape that is not
@@ -3859,7 +3932,8 @@ class VolumeRenderer:
                     one_pass_T[0] = self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay,
                                                intervals=pieces,
                                camera_checked=(kept_state or not one_pass) and not self.backward_checks_camera,
-                               lanes=True if one_pass or tau_walk else lanes[0], keep=replay.ended)
+                               lanes=True if one_pass or tau_walk else lanes[0], keep=replay.ended,
+                               behind=behind[0])
                 finally:
                     adjoint_module.release_shadow_shares(replay.shadow_shares)
                 return replay, plan, attached, rgba
@@ -4283,6 +4357,10 @@ class VolumeRenderer:
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None),
                          T=T if lanes is None else keep["T"], lanes=lanes)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
+            if keep.get("stop") is not None and SURFACE_KEPT and self._surface_gradients():
+                # (review304) the light behind the medium and the surfaces' stop: the backward pass searches none
+                final.update(L_env=L_env, stop=keep["stop"])
+                dr.schedule(final["L_env"], final["stop"])
             if marks is not None:
                 dr.schedule(marks.flags)
         if final is not None:
