@@ -3237,7 +3237,7 @@ class VolumeRenderer:
             sensor_medium = sensor.get_medium() if sensor is not None else None
         surf, stop = self._surfaces(scene), None
         if surf is not None:
-            si, hit = first_surface(surf, ray, active)
+            si, hit = first_surface(surf, ray, active, self._lamp_media(scene, surf, plans, sensor_medium))
             if replay is not None and dr.any(hit):  # (a surface none of these rays sees changes no gradient)
                 raise OptionError(self._surfaces_gradient_message(surf))
             stop = stop_distance(si, hit)
@@ -3327,6 +3327,18 @@ class VolumeRenderer:
         if self.options.surfaces == "none":
             return None
         return camera_surfaces(scene, self.options.hide_emitters)
+
+    def _lamp_media(self, scene, surf, plans, sensor_medium):
+        """(review303) ``first_surface``'s ``media``: the medium-transition table of the rendered volumes and the
+        camera's medium in it, where a hidden lamp may be met inside a medium (physical mode: volpath's camera ray
+        stops at it there, :data:`rcq.march.surfaces.LAMPS_IN_MEDIA_STOP`); None: every hidden lamp is passed
+        (TF modes, no lamp hidden: the kernel as before)."""
+        if not (self.options.physical and surf.skip_emitters):
+            return None
+        media = [g.medium for g in (self._grids or [p.grid for p in plans])]
+        ptrs = [m.ptr for m in media]
+        start = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
+        return tuple(transition_table(scene, media)), start
 
     @staticmethod
     def _surfaces_gradient_message(surf) -> str:

@@ -49,10 +49,30 @@ DRAW_SURFACES = True
 #: whose shape has an emitter is replaced by ``skip_area_emitters``' next one; shadow rays still stop at the lamp:
 #: ``sample_emitter``'s walk multiplies ``eval_null_transmission``, 0 for its non-null BSDF); False: the camera rays
 #: stop at the lamp and only its own radiance is left out (the code before: alpha 1 where nothing is behind it).
-#: Not matched: a lamp inside a medium. volpath's skip jumps to the next surface without marching the medium between
-#: (and its alpha there is 1.0); rcq's march goes on through it (review296, a lamp at a fog ball's centre, the
-#: centre 2 x 2 pixels: alpha 0.863 against volpath's 1.0, RGB 0.0787 against 0.0728)
+#: A lamp inside a medium is not passed in physical mode: :data:`LAMPS_IN_MEDIA_STOP`.
 SKIP_HIDDEN_EMITTERS = True
+#: (review303) with ``hide_emitters`` in physical mode a camera ray that meets an area emitter's shape *inside a
+#: medium* stops there: the lamp is drawn as the opaque surface it is (its BSDF, Mitsuba's default diffuse, lit by
+#: the other emitters; its own radiance left out), the medium's march ends at it; only a lamp met outside every
+#: medium is passed (:data:`SKIP_HIDDEN_EMITTERS`). Mitsuba 3.9.1's ``src/integrators/volpath.cpp``:
+#: the skip (lines 306-323) runs in the surface branch for the lanes of ``intersect = active_surface &&
+#: needs_intersection`` (line 301) alone, and its mask requires ``intersect`` (line 313). A ray inside a medium
+#: finds its surface in the medium branch (lines 222-225: ``needs_intersection &= !active_medium``), and where it
+#: reaches that surface (``escaped_medium``, line 234) it joins ``active_surface`` (line 300) with
+#: ``needs_intersection`` false: the lamp is not skipped. Its emission is still hidden (lines 329-330:
+#: ``!((depth == 0u) && m_hide_emitters)``), then ``active_surface &= si.is_valid()`` (line 344) samples its light
+#: and its BSDF as any surface's (lines 346-375), the diffuse lobe counting a depth (line 378) and setting
+#: ``valid_ray`` (line 384, an rgba film's A of 1). A lamp met outside every medium is skipped with every area
+#: emitter behind it up to the next other surface (``skip_area_emitters``, ``src/render/integrator.cpp``:96-123: a
+#: walk of ``spawn_ray``s, no depth counted, the current medium kept: a lamp's own interior is never entered),
+#: then the next surface is met as usual (a medium's null boundary enters it). ``prbvolpath``
+#: (``src/python/python/ad/integrators/prbvolpath.py``) has the same masks (``needs_intersection &= ~active_medium``,
+#: line 166; ``intersect``, line 213, in ``skip_emitters``, line 225). Measured (volpath 1024 spp, a lamp at a fog
+#: ball's centre, nothing behind it, the centre
+#: 4 x 4 pixels): alpha 1.0, RGB 0.0869; raycast passing it 0.841 and 0.0933, stopping 1.0 and 0.0848.
+#: False: every lamp is passed, inside a medium too (review296's code). TF modes pass every lamp (no medium: a TF's
+#: volume is no extinction volpath walks; the lamp hidden shows the volume behind it, as a hidden actor in VTK).
+LAMPS_IN_MEDIA_STOP = True
 
 
 @dataclass(frozen=True)
@@ -62,13 +82,15 @@ class Surfaces:
     ``names``: their labels. ``skip_emitters`` (review296, :data:`SKIP_HIDDEN_EMITTERS`): the camera rays pass the
     area emitters' shapes (``hide_emitters``); ``seen``: then the scene of the other surfaces alone that the camera
     rays search where ``alone`` is not None (None: every surface emits, the camera rays meet none). Shadow rays
-    read ``alone`` or ``scene``, the lamps among them."""
+    read ``alone`` or ``scene``, the lamps among them. ``lamps_in_media`` (review303, :data:`LAMPS_IN_MEDIA_STOP`):
+    a lamp's bounding box meets a medium's shape's, so that a camera ray may meet it inside the medium."""
 
     scene: object
     names: tuple
     alone: object = None
     skip_emitters: bool = False
     seen: object = None
+    lamps_in_media: bool = False
 
 
 def opaque(bsdf) -> bool:
@@ -98,15 +120,39 @@ def camera_surfaces(scene, hide_emitters: bool = False) -> Surfaces | None:
         return Surfaces(scene, names, alone)
     unlit = [sh for sh, lamp in zip(shapes, lamps, strict=True) if not lamp]
     seen = _occluder_scene(unlit, slot="camera") if alone is not None and unlit else None
-    return Surfaces(scene, names, alone, skip_emitters=True, seen=seen)
+    boxes = [sh.bbox() for sh in scene.shapes() if sh.interior_medium() is not None]
+    near = any(_overlap(sh.bbox(), b) for sh, lamp in zip(shapes, lamps, strict=True) if lamp for b in boxes)
+    return Surfaces(scene, names, alone, skip_emitters=True, seen=seen, lamps_in_media=near)
 
 
-def first_surface(surf: Surfaces, ray, active):
+def _overlap(a, b) -> bool:
+    """Whether two ``ScalarBoundingBox3f`` meet (their faces touching counts)."""
+    return all(a.min[i] <= b.max[i] and b.min[i] <= a.max[i] for i in range(3))
+
+
+def first_surface(surf: Surfaces, ray, active, media=None):
     """``(si, hit)``: the camera rays' interaction with their first opaque surface (Mitsuba's full
     ``SurfaceInteraction3f``, its ``t`` from the ray's origin) and where there is one. As in volpath the ray's
     ``maxt`` (a sensor's ``far_clip``) ends its first segment only: a surface beyond it counts where another
-    surface (a medium's boundary, a null shape) comes before it."""
+    surface (a medium's boundary, a null shape) comes before it. ``media`` (review303, physical mode):
+    ``(table, start)``, the medium-transition table (:func:`rcq.march.extent.transition_table`) and the index of the
+    camera's medium (-1: none): where lamps are passed (``skip_emitters``), one met inside a medium stops the ray
+    (:data:`LAMPS_IN_MEDIA_STOP`, :func:`_walk_lamps`); None: every lamp is passed (review296)."""
     active = mi.Bool(active)
+    si, hit = _first_surface(surf, ray, active)
+    if (media is not None and surf.skip_emitters and LAMPS_IN_MEDIA_STOP
+            and (surf.lamps_in_media or int(media[1]) >= 0)):
+        si_l, hit_l = _walk_lamps(surf.scene, media[0], ray, active, media[1])
+        lamp = hit_l & (si_l.shape.emitter() != None)  # noqa: E711 (a pointer array's test)
+        # (the walk stops at a lamp only where no other opaque surface comes before it: the search's own surface,
+        # met beyond the lamp or not at all, gives way to it; elsewhere the search's interaction as before)
+        si[lamp] = si_l
+        hit = hit | lamp
+    return si, hit
+
+
+def _first_surface(surf: Surfaces, ray, active):
+    """:func:`first_surface` with every lamp passed where ``skip_emitters`` (review296's search)."""
     if surf.alone is not None:
         far = mi.Float(ray.maxt)
         own = surf.seen if surf.skip_emitters and surf.seen is not None else surf.alone
@@ -141,6 +187,36 @@ def _walk_first(scene, ray, active, skip_emitters=False):
         walked = dr.select(live, walked + si.t, walked)
         r = dr.select(live, si.spawn_ray(r.d), r)
     # the stopping ray once more for its full interaction (a loop's state holds no SurfaceInteraction)
+    si = scene.ray_intersect(r, hit)
+    si.t = si.t + walked
+    return si, hit
+
+
+@dr.syntax
+def _walk_lamps(scene, table, ray, active, start):
+    """(review303) The camera rays' first opaque surface by volpath's walk through the whole scene where lamps
+    are hidden (:data:`LAMPS_IN_MEDIA_STOP`): the current medium follows each medium-transition surface crossed
+    (:func:`rcq.march.extent.next_medium`, from ``start``); an area emitter's shape met outside every medium is
+    passed (``skip_area_emitters``: the medium kept, so that a lamp's own interior is not entered), one met inside
+    a medium stops the ray, as every other opaque surface does (:func:`opaque`: no null lobe, no transmission)."""
+    from rcq.march.extent import next_medium
+
+    walked = mi.Float(0.0)
+    r = mi.Ray3f(ray.o, ray.d, ray.maxt)
+    live = mi.Bool(active)
+    hit = mi.Bool(False)
+    current = dr.zeros(mi.Int32, dr.width(live)) + mi.Int32(start)
+    while dr.hint(live, label="rcq_camera_lamps"):
+        si = scene.ray_intersect(r, live)
+        met = live & si.is_valid()
+        lamp = si.shape.emitter() != None  # noqa: E711 (a pointer array's test)
+        stops = met & ~mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null | mi.BSDFFlags.Transmission)
+        stops &= ~lamp | (current >= 0)
+        hit |= stops
+        live = met & ~stops
+        current = dr.select(live & ~lamp, next_medium(table, si, r.d, current), current)
+        walked = dr.select(live, walked + si.t, walked)
+        r = dr.select(live, si.spawn_ray(r.d), r)
     si = scene.ray_intersect(r, hit)
     si.t = si.t + walked
     return si, hit
