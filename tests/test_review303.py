@@ -175,3 +175,44 @@ def test_the_walk_adds_kernel_work_only_where_a_lamp_is_in_fog(stop):
     stop(False)
     _, ops_old = _kernels(_ball_scene())
     assert ops != ops_old
+
+
+def test_compare_of_a_lamp_inside_a_blob_of_fog(stop, tmp_path):
+    """``rcq.analysis.compare --quick`` (res 16) against volpath of review283's floor under a ball of fog (a 16^3
+    Gaussian blob) with a dim lamp (radiance 1e-5: compare's sample bound takes an area light's emitter sample
+    at 0.01 from a lamp inside the medium's box, which at radiance 3 leaves its tests no power) at the ball's
+    centre, its diffuse face (reflectance 0.5) up to the point light, hide_emitters=true: PASS, max |t| 5.84 (a
+    floor pixel's, the value without the lamp); before (every lamp passed) FAIL, max |t| 18.7."""
+    from rcq.analysis import compare
+    from tests import test_review283 as t
+
+    lamp = ('<shape type="rectangle" id="lamp"><transform name="to_world"><scale value="0.5"/>'
+            '<rotate x="1" angle="-90"/></transform><bsdf type="diffuse"><rgb name="reflectance" value="0.5"/>'
+            '</bsdf><emitter type="area"><rgb name="radiance" value="1e-5"/></emitter></shape>')
+    ball = '<shape type="sphere" id="ball"><bsdf type="null"/><ref id="fog" name="interior"/></shape>'
+    x = t._XML.replace('<integrator type="raycast"/>',
+                       '<integrator type="raycast"><boolean name="hide_emitters" value="true"/></integrator>')
+    p = tmp_path / "lamp.xml"
+    p.write_text(x.format(media=t._medium_xml(tmp_path, "fog", "heterogeneous"), shapes=ball + lamp,
+                          light=t._LIGHTS["point"]))
+
+    def agreement(name):
+        return compare.run_compare(str(p), str(tmp_path / name), res=16, quick=True,
+                                   progress=lambda s: None)["agreement"]
+
+    a = agreement("fixed")
+    assert a["passed"] and a["max_abs_t"] < 10.0
+    stop(False)
+    b = agreement("before")
+    assert not b["passed"] and b["max_abs_t"] > 12.0
+
+
+@pytest.mark.parametrize("kind", ["homogeneous", "heterogeneous"])
+def test_only_the_rays_that_meet_a_lamp_walk_same_bits(monkeypatch, kind):
+    """:data:`rcq.march.surfaces.LAMP_RAYS_ONLY` (the walk for the rays that meet a lamp before their surface, a
+    search of the lamps alone picking them) against every ray walking: the same image, bit for bit."""
+    sc = _ball_scene(kind)
+    assert surfaces.camera_surfaces(sc, hide_emitters=True).lamps is not None
+    few = np.array(mi.render(sc, seed=5))
+    monkeypatch.setattr(surfaces, "LAMP_RAYS_ONLY", False)
+    assert np.array_equal(few, np.array(mi.render(_ball_scene(kind), seed=5)))

@@ -69,10 +69,17 @@ SKIP_HIDDEN_EMITTERS = True
 #: (``src/python/python/ad/integrators/prbvolpath.py``) has the same masks (``needs_intersection &= ~active_medium``,
 #: line 166; ``intersect``, line 213, in ``skip_emitters``, line 225). Measured (volpath 1024 spp, a lamp at a fog
 #: ball's centre, nothing behind it, the centre
-#: 4 x 4 pixels): alpha 1.0, RGB 0.0869; raycast passing it 0.841 and 0.0933, stopping 1.0 and 0.0848.
+#: 4 x 4 pixels): alpha 1.0, RGB 0.0869; raycast (64 spp) passing it 0.841 and 0.0933, stopping 1.0 and 0.0848.
+#: A lamp that is its medium's boundary (a ``sphere`` with an ``area`` emitter, a null BSDF and an ``interior``):
+#: volpath's skip passes it whole, the medium never entered (its centre pixels 0 with alpha 0 at 256 spp, against
+#: 3.005 and 0.659 with the emitters shown); raycast refuses such a shape (:mod:`rcq.volume.grid`: its light).
 #: False: every lamp is passed, inside a medium too (review296's code). TF modes pass every lamp (no medium: a TF's
 #: volume is no extinction volpath walks; the lamp hidden shows the volume behind it, as a hidden actor in VTK).
 LAMPS_IN_MEDIA_STOP = True
+#: (review303) only the camera rays that meet a lamp before their first other opaque surface (a search of the lamps
+#: alone) walk the scene for it (:func:`first_surface`); False: every ray walks (the same surfaces and bits: a ray
+#: that meets no lamp before its surface stops where the search stopped it either way)
+LAMP_RAYS_ONLY = True
 
 
 @dataclass(frozen=True)
@@ -83,7 +90,8 @@ class Surfaces:
     area emitters' shapes (``hide_emitters``); ``seen``: then the scene of the other surfaces alone that the camera
     rays search where ``alone`` is not None (None: every surface emits, the camera rays meet none). Shadow rays
     read ``alone`` or ``scene``, the lamps among them. ``lamps_in_media`` (review303, :data:`LAMPS_IN_MEDIA_STOP`):
-    a lamp's bounding box meets a medium's shape's, so that a camera ray may meet it inside the medium."""
+    a lamp's bounding box meets a medium's shape's, so that a camera ray may meet it inside the medium; ``lamps``:
+    then a scene of the lamps alone (where ``alone`` is not None), whose search picks the rays that walk."""
 
     scene: object
     names: tuple
@@ -91,6 +99,7 @@ class Surfaces:
     skip_emitters: bool = False
     seen: object = None
     lamps_in_media: bool = False
+    lamps: object = None
 
 
 def opaque(bsdf) -> bool:
@@ -122,7 +131,9 @@ def camera_surfaces(scene, hide_emitters: bool = False) -> Surfaces | None:
     seen = _occluder_scene(unlit, slot="camera") if alone is not None and unlit else None
     boxes = [sh.bbox() for sh in scene.shapes() if sh.interior_medium() is not None]
     near = any(_overlap(sh.bbox(), b) for sh, lamp in zip(shapes, lamps, strict=True) if lamp for b in boxes)
-    return Surfaces(scene, names, alone, skip_emitters=True, seen=seen, lamps_in_media=near)
+    lit = [sh for sh, lamp in zip(shapes, lamps, strict=True) if lamp]
+    only = _occluder_scene(lit, slot="lamps") if alone is not None and near else None
+    return Surfaces(scene, names, alone, skip_emitters=True, seen=seen, lamps_in_media=near, lamps=only)
 
 
 def _overlap(a, b) -> bool:
@@ -142,7 +153,11 @@ def first_surface(surf: Surfaces, ray, active, media=None):
     si, hit = _first_surface(surf, ray, active)
     if (media is not None and surf.skip_emitters and LAMPS_IN_MEDIA_STOP
             and (surf.lamps_in_media or int(media[1]) >= 0)):
-        si_l, hit_l = _walk_lamps(surf.scene, media[0], ray, active, media[1])
+        walks = active
+        if surf.lamps is not None and LAMP_RAYS_ONLY:  # (only the rays that meet a lamp before their surface walk)
+            pi = surf.lamps.ray_intersect_preliminary(mi.Ray3f(ray.o, ray.d), True, active)
+            walks = active & pi.is_valid() & (~hit | (pi.t < si.t))
+        si_l, hit_l = _walk_lamps(surf.scene, media[0], ray, walks, media[1])
         lamp = hit_l & (si_l.shape.emitter() != None)  # noqa: E711 (a pointer array's test)
         # (the walk stops at a lamp only where no other opaque surface comes before it: the search's own surface,
         # met beyond the lamp or not at all, gives way to it; elsewhere the search's interaction as before)
