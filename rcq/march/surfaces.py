@@ -52,29 +52,29 @@ DRAW_SURFACES = True
 #: A lamp inside a medium is not passed in physical mode: :data:`LAMPS_IN_MEDIA_STOP`.
 SKIP_HIDDEN_EMITTERS = True
 #: (review303) with ``hide_emitters`` in physical mode a camera ray that meets an area emitter's shape *inside a
-#: medium* stops there: the lamp is drawn as the opaque surface it is (its BSDF, Mitsuba's default diffuse, lit by
-#: the other emitters; its own radiance left out), the medium's march ends at it; only a lamp met outside every
-#: medium is passed (:data:`SKIP_HIDDEN_EMITTERS`). Mitsuba 3.9.1's ``src/integrators/volpath.cpp``:
-#: the skip (lines 306-323) runs in the surface branch for the lanes of ``intersect = active_surface &&
-#: needs_intersection`` (line 301) alone, and its mask requires ``intersect`` (line 313). A ray inside a medium
-#: finds its surface in the medium branch (lines 222-225: ``needs_intersection &= !active_medium``), and where it
-#: reaches that surface (``escaped_medium``, line 234) it joins ``active_surface`` (line 300) with
-#: ``needs_intersection`` false: the lamp is not skipped. Its emission is still hidden (lines 329-330:
-#: ``!((depth == 0u) && m_hide_emitters)``), then ``active_surface &= si.is_valid()`` (line 344) samples its light
-#: and its BSDF as any surface's (lines 346-375), the diffuse lobe counting a depth (line 378) and setting
-#: ``valid_ray`` (line 384, an rgba film's A of 1). A lamp met outside every medium is skipped with every area
-#: emitter behind it up to the next other surface (``skip_area_emitters``, ``src/render/integrator.cpp``:96-123: a
-#: walk of ``spawn_ray``s, no depth counted, the current medium kept: a lamp's own interior is never entered),
-#: then the next surface is met as usual (a medium's null boundary enters it). ``prbvolpath``
-#: (``src/python/python/ad/integrators/prbvolpath.py``) has the same masks (``needs_intersection &= ~active_medium``,
-#: line 166; ``intersect``, line 213, in ``skip_emitters``, line 225). Measured (volpath 1024 spp, a lamp at a fog
-#: ball's centre, nothing behind it, the centre
-#: 4 x 4 pixels): alpha 1.0, RGB 0.0869; raycast (64 spp) passing it 0.841 and 0.0933, stopping 1.0 and 0.0848.
-#: A lamp that is its medium's boundary (a ``sphere`` with an ``area`` emitter, a null BSDF and an ``interior``):
-#: volpath's skip passes it whole, the medium never entered (its centre pixels 0 with alpha 0 at 256 spp, against
-#: 3.005 and 0.659 with the emitters shown); raycast refuses such a shape (:mod:`rcq.volume.grid`: its light).
-#: False: every lamp is passed, inside a medium too (review296's code). TF modes pass every lamp (no medium: a TF's
-#: volume is no extinction volpath walks; the lamp hidden shows the volume behind it, as a hidden actor in VTK).
+#: medium* stops there: the lamp is drawn as the opaque surface it is (its BSDF, lit by the other emitters; without
+#: ``<bsdf>`` Mitsuba gives an emitter's shape a black diffuse one; its own radiance left out), the medium's march
+#: ends at it; only a lamp met outside every medium is passed (:data:`SKIP_HIDDEN_EMITTERS`). Mitsuba 3.9.1's
+#: ``src/integrators/volpath.cpp``: the skip (lines 306-323) runs in the surface branch for the lanes of ``intersect
+#: = active_surface && needs_intersection`` (line 301) alone, and its mask requires ``intersect`` (line 313). A ray
+#: inside a medium finds its surface in the medium branch (lines 222-225: ``needs_intersection &= !active_medium``),
+#: and where it reaches that surface (``escaped_medium``, line 234) it joins ``active_surface`` (line 300) with
+#: ``needs_intersection`` false: the lamp is not skipped. Its emission is still hidden (lines 329-330: ``!((depth ==
+#: 0u) && m_hide_emitters)``), then ``active_surface &= si.is_valid()`` (line 344) samples its light and its BSDF as
+#: any surface's (lines 346-375), the diffuse lobe counting a depth (line 378) and setting ``valid_ray`` (line 384,
+#: an rgba film's A of 1). A lamp met outside every medium is skipped with every area emitter behind it up to the
+#: next other surface (``skip_area_emitters``, ``src/render/integrator.cpp``:96-123: a walk of ``spawn_ray``s, no
+#: depth counted, the current medium kept: a lamp's own interior is never entered), then the next surface is met as
+#: usual (a medium's null boundary enters it). ``prbvolpath`` (``src/python/python/ad/integrators/prbvolpath.py``)
+#: has the same masks (``needs_intersection &= ~active_medium``, line 166; ``intersect``, line 213, in
+#: ``skip_emitters``, line 225). Measured (volpath 1024 spp, a lamp at a fog ball's centre, nothing behind it, the
+#: centre 4 x 4 pixels): alpha 1.0, RGB 0.0869; raycast (64 spp) passing it 0.841 and 0.0933, stopping 1.0 and
+#: 0.0848. A lamp that is its medium's boundary (a ``sphere`` with an ``area`` emitter, a null BSDF and an
+#: ``interior``): volpath's skip passes it whole, the medium never entered (its centre pixels 0 with alpha 0 at 256
+#: spp, against 3.005 and 0.659 with the emitters shown); raycast refuses such a shape (:mod:`rcq.volume.grid`: its
+#: light). False: every lamp is passed, inside a medium too (review296's code). TF modes pass every lamp (no medium:
+#: a TF's volume is no extinction volpath walks; the lamp hidden shows the volume behind it, as a hidden actor in
+#: VTK).
 LAMPS_IN_MEDIA_STOP = True
 #: (review303) only the camera rays that meet a lamp before their first other opaque surface (a search of the lamps
 #: alone) walk the scene for it (:func:`first_surface`); False: every ray walks (the same surfaces and bits: a ray
