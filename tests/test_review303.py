@@ -216,3 +216,36 @@ def test_only_the_rays_that_meet_a_lamp_walk_same_bits(monkeypatch, kind):
     few = np.array(mi.render(sc, seed=5))
     monkeypatch.setattr(surfaces, "LAMP_RAYS_ONLY", False)
     assert np.array_equal(few, np.array(mi.render(_ball_scene(kind), seed=5)))
+
+
+def _room_scene(emits=True):
+    """The camera inside a room of fog (a sphere of radius 10 around everything, the sensor's medium its interior:
+    homogeneous, sigma_t 0.3, albedo 0), a diffuse rectangle 3 in front of it, lit by a point light."""
+    fog = mi.load_dict({"type": "homogeneous", "sigma_t": 0.3, "albedo": 0.0})
+    rect = {"type": "rectangle", "to_world": T4().scale(0.5), "bsdf": {"type": "diffuse", "reflectance": 0.5}}
+    if emits:
+        rect["emitter"] = {"type": "area", "radiance": 3.0, "sampling_weight": 1e-6}
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "hide_emitters": True},
+        "sensor": {"type": "perspective", "fov": 30.0, "medium": fog,
+                   "to_world": T4().look_at(origin=[0, 0, 3], target=[0, 0, 0], up=[0, 1, 0]),
+                   "sampler": {"type": "independent", "sample_count": 4},
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "pixel_format": "rgba",
+                            "rfilter": {"type": "box"}}},
+        "light": {"type": "point", "position": [0.0, 1.0, 2.0], "intensity": 5.0},
+        "room": {"type": "sphere", "radius": 10.0, "bsdf": {"type": "null"}, "interior": fog},
+        "lamp": rect})
+
+
+def test_camera_inside_the_fog_stops_at_the_lamp(stop):
+    """The camera's own medium (the walk's start, not -1): the lamp in front of it is met inside the fog and stops
+    the rays, as the same rectangle without an emitter does (within 1e-3, the test above's twin); before, passed:
+    the room's fog behind it, black (albedo 0)."""
+    img = np.array(mi.render(_room_scene(), seed=6))
+    twin = np.array(mi.render(_room_scene(emits=False), seed=6))
+    rect = (twin[..., 0] > 0.0) & (twin[..., 3] == 1.0)
+    assert rect.sum() >= 20
+    assert np.abs(img - twin).max() <= 1e-3 * twin[..., 0].max()
+    stop(False)
+    old = np.array(mi.render(_room_scene(), seed=6))
+    assert np.all(old[..., 0][rect] == 0.0)
