@@ -3349,7 +3349,7 @@ class VolumeRenderer:
         if behind is not None:  # (review304) a replay's light behind and stop known: the surfaces not searched again
             L_env, stop = behind
         elif surf is not None:
-            si, hit = first_surface(surf, ray, active)
+            si, hit = first_surface(surf, ray, active, self._lamp_media(scene, surf, plans, sensor_medium))
             taken = self._surface_gradients()  # (review304: TF modes differentiate with surfaces in view)
             if replay is not None and not taken and dr.any(hit):  # (a surface none of these rays sees changes none)
                 raise OptionError(self._surfaces_gradient_message(surf))
@@ -3388,6 +3388,18 @@ class VolumeRenderer:
         """(review304) Whether a gradient takes the opaque surfaces in view (:data:`SURFACE_GRADIENTS`): in TF modes,
         where their light crosses no medium (:meth:`_surface_light`) and is a constant of every parameter."""
         return SURFACE_GRADIENTS and not self.options.physical
+
+    def _lamp_media(self, scene, surf, plans, sensor_medium):
+        """(review303) ``first_surface``'s ``media``: the medium-transition table of the rendered volumes and the
+        camera's medium in it, where a hidden lamp may be met inside a medium (physical mode: volpath's camera ray
+        stops at it there, :data:`rcq.march.surfaces.LAMPS_IN_MEDIA_STOP`); None: every hidden lamp is passed
+        (TF modes, no lamp hidden: the kernel as before)."""
+        if not (self.options.physical and surf.skip_emitters):
+            return None
+        media = [g.medium for g in (self._grids or [p.grid for p in plans])]
+        ptrs = [m.ptr for m in media]
+        start = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
+        return tuple(transition_table(scene, media)), start
 
     def _surfaces_gradient_message(self, surf) -> str:
         shown = ", ".join(surf.names[:4]) + (f" and {len(surf.names) - 4} more" if len(surf.names) > 4 else "")
