@@ -3356,7 +3356,7 @@ class VolumeRenderer:
         step."""
         shadow = None
         if self.options.physical:
-            if self._box_path and len(plans) == 1:
+            if self._box_path and len(plans) == 1 and not self._camera_in_box_unnamed(scene, sensor_medium):
                 g = self._grids[0] if self._grids else plans[0].grid  # (the render's own: a gradient plan's reads
                 # attached lookups that its shadow march does not evaluate; the surface's light is no gradient's)
                 f = min(self.options.shadow_samples_per_voxel, self.options.samples_per_voxel)
@@ -3370,6 +3370,34 @@ class VolumeRenderer:
                               "a medium is lit as if it were not there", stacklevel=3)
         occ = Occluders(surf.scene, surf.names, surf.alone)
         return surface_radiance(surf, si, hit, ray, sampler, shadow, occ, self.options.hide_emitters)
+
+    #: (review307) a camera inside the grid's box whose sensor does not name its medium (volpath's camera rays, and
+    #: the shadow rays of the surfaces they meet, start in none: leaving the box, they enter its exterior, none) lights
+    #: the surfaces by the walk of :data:`SURFACE_MEDIA_SHADOWS` from the medium the camera ray carries to each
+    #: surface, not by the box's shadow march, which attenuates every shadow ray inside the box; False: the box's march
+    #: (the code before: review299's t42, a floor in a heterogeneous cube room, 0.099 for volpath's 0.816)
+    BOX_CAMERA_UNNAMED_WALK = True
+
+    def _camera_in_box_unnamed(self, scene, sensor_medium) -> bool:
+        """Whether a camera ray of the rendered sensor starts inside the one grid's box, its sensor naming another
+        medium or none (:data:`BOX_CAMERA_UNNAMED_WALK`; the test of :meth:`_warn_camera_outside`, kept per pose)."""
+        if not self.BOX_CAMERA_UNNAMED_WALK or not self._grids:
+            return False
+        g = self._grids[0]
+        if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
+            return False
+        sensor = self._sensor(scene)
+        if sensor is None:
+            return False
+        key = (id(scene), id(sensor), g.medium.ptr, np.asarray(g.to_local, dtype=np.float64).tobytes(),
+               _camera_pose(sensor))
+        held = self.__dict__.setdefault("_camera_in_box", {})
+        if key not in held:
+            if len(held) >= 64:
+                held.clear()
+            held[key] = any(point_inside_shape(scene, sh, np.asarray(q, dtype=np.float64), g.to_local)
+                            for sh in g.shapes for q in sensor_ray_origins(sensor))
+        return held[key]
 
     def _surface_media_shadow(self, scene, si, hit, ray, sensor_medium):
         """(review283) ``shadow(x, w, t_max)`` of :meth:`_surface_light` off the box test: the walk through every

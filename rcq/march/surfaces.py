@@ -117,8 +117,23 @@ def first_surface(surf: Surfaces, ray, active):
         beyond = hit & (si.t >= far)  # (past a far_clip: seen where any surface comes before the clip)
         probe = surf.scene.ray_intersect(mi.Ray3f(ray.o, ray.d, far), beyond)
         hit &= ~beyond | probe.is_valid()
-        return si, hit
+        return _with_wavelengths(si, ray), hit
     return _walk_first(surf.scene, ray, active, surf.skip_emitters)
+
+
+#: (review307) the camera ray's surface interaction carries the ray's wavelengths (a spectral variant's
+#: ``ray.wavelengths``), so that the surface's BSDF, its emitter and the emitters its shadow rays meet are evaluated
+#: there, as the environment seen directly already is; False: the rays rebuilt without them (the code before: in
+#: ``llvm_ad_spectral`` every opaque surface drawn black, review299's floor pixel 0/0/0 for volpath's
+#: 0.870/0.195/0.099). RGB and mono variants hold no wavelengths: their kernels are the same either way
+SURFACE_WAVELENGTHS = True
+
+
+def _with_wavelengths(si, ray):
+    """``si`` with ``ray``'s wavelengths (:data:`SURFACE_WAVELENGTHS`; spectral variants alone)."""
+    if SURFACE_WAVELENGTHS and mi.is_spectral:
+        si.wavelengths = ray.wavelengths
+    return si
 
 
 @dr.syntax
@@ -143,7 +158,7 @@ def _walk_first(scene, ray, active, skip_emitters=False):
     # the stopping ray once more for its full interaction (a loop's state holds no SurfaceInteraction)
     si = scene.ray_intersect(r, hit)
     si.t = si.t + walked
-    return si, hit
+    return _with_wavelengths(si, ray), hit
 
 
 def seen_by_camera(surf: Surfaces, sensor, n: int = 32) -> bool:
@@ -182,12 +197,14 @@ def surface_radiance(surf: Surfaces, si, hit, ray, sampler, shadow=None, occlude
     from rcq.march.scatter import shadow_visibility
 
     scene = surf.scene
-    L = dr.zeros(mi.Spectrum, dr.width(hit))
+    # (review307) in a polarized variant every value is taken by its intensity (:func:`_intensity`) and the sum
+    # returned as a depolarizer (:func:`_as_spectrum`): the variant renders as its unpolarized twin
+    L = dr.zeros(mi.UnpolarizedSpectrum if SURFACE_INTENSITY else mi.Spectrum, dr.width(hit))
     if not hide_emitters:
         em = si.emitter(scene, hit)
-        L += dr.select(hit, em.eval(si, hit), 0.0)  # (a null emitter's lanes: 0)
+        L += dr.select(hit, _intensity(em.eval(si, hit)), 0.0)  # (a null emitter's lanes: 0)
     if sampler is None:
-        return L
+        return _as_spectrum(L)
     ctx = mi.BSDFContext()
     bsdf = si.bsdf(ray)
     x = si.p
@@ -210,24 +227,44 @@ def surface_radiance(surf: Surfaces, si, hit, ray, sampler, shadow=None, occlude
     on = hit & (ds.pdf != 0.0)
     wo = si.to_local(ds.d)
     val, pdf = bsdf.eval_pdf(ctx, si, wo, on)
+    em_w, val = _intensity(em_w), _intensity(val)
     mis = dr.select(ds.delta, 1.0, _mis(ds.pdf, pdf))
     L += dr.select(on, em_w * val * mis * transmitted(ds.d, ds.dist, on), 0.0)
     # BSDF sampling: the emitter it meets (an area light's surface, or the environment where it escapes)
     bs, bsdf_w = bsdf.sample(ctx, si, sampler.next_1d(hit), sampler.next_2d(hit), hit)
+    bsdf_w = _intensity(bsdf_w)  # (a Mueller matrix's dr.max > 0 was no mask ray_intersect takes: review307)
     on = hit & (bs.pdf > 0.0) & (dr.max(bsdf_w) > 0.0)
     w = si.to_world(bs.wo)
     r2 = si.spawn_ray(w)
     if surf.alone is not None:
         si2 = surf.alone.ray_intersect(r2, on)
     else:
-        si2, _ = _walk_first(scene, mi.Ray3f(r2.o, r2.d), on)
+        si2, _ = _walk_first(scene, mi.Ray3f(r2.o, r2.d, dr.inf, r2.time, r2.wavelengths), on)
     met = on & si2.is_valid()
     em2 = dr.select(met, si2.emitter(scene, met), mi.EmitterPtr(scene.environment()))
     lit = on & (em2 != None)  # noqa: E711 (a pointer array's test)
     ds2 = mi.DirectionSample3f(scene, si2, si)
-    L_e = em2.eval(si2, lit)
+    L_e = _intensity(em2.eval(si2, lit))
     delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
     pdf_em = dr.select(delta, 0.0, scene.pdf_emitter_direction(si, ds2, lit & ~delta))
     dist = dr.select(met, si2.t, dr.inf)
     L += dr.select(lit, bsdf_w * L_e * _mis(bs.pdf, pdf_em) * transmitted(w, dist + dr.norm(r2.o - x), lit), 0.0)
-    return dr.select(hit, L, 0.0)
+    return _as_spectrum(dr.select(hit, L, 0.0))
+
+
+#: (review307) in a polarized variant the surface's light is computed on intensities (a Mueller matrix's first
+#: element: the unpolarized twin's value, which README promises) and returned as a depolarizer; False: the Mueller
+#: matrices as Mitsuba returns them (the code before: ``llvm_ad_mono_polarized`` and ``llvm_ad_spectral_polarized``
+#: raised ``ray_intersect(): incompatible function arguments`` with any opaque surface drawn). Unpolarized variants
+#: take the same values either way (``mi.unpolarized_spectrum`` returns its argument there)
+SURFACE_INTENSITY = True
+
+
+def _intensity(value):
+    """A BSDF's or an emitter's value by its intensity (:data:`SURFACE_INTENSITY`; polarized variants alone)."""
+    return mi.unpolarized_spectrum(value) if SURFACE_INTENSITY and mi.is_polarized else value
+
+
+def _as_spectrum(L):
+    """The variant's ``mi.Spectrum`` of an intensity (a depolarizer in a polarized variant)."""
+    return mi.depolarizer(L) if SURFACE_INTENSITY and mi.is_polarized else L
