@@ -3356,13 +3356,14 @@ class VolumeRenderer:
         step."""
         shadow = None
         if self.options.physical:
-            if self._box_path and len(plans) == 1 and not self._camera_in_box_unnamed(scene, sensor_medium):
+            unnamed = self._camera_unnamed(scene, sensor_medium)
+            if self._box_path and len(plans) == 1 and not unnamed:
                 g = self._grids[0] if self._grids else plans[0].grid  # (the render's own: a gradient plan's reads
                 # attached lookups that its shadow march does not evaluate; the surface's light is no gradient's)
                 f = min(self.options.shadow_samples_per_voxel, self.options.samples_per_voxel)
                 shadow = _make_shadow(g, dr.opaque(mi.Float, g.voxel_length / f), None, self.exact_shadows)
             elif self.SURFACE_MEDIA_SHADOWS:
-                shadow = self._surface_media_shadow(scene, si, hit, ray, sensor_medium)
+                shadow = self._surface_media_shadow(scene, si, hit, ray, sensor_medium, mend=not unnamed)
             elif not self.__dict__.get("_warned_surface_shadows"):
                 self._warned_surface_shadows = True
                 warnings.warn("raycast: the opaque surfaces' shadow rays are not attenuated by a medium in a shape "
@@ -3371,35 +3372,37 @@ class VolumeRenderer:
         occ = Occluders(surf.scene, surf.names, surf.alone)
         return surface_radiance(surf, si, hit, ray, sampler, shadow, occ, self.options.hide_emitters)
 
-    #: (review307) a camera inside the grid's box whose sensor does not name its medium (volpath's camera rays, and
-    #: the shadow rays of the surfaces they meet, start in none: leaving the box, they enter its exterior, none) lights
-    #: the surfaces by the walk of :data:`SURFACE_MEDIA_SHADOWS` from the medium the camera ray carries to each
-    #: surface, not by the box's shadow march, which attenuates every shadow ray inside the box; False: the box's march
-    #: (the code before: review299's t42, a floor in a heterogeneous cube room, 0.099 for volpath's 0.816)
-    BOX_CAMERA_UNNAMED_WALK = True
+    #: (review307) a camera inside a volume's shape whose sensor does not name its medium (volpath's camera rays, and
+    #: the shadow rays of the surfaces they meet, start in none: leaving the shape they enter its exterior, none):
+    #: the surfaces are lit by the walk of :data:`SURFACE_MEDIA_SHADOWS` from the medium the camera ray carries to
+    #: each (on the box path too, whose shadow march attenuates every shadow ray inside the box), its start not
+    #: mended (:func:`rcq.march.scatter.media_shadow_transmittance`'s ``mend``: the start's mend took a surface inside
+    #: the shape, its camera ray carrying none, for one within a spawn offset of its boundary). False: the box's march
+    #: and the mend (the code before: review299's ball in a fog sphere 0.210 for volpath's 0.505; t42, a floor in a
+    #: heterogeneous cube room, 0.099 for volpath's 0.816). A camera inside a hollow of the sensor's own medium is
+    #: not taken for one (no ``nested_in_own`` test here: then the walk is taken, as it is for any other shape)
+    CAMERA_UNNAMED_SHADOWS = True
 
-    def _camera_in_box_unnamed(self, scene, sensor_medium) -> bool:
-        """Whether a camera ray of the rendered sensor starts inside the one grid's box, its sensor naming another
-        medium or none (:data:`BOX_CAMERA_UNNAMED_WALK`; the test of :meth:`_warn_camera_outside`, kept per pose)."""
-        if not self.BOX_CAMERA_UNNAMED_WALK or not self._grids:
-            return False
-        g = self._grids[0]
-        if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
+    def _camera_unnamed(self, scene, sensor_medium) -> bool:
+        """Whether the rendered sensor's camera, or one of its rays' origins, lies inside a volume's shape whose
+        medium the sensor does not name (:data:`CAMERA_UNNAMED_SHADOWS`; kept per scene, sensor, medium and pose)."""
+        if not self.CAMERA_UNNAMED_SHADOWS or not self._grids:
             return False
         sensor = self._sensor(scene)
         if sensor is None:
             return False
-        key = (id(scene), id(sensor), g.medium.ptr, np.asarray(g.to_local, dtype=np.float64).tobytes(),
+        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._box_path,
+               tuple((g.medium.ptr, np.asarray(g.to_local, dtype=np.float64).tobytes()) for g in self._grids),
                _camera_pose(sensor))
-        held = self.__dict__.setdefault("_camera_in_box", {})
+        held = self.__dict__.setdefault("_camera_unnamed_held", {})
         if key not in held:
             if len(held) >= 64:
                 held.clear()
-            held[key] = any(point_inside_shape(scene, sh, np.asarray(q, dtype=np.float64), g.to_local)
-                            for sh in g.shapes for q in sensor_ray_origins(sensor))
+            held[key] = self._unnamed_shape_holding(scene, sensor, sensor_medium, sensor_ray_origins(sensor)) \
+                is not None
         return held[key]
 
-    def _surface_media_shadow(self, scene, si, hit, ray, sensor_medium):
+    def _surface_media_shadow(self, scene, si, hit, ray, sensor_medium, mend: bool = True):
         """(review283) ``shadow(x, w, t_max)`` of :meth:`_surface_light` off the box test: the walk through every
         volume from the medium the camera ray meets its surface in."""
         exit = self._media_exit(scene, self._grids[0])  # (every volume at its own shadow step; its index unused)
@@ -3411,7 +3414,7 @@ class VolumeRenderer:
         start = medium_at(scene, table, ray.o, ray.d, t_stop, hit, first, refiners)
 
         def shadow(x, w, t_max):
-            return media_shadow_transmittance(exit, x, w, t_max, refiners, start=start)
+            return media_shadow_transmittance(exit, x, w, t_max, refiners, start=start, mend=mend)
         return shadow
 
     def _lane_order(self, scene, ray, plan: MarchPlan, gradient: bool = False):
@@ -3572,6 +3575,21 @@ class VolumeRenderer:
             right = right and found <= guess
         return right
 
+    def _unnamed_shape_holding(self, scene, sensor, sensor_medium, origins, nested_in_own=None):
+        """``(medium, shape, origin_only)``: a volume's shape holding the camera or one of its rays' ``origins``
+        whose medium the sensor does not name (volpath starts those rays in the sensor's medium, not the shape's),
+        or None. ``nested_in_own(shape, q)``: q lies in a shape of the sensor's own medium inside ``shape``."""
+        for g in self._grids:
+            if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
+                continue
+            for sh in g.shapes:
+                box = g.to_local if (self._box_path and len(self._grids) == 1) else None
+                for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
+                    if point_inside_shape(scene, sh, q, box) and not (nested_in_own is not None
+                                                                      and nested_in_own(sh, q)):
+                        return g.medium, sh, i > 0
+        return None
+
     def _warn_camera_outside(self, scene, sensor_medium) -> None:
         """Once per scene and sensor: a camera inside a volume's shape whose sensor names another medium (or
         none) sees none of that volume from inside (volpath's rule, which raycast follows): said, with the
@@ -3621,16 +3639,11 @@ class VolumeRenderer:
             return any(np.all(box(o)[0] >= lo) and np.all(box(o)[1] <= hi) and point_inside_shape(scene, o, q)
                        for o in own if o.ptr != sh.ptr)
 
-        for g in self._grids:
-            if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
-                continue
-            for sh in g.shapes:
-                box = g.to_local if (self._box_path and len(self._grids) == 1) else None
-                for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
-                    if point_inside_shape(scene, sh, q, box) and not nested_in_own(sh, q):
-                        warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh, i > 0),
-                                      stacklevel=5)
-                        return
+        held = self._unnamed_shape_holding(scene, sensor, sensor_medium, origins, nested_in_own)
+        if held is not None:
+            medium, sh, origin_only = held
+            warnings.warn("raycast: " + camera_outside_medium_message(sensor, medium, sh, origin_only), stacklevel=5)
+            return
         if sensor_medium is not None and sensor_medium.is_homogeneous():
             # the sensor's homogeneous medium with the camera outside its shapes: volpath's medium is unbounded
             # (Medium::intersect_aabb), so it attenuates from the camera on and absorbs every ray that meets no

@@ -481,14 +481,6 @@ SHARE_REPLAY_T = True
 MEND_START = True
 #: the least |cos| between a crossing's normal and the ray that :data:`MEND_START` mends at (a tangent's is left)
 MEND_COS = 1e-3
-#: (review307) :data:`MEND_START` mends at a first crossing within this many of Mitsuba's spawn offsets
-#: ((1 + max|x|) ``math::RayEpsilon``) of the ray's origin, measured across the boundary (``t |cos|``): there the
-#: camera ray's medium and the shadow ray's origin may lie on either side of it. A crossing farther off is no
-#: rounding's: a surface inside a shape whose camera ray carried no medium into it (a camera inside a medium's shape
-#: whose sensor names no ``medium``: volpath's shadow rays start in none and leave into the exterior, none) keeps its
-#: start. None: mended at any distance (the code before: review299's ball in a fog sphere, the camera inside it without
-#: the ref, 0.210 for volpath's 0.505, its shadow rays attenuated by e^(-0.5 * 1.7) volpath never applies)
-MEND_NEAR = 4.0
 
 #: reverse mode of the media's shadow walk (:func:`media_shadow_transmittance`): the adjoint into the pieces of every
 #: medium the shadow ray crosses (review188: several media's single scattering); False: the sample's own medium's
@@ -498,7 +490,7 @@ EVERY_PIECE = True
 
 @dr.syntax
 def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, weight=None, tangent=None,
-                               keep: bool = False, start=None):
+                               keep: bool = False, start=None, mend: bool = True):
     r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
     t_max through every volume of the scene, as volpath's shadow rays see them.
 
@@ -534,7 +526,9 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     outside until then. The camera ray's medium at the surface and the shadow ray's origin, Mitsuba's spawn offset
     off the surface ((1 + max|p|) 8.9e-5), are on either side of a boundary within that offset of the surface (a floor
     cutting a ball of fog, on the circle where they meet: 5 of 12 such points started outside the ball their rays
-    began inside, T 1 for the twin's 0.054 to 0.073)."""
+    began inside, T 1 for the twin's 0.054 to 0.073). ``mend`` False (review307): the start as given, where the
+    camera's own medium is not its shape's (a camera inside a medium's shape whose sensor names none: there a
+    surface's medium and the shape holding it differ by volpath's rule, not by a rounding)."""
     width = dr.width(x)
     ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
     frames = _media_frames(exit, ray)
@@ -555,11 +549,8 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
         if weight is not None or tangent is not None or keep:
             raise NotImplementedError("rcq: a shadow walk from a given medium (start) with a gradient's weight")
         current = dr.zeros(mi.Int32, width) + mi.Int32(start)
-    mend = start is not None and MEND_START
+    mend = start is not None and MEND_START and mend
     first = mi.Bool(True) if mend else None  # no medium-transition crossing met yet (mended at the first)
-    near = None  # (MEND_NEAR) the distance across a boundary a crossing is mended within
-    if mend and MEND_NEAR is not None:
-        near = Ft((1.0 + dr.max(dr.abs(ray.o))) * (MEND_NEAR * mi.math.RayEpsilon))
     index = exit.index  # (the loop reads no dataclass: Dr.Jit would rebuild it)
     kept = _media_kept(frames, index, exit) if keep else None
     live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
@@ -582,8 +573,6 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
             # (a crossing the ray clearly makes: not a tangent, where entry and exit are one, and with float64 hits
             # a point on the surface, _exact's ``moved``; a tangent's crossing mended was a whole chord wrong)
             clear = (dr.abs(cos) > MEND_COS) & (moved if refiners is not None else mi.Bool(True))
-            if dr.hint(near is not None, mode="scalar"):
-                clear &= t_exact * Ft(dr.abs(cos)) <= near
             leaves = cos > 0.0
             was_in = crossing & clear & leaves & (current < 0) & (next_medium(table, si, -ray.d, current) >= 0)
             was_out = crossing & clear & ~leaves & (current >= 0) & (nxt == current)
