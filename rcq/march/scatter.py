@@ -490,7 +490,7 @@ EVERY_PIECE = True
 
 @dr.syntax
 def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, weight=None, tangent=None,
-                               keep: bool = False, start=None):
+                               keep: bool = False, start=None, mend: bool = True):
     r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
     t_max through every volume of the scene, as volpath's shadow rays see them.
 
@@ -526,7 +526,9 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     outside until then. The camera ray's medium at the surface and the shadow ray's origin, Mitsuba's spawn offset
     off the surface ((1 + max|p|) 8.9e-5), are on either side of a boundary within that offset of the surface (a floor
     cutting a ball of fog, on the circle where they meet: 5 of 12 such points started outside the ball their rays
-    began inside, T 1 for the twin's 0.054 to 0.073)."""
+    began inside, T 1 for the twin's 0.054 to 0.073). ``mend`` False (review307): the start as given, where the
+    camera's own medium is not its shape's (a camera inside a medium's shape whose sensor names none: there a
+    surface's medium and the shape holding it differ by volpath's rule, not by a rounding)."""
     width = dr.width(x)
     ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
     frames = _media_frames(exit, ray)
@@ -547,7 +549,7 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
         if weight is not None or tangent is not None or keep:
             raise NotImplementedError("rcq: a shadow walk from a given medium (start) with a gradient's weight")
         current = dr.zeros(mi.Int32, width) + mi.Int32(start)
-    mend = start is not None and MEND_START
+    mend = start is not None and MEND_START and mend
     first = mi.Bool(True) if mend else None  # no medium-transition crossing met yet (mended at the first)
     index = exit.index  # (the loop reads no dataclass: Dr.Jit would rebuild it)
     kept = _media_kept(frames, index, exit) if keep else None
