@@ -261,12 +261,18 @@ class Replay:
         #: what the replay's march reads the cells from: ``lookup``, or its :class:`~rcq.volume.packed.CellBricks`
         self.cell_lookup = lookup
         self.cells = dr.zeros(mi.Float, n)
+        physical = False
         if packed is None:
             packed = packed_pays(n, samples)
+            # (review305) physical absorption's replay (no colour; not the walk of the depths nor the split replay):
+            # the packet where it pays by its own measure, the cells row by row (no bricks built)
+            physical = (not packed and self.dC is None and not self.depths_only and not self.split
+                        and physical_packed_pays(n, samples))
+            packed = packed or physical
         # the bricks built only where they are used: where their packed array pays, or the packet was asked where
         # the rows' does not pay either (their places known without building them: CellBricks.places_of; a build is
         # a gather over every place, evaluated, review154)
-        if packed and brick and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
+        if packed and brick and not physical and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
                                  or not packed_pays(n, samples)):  # (packed asked: kept so)
             self._bricks = self.cell_lookup = CellBricks(lookup, brick)
         if packed:
@@ -613,6 +619,44 @@ def packed_pays(n: int, samples: float) -> bool:
     array's clearing cost more than the scatters it saved there (measured)."""
     floats = 8 * n * expand_copies()
     return 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+
+
+#: (review305, issue 17 goal 3) physical mode's replay by cells (absorption without colour: every share is
+#: :math:`-\delta T\,T_N\,\partial\tau/\partial v\,w_k`, the MNI scan with ``tf=none``) takes the packet flush where
+#: the expanded packed array fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay by
+#: :data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT` (:func:`physical_packed_pays`), not only where :func:`packed_pays`
+#: says so. Since review289 such a replay marches the blocks of zeros (their derivative from above), where a ray
+#: changes cells at about every sample: the eight scalar scatter-adds (Dr.Jit's Local mode, atomics: the grid's
+#: 9.46 M padded voxels are over its expand threshold) ran at nearly every sample, 2.1 to 2.9 s of the MNI
+#: scan's 2.8 to 3.6 s gradient at 256^2 (load 14-19; BENCHMARKS.md "review305"); the packet, 0.6 to 0.8 s, and
+#: the array's clearing, reduction and corner sums 0.5 to 1.0 s more. The same terms per corner, in another order
+#: (one per sample against one per run of samples in a cell: the sums differ by rounding, tests/test_review305.py
+#: bounds it as test_review150 does). TF mode's replay (colour) is left alone, as are the walk of the depths and
+#: the split replay of single scattering. False: :func:`packed_pays` alone (the code before)
+PHYSICAL_PACKED = True
+
+#: the most memory (bytes) :data:`PHYSICAL_PACKED`'s expanded packed array may take (8 floats a padded voxel, one
+#: copy per :func:`expand_copies`): the MNI scan's 9.46 M padded voxels take 605 MB on 2 threads (the gradient's
+#: peak resident memory 1.10 GB against 0.50 GB with the scalar flush, measured); a machine of 16 threads (4.8 GB)
+#: keeps the scalar flush
+PHYSICAL_PACKED_BUDGET = 1 << 30
+
+#: :data:`PHYSICAL_PACKED`'s break-even, estimated samples (:meth:`Replay.by_cells`' ``samples``: rays times
+#: samples per voxel times the grid's longest side) per float of the expanded array: measured on the MNI scan at
+#: 256^2 (load 14-17, 2 threads), the array costs about 4.3 ns a float (clearing 169 ms, the copies' reduction
+#: 331 ms and the corner sums 144 ms for 1.51e8 floats) and the packet saves 44 to 67 ns an estimated sample (the
+#: replay's kernel 2.1 to 2.9 s -> 0.61 s for an estimate of 3.4e7): break-even 0.065 to 0.1; 1/10 (taken where it
+#: saves). The MNI scan at 256^2 is 0.22, at 128^2 0.055 (the scalar flush kept)
+PHYSICAL_PACKED_SAMPLES_PER_FLOAT = 1.0 / 10.0
+
+
+def physical_packed_pays(n: int, samples: float) -> bool:
+    """Whether :data:`PHYSICAL_PACKED`'s packed array of an ``n``-voxel padded grid (8 floats a voxel, one copy per
+    :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay for it
+    (:data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT`); False with the switch off."""
+    floats = 8 * n * expand_copies()
+    return bool(PHYSICAL_PACKED and 4 * floats <= PHYSICAL_PACKED_BUDGET
+                and samples >= PHYSICAL_PACKED_SAMPLES_PER_FLOAT * floats)
 
 
 def packet_mode():
