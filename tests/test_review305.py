@@ -8,7 +8,8 @@ floats each, a copy per thread: 605 MB on 2 threads) is over ``PACKED_BUDGET`` (
 scalar scatter-adds (atomics): the replay's kernel took 2.1 to 2.9 s of a 2.8 to 3.6 s gradient, the forward 0.09 to
 0.15 s (load 14-19; review289 measured 32 forward renders). Now (:data:`rcq.march.adjoint.PHYSICAL_PACKED`) physical
 absorption's replay takes the packet flush where its array fits ``PHYSICAL_PACKED_BUDGET`` (1 GiB) and pays by its
-own measure: the gradient 0.53 to 0.60 of before (BENCHMARKS.md "review305").
+own measure, written in pairs of the padded grid's voxels (:data:`rcq.march.adjoint.PHYSICAL_PAIRS`: four packets of
+two a sample, 2 floats a voxel, 152 MB; 8 floats a cell took 605 MB): BENCHMARKS.md "review305" for the figures.
 
 The terms added per corner are the same; the order differs (one packet per sample, summed per voxel afterwards,
 against a run of samples in one cell summed in registers and scatter-added), so the gradients differ by rounding.
@@ -74,12 +75,19 @@ def _sparse():
     return d
 
 
-def _sparse_scene(res=24):
+def _odd():
+    """:func:`_sparse` cut to 29 x 30 x 31 (Z, Y, X): the padded rows of odd length (PHYSICAL_PAIRS' even-row layout
+    one voxel longer than the grid's rows)."""
+    return _sparse()[:29, :30, :31].copy()
+
+
+def _sparse_scene(res=24, data=None):
     sensor = {"type": "perspective", "fov": 45,
               "to_world": mi.ScalarTransform4f().look_at(origin=[1.2, 0.9, 3.2], target=[0, 0, 0], up=[0, 1, 0]),
               "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": 1}}
-    return mi.load_dict(grid_scene(_sparse(), integrator={"type": "raycast", "termination": 0.0}, sensor=sensor,
+    data = _sparse() if data is None else data
+    return mi.load_dict(grid_scene(data, integrator={"type": "raycast", "termination": 0.0}, sensor=sensor,
                                    env=[1.0, 0.8, 0.6], scale=3.0))
 
 
@@ -112,17 +120,22 @@ def _bound(scene, weights, spp=1):
 
 
 CASES = [("sparse", _sparse_scene, (24, 24, 3), 1, _sparse()),
+         ("sparse odd rows", lambda: _sparse_scene(data=_odd()), (24, 24, 3), 1, _odd()),
          ("review289", r289._scene, (16, 16, 3), 4, r289._data())]
 
 
-@pytest.mark.parametrize("name, make, shape, spp, data", CASES, ids=[c[0] for c in CASES])
-def test_the_packet_is_the_scalar_flush_within_its_rounding_bound(over_budget, name, make, shape, spp, data):
-    """On the MNI-like sparse grid and on test_review289's grid (zeros beside data, all-zero cells, an all-zero
-    block, a negative corner): the gradient with the switch on took the packet flush, the switch off the scalar one
+@pytest.mark.parametrize("name, make, shape, spp, data, pairs", [(*c, True) for c in CASES] + [(*CASES[1], False)],
+                         ids=[c[0] for c in CASES] + ["sparse odd rows, 8 floats a cell"])
+def test_the_packet_is_the_scalar_flush_within_its_rounding_bound(over_budget, monkeypatch, name, make, shape, spp,
+                                                                   data, pairs):
+    """On the MNI-like sparse grid (its padded rows even, and cut to odd ones), and on test_review289's grid (zeros
+    beside data, all-zero cells, an all-zero block, a negative corner), the packet in pairs (and once of 8 floats a
+    cell, PHYSICAL_PAIRS off): the gradient with the switch on took the packet flush, the switch off the scalar one
     (the code before), and they agree voxel by voxel within the derived bound; the bound is under 1e-4 of the
     largest entry (measured: the sparse grid's 2.5e-6, review289's 6.1e-5; the differences 1.4e-7 and 2.9e-7 of
     it), the zero voxels have a gradient (review289's derivative from above) in both, and the voxels whose every
     cell is negative none."""
+    monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", pairs)
     scene = make()
     weights = np.random.default_rng(5).uniform(0.5, 1.5, shape)
     g_off = _gradient(scene, weights, False, spp=spp)
@@ -175,22 +188,29 @@ def test_the_zero_voxels_keep_the_derivative_from_above_with_the_packet(over_bud
 
 
 def test_the_decision_at_the_mni_scans_sizes(monkeypatch):
-    """The MNI scan (9,460,815 padded voxels) on 2 threads: 1.51e8 floats, 605 MB, over PACKED_BUDGET (64 MiB) and
-    under PHYSICAL_PACKED_BUDGET (1 GiB). At 256^2 (65,536 rays, 2 samples a voxel, its longest side 256 voxels:
-    3.36e7 samples, 0.22 a float) the packet pays, at 128^2 (0.056 a float, under 1/10) not; on 16 threads
-    (4.8 GB) it does not fit; with the switch off never."""
+    """The MNI scan (9,460,815 padded voxels) on 2 threads, 2 samples a voxel along its longest side of 256 voxels:
+    over PACKED_BUDGET (64 MiB: 605 MB of 8 floats a cell) at every resolution. In pairs (3.78e7 floats, 151 MB,
+    under PHYSICAL_PACKED_BUDGET's 1 GiB): at 256^2 (65,536 rays, 3.36e7 samples, 0.89 a float) and 128^2 (0.22)
+    the packet, at 64^2 (0.055, under 1/10) not; of 8 floats a cell (1.51e8 floats, 605 MB) 256^2 (0.22) only; on
+    16 threads pairs take 1.2 GB: over the budget; with the switch off never."""
     monkeypatch.setattr(adjoint, "expand_copies", lambda: 2)
     n = 9460815
-    big, small = 65536 * 2.0 * 256, 16384 * 2.0 * 256
-    assert not adjoint.packed_pays(n, big)
+
+    def samples(res):
+        return res * res * 2.0 * 256
+
+    assert not any(adjoint.packed_pays(n, samples(r)) for r in (64, 128, 256))
     monkeypatch.setattr(adjoint, "PHYSICAL_PACKED", True)
-    assert adjoint.physical_packed_pays(n, big)
-    assert not adjoint.physical_packed_pays(n, small)
+    monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", True)
+    assert [adjoint.physical_packed_pays(n, samples(r)) for r in (64, 128, 256)] == [False, True, True]
+    monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", False)
+    assert [adjoint.physical_packed_pays(n, samples(r)) for r in (64, 128, 256)] == [False, False, True]
+    monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", True)
     monkeypatch.setattr(adjoint, "expand_copies", lambda: 16)
-    assert not adjoint.physical_packed_pays(n, big)
+    assert not adjoint.physical_packed_pays(n, samples(256))
     monkeypatch.setattr(adjoint, "expand_copies", lambda: 2)
     monkeypatch.setattr(adjoint, "PHYSICAL_PACKED", False)
-    assert not adjoint.physical_packed_pays(n, big)
+    assert not adjoint.physical_packed_pays(n, samples(256))
 
 
 def test_tf_mode_and_the_colour_keep_their_replay(over_budget, one_thread):

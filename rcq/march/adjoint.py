@@ -249,6 +249,8 @@ class Replay:
         #: whether :attr:`cells` is the (Z, Y, X) tensor's gradient (the compacted array's sums) rather than the
         #: padded grid's
         self.cells_folded = slots is not None
+        #: (review305) :data:`PHYSICAL_PAIRS`' layout, (X, Xq, Y, nq) (:func:`physical_pair_index`), or None
+        self._pairs = None
         if slots is not None:  # (``lookup``: the slots' bricks, CellBricks or TensorCells)
             self.cells = mi.Float(0.0)  # (the sums come at unwrap)
             self._offsets = None
@@ -275,7 +277,13 @@ class Replay:
         if packed and brick and not physical and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
                                  or not packed_pays(n, samples)):  # (packed asked: kept so)
             self._bricks = self.cell_lookup = CellBricks(lookup, brick)
-        if packed:
+        if packed and physical and PHYSICAL_PAIRS:
+            _, X, XY = lookup.strides
+            Xq = X + (X & 1)
+            nq = (n // X) * Xq  # (the padded rows, each Xq long: even)
+            self._pairs = (X, Xq, XY // X, nq)
+            self._packed = dr.zeros(mi.Float, 2 * nq)
+        elif packed:
             self._packed = dr.zeros(mi.Float, 8 * (n if self._bricks is None else self._bricks.places))
         return self
 
@@ -329,6 +337,8 @@ class Replay:
                 self.cells = mi.Float(0.0)
                 return state if each else state.inner
             self.cells = compact_corner_sums(self._packed, self._slots, self.kept_gradient)
+        elif self._pairs is not None:
+            self.cells = physical_pair_sums(self._packed, self._pairs, dr.width(self.cells))
         elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
         elif self._packed is not None:
@@ -404,6 +414,12 @@ class Replay:
                 k = 2 * dy + 4 * dz
                 dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])), index, active,
                                   mode=packet_mode())
+            return
+        if self._pairs is not None:  # (review305) four packets of two: the corners' (x0, x0 + 1) on their rows
+            for dy, dz in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                k = 2 * dy + 4 * dz
+                dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])),
+                                  physical_pair_index(self._pairs, base, dy, dz), active, mode=packet_mode())
             return
         if self._slots is not None:  # the place's slot: its brick's, the place's own index within the brick
             base, active = self._slots.compact(base, active)
@@ -623,40 +639,77 @@ def packed_pays(n: int, samples: float) -> bool:
 
 #: (review305, issue 17 goal 3) physical mode's replay by cells (absorption without colour: every share is
 #: :math:`-\delta T\,T_N\,\partial\tau/\partial v\,w_k`, the MNI scan with ``tf=none``) takes the packet flush where
-#: the expanded packed array fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay by
-#: :data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT` (:func:`physical_packed_pays`), not only where :func:`packed_pays`
-#: says so. Since review289 such a replay marches the blocks of zeros (their derivative from above), where a ray
-#: changes cells at about every sample: the eight scalar scatter-adds (Dr.Jit's Local mode, atomics: the grid's
-#: 9.46 M padded voxels are over its expand threshold) ran at nearly every sample, 2.1 to 2.9 s of the MNI
-#: scan's 2.8 to 3.6 s gradient at 256^2 (load 14-19; BENCHMARKS.md "review305"); the packet, 0.6 to 0.8 s, and
-#: the array's clearing, reduction and corner sums 0.5 to 1.0 s more. The same terms per corner, in another order
-#: (one per sample against one per run of samples in a cell: the sums differ by rounding, tests/test_review305.py
-#: bounds it as test_review150 does). TF mode's replay (colour) is left alone, as are the walk of the depths and
-#: the split replay of single scattering. False: :func:`packed_pays` alone (the code before)
+#: its expanded array fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay for it
+#: (:func:`physical_packed_pays`), not only where :func:`packed_pays` says so. Since review289 such a replay marches
+#: the blocks of zeros (their derivative from above), where a ray changes cells at about every sample: the eight
+#: scalar scatter-adds (Dr.Jit's Local mode, atomics: the grid's 9.46 M padded voxels are over its expand
+#: threshold) ran at nearly every sample, 2.1 to 2.9 s of the MNI scan's 2.8 to 3.6 s gradient at 256^2 (load
+#: 14-19). The gradient now 0.49 of before there (11.9 forward renders against 24.2), 0.41 on the demo with
+#: ``tf=none`` (BENCHMARKS.md "review305"). The same terms per corner, in another order (one per sample against one
+#: per run of samples in a cell: the sums differ by rounding, tests/test_review305.py bounds it as test_review150
+#: does). TF mode's replay (colour) is left alone, as are the walk of the depths and the split replay of single
+#: scattering. False: :func:`packed_pays` alone (the code before)
 PHYSICAL_PACKED = True
 
-#: the most memory (bytes) :data:`PHYSICAL_PACKED`'s expanded packed array may take (8 floats a padded voxel, one
-#: copy per :func:`expand_copies`): the MNI scan's 9.46 M padded voxels take 605 MB on 2 threads (the gradient's
-#: peak resident memory 1.10 GB against 0.50 GB with the scalar flush, measured); a machine of 16 threads (4.8 GB)
-#: keeps the scalar flush
+#: the most memory (bytes) :data:`PHYSICAL_PACKED`'s expanded array may take (:data:`PHYSICAL_PAIRS`' 2 floats a
+#: padded voxel, else 8, one copy per :func:`expand_copies`): the MNI scan's 9.46 M padded voxels take 152 MB in
+#: pairs on 2 threads (605 MB of 8 floats; the process's peak resident memory 1.12 GB against 0.50 GB with the scalar
+#: flush alone, measured with both layouts run); 16 threads: 1.2 GB in pairs, over it (the scalar flush kept)
 PHYSICAL_PACKED_BUDGET = 1 << 30
 
 #: :data:`PHYSICAL_PACKED`'s break-even, estimated samples (:meth:`Replay.by_cells`' ``samples``: rays times
-#: samples per voxel times the grid's longest side) per float of the expanded array: measured on the MNI scan at
-#: 256^2 (load 14-17, 2 threads), the array costs about 4.3 ns a float (clearing 169 ms, the copies' reduction
-#: 331 ms and the corner sums 144 ms for 1.51e8 floats) and the packet saves 44 to 67 ns an estimated sample (the
-#: replay's kernel 2.1 to 2.9 s -> 0.61 s for an estimate of 3.4e7): break-even 0.065 to 0.1; 1/10 (taken where it
-#: saves). The MNI scan at 256^2 is 0.22, at 128^2 0.055 (the scalar flush kept)
+#: samples per voxel times the grid's longest side) per float of the expanded array (:func:`physical_packed_pays`).
+#: Measured on the MNI scan in pairs, alternated against the scalar flush (load 13-15, 2 threads): at 64^2 (0.055 a
+#: float) 0.97 of its time, at 128^2 (0.22) 0.57, at 256^2 (0.89) 0.49; 8 floats a cell at 256^2 (0.22) 0.55, the
+#: array's clearing, reduction and corner sums there about 4.3 ns a float against 44 to 67 ns an estimated sample
+#: saved (break-even 0.065 to 0.1). 1/10: the packet where it saves
 PHYSICAL_PACKED_SAMPLES_PER_FLOAT = 1.0 / 10.0
 
 
 def physical_packed_pays(n: int, samples: float) -> bool:
-    """Whether :data:`PHYSICAL_PACKED`'s packed array of an ``n``-voxel padded grid (8 floats a voxel, one copy per
-    :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay for it
-    (:data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT`); False with the switch off."""
-    floats = 8 * n * expand_copies()
+    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid (2 floats a voxel in
+    :data:`PHYSICAL_PAIRS`, else 8; one copy per :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and
+    about ``samples`` samples pay for it (:data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT`); False with the switch off."""
+    floats = (2 if PHYSICAL_PAIRS else 8) * n * expand_copies()
     return bool(PHYSICAL_PACKED and 4 * floats <= PHYSICAL_PACKED_BUDGET
                 and samples >= PHYSICAL_PACKED_SAMPLES_PER_FLOAT * floats)
+
+
+#: (review305) :data:`PHYSICAL_PACKED`'s array in pairs of the padded grid's own voxels, not 8 floats a cell: a
+#: sample writes four packets of two, its corners (x0, x0 + 1) on its four rows, at the pair that starts at the
+#: row's voxel x0 (:func:`physical_pair_index`): pairs starting at an even voxel in the array's first half, at an odd
+#: one in its second, the rows laid out with an even length (the padded row's, one more where it is odd) so that a
+#: cell's four rows start with x0's parity. 2 floats a voxel instead of 8: the MNI scan's array 152 MB instead of
+#: 605 on 2 threads, its clearing and the copies' reduction a quarter, and the corner sums two gathers a voxel
+#: (:func:`physical_pair_sums`) instead of eight. Its packets cost more a sample (four of two, not one of eight): at
+#: 256^2 the MNI scan's gradient 0.89 of the 8 floats' (0.49 against 0.55 of the scalar flush's), the demo's
+#: (``tf=none``) 1.24 (0.41 against 0.33), load 11-13. The same terms per voxel, added in another order (a voxel's
+#: float in a half holds the terms of the cells that share it there; tests/test_review305.py bounds the difference).
+#: False: cell-major, 8 floats a padded voxel (:func:`corner_sums`)
+PHYSICAL_PAIRS = True
+
+
+def physical_pair_index(pairs, base, dy: int, dz: int):
+    """The pair (:data:`PHYSICAL_PAIRS`; ``pairs`` = (X, Xq, Y, nq): the padded row's length, the array's even row
+    length, the padded grid's rows per plane and the array's floats a half) that holds the corners (x0, x0 + 1) of
+    the cell at the padded grid's ``base`` on its row y0 + ``dy``, z0 + ``dz``: the row's voxel x0 at ``q`` of the
+    even-row layout (``base`` plus one per row before it where X is odd), its pair ``q >> 1`` in the half of its
+    parity; its float ``2 pair + ox`` is corner (ox, dy, dz)."""
+    X, Xq, Y, nq = pairs
+    q = base if Xq == X else base + base // X
+    q = q + (dy * Xq + dz * Xq * Y)
+    return (q >> 1) + (q & 1) * (nq // 2)
+
+
+def physical_pair_sums(packed, pairs, n: int):
+    """Per voxel v of the ``n``-voxel padded grid, the sum of its two floats of :data:`PHYSICAL_PAIRS`' array, q its
+    place in the even-row layout: ``packed[q]`` in the even pairs' half (pair i holds voxels 2i, 2i + 1 at floats 2i,
+    2i + 1) and ``packed[nq + q - 1]`` in the odd pairs' (pair i holds voxels 2i + 1, 2i + 2 at floats nq + 2i,
+    nq + 2i + 1; voxel 0 is in none)."""
+    X, Xq, _, nq = pairs
+    v = dr.arange(mi.UInt32, n)
+    q = v if Xq == X else v + v // X
+    return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
 
 
 def packet_mode():
