@@ -9,7 +9,9 @@ scalar scatter-adds (atomics): the replay's kernel took 2.1 to 2.9 s of a 2.8 to
 0.15 s (load 14-19; review289 measured 32 forward renders). Now (:data:`rcq.march.adjoint.PHYSICAL_PACKED`) physical
 absorption's replay takes the packet flush where its array fits ``PHYSICAL_PACKED_BUDGET`` (1 GiB) and pays by its
 own measure, written in pairs of the padded grid's voxels (:data:`rcq.march.adjoint.PHYSICAL_PAIRS`: four packets of
-two a sample, 2 floats a voxel, 152 MB; 8 floats a cell took 605 MB): BENCHMARKS.md "review305" for the figures.
+two a sample, 2 floats a voxel, 152 MB; 8 floats a cell took 605 MB), summed straight into the scene's tensor
+(:data:`rcq.march.adjoint.PHYSICAL_FOLDED`: no padded gradient, no scatter-add of its 9.46 M elements): BENCHMARKS.md
+"review305" for the figures.
 
 The terms added per corner are the same; the order differs (one packet per sample, summed per voxel afterwards,
 against a run of samples in one cell summed in registers and scatter-added), so the gradients differ by rounding.
@@ -124,18 +126,20 @@ CASES = [("sparse", _sparse_scene, (24, 24, 3), 1, _sparse()),
          ("review289", r289._scene, (16, 16, 3), 4, r289._data())]
 
 
-@pytest.mark.parametrize("name, make, shape, spp, data, pairs", [(*c, True) for c in CASES] + [(*CASES[1], False)],
-                         ids=[c[0] for c in CASES] + ["sparse odd rows, 8 floats a cell"])
+@pytest.mark.parametrize("name, make, shape, spp, data, pairs, folded",
+                         [(*c, True, True) for c in CASES] + [(*CASES[1], False, True), (*CASES[1], True, False)],
+                         ids=[c[0] for c in CASES] + ["odd rows, 8 floats a cell", "odd rows, not folded"])
 def test_the_packet_is_the_scalar_flush_within_its_rounding_bound(over_budget, monkeypatch, name, make, shape, spp,
-                                                                   data, pairs):
+                                                                   data, pairs, folded):
     """On the MNI-like sparse grid (its padded rows even, and cut to odd ones), and on test_review289's grid (zeros
-    beside data, all-zero cells, an all-zero block, a negative corner), the packet in pairs (and once of 8 floats a
-    cell, PHYSICAL_PAIRS off): the gradient with the switch on took the packet flush, the switch off the scalar one
-    (the code before), and they agree voxel by voxel within the derived bound; the bound is under 1e-4 of the
-    largest entry (measured: the sparse grid's 2.5e-6, review289's 6.1e-5; the differences 1.4e-7 and 2.9e-7 of
-    it), the zero voxels have a gradient (review289's derivative from above) in both, and the voxels whose every
-    cell is negative none."""
+    beside data, all-zero cells, an all-zero block, a negative corner), the packet in pairs folded into the tensor
+    (and once of 8 floats a cell, PHYSICAL_PAIRS off, once not folded, PHYSICAL_FOLDED off): the gradient with the
+    switch on took the packet flush, the switch off the scalar one (the code before), and they agree voxel by voxel
+    within the derived bound; the bound is under 1e-4 of the largest entry (measured: the sparse grid's 2.5e-6,
+    review289's 6.1e-5; the differences 1.4e-7 and 4.3e-7 of that entry), the zero voxels have a gradient
+    (review289's derivative from above) in both, and the voxels whose every cell is negative none."""
     monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", pairs)
+    monkeypatch.setattr(adjoint, "PHYSICAL_FOLDED", folded)
     scene = make()
     weights = np.random.default_rng(5).uniform(0.5, 1.5, shape)
     g_off = _gradient(scene, weights, False, spp=spp)
@@ -216,7 +220,7 @@ def test_the_decision_at_the_mni_scans_sizes(monkeypatch):
 def test_tf_mode_and_the_colour_keep_their_replay(over_budget, one_thread):
     """TF mode's data gradient by cells (colour: dC not None) does not take the physical packet: the same
     gradient bit for bit with the switch on and off (one thread: one summation order), the scalar flush both
-    ways."""
+    ways, and the same kernels (their operation counts)."""
     from tests.test_review150 import _scene as r150_scene
 
     scene = r150_scene("sphere", tf=True)
@@ -224,17 +228,25 @@ def test_tf_mode_and_the_colour_keep_their_replay(over_budget, one_thread):
     R.by_cells, R.tf_by_cells = True, True
     weights = np.random.default_rng(9).uniform(0.2, 1.0, (16, 16, 3))
     key = "medium_shape.interior_medium.sigma_t.data"
-    out = []
-    for on in (False, True):
-        adjoint.PHYSICAL_PACKED = on
-        p = mi.traverse(scene)
-        dr.enable_grad(p[key])
-        p.update()
-        img = mi.render(scene, p, seed=1)
-        dr.backward(dr.sum(img * mi.TensorXf(weights.astype(np.float32)), axis=None))
-        out.append(np.array(dr.grad(p[key]), np.float64))
-        dr.disable_grad(p[key])
-        p.update()
+    out, ops = [], []
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for on in (False, True, False, True):  # (the first two warm the caches: the kernels compared are the last two)
+            adjoint.PHYSICAL_PACKED = on
+            p = mi.traverse(scene)
+            dr.enable_grad(p[key])
+            p.update()
+            dr.kernel_history()
+            img = mi.render(scene, p, seed=1)
+            dr.backward(dr.sum(img * mi.TensorXf(weights.astype(np.float32)), axis=None))
+            out.append(np.array(dr.grad(p[key]), np.float64))
+            ops.append(sorted(k.get("operation_count", 0) for k in dr.kernel_history()
+                              if k.get("type") == dr.KernelType.JIT))
+            dr.disable_grad(p[key])
+            p.update()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert over_budget and not any(over_budget)
     assert np.count_nonzero(out[0]) > 100
-    assert np.array_equal(out[0], out[1])
+    assert np.array_equal(out[2], out[3]) and np.array_equal(out[0], out[1])
+    assert ops[2] == ops[3] and max(ops[2]) > 200

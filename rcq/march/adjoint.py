@@ -282,6 +282,7 @@ class Replay:
             Xq = X + (X & 1)
             nq = (n // X) * Xq  # (the padded rows, each Xq long: even)
             self._pairs = (X, Xq, XY // X, nq)
+            self._pairs_res = lookup.res
             self._packed = dr.zeros(mi.Float, 2 * nq)
         elif packed:
             self._packed = dr.zeros(mi.Float, 8 * (n if self._bricks is None else self._bricks.places))
@@ -337,6 +338,9 @@ class Replay:
                 self.cells = mi.Float(0.0)
                 return state if each else state.inner
             self.cells = compact_corner_sums(self._packed, self._slots, self.kept_gradient)
+        elif self._pairs is not None and PHYSICAL_FOLDED:  # (review305) the tensor's own gradient
+            self.cells = physical_pair_fold(self._packed, self._pairs, self._pairs_res)
+            self.cells_folded = True
         elif self._pairs is not None:
             self.cells = physical_pair_sums(self._packed, self._pairs, dr.width(self.cells))
         elif self._bricks is not None:
@@ -689,6 +693,56 @@ def physical_packed_pays(n: int, samples: float) -> bool:
 PHYSICAL_PAIRS = True
 
 
+#: (review305) :data:`PHYSICAL_PAIRS`' sums go straight to the scene's (Z, Y, X) tensor (:func:`physical_pair_fold`:
+#: each voxel's own padded place's two floats gathered, the padding's shell of places scatter-added onto the border
+#: voxels they copy), :attr:`Replay.cells_folded` as the compacted slots' are, in place of the padded grid's
+#: gradient and Dr.Jit's adjoint of the padding gather (a scatter-add of all 9.46 M padded elements on the MNI scan,
+#: atomics: 152 to 160 ms, load 12-13). The same terms per voxel, summed in another order. False: the padded grid's
+#: gradient (:func:`physical_pair_sums`) folded by the padding gather's adjoint (the code before)
+PHYSICAL_FOLDED = True
+
+#: (res) -> (the padding's shell places, the voxels they copy): :func:`physical_pair_fold`'s, the last grid size's
+_SHELL = {}
+
+
+def _padding_shell(res):
+    """``(places, voxels)`` (``mi.UInt32``): the padded grid's places outside its interior (a coordinate in the PAD
+    layers on either side) and the flat (Z, Y, X) index of the voxel each copies (NumPy's edge padding), built on the
+    host once per grid size."""
+    key = (tuple(int(n) for n in res), mi.variant())
+    if key not in _SHELL:
+        X, Y, Z = key[0]
+        _SHELL.clear()
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge")
+        inner = np.zeros(index.shape, bool)
+        inner[PAD:PAD + Z, PAD:PAD + Y, PAD:PAD + X] = True
+        places = np.flatnonzero(~inner.ravel()).astype(np.uint32)
+        _SHELL[key] = (mi.UInt32(places), mi.UInt32(index.ravel()[places]))
+    return _SHELL[key]
+
+
+def physical_pair_fold(packed, pairs, res):
+    """The scene's (Z, Y, X) tensor's gradient from :data:`PHYSICAL_PAIRS`' array (:data:`PHYSICAL_FOLDED`): per voxel
+    the two floats of its own padded place (:func:`physical_pair_sums`' terms), and the shell's places' (the
+    padding, :func:`_padding_shell`) scatter-added onto the voxels they copy."""
+    X, Y, Z = (int(n) for n in res)
+    Xp, Yp = X + 2 * PAD, Y + 2 * PAD
+    v = dr.arange(mi.UInt32, X * Y * Z)
+    place = (v % X + PAD) + ((v // X) % Y + PAD) * Xp + (v // (X * Y) + PAD) * (Xp * Yp)
+    out = _pair_sum(packed, pairs, place)
+    places, voxels = _padding_shell(res)
+    dr.scatter_reduce(dr.ReduceOp.Add, out, _pair_sum(packed, pairs, places), voxels)
+    return out
+
+
+def _pair_sum(packed, pairs, place):
+    """The two floats of :data:`PHYSICAL_PAIRS`' array that hold the padded places ``place``
+    (:func:`physical_pair_sums`)."""
+    X, Xq, _, nq = pairs
+    q = place if Xq == X else place + place // X
+    return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
+
+
 def physical_pair_index(pairs, base, dy: int, dz: int):
     """The pair (:data:`PHYSICAL_PAIRS`; ``pairs`` = (X, Xq, Y, nq): the padded row's length, the array's even row
     length, the padded grid's rows per plane and the array's floats a half) that holds the corners (x0, x0 + 1) of
@@ -706,10 +760,7 @@ def physical_pair_sums(packed, pairs, n: int):
     place in the even-row layout: ``packed[q]`` in the even pairs' half (pair i holds voxels 2i, 2i + 1 at floats 2i,
     2i + 1) and ``packed[nq + q - 1]`` in the odd pairs' (pair i holds voxels 2i + 1, 2i + 2 at floats nq + 2i,
     nq + 2i + 1; voxel 0 is in none)."""
-    X, Xq, _, nq = pairs
-    v = dr.arange(mi.UInt32, n)
-    q = v if Xq == X else v + v // X
-    return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
+    return _pair_sum(packed, pairs, dr.arange(mi.UInt32, n))
 
 
 def packet_mode():
