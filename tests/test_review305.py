@@ -21,8 +21,9 @@ the same products (each rounded once, or fused: one level more), through the cor
 per voxel :math:`|g_{on} - g_{off}| \le 2\gamma_{n+2} A`, A the sum of the terms' magnitudes and n their number, both
 read from the packet replay made to write :math:`|t|` and 1 in place of t (``Replay.term_magnitude``). The test grids
 are small, so ``PACKED_BUDGET`` is set to 0 to put them where the MNI scan is (over it), and their few rays would not
-pay for the packed array (``PHYSICAL_PACKED_SAMPLES_PER_FLOAT`` set to 0); the decision itself is checked at the MNI
-scan's sizes. The twin of a wrong flush (corner weights mirrored) exceeds the bound.
+pay for the packed array (``PHYSICAL_PACKED_SAMPLES_PER_FLOAT`` set to 0; pairs wherever ``PHYSICAL_PAIRS``:
+``PHYSICAL_PAIRS_BELOW`` infinite); the decisions themselves are checked at the MNI scan's and the demo's sizes.
+The twin of a wrong flush (corner weights mirrored) exceeds the bound.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def over_budget(monkeypatch):
     each replay by cells: whether it took the packet flush."""
     monkeypatch.setattr(adjoint, "PACKED_BUDGET", 0)
     monkeypatch.setattr(adjoint, "PHYSICAL_PACKED_SAMPLES_PER_FLOAT", 0.0)  # (a few rays: it would not pay)
+    monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS_BELOW", float("inf"))  # (pairs wherever PHYSICAL_PAIRS)
     taken = []
     real = Replay.by_cells
 
@@ -191,23 +193,29 @@ def test_the_zero_voxels_keep_the_derivative_from_above_with_the_packet(over_bud
         assert abs(g[vox] - fd) <= 1e-3 * abs(fd), (what, g[vox], fd)
 
 
-def test_the_decision_at_the_mni_scans_sizes(monkeypatch):
-    """The MNI scan (9,460,815 padded voxels) on 2 threads, 2 samples a voxel along its longest side of 256 voxels:
-    over PACKED_BUDGET (64 MiB: 605 MB of 8 floats a cell) at every resolution. In pairs (3.78e7 floats, 151 MB,
-    under PHYSICAL_PACKED_BUDGET's 1 GiB): at 256^2 (65,536 rays, 3.36e7 samples, 0.89 a float) and 128^2 (0.22)
-    the packet, at 64^2 (0.055, under 1/10) not; of 8 floats a cell (1.51e8 floats, 605 MB) 256^2 (0.22) only; on
-    16 threads pairs take 1.2 GB: over the budget; with the switch off never."""
+def test_the_decision_at_the_mni_scans_and_the_demos_sizes(monkeypatch):
+    """The MNI scan (9,460,815 padded voxels; the renderer's estimate of samples, rays x 1 sample a voxel x its
+    longest side of 233 voxels: 1.53e7 at 256^2) on 2 threads: over PACKED_BUDGET (64 MiB) at every resolution; its
+    8 floats a cell (605 MB) fit PHYSICAL_PACKED_BUDGET (1 GiB) but see 0.10 samples a float at 256^2, under
+    PHYSICAL_PAIRS_BELOW (1/4): pairs (151 MB), 0.40 a float at 256^2, 0.10 at 128^2, 0.025 at 64^2 (under 1/20:
+    the scalar flush). With PHYSICAL_PAIRS off, 8 floats at 256^2 only. The demo (128^3: 2,406,104 padded voxels,
+    4 samples a voxel along 256: 6.7e7 at 256^2) sees 1.74 samples a float of 8: 8 floats a cell (154 MB). On 16
+    threads the MNI's pairs take 1.2 GB: over the budget; with the switch off never."""
     monkeypatch.setattr(adjoint, "expand_copies", lambda: 2)
-    n = 9460815
+    n, demo = 9460815, 2406104
 
     def samples(res):
-        return res * res * 2.0 * 256
+        return res * res * 233.0
 
     assert not any(adjoint.packed_pays(n, samples(r)) for r in (64, 128, 256))
+    assert not adjoint.packed_pays(demo, 65536 * 4.0 * 256)
     monkeypatch.setattr(adjoint, "PHYSICAL_PACKED", True)
     monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", True)
+    assert all(adjoint.physical_pairs(n, samples(r)) for r in (64, 128, 256))
     assert [adjoint.physical_packed_pays(n, samples(r)) for r in (64, 128, 256)] == [False, True, True]
+    assert adjoint.physical_packed_pays(demo, 65536 * 4.0 * 256) and not adjoint.physical_pairs(demo, 65536 * 4.0 * 256)
     monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", False)
+    assert not adjoint.physical_pairs(n, samples(256))
     assert [adjoint.physical_packed_pays(n, samples(r)) for r in (64, 128, 256)] == [False, False, True]
     monkeypatch.setattr(adjoint, "PHYSICAL_PAIRS", True)
     monkeypatch.setattr(adjoint, "expand_copies", lambda: 16)

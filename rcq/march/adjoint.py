@@ -277,7 +277,7 @@ class Replay:
         if packed and brick and not physical and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
                                  or not packed_pays(n, samples)):  # (packed asked: kept so)
             self._bricks = self.cell_lookup = CellBricks(lookup, brick)
-        if packed and physical and PHYSICAL_PAIRS:
+        if packed and physical and physical_pairs(n, samples):
             _, X, XY = lookup.strides
             Xq = X + (X & 1)
             nq = (n // X) * Xq  # (the padded rows, each Xq long: even)
@@ -648,7 +648,7 @@ def packed_pays(n: int, samples: float) -> bool:
 #: the blocks of zeros (their derivative from above), where a ray changes cells at about every sample: the eight
 #: scalar scatter-adds (Dr.Jit's Local mode, atomics: the grid's 9.46 M padded voxels are over its expand
 #: threshold) ran at nearly every sample, 2.1 to 2.9 s of the MNI scan's 2.8 to 3.6 s gradient at 256^2 (load
-#: 14-19). The gradient now 0.49 of before there (11.9 forward renders against 24.2), 0.41 on the demo with
+#: 14-19). The gradient now 0.49 of before there (10.6 forward renders against 21.8), 0.27 on the demo with
 #: ``tf=none`` (BENCHMARKS.md "review305"). The same terms per corner, in another order (one per sample against one
 #: per run of samples in a cell: the sums differ by rounding, tests/test_review305.py bounds it as test_review150
 #: does). TF mode's replay (colour) is left alone, as are the walk of the depths and the split replay of single
@@ -658,23 +658,33 @@ PHYSICAL_PACKED = True
 #: the most memory (bytes) :data:`PHYSICAL_PACKED`'s expanded array may take (:data:`PHYSICAL_PAIRS`' 2 floats a
 #: padded voxel, else 8, one copy per :func:`expand_copies`): the MNI scan's 9.46 M padded voxels take 152 MB in
 #: pairs on 2 threads (605 MB of 8 floats; the process's peak resident memory 1.12 GB against 0.50 GB with the scalar
-#: flush alone, measured with both layouts run); 16 threads: 1.2 GB in pairs, over it (the scalar flush kept)
+#: flush alone, measured with both layouts run); 16 threads: 1.2 GB in pairs, over it (the scalar flush kept). The
+#: demo's 128^3 grid (2.41 M padded voxels) takes 8 floats a cell, 154 MB (:data:`PHYSICAL_PAIRS_BELOW`)
 PHYSICAL_PACKED_BUDGET = 1 << 30
 
 #: :data:`PHYSICAL_PACKED`'s break-even, estimated samples (:meth:`Replay.by_cells`' ``samples``: rays times
-#: samples per voxel times the grid's longest side) per float of the expanded array (:func:`physical_packed_pays`).
-#: Measured on the MNI scan in pairs, alternated against the scalar flush (load 13-15, 2 threads): at 64^2 (0.055 a
-#: float) 0.97 of its time, at 128^2 (0.22) 0.57, at 256^2 (0.89) 0.49; 8 floats a cell at 256^2 (0.22) 0.55, the
-#: array's clearing, reduction and corner sums there about 4.3 ns a float against 44 to 67 ns an estimated sample
-#: saved (break-even 0.065 to 0.1). 1/10: the packet where it saves
-PHYSICAL_PACKED_SAMPLES_PER_FLOAT = 1.0 / 10.0
+#: samples per voxel times the grid's longest side, 1.53e7 for the MNI scan at 256^2) per float of the expanded array
+#: (:func:`physical_packed_pays`). Measured on the MNI scan in pairs, alternated against the scalar flush (load
+#: 13-15, 2 threads): at 64^2 (0.025 a float) 0.97 of its time, at 128^2 (0.10) 0.57 to 0.59, at 256^2 (0.40)
+#: 0.49; of 8 floats a cell at 256^2 (0.10) 0.54 to 0.55, the array's clearing, reduction and corner sums there
+#: about 4.3 ns a float against 97 to 150 ns an estimated sample saved (break-even 0.03 to 0.045). 1/20: the packet
+#: where it saves
+PHYSICAL_PACKED_SAMPLES_PER_FLOAT = 1.0 / 20.0
+
+
+def physical_pairs(n: int, samples: float) -> bool:
+    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid is laid out in pairs
+    (:data:`PHYSICAL_PAIRS`): where the 8 floats a cell would not fit :data:`PHYSICAL_PACKED_BUDGET` or about
+    ``samples`` samples are under :data:`PHYSICAL_PAIRS_BELOW` a float of them."""
+    floats = 8 * n * expand_copies()
+    return bool(PHYSICAL_PAIRS and (4 * floats > PHYSICAL_PACKED_BUDGET or samples < PHYSICAL_PAIRS_BELOW * floats))
 
 
 def physical_packed_pays(n: int, samples: float) -> bool:
-    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid (2 floats a voxel in
-    :data:`PHYSICAL_PAIRS`, else 8; one copy per :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and
+    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid (2 floats a voxel in pairs,
+    :func:`physical_pairs`, else 8; one copy per :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and
     about ``samples`` samples pay for it (:data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT`); False with the switch off."""
-    floats = (2 if PHYSICAL_PAIRS else 8) * n * expand_copies()
+    floats = (2 if physical_pairs(n, samples) else 8) * n * expand_copies()
     return bool(PHYSICAL_PACKED and 4 * floats <= PHYSICAL_PACKED_BUDGET
                 and samples >= PHYSICAL_PACKED_SAMPLES_PER_FLOAT * floats)
 
@@ -687,10 +697,19 @@ def physical_packed_pays(n: int, samples: float) -> bool:
 #: 605 on 2 threads, its clearing and the copies' reduction a quarter, and the corner sums two gathers a voxel
 #: (:func:`physical_pair_sums`) instead of eight. Its packets cost more a sample (four of two, not one of eight): at
 #: 256^2 the MNI scan's gradient 0.89 of the 8 floats' (0.49 against 0.55 of the scalar flush's), the demo's
-#: (``tf=none``) 1.24 (0.41 against 0.33), load 11-13. The same terms per voxel, added in another order (a voxel's
+#: (``tf=none``) 1.27 (0.34 against 0.27), load 11-14. The same terms per voxel, added in another order (a voxel's
 #: float in a half holds the terms of the cells that share it there; tests/test_review305.py bounds the difference).
-#: False: cell-major, 8 floats a padded voxel (:func:`corner_sums`)
+#: Where a grid's voxels see many samples the 8 floats' one packet pays more than the smaller array:
+#: :data:`PHYSICAL_PAIRS_BELOW`. False: cell-major, 8 floats a padded voxel (:func:`corner_sums`)
 PHYSICAL_PAIRS = True
+
+#: :data:`PHYSICAL_PAIRS` where the estimated samples per float of the 8 floats' array are under this
+#: (:func:`physical_pairs`). From the MNI scan's kernels at 256^2 (benchmarks/review305_kernels.py, load 12-13): the
+#: pairs' packets cost 240 ms more in the replay (16 ns an estimated sample) and save 3/4 of the array's clearing
+#: and reduction and 6 of the corner sums' 8 gathers (with :data:`PHYSICAL_FOLDED`, the fold's scatter-add: 490 ms,
+#: 3.9 ns a float of the 8 floats' array): break-even 3.9 / 16 = 0.24 a float. The MNI scan at 256^2 is 0.10 (pairs
+#: 0.89 of the 8 floats' time), the demo (``tf=none``, 128^3) 1.74 (the 8 floats 0.79 of the pairs'): 1/4
+PHYSICAL_PAIRS_BELOW = 1.0 / 4.0
 
 
 #: (review305) :data:`PHYSICAL_PAIRS`' sums go straight to the scene's (Z, Y, X) tensor (:func:`physical_pair_fold`:
