@@ -249,6 +249,8 @@ class Replay:
         #: whether :attr:`cells` is the (Z, Y, X) tensor's gradient (the compacted array's sums) rather than the
         #: padded grid's
         self.cells_folded = slots is not None
+        #: (review305) :data:`PHYSICAL_PAIRS`' layout, (X, Xq, Y, nq) (:func:`physical_pair_index`), or None
+        self._pairs = None
         if slots is not None:  # (``lookup``: the slots' bricks, CellBricks or TensorCells)
             self.cells = mi.Float(0.0)  # (the sums come at unwrap)
             self._offsets = None
@@ -261,15 +263,28 @@ class Replay:
         #: what the replay's march reads the cells from: ``lookup``, or its :class:`~rcq.volume.packed.CellBricks`
         self.cell_lookup = lookup
         self.cells = dr.zeros(mi.Float, n)
+        physical = False
         if packed is None:
             packed = packed_pays(n, samples)
+            # (review305) physical absorption's replay (no colour; not the walk of the depths nor the split replay):
+            # the packet where it pays by its own measure, the cells row by row (no bricks built)
+            physical = (not packed and self.dC is None and not self.depths_only and not self.split
+                        and physical_packed_pays(n, samples))
+            packed = packed or physical
         # the bricks built only where they are used: where their packed array pays, or the packet was asked where
         # the rows' does not pay either (their places known without building them: CellBricks.places_of; a build is
         # a gather over every place, evaluated, review154)
-        if packed and brick and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
+        if packed and brick and not physical and (packed_pays(CellBricks.places_of(lookup.res, brick), samples)
                                  or not packed_pays(n, samples)):  # (packed asked: kept so)
             self._bricks = self.cell_lookup = CellBricks(lookup, brick)
-        if packed:
+        if packed and physical and physical_pairs(n, samples):
+            _, X, XY = lookup.strides
+            Xq = X + (X & 1)
+            nq = (n // X) * Xq  # (the padded rows, each Xq long: even)
+            self._pairs = (X, Xq, XY // X, nq)
+            self._pairs_res = lookup.res
+            self._packed = dr.zeros(mi.Float, 2 * nq)
+        elif packed:
             self._packed = dr.zeros(mi.Float, 8 * (n if self._bricks is None else self._bricks.places))
         return self
 
@@ -323,6 +338,11 @@ class Replay:
                 self.cells = mi.Float(0.0)
                 return state if each else state.inner
             self.cells = compact_corner_sums(self._packed, self._slots, self.kept_gradient)
+        elif self._pairs is not None and PHYSICAL_FOLDED:  # (review305) the tensor's own gradient
+            self.cells = physical_pair_fold(self._packed, self._pairs, self._pairs_res)
+            self.cells_folded = True
+        elif self._pairs is not None:
+            self.cells = physical_pair_sums(self._packed, self._pairs, dr.width(self.cells))
         elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
         elif self._packed is not None:
@@ -398,6 +418,12 @@ class Replay:
                 k = 2 * dy + 4 * dz
                 dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])), index, active,
                                   mode=packet_mode())
+            return
+        if self._pairs is not None:  # (review305) four packets of two: the corners' (x0, x0 + 1) on their rows
+            for dy, dz in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                k = 2 * dy + 4 * dz
+                dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x((g[k], g[k + 1])),
+                                  physical_pair_index(self._pairs, base, dy, dz), active, mode=packet_mode())
             return
         if self._slots is not None:  # the place's slot: its brick's, the place's own index within the brick
             base, active = self._slots.compact(base, active)
@@ -613,6 +639,147 @@ def packed_pays(n: int, samples: float) -> bool:
     array's clearing cost more than the scatters it saved there (measured)."""
     floats = 8 * n * expand_copies()
     return 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+
+
+#: (review305, issue 17 goal 3) physical mode's replay by cells (absorption without colour: every share is
+#: :math:`-\delta T\,T_N\,\partial\tau/\partial v\,w_k`, the MNI scan with ``tf=none``) takes the packet flush where
+#: its expanded array fits :data:`PHYSICAL_PACKED_BUDGET` and about ``samples`` samples pay for it
+#: (:func:`physical_packed_pays`), not only where :func:`packed_pays` says so. Since review289 such a replay marches
+#: the blocks of zeros (their derivative from above), where a ray changes cells at about every sample: the eight
+#: scalar scatter-adds (Dr.Jit's Local mode, atomics: the grid's 9.46 M padded voxels are over its expand
+#: threshold) ran at nearly every sample, 2.1 to 2.9 s of the MNI scan's 2.8 to 3.6 s gradient at 256^2 (load
+#: 14-19). The gradient now 0.49 of before there (10.6 forward renders against 21.8), 0.27 on the demo with
+#: ``tf=none`` (BENCHMARKS.md "review305"). The same terms per corner, in another order (one per sample against one
+#: per run of samples in a cell: the sums differ by rounding, tests/test_review305.py bounds it as test_review150
+#: does). TF mode's replay (colour) is left alone, as are the walk of the depths and the split replay of single
+#: scattering. False: :func:`packed_pays` alone (the code before)
+PHYSICAL_PACKED = True
+
+#: the most memory (bytes) :data:`PHYSICAL_PACKED`'s expanded array may take (:data:`PHYSICAL_PAIRS`' 2 floats a
+#: padded voxel, else 8, one copy per :func:`expand_copies`): the MNI scan's 9.46 M padded voxels take 152 MB in
+#: pairs on 2 threads (605 MB of 8 floats; the process's peak resident memory 1.12 GB against 0.50 GB with the scalar
+#: flush alone, measured with both layouts run); 16 threads: 1.2 GB in pairs, over it (the scalar flush kept). The
+#: demo's 128^3 grid (2.41 M padded voxels) takes 8 floats a cell, 154 MB (:data:`PHYSICAL_PAIRS_BELOW`)
+PHYSICAL_PACKED_BUDGET = 1 << 30
+
+#: :data:`PHYSICAL_PACKED`'s break-even, estimated samples (:meth:`Replay.by_cells`' ``samples``: rays times
+#: samples per voxel times the grid's longest side, 1.53e7 for the MNI scan at 256^2) per float of the expanded array
+#: (:func:`physical_packed_pays`). Measured on the MNI scan in pairs, alternated against the scalar flush (load
+#: 13-15, 2 threads): at 64^2 (0.025 a float) 0.97 of its time, at 128^2 (0.10) 0.57 to 0.59, at 256^2 (0.40)
+#: 0.49; of 8 floats a cell at 256^2 (0.10) 0.54 to 0.55, the array's clearing, reduction and corner sums there
+#: about 4.3 ns a float against 97 to 150 ns an estimated sample saved (break-even 0.03 to 0.045). 1/20: the packet
+#: where it saves
+PHYSICAL_PACKED_SAMPLES_PER_FLOAT = 1.0 / 20.0
+
+
+def physical_pairs(n: int, samples: float) -> bool:
+    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid is laid out in pairs
+    (:data:`PHYSICAL_PAIRS`): where the 8 floats a cell would not fit :data:`PHYSICAL_PACKED_BUDGET` or about
+    ``samples`` samples are under :data:`PHYSICAL_PAIRS_BELOW` a float of them."""
+    floats = 8 * n * expand_copies()
+    return bool(PHYSICAL_PAIRS and (4 * floats > PHYSICAL_PACKED_BUDGET or samples < PHYSICAL_PAIRS_BELOW * floats))
+
+
+def physical_packed_pays(n: int, samples: float) -> bool:
+    """Whether :data:`PHYSICAL_PACKED`'s array of an ``n``-voxel padded grid (2 floats a voxel in pairs,
+    :func:`physical_pairs`, else 8; one copy per :func:`expand_copies`) fits :data:`PHYSICAL_PACKED_BUDGET` and
+    about ``samples`` samples pay for it (:data:`PHYSICAL_PACKED_SAMPLES_PER_FLOAT`); False with the switch off."""
+    floats = (2 if physical_pairs(n, samples) else 8) * n * expand_copies()
+    return bool(PHYSICAL_PACKED and 4 * floats <= PHYSICAL_PACKED_BUDGET
+                and samples >= PHYSICAL_PACKED_SAMPLES_PER_FLOAT * floats)
+
+
+#: (review305) :data:`PHYSICAL_PACKED`'s array in pairs of the padded grid's own voxels, not 8 floats a cell: a
+#: sample writes four packets of two, its corners (x0, x0 + 1) on its four rows, at the pair that starts at the
+#: row's voxel x0 (:func:`physical_pair_index`): pairs starting at an even voxel in the array's first half, at an odd
+#: one in its second, the rows laid out with an even length (the padded row's, one more where it is odd) so that a
+#: cell's four rows start with x0's parity. 2 floats a voxel instead of 8: the MNI scan's array 152 MB instead of
+#: 605 on 2 threads, its clearing and the copies' reduction a quarter, and the corner sums two gathers a voxel
+#: (:func:`physical_pair_sums`) instead of eight. Its packets cost more a sample (four of two, not one of eight): at
+#: 256^2 the MNI scan's gradient 0.89 of the 8 floats' (0.49 against 0.55 of the scalar flush's), the demo's
+#: (``tf=none``) 1.27 (0.34 against 0.27), load 11-14. The same terms per voxel, added in another order (a voxel's
+#: float in a half holds the terms of the cells that share it there; tests/test_review305.py bounds the difference).
+#: Where a grid's voxels see many samples the 8 floats' one packet pays more than the smaller array:
+#: :data:`PHYSICAL_PAIRS_BELOW`. False: cell-major, 8 floats a padded voxel (:func:`corner_sums`)
+PHYSICAL_PAIRS = True
+
+#: :data:`PHYSICAL_PAIRS` where the estimated samples per float of the 8 floats' array are under this
+#: (:func:`physical_pairs`). From the MNI scan's kernels at 256^2 (benchmarks/review305_kernels.py, load 12-13): the
+#: pairs' packets cost 240 ms more in the replay (16 ns an estimated sample) and save 3/4 of the array's clearing
+#: and reduction and 6 of the corner sums' 8 gathers (with :data:`PHYSICAL_FOLDED`, the fold's scatter-add: 490 ms,
+#: 3.9 ns a float of the 8 floats' array): break-even 3.9 / 16 = 0.24 a float. The MNI scan at 256^2 is 0.10 (pairs
+#: 0.89 of the 8 floats' time), the demo (``tf=none``, 128^3) 1.74 (the 8 floats 0.79 of the pairs'): 1/4
+PHYSICAL_PAIRS_BELOW = 1.0 / 4.0
+
+
+#: (review305) :data:`PHYSICAL_PAIRS`' sums go straight to the scene's (Z, Y, X) tensor (:func:`physical_pair_fold`:
+#: each voxel's own padded place's two floats gathered, the padding's shell of places scatter-added onto the border
+#: voxels they copy), :attr:`Replay.cells_folded` as the compacted slots' are, in place of the padded grid's
+#: gradient and Dr.Jit's adjoint of the padding gather (a scatter-add of all 9.46 M padded elements on the MNI scan,
+#: atomics: 152 to 160 ms, load 12-13). The same terms per voxel, summed in another order. False: the padded grid's
+#: gradient (:func:`physical_pair_sums`) folded by the padding gather's adjoint (the code before)
+PHYSICAL_FOLDED = True
+
+#: (res) -> (the padding's shell places, the voxels they copy): :func:`physical_pair_fold`'s, the last grid size's
+_SHELL = {}
+
+
+def _padding_shell(res):
+    """``(places, voxels)`` (``mi.UInt32``): the padded grid's places outside its interior (a coordinate in the PAD
+    layers on either side) and the flat (Z, Y, X) index of the voxel each copies (NumPy's edge padding), built on the
+    host once per grid size."""
+    key = (tuple(int(n) for n in res), mi.variant())
+    if key not in _SHELL:
+        X, Y, Z = key[0]
+        _SHELL.clear()
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge")
+        inner = np.zeros(index.shape, bool)
+        inner[PAD:PAD + Z, PAD:PAD + Y, PAD:PAD + X] = True
+        places = np.flatnonzero(~inner.ravel()).astype(np.uint32)
+        _SHELL[key] = (mi.UInt32(places), mi.UInt32(index.ravel()[places]))
+    return _SHELL[key]
+
+
+def physical_pair_fold(packed, pairs, res):
+    """The scene's (Z, Y, X) tensor's gradient from :data:`PHYSICAL_PAIRS`' array (:data:`PHYSICAL_FOLDED`): per voxel
+    the two floats of its own padded place (:func:`physical_pair_sums`' terms), and the shell's places' (the
+    padding, :func:`_padding_shell`) scatter-added onto the voxels they copy."""
+    X, Y, Z = (int(n) for n in res)
+    Xp, Yp = X + 2 * PAD, Y + 2 * PAD
+    v = dr.arange(mi.UInt32, X * Y * Z)
+    place = (v % X + PAD) + ((v // X) % Y + PAD) * Xp + (v // (X * Y) + PAD) * (Xp * Yp)
+    out = _pair_sum(packed, pairs, place)
+    places, voxels = _padding_shell(res)
+    dr.scatter_reduce(dr.ReduceOp.Add, out, _pair_sum(packed, pairs, places), voxels)
+    return out
+
+
+def _pair_sum(packed, pairs, place):
+    """The two floats of :data:`PHYSICAL_PAIRS`' array that hold the padded places ``place``
+    (:func:`physical_pair_sums`)."""
+    X, Xq, _, nq = pairs
+    q = place if Xq == X else place + place // X
+    return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
+
+
+def physical_pair_index(pairs, base, dy: int, dz: int):
+    """The pair (:data:`PHYSICAL_PAIRS`; ``pairs`` = (X, Xq, Y, nq): the padded row's length, the array's even row
+    length, the padded grid's rows per plane and the array's floats a half) that holds the corners (x0, x0 + 1) of
+    the cell at the padded grid's ``base`` on its row y0 + ``dy``, z0 + ``dz``: the row's voxel x0 at ``q`` of the
+    even-row layout (``base`` plus one per row before it where X is odd), its pair ``q >> 1`` in the half of its
+    parity; its float ``2 pair + ox`` is corner (ox, dy, dz)."""
+    X, Xq, Y, nq = pairs
+    q = base if Xq == X else base + base // X
+    q = q + (dy * Xq + dz * Xq * Y)
+    return (q >> 1) + (q & 1) * (nq // 2)
+
+
+def physical_pair_sums(packed, pairs, n: int):
+    """Per voxel v of the ``n``-voxel padded grid, the sum of its two floats of :data:`PHYSICAL_PAIRS`' array, q its
+    place in the even-row layout: ``packed[q]`` in the even pairs' half (pair i holds voxels 2i, 2i + 1 at floats 2i,
+    2i + 1) and ``packed[nq + q - 1]`` in the odd pairs' (pair i holds voxels 2i + 1, 2i + 2 at floats nq + 2i,
+    nq + 2i + 1; voxel 0 is in none)."""
+    return _pair_sum(packed, pairs, dr.arange(mi.UInt32, n))
 
 
 def packet_mode():
