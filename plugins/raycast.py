@@ -746,8 +746,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         if not hasattr(params, "keys"):
             return
         lit = _area_shapes_lighting(self.renderer, scene) if reverse else set()
+        # (review309) the opaque surfaces drawn (review272) are not undrawn: their light is a constant of raycast's
+        # gradients (review304), their BSDF's, emitter's and pose's gradients would be 0 silently
+        drawn = set()
+        if self.renderer._surface_gradients() and self.renderer._surfaces(scene) is not None:
+            from rcq.march.surfaces import opaque
+            drawn = {sh.id() for sh in scene.shapes() if sh.class_name() != "Instance" and opaque(sh.bsdf())}
         undrawn = tuple(sh.id() + "." for sh in scene.shapes()
-                        if sh.interior_medium() is None and sh.id() and sh.id() not in lit)
+                        if sh.interior_medium() is None and sh.id() and sh.id() not in lit and sh.id() not in drawn)
         # the integrator's key prefix is its id ("integrator" from a dict, object_<address> from XML)
         ours = tuple("." + name for name in sorted(DIFFERENTIABLE)) + (".sigma_t.data", ".sigma_t.value.value")
         if self.renderer.options.physical:  # the albedo grid's data, a constant albedo's value: single scattering's
