@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 import rcq.march.scatter as scatter_module
+from rcq.backend import device_array
 from rcq.errors import OptionError
 from rcq.march.march_ref import march_ref
 
@@ -127,13 +128,23 @@ def _central(f, x, h=1e-4):
     return out
 
 
+def _columns(cls, a):
+    """``cls`` (a Dr.Jit 3-vector type) of the (N, 3) array ``a``'s columns, each copied to 64-byte aligned memory
+    (:func:`rcq.backend.device_array`). review308: ``cls(*a.T.astype(np.float32))`` mapped the rows of one NumPy
+    array, row 1 at 4 N bytes past row 0's start (unaligned for N = 40) and the others aligned or not as NumPy placed
+    it; Dr.Jit marks a mapped input's loads unaligned (``align 1``) or not, so the replay kernel of the same rays
+    (14111 operations) hashed differently from one call to the next and was built afresh every time (6 to 13 s of
+    LLVM each, loaded: most of a two-media gradient's 14 to 25 s)."""
+    return cls(*(device_array(mi.Float, c) for c in np.asarray(a, np.float32).T))
+
+
 def _backward(scene, key, o, d, dL):
     """The replay's gradient of sum dL . L in ``key`` (``VolumeRenderer.backward``, as render_backward runs it)."""
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
     params.update()
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    scene.integrator().renderer.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+    ray = mi.Ray3f(_columns(mi.Point3f, o), _columns(mi.Vector3f, d))
+    scene.integrator().renderer.backward(scene, ray, None, _columns(mi.Color3f, dL))
     return np.array(dr.grad(params[key]), dtype=np.float64)
 
 
@@ -298,7 +309,7 @@ def test_the_forward_render_of_one_medium_in_two_shapes_is_the_same_image(integr
     scene = _scene(integrator, _data())
     R = scene.integrator().renderer
     o, d, _ = _rays()
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(_columns(mi.Point3f, o), _columns(mi.Vector3f, d))
     final = {}
     kept = np.array(R.sample(scene, ray, final=final)[0])
     plain = np.array(R.sample(scene, ray)[0])
@@ -346,10 +357,10 @@ def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
     for k in keys:
         dr.enable_grad(params[k])
     params.update()
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(_columns(mi.Point3f, o), _columns(mi.Vector3f, d))
     R = scene.integrator().renderer
     with pytest.warns(UserWarning, match="scale") if mode != "physical" else _nothing():
-        R.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+        R.backward(scene, ray, None, _columns(mi.Color3f, dL))
     by_shape = {g.shape_id: g for g in R.grids(scene)}
     grids = [by_shape["s0"], by_shape["s1"]]
     for key, grid in zip(keys, grids, strict=True):

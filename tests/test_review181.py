@@ -39,7 +39,7 @@ import numpy as np
 import pytest
 
 from rcq.march.march_ref import march_ref
-from tests.test_review167 import ENV, SUN, TF, _central, _refusal, _sphere_interval
+from tests.test_review167 import ENV, SUN, TF, _central, _columns, _refusal, _sphere_interval
 
 T = mi.ScalarTransform4f
 RADIUS = 0.4
@@ -121,7 +121,7 @@ def _twin_radiance(scene, o, d, grids, opts):
 
 
 def _ray(o, d):
-    return mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    return mi.Ray3f(_columns(mi.Point3f, o), _columns(mi.Vector3f, d))
 
 
 def _backward(scene, keys, o, d, dL):
@@ -130,7 +130,7 @@ def _backward(scene, keys, o, d, dL):
     for k in keys:
         dr.enable_grad(params[k])
     params.update()
-    scene.integrator().renderer.backward(scene, _ray(o, d), None, mi.Color3f(*dL.T.astype(np.float32)))
+    scene.integrator().renderer.backward(scene, _ray(o, d), None, _columns(mi.Color3f, dL))
     out = {k: np.array(dr.grad(params[k]), dtype=np.float64) for k in keys}
     for k in keys:
         dr.disable_grad(params[k])

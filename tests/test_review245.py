@@ -50,6 +50,7 @@ import pytest
 import rcq.march.adjoint as adjoint_module
 import rcq.march.march as march_module
 import rcq.renderer
+from tests.test_review167 import _columns
 from tests.test_review181 import KEY, _backward, _grids, _rays
 from tests.test_review188 import TOL, _twin_directional
 from tests.test_review188 import _scene as _media_scene
@@ -313,7 +314,7 @@ def test_an_attached_scale_has_the_ad_paths_gradient(monkeypatch):
     d = rng.uniform(-0.6, 0.6, (24, 3)) - o
     dL = rng.uniform(-1.0, 1.0, (24, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(_columns(mi.Point3f, o), _columns(mi.Vector3f, d))
 
     def grads():
         scene = _blob()
@@ -323,7 +324,7 @@ def test_an_attached_scale_has_the_ad_paths_gradient(monkeypatch):
         scale = mi.Float(float(params[MED + "scale"]))
         dr.enable_grad(data, scale)
         monkeypatch.setattr(R, "gradient_inputs", lambda s: {"sigma_t.data": data, "scale": scale})
-        R.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+        R.backward(scene, ray, None, _columns(mi.Color3f, dL))
         return float(dr.grad(scale)[0]), np.array(dr.grad(data), dtype=np.float64)
 
     calls = _counting(monkeypatch)
