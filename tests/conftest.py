@@ -114,6 +114,48 @@ if LLVM_PIPELINE_O0:
     llvm_pipeline("O0")
 
 
+#: review300: ``RCQ_TEST_LLVM_TARGET=haswell`` (or ``cpu:width``, ``cpu:width:features``) builds the test
+#: process's kernels for another CPU than this one, to see what a CI machine's float32 roundings do to a bound
+#: measured here (session 31: CI failed test_review232 at 1.13e-6 where 2000 seeds here reached 7.8e-7). This
+#: machine has AVX-512 (Dr.Jit: 16 lanes, ``rsqrt14``/``rcp14`` with a Newton step for ``dr.rsqrt``/``dr.rcp``);
+#: a machine with AVX2 alone (GitHub's AMD EPYC 7763, Zen 3) gets 8 lanes and ``rsqrt``/``rcp`` with theirs:
+#: another rounding of every normalised direction, and other lane and block partitions of each reduction.
+#: Dr.Jit's ``jit_llvm_set_target`` (libdrjit-core.so's C++ symbol, not bound in Python) sets the kernels'
+#: ``target-cpu``, ``target-features`` and vector width. The default features are Haswell's (AVX2, FMA: Dr.Jit
+#: needs FMA on x86); the kernels' IR differs, so the kernel cache keeps them apart. Subprocesses a test starts
+#: build for this CPU. Unset: this machine's own target (the run before review300).
+LLVM_TARGET_FEATURES = "+avx,+avx2,+fma,+sse4.2,+f16c,+popcnt,+bmi,+bmi2,+lzcnt,+movbe"
+
+
+def llvm_target(spec: str | None = None) -> tuple[str, str, int] | None:
+    """Dr.Jit's LLVM target (cpu, features, vector width); with ``spec`` (``cpu[:width[:features]]``) set to
+    that first. None where the symbols are not found (another Dr.Jit)."""
+    import ctypes
+
+    try:
+        core = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+        width, cpu, feat = (core._Z21jit_llvm_vector_widthv, core._Z19jit_llvm_target_cpuv,
+                            core._Z24jit_llvm_target_featuresv)
+        setter = core._Z19jit_llvm_set_targetPKcS0_j
+    except (OSError, AttributeError):
+        return None
+    width.restype = ctypes.c_uint32
+    cpu.restype = feat.restype = ctypes.c_char_p
+    if spec:
+        name, _, rest = spec.partition(":")
+        w, _, features = rest.partition(":")
+        if not name or (w and w not in ("4", "8", "16")):
+            raise ValueError(f"RCQ_TEST_LLVM_TARGET: cpu[:width[:features]], width 4, 8 or 16, not {spec!r}")
+        setter.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+        setter(name.encode(), (features or LLVM_TARGET_FEATURES).encode(), int(w or 8))
+    return cpu().decode(), (feat() or b"").decode(), int(width())
+
+
+if os.environ.get("RCQ_TEST_LLVM_TARGET"):
+    dr.eval(dr.llvm.Float(1.0) + 1.0)  # (the LLVM backend initialised: before it, Dr.Jit ignores a target)
+    llvm_target(os.environ["RCQ_TEST_LLVM_TARGET"])
+
+
 def pytest_report_header(config):
     import importlib.metadata
     import json
@@ -121,7 +163,9 @@ def pytest_report_header(config):
     url = json.loads(importlib.metadata.distribution("rcq").read_text("direct_url.json") or "{}")
     how = "editable install" if url.get("dir_info", {}).get("editable") else "installed, not editable"
     return (f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how}); Dr.Jit's LLVM pipeline "
-            f"{llvm_pipeline() or 'not found (Dr.Jit own level)'}, kernel cache {os.environ.get('DRJIT_CACHE_DIR')}")
+            f"{llvm_pipeline() or 'not found (Dr.Jit own level)'}, kernel cache {os.environ.get('DRJIT_CACHE_DIR')}, "
+            f"LLVM target {(llvm_target() or ('not found',))[0]} x{(llvm_target() or (0, 0, '?'))[2]}, "
+            f"{dr.thread_count()} threads")
 
 
 #: Tests that take 15 s or more on an idle 2-core machine (``--durations``): started first, so that neither

@@ -1,0 +1,90 @@
+"""review300: another machine's float32 roundings, emulated; the bounds and rates that CI's machine could fail.
+
+What went wrong: session 30's submission failed CI (a fresh clone, 2 cores) on
+test_review232::test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad[0-shared] at 1.13e-6 of the largest
+component, where the bound was 2^-20 (9.5e-7) and 2000 seeds here reached 7.8e-7: the bound was this machine's
+measurement. This machine has AVX-512 (Dr.Jit's LLVM backend: 16 lanes, ``dr.rsqrt``/``dr.rcp`` from
+``rsqrt14``/``rcp14`` and a Newton step); a machine with AVX2 alone (GitHub's AMD EPYC 7763) gets 8 lanes and
+``rsqrt``/``rcp`` (12 bits) with theirs, so every normalised direction rounds otherwise, and each reduction and
+scatter-add meets its terms in other lane and block partitions.
+
+Now tests/conftest.py's ``RCQ_TEST_LLVM_TARGET=haswell`` builds the test process's kernels for such a CPU
+(Dr.Jit's ``jit_llvm_set_target``, its C++ symbol in libdrjit-core.so: ``target-cpu``, ``target-features`` and
+the vector width), so that a bound can be measured on both (benchmarks/review300_tails.py, BENCHMARKS.md
+"review300"). Under it test_review232's case 0 (150 seeds) reached 0.975 of 2^-20 where this machine's own 150
+reached less (its tail the heavier). Checked here: the switch takes (the kernels' target and width, and
+``dr.rsqrt`` rounding otherwise than this machine's AVX-512 where it has AVX-512), a bad value is refused naming
+the variable, and unset the target is this machine's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests import conftest
+
+CONFTEST = os.path.join(os.path.dirname(__file__), "conftest.py")
+
+# The child: the suite's conftest (its variant, its pipeline and the target the environment names), then the
+# target Dr.Jit reports and the bits of dr.rsqrt over 4096 values spanning two binades.
+CHILD = r"""
+import importlib.util, json, sys
+import numpy as np
+spec = importlib.util.spec_from_file_location("rcq_test_conftest", sys.argv[1])
+c = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(c)
+import drjit as dr
+x = dr.llvm.Float(np.linspace(0.5, 2.0, 4096, dtype=np.float32))
+y = dr.rsqrt(x)
+dr.eval(y)
+cpu, features, width = c.llvm_target()
+print(json.dumps({"cpu": cpu, "features": features, "width": width,
+                  "rsqrt": np.array(y, np.float32).view(np.uint32).tolist()}))
+"""
+
+
+def _child(tmp_path, target):
+    env = {k: v for k, v in os.environ.items() if k != "RCQ_TEST_LLVM_TARGET"}
+    if target is not None:
+        env["RCQ_TEST_LLVM_TARGET"] = target
+    proc = subprocess.run([sys.executable, "-c", CHILD, CONFTEST], capture_output=True, text=True, env=env,
+                          timeout=300, cwd=str(tmp_path))
+    return proc
+
+
+@pytest.mark.skipif(conftest.llvm_target() is None, reason="no jit_llvm_set_target symbol in this Dr.Jit")
+def test_the_target_switch_builds_for_another_cpu(tmp_path):
+    """A user (the lead) runs a test file under ``RCQ_TEST_LLVM_TARGET=haswell`` to see CI's roundings: the
+    kernels' target is Haswell with 8 lanes and AVX2's features; ``haswell:4`` gives 4 lanes; unset, this
+    machine's own CPU and width. Where this machine has AVX-512 (16 lanes) ``dr.rsqrt`` of 4096 values rounds
+    otherwise under the switch (measured here: 44 % of 100000 values differ, by an ulp), the same bits unset."""
+    import numpy as np
+
+    own, hw, hw4 = (_child(tmp_path, t) for t in (None, "haswell", "haswell:4"))
+    for proc in (own, hw, hw4):
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    own, hw, hw4 = (json.loads(p.stdout.strip().splitlines()[-1]) for p in (own, hw, hw4))
+    here = conftest.llvm_target()
+    assert (own["cpu"], own["width"]) == (here[0], here[2]) and own["width"] in (4, 8, 16)
+    assert (hw["cpu"], hw["width"], hw["features"]) == ("haswell", 8, conftest.LLVM_TARGET_FEATURES)
+    assert (hw4["cpu"], hw4["width"]) == ("haswell", 4)
+    a, b = np.array(own["rsqrt"], np.uint32), np.array(hw["rsqrt"], np.uint32)
+    ulps = np.abs(a.astype(np.int64) - b.astype(np.int64))
+    assert ulps.max() <= 4  # (both a rounding of 1/sqrt(x): Newton's step after 12 or 14 bits)
+    if own["width"] == 16:
+        assert (ulps > 0).mean() > 0.05, (ulps > 0).mean()  # AVX2's rsqrt, not this machine's rsqrt14
+
+
+def test_a_bad_target_is_refused_naming_the_variable(tmp_path):
+    """``RCQ_TEST_LLVM_TARGET=haswell:12``: refused at the suite's start, the message naming the variable and
+    what it takes (not Dr.Jit building 12-lane kernels)."""
+    if conftest.llvm_target() is None:
+        pytest.skip("no jit_llvm_set_target symbol in this Dr.Jit")
+    proc = _child(tmp_path, "haswell:12")
+    assert proc.returncode != 0
+    assert "RCQ_TEST_LLVM_TARGET: cpu[:width[:features]], width 4, 8 or 16, not 'haswell:12'" in proc.stderr
