@@ -140,17 +140,25 @@ def test_side_by_side_pixel_reads_its_dominant_sides_degrees_of_freedom():
     assert float(dof) > 3.0 and float(stats.pixel_dof(wide, vp, dof)) == 3.0
 
 
-def test_the_verdict_holds_its_level(rng):
+def test_the_verdict_holds_its_level():
     """review282: 2 FAILs in 29 --quick runs of correct scenes (side.xml above; small_grid.xml p(regions) 0.0053),
     where README said 0.3 % (one test's rate). On normal agreeing stacks (600 groups of 24x24, raycast 4 batches
     of sd 0.003, volpath 6 of sd 0.02, compare's counts and unlike spreads) the verdict before (Satterthwaite's
     plug-in, each of the four tests at alpha = 0.01) failed 21 to 30 of 600 (seeds 0-3: 3.5 % to 5 %; its per-
     pixel test alone 3 to 10 at 0.0025, its level 1.5 a group); now (DOMINANT_DOF, each test at alpha / 4:
     FAMILY_LEVEL) 3 to 7. Asserted: now at most 12 (2 %: the binomial's 99.9 % point of 600 x 1 % is 15), before
-    at least 13. Each test's level in the verdict: alpha / 4."""
+    at least 13. Each test's level in the verdict: alpha / 4.
+
+    The stacks are drawn from seed 0 (now 4, before 21), not the suite's random seed (review300): 600 groups
+    cannot tell the two rates apart on every draw. Over seeds 0-3 and 100-106 now was 2 to 7 (mean 4.7) and
+    before 19 to 34 (mean 25); as binomials of 600 at those rates, now reaches 13 on 1.1e-3 of draws and before
+    falls to 12 on 2.7e-3, so the random seed failed about 1 run in 250 (more than the whole suite's other tests
+    together may; 2400 groups, threshold 48, would separate them but on 4e-9 of draws, at four times the test's time).
+    The counts depend on NumPy's generator and the verdict's float64 arithmetic alone (no Dr.Jit kernel), so
+    seed 0 gives them on every machine."""
     from rcq.analysis import stats
 
-    groups = list(_null_groups(rng, 600))
+    groups = list(_null_groups(np.random.default_rng(0), 600))
 
     def fails(switch):
         with pytest.MonkeyPatch.context() as mp:

@@ -11,8 +11,9 @@ scatter-add meets its terms in other lane and block partitions.
 Now tests/conftest.py's ``RCQ_TEST_LLVM_TARGET=haswell`` builds the test process's kernels for such a CPU
 (Dr.Jit's ``jit_llvm_set_target``, its C++ symbol in libdrjit-core.so: ``target-cpu``, ``target-features`` and
 the vector width), so that a bound can be measured on both (benchmarks/review300_tails.py, BENCHMARKS.md
-"review300"). Under it test_review232's case 0 (150 seeds) reached 0.975 of 2^-20 where this machine's own 150
-reached less (its tail the heavier). Checked here: the switch takes (the kernels' target and width, and
+"review300"). Under it test_review232's case 0 gives this machine's bits (150 seeds; on 1 thread and 2 too):
+CI's 1.13e-6 was that test's own tail, not CI's machine (seed 1132 reaches 9.29e-7 here, 0.975 of 2^-20).
+Checked here: the switch takes (the kernels' target and width, and
 ``dr.rsqrt`` rounding otherwise than this machine's AVX-512 where it has AVX-512), a bad value is refused naming
 the variable, and unset the target is this machine's.
 """
