@@ -75,12 +75,20 @@ def test_a_constant_channel_and_exact_pixels(rng):
     assert not v.passed, v
 
 
-def test_the_per_channel_tests_keep_their_level(rng):
+def test_the_per_channel_tests_keep_their_level():
     """Agreeing stacks of correlated channels (coloured, 400 groups at level 0.05, 8 x 8 pixels, 4 against 6
     batches): the Šidák corrections (over every channel's pixels; over the channels' three image means) keep each
     test's false alarms at most the level for dependent tests (Šidák's inequality, module docstring): each rate
-    below 0.05 + 3 binomial standard deviations (0.083). Measured (seed 1): per pixel 0.035, image mean 0.0475
-    (the channels' mean alone: 0.045, 0.0525); the verdict, four tests each at the level, 0.11 (0.0975 before)."""
+    below 0.05 + 3 binomial standard deviations (0.083). Measured (seed 1): per pixel 0 (0.035 when written), image
+    mean 0.0475 (the channels' mean alone: 0.045, 0.0525); the verdict, four tests each at the level, 0.11 (0.0975
+    before).
+
+    The stacks are drawn from seed 1, not the suite's random seed (review300): a test at its level passes 33 of
+    400 on 2.1e-3 of draws (Binomial(400, 0.05)), two such rates on 4.1e-3, so the random seed failed about 1 run
+    in 250 to 1000; a bound that a random draw passes but on 1e-5 (41 of 400) would let the image mean without its
+    Šidák correction over the channels through on some 15 % of draws (it FAILs 46 to 59 of 400, seeds 0-2). The
+    counts are NumPy's and the verdict's float64 arithmetic (no Dr.Jit kernel): the same on every machine."""
+    rng = np.random.default_rng(1)
     n, pixel, mean = 400, 0, 0
     for _ in range(n):
         a, b = _stacks(rng, 4, 8, 8, (0.9, 0.6, 0.3)), _stacks(rng, 6, 8, 8, (0.9, 0.6, 0.3))
