@@ -151,6 +151,17 @@ def llvm_target(spec: str | None = None) -> tuple[str, str, int] | None:
     return cpu().decode(), (feat() or b"").decode(), int(width())
 
 
+#: review300: ``RCQ_TEST_FAST_MATH=0`` turns Dr.Jit's ``JitFlag.FastMath`` off in the test process (on by default,
+#: and so in every user's rcq). Under it the LLVM backend's ``dr.rcp`` and ``dr.rsqrt`` (Mitsuba's normalised
+#: directions, its ray-box slabs, rcq's tables) are IEEE divisions and square roots, not the CPU's estimates
+#: with a Newton step (AVX-512's ``rcp14`` and AVX2's 12-bit ``rcp`` round differently): the same bits on any
+#: x86 machine. Nine tests of test_review103 and test_review36 that fail under ``RCQ_TEST_LLVM_TARGET=haswell``
+#: pass with it (BENCHMARKS.md, review300). Off, Dr.Jit also stops folding a product with a literal 0 (``0 * inf``
+#: is NaN), which the suite has not been run under: an experiment, not the suite's default.
+FAST_MATH = os.environ.get("RCQ_TEST_FAST_MATH") != "0"
+if not FAST_MATH:
+    dr.set_flag(dr.JitFlag.FastMath, False)
+
 if os.environ.get("RCQ_TEST_LLVM_TARGET"):
     dr.eval(dr.llvm.Float(1.0) + 1.0)  # (the LLVM backend initialised: before it, Dr.Jit ignores a target)
     llvm_target(os.environ["RCQ_TEST_LLVM_TARGET"])

@@ -44,15 +44,17 @@ x = dr.llvm.Float(np.linspace(0.5, 2.0, 4096, dtype=np.float32))
 y = dr.rsqrt(x)
 dr.eval(y)
 cpu, features, width = c.llvm_target()
-print(json.dumps({"cpu": cpu, "features": features, "width": width,
+print(json.dumps({"cpu": cpu, "features": features, "width": width, "fast_math": bool(dr.flag(dr.JitFlag.FastMath)),
                   "rsqrt": np.array(y, np.float32).view(np.uint32).tolist()}))
 """
 
 
-def _child(tmp_path, target):
-    env = {k: v for k, v in os.environ.items() if k != "RCQ_TEST_LLVM_TARGET"}
+def _child(tmp_path, target, fast_math=True):
+    env = {k: v for k, v in os.environ.items() if k not in ("RCQ_TEST_LLVM_TARGET", "RCQ_TEST_FAST_MATH")}
     if target is not None:
         env["RCQ_TEST_LLVM_TARGET"] = target
+    if not fast_math:
+        env["RCQ_TEST_FAST_MATH"] = "0"
     proc = subprocess.run([sys.executable, "-c", CHILD, CONFTEST], capture_output=True, text=True, env=env,
                           timeout=300, cwd=str(tmp_path))
     return proc
@@ -89,3 +91,23 @@ def test_a_bad_target_is_refused_naming_the_variable(tmp_path):
     proc = _child(tmp_path, "haswell:12")
     assert proc.returncode != 0
     assert "RCQ_TEST_LLVM_TARGET: cpu[:width[:features]], width 4, 8 or 16, not 'haswell:12'" in proc.stderr
+
+
+@pytest.mark.skipif(conftest.llvm_target() is None, reason="no jit_llvm_set_target symbol in this Dr.Jit")
+def test_without_fast_math_rsqrt_is_the_same_on_both_targets(tmp_path):
+    """``RCQ_TEST_FAST_MATH=0``: Dr.Jit's FastMath flag off in the test process, and ``dr.rsqrt`` of the 4096
+    values the same bits under the Haswell target as under this machine's (Dr.Jit's rsqrt is then sqrt(1/x), an
+    IEEE square root of an IEEE division: no CPU estimate), each within an ulp of float64's 1/sqrt(x) (the
+    division and the root round once each); with the flag on (the default) the two targets differ where this
+    machine has AVX-512 (the test above)."""
+    import numpy as np
+
+    procs = [_child(tmp_path, t, fast_math=False) for t in (None, "haswell")]
+    for proc in procs:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    own, hw = (json.loads(p.stdout.strip().splitlines()[-1]) for p in procs)
+    assert not own["fast_math"] and not hw["fast_math"] and hw["width"] == 8
+    assert own["rsqrt"] == hw["rsqrt"]
+    x = np.linspace(0.5, 2.0, 4096, dtype=np.float32).astype(np.float64)
+    got = np.array(own["rsqrt"], np.uint32).view(np.float32).astype(np.float64)
+    assert np.all(np.abs(got - 1.0 / np.sqrt(x)) <= 2.0 ** -23 / np.sqrt(x))
