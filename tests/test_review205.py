@@ -65,15 +65,20 @@ def test_aligned_copies_are_aligned_and_equal(offset, dtype):
 def test_dr_jit_loads_a_mapped_array_by_its_address():
     """The mechanism the switch works around, so that this test fails if Dr.Jit changes it: a Dr.Jit array made of
     a NumPy view at an address 4 bytes past a multiple of 64 is loaded by ``align 1`` loads; of ``aligned_copy``'s
-    copy, by ``align 64`` loads (so the kernel's IR, and hash, do not depend on where NumPy put the array)."""
+    copy, by loads aligned to a whole vector of floats, 4 bytes times Dr.Jit's lanes (so the kernel's IR, and hash,
+    do not depend on where NumPy put the array): ``align 64`` on an AVX-512 machine (16 lanes), ``align 32`` with
+    AVX2 alone (8 lanes: review300, under ``RCQ_TEST_LLVM_TARGET=haswell`` this test expected 64 and read 32)."""
     from rcq.backend import aligned_copy
+    from tests import conftest
+
+    lanes = (conftest.llvm_target() or (None, None, 16))[2]
 
     raw = np.zeros(50_000 + 32, np.float32)
     at = ((-raw.ctypes.data) % 64) // 4 + 1  # 4 bytes past a multiple of 64
     view = raw[at:at + 50_000]
     assert view.ctypes.data % 64 == 4
     assert _load_alignments(lambda: mi.Float(view)) == {"1"}
-    assert _load_alignments(lambda: mi.Float(aligned_copy(view))) == {"64"}
+    assert _load_alignments(lambda: mi.Float(aligned_copy(view))) == {str(4 * lanes)}
 
 
 def _case(rng, K=9, n=40):
