@@ -80,6 +80,11 @@ def test_one_exponential_per_sample():
     n = 64
     acc = FrontToBack(dr.opaque(mi.Float, 0.3, n), dr.opaque(mi.Float, 0.0, n), mi.Color3f(dr.opaque(mi.Float, 0.1, n)),
                       mi.Color3f(dr.opaque(mi.Float, 0.0, n)), dr.opaque(mi.Float, 0.74, n))
+    # review300: what an earlier test left pending (scheduled variables, side effects) joins the next evaluation's
+    # kernel: after test_review175's plain-build tests in one process (pytest-xdist's order) the step's kernel read
+    # 15 conversions, not 1. Evaluated first, so that the kernel counted is the step's alone.
+    dr.eval()
+    dr.sync_thread()
     dr.kernel_history()
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
         out = ftb_step(acc, dr.opaque(mi.Float, 0.2, n) + dr.arange(mi.Float, n) * 1e-3, mi.Color3f(0.5, 0.6, 0.7))
