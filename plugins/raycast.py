@@ -1067,6 +1067,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         _refuse_nothing_to_render(scene, sensor, spp, self._samples_per_pass)
+        self.renderer.check_max_depth(scene)  # (review311) a volpath scene's max_depth against what raycast computes
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render

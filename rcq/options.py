@@ -42,8 +42,9 @@ TF_KERNELS = ("parameter", "literal")
 SURFACES = ("lit", "none")
 
 #: Options of Mitsuba's path tracers (``path``, ``volpath``, ``prbvolpath``) that a scene switched from them to
-#: raycast still carries: refused like any unknown option, with a hint.
-PATH_TRACER_OPTIONS = ("max_depth", "rr_depth")
+#: raycast still carries: refused like any unknown option, with a hint. (review311: ``max_depth`` is a raycast
+#: option now, checked against the scene at the render: :meth:`rcq.renderer.VolumeRenderer.check_max_depth`)
+PATH_TRACER_OPTIONS = ("rr_depth",)
 
 #: Properties that Mitsuba's own Integrator and SamplingIntegrator read from every sampling integrator's
 #: XML (``src/render/integrator.cpp``; volpath takes them): left to them, not raycast options.
@@ -240,6 +241,14 @@ OPTIONS: tuple[Option, ...] = (
            "64 D/h steps (D the grid's diagonal) can round by more than the target: 16 bits on a 48^3 grid 0.010); "
            "with `shading=\"phong\"` in post the lighting is not covered either (a warning)",
            lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
+    Option("max_depth", "integer", None,
+           "as volpath's, for a scene file that switches between volpath and raycast (`<integrator "
+           "type=\"$integrator\">`): raycast's image is volpath's at max_depth 2 where a medium scatters (physical "
+           "mode, albedo > 0) or an opaque surface is drawn lit (single scattering, a surface's direct light), else "
+           "(absorption and emission alone) at any max_depth of 1 and above or -1; checked at each render against "
+           "the scene, another value refused naming the one raycast computes (unset: not checked; it changes "
+           "nothing raycast computes)",
+           lo=-1, hi=2**31 - 1),
 )
 
 # error_target with fewer accumulation bits than this warns (review36's measure: 8 bits 0.15, 16 bits 3e-4)
@@ -406,7 +415,7 @@ def coerce(opt: Option, value):
     hi = math.inf if opt.hi is None else opt.hi
     if not (lo <= x < hi if opt.hi_open else lo <= x <= hi):
         span = (f"lie in [{lo:g}, {hi:g}{')' if opt.hi_open else ']'}" if opt.type == "float" else
-                f"be an integer from {lo:g} to {hi:g}")
+                f"be an integer from {int(lo)} to {int(hi)}")
         if opt.zero:
             span = f"be 0 ({opt.zero}) or " + span.split(" ", 1)[1]
         why = f": {opt.hi_open}" if opt.hi_open and x >= hi else ""
@@ -1002,12 +1011,16 @@ def _allowed(o: Option) -> str:
     if o.choices:
         return ", ".join(f"`{c}`" for c in o.choices)
     if o.lo is not None:
-        span = f"{o.lo:g} to {'below ' if o.hi_open else ''}{o.hi:g}" + (" each" if o.type == "rgb" else "")
+        fmt = "d" if o.type == "integer" else "g"  # (review311: max_depth's 2147483647, not 2.14748e+09)
+        span = (f"{o.lo:{fmt}} to {'below ' if o.hi_open else ''}{o.hi:{fmt}}"
+                + (" each" if o.type == "rgb" else ""))
         return f"0 ({o.zero}) or {span}" if o.zero else span
     return ""
 
 
 def _default(o: Option) -> str:
+    if o.default is None and o.name == "max_depth":
+        return "unset"
     if o.default is None:
         return "required where used"
     if isinstance(o.default, bool):

@@ -127,6 +127,7 @@ from rcq.volume.grid import (
     check_unseen_media,
     coloured_extinction,
     find_grids,
+    opaque_surface,
     medium_prefix,
     probe_once,
     shape_bbox,
@@ -1566,6 +1567,37 @@ class VolumeRenderer:
         self._coloured = None
         #: (options, the three channel renderers) of :meth:`channel_renderers`
         self._channel_renderers = None
+
+    def max_depth_computed(self, scene) -> tuple[int | None, str]:
+        """(review311) The ``max_depth`` at which volpath's image of ``scene`` is raycast's, and why: 2 where a
+        medium scatters (physical mode, albedo > 0: volpath samples the emitters where depth + 1 < max_depth, so its
+        one scattering vertex, depth 1, takes its light at 2 and no second vertex does) or an opaque surface is drawn
+        lit (its direct light, Mitsuba's ``direct``: the same rule at the surface); None where neither (absorption and
+        emission alone: no emitter sample counts, so any max_depth of 1 and above, or -1, gives the same image; 0
+        gives none)."""
+        from rcq.march.surfaces import DRAW_SURFACES
+
+        if self.options.physical and any(g.albedo_max for g in self.grids(scene)):
+            return 2, "single scattering: a medium scatters, albedo > 0"
+        if self.options.surfaces == "lit" and DRAW_SURFACES and any(opaque_surface(sh) for sh in scene.shapes()):
+            return 2, "single scattering: an opaque surface is drawn lit, with its direct light, surfaces='lit'"
+        return None, "absorption and emission alone: no medium scatters and no surface is drawn lit"
+
+    def check_max_depth(self, scene) -> None:
+        """(review311) A ``max_depth`` given (a scene file that switches between volpath and raycast, ``<integrator
+        type="$integrator">``) that is not one at which volpath computes raycast's image of ``scene``
+        (:meth:`max_depth_computed`) refused, naming the value raycast computes and why. Unset: nothing checked."""
+        depth = self.options.max_depth
+        if depth is None:
+            return
+        want, why = self.max_depth_computed(scene)
+        if want is not None and depth != want:
+            raise OptionError(f"raycast: max_depth={depth}, but raycast computes this scene as volpath does at "
+                              f"max_depth={want} ({why}; raycast follows no longer paths): give max_depth={want}, "
+                              "or render the scene with volpath for its multiple scattering")
+        if want is None and depth == 0:
+            raise OptionError(f"raycast: max_depth=0, at which volpath renders nothing; raycast computes this scene "
+                              f"as volpath does at any max_depth of 1 and above, or -1 ({why}): give one of those")
 
     def by_channel(self, scene) -> bool:
         """(review266) Whether this renderer renders ``scene`` one march per channel (:data:`BY_CHANNEL`): physical

@@ -2,7 +2,7 @@
      function (g = $g), lit by one directional light, no environment. The integrator is volpath
      (the reference): max_depth=2 counts exactly one scattering event, -D max_depth=-1 all of them.
      raycast (physical mode) adds the light scattered once: rcq compare scatter renders it against
-     this volpath (-D integrator=raycast is refused: raycast has no max_depth). -->
+     this volpath (-D integrator=raycast renders raycast: its max_depth 2 checked, review311). -->
 <scene version="3.0.0">
     <default name="spp" value="4"/>
     <default name="res" value="64"/>
