@@ -325,17 +325,25 @@ def test_rcq_render_writes_an_aov_integrators_channels_and_luminance_alpha_films
 def test_a_volpath_scene_switched_to_raycast_is_told_why_max_depth_is_refused():
     # Before: a volpath scene's <integer name="max_depth" .../> (every volpath scene has one; the bundled
     # scatter.xml too) switched to raycast gave only "raycast: unknown option(s) 'max_depth'; known: ..."
-    # (34 names), as if misspelt. Still refused (raycast has no depth to set), now saying why.
+    # (34 names), as if misspelt. review311: max_depth is taken and checked at the render against what raycast
+    # computes (this ball absorbs only, albedo 0: any max_depth from 1, or -1; 0 refused naming it); rr_depth is
+    # still refused with the path tracer's hint.
     from rcq.errors import OptionError
 
     base = {"type": "scene", "cam": {"type": "perspective", "film": _film(4)},
             "ball": {"type": "sphere", "bsdf": {"type": "null"},
                      "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}}}
+    for depth in (2, -1):
+        scene = mi.load_dict({**base, "integrator": {"type": "raycast", "max_depth": depth}})
+        assert np.isfinite(np.asarray(mi.render(scene, spp=1))).all()
+    with pytest.raises(Exception) as info:
+        mi.render(mi.load_dict({**base, "integrator": {"type": "raycast", "max_depth": 0}}), spp=1)
+    assert isinstance(_cause(info.value), OptionError) and "max_depth=0" in str(_cause(info.value))
     with pytest.raises(Exception) as info:
         mi.load_dict({**base, "integrator": {"type": "raycast", "max_depth": 2, "rr_depth": 5}})
     inner = _cause(info.value)
     text = str(info.value) if not isinstance(inner, OptionError) else str(inner)
-    assert "unknown option(s) 'max_depth', 'rr_depth' ('max_depth', 'rr_depth': a path tracer's option" in text
+    assert "unknown option(s) 'rr_depth' ('rr_depth': a path tracer's option" in text
     with pytest.raises(Exception) as info:  # a misspelling keeps the plain message
         mi.load_dict({**base, "integrator": {"type": "raycast", "sampels": 2}})
     assert "unknown option(s) 'sampels'; known:" in str(info.value)

@@ -105,7 +105,9 @@ def test_rcq_render_scatter_renders_volpath_as_the_readme_now_says(tmp_path, cap
     volpath. ``rcq render scatter -o x.exr`` rendered volpath (the XML's default integrator, at max_depth 2),
     and ``-D integrator=raycast`` was refused (raycast has no max_depth). The scene is kept (the tests of
     single scattering load it as volpath's reference); the README and the comment now say so: volpath is
-    its integrator, ``rcq compare scatter`` renders raycast against it, and the switch is refused."""
+    its integrator, ``rcq compare scatter`` renders raycast against it, and the switch is refused. review311: raycast
+    takes max_depth now, checked against the scene: the switch renders raycast (its max_depth 2 is what raycast
+    computes of a scattering medium), ``-D max_depth=-1`` with it refused naming max_depth=2."""
     import rcq.scenes
     from rcq.io.scene import load_scene
     from tests.test_review12 import README
@@ -115,11 +117,16 @@ def test_rcq_render_scatter_renders_volpath_as_the_readme_now_says(tmp_path, cap
     import mitsuba as mi
 
     assert str(scene.integrator()) == str(mi.load_dict({"type": "volpath", "max_depth": 2}))  # volpath's own
-    assert cli.main(["render", "scatter", "-D", "res=8", "-D", "integrator=raycast", "-q",
-                     "-o", str(tmp_path / "x.exr")]) == 2
-    assert "unknown option(s) 'max_depth'" in capsys.readouterr().err
+    assert cli.main(["render", "scatter", "-D", "res=8", "-D", "spp=1", "-D", "integrator=raycast", "-q",
+                     "-o", str(tmp_path / "x.exr")]) == 0
+    assert (tmp_path / "x.exr").is_file()
+    capsys.readouterr()
+    assert cli.main(["render", "scatter", "-D", "res=8", "-D", "integrator=raycast", "-D", "max_depth=-1", "-q",
+                     "-o", str(tmp_path / "y.exr")]) == 2
+    err = capsys.readouterr().err
+    assert "max_depth=-1" in err and "max_depth=2" in err, err
     readme = " ".join(open(README, encoding="utf-8").read().split())
     assert "`rcq render scatter` renders volpath's image" in readme and \
-        "`-D integrator=raycast` is refused, raycast has no `max_depth`" in readme
+        "`-D integrator=raycast` renders raycast, its `max_depth` 2 checked" in readme
     comment = " ".join(open(path, encoding="utf-8").read().split("-->")[0].split())
-    assert "The integrator is volpath" in comment and "-D integrator=raycast is refused" in comment
+    assert "The integrator is volpath" in comment and "-D integrator=raycast renders raycast" in comment

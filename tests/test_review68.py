@@ -222,7 +222,9 @@ def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path,
 
 
 def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag(tmp_path, capsys):
-    """``rcq sweep scatter --param g=0.1,0.5 -D res=8 -D integrator=raycast -o DIR``.
+    """``rcq sweep scatter --param g=0.1,0.5 -D res=8 -D integrator=raycast -o DIR`` with ``rr_depth`` in the
+    scene's integrator (review311: its ``max_depth`` is raycast's now, taken: the path tracer's option refused here
+    is ``rr_depth``).
 
     Before: exit 2, "raycast: unknown option(s) 'max_depth' (...: remove it from the raycast integrator, or
     keep the scene's and render with rcq render --integrator raycast)": a render command offered to a user
@@ -230,11 +232,22 @@ def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag
     test_review61); nothing written."""
     from rcq import cli
 
+    import rcq.scenes
+
+    xml = open(rcq.scenes.path("scatter.xml"), encoding="utf-8").read()
+    xml = xml.replace('<integer name="max_depth" value="$max_depth"/>',
+                      '<integer name="max_depth" value="$max_depth"/><integer name="rr_depth" value="5"/>')
+    import os
+
+    xml = xml.replace('value="data/absorb.vol"',  # (the copy's grid: the bundled one, by its full name)
+                      f'value="{os.path.join(os.path.dirname(rcq.scenes.path("scatter.xml")), "data", "absorb.vol")}"')
+    scene = tmp_path / "scatter_rr.xml"
+    scene.write_text(xml, encoding="utf-8")
     out = tmp_path / "sw"
-    argv = ["sweep", "scatter", "--param", "g=0.1,0.5", "-D", "res=8", "-D", "integrator=raycast", "-o", str(out)]
+    argv = ["sweep", str(scene), "--param", "g=0.1,0.5", "-D", "res=8", "-D", "integrator=raycast", "-o", str(out)]
     assert cli.main(argv + ["-q"]) == 2
     err = capsys.readouterr().err
-    assert "'max_depth'" in err, err
+    assert "'rr_depth'" in err, err
     assert "rcq render --integrator raycast (a sweep: rcq sweep --integrator raycast)" in err, err
     assert not out.exists()
 

@@ -82,7 +82,7 @@ def test_compare_refusal_says_the_measured_range_of_times():
 # 2. a volpath-only option given to raycast on the command line
 
 
-@pytest.mark.parametrize("name", ["max_depth", "rr_depth"])
+@pytest.mark.parametrize("name", ["rr_depth"])  # (review311: max_depth is raycast's now, checked: below)
 def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_path, name):
     """``rcq render absorb.xml --raycast max_depth=3``: refused (exit 2) with "--raycast max_depth=3:" first
     (review80), but its hint went on "remove it from the raycast integrator, or keep the scene's and render
@@ -104,6 +104,28 @@ def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_p
 
     with pytest.raises(OptionError, match="remove it from the raycast integrator"):
         RaycastOptions(**{name: 3})
+
+
+def test_max_depth_on_the_command_line_is_checked_against_the_scene(tmp_path):
+    """review311: ``--raycast max_depth=3`` was refused as a path tracer's option (above). raycast takes it now
+    and checks it at the render: absorb.xml absorbs only (albedo 0), where any max_depth from 1 (or -1) is
+    volpath's image of it: rendered (exit 0); scatter.xml's medium scatters, where raycast computes max_depth 2:
+    ``-D integrator=raycast --raycast max_depth=3`` refused (exit 2), naming max_depth=3, 2 and single scattering,
+    nothing written."""
+    import subprocess
+    import sys
+
+    def run(scene, out, *extra):
+        return subprocess.run([sys.executable, "-m", "rcq", "render", rcq.scenes.path(scene), "-o", str(out), "-D",
+                               "res=8", "-D", "spp=1", *extra, "--raycast", "max_depth=3"],
+                              capture_output=True, text=True, timeout=120, cwd=tmp_path)
+
+    proc = run("absorb.xml", tmp_path / "a.exr")
+    assert proc.returncode == 0 and (tmp_path / "a.exr").is_file(), proc.stderr[-2000:]
+    proc = run("scatter.xml", tmp_path / "s.exr", "-D", "integrator=raycast")
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "max_depth=3" in proc.stderr and "max_depth=2" in proc.stderr and "single scattering" in proc.stderr
+    assert not (tmp_path / "s.exr").exists()
 
 
 # ---------------------------------------------------------------------------------------------------------
