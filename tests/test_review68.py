@@ -230,15 +230,14 @@ def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag
     keep the scene's and render with rcq render --integrator raycast)": a render command offered to a user
     sweeping, who now has rcq sweep --integrator raycast. Now the hint names both (the render one as before, for
     test_review61); nothing written."""
-    from rcq import cli
+    import os
 
     import rcq.scenes
+    from rcq import cli
 
     xml = open(rcq.scenes.path("scatter.xml"), encoding="utf-8").read()
     xml = xml.replace('<integer name="max_depth" value="$max_depth"/>',
                       '<integer name="max_depth" value="$max_depth"/><integer name="rr_depth" value="5"/>')
-    import os
-
     xml = xml.replace('value="data/absorb.vol"',  # (the copy's grid: the bundled one, by its full name)
                       f'value="{os.path.join(os.path.dirname(rcq.scenes.path("scatter.xml")), "data", "absorb.vol")}"')
     scene = tmp_path / "scatter_rr.xml"
