@@ -52,6 +52,7 @@ CHANGED = {
     "surfaces": ("none", {}),
     "volume_tf": ('{"right": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}}', {}),
     "error_target": (1.0 / 255.0, {}),
+    "max_depth": (2, {}),  # (review311: checked at the render against the scene; no cache depends on it)
 }
 
 
@@ -101,7 +102,7 @@ def test_cache_keys_follow_what_an_option_affects(name):
     if name == "tf":
         base = changed.with_(tf=WindowTF(0.2, 0.5))  # another window
     elif BY_NAME[name].default is None:
-        other = {"tf_points": "0 0 0 0 0; 1 1 1 1 0.5", "volume_tf": '{"left": "a.json"}'}
+        other = {"tf_points": "0 0 0 0 0; 1 1 1 1 0.5", "volume_tf": '{"left": "a.json"}', "max_depth": -1}
         base = changed.with_(**{name: other.get(name, 0.3)})
     else:
         base = RaycastOptions(**needs)

@@ -87,7 +87,10 @@ from rcq.io import images as io
 from rcq.io.scene import check_scene, drawn_defaults, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
 
-OPTION_NAMES = set(BY_NAME)
+#: (review311) raycast's ``max_depth`` is not swept as a raycast option: it changes nothing raycast computes (only
+#: checked against the scene), and a volpath scene's ``<default name="max_depth">`` stays its own default to sweep
+#: (``--param max_depth=2,-1`` on scatter.xml renders volpath twice; with --integrator raycast it is refused as before)
+OPTION_NAMES = set(BY_NAME) - {"max_depth"}
 #: the raycast options that choose what the measured image (its colour: :func:`_vs_reference`) shows, not how
 #: exactly it is computed, each with why: a swept one that --reference does not set is measured against another
 #: picture (review165). Every other option is in :data:`NOT_DRAWN`, with why (review265: opacity_aov was here,
