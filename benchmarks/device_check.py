@@ -619,7 +619,8 @@ CASES = (
 )
 #: physical single scattering (image means within SCATTER_TOL of the CPU's: Monte Carlo, the same seeds)
 SCATTER_TOL = 0.02
-SCATTER_CASES = ({}, {"env_samples": 0, "shadow_samples_per_voxel": 1.0}, {"env_samples": 3})
+#: (review311: max_depth checked at the render, 2 a scattering medium's)
+SCATTER_CASES = ({}, {"env_samples": 0, "shadow_samples_per_voxel": 1.0}, {"env_samples": 3, "max_depth": 2})
 #: reverse mode in sigma_t.data (the adjoint replay), against the CPU's: max |difference| / max |g| below
 GRAD_TOL = 1e-4
 GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"},
