@@ -2392,8 +2392,9 @@ COLUMNS = {
             "(where they were fewer than warm_renders' rule, timed on in turn by this run; with --workers rendered "
             "again, kept false); false where rendered now",
     "key": "what made the image (the scene's and its files' content, -D values, spp, seed, variant, the "
-           "integrator's resolved options, rcq's code): a stored image is kept only while it matches",
-    "key_digest": "the SHA-256 of key",
+           "integrator's resolved options, rcq's code): a stored image is kept only while it matches (results.json "
+           "and the record only)",
+    "key_digest": "the SHA-256 of key (results.json and the record only)",
     "max_abs_diff": "the largest absolute difference of any pixel's channel to diff_to's image, " + _LINEAR,
     "mean_abs_diff": "the mean absolute difference to diff_to's image over every pixel and channel, linear",
     "mean_abs_diff_medium": "mean_abs_diff over " + _MEDIUM,
