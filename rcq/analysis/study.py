@@ -485,11 +485,22 @@ class Study:
     def _medium_seen(self):
         """The film's pixels (H, W) where the reference (:data:`REFERENCE`) sees some of the medium: its opacity
         AOV 1 - T above 0 (raycast's ``opacity_aov``, the image's last channel); None where the options refuse
-        the AOV (back-to-front compositing)."""
+        the AOV.
+
+        review312: a back-to-front scene's reference is rendered for its opacity front to back at termination 0
+        (:data:`SEEN_FRONT_TO_BACK`): back to front keeps no opacity, so the AOV was refused, and such a scene was
+        judged over its box's silhouette (the demo at 24 px: 541 of 576 pixels, where front to back judged the 154
+        the medium shows in). In float the two orders composite the same samples into the same image (C = sum of
+        c_i a_i prod_{j<i} (1 - a_j), summed from the front or folded from the back), equal but for float32
+        rounding, and without early termination they stop at the same sample: where 1 - T > 0 is the same set of
+        pixels (tests/test_review312.py checks both)."""
         if getattr(self, "_seen", None) is None:
-            scene = self.user_scene()[0]
+            scene, base, _ = self.user_scene()
+            order = {"compositing": "front_to_back", "termination": 0.0} \
+                if SEEN_FRONT_TO_BACK and base.compositing == "back_to_front" else {}
             try:
-                img = np.asarray(render(scene, integrator=self._raycast(**REFERENCE, opacity_aov=True), seed=0))
+                img = np.asarray(render(scene, integrator=self._raycast(**REFERENCE, **order, opacity_aov=True),
+                                        seed=0))
             except OptionError:
                 return None
             self._seen = img[..., -1] > 0
@@ -680,6 +691,9 @@ class Study:
         # the light behind was kept or dropped whatever the bits (the phantom before a background of 5 at 48 px:
         # 12 bits 1.036 LSB, 16 bits 0.818, "16 bits"; at termination 0: 0.678 and 0.032, "12 bits")
         cut_off = BITS_TERMINATION_OFF and base.termination > 0
+        # review312: a back-to-front scene has no termination of its own (its options' 0.001 is a default it never
+        # uses): "the scene's termination=0.001 off" was said of it, and the numbers gave it as the scene's
+        own_cut = base.compositing == "front_to_back"
         for comp in COMPOSITINGS:
             # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it; nor has
             # it early termination)
@@ -702,8 +716,9 @@ class Study:
         self.section("bits", "Accumulation buffer bits: error against float",
                      f"The scene's own options at f = {base.samples_per_voxel:g}, both compositing orders; each "
                      "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs" + (
-                         f". Front to back is rendered without early termination (the scene's termination="
-                         f"{base.termination:g} off), float and fixed point alike: the question is the buffer's "
+                         ". Front to back is rendered without early termination" + (
+                             f" (the scene's termination={base.termination:g} off)" if own_cut else "") +
+                         ", float and fixed point alike: the question is the buffer's "
                          "precision, not the cut (where a fixed-point ray's opacity crosses 1 - termination a "
                          "sample before or after the float one's, up to termination x the light behind it is kept "
                          "or dropped however many bits there are)" if cut_off else "") + ". Seconds a frame "
@@ -717,7 +732,7 @@ class Study:
                      {"bits": curves, "seconds": seconds, "float_seconds": float_s,
                       "max_within_1_lsb_from_bits": within,
                       "termination": {"front_to_back": 0.0 if cut_off else base.termination,
-                                      "scene": base.termination}})
+                                      "scene": base.termination if own_cut else None}})
         tried = ", ".join(map(str, bits))
         for comp, b in within.items():  # of the bits tried alone (review275: "the fewest" read as the least that works)
             self.claim(f"the fewest buffer bits ({comp}) of those tested ({tried}) whose maximum error is within "
@@ -910,6 +925,12 @@ RETIME_ALL = True
 #: noise is. False: the code before, the least median
 FEWEST_TIED = True
 
+
+#: review312: a back-to-front scene's pixels where the medium is seen found by its reference rendered front to back
+#: at termination 0 for the opacity AOV (the same image in float: :meth:`Study._medium_seen`). False: the code
+#: before, the AOV refused and the scene judged over the shape's silhouette (the demo at 24 px: 541 of 576 pixels
+#: for 154)
+SEEN_FRONT_TO_BACK = True
 
 #: review306: a scene study's bits section renders front to back at termination 0, its float buffer and each
 #: fixed-point one (the scene's termination decides where a ray stops on an opacity the buffer's bits round, so its
