@@ -165,6 +165,17 @@ def _recorded_options(monkeypatch) -> list:
     return seen, spp
 
 
+def _bits_renders_uncut(seen):
+    """Take out of ``seen`` the bits section's front-to-back renders, which review306 renders at termination 0 on
+    purpose (the float image and each fixed-point buffer alike: the section asks the buffer's precision, not the
+    cut's), after checking that they are exactly those: front to back, every fixed-point one among them, one float."""
+    cut = [o for o in seen if o.termination == 0.0]
+    assert cut and all(o.compositing == "front_to_back" for o in cut), [(o.compositing, o.termination) for o in cut]
+    assert any(o.accumulation_bits > 0 for o in cut) and sum(o.accumulation_bits == 0 for o in cut) <= 1
+    assert all(o.termination == 0.0 for o in seen if o.accumulation_bits > 0 and o.compositing == "front_to_back")
+    seen[:] = [o for o in seen if o.termination != 0.0]
+
+
 def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, small):  # noqa: F811
     """``rcq study ct.nrrd -o st --quick --res 16 --preset window:400,500 --raycast shading=none --raycast
     termination=0.5 --spp 2`` (a radiology window in place of the auto preset, mr-generic with Phong shading, an
@@ -174,7 +185,7 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
     interpolation, each number of bits) has shading 'none', termination 0.5 and the window's TF (points at 300
     and 700, its level 500 -+ width/2), and its scene 2 samples a pixel, where the study without the flags
     renders Phong shading, termination 1e-3 and 1 sample. The progress line names the preset and the options
-    taken."""
+    taken. (review306: the bits section's front-to-back renders at termination 0, checked and set aside.)"""
     import xml.etree.ElementTree as ET
 
     from rcq import cli
@@ -189,6 +200,7 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
     (node,) = ET.parse("st/scene/scan.xml").getroot().iter("integrator")
     props = {c.get("name"): c.get("value") for c in node}
     assert props["shading"] == "none" and props["termination"] == "0.5", props
+    _bits_renders_uncut(seen)
     assert len(seen) >= 5, len(seen)
     for o in seen:
         assert o.shading == "none" and o.termination == 0.5, (o.shading, o.termination)
@@ -199,6 +211,7 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
     seen.clear()
     spp.clear()
     assert cli.main(["study", scan, "-o", "plain", "--quick", "--res", "16"]) == 0
+    _bits_renders_uncut(seen)
     assert seen and all(o.shading == "phong" and o.termination == 1e-3 for o in seen)
     assert spp == {1}, spp
 
