@@ -262,6 +262,18 @@ def homogeneous_cube_xml(path, *, width: int = 8, height: int = 8, film: str = "
     return str(path)
 
 
+def columns(cls, a):
+    """``cls`` (a Dr.Jit 3-vector type) of the (N, 3) array ``a``'s columns, each copied to 64-byte aligned memory
+    (:func:`rcq.backend.device_array`). review308: ``cls(*a.T.astype(np.float32))`` maps the rows of one NumPy
+    array, row 1 at 4 N bytes past row 0's start and the others aligned or not as NumPy placed it; Dr.Jit traces a
+    mapped input's loads ``align 1`` or ``align 64`` by that, so the same kernel hashed differently from one call to
+    the next and LLVM built it afresh (6 to 13 s each, loaded). review314 moved it here from test_review167 for the
+    other tests' replays (test_gradients' ``_reverse``, test_review117's, 131's, 289's)."""
+    from rcq.backend import device_array
+
+    return cls(*(device_array(mi.Float, c) for c in np.asarray(a, np.float32).T))
+
+
 def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, scale=1.0,
                albedo=0.0, res=(8, 8)):
     """A scene dict: one cube-shaped grid volume of ``data`` (Z, Y, X)."""

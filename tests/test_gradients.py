@@ -38,7 +38,7 @@ from rcq.march.march_ref import PreintegratedRef, goss_or_trilinear_ref, march_r
 from rcq.volume.classify import classify_voxels_ref
 from rcq.volume.gradient import gradient_ref
 from rcq.volume.grid import lookup_ref
-from tests.conftest import grid_scene
+from tests.conftest import columns, grid_scene
 
 ENV = np.array([0.5, 0.7, 1.0])
 PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
@@ -68,8 +68,8 @@ def _reverse(scene, key, o, d, dL, drop_rest=False):
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
     params.update()
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    scene.integrator().renderer.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)),
+    ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, d))
+    scene.integrator().renderer.backward(scene, ray, None, columns(mi.Color3f, dL),
                                          drop_rest=drop_rest)
     return np.array(dr.grad(params[key]), dtype=np.float64)
 
@@ -576,7 +576,7 @@ def test_single_scattering_against_central_differences_of_the_kernel(rng, monkey
     key = KEYS["data"]
     o, d = _rays(rng)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, d))
 
     def make():
         data = np.random.default_rng(3).uniform(0.2, 1, (4, 5, 6)).astype(np.float32)

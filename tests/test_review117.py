@@ -37,7 +37,7 @@ import numpy as np
 import pytest
 
 from rcq.march.march_ref import march_ref, preintegral_ref
-from tests.conftest import grid_scene
+from tests.conftest import columns, grid_scene
 
 T4 = mi.ScalarTransform4f
 KEY = "cube.interior_medium.sigma_t.data"
@@ -74,8 +74,8 @@ def _reverse(scene, o, d, dL):
     params = mi.traverse(scene)
     dr.enable_grad(params[KEY])
     params.update()
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    scene.integrator().renderer.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+    ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, d))
+    scene.integrator().renderer.backward(scene, ray, None, columns(mi.Color3f, dL))
     return np.array(dr.grad(params[KEY]), dtype=np.float64).reshape(DATA.shape)  # (all grids here: DATA's shape)
 
 

@@ -15,7 +15,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.conftest import grid_scene
+from tests.conftest import columns, grid_scene
 from tests.test_review117 import DATA, ENV, KEY, LINEAR, TOL, WINDOW, _rays, _reverse, _twin_directional
 
 T4 = mi.ScalarTransform4f
@@ -60,7 +60,7 @@ def _agreeing_rays(scene, o, d, tol=2e-6):
     from rcq.march.march_ref import march_ref
 
     R = scene.integrator().renderer
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, d))
     L = np.array(R.sample(scene, ray)[0], dtype=np.float64).reshape(3, -1).T
     C, T = march_ref(R.grid(scene), R.options, o, d)
     return np.abs(L - (C + T[:, None] * ENV)).max(axis=1) <= tol
@@ -73,7 +73,7 @@ def _forward(scene, o, d, dL, u):
     dr.enable_grad(params[KEY])
     params.update()
     R = scene.integrator().renderer
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, d))
     with dr.resume_grad():
         dr.set_grad(params[KEY], mi.TensorXf(u.astype(np.float32)))
         plan = R.gradient_plan(scene)

@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 
 import rcq.march.scatter as scatter_module
-from rcq.backend import device_array
 from rcq.errors import OptionError
 from rcq.march.march_ref import march_ref
+from tests.conftest import columns
 
 T = mi.ScalarTransform4f
 ENV = np.array([0.5, 0.7, 1.0])
@@ -128,14 +128,7 @@ def _central(f, x, h=1e-4):
     return out
 
 
-def _columns(cls, a):
-    """``cls`` (a Dr.Jit 3-vector type) of the (N, 3) array ``a``'s columns, each copied to 64-byte aligned memory
-    (:func:`rcq.backend.device_array`). review308: ``cls(*a.T.astype(np.float32))`` mapped the rows of one NumPy
-    array, row 1 at 4 N bytes past row 0's start (unaligned for N = 40) and the others aligned or not as NumPy placed
-    it; Dr.Jit marks a mapped input's loads unaligned (``align 1``) or not, so the replay kernel of the same rays
-    (14111 operations) hashed differently from one call to the next and was built afresh every time (6 to 13 s of
-    LLVM each, loaded: most of a two-media gradient's 14 to 25 s)."""
-    return cls(*(device_array(mi.Float, c) for c in np.asarray(a, np.float32).T))
+_columns = columns  # review314: moved to tests/conftest.py (test_review245 and 308 import it from here)
 
 
 def _backward(scene, key, o, d, dL):

@@ -32,7 +32,7 @@ import pytest
 from scipy import stats
 
 import rcq.optics.clamp as clamp
-from tests.conftest import grid_scene
+from tests.conftest import columns, grid_scene
 
 pytestmark = pytest.mark.filterwarnings("ignore:the sigma_t grid holds negative values")
 
@@ -167,8 +167,8 @@ def test_a_scale_gradient_keeps_skipping_the_zero_blocks(switch):
         o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
         dv = rng.uniform(-0.5, 0.5, (64, 3)) - o
         dv /= np.linalg.norm(dv, axis=1, keepdims=True)
-        ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*dv.T.astype(np.float32)))
-        R.backward(scene, ray, None, mi.Color3f(*rng.uniform(0, 1, (3, 64)).astype(np.float32)), plan=plan)
+        ray = mi.Ray3f(columns(mi.Point3f, o), columns(mi.Vector3f, dv))
+        R.backward(scene, ray, None, columns(mi.Color3f, rng.uniform(0, 1, (3, 64)).T), plan=plan)
         out[skipping] = (float(dr.grad(inputs["scale"])[0]), plan)
     assert out[True][1].skipper.empty.sum() == 4
     assert abs(out[False][0]) > 1e-3
