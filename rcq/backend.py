@@ -392,6 +392,29 @@ def aligned_copy(values, dtype=None):
     return view
 
 
+def owned_copy(x):
+    """``x`` (a Dr.Jit array, or a static vector of them: ``mi.Point3f``, ``mi.Color3f``) with each evaluated LLVM
+    leaf copied to :data:`DEVICE_ALIGN`-byte aligned memory (:func:`device_array`); unevaluated leaves, leaves that
+    carry gradients and other backends' are returned as they are.
+
+    review314: a user's ``mi.Point3f(*o.T.astype(np.float32))`` is mapped by Dr.Jit's LLVM backend, each row traced
+    ``align 1`` or ``align 64`` by where NumPy put it, so a kernel that reads it (a replay of 14111 operations)
+    hashed differently from one call to the next and was built afresh each time (review308: 6 to 13 s of LLVM, loaded).
+    An evaluated leaf may be such a mapping (Dr.Jit does not say): the copy costs a read-back and a memcpy of the
+    rays, where a sensor's rays (unevaluated, fused into the kernel) are not touched. CUDA copies NumPy either way."""
+    import drjit as dr
+    import numpy as np
+
+    if x is None or not dr.is_jit_v(x):
+        return x
+    if dr.depth_v(x) > 1:
+        return type(x)(*(owned_copy(c) for c in x))
+    if ( dr.backend_v(x) != dr.JitBackend.LLVM or x.state != dr.VarState.Evaluated
+            or dr.grad_enabled(x)):
+        return x
+    return device_array(type(x), np.asarray(x))
+
+
 def other_variant(obj, what: str) -> str | None:
     """Where ``obj`` (a Mitsuba object: a scene, an integrator's base class) belongs to another variant than the
     current one, a sentence saying so and what to do (Mitsuba's own ``mi.render`` says a bare AssertionError, a

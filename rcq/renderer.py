@@ -1125,6 +1125,14 @@ TILED_COUNT_ASKED = True
 #: False: ``mi.UInt32`` of the NumPy arrays (the code before)
 TILES_ALIGNED = True
 
+#: (review314) :meth:`VolumeRenderer.backward` copies the rays' evaluated origins and directions, ``dL`` and
+#: ``d_opacity`` to 64-byte aligned memory (:func:`rcq.backend.owned_copy`) before tracing: rays a user built from
+#: NumPy (``mi.Point3f(*o.T.astype(np.float32))``) are mapped, their loads traced ``align 1`` or ``align 64`` by
+#: where NumPy put each row, and the replay kernel of the same rays got another hash from call to call and was built
+#: again (review308: 6 to 13 s of LLVM each, loaded). A sensor's rays (unevaluated) are untouched.
+#: False: the rays as given (the code before)
+BACKWARD_RAYS_ALIGNED = True
+
 #: (review215) ``skip_gaps`` auto's camera position in the gradient plan of a render whose state the backward pass
 #: keeps (:meth:`VolumeRenderer.backward`'s ``final``: the render of these very rays, which read the position in its
 #: own :meth:`VolumeRenderer._gap_counts` before launching its kernel) is the render's, not read again: the read
@@ -3791,6 +3799,11 @@ class VolumeRenderer:
         ``intervals`` (a medium's shape's pieces of the rays, kept with the state or alone: :meth:`keeps_pieces`)
         are marched without walking the shape again.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
+        if BACKWARD_RAYS_ALIGNED:
+            ray = mi.Ray3f(ray)
+            ray.o, ray.d = backend.owned_copy(ray.o), backend.owned_copy(ray.d)
+            dL = dL if dL is None else backend.owned_copy(dL)
+            d_opacity = d_opacity if d_opacity is None else backend.owned_copy(d_opacity)
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
         # (review288: early termination, opacities of exactly 1; review297: termination decided below, after the
