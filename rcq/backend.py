@@ -408,7 +408,8 @@ def owned_copy(x):
     if x is None or not dr.is_jit_v(x):
         return x
     if dr.depth_v(x) > 1:
-        return type(x)(*(owned_copy(c) for c in x))
+        leaves = [owned_copy(c) for c in x]
+        return x if all(a is b for a, b in zip(leaves, x, strict=True)) else type(x)(*leaves)
     if ( dr.backend_v(x) != dr.JitBackend.LLVM or x.state != dr.VarState.Evaluated
             or dr.grad_enabled(x)):
         return x

@@ -3800,8 +3800,10 @@ class VolumeRenderer:
         are marched without walking the shape again.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         if BACKWARD_RAYS_ALIGNED:
-            ray = mi.Ray3f(ray)
-            ray.o, ray.d = backend.owned_copy(ray.o), backend.owned_copy(ray.d)
+            o, d = backend.owned_copy(ray.o), backend.owned_copy(ray.d)
+            if o is not ray.o or d is not ray.d:  # (a sensor's rays, unevaluated: the very ray, of its own type)
+                ray = type(ray)(ray)
+                ray.o, ray.d = o, d
             dL = dL if dL is None else backend.owned_copy(dL)
             d_opacity = d_opacity if d_opacity is None else backend.owned_copy(d_opacity)
         primal = classified = None

@@ -111,3 +111,9 @@ def test_backward_traces_one_kernel_set_for_numpy_rays_at_any_offset(monkeypatch
         assert np.abs(g - runs[0][1]).max() <= 1e-5 * np.abs(runs[0][1]).max()
     sets = {tuple(h) for h, _ in runs}
     assert (len(sets) == 1) if aligned else (len(sets) > 1), sets
+
+
+def test_owned_copy_returns_a_vector_with_nothing_to_copy_as_it_is():
+    """A sensor's lazy rays: the very object back (``backward`` then keeps the caller's ray, of its own type)."""
+    lazy = mi.Point3f(dr.arange(mi.Float, N), 1.0, dr.arange(mi.Float, N) * 0.5)
+    assert owned_copy(lazy) is lazy
