@@ -3802,8 +3802,10 @@ class VolumeRenderer:
         if BACKWARD_RAYS_ALIGNED:
             o, d = backend.owned_copy(ray.o), backend.owned_copy(ray.d)
             if o is not ray.o or d is not ray.d:  # (a sensor's rays, unevaluated: the very ray, of its own type)
-                ray = type(ray)(ray)
+                ray, given = type(ray)(ray), ray
                 ray.o, ray.d = o, d
+                if hasattr(given, "has_differentials"):  # (a RayDifferential3f's copy drops the flag)
+                    ray.has_differentials = given.has_differentials
             dL = dL if dL is None else backend.owned_copy(dL)
             d_opacity = d_opacity if d_opacity is None else backend.owned_copy(d_opacity)
         primal = classified = None
