@@ -313,9 +313,19 @@ def test_the_forward_render_of_one_medium_in_two_shapes_is_the_same_image(integr
     assert np.sum(np.array(t1) > np.array(t0)) >= 5  # (and their second pieces are marched)
 
 
-def test_the_reverse_replay_launches_the_same_kernels_at_four_times_the_steps():
+@pytest.mark.parametrize("flush", ["scalar", "packet"])
+def test_the_reverse_replay_launches_the_same_kernels_at_four_times_the_steps(monkeypatch, flush):
     """The replay pattern: the reverse mode of one medium in two spheres marches its primal and replays it in
-    symbolic loops, so the kernels it launches do not grow with the steps (f = 1 and f = 4: the same count)."""
+    symbolic loops, so the kernels it launches do not grow with the steps (f = 1 and f = 4: the same count).
+    Each flush of the data's adjoint pinned (review305's packet flush in pairs is taken where its estimated samples
+    pay for its array, so f = 4 took it here and f = 1 did not: 19 kernels against 18, a path's own count, not
+    growth with the steps): the scalar flush (``PHYSICAL_PACKED`` off) and the packet (its break-even 0)."""
+    from rcq.march import adjoint as A
+
+    if flush == "scalar":
+        monkeypatch.setattr(A, "PHYSICAL_PACKED", False)
+    else:
+        monkeypatch.setattr(A, "PHYSICAL_PACKED_SAMPLES_PER_FLOAT", 0.0)
     o, d, dL = _rays()
 
     def kernels(f):
