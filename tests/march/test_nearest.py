@@ -44,7 +44,12 @@ def test_nearest_lookup_matches_its_twin(rng, wrap, fmt):
     for k, n in enumerate((4, 8, 2)):
         e = np.zeros(3)
         e[k] = 1.0 / n
-        d_ref = (nearest_ref(stored, u + e, wrap) - nearest_ref(stored, u - e, wrap)) * n / 2
+        # the voxels one either side of the voxel read, taken from its centre (exact for these powers of two): from
+        # u itself, u + 1/N rounded to float32 can step two voxels where u lies an ulp below a face (session 31:
+        # u_y = 1 - 2^-24, N = 8: u + 1/8 rounds to 1.125, voxel 9, mirrored to 6, where the stencil reads 8 -> 7)
+        c = u.astype(np.float64)
+        c[:, k] = (np.floor(u[:, k] * np.float32(n)).astype(np.float64) + 0.5) / n
+        d_ref = (nearest_ref(stored, c + e, wrap) - nearest_ref(stored, c - e, wrap)) * n / 2
         np.testing.assert_allclose(np.array(du[k], dtype=np.float64), d_ref, rtol=1e-6, atol=1e-6)
 
 
