@@ -251,15 +251,21 @@ def test_a_grid_named_by_D_relative_to_the_working_folder_is_found_as_mitsuba_fi
 
 def test_D_integrator_raycast_on_a_volpath_scene_points_to_the_flag(tmp_path, capsys):
     """``rcq render scatter -D integrator=raycast`` (the scene's volpath block keeps its ``max_depth``) said
-    ``remove it from the raycast integrator`` only; the user's scene need not change: now the line names
-    ``rcq render --integrator raycast`` too."""
+    ``remove it from the raycast integrator`` only; the user's scene need not change: the line named
+    ``rcq render --integrator raycast`` too. Since review311 raycast takes ``max_depth``, checked against the scene:
+    scatter's 2 is what raycast computes of a scattering medium, so the switch renders (exit 0); a max_depth it does
+    not compute (``-D max_depth=5``) is refused (exit 2) naming max_depth and the 2 it computes (test_review58 and
+    test_review311 hold the rest)."""
     import rcq.scenes
     from rcq import cli
 
     path = rcq.scenes.path("scatter.xml")
-    assert cli.main(["render", path, "-D", "integrator=raycast", "-D", "res=8", "-o", str(tmp_path / "x.exr")]) == 2
+    assert cli.main(["render", path, "-D", "integrator=raycast", "-D", "res=8", "-o", str(tmp_path / "x.exr")]) == 0
+    capsys.readouterr()
+    assert cli.main(["render", path, "-D", "integrator=raycast", "-D", "max_depth=5", "-D", "res=8",
+                     "-o", str(tmp_path / "y.exr")]) == 2
     err = capsys.readouterr().err
-    assert "'max_depth'" in err and "rcq render --integrator raycast" in err, err
+    assert "max_depth=5" in err and "max_depth=2" in err, err
 
 
 def test_a_folder_given_as_a_turntable_or_a_fit_target_is_named_a_folder(tmp_path, capsys):
