@@ -122,7 +122,13 @@ def test_the_padded_gradient_is_folded_without_a_sum_over_the_padded_grid(monkey
     x 15 = 3360 elements here; before, one ``dr.sum`` of the padded array times its gradient: on the 256^2 sphere a
     kernel and two reductions, 0.2 ms), and the tensor's gradient is the replay's padded gradient folded onto the voxels
     that each padded element copies by NumPy's own edge padding in float64 (``fold_padding_ref``: ``np.pad`` of
-    the indices, ``np.add.at``): within float32 rounding of the scatter-adds' sums (rtol 1e-6 of the largest)."""
+    the indices, ``np.add.at``): within float32 rounding of the scatter-adds' sums (rtol 1e-6 of the largest).
+    (review305's pairs, where the replay takes its packet flush, are summed straight into the tensor, no padded
+    gradient: ``PHYSICAL_FOLDED``, checked by tests/test_review305.py; pinned off here, the padded path this test is
+    about, which every other flush takes.)"""
+    from rcq.march import adjoint as A
+
+    monkeypatch.setattr(A, "PHYSICAL_FOLDED", False)
     scene = _scene()
     params = mi.traverse(scene)
     dr.enable_grad(params[DATA])
