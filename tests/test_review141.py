@@ -170,28 +170,35 @@ def test_a_rays_colour_under_error_target_is_the_uniform_render_at_its_own_step(
     and the kernel's float32 one round apart). Would fail if error_target's rays cut their segments
     otherwise (per block, from the camera) or saw other rays' steps."""
     z, y, x = np.meshgrid(*(np.linspace(0, 1, s) for s in (20, 19, 23)), indexing="ij")
-    c = rng.uniform(0.3, 0.7, 3)
-    data = np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / 0.05).astype(np.float32)
-    grid = find_grid(mi.load_dict(grid_scene(data, scale=3.0)))
     tf = LinearTF([[0.0, 0, 0, 0, 0], [0.3, 0.2, 0.5, 0.9, 0.05], [0.7, 1.0, 0.6, 0.2, 0.4], [1.0, 1, 1, 1, 0.8]])
-    centre = (grid.to_world @ np.array([0.5, 0.5, 0.5, 1.0]))[:3]
-    o = rng.normal(size=(400, 3))
-    o = centre + 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
-    d = centre + rng.uniform(-0.4, 0.4, (400, 3)) - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o32, d32 = mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32))
-    ak, bk, hit, tn, tf_ = local_ray(grid.to_local, o32, d32)
-    a, b = (np.array(v, np.float64).T for v in (ak, bk))
-    t0, t1 = np.maximum(np.array(tn, np.float64), 0.0), np.array(tf_, np.float64)
-    active = np.array(hit) & (t1 > t0)
-    h = grid.voxel_length
-    for eps in (1.0, 4.0, 16.0, 64.0):  # the first target whose steps spread (many rays sit at h/64 at 1 LSB)
-        opts = RaycastOptions(tf=tf, termination=0.0, error_target=eps * LSB, samples_per_voxel=0.5,
-                              empty_space_skipping=False)
-        dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
-        C_ad = np.array(march(make_plan(grid, opts), o32, d32, mi.Float(np.inf), True)[0], np.float64).T
-        lit = np.flatnonzero(active & (C_ad.max(axis=1) > 1e-3))
-        if np.quantile(dt[lit], 0.9) > 2.0 * np.quantile(dt[lit], 0.1):
+    # (session 31: a blob and rays whose steps spread under 2x at every target, RCQ_SEED=3168958799, failed the
+    # premise, not the property; up to 4 fresh draws, the first whose steps spread)
+    for _draw in range(4):
+        c = rng.uniform(0.3, 0.7, 3)
+        data = np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / 0.05).astype(np.float32)
+        grid = find_grid(mi.load_dict(grid_scene(data, scale=3.0)))
+        centre = (grid.to_world @ np.array([0.5, 0.5, 0.5, 1.0]))[:3]
+        o = rng.normal(size=(400, 3))
+        o = centre + 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+        d = centre + rng.uniform(-0.4, 0.4, (400, 3)) - o
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o32, d32 = mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32))
+        ak, bk, hit, tn, tf_ = local_ray(grid.to_local, o32, d32)
+        a, b = (np.array(v, np.float64).T for v in (ak, bk))
+        t0, t1 = np.maximum(np.array(tn, np.float64), 0.0), np.array(tf_, np.float64)
+        active = np.array(hit) & (t1 > t0)
+        h = grid.voxel_length
+        spread = False
+        for eps in (1.0, 4.0, 16.0, 64.0):  # the first target whose steps spread (many rays sit at h/64 at 1 LSB)
+            opts = RaycastOptions(tf=tf, termination=0.0, error_target=eps * LSB, samples_per_voxel=0.5,
+                                  empty_space_skipping=False)
+            dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
+            C_ad = np.array(march(make_plan(grid, opts), o32, d32, mi.Float(np.inf), True)[0], np.float64).T
+            lit = np.flatnonzero(active & (C_ad.max(axis=1) > 1e-3))
+            if np.quantile(dt[lit], 0.9) > 2.0 * np.quantile(dt[lit], 0.1):
+                spread = True
+                break
+        if spread:
             break
     order = lit[np.argsort(dt[lit])]
     picks = order[np.linspace(0, len(order) - 1, 8).astype(int)]
