@@ -8,8 +8,9 @@ The statistical test: volpath is rendered twice with independent seeds (``a``, `
 ``sqrt(mean((a - b)^2) / (4 n_pixels))``: measured from the renders themselves, for absorption and for
 scattering alike. raycast agrees where its image mean lies within 5 standard errors plus 0.001 of
 volpath's (0.001: raycast's own midpoint-rule error at 8 samples per voxel and volpath's ray offsets, up
-to +0.0008 measured on the shapes here without a hollow); the disagreements fixed here were 15 to 30 times
-that tolerance."""
+to +0.0008 measured on the shapes here without a hollow); the disagreements fixed here were 20 to 68 standard
+errors at 256 samples a pixel (4 to 9 times the tolerance), and are 2.5 to 6 times the tolerance at the 64
+rendered now."""
 
 from __future__ import annotations
 
@@ -53,7 +54,15 @@ def _render(d, integrator, spp, seed=1):
     return np.array(mi.render(mi.load_dict(dict(d, integrator=integrator)), spp=spp, seed=seed))[..., 0]
 
 
-def _volpath(d, spp=256, depth=-1):
+#: review319: 64 samples a pixel, not 256 or 128 (volpath's renders took 4 times as long: the file 149 s ->
+#: 53-69 s, load 17-25): the standard errors double (0.0005 to 0.0008 for absorption, 0.00025 for single
+#: scattering, measured), the tolerance ``5 se + 0.001`` becomes 0.0036 to 0.0050 (single scattering 0.0022 to
+#: 0.0024), and the smallest disagreement fixed here (0.0105, the homogeneous sphere; the shadow rays alone, 0.0055
+#: and 0.0042) stays over it by 1.75 to 6 times; the bound stays 5 standard errors of its own renders.
+VOLPATH_SPP = 64
+
+
+def _volpath(d, spp=VOLPATH_SPP, depth=-1):
     """volpath's image (two seeds' mean) and the standard error of its mean (the module's docstring)."""
     a = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=11)
     b = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=12)
@@ -106,7 +115,8 @@ def test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath(case):
     every ``si.is_medium_transition()``; ``target_medium`` in ``include/mitsuba/render/interaction.h``: the
     interior where ``d . n < 0``), so the hollow is empty. raycast with one medium looked at the medium's own
     shape alone (the grid-box cube by a box test, another shape by a walk that took every other surface as
-    none) and filled the hollow: image means (32x32, raycast 4 spp, volpath 256 spp) 0.8955 against 0.9166
+    none) and filled the hollow: image means (32x32, raycast 4 spp, volpath 256 spp; the test renders 64, its
+    tolerance 0.0036 to 0.0044) 0.8955 against 0.9166
     for the sphere in the cube, 0.9027 against 0.9241 in a sphere, 0.8955 against 0.9110 behind the
     rectangle, 0.8451 against 0.8556 in a homogeneous sphere, 0.0430 against 0.0668 from a camera in the medium (20 to
     68 standard errors, no warning). Now the walk follows volpath's rule at every medium-transition surface
@@ -134,13 +144,14 @@ def test_single_scattering_sees_the_hollow_on_its_shadow_rays(outer):
     sun's shadow rays cross it: volpath's shadow rays (``sample_emitter``: ``medium = si.target_medium(ray.d)``
     at every surface) are not attenuated inside the hollow. raycast's shadow march walked the medium's own
     shape alone: 0.9622 against volpath's 0.9824 (single scattering, ``max_depth=2``, 2 x 256 spp, standard
-    error 0.00013) in the cube, 0.9634 against 0.9771 in a sphere. Now 0.9822 and 0.9772. With the camera's
-    walk fixed and the shadow rays' not, 0.9769 and 0.9730: this test checks the shadow rays' walk too."""
+    error 0.00013; the test renders 2 x 64: 0.00025 and 0.00028, tolerance 0.0022 and 0.0024) in the cube,
+    0.9634 against 0.9771 in a sphere. Now 0.9822 and 0.9772. With the camera's walk fixed and the shadow rays'
+    not, 0.9769 and 0.9730: this test checks the shadow rays' walk too."""
     d = _scene({"ma": _medium(albedo=0.8), "vol": {"type": outer, "bsdf": NULL, "interior": _ref("ma")},
                 "bubble": {"type": "sphere", "radius": 0.5 if outer == "sphere" else 0.6, "bsdf": NULL,
                            "to_world": T().translate([0.2, 0.3, 0]), "exterior": _ref("ma")}},
                sun={"type": "directional", "direction": [0.0, -1, -0.3], "irradiance": 3.0})
-    vp, se = _volpath(d, spp=256, depth=2)
+    vp, se = _volpath(d, depth=2)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
@@ -190,7 +201,7 @@ def test_a_camera_in_a_nested_medium_its_sensor_names_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d, spp=128)
+    vp, se = _volpath(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, 0.2, 1.5)))  # in the cube, outside the sphere
@@ -215,7 +226,7 @@ def test_a_camera_in_a_hollow_of_the_medium_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d, spp=128)
+    vp, se = _volpath(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, -0.5, 0.0)))  # in the fog, below the bubble
