@@ -458,10 +458,11 @@ def test_a_constant_entry_of_opacity_1_stays_opaque(tf, front):
     assert np.all(img[:, 3] == 1.0)
 
 
-# slow: [odd] (review280: the odd-numbered half of the 300 draws, 27 of 54 s loaded); [even] checks the same property
-# on the other 150, combination 266 (review103's table fix) among them
-@pytest.mark.parametrize("half", [pytest.param(0, id="even"), pytest.param(1, id="odd", marks=pytest.mark.slow)])
-def test_combined_hard_cases_render_as_the_twin(half):
+# slow: [rest] (review280 ran the even half of the 300 draws, 27 of 54 s loaded; review319 measured that half at
+# 184 s, load 17, 130 s of it the float64 twins, 118 s those at f = 64); [sixth] checks the same property on every
+# sixth draw from the third (50, combination 266 of review103's table fix among them: 49 s of the 184)
+@pytest.mark.parametrize("part", [pytest.param(0, id="sixth"), pytest.param(1, id="rest", marks=pytest.mark.slow)])
+def test_combined_hard_cases_render_as_the_twin(part):
     r"""300 combinations drawn with a fixed seed (7), each a user's scene: a grid of 1, 2, 3, 8 or 17 voxels
     along the ray whose values are exactly 0, 1, 0.25, 0.5, 0.75 (ties with the TF's control points, which sit
     at those values) or a random one; a linear TF of 2 to 4 points with opacities 0, 1e-12, 1e-8, 1e-3, 0.3 or
@@ -474,7 +475,8 @@ def test_combined_hard_cases_render_as_the_twin(half):
     there float32 rounds the TF's opacity to 1 over a quarter of the interval (1 - 2^-23 (1 - t) is 1 in
     float32 for 1 - t < 1/4), and a sample there is opaque at any step where the exact TF has a finite depth
     (errors up to 23 % measured from a camera 500 box sizes away; the data's own rounding, 1e-7, moves the
-    twin by up to 30 % on such rays): an ill-conditioned input, not the kernel's error."""
+    twin by up to 30 % on such rays): an ill-conditioned input, not the kernel's error. The default run renders
+    the 50 draws ``it % 6 == 2`` (266 among them), ``-m slow`` the other 250."""
     rng = np.random.default_rng(7)
     worst = 0.0
     for it in range(300):
@@ -493,7 +495,7 @@ def test_combined_hard_cases_render_as_the_twin(half):
         term = float(rng.choice([0.0, 0.5, 0.999999])) if comp == "front_to_back" else 0.0
         skip = bool(rng.integers(0, 2))
         unit = float(rng.choice([0.0, 0.0, 1e-3, 10.0])) if oc else 0.0
-        if it % 2 != half:  # (every draw made, so that each combination is the same in both halves)
+        if (it % 6 == 2) != (part == 0):  # (every draw made, so that each combination is the same in both parts)
             continue
         scene = _scene(data, {"tf": "linear", "tf_points": _points(pts), "order": order, "interpolation": interp,
                               "compositing": comp, "samples_per_voxel": f, "opacity_correction": oc,
