@@ -13,16 +13,29 @@ import sys
 
 import numpy as np
 
-CHILD = r"""
+#: review319: the three commands' tests share one child (each child's start, Mitsuba's import and its kernels:
+#: 19 to 28 s a test, loaded): the commands run in turn, the modules read after each; a command's own check
+#: (nothing imported that it does not use) also says the next starts from what the one before left, so each
+#: command is checked as in a child of its own. The volpath render asks the dense-medium estimate after it.
+CHAIN = r"""
 import json, sys
 import rcq.cli
-code = rcq.cli.main(json.loads(sys.argv[1]))
-print(json.dumps({"code": code, **{m: m in sys.modules for m in ("scipy.stats", "matplotlib")}}))
+out = []
+for step in json.loads(sys.argv[1]):
+    code = rcq.cli.main(step)
+    extra = {}
+    if step[:2] == ["render", "absorb"]:
+        import mitsuba as mi, rcq.scenes
+        from rcq.analysis.collisions import render_estimate
+        est = render_estimate(mi.load_file(rcq.scenes.path("absorb.xml"), scale="1e7", res="8"), 1)
+        extra["per_path"] = est["per_path"]
+    out.append({"code": code, **extra, **{m: m in sys.modules for m in ("scipy.stats", "matplotlib")}})
+print(json.dumps(out))
 """
 
 
-def _run(argv, cwd):
-    proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps(argv)], capture_output=True, text=True, cwd=cwd,
+def _chain(steps, cwd):
+    proc = subprocess.run([sys.executable, "-c", CHAIN, json.dumps(steps)], capture_output=True, text=True, cwd=cwd,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -36,13 +49,22 @@ def test_rcq_render_of_a_raycast_scene_imports_neither_scipy_stats_nor_matplotli
     two functions that use it (the agreement test of ``rcq compare``). Its PNG was written by matplotlib's
     ``imsave``, whose import took 0.3 to 0.4 s more; Pillow writes the same chunks now (the next test) and
     matplotlib is not imported. The image is what it was (BENCHMARKS.md: the same EXR bit for bit before and
-    after, the PNGs pixel for pixel)."""
+    after, the PNGs pixel for pixel).
+
+    The same child then runs the volpath render and the sweep of the two tests after the next (their
+    docstrings; review319: one child for the three)."""
     out = tmp_path / "x.exr"
-    got = _run(["render", "demo", "-o", str(out), "-D", "res=8", "--spp", "1"], tmp_path)
-    assert got["code"] == 0
-    assert got["scipy.stats"] is False, "rcq render imported scipy.stats (1 s), which it does not use"
-    assert got["matplotlib"] is False, "rcq render imported matplotlib (0.3-0.4 s) to write its PNG"
+    render, volpath, sweep = _chain([
+        ["render", "demo", "-o", str(out), "-D", "res=8", "--spp", "1"],
+        ["render", "absorb", "-D", "integrator=volpath", "-o", str(tmp_path / "v.exr"), "-D", "res=8", "--spp", "1"],
+        ["sweep", "iso", "-D", "res=8", "--spp", "1", "--param", "samples_per_voxel=1,2", "-o",
+         str(tmp_path / "sw"), "-q"]], tmp_path)
+    assert render["code"] == 0
+    assert render["scipy.stats"] is False, "rcq render imported scipy.stats (1 s), which it does not use"
+    assert render["matplotlib"] is False, "rcq render imported matplotlib (0.3-0.4 s) to write its PNG"
     assert out.is_file() and (tmp_path / "x.png").is_file()
+    _volpath_checked(volpath, tmp_path)
+    _sweep_checked(sweep, tmp_path)
 
 
 def _chunks(data):
@@ -87,32 +109,21 @@ def test_the_png_writer_writes_what_matplotlib_wrote(tmp_path):
     assert np.array_equal(back[..., :3], diff) and np.all(back[..., 3] == 255)
 
 
-def test_rcq_render_of_a_volpath_scene_estimates_collisions_without_scipy_stats(tmp_path):
+def _volpath_checked(got, tmp_path):
     """``rcq render absorb -D integrator=volpath``: the dense-medium estimate that made render import
     rcq.analysis.collisions still runs, without scipy.stats. The child renders (volpath, 8x8, 1 spp), then
     asks the same estimate about the scene at scale 1e7, where README says volpath makes some 1e4 null
     collisions a path (over 1000: the refusal's threshold); scipy.stats is still not imported after both.
     Before review106 the render alone imported it (1.0 to 1.4 s)."""
-    child = CHILD.replace("print(json.dumps({", """import mitsuba as mi, rcq.scenes
-from rcq.analysis.collisions import render_estimate
-est = render_estimate(mi.load_file(rcq.scenes.path("absorb.xml"), scale="1e7", res="8"), 1)
-print(json.dumps({"per_path": est["per_path"], """)
-    proc = subprocess.run([sys.executable, "-c", child, json.dumps(
-        ["render", "absorb", "-D", "integrator=volpath", "-o", str(tmp_path / "v.exr"), "-D", "res=8", "--spp", "1"])],
-        capture_output=True, text=True, cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert got["code"] == 0 and (tmp_path / "v.exr").is_file()
     assert got["per_path"] > 1000
     assert got["scipy.stats"] is False
 
 
-def test_rcq_sweep_does_not_import_scipy_stats(tmp_path):
+def _sweep_checked(got, tmp_path):
     """``rcq sweep iso --param samples_per_voxel=1,2``: the sweep's validation imports rcq.analysis.compare
     (for the medium's pixels) and so, before review106, scipy.stats (1.1 s of a 5.3 s sweep of eight 128²
     renders, cProfile). Now it is not imported; the sweep's table is written as before."""
-    got = _run(["sweep", "iso", "-D", "res=8", "--spp", "1", "--param", "samples_per_voxel=1,2", "-o",
-                str(tmp_path / "sw"), "-q"], tmp_path)
     assert got["code"] == 0
     assert got["scipy.stats"] is False
     records = json.loads((tmp_path / "sw" / "results.json").read_text())["records"]
