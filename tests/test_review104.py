@@ -97,7 +97,7 @@ def test_compare_refuses_a_folder_where_its_table_goes_before_rendering(tmp_path
 
 
 def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys, monkeypatch):
-    """``rcq sweep demo --param f=0.5,1,2 --param order=pre,post --reference f=16 -o sw``: a researcher choosing
+    """``rcq sweep demo --param f=0.5,1 --param order=pre,post --reference f=16 -o sw``: a researcher choosing
     a rate wants each setting's time against its error.
 
     Before: the folder held the images, results.csv/json (``seconds``, ``rmse_vs_reference``,
@@ -122,7 +122,8 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
 
     monkeypatch.setattr(matplotlib.axes.Axes, "loglog", spy)
     out = tmp_path / "sw"
-    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1,2", "--param", "order=pre,post", "--reference", "f=16",
+    # (review319: two rates, not three: two points a curve still name theirs; 4 renders and the reference, not 6)
+    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1", "--param", "order=pre,post", "--reference", "f=16",
                    "-D", "res=12", "-o", str(out), "-q"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
@@ -136,14 +137,14 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
         xs, ys = curves[f"order={order}"]
         assert xs == [r["seconds"] for r in recs]
         assert ys == [r["rmse_vs_reference_medium"] for r in recs]
-        assert all(y > 0 for y in ys)  # f <= 2 against f = 16: none is the reference's image
+        assert len(xs) == 2 and all(y > 0 for y in ys)  # f <= 1 against f = 16: none is the reference's image
     from PIL import Image
 
     assert Image.open(out / "sweep_speed_vs_error.png").size[0] >= 500
 
     # without --reference: no figure, and the earlier one goes into earlier/ with the tables it belonged to
     drawn.clear()
-    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1,2", "--param", "order=pre,post", "-D", "res=12",
+    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1", "--param", "order=pre,post", "-D", "res=12",
                    "-o", str(out), "-q"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
