@@ -46,6 +46,11 @@ def _render(d, integrator, spp, seed=1):
     return np.array(mi.render(mi.load_dict(dict(d, integrator=integrator)), spp=spp, seed=seed))[..., 0]
 
 
+#: review319: the volpath samples a pixel of the tests that count no black pixels (128 or 256 before: 5 to 26 s a
+#: test, loaded); their faults were refusals and warnings, and their bound stays 5 measured standard errors + 0.001
+VOLPATH_SPP_FEW = 64
+
+
 def _volpath(d, spp=128):
     a = _render(d, {"type": "volpath"}, spp, seed=11)
     b = _render(d, {"type": "volpath"}, spp, seed=12)
@@ -163,8 +168,11 @@ def test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath(
         d["ma"]["albedo"] = 0.8
         d["sun"] = {"type": "directional", "direction": [0.0, -1, -0.3], "irradiance": 3.0}
         depth = 2
-    a = _render(d, {"type": "volpath", "max_depth": depth}, 256, seed=11)
-    b = _render(d, {"type": "volpath", "max_depth": depth}, 256, seed=12)
+    # (review319: 64 samples a pixel, not 256: the standard error doubles, 0.0004; the bound stays 5 of them
+    # plus 0.001, the fault was a refusal. The tests that count black pixels keep 128: a pixel of
+    # transmittance 0.05 renders 0 at all 2 x 64 samples with probability 0.95^128 = 1.4e-3)
+    a = _render(d, {"type": "volpath", "max_depth": depth}, VOLPATH_SPP_FEW, seed=11)
+    b = _render(d, {"type": "volpath", "max_depth": depth}, VOLPATH_SPP_FEW, seed=12)
     vp, se = 0.5 * (a + b), float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
@@ -199,7 +207,7 @@ def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of
     rc = _raycast(d)
     said = _undrawn_warnings(recwarn)
     assert not said, said
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=VOLPATH_SPP_FEW)  # (review319: the fault was the warning; the bound 5 se + 0.001)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
@@ -217,8 +225,9 @@ def test_an_index_matched_dielectric_around_a_sunlit_medium_is_still_warned_of()
     thin = _in_glass({"type": "thindielectric", "int_ior": 1.33, "ext_ior": 1.33}, albedo=0.8, sun=True)
     said = _warned(thin)
     assert not said, said
-    a = _render(thin, {"type": "volpath", "max_depth": 2}, 256, seed=11)  # single scattering, as raycast
-    b = _render(thin, {"type": "volpath", "max_depth": 2}, 256, seed=12)
+    # single scattering, as raycast (review319: 64 samples a pixel, not 256; the fault was the warning)
+    a = _render(thin, {"type": "volpath", "max_depth": 2}, VOLPATH_SPP_FEW, seed=11)
+    b = _render(thin, {"type": "volpath", "max_depth": 2}, VOLPATH_SPP_FEW, seed=12)
     se = float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
     rc = _raycast(thin)
     assert abs(rc.mean() - 0.5 * (a + b).mean()) < 5 * se + 0.001, (rc.mean(), 0.5 * (a + b).mean(), se)
