@@ -75,9 +75,10 @@ def test_a_nested_media_scene_reuses_its_kernels_after_params_update():
     of A): new data through ``mi.traverse`` / ``params.update()`` every frame, with the script's own NumPy
     arrays coming and going between frames. Each frame runs the orientation probe (the grids are read again).
     Before: the frames' kernel lists differed in the probe's two 14-lane kernels whenever its NumPy buffers'
-    64-byte alignment changed (here 6 or 7 of the 7 frames after the first, in each of 6 runs). Now all 8
+    64-byte alignment changed (here 6 or 7 of the 7 frames after the first, in each of 6 runs). Now all
     frames launch the same kernels, and each image is a fresh scene's with that data (so the data does reach
-    the kernel)."""
+    the kernel). (review319: 4 frames, not 8: 38 s warm at load 32, two renders a frame; a frame after the first
+    launched the first's kernels before with a chance of 1 or 0 in 7, all 3 of them about 1/343 or less.)"""
     d = _nested()
     scene = mi.load_dict(d)
     key = "mb.sigma_t.data"
@@ -85,7 +86,7 @@ def test_a_nested_media_scene_reuses_its_kernels_after_params_update():
     with dr.suspend_grad():
         mi.render(scene, seed=0)
     hashes, images = [], []
-    factors = (0.8, 0.9, 1.1, 1.2, 0.7, 1.3, 0.95, 1.05)
+    factors = (0.8, 0.9, 1.1, 1.2)
     for i, factor in enumerate(factors):
         keep = _held(3 * i % 11)
         params = mi.traverse(scene)
@@ -96,7 +97,7 @@ def test_a_nested_media_scene_reuses_its_kernels_after_params_update():
             images.append(np.array(mi.render(scene, seed=0)))
         del keep
     # the fresh scenes after the frames: a live scene's shapes change the frames' shape calls (their table)
-    for i in (0, 7):
+    for i in (0, len(factors) - 1):
         fresh = mi.load_dict(d)
         fp = mi.traverse(fresh)
         fp[key] = mi.TensorXf((base * factors[i]).astype(np.float32))
