@@ -107,8 +107,9 @@ def _as(tp, x):
     return tp(np.asarray(x, dtype=np.float32))
 
 
-def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3):
-    """(fwd, rev, fd) as the module docstring defines them, each from a fresh assignment of the parameter."""
+def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3, fd_only=False):
+    """(fwd, rev, fd) as the module docstring defines them, each from a fresh assignment of the parameter;
+    ``fd_only``: (None, None, fd), the same fd (its renders take a fresh assignment, not the gradients')."""
     params = mi.traverse(scene)
     key = _key(params, suffix)
     tp = type(params[key])
@@ -127,6 +128,14 @@ def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3):
     def loss():
         img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
         return float(np.sum(W * np.array(img, dtype=np.float64)))
+
+    if fd_only:
+        assign(x0 + h * u)
+        lp = loss()
+        assign(x0 - h * u)
+        lm = loss()
+        assign(x0)
+        return None, None, (lp - lm) / (2 * h)
 
     assign(x0)
     dr.enable_grad(params[key])
@@ -255,7 +264,30 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("scene_kw,suffix,kw", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+#: review319: slow, each case a combination of a mode, a parameter and an awkward setting whose parts the default
+#: run checks in the cases named (each case builds its own primal, reverse and forward kernels: 3 to 17 s a case on
+#: a cold cache, load 17; the 14 here 146 of this test's 511 s on a fresh cache, load 23, but the cases left build
+#: some kernels the 14 built before: the test 528 s -> 429 s on a fresh cache, load 21-25)
+SLOW_CASES = {
+    "physical-ss-jitter-data": "physical-ss-data, jitter-physical-data",
+    "phong-goss-color": "goss-color, phong-goss-diffuse, phong-post-color",
+    "phong-pre-color": "phong-pre-alpha, pre-color, phong-post-color",
+    "phong-pre-data": "levoy-phong-pre-data (pre-classified Phong's data through its normals), pre-data",
+    "phong-pre-specular": "phong-post-specular, phong-pre-alpha",
+    "gaussian-phong-post-diffuse": "phong-post-diffuse, gaussian-physical-data, gaussian-spp2-post-alpha",
+    "gaussian-spp3-jitter-pre-color": "gaussian-spp2-post-alpha, spp4-jitter-post-alpha, jitter-pre-color",
+    "sphere-pre-color": "sphere-post-alpha, sphere-post-data, pre-color",
+    "point-at-value-pre-color": "point-at-value-pre-alpha (a colour moves no kink), pre-color",
+    "point-at-value-phong-pre-alpha": "point-at-value-pre-alpha, phong-pre-alpha",
+    "termination-pre-color": "termination-post-color, test_early_termination_is_the_terminated_images_gradient",
+    "sensor1-phong-pre-color": "sensor1-post-alpha, sensor1-physical-data, phong-post-color",
+    "crop-pre-alpha": "crop-post-color, crop-physical-data, pre-alpha",
+    "repeat-pre-alpha": "repeat-physical-data, pre-alpha",
+}
+
+
+@pytest.mark.parametrize("scene_kw,suffix,kw", [
+    pytest.param(*c[1:], id=c[0], marks=[pytest.mark.slow] if c[0] in SLOW_CASES else []) for c in CASES])
 def test_forward_reverse_and_central_differences_agree(scene_kw, suffix, kw):
     """A user's forward and reverse gradients through ``mi.render`` (module docstring) for every float mode and
     differentiable parameter the README lists, on tiny scenes (16^2 to 24x20, 6x7x8 and 8x8x16 grids) with the
@@ -361,7 +393,8 @@ def test_preintegrated_data_gradient(tf):
     # 1.1e-2 (PIECE_DEPTH 1) and 1.3e-2 (review233's table), against the 2e-2 held here, and a table's new bits
     # drew another (8.5e-3, 4.2e-2, 4.4e-3 at PIECE_DEPTH 1, 1/2, 1/4; 3.1e-2 at review233's); the mean's sd is a
     # third of that (measured 1.35e-3 and 3.4e-5 off). Its truncation is the steps' (within 25 % of 1e-4).
-    fds = [fd] + [_three(scene, DATA, h=1e-4 * (1.0 + k / 32.0), umask=_range_kept)[2] for k in range(1, 8)]
+    fds = [fd] + [_three(scene, DATA, h=1e-4 * (1.0 + k / 32.0), umask=_range_kept, fd_only=True)[2]
+                  for k in range(1, 8)]  # (review319: the other seven's fwd and rev, not used, not taken)
     e_f, e_r, _ = _errors(fwd, rev, float(np.mean(fds)))
     print(f"fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e} (at h = 1e-4 alone: {_errors(fwd, rev, fd)[0]:.1e})")
     assert e_fr <= 1e-4
