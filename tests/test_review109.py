@@ -349,9 +349,17 @@ OUTER = [("moment", "sphere", False, 1, 2), ("moment", "cube", False, 1, 2), ("m
          ("moment", "torus", True, 3, 2), ("aov", "cube", False, 2, 3), ("aov", "torus", False, 3, 4)]
 
 
-@pytest.mark.parametrize("outer,kind,low,walks,counted", OUTER,
-                         ids=["moment sphere", "moment cube mesh", "moment torus mesh", "moment torus, 1 remembered",
-                              "aov cube mesh", "aov torus mesh"])
+#: review319: slow, [moment cube mesh] (12.7 s on a cold cache, load 18) and [moment torus mesh] (13.6 s): each
+#: shape's walk is checked in the default run by [aov cube mesh] and [aov torus mesh], moment's by [moment sphere]
+#: and [moment torus, 1 remembered] (the torus's walks under moment, its count made low)
+OUTER_SLOW = ("moment cube mesh", "moment torus mesh")
+OUTER_IDS = ["moment sphere", "moment cube mesh", "moment torus mesh", "moment torus, 1 remembered", "aov cube mesh",
+             "aov torus mesh"]
+
+
+@pytest.mark.parametrize("outer,kind,low,walks,counted", [
+    pytest.param(*case, id=name, marks=[pytest.mark.slow] if name in OUTER_SLOW else [])
+    for case, name in zip(OUTER, OUTER_IDS, strict=True)])
 def test_an_outer_integrators_render_walks_a_shaped_medium_once(monkeypatch, tmp_path, outer, kind, low, walks,
                                                                   counted):
     """A user renders raycast inside Mitsuba's ``moment`` (or ``aov``, which renders raycast's own image, then its
