@@ -130,6 +130,8 @@ def test_device_check_without_a_gpu_names_the_dry_run(tmp_path):
     assert "Traceback" not in proc.stderr, proc.stderr
 
 
+@pytest.mark.slow  # the script as the lead runs it; test_device_check_dry_run_in_process_passes_every_check
+# (below, default run) runs every section and check of the same dry run in-process at smaller sizes
 def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     """``OUT=... python benchmarks/device_check.py --dry-run``: every check of the GPU check on llvm_ad_rgb at
     tiny sizes (the device's variant against its CPU twin becomes llvm against itself; the march against
@@ -156,6 +158,43 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     twins = [c for c in result["checks"] if "twin" in c]
     assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
     assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in proc.stdout
+
+
+#: review318: smaller sizes than the dry run's (grid 24, image 16, 500 twin rays, scatter 16^2 x 4 spp,
+#: gradient and frame-rate timings 32^3 at 32^2, fit 32^2): every section still runs, 97 checks pass
+DRY_RUN_SMALLER = {"grid": 16, "image": 8, "rays": 100, "scatter": (8, 2), "gradient": (16, 16), "speed": (16, 16),
+                   "fit": (16, 20)}
+
+
+def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatch, capsys):
+    """What test_device_check_dry_run_passes_and_writes_to_out (slow: a subprocess at the dry run's sizes, the
+    script as it is run) checks, in this process at :data:`DRY_RUN_SMALLER`: every section of ``device_check.py
+    --dry-run`` runs (none skipped, every timing written), every check passes (the march against its float64
+    twin a real comparison), the JSON goes to $OUT without --json, and the summary line counts the checks.
+    review318: 35 s of CPU (the subprocess, kernels cached) to 22 s; 53 s with its kernels built, at O0 (the
+    subprocess builds at O2). The script's own start (``__main__``, exit status) is
+    test_device_check_without_a_gpu_names_the_dry_run's."""
+    dc = _device_check_module()
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))  # (the script imports volumes.py beside it)
+    monkeypatch.setitem(dc.SIZES, "dry-run", {**dc.SIZES["dry-run"], **DRY_RUN_SMALLER})
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    monkeypatch.setenv("OUT", str(out_dir))
+    assert dc.main(["--dry-run"]) == 0
+    stdout = capsys.readouterr().out
+    result = json.loads((out_dir / "device_check.json").read_text(encoding="utf-8"))
+    failed = [c for c in result["checks"] if not c.get("passed")]
+    assert len(result["checks"]) >= 80 and not failed, failed
+    assert len(result["section_seconds"]) == 15 and not result["skipped"], result["section_seconds"]
+    assert len(result["timings"]) >= 10, result["timings"]
+    assert result["mode"] == "dry-run" and result["variant"] == result["reference"] == "llvm_ad_rgb"
+    assert [list(i) for i in result["info"]] == [["gridvolume_accel"]]
+    accel = result["info"][0]["gridvolume_accel"]
+    assert accel["max_abs_accel_vs_not"] == 0.0 and accel["max_value"] > 0
+    assert accel["rcq_reads_accel_true_scene"] is True and accel["to_local_max_diff_accel_vs_not"] == 0.0
+    twins = [c for c in result["checks"] if "twin" in c]
+    assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
+    assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in stdout
 
 
 def test_spectral_refusal_keeps_the_users_backend(monkeypatch):
