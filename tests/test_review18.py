@@ -27,6 +27,14 @@ def _rcq(args, tmp_path, cwd=None, **env):
     return subprocess.run([RCQ, *args], capture_output=True, env=e, cwd=cwd or tmp_path, timeout=120)
 
 
+def _scenes_here(folder) -> int:
+    """``rcq scenes -o FOLDER`` in this process: a test's set-up, not what it checks (review318: a subprocess
+    fewer, about 2.5 s of CPU)."""
+    from rcq import cli
+
+    return cli.main(["scenes", "-o", str(folder)])
+
+
 def _last_line(proc) -> str:
     return proc.stderr.decode("utf-8", "replace").strip().splitlines()[-1]
 
@@ -114,8 +122,7 @@ def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path):
     UTF-8) and ``rcq: error: use write(path: str) for filesystem output; pass e.g. io.BytesIO ...``
     (OpenEXR's). Now, before anything is loaded: the name's bytes and what to do (rename it; or a UTF-8
     locale, PYTHONUTF8=1), exit 2."""
-    scenes = _rcq(["scenes", "-o", str(tmp_path / "cafe")], tmp_path)
-    assert scenes.returncode == 0, scenes.stderr[-2000:]
+    assert _scenes_here(tmp_path / "cafe") == 0
     src = os.path.join(os.fsencode(tmp_path), b"caf\xe9")
     os.rename(os.fsencode(tmp_path / "cafe"), src)
     latin = os.fsdecode(src)
@@ -142,7 +149,9 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
     saying where the variant came from (``--variant``'s help said the default was llvm_ad_rgb, and the
     README named no RCQ_VARIANT); the CUDA case ended in Dr.Jit's ``... initialize this backend.. the
     CUDA backend ...``. Now each says ``(from $RCQ_VARIANT: unset it or give --variant)``, one line, exit
-    2; and ``--variant llvm_ad_rgb`` renders."""
+    2; and ``--variant llvm_ad_rgb`` renders (checked with ``nonsense`` alone, review318: the flag is taken
+    before $RCQ_VARIANT is read, ``variant or os.environ.get("RCQ_VARIANT")`` in backend.set_variant, the same
+    line for every value; a render's subprocess fewer for the two others, 2 s of CPU each)."""
     args = ["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
     proc = _rcq(args, tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
     if value.startswith("cuda") and proc.returncode == 0:
@@ -154,8 +163,10 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
     if value.startswith("cuda"):
         assert "needs an NVIDIA GPU" in line and "--variant llvm_ad_rgb" in line, line
     assert ".." not in line and len(proc.stderr.decode().strip().splitlines()) == 1, proc.stderr
-    proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    if value == "nonsense":
+        proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value,
+                    RCQ_SCENES=str(tmp_path / "scenes"))
+        assert proc.returncode == 0, proc.stderr[-2000:]
 
 
 def test_a_libllvm_path_at_another_library_is_named(tmp_path):
@@ -236,7 +247,7 @@ def test_a_bundled_name_whose_copy_differs_says_so(tmp_path):
     comes with one warning naming the copy and what to do (delete it for the bundled one); a copy equal
     to the bundled file renders without one."""
     folder = tmp_path / "old"
-    assert _rcq(["scenes", "-o", str(folder)], tmp_path).returncode == 0
+    assert _scenes_here(folder) == 0
     xml = folder / "demo.xml"
     xml.write_text(xml.read_text(encoding="utf-8").replace('name="res" value="512"', 'name="res" value="16"'),
                    encoding="utf-8")
