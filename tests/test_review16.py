@@ -5,6 +5,7 @@ docstring says what the user did, what happened before and what happens now, wit
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy import stats
 
 
@@ -160,7 +161,40 @@ def test_a_resumed_sweep_marks_the_times_of_an_earlier_run(tmp_path, capsys):
     assert "kept" not in json.load(open(out / "samples_per_voxel-4.json", encoding="utf-8"))
 
 
-def test_the_studys_error_target_chart_times_frames_not_scene_loading(tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def error_target_section(tmp_path_factory):
+    """``rcq study --quick``'s section "an error target instead of a rate" (``Study.error_target``), run once
+    for the two tests below (review318: each ran it, 20 to 22 s apiece at load ~18): each scene's loading
+    moves ``time.perf_counter`` on by 1000 s (see the first test), and each figure's lines are kept as
+    ``savefig`` is called (the second). Neither patch changes what the other reads: the clock moves the
+    times, not the errors the lines are drawn at. -> (the section's results, the lines of each figure)."""
+    import time
+
+    import matplotlib.figure
+
+    from rcq.analysis import study
+
+    real, clock, ahead, drawn = study.load_scene, time.perf_counter, [0.0], []
+    real_savefig = matplotlib.figure.Figure.savefig
+
+    def slow(*args, **kwargs):
+        ahead[0] += 1000.0
+        return real(*args, **kwargs)
+
+    def capture(fig, *args, **kwargs):
+        drawn.append([(list(line.get_xdata()), line.get_label()) for ax in fig.axes for line in ax.get_lines()])
+        return real_savefig(fig, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(time, "perf_counter", lambda: clock() + ahead[0])
+        mp.setattr(study, "load_scene", slow)
+        mp.setattr(matplotlib.figure.Figure, "savefig", capture)
+        s = study.Study(str(tmp_path_factory.mktemp("st")), quick=True, progress=lambda line: None)
+        s.error_target()
+    return s.results["sections"]["error_target"], drawn
+
+
+def test_the_studys_error_target_chart_times_frames_not_scene_loading(error_target_section):
     """``rcq study --quick``'s section "an error target instead of a rate" plots "seconds per frame"
     against the max error, uniform f against error_target. Each point's time ran from before the scene
     was loaded to after its first render: on this machine 0.24 to 0.27 s at every f from 0.5 to 8 (the
@@ -173,49 +207,24 @@ def test_the_studys_error_target_chart_times_frames_not_scene_loading(tmp_path, 
     The loading's extra time is the clock's, not a sleep: each load moves ``time.perf_counter`` on by
     1000 s (still monotonic), so a frame timed with its loading reads over 1000 s and a warm frame far
     less, however loaded the machine (a real 0.5 s sleep against a 0.5 s limit failed once at 0.518 s
-    under a load of 10 to 15, review40)."""
-    import time
-
-    from rcq.analysis import study
-
-    real, clock, ahead = study.load_scene, time.perf_counter, [0.0]
-
-    def slow(*args, **kwargs):
-        ahead[0] += 1000.0
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(time, "perf_counter", lambda: clock() + ahead[0])
-    monkeypatch.setattr(study, "load_scene", slow)
-    s = study.Study(str(tmp_path / "st"), quick=True, progress=lambda line: None)
-    s.error_target()
-    nums = s.results["sections"]["error_target"]["numbers"]
+    under a load of 10 to 15, review40). (The section's run: the error_target_section fixture's.)"""
+    section, _ = error_target_section
+    nums = section["numbers"]
     seconds = [t for _, t in nums["uniform"] + nums["adaptive"]]
     assert max(seconds) < 1000.0, seconds
     assert len(nums["first_s"]["uniform"]) == len(nums["rates"]) and len(nums["first_s"]["adaptive"]) == 3
     assert all(e <= t for (e, _), t in zip(nums["adaptive"], nums["targets_lsb"], strict=True))
-    assert "warm" in s.results["sections"]["error_target"]["images"][0][1]
+    assert "warm" in section["images"][0][1]
 
 
-def test_the_error_target_chart_draws_each_error_where_it_is(tmp_path, monkeypatch):
+def test_the_error_target_chart_draws_each_error_where_it_is(error_target_section):
     """The same chart drew every error as max(error, 1e-3) LSB: error_target's three points (quick run:
     8.4e-4, 2.1e-4 and 4.9e-5 LSB for the targets 4, 1 and 0.25) all sat at 1e-3, on one vertical line,
     the axis labelled "max error against f = 64 (LSB)". Now each point's x is its error as stored in the
-    section's numbers (read here from the drawn lines); a zero error would sit a decade below the least."""
-    import matplotlib.figure
-
-    from rcq.analysis import study
-
-    drawn = []
-    real = matplotlib.figure.Figure.savefig
-
-    def capture(fig, *args, **kwargs):
-        drawn.append([(list(line.get_xdata()), line.get_label()) for ax in fig.axes for line in ax.get_lines()])
-        return real(fig, *args, **kwargs)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", capture)
-    s = study.Study(str(tmp_path / "st"), quick=True, progress=lambda line: None)
-    s.error_target()
-    nums = s.results["sections"]["error_target"]["numbers"]
+    section's numbers (read here from the drawn lines); a zero error would sit a decade below the least.
+    (The section's run and its figures' lines: the error_target_section fixture's.)"""
+    section, drawn = error_target_section
+    nums = section["numbers"]
     lines = dict((label, xs) for xs, label in drawn[-1])
     assert lines["uniform f"] == [e for e, _ in nums["uniform"]]
     assert lines["error_target"] == [e for e, _ in nums["adaptive"]], (lines, nums["adaptive"])
