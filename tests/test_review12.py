@@ -327,30 +327,37 @@ def test_a_bundled_scenes_name_works_beside_a_folder_of_that_name(tmp_path, monk
     assert cli.main(["render", "demo.xml", "-o", "z.exr"]) == 0 and "at 9x9" in capsys.readouterr().out
 
 
-def test_a_folder_without_dicom_is_refused_in_one_line(tmp_path):
+def test_a_folder_without_dicom_is_refused_in_one_line(tmp_path, capfd):
     """The README: "Every error is one line on stderr". ``rcq render empty_folder -o x.png`` (a folder is read
     as a DICOM series) printed ITK's own "WARNING: In .../itkGDCMSeriesFileNames.cxx, line 101" and
     "GDCMSeriesFileNames (0x...): No Series were found" (3 lines) before rcq's "folder ... holds no DICOM
-    series". Now ITK's warnings are off while the series are listed: stderr is rcq's one line."""
-    import subprocess
-    import sys
+    series". Now ITK's warnings are off while the series are listed: stderr is rcq's one line. (review318: in
+    this process, ``capfd`` reading file descriptor 2, where ITK's C++ writes, with ITK's warnings on as in a
+    fresh process, in place of a subprocess; with the switch planted away (SetGlobalWarningDisplay a no-op)
+    ITK's three lines come before rcq's and this fails.)"""
+    import SimpleITK as sitk
 
     (tmp_path / "scan").mkdir()
-    proc = subprocess.run([sys.executable, "-m", "rcq.cli", "render", str(tmp_path / "scan"), "-o", "x.png"],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
-    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
-        f"rcq: error: folder '{tmp_path / 'scan'}' holds no DICOM series"], proc.stderr
+    shown = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(True)  # (ITK's default, what a fresh rcq starts with)
+    try:
+        capfd.readouterr()
+        rc = cli.main(["render", str(tmp_path / "scan"), "-o", str(tmp_path / "x.png")])
+        err = capfd.readouterr().err
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(shown)
+    assert rc == 2 and err.strip().splitlines() == [
+        f"rcq: error: folder '{tmp_path / 'scan'}' holds no DICOM series"], err
 
 
-def test_a_detached_header_without_its_data_file_names_it(tmp_path):
+def test_a_detached_header_without_its_data_file_names_it(tmp_path, capfd):
     """``rcq render scan.mhd`` whose ``ElementDataFile`` (``scan.raw``) was not copied along printed MetaIO's
     own "MetaImage: Read: Cannot open data file" and then "rcq: error: scan 'scan.mhd' could not be read:
     Reason: No such file or directory": two lines, and the missing file unnamed (the header exists). Now a
     ``.mhd`` or ``.nhdr`` whose data file is missing is refused before ITK reads it, in one line naming the
-    file and where it was looked for; with the file beside it the scan renders."""
-    import subprocess
-    import sys
-
+    file and where it was looked for; with the file beside it the scan renders. (review318: in this process,
+    ``capfd`` reading file descriptor 2, where MetaIO's C++ writes, in place of a subprocess per header: two
+    interpreter starts fewer.)"""
     import SimpleITK as sitk
 
     img = sitk.GetImageFromArray(np.random.default_rng(0).random((6, 6, 6)).astype(np.float32))
@@ -360,11 +367,12 @@ def test_a_detached_header_without_its_data_file_names_it(tmp_path):
         sitk.WriteImage(img, str(folder / f"scan{ext}"))
         data = folder / "scan.raw"
         data.rename(folder / "kept.raw")
-        proc = subprocess.run([sys.executable, "-m", "rcq.cli", "render", str(folder / f"scan{ext}"), "-o", "x.png",
-                               "--res", "8"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
-        assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+        capfd.readouterr()
+        rc = cli.main(["render", str(folder / f"scan{ext}"), "-o", str(tmp_path / "x.png"), "--res", "8"])
+        err = capfd.readouterr().err
+        assert rc == 2 and err.strip().splitlines() == [
             f"rcq: error: scan '{folder / f'scan{ext}'}' names its data file 'scan.raw', which does not exist "
-            f"(looked for '{data}'): put it beside the header or correct the header's file name"], proc.stderr
+            f"(looked for '{data}'): put it beside the header or correct the header's file name"], err
         (folder / "kept.raw").rename(data)
         assert cli.main(["render", str(folder / f"scan{ext}"), "-o", str(folder / "x.png"), "--res", "8"]) == 0
 
