@@ -198,18 +198,31 @@ def test_an_rgb_tensor_assigned_to_the_grid_names_the_shape_to_give(monkeypatch)
     ("density_tomography.py", ["--iterations", "0"], "argument --iterations: must be above 0 (got '0')"),
     ("density_tomography.py", ["--lr", "nan"], "argument --lr: must be above 0 (got 'nan')"),
 ])
-def test_the_examples_refuse_counts_that_fit_nothing(tmp_path, script, args, said):
+def test_the_examples_refuse_counts_that_fit_nothing(tmp_path, monkeypatch, capsys, script, args, said):
     """``python examples/fit_tf.py --views 0`` (or ``--iterations 0``) ran, fitted nothing and printed
     "fitted opacities [0.05 0.05 0.05 0.05 0.05 0.05]", exit 0; ``--res 0`` and
     ``density_tomography.py --iterations 0`` ended in tracebacks (a RuntimeError from drjit.custom; a
     broadcast ValueError (16,16,16) against (64,64,64)), ``--lr -1`` in Dr.Jit's "'lr' must be >0". Now
-    argparse refuses each with one line naming the argument, exit 2, before anything is rendered."""
+    argparse refuses each with one line naming the argument, exit 2, before anything is rendered.
+    (review318: each script's first case runs it in a subprocess, as a user does; the other four run it in
+    this process, ``runpy`` as ``__main__`` with its argv, where a traceback would be the exception raised
+    in place of argparse's SystemExit(2): an interpreter start fewer each, 8 to 10 s at load ~25.)"""
     import pathlib
+    import runpy
 
     path = pathlib.Path(__file__).resolve().parent.parent / "examples" / script
-    r = subprocess.run([sys.executable, str(path), *args], cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2, r.stderr[-2000:]
-    assert said in r.stderr and "Traceback" not in r.stderr
+    if args[0] == ("--views" if script == "fit_tf.py" else "--iterations"):  # (each script's first case)
+        r = subprocess.run([sys.executable, str(path), *args], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert said in r.stderr and "Traceback" not in r.stderr
+        return
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [str(path), *args])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_path(str(path), run_name="__main__")
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and said in err, err[-2000:]
 
 
 def test_finite_differences_agree_through_render_and_render_backward_with_one_seed():
