@@ -95,13 +95,13 @@ def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp
     from rcq.analysis.sweep import SweepResult
 
     drawn = {}
-    real_save = plots._save
 
-    def keep(fig, path, dpi=100):
+    def keep(fig, path, dpi=100):  # (review318: the sheet drawn, not written: its 3744 px wide PNG was most of
+        # this test's time; every sweep test of the suite writes its sheet through plots._save)
         drawn["axes"] = len([a for a in fig.axes if a.get_label() != "<colorbar>"])
         drawn["texts"] = [t.get_text() for t in fig.findobj(plots._plt().Text)]
         drawn["overflow"] = plots.overflowing_text(fig)
-        real_save(fig, path, dpi)
+        plots._plt().close(fig)
 
     monkeypatch.setattr(plots, "_save", keep)
     fs = [str(0.5 + 0.5 * i) for i in range(40)]
@@ -234,7 +234,8 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     """`rcq fit demo target.exr --iterations 500 -o DIR > fit.log`: the only progress was a tqdm bar, drawn on
     a terminal alone, so a log (nohup, a pipe, a batch job) had nothing until the summary at the end (before:
     0 lines for 20 iterations). Now a line each tenth of the iterations (and at least every 30 s): 10 lines
-    `[k/20] loss L; S s elapsed`, none with -q."""
+    `[k/20] loss L; S s elapsed`, none with -q (review318: the -q run 2 iterations into its own folder, not
+    20: without -q 2 iterations print [1/2] and [2/2])."""
     tgt = tmp_path / "target.exr"
     assert cli.main(["render", "demo", "-D", "res=12", "--spp", "2", "-q", "-o", str(tgt)]) == 0
     capsys.readouterr()
@@ -243,7 +244,8 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
     assert [ln.split("]")[0] + "]" for ln in lines] == [f"[{k}/20]" for k in range(2, 21, 2)], lines
     assert all(" loss " in ln and ln.endswith("s left") for ln in lines[:-1]) and lines[-1].endswith("s elapsed")
-    assert cli.main(argv + ["-q"]) == 0
+    quiet = ["fit", "demo", str(tgt), "-D", "res=12", "--iterations", "2", "-o", str(tmp_path / "quiet")]
+    assert cli.main(quiet + ["-q"]) == 0
     assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
 
 
@@ -342,19 +344,20 @@ def test_a_sweep_whose_check_takes_long_says_so(tmp_path, capsys, monkeypatch):
     written, one scene load per value of a scene default (0.25 s each for mni: 25 s for 100 values, a large
     scan minutes), and nothing was said meanwhile. Now, once the check has taken 5 s, a line:
     `checking the N combinations before writing anything: the scene loaded k of M times in S s ...`
-    (here the 5 s made 0: the line comes at the first combination; a quick check says nothing)."""
+    (here the 5 s made 0: the line comes at the first combination; a quick check says nothing). (review318: 4
+    values, not 10: two sweeps and their contact sheets, 27.7 s at load ~18.)"""
     import rcq.analysis.sweep as sweep
 
-    vals = ",".join(str(0.5 + 0.25 * i) for i in range(10))
+    vals = ",".join(str(0.5 + 0.25 * i) for i in range(4))
     argv = ["sweep", "iso", "--param", f"f={vals}", "-D", "res=4", "-o", str(tmp_path / "a")]
     monkeypatch.setattr(sweep, "CHECK_SAID_S", 0.0)
     assert cli.main(argv) == 0
     first = capsys.readouterr().out.splitlines()[0]
-    assert first.startswith("checking the 10 combinations before writing anything: the scene loaded 0 of 10 "
+    assert first.startswith("checking the 4 combinations before writing anything: the scene loaded 0 of 4 "
                             "times in "), first
     monkeypatch.undo()
     assert cli.main(argv + ["--fresh"]) == 0
-    assert capsys.readouterr().out.splitlines()[0].startswith("[1/10]")
+    assert capsys.readouterr().out.splitlines()[0].startswith("[1/4]")
 
 
 def test_a_resumed_sweep_renders_again_a_stored_reference_it_cannot_read(tmp_path, capsys):
