@@ -507,10 +507,10 @@ def test_vti_array_by_name(tmp_path):
 
     Before: ``scan 'ct.vti#temperature' does not exist`` (the only way: make it the active scalars in ParaView,
     or save it alone). After: that array's values (here 10x density + 1, float32), of the point or the cell data;
-    a name it lacks is refused listing the names it has; ``rcq render`` takes the form too."""
-    import subprocess
-    import sys
-
+    a name it lacks is refused listing the names it has; ``rcq render`` takes the form too (review318: its
+    ``cli.main`` in this process, not ``python -m rcq`` in a subprocess: the form is parsed by the command, not
+    by the interpreter's start)."""
+    from rcq import cli
     from rcq.errors import SceneError
     from rcq.io.readers import read_scan
     from tests.test_review21 import ASCII_VTI, VALUES
@@ -526,9 +526,9 @@ def test_vti_array_by_name(tmp_path):
     with pytest.raises(SceneError, match="no point or cell data array named 'pressure'; it holds 'density', "
                                          "'temperature'"):
         read_scan(str(tmp_path / "ct.vti") + "#pressure")
-    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.vti#temperature", "-o", "x.png", "--res", "16"],
-                       cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode == 0 and (tmp_path / "x.png").is_file(), r.stderr
+    assert cli.main(["render", str(tmp_path / "ct.vti") + "#temperature", "-o", str(tmp_path / "x.png"), "--res",
+                     "16", "-q"]) == 0
+    assert (tmp_path / "x.png").is_file()
 
 
 def test_slicer_json_curved_segments(tmp_path):
