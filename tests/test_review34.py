@@ -116,24 +116,27 @@ def test_log_scale_preset_rescaled_in_log_space(tmp_path):
     assert np.abs(a - [o.GetValue(x) for x in xs]).max() <= 1 / 510 + 1e-6
 
 
-def test_colour_only_preset_of_several_renders(tmp_path):
+def test_colour_only_preset_of_several_renders(tmp_path, monkeypatch, capsys):
     """The command a ParaView user types: ``rcq render ct.nii.gz --preset 'ColorMaps.json#Cool to Warm@data'``
     (a colour-only preset of several, rescaled to the data). Before: exit 2 ("'preset' must be one of ct-angio,
-    ... or a .json file (got 'ColorMaps.json#Cool to Warm')"); after: exit 0 and a PNG, no warning."""
-    import subprocess
-    import sys
-
+    ... or a .json file (got 'ColorMaps.json#Cool to Warm')"); after: exit 0 and a PNG, no warning. (review318:
+    the command's ``cli.main`` in this process, not ``python -m rcq``: it prints a warning as ``rcq: warning:``
+    on stderr there too, its own ``warnings.showwarning``.)"""
     import nibabel as nib
+
+    from rcq import cli
 
     a = np.full((16, 16, 16), -1000, np.int16)
     a[4:12, 4:12, 4:12] = 1200
     nib.save(nib.Nifti1Image(a, np.diag([0.5, 0.5, 0.5, 1.0])), str(tmp_path / "ct.nii.gz"))
     _write(tmp_path, [COOL_TO_WARM, GREYS], "ColorMaps.json")
-    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.nii.gz", "--preset",
-                        "ColorMaps.json#Cool to Warm@data", "-o", "x.png", "--res", "16"],
-                       cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "x.png").is_file() and "warning" not in r.stderr, r.stderr
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    rc = cli.main(["render", "ct.nii.gz", "--preset", "ColorMaps.json#Cool to Warm@data", "-o", "x.png",
+                   "--res", "16"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert (tmp_path / "x.png").is_file() and "warning" not in err, err
 
 
 
