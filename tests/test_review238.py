@@ -245,15 +245,18 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
     constant sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number), or
     tabphase under an envmap (phase and emitter samples by the balance heuristic, each weighed by Mitsuba's pdfs):
     before, refused (exit 2, "knows the 'isotropic' and 'hg' phase functions"); now raycast's single scattering
-    agrees with volpath (max_depth 2, the existing physical-mode tests' statistical check: PASS, exit 0; measured
-    p(pixel) 0.98 and 1.0, 16x16 --quick). The check can fail: with the phase function's value made isotropic's (a
-    monkeypatched MediumPhase.eval_pdf) it FAILs (exit 1), the sun's light 4/3 of rayleigh's at cos 0, 1.9 times
-    the table's."""
+    agrees with volpath (max_depth 2, the existing physical-mode tests' statistical check: PASS, exit 0; 8x8
+    --quick, measured p(pixel) 0.70 to 1, p(regions) 0.19 to 1, p(image mean) 0.72 to 1; under the envmap the
+    image mean test sees a bias of 0.94 % of the image mean). The check can fail: with the phase function's value
+    made isotropic's (a monkeypatched MediumPhase.eval_pdf) it FAILs (exit 1), the sun's light 4/3 of rayleigh's
+    at cos 0, 1.9 times the table's. (review320: 8x8, not 16x16, for the PASS too, as review269 took for the
+    planted fault: the same kernels as the fault's compare, and a quarter of the raycast's f = 16 samples, which
+    were 41 of the 85 CPU seconds of the envmap case's compare at 16x16; 85 -> 26 CPU s measured, loaded.)"""
     import rcq.cli as cli
     from rcq.optics import phase as P
 
     xml = _scatter_xml(tmp_path, PHASES[name][0], env)
-    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "16", "-q"]
+    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "8", "-q"]
     assert cli.main(args) == 0, capsys.readouterr()
     assert "PASS" in capsys.readouterr().out
     if env:
@@ -265,9 +268,9 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
         return v * 0.0 + P.INV_4PI, pdf
 
     monkeypatch.setattr(P.MediumPhase, "eval_pdf", isotropic)
-    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL there as well
+    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL
     # (measured: rayleigh p(pixel) 6.2e-5, p(regions) 4.5e-15, max|t| 17; tabphase 2.6e-7, 4.2e-41, 43; level 0.01)
-    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:6] + ["8"] + args[7:]) == 1
+    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:]) == 1
     assert "FAIL" in capsys.readouterr().out
 
 
