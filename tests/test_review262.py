@@ -291,16 +291,18 @@ def test_rcq_compare_of_a_coloured_albedo_against_volpath(tmp_path, capsys, monk
                   '<boolean name="accel" value="false"/><transform name="to_world"><scale value="2"/>'
                   '<translate value="-1, -1, -1"/></transform></volume>')
     xml = _xml(tmp_path, albedo, env)
-    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "16", "-q"]
+    # review320: the PASS at 8^2 too, the planted fault's size (its kernels shared): 27.7 -> 18.5 CPU s for the grid
+    # under the sun, 17.9 -> 8.1 in mono (cold kernel cache, load 18-28)
+    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "8", "-q"]
     args += ["--variant", variant] if variant else []
     assert cli.main(args) == 0, capsys.readouterr()
     assert "PASS" in capsys.readouterr().out
     if env or variant:
         return
     _swap_channels(monkeypatch)
-    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL there as well
+    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL
     # (the grid, measured: p(pixel) 3.9e-9, p(image mean) 3.4e-9, max|t| 84, at the level 0.01)
-    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:6] + ["8"] + args[7:]) == 1
+    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:]) == 1
     out = capsys.readouterr().out
     print(out)
     assert "FAIL" in out
