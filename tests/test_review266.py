@@ -115,7 +115,7 @@ def _white_sun_xml(tmp_path):
 
 
 def test_rcq_compare_sees_swapped_channels_under_a_white_light(tmp_path, capsys, monkeypatch):
-    """``rcq compare --quick --res 16`` of the coloured albedo under a white sun: PASS (exit 0); with raycast's
+    """``rcq compare --quick --res 8`` of the coloured albedo under a white sun: PASS (exit 0); with raycast's
     albedo channels swapped (the planted fault of review262, :func:`rcq.march.scatter.albedo_colour` handing the
     source (b, g, r): raycast's scene alone, volpath's untouched) FAIL (exit 1), the worst channel red or blue.
     Before (the channels' mean alone) the swapped one PASSed: each pixel's mean of the channels is the same under
@@ -126,14 +126,16 @@ def test_rcq_compare_sees_swapped_channels_under_a_white_light(tmp_path, capsys,
     from rcq.march import scatter
 
     xml = _white_sun_xml(tmp_path)
-    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "16", "-q"]
+    # review320: the PASS at 8^2 too, the planted fault's size (its kernels shared): 25.6 -> 16.2 CPU s (cold kernel
+    # cache, load 18-28)
+    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "8", "-q"]
     assert cli.main(args) == 0, capsys.readouterr()
     out = capsys.readouterr().out
     assert "PASS" in out and "each channel tested" in out, out
     monkeypatch.setattr(scatter, "albedo_colour", lambda r, g, b: mi.Color3f(b, g, r))
-    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL there as well
+    # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL
     # (measured: p(pixel) 1.2e-8, p(image mean) 7.1e-14, max|t| 71, at the level 0.01)
-    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:6] + ["8"] + args[7:]) == 1
+    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:]) == 1
     out = capsys.readouterr().out
     print(out)
     assert "FAIL" in out and ("worst R" in out or "worst B" in out), out
@@ -326,7 +328,7 @@ def _coloured_grid_xml(tmp_path):
 
 
 def test_rcq_compare_of_a_coloured_sigma_t_against_volpath(tmp_path, capsys, monkeypatch):
-    """``rcq compare --quick --res 16`` of the coloured sigma_t grid: before, refused (exit 2); now PASS (exit 0)
+    """``rcq compare --quick --res 8`` of the coloured sigma_t grid: before, refused (exit 2); now PASS (exit 0)
     against volpath (which estimates each channel with its own extinction); with raycast's channels marched in
     reverse order (red's light through blue's extinction: a planted fault in the channel renderers, volpath's
     scene untouched) FAIL (exit 1)."""
@@ -334,14 +336,16 @@ def test_rcq_compare_of_a_coloured_sigma_t_against_volpath(tmp_path, capsys, mon
     from rcq.renderer import VolumeRenderer
 
     xml = _coloured_grid_xml(tmp_path)
-    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "16", "-q"]
+    # review320: the PASS at 8^2 too, the planted fault's size (its kernels shared): 62.3 -> 35.7 CPU s (cold kernel
+    # cache, load 18-28)
+    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "8", "-q"]
     assert cli.main(args) == 0, capsys.readouterr()
     assert "PASS" in capsys.readouterr().out
     own = VolumeRenderer.channel_renderers
     monkeypatch.setattr(VolumeRenderer, "channel_renderers", lambda self: own(self)[::-1])
     # the planted fault at 8^2 (review269: 38 s against 97 for a 16^2 compare, the raycast batches per-ray
-    # bound): FAIL there as well (measured: p(pixel) 4.8e-7, p(image mean) 4.8e-10, max|t| 49, at the level 0.01)
-    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:6] + ["8"] + args[7:]) == 1
+    # bound): FAIL (measured: p(pixel) 4.8e-7, p(image mean) 4.8e-10, max|t| 49, at the level 0.01)
+    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:]) == 1
     out = capsys.readouterr().out
     assert "FAIL" in out, out
 
