@@ -234,12 +234,52 @@ def test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad(rng, monkeypatch,
     assert not np.array_equal(after[1], before[1])  # (the switch took the other pass)
 
 
+def _colour_by_channels(scene, o, d, dL, h=1e-3):
+    """(3, K) backward differences of the twin's loss sum dL . L in each colour (review159's ``_backward_colour``),
+    three colours a twin call (review320: 23 twin calls, not 193; the twin's calls were 95 % of the test's time,
+    profiled).
+    Why it may: the twin's pre-integrated colour of each ray and channel c is a sum of the K control points' colours
+    of that channel with weights W[ray, k] that the opacities alone make (the table's colour entries integrate
+    colour_c(s) under one opacity weight for every channel; the colours here all inside (0.05, 0.95), no clip), so
+    L[ray, c] = sum_k W[ray, k] x[c, k] + (the background's T env, no colour in it), and lowering channel 0 of point
+    k, channel 1 of point k + 1 and channel 2 of point k + 2 at once moves each channel by its own point's weight
+    alone. dL/dx[c, k] = sum_ray dL[ray, c] W[ray, k]: the same float64 numbers as one colour at a time (measured
+    against review159's helper on this test's scene and rays: within 4.3e-12 of max|fd|, the check's TOL 2e-4,
+    in 2.2 CPU s against 20.4, loaded)."""
+    from rcq.march.march_ref import march_ref
+    from tests.test_gradients import ENV
+
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    lights, view = R._lights_and_view(scene)
+    env = ENV if scene.environment() is not None else 0.0
+
+    def radiance(x):  # (n, 3): test_gradients' _twin_loss before its sum with dL
+        C, T = march_ref(grid, opts.with_traversed({"tf_points_color": x.T}), o, d, lights=lights, view=view)
+        return T[:, None] * env if C is None else C + T[:, None] * env
+
+    x0 = opts.tf.points[:, 1:4].T.astype(np.float64)  # (3, K), as the Color3f array reads
+    K = x0.shape[1]
+    base = radiance(x0)
+    W = np.zeros((len(o), K))
+    for k0 in range(0, K, 3):
+        m = x0.copy()
+        ks = list(range(k0, min(k0 + 3, K)))
+        for c, k in enumerate(ks):
+            m[c, k] -= h
+        low = radiance(m)
+        for c, k in enumerate(ks):
+            W[:, k] = (base[:, c] - low[:, c]) / h
+    return np.asarray(dL, np.float64).T @ W
+
+
 def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
     """review159's check (mi.render's TF gradient against the float64 twin's central differences, every colour and
-    opacity within its TOL of max|fd|; f = 1, table 32) with a 64-point TF and the switch on, both table adjoints."""
+    opacity within its TOL of max|fd|; f = 1, table 32) with a 64-point TF and the switch on, both table adjoints.
+    (The colours' differences three a twin call: :func:`_colour_by_channels`.)"""
     from rcq.volume import preintegrate as P
     from tests.test_gradients import _clear_preintegrated_rays, _fd, _reverse, _scene
-    from tests.test_review159 import TOL, _backward_colour
+    from tests.test_review159 import TOL
 
     tf = _tf64(np.random.default_rng(7), hard=False)
     pts = "; ".join(" ".join(f"{v:.9g}" for v in row) for row in tf.points)
@@ -261,7 +301,7 @@ def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
                 # the colours by review159's backward differences (review269: 193 twin losses, not 384): the loss
                 # is linear in them where none is clipped, and _tf64(hard=False)'s are all inside (0.05, 0.95), so
                 # they are exact to float64 rounding (about 1e-16 |L| / h, h = 1e-3), as the central ones are
-                fds[kind] = (_backward_colour(scene, o, d, dL) if kind == "tf_points_color"
+                fds[kind] = (_colour_by_channels(scene, o, d, dL) if kind == "tf_points_color"
                              else _fd(scene, kind, o, d, dL, h=1e-4))
             fd = fds[kind]
             g = g.reshape(fd.shape)
