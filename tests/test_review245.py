@@ -228,9 +228,12 @@ def test_a_grid_past_the_packet_budget_flushes_by_scalar_scatter_adds_within_the
     assert made and not any(made)
 
 
+# slow: [two media-*] (review320: each planted error another build of the two media's replay kernel, 18 s loaded);
+# [sun-*] checks the same planted errors against the same bound, and test_two_scattering_media_match_the_float64_twin
+# the media's walk's shares with a corner dropped (more than 2e-4 off the twin)
 @pytest.mark.xdist_group("test_review245_bound_off")
 @pytest.mark.parametrize("planted", ["a corner dropped", "the segment 5 % long"])
-@pytest.mark.parametrize("case", ["sun", "two media"])
+@pytest.mark.parametrize("case", ["sun", pytest.param("two media", marks=pytest.mark.slow)])
 def test_a_planted_error_breaks_the_bound(case, planted, monkeypatch):
     """The bound above sees an error in the shares: corner 3 (x + 1, y + 1, z) of every cell dropped, or each
     segment's length taken 5 % long, and some voxel's |g_shares - g_AD| exceeds it (measured: by factors of
