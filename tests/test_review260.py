@@ -109,26 +109,33 @@ def _flushes(monkeypatch):
     return calls
 
 
-#: review269: (bound, m, two walks, the kept path's flushes in them) per case and K, made once in a worker (the
+#: review269: (bound, m, two walks, the kept path's flushes in them) per case, made once in a worker (the
 #: camera's depths detached: deterministic, no random input); the tests below took the same three gradients each
 _BOUND_TWO: dict = {}
+#: K as shipped: the bound's magnitudes and counts are made with it whatever K a test sets (review320)
+_K_SHIPPED = adjoint_module.SHADOW_KEPT_SIZE
 
 
 def _kept_and_two_walks(case, monkeypatch):
     """(kept, two walks, bound, m): the shadow adjoint alone (camera depths detached) with the switch on (the kept
-    path traced: its flushes counted) and off (none); the bound and the two walks' gradient made once per case and
-    K in a process."""
+    path traced: its flushes counted) and off (none); the bound and the two walks' gradient made once per case in
+    a process. (review320: once per case, not per case and K: the two walks do not read K, and S_v and m_v are sums
+    of the same terms t_i whichever K the kept path had, every term the second walk's bits (the module docstring),
+    in another order: within m_v eps of the exact sums either way, which the bound's factor rounded up from m_v - 1
+    covers; so they are made with K as shipped, two kernels fewer per case for K = 4, the two media's replay
+    kernels among them.)"""
     _camera_detached(monkeypatch)
     calls = _flushes(monkeypatch)
     kept = _shadow_gradient(case)
     assert calls[0] > 0
-    key = (case, adjoint_module.SHADOW_KEPT_SIZE)
+    key = case
     if key not in _BOUND_TWO:
-        bound, m = _order_bound(case, monkeypatch)
-        monkeypatch.setattr(adjoint_module, "SHADOW_KEPT", False)
-        calls[0] = 0
-        two = _shadow_gradient(case)
-        monkeypatch.setattr(adjoint_module, "SHADOW_KEPT", True)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(adjoint_module, "SHADOW_KEPT_SIZE", _K_SHIPPED)
+            bound, m = _order_bound(case, mp)
+            mp.setattr(adjoint_module, "SHADOW_KEPT", False)
+            calls[0] = 0
+            two = _shadow_gradient(case)
         _BOUND_TWO[key] = (bound, m, two, calls[0])
     bound, m, two, two_calls = (np.copy(v) if isinstance(v, np.ndarray) else v for v in _BOUND_TWO[key])
     assert two_calls == 0
@@ -143,7 +150,8 @@ def test_the_kept_segments_give_the_second_walks_shares_within_their_order(case,
     the gradient not all zero; a sun, the sky (the environment's directions), both in a sphere (the shape's walk,
     pieces), a turned and unevenly scaled grid (the to-local frame), a point light (t_max finite), an area light (a
     point per sample), two media (the media's walk: a medium's entries per medium); K as shipped and K = 4 (rays of
-    more segments walked again: the overflow path, test below). Measured: max |diff| / bound 0 to 0.03 (printed)."""
+    more segments walked again: the overflow path, test below). Measured: max |diff| / bound 0 to 0.03 (printed; 0 to
+    0.045 in review320's run, the bound made with K as shipped for K = 4 too)."""
     if size is not None:
         monkeypatch.setattr(adjoint_module, "SHADOW_KEPT_SIZE", size)
     kept, two, bound, m = _kept_and_two_walks(case, monkeypatch)
