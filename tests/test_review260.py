@@ -263,7 +263,11 @@ def test_on_one_thread_the_box_walk_gives_the_same_bits(case, monkeypatch):
         assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("size", [None, 3])
+# slow: [*-3] (review320: each another build of the two media's replay kernel, 8-10 CPU s cold); K = 3's overflow
+# lanes are checked in the default run by test_rays_past_k_are_walked_again_and_k_covers_the_blob[two media] and
+# test_the_kept_segments_give_the_second_walks_shares_within_their_order[two media-4] (within rounding of the two
+# walks' gradient), the kept path against the twin by [A-None], [B-None] here and test_review245's twin test
+@pytest.mark.parametrize("size", [None, pytest.param(3, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("which", ["A", "B"])
 def test_two_scattering_media_match_the_float64_twin(which, size, monkeypatch):
     """review188's two media (A, B, A along x; the media's shadow walk, a kept array per medium): each medium's
