@@ -383,13 +383,21 @@ def _id(case):
     return "-".join([f"{k}={v}" for k, v in opts.items() if k != "tf_points"] or ["physical"])
 
 
+#: The grid of the comparisons by central differences: each of its entries costs two evaluations of the twin
+#: (review317: 3 x 4 x 5, 60 entries with 6 inside the border, in place of _scene's 4 x 5 x 6, 120 entries: the
+#: data's differences were 86 % of the phong case's time; the seven cases took 265 s before, 138 s after, on a
+#: 2-core machine at a load of about 20). Every kind and mode is still compared entry by entry; the planted
+#: fault of test_the_colour_to_come_is_needed (drop_rest) errs by 1.8 of max|fd| on this grid (> 0.1 asked).
+FD_SHAPE = (3, 4, 5)
+
+
 @pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
 def test_reverse_matches_central_differences_of_the_twin(rng, case):
     integrator, light, kinds = case
-    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, light=light)[0], h=1e-5)
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, light=light, shape=FD_SHAPE)[0], h=1e-5)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     for kind in kinds:
-        scene, _ = _scene(np.random.default_rng(3), integrator, light=light)
+        scene, _ = _scene(np.random.default_rng(3), integrator, light=light, shape=FD_SHAPE)
         key = KEYS.get(kind, f"integrator.{kind}")
         g = _reverse(scene, key, o, d, dL)
         fd = _fd(scene, kind, o, d, dL)
@@ -417,11 +425,11 @@ def test_the_kink_guard_rejects_a_sample_at_a_tf_control_point():
 
 def test_the_colour_to_come_is_needed(rng):
     """Dropping R_i (the radiance still to come) from dL/dtau is detected by the same comparison."""
-    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS})
+    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS}, shape=FD_SHAPE)
     o, d = _rays(rng)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     wrong = _reverse(scene, KEYS["data"], o, d, dL, drop_rest=True)
-    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS})
+    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS}, shape=FD_SHAPE)
     fd = _fd(scene, "data", o, d, dL)
     assert np.abs(wrong.reshape(fd.shape) - fd).max() / np.abs(fd).max() > 0.1
 

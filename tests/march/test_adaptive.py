@@ -321,6 +321,9 @@ def test_gradients_replay_the_rays_own_step(rng, monkeypatch):
     # its own step, 10 to 18 per voxel over these rays (measured on four seeds), where data over the TF's whole range
     # (uniform in [0, 1]) held every ray at the ceiling F_MAX = 64, the same step for all, which a replay
     # at any one fixed step would have passed (and cost 49 s of central differences at 556 steps a ray).
+    # review317: a 3 x 4 x 5 grid (60 entries, each two evaluations of the twin; 4 x 5 x 6 before): the rays
+    # still take their own steps, 5.9 to 15.9 per voxel, spread by at least 1.30x on every one of 200 seeds
+    # (the assertion below asks 1.2x); the test took 106 s before, 78 s after (2-core machine, load about 20).
     from rcq.march.adaptive import F_MAX
     from rcq.march.intervals import unit_box_interval_ref
     from rcq.march.march_ref import adaptive_step_ref
@@ -329,7 +332,7 @@ def test_gradients_replay_the_rays_own_step(rng, monkeypatch):
     o, d = _rays(rng)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     integrator = {"tf": "linear", "tf_points": PTS, "error_target": 2 * LSB, "samples_per_voxel": 0.5}
-    data = np.random.default_rng(3).uniform(0.4, 0.5, (4, 5, 6)).astype(np.float32)
+    data = np.random.default_rng(3).uniform(0.4, 0.5, (3, 4, 5)).astype(np.float32)
     for kind in ("data", "tf_points_alpha"):
         scene, _ = _scene(np.random.default_rng(3), integrator, data=data)
         grid, opts = scene.integrator().renderer.grid(scene), scene.integrator().renderer.options
