@@ -174,9 +174,25 @@ def test_a_wrong_gap_changes_the_image(rng, monkeypatch):
 
 
 # The existing skipping tests, again with every gap on.
+#
+# review317: the default run keeps a part of each product below (each case with one wrap mode; the volumes and
+# the gradients of each order), the rest are marked slow (`bash run.sh test -m slow`): the lazy walk is the
+# same code in every case (rcq.march.skip.gap_walker), and what each case adds (its march, its replay) is checked
+# without every_gap by the test it calls, in the default run. The file's own tests above (the slabs, the rotated
+# view, the wrong gap) stay whole, and so do the error_target and tight-bounds products. In the lead's run of
+# session 32 (cold kernel cache, load 8 to 12) the products below took 562 worker-seconds; 229 of them are left
+# in the default run (the 19 marked slow: 334).
+
+
+def _slow_but(params, keep, names=1):
+    """``params`` (of ``names`` argument names) as pytest params, those whose index is not in ``keep`` marked
+    slow."""
+    return [p if i in keep else pytest.param(*(p if names > 1 else (p,)), marks=pytest.mark.slow)
+            for i, p in enumerate(params)]
 
 # pre-integrated keeps only leading and trailing space, as before
-@pytest.mark.parametrize("d", test_skip.ISO_CASES)
+# post, phong, pre with goss, fixed point, preintegrated with back to front and jitter (their siblings: slow)
+@pytest.mark.parametrize("d", _slow_but(test_skip.ISO_CASES, {0, 1, 3, 4, 7}))
 def test_iso_skipping_with_every_gap(monkeypatch, d):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_skip.test_skipping_changes_no_bit(d)
@@ -189,22 +205,30 @@ def test_tight_bounds_with_every_gap(rng, monkeypatch, options):
     test_skip.test_walk_and_gap_bounds_are_tight_enough(rng, options)
 
 
-@pytest.mark.parametrize("wrap", ["repeat", "mirror"])
-@pytest.mark.parametrize("case", list(test_wrap_skip.CASES))
+# every case under one wrap mode, the two modes in turn (the other seven: slow)
+_WRAP_CASES = [(case, wrap) for case in test_wrap_skip.CASES for wrap in ("repeat", "mirror")]
+_WRAP_KEPT = {2 * i + i % 2 for i in range(len(test_wrap_skip.CASES))}  # physical-repeat, post-mirror, ...
+
+
+@pytest.mark.parametrize("case, wrap", _slow_but(_WRAP_CASES, _WRAP_KEPT, 2),
+                         ids=[f"{c}-{w}" for c, w in _WRAP_CASES])
 def test_wrap_skipping_with_every_gap(rng, monkeypatch, wrap, case):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_wrap_skip.test_skipping_changes_no_bit_under_wrap(rng, wrap, case)
 
 
-@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"order": "pre"},
-                                     {"order": "preintegrated"}, {"accumulation_bits": 12}])
+# post and preintegrated (back to front, pre and fixed point: slow)
+@pytest.mark.parametrize("options", _slow_but([{}, {"compositing": "back_to_front"}, {"order": "pre"},
+                                               {"order": "preintegrated"}, {"accumulation_bits": 12}], {0, 3}))
 def test_two_volumes_with_every_gap(monkeypatch, options):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_volumes.test_skipping_changes_no_bit_with_two_volumes(options)
 
 
-@pytest.mark.parametrize("case", test_gradients_skip.CASES, ids=[test_gradients_skip._id(c)
-                                                               for c in test_gradients_skip.CASES])
+# the TF's colours and the data (post), the opacities with early termination, pre-classified data, physical data
+# and scale (phong, goss, preintegrated and the others: slow)
+@pytest.mark.parametrize("case", _slow_but(test_gradients_skip.CASES, {0, 2, 6, 9, 10, 11}),
+                         ids=[test_gradients_skip._id(c) for c in test_gradients_skip.CASES])
 def test_gradients_with_every_gap(monkeypatch, case):
     # The replay runs the march's loop again, jumps included: the gradient with skipping on equals the
     # one without (one ray: bit for bit).
