@@ -195,7 +195,14 @@ def test_march_with_environment_matches_twin(rng):
     assert C_ref.max() > 0.05  # there is scattered light
 
 
-RES = 16
+#: review317: 8 x 8 (16 x 16 before: the envmap case 79 s, 46 s at 16 x 16 against 17 s, 8 s at 8 x 8, alternated
+#: in one process, a 2-core machine at a load of about 22). The
+#: verdicts' level (alpha, Sidak over the pixels) is the same at either size, so is their false-failure rate; the
+#: term left out is found as surely (the issue's scene: image mean p 1.1e-14 at 8 x 8, 1.3e-18 at 16 x 16; the
+#: envmap 8.8e-18, isotropic 4e-13, sphere 2.3e-14 at 8 x 8; each test's level 2.5e-4). What is given up: the
+#: image mean of a quarter of the pixels has twice the standard error, so a bias half the smallest one that
+#: 16 x 16 would find is no longer found.
+RES = 8
 BATCHES, SPP = 8, 128
 
 
