@@ -2,15 +2,28 @@
 
 import json
 
+import pytest
+
 from rcq import cli
 from tests.conftest import scene_path
 
 
+@pytest.mark.slow
 def test_precision_study_quick(tmp_path, capsys):
+    """(review317: slow. The default run checks the same results of the same run, ``run_precision`` on fog.xml
+    with ``quick``, in tests/test_study.py::test_quick_study, whose study's precision section is that run
+    (:func:`check_precision_results` on its ``precision`` folder); the command's printed lines, ``fig. 10`` and
+    ``sqrt encoding`` among them, by tests/test_review127.py's ``rcq precision fog --quick``. It took 17.3 s of
+    the lead's loaded run of session 32.)"""
     out = tmp_path / "p"
     assert cli.main(["precision", scene_path("fog.xml"), "-o", str(out), "--quick"]) == 0
     printed = capsys.readouterr().out
     assert "fig. 10" in printed and "sqrt encoding" in printed
+    check_precision_results(out)
+
+
+def check_precision_results(out):
+    """The files and numbers of ``rcq precision fog.xml --quick`` in folder ``out``."""
     for name in ("fig10_error_vs_bits.png", "fig10.csv", "fig11_fog_lsb.png", "fig12_13_buffers.png",
                  "sqrt_encoding.png", "sqrt.csv", "precision.json"):
         assert (out / name).stat().st_size > 100, name

@@ -10,6 +10,7 @@ import numpy as np
 from rcq import cli
 from rcq.analysis import plots
 from rcq.analysis.study import SECTIONS
+from tests.test_precision_study import check_precision_results
 
 
 def test_quick_study(tmp_path, capsys):
@@ -63,6 +64,9 @@ def test_quick_study(tmp_path, capsys):
     np.testing.assert_array_equal(mpimg.imread(tmp_path / "fig10_again.png"),
                                   mpimg.imread(out / "precision" / "fig10_error_vs_bits.png"))
     assert os.path.getsize(out / "index.html") > 2000
+    # The precision section is run_precision on fog.xml, quick: its files and numbers (review317: checked here,
+    # where tests/test_precision_study.py ran the same a second time)
+    check_precision_results(out / "precision")
 
     # A rerun keeps every section (same keys) and the header still says how long they took.
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0
