@@ -115,11 +115,11 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     _run([rcq, "render", "demo", "-o", "x.exr", "-D", "res=32", "--spp", "1"], tmp_path, env)
     assert (tmp_path / "x.exr").stat().st_size > 0 and (tmp_path / "x.png").stat().st_size > 0
 
-    # -o DIR: the XMLs and their data side by side, rendered as a file path
+    # -o DIR: the XMLs and their data side by side (review317: rendering one of them as a file path, one rcq
+    # process more, is left to tests/test_review12.py's in-process ``rcq scenes -o mine`` and ``rcq render
+    # demo.xml`` there: the wheel's code is what every module's import above checks)
     _run([rcq, "scenes", "-o", "mine"], tmp_path, env)
-    assert (tmp_path / "mine" / "data" / "absorb.vol").is_file()
-    _run([rcq, "render", "mine/absorb.xml", "-o", "y.exr", "-D", "res=16", "--spp", "1"], tmp_path, env)
-    assert (tmp_path / "y.exr").is_file()
+    assert (tmp_path / "mine" / "data" / "absorb.vol").is_file() and (tmp_path / "mine" / "absorb.xml").is_file()
 
     # a scan, with a bundled preset (package data of rcq.scan): image and scene file
     import nibabel  # one of the dependencies the venv sees (the installed fixture)
