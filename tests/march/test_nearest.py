@@ -172,9 +172,10 @@ def test_gradient_under_nearest_matches_central_differences_of_the_twin(rng, int
     # The lookup of voxel floor(N u) is linear in the data: reverse mode by the replay against central
     # differences of march_ref (which reads nearest too), entry by entry.
     from tests.conftest import grid_scene
-    from tests.test_gradients import _clear_rays, _fd, _reverse
+    from tests.test_gradients import FD_SHAPE, _clear_rays, _fd, _reverse
 
-    data = np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32)
+    # (review317: test_gradients' grid of its central differences, 3 x 4 x 5, 60 entries; 4 x 5 x 6 before)
+    data = np.random.default_rng(3).uniform(0, 1, FD_SHAPE).astype(np.float32)
     d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=[0.5, 0.7, 1.0], scale=2.0,
                    to_world=T().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
     d["cube"]["interior"]["sigma_t"]["filter_type"] = "nearest"
