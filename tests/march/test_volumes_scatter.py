@@ -111,8 +111,15 @@ def test_an_absorbing_volume_shadows_a_scattering_one():
     _check(sun=True, env=None, raycast_opts={}, seed0=800, volumes=volumes)
 
 
+@pytest.mark.slow
 def test_two_volumes_lit_by_a_constant_environment_agree_with_volpath():
     # the environment's shadow rays from the right sphere towards -x cross the left cube
+    # (review317: slow, 114 s of a 2-core machine at a load of about 25, its volpath at 1024 spp and raycast at
+    # 128, where the fault is faint: at 8 x 8 pixels it was no longer found, image mean p 1.5e-3. The default run
+    # keeps its parts: the walk of shadow rays through both volumes, make_shadow's MediaExit, which the
+    # environment's rays take as the sun's do, with this fault planted, in
+    # test_two_volumes_lit_by_a_directional_light_agree_with_volpath; the environment's single scattering
+    # against volpath in tests/march/test_env_scatter.py::test_environment_scattering_agrees_with_volpath.)
     _check(sun=False, env=1.0, raycast_opts={"env_samples": 2}, seed0=900, spp=1024, rc_spp=128)
 
 
@@ -224,7 +231,13 @@ def _nested(ext):
             "inner": inner}
 
 
-@pytest.mark.parametrize("ext", [True, False], ids=["exterior the outer medium", "exterior none"])
+# review317: "exterior the outer medium" is slow. Cold (CI's case) each case's first raycast render builds its
+# kernels anew, 119 s of the first render against 2.7 s of the next (a 2-core machine at a load of about 25);
+# the cases took 194 and 135 s cold there. The default run keeps "exterior none", where volpath's rule (the
+# medium is the interior of the surface crossed last) differs from the medium of the innermost shape around a
+# point, which the other case does not tell apart; the planted fault (own volume only) is found in both.
+@pytest.mark.parametrize("ext", [pytest.param(True, marks=pytest.mark.slow), False],
+                         ids=["exterior the outer medium", "exterior none"])
 def test_nested_scattering_media_follow_volpaths_rule(ext):
     # Overlapping insides: the medium is the interior of the surface crossed last (volpath's
     # target_medium), for camera and shadow rays alike. Lit along +x, the inner sphere shadows the
