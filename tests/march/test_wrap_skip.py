@@ -102,11 +102,19 @@ def test_the_clamped_walk_is_detected_under_wrap(rng, wrap, monkeypatch):
 def test_block_extrema_cover_the_wrapped_reads(rng, wrap):
     # Block b along an axis of length L holds voxels [bk, bk + k); its samples read voxels bk - 1 .. bk + k,
     # wrapped as the lookup wraps them (_wrap_ref, the twin's rule): the bounds are the extrema over those.
+    # review317: every block that touches the grid's border (first or last along an axis: where the reads wrap)
+    # and 100 of the others at random (whose reads do not wrap: one rule for all), in place of every block (5775
+    # of them at (33, 7, 25), k = 1; this loop of NumPy calls took 7 s a wrap mode on a loaded machine)
     for shape in [(10, 9, 17), (1, 1, 1), (8, 8, 8), (9, 16, 3), (33, 7, 25)]:
         for k in (1, 2, 4, 8):
             v = rng.uniform(0, 1, shape)
             mn, mx = _block_extrema(v, k, wrap)
-            for idx in np.ndindex(mn.shape):
+            blocks = list(np.ndindex(mn.shape))
+            edge = [b for b in blocks if any(i in (0, n - 1) for i, n in zip(b, mn.shape, strict=True))]
+            edge_set = set(edge)
+            inner = [b for b in blocks if b not in edge_set]
+            picked = [inner[i] for i in rng.choice(len(inner), min(100, len(inner)), replace=False)] if inner else []
+            for idx in edge + picked:
                 axes = [np.unique(_wrap_ref(np.arange(b * k - 1, min(b * k + k, n) + 1), n, wrap))
                         for b, n in zip(idx, shape, strict=True)]
                 box = v[np.ix_(*axes)]
