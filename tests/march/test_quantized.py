@@ -164,9 +164,25 @@ def _check_against_twin(C, T, colors, alphas, bits, rounding, compositing):
         assert np.array_equal(1.0 - T, Ai)
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
-@pytest.mark.parametrize("bits", [8, 12, 16, 24])
+def _pairwise(bits_list):
+    """(bits, rounding, compositing) over every combination, as pytest params: in the default run the rows that
+    cover every pair of two factors' values (each buffer size with both roundings and both orders, each
+    rounding with both orders; review317), the others marked slow (``-m slow``). Each row builds kernels of its
+    own (the three are branches taken at trace time): 16 + 12 rows took 120 s of a 2-core machine at a load
+    of 25; 8 + 6 of them are in the default run."""
+    kept = {("nearest", "front_to_back"), ("truncate", "back_to_front")}
+    out = []
+    for i, bits in enumerate(bits_list):
+        for rounding in ("nearest", "truncate"):
+            for compositing in ("front_to_back", "back_to_front"):
+                # even rows of bits: the pairs (nearest, front to back) and (truncate, back to front); odd: the others
+                pick = ((rounding, compositing) in kept) == (i % 2 == 0)
+                out.append(pytest.param(bits, rounding, compositing, id=f"{bits}-{rounding}-{compositing}",
+                                        marks=() if pick else pytest.mark.slow))
+    return out
+
+
+@pytest.mark.parametrize("bits, rounding, compositing", _pairwise([8, 12, 16, 24]))
 def test_march_fixed_point_equals_integer_twin_at_f_1(rng, bits, rounding, compositing):
     K = 64
     rgba = _hard_rgba(rng, bits, K)
@@ -187,9 +203,7 @@ def _corrected_exact(alpha: float, r: float) -> Decimal:
         return 1 - ((1 - Decimal(alpha)).ln() * Decimal(r)).exp()
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
-@pytest.mark.parametrize("bits", [8, 16, 24])
+@pytest.mark.parametrize("bits, rounding, compositing", _pairwise([8, 16, 24]))
 def test_march_fixed_point_at_f_2_codes_the_corrected_opacity(rng, bits, rounding, compositing):
     # f = 2: 16 segments of h/2 per column; the grid is constant along z, so
     # each sample of column (y, x) has opacity alpha' = 1 - (1 - alpha)^(1/2)
