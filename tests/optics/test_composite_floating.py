@@ -21,6 +21,21 @@ def _composite_constant(n_samples, alpha, color, lanes=4):
     return acc
 
 
+@dr.syntax
+def _composite_gathered(A, C0, C1, C2, rays, n):
+    """Ray r's samples k = 0 .. n - 1 read at r n + k, composited front to back in one recorded loop."""
+    acc = FrontToBack.zeros(rays, True)
+    ray = dr.arange(mi.UInt32, rays)
+    k = mi.UInt32(0)
+    while k < n:
+        idx = ray * n + k
+        a = dr.gather(mi.Float, A, idx)
+        c = mi.Color3f(dr.gather(mi.Float, C0, idx), dr.gather(mi.Float, C1, idx), dr.gather(mi.Float, C2, idx))
+        acc = ftb_step(acc, neg_log1m(a), c)
+        k += 1
+    return acc
+
+
 def test_fog_transmittance_and_colour_survive():
     # 1e6 samples of opacity 1e-9: T = (1 - 1e-9)^1e6 = exp(1e6 * log1p(-1e-9))
     # = 0.99900049983..., and with constant colour c the composited colour is
@@ -47,15 +62,9 @@ def test_random_sequences_match_twin(rng):
     alphas32 = alphas.astype(np.float32)
     A = mi.Float(alphas32.ravel())
     Cs = [mi.Float(colors[..., j].astype(np.float32).ravel()) for j in range(3)]
-    acc = FrontToBack.zeros(rays, True)
-    ray = dr.arange(mi.UInt32, rays)
-    for k in range(n):  # unrolled: the twin is what matters here, not the loop
-        idx = ray * n + k
-        a = dr.gather(mi.Float, A, idx)
-        c = mi.Color3f(*(dr.gather(mi.Float, Cj, idx) for Cj in Cs))
-        acc = ftb_step(acc, neg_log1m(a), c)
-        if k % 50 == 49:
-            dr.eval(acc)
+    # review317: one recorded loop (the same ftb_step a sample, in float32). The loop unrolled in Python, four
+    # kernels of 50 samples each, took 164 s of a 2-core machine at a load of about 20 to trace and build.
+    acc = _composite_gathered(A, *Cs, rays, n)
     T = np.array(acc.transmittance(), dtype=np.float64)
     C = np.array(acc.C, dtype=np.float64).T + T[:, None] * bg
     C_ref, A_ref = composite_ref(colors, alphas32.astype(np.float64), bg)
