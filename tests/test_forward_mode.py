@@ -23,16 +23,32 @@ PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.
 SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"type": "rgb", "value": [1.5, 1.4, 1.2]}}
 DATA = "cube.interior_medium.sigma_t.data"
 
+# review317: the cases marked slow (`-m slow`) are three whose forward mode through mi.render (in the data)
+# test_gradients' test_reverse_through_mi_render_agrees_with_forward_mode checks against the replay in the default
+# run (physical, jitter with termination, pre with goss), and single scattering (below); the symbolic loop against
+# the evaluated one (the same loop recording for every case) stays in the default run on the other five: the lazy
+# walk's loop inside the loop, the TF's points (linear TF) and the Phong coefficient among them.
+# Each case took about 45 s of a 2-core machine at a load of about 25 (the evaluated loop launches its kernels
+# step by step).
+_SLOW = pytest.mark.slow
 CASES = [
     # (integrator options, albedo, sun, keys)
-    ({}, 0.0, False, (DATA,)),
-    ({"jitter": True, "termination": 0.2}, 0.0, False, (DATA,)),
-    ({}, 0.6, True, (DATA,)),  # single scattering: the shadow march is a loop inside the loop
+    pytest.param(({}, 0.0, False, (DATA,)), marks=_SLOW),
+    pytest.param(({"jitter": True, "termination": 0.2}, 0.0, False, (DATA,)), marks=_SLOW),
+    # single scattering: the shadow march is a loop inside the loop (slow: the evaluated loop launches the shadow
+    # march's kernels step by step inside each step, 815 s cold at a load of about 25; the default run keeps a
+    # loop inside the loop in the every_gap case below (the lazy walk's, symbolic in either mode), and forward mode
+    # through the shadow march against the replay in
+    # tests/march/test_env_scatter.py::test_environment_scattering_gradient_reverse_agrees_with_forward; this
+    # scene's forward mode, symbolic, is rendered by test_single_scattering_runs_forward_mode_as_the_symbolic_loop
+    # below (its kernels counted); what only
+    # this case checks, an evaluated shadow march inside an evaluated march, runs under -m slow)
+    pytest.param(({}, 0.6, True, (DATA,)), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS}, 0.0, False,
      (DATA, "integrator.tf_points_color", "integrator.tf_points_alpha")),
     ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
-    ({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
-     (DATA, "integrator.tf_points_alpha")),
+    pytest.param(({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
+                  (DATA, "integrator.tf_points_alpha")), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)),
     ({"tf": "linear", "tf_points": PTS, "skip_gaps": 3}, 0.0, False, (DATA,)),
     # the lazy walk: a loop inside the loop, over block flags only (symbolic, unlike the shadow march)
@@ -41,7 +57,7 @@ CASES = [
 
 
 def _id(case):
-    opts, albedo, sun, _ = case
+    opts, albedo, sun, _ = case.values[0] if hasattr(case, "values") else case
     return "-".join([f"{k}={v}" for k, v in opts.items() if k != "tf_points"] + (["albedo"] if albedo else [])
                     + (["sun"] if sun else [])) or "physical"
 
