@@ -31,7 +31,7 @@ import pytest
 from rcq.march.march_ref import march_ref, preintegral_ref
 from rcq.optics.composite.twins import composite_int_ref
 from rcq.optics.transfer import LinearTF
-from tests.conftest import grid_scene
+from tests.conftest import camera_direction, grid_scene
 
 O = np.array([[0.1, -0.2, 5.0]])
 D = np.array([[0.0, 0.0, -1.0]])
@@ -61,8 +61,10 @@ def _image(scene, spp=1, seed=0):
 
 
 def _twin(scene, env=None):
+    """The twin on the ray ``O`` along the camera's own direction (review316: ``D``, or an ulp from it on a CPU
+    whose ``dr.rsqrt`` rounds it so, :func:`tests.conftest.camera_direction`)."""
     R = scene.integrator().renderer
-    C, T = march_ref(R.grid(scene), R.options, O, D)
+    C, T = march_ref(R.grid(scene), R.options, O, camera_direction(scene))
     C = np.zeros(3) if C is None else C[0]
     return C + (0.0 if env is None else T[0] * np.asarray(env)), T[0]
 
@@ -272,7 +274,7 @@ def _grad(scene, key):
 
 def _twin_loss(scene, grid=None, opts=None, env=None):
     R = scene.integrator().renderer
-    C, T = march_ref(grid or R.grid(scene), opts or R.options, O, D)
+    C, T = march_ref(grid or R.grid(scene), opts or R.options, O, camera_direction(scene))
     L = (0.0 if C is None else C[0]) + (0.0 if env is None else T[0] * env)
     return 16.0 * float(np.dot(W, L))
 

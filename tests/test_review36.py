@@ -16,6 +16,7 @@ import pytest
 
 from rcq.march.march_ref import march_ref
 from rcq.volume.grid import find_grid
+from tests.conftest import camera_direction
 
 BG = np.array([0.9, 0.7, 0.5])
 C0 = np.array([1.0, 0.5, 0.25])
@@ -61,9 +62,10 @@ def _render(d, spp=1, seed=0):
 
 
 def _twin(scene, env=True, lights=()):
-    """The float64 twin's radiance on the ray through (0.1, 0.05), with the scene's resolved options."""
+    """The float64 twin's radiance on the ray through (0.1, 0.05) along the camera's own direction
+    (:func:`camera_direction`: (0, 0, -1), or an ulp from it), with the scene's resolved options."""
     C, T = march_ref(find_grid(scene), scene.integrator().options, np.array([[0.1, 0.05, 5.0]]),
-                     np.array([[0.0, 0.0, -1.0]]), lights=lights, view=(0.0, 0.0, 1.0))
+                     camera_direction(scene), lights=lights, view=(0.0, 0.0, 1.0))
     C = np.zeros(3) if C is None else C[0]
     return C + T[0] * (BG if env else 0.0), T[0]
 
@@ -301,7 +303,11 @@ def test_steep_tf_and_tiny_grids_match_the_twin(case, order, f):
     that the kernel's float32 gives (alpha 0: the image is the background) while the twin's float64 mean
     of float32(0.2) and float32(0.8) is 0.5 + 7.5e-9, where the TF's slope of 9e6 gives alpha 0.067
     (0.35 apart). There the kernel is checked against the twins of the step moved by one float32 ulp
-    (6e-8) either way: it lies between them. Stated 2e-6.
+    (6e-8) either way: it lies between them, and they lie more than 0.1 apart (the ill-conditioned case it is;
+    review316: the twins on the camera's own ray, whose samples on an Intel AVX2 core, where the head-on ray is
+    an ulp short of unit length, lie up to 2.5e-7 in value past the half-way point: there the kernel's image
+    was opaque and 0.23 above the twins' range on the exact ray, and the kernel's and the twin's 0.35 apart
+    on the exact ray is not a fact of that CPU). Stated 2e-6.
     """
     if case == "2x2x2 physical" and order == "pre":
         pytest.skip("pre classifies with a TF")
@@ -331,7 +337,7 @@ def test_steep_tf_and_tiny_grids_match_the_twin(case, order, f):
             ends.append(_twin(scene)[0])
         lo, hi = np.minimum(*ends), np.maximum(*ends)
         assert np.all((img[..., :3] >= lo - 2e-6) & (img[..., :3] <= hi + 2e-6))
-        assert np.abs(img[..., :3] - twin).max() > 0.1  # the ill-conditioned case it is
+        assert np.max(hi - lo) > 0.1  # the ill-conditioned case it is: an ulp of the TF moves the twin by that
         return
     assert np.abs(img[..., :3] - twin).max() < 2e-6
 

@@ -116,7 +116,13 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     def sample_alpha(alpha, j, length, tau=None):
         if alpha is None:  # physical mode: only tau
             return None
+        # (review316) a last segment within the count's slack of a whole step is one: its length differs from
+        # dt by the float32 rounding of the chord (a CPU's normalised direction runs every t up to 3.6 ulps
+        # long or short, rcq.march.segments.COUNT_SLACK), and coding it from that length gave a head-on slab
+        # of 32 whole steps another fixed-point image on an Intel AVX2 core than on AVX-512 (review300)
         whole = j + 1.0 < n
+        if segments.COUNT_SLACK:
+            whole |= dr.abs(F64(length) - F64(dt)) <= F64(dt) * (segments.COUNT_SLACK * n)
         if jittered:
             whole &= (j > 0.0) | (offset == 0.0)
         r = dr.select(whole, r_whole, F64(length) * inv_length)

@@ -164,12 +164,25 @@ def _scaled(g):
     return g * dr.select(k > 0.0, dr.rcp(dr.select(k > 0.0, k, 1.0)), 0.0), k
 
 
+#: (review316) :math:`|L + V|^2` at or below which L = -V (:func:`_half_vector`): :math:`(2^{-20})^2`. L and V are
+#: float32 unit vectors, each normalised by the CPU's ``dr.rsqrt`` (Dr.Jit's FastMath estimate and Newton step:
+#: up to 3.6 ulps off a unit length measured on AMD Zen 3), so a light exactly behind the sample leaves
+#: :math:`|L + V| = ||L| - |V||` up to about 8 ulps, 2^-21: (0, 0, -1) and a camera direction an ulp long,
+#: (0, 0, 1 + 2^-23), gave the half vector V itself and the whole highlight (0.28 off the ambient colour,
+#: test_review36's backlight under Intel's AVX2 rounding, review300) where the exact ray gives none. 2^-20
+#: is twice that; a light within 1e-6 rad of straight behind takes no highlight (the half vector's limit
+#: there depends on the side it is approached from). 0: the exact test of before.
+BACKLIGHT_H2 = 2.0**-40
+
+
 def _half_vector(L, V):
     """Dr.Jit: ``(L + V) / |L + V|``, and 0 where L = -V (a light straight behind the sample, shining into
-    the camera: no half vector, so no highlight), where ``dr.normalize`` gives 0 * inf = NaN."""
+    the camera: no half vector, so no highlight; to float32's rounding of unit vectors, :data:`BACKLIGHT_H2`),
+    where ``dr.normalize`` gives 0 * inf = NaN."""
     H = L + V
     h2 = dr.squared_norm(H)
-    return H * dr.rsqrt(dr.select(h2 > 0.0, h2, 1.0))
+    lit = h2 > BACKLIGHT_H2
+    return dr.select(lit, H * dr.rsqrt(dr.select(lit, h2, 1.0)), 0.0)
 
 
 def gradient_norm(g):
@@ -228,6 +241,7 @@ def blinn_phong_ref(c, g, V, x, lights, phong: Phong):
         diffuse += np.maximum(np.sum(n * L, axis=-1, keepdims=True), 0.0) * E
         H = L + V
         norm_h = np.linalg.norm(H, axis=-1, keepdims=True)
-        H = np.where(norm_h > 0, H / np.where(norm_h > 0, norm_h, 1.0), 0.0)  # L = -V: no highlight
+        lit = norm_h**2 > BACKLIGHT_H2  # L = -V (to float32's rounding of unit vectors): no highlight
+        H = np.where(lit, H / np.where(lit, norm_h, 1.0), 0.0)
         spec += np.maximum(np.sum(n * H, axis=-1, keepdims=True), 0.0) ** phong.shininess * E
     return c * (phong.ambient + phong.diffuse * diffuse) + phong.specular * spec
