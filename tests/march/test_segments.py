@@ -91,12 +91,17 @@ def test_a_step_per_ray():
             assert (s[r], e[r]) == expected[r][j] == (s_np[r], e_np[r])  # exact in binary
 
 
-def test_a_last_segment_never_has_a_negative_length():
+def test_a_last_segment_never_has_a_negative_length(monkeypatch):
     """float32 intervals whose length is a whole number of steps (k dt rounded, then added to t0): for some the
     division in ``count`` rounds (t1 - t0)/dt up past k, so n = k + 1 and the last segment's start t0 + k dt
     (one rounding, fma) lies up to an ulp past t1. Its length was then negative (review36: 42 of these 2 M,
     down to -2.4e-7), and a negative length gives a negative corrected opacity. The start is now clamped to the
-    end: such a segment has length 0, every other length is unchanged."""
+    end: such a segment has length 0, every other length is unchanged.
+
+    review316: the count's slack (``COUNT_SLACK`` 2^-20) takes such a ratio, within a few ulps above k, as k: on
+    these intervals none arises (checked first), so the clamp is checked on the count without it (0: the count
+    before review316), where the 42 do. The clamp stays: with jitter's offset (a second rounding) and t0 far
+    larger than t1 - t0 the slack does not rule the case out (none seen in 2 M jittered intervals either)."""
     rng = np.random.default_rng(1)
     n_rays = 2_000_000
     t0 = rng.uniform(0, 10, n_rays).astype(np.float32)
@@ -104,6 +109,9 @@ def test_a_last_segment_never_has_a_negative_length():
     dt = np.float32(0.25 / 64 * rng.choice([1, 0.7, 3.1]))
     t1 = (t0 + (rng.integers(1, 400, n_rays) * dt).astype(np.float32)).astype(np.float32)
     T0, T1, DT = mi.Float(t0), mi.Float(t1), mi.Float(dt)
+    n = segments.count(T0, T1, DT)
+    assert (np.array(dr.fma(n - 1.0, DT, T0)) > t1).sum() == 0  # the slack counts k: no start past t1
+    monkeypatch.setattr(segments, "COUNT_SLACK", 0.0)
     n = segments.count(T0, T1, DT)
     s, e = segments.bounds(n - 1.0, T0, T1, DT, n)
     unclamped = np.array(dr.fma(n - 1.0, DT, T0))
