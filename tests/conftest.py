@@ -333,9 +333,10 @@ def camera_direction(scene):
     """The scene's camera rays' direction as this CPU's float32 makes it (review316), (1, 3) float64.
 
     Mitsuba normalises it with Dr.Jit's FastMath ``dr.rsqrt`` (the CPU's estimate and a Newton step): the
-    head-on ray is (0, 0, -1) on AVX-512 and on AMD Zen 3, (0, 0, -0.99999994) on an Intel AVX2 core
-    (review300), and the kernel marches that ray: every t along it an ulp long. The twin takes the same ray,
-    so that what it checks is the march, not the CPU's rounding of the camera."""
+    head-on ray is (0, 0, -1) on AVX-512 and on AMD Zen 3, (0, 0, -0.99999994) under Intel's AVX2 ``rsqrtps``
+    (review300: the haswell target on an Intel core), and the kernel marches that ray: every t along it an ulp
+    long. The twin takes the same ray, so that what it checks is the march, not the CPU's rounding of the
+    camera."""
     ray, _ = scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5, 0.5))
     return np.array(ray.d, dtype=np.float64).reshape(1, 3)
 

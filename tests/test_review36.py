@@ -61,11 +61,11 @@ def _render(d, spp=1, seed=0):
     return scene, np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)
 
 
-def _twin(scene, env=True, lights=()):
-    """The float64 twin's radiance on the ray through (0.1, 0.05) along the camera's own direction
-    (:func:`camera_direction`: (0, 0, -1), or an ulp from it), with the scene's resolved options."""
+def _twin(scene, env=True, lights=(), d=((0.0, 0.0, -1.0),)):
+    """The float64 twin's radiance on the ray through (0.1, 0.05) along ``d`` (the ideal (0, 0, -1); review316:
+    or the camera's own, :func:`tests.conftest.camera_direction`), with the scene's resolved options."""
     C, T = march_ref(find_grid(scene), scene.integrator().options, np.array([[0.1, 0.05, 5.0]]),
-                     camera_direction(scene), lights=lights, view=(0.0, 0.0, 1.0))
+                     np.array(d, np.float64), lights=lights, view=(0.0, 0.0, 1.0))
     C = np.zeros(3) if C is None else C[0]
     return C + T[0] * (BG if env else 0.0), T[0]
 
@@ -304,10 +304,11 @@ def test_steep_tf_and_tiny_grids_match_the_twin(case, order, f):
     of float32(0.2) and float32(0.8) is 0.5 + 7.5e-9, where the TF's slope of 9e6 gives alpha 0.067
     (0.35 apart). There the kernel is checked against the twins of the step moved by one float32 ulp
     (6e-8) either way: it lies between them, and they lie more than 0.1 apart (the ill-conditioned case it is;
-    review316: the twins on the camera's own ray, whose samples on an Intel AVX2 core, where the head-on ray is
-    an ulp short of unit length, lie up to 2.5e-7 in value past the half-way point: there the kernel's image
-    was opaque and 0.23 above the twins' range on the exact ray, and the kernel's and the twin's 0.35 apart
-    on the exact ray is not a fact of that CPU). Stated 2e-6.
+    review316: the twins on the camera's own ray (:func:`tests.conftest.camera_direction`), whose samples under
+    Intel's AVX2 rsqrt, where the head-on ray is an ulp short of unit length, lie up to 2.5e-7 in value past the
+    half-way point, and there with the step moved by 4e-7, the kernel's float32 rounding of such points: on the
+    exact ray's twins the kernel's image was 0.23 above their range there, and the kernel's and the twin's 0.35
+    apart on the exact ray is not a fact of that CPU). Stated 2e-6.
     """
     if case == "2x2x2 physical" and order == "pre":
         pytest.skip("pre classifies with a TF")
@@ -324,17 +325,23 @@ def test_steep_tf_and_tiny_grids_match_the_twin(case, order, f):
     assert np.all(np.isfinite(img))
     twin, _ = _twin(scene)
     if case == "step between neighbours" and order == "post" and f == 0.5:
+        cam = camera_direction(scene)  # (review316) the twins on the kernel's ray: its samples' values are the case
         from rcq.optics.transfer import LinearTF
 
         integ = scene.integrator()
         pts = np.array(integ.options.tf.points)
         ends = []
-        for shift in (-6e-8, 6e-8):
+        # (review316) one ulp of the step either way on the exact ray, whose samples sit on binary fractions (the
+        # kernel's float32 points exact); on a ray an ulp off unit length the kernel rounds each point a + b t to
+        # float32 (half an ulp of z < 1, 3e-8, for the product and for the sum: 6e-8 of the unit cube, 4.8e-7 of
+        # a voxel, 2.9e-7 of a value that changes by 0.6 a voxel): the step moved by 4e-7 either way
+        step = 6e-8 if np.array_equal(cam, [[0.0, 0.0, -1.0]]) else 4e-7
+        for shift in (-step, step):
             moved = pts.copy()
             moved[1:3, 0] += shift
             integ.set_options(tf_points="; ".join(" ".join(map(repr, row)) for row in moved.tolist()))
             assert isinstance(integ.options.tf, LinearTF)
-            ends.append(_twin(scene)[0])
+            ends.append(_twin(scene, d=cam)[0])
         lo, hi = np.minimum(*ends), np.maximum(*ends)
         assert np.all((img[..., :3] >= lo - 2e-6) & (img[..., :3] <= hi + 2e-6))
         assert np.max(hi - lo) > 0.1  # the ill-conditioned case it is: an ulp of the TF moves the twin by that

@@ -119,7 +119,7 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
         # (review316) a last segment within the count's slack of a whole step is one: its length differs from
         # dt by the float32 rounding of the chord (a CPU's normalised direction runs every t up to 3.6 ulps
         # long or short, rcq.march.segments.COUNT_SLACK), and coding it from that length gave a head-on slab
-        # of 32 whole steps another fixed-point image on an Intel AVX2 core than on AVX-512 (review300)
+        # of 32 whole steps another fixed-point image under Intel's AVX2 rsqrt than on AVX-512 (review300)
         whole = j + 1.0 < n
         if segments.COUNT_SLACK:
             whole |= dr.abs(F64(length) - F64(dt)) <= F64(dt) * (segments.COUNT_SLACK * n)

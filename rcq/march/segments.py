@@ -43,8 +43,8 @@ NUMPY = SimpleNamespace(maximum=np.maximum, minimum=np.minimum, select=np.where,
 #: :math:`\Delta t` (it ends at :math:`t_1` whatever n is: the segments tile the interval either way). The kernel's
 #: r is that of the ray it is given, whose direction is the CPU's float32 normalisation: Dr.Jit's FastMath
 #: ``dr.rsqrt`` (an estimate and a Newton step) leaves :math:`|d|` up to 3.6 ulps (2^-24) from 1 here (AMD
-#: Zen 3, 200000 random vectors), a head-on d = (0, 0, -1) comes out as (0, 0, -0.99999994) on an Intel AVX2
-#: core and as (0, 0, -1) on AVX-512 and on Zen 3, and every t runs as much long. With :math:`t_1 - t_0`
+#: Zen 3, 200000 random vectors), a head-on d = (0, 0, -1) comes out as (0, 0, -0.99999994) under Intel's AVX2
+#: rsqrt (review300) and as (0, 0, -1) on AVX-512 and on Zen 3, and every t runs as much long. With :math:`t_1 - t_0`
 #: rounded to float32 (1 ulp), :math:`\Delta t = h/f` (1 ulp) and the division (1 ulp), r lies within about
 #: 7 ulps, :math:`7 \cdot 2^{-24} r`, of the ideal ray's; 2^-20 is 16 ulps: twice that. A chord of whole steps
 #: (N whole voxels head-on at f = 0.5, N even: r = N/2) then counts N/2 on any CPU, where before an ulp long
