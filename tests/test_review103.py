@@ -31,7 +31,7 @@ import pytest
 from rcq.march.march_ref import march_ref, preintegral_ref
 from rcq.optics.composite.twins import composite_int_ref
 from rcq.optics.transfer import LinearTF
-from tests.conftest import grid_scene
+from tests.conftest import camera_direction, grid_scene
 
 O = np.array([[0.1, -0.2, 5.0]])
 D = np.array([[0.0, 0.0, -1.0]])
@@ -93,13 +93,18 @@ def test_a_preintegrated_fog_renders_as_its_twin(compositing):
     values) with ``order="preintegrated"``, f = 4, no environment, through a ramp of 8 voxels: the image is the
     fog's emission, about 5e-12. Before, the image and the twin differed by 6.9e-5 to 8.9e-5 relatively (the
     twin's error: the post-classified render of the same fog agreed with the twin to 2.6e-8); now within
-    2e-7 per channel (measured 2.6e-8 to 7.6e-8)."""
+    2e-7 per channel (measured 2.6e-8 to 7.6e-8). review316: the twin's emission over the camera ray's length
+    |d|: a fog's emission is its optical depth, which the march takes along t, and a camera ray an ulp short of
+    unit length (Intel's AVX2 rsqrt, review300) runs t 2^-24 long: against the twin on (0, 0, -1) the kernel read
+    1.1e-7 to 1.6e-7 off there, over the bound in blue (the float64 twin on that ray itself read 1e-5 off the
+    kernel in the 1e-12 fog below, not looked into: its last segment is then 1 + 1.9e-6 steps long)."""
     data = np.tile(np.linspace(0, 1, 8)[:, None, None], (1, 2, 2)).astype(np.float32)
     pts = _points([[0, 1, 0.5, 0.25, 1e-12], [1, 0.2, 0.5, 1, 1e-12]])
     scene = _scene(data, {"tf": "linear", "tf_points": pts, "order": "preintegrated", "samples_per_voxel": 4.0,
                           "termination": 0.0, "compositing": compositing})
     img = _image(scene)[:, :3]
     ref, _ = _twin(scene)
+    ref = ref / np.linalg.norm(camera_direction(scene))  # (1 on AVX-512 and Zen 3: the check as before)
     assert np.ptp(img, axis=0).max() == 0.0
     assert 3.9e-12 < ref.min() and ref.max() < 6e-12
     assert np.abs(img - ref).max() <= 2e-7 * ref.min()
