@@ -167,6 +167,59 @@ if os.environ.get("RCQ_TEST_LLVM_TARGET"):
     llvm_target(os.environ["RCQ_TEST_LLVM_TARGET"])
 
 
+#: review315: ``RCQ_TEST_THREADS=N`` runs the test process's kernels on N Dr.Jit threads (``dr.set_thread_count``,
+#: before any test's kernel; the ``one_thread`` fixture still takes 1), and ``RCQ_TEST_BLOCK_SIZE=B`` (a power of
+#: two, at least the vector width) sets Dr.Jit's LLVM block size (``jit_llvm_set_block_size``, libdrjit-core.so's
+#: C++ symbol, not bound in Python; 16384 by default), to make a parallel sum's order vary on purpose: Dr.Jit
+#: 1.5's LLVM launch cuts a kernel of up to 2 x B x N lanes into N blocks (one SIMD packet a block below N
+#: packets), a larger one into blocks of B; a scatter-add (a film's ``ImageBlock.put`` in Expand mode: a copy
+#: per thread, summed after; a gradient's atomics) then sums each entry's terms in the order the threads took the
+#: blocks, which varies run to run (session 31's CI: test_review258 and test_review302 failed on it, both passing
+#: here). CI runs 2 threads (2 cores); 1 is one order every run, 3 and 16 others again. Subprocesses a test
+#: starts keep their own count. Unset: this machine's core count (the run before review315). One command:
+#: ``for t in 1 3 16; do RCQ_TEST_THREADS=$t pytest -n 0 tests/test_x.py; done``.
+def llvm_block_size(size: int | None = None) -> int | None:
+    """Dr.Jit's LLVM block size, set to ``size`` first where given; None where the symbols are not found."""
+    import ctypes
+
+    try:
+        core = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+        get, put = core._Z19jit_llvm_block_sizev, core._Z23jit_llvm_set_block_sizej
+    except (OSError, AttributeError):
+        return None
+    get.restype = ctypes.c_uint32
+    if size is not None:
+        width = (llvm_target() or (0, 0, 16))[2]
+        if size < width or size & (size - 1):
+            raise ValueError(f"RCQ_TEST_BLOCK_SIZE: a power of two of at least {width} (the vector width), "
+                             f"not {size}")  # (Dr.Jit's own refusal is a C++ exception through ctypes: an abort)
+        put.argtypes = [ctypes.c_uint32]
+        put(size)
+    return int(get())
+
+
+def _positive(name: str) -> int | None:
+    text = os.environ.get(name)
+    if not text:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"{name}: a positive integer, not {text!r}")
+    return value
+
+
+TEST_THREADS = _positive("RCQ_TEST_THREADS")
+TEST_BLOCK_SIZE = _positive("RCQ_TEST_BLOCK_SIZE")
+if TEST_THREADS:
+    dr.set_thread_count(TEST_THREADS)
+if TEST_BLOCK_SIZE:
+    dr.eval(dr.llvm.Float(1.0) + 1.0)  # (the LLVM backend initialised, as for a target)
+    llvm_block_size(TEST_BLOCK_SIZE)
+
+
 def pytest_report_header(config):
     import importlib.metadata
     import json
@@ -176,7 +229,7 @@ def pytest_report_header(config):
     return (f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how}); Dr.Jit's LLVM pipeline "
             f"{llvm_pipeline() or 'not found (Dr.Jit own level)'}, kernel cache {os.environ.get('DRJIT_CACHE_DIR')}, "
             f"LLVM target {(llvm_target() or ('not found',))[0]} x{(llvm_target() or (0, 0, '?'))[2]}, "
-            f"{dr.thread_count()} threads")
+            f"{dr.thread_count()} threads, block size {llvm_block_size() or 'not found'}")
 
 
 #: Tests that take 15 s or more on an idle 2-core machine (``--durations``): started first, so that neither
