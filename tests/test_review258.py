@@ -108,12 +108,38 @@ def _render(scene, direct: bool, monkeypatch, seed=0, spp=0):
     return img.view(np.uint32), len(calls)
 
 
-def _same_both_ways(scene, monkeypatch, direct_expected: bool, seed=0, spp=0):
+#: The float32 unit roundoff, 2^-24.
+U = 2.0 ** -24
+
+
+def summed_in_another_order(terms: int) -> float:
+    """review315: the relative difference two renders of one scene may show at a pixel that sums ``terms`` samples
+    (``ImageBlock.put``'s scatter-add: on LLVM, Dr.Jit's Expand mode, a copy of the block per thread summed after,
+    the order in which the threads took the kernel's blocks, which varies run to run: session 31's CI, 40 of
+    1440 elements 1 or 2 ulps apart, a gaussian filter). Each of a pixel's channels and its weight is a sum of
+    ``terms`` nonnegative float32 terms (radiance of a sky and a TF's colours, times transmittance; the gaussian's
+    and the tent's weights are clamped at 0), the terms bit for bit the same in both renders (the same samples);
+    a sum of n such terms in any order is within (n-1)u of the exact one (u = 2^-24, to first order), so two
+    orders are within 2(n-1)u of each other; the film's develop divides a channel by the weight, each of the two
+    2(n-1)u apart, the division rounding by u in each: 4(n-1)u + 2u. One term (a box filter, one sample a pixel):
+    0, the bits (``0 + v`` is v, whatever the order of the zeros of the other threads' copies)."""
+    return (4 * (terms - 1) + 2) * U if terms > 1 else 0.0
+
+
+def _same_both_ways(scene, monkeypatch, direct_expected: bool, seed=0, spp=0, terms=1):
+    """Mitsuba's render (FILM_DIRECT off) and the render with it on: the direct path ran as expected, and the two
+    images are the same, bit for bit where each pixel sums one sample (``terms``), else within
+    :func:`summed_in_another_order` of each pixel's magnitude."""
     before, n0 = _render(scene, False, monkeypatch, seed, spp)
     after, n1 = _render(scene, True, monkeypatch, seed, spp)
     assert n0 == 0 and n1 == int(direct_expected)
     assert before.shape == after.shape
-    np.testing.assert_array_equal(after, before)  # (the bits: +0 and -0 differ here)
+    if terms == 1:
+        np.testing.assert_array_equal(after, before)  # (the bits: +0 and -0 differ here)
+    else:
+        a, b = after.view(np.float32), before.view(np.float32)
+        assert np.all(a >= 0) and np.all(b >= 0)  # (the premise of the bound: nonnegative terms)
+        np.testing.assert_allclose(a, b, rtol=summed_in_another_order(terms), atol=0)
     return before
 
 
@@ -152,13 +178,22 @@ def test_user_scene_box_and_crop_window(rng, monkeypatch):
 def test_other_filters_and_several_samples_stay_mitsubas(rng, monkeypatch):
     """A gaussian filter (Mitsuba's default: a sample reaches its neighbours), a tent, and spp 4 or 3 (several samples
     a pixel, summed in the block) are rendered by Mitsuba's render as before (the direct path does not run), the
-    same image; ``mi.render(spp=1)`` on a scene whose sampler takes 4 does run it."""
-    for rfilter in ("gaussian", "tent"):
+    same image; ``mi.render(spp=1)`` on a scene whose sampler takes 4 does run it.
+
+    review315: a pixel of these sums several samples, in an order the threads race for, so the two images are
+    compared within :func:`summed_in_another_order` of the terms a pixel sums, not bit for bit (session 31's CI:
+    1 or 2 ulps at 40 of 1440 elements; ``RCQ_TEST_THREADS=16``: failed the bit comparison in 2 of 3 runs here).
+    A sample at x reaches the pixels whose centre lies within the filter's radius r of it, a pixel the samples of
+    the pixels that cross (c - r, c + r): a gaussian (r = 2) 5 x 5 of them, a tent (r = 1) 3 x 3, a box spp. A
+    bound of 98 u (5.8e-6, the gaussian's 25) is far below what a wrong image shows: the same scene box-filtered
+    gives a median pixel 0.02 off the gaussian's (0.01 off the tent's), up to 1.2, three of four pixels over the
+    bound; the spp-4 scene rendered at spp 1, 0.02 (review315, seeds 1 to 3)."""
+    for rfilter, reach in (("gaussian", 5 * 5), ("tent", 3 * 3)):
         film = {"type": "hdrfilm", "width": 24, "height": 20, "rfilter": {"type": rfilter}}
-        _same_both_ways(_user_scene(rng, film), monkeypatch, False)
+        _same_both_ways(_user_scene(rng, film), monkeypatch, False, terms=reach)
     film = {"type": "hdrfilm", "width": 24, "height": 20, "rfilter": {"type": "box"}}
     for spp in (4, 3):
-        _same_both_ways(_user_scene(rng, film, spp=spp, integrator={"jitter": True}), monkeypatch, False)
+        _same_both_ways(_user_scene(rng, film, spp=spp, integrator={"jitter": True}), monkeypatch, False, terms=spp)
     _same_both_ways(_user_scene(rng, film, spp=4, integrator={"jitter": True}), monkeypatch, True, spp=1)
 
 
