@@ -45,7 +45,7 @@ def _demo_xml(tmp_path, termination=None):
     return str(out)
 
 
-def test_a_fit_at_the_defaults_renders_uncut_and_does_not_warn(monkeypatch):
+def test_a_fit_at_the_defaults_renders_uncut_and_does_not_warn(monkeypatch, one_thread):
     """The README's ``rcq fit demo target.exr -D res=64 -o out/fit`` (here ``fit.fit_tf`` on the demo at 8^2, 2
     iterations from the flat start) printed review288's "a gradient with termination=0.001 ... termination=0 gives
     the gradient of the uncut image", which the user could act on only by knowing the option. Now a scene given no
@@ -53,7 +53,18 @@ def test_a_fit_at_the_defaults_renders_uncut_and_does_not_warn(monkeypatch):
     scene given ``termination=0`` itself (the twin: set_options, which the fit leaves as it is); after the fit the
     scene's termination is raycast's default again, and not a given one. The fit at the scene's 1e-3 differs (its
     first loss 0.15225 against 0.15226 at 16^2: rays do terminate here) and warns. Before (UNCUT_FIT False): the
-    default fit was the 1e-3 one, warning included."""
+    default fit was the 1e-3 one, warning included.
+
+    review315: on one thread (``one_thread``): a fit's gradient is a scatter-add over the rays' samples, whose
+    order on several threads is the order the threads took the kernel's blocks; two 1e-3 fits of this scene
+    differed in their points (losses bit for bit) in 1 of 6 runs under ``RCQ_TEST_THREADS=16`` here, CI's 2
+    threads failed the default-against-0 comparison (session 31). One thread runs each kernel as one block, in
+    one order every run, so the comparisons stay bit for bit. No tolerance on the points is derived from the
+    number of terms: Adam's first step is lr g / (|g| + 3.2e-7) (Mitsuba's eps 1e-8 over sqrt(1 - 0.999)), so a
+    point whose gradient terms cancel to near 0 moves by up to 2 lr on the gradient's last rounding, a bound
+    that needs the terms' magnitudes, which the fit does not give. What the comparisons must still see: the cut
+    fit is off the uncut one by 1.4e-5 in its first loss (0.150938 against 0.150952 at 8^2) and by up to 0.022
+    in a point (median 2.1e-4 of the 24 colours and opacities that differ)."""
     target = _demo_target()
     default = load_scene(scene_path("demo.xml"), res="8")
     assert "termination" not in default.integrator().options.given
