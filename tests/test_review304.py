@@ -164,11 +164,17 @@ def test_the_backward_passs_own_primal(param):
     assert abs(rev - fd) <= TOL * abs(fd) and abs(fwd - fd) <= TOL * abs(fd)
 
 
-def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch):
+def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch, one_thread):
     """:data:`rcq.renderer.SURFACE_LIGHT_ONCE` (the replay's trace leaves the surfaces' light out: its adjoint's
     light behind came with dT, and those draws are the last before the march) and :data:`rcq.renderer.SURFACE_KEPT`
     (the render keeps the light behind and the stop, the replay searches no surface) on and off: the same gradient
-    bits of the TF's opacities (the one pass) and the data (the kept state's replay)."""
+    bits of the TF's opacities (the one pass) and the data (the kept state's replay).
+
+    review315: on one thread (``one_thread``): each gradient is a scatter-add of the 256 rays' terms into the TF's
+    points and the 10^3 grid's voxels, summed in the order the threads took the kernel's blocks; under
+    ``RCQ_TEST_THREADS=16`` the data's gradients of the two differed in 1 of 4 runs (the TF's agreed). On one
+    thread each kernel is one block, one order every run, and the bits show that the switches change no
+    arithmetic."""
     grads = {}
     for once, kept in ((True, True), (False, False)):
         monkeypatch.setattr(renderer_module, "SURFACE_LIGHT_ONCE", once)
