@@ -66,8 +66,10 @@ def test_the_thread_and_block_switches_take(tmp_path, rng):
     assert out["unset"]["block"] == 16384 and out["unset"]["threads"] == os.cpu_count()  # (Dr.Jit's default)
     assert out["set"]["threads"] == 3 and out["set"]["block"] == 256
     assert out["threads"]["threads"] == 3 and out["threads"]["block"] == 16384
-    # (threads alone: one partition of blocks, so the same bits as unset; the block size: another partition)
-    assert out["threads"]["sum"] == out["unset"]["sum"]
+    # (threads alone: the same partition into blocks of 16384 as unset on a machine of 2 cores or more, so the same
+    # bits; one core, unset, sums in one block; the block size: another partition)
+    if (os.cpu_count() or 1) > 1:
+        assert out["threads"]["sum"] == out["unset"]["sum"]
     assert out["set"]["sum"] != out["unset"]["sum"]
 
 
