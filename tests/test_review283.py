@@ -392,11 +392,16 @@ def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpat
     assert not b["passed"], b
 
 
-def test_the_box_case_is_untouched():
+def test_the_box_case_is_untouched(one_thread):
     """The box case (a fog cube on its grid's box over the floor, review272's shadow march) renders the same bits
     with the switches of this review off (SURFACE_MEDIA_SHADOWS, MEND_START): its path does not reach them. (Against
     main 60e8d90, out of process, BENCHMARKS.md "review283": the box's image the same bits; a ball of scattering fog
-    under a sky with no surface, and two such balls, build the same largest kernel, operation count and hash.)"""
+    under a sky with no surface, and two such balls, build the same largest kernel, operation count and hash.)
+
+    review315: on one thread (``one_thread``): the film is Mitsuba's default gaussian (a pixel sums the 4 samples
+    of each of the 5 x 5 pixels around it) in ``ImageBlock.put``'s scatter-add, whose order on several threads is
+    the order the threads took the kernel's blocks: under ``RCQ_TEST_THREADS=3`` the two images differed in 1 of 4
+    runs. One thread, one order: the bits still show the path does not reach the switches."""
     from rcq.march import scatter
     from rcq.renderer import VolumeRenderer
 
@@ -481,10 +486,15 @@ def test_a_camera_inside_the_fog_and_a_floor_and_light_inside_it_too():
 
 
 
-def test_tf_modes_keep_review272s_light_unshadowed_by_the_volume():
+def test_tf_modes_keep_review272s_light_unshadowed_by_the_volume(one_thread):
     """In a TF mode a floor under a ball is lit as review272 documents (the way VTK lights its geometry): its shadow
     rays are not attenuated by the volume (a TF's opacity is no extinction), so the walk of this review is not
-    taken: the same bits with SURFACE_MEDIA_SHADOWS on and off, and no warning either way."""
+    taken: the same bits with SURFACE_MEDIA_SHADOWS on and off, and no warning either way.
+
+    review315: on one thread (``one_thread``): the film is Mitsuba's default gaussian (a pixel sums the 2 samples
+    of each of the 5 x 5 pixels around it) in ``ImageBlock.put``'s scatter-add, whose order on several threads is
+    the order the threads took the kernel's blocks: under ``RCQ_TEST_THREADS=3`` the two images differed in 1 of 4
+    runs. One thread, one order: the bits still show the path does not reach the switches."""
     from rcq.renderer import VolumeRenderer
 
     out = []
