@@ -282,11 +282,16 @@ def test_physical_mode_is_refused_naming_the_case(kind):
                                         {"tf": "linear", "tf_points": PTS, "order": "pre", "jitter": True},
                                         {}], ids=["post", "pre_jitter", "physical"])
 @pytest.mark.parametrize("kind", ["floor", "lamp"])
-def test_the_image_is_the_same_bits_with_the_switch_on_and_off(monkeypatch, integrator, kind):
+def test_the_image_is_the_same_bits_with_the_switch_on_and_off(monkeypatch, integrator, kind, one_thread):
     """The render (3 samples a pixel: the surfaces' light, the jitter) is the same bits with
     :data:`rcq.renderer.SURFACE_GRADIENTS` on and off (the surfaces' light detached in TF modes, the trace's start
     moved into ``_trace_start``: checked against main's code before review304 too, 24^2, post, pre, Phong with
-    jitter and physical, equal bits); the floor's pixels are lit (a test that sees the surfaces)."""
+    jitter and physical, equal bits); the floor's pixels are lit (a test that sees the surfaces).
+
+    review315: on one thread (``one_thread``): a pixel's 3 samples are summed by ``ImageBlock.put``'s scatter-add
+    in the order the threads took the kernel's blocks; under ``RCQ_TEST_THREADS=3`` the floor's post, pre_jitter
+    and physical images differed in 1 of 2 runs (none in 3 at 16, 1 at 2). One thread, one order: the bits show the
+    switch changes no arithmetic."""
     imgs = []
     for on in (True, False):
         monkeypatch.setattr(renderer_module, "SURFACE_GRADIENTS", on)
