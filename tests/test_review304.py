@@ -164,11 +164,17 @@ def test_the_backward_passs_own_primal(param):
     assert abs(rev - fd) <= TOL * abs(fd) and abs(fwd - fd) <= TOL * abs(fd)
 
 
-def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch):
+def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch, one_thread):
     """:data:`rcq.renderer.SURFACE_LIGHT_ONCE` (the replay's trace leaves the surfaces' light out: its adjoint's
     light behind came with dT, and those draws are the last before the march) and :data:`rcq.renderer.SURFACE_KEPT`
     (the render keeps the light behind and the stop, the replay searches no surface) on and off: the same gradient
-    bits of the TF's opacities (the one pass) and the data (the kept state's replay)."""
+    bits of the TF's opacities (the one pass) and the data (the kept state's replay).
+
+    review315: on one thread (``one_thread``): each gradient is a scatter-add of the 256 rays' terms into the TF's
+    points and the 10^3 grid's voxels, summed in the order the threads took the kernel's blocks; under
+    ``RCQ_TEST_THREADS=16`` the data's gradients of the two differed in 1 of 4 runs (the TF's agreed). On one
+    thread each kernel is one block, one order every run, and the bits show that the switches change no
+    arithmetic."""
     grads = {}
     for once, kept in ((True, True), (False, False)):
         monkeypatch.setattr(renderer_module, "SURFACE_LIGHT_ONCE", once)
@@ -276,11 +282,16 @@ def test_physical_mode_is_refused_naming_the_case(kind):
                                         {"tf": "linear", "tf_points": PTS, "order": "pre", "jitter": True},
                                         {}], ids=["post", "pre_jitter", "physical"])
 @pytest.mark.parametrize("kind", ["floor", "lamp"])
-def test_the_image_is_the_same_bits_with_the_switch_on_and_off(monkeypatch, integrator, kind):
+def test_the_image_is_the_same_bits_with_the_switch_on_and_off(monkeypatch, integrator, kind, one_thread):
     """The render (3 samples a pixel: the surfaces' light, the jitter) is the same bits with
     :data:`rcq.renderer.SURFACE_GRADIENTS` on and off (the surfaces' light detached in TF modes, the trace's start
     moved into ``_trace_start``: checked against main's code before review304 too, 24^2, post, pre, Phong with
-    jitter and physical, equal bits); the floor's pixels are lit (a test that sees the surfaces)."""
+    jitter and physical, equal bits); the floor's pixels are lit (a test that sees the surfaces).
+
+    review315: on one thread (``one_thread``): a pixel's 3 samples are summed by ``ImageBlock.put``'s scatter-add
+    in the order the threads took the kernel's blocks; under ``RCQ_TEST_THREADS=3`` the floor's post, pre_jitter
+    and physical images differed in 1 of 2 runs (none in 3 at 16, 1 at 2). One thread, one order: the bits show the
+    switch changes no arithmetic."""
     imgs = []
     for on in (True, False):
         monkeypatch.setattr(renderer_module, "SURFACE_GRADIENTS", on)
