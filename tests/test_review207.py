@@ -267,6 +267,15 @@ def test_guard_polarity_folds_into_the_loops_mask(rng, monkeypatch, tmp_path):
                 if os.path.exists(p)), None)
     if lib is None:
         pytest.skip("no LLVM 19 C library to compile the kernel with")
+    from tests.conftest import llvm_target
+
+    target = llvm_target()
+    if target is not None and target[2] != 16:
+        # (Dr.Jit writes the IR for this CPU's width: 8 lanes on AVX2, whose compares give vector masks, not
+        # AVX-512's mask registers; compiled for sapphirerapids its march loop is no single-block loop and
+        # kernel_asm finds none: "no loop found", the session-32 fresh clone's AMD EPYC. The property is the
+        # folding into AVX-512's masked moves, so it is checked where Dr.Jit builds 16-lane kernels.)
+        pytest.skip(f"AVX-512's masked moves: this CPU's kernels are {target[2]} lanes wide ({target[0]})")
     here = os.path.join(os.path.dirname(__file__), "..", "benchmarks")
     sys.path.insert(0, here)
     try:

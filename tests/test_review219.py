@@ -113,8 +113,8 @@ def test_tiles_permutation_is_read_aligned(rng, monkeypatch, one_thread):
     two hashes, one in 4 of 11 processes, its splat in 2 of 11, and a process whose variant was not in the kernel
     cache compiled it again. Now (``rcq.renderer.TILES_ALIGNED``) the permutation and its inverse are 64-byte
     aligned copies: from NumPy memory 4 bytes past a boundary, every vector load of 32-bit lanes in the tiled
-    kernels is ``align 64``, and the image is the one before bit for bit. Fails with TILES_ALIGNED off (the march
-    kernel's load of the permutation ``align 1``)."""
+    kernels is ``align 64`` (``align 32`` for AVX2's 8 lanes), and the image is the one before bit for bit. Fails
+    with TILES_ALIGNED off (the march kernel's load of the permutation ``align 1``)."""
     data = rng.uniform(0.0, 1.0, (9, 10, 11)).astype(np.float32)
     data[:, :, :3] = 0.0  # (an empty slab: the walk skips it)
     img, irs = _tiled_march_ir(data, monkeypatch, True)
@@ -123,9 +123,15 @@ def test_tiles_permutation_is_read_aligned(rng, monkeypatch, one_thread):
     assert np.abs(img).max() > 0
 
     def loads(ir_list):
+        # (each kernel's vector loads of 32-bit lanes, <W x i32>: W is 16 on AVX-512, 8 on AVX2; Dr.Jit marks an
+        # aligned one with its own width in bytes, 4 W: align 64 on AVX-512, align 32 on AVX2, the session-32
+        # fresh clone's AMD EPYC, where the test looked for <16 x i32> alone and found none)
         import re
-        return [m for ir in ir_list if "rcq_march" in ir
-                for m in re.findall(r"load <16 x i32>, ptr %\w+, align (\d+)", ir)]
+        return [(int(w), int(a)) for ir in ir_list if "rcq_march" in ir
+                for w, a in re.findall(r"load <(\d+) x i32>, ptr %\w+, align (\d+)", ir)]
 
-    assert loads(irs) and set(loads(irs)) == {"64"}
-    assert "1" in loads(irs_before)  # (the twin: the misaligned permutation does show in the IR before)
+    widths = {w for w, _ in loads(irs)}
+    assert len(widths) == 1 and widths <= {4, 8, 16}, widths
+    (width,) = widths
+    assert loads(irs) and {a for _, a in loads(irs)} == {4 * width}
+    assert (width, 1) in loads(irs_before)  # (the twin: the misaligned permutation does show in the IR before)
