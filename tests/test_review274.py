@@ -123,10 +123,16 @@ def test_march_loop_state_in_registers_eight_gathers():
     visit counter; the value and the segment length read ahead), none loaded or stored in the body; the body
     gathers 8 values (a trilinear lookup's corners: the TF's points are registers, no texture), divides nothing,
     and each state variable is kept by one select by the loop's mask (Dr.Jit's masking of inactive lanes)."""
+    from tests.conftest import llvm_target
+
     counter = _counter()
+    # (the lanes of this CPU's kernels: 16 on AVX-512, 8 on AVX2, where the session-32 fresh clone's AMD EPYC
+    # found the 13 state variables as <8 x ...> and the test looked for <16 x ...>)
+    target = llvm_target()
+    w = target[2] if target is not None else 16
     for kernel_tf in ("parameter", "literal"):
         c = counter.count(_march_ir(kernel_tf), "rcq_march")
-        assert c["state"] == 13 and c["state_types"] == {"<16 x i1>": 1, "<16 x float>": 12}, (kernel_tf, c)
+        assert c["state"] == 13 and c["state_types"] == {f"<{w} x i1>": 1, f"<{w} x float>": 12}, (kernel_tf, c)
         assert (c["load"], c["store"]) == (0, 0), (kernel_tf, c)
         assert c["gather"] == 8, (kernel_tf, c)
         assert c["fdiv"] == 0, (kernel_tf, c)
