@@ -49,7 +49,8 @@ def test_stored_grid_keeps_the_hue_of_colours_above_one(compositing):
 def test_stored_colours_above_one_match_the_twin():
     """The classified grid of that scene (shaded colours up to 3.1) against its float64 twin
     (``classify_voxels_ref``) at 6, 8, 12 and 16 bits: the codes k = x (2^M - 1) agree within one (the
-    kernel's float32 TF and shading against float64), on 99.9 % exactly; before, the kernel clipped at 1
+    kernel's float32 TF and shading against float64), on 99.9 % exactly up to 12 bits, and at every depth only
+    where the unrounded value lies within float32's error of a rounding boundary; before, the kernel clipped at 1
     and so did the twin (both wrong alike: the twin now follows the kernel, not the clip)."""
     from rcq.volume.classify import classify_voxels, classify_voxels_ref
     from rcq.volume.grid import find_grid
@@ -66,7 +67,18 @@ def test_stored_colours_above_one_match_the_twin():
         kg, kr = got * levels, ref * levels
         assert np.abs(kg - np.round(kg)).max() < 1e-3 * max(1.0, kg.max() * 2.0**-12)  # codes, as stored
         assert np.abs(np.round(kg) - np.round(kr)).max() <= 1
-        assert np.mean(np.round(kg) != np.round(kr)) < 1e-3
+        # a code may differ only where the unrounded value lies within the kernel's float32 error of a rounding
+        # boundary: the float32 shading's relative error reached 2.9e-6 on an AMD EPYC (AVX2: rsqrt's estimate
+        # and Newton step, up to 3.6 ulps a unit vector, raised to the specular power), 1e-5 is 3.4 times that;
+        # there 24 of 16384 codes at 16 bits differed (two values of the symmetric blob, 199008.41 and 86552.44
+        # unrounded, repeated), 1.5e-3 of them, where the test asked under 1e-3 (measured on AVX-512, where they
+        # agreed). At 6 to 12 bits 1e-5 is under 0.13 of a code, so the exact agreement stays asked there.
+        v = classify_voxels_ref(grid, r.options.with_(storage_bits=0), lights, view) * levels
+        near = np.abs(v - np.floor(v) - 0.5) <= 1e-5 * np.maximum(1.0, np.abs(v))
+        differs = np.round(kg) != np.round(kr)
+        assert not np.any(differs & ~near), np.argwhere(differs & ~near)[:5]
+        if bits <= 12:
+            assert np.mean(differs) < 1e-3
         assert ref[..., :3].max() > 3.0 and got[..., :3].max() > 3.0
 
 
