@@ -50,13 +50,21 @@ def _child(tmp_path, values, **env_set):
 
 
 @pytest.mark.skipif(conftest.llvm_block_size() is None, reason="no jit_llvm_set_block_size symbol in this Dr.Jit")
-def test_the_thread_and_block_switches_take(tmp_path, rng):
+def test_the_thread_and_block_switches_take(tmp_path):
     """``RCQ_TEST_THREADS=3``: 3 threads; ``RCQ_TEST_BLOCK_SIZE=256``: Dr.Jit's block size 256, and a reduction is
-    cut by it: dr.sum of 2^20 random float32 values (Dr.Jit 1.5's LLVM reduce sums each block of B values in
+    cut by it: dr.sum of 2^20 float32 values (2^24 and ones: Dr.Jit 1.5's LLVM reduce sums each block of B values in
     turn, then the 2^20 / B partial sums) gives other bits than at the default 16384 (64 partials against 4096);
     unset, the default and this machine's threads. Without the switch (a block size not set) the two sums are the
     same bits: the check would fail."""
-    values = rng.uniform(0.0, 1.0, 2 ** 20).astype(np.float32)
+    # (not random values: two orders of 2^20 uniform draws round to the same float32 sum often enough that the
+    # session-32 fresh clone drew such a seed, 1224746638 both ways. 2^24 first and 2^20 - 1 ones: a sum that
+    # starts a run at 2^24 loses every 1 added to it (2^24 + 1 rounds to 2^24, float32's spacing there is 2),
+    # and the run that starts at 2^24 is the first block's (or its first lane's) whole length, B or B/W values;
+    # every other run of ones sums exactly. So the sum is 2^24 + 2^20 - (the length of that run): it depends on
+    # the block size. Dr.Jit 1.5 sums a block's W lanes side by side, the run is B/W: on AVX2's 8 lanes
+    # 2^24 + 1046528 at B = 16384 against 2^24 + 1048544 at 256, measured; 16 lanes: 1047552 against 1048560)
+    values = np.ones(2 ** 20, np.float32)
+    values[0] = 2.0**24
     runs = {k: _child(tmp_path, values, **e) for k, e in (
         ("unset", {}), ("set", {"RCQ_TEST_THREADS": "3", "RCQ_TEST_BLOCK_SIZE": "256"}),
         ("threads", {"RCQ_TEST_THREADS": "3"}))}
