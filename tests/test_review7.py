@@ -11,6 +11,11 @@ import pytest
 
 from tests.test_review3 import ALPHA, FD_TOL, PTS, SG, _blob, _fd, _grad, _scene, _weights
 
+# (the tests that compare two gradients within 1e-6 of each other take ``one_thread``: a scalar's gradient is a sum
+# over the pixels of signed terms, added across Dr.Jit's threads in the order they take the kernel's blocks, and
+# the session-32 fresh clone saw the shininess gradient 1.13e-6 off its fresh scene's, 0.00741094 against
+# 0.00741095, on 2 threads; on one thread the two are summed in the same order)
+
 
 def _kernel_hashes(fn) -> list:
     """The hashes of the JIT kernels ``fn`` launches (a literal baked into a kernel changes its hash, whether
@@ -224,7 +229,7 @@ PTS4 = "0.0 0.1 0.2 0.9 0.1; 0.3 0.5 0.5 0.5 0.2; 0.6 0.9 0.4 0.1 0.5; 0.8 0.8 0
 @pytest.mark.parametrize("new, said", [(PTS6, "has 4 entries, but the TF in force has 6 points"),
                                        (PTS4, "holds other values than the TF the image is rendered with")],
                          ids=["six points", "four other points"])
-def test_tf_arrays_traversed_before_set_options_are_refused_for_gradients(order, new, said):
+def test_tf_arrays_traversed_before_set_options_are_refused_for_gradients(order, new, said, one_thread):
     """``params = mi.traverse(scene)``, then ``scene.integrator().set_options(tf_points=...)`` (rcq's documented
     way to change the TF), then ``dr.enable_grad(params["integrator.tf_points_alpha"])`` and a gradient. The
     gradient took the old arrays: with six points a raw RuntimeError ("operands have incompatible sizes"), with
@@ -249,7 +254,7 @@ def test_tf_arrays_traversed_before_set_options_are_refused_for_gradients(order,
     assert np.abs(_grad(d, [ALPHA], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
 
 
-def test_a_tf_array_assigned_without_update_is_refused_for_gradients():
+def test_a_tf_array_assigned_without_update_is_refused_for_gradients(one_thread):
     """``params["integrator.tf_points_alpha"] = new`` with gradients enabled and no ``params.update()``: the
     image is rendered with the TF in force (the options, unchanged: the same bits), but the gradient took the
     assigned values, so it was the derivative of another image, silently (1.32 for the first opacity where
@@ -282,7 +287,7 @@ def test_a_tf_array_assigned_without_update_is_refused_for_gradients():
 
 @pytest.mark.parametrize("order", ["post", "pre"])
 @pytest.mark.parametrize("how", ["assigned without update", "set_options after traverse"])
-def test_a_phong_coefficient_out_of_step_with_the_image_is_refused_for_gradients(order, how):
+def test_a_phong_coefficient_out_of_step_with_the_image_is_refused_for_gradients(order, how, one_thread):
     """The shininess at 32 in the options; the user either assigns ``params["integrator.shininess"] = 20``
     without ``params.update()`` or calls ``set_options(shininess=20)`` after ``mi.traverse``, then asks its
     gradient. The image is rendered with the options' value, the gradient took the traversed one: the
@@ -389,7 +394,7 @@ def test_parameters_of_a_traversed_sub_object_are_differentiated(part):
 
 
 @pytest.mark.parametrize("interpolation", ["trilinear", "goss"])
-def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolation):
+def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolation, one_thread):
     """A turntable or a multi-view fit of a pre-classified Phong scene moves the camera (``mi.traverse`` of
     the sensor, ``params.update()``) every frame. The classification shades each voxel for the first
     sensor's view, which it baked into its kernels as literals: every new camera compiled three new
