@@ -129,13 +129,16 @@ def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3, fd_only=Fals
         img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
         return float(np.sum(W * np.array(img, dtype=np.float64)))
 
-    if fd_only:
+    def central():
         assign(x0 + h * u)
         lp = loss()
         assign(x0 - h * u)
         lm = loss()
         assign(x0)
-        return None, None, (lp - lm) / (2 * h)
+        return (lp - lm) / (2 * h)
+
+    if fd_only:
+        return None, None, central()
 
     assign(x0)
     dr.enable_grad(params[key])
@@ -151,13 +154,7 @@ def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3, fd_only=Fals
     img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
     dr.forward_to(img)
     fwd = float(np.sum(W * np.array(dr.grad(img), dtype=np.float64)))
-
-    assign(x0 + h * u)
-    lp = loss()
-    assign(x0 - h * u)
-    lm = loss()
-    assign(x0)
-    return fwd, rev, (lp - lm) / (2 * h)
+    return fwd, rev, central()
 
 
 def _errors(fwd, rev, fd):
