@@ -40,12 +40,127 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 LLVM_PIPELINE_O0 = os.environ.get("RCQ_TEST_LLVM_O2") != "1"
 _O0_CACHE = ".drjit-rcq-tests-O0"
 
+
+#: review321: the test processes also generate code at LLVM's ``LLVMCodeGenLevelNone`` (FastISel, the fast register
+#: allocator), not the ``LLVMCodeGenLevelAggressive`` Dr.Jit 1.5 passes to ``LLVMCreateTargetMachine`` when its LLVM
+#: backend starts (``jitc_llvm_orcv2_init``: the ORCv2 JIT's target machine, from which every kernel's code is
+#: generated). With review236's O0 pipeline, code generation was all of a build left (13.8 s of 14.1 over the 106
+#: kernels of tests/march/test_extent.py, thread CPU); at level None it is 0.38 to 0.41 of that (BENCHMARKS.md,
+#: review321). The level is an immediate (``mov $3, %r8d``) before each of the two calls through Dr.Jit's pointer
+#: ``LLVMCreateTargetMachine``, found by its name in libdrjit-core.so's symbol table and patched before Dr.Jit
+#: is imported (its LLVM backend starts at the import); nothing is changed where the symbol, the calls or their
+#: immediates are not found as expected (another Dr.Jit), or where Dr.Jit was imported first. No value changes:
+#: a code-generation level chooses instructions and registers, not IEEE results (no fast-math flags in Dr.Jit's
+#: IR); tests/test_review321.py compares images and gradients bit for bit. The code runs slower (spilled
+#: registers: the demo's 512^2 frame 0.96 against 0.24 s), which the suite's small scenes do not feel.
+#: ``RCQ_TEST_LLVM_CODEGEN=3`` (0 to 3) sets another level; 3 is Dr.Jit's own. Its kernels go to a cache of their
+#: own (Dr.Jit keys a kernel by its IR alone). Only the pytest processes: subprocesses keep Dr.Jit's level.
+_CODEGEN_ENV = os.environ.get("RCQ_TEST_LLVM_CODEGEN", "0")
+if _CODEGEN_ENV not in ("0", "1", "2", "3"):
+    raise ValueError(f"RCQ_TEST_LLVM_CODEGEN: an LLVM code-generation level 0 to 3 (3: Dr.Jit's own), "
+                     f"not {_CODEGEN_ENV!r}")
+LLVM_CODEGEN_LEVEL = int(_CODEGEN_ENV)
+
+
+def _elf_symbol(path: str, name: str) -> int | None:
+    """The value (the address relative to the library's base) of ``name`` in an ELF64 file's ``.symtab``."""
+    import struct
+
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:5] != b"\x7fELF\x02" or data[5] != 1:  # (64-bit, little-endian)
+        return None
+    shoff, = struct.unpack_from("<Q", data, 0x28)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
+    sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
+    want = name.encode() + b"\0"
+    for sh in sections:
+        if sh[1] != 2 or not sh[9]:  # SHT_SYMTAB
+            continue
+        strings = sections[sh[6]][4]
+        for at in range(sh[4], sh[4] + sh[5], sh[9]):
+            st_name = struct.unpack_from("<I", data, at)[0]
+            if data[strings + st_name:strings + st_name + len(want)] == want:
+                return struct.unpack_from("<Q", data, at + 8)[0]
+    return None
+
+
+def llvm_codegen_level(level: int | None = None) -> int | None:
+    """The code-generation level Dr.Jit's LLVM backend creates its target machine with (read from the calls'
+    immediates in libdrjit-core.so's mapped code); with ``level``, written there first, which takes effect only
+    before the backend starts (before Dr.Jit's import). None where it cannot be read (another Dr.Jit, not
+    Linux), or, with ``level``, where the backend has started already: nothing is changed."""
+    if level is not None and level not in (0, 1, 2, 3):
+        raise ValueError(f"level: an LLVM code-generation level 0 to 3, not {level!r}")
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return _llvm_codegen_level(level)
+    except (OSError, AttributeError, TypeError, ValueError, IndexError, ImportError):
+        return None  # (no /proc, no libc, no such library or symbol: Dr.Jit's own level, nothing changed)
+
+
+def _llvm_codegen_level(level: int | None) -> int | None:
+    import ctypes
+    import importlib.util
+    import re
+
+    path = os.path.realpath(os.path.join(importlib.util.find_spec("drjit").submodule_search_locations[0],
+                                         "libdrjit-core.so"))
+    pointer, tm = _elf_symbol(path, "LLVMCreateTargetMachine"), _elf_symbol(path, "jitc_llvm_tm")
+    if pointer is None or tm is None:
+        return None
+    ctypes.CDLL(path)  # (loaded as the extension will find it; loading it starts no backend)
+    maps = []
+    with open("/proc/self/maps", encoding="utf-8") as f:
+        for line in f:
+            p = line.split()
+            if len(p) >= 6 and os.path.realpath(p[5]) == path:
+                lo, hi = (int(x, 16) for x in p[0].split("-"))
+                maps.append((lo, hi, p[1], int(p[2], 16)))
+    base = min(lo for lo, hi, perm, off in maps if off == 0)
+    sites = []  # (the immediate's address) of each `mov $L, %r8d` followed within 48 bytes by the call
+    for lo, hi, perm, _off in maps:
+        if "x" not in perm:
+            continue
+        mem = ctypes.string_at(lo, hi - lo)
+        for m in re.finditer(rb"\x41\xb8[\x00-\x03]\x00\x00\x00", mem):
+            j = mem.find(b"\xff\x15", m.end(), m.end() + 48)  # call *disp32(%rip)
+            if j >= 0 and lo + j + 6 + int.from_bytes(mem[j + 2:j + 6], "little", signed=True) == base + pointer:
+                sites.append(lo + m.start() + 2)
+    if len(sites) != 2:  # (Dr.Jit 1.5 creates two: the pass manager's and the JIT's)
+        return None
+    levels = {ctypes.c_uint8.from_address(a).value for a in sites}
+    if level is not None and levels != {level}:
+        if ctypes.c_uint64.from_address(base + tm).value:
+            return None  # (the backend has started: its target machines exist; nothing changed)
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+        for a in sites:
+            page = a & ~0xFFF
+            if libc.mprotect(page, a + 1 - page, 7) != 0:  # PROT_READ | PROT_WRITE | PROT_EXEC
+                return None
+            ctypes.c_uint8.from_address(a).value = level
+            libc.mprotect(page, a + 1 - page, 5)  # PROT_READ | PROT_EXEC, as mapped
+        levels = {ctypes.c_uint8.from_address(a).value for a in sites}
+    return levels.pop() if len(levels) == 1 else None
+
+
+if not LLVM_PIPELINE_O0:
+    LLVM_CODEGEN_LEVEL = 3  # (RCQ_TEST_LLVM_O2=1: Dr.Jit's own build throughout, and its own cache)
+elif LLVM_CODEGEN_LEVEL != 3 and llvm_codegen_level(LLVM_CODEGEN_LEVEL) != LLVM_CODEGEN_LEVEL:
+    LLVM_CODEGEN_LEVEL = 3  # (not patched: Dr.Jit's own level)
+
 if LLVM_PIPELINE_O0:
+    # (review321: a cache of its own for another code-generation level, .drjit-rcq-tests-O0-cg0)
+    _CACHE_NAME = _O0_CACHE + (f"-cg{LLVM_CODEGEN_LEVEL}" if LLVM_CODEGEN_LEVEL != 3 else "")
     _cache = os.path.abspath(os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit"))
-    if os.path.basename(_cache) != _O0_CACHE:  # (xdist's workers inherit the controller's)
+    if os.path.basename(_cache).startswith(_O0_CACHE):  # (xdist's workers inherit the controller's)
+        _cache = os.path.join(os.path.dirname(_cache), _CACHE_NAME)
+    else:
         # beside Dr.Jit's default ~/.drjit; inside a cache folder the user named (DRJIT_CACHE_DIR=/tmp: not in /)
-        _cache = (os.path.join(_cache, _O0_CACHE) if os.environ.get("DRJIT_CACHE_DIR")
-                  else os.path.join(os.path.dirname(_cache), _O0_CACHE))
+        _cache = (os.path.join(_cache, _CACHE_NAME) if os.environ.get("DRJIT_CACHE_DIR")
+                  else os.path.join(os.path.dirname(_cache), _CACHE_NAME))
     try:
         os.makedirs(_cache, exist_ok=True)
         os.environ["DRJIT_CACHE_DIR"] = _cache

@@ -89,7 +89,8 @@ def test_o0_builds_give_the_same_bits_as_drjits_o2(tmp_path):
     assert o2["pipeline"] == "default<O2>", o2["pipeline"]
     # conftest's own cache for the O0 build, inside the DRJIT_CACHE_DIR it was given (beside it, as before the
     # second reader's mend, a DRJIT_CACHE_DIR=/tmp put it in /); the O2 build keeps the one it was given
-    assert o0["cache"] == str(tmp_path / "o0" / "cache" / ".drjit-rcq-tests-O0"), o0["cache"]
+    # (review321: named for its code-generation level, .drjit-rcq-tests-O0-cg0, where that patch applies)
+    assert o0["cache"] == str(tmp_path / "o0" / "cache" / conftest._CACHE_NAME), o0["cache"]
     assert o2["cache"] == str(tmp_path / "o2" / "cache"), o2["cache"]
     # each built its kernels (an empty cache; the counts may differ by a kernel or two between processes:
     # 53 against 51 seen under -n 2)
@@ -111,7 +112,8 @@ def test_this_process_builds_at_o0_into_its_own_cache():
         pytest.skip("no default<On> string in this Dr.Jit's library")
     assert conftest.llvm_pipeline() == "default<O0>"
     cache = os.environ["DRJIT_CACHE_DIR"]
-    assert os.path.basename(cache) == ".drjit-rcq-tests-O0" and os.path.isdir(cache), cache
+    assert os.path.basename(cache) == conftest._CACHE_NAME and os.path.isdir(cache), cache
+    assert conftest._CACHE_NAME.startswith(".drjit-rcq-tests-O0")
     assert os.path.normpath(cache) != os.path.normpath(os.path.join(os.path.expanduser("~"), ".drjit"))
 
 
