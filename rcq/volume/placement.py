@@ -397,6 +397,18 @@ def _fit_axis(probe, a: int, n: int, centre, half):
                 cluster.append(q)
     spread = centre + half * (2 * _r3(_N_SPREAD) - 1)
     p, R = probe(a, np.vstack([np.array(cluster), spread]))
+    if not np.all(np.isfinite(R)) or np.ptp(R) == 0:
+        # (review322) the box holds the whole grid, so an axis of n > 1 voxels reads its ramp from 0 to n - 1
+        # across it (nearest too: both sides of the middle plane, which the centre's cluster straddles); one
+        # value everywhere comes from a singular to_world (a scale of 0 along a turned axis: Mitsuba's to_local
+        # is NaN, every lookup the first voxel's, volpath's image NaN), which the nearest fit took for its own
+        # failure ("please report this scene")
+        raise SceneError(
+            f"the gridvolume's lookups read the same voxel everywhere in its bounding box along its {name} axis "
+            f"({n} voxels): its 'to_world' is singular (a scale of 0 along an axis, or a matrix of rank below 3: "
+            "Mitsuba's inverse of it is NaN, and volpath renders NaN); give the grid a nonzero extent along every "
+            "axis (a single slice: one voxel along it, scaled to the slice's thickness)"
+        )
     if np.all(R == np.round(R)):  # whole voxels: filter_type='nearest'
         return _fit_axis_nearest(probe, a, n)
     # Clamped lookups interpolate N-1 with N-1 and come back a rounding below it: a margin.
