@@ -1975,7 +1975,10 @@ class VolumeRenderer:
         if g.scale < 0.0 and data_max > 0.0:  # negative extinction wherever the data are positive
             warnings.warn(
                 f"the medium's scale is negative ({g.scale:g}): its extinction scale * sigma_t is negative where "
-                "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
+                "the data are positive, and physical mode clamps it at 0 there (the medium is transparent), while "
+                "volpath renders such a medium black (review322: a cube's pixels 0.004 on average, at scale -0.5 as "
+                "at -3, where raycast shows the sky); a scale is the extinction per unit of sigma_t: give one of 0 "
+                "or more",
                 stacklevel=caller_stacklevel(),
             )
         albedo = g.albedo_max  # an albedo grid's largest value

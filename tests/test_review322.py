@@ -108,3 +108,43 @@ def test_thin_and_two_voxel_nearest_grids_still_read(rng, filter_type, shape, th
     assert np.abs(got - want).max() <= 1e-4 * np.abs(want).max(), (got, want)
     assert np.isfinite(np.array(mi.render(scene))).all()
     dr.eval()
+
+
+def _cube(scale, integrator):
+    """A turned, scaled cube holding an absorbing medium (its gridvolume on the same box) under a unit sky."""
+    box = T().rotate([0, 1, 0], 30) @ T().scale([0.8, 0.6, 0.7])
+    data = np.full((4, 5, 6, 1), 0.5, np.float32)
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator,
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, 1.5, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "sampler": {"type": "independent", "sample_count": 16},
+                   "film": {"type": "hdrfilm", "width": 16, "height": 12, "rfilter": {"type": "box"}}},
+        "sky": {"type": "constant", "radiance": 1.0},
+        "box": {"type": "cube", "to_world": box, "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": scale,
+                             "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                                         "to_world": box @ T().translate([-1, -1, -1]) @ T().scale(2)}}},
+    })
+
+
+def test_a_negative_scale_warns_with_what_volpath_does_and_what_is_allowed():
+    """A negative medium scale (a typo, "-3"): raycast clamps the extinction at 0 (transparent: the unit sky in
+    every pixel, review4) and warns; the warning now says what volpath renders, black, and what a scale may be
+    (review322: it said neither). The volpath claim is checked here: the pixels inside the cube's silhouette
+    average below 0.02 at scale -0.5 and -3 alike (measured 0.0036 and 0.0045 at seeds 3 and 2, the same at
+    both scales; a few pixels by the edges up to 0.25; at scale +3 they are 0.05 to 0.41), where raycast's are
+    1. Fails without the fix on the warning's text."""
+    rcq.set_variant("llvm_ad_rgb")
+    with pytest.warns(UserWarning, match=r"scale is negative \(-3\).*volpath renders such a medium black"
+                                         r".*give one of 0 or more"):
+        img = np.array(mi.render(_cube(-3.0, {"type": "raycast", "tf": "none"}), spp=4))
+    assert np.all(img == 1.0)
+    # the pixels inside the silhouette: at scale 1e3 below 0.01 (raycast's early termination leaves about its
+    # 0.001), each of their rays crossing 0.01 or more of the medium (optical depth 5 or more); a pixel on the
+    # edge holds rays that miss or graze it
+    inside = np.array(mi.render(_cube(1e3, {"type": "raycast", "tf": "none"}), spp=16))[..., 0] < 0.01
+    assert 0.1 < inside.mean() < 0.9
+    for s in (-0.5, -3.0):
+        vp = np.array(mi.render(_cube(s, {"type": "volpath", "max_depth": -1}), spp=16, seed=2))
+        assert vp[inside].mean() < 0.02, (s, vp[inside].mean())
