@@ -148,3 +148,34 @@ def test_a_negative_scale_warns_with_what_volpath_does_and_what_is_allowed():
     for s in (-0.5, -3.0):
         vp = np.array(mi.render(_cube(s, {"type": "volpath", "max_depth": -1}), spp=16, seed=2))
         assert vp[inside].mean() < 0.02, (s, vp[inside].mean())
+
+
+@pytest.mark.parametrize("channels", [2, 4, 6])
+def test_a_sigma_t_vol_of_an_unsupported_channel_count_is_refused_in_one_line(tmp_path, channels):
+    """A .vol written by ``mi.VolumeGrid`` from a (Z, Y, X, C) array of C = 2, 4 or 6 equal channels (a grey
+    field kept as several, as a 3-channel one is taken): Mitsuba loads it and volpath refuses it at its lookup.
+    raycast said Mitsuba's words, the grid's dump over many lines ending "was changed to have 2 channels, only
+    volumes with 1, 3 or 6 channels are supported!" (6: "was queried for a spectrum, but has a number of channels
+    which is not 1 or 3"); now one SceneError naming the count, what is taken and what to write. Fails without
+    the fix on the message (RuntimeError, no SceneError)."""
+    rcq.set_variant("llvm_ad_rgb")
+    path = tmp_path / "c.vol"
+    mi.VolumeGrid(np.full((4, 5, 6, channels), 0.5, np.float32)).write(str(path))
+
+    def scene(integrator):
+        d = {"type": "scene", "integrator": integrator,
+             "sensor": {"type": "perspective", "fov": 40,
+                        "to_world": T().look_at(origin=[0, 0, 3.5], target=[0, 0, 0], up=[0, 1, 0]),
+                        "film": {"type": "hdrfilm", "width": 8, "height": 6, "rfilter": {"type": "box"}}},
+             "sky": {"type": "constant"},
+             "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                      "interior": {"type": "heterogeneous", "albedo": 0.0,
+                                   "sigma_t": {"type": "gridvolume", "filename": str(path),
+                                               "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}}}}
+        return mi.load_dict(d)
+
+    msg = str(_render_error(scene({"type": "raycast", "tf": "none"})))
+    assert f"has {channels} channels" in msg and "1 or 3 channels" in msg and "(Z, Y, X, 1)" in msg, msg
+    assert "\n" not in msg and len(msg) < 400, msg
+    with pytest.raises(RuntimeError):  # what the message says of volpath
+        mi.render(scene({"type": "volpath"}), spp=1)

@@ -1568,6 +1568,17 @@ def _grid_of(shape, data_format: str, scene=None, physical: bool = True, channel
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
+    if not homogeneous and data.shape[3] not in (1, 3) and not spectral_upsampled(data.shape):
+        # (review322) Mitsuba's gridvolume loads such a .vol but refuses it at its first update (2, 4, 5: "only
+        # volumes with 1, 3 or 6 channels are supported") or at a lookup as a spectrum (6, volpath's too: "has a
+        # number of channels which is not 1 or 3"): equal channels passed the test below, and the placement
+        # probe's update failed with Mitsuba's dump of the grid, "was changed to have 2 channels"
+        raise SceneError(
+            f"the 'sigma_t' grid of {shape_label(shape)} has {data.shape[3]} channels: Mitsuba's heterogeneous "
+            "medium looks up a sigma_t of 1 or 3 channels (volpath refuses this one too); write the .vol file from "
+            f"a (Z, Y, X) or (Z, Y, X, 1) array, or (from Python) give mi.traverse's {key} a (Z, Y, X, 1) tensor "
+            f"(got shape {tuple(data.shape)})"
+        )
     own = None if not homogeneous else own  # (review266) the channel of a coloured sigma_t this grid takes
     if channel is not None and data.shape[3] == 3 and not mi.is_spectral and not channels_equal(data):
         data, device, own = np.ascontiguousarray(data[..., channel:channel + 1]), None, channel
