@@ -95,9 +95,14 @@ def test_o0_builds_give_the_same_bits_as_drjits_o2(tmp_path):
     # each built its kernels (an empty cache; the counts may differ by a kernel or two between processes:
     # 53 against 51 seen under -n 2)
     assert o0["built"] > 10 and o2["built"] > 10, (o0["built"], o2["built"])
+    assert_same_bits(o0, o2)
+
+
+def assert_same_bits(one, other):
+    """Two children's three scenes, images and gradients, equal bit for bit (and not all zero)."""
     for name in ("post", "pre", "preintegrated"):
         for what in ("img", "grad"):
-            a, b = np.array(o0[name][what], np.uint32), np.array(o2[name][what], np.uint32)
+            a, b = np.array(one[name][what], np.uint32), np.array(other[name][what], np.uint32)
             assert a.shape == b.shape and a.size > 0
             assert np.any(a.view(np.float32) != 0), (name, what)  # (a zero image would say nothing)
             np.testing.assert_array_equal(a, b, err_msg=f"{name} {what}")

@@ -19,11 +19,10 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from tests import conftest
-from tests.test_review236 import CHILD, CONFTEST
+from tests.test_review236 import CHILD, CONFTEST, assert_same_bits
 
 # (review236's child, which prints the conftest's pipeline and cache and three scenes' images and gradients,
 # with the level its conftest left in the calls' immediates)
@@ -66,12 +65,7 @@ def test_level_none_gives_the_same_bits_as_drjits_own_level(tmp_path):
     assert len(both) > 10, (len(a), len(b))
     assert sum(a[k] for k in both) > 1.1 * sum(b[k] for k in both), (sum(a[k] for k in both),
                                                                      sum(b[k] for k in both))
-    for name in ("post", "pre", "preintegrated"):
-        for what in ("img", "grad"):
-            x, y = np.array(fast[name][what], np.uint32), np.array(own[name][what], np.uint32)
-            assert x.shape == y.shape and x.size > 0
-            assert np.any(x.view(np.float32) != 0), (name, what)  # (a zero image would say nothing)
-            np.testing.assert_array_equal(x, y, err_msg=f"{name} {what}")
+    assert_same_bits(fast, own)
 
 
 def test_this_process_generates_at_level_none_into_its_own_cache():
