@@ -341,11 +341,14 @@ def test_a_dielectric_boundary_is_refused_naming_the_mesh_element(tmp_path):
             "default 'diffuse')") in said, said
 
 
-def test_an_rgb_albedo_in_an_obj_mesh_renders(tmp_path):
+def test_an_rgb_albedo_in_an_obj_mesh_renders(tmp_path, one_thread):
     """The medium 'smoke' (an id; its shape, an OBJ mesh, has none) with the RGB albedo 0.9, 0.5, 0.2 under a sun.
     Before: refused, "single scattering takes a grey albedo; the medium of <shape type="obj"> 'cube.obj' (medium
     'smoke') has the RGB albedo (0.9, 0.5, 0.2) ..." (this test checked that naming). Now (review262) it renders,
-    channel c of the image that of the grey albedo a_c's render, bit for bit."""
+    channel c of the image that of the grey albedo a_c's render, bit for bit. On one thread (``one_thread``): the
+    scene's film has Mitsuba's default gaussian filter, whose splats two threads sum in their own order (session
+    33's fresh clone: 21 of 64 pixels 1-2 ulps apart, max 1.9e-9; at 2 threads 3 of 8 runs failed here, at 1
+    thread 0 of 6)."""
     import mitsuba as mi
 
     import rcq
