@@ -369,6 +369,57 @@ LONG_TESTS = (
 )
 
 
+#: review321: tests that run long at code-generation level None (their kernels' execution, not their builds: the
+#: compares against volpath at many samples, whose kernels, Mitsuba's too, run unoptimised there). Session 33's
+#: fresh clone, cold: 49 tests ran more than 1.5 times slower at level None, 393 -> 1044 worker-s (test_review250's
+#: point light 41.9 -> 98.1 s, test_review238's three phases 53.6 -> 174.9 s), while 3327 others went 3916 -> 2193 s.
+#: The level is fixed when Dr.Jit starts, so each of these runs in a pytest process of its own at Dr.Jit's level
+#: (``RCQ_TEST_LLVM_CODEGEN=3``; the same test, its own fixtures; :func:`pytest_pyfunc_call`); a few seconds of
+#: start each. The setup-heavy ones of that list are left out (their fixtures would run in both processes).
+LEVEL3_TESTS = (
+    "tests/test_review238.py::test_rcq_compare_of_an_own_phase_against_volpath",
+    "tests/test_review250.py::test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error",
+    "tests/test_review266.py::test_rcq_compare_of_a_coloured_sigma_t_against_volpath",
+    "tests/test_compare.py::test_compare_reports_the_environments_share",
+    "tests/test_forward_mode.py::test_single_scattering_runs_forward_mode_as_the_symbolic_loop",
+    "tests/test_review121.py::test_volpath_rows_are_measured_against_a_reference_that_hides_the_emitters_too",
+    "tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters",
+    "tests/march/test_env_scatter.py::test_environment_scattering_agrees_with_volpath",
+    "tests/test_review182.py::test_a_point_light_inside_the_fog_is_compared_and_passes",
+    "tests/test_review262.py::test_rcq_compare_of_a_coloured_albedo_against_volpath",
+    "tests/test_review266.py::test_rcq_compare_sees_swapped_channels_under_a_white_light",
+    "tests/march/test_scatter.py::test_wrong_phase_function_is_detected",
+)
+_OWN_PROCESS = "RCQ_TEST_OWN_PROCESS"  # (set in such a process: it runs its test itself)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """A test of :data:`LEVEL3_TESTS`, where this process generates code at another level than Dr.Jit's: run in
+    a pytest process of its own at Dr.Jit's level (``-P``: no checkout on ``sys.path``, the rcq under test as
+    here), its outcome this test's (a failure with the child's report; a skip with its reason)."""
+    if (LLVM_CODEGEN_LEVEL == 3 or os.environ.get(_OWN_PROCESS) or sys.version_info < (3, 11)  # (-P: 3.11)
+            or pyfuncitem.get_closest_marker("own_process_level3") is None):
+        return None
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}
+    env.update({"RCQ_TEST_LLVM_CODEGEN": "3", _OWN_PROCESS: "1"})
+    cmd = [sys.executable, "-P", "-m", "pytest", pyfuncitem.nodeid, "-q", "-rfEs", "-p", "no:cacheprovider",
+           "-n", "0", "-m", ""]
+    proc = subprocess.run(cmd, cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True)
+    out = (proc.stdout + proc.stderr)[-6000:]
+    if proc.returncode != 0:
+        pytest.fail(f"in a process of its own at Dr.Jit's code-generation level (rc {proc.returncode}):\n{out}",
+                    pytrace=False)
+    if " 1 passed" not in " " + proc.stdout.strip().splitlines()[-1]:
+        if " skipped" in proc.stdout:
+            pytest.skip(f"in a process of its own: {out[-500:]}")
+        pytest.fail(f"in a process of its own at Dr.Jit's code-generation level, not one pass:\n{out}",
+                    pytrace=False)
+    return True
+
+
 def pytest_collection_modifyitems(config, items):
     """Two changes to the order of the run, none to what a test does (each is independent of order):
 
@@ -377,13 +428,17 @@ def pytest_collection_modifyitems(config, items):
       pytest-xdist group (``--dist loadgroup``, pyproject.toml), so that the fixture is made once, not
       once on each worker (``--dist load`` sent a module's consecutive tests to both workers);
     * the long tests (:data:`LONG_TESTS`) come first, groups first among them (xdist's loadgroup sends
-      the groups of more tests first, then the single tests in this order)."""
+      the groups of more tests first, then the single tests in this order).
+
+    It also marks :data:`LEVEL3_TESTS` ``own_process_level3`` (each run in a process of its own)."""
     for item in items:
         module = item.nodeid.split("::")[0]
         info = getattr(item, "_fixtureinfo", None)
         defs = [d[-1] for d in info.name2fixturedefs.values() if d] if info is not None else []
         if any(d.scope == "module" and d.baseid == module for d in defs):
             item.add_marker(pytest.mark.xdist_group(module))
+        if item.nodeid.startswith(LEVEL3_TESTS):
+            item.add_marker(pytest.mark.own_process_level3)
     long = [i for i in items if i.nodeid.startswith(LONG_TESTS)]
     items[:] = long + [i for i in items if not i.nodeid.startswith(LONG_TESTS)]
 

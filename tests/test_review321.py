@@ -93,3 +93,29 @@ def test_a_wrong_level_is_refused_by_name(tmp_path):
     assert proc.returncode != 0
     assert "RCQ_TEST_LLVM_CODEGEN: an LLVM code-generation level 0 to 3" in proc.stderr, proc.stderr[-2000:]
     assert "'fast'" in proc.stderr
+
+
+@pytest.mark.own_process_level3
+def test_a_marked_test_runs_in_a_process_of_its_own_at_drjits_level():
+    """``own_process_level3`` (tests/conftest.py's LEVEL3_TESTS: the compares against volpath whose kernels ran 2 to
+    4 times slower unoptimised): where this process generates code at level None, the test's body runs in a pytest
+    process of its own at Dr.Jit's level 3, with its kernels in the level-3 cache. Fails if the hook ran the body
+    here (the level would read 0 and the child's variable be unset)."""
+    assert conftest.LLVM_CODEGEN_LEVEL == 3
+    if conftest.llvm_codegen_level() is not None:
+        assert conftest.llvm_codegen_level() == 3
+    if os.environ.get("RCQ_TEST_LLVM_CODEGEN", "0") != "3" and os.environ.get("RCQ_TEST_LLVM_O2") != "1":
+        pytest.fail("the body ran in a process generating code at level None")
+    if os.environ.get("RCQ_TEST_OWN_PROCESS"):
+        assert os.path.basename(os.environ["DRJIT_CACHE_DIR"]) == ".drjit-rcq-tests-O0"
+
+
+def test_level3_tests_name_tests_that_exist():
+    """Every entry of LEVEL3_TESTS names a test of the suite (a renamed test would silently run at level None)."""
+    import ast
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for entry in conftest.LEVEL3_TESTS:
+        path, _, name = entry.partition("::")
+        tree = ast.parse(open(os.path.join(root, path), encoding="utf-8").read())
+        assert name in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, entry
