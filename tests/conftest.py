@@ -62,6 +62,35 @@ if _CODEGEN_ENV not in ("0", "1", "2", "3"):
 LLVM_CODEGEN_LEVEL = int(_CODEGEN_ENV)
 
 
+def _core_path() -> str:
+    """libdrjit-core.so's real path, found without importing Dr.Jit (whose import starts its LLVM backend)."""
+    import importlib.util
+
+    return os.path.realpath(os.path.join(importlib.util.find_spec("drjit").submodule_search_locations[0],
+                                         "libdrjit-core.so"))
+
+
+def _core_maps(path: str) -> list[tuple[int, int, str, int]]:
+    """The library's mappings in this process (start, end, permissions, file offset), from /proc/self/maps."""
+    maps = []
+    with open("/proc/self/maps", encoding="utf-8") as f:
+        for line in f:
+            p = line.split()
+            if len(p) >= 6 and os.path.realpath(p[5]) == path:
+                lo, hi = (int(x, 16) for x in p[0].split("-"))
+                maps.append((lo, hi, p[1], int(p[2], 16)))
+    return maps
+
+
+def _mprotect():
+    """libc's ``mprotect`` (address, length, protection), to write into a mapping for an instant."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    return libc.mprotect
+
+
 def _elf_symbol(path: str, name: str) -> int | None:
     """The value (the address relative to the library's base) of ``name`` in an ELF64 file's ``.symtab``."""
     import struct
@@ -102,22 +131,14 @@ def llvm_codegen_level(level: int | None = None) -> int | None:
 
 def _llvm_codegen_level(level: int | None) -> int | None:
     import ctypes
-    import importlib.util
     import re
 
-    path = os.path.realpath(os.path.join(importlib.util.find_spec("drjit").submodule_search_locations[0],
-                                         "libdrjit-core.so"))
+    path = _core_path()
     pointer, tm = _elf_symbol(path, "LLVMCreateTargetMachine"), _elf_symbol(path, "jitc_llvm_tm")
     if pointer is None or tm is None:
         return None
     ctypes.CDLL(path)  # (loaded as the extension will find it; loading it starts no backend)
-    maps = []
-    with open("/proc/self/maps", encoding="utf-8") as f:
-        for line in f:
-            p = line.split()
-            if len(p) >= 6 and os.path.realpath(p[5]) == path:
-                lo, hi = (int(x, 16) for x in p[0].split("-"))
-                maps.append((lo, hi, p[1], int(p[2], 16)))
+    maps = _core_maps(path)
     base = min(lo for lo, hi, perm, off in maps if off == 0)
     sites = []  # (the immediate's address) of each `mov $L, %r8d` followed within 48 bytes by the call
     for lo, hi, perm, _off in maps:
@@ -134,14 +155,13 @@ def _llvm_codegen_level(level: int | None) -> int | None:
     if level is not None and levels != {level}:
         if ctypes.c_uint64.from_address(base + tm).value:
             return None  # (the backend has started: its target machines exist; nothing changed)
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+        mprotect = _mprotect()
         for a in sites:
             page = a & ~0xFFF
-            if libc.mprotect(page, a + 1 - page, 7) != 0:  # PROT_READ | PROT_WRITE | PROT_EXEC
+            if mprotect(page, a + 1 - page, 7) != 0:  # PROT_READ | PROT_WRITE | PROT_EXEC
                 return None
             ctypes.c_uint8.from_address(a).value = level
-            libc.mprotect(page, a + 1 - page, 5)  # PROT_READ | PROT_EXEC, as mapped
+            mprotect(page, a + 1 - page, 5)  # PROT_READ | PROT_EXEC, as mapped
         levels = {ctypes.c_uint8.from_address(a).value for a in sites}
     return levels.pop() if len(levels) == 1 else None
 
@@ -195,33 +215,27 @@ def llvm_pipeline(level: str | None = None) -> str | None:
 def _llvm_pipeline(level: str | None) -> str | None:
     import ctypes
 
-    path = os.path.realpath(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
     found = []
-    with open("/proc/self/maps", encoding="utf-8") as maps:
-        for line in maps:
-            f = line.split()
-            if len(f) < 6 or f[1] != "r--p" or os.path.realpath(f[5]) != path:
-                continue
-            lo, hi = (int(x, 16) for x in f[0].split("-"))
-            mem = ctypes.string_at(lo, hi - lo)
-            i = mem.find(b"default<O")
-            while i >= 0:
-                if mem[i + 10:i + 12] == b">\0" and mem[i + 9:i + 10] in b"0123":
-                    found.append(lo + i)
-                i = mem.find(b"default<O", i + 1)
+    for lo, hi, perm, _off in _core_maps(_core_path()):
+        if perm != "r--p":
+            continue
+        mem = ctypes.string_at(lo, hi - lo)
+        i = mem.find(b"default<O")
+        while i >= 0:
+            if mem[i + 10:i + 12] == b">\0" and mem[i + 9:i + 10] in b"0123":
+                found.append(lo + i)
+            i = mem.find(b"default<O", i + 1)
     if len(found) != 1:
         return None
     addr = found[0]
     if level is not None:
         if level not in ("O0", "O1", "O2", "O3"):
             raise ValueError(f"level: one of O0, O1, O2, O3, not {level!r}")
-        page = addr & ~0xFFF
-        if libc.mprotect(page, addr + 12 - page, 3) != 0:  # PROT_READ | PROT_WRITE
+        page, mprotect = addr & ~0xFFF, _mprotect()
+        if mprotect(page, addr + 12 - page, 3) != 0:  # PROT_READ | PROT_WRITE
             return None
         ctypes.memmove(addr + 8, level.encode(), 2)
-        libc.mprotect(page, addr + 12 - page, 1)  # PROT_READ, as mapped
+        mprotect(page, addr + 12 - page, 1)  # PROT_READ, as mapped
     return ctypes.string_at(addr, 11).decode()
 
 
@@ -407,7 +421,11 @@ def pytest_pyfunc_call(pyfuncitem):
     env.update({"RCQ_TEST_LLVM_CODEGEN": "3", _OWN_PROCESS: "1"})
     cmd = [sys.executable, "-P", "-m", "pytest", pyfuncitem.nodeid, "-q", "-rfEs", "-p", "no:cacheprovider",
            "-n", "0", "-m", ""]
-    proc = subprocess.run(cmd, cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True,
+                              timeout=1800)  # (the longest of them took 98 s cold at level None)
+    except subprocess.TimeoutExpired:
+        pytest.fail("in a process of its own at Dr.Jit's code-generation level: no result in 1800 s", pytrace=False)
     out = (proc.stdout + proc.stderr)[-6000:]
     if proc.returncode != 0:
         pytest.fail(f"in a process of its own at Dr.Jit's code-generation level (rc {proc.returncode}):\n{out}",
