@@ -199,21 +199,28 @@ def test_other_filters_and_several_samples_stay_mitsubas(rng, monkeypatch):
 
 def test_planted_fault_a_dropped_lane_is_seen(rng, monkeypatch):
     """The check above catches a lane the film misses: with the last pixel's scatter masked off (its entries keep
-    what the block's memory held: another image's pixels, rendered just before), the image differs from Mitsuba's,
-    at that pixel only."""
+    what the block's memory held), the image differs from Mitsuba's, at that pixel only.
+
+    What uninitialised memory holds depends on the allocator: session 32 found that at ``RCQ_TEST_THREADS=1`` the
+    block reused memory that held this very image's pixels, so the dropped lane went unseen. The block's memory is
+    therefore made known here: ``dr.empty`` of a Float gives NaN while the fault is planted (a value no render
+    writes; NaN != NaN, so the missed pixel differs whatever its true value)."""
     film = {"type": "hdrfilm", "width": 24, "height": 20, "rfilter": {"type": "box"}}
     scene = _user_scene(rng, film)
     before, _ = _render(scene, False, monkeypatch)
-    real_scatter = dr.scatter
+    real_scatter, real_empty = dr.scatter, dr.empty
 
     def dropping(target, value, index, active=True, **k):
         return real_scatter(target, value, index, active & (index < dr.width(index) - 1), **k)
 
-    other = _user_scene(rng, film)
-    _render(other, True, monkeypatch)  # (the block's memory: another image)
+    def poisoned(dtype, shape=1):
+        return dr.full(dtype, float("nan"), shape) if dtype is mi.Float else real_empty(dtype, shape)
+
     monkeypatch.setattr(R.dr, "scatter", dropping)
+    monkeypatch.setattr(R.dr, "empty", poisoned)
     after, n = _render(scene, True, monkeypatch)
     monkeypatch.setattr(R.dr, "scatter", real_scatter)
+    monkeypatch.setattr(R.dr, "empty", real_empty)
     assert n == 1
     differs = np.any(after != before, axis=-1)
     assert differs[-1, -1] and differs.sum() == 1
