@@ -24,8 +24,10 @@ import sys
 from common import save_json
 
 
-def compile_ir(lib: str, src: str, out: str) -> None:
-    """``src`` (LLVM IR text) to assembly in ``out`` with the LLVM-C library ``lib`` (-O3, sapphirerapids)."""
+def compile_ir(lib: str, src: str, out: str, cpu: str = "sapphirerapids") -> None:
+    """``src`` (LLVM IR text) to assembly in ``out`` with the LLVM-C library ``lib`` (-O3, the IR's own target
+    features, tuned for ``cpu``, written over the IR's own ``target-cpu``: its scheduling model and, e.g., whether
+    masked gathers become ``vpgatherdd``)."""
     L = ctypes.CDLL(lib)
     vp, cp = ctypes.c_void_p, ctypes.c_char_p
     for f in ("LLVMInitializeX86TargetInfo", "LLVMInitializeX86Target", "LLVMInitializeX86TargetMC",
@@ -43,6 +45,8 @@ def compile_ir(lib: str, src: str, out: str) -> None:
     L.LLVMRunPasses.argtypes = [vp, cp, vp, vp]
     L.LLVMSetTarget.argtypes = [vp, cp]
     text = open(src, "rb").read()
+    if cpu:  # (the functions' own attribute decides over the target machine's CPU)
+        text = re.sub(rb'"target-cpu"="[^"]*"', b'"target-cpu"="' + cpu.encode() + b'"', text)
     ctx = L.LLVMContextCreate()
     buf = L.LLVMCreateMemoryBufferWithMemoryRangeCopy(text, len(text), b"ir")
     mod, err = vp(), cp()
@@ -54,7 +58,7 @@ def compile_ir(lib: str, src: str, out: str) -> None:
     if L.LLVMGetTargetFromTriple(triple, ctypes.byref(target), ctypes.byref(err)):
         raise RuntimeError(err.value.decode())
     m = re.search(rb'"target-features"="([^"]*)"', text)
-    tm = L.LLVMCreateTargetMachine(target, triple, b"sapphirerapids", m.group(1) if m else b"", 3, 0, 0)
+    tm = L.LLVMCreateTargetMachine(target, triple, cpu.encode(), m.group(1) if m else b"", 3, 0, 0)
     L.LLVMRunPasses(mod, b"default<O3>", tm, L.LLVMCreatePassBuilderOptions())
     if L.LLVMTargetMachineEmitToFile(tm, mod, out.encode(), 0, ctypes.byref(err)):
         raise RuntimeError(err.value.decode())
@@ -98,6 +102,26 @@ def march_loop(asm: str) -> list[str]:
     return best[1]
 
 
+def march_region(asm: str) -> list[str]:
+    """The instructions between a backward jump's target and the jump, blocks inside included, of the loop with the
+    most FMAs: the march's loop where it is not a single block (scalarised gathers branch per lane, as LLVM writes
+    them for ``znver3``)."""
+    lines = asm.split("\n")
+    labels = {line[:-1]: i for i, line in enumerate(lines) if re.match(r"^\.LBB\S+:$", line)}
+    best = None
+    for i, line in enumerate(lines):
+        m = re.match(r"\s+j\w+\s+(\.LBB\S+)", line)
+        if m and labels.get(m.group(1), i) < i:
+            seg = lines[labels[m.group(1)] + 1:i + 1]
+            body = [x.strip() for x in seg if x.startswith("\t") and not x.strip().startswith((".", "#"))]
+            fmas = sum("vfmadd" in x or "vfnmadd" in x or "vfmsub" in x for x in body)
+            if best is None or (fmas, -len(body)) > (best[0], -len(best[1])):
+                best = (fmas, body)
+    if best is None:
+        raise RuntimeError("no loop found in the assembly")
+    return best[1]
+
+
 def counts(body: list[str]) -> dict:
     ops = collections.Counter(x.split()[0] for x in body)
     return {
@@ -125,6 +149,9 @@ def main(argv=None) -> int:
     ap.add_argument("ir", nargs="+", help="LLVM IR files (tf_eval.py --dump)")
     ap.add_argument("--libllvm", default="/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
     ap.add_argument("--mca", default=shutil.which("llvm-mca") or "/usr/lib/llvm-14/bin/llvm-mca")
+    ap.add_argument("--cpu", default="sapphirerapids", help="LLVM's CPU to tune for (e.g. znver3, skylake)")
+    ap.add_argument("--region", action="store_true",
+                    help="count the march's whole loop, inner blocks included (a loop of more than one block)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if not os.path.exists(args.libllvm):
@@ -132,8 +159,8 @@ def main(argv=None) -> int:
     result = {}
     for src in args.ir:
         out = os.path.splitext(src)[0] + ".s"
-        compile_ir(args.libllvm, src, out)
-        body = march_loop(open(out).read())
+        compile_ir(args.libllvm, src, out, args.cpu)
+        body = (march_region if args.region else march_loop)(open(out).read())
         c = counts(body)
         if args.mca and os.path.exists(args.mca):
             c["mca_cycles_per_iteration"] = mca(args.mca, body, os.path.splitext(src)[0] + ".loop.s")
