@@ -199,7 +199,10 @@ def _twin_loss_of(scene, o, d, dL, key):
 
 # -- review167's reverse mode: a medium between two pieces of another ---------------------------------------------
 
-@pytest.mark.parametrize("mode", ["physical", "post"])
+# slow tier (session 34): the default run keeps B's data gradient between two pieces of A, and the planted fault
+# (media_padded_leaf off), in tests/test_review181.py::test_a_medium_between_two_pieces_of_another_has_its_data_gradient
+# [physical] (the same rays and checks), TF post's replay in test_forward_mode_of_two_media...[post-alpha+data]
+@pytest.mark.parametrize("mode", ["physical", pytest.param("post", marks=pytest.mark.slow)])
 def test_a_medium_between_two_pieces_of_another_has_its_data_gradient(mode, monkeypatch):
     """Medium B's data alone asked, its sphere between medium A's two (the rays along x cross A, B, A): review167's
     reverse mode (each medium's sigma_t.data, unshaded), whose replay took the gradient through Dr.Jit's adjoint of
@@ -287,10 +290,13 @@ def test_volume_tf_keeps_the_integrator_tf_out_of_its_volume():
 
 # -- (2) forward mode ---------------------------------------------------------------------------------------------
 
+# slow tier (session 34): the default run keeps a TF array's forward mode against the twin and the reverse mode in
+# tests/test_review181.py::test_forward_mode_of_two_media_matches_the_twin_and_the_reverse_mode[post-alpha+data]
+# (the opacities with B's data), the colours' reverse gradient in test_the_tf_arrays_of_two_media_match_the_twin
 @pytest.mark.parametrize("integrator,keys", [
     ({}, [KEY["A"], KEY["B"]]),
     (TF, [KEY["A"], KEY["B"]]),
-    (TF, ["integrator.tf_points_color"]),
+    pytest.param(TF, ["integrator.tf_points_color"], marks=pytest.mark.slow),
     (TF, ["integrator.tf_points_alpha", KEY["B"]]),
 ], ids=["physical-data", "post-data", "post-colour", "post-alpha+data"])
 def test_forward_mode_of_two_media_matches_the_twin_and_the_reverse_mode(integrator, keys):
@@ -373,8 +379,14 @@ def test_forward_mode_through_mi_render_equals_the_reverse_mode(call):
 
 # -- (3) Phong shading ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("key", [KEY["A"], KEY["B"], "integrator.diffuse", "integrator.specular",
-                                 "integrator.tf_points_alpha"])
+# slow tier (session 34): the default run keeps Phong-shaded gradients in
+# tests/test_review181.py::test_phong_shaded_media_have_their_gradients[s1.interior_medium.sigma_t.data] (a
+# medium's data through values and normals, and the planted fault) and [integrator.diffuse] (a coefficient in full,
+# the same code as specular's), a TF array under Phong in test_pre_classified_media_have_their_gradients
+# [integrator.tf_points_color-pre-phong], medium A's data (unshaded) in its [medA.sigma_t.data-pre]
+@pytest.mark.parametrize("key", [pytest.param(KEY["A"], marks=pytest.mark.slow), KEY["B"], "integrator.diffuse",
+                                 pytest.param("integrator.specular", marks=pytest.mark.slow),
+                                 pytest.param("integrator.tf_points_alpha", marks=pytest.mark.slow)])
 def test_phong_shaded_media_have_their_gradients(key, monkeypatch):
     """shading='phong' with a sun, two media: each medium's data (through the samples' values and normals), the
     Phong coefficients and the TF. Before: OptionError "... is shaded (shading='phong')". Now the reverse gradient
@@ -417,10 +429,18 @@ def test_phong_shaded_media_have_their_gradients(key, monkeypatch):
 
 # -- (4) pre-classified order --------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("integrator,sun", [({**TF, "order": "pre"}, False),
-                                            ({**TF, "order": "pre", "interpolation": "goss"}, False),
-                                            ({**PHONG, "order": "pre"}, True)], ids=["pre", "goss", "pre-phong"])
-@pytest.mark.parametrize("key", [KEY["A"], KEY["B"], "integrator.tf_points_color"])
+_PRE = {"pre": ({**TF, "order": "pre"}, False), "goss": ({**TF, "order": "pre", "interpolation": "goss"}, False),
+        "pre-phong": ({**PHONG, "order": "pre"}, True)}
+#: (session 34) the default run's diagonal: each order once, each key once (the others in the slow tier)
+_PRE_DEFAULT = {("pre", KEY["A"]), ("goss", KEY["B"]), ("pre-phong", "integrator.tf_points_color")}
+
+
+# slow tier (session 34): the default run keeps each order's gradients and each key's in
+# tests/test_review181.py::test_pre_classified_media_have_their_gradients[medA.sigma_t.data-pre],
+# [s1.interior_medium.sigma_t.data-goss], [integrator.tf_points_color-pre-phong] (the same code per order and key)
+@pytest.mark.parametrize("integrator,sun,key", [
+    pytest.param(*_PRE[o], k, id=f"{k}-{o}", marks=() if (o, k) in _PRE_DEFAULT else pytest.mark.slow)
+    for o in _PRE for k in (KEY["A"], KEY["B"], "integrator.tf_points_color")])
 def test_pre_classified_media_have_their_gradients(integrator, sun, key):
     """order='pre' (each volume's grid classified, then interpolated; Goss's opacity-weighted colours; Phong shading
     the voxels for the view): each medium's data and the TF's colours. Before: OptionError "... is rendered with

@@ -20,6 +20,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+import pytest
 
 import rcq.volume.preintegrate as P
 from tests.test_gradients import _scene
@@ -126,6 +127,9 @@ def _seed_draws(seed):
     return rng.uniform(0, 1, (8, 8, 3)).astype(np.float32), rng.normal(size=4).astype(np.float32)
 
 
+# slow tier (session 34): the default run keeps this seed's forward and reverse within B, and beyond the former
+# 1e-5 sum |g v|, in tests/test_review201.py::test_the_bound_catches_one_entry_dropped (the same draws and renders)
+@pytest.mark.slow
 def test_the_seed_that_failed_is_within_the_rounding_bound(monkeypatch):
     """A user checks forward against reverse mode for a TF with an opacity-1 point (test_review159's HARD TF), with
     RCQ_SEED=2467277160's (w, v). Before: 0.99239065 against 0.99237019 (the reverse of that seed as then drawn),
@@ -143,9 +147,13 @@ def test_the_seed_that_failed_is_within_the_rounding_bound(monkeypatch):
 def test_the_bound_catches_one_entry_dropped(monkeypatch):
     """The bound still finds a real error: the forward with one entry's tangents set to 0 (the entry of the
     median |a_e . E'_e| among those above B, a modest one: half of the entries read are above B) differs from
-    reverse by more than B, while the intact forward is within it."""
+    reverse by more than B, while the intact forward is within it. (Session 34: with the checks of
+    test_the_seed_that_failed_is_within_the_rounding_bound, slow, on the same renders: RCQ_SEED=2467277160's
+    (w, v) failed the former 1e-5 sum |g v| and is within B.)"""
     w, v = _seed_draws(2467277160)
-    fwd, rev, _, calls = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE)
+    fwd, rev, s, calls = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE)
+    assert len(calls) == 1 and abs(rev) > 1e-3
+    assert abs(fwd - rev) > 1e-5 * s  # (the draw that failed the former tolerance)
     per = [per_point_tangents(c) for c in calls]
     B = tangent_rounding_bound(calls, v, per)
     G, Gt = calls[0][5], calls[0][6]

@@ -110,7 +110,11 @@ def _bound(scene, o, d, dL):
 CASES = {"near-opaque": (60.0, 1e-5), "fog": (1e-7, 0.1), "middle": (2.0, 1e-5)}
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# slow tier (session 34): the default run keeps the gradient without a primal against the twin, its bound and
+# today's path in tests/test_review259.py::test_the_gradient_without_a_primal_matches_the_twin_and_todays_path
+# [near-opaque] (the hard case: T down to 1e-53, where the split loses digits; the same code and checks)
+@pytest.mark.parametrize("case", ["near-opaque", pytest.param("fog", marks=pytest.mark.slow),
+                                  pytest.param("middle", marks=pytest.mark.slow)])
 def test_the_gradient_without_a_primal_matches_the_twin_and_todays_path(rng, case, monkeypatch):
     """A sunlit scattering medium (albedo 0.6), the gradient of sum dL . L in its data from
     ``renderer.backward`` without a sampler (no kept state: a primal of its own before review259): with
