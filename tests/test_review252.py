@@ -73,7 +73,8 @@ def test_the_shadow_budget_is_a_limit(monkeypatch):
 
 
 # slow: [two media] (its own bound, 4 gradients of the two media: 31 s loaded); the same packet's dropped corner in the
-# two media is seen by test_two_media_match_the_float64_twin_with_the_packet (more than 2e-4 off the twin, A and B),
+# two media is seen by test_two_media_match_the_float64_twin_with_the_packet (more than 2e-4 off the twin, [B]; [A]
+# slow, session 34),
 # the bound's sight of it by [sun] here and by test_review245::test_a_planted_error_breaks_the_bound[two media-...]
 @pytest.mark.parametrize("case", ["sun", pytest.param("two media", marks=pytest.mark.slow)])
 def test_a_planted_error_breaks_the_bound_with_the_packet(case, monkeypatch):
@@ -84,7 +85,10 @@ def test_a_planted_error_breaks_the_bound_with_the_packet(case, monkeypatch):
     assert made and all(made)
 
 
-@pytest.mark.parametrize("which", ["A", "B"])
+# slow tier (session 34): the default run keeps the two media's gradient with the packet against the float64 twin, and
+# the dropped corner's miss, in tests/test_review252.py::test_two_media_match_the_float64_twin_with_the_packet[B] (the
+# same scene, renders and checks: medium B's data in place of A's)
+@pytest.mark.parametrize("which", [pytest.param("A", marks=pytest.mark.slow), "B"])
 def test_two_media_match_the_float64_twin_with_the_packet(which, monkeypatch):
     """review188's two media past PACKED_BUDGET, the packet taken: each medium's data gradient along a random
     direction within 2e-4 of the float64 twin's central difference; a corner dropped is more than 2e-4 off."""

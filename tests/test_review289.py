@@ -195,6 +195,11 @@ def _estimates(integrator, spp, w, seed0, on=True):
     return np.array(out)
 
 
+# slow tier (session 34): the default run keeps the zero voxels' derivative from above in
+# tests/test_review289.py::test_zero_voxels_get_the_derivative_from_above (against one-sided differences of the
+# renders, voxel by voxel) and the code before's miss in test_the_switch_off_is_the_clamped_side; prbvolpath's
+# expectation (an independent estimator, 100 x 256 spp) in the slow tier alone
+@pytest.mark.slow
 def test_the_zero_voxels_gradient_agrees_with_prbvolpath_in_expectation(switch):
     w = mi.TensorXf(np.random.default_rng(2).uniform(0, 1, (12, 12, 3)).astype(np.float32))
     prb = _estimates({"type": "prbvolpath", "max_depth": 8}, 256, w, 100)

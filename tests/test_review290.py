@@ -232,6 +232,10 @@ def test_environment_refusal_says_why():
     assert "'sky.radiance.value'" in text and "seen through the medium" in text and "irradiance.value" in text
 
 
+# slow tier (session 34): the default run keeps the sun's irradiance gradient in
+# tests/test_review290.py::test_light_colour_gradient_is_the_linear_one[directional] (reverse and forward against the
+# image's exact linearity in the colour); prbvolpath's expectation (8 x 1024 spp) in the slow tier alone
+@pytest.mark.slow
 def test_sun_gradient_against_prbvolpath_in_expectation():
     """The sun's irradiance gradient against Mitsuba's prbvolpath (max_depth=2: single scattering, the same scene)
     in expectation: prbvolpath's mean of 8 renders at 1024 spp (its standard error about 0.1 %). Measured: raycast

@@ -50,6 +50,11 @@ def test_compare_per_pixel_test_holds_its_level_with_few_batches():
         assert caught >= 0.95, f"a {bias:.0%} bias passed {1 - caught:.0%} of the seeds"
 
 
+# slow tier (session 34): the default run keeps the per-pixel test's level with compare --quick's few batches (the
+# floor's square out of the Welch degrees of freedom, this scene's false FAIL) in
+# tests/test_review32.py::test_compare_per_pixel_test_holds_its_level_with_few_batches (a model of the same slab's
+# 6 x 64 and 4 x 32 batches, 150 seeds), the statistics of this test's real renders alone in the slow tier
+@pytest.mark.slow
 def test_compare_quick_on_the_bundled_absorb_scene_agrees():
     """``rcq compare absorb --quick -o DIR`` (the bundled scene, README's example, at the default --res 48):
     before, exit 1, ``FAIL: raycast and volpath disagree``, p(pixel, Sidak) = 0.000296 (max|t| 7.82 over 1899

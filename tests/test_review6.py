@@ -11,6 +11,7 @@ import os
 
 import mitsuba as mi
 import numpy as np
+import pytest
 from mitsuba import ScalarTransform4f as T
 
 SIGMA, SCALE, RADIUS = 0.8, 1.5, 0.9
@@ -336,7 +337,14 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
     assert (tmp_path / "out" / "compare.json").is_file()
 
 
-def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference(tmp_path):
+# slow tier (session 34): the default run keeps compare's finish without the exact reference in
+# tests/test_review6.py::test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference[nearest]
+# (the same branch of run_compare: a grid whose filter is not trilinear or whose wrap is not clamp; the wrap's half
+# of that test, [repeat], is in the slow tier alone)
+@pytest.mark.parametrize("prop", ['<string name="filter_type" value="nearest"/>',
+                                  pytest.param('<string name="wrap_mode" value="repeat"/>', marks=pytest.mark.slow)],
+                         ids=["nearest", "repeat"])
+def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference(tmp_path, prop):
     """The user ran ``rcq compare`` on their scene whose gridvolume has ``filter_type="nearest"`` (or
     ``wrap_mode="repeat"``), both of which raycast renders as volpath does: after the agreement check
     (PASS) and the speed sweep it failed with ``rcq: error: rcq_exact integrates a clamped trilinear
@@ -346,7 +354,7 @@ def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_refer
     from rcq.io.volfile import write_vol
 
     write_vol(str(tmp_path / "g.vol"), np.random.default_rng(5).uniform(0.2, 1, (4, 5, 6)).astype(np.float32))
-    for prop in ('<string name="filter_type" value="nearest"/>', '<string name="wrap_mode" value="repeat"/>'):
+    if True:  # (session 34: one grid a parametrisation)
         (tmp_path / "s.xml").write_text(
             '<scene version="3.0.0"><integrator type="raycast"/><sensor type="perspective">'
             '<transform name="to_world"><lookat origin="0.5, 1, 3.5" target="0, 0, 0" up="0, 1, 0"/></transform>'

@@ -175,6 +175,10 @@ def test_agreement_floor_bounds_a_point_lights_samples(tmp_path, g):
     assert np.mean(bound < peak / 5) > 0.5, bound / peak
 
 
+# slow tier (session 34): the default run keeps compare's per-pixel FAIL of the wrong raycast in
+# tests/test_review92.py::test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09 (the same compare under a sun), the
+# point light's floor in test_agreement_floor_bounds_a_point_lights_samples (against its float64 twin)
+@pytest.mark.slow
 def test_compare_sees_a_wrong_raycast_pixel_by_pixel_under_a_point_light(tmp_path):
     """A user compares scatter.xml with its sun replaced by a point light and g = 0.9 against volpath, with a
     raycast known to be wrong (opacity_correction=false, samples_per_voxel=4). Before: the floor held the

@@ -62,14 +62,20 @@ def _scene(integrator, S):
 
 
 def test_volpath_residual_grows_as_the_scene_shrinks_as_predicted():
+    """(Session 34: with test_compare_warns_on_a_small_scene_only's checks, slow, on the same volpath batches:
+    4 x 1024 spp from seed 1 at each S, the volpath renders being most of either test's time.)"""
     B = 4
-    vp, rc, pred = {}, {}, {}
+    vp, rc, pred, verdicts = {}, {}, {}, {}
     for S in (1.0, 0.01):
         s = _scene({"type": "volpath", "max_depth": 1}, S)
-        vp[S] = render_batches(s, s.integrator(), batches=B, spp=1024, seed0=1)[..., 0]  # same seeds at both S
+        batches = render_batches(s, s.integrator(), batches=B, spp=1024, seed0=1)
+        vp[S] = batches[..., 0]  # same seeds at both S
         r = _scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, S)
         rc[S] = np.array(mi.render(r, spp=4, seed=0))[..., 0]
         pred[S] = offsets.predicted_offset_bias(s, find_grid(s), rc[S]).mean()
+        verdicts[S] = offsets.offset_check(s, find_grid(s), render_batches(r, r.integrator(), batches=4, spp=16,
+                                                                           seed0=0), batches, floor=1.0 / 4096)
+    _check_warnings(verdicts)
     # raycast is scale-invariant (no offsets): the same image to float32 rounding
     assert np.abs(rc[0.01] - rc[1.0]).max() < 1e-5
     # volpath's shift between the scales, with its standard error over the paired batches
@@ -83,6 +89,10 @@ def test_volpath_residual_grows_as_the_scene_shrinks_as_predicted():
     dr.sync_thread()
 
 
+# slow tier (session 34): the default run keeps compare's warning on a small scene alone in
+# tests/test_volpath_offsets.py::test_volpath_residual_grows_as_the_scene_shrinks_as_predicted (the same renders and
+# checks, _check_warnings, on its volpath batches)
+@pytest.mark.slow
 def test_compare_warns_on_a_small_scene_only():
     # rcq compare's check: the predicted bias against the test's standard errors (4 x 1024 spp here)
     verdicts = {}
@@ -92,6 +102,10 @@ def test_compare_warns_on_a_small_scene_only():
         r = _scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, S)
         rc = render_batches(r, r.integrator(), batches=4, spp=16, seed0=0)
         verdicts[S] = offsets.offset_check(s, find_grid(s), rc, vp, floor=1.0 / 4096)
+    _check_warnings(verdicts)
+
+
+def _check_warnings(verdicts):
     print(verdicts)
     # at S = 0.01 the bias (-6.7e-4) is about one standard error of this test's image mean (~7e-4) and
     # several in the pixels near the edges; at S = 1 it is 50 times smaller

@@ -53,7 +53,10 @@ TFS = {
 }
 
 
-@pytest.mark.parametrize("mode", sorted(TFS))
+# slow tier (session 34): the default run keeps the kernel's steps against the float64 twin in a TF mode in
+# tests/march/test_adaptive.py::test_step_sequence_matches_the_float64_twin[window] (its jumps: the hard TF case),
+# the linear TF's bound in test_bound_holds_against_the_float64_twin[linear]
+@pytest.mark.parametrize("mode", [pytest.param("linear", marks=pytest.mark.slow), "physical", "window"])
 def test_step_sequence_matches_the_float64_twin(rng, mode):
     # The twin walks the blocks in float64 on its own and solves for the step;
     # the kernel's step shows in its sample count n = ceil((t1 - t0) / dt).
@@ -218,7 +221,10 @@ def test_uniform_rate_keeps_the_walk_out_of_the_kernel():
     del plan
 
 
-@pytest.mark.parametrize("mode", sorted(TFS))
+# slow tier (session 34): the default run keeps the bound in a TF mode in
+# tests/march/test_adaptive.py::test_bound_holds_against_the_float64_twin[linear] (the seed-sensitive case), the
+# window TF's steps against the twin in test_step_sequence_matches_the_float64_twin[window]
+@pytest.mark.parametrize("mode", ["linear", "physical", pytest.param("window", marks=pytest.mark.slow)])
 def test_bound_holds_against_the_float64_twin(rng, mode):
     # The bound itself, not only its use: on random rays through a random
     # smooth grid, the float64 twin's error at step l against its own
