@@ -391,7 +391,34 @@ def _id(case):
 FD_SHAPE = (3, 4, 5)
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def _fd_cases():
+    """(session 34) CASES for test_reverse_matches_central_differences_of_the_twin: post-classified Phong's case split
+    in two, its four coefficients (a scalar each: two twin losses) in the default run, its grid data and TF arrays
+    (the 60 entries' and 2K points' differences: 7.1 of the case's cold 7.1 s with the coefficients) in the slow
+    tier; pre-classified Phong (its data and diffuse) slow too."""
+    out = []
+    for c in CASES:
+        opts, light, kinds = c
+        if opts.get("shading") == "phong" and "order" not in opts:
+            out.append(pytest.param((opts, light, ("ambient", "diffuse", "specular", "shininess")),
+                                    id=_id(c) + "-coefficients"))
+            out.append(pytest.param((opts, light, ("data", "tf_points_color", "tf_points_alpha")), id=_id(c),
+                                    marks=pytest.mark.slow))
+        elif opts.get("shading") == "phong":
+            out.append(pytest.param(c, id=_id(c), marks=pytest.mark.slow))
+        else:
+            out.append(pytest.param(c, id=_id(c)))
+    return out
+
+
+# slow tier (session 34): the default run keeps every float mode's gradients against central differences of the
+# twin in tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin[physical], [tf=linear],
+# [tf=linear-order=pre], [...-interpolation=goss], [...-termination=0.3-samples_per_voxel=3.0] (preintegrated:
+# tests/test_review159.py), Phong's coefficients in its [tf=linear-shading=phong-coefficients], a Phong-shaded
+# medium's data against the twin in tests/test_review181.py::test_phong_shaded_media_have_their_gradients
+# [s1.interior_medium.sigma_t.data], pre-classified Phong's in test_review181's
+# test_pre_classified_media_have_their_gradients[integrator.tf_points_color-pre-phong]
+@pytest.mark.parametrize("case", _fd_cases())
 def test_reverse_matches_central_differences_of_the_twin(rng, case):
     integrator, light, kinds = case
     o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, light=light, shape=FD_SHAPE)[0], h=1e-5)
