@@ -92,8 +92,17 @@ def _interior():
     return m
 
 
-@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
-@pytest.mark.parametrize("order,shading", [("post", "none"), ("post", "phong"), ("preintegrated", "none")])
+#: (session 34) the default run's diagonal: each wrap once, each order and shading once
+_IN_PLACE_DEFAULT = {("post", "none", "clamp"), ("post", "phong", "repeat"), ("preintegrated", "none", "mirror")}
+
+
+# slow tier (session 34): the default run keeps the in-place read's gradient against the padded copy's for every wrap
+# and every order and shading in tests/test_review118.py::test_the_data_gradient_read_in_place_is_the_padded_copy_s
+# [post-none-clamp], [post-phong-repeat], [preintegrated-none-mirror] (the same code per wrap and per order)
+@pytest.mark.parametrize("order,shading,wrap", [
+    pytest.param(o, sh, w, id=f"{o}-{sh}-{w}", marks=() if (o, sh, w) in _IN_PLACE_DEFAULT else pytest.mark.slow)
+    for o, sh in (("post", "none"), ("post", "phong"), ("preintegrated", "none"))
+    for w in ("clamp", "repeat", "mirror")])
 def test_the_data_gradient_read_in_place_is_the_padded_copy_s(one_thread, monkeypatch, order, shading, wrap):
     scene = _scene(shading, wrap, order)
     seen = []

@@ -237,9 +237,15 @@ def _scatter_xml(tmp_path, phase_xml: str, env):
 # slow: tabphase under its sun alone; [tabphase-envmap] checks the same table's PASS with that sun and an envmap
 # beside it, [rayleigh-False] the same planted phase value's FAIL, test_own_phase_source_matches_the_twins_formula
 # [tabphase] its source against the twin's
-@pytest.mark.parametrize("name, env", [("rayleigh", False), ("blendphase", True),
+# slow tier (session 34): the default run keeps an own phase's compare against volpath (PASS, and the planted
+# isotropic value's FAIL) in tests/test_review238.py::test_rcq_compare_of_an_own_phase_against_volpath
+# [rayleigh-False] (40 s warm here, where [blendphase-True] took 50 and [tabphase-envmap] 75), the blend's and the
+# table's values against their formulas in test_own_phase_source_matches_the_twins_formula[blendphase], [tabphase];
+# Mitsuba's phase.sample under a sky (those two cases' own part) is in the slow tier alone
+@pytest.mark.parametrize("name, env", [("rayleigh", False),
+                                       pytest.param("blendphase", True, marks=pytest.mark.slow),
                                        pytest.param("tabphase", False, marks=pytest.mark.slow),
-                                       ("tabphase", "envmap")])
+                                       pytest.param("tabphase", "envmap", marks=pytest.mark.slow)])
 def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypatch, name, env):
     """``rcq compare`` of scatter.xml with the user's rayleigh or tabphase (a sun alone) or blendphase (a sun and a
     constant sky: the sky's directions from Mitsuba's phase.sample, its choice of child a third random number), or
