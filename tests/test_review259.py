@@ -50,8 +50,16 @@ ALBEDO = 0.6
 SUN_E = np.array(SUN["irradiance"]["value"], np.float64)
 
 
+#: the grid of the twin's central differences (each entry two twin losses with the sun's shadow walks, and two for the
+#: bound's M). Session 34: 3 x 4 x 5 (60 entries) in place of 4 x 5 x 6 (120; the module docstring's measured
+#: numbers are its), as review317 took for test_gradients: [near-opaque] 30 s -> 12 s here (alternated in one
+#: process, load 9-11); it passes on seeds 1, 2, 3, 11 (largest error 5.7e-6 of max|fd|, 6.5e-6 of the bound) and
+#: with K's sign flipped (tau_walk_flip) fails, 51 times max|fd| off (106 times the bound)
+SHAPE = (3, 4, 5)
+
+
 def _make(scale, termination=0.0, spv=2.0):
-    data = np.random.default_rng(3).uniform(0.2, 1, (4, 5, 6)).astype(np.float32)
+    data = np.random.default_rng(3).uniform(0.2, 1, SHAPE).astype(np.float32)
     d = grid_scene(data, integrator={"type": "raycast", "termination": termination, "samples_per_voxel": spv},
                    res=(8, 8), env=ENV.tolist(), scale=scale, albedo=ALBEDO,
                    to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
