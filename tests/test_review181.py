@@ -381,12 +381,13 @@ def test_forward_mode_through_mi_render_equals_the_reverse_mode(call):
 
 # slow tier (session 34): the default run keeps Phong-shaded gradients in
 # tests/test_review181.py::test_phong_shaded_media_have_their_gradients[s1.interior_medium.sigma_t.data] (a
-# medium's data through values and normals, and the planted fault) and [integrator.diffuse] (a coefficient in full,
-# the same code as specular's), a TF array under Phong in test_pre_classified_media_have_their_gradients
-# [integrator.tf_points_color-pre-phong], medium A's data (unshaded) in its [medA.sigma_t.data-pre]
+# medium's data through values and normals, and the planted fault), [integrator.diffuse] (a coefficient in full,
+# the same code as specular's) and [integrator.tf_points_alpha] (post-classified Phong's TF arrays: the default
+# run's only case of them since test_gradients' Phong data-and-TF case is slow), medium A's data (unshaded) in
+# test_pre_classified_media_have_their_gradients[medA.sigma_t.data-pre]
 @pytest.mark.parametrize("key", [pytest.param(KEY["A"], marks=pytest.mark.slow), KEY["B"], "integrator.diffuse",
                                  pytest.param("integrator.specular", marks=pytest.mark.slow),
-                                 pytest.param("integrator.tf_points_alpha", marks=pytest.mark.slow)])
+                                 "integrator.tf_points_alpha"])
 def test_phong_shaded_media_have_their_gradients(key, monkeypatch):
     """shading='phong' with a sun, two media: each medium's data (through the samples' values and normals), the
     Phong coefficients and the TF. Before: OptionError "... is shaded (shading='phong')". Now the reverse gradient
