@@ -393,19 +393,18 @@ FD_SHAPE = (3, 4, 5)
 
 def _fd_cases():
     """(session 34) CASES for test_reverse_matches_central_differences_of_the_twin: post-classified Phong's case split
-    in two, its four coefficients (a scalar each: two twin losses) in the default run, its grid data and TF arrays
-    (the 60 entries' and 2K points' differences: 7.1 of the case's cold 7.1 s with the coefficients) in the slow
-    tier; pre-classified Phong (its data and diffuse) slow too."""
+    in two, its TF colours and four coefficients (3K and 4 inputs, two twin losses each) in the default run, its grid
+    data and TF opacities (the 60 entries' differences: 5.45 s warm with the colours, against the coefficients'
+    0.61 alone) in the slow tier;
+    pre-classified Phong (its data and diffuse: the default run's only case of a coefficient and the data under
+    order='pre' with Phong) stays."""
     out = []
     for c in CASES:
         opts, light, kinds = c
         if opts.get("shading") == "phong" and "order" not in opts:
-            out.append(pytest.param((opts, light, ("ambient", "diffuse", "specular", "shininess")),
-                                    id=_id(c) + "-coefficients"))
-            out.append(pytest.param((opts, light, ("data", "tf_points_color", "tf_points_alpha")), id=_id(c),
-                                    marks=pytest.mark.slow))
-        elif opts.get("shading") == "phong":
-            out.append(pytest.param(c, id=_id(c), marks=pytest.mark.slow))
+            out.append(pytest.param((opts, light, ("tf_points_color", "ambient", "diffuse", "specular", "shininess")),
+                                    id=_id(c) + "-colour-coefficients"))
+            out.append(pytest.param((opts, light, ("data", "tf_points_alpha")), id=_id(c), marks=pytest.mark.slow))
         else:
             out.append(pytest.param(c, id=_id(c)))
     return out
@@ -414,10 +413,11 @@ def _fd_cases():
 # slow tier (session 34): the default run keeps every float mode's gradients against central differences of the
 # twin in tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin[physical], [tf=linear],
 # [tf=linear-order=pre], [...-interpolation=goss], [...-termination=0.3-samples_per_voxel=3.0] (preintegrated:
-# tests/test_review159.py), Phong's coefficients in its [tf=linear-shading=phong-coefficients], a Phong-shaded
-# medium's data against the twin in tests/test_review181.py::test_phong_shaded_media_have_their_gradients
-# [s1.interior_medium.sigma_t.data], pre-classified Phong's in test_review181's
-# test_pre_classified_media_have_their_gradients[integrator.tf_points_color-pre-phong]
+# tests/test_review159.py), pre-classified Phong in [tf=linear-order=pre-shading=phong], post-classified Phong's
+# TF colours and coefficients in [tf=linear-shading=phong-colour-coefficients], a Phong-shaded medium's data and
+# TF opacities against the twin in
+# tests/test_review181.py::test_phong_shaded_media_have_their_gradients[s1.interior_medium.sigma_t.data] and
+# [integrator.tf_points_alpha]
 @pytest.mark.parametrize("case", _fd_cases())
 def test_reverse_matches_central_differences_of_the_twin(rng, case):
     integrator, light, kinds = case
