@@ -234,9 +234,9 @@ def _scatter_xml(tmp_path, phase_xml: str, env):
     return path
 
 
-# slow: tabphase under its sun alone; [tabphase-envmap] checks the same table's PASS with that sun and an envmap
-# beside it, [rayleigh-False] the same planted phase value's FAIL, test_own_phase_source_matches_the_twins_formula
-# [tabphase] its source against the twin's
+# slow: tabphase under its sun alone; [tabphase-envmap] (slow too since session 34) checks the same table's PASS
+# with that sun and an envmap beside it, [rayleigh-False] the same planted phase value's FAIL,
+# test_own_phase_source_matches_the_twins_formula[tabphase] its source against the twin's
 # slow tier (session 34): the default run keeps an own phase's compare against volpath (PASS, and the planted
 # isotropic value's FAIL) in tests/test_review238.py::test_rcq_compare_of_an_own_phase_against_volpath
 # [rayleigh-False] (40 s warm here, where [blendphase-True] took 50 and [tabphase-envmap] 75), the blend's and the
