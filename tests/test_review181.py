@@ -201,7 +201,8 @@ def _twin_loss_of(scene, o, d, dL, key):
 
 # slow tier (session 34): the default run keeps B's data gradient between two pieces of A, and the planted fault
 # (media_padded_leaf off), in tests/test_review181.py::test_a_medium_between_two_pieces_of_another_has_its_data_gradient
-# [physical] (the same rays and checks), TF post's replay in test_forward_mode_of_two_media...[post-alpha+data]
+# [physical] (the same rays and checks); TF post's reverse replay over the same A, B, A rays in
+# test_the_tf_arrays_of_two_media_match_the_twin (the planted fault in post mode in the slow tier alone)
 @pytest.mark.parametrize("mode", ["physical", pytest.param("post", marks=pytest.mark.slow)])
 def test_a_medium_between_two_pieces_of_another_has_its_data_gradient(mode, monkeypatch):
     """Medium B's data alone asked, its sphere between medium A's two (the rays along x cross A, B, A): review167's
