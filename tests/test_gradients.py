@@ -391,7 +391,34 @@ def _id(case):
 FD_SHAPE = (3, 4, 5)
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def _fd_cases():
+    """(session 34) CASES for test_reverse_matches_central_differences_of_the_twin: post-classified Phong's case split
+    in two, its TF colours and four coefficients (3K and 4 inputs, two twin losses each) in the default run, its grid
+    data and TF opacities (the 60 entries' differences: 5.45 s warm with the colours, against the coefficients'
+    0.61 alone) in the slow tier;
+    pre-classified Phong (its data and diffuse: the default run's only case of a coefficient and the data under
+    order='pre' with Phong) stays."""
+    out = []
+    for c in CASES:
+        opts, light, kinds = c
+        if opts.get("shading") == "phong" and "order" not in opts:
+            out.append(pytest.param((opts, light, ("tf_points_color", "ambient", "diffuse", "specular", "shininess")),
+                                    id=_id(c) + "-colour-coefficients"))
+            out.append(pytest.param((opts, light, ("data", "tf_points_alpha")), id=_id(c), marks=pytest.mark.slow))
+        else:
+            out.append(pytest.param(c, id=_id(c)))
+    return out
+
+
+# slow tier (session 34): the default run keeps every float mode's gradients against central differences of the
+# twin in tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin[physical], [tf=linear],
+# [tf=linear-order=pre], [...-interpolation=goss], [...-termination=0.3-samples_per_voxel=3.0] (preintegrated:
+# tests/test_review159.py), pre-classified Phong in [tf=linear-order=pre-shading=phong], post-classified Phong's
+# TF colours and coefficients in [tf=linear-shading=phong-colour-coefficients], a Phong-shaded medium's data and
+# TF opacities against the twin in
+# tests/test_review181.py::test_phong_shaded_media_have_their_gradients[s1.interior_medium.sigma_t.data] and
+# [integrator.tf_points_alpha]
+@pytest.mark.parametrize("case", _fd_cases())
 def test_reverse_matches_central_differences_of_the_twin(rng, case):
     integrator, light, kinds = case
     o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, light=light, shape=FD_SHAPE)[0], h=1e-5)

@@ -50,8 +50,16 @@ ALBEDO = 0.6
 SUN_E = np.array(SUN["irradiance"]["value"], np.float64)
 
 
+#: the grid of the twin's central differences (each entry two twin losses with the sun's shadow walks, and two for the
+#: bound's M). Session 34: 3 x 4 x 5 (60 entries) in place of 4 x 5 x 6 (120; the module docstring's measured
+#: numbers are its), as review317 took for test_gradients: [near-opaque] 30 s -> 12 s here (alternated in one
+#: process, load 9-11); it passes on seeds 1, 2, 3, 11 (largest error 5.7e-6 of max|fd|, 6.5e-6 of the bound) and
+#: with K's sign flipped (tau_walk_flip) fails, 51 times max|fd| off (106 times the bound)
+SHAPE = (3, 4, 5)
+
+
 def _make(scale, termination=0.0, spv=2.0):
-    data = np.random.default_rng(3).uniform(0.2, 1, (4, 5, 6)).astype(np.float32)
+    data = np.random.default_rng(3).uniform(0.2, 1, SHAPE).astype(np.float32)
     d = grid_scene(data, integrator={"type": "raycast", "termination": termination, "samples_per_voxel": spv},
                    res=(8, 8), env=ENV.tolist(), scale=scale, albedo=ALBEDO,
                    to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
@@ -110,7 +118,11 @@ def _bound(scene, o, d, dL):
 CASES = {"near-opaque": (60.0, 1e-5), "fog": (1e-7, 0.1), "middle": (2.0, 1e-5)}
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# slow tier (session 34): the default run keeps the gradient without a primal against the twin, its bound and
+# today's path in tests/test_review259.py::test_the_gradient_without_a_primal_matches_the_twin_and_todays_path
+# [near-opaque] (the hard case: T down to 1e-53, where the split loses digits; the same code and checks)
+@pytest.mark.parametrize("case", ["near-opaque", pytest.param("fog", marks=pytest.mark.slow),
+                                  pytest.param("middle", marks=pytest.mark.slow)])
 def test_the_gradient_without_a_primal_matches_the_twin_and_todays_path(rng, case, monkeypatch):
     """A sunlit scattering medium (albedo 0.6), the gradient of sum dL . L in its data from
     ``renderer.backward`` without a sampler (no kept state: a primal of its own before review259): with
