@@ -445,6 +445,51 @@ def _added_memory(f: float, evaluated: bool) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _forward_launches(f: float, evaluated: bool) -> tuple[int, np.ndarray]:
+    """The JIT kernels ``dr.forward_to`` launches (tangent 1 on sigma_t.data, the directional light, f samples a
+    voxel, no early termination) and the derivative image, ``evaluated`` as in :func:`_forward`."""
+    scene = _scene(0.6, samples_per_voxel=f, termination=0.0)
+    integrator = scene.integrator()
+    integrator.forward_nested_evaluated = evaluated
+    try:
+        params = mi.traverse(scene)
+        dr.enable_grad(params[SIGMA])
+        params.update()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            img = _image(scene, params, "directional")
+            dr.set_grad(params[SIGMA], dr.full(mi.TensorXf, 1.0, dr.shape(params[SIGMA])))
+            dr.kernel_history()  # (reading it clears it: the render's left out)
+            dr.forward_to(img)
+            g = np.array(dr.grad(img), dtype=np.float64)
+            launched = len(dr.kernel_history((dr.KernelType.JIT,)))
+        dr.disable_grad(params[SIGMA])
+        params.update()
+        return launched, g
+    finally:
+        integrator.forward_nested_evaluated = False
+
+
+def test_forward_modes_march_launches_no_kernel_a_step():
+    """(session 34: the default run's part of the peak-memory test below, which takes 68 s of child processes
+    compiling cold) The cause of the memory's growth: an evaluated loop launches a kernel a step and keeps each
+    step's AD graph. ``dr.forward_to`` of the derivative (tangent 1 on sigma_t.data, single scattering under a
+    directional light) launches as many kernels at samples_per_voxel 4 as at 1 (the march one symbolic loop),
+    where the evaluated loop of before (``forward_nested_evaluated``) launches more at 4 than at 1 by at least the
+    extra steps of a ray across the 4-voxel grid (3 x 4 = 12; the test's power); the derivatives agree to 1e-5."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        (one, _), (four, g) = _forward_launches(1.0, False), _forward_launches(4.0, False)
+        (old_one, _), (old_four, g_old) = _forward_launches(1.0, True), _forward_launches(4.0, True)
+    print(f"kernels launched by forward_to: f = 1 {one}, f = 4 {four}; evaluated {old_one}, {old_four}")
+    assert four == one, (one, four)
+    assert old_four >= old_one + 12, (old_one, old_four)
+    assert np.abs(g).max() > 1e-3
+    assert np.abs(g - g_old).max() <= 1e-5 * np.abs(g_old).max(), np.abs(g - g_old).max()
+
+
+# slow tier (session 34): the default run keeps the march's launching no kernel a step in forward mode (the cause of
+# the growth) in tests/test_review143.py::test_forward_modes_march_launches_no_kernel_a_step
+@pytest.mark.slow
 @pytest.mark.skipif(not os.access("/proc/self/clear_refs", os.W_OK), reason="the peak is reset through Linux's "
                     "/proc/self/clear_refs")
 def test_forward_modes_peak_memory_does_not_grow_with_the_steps():
@@ -504,7 +549,9 @@ def _forward_kernels(scene, tangents: dict, splat_tangent: bool) -> tuple[np.nda
         integrator.forward_splat_tangent = True
 
 
-@pytest.mark.parametrize("aov", [False, True])
+# slow tier (session 34): [False]; the default run keeps the one march through the wide filter and the image's
+# derivative in this test's [True] (the same assertions, and the AOV's derivative besides)
+@pytest.mark.parametrize("aov", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_forward_mode_through_a_wide_filter_marches_once(aov):
     """A user's film keeps Mitsuba's default reconstruction filter (a gaussian, 4x4 pixels' footprint), an RGBA
     film, and (``opacity_aov``) an AOV; tangents on sigma_t.data and the constant albedo, ``dr.forward_to(img)``.
