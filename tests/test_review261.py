@@ -17,16 +17,18 @@ from rcq import cli
 _SKY = {"sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}}}
 
 
-def _means(lamps: dict, n: int, **raycast):
+def _means(lamps: dict, n: int, volpath: bool = True, **raycast):
     """Image means of raycast (``n`` renders of 16 spp, f = 8, no early termination) and volpath at max_depth 2
     (single scattering; ``n`` renders of 512 spp) of test_review249's blob scene with ``lamps``: (raycast's mean,
-    volpath's, the standard error of their difference)."""
+    volpath's, the standard error of their difference); ``volpath`` False: raycast's mean alone (session 34)."""
     import mitsuba as mi
 
     from tests.test_review249 import _lamp_scene
 
     rc_scene = _lamp_scene({"type": "raycast", "samples_per_voxel": 8, "termination": 0.0, **raycast}, lamps)
     rc = [np.array(mi.render(rc_scene, spp=16, seed=20 + k), np.float64).mean() for k in range(n)]
+    if not volpath:
+        return np.mean(rc)
     vp_scene = _lamp_scene({"type": "volpath", "max_depth": 2}, lamps)
     vp = [np.array(mi.render(vp_scene, spp=512, seed=10 + k), np.float64).mean() for k in range(n)]
     return np.mean(rc), np.mean(vp), float(np.hypot(np.std(rc, ddof=1), np.std(vp, ddof=1)) / np.sqrt(n))
@@ -47,7 +49,7 @@ def test_a_sky_and_a_lamp_shadow_rays_stop_at_the_lamps_rectangle(monkeypatch):
     rc, vp, se = _means(lamps, 8)
     assert abs(rc - vp) < 4 * se and abs(rc / vp - 1) < 1e-3, (rc, vp, se)
     monkeypatch.setattr(scatter, "SHADOW_OCCLUSION", False)
-    before, _, _ = _means(lamps, 8)
+    before = _means(lamps, 8, volpath=False)  # (the same volpath mean and se: volpath's renders not redone)
     assert (before - vp) > 5 * se, (before, vp, se)
 
 
@@ -220,6 +222,12 @@ def test_the_occluder_scene_follows_a_moved_shade():
     assert np.array_equal(np.array(mi.render(scene, spp=2, seed=5)), shaded)
 
 
+# slow tier (session 34): the default run keeps raycast's shadow rays stopping at the lamp's rectangle under the sky
+# (raycast against volpath, and the code before off) in
+# tests/test_review261.py::test_a_sky_and_a_lamp_shadow_rays_stop_at_the_lamps_rectangle, and compare's PASS where
+# an opaque shape it does not draw shadows a scattering medium under the sky (refused before) in
+# tests/test_review261.py::test_rcq_compare_of_a_scattering_fog_on_a_floor_under_the_sky
+@pytest.mark.slow
 def test_rcq_compare_of_a_sky_and_a_lamp(tmp_path, capsys, monkeypatch):
     """``rcq compare skylamp.xml --quick --res 16``: test_review249's lamp.xml (volpath, max_depth 2) with a
     ``constant`` sky of radiance 0.5. Before (``SHADOW_OCCLUSION`` False, run here too): refused, exit 2 ("they also

@@ -366,8 +366,14 @@ def _compare_xml(tmp_path, shape: str, kind: str, light: str) -> str:
     return str(path)
 
 
-@pytest.mark.parametrize("shape,kind,light", [("sphere", "homogeneous", "point"), ("sphere", "heterogeneous", "sun"),
-                                              ("two", "homogeneous", "sky"), ("two", "heterogeneous", "point")])
+# slow tier (session 34): the default run keeps compare's PASS (and the FAIL before) of a floor under a medium in
+# this test's [sphere-heterogeneous-sun] (the module's case, a gridvolume in a sphere), and the shadow rays through
+# two homogeneous media against their twin in
+# tests/test_review283.py::test_shadow_rays_through_two_media_and_into_a_concave_mesh_twice
+@pytest.mark.parametrize("shape,kind,light", [pytest.param("sphere", "homogeneous", "point", marks=pytest.mark.slow),
+                                              ("sphere", "heterogeneous", "sun"),
+                                              pytest.param("two", "homogeneous", "sky", marks=pytest.mark.slow),
+                                              pytest.param("two", "heterogeneous", "point", marks=pytest.mark.slow)])
 def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath(tmp_path, shape, kind, light):
     """``rcq compare --res 16 --quick`` of a floor under a ball of fog, and under two balls side by side (homogeneous
     or a 16^3 blob, albedo 0.5): PASS, no review272 warning (measured max |t| 2.6 to 4.4 over these and the sky,

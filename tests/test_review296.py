@@ -124,6 +124,11 @@ def test_walk_passes_the_lamp_as_the_scene_alone_does():
     assert hs.numpy().all() and np.allclose(stopped.t.numpy(), 2.0)  # (without skipping: the lamp at z = 2)
 
 
+# slow tier (session 34): the default run keeps the camera rays passing the hidden lamp (the fix, bit for bit, and
+# main's code's lamp drawn) in tests/test_review296.py::test_camera_rays_pass_the_hidden_lamp_bit_for_bit, and
+# compare's PASS of a floor under a ball in
+# tests/test_review283.py::test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath
+@pytest.mark.slow
 def test_compare_passes_with_hide_emitters(skip, tmp_path):
     """review295's scene (test_review283's floor and point light, a ball of fog, the lamp between them and the
     camera) under ``rcq.analysis.compare --quick`` with hide_emitters=true: PASS, max |t| 5.84 (as with
