@@ -133,7 +133,14 @@ def _id(case):
         key.rsplit(".", 1)[-1]
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+# slow tier (session 34): four cases whose option and key the default run keeps here in another pairing: phong's
+# data (phong's diffuse and the plain data kept), pre's opacities and goss's data (pre's data kept), termination's
+# opacities (the plain opacities kept)
+_SLOW_SKIP = (4, 5, 7, 9)
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, id=_id(c), marks=pytest.mark.slow if i in _SLOW_SKIP else ())
+                                  for i, c in enumerate(CASES)])
 def test_kept_skipping_gives_the_gradient_without_skipping(case):
     integrator, light, key = case
     tf = "tf" in integrator

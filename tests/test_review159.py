@@ -71,7 +71,11 @@ def _backward_colour(scene, o, d, dL, h=1e-3):
     return out
 
 
-@pytest.mark.parametrize("integrator", CASES, ids=["f1", "red1", "f0.5-n64", "f3-n32"])
+# slow tier (session 34): the default run keeps the preintegrated TF gradients against the twin's central
+# differences in this test's [f1] and [red1] (the clipped colour); other rates and tables are the same code
+@pytest.mark.parametrize("integrator", [CASES[0], CASES[1], pytest.param(CASES[2], marks=pytest.mark.slow),
+                                        pytest.param(CASES[3], marks=pytest.mark.slow)],
+                         ids=["f1", "red1", "f0.5-n64", "f3-n32"])
 def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integrator):
     """A user asks the gradient of the TF's colours and opacities with order='preintegrated' (renderer.backward,
     as render_backward runs it). Before: OptionError. Now: within 2e-4 of max|fd| of the float64 twin's central
@@ -157,10 +161,16 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     assert np.isfinite(ga[1])
 
 
+# slow tier (session 34): the default run keeps forward = reverse through mi.render in this test's [jitter-aov];
+# the hard TF's opacities 0 and 1 in
+# tests/test_review159.py::test_opacities_of_zero_and_one_take_the_one_sided_derivative
+# and the tangent tables against the adjoint in
+# tests/test_review159.py::test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point
 @pytest.mark.parametrize("integrator", [
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "jitter": True, "opacity_aov": True},
-    {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "error_target": 0.01},
-    {"tf": "linear", "tf_points": HARD, "order": "preintegrated"},
+    pytest.param({"tf": "linear", "tf_points": PTS, "order": "preintegrated", "error_target": 0.01},
+                 marks=pytest.mark.slow),
+    pytest.param({"tf": "linear", "tf_points": HARD, "order": "preintegrated"}, marks=pytest.mark.slow),
 ], ids=["jitter-aov", "error_target", "hard"])
 def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator, monkeypatch):
     """dr.forward_to through mi.render (the entries' tangent from a forward-mode build, tf_tangents, read through

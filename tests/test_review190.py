@@ -169,7 +169,11 @@ HARD_CASES = {
 }
 
 
-@pytest.mark.parametrize("name", list(HARD_CASES))
+# slow tier (session 34): the default run keeps the guarded rays' gradients against the twin in this test's [hard]
+# (the failing case: opacities 1 and 0 on inner points, the data's ends on the first and last) and [zero-at-least]
+# (review228's clamped corner); the other three put other points on the table's edges
+@pytest.mark.parametrize("name", [n if n in ("hard", "zero-at-least") else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in HARD_CASES])
 def test_hard_cases_against_the_twin_on_rays_clear_of_termination(rng, name):
     """A user takes the gradient of a pre-integrated TF's colours and opacities where control points sit on the
     data's least and greatest values (the table's edge rows) and voxels sit exactly on inner points. Each

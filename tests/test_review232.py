@@ -197,8 +197,11 @@ def _tf64(rng, hard=True):
     return LinearTF(np.c_[x, c, a])
 
 
-@pytest.mark.parametrize("method", ["shared", "reverse"])
-@pytest.mark.parametrize("case", list(range(6)) + ["K64"])
+# slow tier (session 34): the default run keeps the switch within its bound of the AD in this test's six review185
+# cases by the reverse method and the 64-point TF by both (the shared method's fused walk is the same pass)
+@pytest.mark.parametrize("method,case", [("reverse", c) for c in range(6)]
+                         + [pytest.param("shared", c, marks=pytest.mark.slow) for c in range(6)]
+                         + [("shared", "K64"), ("reverse", "K64")])
 def test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad(rng, monkeypatch, method, case):
     """tf_adjoint given the table (the fused walk), HAND_REVERSE on against off: within 2^-18 of the largest
     component (module docstring), on review185's six cases and a 64-point TF (table 48, step 1.3); at a point of
@@ -273,6 +276,11 @@ def _colour_by_channels(scene, o, d, dL, h=1e-3):
     return np.asarray(dL, np.float64).T @ W
 
 
+# slow tier (session 34): the default run keeps the TF gradient against the twin's central differences in
+# tests/test_review159.py::test_reverse_tf_gradients_match_central_differences_of_the_twin and the 64-point TF's
+# adjoint with the switch on within its bound of the AD in
+# tests/test_review232.py::test_tf_adjoint_with_the_switch_within_its_bound_of_the_ad
+@pytest.mark.slow
 def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
     """review159's check (mi.render's TF gradient against the float64 twin's central differences, every colour and
     opacity within its TOL of max|fd|; f = 1, table 32) with a 64-point TF and the switch on, both table adjoints.
@@ -311,7 +319,10 @@ def test_central_differences_of_the_twin_hold_at_64_points(rng, monkeypatch):
             assert err < TOL, (method, kind)
 
 
-@pytest.mark.parametrize("case", [1, 4, "K64"])
+# slow tier (session 34): the default run keeps NODE_SERIES changing no bit in this test's [1] (review185's hard
+# case: opacities 0 and 1); the others are the same code on other tables
+@pytest.mark.parametrize("case", [1, pytest.param(4, marks=pytest.mark.slow),
+                                  pytest.param("K64", marks=pytest.mark.slow)])
 def test_node_series_changes_no_bit_of_the_table_its_derivatives_or_the_adjoints(rng, monkeypatch, one_thread, case):
     """NODE_SERIES (_linear_weights' node depth below 1/16 by neg_log1m's clip and series alone, not neg_log1m,
     whose logarithm that select never took): the table, its range derivatives (AD of the build, forward mode),

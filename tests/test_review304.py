@@ -127,8 +127,15 @@ def _derivatives(integrator: dict, key: str, kind: str = "floor", h: float = 1e-
     return fd, reverse, forward
 
 
-@pytest.mark.parametrize("param", sorted(KEYS))
-@pytest.mark.parametrize("mode", sorted(MODES))
+# slow tier (session 34): the default run keeps each mode and each parameter once here (post: colours, pre and
+# preintegrated: opacities, phong and jitter: the data at their h of 1e-4), reverse and forward mode against the
+# render's central difference with the floor and wall in view
+_KEPT_304 = {("post", "color"), ("pre", "alpha"), ("preintegrated", "alpha"), ("phong", "data"), ("jitter", "data")}
+
+
+@pytest.mark.parametrize("mode,param", [pytest.param(m, p, id=f"{m}-{p}",
+                                                     marks=() if (m, p) in _KEPT_304 else pytest.mark.slow)
+                                        for m in sorted(MODES) for p in sorted(KEYS)])
 def test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render(mode, param):
     """The floor behind and beside the medium, the wall in front of part of it: reverse and forward mode of the TF
     points' colours and opacities and of the grid's data (post- and pre-classified, Phong) within 1e-3 of the

@@ -134,8 +134,11 @@ CASES = [("physical absorption", {}, ["data"]), ("post data", TF, ["data"]),
          ("post TF colours and opacities (one pass: the pieces alone kept)", TF, ["color", "alpha"])]
 
 
-@pytest.mark.parametrize("kind", SHAPES)
-@pytest.mark.parametrize("name,integrator,kinds", CASES, ids=[c[0].split(" (")[0] for c in CASES])
+# slow tier (session 34): the default run keeps each shape once and each case once here (the sphere's physical
+# absorption, the cube's post data, the torus's TF colours and opacities); the other six pairings are slow
+@pytest.mark.parametrize("name,integrator,kinds,kind", [
+    pytest.param(*c, k, id=f"{c[0].split(' (')[0]}-{k}", marks=() if i == j else pytest.mark.slow)
+    for i, c in enumerate(CASES) for j, k in enumerate(SHAPES)])
 def test_the_backward_marches_the_render_s_pieces_without_walking_the_shape(one_thread, monkeypatch, tmp_path,
                                                                              kind, name, integrator, kinds):
     """``img = mi.render(scene, params, seed=7)``, ``dr.backward(sum(w * img))`` on a medium in a sphere, a
