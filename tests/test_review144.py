@@ -23,7 +23,8 @@ def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys):
     (the other NOTE speaks of a rate set below compare's own). Now the NOTE, with 4.05 (64 x 0.063257) as the
     depth a voxel that 64 samples finely enough."""
     path = _xml(tmp_path, 3, 20.0)
-    main(["compare", path, "-o", str(tmp_path / "cmp"), "--quick", "--res", "16"])
+    # (--res 8, 16 before session 34: the NOTE is of the medium's optical depth a voxel, not of the film)
+    main(["compare", path, "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"])
     said = capsys.readouterr().out
     need = (40.0 / 3.0) / (2.0 * math.acosh(1.0 / 0.9995))
     loss = 1.0 - 1.0 / math.cosh(0.5 * (40.0 / 3.0) / 64.0)
@@ -35,7 +36,7 @@ def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys):
 
 def test_no_note_where_the_rate_is_enough(tmp_path, capsys):
     """review132's 3^3 grid at scale 2 (1.33 a voxel, 21.1 needed, compare takes 32): no such NOTE."""
-    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "16"])
+    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"])  # (16 before)
     assert "more than the largest allowed" not in capsys.readouterr().out
 
 

@@ -117,7 +117,10 @@ def test_the_pixels_found_are_the_twins_quarter_and_its_margin(tmp_path):
     assert volpath_box_pixels(persp)[0].sum() == 0
 
 
-@pytest.mark.parametrize("sensor", ["ortho", "perspective"])
+# slow tier (session 34): [perspective]; the default run keeps the NOTE, the box test's pixels and the PASS on the
+# others in this test's [ortho], and the perspective view's having no such pixels in
+# tests/test_review148.py::test_the_pixels_found_are_the_twins_quarter_and_its_margin
+@pytest.mark.parametrize("sensor", ["ortho", pytest.param("perspective", marks=pytest.mark.slow)])
 def test_compare_says_why_volpath_is_wrong_along_z_and_tests_the_rest(tmp_path, capsys, sensor):
     """A user runs ``rcq compare scene.xml --quick --res 16``. Orthographic along -z: before, FAIL (p(image mean)
     1.95e-11, max|t| 177 over 190 values) and no NOTE; now a NOTE ("81 of 256 pixels left out ... volpath draws

@@ -113,8 +113,16 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("sensor", ["perspective", "orthographic"])
-@pytest.mark.parametrize("case", list(CASES))
+def _kept_208(i: int, case: str, sensor: str) -> bool:
+    """(session 34) The default run's parametrisations: "post" with both sensors, each other case with one (the
+    sensors alternating down the list): every option and both cameras' gap estimates still seen there."""
+    return case == "post" or sensor == ("perspective", "orthographic")[i % 2]
+
+
+# slow tier (session 34): the default run keeps every case once and both sensors (:func:`_kept_208`)
+@pytest.mark.parametrize("case,sensor", [pytest.param(c, s, id=f"{c}-{s}",
+                                                      marks=() if _kept_208(i, c, s) else pytest.mark.slow)
+                                         for i, c in enumerate(CASES) for s in ("perspective", "orthographic")])
 def test_the_default_jumps_every_gap_of_a_sparse_scene(rng, case, sensor):
     options = dict(CASES[case])
     physical = options.pop("tf", None) == "none"

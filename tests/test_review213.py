@@ -46,8 +46,12 @@ def _composite_both(c, a, bg, **kw):
     return out[False], out[True]
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+# slow tier (session 34): the default run keeps the opaque bits against the literal bits and the integer twin
+# (composite_int_ref) for n = 1 to 16 in this test's [nearest-front_to_back] and [truncate-back_to_front]: each
+# rounding and each compositing once
+@pytest.mark.parametrize("rounding,compositing", [
+    ("nearest", "front_to_back"), pytest.param("nearest", "back_to_front", marks=pytest.mark.slow),
+    pytest.param("truncate", "front_to_back", marks=pytest.mark.slow), ("truncate", "back_to_front")])
 def test_opaque_bits_equal_literal_bits_for_n_1_to_16(rng, compositing, rounding):
     for bits in range(1, 17):
         c, a = _hard(bits, rng)

@@ -220,7 +220,12 @@ def _on_off(scene, switch):
     return on, off
 
 
-@pytest.mark.parametrize("f, jitter", [(2.0, False), (0.7, True), (3.3, False), (1.0, True)])
+# slow tier (session 34): the default run keeps each switch's same bits and counts on the four grids, both
+# compositing orders, in this test's [*-0.7-True] (jitter on, a rate below 1) and on the demo at f = 2 and 1.5 in
+# tests/test_review235.py::test_demo_image_and_counts_equal
+@pytest.mark.parametrize("f, jitter", [pytest.param(2.0, False, marks=pytest.mark.slow), (0.7, True),
+                                       pytest.param(3.3, False, marks=pytest.mark.slow),
+                                       pytest.param(1.0, True, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("switch", sorted(SWITCHES))
 def test_images_and_counts_equal_with_the_switch_on_and_off(rng, f, jitter, switch, monkeypatch):
     """A user renders a sparse grid (blobs) with skipping on: plain, a grid of 19 x 45 x 37 (ragged blocks), a

@@ -187,8 +187,11 @@ def _bound_and_off(case, monkeypatch):
 
 
 # (one xdist group: both tests on one worker, the case's bound and off gradient made once)
+# slow tier (session 34): [two media] (its replay kernel, 7 s cold); the default run keeps the bound on the other four
+# cases here and the media's walk's shares against the float64 twin in
+# tests/test_review245.py::test_two_scattering_media_match_the_float64_twin
 @pytest.mark.xdist_group("test_review245_bound_off")
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "two media" else c for c in CASES])
 def test_the_shadow_shares_are_ads_terms_within_their_rounding(case, monkeypatch):
     """The shadow adjoint alone (camera depths detached): per voxel |g_shares - g_AD| <= 2 (m_v + 4) eps S_v
     + 10 eps S'_v (the module docstring's derivation), on every voxel, the explicit path traced (its calls counted)
@@ -281,7 +284,9 @@ def test_the_whole_gradient_is_the_ad_paths(sun, env, monkeypatch):
     assert moved > 1e-2
 
 
-@pytest.mark.parametrize("which", ["A", "B"])
+# slow tier (session 34): the default run keeps the two media's shares against the twin in this test's [A] (medium
+# A's own samples' shadows and those of B's samples that cross it)
+@pytest.mark.parametrize("which", ["A", pytest.param("B", marks=pytest.mark.slow)])
 def test_two_scattering_media_match_the_float64_twin(which, monkeypatch):
     """review188's two media (A, B, A along x; the media's shadow walk): each medium's sigma_t.data gradient along a
     random direction with the shares on is within review188's 2e-4 of the float64 twin's central difference (its

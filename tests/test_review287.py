@@ -297,7 +297,9 @@ def _results(folder):
     return out
 
 
-@pytest.mark.parametrize("switch", [True, False])
+# slow tier (session 34): [False] (the code before, the duplicates and the loss seen); the default run keeps
+# earlier/'s one copy of each result in this test's [True]
+@pytest.mark.parametrize("switch", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_earlier_keeps_one_copy_of_each_distinct_result(tmp_path, monkeypatch, switch):
     """A sweep resumed in one folder, alternated with another sweep of other parameters (README: the images of
     combinations a sweep has not are moved into ``earlier/``; a later sweep of them copies them back): A (order x

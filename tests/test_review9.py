@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from rcq.cli import main
 from rcq.io.volfile import write_vol
@@ -141,6 +142,10 @@ def test_render_alpha_takes_the_volumes_opacity_not_an_rgba_films_alpha(tmp_path
     assert np.array_equal(lum[..., 3], rgb[..., 3]) and np.array_equal(lum[..., 0], lum[..., 2])
 
 
+# slow tier (session 34): the default run keeps an interrupted sweep's "N of 12 renders stored ... resume" and the
+# rerun's keeping them in tests/test_review26.py::test_sigterm_stops_a_sweep_as_ctrl_c_does (SIGTERM, which takes
+# Ctrl-C's path) and Ctrl-C's exit 130 and one line in tests/test_cli_errors.py::test_readme_interrupt_row
+@pytest.mark.slow
 def test_an_interrupted_sweep_says_what_it_stored_and_the_rerun_keeps_it(tmp_path, capsys):
     """A user starts ``rcq sweep demo -D res=160 --param f=0.5,1,...,64`` and presses Ctrl-C once the first
     images are in. It said "rcq: interrupted" and nothing more, though the images done were stored and a rerun
