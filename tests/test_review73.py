@@ -15,6 +15,9 @@ import pytest
 import rcq.scenes
 
 T = mi.ScalarTransform4f
+#: compare's --res in the tests of section 4 (16 before session 34, whose numbers their docstrings give; each
+#: passes at 8, measured: the offsets' prediction still < -1e-6, the agreements PASS, the notes the same)
+RES = 8
 
 
 def _absorb(tmp_path, **defines):
@@ -100,7 +103,10 @@ def test_null_collisions_expected_on_a_constant_grid_with_one_hot_voxel():
     assert expected_null_collisions(dense, mi.load_dict({"type": "raycast"}).renderer.grids(dense)).max() == 0.0
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+# slow tier (session 34): the default run keeps the watching thread that stops a render inside its kernel in this
+# test's [SIGTERM] (the same thread and grace for both signals; only the word and the exit status differ)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
+                         ids=["SIGTERM", "SIGINT"])
 def test_a_signal_inside_a_volpath_kernel_stops_the_command(tmp_path, sig):
     """A user renders a dense medium with volpath (``rcq render absorb.xml -D integrator=volpath -D scale=1e7
     -D res=32 --spp 64``: 1e4 null collisions a path, one kernel of many minutes) and stops it: ``timeout``'s
@@ -236,7 +242,9 @@ def _clipped(integrator, sphere):
     return mi.load_dict(d)
 
 
-@pytest.mark.parametrize("sphere", ["invisible", "medium", None])
+# slow tier (session 34): the default run keeps a surface before far_clip lifting it in this test's [invisible]
+# (the case that failed before; a sphere of another medium took the walk and agreed before too) and [None]
+@pytest.mark.parametrize("sphere", ["invisible", pytest.param("medium", marks=pytest.mark.slow), None])
 def test_a_surface_before_far_clip_lifts_it_on_the_box_path_as_in_volpath(sphere):
     """A user's gridvolume cube with a sensor far_clip of 2.5, short of the box (entry at 3), and a null-BSDF
     sphere in front of it within the clip. volpath ends the camera ray's first segment at the sphere and spawns
@@ -334,7 +342,7 @@ def test_compare_floors_and_shadows_take_an_albedo_grids_largest_value(tmp_path)
     seen to shadow it (a sun from below: compare went on to render where the floor blocks the light volpath
     scatters). Now both read ``albedo_max``: the floor is the constant albedo 0.9's to the bit, the compare
     agrees (max|t| 2.6), and the floor's shadow is found as for a constant albedo (compare refuses it)."""
-    from rcq.analysis.compare import run_compare, sample_bound_image, undrawn_shadows
+    from rcq.analysis.compare import sample_bound_image, undrawn_shadows
     from rcq.io.scene import load_scene_with
 
     grid_path = _doc_scene(tmp_path, "grid")
@@ -345,9 +353,7 @@ def test_compare_floors_and_shadows_take_an_albedo_grids_largest_value(tmp_path)
         floors.append(sample_bound_image(sc, mi.load_dict({"type": "raycast"}).renderer.grids(sc)))
     assert floors[1].min() > 0.1  # the sun's scattering bound, 0.9 x (1/4pi) x 2 = 0.143
     np.testing.assert_array_equal(floors[0], floors[1])
-    said = []
-    r = run_compare(grid_path, str(tmp_path / "out"), res=16, quick=True, progress=said.append)
-    assert r["agreement"]["passed"], r["agreement"]
+    # (session 34: the compare's PASS on this scene in the slow tier, test_compare_agrees_on_an_albedo_grid below)
     # a floor under the cube and the sun below it (light going up): the floor blocks the light volpath
     # scatters, for the grid's albedo as for a constant one (before: the grid's medium had no points to test)
     shadows = []
@@ -360,6 +366,19 @@ def test_compare_floors_and_shadows_take_an_albedo_grids_largest_value(tmp_path)
         lit = load_scene_with(path, {}, size=16)
         shadows.append(undrawn_shadows(lit, mi.load_dict({"type": "raycast"}).renderer.grids(lit)))
     assert shadows == [True, True], shadows
+
+
+# slow tier (session 34): the default run keeps the floor's being the constant albedo's to the bit and the shadow
+# found (the fix) in tests/test_review73.py::test_compare_floors_and_shadows_take_an_albedo_grids_largest_value
+@pytest.mark.slow
+def test_compare_agrees_on_an_albedo_grid(tmp_path):
+    """The end of the test above: ``rcq compare doc.xml --quick`` on the albedo grid's scene agrees (before: FAIL,
+    max|t| 23.5, its floor 1e-6 in every pixel)."""
+    from rcq.analysis.compare import run_compare
+
+    said = []
+    r = run_compare(_doc_scene(tmp_path, "grid"), str(tmp_path / "out"), res=RES, quick=True, progress=said.append)
+    assert r["agreement"]["passed"], r["agreement"]
 
 
 def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filter(tmp_path):
@@ -377,14 +396,40 @@ def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filte
     gaussian = tmp_path / "gaussian.xml"
     gaussian.write_text(text.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'), encoding="utf-8")
     said = []
-    r_box = run_compare(box, str(tmp_path / "box"), res=16, quick=True, progress=said.append)
-    r_g = run_compare(str(gaussian), str(tmp_path / "g"), res=16, quick=True, progress=said.append)
+    r_box = run_compare(box, str(tmp_path / "box"), res=RES, quick=True, progress=said.append)
+    r_g = run_compare(str(gaussian), str(tmp_path / "g"), res=RES, quick=True, progress=said.append)
     assert r_g.get("agreement_rfilter", {}).get("agreement") == "BoxFilter", r_g.get("agreement_rfilter")
     assert r_box["offsets"]["predicted_mean"] < -1e-6, r_box["offsets"]
     assert r_g["offsets"]["predicted_mean"] == pytest.approx(r_box["offsets"]["predicted_mean"], rel=1e-6), \
         (r_g["offsets"], r_box["offsets"])
 
 
+def _ghost(tmp_path):
+    """absorb.xml made to scatter (albedo 0.5) with a null-BSDF sphere of no medium in front of the cube."""
+    with open(_absorb(tmp_path), encoding="utf-8") as fh:
+        text = fh.read()
+    text = text.replace('<float name="albedo" value="0"/>', '<float name="albedo" value="0.5"/>')
+    ghost = ('<shape type="sphere" id="ghost"><point name="center" x="0.25" y="0.3" z="1.9"/>'
+             '<float name="radius" value="0.4"/><bsdf type="null"/></shape>')
+    path = tmp_path / "ghost.xml"
+    path.write_text(text.replace("</scene>", ghost + "\n</scene>"), encoding="utf-8")
+    return path
+
+
+def test_a_null_bsdf_shape_of_no_medium_is_not_a_shape_raycast_leaves_out(tmp_path):
+    """(session 34: the default run's part of the test below, which compares the scene) The ghost sphere of
+    :func:`test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does` is no undrawn shape (before:
+    it was one, ``undrawn_shapes`` named it, and compare refused the scene)."""
+    from rcq.io.scene import load_scene_with
+    from rcq.volume.grid import undrawn_shapes
+
+    assert undrawn_shapes(load_scene_with(str(_ghost(tmp_path)), {}, size=8)) == []
+
+
+# slow tier (session 34): the default run keeps the ghost shape's not being an undrawn shape (the fix) in
+# tests/test_review73.py::test_a_null_bsdf_shape_of_no_medium_is_not_a_shape_raycast_leaves_out; compare's agreement
+# on a scattering medium in tests/test_review73.py::test_compare_floors_and_shadows_take_an_albedo_grids_largest_value
+@pytest.mark.slow
 def test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does(tmp_path):
     """A user's absorb.xml made to scatter (albedo 0.5, under its sky) with a null-BSDF sphere of no medium in
     front of the cube (radius 0.4 at (0.25, 0.3, 1.9): a helper shape, a medium taken out of it): ``rcq compare
@@ -399,13 +444,7 @@ def test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does(tm
     from rcq.io.scene import load_scene_with
     from rcq.volume.grid import undrawn_shapes
 
-    with open(_absorb(tmp_path), encoding="utf-8") as fh:
-        text = fh.read()
-    text = text.replace('<float name="albedo" value="0"/>', '<float name="albedo" value="0.5"/>')
-    ghost = ('<shape type="sphere" id="ghost"><point name="center" x="0.25" y="0.3" z="1.9"/>'
-             '<float name="radius" value="0.4"/><bsdf type="null"/></shape>')
-    path = tmp_path / "ghost.xml"
-    path.write_text(text.replace("</scene>", ghost + "\n</scene>"), encoding="utf-8")
+    path = _ghost(tmp_path)
     assert undrawn_shapes(load_scene_with(str(path), {}, size=16)) == []
     said = []
     with warnings.catch_warnings(record=True) as caught:
@@ -461,14 +500,14 @@ def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where
     said = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+        r = run_compare(str(path), str(tmp_path / "out"), res=RES, quick=True, progress=said.append)
     assert r["agreement"]["passed"], r["agreement"]
     too_few = [str(w.message) for w in caught if "too few" in str(w.message)] + [s for s in said if "too few" in s]
     assert too_few == [], too_few
     said = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        r = run_compare(str(path), str(tmp_path / "low"), res=16, quick=True, progress=said.append,
+        r = run_compare(str(path), str(tmp_path / "low"), res=RES, quick=True, progress=said.append,
                         raycast_options={"samples_per_voxel": 4.0})
     notes = [s for s in said if "too few" in s]
     assert len(notes) == 1 and notes[0].startswith("NOTE") and "from --raycast" in notes[0], said
