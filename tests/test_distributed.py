@@ -107,6 +107,11 @@ def test_sweep_on_two_local_workers_equals_the_serial_run(tmp_path, serial, caps
     _assert_same_as_serial(out, serial)
 
 
+# slow tier (session 34): the default run keeps a distributed sweep's equality to the serial run in
+# tests/test_distributed.py::test_sweep_on_two_local_workers_equals_the_serial_run (and after a kill in
+# test_a_worker_killed_mid_sweep_loses_nothing), and a serial rerun keeping what the workers stored in
+# tests/test_distributed.py::test_a_lost_scheduler_fails_in_one_line_and_the_rerun_resumes
+@pytest.mark.slow
 def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster):
     c = cluster
     out = tmp_path / "again"
