@@ -250,7 +250,9 @@ def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
 def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):
     """`rcq fit demo target.exr -D order=preintegrated` (TF reconstruction through the pre-integration table).
     Before: exit 2, "gradients of tf_points_color, tf_points_alpha through the pre-integration table are not
-    supported". Now it fits: from the flat start, 20 steps take the image loss below a third of the first."""
+    supported". Now it fits: from the flat start, 6 steps take the image loss below a third of the first (20 before
+    session 34; measured, relative to the first: 1, 0.029, 0.29, 0.17, 0.12, 0.056, then 0.025 to 0.010 by step
+    20)."""
     import json
 
     from rcq import cli
@@ -259,7 +261,7 @@ def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):
     tgt = tmp_path / "target.exr"
     assert cli.main(["render", "demo", "-o", str(tgt), *res, "--spp", "4", "-q"]) == 0
     out = tmp_path / "out"
-    rc = cli.main(["fit", "demo", str(tgt), "-o", str(out), *res, "--iterations", "20", "--lr", "0.05",
+    rc = cli.main(["fit", "demo", str(tgt), "-o", str(out), *res, "--iterations", "6", "--lr", "0.05",
                    "--spp", "4", "-q"])
     assert rc == 0, capsys.readouterr().err
     loss = json.loads((out / "fit.json").read_text(encoding="utf-8"))["loss"]
