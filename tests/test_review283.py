@@ -366,15 +366,18 @@ def _compare_xml(tmp_path, shape: str, kind: str, light: str) -> str:
     return str(path)
 
 
-# slow tier (session 34): the default run keeps compare's PASS (and the FAIL before) of a floor under a medium in
-# this test's [sphere-heterogeneous-sun] (the module's case, a gridvolume in a sphere), and the shadow rays through
+# slow tier (session 34): the default run keeps compare's PASS of a floor under a medium in this test's
+# [sphere-heterogeneous-sun-now] (the module's case, a gridvolume in a sphere); its FAIL with the code before in
+# the slow [sphere-heterogeneous-sun], which runs the whole test, as the other three do; the shadow rays through
 # two homogeneous media against their twin in
 # tests/test_review283.py::test_shadow_rays_through_two_media_and_into_a_concave_mesh_twice
-@pytest.mark.parametrize("shape,kind,light", [pytest.param("sphere", "homogeneous", "point", marks=pytest.mark.slow),
-                                              ("sphere", "heterogeneous", "sun"),
-                                              pytest.param("two", "homogeneous", "sky", marks=pytest.mark.slow),
-                                              pytest.param("two", "heterogeneous", "point", marks=pytest.mark.slow)])
-def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath(tmp_path, shape, kind, light):
+@pytest.mark.parametrize("shape,kind,light,code_before", [
+    pytest.param("sphere", "heterogeneous", "sun", False, id="sphere-heterogeneous-sun-now"),
+    *[pytest.param(*c, True, id="-".join(c), marks=pytest.mark.slow)
+      for c in (("sphere", "homogeneous", "point"), ("sphere", "heterogeneous", "sun"), ("two", "homogeneous", "sky"),
+                ("two", "heterogeneous", "point"))]])
+def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath(tmp_path, shape, kind, light,
+                                                                                   code_before):
     """``rcq compare --res 16 --quick`` of a floor under a ball of fog, and under two balls side by side (homogeneous
     or a 16^3 blob, albedo 0.5): PASS, no review272 warning (measured max |t| 2.6 to 4.4 over these and the sky,
     a turned cube mesh and a concave OBJ). Before (SURFACE_MEDIA_SHADOWS off, the code before: the floor lit as
@@ -390,6 +393,8 @@ def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpat
     a = r["agreement"]
     print(shape, kind, light, "now", {k: a[k] for k in ("passed", "max_abs_t", "p_pixel", "p_mean", "pixels")})
     assert "undrawn_shapes" not in r and a["passed"] and a["pixels"] >= 150, a
+    if not code_before:  # (the default run's case: the compare of the code before in the slow tier)
+        return
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(VolumeRenderer, "SURFACE_MEDIA_SHADOWS", False)
         before = compare.run_compare(path, str(tmp_path / "before"), res=16, quick=True, progress=lambda s: None)
