@@ -119,7 +119,7 @@ def _kept_208(i: int, case: str, sensor: str) -> bool:
     return case == "post" or sensor == ("perspective", "orthographic")[i % 2]
 
 
-# slow tier (session 34): the default run keeps every case once and both sensors (:func:`_kept_208`)
+# slow tier (session 34): the default run keeps every case once and both sensors here (:func:`_kept_208`)
 @pytest.mark.parametrize("case,sensor", [pytest.param(c, s, id=f"{c}-{s}",
                                                       marks=() if _kept_208(i, c, s) else pytest.mark.slow)
                                          for i, c in enumerate(CASES) for s in ("perspective", "orthographic")])
