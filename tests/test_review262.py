@@ -258,14 +258,15 @@ def _swap_channels(monkeypatch):
     monkeypatch.setattr(scatter, "albedo_colour", lambda r, g, b: mi.Color3f(b, g, r))
 
 
-# slow: test_review266::test_rcq_compare_sees_swapped_channels_under_a_white_light checks the same rgb albedo's
-# compare PASS and its channel swap's FAIL on scatter.xml (its sun white, not coloured); the sky:
-# test_an_rgb_albedo_renders_each_channel_as_that_channels_grey_albedo[env] (the rgb albedo under sun and sky is
-# each channel's grey render, bit for bit) with test_compare::test_compare_reports_the_environments_share (a grey
-# albedo under sun and sky agrees with volpath through compare)
-@pytest.mark.parametrize("kind, env, variant", [pytest.param("rgb", False, None, marks=pytest.mark.slow),
-                                                pytest.param("rgb", True, None, marks=pytest.mark.slow),
-                                                ("grid", False, None), ("grid", False, "llvm_ad_mono")])
+# slow tier (session 34; the rgb cases since review320): the default run keeps a coloured albedo against volpath
+# (max_depth 2, each channel's image mean) and its channel swap told apart in
+# tests/test_review262.py::test_two_volumes_of_coloured_albedos_agree_with_volpath; the albedo grid's source against
+# its twin in ::test_coloured_albedo_grid_source_matches_the_twin, the rgb albedo under sun and sky each channel's
+# grey render bit for bit in ::test_an_rgb_albedo_renders_each_channel_as_that_channels_grey_albedo[env]; mono's single
+# scattering against volpath: tests/test_review13.py::test_a_mono_variant_scatters_the_sky_and_composites_back_to_front
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, env, variant", [("rgb", False, None), ("rgb", True, None), ("grid", False, None),
+                                                ("grid", False, "llvm_ad_mono")])
 def test_rcq_compare_of_a_coloured_albedo_against_volpath(tmp_path, capsys, monkeypatch, kind, env, variant):
     """``rcq compare`` of scatter.xml with ``<rgb name="albedo" value="0.9, 0.6, 0.3"/>`` under its sun, under the
     sun and a constant sky, and with an albedo gridvolume of channels that differ (0.9, 0.6, 0.3 in one half,

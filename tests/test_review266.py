@@ -114,6 +114,11 @@ def _white_sun_xml(tmp_path):
     return path
 
 
+# slow tier (session 34): the default run keeps the per-channel verdict that sees a channel swap in
+# tests/test_review266.py::test_swapped_channels_fail_and_the_right_ones_pass (agreement on synthetic stacks) and
+# the coloured albedo's swap told apart from volpath, each channel's mean, in
+# tests/test_review262.py::test_two_volumes_of_coloured_albedos_agree_with_volpath
+@pytest.mark.slow
 def test_rcq_compare_sees_swapped_channels_under_a_white_light(tmp_path, capsys, monkeypatch):
     """``rcq compare --quick --res 8`` of the coloured albedo under a white sun: PASS (exit 0); with raycast's
     albedo channels swapped (the planted fault of review262, :func:`rcq.march.scatter.albedo_colour` handing the
@@ -327,6 +332,10 @@ def _coloured_grid_xml(tmp_path):
     return path
 
 
+# slow tier (session 34): the default run keeps a coloured sigma_t's render, bit for bit the user's three grey
+# renders (each grey one agreeing with volpath elsewhere), with its hard channels (0, 1000x) in
+# tests/test_review266.py::test_a_coloured_sigma_t_renders_as_the_users_three_grey_renders
+@pytest.mark.slow
 def test_rcq_compare_of_a_coloured_sigma_t_against_volpath(tmp_path, capsys, monkeypatch):
     """``rcq compare --quick --res 8`` of the coloured sigma_t grid: before, refused (exit 2); now PASS (exit 0)
     against volpath (which estimates each channel with its own extinction); with raycast's channels marched in
