@@ -102,7 +102,9 @@ def test_a_full_study_kept_after_a_quick_one_shows_its_own_figures(tmp_path, mon
     to the quick one's, not the first run's). Now a checkpoint holds the SHA-256 of the files its page
     shows; a kept section whose figures were replaced is redone ("its figures were replaced"), and the
     figure is again the full run's, byte for byte (the renders are deterministic). Checked on the
-    self-occlusion section alone (monkeypatched), the same code path as the ten sections."""
+    self-occlusion section alone (monkeypatched), the same code path as the ten sections; its films made 40
+    (full) and 24 (quick) pixels wide in place of 192 and 48 (session 34: the same checkpoints and page, at
+    about a tenth of the full run's pixels; the two figures still differ, which the test asserts first)."""
     import hashlib
 
     import mitsuba as mi
@@ -112,6 +114,14 @@ def test_a_full_study_kept_after_a_quick_one_shows_its_own_figures(tmp_path, mon
 
     rcq.set_variant(mi.variant() or "llvm_ad_rgb")
     monkeypatch.setattr(study, "SECTIONS", ("selfocc",))
+    init = study.Study.__init__
+
+    def small(self, out_dir, quick, *args, **kwargs):
+        init(self, out_dir, quick, *args, **kwargs)
+        self.res = 24 if quick else 40
+        self.results["res"] = self.res
+
+    monkeypatch.setattr(study.Study, "__init__", small)
     out, lines = str(tmp_path / "s"), []
 
     def fig():
@@ -124,7 +134,7 @@ def test_a_full_study_kept_after_a_quick_one_shows_its_own_figures(tmp_path, mon
     assert quick != full
     lines.clear()
     res = study.run_study(out, quick=False, progress=lines.append)
-    assert not res["quick"] and res["res"] == 192
+    assert not res["quick"] and res["res"] == 40
     assert fig() == full, lines
     assert "figures were replaced" in " ".join(lines), lines
     lines.clear()

@@ -345,7 +345,12 @@ _BALL = {"ball": {"type": "sphere", "center": [1.8, 1.2, -1.5], "radius": 0.4,
                   "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [2, 3, 4]}}}}
 
 
-@pytest.mark.parametrize("lamps", ["rect", "ball", "both"])
+# slow tier (session 34): [rect] and [ball] alone; the default run keeps each lamp's single scattering against
+# volpath in [both] (both lamps in one render; measured, raycast 16 spp: the sphere sends 11 % of the red image mean
+# and 28 % of the blue, the rectangle the rest: [both]'s bound of 1 % finds an error of 4 % in the sphere's term,
+# 1.4 % in the rectangle's, where [ball] and [rect] find 1 %)
+@pytest.mark.parametrize("lamps", [pytest.param("rect", marks=pytest.mark.slow),
+                                   pytest.param("ball", marks=pytest.mark.slow), "both"])
 def test_single_scattering_of_an_area_light_is_volpaths(lamps):
     """A Mitsuba user's scattering scene lit the Mitsuba way, by an ``area`` emitter on a shape (a rectangle above
     the medium; a sphere behind it; both), rendered by raycast in physical mode. Before: refused (review237's
@@ -441,6 +446,10 @@ _LAMP_XML = """<scene version="3.0.0">
 """
 
 
+# slow tier (session 34): the default run keeps the area light's single scattering against volpath in
+# tests/test_review249.py::test_single_scattering_of_an_area_light_is_volpaths[both] and compare's floor of an area
+# light's pixels (area_bound) in tests/test_review256.py::test_area_bound_of_a_lamp_facing_away_from_the_boxs_centre
+@pytest.mark.slow
 def test_rcq_compare_of_an_area_lit_volpath_scene(tmp_path, capsys):
     """The user's volpath scene (max_depth 2) of the blob under the rectangle's area light, as an XML file, and
     ``rcq compare lamp.xml -o DIR --quick --res 16``. Before: exit 2 (raycast refused the area light). With the

@@ -294,6 +294,10 @@ def _readme():
     return (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
 
 
+# slow tier (session 34): the default run keeps rcq compare of a CT in HU (its PASS, the reference far under the
+# f=4 row against exact float64) in tests/test_review264.py::test_compare_reference_check_on_a_ct_in_hu; the
+# README's commands themselves (four subprocesses, the compare at its own size) run in the slow tier alone
+@pytest.mark.slow
 def test_the_readmes_recipe_for_a_scan_against_volpath_runs(tmp_path):
     """The README's four commands ("Your scan against volpath"), as written, on a synthetic CT in HU (a
     NIfTI of int16, air -1000 around tissue 40, bone 1200, a metal rod 3000; 0.7 x 0.7 x 2.5 mm): rcq scene,

@@ -177,6 +177,10 @@ def test_the_walk_adds_kernel_work_only_where_a_lamp_is_in_fog(stop):
     assert ops != ops_old
 
 
+# slow tier (session 34): the default run keeps raycast stopping at a lamp inside fog where volpath does, against the
+# analytic pixel, in tests/test_review303.py::test_lamp_in_fog_analytic (volpath's own pixel the same in
+# ::test_volpath_stops_at_the_lamp_in_fog) and in a blob of fog in ::test_hidden_lamp_in_fog_is_the_plain_surface
+@pytest.mark.slow
 def test_compare_of_a_lamp_inside_a_blob_of_fog(stop, tmp_path):
     """``rcq.analysis.compare --quick`` (res 16) against volpath of review283's floor under a ball of fog (a 16^3
     Gaussian blob) with a dim lamp (radiance 1e-5: compare's sample bound takes an area light's emitter sample

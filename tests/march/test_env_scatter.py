@@ -220,8 +220,13 @@ def _agreement(kw, *, env_samples=1):
     return verdict(env_samples), verdict(0)
 
 
-@pytest.mark.parametrize("case", ["constant + directional (the issue's scene)", "envmap", "envmap, isotropic",
-                                  "sphere medium"])
+# slow tier (session 34): the cube's cases; the default run keeps the environment's single scattering against volpath
+# (and its term left out told apart) in [sphere medium] (the constant sky and sun, the blob in a sphere), the
+# envmap's estimators unbiased (phase and emitter sampling, isotropic and HG) in
+# tests/march/test_env_scatter.py::test_env_weights_are_unbiased and the march with them against its twin in
+# ::test_march_with_environment_matches_twin
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) for c in (
+    "constant + directional (the issue's scene)", "envmap", "envmap, isotropic")] + ["sphere medium"])
 def test_environment_scattering_agrees_with_volpath(tmp_path, case):
     kw = {"constant + directional (the issue's scene)": {},
           "envmap": {"env": ("envmap", envmap_exr(tmp_path / "sky.exr")), "directional": False},
