@@ -163,8 +163,17 @@ def test_fixed_point_from_1_to_32_bits_is_the_integer_twin(compositing, rounding
         assert np.all(np.abs(img - ref) <= half_ulp), (bits, img[0], ref)
 
 
-@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 1, 1), (8, 2, 2)])
-@pytest.mark.parametrize("order", ["post", "pre", "preintegrated"])
+SLAB_SHAPES = [(1, 1, 1), (3, 1, 1), (8, 2, 2)]
+#: slow tier (session 34): the default run keeps each order on one grid and each grid under one order (post on 1
+#: voxel, pre on 3, preintegrated on 8 x 2 x 2: every rate, jitter, unit and opacity of the loop in each), the other
+#: six pairs in -m slow
+SLAB_DEFAULT = {("post", 0), ("pre", 1), ("preintegrated", 2)}
+
+
+@pytest.mark.parametrize("shape, order", [
+    pytest.param(shape, order, id=f"{order}-shape{k}",
+                 marks=[] if (order, k) in SLAB_DEFAULT else [pytest.mark.slow])
+    for order in ("post", "pre", "preintegrated") for k, shape in enumerate(SLAB_SHAPES)])
 def test_a_constant_slab_is_exact_at_any_rate_jitter_and_unit(shape, order):
     r"""A constant TF (colour c, opacity a per unit u) on constant data: whatever the segments (f = 0.5, 3, 64;
     jitter shortening the first; the last cut short), their corrected opacities multiply to
@@ -321,8 +330,18 @@ GRAD_CASES = [  # (label, opacity, termination, f, environment)
 ]
 
 
-@pytest.mark.parametrize("order, interpolation", [("post", "trilinear"), ("pre", "trilinear"), ("pre", "goss")])
-@pytest.mark.parametrize("case", GRAD_CASES, ids=[c[0] for c in GRAD_CASES])
+GRAD_ORDERS = [("post", "trilinear"), ("pre", "trilinear"), ("pre", "goss")]
+#: slow tier (session 34): the default run keeps near-opaque rays (the steps' hardest case, Richardson's differences)
+#: under every order and interpolation, and each other case under one (terminated at 0.5: post; after one segment:
+#: pre, trilinear; fog: pre, Goss); the other six pairs in -m slow
+GRAD_DEFAULT = {("near-opaque", 0), ("near-opaque", 1), ("near-opaque", 2), ("terminated at 0.5", 0),
+                ("terminated after one segment", 1), ("fog", 2)}
+
+
+@pytest.mark.parametrize("order, interpolation, case", [
+    pytest.param(order, interpolation, case, id=f"{case[0]}-{order}-{interpolation}",
+                 marks=[] if (case[0], k) in GRAD_DEFAULT else [pytest.mark.slow])
+    for case in GRAD_CASES for k, (order, interpolation) in enumerate(GRAD_ORDERS)])
 def test_tf_and_data_gradients_match_central_differences_of_the_twin(order, interpolation, case):
     r"""A user differentiates the weighted sum of a 4 x 4 image (weights (0.3, 0.5, 0.2) per channel) with
     respect to a 3-point TF's colours, opacities and the grid's data, by ``dr.backward`` through ``mi.render``,
@@ -465,8 +484,9 @@ def test_a_constant_entry_of_opacity_1_stays_opaque(tf, front):
 
 # slow: [rest] (review280 ran the even half of the 300 draws, 27 of 54 s loaded; review319 measured that half at
 # 184 s, load 17, 130 s of it the float64 twins, 118 s those at f = 64); [sixth] checks the same property on every
-# sixth draw from the third (50, combination 266 of review103's table fix among them: 49 s of the 184)
-@pytest.mark.parametrize("part", [pytest.param(0, id="sixth"), pytest.param(1, id="rest", marks=pytest.mark.slow)])
+# sixth draw from the third (50, combination 266 of review103's table fix among them: 49 s of the 184); session 34:
+# [twelfth], every twelfth from the third (25, 266 still among them: 266 = 22 x 12 + 2), the other 275 in [rest]
+@pytest.mark.parametrize("part", [pytest.param(0, id="twelfth"), pytest.param(1, id="rest", marks=pytest.mark.slow)])
 def test_combined_hard_cases_render_as_the_twin(part):
     r"""300 combinations drawn with a fixed seed (7), each a user's scene: a grid of 1, 2, 3, 8 or 17 voxels
     along the ray whose values are exactly 0, 1, 0.25, 0.5, 0.75 (ties with the TF's control points, which sit
@@ -481,7 +501,7 @@ def test_combined_hard_cases_render_as_the_twin(part):
     float32 for 1 - t < 1/4), and a sample there is opaque at any step where the exact TF has a finite depth
     (errors up to 23 % measured from a camera 500 box sizes away; the data's own rounding, 1e-7, moves the
     twin by up to 30 % on such rays): an ill-conditioned input, not the kernel's error. The default run renders
-    the 50 draws ``it % 6 == 2`` (266 among them), ``-m slow`` the other 250."""
+    the 25 draws ``it % 12 == 2`` (266 among them), ``-m slow`` the other 275."""
     rng = np.random.default_rng(7)
     worst = 0.0
     for it in range(300):
@@ -500,7 +520,7 @@ def test_combined_hard_cases_render_as_the_twin(part):
         term = float(rng.choice([0.0, 0.5, 0.999999])) if comp == "front_to_back" else 0.0
         skip = bool(rng.integers(0, 2))
         unit = float(rng.choice([0.0, 0.0, 1e-3, 10.0])) if oc else 0.0
-        if (it % 6 == 2) != (part == 0):  # (every draw made, so that each combination is the same in both parts)
+        if (it % 12 == 2) != (part == 0):  # (every draw made, so that each combination is the same in both parts)
             continue
         scene = _scene(data, {"tf": "linear", "tf_points": _points(pts), "order": order, "interpolation": interp,
                               "compositing": comp, "samples_per_voxel": f, "opacity_correction": oc,

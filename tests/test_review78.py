@@ -35,7 +35,12 @@ def _rcq(args, cwd, timeout=60):
 # 1. compare's dense-medium refusal: a way past it, and a cheaper volpath
 
 
-def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path):
+# slow tier (session 34): [and the run] (the compare past the refusal, 9 paths a pixel); the default run keeps the
+# refusal naming both flags in [refusal], and volpath's paths a pixel with --volpath-spp, by hand, in
+# tests/test_review78.py::test_volpath_spp_counts_and_validation
+@pytest.mark.parametrize("run", [pytest.param(False, id="refusal"),
+                                 pytest.param(True, id="and the run", marks=pytest.mark.slow)])
+def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run):
     """A user compares absorb.xml at scale 3e4 (``rcq compare absorb.xml -D scale=3e4 --quick --res 8``):
     volpath's expected null collisions are 1.36e3 a path (mean over the medium's pixels), over the limit of
     1000, in compare's 596 paths a pixel. Before: refused, with no flag to run anyway nor one to lower volpath's
@@ -50,6 +55,8 @@ def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path):
     assert "1.36e+03 null collisions a path" in err, err
     assert "--allow-slow-volpath" in err and "--volpath-spp" in err and "9 paths a pixel" in err, err
     assert not out.exists()
+    if not run:
+        return
     proc, took = _rcq(["compare", scene, "-o", str(out), "-D", "scale=3e4", "--quick", "--res", "8",
                        "--volpath-spp", "1", "--allow-slow-volpath"], tmp_path)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
@@ -158,7 +165,12 @@ def _backdrop(tmp_path, light=_SKY, backdrop='<bsdf type="diffuse"/>'):
     return str(path)
 
 
-def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path):
+# slow tier (session 34): [and the run] (the compare with --media-only, its PASS); the default run keeps the refusal
+# naming --media-only in [refusal], and a --media-only compare that leaves shapes out, says so by name and records
+# them in compare.json in tests/test_review90.py::test_media_only_leaves_out_shapes_of_included_files_and_instances
+@pytest.mark.parametrize("run", [pytest.param(False, id="refusal"),
+                                 pytest.param(True, id="and the run", marks=pytest.mark.slow)])
+def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path, run):
     """A user's scene: a medium in a cube that fills the view (8x8), a diffuse rectangle ('backdrop') behind it
     filling the view too, a white sky. Before: ``rcq compare backdrop.xml --quick --res 8`` refused ("every
     pixel that sees a medium also sees a shape raycast does not draw ... remove it"), and the only way was to
@@ -174,6 +186,8 @@ def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path):
                    tmp_path)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "also sees a shape raycast does not draw" in proc.stderr and "--media-only" in proc.stderr, proc.stderr
+    if not run:
+        return
     proc, took = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--media-only"], tmp_path)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
     text = proc.stdout + proc.stderr

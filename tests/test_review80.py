@@ -1,9 +1,11 @@
-"""review80: small follow-ups of earlier reviews (the CLI run as a user runs it, in a subprocess)."""
+"""review80: small follow-ups of earlier reviews (the CLI run as a user runs it: in a subprocess, or in this process
+through ``rcq.cli.main``, the ``here`` fixture)."""
 import subprocess
 import sys
 import tempfile
 
 import numpy as np
+import pytest
 
 
 def _rcq(*args, cwd=None):
@@ -13,13 +15,29 @@ def _rcq(*args, cwd=None):
     return p.returncode, p.stdout, p.stderr
 
 
+@pytest.fixture
+def here(capsys):
+    """:func:`_rcq`'s commands called in this process (``rcq.cli.main``): its exit code, stdout and stderr (session
+    34: no Python started a command; the same parser, checks and messages, which the module's other tests and
+    tests/test_cli_errors.py see in a subprocess too)."""
+    from rcq import cli
+
+    def run(*args):
+        capsys.readouterr()
+        rc = cli.main([str(a) for a in args])
+        cap = capsys.readouterr()
+        return rc, cap.out, cap.err
+
+    return run
+
+
 def _exr(path):
     import OpenEXR
 
     return np.array(next(iter(OpenEXR.File(str(path)).channels().values())).pixels, dtype=np.float64)
 
 
-def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_flags(tmp_path):
+def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_flags(tmp_path, here):
     """A rotated 1 x 1 x 12 NIfTI (1.5 x 2 x 2.5 mm voxels; review69 writes its two one-voxel axes as two
     voxels, the written grid's h 0.75 mm, and pins opacity_unit_distance=1.5, the scan's own voxel), ``rcq scene
     line.nii -o s/scene.xml --preset mr-generic --res 16`` then ``rcq render s/scene.xml --raycast
@@ -39,18 +57,18 @@ def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_fl
     d = np.linspace(10, 100, 12).reshape(1, 1, 12).astype(np.float32)
     nib.Nifti1Image(d, _affine((1, 1, 12))).to_filename(tmp_path / "line.nii")
     xml = tmp_path / "s" / "scene.xml"
-    rc, _, err = _rcq("scene", tmp_path / "line.nii", "-o", xml, "--preset", "mr-generic", "--res", 16)
+    rc, _, err = here("scene", tmp_path / "line.nii", "-o", xml, "--preset", "mr-generic", "--res", 16)
     assert rc == 0, err
-    rc, _, err = _rcq("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false")
+    rc, _, err = here("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false")
     assert rc == 2 and "add --raycast opacity_unit_distance=0 --raycast samples_per_voxel=0.5 " in err, err
     assert "opacity_unit_distance=1.5" in err, err
-    rc, _, err = _rcq("render", xml, "-o", tmp_path / "a.exr", "-q", "--raycast", "opacity_correction=false",
+    rc, _, err = here("render", xml, "-o", tmp_path / "a.exr", "-q", "--raycast", "opacity_correction=false",
                       "--raycast", "opacity_unit_distance=0", "--raycast", "samples_per_voxel=0.5")
     assert rc == 0, err
-    rc, _, err = _rcq("render", tmp_path / "line.nii", "-o", tmp_path / "b.exr", "-q", "--preset", "mr-generic",
+    rc, _, err = here("render", tmp_path / "line.nii", "-o", tmp_path / "b.exr", "-q", "--preset", "mr-generic",
                       "--res", 16, "--raycast", "opacity_correction=false")
     assert rc == 0, err
-    rc, _, err = _rcq("render", xml, "-o", tmp_path / "c.exr", "-q", "--raycast", "opacity_correction=false",
+    rc, _, err = here("render", xml, "-o", tmp_path / "c.exr", "-q", "--raycast", "opacity_correction=false",
                       "--raycast", "opacity_unit_distance=0")
     assert rc == 0, err
     a, b, c = (_exr(tmp_path / f"{n}.exr") for n in "abc")
@@ -59,12 +77,12 @@ def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_fl
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert c[..., 3].mean() > 1.2 * b[..., 3].mean()
     # samples_per_voxel=0.6 of the scan would need 0.3 of this grid, below raycast's 0.5: the least it takes named
-    rc, _, err = _rcq("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false",
+    rc, _, err = here("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false",
                       "--raycast", "samples_per_voxel=0.6")
     assert rc == 2 and "--raycast samples_per_voxel=0.5 or more" in err and "samples_per_voxel=0.3, below" in err, err
 
 
-def test_compare_raycast_errors_name_the_flag(tmp_path):
+def test_compare_raycast_errors_name_the_flag(tmp_path, here):
     """``rcq compare absorb -o DIR --quick --raycast bogus=1`` (and ``samples_per_voxel=1000``,
     ``opacity_correction=maybe``; ``rcq render demo --raycast samples_per_voxel=1000`` the same).
 
@@ -76,14 +94,14 @@ def test_compare_raycast_errors_name_the_flag(tmp_path):
              "samples_per_voxel=1000": "'samples_per_voxel' must lie in [0.5, 64] (got 1000.0)",
              "opacity_correction=maybe": "'opacity_correction' must be true or false (got 'maybe')"}
     for given, says in cases.items():
-        rc, _, err = _rcq("compare", "absorb", "-o", tmp_path / "cmp", "--quick", "-q", "--raycast", given)
+        rc, _, err = here("compare", "absorb", "-o", tmp_path / "cmp", "--quick", "-q", "--raycast", given)
         assert rc == 2 and err.startswith(f"rcq: error: --raycast {given}: {says}"), (given, err)
         assert not (tmp_path / "cmp").exists()
-    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "x.png", "-q", "--raycast", "samples_per_voxel=1000")
+    rc, _, err = here("render", "demo", "-o", tmp_path / "x.png", "-q", "--raycast", "samples_per_voxel=1000")
     assert rc == 2 and err.startswith("rcq: error: --raycast samples_per_voxel=1000: 'samples_per_voxel' must"), err
 
 
-def test_non_finite_float_flags_are_called_not_finite(tmp_path):
+def test_non_finite_float_flags_are_called_not_finite(tmp_path, here):
     """``rcq fit demo t.exr -D res=8 --lr inf`` (and ``nan``); a scan's ``rcq render line.nii --azimuth inf``,
     ``--elevation nan``, ``--samples-per-voxel inf``.
 
@@ -95,10 +113,10 @@ def test_non_finite_float_flags_are_called_not_finite(tmp_path):
     finite". (bits and precision already said so: review74; sweep has no float flags of its own.)"""
     import nibabel as nib
 
-    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "t.exr", "-q", "-D", "res=8")
+    rc, _, err = here("render", "demo", "-o", tmp_path / "t.exr", "-q", "-D", "res=8")
     assert rc == 0, err
     for lr in ("inf", "nan"):
-        rc, _, err = _rcq("fit", "demo", tmp_path / "t.exr", "-D", "res=8", "-o", tmp_path / "fo", "-q",
+        rc, _, err = here("fit", "demo", tmp_path / "t.exr", "-D", "res=8", "-o", tmp_path / "fo", "-q",
                           "--iterations", 1, "--lr", lr)
         assert rc == 2 and f"the learning rate (--lr) must be a finite number > 0 (got {lr})" in err, err
     nib.Nifti1Image(np.linspace(0, 100, 64, dtype=np.float32).reshape(4, 4, 4), np.eye(4)).to_filename(
@@ -108,9 +126,9 @@ def test_non_finite_float_flags_are_called_not_finite(tmp_path):
                                      "(got nan)",
              ("--samples-per-voxel", "inf"): "--samples-per-voxel inf: 'samples_per_voxel' must be finite (got inf)"}
     for flag, says in cases.items():
-        rc, _, err = _rcq("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, *flag)
+        rc, _, err = here("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, *flag)
         assert rc == 2 and says in err, (flag, err)
-    rc, _, err = _rcq("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, "--azimuth", 30,
+    rc, _, err = here("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, "--azimuth", 30,
                       "--elevation", -90, "--samples-per-voxel", 0.5)
     assert rc == 0, err  # the ends of the ranges are taken
 
