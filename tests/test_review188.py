@@ -118,7 +118,9 @@ def _twin_directional(scene, o, d, dL, which, t, h=1e-4):
     return (loss(x0 + h * t) - loss(x0 - h * t)) / (2 * h)
 
 
-@pytest.mark.parametrize("which", ["A", "B"])
+# slow tier (session 34): [B]; the default run keeps a scattering medium's data gradient through the other medium's
+# shadow rays against the twin's central differences (the walk's own pieces alone told apart: 3.9 % off) in [A]
+@pytest.mark.parametrize("which", ["A", pytest.param("B", marks=pytest.mark.slow)])
 def test_each_scattering_medium_has_its_data_gradient_through_every_shadow_ray(which, monkeypatch):
     """A user optimises two scattering media (albedo 0.6, a sun) with dr.backward. Before: OptionError (the medium
     scatters light). Now each medium's sigma_t.data gradient (``VolumeRenderer.backward``: 40 rays, half through

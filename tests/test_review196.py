@@ -132,8 +132,15 @@ def test_the_absorbing_term_is_what_the_test_sees(tmp_path, monkeypatch):
     assert abs(reverse - central) > 10 * TOL * abs(central), (reverse, central)
 
 
-@pytest.mark.parametrize("albedo_a", [0.0, 0.6])
-@pytest.mark.parametrize("which", [0, 1])
+# slow tier (session 34): [0-0.6] and [1-0.0]; the default run keeps each medium's gradient through the sky's shadow
+# rays: A's, B's rays crossing it, in [0-0.0], and B's with A scattering the sky through B (the case
+# ::test_the_skys_plan_exit_is_what_the_test_sees fails with the code before) in [1-0.6]
+SKY_DEFAULT = ((0, 0.0), (1, 0.6))
+
+
+@pytest.mark.parametrize("which, albedo_a", [
+    pytest.param(w, a, id=f"{w}-{a}", marks=[] if (w, a) in SKY_DEFAULT else [pytest.mark.slow])
+    for a in (0.0, 0.6) for w in (0, 1)])
 def test_the_skys_shadow_rays_carry_the_other_mediums_gradient(tmp_path, albedo_a, which):
     """The sky's single scattering (env_samples=1, no sun): B's shadow rays towards the sky cross A (and A's, when
     A scatters, cross B); each medium's reverse gradient takes those pieces. Before: 0.18 %, 0.34 % and 0.76 % off

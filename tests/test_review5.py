@@ -144,10 +144,12 @@ def _rss_mib() -> float:
 
 @pytest.mark.parametrize("order", ["post", "pre"])
 def test_a_fitting_loop_does_not_grow(order):
-    """30 Adam iterations of a 256-point TF's colours and opacities at 64^2 (mi.render + dr.backward +
+    """12 Adam iterations of a 256-point TF's colours and opacities at 64^2 (mi.render + dr.backward +
     params.update(opt)): the one pass's per-ray rows are 16 B x 256 points x 4096 rays = 16 MiB per
     iteration, so keeping them (or the pre-classified flush's voxel arrays, or a cache entry per TF) would
-    add 400 MiB from iteration 5 to 30; measured flat (0 MiB), bound 48 MiB. The loss falls."""
+    add 112 MiB from iteration 5 to 12; measured flat (0 MiB, as over 30), bound 48 MiB. The loss falls (0.832
+    of the first at the 12th, both orders; bound 0.9). (Session 34: 12 in place of 30 iterations, 17 and 23 s
+    for 30 at a load of 8.)"""
     import gc
 
     K = 256
@@ -160,7 +162,7 @@ def test_a_fitting_loop_does_not_grow(order):
     opt[ALPHA], opt[COLOR] = params[ALPHA], params[COLOR]
     params.update(opt)
     losses, rss = [], []
-    for it in range(30):
+    for it in range(12):
         img = mi.render(scene, params, seed=it)
         loss = dr.mean(dr.square(img - target))
         dr.backward(loss)

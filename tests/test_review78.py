@@ -31,6 +31,26 @@ def _rcq(args, cwd, timeout=60):
     return proc, time.monotonic() - t0
 
 
+@pytest.fixture
+def here(capsys, monkeypatch):
+    """:func:`_rcq`'s command called in this process (``rcq.cli.main``, in ``cwd``): what :func:`_rcq` gives, its
+    ``returncode``, ``stdout`` and ``stderr`` (session 34: no Python started a command, 3 to 10 s each at a load of
+    8; the module's other tests run the command line in a subprocess)."""
+    from types import SimpleNamespace
+
+    from rcq import cli
+
+    def run(args, cwd, timeout=None):
+        monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        t0 = time.monotonic()
+        rc = cli.main([str(a) for a in args])
+        cap = capsys.readouterr()
+        return SimpleNamespace(returncode=rc, stdout=cap.out, stderr=cap.err), time.monotonic() - t0
+
+    return run
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 1. compare's dense-medium refusal: a way past it, and a cheaper volpath
 
@@ -40,7 +60,7 @@ def _rcq(args, cwd, timeout=60):
 # tests/test_review78.py::test_volpath_spp_counts_and_validation
 @pytest.mark.parametrize("run", [pytest.param(False, id="refusal"),
                                  pytest.param(True, id="and the run", marks=pytest.mark.slow)])
-def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run):
+def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run, here):
     """A user compares absorb.xml at scale 3e4 (``rcq compare absorb.xml -D scale=3e4 --quick --res 8``):
     volpath's expected null collisions are 1.36e3 a path (mean over the medium's pixels), over the limit of
     1000, in compare's 596 paths a pixel. Before: refused, with no flag to run anyway nor one to lower volpath's
@@ -49,7 +69,7 @@ def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run)
     (about 5 s at 8x8) and PASSes, saying it ran on the estimate."""
     scene = _absorb(tmp_path)
     out = tmp_path / "out"
-    proc, _ = _rcq(["compare", scene, "-o", str(out), "-D", "scale=3e4", "--quick", "--res", "8"], tmp_path)
+    proc, _ = here(["compare", scene, "-o", str(out), "-D", "scale=3e4", "--quick", "--res", "8"], tmp_path)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     err = proc.stderr
     assert "1.36e+03 null collisions a path" in err, err
@@ -57,7 +77,7 @@ def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run)
     assert not out.exists()
     if not run:
         return
-    proc, took = _rcq(["compare", scene, "-o", str(out), "-D", "scale=3e4", "--quick", "--res", "8",
+    proc, took = here(["compare", scene, "-o", str(out), "-D", "scale=3e4", "--quick", "--res", "8",
                        "--volpath-spp", "1", "--allow-slow-volpath"], tmp_path)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
     text = proc.stdout + proc.stderr
@@ -105,7 +125,7 @@ def test_compare_says_each_report_line_once(tmp_path, quiet):
     twice each, once as progress (stderr) and once under the table (stdout). Now once each; with --quiet (no
     progress) once each, under the table."""
     args = ["compare", "absorb", "-o", str(tmp_path / "o"), "--quick", "--res", "8"] + (["-q"] if quiet else [])
-    proc, _ = _rcq(args, tmp_path)
+    proc, _ = _rcq(args, tmp_path)  # (a subprocess: its progress lines go to the process's stderr)
     assert proc.returncode == 0, proc.stderr[-2000:]
     text = proc.stdout + proc.stderr
     for line in ("volpath's ray offsets at null interfaces", "errors: RMSE, max, PSNR and FLIP over the whole 8x8",
@@ -170,7 +190,7 @@ def _backdrop(tmp_path, light=_SKY, backdrop='<bsdf type="diffuse"/>'):
 # them in compare.json in tests/test_review90.py::test_media_only_leaves_out_shapes_of_included_files_and_instances
 @pytest.mark.parametrize("run", [pytest.param(False, id="refusal"),
                                  pytest.param(True, id="and the run", marks=pytest.mark.slow)])
-def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path, run):
+def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path, run, here):
     """A user's scene: a medium in a cube that fills the view (8x8), a diffuse rectangle ('backdrop') behind it
     filling the view too, a white sky. Before: ``rcq compare backdrop.xml --quick --res 8`` refused ("every
     pixel that sees a medium also sees a shape raycast does not draw ... remove it"), and the only way was to
@@ -182,13 +202,13 @@ def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path, run):
     out = tmp_path / "out"
     # (review272: raycast draws opaque surfaces now, surfaces="lit"; this test is of the shapes it does not draw: the
     # code before, surfaces=none, in the subprocess)
-    proc, _ = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--raycast", "surfaces=none"],
+    proc, _ = here(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--raycast", "surfaces=none"],
                    tmp_path)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "also sees a shape raycast does not draw" in proc.stderr and "--media-only" in proc.stderr, proc.stderr
     if not run:
         return
-    proc, took = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--media-only"], tmp_path)
+    proc, took = here(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--media-only"], tmp_path)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
     text = proc.stdout + proc.stderr
     assert text.count("--media-only: both renders") == 1, text

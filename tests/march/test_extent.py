@@ -68,8 +68,13 @@ def _cases(tmp_path):
     }
 
 
-@pytest.mark.parametrize("case", ["sphere in a larger grid", "rotated grid, border clamped, in a cube",
-                                  "torus mesh", "camera inside the torus"])
+# slow tier (session 34): [sphere in a larger grid] and [torus mesh]; the default run keeps a shape's extent against
+# volpath (and the grid's box alone told apart) on a mesh that is not convex in [camera inside the torus] (the same
+# torus, its rays starting inside it) and on a shape that is not the grid's box in [rotated grid, border clamped, in
+# a cube]; the sphere's extent against volpath in ::test_a_homogeneous_medium_agrees_with_volpath[sphere]
+@pytest.mark.parametrize("case", [pytest.param("sphere in a larger grid", marks=pytest.mark.slow),
+                                  "rotated grid, border clamped, in a cube",
+                                  pytest.param("torus mesh", marks=pytest.mark.slow), "camera inside the torus"])
 def test_raycast_agrees_with_volpath(tmp_path, case):
     kw = _cases(tmp_path)[case]
     vp_scene = _scene(integrator={"type": "volpath", "max_depth": 1}, **kw)
@@ -136,7 +141,9 @@ def test_skipping_stays_exact_on_the_general_path(tmp_path, case):
     assert np.array_equal(images[0], images[1])
 
 
-@pytest.mark.parametrize("wrap_mode", ["repeat", "mirror"])
+# slow tier (session 34): [mirror]; the default run keeps a wrap mode against volpath (clamp told apart) in [repeat]
+# and the mirror's lookup, far outside the box, against its twin in ::test_wrapped_lookup_matches_its_twin
+@pytest.mark.parametrize("wrap_mode", ["repeat", pytest.param("mirror", marks=pytest.mark.slow)])
 def test_wrap_modes_agree_with_volpath(wrap_mode):
     # A rotated, shrunken grid inside a larger cube: the cube's inside within the grid's world-axis-aligned
     # box reads the wrapped data (Dr.Jit's tex_wrap: modulo, mirror reflecting every other period).

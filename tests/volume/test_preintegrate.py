@@ -23,8 +23,15 @@ def _entries(table_tensor, n, lo, hi, rng, count):
     return arr[i, j], lo + i * step, lo + j * step
 
 
-@pytest.mark.parametrize("kind", ["linear", "window"])
-@pytest.mark.parametrize("f", [0.5, 1.0, 4.0])
+#: slow tier (session 34): the default run keeps the table against its float64 twin on fresh random entries at
+#: [4.0-linear] (the strongest self-attenuation, kappa up to -ln(0.1) x 4) and [1.0-window] (where the first-order
+#: error of review66's fault was measured, 0.016 against the bound's 3.4e-5); the other four in -m slow
+TABLE_DEFAULT = {(4.0, "linear"), (1.0, "window")}
+
+
+@pytest.mark.parametrize("f, kind", [pytest.param(f, kind, id=f"{f}-{kind}",
+                                                  marks=[] if (f, kind) in TABLE_DEFAULT else [pytest.mark.slow])
+                                     for f in (0.5, 1.0, 4.0) for kind in ("linear", "window")])
 def test_table_matches_float64_integration(rng, kind, f):
     if kind == "linear":
         tf = LinearTF(np.c_[np.linspace(0, 10, 6), rng.uniform(0, 1, (6, 3)), rng.uniform(0, 0.9, 6)])
