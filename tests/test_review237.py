@@ -98,11 +98,31 @@ VOLPATH_XML = """<scene version="3.0.0">
 """
 
 
+@pytest.fixture
+def here(capsys, monkeypatch):
+    """``rcq ARGS`` called in this process (``rcq.cli.main``) in the folder ``cwd``: what ``subprocess.run([RCQ,
+    *ARGS], capture_output=True)`` gives, its ``returncode`` and its ``stdout`` and ``stderr`` as bytes (session 34: no
+    Python started a command, 3 to 10 s each at a load of 8; the installed ``rcq`` command itself runs in
+    tests/test_review18.py and tests/test_review47.py)."""
+    from types import SimpleNamespace
+
+    from rcq import cli
+
+    def run(args, cwd):
+        monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        rc = cli.main([str(a) for a in args])
+        cap = capsys.readouterr()
+        return SimpleNamespace(returncode=rc, stdout=cap.out.encode(), stderr=cap.err.encode())
+
+    return run
+
+
 def _last_line(proc) -> str:
     return proc.stdout.decode("utf-8", "replace").strip().splitlines()[-1]
 
 
-def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path):
+def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path, here):
     """``rcq sweep user.xml --param max_depth=2,3`` on the user's volpath scene (a ``$max_depth`` default, as
     Mitsuba's scenes have). Before, its last line: "run it again with --reference samples_per_voxel=64, or the
     setting you trust", and that rerun was refused ("sweep: ['samples_per_voxel'] are raycast options but the
@@ -112,8 +132,7 @@ def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path):
     z, y, x = np.mgrid[0:8, 0:8, 0:8]
     _write_vol(tmp_path / "blob.vol", np.clip(1 - np.sqrt((x - 3.5) ** 2 + (y - 3.5) ** 2 + (z - 3.5) ** 2) / 4, 0, 1))
     (tmp_path / "user.xml").write_text(VOLPATH_XML, encoding="utf-8")
-    run = lambda *a: subprocess.run([RCQ, "sweep", "user.xml", *a], capture_output=True, cwd=tmp_path,  # noqa: E731
-                                    timeout=300)
+    run = lambda *a: here(["sweep", "user.xml", *a], tmp_path)  # noqa: E731
     proc = run("--param", "max_depth=2,3", "-o", "vp")
     assert proc.returncode == 0, proc.stderr[-2000:]
     hint = _last_line(proc)
@@ -167,7 +186,7 @@ def _read_exr(path) -> np.ndarray:
         return np.asarray(f.channels()["RGB"].pixels, np.float64)
 
 
-def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path):
+def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path, here):
     """The user's volpath scene hides the emitters seen directly (``<boolean name="hide_emitters" value="true"/>``
     on its volpath, as Mitsuba's scenes of a medium over a transparent background do) and they render it with
     ``rcq render user.xml --integrator raycast``. Before: raycast's default, the constant sky drawn, image mean
@@ -183,8 +202,7 @@ def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path):
     (tmp_path / "user.xml").write_text(xml, encoding="utf-8")
 
     def render(out, *more):
-        proc = subprocess.run([RCQ, "render", "user.xml", "--integrator", "raycast", "-o", out, *more],
-                              capture_output=True, cwd=tmp_path, timeout=300)
+        proc = here(["render", "user.xml", "--integrator", "raycast", "-o", out, *more], tmp_path)
         assert proc.returncode == 0, proc.stderr[-2000:]
         return _read_exr(tmp_path / out), proc.stderr.decode()
 
@@ -196,8 +214,8 @@ def test_integrator_raycast_keeps_the_scenes_hidden_emitters(tmp_path):
     img, err = render("shown.exr", "--raycast", "hide_emitters=false")
     assert "hide_emitters=true" not in err, err
     assert np.all(img[[0, 0, -1, -1], [0, -1, 0, -1]] == 1.0)
-    proc = subprocess.run([RCQ, "sweep", "user.xml", "--integrator", "raycast", "--param", "samples_per_voxel=1,2",
-                           "-o", "sw"], capture_output=True, cwd=tmp_path, timeout=300)
+    proc = here(["sweep", "user.xml", "--integrator", "raycast", "--param", "samples_per_voxel=1,2", "-o", "sw"],
+                tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = proc.stdout.decode() + proc.stderr.decode()
     assert "which raycast takes (--param hide_emitters=false shows them)" in out, out

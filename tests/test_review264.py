@@ -222,7 +222,8 @@ def _ct_scene(tmp_path, scale="1e-4", name="ct.xml"):
 def test_compare_reference_check_on_a_ct_in_hu(tmp_path, monkeypatch):
     """``rcq compare ct.xml --quick`` on a CT in HU: its line "reference (raycast f=64) against exact
     float64" was 4.46e-05 here, above its own f=4 row (3.82e-05; review263's scan: 9.19e-05 against 8.28e-05);
-    with the roots cut 1.84e-07, under a hundredth of the f=4 row."""
+    with the roots cut 1.84e-07, under a hundredth of the f=4 row. (Those at ``--res 24``; session 34 runs it at
+    12, in half the time: 4.19e-05 against 3.59e-05 before, 1.05e-07 after, the same ratios, 1.17 and 0.003.)"""
     import json
     import warnings
 
@@ -235,7 +236,7 @@ def test_compare_reference_check_on_a_ct_in_hu(tmp_path, monkeypatch):
         out = tmp_path / f"cmp{on}"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the grid's negative values are said (renderer), and meant here
-            assert cli.main(["compare", str(scene), "-o", str(out), "--quick", "--res", "24"]) == 0
+            assert cli.main(["compare", str(scene), "-o", str(out), "--quick", "--res", "12"]) == 0
         r = json.load(open(out / "compare.json", encoding="utf-8"))
         f4 = [row["rmse"] for row in r["rows"] if row["method"] == "raycast" and row["setting"] == "f=4"]
         res[on] = (r["reference_vs_exact"]["rmse"], f4[0])
