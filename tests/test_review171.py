@@ -41,8 +41,12 @@ def _tf(rng, K, hard=False):
     return LinearTF(np.c_[x, c, a])
 
 
-@pytest.mark.parametrize("K,n,length,hard", [(9, 24, 1.7, False), (5, 32, 0.5, True), (7, 40, 6.0, False),
-                                             (6, 16, 3.0, True)])
+# slow tier (session 34): [9-24-1.7-False] and [5-32-0.5-True]; the default run keeps the pieces' adjoint against
+# review159's lanes on a random TF with and without the hard points (an opacity of 1 and of 0 inside, colours of 0
+# and 1 side by side) in [6-16-3.0-True] and [7-40-6.0-False]
+@pytest.mark.parametrize("K,n,length,hard", [pytest.param(9, 24, 1.7, False, marks=pytest.mark.slow),
+                                             pytest.param(5, 32, 0.5, True, marks=pytest.mark.slow),
+                                             (7, 40, 6.0, False), (6, 16, 3.0, True)])
 def test_pieces_adjoint_equals_review159s_lanes(rng, K, n, length, hard):
     """tf_adjoint(method="pieces") against method="lanes" (review159's, the reference), every entry's adjoint
     random but a third of them 0 (entries no ray took), the depth's adjoint too: equal within 1e-5 of the largest

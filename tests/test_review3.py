@@ -204,7 +204,12 @@ def test_tf_gradient_through_mi_render_explicit_against_ad_and_differences(name)
     assert _rel(wrong, ad) > 1e-2
 
 
-@pytest.mark.parametrize("opts", [{}, {"shading": "phong"}, {"order": "pre"}, {"opacity_aov": True}, None],
+# slow tier (session 34): [phong] and [aov]; the default run keeps the forward image the same bits at every skip_gaps,
+# the lazy walk, without skipping and with tf_explicit off under each rule of empty blocks (rcq.march.skip.empty_blocks:
+# the TF's on the data's range in [post], the pre-classified opacity in [pre], the extinction in [physical]); Phong
+# shading and the opacity AOV change what a sample adds, not which blocks are empty
+@pytest.mark.parametrize("opts", [{}, pytest.param({"shading": "phong"}, marks=pytest.mark.slow), {"order": "pre"},
+                                  pytest.param({"opacity_aov": True}, marks=pytest.mark.slow), None],
                          ids=["post", "phong", "pre", "aov", "physical"])
 def test_forward_images_do_not_depend_on_skip_gaps_the_lazy_walk_or_tf_explicit(opts):
     """The forward image is the same bits with skip_gaps 1, 3 and 8, with the lazy walk of every gap

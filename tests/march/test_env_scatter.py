@@ -280,7 +280,10 @@ def test_environment_scattering_is_reproducible_and_zero_for_a_black_sky():
         mi.render(lit, spp=1, seed=0)
 
 
-@pytest.mark.parametrize("shape", ["cube", "sphere"])
+# slow tier (session 34): [sphere]; the default run keeps the environment term's reverse mode against forward mode
+# (its shadow marches' adjoint left out told apart) in [cube], and the sphere's exit of the environment's source
+# against its twin in tests/march/test_env_scatter.py::test_source_matches_twin[sphere]
+@pytest.mark.parametrize("shape", ["cube", pytest.param("sphere", marks=pytest.mark.slow)])
 def test_environment_scattering_gradient_reverse_agrees_with_forward(rng, shape):
     # The environment's term in reverse mode (the replay walks each direction's shadow march again,
     # the directions drawn again from the sampler's clone) against forward-mode AD through mi.render
