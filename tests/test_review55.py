@@ -3,6 +3,7 @@ geometry people write, checked against Mitsuba's ``volpath``."""
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 T = mi.ScalarTransform4f
 
@@ -65,7 +66,13 @@ def test_compare_leaves_out_every_pixel_that_volpaths_escaping_samples_reach():
     assert abs(with_m[rest].mean() / without[rest].mean() - 1) < 0.02  # 4 standard errors (0.5 % each)
 
 
-def test_the_agreement_allows_for_the_pixel_correlation_of_a_wide_reconstruction_filter(tmp_path):
+# slow tier (session 34): [and the compare] (review 44's scene compared at 24^2); the default run keeps the
+# correlation read from the film's filter and the region test allowing for it, 40 trials of noise splatted as
+# Mitsuba's film does, in [trials], and review 44's scene's escaping pixels found (those compare leaves out) in
+# tests/test_review44.py::test_compare_leaves_out_volpaths_zero_for_rays_that_escape_the_sensors_medium
+@pytest.mark.parametrize("user", [pytest.param(False, id="trials"),
+                                  pytest.param(True, id="and the compare", marks=pytest.mark.slow)])
+def test_the_agreement_allows_for_the_pixel_correlation_of_a_wide_reconstruction_filter(tmp_path, user):
     """A user's scene without an ``<rfilter>`` gets Mitsuba's default gaussian (radius 2): each sample splats
     into 4x4 pixels, neighbouring pixels' noise is correlated (0.367 at one pixel), and a tile's summed noise
     has up to 3.1 times the variance of its pixels' summed variances, which the region test took as
@@ -96,6 +103,8 @@ def test_the_agreement_allows_for_the_pixel_correlation_of_a_wide_reconstruction
         fails["independent"] += agreement(a, b, alpha=0.01)[0].p_region < 0.01
         fails["filter"] += agreement(a, b, alpha=0.01, rho=rho)[0].p_region < 0.01
     assert fails["independent"] >= 10 and fails["filter"] <= 3, fails
+    if not user:
+        return
     # the user's compare
     sys.path.insert(0, __file__.rsplit("/", 1)[0])
     from test_review44 import _xml
