@@ -136,9 +136,20 @@ def test_fog_thin_and_near_opaque_tfs_render_as_the_twin(order, interpolation, a
     assert abs(img[0, 3] - opacity) <= 1e-6 * opacity
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
-@pytest.mark.parametrize("alpha", [1e-8, 0.3, OPAQUE, 1.0])
+FIXED_ALPHAS = [1e-8, 0.3, OPAQUE, 1.0]
+#: slow tier (session 34): the default run keeps each compositing with each rounding on two opacities, each opacity
+#: under both compositings and both roundings (front to back: nearest 1e-8 and 1 - 2^-23, truncate 0.3 and 1;
+#: back to front: nearest 0.3 and 1, truncate 1e-8 and 1 - 2^-23), every bit count in each; the other eight in -m slow
+FIXED_DEFAULT = {("front_to_back", "nearest", 0), ("front_to_back", "nearest", 2), ("front_to_back", "truncate", 1),
+                 ("front_to_back", "truncate", 3), ("back_to_front", "nearest", 1), ("back_to_front", "nearest", 3),
+                 ("back_to_front", "truncate", 0), ("back_to_front", "truncate", 2)}
+
+
+@pytest.mark.parametrize("alpha, rounding, compositing", [
+    pytest.param(alpha, rounding, compositing, id=f"{alpha}-{rounding}-{compositing}",
+                 marks=[] if (compositing, rounding, k) in FIXED_DEFAULT else [pytest.mark.slow])
+    for k, alpha in enumerate(FIXED_ALPHAS) for rounding in ("nearest", "truncate")
+    for compositing in ("front_to_back", "back_to_front")])
 def test_fixed_point_from_1_to_32_bits_is_the_integer_twin(compositing, rounding, alpha):
     r"""A slab of constant colour c and opacity a per voxel (8 voxels, f = 4: 32 whole segments of opacity
     :math:`a' = 1 - (1 - a)^{1/4}`), fixed point of N = 1, 2, 3, 8, 16, 24, 32 bits: the buffer is

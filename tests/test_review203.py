@@ -127,7 +127,10 @@ _DATA_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(_DATA_CASES))
+# slow tier (session 34): [physical absorption, jitter, 2 spp]; the default run keeps physical absorption's cells in
+# [physical absorption] and jitter with several spp in [TF mode, jitter, 3 spp through a gaussian]
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "physical absorption, jitter, 2 spp"
+                                  else c for c in _DATA_CASES])
 def test_data_gradient_tiled_is_rows_within_the_sums_rounding(monkeypatch, one_thread, case):
     """The grid data's gradient (TF mode by the compact flush, as the MNI scan's; physical absorption by cells, the
     box case of grad_cost_shaped.py), with jitter and 3 spp, a crop window, fewer spp than the sampler's, an opacity
@@ -172,8 +175,16 @@ def test_samples_per_pass_tiles_each_pass_of_the_gradient(monkeypatch, one_threa
     assert np.all(np.abs(g_t - g_r) <= 2.0 * _gamma(n + 2.0) * A * (1.0 + 1e-6))
 
 
-@pytest.mark.parametrize("options", [{}, {"shading": "phong"}, {"jitter": True}])
-@pytest.mark.parametrize("one_pass", [True, False])
+TF_OPTIONS = [{}, {"shading": "phong"}, {"jitter": True}]
+#: slow tier (session 34): the default run keeps both adjoints (the one pass, the two passes) and each option once:
+#: [True-options0] (unshaded), [False-options1] (Phong), [True-options2] (jitter); the other three in -m slow
+TF_DEFAULT = {(True, 0), (False, 1), (True, 2)}
+
+
+@pytest.mark.parametrize("one_pass, options", [
+    pytest.param(one_pass, options, id=f"{one_pass}-options{k}",
+                 marks=[] if (one_pass, k) in TF_DEFAULT else [pytest.mark.slow])
+    for one_pass in (True, False) for k, options in enumerate(TF_OPTIONS)])
 def test_tf_gradient_tiled_is_rows_within_the_sums_rounding(monkeypatch, one_thread, options, one_pass):
     """The TF's colours and opacities (post-classified, unshaded and Phong, jitter; the one pass of the explicit
     adjoint, tiled as the forward render is, and the two passes, whose render keeps its state): the image bit for bit,

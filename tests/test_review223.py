@@ -142,7 +142,11 @@ _INSIDE = """<sensor type="perspective" id="inside"><float name="fov" value="70"
     </sensor>"""
 
 
-def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsys):
+# slow tier (session 34): [one camera] (the control: the same scene without its second camera, no NOTE); the default
+# run keeps the NOTE of the two cameras, printed under -q and in compare.json's findings, in [two cameras]
+@pytest.mark.parametrize("cameras", [pytest.param(2, id="two cameras"),
+                                     pytest.param(1, id="one camera", marks=pytest.mark.slow)])
+def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsys, cameras):
     """A user's volpath scene has two cameras, the first outside the fog's cube and a second, ``inside``,
     in it (``<ref id="fog" name="medium"/>``), and runs ``rcq compare`` on it. compare renders the first sensor
     only (it has no ``-s``), and before it said nothing of the second: the PASS read as the scene's. Now a NOTE
@@ -156,7 +160,7 @@ def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsy
     z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
     mi.VolumeGrid(np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.1).astype(np.float32)[..., None]
                   ).write(str(tmp_path / "data" / "fog.vol"))
-    for second, said in ((_INSIDE, True), ("", False)):
+    for second, said in ((_INSIDE, True),) if cameras == 2 else (("", False),):
         xml = tmp_path / "two.xml"
         xml.write_text(_TWO_CAMERAS.replace("SECOND", second), encoding="utf-8")
         out = tmp_path / ("two" if said else "one")

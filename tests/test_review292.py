@@ -250,6 +250,12 @@ def test_a_setting_of_fewer_samples_beyond_the_noise_is_not_named():
     assert study.best_said(best).endswith(", 5 of the 5 settings passing re-timed in turn")
 
 
+# slow tier (session 34): the default run keeps every passing setting re-timed, its count (retimed_count,
+# passing_count) and the claim's words "N of the N settings passing re-timed in turn" in
+# tests/test_review292.py::test_the_study_re_times_every_passing_setting_and_names_the_fewest_samples_of_a_tie and
+# ::test_a_setting_of_fewer_samples_beyond_the_noise_is_not_named (study.fastest_within and best_said, which the
+# samples section calls)
+@pytest.mark.slow
 def test_the_study_page_and_json_say_how_many_were_re_timed(tmp_path, monkeypatch):
     """The study's samples section on demo.xml at 24 px (its own renders; the re-timing injected: each passing
     setting's alternated times its f in ms, so that none ties and the fewest samples passing is the quickest):
