@@ -119,13 +119,15 @@ def test_volpath_spp_counts_and_validation(tmp_path):
 
 
 @pytest.mark.parametrize("quiet", [False, True])
-def test_compare_says_each_report_line_once(tmp_path, quiet):
+def test_compare_says_each_report_line_once(tmp_path, quiet, here):
     """``rcq compare absorb --quick --res 8`` (about 6 s). Before: the offsets' line, the coverage line
     ("errors: RMSE, max, PSNR and FLIP over the whole 8x8 frame ...") and the volpath rows' reference line came
     twice each, once as progress (stderr) and once under the table (stdout). Now once each; with --quiet (no
-    progress) once each, under the table."""
+    progress) once each, under the table. (Session 34: --quiet's run in this process, whose stdout and stderr
+    capsys holds whole; the other in a subprocess, whose progress lines go to the process's stderr as a user's
+    do.)"""
     args = ["compare", "absorb", "-o", str(tmp_path / "o"), "--quick", "--res", "8"] + (["-q"] if quiet else [])
-    proc, _ = _rcq(args, tmp_path)  # (a subprocess: its progress lines go to the process's stderr)
+    proc, _ = (here if quiet else _rcq)(args, tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     text = proc.stdout + proc.stderr
     for line in ("volpath's ray offsets at null interfaces", "errors: RMSE, max, PSNR and FLIP over the whole 8x8",
