@@ -180,7 +180,12 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# slow tier (session 34): [pre, trilinear]; the default run keeps pre-classification's TF and data gradients through
+# mi.render (the explicit adjoint, its default) against the float64 twin's central differences in
+# tests/test_review103.py::test_tf_and_data_gradients_match_central_differences_of_the_twin[near-opaque-pre-trilinear]
+# and [terminated after one segment-pre-trilinear]
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "pre, trilinear" else n
+                                  for n in CASES])
 def test_tf_gradient_through_mi_render_explicit_against_ad_and_differences(name):
     make, opts, kw, render, channel = CASES[name]
     d = _scene(make(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, **opts}, **kw)
