@@ -182,14 +182,15 @@ _SUN_ONLY = _TWO_CAMERAS.replace("SECOND", "").replace(
     '<rgb name="irradiance" value="3"/></emitter>')
 
 
-# slow tier (session 34): the two scenes compared (PASS); the default run keeps both refusals here and the scenes that
-# can hold light (a sky behind the fog, the fog scattering the sun) not taken for black by the same check
-# (rcq.renderer.dark_scene_message) in tests/test_review223.py::test_render_of_a_scene_bound_to_be_black_says_why
+# slow tier (session 34): [0-True-0-True], the fog under a sky compared (PASS); the default run keeps both refusals,
+# the fog scattering the sun compared (PASS; kept as the cheapest rcq compare of single scattering against volpath
+# among the compares that session 34 moved, 4.7 cold s) and the sky's scene not taken for black by the same check
+# (rcq.renderer.dark_scene_message) in ::test_render_of_a_scene_bound_to_be_black_says_why
 @pytest.mark.parametrize("albedo, sky, code, early", [
     ("0", False, 2, True),     # absorbs only, lit by a sun alone: black in both renderers
     ("0", False, 2, False),    # the same, its check before the renders switched off: the check after them
     pytest.param("0", True, 0, True, marks=pytest.mark.slow),     # a sky behind it: the transmittance is tested
-    pytest.param("0.8", False, 0, True, marks=pytest.mark.slow),  # scattering the sun: its single scattering
+    ("0.8", False, 0, True),   # scattering the sun: its single scattering is tested
 ])
 def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys, monkeypatch, albedo, sky, code,
                                                                early):
