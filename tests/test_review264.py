@@ -222,7 +222,8 @@ def _ct_scene(tmp_path, scale="1e-4", name="ct.xml"):
 def test_compare_reference_check_on_a_ct_in_hu(tmp_path, monkeypatch):
     """``rcq compare ct.xml --quick`` on a CT in HU: its line "reference (raycast f=64) against exact
     float64" was 4.46e-05 here, above its own f=4 row (3.82e-05; review263's scan: 9.19e-05 against 8.28e-05);
-    with the roots cut 1.84e-07, under a hundredth of the f=4 row."""
+    with the roots cut 1.84e-07, under a hundredth of the f=4 row. (Those at ``--res 24``; session 34 runs it at
+    12, in half the time: 4.19e-05 against 3.59e-05 before, 1.05e-07 after, the same ratios, 1.17 and 0.003.)"""
     import json
     import warnings
 
@@ -235,7 +236,7 @@ def test_compare_reference_check_on_a_ct_in_hu(tmp_path, monkeypatch):
         out = tmp_path / f"cmp{on}"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the grid's negative values are said (renderer), and meant here
-            assert cli.main(["compare", str(scene), "-o", str(out), "--quick", "--res", "24"]) == 0
+            assert cli.main(["compare", str(scene), "-o", str(out), "--quick", "--res", "12"]) == 0
         r = json.load(open(out / "compare.json", encoding="utf-8"))
         f4 = [row["rmse"] for row in r["rows"] if row["method"] == "raycast" and row["setting"] == "f=4"]
         res[on] = (r["reference_vs_exact"]["rmse"], f4[0])
@@ -294,6 +295,10 @@ def _readme():
     return (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
 
 
+# slow tier (session 34): the default run keeps rcq compare of a CT in HU (its PASS, the reference far under the
+# f=4 row against exact float64) in tests/test_review264.py::test_compare_reference_check_on_a_ct_in_hu; the
+# README's commands themselves (four subprocesses, the compare at its own size) run in the slow tier alone
+@pytest.mark.slow
 def test_the_readmes_recipe_for_a_scan_against_volpath_runs(tmp_path):
     """The README's four commands ("Your scan against volpath"), as written, on a synthetic CT in HU (a
     NIfTI of int16, air -1000 around tissue 40, bone 1200, a metal rod 3000; 0.7 x 0.7 x 2.5 mm): rcq scene,

@@ -220,8 +220,13 @@ def _agreement(kw, *, env_samples=1):
     return verdict(env_samples), verdict(0)
 
 
-@pytest.mark.parametrize("case", ["constant + directional (the issue's scene)", "envmap", "envmap, isotropic",
-                                  "sphere medium"])
+# slow tier (session 34): the cube's cases; the default run keeps the environment's single scattering against volpath
+# (and its term left out told apart) in [sphere medium] (the issue's constant sky and sun, the blob in a sphere), the
+# envmap's estimators unbiased (phase and emitter sampling, isotropic and HG) in
+# tests/march/test_env_scatter.py::test_env_weights_are_unbiased and the march with them against its twin in
+# ::test_march_with_environment_matches_twin
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) for c in (
+    "constant + directional (the issue's scene)", "envmap", "envmap, isotropic")] + ["sphere medium"])
 def test_environment_scattering_agrees_with_volpath(tmp_path, case):
     kw = {"constant + directional (the issue's scene)": {},
           "envmap": {"env": ("envmap", envmap_exr(tmp_path / "sky.exr")), "directional": False},
@@ -275,7 +280,10 @@ def test_environment_scattering_is_reproducible_and_zero_for_a_black_sky():
         mi.render(lit, spp=1, seed=0)
 
 
-@pytest.mark.parametrize("shape", ["cube", "sphere"])
+# slow tier (session 34): [sphere]; the default run keeps the environment term's reverse mode against forward mode
+# (its shadow marches' adjoint left out told apart) in [cube], and the sphere's exit of the environment's source
+# against its twin in tests/march/test_env_scatter.py::test_source_matches_twin[sphere]
+@pytest.mark.parametrize("shape", ["cube", pytest.param("sphere", marks=pytest.mark.slow)])
 def test_environment_scattering_gradient_reverse_agrees_with_forward(rng, shape):
     # The environment's term in reverse mode (the replay walks each direction's shadow march again,
     # the directions drawn again from the sampler's clone) against forward-mode AD through mi.render
