@@ -4,8 +4,9 @@ Session 34 moved the default run's most expensive cases to the ``slow`` tier (``
 under a comment ``# slow tier (session 34): the default run keeps <property> in <file>::<test>``. A keeper that
 does not exist (a typo, a test renamed later) or is itself in the slow tier would leave the property unchecked by
 the default run without anyone seeing it. This reads the test files' text and syntax trees only (no test is run):
-every ``file::test`` a slow-tier comment names must be a test function of that file, and not one marked slow as a
-whole; every such comment must name a keeper, or say that it is this test's own case (``here``, ``this test``).
+every ``file::test`` a slow-tier comment names (``::test`` for the comment's own file) must be a test function of that
+file, and not one marked slow as a whole; every such comment must name a keeper, or a case of its own test kept in
+the default run (``in [id]``, ``here``, ``this test``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import pytest
 
 TESTS = Path(__file__).resolve().parent
 HEAD = "# slow tier (session 34)"
-REF = re.compile(r"((?:tests/)?[\w/]*test_\w+(?:\.py)?)::(test_\w+)")
+REF = re.compile(r"((?:tests/)?[\w/]*test_\w+(?:\.py)?)?::(test_\w+)")
+#: a kept parametrisation of the test under the comment: "in [id]"
+OWN_CASE = re.compile(r"\bin \[[^\]]+\]")
 
 
 def _blocks(text: str) -> list[tuple[int, str]]:
@@ -73,10 +76,10 @@ def test_the_tier_has_its_comments():
 def test_each_slow_tier_comment_names_a_default_run_keeper(path, line, text):
     refs = REF.findall(text)
     if not refs:
-        assert re.search(r"\bhere\b|\bthis test\b|\bthis file\b", text), (
+        assert OWN_CASE.search(text) or re.search(r"\bhere\b|\bthis test\b|\bthis file\b", text), (
             f"{path.name}:{line}: a slow-tier comment names no keeper (file::test, or 'here'): {text}")
     for mod, name in refs:
-        target = _module(mod)
+        target = _module(mod) if mod else path
         assert target is not None, f"{path.name}:{line}: no test file {mod!r} (in {text!r})"
         fns = _functions(target)
         assert name in fns, f"{path.name}:{line}: {target.name} has no {name} (in {text!r})"
@@ -92,3 +95,5 @@ def test_the_check_sees_a_wrong_keeper(tmp_path):
     assert "test_gone" not in fns and _slow_as_a_whole(fns["test_s"]) and not _slow_as_a_whole(fns["test_k"])
     text = _blocks(f"{HEAD}: the default run keeps x in\n# test_a::test_k\ndef f(): pass\n")[0][1]
     assert REF.findall(text) == [("test_a", "test_k")]
+    assert REF.findall("keeps it in ::test_k") == [("", "test_k")]
+    assert OWN_CASE.search("keeps it in [a-b]") and not OWN_CASE.search("keeps it in general")
