@@ -49,7 +49,10 @@ CASES = [
     ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
     pytest.param(({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
                   (DATA, "integrator.tf_points_alpha")), marks=_SLOW),
-    ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)),
+    # slow tier (session 34): the default run keeps pre-integration's forward mode through mi.render (against the
+    # replay's reverse mode and central differences) in tests/test_review105.py::test_preintegrated_data_gradient
+    # (this case 4.7 s cold: the evaluated loop's table lookups step by step)
+    pytest.param(({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS, "skip_gaps": 3}, 0.0, False, (DATA,)),
     # the lazy walk: a loop inside the loop, over block flags only (symbolic, unlike the shadow march)
     ({"tf": "linear", "tf_points": PTS, "every_gap": True}, 0.0, False, (DATA,)),
@@ -163,15 +166,17 @@ def test_single_scattering_runs_forward_mode_as_the_symbolic_loop():
     """Dr.Jit 1.5.0 cannot differentiate forward a symbolic loop that holds another reading an attached value (the
     shadow march): forward mode ran that march as an evaluated loop (``MarchPlan.nested_loops``), its kernels
     growing with the steps. Since review143 the shadow marches read detached values and carry their derivative
-    written out (``rcq.march.scatter.ShadowTangent``): the same wide kernels at f = 1 and 4 (measured 22 and 22;
-    the evaluated loop's 45 and 117). The code before is kept as
-    ``forward_nested_evaluated`` (the comparison of ``tests/test_review143.py``), and its kernels still grow."""
-    sym = [_kernels(_scene({}, 0.6, True, f=f), None, wide=True) for f in (1.0, 4.0)]
+    written out (``rcq.march.scatter.ShadowTangent``): the same wide kernels at f = 1 and 2 (measured 24 and 24;
+    the evaluated loop's 47 and 71, 24 a doubling of the steps; at f = 4 119). The code before is kept as
+    ``forward_nested_evaluated`` (the comparison of ``tests/test_review143.py``), and its kernels still grow.
+    (Session 34: f = 1 and 2, was 1 and 4: the evaluated loop's 119 kernels at f = 4 were most of the test's time;
+    one doubling already adds 24, the check below wants more than 10.)"""
+    sym = [_kernels(_scene({}, 0.6, True, f=f), None, wide=True) for f in (1.0, 2.0)]
     assert sym[0] == sym[1], sym
     integrator = type(_scene({}, 0.6, True).integrator())
     integrator.forward_nested_evaluated = True
     try:
-        ev = [_kernels(_scene({}, 0.6, True, f=f), None, wide=True) for f in (1.0, 4.0)]
+        ev = [_kernels(_scene({}, 0.6, True, f=f), None, wide=True) for f in (1.0, 2.0)]
     finally:
         integrator.forward_nested_evaluated = False
     assert ev[1] > ev[0] + 10, ev

@@ -120,6 +120,12 @@ def test_a_light_outside_the_medium_leaves_no_pixel_out(tmp_path):
     assert names == [] and not pixels.any()
 
 
+# slow tier (session 34): the default run keeps the light's pixels left out (the fix) in
+# tests/test_review182.py::test_the_light_pixels_are_those_around_the_lights_projection, and a compare against
+# volpath at max_depth 2 under a point light in
+# tests/test_review272.py::test_rcq_compare_of_a_floor_under_the_medium_passes_against_volpath[point-homogeneous]
+# (this one: a 48 x 48 compare, 42 s cold in a process of its own)
+@pytest.mark.slow
 def test_a_point_light_inside_the_fog_is_compared_and_passes(tmp_path):
     """A user lights a fog blob (16^3, albedo 0.8) with a ``point`` light inside it and runs ``rcq compare
     fog.xml --quick -o cmp`` (48 x 48). Before: ``FAIL: raycast and volpath disagree``, p(image mean) = 0.0068,

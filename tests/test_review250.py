@@ -144,6 +144,11 @@ def _agreement(light, f, fs, vp_passes, vp_spp, rc_passes, rc_spp):
     return r / m - 1.0, se
 
 
+# slow tier (session 34): the default run keeps a point light's single scattering against volpath (max_depth 2, this
+# blob and the light's place, within 1 % and 5 standard errors) in
+# tests/test_review52.py::test_single_scattering_of_a_spot_light_is_volpaths (a spot: a point light times its falloff)
+# (this one: 12 x 4096 spp of volpath, 98 s cold in a process of its own)
+@pytest.mark.slow
 def test_a_point_lights_single_scattering_is_volpaths_to_its_standard_error():
     """test_review52's scene and rates (a point light at (2, 2.5, 1.5), f = 8, the shadow march at its default
     2): it recorded raycast 0.009333 against volpath 0.009367 (-0.36 %) and put it down to the shadow march.

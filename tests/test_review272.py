@@ -286,8 +286,19 @@ def _compare_xml(tmp_path, kind: str, light: str) -> str:
     return str(path)
 
 
-@pytest.mark.parametrize("kind", ["homogeneous", "heterogeneous"])
-@pytest.mark.parametrize("light", ["point", "sky"])
+# slow tier (session 34): the default run keeps a floor compared under a scattering medium in this test's
+# point-homogeneous case, and a floor under a heterogeneous medium, a sky and a sun in
+# tests/test_review291.py::test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2 (each case 9 to 16 s
+# cold: three compares of a floor against volpath)
+_SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("light,kind", [
+    ("point", "homogeneous"),
+    pytest.param("point", "heterogeneous", marks=_SLOW),
+    pytest.param("sky", "homogeneous", marks=_SLOW),
+    pytest.param("sky", "heterogeneous", marks=_SLOW),
+], ids=["point-homogeneous", "point-heterogeneous", "sky-homogeneous", "sky-heterogeneous"])
 def test_rcq_compare_of_a_floor_under_the_medium_passes_against_volpath(tmp_path, kind, light):
     """``rcq compare fog.xml --res 16 --quick`` of a scattering cube (albedo 0.5) on a diffuse floor, under a point
     light or a constant sky: the floor's pixels are compared now (no ``undrawn_shapes``) and PASS, the floor lit
