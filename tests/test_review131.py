@@ -83,7 +83,12 @@ def _forward(scene, o, d, dL, u):
     return float(np.sum(dL * g))
 
 
-@pytest.mark.parametrize("tf,target", [(LINEAR, 0.2), (WINDOW, 1.0)], ids=["linear", "window"])
+# slow tier (session 34): the default run keeps the table's range in the gradient (several step levels, against the
+# twin's central differences, and held it fails) in this test's window case (the linear case 8.8 s cold)
+_TFS = [pytest.param(LINEAR, 0.2, id="linear", marks=pytest.mark.slow), pytest.param(WINDOW, 1.0, id="window")]
+
+
+@pytest.mark.parametrize("tf,target", _TFS)
 def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf, target):
     """test_review117's 4x5x6 grid and 48 random rays, a 256-entry table, now with ``error_target`` (0.2 for the
     linear TF, 1.0 for the window: the twin's rays take levels 5 and 6, and 5 to 7, of the 8 at f = 0.5, asserted;
@@ -126,7 +131,9 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
         assert max(abs(g_held[voxels[0]] - fd[0]), abs(g_held[voxels[1]] - fd[1])) > 10 * TOL * scale
 
 
-@pytest.mark.parametrize("tf,target", [(LINEAR, 0.2), (WINDOW, 1.0)], ids=["linear", "window"])
+# slow tier (session 34): the default run keeps forward mode against the twin in this test's window case (whose
+# before was 1.0 of the largest off; the linear case 6.0 s cold)
+@pytest.mark.parametrize("tf,target", _TFS)
 def test_error_target_forward_mode_matches_the_twin(tf, target):
     """The same rays and levels in forward mode (``dr.set_grad`` on the data, ``dr.forward_to`` of the rays'
     radiance through the gradient plan, as ``render_forward`` marches it) along the least voxel, the largest and

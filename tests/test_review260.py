@@ -142,9 +142,17 @@ def _kept_and_two_walks(case, monkeypatch):
     return kept, two, bound, m
 
 
+# slow tier (session 34): [two media-*] (10.7 s cold: the two media's bound, three replays of review188's scene) and
+# [*-4] but the sun's; the default run keeps the two media's kept path against the float64 twin (and a kept entry
+# dropped failing it) in test_two_scattering_media_match_the_float64_twin[A-None] below, and K = 4's overflow path
+# within the bound in [sun-4] and test_rays_past_k_are_walked_again_and_k_covers_the_blob[sun]
+_KEPT_PARAMS = [pytest.param(case, size, id=f"{case}-{size}",
+                             marks=pytest.mark.slow if case == "two media" or (size == 4 and case != "sun") else ())
+                for size in (None, 4) for case in CASES]
+
+
 @pytest.mark.xdist_group("test_review260_bound_two")  # (review269: one worker, _BOUND_TWO)
-@pytest.mark.parametrize("size", [None, 4])
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case,size", _KEPT_PARAMS)
 def test_the_kept_segments_give_the_second_walks_shares_within_their_order(case, size, monkeypatch):
     """The shadow adjoint alone: per voxel |g_kept - g_two| <= 2 m_v eps S_v (the module docstring), on every voxel,
     the gradient not all zero; a sun, the sky (the environment's directions), both in a sphere (the shape's walk,
@@ -163,8 +171,10 @@ def test_the_kept_segments_give_the_second_walks_shares_within_their_order(case,
     assert np.all(diff <= bound)
 
 
+# slow tier (session 34): [two media] (the two media's bound and replays); the default run keeps the overflow lanes
+# found and carried in [sun], the two media's kept path in test_two_scattering_media_match_the_float64_twin[A-None]
 @pytest.mark.xdist_group("test_review260_bound_two")
-@pytest.mark.parametrize("case", ["sun", "two media"])
+@pytest.mark.parametrize("case", ["sun", pytest.param("two media", marks=pytest.mark.slow)])
 def test_rays_past_k_are_walked_again_and_k_covers_the_blob(case, monkeypatch):
     """With K = 4 some shadow rays have more segments than K: with their second walk left out (``flush_kept`` saying
     no lane needs it) the gradient leaves the bound above, so the overflow lanes exist and the fallback carries them
@@ -228,8 +238,12 @@ def _swap_rays(monkeypatch):
     monkeypatch.setattr(scatter_module, "_shadow_adjoint", swapped)
 
 
+# slow tier (session 34): [a kept entry dropped-two media]; the default run keeps that planted fault on the two media
+# in test_two_scattering_media_match_the_float64_twin[A-None] (its third entry dropped: off the twin by more than
+# 2e-4), and on the bound in [a kept entry dropped-sun]
 @pytest.mark.xdist_group("test_review260_bound_two")
-@pytest.mark.parametrize("planted,case", [("a kept entry dropped", "sun"), ("a kept entry dropped", "two media"),
+@pytest.mark.parametrize("planted,case", [("a kept entry dropped", "sun"),
+                                          pytest.param("a kept entry dropped", "two media", marks=pytest.mark.slow),
                                           ("T_l of the other ray", "sun and sky in a sphere")])
 def test_a_planted_error_breaks_the_bound(planted, case, monkeypatch):
     """The bound above sees an error in the kept path: a ray's third entry dropped (overwritten by its fourth), or a
@@ -267,8 +281,10 @@ def test_on_one_thread_the_box_walk_gives_the_same_bits(case, monkeypatch):
 # lanes are checked in the default run by test_rays_past_k_are_walked_again_and_k_covers_the_blob[two media] and
 # test_the_kept_segments_give_the_second_walks_shares_within_their_order[two media-4] (within rounding of the two
 # walks' gradient), the kept path against the twin by [A-None], [B-None] here and test_review245's twin test
+# slow tier (session 34): [B-None] too (6.4 s cold); the default run keeps the kept path of review188's two media (its
+# second medium's entries walked in the same media's walk) against the twin, and its planted drop, in [A-None]
 @pytest.mark.parametrize("size", [None, pytest.param(3, marks=pytest.mark.slow)])
-@pytest.mark.parametrize("which", ["A", "B"])
+@pytest.mark.parametrize("which", ["A", pytest.param("B", marks=pytest.mark.slow)])
 def test_two_scattering_media_match_the_float64_twin(which, size, monkeypatch):
     """review188's two media (A, B, A along x; the media's shadow walk, a kept array per medium): each medium's
     sigma_t.data gradient along a random direction, the kept path taken (K as shipped, and K = 3: most rays walked

@@ -122,7 +122,11 @@ def test_the_switches_ship_as_measured():
     assert adjoint_module.SHADOW_KEPT and adjoint_module.SHADOW_KEPT_CELLS
 
 
-@pytest.mark.parametrize("case", [*CASES, "holes"])
+# slow tier (session 34): [two media] (2.5 s cold); the default run keeps the masked entries on review188's two media
+# in test_two_media_match_the_float64_twin_with_both_switches (against the float64 twin), the same bits in the seven
+# other cases here
+@pytest.mark.parametrize("case", [*[pytest.param(c, marks=pytest.mark.slow) if c == "two media" else c for c in CASES],
+                                  "holes"])
 def test_on_one_thread_the_masked_entries_give_the_same_bits(case, monkeypatch, holes):
     """The data gradient (camera samples and shadow walks) with l [v > 0] kept for the value is the switch off's bit
     for bit on one thread (the folded terms off in both: their own rounding is the next test's): the grid's box
@@ -218,7 +222,11 @@ def _folded_pair(case, monkeypatch):
 _PAIRS = {}
 
 
-@pytest.mark.parametrize("case", ["sun", "sky", "sun and sky in a sphere", "turned grid", "two media", "holes"])
+# slow tier (session 34): [two media] (3.8 s cold); the default run keeps the folded terms on review188's two media in
+# test_two_media_match_the_float64_twin_with_both_switches (against the float64 twin), their bound in the five
+# other cases here
+@pytest.mark.parametrize("case", ["sun", "sky", "sun and sky in a sphere", "turned grid",
+                                  pytest.param("two media", marks=pytest.mark.slow), "holes"])
 def test_the_folded_terms_are_within_their_rounding(case, monkeypatch, holes):
     """Per voxel |g_on - g_off| <= (2 m_v + 5) eps S_v (the module docstring) on every voxel, the gradient not all
     zero (max |diff| / bound printed)."""

@@ -71,7 +71,14 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# slow tier (session 34): four cases of several settings, each of whose settings the default run keeps here alone:
+# f = 1 (post, fixed point), jitter with back to front at f = 0.5 (post, jitter; post, back to front), goss with back to
+# front (pre; goss in test_iso_skipping_with_every_gap), physical with back to front and jitter (physical; post, jitter)
+_CASES_KEPT = ("post", "post, back to front", "post, fixed point", "post, jitter", "post, phong", "pre", "physical",
+               "physical, single scattering")
+
+
+@pytest.mark.parametrize("case", [c if c in _CASES_KEPT else pytest.param(c, marks=pytest.mark.slow) for c in CASES])
 def test_every_gap_changes_no_bit_and_takes_fewer_samples(rng, monkeypatch, case):
     options = dict(CASES[case])
     integ = {"type": "raycast", "termination": 0.0}
@@ -254,8 +261,10 @@ def test_the_gradient_through_several_gaps(monkeypatch):
     assert np.abs(grads["off"][2] - grads["every"][2]).max() <= test_gradients_skip.RTOL * scale
 
 
+# slow tier (session 34): Phong (1.6 s cold); the default run keeps every gap under Phong in
+# test_every_gap_changes_no_bit_and_takes_fewer_samples[post, phong], error_target with every gap in the other four
 @pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 12}, {"jitter": True},
-                                     {"shading": "phong"}])
+                                     pytest.param({"shading": "phong"}, marks=pytest.mark.slow)])
 def test_error_target_with_every_gap(monkeypatch, options):
     # error_target walks before the march for its step: the lazy walk then starts unseeded (gap_walker).
     monkeypatch.setattr(Skipper, "every_gap", True)
