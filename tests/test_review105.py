@@ -280,6 +280,15 @@ SLOW_CASES = {
     "sensor1-phong-pre-color": "sensor1-post-alpha, sensor1-physical-data, phong-post-color",
     "crop-pre-alpha": "crop-post-color, crop-physical-data, pre-alpha",
     "repeat-pre-alpha": "repeat-physical-data, pre-alpha",
+    # slow tier (session 34): eight more, each setting of which the default run keeps in the cases named
+    "point-at-value-post-alpha": "point-at-value-pre-alpha, post-alpha",
+    "point-at-value-goss-alpha": "point-at-value-pre-alpha, goss-alpha",
+    "skip-post-data": "skip-physical-data, skip-post-alpha, post-data",
+    "skip-pre-color": "skip-post-alpha, pre-color",
+    "jitter-post-alpha": "jitter-physical-data, spp4-jitter-post-alpha",
+    "phong-post-alpha": "phong-post-color, post-alpha",
+    "nearest-pre-color": "nearest-physical-data, pre-color",
+    "spp4-physical-data": "spp4-jitter-post-alpha, physical-data",
 }
 
 
@@ -650,10 +659,14 @@ def test_seed_grad_differentiates_the_image_of_that_seed(integ, suffix):
 ALL_KINDS = [DATA, "tf_points_color", "tf_points_alpha", "diffuse", "specular"]
 
 
+# slow tier (session 34): [phong-pre] and [phong-goss] (2.7 s cold); the default run keeps every kind at once under
+# Phong in [phong-post] (diffuse and specular with the data and the TF), and pre-classification and Goss's in [pre]
+# and [goss]
 @pytest.mark.parametrize("integ,light", [
     (TFP, False), ({**TFP, "order": "pre"}, False), ({**TFP, "order": "pre", "interpolation": "goss"}, False),
-    ({**TFP, "shading": "phong"}, True), ({**TFP, "order": "pre", "shading": "phong"}, True),
-    ({**TFP, "order": "pre", "interpolation": "goss", "shading": "phong"}, True)],
+    ({**TFP, "shading": "phong"}, True),
+    pytest.param({**TFP, "order": "pre", "shading": "phong"}, True, marks=pytest.mark.slow),
+    pytest.param({**TFP, "order": "pre", "interpolation": "goss", "shading": "phong"}, True, marks=pytest.mark.slow)],
     ids=["post", "pre", "goss", "phong-post", "phong-pre", "phong-goss"])
 def test_every_parameter_kind_at_once(integ, light):
     """Gradients enabled on the grid's data, the TF's colours and opacities (and Phong's diffuse and specular)

@@ -141,7 +141,10 @@ def _backward(scene, key, o, d, dL):
     return np.array(dr.grad(params[key]), dtype=np.float64)
 
 
-@pytest.mark.parametrize("mode", ["physical", "post", "pre"])
+# slow tier (session 34): [pre] (5.2 s cold: the twin's central differences of 120 voxels, twice); the default run keeps
+# the two spheres' pieces of one grid against the twin in [physical] and [post], pre-classification's data gradient
+# against central differences in tests/test_review105.py::test_forward_reverse_and_central_differences_agree[pre-data]
+@pytest.mark.parametrize("mode", ["physical", "post", pytest.param("pre", marks=pytest.mark.slow)])
 def test_the_data_gradient_of_one_medium_in_two_spheres_matches_the_twin(mode):
     """A user optimises one grid that two spheres hold (two organs of one scan) and asks ``sigma_t.data``'s
     gradient. Before: OptionError "gradients of a scene with several volumes (or one medium in several shapes)
@@ -346,7 +349,10 @@ def _two_media(integrator, **kw):
     return _scene(integrator, (_data(1), _data(5)), two_media=True, **kw)
 
 
-@pytest.mark.parametrize("mode", ["physical", "post"])
+# slow tier (session 34): [post] (2.6 s cold); the default run keeps each of two media's gradient against the twin in
+# [physical], and the post-classified one through mi.render in
+# test_one_of_two_media_through_mi_render_matches_the_kernel[integrator1]
+@pytest.mark.parametrize("mode", ["physical", pytest.param("post", marks=pytest.mark.slow)])
 def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
     """Two spheres, each its own medium and grid (two organs, two scans), both grids' sigma_t.data asked.
     Before: OptionError "gradients of a scene with several volumes ... are not supported". Now the reverse mode

@@ -256,7 +256,7 @@ def _pts64():
 def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, monkeypatch):
     """The 64-point TF (hard values, :func:`_pts64`) with order="preintegrated", f = 1, table 64, through
     renderer.backward (the replay, TableAdjoint, tf_gradient, tf_adjoint with the switches on: the entries in Dr.Jit,
-    the fused walk, the known segments and the fused composites, a spy sees them): 16 opacities and 12 colours across
+    the fused walk, the known segments and the fused composites, a spy sees them): 8 opacities and 6 colours across
     the TF (the opacities' neighbours of 0 and 1 among them) within review159's 2e-4 of max|fd| of the float64 twin's
     central differences (h = 1e-4; review159's derivation of the tolerance: the twin's entries agree with the float32
     table to 2e-5, the build's derivative is that of a quadrature with its cuts held; the opacity of 1 and the 0s are
@@ -291,9 +291,11 @@ def test_a_64_point_tf_gradient_matches_central_differences_of_the_twin(rng, mon
 
     monkeypatch.setattr(P, "_device_entries", count("entries", orig_entries))
     monkeypatch.setattr(P, "_lookup_near", count("near", orig_near))
-    pick_a = np.r_[0, 5, 9, 12, 18, 25, 30, 33, 39, 41, 47, 50, 55, 58, 61, 63]
+    # (session 34: 8 opacities and 6 colours, was 16 and 12: the twin's central differences were most of the test's
+    # 11 s warm; kept: both ends and the opacities' neighbours of the 0s (9, 12) and of the 1 (39, 41))
+    pick_a = np.r_[0, 9, 12, 25, 39, 41, 55, 63]
     # (colours inside (h, 1 - h): a colour of 1 cannot be raised, review159's own test takes it one-sided)
-    pick_c = [(0, 3), (0, 19), (0, 44), (1, 7), (1, 30), (1, 63), (2, 0), (2, 15), (2, 36), (2, 52), (0, 60), (1, 50)]
+    pick_c = [(0, 3), (0, 44), (1, 30), (1, 63), (2, 15), (2, 52)]
     h = 1e-4
     for kind, picks in (("tf_points_alpha", [(i,) for i in pick_a]), ("tf_points_color", pick_c)):
         scene, _ = _scene(rng, integrator, data=data)

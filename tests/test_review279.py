@@ -133,6 +133,10 @@ def test_fit_keeps_an_earlier_step_only_where_it_renders_better_at_the_same_seed
     assert _true_loss(pts_on, target) <= 1.01 * last_true, (kept[True], last_true)
 
 
+# slow tier (session 34): two samples sections of demo (13 s cold); the default run keeps the study judging the pixels
+# where the reference's opacity is above 0 (16 of a silhouette's 64) in
+# tests/test_review275.py::test_the_scene_study_judges_the_settings_over_the_medium_pixels
+@pytest.mark.slow
 def test_the_study_judges_the_pixels_the_medium_shows_not_its_boxs_silhouette(tmp_path, monkeypatch):
     """``rcq study scenes/demo.xml --quick`` judged its settings over the medium shape's silhouette, for demo's
     cube the grid's box, mostly transparent: 2131 of 2304 pixels at 48 px where 571 show anything, so each
