@@ -138,7 +138,10 @@ def test_rcq_exact_leaves_the_hollow_empty_too():
     assert abs(ex.mean() - vp.mean()) < 5 * se + 0.001, (ex.mean(), vp.mean(), se)
 
 
-@pytest.mark.parametrize("outer", ["cube", "sphere"])
+# slow tier (session 34): [sphere] (1.8 s cold); the default run keeps the shadow rays' walk through a hollow in
+# [cube], and a hollow in a sphere's walk in test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath
+# [a hollow sphere in a sphere]
+@pytest.mark.parametrize("outer", ["cube", pytest.param("sphere", marks=pytest.mark.slow)])
 def test_single_scattering_sees_the_hollow_on_its_shadow_rays(outer):
     """A sun over a scattering medium (albedo 0.8) with a hollow sphere in it, off centre so that the
     sun's shadow rays cross it: volpath's shadow rays (``sample_emitter``: ``medium = si.target_medium(ray.d)``

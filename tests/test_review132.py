@@ -212,7 +212,9 @@ def _twin_sun_light(sigma: float, dt: float | None, rays: int = 16, m: int = 100
     return float(np.sum(np.exp(-sigma * (s - t0[:, None])) * (1 - np.exp(-sigma * (e - s))) * source(0.5 * (s + e))))
 
 
-@pytest.mark.parametrize("n,f", [(8, 2), (3, 2), (3, 4)])
+# slow tier (session 34): [8-2] (2.4 s cold: an 8^3 grid at f = 64 three times); the default run keeps raycast's loss
+# against the twin's midpoint rule and the warning's factor in [3-2] and [3-4]
+@pytest.mark.parametrize("n,f", [pytest.param(8, 2, marks=pytest.mark.slow), (3, 2), (3, 4)])
 def test_raycasts_loss_is_the_midpoint_sources_on_this_view(n, f):
     """The derivation checked on raycast itself: the cube of optical depth 4 under the sun alone (env_samples=0,
     the sky's scattering left out), raycast at f against its own f = 64 image (the unscattered light, albedo 0,

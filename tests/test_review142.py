@@ -326,7 +326,12 @@ REGIONS = {  # (shape, medium kind, the twin's region)
 }
 
 
-@pytest.mark.parametrize("name", list(REGIONS))
+# slow tier (session 34): the three regions but review76's ball (8.3 s cold: 1024 spp at two rates each); the default
+# run keeps the sun's single scattering against the analytic integral in [constvolume ball], the homogeneous ball's
+# single scattering against its quadrature in test_single_scattering_of_a_constant_sky_in_a_ball_is_the_quadratures,
+# and the cube's and the constvolume box's extent in test_a_view_parallel_to_an_axis_sees_the_medium_in_its_box_alone
+@pytest.mark.parametrize("name", [n if n == "constvolume ball" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in REGIONS])
 def test_review76s_constvolume_ball_under_a_sun_is_the_single_scattering_integral(name):
     """A user renders review76's scene (a sun alone, 16x16 perspective, stratified 1024 spp) with raycast at
     samples_per_voxel 32 and 64, for the constvolume ball (the ball's octant), the homogeneous sphere, a homogeneous

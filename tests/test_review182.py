@@ -226,18 +226,19 @@ def test_same_names_follows_mitsubas_upgrade_below_2():
 def test_compare_finds_the_film_of_a_camera_included_from_a_2_1_0_file(tmp_path):
     """A user keeps the camera of their Mitsuba 2 scenes in parts/camera.xml (``<scene version="2.1.0">``, a
     64 x 48 film) and includes it in a new 3.0.0 scene; ``rcq render main.xml`` renders it (64 x 48). Before:
-    ``rcq compare main.xml --res 24`` said ``scene 'main.xml' has no <film> in a <sensor> to set the image size
+    ``rcq compare main.xml --res 12`` said ``scene 'main.xml' has no <film> in a <sensor> to set the image size
     of (nor has a file it includes)``, exit 2: rcq inlined included files of the scene's exact version alone,
-    though Mitsuba reads 2.1.0's names as 3.0.0's. Now the camera's film is found and made 24 x 18 (the film's
+    though Mitsuba reads 2.1.0's names as 3.0.0's. Now the camera's film is found and made 12 x 9 (the film's
     aspect), and the agreement is tested (--media-only, which leaves out the backdrop in that file)."""
     from rcq.analysis.compare import run_compare
 
     scene = _included_camera_scene(tmp_path, "2.1.0")
     lines: list[str] = []
-    result = run_compare(scene, str(tmp_path / "cmp"), res=24, quick=True, progress=lines.append, media_only=True)
+    # (session 34: --res 12, was 24: the compare's renders were most of the test's 5 s; the sizing is the same rule)
+    result = run_compare(scene, str(tmp_path / "cmp"), res=12, quick=True, progress=lines.append, media_only=True)
     assert result["agreement"]["passed"], result["agreement"]
     assert result["media_only"] == {"dropped": ["'backdrop' (Rectangle)"]}
-    assert any("at 24x18" in line for line in lines), lines
+    assert any("at 12x9" in line for line in lines), lines
 
 
 def test_media_only_still_refuses_an_included_file_below_version_2(tmp_path):
@@ -254,8 +255,8 @@ def test_media_only_still_refuses_an_included_file_below_version_2(tmp_path):
 
 def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
     """A user's camera without ``<film>`` (Mitsuba gives it an hdrfilm of 768 x 576, which ``rcq render`` and
-    ``mi.load_file`` render). Before: ``rcq compare main.xml --res 24`` said ``has no <film> in a <sensor> to set
-    the image size of``, exit 2. Now the default film is the one sized: 24 x 18 (768 x 576's aspect, 4:3), and the
+    ``mi.load_file`` render). Before: ``rcq compare main.xml --res 12`` said ``has no <film> in a <sensor> to set
+    the image size of``, exit 2. Now the default film is the one sized: 12 x 9 (768 x 576's aspect, 4:3), and the
     agreement is tested."""
     import re
 
@@ -275,9 +276,9 @@ def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
     (tmp_path / "nofilm.xml").write_text(text, encoding="utf-8")
     rcq.set_variant("llvm_ad_rgb")
     assert tuple(mi.load_file(str(tmp_path / "nofilm.xml")).sensors()[0].film().size()) == (768, 576)
-    scene = load_scene_with(str(tmp_path / "nofilm.xml"), size=24)
-    assert tuple(scene.sensors()[0].film().size()) == (24, 18)
-    result = run_compare(str(tmp_path / "nofilm.xml"), str(tmp_path / "cmp"), res=24, quick=True,
+    scene = load_scene_with(str(tmp_path / "nofilm.xml"), size=12)  # (session 34: 12, was 24, as above)
+    assert tuple(scene.sensors()[0].film().size()) == (12, 9)
+    result = run_compare(str(tmp_path / "nofilm.xml"), str(tmp_path / "cmp"), res=12, quick=True,
                          progress=lambda line: None)
     assert result["agreement"]["passed"], result["agreement"]
 

@@ -61,8 +61,16 @@ def _reference_bound(a: np.ndarray, k: int, wrap: str, op) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize("shape", [(8, 8, 8), (13, 9, 21), (1, 5, 17), (3, 1, 1), (16, 16, 16)])
-@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
+# slow tier (session 34): repeat and mirror on the 8^3, 3x1x1 and 16^3 grids (6 of 15, about 3 s cold); the default
+# run keeps each wrap against the twin on the ragged (13, 9, 21) and the one-voxel axis of (1, 5, 17), and clamp on
+# all five (the 16^3 grid's one nonzero voxel among them)
+_SHAPES = [(8, 8, 8), (13, 9, 21), (1, 5, 17), (3, 1, 1), (16, 16, 16)]
+
+
+@pytest.mark.parametrize("wrap,shape", [
+    pytest.param(w, s, id=f"{w}-shape{i}",
+                 marks=pytest.mark.slow if w != "clamp" and s not in ((13, 9, 21), (1, 5, 17)) else ())
+    for w in ("clamp", "repeat", "mirror") for i, s in enumerate(_SHAPES)])
 def test_device_block_bounds_are_the_definitions(shape, wrap):
     """The device's bounds against the definition's twin, bit for bit: random values, a grid of zeros with one 1
     (the only nonzero block stencils those around the voxel), ragged last blocks (13, 9, 21 by blocks of 8 and 3),
