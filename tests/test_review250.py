@@ -101,13 +101,13 @@ def test_the_shadow_marchs_error_is_the_midpoint_rules_h_squared_within_its_boun
     (camera f = 32, one seed: the same pixel samples), the image's change is a non-negative mix of
     :math:`T_h/T - 1 = e^{-(\tau_h - \tau)} - 1`, so :math:`|I_h/I - 1| \le e^{B} - 1`, B the bound's largest
     over the shadow rays (taken here from a 10^3 lattice of points to the light, on a NumPy twin of the
-    trilinear lookup). Measured (4 spp): 0.072 %, 0.018 %, 0.0044 %, 0.0010 % at f_s = 1, 2, 4, 8 against
-    f_s = 32 (ratios 4.0 each: h^2), far inside the bounds (TV = 35 a world unit, B = 1.9 % at f_s = 2; the
-    rays' errors, of both signs, average out over the image). At the default f_s = 2 the shadow march's share
-    of the gap is +0.018 % of the image: not the -0.36 % recorded."""
+    trilinear lookup). Measured (1 spp; 4 spp the same to two digits): 0.071 %, 0.018 %, 0.0043 %, 0.0010 % at
+    f_s = 1, 2, 4, 8 against f_s = 32 (ratios 4.0 each: h^2), far inside the bounds (TV = 35 a world unit,
+    B = 1.9 % at f_s = 2; the rays' errors, of both signs, average out over the image). At the default f_s = 2
+    the shadow march's share of the gap is +0.018 % of the image: not the -0.36 % recorded."""
     fs_list = (1, 2, 4, 8)
-    ref = _raycast(32, 32, 4, 7)
-    d = {fs: _raycast(32, fs, 4, 7) / ref - 1.0 for fs in fs_list}
+    ref = _raycast(32, 32, 1, 7)  # (session 34: 1 spp, was 4: the same d to two digits, a quarter of the samples)
+    d = {fs: _raycast(32, fs, 1, 7) / ref - 1.0 for fs in fs_list}
     for fs in fs_list[:-1]:  # h^2: each halving of the step divides the error by 4 (the reference's own 1/1024 off)
         want = (1 / fs ** 2 - 1 / 32 ** 2) / (1 / (2 * fs) ** 2 - 1 / 32 ** 2)
         assert abs(d[fs] / d[2 * fs] / want - 1.0) < 0.1, (fs, d)

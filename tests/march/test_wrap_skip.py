@@ -66,8 +66,12 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("wrap", ["repeat", "mirror"])
-@pytest.mark.parametrize("case", list(CASES))
+# slow tier (session 34): each case under one wrap mode here, the other mode's in
+# tests/march/test_every_gap.py::test_wrap_skipping_with_every_gap (this test's body with every gap skipped, which keeps
+# the pairs left out here: physical-repeat, post-mirror, ...), so the default run keeps every case under both modes
+@pytest.mark.parametrize("case,wrap", [
+    pytest.param(c, w, id=f"{c}-{w}", marks=() if (i + j) % 2 == 1 else pytest.mark.slow)
+    for i, c in enumerate(CASES) for j, w in enumerate(("repeat", "mirror"))])
 def test_skipping_changes_no_bit_under_wrap(rng, wrap, case):
     scene = _scene(_data(rng), wrap, {"type": "raycast", **CASES[case]})
     assert scene.integrator().renderer.grid(scene).wrap == wrap
