@@ -94,12 +94,12 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
     linear TF, 1.0 for the window: the twin's rays take levels 5 and 6, and 5 to 7, of the 8 at f = 0.5, asserted;
     at 1/255 every ray took the finest) : reverse mode through the replay against the float64 twin's central
     differences (``_twin_directional``, h = 1e-6; the twin rebuilds each level's table from the perturbed data's
-    range and rounds each ray's step alike) for the least voxel, the largest and three others, on the rays whose
+    range and rounds each ray's step alike) for the least voxel, the largest and one other, on the rays whose
     image the two agree on (``_agreeing_rays``: 44 and 48 of 48). Before (the stack's lookup took Dr.Jit's
     texture derivative and held the range): the linear TF's least and largest voxels 6.447e-3 and 6.818e-2
     against the twin's 4.729e-3 and 6.638e-2 (2.4e-3 and 2.5e-3 of the largest entry, 0.7243; TOL = 2e-4), the
     window's 0.152 and -0.137 against 1.575 and 4.893 (0.29 and 1.03 of it). Now 4.717e-3, 6.635e-2 (1.7e-5,
-    4.1e-5) and 1.5748, 4.8925 (2.0e-5, 2.6e-5); the others within 6e-6, before and now. With
+    4.1e-5) and 1.5748, 4.8925 (2.0e-5, 2.6e-5); the others (three before session 34) within 6e-6, before and now. With
     ``table_range_gradient = False`` the range is held again (the window's least voxel off by > 10 TOL)."""
     rng = np.random.default_rng(11)
     o, d = _rays(rng)
@@ -111,8 +111,10 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
     assert len(levels) >= 2 and same.sum() >= 40
     dL = dL * same[:, None]  # (the others: another level in the twin, see _agreeing_rays)
     g = _reverse(scene, o, d, dL)
+    # (session 34: the least, the largest and one other, was three others: each a central difference of the twin,
+    # most of the test's time; the range's share is at the least and largest)
     voxels = [np.unravel_index(np.argmin(DATA), DATA.shape), np.unravel_index(np.argmax(DATA), DATA.shape),
-              (0, 1, 1), (1, 0, 3), (2, 3, 2)]
+              (1, 0, 3)]
     fd = []
     for v in voxels:
         u = np.zeros(DATA.shape)
