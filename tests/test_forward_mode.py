@@ -46,7 +46,12 @@ CASES = [
     pytest.param(({}, 0.6, True, (DATA,)), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS}, 0.0, False,
      (DATA, "integrator.tf_points_color", "integrator.tf_points_alpha")),
-    ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
+    # slow tier (session 34): Phong under the sun (3.9 s cold); the default run keeps Phong's forward mode through
+    # mi.render (the diffuse coefficient and the TF's colours, the sun's light) against reverse mode and central
+    # differences in tests/test_review105.py::test_forward_reverse_and_central_differences_agree[phong-post-diffuse]
+    # and [phong-post-color], the symbolic loop against the evaluated one here in the other cases
+    pytest.param(({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
+                 marks=_SLOW),
     pytest.param(({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
                   (DATA, "integrator.tf_points_alpha")), marks=_SLOW),
     # slow tier (session 34): the default run keeps pre-integration's forward mode through mi.render (against the

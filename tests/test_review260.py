@@ -145,9 +145,12 @@ def _kept_and_two_walks(case, monkeypatch):
 # slow tier (session 34): [two media-*] (10.7 s cold: the two media's bound, three replays of review188's scene) and
 # [*-4] but the sun's; the default run keeps the two media's kept path against the float64 twin (and a kept entry
 # dropped failing it) in test_two_scattering_media_match_the_float64_twin[A-None] below, and K = 4's overflow path
-# within the bound in [sun-4] and test_rays_past_k_are_walked_again_and_k_covers_the_blob[sun]
+# within the bound in [sun-4] and test_rays_past_k_are_walked_again_and_k_covers_the_blob[sun]; and [sky-None] and
+# [turned grid-None]: the kept path against the second walks there, bit for bit on one thread, in
+# test_on_one_thread_the_box_walk_gives_the_same_bits[sky] and [turned grid]
 _KEPT_PARAMS = [pytest.param(case, size, id=f"{case}-{size}",
-                             marks=pytest.mark.slow if case == "two media" or (size == 4 and case != "sun") else ())
+                             marks=pytest.mark.slow if case in ("two media", "sky", "turned grid")
+                             or (size == 4 and case != "sun") else ())
                 for size in (None, 4) for case in CASES]
 
 
