@@ -157,7 +157,7 @@ def test_orbit_quiet_still_says_which_stored_frames_it_kept_or_discarded(tmp_pat
 
 
 def test_compare_quiet_keeps_the_note_of_volpaths_cost(tmp_path, capsys):
-    """User: ``rcq compare absorb -o DIR --quick --res 8 -D scale=600 -q`` (a dense medium: volpath expected to
+    """User: ``rcq compare absorb -o DIR --quick --res 4 -D scale=600 -q`` (a dense medium: volpath expected to
     make 154 null collisions a path, over the 100 that compare notes; the estimate is rcq.analysis.collisions',
     tested in test_review73/81/94/101). Before: the line ``NOTE: volpath is expected to make 154 null collisions
     a path ...: its renders will be slow`` went to the progress lines alone, so -q dropped it and compare.json's
@@ -166,7 +166,8 @@ def test_compare_quiet_keeps_the_note_of_volpaths_cost(tmp_path, capsys):
     import json
 
     out = tmp_path / "cmp"
-    rc = cli.main(["compare", "absorb", "-o", str(out), "--quick", "--res", "8", "-D", "scale=600", "-q"])
+    # (session 34: --res 4, was 8: volpath's dense renders were most of the test's time; the estimate is per path)
+    rc = cli.main(["compare", "absorb", "-o", str(out), "--quick", "--res", "4", "-D", "scale=600", "-q"])
     assert rc in (0, 1)
     said = capsys.readouterr().out
     notes = [line for line in said.splitlines() if line.startswith("NOTE: volpath is expected to make ")]

@@ -70,16 +70,18 @@ def test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2(tmp_path):
     where depth + 1 < max_depth and its BSDF ray (depth 1) counts the emitter it meets; the next surface's emitter
     sample needs 2 < max_depth: max_depth=2 is ``direct``. By hand (review282, 512 / 2048 spp) raycast against
     volpath max_depth=2: the wall 0.4046 / 0.4044, the floor 0.4734 / 0.4739. Now PASS at 16x16 (res 32, after:
-    p(image mean) 0.994, max|t| 5.01); the code before (drawn_surface False: max_depth -1) FAILS here."""
+    p(image mean) 0.994, max|t| 5.01); the code before (drawn_surface False: max_depth -1) FAILS here. (Session
+    34: at --res 8, was 16, for the default run's time: PASS at p(image mean) 0.79, max|t| 3.99; the code before
+    FAILS at p(sum t^2) 9e-107, p(regions) 7e-17.)"""
     from rcq.analysis import compare
 
     path = _floorwall(tmp_path)
-    r = compare.run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    r = compare.run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lambda s: None)
     assert r["volpath_max_depth"] == 2
     assert r["agreement"]["passed"], r["agreement"]
     with pytest.MonkeyPatch.context() as mp:  # the code before: max_depth -1 at albedo 0
         mp.setattr(compare, "drawn_surface", lambda *a: False)
-        before = compare.run_compare(path, str(tmp_path / "before"), res=16, quick=True, progress=lambda s: None)
+        before = compare.run_compare(path, str(tmp_path / "before"), res=8, quick=True, progress=lambda s: None)
     assert before["volpath_max_depth"] == -1
     assert not before["agreement"]["passed"], before["agreement"]
 
