@@ -46,10 +46,18 @@ CASES = [
     pytest.param(({}, 0.6, True, (DATA,)), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS}, 0.0, False,
      (DATA, "integrator.tf_points_color", "integrator.tf_points_alpha")),
-    ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
+    # slow tier (session 34): Phong under the sun (3.9 s cold); the default run keeps Phong's forward mode through
+    # mi.render (the diffuse coefficient and the TF's colours, the sun's light) against reverse mode and central
+    # differences in tests/test_review105.py::test_forward_reverse_and_central_differences_agree[phong-post-diffuse]
+    # and [phong-post-color], the symbolic loop against the evaluated one here in the other cases
+    pytest.param(({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
+                 marks=_SLOW),
     pytest.param(({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
                   (DATA, "integrator.tf_points_alpha")), marks=_SLOW),
-    ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)),
+    # slow tier (session 34): the default run keeps pre-integration's forward mode through mi.render (against the
+    # replay's reverse mode and central differences) in tests/test_review105.py::test_preintegrated_data_gradient
+    # (this case 4.7 s cold: the evaluated loop's table lookups step by step)
+    pytest.param(({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)), marks=_SLOW),
     ({"tf": "linear", "tf_points": PTS, "skip_gaps": 3}, 0.0, False, (DATA,)),
     # the lazy walk: a loop inside the loop, over block flags only (symbolic, unlike the shadow march)
     ({"tf": "linear", "tf_points": PTS, "every_gap": True}, 0.0, False, (DATA,)),
@@ -159,6 +167,11 @@ def _kernels(scene, mode, wide: bool = False):
     return sum(1 for k in history if k.get("type") == dr.KernelType.JIT and (not wide or k.get("size", 0) > 1))
 
 
+# slow tier (session 34): 34 s cold in a process of its own (tests/conftest.py's LEVEL3_TESTS), most of it the evaluated
+# shadow march's kernels; the default run keeps single scattering's forward mode at the same wide kernels at f = 1 and
+# 2 in test_forward_modes_kernels_do_not_grow_with_the_steps below (the counter's can-fail check there too: the
+# evaluated loop's kernels grow)
+@pytest.mark.slow
 def test_single_scattering_runs_forward_mode_as_the_symbolic_loop():
     """Dr.Jit 1.5.0 cannot differentiate forward a symbolic loop that holds another reading an attached value (the
     shadow march): forward mode ran that march as an evaluated loop (``MarchPlan.nested_loops``), its kernels
@@ -180,8 +193,15 @@ def test_single_scattering_runs_forward_mode_as_the_symbolic_loop():
 def test_forward_modes_kernels_do_not_grow_with_the_steps():
     """The symbolic loop is one kernel whatever the number of steps (its memory, the loop state, does not
     grow with them); the evaluated loop launches one or more kernels per step. From f = 1 to f = 8 (8 times
-    the steps), the symbolic forward mode launches the same number of kernels, the evaluated one more."""
+    the steps), the symbolic forward mode launches the same number of kernels, the evaluated one more; and under
+    single scattering (the shadow march inside the march) the symbolic forward mode's wide kernels are the same at
+    f = 1 and 2."""
     sym = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), None) for f in (1.0, 8.0)]
     ev = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), "evaluated") for f in (1.0, 8.0)]
     assert sym[0] == sym[1], sym
     assert ev[1] > ev[0] + 20, ev  # the can-fail check of the counter itself
+    # single scattering (the shadow march a loop inside the march, its derivative written out since review143): the
+    # same wide kernels at f = 1 and 2 (measured 24 and 24; the code before, forward_nested_evaluated, 47 and 71:
+    # test_single_scattering_runs_forward_mode_as_the_symbolic_loop, slow, checks that it grows)
+    ss = [_kernels(_scene({}, 0.6, True, f=f), None, wide=True) for f in (1.0, 2.0)]
+    assert ss[0] == ss[1], ss
