@@ -280,7 +280,7 @@ SLOW_CASES = {
     "sensor1-phong-pre-color": "sensor1-post-alpha, sensor1-physical-data, phong-post-color",
     "crop-pre-alpha": "crop-post-color, crop-physical-data, pre-alpha",
     "repeat-pre-alpha": "repeat-physical-data, pre-alpha",
-    # slow tier (session 34): twelve more, each setting of which the default run keeps in the cases named
+    # slow tier (session 34): twelve more, each setting of which the default run keeps here, in the cases named
     "point-at-value-post-alpha": "point-at-value-pre-alpha, post-alpha",
     "point-at-value-goss-alpha": "point-at-value-pre-alpha, goss-alpha",
     "skip-post-data": "skip-physical-data, skip-post-alpha, post-data",

@@ -61,9 +61,9 @@ def _reference_bound(a: np.ndarray, k: int, wrap: str, op) -> np.ndarray:
     return out
 
 
-# slow tier (session 34): repeat and mirror on the 8^3, 3x1x1 and 16^3 grids (6 of 15, about 3 s cold); the default
-# run keeps each wrap against the twin on the ragged (13, 9, 21) and the one-voxel axis of (1, 5, 17), and clamp on
-# all five (the 16^3 grid's one nonzero voxel among them)
+# slow tier (session 34): repeat and mirror on the 8^3, 3x1x1 and 16^3 grids (6 of 15, about 3 s cold); the
+# default run keeps here each wrap against the twin on the ragged (13, 9, 21) and the one-voxel axis of (1, 5, 17),
+# and clamp on all five (the 16^3 grid's one nonzero voxel among them)
 _SHAPES = [(8, 8, 8), (13, 9, 21), (1, 5, 17), (3, 1, 1), (16, 16, 16)]
 
 

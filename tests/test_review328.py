@@ -4,9 +4,9 @@ Session 34 moved the default run's most expensive cases to the ``slow`` tier (``
 under a comment ``# slow tier (session 34): the default run keeps <property> in <file>::<test>``. A keeper that
 does not exist (a typo, a test renamed later) or is itself in the slow tier would leave the property unchecked by
 the default run without anyone seeing it. This reads the test files' text and syntax trees only (no test is run):
-every ``file::test`` a slow-tier comment names (``::test`` for the comment's own file) must be a test function of that
-file, and not one marked slow as a whole; every such comment must name a keeper, or a case of its own test kept in
-the default run (``in [id]``, ``here``, ``this test``).
+every ``file::test`` a slow-tier comment names (``::test`` for the comment's own file, or a bare ``test`` name of
+it) must be a test function of that file, and not one marked slow as a whole; every such comment must name a
+keeper, or a case of its own test kept in the default run (``in [id]``, ``here``, ``this test``).
 """
 
 from __future__ import annotations
@@ -75,6 +75,8 @@ def test_the_tier_has_its_comments():
                          ids=[f"{p.relative_to(TESTS)}:{line}" for p, line, _ in BLOCKS])
 def test_each_slow_tier_comment_names_a_default_run_keeper(path, line, text):
     refs = REF.findall(text)
+    own = _functions(path)
+    refs += [("", name) for name in re.findall(r"(?<![:\w])(test_\w+)(?![\w.:])", text) if name in own]
     if not refs:
         assert OWN_CASE.search(text) or re.search(r"\bhere\b|\bthis test\b|\bthis file\b", text), (
             f"{path.name}:{line}: a slow-tier comment names no keeper (file::test, or 'here'): {text}")
