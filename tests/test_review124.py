@@ -80,7 +80,9 @@ def test_target_met_against_the_converged_render(mode, tf):
         assert n_ad < 0.7 * n_ref, (n_ad, n_ref)
 
 
-@pytest.mark.parametrize("mode", sorted(MODES))
+# slow tier (session 34): the default run keeps pre's block rates against the twin in
+# tests/test_review124.py::test_step_sequence_follows_the_float64_twin[pre_goss] (the same pre_block_rates)
+@pytest.mark.parametrize("mode", [pytest.param("pre", marks=pytest.mark.slow), "pre_goss", "preintegrated"])
 def test_step_sequence_follows_the_float64_twin(rng, mode):
     """The float64 twin (rcq.march.march_ref) walks the blocks on its own, takes the rates of its own classified
     grid (pre) and rounds the step to a table's (h/f) 2^-k (preintegrated): the kernel's sample count per ray,
@@ -120,9 +122,17 @@ def test_step_sequence_follows_the_float64_twin(rng, mode):
     assert np.quantile(np.abs(C - C_ref).max(axis=1), 0.99) < 2e-4
 
 
-@pytest.mark.parametrize("mode", sorted(MODES))
-@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 16},
-                                     {"jitter": True}])
+_SKIP_OPTIONS = [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 16}, {"jitter": True}]
+#: (session 34) the default run's cases: each mode and each option once (each case its own kernels)
+_SKIP_KEPT = {("pre_goss", 0), ("pre", 1), ("preintegrated", 2), ("pre", 3)}
+
+
+# slow tier (session 34): the default run keeps every mode and every option of skipping under error_target in
+# tests/test_review124.py::test_skipping_changes_no_bit's four cases of _SKIP_KEPT
+@pytest.mark.parametrize("mode, options", [
+    pytest.param(mode, options, id=f"options{i}-{mode}",
+                 marks=() if (mode, i) in _SKIP_KEPT else pytest.mark.slow)
+    for i, options in enumerate(_SKIP_OPTIONS) for mode in sorted(MODES)])
 def test_skipping_changes_no_bit(mode, options):
     """Empty-space skipping with error_target in pre and preintegrated, both orders of compositing, fixed point
     and jitter: the same image bit for bit with skipping on and off, in fewer samples (iso.xml, 40 px).
@@ -141,7 +151,9 @@ def test_skipping_changes_no_bit(mode, options):
     assert out[True][1] < 0.8 * out[False][1]
 
 
-@pytest.mark.parametrize("mode", sorted(MODES))
+# slow tier (session 34): the default run keeps fixed point and jitter under the target in
+# tests/test_review124.py::test_fixed_point_and_jitter_keep_the_target[pre_goss] (pre's bound, Goss's lookups)
+@pytest.mark.parametrize("mode", [pytest.param("pre", marks=pytest.mark.slow), "pre_goss", "preintegrated"])
 def test_fixed_point_and_jitter_keep_the_target(mode):
     """Fixed point (16 bits) and jitter with error_target: the image stays within the target (4 LSB) of the
     converged one of the same settings (f = 64; 16-bit rounding adds at most 3e-4 on these steps, review36)."""
