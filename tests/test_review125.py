@@ -153,6 +153,9 @@ def test_study_fit_section_counts_its_renders_for_the_log_line(tmp_path):
     assert sum(calls) == 2 + 30 * 2
 
 
+# slow tier (session 34): the default run keeps the verdict's line under -q, and once without it, in
+# tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster
+@pytest.mark.slow
 def test_compare_quiet_keeps_the_verdicts_line(tmp_path, capsys):
     """``rcq compare absorb -o DIR --quick --res 16 -q``: -q turns off progress lines, and since review78 the
     report's notes (the offsets, the coverage, the volpath rows' reference) are printed with the table instead.
