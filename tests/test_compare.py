@@ -44,12 +44,18 @@ def test_time_to_reach():
 
 
 def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
+    # (session 34) absorb.xml as a user writes it, a fixed film and no res default (_without_res): --res reaches
+    # its film, as tests/test_compare.py::test_compare_reaches_the_film_of_a_scene_without_res checks (slow tier)
+    scene = _without_res(tmp_path / "scene")
     out = tmp_path / "ok"
-    assert cli.main(["compare", scene_path("absorb.xml"), "-o", str(out), "--quick", "--res", "24"]) == 0
+    assert cli.main(["compare", scene, "-o", str(out), "--quick", "--res", "24"]) == 0
     text = capsys.readouterr().out
     assert "PASS" in text and "time to RMSE 0.001" in text
+    assert text.count("agreement raycast (") == 1, text  # the verdict's line once (review125)
     res = json.load(open(out / "compare.json", encoding="utf-8"))
     assert res["agreement"]["passed"]
+    assert res["key"]["film"] == [24, 24] and res["key"]["defines"] == {}  # the film set directly
+    assert res["key"]["files"]["data/absorb.vol"] != "missing"
     # volpath's offsets are reported, and a unit-size scene is far from the test's resolution
     assert "volpath's ray offsets" in text and "WARNING: volpath's ray offsets" not in text
     assert not res["offsets"]["warn"] and res["offsets"]["z_mean"] < 0.5
@@ -59,9 +65,14 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
     # Deliberately wrong: no opacity correction at f = 4 (every sample gets a
     # whole voxel's opacity: four times the optical depth).
     bad = tmp_path / "bad"
-    rc = cli.main(["compare", scene_path("absorb.xml"), "-o", str(bad), "--quick", "--res", "24",
+    # (session 34) with -q, which keeps the verdict's line (review125: it was left out; the check moved here from
+    # tests/test_review125.py::test_compare_quiet_keeps_the_verdicts_line, now in the slow tier)
+    rc = cli.main(["compare", scene, "-o", str(bad), "--quick", "--res", "24", "-q",
                    "--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=4"])
-    assert rc == 1 and "FAIL" in capsys.readouterr().out
+    quiet = capsys.readouterr().out
+    assert rc == 1 and "FAIL" in quiet, quiet
+    assert quiet.count("agreement raycast (") == 1 and "p(pixel, Sidak)=" in quiet, quiet
+    assert "termination=0.0" in quiet and "vs volpath (max_depth=" in quiet
     assert json.load(open(bad / "compare.json", encoding="utf-8"))["agreement"]["p_mean"] < 1e-6
 
 
@@ -102,6 +113,9 @@ def _without_res(folder, size=40):
     return str(folder / "fixed.xml")
 
 
+# slow tier (session 34): the default run keeps --res reaching the film of a scene without res in
+# tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster (the same scene, its compares)
+@pytest.mark.slow
 def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
     scene = _without_res(tmp_path / "scene")
     out = tmp_path / "cmp"
@@ -113,6 +127,9 @@ def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
     assert res["agreement"]["passed"]
 
 
+# slow tier (session 34): the default run keeps the environment's share reported by compare in
+# tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters (a constant sky and a sun)
+@pytest.mark.slow
 def test_compare_reports_the_environments_share(tmp_path, capsys):
     """scatter.xml (albedo 0.8, a directional light) under a constant sky of 0.2: the issue's scene. At an
     8 x 8 film (16 x 16 before): the share is a ratio of the image's means over the same framing, which the
