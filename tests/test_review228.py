@@ -80,8 +80,13 @@ def _held_at_zero(monkeypatch):
     monkeypatch.setattr(march_ref_module.PreintegratedRef, "entries", entries)
 
 
-@pytest.mark.parametrize("seed, case", [(874913983, "zero-at-least"), (2, "zero-at-least"),
-                                        (27, "zero-at-greatest"), (29, "zero-at-greatest")])
+# slow tier (session 34): the default run keeps a failing seed of each case in
+# tests/test_review228.py::test_the_failing_seeds_pass[874913983-zero-at-least] and [29-zero-at-greatest] (and ray 27's
+# input alone in ::test_the_ray_reads_the_empty_entry_and_the_replay_takes_its_clamped_side)
+@pytest.mark.parametrize("seed, case", [(874913983, "zero-at-least"),
+                                        pytest.param(2, "zero-at-least", marks=pytest.mark.slow),
+                                        pytest.param(27, "zero-at-greatest", marks=pytest.mark.slow),
+                                        (29, "zero-at-greatest")])
 def test_the_failing_seeds_pass(seed, case):
     """The exact replays: test_review190's hard cases with the rng of the seeds that failed (4 of 35 tried, RCQ_SEED
     = 1 .. 30 and 5 large ones). Before: AssertionError, the gradient of the point of opacity 0 against the twin's

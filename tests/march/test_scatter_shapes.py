@@ -41,7 +41,11 @@ def _cases(tmp_path):
     }
 
 
-@pytest.mark.parametrize("case", ["sphere", "torus mesh", "rotated grid in a cube"])
+# slow tier (session 34): the default run keeps shadow rays that walk the medium's shape (and the box-clipped ones
+# detected) in tests/march/test_scatter_shapes.py::test_delta_light_scattering_agrees_with_volpath_on_shapes[torus
+# mesh] (a mesh with a hole: its shadow rays leave and re-enter it)
+@pytest.mark.parametrize("case", [pytest.param("sphere", marks=pytest.mark.slow), "torus mesh",
+                                  pytest.param("rotated grid in a cube", marks=pytest.mark.slow)])
 def test_delta_light_scattering_agrees_with_volpath_on_shapes(tmp_path, case):
     kw = dict(_cases(tmp_path)[case], env=None, point=(1.5, 1.8, 1.2))
     vp_scene = mi.load_dict(scene({"type": "volpath", "max_depth": 2}, res=RES, **kw))
