@@ -161,8 +161,22 @@ POST = [c for c in CASES if not c.startswith("pre")]
 PRE = [c for c in CASES if c.startswith("pre") and "goss" not in c]  # Goss has no grid path (flush only)
 
 
-@pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead",
-                                  *(f"{c}, two passes" for c in POST), *(f"{c}, by the grid" for c in PRE)])
+#: (session 34) the default run's cases (14 of 43): each option once (hard points, phong, termination, jitter,
+#: skipping of empty blocks, error_target, pre, Goss, many segments, near-opaque and fog-thin rays) and each
+#: variant of the replay (no read-ahead, two passes, by the grid); the others are their combinations
+DEFAULT_CASES = {"post hard points", "phong hard points", "termination, f=3", "jitter phong",
+                 "error_target (the ray's own step)", "pre termination, jitter, f=3",
+                 "pre goss termination, jitter, f=3", "near-opaque, no termination", "fog-thin", "K=64",
+                 "skipping (empty blocks), termination", "post hard points, no read-ahead",
+                 "skipping (empty blocks), termination, two passes", "pre skipping (empty blocks), by the grid"}
+
+
+# slow tier (session 34): the default run keeps each option and each variant of the replay against AD in
+# tests/test_gradients_tf_explicit.py::test_explicit_tf_adjoint_equals_the_replay_through_ad's DEFAULT_CASES
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=() if n in DEFAULT_CASES else pytest.mark.slow)
+    for n in [*CASES, "post hard points, no read-ahead", *(f"{c}, two passes" for c in POST),
+              *(f"{c}, by the grid" for c in PRE)]])
 def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
     """Post-classified, in one pass (the default, rcq.march.adjoint_tf "One pass") and in two (a primal
     march, then the replay: ``, two passes``); pre-classified, unshaded, through each corner voxel's
@@ -193,8 +207,10 @@ def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
         assert np.array_equal(g_ad != 0.0, g_ex != 0.0), key
 
 
-@pytest.mark.parametrize("drop", range(8))
-@pytest.mark.parametrize("order", ["post", "pre"])
+# slow tier (session 34): the default run keeps every partial of post dropped, and of pre a colour and the opacity of
+# each corner (the same _add drops each index), in tests/test_gradients_tf_explicit.py::test_a_dropped_partial_is_detected
+@pytest.mark.parametrize("order, drop", [("post", d) for d in range(8)] + [
+    ("pre", d) if d in (0, 3, 4, 7) else pytest.param("pre", d, marks=pytest.mark.slow) for d in range(8)])
 def test_a_dropped_partial_is_detected(drop, order):
     """Each of the eight partials (post: c_k rgb, a_k, c_k1 rgb, a_k1; pre: the r, g, b, alpha of the first
     two corners of the 8) matters: leaving one out moves the gradient far beyond the tolerance above."""

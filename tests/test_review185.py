@@ -73,7 +73,10 @@ def _compare(out, ref, tf):
     assert np.isfinite(out[1]).all()
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 34): the default run keeps random and hard TFs, a short and a long table, and given control
+# points in tests/test_review185.py::test_shared_equals_reverse_and_review159s_lanes's first, second and last cases
+@pytest.mark.parametrize("K,n,length,hard,x", [
+    c if i in (0, 1, 5) else pytest.param(*c, marks=pytest.mark.slow) for i, c in enumerate(CASES)])
 def test_shared_equals_reverse_and_review159s_lanes(rng, K, n, length, hard, x):
     """tf_adjoint(method="shared") against "reverse" (review175's) and "lanes" (review159's, the reference): every
     entry's adjoint random, a third 0, the depth's too; within 1e-5 of the largest component (module docstring),
@@ -165,6 +168,9 @@ def _review159():
     return mod
 
 
+# slow tier (session 34): the default run keeps the shared adjoint against review159's central differences (f = 1,
+# the hard TF) in tests/test_review205.py::test_review159s_finite_differences_hold_with_the_fused_walk
+@pytest.mark.slow
 def test_review159s_finite_differences_hold_with_shared(rng, monkeypatch):
     """review159's checks of mi.render's TF gradient (reverse mode, dr.backward) against the float64 twin's
     differences, with TF_ADJOINT = "shared" (what a user who sets it gets): central differences of every colour

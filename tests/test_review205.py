@@ -225,8 +225,12 @@ def _totals(tf, n, length):
     return table, (table.texture.tensor().array, None if table.depth is None else table.depth.tensor().array)
 
 
-@pytest.mark.parametrize("method", ["shared", "reverse"])
-@pytest.mark.parametrize("case", range(6))
+# slow tier (session 34): the default run keeps each case once, each method on three of them, in
+# tests/test_review205.py::test_fused_walk_within_review185s_bound_of_the_walk_that_records (shared 0, 2, 4; reverse
+# 1, 3, 5)
+@pytest.mark.parametrize("method, case", [
+    (m, c) if (c % 2 == 0) == (m == "shared") else pytest.param(m, c, marks=pytest.mark.slow)
+    for c in range(6) for m in ("shared", "reverse")])
 def test_fused_walk_within_review185s_bound_of_the_walk_that_records(rng, monkeypatch, method, case):
     """FUSED_WALK: tf_adjoint given the table (``totals``) carries each piece in the walk that makes it, its depth's
     coefficient g_tau - g_C . (C - C_after) from the table's C and depth, not the walk's own, which lie within the
@@ -308,9 +312,13 @@ def test_review159s_finite_differences_hold_with_the_fused_walk(rng, monkeypatch
 
     monkeypatch.setattr(P, "FUSED_WALK", True)
     monkeypatch.setattr(P, "_fused_block", spy)
-    for method in ("reverse", "shared"):
+    # (session 34) each method on one of f = 1 and f = 3, the hard TF once: three of the six checks before (16 s
+    # cold); the other three are the same code on the other f (the shared adjoint's at f = 1 and 3 with its hard TF
+    # in the slow tier: tests/test_review185.py::test_review159s_finite_differences_hold_with_shared)
+    for method, cases, hard in (("reverse", (mod.CASES[3],), False), ("shared", (mod.CASES[0],), True)):
         monkeypatch.setattr(P, "TF_ADJOINT", method)
-        for integrator in (mod.CASES[0], mod.CASES[3]):
+        for integrator in cases:
             mod.test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integrator)
-        mod.test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng)
-    assert len(calls) >= 8
+        if hard:
+            mod.test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng)
+    assert len(calls) >= 4  # (6 measured for these three checks; 8 asserted for the six before)
