@@ -72,6 +72,9 @@ def test_fit_recovers_the_tf_it_rendered(target, capsys):
         assert (out / name).stat().st_size > 0
 
 
+# slow tier (session 34): the default run keeps the dropped colour-to-come detected in
+# tests/test_gradients.py::test_the_colour_to_come_is_needed (against central differences)
+@pytest.mark.slow
 def test_a_wrong_gradient_fails_the_criteria(target):
     """The same fit with raycast's adjoint missing the colour still to come (the grad tests' switch):
     the criteria above see it."""
@@ -176,6 +179,19 @@ def _bench(name, *args):
 
 
 def test_experiments_run_at_a_tiny_size(tmp_path):
+    """(session 34) The TF reconstruction experiment (19 s of the three's 150 s, a loaded 2-core machine); the
+    density tomography and the gradient cost scan in the slow tier, the test below."""
+    j = tmp_path / "r.json"
+    _bench("tf_reconstruction.py", "--res", "12", "--views", "2", "--iterations", "3", "--entries", "8",
+           "--eval-every", "2", "--json", str(j), "--figure", str(tmp_path / "t.png"))
+    r = json.loads(j.read_text(encoding="utf-8"))
+    assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
+
+
+# slow tier (session 34; 47 and 84 s of a loaded machine against tf_reconstruction's 19): the default run keeps an
+# experiment's script run end to end in tests/test_fit.py::test_experiments_run_at_a_tiny_size (tf_reconstruction.py)
+@pytest.mark.slow
+def test_the_tomography_and_cost_scan_experiments_run_at_a_tiny_size(tmp_path):
     j = tmp_path / "r.json"
     _bench("density_tomography.py", "--iterations", "4", "--res", "12", "--grid", "16", "--target-spp", "4",
            "--prb-spp", "1", "--rounds", "1", "--json", str(j), "--figure", str(tmp_path / "d.png"))
@@ -183,10 +199,6 @@ def test_experiments_run_at_a_tiny_size(tmp_path):
     rows = {r["integrator"]: r for r in result["rows"]}
     assert set(rows) == {"raycast", "prbvolpath"} and result["alternated"]["raycast"] > 0
     assert rows["raycast"]["loss"][-1] < rows["raycast"]["loss"][0]
-    _bench("tf_reconstruction.py", "--res", "12", "--views", "2", "--iterations", "3", "--entries", "8",
-           "--eval-every", "2", "--json", str(j), "--figure", str(tmp_path / "t.png"))
-    r = json.loads(j.read_text(encoding="utf-8"))
-    assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
     _bench("grad_cost_scan.py", "--res", "12", "--repeats", "1", "--json", str(j))
     assert all(row["ratio"] > 0 for row in json.loads(j.read_text(encoding="utf-8"))["rows"])
 
