@@ -58,7 +58,9 @@ def test_shadow_march_matches_exact_optical_depth(rng):
     assert np.abs(T - T_exact).mean() < 1e-4
 
 
-RES = 20
+# 12 (20 before session 34): the planted faults are still found there (isotropic for HG g = 0.3: p(image mean)
+# 4.3e-13, max|t| 61 over 125 values at 12^2), the right phase function agrees (max|t| 2.38)
+RES = 12
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +84,10 @@ def _floor(vp, scene):
     return sample_bound(scene, grid) / (vp.shape[0] * 128)
 
 
+# slow tier (session 34; its kernel's compile, 27.8 s cold): the default run keeps raycast's single scattering (a sun,
+# HG g = 0.3, albedo 0.8) against volpath at max_depth 2 in
+# tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters (rcq compare's agreement)
+@pytest.mark.slow
 def test_single_scattering_agrees_with_volpath_max_depth_2(volpath_single):
     scene, vp = volpath_single
     verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp, scene))
@@ -90,6 +96,9 @@ def test_single_scattering_agrees_with_volpath_max_depth_2(volpath_single):
     assert vp.mean() > 0.005  # there is scattered light to compare
 
 
+# slow tier (session 34; its own kernel, 23.5 s cold): the default run keeps the phase function checked in
+# tests/march/test_scatter.py::test_hg_matches_mitsuba and the agreement's power in ::test_missing_shadow_is_detected
+@pytest.mark.slow
 def test_wrong_phase_function_is_detected(volpath_single, monkeypatch):
     # Deliberately wrong: isotropic instead of the scene's HG g = 0.3.
     scene, vp = volpath_single
