@@ -73,7 +73,9 @@ def test_compare_takes_the_scenes_volpath_hide_emitters(tmp_path):
     # res 8 (16 before review210, the test 29 s -> 7 s on a loaded machine): the image mean is over the same
     # framing at any film size (a square film, fov_axis smaller); at 8^2 mean 0.1254 against the scene's own
     # 0.1297 (-3.3 %, the bound 15 %), the agreement passed, as at 16^2 (0.126)
-    result = run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lines.append)
+    # volpath_spp 16 (64 before session 34): the agreement's batches are 6 x 16 spp, its t statistic takes their
+    # own spread, so its false-failure rate is the same; the sky the scene hides is carried or not whatever the spp
+    result = run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lines.append, volpath_spp=16)
     assert any("hides the emitters seen directly (hide_emitters=true)" in line for line in lines), lines
     assert result["scene_raycast_options"] == {"hide_emitters": True}
     assert result["agreement"]["passed"], result["agreement"]
@@ -81,6 +83,20 @@ def test_compare_takes_the_scenes_volpath_hide_emitters(tmp_path):
     own = render(scene, spp=64, seed=3)[..., :3].mean()  # the scene's own image: volpath, the sky hidden
     mean = result["environment_scattering"]["mean_with"]  # compare's raycast image, its mean
     assert own < 0.3 and abs(mean / own - 1) < 0.15, (mean, own)
+    # (session 34) volpath's speed rows are measured against compare's raycast, which hides the sky as the scene
+    # does: their RMSE below 0.3 and falling with spp. Against a reference that showed the sky it would be at least
+    # the means' difference, 0.864 - 0.130 = 0.73 (the --raycast hide_emitters case of
+    # test_volpath_rows_are_measured_against_a_reference_that_hides_the_emitters_too, now in the slow tier)
+    rows = [r for r in result["rows"] if r["method"] == "volpath"]
+    assert rows and all(r["rmse"] < 0.3 for r in rows), [(r["setting"], r["rmse"]) for r in rows]
+    assert rows[-1]["rmse"] < rows[0]["rmse"]
+    # (session 34) the sky's single scattering's share of the image, reported (as
+    # tests/test_compare.py::test_compare_reports_the_environments_share checks, now in the slow tier): the sky is
+    # hidden from the camera, not from the medium, and lights it from every side (radiance 1, against the sun's
+    # irradiance 3 from one): measured 0.866 at 8^2; 0 with the sky's term left out
+    share = result["environment_scattering"]["share"]
+    assert 0.6 < share < 0.98, share
+    assert any("environment's single scattering" in line and "of the image's light" in line for line in lines), lines
 
 
 def test_an_explicit_raycast_hide_emitters_false_wins_over_the_scenes():
@@ -94,6 +110,9 @@ def test_an_explicit_raycast_hide_emitters_false_wins_over_the_scenes():
     assert own == {"hide_emitters": True} and "scene's volpathmis hides" in line
 
 
+# slow tier (session 34): the default run keeps volpath's rows measured against a reference that hides the emitters
+# in tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters (the scene's own hide_emitters)
+@pytest.mark.slow
 def test_volpath_rows_are_measured_against_a_reference_that_hides_the_emitters_too(tmp_path):
     """``rcq compare`` of a raycast scene with ``--raycast hide_emitters=true``. Before: volpath's speed rows
     rendered with the sky hidden (volpath took raycast's hide_emitters) but their reference was raycast's
@@ -104,8 +123,10 @@ def test_volpath_rows_are_measured_against_a_reference_that_hides_the_emitters_t
     path = _user_scene(tmp_path, '<integrator type="raycast"/>')
     # res 8 (16 before review210, 27 s -> 8 s loaded): a pixel's noise is its spp's, not the film's size; at 8^2
     # the rows' RMSE 0.108, 0.062, 0.028 at 4, 16, 64 spp (16^2: 0.12 at 4, 0.032 at 64), the bound 0.3
+    # volpath_spp 16 (session 34; 64 before): the rows at 4 and 16 spp (RMSE 0.108 and 0.062 at 8^2 before, and
+    # falling), against 0.82 and more with the reference that showed the sky
     result = run_compare(path, str(tmp_path / "out"), res=8, quick=True, progress=lambda line: None,
-                         raycast_options={"hide_emitters": True})
+                         raycast_options={"hide_emitters": True}, volpath_spp=16)
     rows = [r for r in result["rows"] if r["method"] == "volpath"]
     assert rows and all(r["rmse"] < 0.3 for r in rows), [(r["setting"], r["rmse"]) for r in rows]
     assert rows[-1]["rmse"] < rows[0]["rmse"]  # Monte Carlo noise, falling with spp
@@ -126,6 +147,9 @@ def test_an_absorbing_medium_with_the_emitters_hidden_is_refused(tmp_path):
                     res=16, quick=True, progress=lambda line: None, raycast_options={"hide_emitters": True})
 
 
+# slow tier (session 34): the default run keeps the NOTE's decision in
+# tests/test_review121.py::test_max_depth_note_says_when_the_scenes_volpath_leaves_the_scattering_out
+@pytest.mark.slow
 def test_a_volpath_of_max_depth_1_is_said_to_leave_the_scattering_out(tmp_path):
     """``rcq compare scatter -D max_depth=1``: the scene's volpath stops before the first scattering, so its own
     image holds no scattered light (its medium pixels' mean 17.7 % below raycast's on a user's scene with a
@@ -134,9 +158,16 @@ def test_a_volpath_of_max_depth_1_is_said_to_leave_the_scattering_out(tmp_path):
     absorption only."""
     lines = []
     # res 8 (16 before review210): the NOTE is decided from the scene's integrator, not from any image
+    # volpath_spp 2 (session 34; 64 before): the NOTE is said whatever volpath's spp, nothing here reads the images
     run_compare(scene_path("scatter.xml"), str(tmp_path / "out"), res=8, quick=True, progress=lines.append,
-                defines={"max_depth": "1"})
+                defines={"max_depth": "1"}, volpath_spp=2)
     assert any(line.startswith("NOTE: the scene's volpath has max_depth=1") for line in lines), lines
+
+
+def test_max_depth_note_says_when_the_scenes_volpath_leaves_the_scattering_out():
+    """The NOTE of the test above, without a compare (session 34): said for max_depth 0 and 1, of volpath,
+    volpathmis and prbvolpath; none at 2 or -1, nor for absorption only."""
+    assert "volpath has max_depth=1" in max_depth_note(mi.load_dict({"type": "volpath", "max_depth": 1}), True)
     for depth in (2, -1):
         assert max_depth_note(mi.load_dict({"type": "volpath", "max_depth": depth}), True) is None
     assert max_depth_note(mi.load_dict({"type": "volpath", "max_depth": 1}), False) is None

@@ -57,8 +57,15 @@ TARGETS = {("smooth", "pre"): 1, ("smooth", "pre_goss"): 1, ("smooth", "preinteg
            ("steep", "pre"): 4, ("steep", "pre_goss"): 4, ("steep", "preintegrated"): 16}
 
 
-@pytest.mark.parametrize("mode", sorted(MODES))
-@pytest.mark.parametrize("tf", sorted(TFS))
+#: (session 34) the default run's cases: each TF and each mode once
+_TARGET_KEPT = {("opaque", "pre_goss"), ("smooth", "preintegrated"), ("steep", "pre")}
+
+
+# slow tier (session 34): the default run keeps each TF (smooth, steep, near-opaque) and each mode under the target in
+# tests/test_review124.py::test_target_met_against_the_converged_render's cases of _TARGET_KEPT
+@pytest.mark.parametrize("tf, mode", [
+    (tf, mode) if (tf, mode) in _TARGET_KEPT else pytest.param(tf, mode, marks=pytest.mark.slow)
+    for tf in sorted(TFS) for mode in sorted(MODES)], ids=lambda v: v)
 def test_target_met_against_the_converged_render(mode, tf):
     """A user renders a small oblique volume (16^3, three smooth blobs) with order=pre (trilinear or Goss) or
     preintegrated and error_target (samples_per_voxel=0.5, so the step may grow to 2h), under a smooth, a steep
