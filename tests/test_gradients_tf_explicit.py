@@ -207,8 +207,9 @@ def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
         assert np.array_equal(g_ad != 0.0, g_ex != 0.0), key
 
 
-# slow tier (session 34): the default run keeps every partial of post dropped, and of pre a colour and the opacity of
-# each corner (the same _add drops each index), in tests/test_gradients_tf_explicit.py::test_a_dropped_partial_is_detected
+# slow tier (session 34): the default run keeps every partial of post dropped, and of pre a colour and the opacity
+# of each corner (the same _add drops each index), in
+# tests/test_gradients_tf_explicit.py::test_a_dropped_partial_is_detected
 @pytest.mark.parametrize("order, drop", [("post", d) for d in range(8)] + [
     ("pre", d) if d in (0, 3, 4, 7) else pytest.param("pre", d, marks=pytest.mark.slow) for d in range(8)])
 def test_a_dropped_partial_is_detected(drop, order):
