@@ -28,6 +28,11 @@ def test_a_scene_without_an_emitter_is_refused_rather_than_passed_on_zeros(tmp_p
         run_compare(scene, str(tmp_path / "a"), res=16, quick=True, progress=lambda line: None)
 
 
+# slow tier (session 34): the default run keeps the control (an absorbing medium under a constant sky is not
+# refused by the emitter check: it renders and passes) in
+# tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster (absorb.xml), and this scene with its
+# emitters in tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters
+@pytest.mark.slow
 def test_the_same_scene_with_its_sky_is_compared(tmp_path):
     """The control: the scene as written with its constant sky and sun is not refused by the new check (it
     renders and passes, as review121's tests found)."""

@@ -247,7 +247,10 @@ print(base, loaded, hwm())
 """
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
+# slow tier (session 34): the default run keeps GRID_BYTES and RENDER_BYTES against a measured peak in
+# tests/test_review74.py::test_memory_estimates_match_a_256_cubed_grids_peak[pre] (they are in pre's estimate too:
+# GRID_BYTES at review74's 12 would put it 120 MiB, 24 %, above pre's 504)
+@pytest.mark.parametrize("order", [pytest.param("post", marks=pytest.mark.slow), "pre"])
 def test_memory_estimates_match_a_256_cubed_grids_peak(tmp_path, order):
     """A user renders a 256^3 float32 ``.vol`` (a scene XML, 64x64, linear TF) in order post and pre, each in
     a fresh process; measured: the resident memory before loading, after Mitsuba loads the scene, and the

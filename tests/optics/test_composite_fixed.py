@@ -42,8 +42,12 @@ def test_mul128_is_exact(rng):
         assert (h << 64) | l == x * y
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+# slow tier (session 34): the default run keeps each rounding and each compositing order against the integer twin in
+# tests/optics/test_composite_fixed.py::test_fixed_point_equals_integer_twin_bit_for_bit[nearest-front_to_back] and
+# [truncate-back_to_front]
+@pytest.mark.parametrize("rounding, compositing", [
+    ("nearest", "front_to_back"), pytest.param("nearest", "back_to_front", marks=pytest.mark.slow),
+    pytest.param("truncate", "front_to_back", marks=pytest.mark.slow), ("truncate", "back_to_front")])
 def test_fixed_point_equals_integer_twin_bit_for_bit(rng, compositing, rounding):
     c, a = _sequences(rng)
     bg = rng.uniform(0, 1, 3)

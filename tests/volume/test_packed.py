@@ -63,8 +63,11 @@ def test_packed_matches_twin(rng, fmt, wrap):
     assert np.abs(v - ref).max() < tol
 
 
-@pytest.mark.parametrize("wrap", WRAPS)
-@pytest.mark.parametrize("fmt", DATA_FORMATS)
+# slow tier (session 34): the default run keeps each data format and each wrap mode once in
+# tests/volume/test_packed.py::test_packed_equals_data_lookup_bit_for_bit (float32-clamp, float16-repeat, uint8-mirror)
+@pytest.mark.parametrize("fmt, wrap", [
+    (f, w) if DATA_FORMATS.index(f) == WRAPS.index(w) else pytest.param(f, w, marks=pytest.mark.slow)
+    for f in DATA_FORMATS for w in WRAPS])
 def test_packed_equals_data_lookup_bit_for_bit(rng, fmt, wrap):
     """Same stored values, weights and lerps: value and gradient stencil equal to DataLookup's exactly."""
     data = _grid(rng, fmt)
