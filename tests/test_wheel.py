@@ -112,9 +112,6 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
         f"{g}.vol" for g in sorted(("absorb", "demo", "fog", "iso", "layers", "mni", "selfocc"))]
     assert (folder / "demo.xml").is_file()
 
-    _run([rcq, "render", "demo", "-o", "x.exr", "-D", "res=32", "--spp", "1"], tmp_path, env)
-    assert (tmp_path / "x.exr").stat().st_size > 0 and (tmp_path / "x.png").stat().st_size > 0
-
     # -o DIR: the XMLs and their data side by side (review317: rendering one of them as a file path, one rcq
     # process more, is left to tests/test_review12.py's in-process ``rcq scenes -o mine`` and ``rcq render
     # demo.xml`` there: the wheel's code is what every module's import above checks)
@@ -125,10 +122,25 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     import nibabel  # one of the dependencies the venv sees (the installed fixture)
 
     scan = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
-    _run([rcq, "render", scan, "-o", "scan.png", "--preset", "mr-t1-brain", "--res", "16"], tmp_path, env)
-    assert (tmp_path / "scan.png").stat().st_size > 0
     _run([rcq, "scene", scan, "-o", "scan/scene.xml", "--preset", "ct-bone"], tmp_path, env)
     assert (tmp_path / "scan" / "data" / "scene.vol").is_file()
+
+
+# slow tier (session 34; two rcq processes that render, of the test's 20 s cold): the default run keeps the wheel's
+# commands from outside the checkout in tests/test_wheel.py::test_wheel_commands_from_outside_the_checkout (every
+# module imported from the wheel, ``rcq scenes``, a preset of rcq.scan's package data by ``rcq scene``)
+@pytest.mark.slow
+def test_wheel_renders_from_outside_the_checkout(installed, tmp_path):
+    """``rcq render`` from the wheel: a bundled scene by name, and a scan with a bundled preset."""
+    import nibabel  # one of the dependencies the venv sees (the installed fixture)
+
+    venv, env, _ = installed
+    rcq = venv / "bin" / "rcq"
+    _run([rcq, "render", "demo", "-o", "x.exr", "-D", "res=32", "--spp", "1"], tmp_path, env)
+    assert (tmp_path / "x.exr").stat().st_size > 0 and (tmp_path / "x.png").stat().st_size > 0
+    scan = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
+    _run([rcq, "render", scan, "-o", "scan.png", "--preset", "mr-t1-brain", "--res", "16"], tmp_path, env)
+    assert (tmp_path / "scan.png").stat().st_size > 0
 
 
 
