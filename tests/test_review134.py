@@ -110,14 +110,28 @@ def test_a_3x3x3_dense_grid_passes_compare_quick_at_its_rate(tmp_path, capsys):
     assert "raycast f=32 (a scattering volume 3 voxel(s) across, of optical depth 1.33 a voxel" in said, said
 
 
-def test_the_note_on_a_low_rate_names_a_grids_depth_and_compares_choice(tmp_path, capsys):
+def test_the_note_on_a_low_rate_names_a_grids_depth_and_compares_choice(tmp_path, monkeypatch):
     """The same 3^3 grid with ``--raycast samples_per_voxel=4``: each step of optical depth 0.333 loses 1.37 % of
     its scattered light (1 - sech(1/6)). Before: no NOTE (it spoke of homogeneous media alone, below 16), and
     raycast's own warning was filtered out. Now the NOTE names the depth a voxel (1.33), the loss, the 21.1 samples
     meeting compare's 0.05 % (6.65 the renderer's 0.5 %) and compare's own choice, 32."""
+    from rcq.analysis import compare
+
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):
+        raise Stop
+
     path = _xml(tmp_path, 3, 2.0)
-    main(["compare", path, "-o", str(tmp_path / "cmp"), "--quick", "--res", "16", "--raycast", "samples_per_voxel=4"])
-    said = capsys.readouterr().out
+    # (session 34) the NOTE is said before the agreement's first render, which is stopped here (the whole compare
+    # before; 3.8 s cold): run_compare as `rcq compare PATH --quick --res 16 --raycast samples_per_voxel=4` calls it
+    monkeypatch.setattr(compare, "render_batches", stop)
+    lines = []
+    with pytest.raises(Stop):
+        compare.run_compare(path, str(tmp_path / "cmp"), res=16, quick=True, progress=lines.append,
+                            raycast_options={"samples_per_voxel": 4.0})
+    said = "\n".join(lines)
     assert ("NOTE: the agreement's raycast takes samples_per_voxel=4 (from --raycast) in a scattering medium 'cube' "
             "of optical depth 1.33 a voxel") in said, said
     assert "loses about 1.37 %" in said, said

@@ -120,7 +120,8 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
     """``rcq study scan/blob.xml -o user --quick --res 16`` interrupted (Ctrl-C) in its second section, then the
     same command again: exit 130 and "1 of 3 sections stored"; the rerun says the first "done before, kept",
     runs the other two and writes the page; notes.txt stays. (Before: no scene study to interrupt.) A rerun
-    with another --res (12) renders another film: every section is redone, and the lines say that res changed."""
+    with another --res (12) renders another film: every section is redone, and the lines say that res changed.
+    Between them (session 34) the project folder is moved: its sections are kept."""
     user = tmp_path / "user"
     (user / "scan").mkdir(parents=True)
     (user / "notes.txt").write_text("keep\n")
@@ -146,6 +147,16 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
     assert "[1/3] Classification order and samples per voxel: speed against error: done before, kept" in out
     assert "[2/3]" in out and "[3/3]" in out and (user / "index.html").is_file()
     assert (user / "notes.txt").read_text() == "keep\n"
+    # (session 34, from test_a_project_folder_moved_keeps_its_studys_sections, now in the slow tier) the project
+    # folder renamed (mv user moved) and the same command on it: the three sections kept (their key holds the
+    # scene's files by content, its defines and res, not its path; the study's first version redid all three)
+    os.rename(user, tmp_path / "moved")
+    argv = ["study", "moved/scan/blob.xml", "-o", "moved", "--quick", "--res", "16"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("done before, kept") == 3, out
+    res = json.loads((tmp_path / "moved" / "results.json").read_text())
+    assert res["scene"] == os.path.realpath(tmp_path / "moved" / "scan" / "blob.xml")
     assert cli.main(argv[:-1] + ["12"]) == 0
     out = capsys.readouterr().out
     assert "done before, kept" not in out and "res changed" in out, out
@@ -355,6 +366,9 @@ def test_a_scan_is_studied_through_the_scene_rcq_scene_writes(tmp_path, capsys, 
     assert capsys.readouterr().out.count("done before, kept") == 3
 
 
+# slow tier (session 34): the default run keeps a moved project folder's sections kept in
+# tests/test_review180.py::test_a_scene_study_interrupted_resumes_keeping_its_finished_section
+@pytest.mark.slow
 def test_a_project_folder_moved_keeps_its_studys_sections(tmp_path, capsys, monkeypatch, small):
     """``rcq study user/scan/blob.xml -o user/study --quick --res 12``, then the project folder renamed
     (``mv user moved``) and ``rcq study moved/scan/blob.xml -o moved/study --quick --res 12``: the three
