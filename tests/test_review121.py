@@ -147,26 +147,33 @@ def test_an_absorbing_medium_with_the_emitters_hidden_is_refused(tmp_path):
                     res=16, quick=True, progress=lambda line: None, raycast_options={"hide_emitters": True})
 
 
-# slow tier (session 34): the default run keeps the NOTE's decision in
-# tests/test_review121.py::test_max_depth_note_says_when_the_scenes_volpath_leaves_the_scattering_out
-@pytest.mark.slow
-def test_a_volpath_of_max_depth_1_is_said_to_leave_the_scattering_out(tmp_path):
+def test_a_volpath_of_max_depth_1_is_said_to_leave_the_scattering_out(tmp_path, monkeypatch):
     """``rcq compare scatter -D max_depth=1``: the scene's volpath stops before the first scattering, so its own
     image holds no scattered light (its medium pixels' mean 17.7 % below raycast's on a user's scene with a
     constant sky), while compare tests raycast's single scattering against volpath at max_depth 2. Before: not
     a word (the agreement line says max_depth=2). Now a NOTE says so; none at max_depth 2 or -1, nor for
     absorption only."""
+    from rcq.analysis import compare
+
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):
+        raise Stop
+
     lines = []
-    # res 8 (16 before review210): the NOTE is decided from the scene's integrator, not from any image
-    # volpath_spp 2 (session 34; 64 before): the NOTE is said whatever volpath's spp, nothing here reads the images
-    run_compare(scene_path("scatter.xml"), str(tmp_path / "out"), res=8, quick=True, progress=lines.append,
-                defines={"max_depth": "1"}, volpath_spp=2)
+    # res 8 (16 before review210): the NOTE is decided from the scene's integrator, not from any image; (session 34)
+    # it is said before the agreement's first render, which is stopped here (the whole compare before, 16 s cold)
+    monkeypatch.setattr(compare, "render_batches", stop)
+    with pytest.raises(Stop):
+        run_compare(scene_path("scatter.xml"), str(tmp_path / "out"), res=8, quick=True, progress=lines.append,
+                    defines={"max_depth": "1"})
     assert any(line.startswith("NOTE: the scene's volpath has max_depth=1") for line in lines), lines
 
 
 def test_max_depth_note_says_when_the_scenes_volpath_leaves_the_scattering_out():
-    """The NOTE of the test above, without a compare (session 34): said for max_depth 0 and 1, of volpath,
-    volpathmis and prbvolpath; none at 2 or -1, nor for absorption only."""
+    """The NOTE of the test above, of max_depth_note alone: said for max_depth 0 and 1, of volpath, volpathmis and
+    prbvolpath; none at 2 or -1, nor for absorption only."""
     assert "volpath has max_depth=1" in max_depth_note(mi.load_dict({"type": "volpath", "max_depth": 1}), True)
     for depth in (2, -1):
         assert max_depth_note(mi.load_dict({"type": "volpath", "max_depth": depth}), True) is None
