@@ -227,7 +227,10 @@ def _forward(scene, monkeypatch, forget=False):
     return np.array(dr.grad(img)), walks
 
 
-@pytest.mark.parametrize("kind,change,walks,pieces", CASES,
+# slow tier (session 34): the default run keeps one piece guessed (the sphere) and a mesh's pieces (the torus) in
+# tests/test_review97.py::test_a_forward_mode_derivative_guesses_its_pieces[sphere] and [torus mesh]
+@pytest.mark.parametrize("kind,change,walks,pieces", [
+    c if c[0] != "cube" else pytest.param(*c, marks=pytest.mark.slow) for c in CASES],
                          ids=["sphere", "cube mesh", "torus mesh", "camera moved to the torus's side",
                               "a guess below the count"])
 def test_a_forward_mode_derivative_guesses_its_pieces(monkeypatch, tmp_path, kind, change, walks, pieces):
