@@ -112,12 +112,6 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
         f"{g}.vol" for g in sorted(("absorb", "demo", "fog", "iso", "layers", "mni", "selfocc"))]
     assert (folder / "demo.xml").is_file()
 
-    # -o DIR: the XMLs and their data side by side (review317: rendering one of them as a file path, one rcq
-    # process more, is left to tests/test_review12.py's in-process ``rcq scenes -o mine`` and ``rcq render
-    # demo.xml`` there: the wheel's code is what every module's import above checks)
-    _run([rcq, "scenes", "-o", "mine"], tmp_path, env)
-    assert (tmp_path / "mine" / "data" / "absorb.vol").is_file() and (tmp_path / "mine" / "absorb.xml").is_file()
-
     # a scan, with a bundled preset (package data of rcq.scan): image and scene file
     import nibabel  # one of the dependencies the venv sees (the installed fixture)
 
@@ -126,16 +120,24 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     assert (tmp_path / "scan" / "data" / "scene.vol").is_file()
 
 
-# slow tier (session 34; two rcq processes that render, of the test's 20 s cold): the default run keeps the wheel's
-# commands from outside the checkout in tests/test_wheel.py::test_wheel_commands_from_outside_the_checkout (every
-# module imported from the wheel, ``rcq scenes``, a preset of rcq.scan's package data by ``rcq scene``)
+# slow tier (session 34; three of the test's six rcq processes, two that render, of its 20 s cold): the default
+# run keeps the wheel's commands from outside the checkout in
+# tests/test_wheel.py::test_wheel_commands_from_outside_the_checkout (every module imported from the wheel,
+# ``rcq scenes`` making the scenes' data, a preset of rcq.scan's package data by ``rcq scene``), and ``rcq scenes
+# -o`` in tests/test_review12.py::test_a_bundled_scenes_name_works_beside_a_folder_of_that_name
 @pytest.mark.slow
 def test_wheel_renders_from_outside_the_checkout(installed, tmp_path):
-    """``rcq render`` from the wheel: a bundled scene by name, and a scan with a bundled preset."""
+    """``rcq scenes -o`` and ``rcq render`` from the wheel: a bundled scene by name, and a scan with a bundled
+    preset."""
     import nibabel  # one of the dependencies the venv sees (the installed fixture)
 
     venv, env, _ = installed
     rcq = venv / "bin" / "rcq"
+    # -o DIR: the XMLs and their data side by side (review317: rendering one of them as a file path, one rcq
+    # process more, is left to tests/test_review12.py's in-process ``rcq scenes -o mine`` and ``rcq render
+    # demo.xml`` there: the wheel's code is what every module's import checks; session 34: this process too)
+    _run([rcq, "scenes", "-o", "mine"], tmp_path, env)
+    assert (tmp_path / "mine" / "data" / "absorb.vol").is_file() and (tmp_path / "mine" / "absorb.xml").is_file()
     _run([rcq, "render", "demo", "-o", "x.exr", "-D", "res=32", "--spp", "1"], tmp_path, env)
     assert (tmp_path / "x.exr").stat().st_size > 0 and (tmp_path / "x.png").stat().st_size > 0
     scan = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
