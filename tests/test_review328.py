@@ -54,7 +54,7 @@ def _slow_as_a_whole(fn: ast.FunctionDef) -> bool:
 
 
 def _functions(path: Path) -> dict[str, ast.FunctionDef]:
-    tree = ast.parse(path.read_text())
+    tree = ast.parse(path.read_text(encoding="utf-8"))
     fns = {n.name: n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
     if any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in n.targets)
            and "slow" in ast.unparse(n.value) for n in tree.body):
@@ -62,7 +62,8 @@ def _functions(path: Path) -> dict[str, ast.FunctionDef]:
     return fns
 
 
-BLOCKS = [(p, line, text) for p in sorted(TESTS.rglob("test_*.py")) for line, text in _blocks(p.read_text())]
+BLOCKS = [(p, line, text) for p in sorted(TESTS.rglob("test_*.py"))
+          for line, text in _blocks(p.read_text(encoding="utf-8"))]  # (utf-8: run.sh's pytest may run under LANG=C)
 
 
 def test_the_tier_has_its_comments():
