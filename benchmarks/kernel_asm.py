@@ -64,62 +64,46 @@ def compile_ir(lib: str, src: str, out: str, cpu: str = "sapphirerapids") -> Non
         raise RuntimeError(err.value.decode())
 
 
-def single_block_loops(asm: str, least: int = 30) -> list[list[str]]:
-    """The instructions of every single-block loop of at least ``least`` instructions, in the assembly's
-    order (the march kernel: the block walk's loop, then the march's)."""
+def _loops(asm: str, single_block: bool):
+    """The instructions of each loop (a backward jump's target to the jump), in the assembly's order: those of a
+    single block only, or with the blocks inside them too."""
     lines = asm.split("\n")
     labels = {line[:-1]: i for i, line in enumerate(lines) if re.match(r"^\.LBB\S+:$", line)}
-    out = []
     for i, line in enumerate(lines):
         m = re.match(r"\s+j\w+\s+(\.LBB\S+)", line)
         if m and labels.get(m.group(1), i) < i:
             seg = lines[labels[m.group(1)] + 1:i + 1]
-            if any(re.match(r"^\.LBB", x) for x in seg):
+            if single_block and any(re.match(r"^\.LBB", x) for x in seg):
                 continue
-            body = [x.strip() for x in seg if x.startswith("\t") and not x.strip().startswith((".", "#"))]
-            if len(body) >= least:
-                out.append(body)
-    return out
+            yield [x.strip() for x in seg if x.startswith("\t") and not x.strip().startswith((".", "#"))]
+
+
+def _fmas(body: list[str]) -> int:
+    return sum("vfmadd" in x or "vfnmadd" in x or "vfmsub" in x for x in body)
+
+
+def single_block_loops(asm: str, least: int = 30) -> list[list[str]]:
+    """The instructions of every single-block loop of at least ``least`` instructions, in the assembly's
+    order (the march kernel: the block walk's loop, then the march's)."""
+    return [body for body in _loops(asm, True) if len(body) >= least]
 
 
 def march_loop(asm: str) -> list[str]:
     """The instructions of the single-block loop with the most FMAs (the march's symbolic loop)."""
-    lines = asm.split("\n")
-    labels = {line[:-1]: i for i, line in enumerate(lines) if re.match(r"^\.LBB\S+:$", line)}
-    best = None
-    for i, line in enumerate(lines):
-        m = re.match(r"\s+j\w+\s+(\.LBB\S+)", line)
-        if m and labels.get(m.group(1), i) < i:
-            seg = lines[labels[m.group(1)] + 1:i + 1]
-            if any(re.match(r"^\.LBB", x) for x in seg):
-                continue
-            body = [x.strip() for x in seg if x.startswith("\t") and not x.strip().startswith((".", "#"))]
-            fmas = sum("vfmadd" in x or "vfnmadd" in x or "vfmsub" in x for x in body)
-            if best is None or fmas > best[0]:
-                best = (fmas, body)
-    if best is None:
+    loops = list(_loops(asm, True))
+    if not loops:
         raise RuntimeError("no loop found in the assembly")
-    return best[1]
+    return max(loops, key=_fmas)
 
 
 def march_region(asm: str) -> list[str]:
     """The instructions between a backward jump's target and the jump, blocks inside included, of the loop with the
-    most FMAs: the march's loop where it is not a single block (scalarised gathers branch per lane, as LLVM writes
-    them for ``znver3``)."""
-    lines = asm.split("\n")
-    labels = {line[:-1]: i for i, line in enumerate(lines) if re.match(r"^\.LBB\S+:$", line)}
-    best = None
-    for i, line in enumerate(lines):
-        m = re.match(r"\s+j\w+\s+(\.LBB\S+)", line)
-        if m and labels.get(m.group(1), i) < i:
-            seg = lines[labels[m.group(1)] + 1:i + 1]
-            body = [x.strip() for x in seg if x.startswith("\t") and not x.strip().startswith((".", "#"))]
-            fmas = sum("vfmadd" in x or "vfnmadd" in x or "vfmsub" in x for x in body)
-            if best is None or (fmas, -len(body)) > (best[0], -len(best[1])):
-                best = (fmas, body)
-    if best is None:
+    most FMAs (the fewest instructions among equals): the march's loop where it is not a single block (scalarised
+    gathers branch per lane, as LLVM writes them for ``znver3``)."""
+    loops = list(_loops(asm, False))
+    if not loops:
         raise RuntimeError("no loop found in the assembly")
-    return best[1]
+    return max(loops, key=lambda body: (_fmas(body), -len(body)))
 
 
 def counts(body: list[str]) -> dict:
