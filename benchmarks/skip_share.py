@@ -31,11 +31,13 @@ def main(argv=None) -> int:
     add_variant(ap)
     args = ap.parse_args(argv)
 
-    import drjit as dr
     import mitsuba as mi
+    import numpy as np
 
-    mi.set_variant(args.variant)
+    import rcq
     import rcq.scenes
+
+    rcq.set_variant(args.variant)
     from rcq.io.scene import load_scene
 
     rows = []
@@ -51,8 +53,7 @@ def main(argv=None) -> int:
             R.set_options(empty_space_skipping=skip)
             R.count_samples = True
             mi.render(scene)
-            n[skip] = float(dr.sum(dr.ravel(R.last_steps))[0]) if dr.is_array_v(dr.sum(R.last_steps)) \
-                else float(dr.sum(R.last_steps))
+            n[skip] = float(np.sum(np.asarray(R.last_steps, dtype=np.float64)))  # (float64: 1e7 samples)
         s = n[True] / n[False]
         physical = mode.startswith("physical")
         rows.append({"scene": name, "mode": mode, "samples_skipping": n[True], "samples_all": n[False], "share": s,
