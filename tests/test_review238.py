@@ -74,7 +74,7 @@ def test_compare_tests_the_sensor_that_s_names(tmp_path, capsys):
     assert "-s/--sensor: must be a sensor index, 0 or more (got '-1')" in capsys.readouterr().err
 
 
-def test_sweep_renders_the_sensor_that_s_names(tmp_path, capsys):
+def test_sweep_renders_the_sensor_that_s_names(tmp_path, capsys, one_thread):
     """``rcq sweep two.xml -s 1 --param f=1,2``: every combination renders sensor 1 (the camera inside the fog:
     its image is that of ``rcq render -s 1``, bit for bit at f = 1, a scene of that sensor alone being what both
     render), the records' keys say ``sensor: 1``; a sweep into the same folder without -s renders again (its keys
@@ -86,6 +86,9 @@ def test_sweep_renders_the_sensor_that_s_names(tmp_path, capsys):
 
     xml = _two_cameras(tmp_path)
     out = tmp_path / "sw"
+    # one_thread: the gaussian filter's splats into a pixel from two of the kernel's blocks are summed in the order
+    # the threads reach them (the fixture's note): under load, 1 of 40 two-thread renders of this scene differed in
+    # the last bit from the other 39 (CI's run of 77a42841 failed so here), 0 of 40 on one thread.
     base = ["sweep", str(xml), "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(out), "-q"]
     assert cli.main(base + ["-s", "1"]) == 0
     capsys.readouterr()
