@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 
 TESTS = Path(__file__).resolve().parent
-HEAD = "# slow tier (session 34)"
+#: the comment's head, of any session that moved tests (34, 35, ...)
+HEAD = re.compile(r"# slow tier \(session \d+\)")
 REF = re.compile(r"((?:tests/)?[\w/]*test_\w+(?:\.py)?)?::(test_\w+)")
 #: a kept parametrisation of the test under the comment: "in [id]"
 OWN_CASE = re.compile(r"\bin \[[^\]]+\]")
@@ -29,7 +30,7 @@ def _blocks(text: str) -> list[tuple[int, str]]:
     lines = text.split("\n")
     out = []
     for i, line in enumerate(lines):
-        if line.strip().startswith(HEAD):
+        if HEAD.match(line.strip()):
             block = [line.strip()]
             j = i + 1
             while j < len(lines) and lines[j].strip().startswith("#"):
@@ -96,7 +97,7 @@ def test_the_check_sees_a_wrong_keeper(tmp_path):
                                         "def test_k():\n    pass\n")
     fns = _functions(tmp_path / "test_a.py")
     assert "test_gone" not in fns and _slow_as_a_whole(fns["test_s"]) and not _slow_as_a_whole(fns["test_k"])
-    text = _blocks(f"{HEAD}: the default run keeps x in\n# test_a::test_k\ndef f(): pass\n")[0][1]
+    text = _blocks("# slow tier (session 35): the default run keeps x in\n# test_a::test_k\ndef f(): pass\n")[0][1]
     assert REF.findall(text) == [("test_a", "test_k")]
     assert REF.findall("keeps it in ::test_k") == [("", "test_k")]
     assert OWN_CASE.search("keeps it in [a-b]") and not OWN_CASE.search("keeps it in general")
