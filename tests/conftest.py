@@ -560,11 +560,12 @@ def homogeneous_cube_xml(path, *, width: int = 8, height: int = 8, film: str = "
 
 def columns(cls, a):
     """``cls`` (a Dr.Jit 3-vector type) of the (N, 3) array ``a``'s columns, each copied to 64-byte aligned memory
-    (:func:`rcq.backend.device_array`). review308: ``cls(*a.T.astype(np.float32))`` maps the rows of one NumPy
-    array, row 1 at 4 N bytes past row 0's start and the others aligned or not as NumPy placed it; Dr.Jit traces a
-    mapped input's loads ``align 1`` or ``align 64`` by that, so the same kernel hashed differently from one call to
-    the next and LLVM built it afresh (6 to 13 s each, loaded). review314 moved it here from test_review167 for the
-    other tests' replays (test_gradients' ``_reverse``, test_review117's, 131's, 289's)."""
+    (:func:`rcq.backend.device_array`). review308: ``cls(*a.T.astype(np.float32))`` hands Dr.Jit three strided rows,
+    each copied on its own to memory NumPy's allocator places (16-byte aligned), which Dr.Jit maps; it traces a
+    mapped input's loads ``align 1`` or aligned by whether that starts on a packet's boundary (32 bytes on AVX2), so
+    the same kernel hashed differently from one call to the next and LLVM built it afresh (6 to 13 s each, loaded).
+    review314 moved it here from test_review167 for the other tests' replays (test_gradients' ``_reverse``,
+    test_review117's, 131's, 289's)."""
     from rcq.backend import device_array
 
     return cls(*(device_array(mi.Float, c) for c in np.asarray(a, np.float32).T))
