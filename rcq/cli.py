@@ -264,11 +264,15 @@ def _stuck_renders_stopped():
         _warn(f"RCQ_STOP_GRACE_S={os.environ.get('RCQ_STOP_GRACE_S')!r} is not a number of seconds >= 0 (inf: "
               f"never stop a render under way); using {STOP_GRACE_S:g}")
         grace = STOP_GRACE_S
+    from rcq.errors import native_work
+
     watcher = threading.Thread(target=_watch_signals, args=(r, grace), name="rcq: signals", daemon=True)
     watcher.start()
+    native_work.watched += 1  # (a render left by an exception waits for its kernels, watched: rcq.errors)
     try:
         yield
     finally:
+        native_work.watched -= 1
         signal.set_wakeup_fd(-1)
         os.close(w)  # the watcher reads the end of the pipe and closes its side
 

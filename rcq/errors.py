@@ -185,10 +185,22 @@ class native_work:  # noqa: N801 - used as a context manager, as contextlib's ar
     of millions of null collisions per path ran for hours, stoppable by SIGKILL alone (review73).
     :func:`rcq.cli.main` watches the signals and stops the process itself where the same marked call is
     still running a few seconds after one (:data:`active` names the call: 0, none; each call its own
-    number)."""
+    number).
+
+    Session 35: a call left by an exception while the signals are watched (:data:`watched`) first waits, the
+    GIL released, for the kernels it launched: Dr.Jit's LLVM backend launches a kernel and returns (``mi.render``
+    returned 0.02 to 0.06 s into volpath's render of minutes; ``np.array`` of its image waits for it), so a
+    signal that lands while the kernel is still being built (an empty kernel cache: seconds of LLVM) is raised
+    by Python's handler as ``mi.render`` returns, with the kernel then running. Before, the call ended at once,
+    the watcher saw no render under way, and the process ran the kernel to its end anyway, later, with the GIL
+    held (the watcher could not even run): test_review73's SIGTERM went on past 20 s in 2 of 5 cold runs. Now
+    the watcher sees the same call running past its grace and stops the process; a kernel that ends within the
+    grace unwinds as before."""
 
     active = 0
     _calls = 0
+    #: how many of rcq.cli's signal watchers are installed (:func:`rcq.cli._stuck_renders_stopped`)
+    watched = 0
 
     def __enter__(self):
         interrupt_kept.check()  # a Ctrl-C Python swallowed since: before the render, not after it
@@ -197,10 +209,23 @@ class native_work:  # noqa: N801 - used as a context manager, as contextlib's ar
         return self
 
     def __exit__(self, kind, exc, tb):
-        native_work.active = self._outer
+        try:
+            if kind is not None and native_work.watched:
+                _launched_kernels_ended()
+        finally:
+            native_work.active = self._outer
         if kind is None:
             interrupt_kept.check()
         return False
+
+
+def _launched_kernels_ended() -> None:
+    """Wait for the kernels this thread has launched (Dr.Jit's ``sync_thread``, which releases the GIL); nothing
+    where Dr.Jit was never imported, and a kernel's own error is left to the exception under way."""
+    dr = sys.modules.get("drjit")
+    if dr is not None:
+        with contextlib.suppress(Exception):
+            dr.sync_thread()
 
 
 #: what ``rcq: interrupted`` says of a Ctrl-C held by :class:`sigint_held`

@@ -129,7 +129,11 @@ def test_a_signal_inside_a_volpath_kernel_stops_the_command(tmp_path, sig):
         while line and "RENDERING" not in line:
             line = proc.stderr.readline()
         assert "RENDERING" in line, proc.stderr.read()
-        time.sleep(1.0)  # inside the kernel
+        # inside the render: its kernel, or with an empty kernel cache (CI's fresh clone) its LLVM build, after
+        # which mi.render returns with the kernel launched and Python's handler raises; session 34's cold run
+        # went past the 20 s below there (2 of 5 cold runs here; the watched call now waits for its kernel:
+        # tests/test_review84.py::test_a_signal_raised_as_the_render_returns_with_its_kernel_running_still_stops_it)
+        time.sleep(1.0)
         assert proc.poll() is None
         t0 = time.monotonic()
         proc.send_signal(sig)

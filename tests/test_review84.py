@@ -130,6 +130,76 @@ def test_a_wakeup_fd_already_in_use_is_left_as_it_was():
     assert signal.set_wakeup_fd(-1) == -1
 
 
+def _launched_kernel():
+    """A kernel Dr.Jit's LLVM backend launches and returns from (``dr.eval`` returns at once where Dr.Jit has 2
+    threads or more; with 1 it runs the kernel itself), 2^14 lanes of a symbolic loop of 20000 steps: 0.63 s of
+    CPU in the suite's build (10000 steps 0.31 s, measured at load 13, where their wall time was 0.9 s), so about
+    0.3 s on 2 idle threads, 6 times the 0.05 s in which the watcher below decides."""
+    import drjit as dr
+
+    _, x = dr.while_loop(state=(mi.UInt32(0), dr.arange(mi.Float, 2 ** 14)), cond=lambda i, x: i < 20000,
+                         body=lambda i, x: (i + 1, dr.fma(x, 0.999999, 1e-3)))
+    dr.eval(x)
+    return x
+
+
+def test_a_signal_raised_as_the_render_returns_with_its_kernel_running_still_stops_it(monkeypatch):
+    """Session 35 (test_review73's SIGTERM went on past 20 s in session 34's cold fresh clone): ``mi.render``
+    returns once Dr.Jit has launched volpath's kernel, and with an empty kernel cache a SIGTERM or Ctrl-C lands
+    while LLVM still builds it, so Python's handler raises the interrupt as ``mi.render`` returns, the kernel
+    running. Before: the interrupt left the marked call at once, the watcher saw no render under way and
+    stopped nothing (``[]`` here), and the process ran the kernel to its end with the GIL held (minutes; 2 of
+    5 and 5 of 6 cold runs of that test and its child, 0 of 5 and 0 of 6 now). Now, watched, the call waits for
+    its kernel with the GIL released, and the watcher stops the process past its grace (0.02 s here, the
+    kernel 0.3 s): as a kernel that never returned. Unwatched (a program's own call), it leaves at once, as
+    before; ``rcq.cli._stuck_renders_stopped`` sets the watch while installed and not when the wakeup fd is
+    another's."""
+    import drjit as dr
+
+    monkeypatch.setattr(native_work, "watched", 1, raising=False)  # (as the command's _stuck_renders_stopped)
+    threads = dr.thread_count()
+    dr.set_thread_count(2)  # (launched and left running, as on CI's 2 cores; its length not the machine's)
+    prev = signal.signal(signal.SIGTERM, cli._on_sigterm)
+
+    def work(send, watcher):
+        with pytest.raises(KeyboardInterrupt):
+            with native_work():
+                watcher.start()
+                _launched_kernel()
+                send()
+                raise cli._Terminated  # (rcq's handler, as mi.render returns; Ctrl-C's is the same path)
+    try:
+        # (grace 0.02: the watcher's first look, after its 0.05 s sleep, decides)
+        assert _watch(monkeypatch, work, grace=0.02, signum=signal.SIGTERM) == [(True, 0.02)]
+        monkeypatch.setattr(native_work, "watched", 0, raising=False)
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            with native_work():
+                _launched_kernel()
+                raise KeyboardInterrupt
+        left = time.monotonic() - t0
+        dr.sync_thread()
+        ended = time.monotonic() - t0
+        assert left < ended / 2, (left, ended)  # (not waited for: dr.eval's 0.02 s and the loop's tracing)
+    finally:
+        signal.signal(signal.SIGTERM, prev)
+        dr.sync_thread()
+        dr.set_thread_count(threads)
+    with cli._stuck_renders_stopped():
+        assert native_work.watched == 1
+    assert native_work.watched == 0
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    before = signal.set_wakeup_fd(w)
+    try:
+        with cli._stuck_renders_stopped():
+            assert native_work.watched == 0  # (another's wakeup fd: no watcher, nothing waited for)
+    finally:
+        signal.set_wakeup_fd(before)
+        os.close(r)
+        os.close(w)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 2. the null-collision estimate on scenes it was not written for: never an error
 
