@@ -149,7 +149,9 @@ def test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render(mode
     assert abs(rev - fd) <= TOL * abs(fd) and abs(fwd - fd) <= TOL * abs(fd)
 
 
-@pytest.mark.parametrize("param", sorted(KEYS))
+# slow tier (session 35): the default run keeps the lamp alone differentiated in [color] (the opacities and the
+# data against the render's central difference: test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render)
+@pytest.mark.parametrize("param", [p if p == "color" else pytest.param(p, marks=pytest.mark.slow) for p in sorted(KEYS)])
 def test_a_lamp_alone_behind_the_medium_is_differentiated(param):
     """The scene's only surface is an area lamp behind the medium (post-classified): refused before as any surface
     (``seen_by_camera`` counted the lamp), now differentiated, within 1e-3 of the render's central difference."""
@@ -211,7 +213,10 @@ def test_the_replay_without_the_surfaces_light_gives_the_same_bits(monkeypatch, 
     assert {"stop", "L_env"} <= set(final) and np.isfinite(np.array(final["stop"])).all()
 
 
-@pytest.mark.parametrize("param", ["alpha", "data"])
+# slow tier (session 35): the default run keeps two media's backward pass (its own primal, then the replay) with
+# the floor and the wall in view in [data] (the TF's opacities with the floor in view, one medium:
+# test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render)
+@pytest.mark.parametrize("param", [pytest.param("alpha", marks=pytest.mark.slow), "data"])
 def test_two_volumes_with_the_floor_in_view(param):
     """Two media (``_media_backward``: a primal march of its own, then the replay) with the floor and the wall in
     view: the TF's opacities and the second medium's data within 1e-3 of the render's central difference (measured
@@ -223,8 +228,12 @@ def test_two_volumes_with_the_floor_in_view(param):
     assert abs(rev - fd) <= TOL * abs(fd) and abs(fwd - fd) <= TOL * abs(fd)
 
 
-@pytest.mark.parametrize("param", ["alpha", "data"])
-def test_a_wrong_light_behind_the_medium_is_detected(monkeypatch, param):
+# slow tier (session 35): the default run keeps each wrong light detected once, the environment's alone in the one
+# pass in [alpha-environment_alone] and other draws in the kept state's replay in [data-other_draws]
+@pytest.mark.parametrize("param,which", [pytest.param(p, w, id=f"{p}-{w}", marks=() if (p, w) in (
+    ("alpha", "environment_alone"), ("data", "other_draws")) else pytest.mark.slow)
+    for p in ("alpha", "data") for w in ("environment_alone", "other_draws")])
+def test_a_wrong_light_behind_the_medium_is_detected(monkeypatch, param, which):
     """The can-fail of the tests above: the backward pass's light behind the medium taken as the code before took it
     in the one pass (the TF's opacities) and from a kept state (the data), the environment's alone where a surface's
     belongs, or the surface's from other sampler draws than the render's: reverse mode 0.12 to 0.19 off the central
@@ -244,7 +253,7 @@ def test_a_wrong_light_behind_the_medium_is_detected(monkeypatch, param):
 
     # (the kept state's light behind, SURFACE_KEPT, is the render's own: off, the data's replay takes _behind_light's)
     monkeypatch.setattr(renderer_module, "SURFACE_KEPT", False)
-    for wrong in (environment_alone, other_draws):
+    for wrong in {"environment_alone": (environment_alone,), "other_draws": (other_draws,)}[which]:
         monkeypatch.setattr(R, "_behind_light", wrong)
         fd, rev, fwd = _derivatives(integrator, key)
         print(f"{wrong.__name__} {param}: fd {fd:+.6f} reverse {rev:+.6f} forward {fwd:+.6f}")
@@ -285,10 +294,13 @@ def test_physical_mode_is_refused_naming_the_case(kind):
     assert 'surfaces="none"' in msg and "tf=" in msg, msg
 
 
-@pytest.mark.parametrize("integrator", [{"tf": "linear", "tf_points": PTS},
+@pytest.mark.parametrize("integrator", [pytest.param({"tf": "linear", "tf_points": PTS}, marks=pytest.mark.slow),
                                         {"tf": "linear", "tf_points": PTS, "order": "pre", "jitter": True},
                                         {}], ids=["post", "pre_jitter", "physical"])
-@pytest.mark.parametrize("kind", ["floor", "lamp"])
+# slow tier (session 35): the default run keeps the switch's equal bits with the floor and the wall in view in
+# [floor-pre_jitter] and [floor-physical] (post's plain march: pre_jitter's less the jitter and the pre-classification;
+# the lamp's scene: its surfaces' light the same code, _surface_light)
+@pytest.mark.parametrize("kind", ["floor", pytest.param("lamp", marks=pytest.mark.slow)])
 def test_the_image_is_the_same_bits_with_the_switch_on_and_off(monkeypatch, integrator, kind, one_thread):
     """The render (3 samples a pixel: the surfaces' light, the jitter) is the same bits with
     :data:`rcq.renderer.SURFACE_GRADIENTS` on and off (the surfaces' light detached in TF modes, the trace's start
