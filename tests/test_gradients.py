@@ -573,7 +573,16 @@ MODES = [
 ]
 
 
-@pytest.mark.parametrize("integrator", MODES, ids=[_id((m, 0, 0)) for m in MODES])
+# slow tier (session 35): the default run keeps reverse against forward mode through mi.render in [physical],
+# [jitter=True-opacity_aov=True-termination=0.2] and [tf=linear]; pre-integration's data gradient through mi.render
+# (forward, reverse and central differences) in tests/test_review105.py::test_preintegrated_data_gradient, pre +
+# Goss and the jittered TF against central differences of the twin in
+# tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin
+_SLOW_MODES = (3, 4, 5)
+
+
+@pytest.mark.parametrize("integrator", [pytest.param(m, marks=pytest.mark.slow if i in _SLOW_MODES else ())
+                                        for i, m in enumerate(MODES)], ids=[_id((m, 0, 0)) for m in MODES])
 def test_reverse_through_mi_render_agrees_with_forward_mode(rng, integrator):
     """dr.backward through mi.render (the replay) against dr.forward through it (Dr.Jit's forward-mode AD
     of the march's loop: no shared gradient code), along a random direction: <w, J v> = <J^T w, v>. This is the
@@ -696,9 +705,11 @@ def _data_gradient_by_mode(integrator, data, o, d, dL, modes, configure):
     return out
 
 
+# slow tier (session 35): the default run keeps the packed flush against the scalar flush and AD in each
+# option on the hard data in [exact-integrator0], [exact-integrator1], [exact-integrator2]
 @pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5},
                                         {"samples_per_voxel": 0.7, "empty_space_skipping": False}])
-@pytest.mark.parametrize("data_kind", ["random", "exact"])
+@pytest.mark.parametrize("data_kind", [pytest.param("random", marks=pytest.mark.slow), "exact"])
 @pytest.mark.filterwarnings("ignore:the sigma_t grid holds negative values")
 def test_the_packed_flush_equals_the_scalar_flush_and_ad(rng, integrator, data_kind):
     """The replay by cells' packet flush (eight shares in one cell-major packet, summed per voxel afterwards:
@@ -741,7 +752,12 @@ def test_a_packet_that_drops_a_corner_is_detected(rng, monkeypatch):
     assert np.abs(out["broken"] - out["ad"]).max() > 1e-2 * np.abs(out["ad"]).max()
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+# slow tier (session 35): the default run keeps the explicit fold against the padding gather's adjoint in each
+# case without Phong (the fold takes the padded grid's gradient whatever its shading: [tf=linear], [tf=linear-
+# order=pre], ...); Phong's data gradient against central differences of the twin in
+# tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow if c[0].get("shading") == "phong" else ())
+                                  for c in CASES], ids=[_id(c) for c in CASES])
 def test_the_explicit_fold_equals_the_padding_gathers_adjoint(rng, case):
     """Reverse mode takes the padded grid's gradient to the scene's tensor by rcq.volume.lookup.fold_padding
     (VolumeRenderer.explicit_fold) or through Dr.Jit's adjoint of the attached lookup's padding gather: on a
@@ -797,8 +813,10 @@ TF_CELL_CASES = [
 ]
 
 
+# slow tier (session 35): the default run keeps TF mode by cells against AD in each option on the hard data
+# (the TF's own points, the ends, past the last point) in [exact-integrator0] to [exact-integrator3]
 @pytest.mark.parametrize("integrator", TF_CELL_CASES)
-@pytest.mark.parametrize("data_kind", ["random", "exact"])
+@pytest.mark.parametrize("data_kind", [pytest.param("random", marks=pytest.mark.slow), "exact"])
 def test_tf_replay_by_cells_equals_the_replay_through_ad(rng, integrator, data_kind):
     """TF mode by cells (post-classified, unshaded: dL/dv = w_tau dtau/dv + w_c . dc/dv with the TF's slopes,
     rcq.optics.transfer.LinearTF.eval_with_slopes, and the corners shared with the next cell carried over,
