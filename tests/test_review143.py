@@ -119,8 +119,17 @@ def _central(scene, params, key: str, direction: np.ndarray, h: float) -> tuple[
     return (out[0] - out[1]) / (2 * h), DELTA * (abs(out[0]) + abs(out[1])) / (2 * h)
 
 
-@pytest.mark.parametrize("form", list(ALBEDOS))
-@pytest.mark.parametrize("light,shape", [("directional", "cube"), ("point", "sphere"), ("constant", "cube")])
+#: (session 35) the default run's cases: each form once and each light once, [directional-cube-float],
+#: [point-sphere-rgb] (a channel's own derivative, shadow rays walking the sphere) and [constant-cube-constvolume]
+_KEPT_143 = {("float", "directional"), ("rgb", "point"), ("constvolume", "constant")}
+
+
+# slow tier (session 35): the default run keeps each form of the albedo and each light once in
+# [directional-cube-float], [point-sphere-rgb] and [constant-cube-constvolume]; the others are their combinations
+@pytest.mark.parametrize("light,shape,form", [
+    pytest.param(light, shape, form, id=f"{light}-{shape}-{form}",
+                 marks=() if (form, light) in _KEPT_143 else pytest.mark.slow)
+    for light, shape in [("directional", "cube"), ("point", "sphere"), ("constant", "cube")] for form in ALBEDOS])
 def test_a_constant_albedos_gradient_is_the_central_difference_of_the_render(form, light, shape):
     """A user enables gradients on a constant albedo of 0.6 (``<float>``, ``<rgb>`` of three equal channels, a
     ``constvolume`` of an ``<rgb>``), traversed as ``object.interior_medium.albedo.value.value``, renders with
