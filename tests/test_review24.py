@@ -9,6 +9,7 @@ import csv
 import json
 
 import numpy as np
+import pytest
 
 from rcq import cli
 
@@ -52,13 +53,24 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
     the other 94 % are the background, exactly the same in both, error 0, which the report did not say.
     Now the report says the share (144 of 2304 pixels, 6.2 %) and gives RMSE(med), over the medium's pixels
     alone: 5.89e-2 at 64 spp (4x the frame's: 1/sqrt(0.062)), and the time to RMSE 1e-3 over them (ratio
-    1.9e4); compare.csv and compare.json carry the same numbers."""
+    1.9e4); compare.csv and compare.json carry the same numbers.
+
+    (session 35) And compare.json is strict JSON where raycast matches its reference exactly (the check of
+    test_compare_json_is_json_where_raycast_matches_its_reference_exactly below, on this run of the same scene:
+    its raycast rows' RMSE 0, PSNR null, not ``Infinity``)."""
     out = tmp_path / "out"
     # --res 64: the slab's own 64x48 film (--res keeps the film's aspect ratio since review27; at the default
     # 48, 48x36, the agreement fails at one pixel: see review27's report)
     assert cli.main(["compare", _slab(tmp_path), "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
-    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
+    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
+    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
+    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
     cov = res["medium_pixels"]
     assert cov["of"] == 64 * 48 and 0.03 < cov["share"] < 0.12
     assert f"the medium covers {cov['pixels']} of its {cov['of']} pixels" in text
@@ -152,6 +164,9 @@ def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys):
         assert abs(s["mean_lsb"] - s["mean_lsb_medium"] * share) <= 1e-9 + 1e-9 * s["mean_lsb"]
 
 
+# slow tier (session 35): the default run keeps compare.json strict JSON where raycast is exact (PSNR null) in
+# tests/test_review24.py::test_compare_says_how_much_of_the_frame_the_medium_covers (the same scene at --res 64)
+@pytest.mark.slow
 def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_path):
     """``rcq compare slab.xml --quick`` on the user's absorbing homogeneous cube: raycast is exact at every
     f, so its rows' PSNR is infinite. Before, compare.json held ``"psnr_db": Infinity`` (4 times), which is
