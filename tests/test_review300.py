@@ -63,19 +63,19 @@ def _child(tmp_path, target, fast_math=True):
 @pytest.mark.skipif(conftest.llvm_target() is None, reason="no jit_llvm_set_target symbol in this Dr.Jit")
 def test_the_target_switch_builds_for_another_cpu(tmp_path):
     """A user (the lead) runs a test file under ``RCQ_TEST_LLVM_TARGET=haswell`` to see CI's roundings: the
-    kernels' target is Haswell with 8 lanes and AVX2's features; ``haswell:4`` gives 4 lanes; unset, this
-    machine's own CPU and width. Where this machine has AVX-512 (16 lanes) ``dr.rsqrt`` of 4096 values rounds
-    otherwise under the switch (measured here: 44 % of 100000 values differ, by an ulp), the same bits unset."""
+    kernels' target is Haswell with 8 lanes and AVX2's features; ``haswell:4`` gives 4 lanes (session 35: checked
+    by the next test's child, one process fewer here); unset, this machine's own CPU and width. Where this machine
+    has AVX-512 (16 lanes) ``dr.rsqrt`` of 4096 values rounds otherwise under the switch (measured here: 44 % of
+    100000 values differ, by an ulp), the same bits unset."""
     import numpy as np
 
-    own, hw, hw4 = (_child(tmp_path, t) for t in (None, "haswell", "haswell:4"))
-    for proc in (own, hw, hw4):
+    own, hw = (_child(tmp_path, t) for t in (None, "haswell"))
+    for proc in (own, hw):
         assert proc.returncode == 0, proc.stderr[-3000:]
-    own, hw, hw4 = (json.loads(p.stdout.strip().splitlines()[-1]) for p in (own, hw, hw4))
+    own, hw = (json.loads(p.stdout.strip().splitlines()[-1]) for p in (own, hw))
     here = conftest.llvm_target()
     assert (own["cpu"], own["width"]) == (here[0], here[2]) and own["width"] in (4, 8, 16)
     assert (hw["cpu"], hw["width"], hw["features"]) == ("haswell", 8, conftest.LLVM_TARGET_FEATURES)
-    assert (hw4["cpu"], hw4["width"]) == ("haswell", 4)
     a, b = np.array(own["rsqrt"], np.uint32), np.array(hw["rsqrt"], np.uint32)
     ulps = np.abs(a.astype(np.int64) - b.astype(np.int64))
     assert ulps.max() <= 4  # (both a rounding of 1/sqrt(x): Newton's step after 12 or 14 bits)
@@ -99,14 +99,15 @@ def test_without_fast_math_rsqrt_is_the_same_on_both_targets(tmp_path):
     values the same bits under the Haswell target as under this machine's (Dr.Jit's rsqrt is then sqrt(1/x), an
     IEEE square root of an IEEE division: no CPU estimate), each within an ulp of float64's 1/sqrt(x) (the
     division and the root round once each); with the flag on (the default) the two targets differ where this
-    machine has AVX-512 (the test above)."""
+    machine has AVX-512 (the test above). (session 35) The Haswell child is ``haswell:4``: the switch's width
+    taken (4 lanes), the test above's third child before, and the same bits at another width too."""
     import numpy as np
 
-    procs = [_child(tmp_path, t, fast_math=False) for t in (None, "haswell")]
+    procs = [_child(tmp_path, t, fast_math=False) for t in (None, "haswell:4")]
     for proc in procs:
         assert proc.returncode == 0, proc.stderr[-3000:]
     own, hw = (json.loads(p.stdout.strip().splitlines()[-1]) for p in procs)
-    assert not own["fast_math"] and not hw["fast_math"] and hw["width"] == 8
+    assert not own["fast_math"] and not hw["fast_math"] and (hw["cpu"], hw["width"]) == ("haswell", 4)
     assert own["rsqrt"] == hw["rsqrt"]
     x = np.linspace(0.5, 2.0, 4096, dtype=np.float32).astype(np.float64)
     got = np.array(own["rsqrt"], np.uint32).view(np.float32).astype(np.float64)
