@@ -154,7 +154,7 @@ def test_the_note_on_a_rate_between_compares_loss_and_the_renderers(tmp_path, ca
     light, over compare's 0.05 % and its test's resolution (about 0.15 % at --quick's counts, a few such losses)
     but under the renderer's 0.5 %. Before: no NOTE (the rule took the renderer's 0.5 %). Now the NOTE, with
     21.1 samples meeting compare's 0.05 %."""
-    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "16",
+    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8",  # (16 before s35)
           "--raycast", "samples_per_voxel=16"])
     said = capsys.readouterr().out
     loss = 1.0 - 1.0 / math.cosh(0.5 * (2.0 / 3.0 * 2.0) / 16.0)

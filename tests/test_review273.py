@@ -135,6 +135,12 @@ def test_a_wrong_cell_kept_breaks_the_bits_and_the_order_bound(case, monkeypatch
     assert excess > 1.0
 
 
+# slow tier (session 35): 8.1 s cold; the default run keeps review188's two media against the float64 twin with the
+# cells kept (SHADOW_KEPT_CELLS is on as shipped) in
+# tests/test_review260.py::test_two_scattering_media_match_the_float64_twin ([A-None]), and the kept cells'
+# layout taken and equal to the switch off's bits in the six other cases of
+# test_on_one_thread_the_kept_cells_give_the_same_bits
+@pytest.mark.slow
 def test_two_media_match_the_float64_twin_with_the_cells_kept(monkeypatch):
     """review188's two media against the float64 twin's central difference (test_review260's check, review188's 2e-4;
     the twin shares no kernel code), the cells kept and taken."""

@@ -151,7 +151,8 @@ def test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render(mode
 
 # slow tier (session 35): the default run keeps the lamp alone differentiated in [color] (the opacities and the
 # data against the render's central difference: test_a_floor_and_a_wall_in_view_match_central_differences_of_the_render)
-@pytest.mark.parametrize("param", [p if p == "color" else pytest.param(p, marks=pytest.mark.slow) for p in sorted(KEYS)])
+@pytest.mark.parametrize("param", [p if p == "color" else pytest.param(p, marks=pytest.mark.slow)
+                                   for p in sorted(KEYS)])
 def test_a_lamp_alone_behind_the_medium_is_differentiated(param):
     """The scene's only surface is an area lamp behind the medium (post-classified): refused before as any surface
     (``seen_by_camera`` counted the lamp), now differentiated, within 1e-3 of the render's central difference."""
