@@ -82,8 +82,9 @@ def _both(case, monkeypatch, keys=None):
 
 
 # slow tier (session 34): [two media] (3.0 s cold); the default run keeps the cells kept on review188's two media (an
-# array per medium) in test_two_media_match_the_float64_twin_with_the_cells_kept (against the float64 twin), the
-# same bits in the six other cases here
+# array per medium) against the float64 twin in
+# tests/test_review260.py::test_two_scattering_media_match_the_float64_twin
+# ([A-None], SHADOW_KEPT_CELLS on as shipped; session 35), the same bits in the six other cases here
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "two media" else c for c in CASES])
 def test_on_one_thread_the_kept_cells_give_the_same_bits(case, monkeypatch):
     """The data gradient (camera samples and shadow walks) with the cells kept is the switch off's bit for bit on one
@@ -117,7 +118,7 @@ def _wrong_cell(monkeypatch):
 
 # slow tier (session 34): [two media] (3.8 s cold: the two media's bound); the default run keeps the wrong cell
 # breaking the bits and the bound in [sun], the two media's cells against the twin in
-# test_two_media_match_the_float64_twin_with_the_cells_kept
+# tests/test_review260.py::test_two_scattering_media_match_the_float64_twin ([A-None]; session 35)
 @pytest.mark.parametrize("case", ["sun", pytest.param("two media", marks=pytest.mark.slow)])
 def test_a_wrong_cell_kept_breaks_the_bits_and_the_order_bound(case, monkeypatch):
     """With the cells on, the shadow adjoint alone (camera depths detached) is within test_review260's order bound of
