@@ -268,7 +268,17 @@ MODES = [
 ]
 
 
-@pytest.mark.parametrize("name,integrator,kinds,make,channels", MODES, ids=[m[0] for m in MODES])
+# slow tier (session 35): [preintegrated, jitter, f=0.7] and [pre colours+opacities, opacity AOV, jitter]; the
+# default run keeps pre-integration's and the pre-classified TF colours' and opacities' kept state (bit for bit
+# with render_backward's, 2 marches) in
+# tests/test_review71.py::test_mi_render_s_gradient_is_the_rendered_rays_without_a_second_march
+# ([preintegrated data], [pre TF colours and opacities]), jitter with the opacity AOV there and in the six others here
+_SLOW_83 = {"preintegrated, jitter, f=0.7", "pre colours+opacities, opacity AOV, jitter"}
+
+
+@pytest.mark.parametrize("name,integrator,kinds,make,channels",
+                         [pytest.param(*m, marks=pytest.mark.slow if m[0] in _SLOW_83 else ()) for m in MODES],
+                         ids=[m[0] for m in MODES])
 def test_the_kept_state_in_modes_review71_did_not_test(one_thread, name, integrator, kinds, make, channels):
     """``img = mi.render(scene, params, seed=5)``, ``dr.backward(sum(w * img))`` in modes review71's list left out
     (an rgba film, whose alpha the render draws; hide_emitters; the opacity AOV with termination; pre-classified
@@ -300,7 +310,15 @@ TF70_MODES = [
 ]
 
 
-@pytest.mark.parametrize("name,integrator,kw,channels", TF70_MODES, ids=[m[0] for m in TF70_MODES])
+# slow tier (session 35): [Phong, a sun, f=0.7] (1.3 s cold); the default run keeps review82's gradient plan in the
+# forward render honouring the options in [jitter, opacity AOV, termination 0.3] and [hide_emitters], and Phong's
+# kept state at f=0.7 under a sun in
+# tests/test_review71.py::test_mi_render_s_gradient_is_the_rendered_rays_without_a_second_march
+# ([post data, Phong, jitter, f=0.7])
+@pytest.mark.parametrize("name,integrator,kw,channels",
+                         [pytest.param(*m, marks=pytest.mark.slow if m[0].startswith("Phong") else ())
+                          for m in TF70_MODES],
+                         ids=[m[0] for m in TF70_MODES])
 def test_review82_s_forward_gradient_plan_in_other_modes(one_thread, name, integrator, kw, channels):
     """review82's forward render marches the gradient plan where a 70-point TF's opacities are differentiated;
     its test checked the unshaded image. Here with jitter + the opacity AOV + termination, hide_emitters, and
