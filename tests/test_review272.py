@@ -80,7 +80,12 @@ TWIN_MODES = {
 }
 
 
-@pytest.mark.parametrize("mode", sorted(TWIN_MODES))
+# slow tier (session 35): [error_target], [tf_pre], [tf_preintegrated]; the default run keeps the march ending at
+# the wall's analytic distance against the float64 twin in [physical], [tf_post] and [skipping] (the extent is the
+# orders' and the step's one interval, clipped at the hit)
+@pytest.mark.parametrize("mode", [pytest.param(m, marks=pytest.mark.slow)
+                                  if m in ("error_target", "tf_pre", "tf_preintegrated") else m
+                                  for m in sorted(TWIN_MODES)])
 def test_the_march_ends_at_the_wall_as_a_float64_twin_clipped_at_the_planes_distance(mode):
     r"""The camera inside the medium (``camera_medium`` its medium) looks through the emitting wall at z = -0.3
     (radiance 1, reflectance 0): each ray's march must end at the plane's analytic distance
@@ -159,10 +164,14 @@ def _front_scene(integrator: dict, wall: bool = True, res: int = 8, albedo: floa
     return mi.load_dict(d)
 
 
+# slow tier (session 35): [back_to_front], [fixed_point]; the default run keeps the black wall hiding the medium
+# in [tf] and [physical_scattering] (the compositing's and the buffer's arithmetic: the wall's stop is the march's)
 @pytest.mark.parametrize("integrator", [
     {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.2 0.9"},
-    {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.2 0.9", "compositing": "back_to_front"},
-    {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.2 0.9", "accumulation_bits": 16},
+    pytest.param({"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.2 0.9", "compositing": "back_to_front"},
+                 marks=pytest.mark.slow),
+    pytest.param({"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.2 0.9", "accumulation_bits": 16},
+                 marks=pytest.mark.slow),
     {"albedo_dummy": None},
 ], ids=["tf", "back_to_front", "fixed_point", "physical_scattering"])
 def test_a_black_wall_in_front_of_the_medium_hides_it(integrator):

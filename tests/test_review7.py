@@ -28,8 +28,15 @@ def _kernel_hashes(fn) -> list:
     return sorted(h["hash"] for h in hist)
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
-@pytest.mark.parametrize("key", ["ambient", "diffuse", "specular", "shininess"])
+# slow tier (session 35): half the cases; the default run keeps each coefficient once and each order twice in
+# [ambient-post], [diffuse-pre], [specular-post], [shininess-pre]
+_KEPT_7 = {("ambient", "post"), ("diffuse", "pre"), ("specular", "post"), ("shininess", "pre")}
+
+
+@pytest.mark.parametrize("key,order", [pytest.param(k, o, id=f"{k}-{o}", marks=() if (k, o) in _KEPT_7
+                                                    else pytest.mark.slow)
+                                       for k in ("ambient", "diffuse", "specular", "shininess")
+                                       for o in ("post", "pre")])
 def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
     """A user fitting (or animating) a Phong coefficient changes ``integrator.<key>`` through ``mi.traverse``
     and ``params.update()`` every frame. The coefficients were Python floats baked into the kernels as
@@ -393,7 +400,9 @@ def test_parameters_of_a_traversed_sub_object_are_differentiated(part):
     assert np.abs(g - expected).max() <= 1e-6 * np.abs(expected).max()
 
 
-@pytest.mark.parametrize("interpolation", ["trilinear", "goss"])
+# slow tier (session 35): [goss]; the default run keeps the moved camera's view an opaque input of the
+# classification's kernels in [trilinear] (the view is the shading's, not the lookup's)
+@pytest.mark.parametrize("interpolation", ["trilinear", pytest.param("goss", marks=pytest.mark.slow)])
 def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolation, one_thread):
     """A turntable or a multi-view fit of a pre-classified Phong scene moves the camera (``mi.traverse`` of
     the sensor, ``params.update()``) every frame. The classification shades each voxel for the first
