@@ -55,8 +55,9 @@ def test_a_long_xml_scene_render_says_a_line_while_it_works(tmp_path, capsys, mo
     """A user renders an XML scene into a log (``rcq render fog.xml -o f.png 2> log``, stderr not a terminal).
     Before: nothing on stderr until it was done (the scan render has said a line since review112, the XML
     scene's render did not). Now: a line once the render has run LINE_EVERY seconds, naming the scene and what
-    it is doing. Here LINE_EVERY is made 0.2 s and the render made to take 1.2 s (rcq.io.scene.render wrapped
-    with a sleep), so at least one line comes; the image and stdout's line are as before."""
+    it is doing. Here LINE_EVERY is made 0.1 s and the render made to take 0.4 s more (rcq.io.scene.render wrapped
+    with a sleep; the heartbeat wakes every LINE_EVERY / 4), so at least one line comes; the image and stdout's
+    line are as before. (session 35: 0.2 s and 1.2 s before, each of the two renders sleeping.)"""
     import time
 
     from rcq.analysis import progress
@@ -65,10 +66,10 @@ def test_a_long_xml_scene_render_says_a_line_while_it_works(tmp_path, capsys, mo
     real = sc.render
 
     def slow(*a, **k):
-        time.sleep(1.2)
+        time.sleep(0.4)
         return real(*a, **k)
 
-    monkeypatch.setattr(progress, "LINE_EVERY", 0.2)
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.1)
     monkeypatch.setattr(sc, "render", slow)
     out = str(tmp_path / "f.png")
     assert cli.main(["render", scene_path("fog.xml"), "-D", "res=8", "-o", out]) == 0
