@@ -119,10 +119,14 @@ def test_post_flickers_pre_does_not():
     # structure: 1/(2 sqrt 2) voxel thick, sampled at f = 1. Flicker: the
     # spread over the views of the shown fraction (coverage at f = 1 over
     # coverage at f = 32, same order).
+    # (session 35) Four views in 30 degree steps, as the quick study's (rcq.analysis.study's view section), in
+    # place of ten in 10 degree steps: 5.7 s in place of 12.4 s warm here (load 9); measured pre 0.0016 (min shown
+    # 0.990), post 0.075, where the ten views gave pre 0.0024 (0.989), post 0.062: the same margins to the bounds.
     from rcq.analysis.convergence import flicker
 
-    pre = flicker(scene_path("layers.xml"), order="pre", f=1.0, lo=68.5, hi=69.5, res=64)
-    post = flicker(scene_path("layers.xml"), order="post", f=1.0, lo=68.5, hi=69.5, res=64)
+    angles = range(0, 91, 30)
+    pre = flicker(scene_path("layers.xml"), order="pre", f=1.0, lo=68.5, hi=69.5, res=64, angles=angles)
+    post = flicker(scene_path("layers.xml"), order="post", f=1.0, lo=68.5, hi=69.5, res=64, angles=angles)
     print("flicker pre", pre.flicker, pre.shown_fraction, "post", post.flicker, post.shown_fraction)
     assert pre.flicker < 0.01
     assert post.flicker > 5 * pre.flicker and post.flicker > 0.02

@@ -84,9 +84,11 @@ def test_a_far_camera_marches_as_its_twin(options):
     from the box (4.4 to 4400 box half-widths) with the fov narrowed (32 degrees to 0.032) to keep the image; the
     8 x 8 pixel centres' rays against their twin. Before: max error 1.3e-6 (post), 2.8e-5 and 2.1e-4 (pre 1.3e-6,
     1.6e-5, 1.8e-4; pre-integrated 1.0e-6, 2.1e-5, 1.2e-4), growing with the distance as float32's ulp of it. Now
-    1.1e-7 to 4.4e-7 at every distance; bound 1.5e-6 (images of about 0.9)."""
+    1.1e-7 to 4.4e-7 at every distance; bound 1.5e-6 (images of about 0.9). (session 35: at 1000 times alone, the
+    distance of the largest error before, 1.2e-4 to 2.1e-4, 80 times the bound; the near camera's march against
+    its twin is tests/march's, and 100 times lay between the two.)"""
     errs = []
-    for k in (1.0, 100.0, 1000.0):
+    for k in (1000.0,):
         err, peak = _against_twin(_scene(_far(k), options))
         assert peak > 0.5  # the blobs are seen
         errs.append(err)
@@ -119,9 +121,11 @@ def test_a_steep_tf_far_away_is_no_worse_than_near():
     assert far <= 2.0 * near + 1e-6, (near, far)
 
 
+# slow tier (session 35): [preintegrated-jitter], [post-fixed-point]; the default run keeps skipping's equal bits
+# far from the origin in [post-jitter] and [pre-jitter] (the skipper's walk is the orders' and the buffer's one)
 @pytest.mark.parametrize("options", [{"order": "post", "jitter": True}, {"order": "pre", "jitter": True},
-                                     {"order": "preintegrated", "jitter": True},
-                                     {"order": "post", "accumulation_bits": 12}],
+                                     pytest.param({"order": "preintegrated", "jitter": True}, marks=pytest.mark.slow),
+                                     pytest.param({"order": "post", "accumulation_bits": 12}, marks=pytest.mark.slow)],
                          ids=["post-jitter", "pre-jitter", "preintegrated-jitter", "post-fixed-point"])
 def test_skipping_far_from_the_origin_is_the_same_image_bit_for_bit(options):
     """Empty-space skipping changes which segments are visited, not their values: with the camera 1000 times as
