@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
     return str(path)
 
 
-def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
+def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, monkeypatch):
     """A user's scene: an absorbing homogeneous cube (sigma_t 0.5, side 2) 12 units from the camera, a
     constant environment, ``<integrator type="volpath">``, no rcq defaults. ``rcq compare slab.xml
     --quick``. Before: volpath's RMSE at 64 spp was reported as 1.47e-2 and its time to RMSE 1e-3 as 1.2e3
@@ -57,11 +58,14 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
 
     (session 35) And compare.json is strict JSON where raycast matches its reference exactly (the check of
     test_compare_json_is_json_where_raycast_matches_its_reference_exactly below, on this run of the same scene:
-    its raycast rows' RMSE 0, PSNR null, not ``Infinity``)."""
+    its raycast rows' RMSE 0, PSNR null, not ``Infinity``); and (review68's check, on this run) the scene typed as
+    a path relative to the working folder ("slab.xml") is recorded in compare.json by its real, absolute path."""
     out = tmp_path / "out"
     # --res 64: the slab's own 64x48 film (--res keeps the film's aspect ratio since review27; at the default
     # 48, 48x36, the agreement fails at one pixel: see review27's report)
-    assert cli.main(["compare", _slab(tmp_path), "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
+    _slab(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["compare", "slab.xml", "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
 
     def refuse(name):
@@ -71,6 +75,7 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
     raycast = [r for r in res["rows"] if r["method"] == "raycast"]
     assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
     assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+    assert os.path.isabs(res["scene"]) and res["scene"] == os.path.realpath(tmp_path / "slab.xml"), res["scene"]
     cov = res["medium_pixels"]
     assert cov["of"] == 64 * 48 and 0.03 < cov["share"] < 0.12
     assert f"the medium covers {cov['pixels']} of its {cov['of']} pixels" in text

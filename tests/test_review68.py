@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 
 def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys):
@@ -88,6 +89,9 @@ def test_workers_cluster_that_cannot_start_writes_nothing(tmp_path, capsys, monk
     assert list(orbit_dir.iterdir()) == []
 
 
+# slow tier (session 35): the default run keeps compare.json's scene recorded by its real path (typed relative to
+# the working folder) in tests/test_review24.py::test_compare_says_how_much_of_the_frame_the_medium_covers
+@pytest.mark.slow
 def test_compare_json_records_the_scene_by_its_real_path(tmp_path, monkeypatch, capsys):
     """In a folder holding absorb.xml (and its data/): ``rcq compare absorb.xml --quick --res 8 -o c``.
 
