@@ -49,19 +49,26 @@ def _grid(rng, shape=(9, 14, 12)):
     return data
 
 
+# slow tier (session 35): [options2], [options4] (each option of [options3] alone), [options5], [options6],
+# [options10], [options11]; the default run keeps the lean loop's bits and sample counts in the ten others here:
+# every loop (post, back to front, fixed point, error_target, uint8, float16, physical with and without a source,
+# Phong, pre), skipping and per-sample jumps on in each
+_SLOW_177 = pytest.mark.slow
+
+
 @pytest.mark.parametrize("options", [
     {},
     {"compositing": "back_to_front", "jitter": True},
-    {"accumulation_bits": 12},
+    pytest.param({"accumulation_bits": 12}, marks=_SLOW_177),
     {"accumulation_bits": 12, "opacity_correction": False},
-    {"opacity_correction": False},
-    {"empty_space_skipping": False},
-    {"per_sample_jumps": True},
+    pytest.param({"opacity_correction": False}, marks=_SLOW_177),
+    pytest.param({"empty_space_skipping": False}, marks=_SLOW_177),
+    pytest.param({"per_sample_jumps": True}, marks=_SLOW_177),
     {"error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
     {"data_format": "uint8", "jitter": True},
     {"data_format": "float16", "samples_per_voxel": 0.6},
-    {"opacity_unit_distance": 0.3, "early_ray_termination": 0.05},
-    {"tf": "none", "per_sample_jumps": True, "compositing": "back_to_front"},
+    pytest.param({"opacity_unit_distance": 0.3, "early_ray_termination": 0.05}, marks=_SLOW_177),
+    pytest.param({"tf": "none", "per_sample_jumps": True, "compositing": "back_to_front"}, marks=_SLOW_177),
     {"tf": "none", "jitter": True},
     {"tf": "none", "albedo": 0.7},
     {"shading": "phong"},
