@@ -5,6 +5,7 @@ inside functions), so a lower layer that reaches up fails here.
 """
 
 import ast
+import functools
 import importlib.util
 import os
 
@@ -58,8 +59,17 @@ def _modules():
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _tree(path: str) -> ast.Module:
+    """A file's syntax tree, parsed once a process (session 35: the 79 modules' parse took about 2 s under load, in
+    test_imports_point_down's cases and again in test_no_import_cycles and test_optics_imports_no_ray_machinery;
+    the trees are only read)."""
+    with open(path, encoding="utf-8") as fh:
+        return ast.parse(fh.read())
+
+
 def _imports(name: str, path: str, top_level_only: bool = False):
-    tree = ast.parse(open(path, encoding="utf-8").read())
+    tree = _tree(path)
     pkg = name if path.endswith("__init__.py") else name.rsplit(".", 1)[0]
     nodes = tree.body if top_level_only else ast.walk(tree)
     for node in nodes:
