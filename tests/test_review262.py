@@ -194,8 +194,11 @@ def _render(sc, spp=2):
     return np.array(mi.render(sc, spp=spp, seed=7))
 
 
-@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 32}])
-@pytest.mark.parametrize("env", [False, True])
+# slow tier (session 35): three of the six cases; the default run keeps the sky once and each compositing once in
+# [True-options0] (front to back, a sun and the sky), [False-options1] (back to front), [False-options2] (fixed point)
+@pytest.mark.parametrize("env,options", [
+    pytest.param(env, o, id=f"{env}-options{i}", marks=() if env == (i == 0) else pytest.mark.slow)
+    for env in (False, True) for i, o in enumerate([{}, {"compositing": "back_to_front"}, {"accumulation_bits": 32}])])
 def test_an_rgb_albedo_renders_each_channel_as_that_channels_grey_albedo(rng, env, options):
     """``<rgb name="albedo" value="0.9, 0.6, 0.3"/>`` under a sun (and a constant sky): before, refused ("single
     scattering takes a grey albedo"). Now channel c of the image is, bit for bit, channel c of the same scene's

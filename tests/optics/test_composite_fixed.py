@@ -175,9 +175,7 @@ def _hard_case(draw):
     return bits, c, a, bg
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(_hard_case(), st.sampled_from(ROUNDINGS), st.sampled_from(ORDERS))
-def test_fixed_point_property_on_grid_values_and_ties(case, rounding, compositing):
+def _property_on_grid_values_and_ties(case, rounding, compositing):
     bits, c, a, bg = case
     kw = dict(compositing=compositing, accumulation_bits=bits, rounding=rounding)
     C, A = rcq.composite(c, a, bg, **kw)
@@ -185,6 +183,24 @@ def test_fixed_point_property_on_grid_values_and_ties(case, rounding, compositin
     assert np.array_equal(C, Ci)
     if A is not None:
         assert np.array_equal(A, Ai)
+
+
+# (session 35) 30 examples in the default run (80 before: 3.6 s cold, each new width, length and rounding another
+# kernel); the 80 in the slow tier's test below. The grid values and ties of each width are also fixed cases in
+# test_hard_sequences_bit_for_bit and test_near_opaque_and_worst_case_sequences_bit_for_bit.
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_hard_case(), st.sampled_from(ROUNDINGS), st.sampled_from(ORDERS))
+def test_fixed_point_property_on_grid_values_and_ties(case, rounding, compositing):
+    _property_on_grid_values_and_ties(case, rounding, compositing)
+
+
+# slow tier (session 35): 80 examples; the default run keeps 30 of the same property in
+# test_fixed_point_property_on_grid_values_and_ties
+@pytest.mark.slow
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_hard_case(), st.sampled_from(ROUNDINGS), st.sampled_from(ORDERS))
+def test_fixed_point_property_on_grid_values_and_ties_80_examples(case, rounding, compositing):
+    _property_on_grid_values_and_ties(case, rounding, compositing)
 
 
 def test_quantize_is_exact_next_to_ties():
