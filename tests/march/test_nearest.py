@@ -115,8 +115,13 @@ def test_nearest_agrees_with_volpath(wrap):
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
 
 
-@pytest.mark.parametrize("options", [{}, {"order": "pre"}, {"order": "pre", "interpolation": "goss"},
-                                     {"shading": "phong"}, {"order": "preintegrated"}])
+# slow tier (session 35): [options2] (Goss), [options3] (Phong), [options4] (preintegrated: skipping alone, no twin);
+# the default run keeps the nearest grid's march against march_ref and skipping's equal image in [options0] (post)
+# and [options1] (pre)
+@pytest.mark.parametrize("options", [{}, {"order": "pre"},
+                                     *(pytest.param(o, marks=pytest.mark.slow) for o in (
+                                         {"order": "pre", "interpolation": "goss"}, {"shading": "phong"},
+                                         {"order": "preintegrated"}))])
 def test_nearest_march_matches_its_twin_and_skipping_changes_no_bit(rng, options):
     # TF mode on a nearest grid: the march against march_ref (the twin reads voxel floor(N u) too); a
     # sample whose float32 position lies on the other side of a cell face than its float64 one reads the
