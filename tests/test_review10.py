@@ -23,8 +23,14 @@ def _radiancemeter():
             "sampler": {"type": "independent", "sample_count": 4}}
 
 
-@pytest.mark.parametrize("integrator, key", [({}, GRID), ({"tf": "linear", "tf_points": PTS}, ALPHA),
-                                             ({"tf": "linear", "tf_points": PTS}, GRID)])
+# slow tier (session 35): [integrator0-...data] (physical), [integrator2-...data] (the TF's grid); the default run
+# keeps the radiancemeter's gradient against central differences and forward mode in
+# [integrator1-integrator.tf_points_alpha] (the rays broadcast to the samples in raycast's _rays, before either
+# mode's march)
+@pytest.mark.parametrize("integrator, key", [pytest.param({}, GRID, marks=pytest.mark.slow),
+                                             ({"tf": "linear", "tf_points": PTS}, ALPHA),
+                                             pytest.param({"tf": "linear", "tf_points": PTS}, GRID,
+                                                          marks=pytest.mark.slow)])
 def test_a_radiancemeters_gradient_is_computed(integrator, key):
     """A user fits a density (or a TF) to point measurements: a ``radiancemeter`` sensor (one pixel, one
     fixed ray), ``mi.render(scene, params, spp=4)``, ``dr.backward``. Every spp above 1 failed in

@@ -191,7 +191,10 @@ def _tube_piece(o, d, tube, caps):
     return np.where(ok, t0, np.inf), np.where(ok, t1, -np.inf)
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 35): [0.0], [1000.0]; the default run keeps the capped tube against its twin in [10000.0] (the
+# largest error before, 1.6e-2, 1e4 times the bound; each hit taken again in float64 at any distance)
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_a_capped_cylinder_far_from_the_origin_marches_as_its_twin(s):
     """A user holds a scan's medium in a capped cylinder (a ``cylinder`` and two ``disk`` caps, the closed shape
     the README names) and places it where the scan's header puts it: 1e3 or 1e4 from the origin, the camera with
