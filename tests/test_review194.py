@@ -91,15 +91,19 @@ def _render(scene, monkeypatch, tiles: bool):
     return img, steps, len(calls)
 
 
+# slow tier (session 35): [options3-kw3] (fixed point), [options4-kw4] (skipping off), [options5-kw5]
+# (error_target), [options7-kw7] (opacity_unit_distance, termination); the default run keeps the tiled march's
+# bits and sample counts in the eight others here (tiles cut at the film's edge, 3 samples through a gaussian,
+# jitter, back to front, uint8, physical, Phong, pre, pre-integrated: the tiles are the rays' order, not an option's)
 @pytest.mark.parametrize("options,kw", [
     ({}, {}),
     ({}, {"spp": 3, "filt": "gaussian"}),
     ({"compositing": "back_to_front", "jitter": True}, {}),
-    ({"accumulation_bits": 12}, {}),
-    ({"empty_space_skipping": False}, {"res": (16, 16)}),
-    ({"error_target": 1.0 / 255.0, "samples_per_voxel": 0.5}, {}),
+    pytest.param({"accumulation_bits": 12}, {}, marks=pytest.mark.slow),
+    pytest.param({"empty_space_skipping": False}, {"res": (16, 16)}, marks=pytest.mark.slow),
+    pytest.param({"error_target": 1.0 / 255.0, "samples_per_voxel": 0.5}, {}, marks=pytest.mark.slow),
     ({"data_format": "uint8", "jitter": True}, {"spp": 2}),
-    ({"opacity_unit_distance": 0.3, "termination": 0.05}, {}),
+    pytest.param({"opacity_unit_distance": 0.3, "termination": 0.05}, {}, marks=pytest.mark.slow),
     ({"tf": "none"}, {}),
     ({"shading": "phong"}, {}),
     ({"order": "pre"}, {}),
