@@ -61,7 +61,7 @@ def test_a_one_bit_png_target_is_read_white_as_white(tmp_path):
     assert np.count_nonzero(t == 1.0) == 64
 
 
-def test_a_fit_started_from_zero_opacity_is_refused(tmp_path):
+def test_a_fit_started_from_zero_opacity_is_refused(tmp_path, capsys):
     """The user started a fit from nothing: ``rcq fit demo target.exr -D res=32 --start 0.5,0``. Before:
     every opacity 0, the image the background alone, and raycast's gradient at opacity 0 is 0 (the clamped
     side's), so the 10 iterations moved nothing: "loss 0.0262 -> 0.0262", exit 0, a tf.json of zeros. Now:
@@ -74,10 +74,15 @@ def test_a_fit_started_from_zero_opacity_is_refused(tmp_path):
     with pytest.raises(fit.OptionError, match=r"opacity is 0 at the start \(a start opacity of 0\)"):
         fit.run_fit(scene_path("demo.xml"), [str(tgt)], str(out), defines={"res": "16"}, iterations=2, start=(0.5, 0.0))
     assert not out.exists()
-    r = subprocess.run([sys.executable, "-m", "rcq", "fit", "demo", str(tgt), "-D", "res=16", "-o", str(out),
-                        "--iterations", "2", "-q", "--start", "0.5,0"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "--start 0.5,0.05" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    # (session 35: the command through cli.main, in place of a child ``python -m rcq`` (2-4 s of interpreter and
+    # Mitsuba start); an exception escaping would fail here as a traceback would there; the exit codes through a
+    # real interpreter are tests/test_cli.py's)
+    capsys.readouterr()
+    rc = cli.main(["fit", "demo", str(tgt), "-D", "res=16", "-o", str(out), "--iterations", "2", "-q", "--start",
+                   "0.5,0"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--start 0.5,0.05" in err and "Traceback" not in err, err
+    assert not out.exists()
     assert cli.main(["fit", "demo", str(tgt), "-D", "res=16", "-o", str(tmp_path / "fit1"), "--iterations", "2",
                      "-q", "--start", "0.5,0.001"]) == 0
 
