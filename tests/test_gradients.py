@@ -526,23 +526,28 @@ def test_every_entry_is_accurate_on_near_opaque_and_fog_thin_rays(rng, alpha, f)
     absolutely. The fog's opacities (alpha = 1e-9, no environment: |L| is its emission, 1e-8) keep the
     central difference at h = 1e-10 (truncation (h / (1 - alpha))^2, nothing; rounding E / h = 2e-13,
     the smallest entries are 1e-11). The colours: h = 0.05 (the loss is linear in them: no truncation),
-    rounding E / h. Each entry must be within 1e-3 |fd| + (that rounding bound)."""
+    rounding E / h. Each entry must be within 1e-3 |fd| + (that rounding bound).
+
+    (session 35) On :data:`FD_SHAPE`'s 3 x 4 x 5 grid, as the comparisons by central differences above (review317):
+    the data's 60 entries' differences in place of 120, 5.1 -> 2.0 s warm for the two cases (load 9); measured
+    near-opaque: opacities 1.3e-3 of their bound, colours 2.6e-4, data 9.5e-2 (of TOL's); fog 3.3e-5, 4.5e-4,
+    5.2e-3; the near-opaque rays still reach T below 1e-30 (asserted)."""
     pts = f"0 0.2 0.5 0.9 {alpha!r}; 0.5 0.6 0.3 0.1 {alpha!r}; 1 0.9 0.6 0.3 {alpha!r}"
     integrator = {"tf": "linear", "tf_points": pts, "samples_per_voxel": f, "termination": 0.0}
     # The loss is linear in the colours (no truncation error: a large step), smooth in alpha and data.
     # Without an environment the fog's loss is its emission alone, 1e-9 of the one with it: differences of
     # the twin's loss then keep their digits.
     env = alpha == OPAQUE
-    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, env=env)[0], h=1e-5)
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, env=env, shape=FD_SHAPE)[0], h=1e-5)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     if alpha == OPAQUE:
-        R = _scene(np.random.default_rng(3), integrator)[0].integrator().renderer
-        scene = _scene(np.random.default_rng(3), integrator)[0]
+        R = _scene(np.random.default_rng(3), integrator, shape=FD_SHAPE)[0].integrator().renderer
+        scene = _scene(np.random.default_rng(3), integrator, shape=FD_SHAPE)[0]
         _, T = march_ref(scene.integrator().renderer.grid(scene), R.options, o, d)
         assert T.min() < 1e-30  # the hard case is there: float64 T down to 1e-60, below float32's range
     for kind, h in (("tf_points_alpha", 8e-9 if alpha == OPAQUE else 1e-10), ("tf_points_color", 0.05),
                     ("data", 1e-5)):
-        scene, _ = _scene(np.random.default_rng(3), integrator, env=env)
+        scene, _ = _scene(np.random.default_rng(3), integrator, env=env, shape=FD_SHAPE)
         g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
         E = 8 * 2.0**-53 * abs(_twin_loss(scene, o, d, dL))
         if kind == "tf_points_alpha" and alpha == OPAQUE:
