@@ -244,6 +244,10 @@ def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
     from rcq.analysis import study as st
 
     scene = _write_ct(str(tmp_path))
+    # (session 35) two rates a order and one warm render each, as test_review180's ``small``: the titles are
+    # checked against results.json's numbers, whatever they are (the interpolation's four rows kept)
+    monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1, 4], "full": [1, 4]})
+    monkeypatch.setattr(sw, "WARM_MAX", 1)
     titled = {}
     monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: titled.setdefault(name, titles)
                         and name)
