@@ -134,7 +134,9 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
-        assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "16"]) == 0
+        # (session 35: --res 8, 16 before: raycast's rows then 1.7e-2 to 2.8e-2, the noise still 17 times the
+        # 1e-3 below; 7.4 -> 5.6 s warm at load 8)
+        assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "8"]) == 0
     text = capsys.readouterr().out
     res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
     assert res["raycast_monte_carlo"] and "raycast's rows hold the Monte Carlo noise" in text
