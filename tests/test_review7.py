@@ -41,7 +41,7 @@ def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
     """A user fitting (or animating) a Phong coefficient changes ``integrator.<key>`` through ``mi.traverse``
     and ``params.update()`` every frame. The coefficients were Python floats baked into the kernels as
     literals: each new value compiled a new march kernel (post) or three new classification kernels (pre),
-    every iteration of a fit. Now they are opaque inputs: three values launch the same kernels (hashes), and
+    every iteration of a fit. Now they are opaque inputs: two values launch the same kernels (hashes), and
     each image is a fresh scene's with that value (so the value does reach the kernel). (An integral
     shininess, the default 32, stays a literal: Dr.Jit's power is a chain of multiplies then, 10 % of a
     shaded render faster than exp2(s log2 c); the values here are not integral.)"""
@@ -51,7 +51,7 @@ def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
         mi.render(scene, seed=0)
     base = float(mi.traverse(scene)[f"integrator.{key}"][0])
     hashes = []
-    for factor in (1.1, 1.3, 0.7):
+    for factor in (1.1, 0.7):  # (session 35: two values, 1.3 too before: a literal baked in gives two kernels)
         params = mi.traverse(scene)
         params[f"integrator.{key}"] = mi.Float(base * factor)
         params.update()
@@ -61,7 +61,7 @@ def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
             fresh = mi.load_dict({**d, "integrator": {**d["integrator"], key: float(np.float32(base * factor))}})
             ref = np.array(mi.render(fresh, seed=0))
         assert np.abs(img - ref).max() <= 1e-6, factor
-    assert hashes[0] == hashes[1] == hashes[2]
+    assert hashes[0] == hashes[1]
 
 
 DATA = "cube.interior_medium.sigma_t.data"
@@ -407,14 +407,14 @@ def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolatio
     """A turntable or a multi-view fit of a pre-classified Phong scene moves the camera (``mi.traverse`` of
     the sensor, ``params.update()``) every frame. The classification shades each voxel for the first
     sensor's view, which it baked into its kernels as literals: every new camera compiled three new
-    classification kernels (measured: 3 of 9 new per frame). Now the view is an opaque input: three camera
+    classification kernels (measured: 3 of 9 new per frame). Now the view is an opaque input: two camera
     positions launch the same kernels (after the first move: Mitsuba's camera itself is a literal until
     first updated), and each image is a fresh scene's at that camera, gradient included (1e-6)."""
     d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": "phong", "termination": 0.0,
                          "interpolation": interpolation}, sun=True)
     scene = mi.load_dict(d)
     hashes = []
-    for a in (0.3, 0.5, 0.7, 0.9):
+    for a in (0.3, 0.5, 0.7):  # (session 35: 0.9 too before; the first move and two more suffice)
         origin = [4.5 * np.sin(a), 0.8, 4.5 * np.cos(a)]
         params = mi.traverse(scene.sensors()[0])
         params["to_world"] = mi.ScalarTransform4f().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0])
@@ -427,7 +427,7 @@ def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolatio
         with dr.suspend_grad():
             ref = np.array(mi.render(mi.load_dict(moved), seed=0))
         assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6, a
-    assert hashes[1] == hashes[2] == hashes[3]
+    assert hashes[1] == hashes[2]
     w = _weights(moved)
     fresh = _grad(moved, [ALPHA], w)
     assert np.abs(_grad(moved, [ALPHA], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
