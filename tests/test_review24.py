@@ -39,6 +39,18 @@ SCATTERING_SLAB = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float n
 
 
 
+def _no_figures(monkeypatch):
+    """compare's figures laid out and written as empty files (session 35, as test_review144's: about 3 s of a
+    compare's 14 s, profiled; the tests below read its lines and tables, tests/test_figures.py its figures)."""
+    from rcq.analysis import plots
+
+    def save(fig, path, dpi=100):
+        open(path, "wb").close()
+        plots._plt().close(fig)
+
+    monkeypatch.setattr(plots, "_save", save)
+
+
 def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
     path = tmp_path / "slab.xml"
     path.write_text(SLAB.format(integrator=integrator, distance=distance, width=width, height=height),
@@ -65,6 +77,7 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, 
     # 48, 48x36, the agreement fails at one pixel: see review27's report)
     _slab(tmp_path)
     monkeypatch.chdir(tmp_path)
+    _no_figures(monkeypatch)
     assert cli.main(["compare", "slab.xml", "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
 
@@ -116,7 +129,7 @@ def test_time_to_rmse_extrapolates_from_the_highest_setting_and_raycast_by_its_f
     assert abs(s - 0.020 * 4) < 1e-12 and "1/sqrt" in how, (s, how)
 
 
-def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(tmp_path, capsys):
+def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(tmp_path, capsys, monkeypatch):
     """A user's scene: two homogeneous cubes in an ``envmap``, one absorbing (sigma_t 0.6), one scattering
     (albedo 0.5, sigma_t 1), ``<integrator type="path">``. ``rcq compare two.xml --quick --res 32``.
     raycast's rows (4 spp against raycast f = 64 at 4 spp) then hold the Monte Carlo noise of the
@@ -132,6 +145,7 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
     out = tmp_path / "out"
     import warnings
 
+    _no_figures(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
         # (session 35: --res 8, 16 before: raycast's rows then 1.7e-2 to 2.8e-2, the noise still 17 times the
