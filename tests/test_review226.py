@@ -81,9 +81,10 @@ OVERFLOW: dict = {}
 
 @pytest.fixture
 def figures(monkeypatch):
-    """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written."""
+    """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written as an empty
+    file (session 35: the tests read the drawn figure's texts and boxes, never the PNG; its writing was about a
+    third of a chart's time)."""
     kept = []
-    save = plots._save
     overflow = OVERFLOW
     overflow.clear()
 
@@ -95,7 +96,8 @@ def figures(monkeypatch):
             lambda a: hasattr(a, "get_text") and a.get_visible())]))
         overflow[os.path.basename(path)] = plots.overflowing_text(fig)
         fig.rcq_fixed_layout = True
-        save(fig, path, dpi)
+        open(path, "wb").close()
+        plots._plt().close(fig)
 
     monkeypatch.setattr(plots, "_save", keep)
     return kept
