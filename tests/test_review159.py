@@ -136,7 +136,23 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
         o, d = _clear_preintegrated_rays(rng, scene, h=1e-4)
         dL = rng.uniform(0, 1, (48, 3))
     gc = _reverse(scene, "integrator.tf_points_color", o, d, dL)
-    fd = _fd(scene, "tf_points_color", o, d, dL, h=1e-4)
+    # (session 35) the colours' differences one-sided: the twin's loss is linear in the TF's colours (each
+    # segment's pre-integrated colour is an integral of c(s) times a weight of the opacities alone, composited
+    # with transmittances of the opacities alone), so (L(c + h e) - L(c)) / h is its derivative with no
+    # truncation, as the central difference is, at 13 evaluations of the twin in place of 24 (each builds its
+    # float64 tables: 4.3 s of this test's 6.8 s were the twin's 30 evaluations, profiled); its rounding E / h,
+    # as the central one's
+    grid_c, opts_c = scene.integrator().renderer.grid(scene), scene.integrator().renderer.options
+    c0 = np.array(opts_c.tf.points[:, 1:4].T, np.float64)
+
+    def loss_c(c):
+        return _twin_loss(scene, o, d, dL, grid_c, opts_c.with_traversed({"tf_points_color": c.T}))
+
+    base, fd = loss_c(c0), np.zeros_like(c0)
+    for idx in np.ndindex(c0.shape):
+        c = c0.copy()
+        c[idx] += 1e-4
+        fd[idx] = (loss_c(c) - base) / 1e-4
     gc = gc.reshape(fd.shape)
     assert np.abs(gc - fd).max() < TOL * np.abs(fd).max()
     scene, _ = _scene(rng, integrator, data=data)
