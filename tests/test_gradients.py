@@ -526,23 +526,28 @@ def test_every_entry_is_accurate_on_near_opaque_and_fog_thin_rays(rng, alpha, f)
     absolutely. The fog's opacities (alpha = 1e-9, no environment: |L| is its emission, 1e-8) keep the
     central difference at h = 1e-10 (truncation (h / (1 - alpha))^2, nothing; rounding E / h = 2e-13,
     the smallest entries are 1e-11). The colours: h = 0.05 (the loss is linear in them: no truncation),
-    rounding E / h. Each entry must be within 1e-3 |fd| + (that rounding bound)."""
+    rounding E / h. Each entry must be within 1e-3 |fd| + (that rounding bound).
+
+    (session 35) On :data:`FD_SHAPE`'s 3 x 4 x 5 grid, as the comparisons by central differences above (review317):
+    the data's 60 entries' differences in place of 120, 5.1 -> 2.0 s warm for the two cases (load 9); measured
+    near-opaque: opacities 1.3e-3 of their bound, colours 2.6e-4, data 9.5e-2 (of TOL's); fog 3.3e-5, 4.5e-4,
+    5.2e-3; the near-opaque rays still reach T below 1e-30 (asserted)."""
     pts = f"0 0.2 0.5 0.9 {alpha!r}; 0.5 0.6 0.3 0.1 {alpha!r}; 1 0.9 0.6 0.3 {alpha!r}"
     integrator = {"tf": "linear", "tf_points": pts, "samples_per_voxel": f, "termination": 0.0}
     # The loss is linear in the colours (no truncation error: a large step), smooth in alpha and data.
     # Without an environment the fog's loss is its emission alone, 1e-9 of the one with it: differences of
     # the twin's loss then keep their digits.
     env = alpha == OPAQUE
-    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, env=env)[0], h=1e-5)
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, env=env, shape=FD_SHAPE)[0], h=1e-5)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     if alpha == OPAQUE:
-        R = _scene(np.random.default_rng(3), integrator)[0].integrator().renderer
-        scene = _scene(np.random.default_rng(3), integrator)[0]
+        R = _scene(np.random.default_rng(3), integrator, shape=FD_SHAPE)[0].integrator().renderer
+        scene = _scene(np.random.default_rng(3), integrator, shape=FD_SHAPE)[0]
         _, T = march_ref(scene.integrator().renderer.grid(scene), R.options, o, d)
         assert T.min() < 1e-30  # the hard case is there: float64 T down to 1e-60, below float32's range
     for kind, h in (("tf_points_alpha", 8e-9 if alpha == OPAQUE else 1e-10), ("tf_points_color", 0.05),
                     ("data", 1e-5)):
-        scene, _ = _scene(np.random.default_rng(3), integrator, env=env)
+        scene, _ = _scene(np.random.default_rng(3), integrator, env=env, shape=FD_SHAPE)
         g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
         E = 8 * 2.0**-53 * abs(_twin_loss(scene, o, d, dL))
         if kind == "tf_points_alpha" and alpha == OPAQUE:
@@ -573,7 +578,16 @@ MODES = [
 ]
 
 
-@pytest.mark.parametrize("integrator", MODES, ids=[_id((m, 0, 0)) for m in MODES])
+# slow tier (session 35): the default run keeps reverse against forward mode through mi.render in [physical],
+# [jitter=True-opacity_aov=True-termination=0.2] and [tf=linear]; pre-integration's data gradient through mi.render
+# (forward, reverse and central differences) in tests/test_review105.py::test_preintegrated_data_gradient, pre +
+# Goss and the jittered TF against central differences of the twin in
+# tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin
+_SLOW_MODES = (3, 4, 5)
+
+
+@pytest.mark.parametrize("integrator", [pytest.param(m, marks=pytest.mark.slow if i in _SLOW_MODES else ())
+                                        for i, m in enumerate(MODES)], ids=[_id((m, 0, 0)) for m in MODES])
 def test_reverse_through_mi_render_agrees_with_forward_mode(rng, integrator):
     """dr.backward through mi.render (the replay) against dr.forward through it (Dr.Jit's forward-mode AD
     of the march's loop: no shared gradient code), along a random direction: <w, J v> = <J^T w, v>. This is the
@@ -696,9 +710,11 @@ def _data_gradient_by_mode(integrator, data, o, d, dL, modes, configure):
     return out
 
 
+# slow tier (session 35): the default run keeps the packed flush against the scalar flush and AD in each
+# option on the hard data in [exact-integrator0], [exact-integrator1], [exact-integrator2]
 @pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5},
                                         {"samples_per_voxel": 0.7, "empty_space_skipping": False}])
-@pytest.mark.parametrize("data_kind", ["random", "exact"])
+@pytest.mark.parametrize("data_kind", [pytest.param("random", marks=pytest.mark.slow), "exact"])
 @pytest.mark.filterwarnings("ignore:the sigma_t grid holds negative values")
 def test_the_packed_flush_equals_the_scalar_flush_and_ad(rng, integrator, data_kind):
     """The replay by cells' packet flush (eight shares in one cell-major packet, summed per voxel afterwards:
@@ -741,7 +757,12 @@ def test_a_packet_that_drops_a_corner_is_detected(rng, monkeypatch):
     assert np.abs(out["broken"] - out["ad"]).max() > 1e-2 * np.abs(out["ad"]).max()
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+# slow tier (session 35): the default run keeps the explicit fold against the padding gather's adjoint in each
+# case without Phong (the fold takes the padded grid's gradient whatever its shading: [tf=linear], [tf=linear-
+# order=pre], ...); Phong's data gradient against central differences of the twin in
+# tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow if c[0].get("shading") == "phong" else ())
+                                  for c in CASES], ids=[_id(c) for c in CASES])
 def test_the_explicit_fold_equals_the_padding_gathers_adjoint(rng, case):
     """Reverse mode takes the padded grid's gradient to the scene's tensor by rcq.volume.lookup.fold_padding
     (VolumeRenderer.explicit_fold) or through Dr.Jit's adjoint of the attached lookup's padding gather: on a
@@ -797,8 +818,10 @@ TF_CELL_CASES = [
 ]
 
 
+# slow tier (session 35): the default run keeps TF mode by cells against AD in each option on the hard data
+# (the TF's own points, the ends, past the last point) in [exact-integrator0] to [exact-integrator3]
 @pytest.mark.parametrize("integrator", TF_CELL_CASES)
-@pytest.mark.parametrize("data_kind", ["random", "exact"])
+@pytest.mark.parametrize("data_kind", [pytest.param("random", marks=pytest.mark.slow), "exact"])
 def test_tf_replay_by_cells_equals_the_replay_through_ad(rng, integrator, data_kind):
     """TF mode by cells (post-classified, unshaded: dL/dv = w_tau dtau/dv + w_c . dc/dv with the TF's slopes,
     rcq.optics.transfer.LinearTF.eval_with_slopes, and the corners shared with the next cell carried over,

@@ -28,12 +28,27 @@ def test_a_define_given_twice_with_two_values_is_said(tmp_path, capsys):
     assert "given twice" not in capsys.readouterr().err
 
 
-def test_sweep_says_a_define_that_the_reference_changes(tmp_path, capsys):
+def _no_figures(monkeypatch):
+    """The sweep's figures (its contact sheet, its speed against error) laid out and written as empty files
+    (session 35, as test_review144's for compare: their layout and PNG writing a large share of a small sweep,
+    test_review165's 4.5-7.7 -> 3.1-5.1 s warm, alternated; the test reads the sweep's lines and tables,
+    tests/test_figures.py its figures)."""
+    from rcq.analysis import plots
+
+    def save(fig, path, dpi=100):
+        open(path, "wb").close()
+        plots._plt().close(fig)
+
+    monkeypatch.setattr(plots, "_save", save)
+
+
+def test_sweep_says_a_define_that_the_reference_changes(tmp_path, capsys, monkeypatch):
     """A user runs ``rcq sweep fog.xml --param spp=1,2 -D res=8 -D f=2 --reference f=8``. Before: the reference
     rendered at f=8 and the images at f=2, and nothing said that the -D f=2 (read as fixed for every render) did
     not hold for the reference. Now a warning line (said, not refused, as review112 treats -D against --param)
     names -D f=2 and --reference f=8 and says which render takes which; reference.json's defines still say
     f=8 (the reference's own). With --reference f=2 (the same as -D) nothing is said."""
+    _no_figures(monkeypatch)
     import json
 
     out = tmp_path / "sw"
@@ -55,8 +70,9 @@ def test_a_long_xml_scene_render_says_a_line_while_it_works(tmp_path, capsys, mo
     """A user renders an XML scene into a log (``rcq render fog.xml -o f.png 2> log``, stderr not a terminal).
     Before: nothing on stderr until it was done (the scan render has said a line since review112, the XML
     scene's render did not). Now: a line once the render has run LINE_EVERY seconds, naming the scene and what
-    it is doing. Here LINE_EVERY is made 0.2 s and the render made to take 1.2 s (rcq.io.scene.render wrapped
-    with a sleep), so at least one line comes; the image and stdout's line are as before."""
+    it is doing. Here LINE_EVERY is made 0.1 s and the render made to take 0.4 s more (rcq.io.scene.render wrapped
+    with a sleep; the heartbeat wakes every LINE_EVERY / 4), so at least one line comes; the image and stdout's
+    line are as before. (session 35: 0.2 s and 1.2 s before, each of the two renders sleeping.)"""
     import time
 
     from rcq.analysis import progress
@@ -65,10 +81,10 @@ def test_a_long_xml_scene_render_says_a_line_while_it_works(tmp_path, capsys, mo
     real = sc.render
 
     def slow(*a, **k):
-        time.sleep(1.2)
+        time.sleep(0.4)
         return real(*a, **k)
 
-    monkeypatch.setattr(progress, "LINE_EVERY", 0.2)
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.1)
     monkeypatch.setattr(sc, "render", slow)
     out = str(tmp_path / "f.png")
     assert cli.main(["render", scene_path("fog.xml"), "-D", "res=8", "-o", out]) == 0

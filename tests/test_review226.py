@@ -81,9 +81,10 @@ OVERFLOW: dict = {}
 
 @pytest.fixture
 def figures(monkeypatch):
-    """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written."""
+    """Every figure plots writes, drawn and kept (its texts read as a person reads them), then written as an empty
+    file (session 35: the tests read the drawn figure's texts and boxes, never the PNG; its writing was about a
+    third of a chart's time)."""
     kept = []
-    save = plots._save
     overflow = OVERFLOW
     overflow.clear()
 
@@ -95,7 +96,8 @@ def figures(monkeypatch):
             lambda a: hasattr(a, "get_text") and a.get_visible())]))
         overflow[os.path.basename(path)] = plots.overflowing_text(fig)
         fig.rcq_fixed_layout = True
-        save(fig, path, dpi)
+        open(path, "wb").close()
+        plots._plt().close(fig)
 
     monkeypatch.setattr(plots, "_save", keep)
     return kept
@@ -244,6 +246,10 @@ def test_a_scene_studys_pictures_give_seconds_and_error(tmp_path, monkeypatch):
     from rcq.analysis import study as st
 
     scene = _write_ct(str(tmp_path))
+    # (session 35) two rates a order and one warm render each, as test_review180's ``small``: the titles are
+    # checked against results.json's numbers, whatever they are (the interpolation's four rows kept)
+    monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1, 4], "full": [1, 4]})
+    monkeypatch.setattr(sw, "WARM_MAX", 1)
     titled = {}
     monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: titled.setdefault(name, titles)
                         and name)

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import numpy as np
+import pytest
 
 from rcq import cli
 
@@ -37,6 +39,18 @@ SCATTERING_SLAB = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float n
 
 
 
+def _no_figures(monkeypatch):
+    """compare's figures laid out and written as empty files (session 35, as test_review144's: about 3 s of a
+    compare's 14 s, profiled; the tests below read its lines and tables, tests/test_figures.py its figures)."""
+    from rcq.analysis import plots
+
+    def save(fig, path, dpi=100):
+        open(path, "wb").close()
+        plots._plt().close(fig)
+
+    monkeypatch.setattr(plots, "_save", save)
+
+
 def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
     path = tmp_path / "slab.xml"
     path.write_text(SLAB.format(integrator=integrator, distance=distance, width=width, height=height),
@@ -44,7 +58,7 @@ def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
     return str(path)
 
 
-def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
+def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, monkeypatch):
     """A user's scene: an absorbing homogeneous cube (sigma_t 0.5, side 2) 12 units from the camera, a
     constant environment, ``<integrator type="volpath">``, no rcq defaults. ``rcq compare slab.xml
     --quick``. Before: volpath's RMSE at 64 spp was reported as 1.47e-2 and its time to RMSE 1e-3 as 1.2e3
@@ -52,13 +66,29 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
     the other 94 % are the background, exactly the same in both, error 0, which the report did not say.
     Now the report says the share (144 of 2304 pixels, 6.2 %) and gives RMSE(med), over the medium's pixels
     alone: 5.89e-2 at 64 spp (4x the frame's: 1/sqrt(0.062)), and the time to RMSE 1e-3 over them (ratio
-    1.9e4); compare.csv and compare.json carry the same numbers."""
+    1.9e4); compare.csv and compare.json carry the same numbers.
+
+    (session 35) And compare.json is strict JSON where raycast matches its reference exactly (the check of
+    test_compare_json_is_json_where_raycast_matches_its_reference_exactly below, on this run of the same scene:
+    its raycast rows' RMSE 0, PSNR null, not ``Infinity``); and (review68's check, on this run) the scene typed as
+    a path relative to the working folder ("slab.xml") is recorded in compare.json by its real, absolute path."""
     out = tmp_path / "out"
     # --res 64: the slab's own 64x48 film (--res keeps the film's aspect ratio since review27; at the default
     # 48, 48x36, the agreement fails at one pixel: see review27's report)
-    assert cli.main(["compare", _slab(tmp_path), "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
+    _slab(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    _no_figures(monkeypatch)
+    assert cli.main(["compare", "slab.xml", "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
-    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
+    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
+    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
+    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+    assert os.path.isabs(res["scene"]) and res["scene"] == os.path.realpath(tmp_path / "slab.xml"), res["scene"]
     cov = res["medium_pixels"]
     assert cov["of"] == 64 * 48 and 0.03 < cov["share"] < 0.12
     assert f"the medium covers {cov['pixels']} of its {cov['of']} pixels" in text
@@ -99,7 +129,7 @@ def test_time_to_rmse_extrapolates_from_the_highest_setting_and_raycast_by_its_f
     assert abs(s - 0.020 * 4) < 1e-12 and "1/sqrt" in how, (s, how)
 
 
-def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(tmp_path, capsys):
+def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(tmp_path, capsys, monkeypatch):
     """A user's scene: two homogeneous cubes in an ``envmap``, one absorbing (sigma_t 0.6), one scattering
     (albedo 0.5, sigma_t 1), ``<integrator type="path">``. ``rcq compare two.xml --quick --res 32``.
     raycast's rows (4 spp against raycast f = 64 at 4 spp) then hold the Monte Carlo noise of the
@@ -115,9 +145,12 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
     out = tmp_path / "out"
     import warnings
 
+    _no_figures(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
-        assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "16"]) == 0
+        # (session 35: --res 8, 16 before: raycast's rows then 1.7e-2 to 2.8e-2, the noise still 17 times the
+        # 1e-3 below; 7.4 -> 5.6 s warm at load 8)
+        assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "8"]) == 0
     text = capsys.readouterr().out
     res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
     assert res["raycast_monte_carlo"] and "raycast's rows hold the Monte Carlo noise" in text
@@ -152,6 +185,9 @@ def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys):
         assert abs(s["mean_lsb"] - s["mean_lsb_medium"] * share) <= 1e-9 + 1e-9 * s["mean_lsb"]
 
 
+# slow tier (session 35): the default run keeps compare.json strict JSON where raycast is exact (PSNR null) in
+# tests/test_review24.py::test_compare_says_how_much_of_the_frame_the_medium_covers (the same scene at --res 64)
+@pytest.mark.slow
 def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_path):
     """``rcq compare slab.xml --quick`` on the user's absorbing homogeneous cube: raycast is exact at every
     f, so its rows' PSNR is infinite. Before, compare.json held ``"psnr_db": Infinity`` (4 times), which is
