@@ -122,7 +122,13 @@ def test_every_gap_takes_about_what_the_per_sample_jump_takes(rng, monkeypatch, 
     assert n_longest - n_every > 10 * rays  # each gap is one block: 16 segments at f = 2, less the edges
 
 
-def test_many_gaps_per_ray_with_a_rotated_view(rng, monkeypatch):
+# slow tier (session 35): [options1] and [options2]; the default run keeps the rotated view's many gaps (every gap and
+# the k longest) in [options0], and back to front, jitter and fixed point under every gap and the two longest in
+# ::test_every_gap_changes_no_bit_and_takes_fewer_samples
+@pytest.mark.parametrize("options", [{}, pytest.param({"compositing": "back_to_front", "jitter": True},
+                                                      marks=pytest.mark.slow),
+                                     pytest.param({"accumulation_bits": 12}, marks=pytest.mark.slow)])
+def test_many_gaps_per_ray_with_a_rotated_view(rng, monkeypatch, options):
     # Five slabs seen obliquely: rays cross several gaps of various lengths, some shorter than a segment
     # (passed over) and block edges at every angle. Coarse f = 0.5 makes an off-by-one segment visible.
     data = np.zeros((96, 24, 24), np.float32)
@@ -133,22 +139,21 @@ def test_many_gaps_per_ray_with_a_rotated_view(rng, monkeypatch):
               "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
               "to_world": mi.ScalarTransform4f().look_at(origin=[1.2, 0.9, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
               "sampler": {"type": "independent", "sample_count": 1}}
-    for options in ({}, {"compositing": "back_to_front", "jitter": True}, {"accumulation_bits": 12}):
-        scene = mi.load_dict(grid_scene(data, sensor=sensor, env=[0.2, 0.2, 0.2], integrator={
-            "type": "raycast", "tf": "linear", "tf_points": TF, "samples_per_voxel": 0.5, "termination": 0.0}))
-        scene.integrator().set_options(**options)
-        off, n_off = _render(scene, False, monkeypatch)
-        longest, n_longest = _render(scene, True, monkeypatch)
-        every, n_every = _render(scene, True, monkeypatch, every_gap=True)
-        assert np.array_equal(off, longest) and np.array_equal(off, every), options
-        assert n_every < 0.9 * n_longest, options
-        counts = [n_longest]
-        for k in (2, 3, 4):  # the k longest: four gaps per ray, so k = 4 takes what the lazy walk takes
-            img, n_k = _render(scene, True, monkeypatch, gap_count=k)
-            assert np.array_equal(off, img), (options, k)
-            counts.append(n_k)
-        assert counts == sorted(counts, reverse=True) and counts[1] < counts[0], (options, counts)
-        assert counts[3] <= n_every, (options, counts, n_every)
+    scene = mi.load_dict(grid_scene(data, sensor=sensor, env=[0.2, 0.2, 0.2], integrator={
+        "type": "raycast", "tf": "linear", "tf_points": TF, "samples_per_voxel": 0.5, "termination": 0.0}))
+    scene.integrator().set_options(**options)
+    off, n_off = _render(scene, False, monkeypatch)
+    longest, n_longest = _render(scene, True, monkeypatch)
+    every, n_every = _render(scene, True, monkeypatch, every_gap=True)
+    assert np.array_equal(off, longest) and np.array_equal(off, every), options
+    assert n_every < 0.9 * n_longest, options
+    counts = [n_longest]
+    for k in (2, 3, 4):  # the k longest: four gaps per ray, so k = 4 takes what the lazy walk takes
+        img, n_k = _render(scene, True, monkeypatch, gap_count=k)
+        assert np.array_equal(off, img), (options, k)
+        counts.append(n_k)
+    assert counts == sorted(counts, reverse=True) and counts[1] < counts[0], (options, counts)
+    assert counts[3] <= n_every, (options, counts, n_every)
 
 
 def test_a_wrong_gap_changes_the_image(rng, monkeypatch):
@@ -224,9 +229,11 @@ def test_wrap_skipping_with_every_gap(rng, monkeypatch, wrap, case):
     test_wrap_skip.test_skipping_changes_no_bit_under_wrap(rng, wrap, case)
 
 
-# post and preintegrated (back to front, pre and fixed point: slow)
+# post (back to front, pre, preintegrated and fixed point: slow)
+# slow tier (session 35): [options3] (preintegrated, 1.4 s cold); the default run keeps two volumes with every gap
+# in [options0], and preintegrated with every gap in ::test_iso_skipping_with_every_gap
 @pytest.mark.parametrize("options", _slow_but([{}, {"compositing": "back_to_front"}, {"order": "pre"},
-                                               {"order": "preintegrated"}, {"accumulation_bits": 12}], {0, 3}))
+                                               {"order": "preintegrated"}, {"accumulation_bits": 12}], {0}))
 def test_two_volumes_with_every_gap(monkeypatch, options):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_volumes.test_skipping_changes_no_bit_with_two_volumes(options)
@@ -271,8 +278,14 @@ def test_error_target_with_every_gap(monkeypatch, options):
     test_adaptive.test_skipping_changes_no_bit_with_error_target(options)
 
 
-@pytest.mark.parametrize("wrap", ["repeat", "mirror"])
-@pytest.mark.parametrize("case", ["physical", "post", "post, back to front, jitter", "post, fixed point"])
+# slow tier (session 35): each case under the other wrap mode (4 of 8); the default run keeps every case once, the
+# two wrap modes in turn, in [physical-repeat], [post-mirror], [post, back to front, jitter-repeat] and
+# [post, fixed point-mirror]
+_WRAP3 = [(c, w) for c in ["physical", "post", "post, back to front, jitter", "post, fixed point"]
+          for w in ("repeat", "mirror")]
+
+
+@pytest.mark.parametrize("case, wrap", _slow_but(_WRAP3, {0, 3, 4, 7}, 2), ids=[f"{c}-{w}" for c, w in _WRAP3])
 def test_wrap_skipping_with_three_gaps_kept(rng, monkeypatch, wrap, case):
     monkeypatch.setitem(test_wrap_skip.CASES, case, {**test_wrap_skip.CASES[case], "skip_gaps": 3})
     test_wrap_skip.test_skipping_changes_no_bit_under_wrap(rng, wrap, case)
@@ -319,14 +332,20 @@ def test_tight_bounds_with_several_gaps_kept(rng, options):
     test_skip.test_walk_and_gap_bounds_are_tight_enough(rng, options)
 
 
-@pytest.mark.parametrize("options", [{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
-                                     {"skip_gaps": 2, "order": "pre"}])
+# slow tier (session 35): [options1] and [options2]; the default run keeps two volumes with gaps kept in [options0],
+# back to front and pre with several gaps kept in ::test_iso_skipping_with_several_gaps_kept
+@pytest.mark.parametrize("options", _slow_but([{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
+                                               {"skip_gaps": 2, "order": "pre"}], {0}))
 def test_two_volumes_with_several_gaps_kept(options):
     test_volumes.test_skipping_changes_no_bit_with_two_volumes(options)
 
 
-@pytest.mark.parametrize("case", ["sphere in a larger grid", "torus mesh"])
-@pytest.mark.parametrize("mode", ["lazy", "3 longest"])
+# slow tier (session 35): [lazy-sphere in a larger grid] and [3 longest-torus mesh]; the default run keeps each
+# case and each mode once, in [lazy-torus mesh] and [3 longest-sphere in a larger grid]
+_GENERAL = [(m, c) for m in ("lazy", "3 longest") for c in ("sphere in a larger grid", "torus mesh")]
+
+
+@pytest.mark.parametrize("mode, case", _slow_but(_GENERAL, {1, 2}, 2), ids=[f"{m}-{c}" for m, c in _GENERAL])
 def test_general_path_with_every_gap(tmp_path, monkeypatch, case, mode):
     # the medium in pieces along each ray (a torus: two), each piece marched with its own walk
     if mode == "lazy":

@@ -58,6 +58,10 @@ TWO = {"left": dict(centre=(-0.6, 0.0, 0.0), half=0.5, seed=1),
        "right": dict(centre=(0.6, 0.0, 0.0), half=0.5, shape="sphere", n=12, seed=2, scale=2.0)}
 
 
+# slow tier (session 35): the default run keeps two volumes' media against volpath, each variant of the scene told
+# apart, in ::test_nested_media_follow_volpaths_rule, and a camera inside one of two side by side volumes against
+# volpath in ::test_camera_inside_one_of_two_volumes_agrees_with_volpath
+@pytest.mark.slow
 def test_two_volumes_agree_with_volpath():
     volumes = {k: _volume(**v) for k, v in TWO.items()}
     vp_scene = _scene({"type": "volpath", "max_depth": 1}, volumes)
@@ -96,8 +100,11 @@ def _tf(color):
     return LinearTF(np.array([[0.0, *color, 0.0], [0.5, *color, 0.3], [1.0, *color, 0.8]]))
 
 
-@pytest.mark.parametrize("compositing, bits, atol", [("front_to_back", 0, 1e-4), ("back_to_front", 0, 1e-4),
-                                                     ("front_to_back", 16, 2e-3), ("back_to_front", 16, 2e-3)])
+# slow tier (session 35): [back_to_front-0-0.0001] and [front_to_back-16-0.002]; the default run keeps each
+# compositing order and each of float and fixed point once, in [front_to_back-0-0.0001] and [back_to_front-16-0.002]
+@pytest.mark.parametrize("compositing, bits, atol", [
+    ("front_to_back", 0, 1e-4), pytest.param("back_to_front", 0, 1e-4, marks=pytest.mark.slow),
+    pytest.param("front_to_back", 16, 2e-3, marks=pytest.mark.slow), ("back_to_front", 16, 2e-3)])
 def test_two_volumes_composite_as_their_twins(rng, compositing, bits, atol):
     # TF mode, each volume its own TF (volume_tf), two cubes on their grids' boxes. Rays from the -x side
     # through both meet 'left' first: the float64 reference is C = C_l + T_l C_r, T = T_l T_r from the two
@@ -228,8 +235,11 @@ def test_camera_inside_one_of_two_volumes_agrees_with_volpath():
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
 
 
-@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"order": "pre"},
-                                     {"order": "preintegrated"}, {"accumulation_bits": 12}])
+# slow tier (session 35): all but [options0]; the default run keeps two volumes' skipping in [options0] (and with
+# skip_gaps in tests/march/test_every_gap.py::test_two_volumes_with_several_gaps_kept), and each of back to front,
+# pre, preintegrated and fixed point's skipping on one volume in tests/march/test_skip.py::test_skipping_changes_no_bit
+@pytest.mark.parametrize("options", [{}] + [pytest.param(o, marks=pytest.mark.slow) for o in (
+    {"compositing": "back_to_front"}, {"order": "pre"}, {"order": "preintegrated"}, {"accumulation_bits": 12})])
 def test_skipping_changes_no_bit_with_two_volumes(options):
     # Each volume its own block flags (its own caches); zero slabs in both grids.
     import drjit as dr

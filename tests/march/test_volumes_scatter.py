@@ -104,6 +104,10 @@ def test_two_volumes_lit_by_a_directional_light_agree_with_volpath():
     _check(sun=True, env=None, raycast_opts={}, seed0=700)
 
 
+# slow tier (session 35): the default run keeps shadow rays through both volumes against volpath in
+# ::test_two_volumes_lit_by_a_directional_light_agree_with_volpath, and shadow rays through absorbing media (albedo 0)
+# against their chord twin in tests/test_review283.py::test_shadow_rays_through_two_media_and_into_a_concave_mesh_twice
+@pytest.mark.slow
 def test_an_absorbing_volume_shadows_a_scattering_one():
     # the left cube with albedo 0 has no source of its own (its plan marches absorption only) but still
     # attenuates the right sphere's shadow rays
