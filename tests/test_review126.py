@@ -109,7 +109,12 @@ def _central(scene, params, idx, h, key=KEY) -> float:
     return (out[0] - out[1]) / (2 * h)
 
 
-@pytest.mark.parametrize("emitter", ["directional", "point", "spot", "constant", "envmap"])
+# slow tier (session 35): [spot] and [envmap]; the default run keeps the albedo grid's gradient under delta lights in
+# [directional] and [point] (a spot light's colour gradient in
+# tests/test_review290.py::test_light_colour_gradient_is_the_linear_one), and under an environment (Mitsuba's
+# seed_grad image) in [constant]
+@pytest.mark.parametrize("emitter", ["directional", "point", pytest.param("spot", marks=pytest.mark.slow), "constant",
+                                     pytest.param("envmap", marks=pytest.mark.slow)])
 def test_albedo_grid_gradient_is_the_central_difference_of_the_render(emitter):
     """A user enables gradients on ``albedo.data`` (3^3, beside a 4^3 sigma_t; a voxel of 0 and one of 1),
     renders with ``mi.render(scene, params)`` and calls ``dr.backward`` of a weighted sum of the image, under
@@ -306,6 +311,10 @@ def _gradient_with(integrator, spp: int, seed: int) -> np.ndarray:
     return np.array(dr.grad(params[KEY])).ravel()
 
 
+# slow tier (session 35): the default run keeps the albedo grid's gradient against the render's central difference in
+# ::test_albedo_grid_gradient_is_the_central_difference_of_the_render, and a physical gradient against prbvolpath's
+# in expectation in tests/test_gradients_prb.py::test_physical_gradient_agrees_with_prbvolpath_in_expectation
+@pytest.mark.slow
 def test_the_albedo_gradient_is_prbvolpaths_in_expectation():
     """The same loss's albedo gradient from Mitsuba's prbvolpath with ``max_depth=2`` (one scattering event:
     single scattering, as raycast's; ``rr_depth=100``: no Russian roulette) at 4096 spp, against raycast's at

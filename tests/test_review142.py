@@ -200,6 +200,11 @@ def _orthographic(half, sampler, spp, res=32):
 
 # --- tests -------------------------------------------------------------------------------------------------------
 
+# slow tier (session 35): the default run keeps both twins pinned by raycast renders that agree with them to 0.05 %
+# (a twin off by more would fail there): the sun's in
+# ::test_review76s_constvolume_ball_under_a_sun_is_the_single_scattering_integral, the sky's in
+# ::test_single_scattering_of_a_constant_sky_in_a_ball_is_the_quadratures
+@pytest.mark.slow
 def test_the_twins_own_precision():
     """The integral's own error, so that the tolerances below are raycast's: the sun twin's film sampling moves
     its value by under 0.015 % between seeds (measured 0.0090443 to 0.0090444 on the ball at 512^2 rays; 1024^2
@@ -252,8 +257,15 @@ def _grid_medium():
             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 1), SIGMA, np.float32))}}
 
 
-@pytest.mark.parametrize("axis", ["z", "y", "horizontal"])
-@pytest.mark.parametrize("shape,medium", [("sphere", "const"), ("cube", "const"), ("cube", "grid")])
+# slow tier (session 35): 6 of the 9 cases; the default run keeps each shape and medium once and each view once, in
+# [sphere-const-z], [cube-const-horizontal] and [cube-grid-y]
+_AXIS_CASES = [(shape, medium, axis) for shape, medium in [("sphere", "const"), ("cube", "const"), ("cube", "grid")]
+               for axis in ["z", "y", "horizontal"]]
+_AXIS_KEPT = {("sphere", "const", "z"), ("cube", "const", "horizontal"), ("cube", "grid", "y")}
+
+
+@pytest.mark.parametrize("shape,medium,axis", [c if c in _AXIS_KEPT else pytest.param(*c, marks=pytest.mark.slow)
+                                               for c in _AXIS_CASES], ids=["-".join(c) for c in _AXIS_CASES])
 def test_a_view_parallel_to_an_axis_sees_the_medium_in_its_box_alone(shape, medium, axis):
     """A user renders, in an orthographic view along -z, along -y or horizontally (along (-0.8, 0, -0.6): every
     ray has d_y = 0, a camera level with its target), a unit ``sphere`` or the ``cube`` [-1, 1]^3 holding a
@@ -310,11 +322,12 @@ def test_single_scattering_of_a_constant_sky_in_a_ball_is_the_quadratures():
     0.7324983 +- 0.0000191 (-0.010 %); f = 16 -0.117 % (the step's quadrature loss); volpath (max_depth 2)
     16 x 1024 spp 0.73244 +- 0.00007 (-0.018 %). Here 4 x 128 spp (standard error about 0.005 %), tolerance
     0.05 %: the sky's scattered light is 0.146 of the mean, so a 0.35 % error in it (a phase function's
-    normalisation, the sky's sampling weight) would fail."""
+    normalisation, the sky's sampling weight) would fail. Since session 35, 2 x 128 spp (standard error about
+    0.007 %, sqrt(2) that of 4 x 128): the tolerance less the -0.010 % of f = 64 is still 5.7 standard errors."""
     want = _sky_mean(1.25)
     got = np.mean([_render({"type": "raycast", "samples_per_voxel": 64}, _orthographic(1.25, "independent", 128),
                             "sphere", _medium("homogeneous"), 128, seed=5 + 7919 * k, sun=False, sky=True)
-                   for k in range(4)])
+                   for k in range(2)])
     assert abs(got / want - 1.0) < 5e-4, (got, want)
 
 

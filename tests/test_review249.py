@@ -87,10 +87,13 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
         (first / "index.html").read_text(encoding="utf-8")
 
 
-def test_study_s_0_keeps_sections_of_a_study_without_s_and_s_1_redoes_them(tmp_path, capsys, small):
+def test_study_s_0_keeps_sections_of_a_study_without_s_and_s_1_redoes_them(tmp_path, capsys, small, monkeypatch):
     """Sections studied without -s, then ``-s 0`` into the same folder: every section "done before, kept" (sensor 0
     is the first, what no -s studies: review243's rule for a sweep's keys); then ``-s 1``: every section redone,
-    the line saying the sensor changed, no section kept."""
+    the line saying the sensor changed, no section kept. Since session 35 one rate and one bit count a section (what
+    is kept or redone is the section, whatever its settings)."""
+    monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1], "full": [1]})
+    monkeypatch.setattr(st, "SCENE_BITS", {"quick": [16], "full": [16]})
     xml = _two_cameras(tmp_path)
     out = tmp_path / "st"
     base = ["study", str(xml), "-o", str(out), "--quick", "--res", "8"]

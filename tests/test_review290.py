@@ -60,7 +60,10 @@ def _loss(img):
     return float(np.sum(np.array(img, dtype=np.float64) * W))
 
 
-@pytest.mark.parametrize("kind", ["directional", "point", "spot"])
+# slow tier (session 35): [point] (1.1 s cold); the default run keeps the colour gradient of delta lights in
+# [directional] and [spot], and a point light's single scattering gradient in
+# tests/test_review126.py::test_albedo_grid_gradient_is_the_central_difference_of_the_render
+@pytest.mark.parametrize("kind", ["directional", pytest.param("point", marks=pytest.mark.slow), "spot"])
 def test_light_colour_gradient_is_the_linear_one(kind):
     """Reverse and forward mode against sum W_ch I_ch / c_ch (the image is linear in the colour, channel by
     channel); the primal image with the gradient enabled is the one without, bit for bit."""

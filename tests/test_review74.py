@@ -297,6 +297,63 @@ def test_memory_estimates_match_a_256_cubed_grids_peak(tmp_path, order):
         assert abs(total / (peak - base) - 1) < 0.2, (total, peak - base)
 
 
+_SPECTRAL_CONSTANTS_CHILD = r"""
+import json
+import numpy as np
+import rcq
+rcq.set_variant("llvm_ad_spectral")
+import mitsuba as mi
+T = mi.ScalarTransform4f
+def scene(sigma_t, albedo, light):
+    return mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4.0}, "light": light,
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "homogeneous", "albedo": albedo, "sigma_t": sigma_t}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}})
+env = {"type": "constant", "radiance": 0.5}
+sun = {"type": "directional", "direction": [-0.3, -1.0, -0.2], "irradiance": 3.0}
+grey = lambda v: {"type": "rgb", "value": [v, v, v]}
+cases = {"float": (0.7, 0.0, env), "rgb": (grey(0.7), 0.0, env),
+         "coloured": ({"type": "rgb", "value": [0.9, 0.5, 0.2]}, 0.0, env),
+         "albedo_float": (0.7, 0.6, sun), "albedo_rgb": (0.7, grey(0.6), sun)}
+out = {}
+for name, (st, alb, light) in cases.items():
+    try:
+        out[name] = np.array(mi.render(scene(st, alb, light), spp=1)).tolist()
+    except Exception as e:
+        while e.__cause__ or e.__context__:
+            e = e.__cause__ or e.__context__
+        out[name] = type(e).__name__ + ": " + str(e)
+print(json.dumps(out))
+"""
+
+
+def test_rgb_constants_of_a_medium_in_a_spectral_variant(spectral_children):
+    """In ``llvm_ad_spectral`` a homogeneous medium's ``<rgb>`` is an SRGBReflectanceSpectrum holding the sRGB
+    model's coefficients, not the colour (src/spectra/srgb.cpp): grey 0.7 is (0, 0, 0.436), 0.6 is (0, 0,
+    0.204). Users render a cube of sigma_t <rgb value="0.7"/> in an environment, one of a colour (0.9, 0.5,
+    0.2), and one of albedo <rgb value="0.6"/> under a sun.
+
+    Before: the grey sigma_t was refused, "needs one finite 'sigma_t' value (got [0.0, 0.0, 0.436436]) ...
+    <float name="sigma_t" value="0.145479"/> (their mean ...), or an <rgb> of equal values", advising a wrong
+    extinction and what the user had written; the grey albedo was read as (0, 0, 0.204), its first channel 0:
+    no scattering, a black image (mean 0) without a word, where a <float> albedo is refused (single scattering
+    is RGB's). Now the grey sigma_t renders as <float value="0.7"/> does (the same image within 1e-6: srgb(c)
+    in float64 against Mitsuba's float32 0.7), the grey albedo is refused as the float one, and the colour is
+    refused naming the spectral variant and a <float>."""
+    assert spectral_children["returncode"] == 0, spectral_children["stderr"]
+    out = spectral_children["constants"]
+    assert isinstance(out["rgb"], list), out["rgb"]
+    np.testing.assert_allclose(np.array(out["rgb"]), np.array(out["float"]), rtol=0, atol=1e-6)
+    assert out["albedo_float"].startswith("OptionError") and "is spectral" in out["albedo_float"]
+    assert out["albedo_rgb"] == out["albedo_float"], out["albedo_rgb"]
+    # (the wording of review76's constant_values, merged with this review: the spectrum's range and mean)
+    assert out["coloured"].startswith("SceneError") and "spectral variant" in out["coloured"] \
+        and '<float name="sigma_t"' in out["coloured"], out["coloured"]
+    assert "'llvm_ad_spectral'" in out["coloured"] and '<float name="sigma_t"' in out["coloured"]
+
+
 _SPECTRAL_CHILD = r"""
 import json, sys
 import numpy as np
@@ -326,7 +383,39 @@ print(json.dumps(out))
 """
 
 
-def test_an_equal_channel_vol_in_a_spectral_variant(tmp_path):
+@pytest.fixture(scope="module")
+def spectral_children(tmp_path_factory):
+    """The two spectral checks' children (:data:`_SPECTRAL_CHILD`, :data:`_SPECTRAL_CONSTANTS_CHILD`) in one
+    interpreter of ``llvm_ad_spectral`` (session 35: one start of Python and Mitsuba for both tests, in place of
+    one each), in a folder that is not the checkout (the rcq under test is the installed one): their outputs."""
+    import json
+    import subprocess
+    import sys
+
+    import mitsuba as mi
+
+    from rcq.io.volfile import write_vol
+
+    if "llvm_ad_spectral" not in mi.variants():
+        pytest.skip("this Mitsuba build has no llvm_ad_spectral")
+    folder = tmp_path_factory.mktemp("spectral")
+    n = 8
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    zeros = np.where(blob < 0.3, np.float32(0), blob)
+    write_vol(str(folder / "one.vol"), blob)
+    write_vol(str(folder / "three.vol"), np.repeat(blob, 3, axis=-1))
+    write_vol(str(folder / "three_zeros.vol"), np.repeat(zeros, 3, axis=-1))
+    write_vol(str(folder / "coloured.vol"), np.repeat(blob, 3, axis=-1) * np.float32([1.0, 0.5, 0.2]))
+    run = subprocess.run([sys.executable, "-c", _SPECTRAL_CHILD + _SPECTRAL_CONSTANTS_CHILD, str(folder)],
+                         capture_output=True, text=True, timeout=600, cwd=str(folder))
+    lines = run.stdout.strip().splitlines()
+    return {"returncode": run.returncode, "stderr": run.stderr[-3000:],
+            "vol": json.loads(lines[-2]) if run.returncode == 0 else None,
+            "constants": json.loads(lines[-1]) if run.returncode == 0 else None}
+
+
+def test_an_equal_channel_vol_in_a_spectral_variant(spectral_children):
     """A user renders, in ``llvm_ad_spectral`` (mitsuba's wheel has it), an 8^3 blob (values 8.5e-5 to 0.83)
     written as a .vol of 3 equal channels, beside the same as one channel; and the blob with its voxels below
     0.3 set to 0, and a coloured one (channels x 1, 0.5, 0.2).
@@ -340,28 +429,8 @@ def test_an_equal_channel_vol_in_a_spectral_variant(tmp_path):
     its image equals the one-channel grid's (mean 0.396); the one with zeros (Mitsuba's own lookup there is
     the product of two interpolations, half the grey field halfway to a 0 voxel) and the coloured one are
     refused naming the spectral variant and to write one channel."""
-    import json
-    import subprocess
-    import sys
-
-    import mitsuba as mi
-
-    from rcq.io.volfile import write_vol
-
-    if "llvm_ad_spectral" not in mi.variants():
-        pytest.skip("this Mitsuba build has no llvm_ad_spectral")
-    n = 8
-    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
-    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
-    zeros = np.where(blob < 0.3, np.float32(0), blob)
-    write_vol(str(tmp_path / "one.vol"), blob)
-    write_vol(str(tmp_path / "three.vol"), np.repeat(blob, 3, axis=-1))
-    write_vol(str(tmp_path / "three_zeros.vol"), np.repeat(zeros, 3, axis=-1))
-    write_vol(str(tmp_path / "coloured.vol"), np.repeat(blob, 3, axis=-1) * np.float32([1.0, 0.5, 0.2]))
-    run = subprocess.run([sys.executable, "-c", _SPECTRAL_CHILD, str(tmp_path)], capture_output=True, text=True,
-                         timeout=600, cwd=str(tmp_path))  # not the checkout: the rcq under test is the installed one
-    assert run.returncode == 0, run.stderr[-3000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert spectral_children["returncode"] == 0, spectral_children["stderr"]
+    out = spectral_children["vol"]
     assert isinstance(out["one"], list) and isinstance(out["three"], list), out["three"]
     one, three = np.array(out["one"]), np.array(out["three"])
     assert 0.3 < one[..., :3].mean() < 0.45
@@ -493,71 +562,3 @@ def test_bits_says_an_infinite_rate_is_not_finite(capsys):
     inf)", of a value that is > 0. Now "must be a finite number > 0 (got inf)"."""
     rc, _, err = _sweep(["bits", "--epsilon", "0.01", "--samples-per-voxel", "inf"], capsys)
     assert rc == 2 and "'samples_per_voxel' must be a finite number > 0 (got inf)" in err, err
-
-
-_SPECTRAL_CONSTANTS_CHILD = r"""
-import json
-import numpy as np
-import rcq
-rcq.set_variant("llvm_ad_spectral")
-import mitsuba as mi
-T = mi.ScalarTransform4f
-def scene(sigma_t, albedo, light):
-    return mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4.0}, "light": light,
-        "cube": {"type": "cube", "bsdf": {"type": "null"},
-                 "interior": {"type": "homogeneous", "albedo": albedo, "sigma_t": sigma_t}},
-        "sensor": {"type": "perspective", "fov": 40,
-                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}})
-env = {"type": "constant", "radiance": 0.5}
-sun = {"type": "directional", "direction": [-0.3, -1.0, -0.2], "irradiance": 3.0}
-grey = lambda v: {"type": "rgb", "value": [v, v, v]}
-cases = {"float": (0.7, 0.0, env), "rgb": (grey(0.7), 0.0, env),
-         "coloured": ({"type": "rgb", "value": [0.9, 0.5, 0.2]}, 0.0, env),
-         "albedo_float": (0.7, 0.6, sun), "albedo_rgb": (0.7, grey(0.6), sun)}
-out = {}
-for name, (st, alb, light) in cases.items():
-    try:
-        out[name] = np.array(mi.render(scene(st, alb, light), spp=1)).tolist()
-    except Exception as e:
-        while e.__cause__ or e.__context__:
-            e = e.__cause__ or e.__context__
-        out[name] = type(e).__name__ + ": " + str(e)
-print(json.dumps(out))
-"""
-
-
-def test_rgb_constants_of_a_medium_in_a_spectral_variant():
-    """In ``llvm_ad_spectral`` a homogeneous medium's ``<rgb>`` is an SRGBReflectanceSpectrum holding the sRGB
-    model's coefficients, not the colour (src/spectra/srgb.cpp): grey 0.7 is (0, 0, 0.436), 0.6 is (0, 0,
-    0.204). Users render a cube of sigma_t <rgb value="0.7"/> in an environment, one of a colour (0.9, 0.5,
-    0.2), and one of albedo <rgb value="0.6"/> under a sun.
-
-    Before: the grey sigma_t was refused, "needs one finite 'sigma_t' value (got [0.0, 0.0, 0.436436]) ...
-    <float name="sigma_t" value="0.145479"/> (their mean ...), or an <rgb> of equal values", advising a wrong
-    extinction and what the user had written; the grey albedo was read as (0, 0, 0.204), its first channel 0:
-    no scattering, a black image (mean 0) without a word, where a <float> albedo is refused (single scattering
-    is RGB's). Now the grey sigma_t renders as <float value="0.7"/> does (the same image within 1e-6: srgb(c)
-    in float64 against Mitsuba's float32 0.7), the grey albedo is refused as the float one, and the colour is
-    refused naming the spectral variant and a <float>."""
-    import json
-    import subprocess
-    import sys
-    import tempfile
-
-    import mitsuba as mi
-
-    if "llvm_ad_spectral" not in mi.variants():
-        pytest.skip("this Mitsuba build has no llvm_ad_spectral")
-    run = subprocess.run([sys.executable, "-c", _SPECTRAL_CONSTANTS_CHILD], capture_output=True, text=True,
-                         timeout=600, cwd=tempfile.gettempdir())  # not the checkout (it would hide the installed rcq)
-    assert run.returncode == 0, run.stderr[-3000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
-    assert isinstance(out["rgb"], list), out["rgb"]
-    np.testing.assert_allclose(np.array(out["rgb"]), np.array(out["float"]), rtol=0, atol=1e-6)
-    assert out["albedo_float"].startswith("OptionError") and "is spectral" in out["albedo_float"]
-    assert out["albedo_rgb"] == out["albedo_float"], out["albedo_rgb"]
-    # (the wording of review76's constant_values, merged with this review: the spectrum's range and mean)
-    assert out["coloured"].startswith("SceneError") and "spectral variant" in out["coloured"] \
-        and '<float name="sigma_t"' in out["coloured"], out["coloured"]
-    assert "'llvm_ad_spectral'" in out["coloured"] and '<float name="sigma_t"' in out["coloured"]
