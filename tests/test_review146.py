@@ -138,8 +138,11 @@ def _against_twin(scene, s, shape, radius=RADIUS):
     return err, int(some.sum()), C_ref.max()
 
 
-@pytest.mark.parametrize("shape", ["sphere", "mesh"])
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 35): s = 0 and 1e3 (4 of 6 cases); the default run keeps the farthest, s = 1e4, in [10000.0-sphere]
+# and [10000.0-mesh] (each of the fault's sizes there over the bound: 0.30 and 0.46), 1e3 in
+# ::test_one_medium_in_two_spheres_far_from_the_origin
+@pytest.mark.parametrize("s, shape", [(s, shape) if s == 1e4 else pytest.param(s, shape, marks=pytest.mark.slow)
+                                      for s in (0.0, 1e3, 1e4) for shape in ("sphere", "mesh")])
 def test_a_shaped_medium_far_from_the_origin_marches_as_its_twin(shape, s):
     r"""A 24 x 20 x 28 grid of blobs on a floor of 0.5 (the demo's TF, f = 2) in [-1, 1]^3 translated by s (1, -0.7,
     0.4), the camera 4.4 from it moved with it; the medium in a sphere of radius 0.75 or in a cube mesh of
@@ -199,7 +202,10 @@ def test_which_shapes_are_taken_again_in_float64():
     np.testing.assert_array_equal(data["disk"][1], [0.0, 0.0, 4.0])  # (2, 0, 0) x (0, 2, 0)
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 35): [0.0] and [10000.0]; the default run keeps two spheres of one medium far from the origin in
+# [1000.0] (before: 0.24 there), s = 1e4 in ::test_a_shaped_medium_far_from_the_origin_marches_as_its_twin
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), 1e3,
+                               pytest.param(1e4, marks=pytest.mark.slow)])
 def test_one_medium_in_two_spheres_far_from_the_origin(s):
     r"""One medium held by two spheres of radius 0.35, their centres 0.4 either side of the grid's centre along x
     (the walk by volpath's rule over several shapes, :func:`rcq.march.extent.media_pieces`), the grid translated by

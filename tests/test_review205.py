@@ -257,8 +257,10 @@ def test_fused_walk_within_review185s_bound_of_the_walk_that_records(rng, monkey
     assert np.array_equal(old[0], before[0]) or np.abs(old[0] - before[0]).max() <= 1e-12 * np.abs(before[0]).max()
 
 
-@pytest.mark.parametrize("method", ["shared", "reverse"])
-@pytest.mark.parametrize("share", [0.3, 1.0])
+# slow tier (session 35): [0.3-shared] and [1.0-reverse]; the default run keeps each share and each method once, in
+# [0.3-reverse] and [1.0-shared]
+@pytest.mark.parametrize("share, method", [pytest.param(0.3, "shared", marks=pytest.mark.slow), (0.3, "reverse"),
+                                           (1.0, "shared"), pytest.param(1.0, "reverse", marks=pytest.mark.slow)])
 def test_fused_walk_leaves_pieces_to_the_forward_passes(rng, monkeypatch, method, share):
     """The fused walk leaves a piece whose reverse pass is not finite to review171's forward passes (its entry's
     pieces recorded again, _fused_fallback, then _carry_pieces' forward_only). No piece of these TFs is such (nor of

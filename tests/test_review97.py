@@ -109,7 +109,11 @@ CASES = [("sphere", None, 1, 1), ("cube", None, 1, 1), ("torus", None, 1, 2),
          ("torus flat", _move_camera, 1, 2), ("torus flat", "low", 3, 2)]
 
 
-@pytest.mark.parametrize("kind,change,walks,pieces", CASES,
+# slow tier (session 35): [cube mesh] and [torus mesh]; the default run keeps one piece guessed in [sphere], a mesh's
+# two pieces (the flat torus) in [camera moved to the torus's side] and [a guess below the count], and the cube
+# mesh's guess (convex: one piece) in ::test_the_exact_reference_walks_once_and_gives_the_counted_image
+@pytest.mark.parametrize("kind,change,walks,pieces", [
+    c if c[0] not in ("cube", "torus") else pytest.param(*c, marks=pytest.mark.slow) for c in CASES],
                          ids=["sphere", "cube mesh", "torus mesh", "camera moved to the torus's side",
                               "a guess below the count"])
 def test_a_backward_pass_that_marches_its_primal_again_guesses_its_pieces(one_thread, monkeypatch, tmp_path,
@@ -158,7 +162,8 @@ def test_a_low_guess_in_the_backward_pass_would_drop_a_piece(one_thread, monkeyp
     assert float(np.abs(grad_g - grad_c).max()) > 1e-3
 
 
-@pytest.mark.parametrize("kind", ["sphere", "cube", "torus"])
+# slow tier (session 35): [sphere]; the default run keeps a convex shape's one walk in [cube] and the torus's in [torus]
+@pytest.mark.parametrize("kind", [pytest.param("sphere", marks=pytest.mark.slow), "cube", "torus"])
 def test_the_exact_reference_walks_once_and_gives_the_counted_image(monkeypatch, tmp_path, kind):
     """``rcq_exact`` on the medium in a sphere, the cube mesh and the upright torus, two frames (seeds 1, 2),
     then the flat torus's camera moved to its side (1 piece remembered, 2 found: walked again, counted). Before,
