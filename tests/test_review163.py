@@ -189,9 +189,15 @@ def test_the_scene_is_exact_in_float32_where_the_bound_says():
     assert 1000.0 + ONE_ULP_AT_1000 == float(np.nextafter(np.float32(1000.0), np.float32(2000.0)))
 
 
-@pytest.mark.parametrize("shape", ["cube", "sphere"])
-@pytest.mark.parametrize("s1, s2", [(0.0, 1000.0), (1000.0, 1000.0 + ONE_ULP_AT_1000)],
-                         ids=["translated by 1000", "moved by one ulp at 1000"])
+# slow tier (session 35): [translated by 1000-sphere] and [moved by one ulp at 1000-cube]; the default run keeps each
+# shape and each move once, in [translated by 1000-cube] and [moved by one ulp at 1000-sphere]
+_MOVES = {"translated by 1000": (0.0, 1000.0), "moved by one ulp at 1000": (1000.0, 1000.0 + ONE_ULP_AT_1000)}
+_MOVES_KEPT = {("translated by 1000", "cube"), ("moved by one ulp at 1000", "sphere")}
+
+
+@pytest.mark.parametrize("s1, s2, shape", [
+    pytest.param(*_MOVES[m], shape, id=f"{m}-{shape}", marks=() if (m, shape) in _MOVES_KEPT else pytest.mark.slow)
+    for m in _MOVES for shape in ("cube", "sphere")])
 def test_a_translated_scene_renders_the_same_image_to_float32_rounding(shape, s1, s2):
     """A user renders the scene, then the same scene translated by 1000 (or moved by one float32 ulp there). Before,
     every march sample drew its environment directions from its world point's bits: the images were two noise

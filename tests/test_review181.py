@@ -328,7 +328,10 @@ def test_forward_mode_of_two_media_matches_the_twin_and_the_reverse_mode(integra
     assert abs(fwd - rev) <= 1e-5 * abs(fd)
 
 
-@pytest.mark.parametrize("call", ["forward_to", "forward_from"])
+# slow tier (session 35): [forward_from]; the default run keeps two media's forward mode through mi.render in
+# [forward_to], and dr.forward(params[key]) after mi.render (forward_from) in
+# tests/test_forward_mode.py::test_the_tangent_set_after_the_render_as_mitsubas_tutorial_does
+@pytest.mark.parametrize("call", ["forward_to", pytest.param("forward_from", marks=pytest.mark.slow)])
 def test_forward_mode_through_mi_render_equals_the_reverse_mode(call):
     """Through mi.render: ``dr.forward_to(img)`` with tangents set on medium B's data and the TF's opacities, or
     ``dr.forward(params[key])`` (Dr.Jit's forward_from) of medium A's data, equals the reverse gradient's dot

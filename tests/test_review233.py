@@ -90,7 +90,9 @@ def _highpass_rms(e):
     return float(np.sqrt(np.mean((e[2:-2, 2:-2] - box) ** 2)))
 
 
-@pytest.mark.parametrize("exact", [True, False], ids=["now", "one_minus_exp"])
+# slow tier (session 35): [one_minus_exp] (the code before failing both bounds); the default run keeps the table's
+# opacity within its bounds in [now]
+@pytest.mark.parametrize("exact", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["now", "one_minus_exp"])
 def test_the_tables_opacity_is_its_depths_to_an_ulp(exact, monkeypatch):
     """test_review117's table (its TF, data range and step; n = 256): each entry's alpha against ``-expm1(-tau)``
     in float64 of the entry's own float32 depth (max 1.33 ulp; before, one_minus_exp's, 14.3), and its rounding noise
@@ -114,7 +116,9 @@ def test_the_tables_opacity_is_its_depths_to_an_ulp(exact, monkeypatch):
         assert own > 8.0 and noise > 1.6
 
 
-@pytest.mark.parametrize("depth", [1.0, 0.5])
+# slow tier (session 35): [1.0]; the default run keeps the range share against the twin at the default PIECE_DEPTH in
+# [0.5] (where one_minus_exp's opacity failed; at 1 it passed before too)
+@pytest.mark.parametrize("depth", [pytest.param(1.0, marks=pytest.mark.slow), 0.5])
 def test_the_range_share_of_the_least_and_largest_voxel_holds_at_either_piece_depth(depth, monkeypatch):
     """test_review117's least and largest voxels (its scene, 48 rays and weights, a 256-entry table) against the
     float64 twin's central differences, within its TOL of the largest entry, at PIECE_DEPTH 1 and 1/2: their

@@ -171,7 +171,7 @@ def test_a_film_resized_between_mi_render_and_backward_says_render_again():
         scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones((3, 3, 3), np.float32)), seed=5)
 
 
-def test_a_string_for_a_boolean_option_is_refused_in_xml_as_mitsuba_does(tmp_path):
+def test_a_string_for_a_boolean_option_is_refused_in_xml_as_mitsuba_does(tmp_path, here):
     """``<string name="jitter" value="true"/>`` in a raycast integrator (and ``mi.load_dict({"type": "raycast",
     "jitter": "true"})``).
 
@@ -179,7 +179,7 @@ def test_a_string_for_a_boolean_option_is_refused_in_xml_as_mitsuba_does(tmp_pat
     "hide_emitters" has the wrong type (expected boolean, got string)", path's, checked here too). Now refused
     naming the option and the ``<boolean name="jitter" value="true"/>`` to write. The CLI's ``--raycast
     jitter=true`` (typed to True before it reaches raycast) and a sweep's ``--param jitter=true,false`` (strings,
-    through ``with_``, not the XML) still render."""
+    through ``with_``, not the XML) still render (since session 35 through :func:`here`, in this process)."""
     import pytest
 
     import rcq
@@ -199,7 +199,7 @@ def test_a_string_for_a_boolean_option_is_refused_in_xml_as_mitsuba_does(tmp_pat
         mi.load_dict({"type": "raycast", "opacity_aov": "true"})
     assert mi.load_string('<scene version="3.0.0"><integrator type="raycast"><boolean name="jitter" '
                           'value="true"/></integrator></scene>').integrator().renderer.options.jitter is True
-    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "x.png", "-q", "-D", "res=8", "--raycast", "jitter=true")
+    rc, _, err = here("render", "demo", "-o", tmp_path / "x.png", "-q", "-D", "res=8", "--raycast", "jitter=true")
     assert rc == 0, err
-    rc, _, err = _rcq("sweep", "demo", "--param", "jitter=true,false", "-D", "res=8", "-o", tmp_path / "sw", "-q")
+    rc, _, err = here("sweep", "demo", "--param", "jitter=true,false", "-D", "res=8", "-o", tmp_path / "sw", "-q")
     assert rc == 0, err

@@ -108,8 +108,11 @@ def _most_pieces(scene):
     return max(max(v) for v in R._piece_counts.values())
 
 
-@pytest.mark.parametrize("kind,pieces,walks", [("sphere", 1, [1, 1, 1]), ("cube", 1, [1, 1, 1]),
-                                               ("torus", 2, [2, 1, 1]), ("sphere inside", 1, [1, 1, 1])])
+# slow tier (session 35): [sphere-1-walks0]; the default run keeps the sphere's one walk a frame in
+# [sphere inside-1-walks3] (the same sphere, the camera in its medium)
+@pytest.mark.parametrize("kind,pieces,walks", [pytest.param("sphere", 1, [1, 1, 1], marks=pytest.mark.slow),
+                                               ("cube", 1, [1, 1, 1]), ("torus", 2, [2, 1, 1]),
+                                               ("sphere inside", 1, [1, 1, 1])])
 def test_a_still_camera_renders_its_frames_with_one_walk_and_the_same_bits(monkeypatch, tmp_path, kind, pieces,
                                                                            walks):
     """Three frames (seeds 1, 2, 3) of a still camera on the medium in a sphere, in the turned cube mesh, in the

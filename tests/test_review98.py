@@ -84,8 +84,11 @@ def _derivative(scene, kind, guess=True):
     return np.array(g), big
 
 
-@pytest.mark.parametrize("kind", ["forward", "backward"])
-@pytest.mark.parametrize("shape", ["cube", "torus"])
+# slow tier (session 35): [cube-forward] and [torus-backward]; the default run keeps each shape and each direction
+# once, in [cube-backward] and [torus-forward]
+@pytest.mark.parametrize("shape, kind", [pytest.param("cube", "forward", marks=pytest.mark.slow), ("cube", "backward"),
+                                         ("torus", "forward"),
+                                         pytest.param("torus", "backward", marks=pytest.mark.slow)])
 def test_walk_inside_the_march_kernel(shape, kind, tmp_path, one_thread):
     """A user differentiates the image of a medium in a cube mesh or a torus through ``mi.render``, forward
     (``dr.forward_to``) or backward with ``primal_rays = False``. Before: three ray-wide kernels of more than

@@ -182,7 +182,21 @@ def _pairwise(bits_list):
     return out
 
 
-@pytest.mark.parametrize("bits, rounding, compositing", _pairwise([8, 12, 16, 24]))
+def _one_each(bits_list):
+    """As :func:`_pairwise`, the default run keeping fewer rows (session 35): buffer size i with the i-th of the four
+    (rounding, compositing) pairs, so that each size and each pair is kept once."""
+    pairs = [("nearest", "front_to_back"), ("truncate", "back_to_front"), ("nearest", "back_to_front"),
+             ("truncate", "front_to_back")]
+    return [pytest.param(bits, rounding, compositing, id=f"{bits}-{rounding}-{compositing}",
+                         marks=() if (rounding, compositing) == pairs[i % 4] else pytest.mark.slow)
+            for i, bits in enumerate(bits_list) for rounding in ("nearest", "truncate")
+            for compositing in ("front_to_back", "back_to_front")]
+
+
+# slow tier (session 35): 4 of review317's 8 rows; the default run keeps the march against the integer twin with each
+# buffer size and each (rounding, compositing) pair once here (:func:`_one_each`), and each buffer size with both
+# roundings and both orders at f = 2 in ::test_march_fixed_point_at_f_2_codes_the_corrected_opacity
+@pytest.mark.parametrize("bits, rounding, compositing", _one_each([8, 12, 16, 24]))
 def test_march_fixed_point_equals_integer_twin_at_f_1(rng, bits, rounding, compositing):
     K = 64
     rgba = _hard_rgba(rng, bits, K)
@@ -250,12 +264,14 @@ def test_march_alpha_three_quarters_at_f_2_is_a_boundary_case():
     assert np.all(1.0 - T == 1 - 2.0**-16)
 
 
+# slow tier (session 35): [d2] (preintegrated with jitter, 0.9 s cold); the default run keeps the jittered first
+# segment in [d0] and preintegrated's partial last segment in [d3]
 @pytest.mark.parametrize("d", [
     {"order": "post", "f": 2, "jitter": True},
     {"order": "pre", "f": 0.5},
-    {"order": "preintegrated", "f": 2, "jitter": True},
+    pytest.param({"order": "preintegrated", "f": 2, "jitter": True}, marks=pytest.mark.slow),
     {"order": "preintegrated", "f": 1, "compositing": "back_to_front"},
-])
+], ids=[f"d{i}" for i in range(4)])
 def test_fixed_point_segments_converge_to_float(d):
     # Partial segments (the jittered first one, the last) carry r = length/h
     # (or length/dt pre-integrated): a wrong exponent there would leave an
