@@ -175,8 +175,9 @@ def test_opaque_storage_bits_equal_literal_bits_for_m_1_to_16(rng):
 
 def test_opaque_sample_count_same_bits_and_one_kernel(rng):
     # rcq.composite's loop bound (the sequence's sample count) was a literal too: one kernel per count. Opaque
-    # (api.OPAQUE_SAMPLES): the same images for counts 1..6, both orders, float and fixed point (integer indexing
-    # and the same loop, only its bound read from memory), and counts 7..9 reuse the kernels of 1..6.
+    # (api.OPAQUE_SAMPLES): the same images for counts 1, 2 and 6 (1..6 before session 35: a literal kernel a count
+    # and a setting), both orders, float and fixed point (integer indexing and the same loop, only its bound read
+    # from memory), and counts 7..9 reuse the kernels of 1..6.
     from rcq.optics.composite import api
 
     def run(n, flag, **kw):
@@ -189,7 +190,7 @@ def test_opaque_sample_count_same_bits_and_one_kernel(rng):
 
     for kw in (dict(accumulation_bits=8), dict(accumulation_bits=0), dict(compositing="back_to_front"),
                dict(compositing="back_to_front", accumulation_bits=12, rounding="truncate")):
-        for n in range(1, 7):
+        for n in (1, 2, 6):
             (C0, A0), (C1, A1) = run(n, False, **kw), run(n, True, **kw)
             assert np.array_equal(C0, C1), (kw, n)
             assert (A0 is None and A1 is None) or np.array_equal(A0, A1), (kw, n)

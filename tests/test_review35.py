@@ -155,33 +155,39 @@ def test_threads_and_workers_say_what_they_mean_on_cuda(monkeypatch, capsys):
             pass
 
 
-def test_packing_benchmark_takes_the_variant(tmp_path):
+def test_packing_benchmark_takes_the_variant(tmp_path, monkeypatch, capsys):
     """``python benchmarks/packing.py --variant cuda_ad_rgb`` (a GPU's layouts). Before: no ``--variant``
     (``unrecognized arguments``, exit 2); the script set ``llvm_ad_rgb`` itself and built its float16
     packets from ``dr.llvm.ad`` whatever the variant. Now: ``--variant`` as the other benchmarks take it
     (default llvm_ad_rgb), the packet types taken from the variant's own module, the variant in the JSON;
     here a tiny llvm_ad_rgb run (16^3, 8x8, 2.6 s) and, without a GPU, cuda_ad_rgb refused with rcq's
-    message that it needs an NVIDIA GPU."""
+    message that it needs an NVIDIA GPU. (Since session 35 the script's ``main`` in this process, whose variant
+    is llvm_ad_rgb already: its argument parsing and run are the same; the refusal comes before any variant
+    is set.)"""
     import json
     import os
-    import subprocess
-    import sys
 
-    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "packing.py")
-    base = [sys.executable, script, "--n", "16", "--res", "8", "--steps", "4", "--rounds", "1",
+    bench = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
+    monkeypatch.syspath_prepend(bench)
+    import packing
+
+    from rcq import backend
+    from rcq.errors import RcqError
+
+    base = ["--n", "16", "--res", "8", "--steps", "4", "--rounds", "1",
             "--march-res", "0", "--only", "f32 x8,f16 pair A2h,f16 quad A4h"]
     out = tmp_path / "p.json"
-    r = subprocess.run([*base, "--variant", "llvm_ad_rgb", "--json", str(out)], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "f16 quad A4h   equal to today's float16: True" in r.stdout, r.stdout
+    capsys.readouterr()
+    assert packing.main([*base, "--variant", "llvm_ad_rgb", "--json", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert "f16 quad A4h   equal to today's float16: True" in stdout, stdout
     assert json.loads(out.read_text())["variant"] == "llvm_ad_rgb"
-    from rcq import backend
-
     if not backend.cuda_available():
-        r = subprocess.run([*base, "--variant", "cuda_ad_rgb"], cwd=tmp_path, capture_output=True, text=True,
-                           timeout=300)
-        assert r.returncode != 0 and "NVIDIA GPU" in r.stderr, r.stderr[-2000:]
+        with pytest.raises(RcqError, match="NVIDIA GPU"):
+            packing.main([*base, "--variant", "cuda_ad_rgb"])
+        import mitsuba as mi
+
+        assert mi.variant() == "llvm_ad_rgb"
 
 
 def _ortho_scene(integrator, pixel_format="rgba", env=None, spp=64):

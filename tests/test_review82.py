@@ -46,8 +46,15 @@ def _off(scene):
     return scene
 
 
-@pytest.mark.parametrize("name,integrator,kw", CASES, ids=[c[0] for c in CASES])
-@pytest.mark.parametrize("kinds", [["color", "alpha"], ["alpha"]], ids=["colours+opacities", "opacities"])
+# slow tier (session 35): [opacities-Phong, jitter, a sun] and [colours+opacities-unshaded]; the default run keeps each
+# case and each set of keys once, in [colours+opacities-Phong, jitter, a sun] and [opacities-unshaded]
+_KINDS = {"colours+opacities": ["color", "alpha"], "opacities": ["alpha"]}
+
+
+@pytest.mark.parametrize("kinds,name,integrator,kw", [
+    pytest.param(_KINDS[k], *c, id=f"{k}-{c[0]}",
+                 marks=() if (k == "opacities") == (c[0] == "unshaded") else pytest.mark.slow)
+    for k in _KINDS for c in CASES])
 def test_a_tf_above_64_points_replays_from_the_kept_state(one_thread, name, integrator, kw, kinds):
     """``img = mi.render(scene, params, seed=5)``, ``dr.backward(sum(w * img))`` with gradients on the opacities
     of a 70-point TF: before, 3 marches (the render, the backward's primal, the replay; asserted with the

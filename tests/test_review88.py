@@ -49,7 +49,9 @@ def _far_clip_warnings(scene) -> list[str]:
     return img, [str(w.message) for w in caught if "_clip (" in str(w.message)]
 
 
-@pytest.mark.parametrize("kind", ["grid", "homogeneous"])
+# slow tier (session 35): [homogeneous]; the default run keeps the warning (rcq.march.extent.clip_in_medium: the
+# medium's shape and has_spectral_extinction, whatever the medium's kind), the image and volpath's in [grid]
+@pytest.mark.parametrize("kind", ["grid", pytest.param("homogeneous", marks=pytest.mark.slow)])
 def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
     """A user flies a camera through fog (its sensor names the medium) with a far_clip shorter than the fog's
     extent: far_clip 1.0 from z = 0.5 in a unit-extinction cube whose far face is 1.49 away. volpath 3.9.1

@@ -162,11 +162,11 @@ def test_codes_of_corrected_opacities_move_only_at_a_boundary(rng):
     moved = 0
     for r in (0.5, 0.25, 1 / 3):
         got_alpha = op.segment_opacity_f64(mi.Float(alphas), r)
+        exacts = [_segment_opacity_exact(a, r) for a in alphas.astype(np.float64)]  # (once an r: session 35)
         for bits in (8, 16, 24, 32):
             for rounding in ("nearest", "truncate"):
                 got = np.array(fx.quantize(got_alpha, bits, rounding), dtype=np.int64)
-                for g, a in zip(got, alphas.astype(np.float64), strict=True):
-                    exact = _segment_opacity_exact(a, r)
+                for g, a, exact in zip(got, alphas.astype(np.float64), exacts, strict=True):
                     y = exact * 2**bits + (Decimal("0.5") if rounding == "nearest" else 0)
                     want = int(y.to_integral_value(rounding="ROUND_FLOOR"))
                     if g != want:

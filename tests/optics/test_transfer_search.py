@@ -47,7 +47,9 @@ def test_the_count_is_numpys(K, rng):
     np.testing.assert_array_equal(got, want)
 
 
-@pytest.mark.parametrize("K", [2, 3, 7, 33, 64, 256])
+# slow tier (session 35): [256] (1.9 s cold: a chain of 256 points to build); the default run keeps the search
+# against the chain and the twin on a power of two of points in [64], one past it in [33]
+@pytest.mark.parametrize("K", [2, 3, 7, 33, 64, pytest.param(256, marks=pytest.mark.slow)])
 def test_search_and_chain_give_the_same_bits(K, rng, monkeypatch):
     pts = _points(K, rng)
     tf = LinearTF(pts)
