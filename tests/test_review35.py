@@ -178,7 +178,14 @@ def test_packing_benchmark_takes_the_variant(tmp_path, monkeypatch, capsys):
             "--march-res", "0", "--only", "f32 x8,f16 pair A2h,f16 quad A4h"]
     out = tmp_path / "p.json"
     capsys.readouterr()
-    assert packing.main([*base, "--variant", "llvm_ad_rgb", "--json", str(out)]) == 0
+    import drjit as dr
+
+    history = dr.flag(dr.JitFlag.KernelHistory)
+    try:
+        assert packing.main([*base, "--variant", "llvm_ad_rgb", "--json", str(out)]) == 0
+    finally:  # (the script turns Dr.Jit's kernel history on for its timings: off again for the tests after)
+        dr.set_flag(dr.JitFlag.KernelHistory, history)
+        dr.kernel_history()
     stdout = capsys.readouterr().out
     assert "f16 quad A4h   equal to today's float16: True" in stdout, stdout
     assert json.loads(out.read_text())["variant"] == "llvm_ad_rgb"
