@@ -124,7 +124,9 @@ def _tf_gradient(scene, monkeypatch, counter, primal_rays=True, before_backward=
 U = 2.0 ** -24  # float32's unit roundoff
 
 
-@pytest.mark.parametrize("kind", ["box", "sphere"])
+# slow tier (session 35): [sphere]; the default run keeps the pre-classified Goss Phong gradient's replay from the
+# render's state, bit for bit against the code before, in [box]
+@pytest.mark.parametrize("kind", ["box", pytest.param("sphere", marks=pytest.mark.slow)])
 def test_a_pre_classified_goss_phong_gradient_replays_from_the_renders_state(one_thread, monkeypatch, tmp_path,
                                                                                kind):
     """A user fits the TF of a pre-classified, Goss-interpolated, Phong-shaded volume: ``mi.render(scene, params)``

@@ -128,8 +128,11 @@ CASES = [("sparse", _sparse_scene, (24, 24, 3), 1, _sparse()),
          ("review289", r289._scene, (16, 16, 3), 4, r289._data())]
 
 
+# slow tier (session 35): [sparse]; the default run keeps the sparse grid's packet against the scalar flush, its rows
+# cut to odd ones in [sparse odd rows] (and its two switches in [odd rows, 8 floats a cell], [odd rows, not folded])
 @pytest.mark.parametrize("name, make, shape, spp, data, pairs, folded",
-                         [(*c, True, True) for c in CASES] + [(*CASES[1], False, True), (*CASES[1], True, False)],
+                         [pytest.param(*CASES[0], True, True, marks=pytest.mark.slow)]
+                         + [(*c, True, True) for c in CASES[1:]] + [(*CASES[1], False, True), (*CASES[1], True, False)],
                          ids=[c[0] for c in CASES] + ["odd rows, 8 floats a cell", "odd rows, not folded"])
 def test_the_packet_is_the_scalar_flush_within_its_rounding_bound(over_budget, monkeypatch, name, make, shape, spp,
                                                                    data, pairs, folded):

@@ -56,7 +56,11 @@ def _nifti(path, data, slope=None, inter=None, order="<"):
     return str(path)
 
 
-@pytest.mark.parametrize("name,scaled", [("ct.nii", False), ("ct.nii.gz", True)])
+# slow tier (session 35): [ct.nii-False]; the default run keeps the peak of a NIfTI read in [ct.nii.gz-True] (the
+# scaled file, 2.51 before), the voxels of every kind of file against ITK's in
+# ::test_nifti_voxels_read_as_itks_reader_gives_them
+@pytest.mark.parametrize("name,scaled", [pytest.param("ct.nii", False, marks=pytest.mark.slow),
+                                         ("ct.nii.gz", True)])
 def test_reading_a_nifti_holds_its_voxels_once(tmp_path, name, scaled):
     r"""A researcher reads a large NIfTI CT (here 384 x 384 x 40 int16, 11 MiB; theirs 512 x 512 x 1500),
     ``rcq render ct.nii.gz``, on a machine with little memory to spare; also one stored with scl_slope 2.5,

@@ -204,7 +204,9 @@ def _slow_but(params, keep, names=1):
 
 # pre-integrated keeps only leading and trailing space, as before
 # post, phong, pre with goss, fixed point, preintegrated with back to front and jitter (their siblings: slow)
-@pytest.mark.parametrize("d", _slow_but(test_skip.ISO_CASES, {0, 1, 3, 4, 7}))
+# slow tier (session 35): [d0] and [d4] (post; post, fixed point); the default run keeps every gap in post and in
+# fixed point in ::test_every_gap_changes_no_bit_and_takes_fewer_samples, the iso scene with every gap in [d1]
+@pytest.mark.parametrize("d", _slow_but(test_skip.ISO_CASES, {1, 3, 7}))
 def test_iso_skipping_with_every_gap(monkeypatch, d):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_skip.test_skipping_changes_no_bit(d)

@@ -276,6 +276,10 @@ def test_nested_scattering_media_follow_volpaths_rule(ext):
     assert not verdict.passed, f"shadow rays that see only their own medium passed too: {verdict}"
 
 
+# slow tier (session 35): the default run keeps one medium's shadow rays from one of its shapes into the other against
+# their float64 twin in tests/test_review152.py::test_shadow_rays_from_one_ball_into_the_other, and shadow rays
+# through two shapes against volpath in ::test_two_volumes_lit_by_a_directional_light_agree_with_volpath
+@pytest.mark.slow
 def test_one_medium_in_two_shapes_shadows_itself():
     # One scattering medium (one grid over [-1.1, 1.1] x [-0.5, 0.5]^2) held by a cube and a sphere with a
     # gap: a shadow ray from the sphere towards the light crosses the cube, in the same medium.
