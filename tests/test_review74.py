@@ -147,13 +147,14 @@ def test_results_json_names_the_integrator_that_rendered(tmp_path, capsys):
     Before: results.json had no "integrator" for absorb without the flag, and for scatter without it (volpath
     rendered); with the flag it said "raycast" both on absorb, whose raycast it replaced nothing of, and on
     scatter, whose volpath it replaced. Now "integrator" is what rendered, "integrator_overridden" whether
-    --integrator put it in the scene's integrator's place, and "scene_integrator" that one where it did."""
+    --integrator put it in the scene's integrator's place, and "scene_integrator" that one where it did. (One value
+    a sweep since session 35: what results.json says of the integrator is the sweep's, not a value's.)"""
     out = tmp_path / "sw"
     for scene, param, flag, want in [
-            ("absorb", "samples_per_voxel=1,2", [], ("raycast", False, None)),
-            ("absorb", "samples_per_voxel=1,2", ["--integrator", "raycast"], ("raycast", False, None)),
-            ("scatter", "g=0.1,0.5", [], ("volpath", False, None)),
-            ("scatter", "g=0.1,0.5", ["--integrator", "raycast"], ("raycast", True, "volpath"))]:
+            ("absorb", "samples_per_voxel=1", [], ("raycast", False, None)),
+            ("absorb", "samples_per_voxel=1", ["--integrator", "raycast"], ("raycast", False, None)),
+            ("scatter", "g=0.1", [], ("volpath", False, None)),
+            ("scatter", "g=0.1", ["--integrator", "raycast"], ("raycast", True, "volpath"))]:
         rc, _, err = _sweep(["sweep", scene, "--param", param, "-D", "res=8", "-D", "spp=1", "-o", str(out),
                              "--fresh", "-q", *flag], capsys)
         assert rc == 0, err
