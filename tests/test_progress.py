@@ -48,29 +48,44 @@ def test_no_bar_on_a_pipe_and_quiet_prints_only_the_summary(tmp_path, capsys):
         f"2 renders -> {tmp_path / 'sw'}/results.json, results.csv, contact_sheet.png"]
 
 
-def test_a_terminal_gets_a_bar(tmp_path):
-    """stderr on a pseudo-terminal (of no reported size, as in CI): the bar is drawn there."""
+def test_a_terminal_gets_a_bar(tmp_path, monkeypatch):
+    """stderr on a pseudo-terminal (of no reported size, as in CI): the bar is drawn there. (Since session 35 the
+    command in this process, its sys.stderr the terminal's file, read by a thread: the CLI asks sys.stderr.isatty()
+    and the bar writes to sys.stderr, the same calls as in a process of its own; one interpreter start fewer.)"""
+    import io
     import os
     import pty
-    import subprocess
     import sys
+    import threading
 
     master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", "sweep", scene_path("iso.xml"), "--param",
-                             "samples_per_voxel=1,2,4", "-D", "res=64", "-o", str(tmp_path / "sw")],
-                            stdout=subprocess.DEVNULL, stderr=slave, cwd=tmp_path)
-    os.close(slave)
-    seen = b""
-    while True:
+    term = io.TextIOWrapper(io.FileIO(slave, "w"), write_through=True)
+    chunks = []
+
+    def read():
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # the terminal's other end closed
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2,4", "-D", "res=64", "-o",
+            str(tmp_path / "sw")]
+    with monkeypatch.context() as m:
+        m.setattr(sys, "stderr", term)
         try:
-            chunk = os.read(master, 4096)
-        except OSError:  # the child closed the terminal
-            break
-        if not chunk:
-            break
-        seen += chunk
-    assert proc.wait(timeout=120) == 0
+            rc = cli.main(argv)
+        finally:
+            progress.configure(False)
+    term.close()
+    reader.join(timeout=30)
     os.close(master)
-    text = seen.decode(errors="replace")
+    assert rc == 0
+    text = b"".join(chunks).decode(errors="replace")
     # the bar carries the sweep's own time left (review174: by the renders' expected costs), not tqdm's rate
     assert "sweep:" in text and "/3 [" in text and "s left" in text, text

@@ -33,9 +33,9 @@ ISO_CASES = [
 ]
 
 
-# slow tier (session 35): [d6] (preintegrated, 0.7 s cold); the default run keeps preintegrated's skipping in [d7]
-# (with back to front and jitter)
-@pytest.mark.parametrize("d", [pytest.param(d, marks=pytest.mark.slow) if i == 6 else d
+# slow tier (session 35): [d2] (pre), [d5] (post, jitter), [d6] (preintegrated, 0.7 s cold); the default run keeps
+# pre's skipping in [d3] (with Goss and back to front), jitter's and preintegrated's in [d7] (with back to front)
+@pytest.mark.parametrize("d", [pytest.param(d, marks=pytest.mark.slow) if i in (2, 5, 6) else d
                                for i, d in enumerate(ISO_CASES)], ids=[f"d{i}" for i in range(len(ISO_CASES))])
 def test_skipping_changes_no_bit(d):
     scene = load_scene(scene_path("iso.xml"), res="48", **{k: v for k, v in d.items() if k != "options"})
