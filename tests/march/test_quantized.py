@@ -184,8 +184,8 @@ def _pairwise(bits_list):
 
 def _one_each(bits_list):
     """As :func:`_pairwise`, the default run keeping fewer rows (session 35): buffer size i with the i-th of the four
-    (rounding, compositing) pairs, so that each size and each pair is kept once."""
-    pairs = [("nearest", "front_to_back"), ("truncate", "back_to_front"), ("nearest", "back_to_front"),
+    (rounding, compositing) pairs, so that each size and each pair is kept once (rows :func:`_pairwise` kept)."""
+    pairs = [("nearest", "front_to_back"), ("nearest", "back_to_front"), ("truncate", "back_to_front"),
              ("truncate", "front_to_back")]
     return [pytest.param(bits, rounding, compositing, id=f"{bits}-{rounding}-{compositing}",
                          marks=() if (rounding, compositing) == pairs[i % 4] else pytest.mark.slow)
