@@ -30,7 +30,9 @@ def test_preintegrated_ignores_opacity_correction_and_says_so():
     assert np.array_equal(images[True], images[False])
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
+# slow tier (session 35): [pre]; the default run keeps the guard (the option changes the image where the rule says
+# None) in [post], and the rule's None for pre in ::test_preintegrated_ignores_opacity_correction_and_says_so
+@pytest.mark.parametrize("order", ["post", pytest.param("pre", marks=pytest.mark.slow)])
 def test_other_orders_do_use_opacity_correction(order):
     """The guard: where the rule says None, the option must change the image (at f = 4 every sample's opacity
     is the TF's alpha with the correction off, 1 - (1 - alpha)^(1/4) with it on: larger off)."""

@@ -147,6 +147,12 @@ def test_each_scattering_medium_has_its_data_gradient_through_every_shadow_ray(w
         assert abs(rev_own - fd) > 1e-2 * abs(fd)
 
 
+# slow tier (session 35): the default run keeps the two scattering media's gradient against the float64 twin's central
+# difference in ::test_each_scattering_medium_has_its_data_gradient_through_every_shadow_ray [A], mi.render's reverse
+# mode of two media against its central difference in
+# tests/test_review181.py::test_forward_mode_through_mi_render_equals_the_reverse_mode, and of a scattering medium in
+# tests/test_review126.py::test_albedo_grid_gradient_is_the_central_difference_of_the_render
+@pytest.mark.slow
 def test_mi_render_reverse_mode_of_two_scattering_media_matches_its_central_difference():
     """Through mi.render (8x8, 2 spp): dr.backward of sum w . image in both media's data along a random direction
     equals a central difference of two renders at x +- 1e-3 t (float32 images: within 2e-3 relative, review167's

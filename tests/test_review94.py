@@ -145,7 +145,10 @@ def test_near_a_threshold_or_on_a_small_film_every_ray_is_followed():
     assert whole["exact"] and whole["mean"] == float(expected_null_collisions(small, g)[m].mean())
 
 
-@pytest.mark.parametrize("scale, decision", [("6", "pass"), ("1000", "warn"), ("3e4", "refuse")])
+# slow tier (session 35): [6-pass]; the default run keeps compare's decision by every pixel's mean in [1000-warn] and
+# [3e4-refuse], and absorb.xml's mean (6.46: no refusal) in ::test_compare_follows_at_most_4096_rays_at_128_squared
+@pytest.mark.parametrize("scale, decision", [pytest.param("6", "pass", marks=pytest.mark.slow), ("1000", "warn"),
+                                             ("3e4", "refuse")])
 def test_compares_decisions_at_80_squared_are_every_pixels(scale, decision):
     """compare's refuse / warn / pass on absorb.xml at 80x80 (6400 pixels, 5210 meeting the box: sampled, 4096
     rays) as every pixel's mean decides it (6.44: pass; 258.6: a NOTE; 1606: refused, and with
