@@ -238,7 +238,11 @@ def test_a_resample_with_the_correction_off_warns_and_names_what_keeps_the_pictu
     assert np.abs(n3 - n0).max() <= 2.0, np.abs(n3 - n0).max()
 
 
-def test_the_unit_warning_is_said_where_the_change_is_material():
+# slow tier (session 35): [on]; the default run keeps the warning's threshold with the correction off in [off] (the
+# threshold is the change of 1 - T, the correction's either way), and with it on a material resample warned in
+# tests/test_review239.py::test_a_grid_resampled_mid_fit_warns_that_the_opacity_unit_moved
+@pytest.mark.parametrize("corrected", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["off", "on"])
+def test_the_unit_warning_is_said_where_the_change_is_material(corrected):
     """When a change of h is material: the same TF on data of voxel length h1 in place of h0 multiplies each ray's
     optical depth by k = h0 / h1 (either way: the correction off, f / h samples a unit; on, a unit of h), so a ray's
     opacity 1 - T becomes 1 - T^k. Its largest change over T in [0, 1] is at T* = k^(1/(1-k)): T*(1/k - 1) (from
@@ -246,18 +250,17 @@ def test_the_unit_warning_is_said_where_the_change_is_material():
     The twin: the largest |T^k - T| over 200001 values of T. Hard inputs: 100^3 -> 101^3 (k = 1.01, 0.00368 < 1/255:
     not said; review239's warning said every change of h over 1e-6 relative) and 100^3 -> 102^3 (k = 1.02, 0.00728:
     said), with the correction off and on; and back 102^3 -> 100^3 (k = 0.98, said)."""
-    for corrected in (False, True):
-        for n, warned in ((101, False), (102, True)):
-            scene, params, key = _constant_demo(1, n=100, opacity_correction=corrected)
-            _opacity(scene, params)
-            said: list[str] = []
-            _resampled(params, key, n)
+    for n, warned in ((101, False), (102, True)):
+        scene, params, key = _constant_demo(1, n=100, opacity_correction=corrected)
+        _opacity(scene, params)
+        said: list[str] = []
+        _resampled(params, key, n)
+        _opacity(scene, params, said)
+        assert len(said) == int(warned), (corrected, n, said)
+        if warned:
+            _resampled(params, key, 100)
             _opacity(scene, params, said)
-            assert len(said) == int(warned), (corrected, n, said)
-            if warned:
-                _resampled(params, key, 100)
-                _opacity(scene, params, said)
-                assert len(said) == 2 and "from 0.0196078 to 0.02" in said[1], said
+            assert len(said) == 2 and "from 0.0196078 to 0.02" in said[1], said
 
     from rcq.renderer import UNIT_MOVED_CHANGE, unit_moved_change
 
