@@ -169,7 +169,7 @@ def _pairwise(bits_list):
     cover every pair of two factors' values (each buffer size with both roundings and both orders, each
     rounding with both orders; review317), the others marked slow (``-m slow``). Each row builds kernels of its
     own (the three are branches taken at trace time): 16 + 12 rows took 120 s of a 2-core machine at a load
-    of 25; 8 + 6 of them are in the default run."""
+    of 25; 8 + 6 of them are in the default run (since session 35 4 + 6: the f = 1 test takes :func:`_one_each`)."""
     kept = {("nearest", "front_to_back"), ("truncate", "back_to_front")}
     out = []
     for i, bits in enumerate(bits_list):
