@@ -108,11 +108,13 @@ def _most_pieces(scene):
     return max(max(v) for v in R._piece_counts.values())
 
 
-# slow tier (session 35): [sphere-1-walks0]; the default run keeps the sphere's one walk a frame in
-# [sphere inside-1-walks3] (the same sphere, the camera in its medium)
+# slow tier (session 35): [sphere-1-walks0] and [cube-1-walks1]; the default run keeps a convex shape's one walk a
+# frame in [sphere inside-1-walks3] (the sphere, the camera in its medium), a mesh found convex in
+# ::test_convex_shape_by_the_vertices, and the turned cube mesh's one walk (rcq_exact's guess, the same
+# convex_shape) in tests/test_review97.py::test_the_exact_reference_walks_once_and_gives_the_counted_image [cube]
 @pytest.mark.parametrize("kind,pieces,walks", [pytest.param("sphere", 1, [1, 1, 1], marks=pytest.mark.slow),
-                                               ("cube", 1, [1, 1, 1]), ("torus", 2, [2, 1, 1]),
-                                               ("sphere inside", 1, [1, 1, 1])])
+                                               pytest.param("cube", 1, [1, 1, 1], marks=pytest.mark.slow),
+                                               ("torus", 2, [2, 1, 1]), ("sphere inside", 1, [1, 1, 1])])
 def test_a_still_camera_renders_its_frames_with_one_walk_and_the_same_bits(monkeypatch, tmp_path, kind, pieces,
                                                                            walks):
     """Three frames (seeds 1, 2, 3) of a still camera on the medium in a sphere, in the turned cube mesh, in the
