@@ -71,21 +71,26 @@ def test_a_libllvm_path_that_is_no_library_is_named(tmp_path):
 
 
 @pytest.mark.parametrize("where", ["HOME", "XDG_CACHE_HOME", "RCQ_SCENES"])
-def test_an_unwritable_scene_folder_says_which_variable_to_change(tmp_path, where):
+def test_an_unwritable_scene_folder_says_which_variable_to_change(tmp_path, monkeypatch, capsys, where):
     r"""A user whose home is not a writable folder (a service account's HOME, a container's, here a
     file) renders a bundled scene, ``rcq render demo -o out/x.exr``; or points ``XDG_CACHE_HOME`` or
     ``RCQ_SCENES`` at a file. Before: ``rcq: error: cannot make the output folder '.../.cache': a file of
     that name ... is in the way; give -o another path``: -o was fine, and changing it changed nothing.
     Now: the scenes' folder is named with the variable it came from and what to do (set RCQ_SCENES to a
-    writable folder, or ``rcq scenes -o DIR``); exit 2, nothing written."""
+    writable folder, or ``rcq scenes -o DIR``); exit 2, nothing written. (In this process since session 35:
+    the three variables are read at the call, in rcq.scenes.default_dir and _default_unwritable, not at the
+    interpreter's start; an interpreter start fewer, about 1 s a case.)"""
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder\n")
     env = {"HOME": str(tmp_path), "XDG_CACHE_HOME": None, "RCQ_SCENES": None}
     env[where] = str(blocker)
-    proc = _rcq(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "out" / "x.exr")],
-                tmp_path, **env)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    line = _last_line(proc)
+    for k, v in env.items():
+        monkeypatch.delenv(k, raising=False) if v is None else monkeypatch.setenv(k, v)
+    from rcq import cli
+
+    code = cli.main(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "out" / "x.exr")])
+    assert code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith("rcq: error: cannot write the bundled scenes' folder"), line
     assert f"(from ${where})" in line and "set RCQ_SCENES to a writable folder" in line and "-o another" not in line
     assert not (tmp_path / "out").exists()
@@ -94,12 +99,16 @@ def test_an_unwritable_scene_folder_says_which_variable_to_change(tmp_path, wher
 def test_python_dash_m_rcq_runs_the_command(tmp_path):
     r"""A user whose venv's ``bin/`` is not on PATH (or who wants the interpreter explicit) runs ``python -m
     rcq render demo -o x.png``, as for ``python -m pip``. Before: ``No module named rcq.__main__; 'rcq' is a
-    package and cannot be directly executed``, exit 1. Now it is the ``rcq`` command: the image is written."""
-    proc = subprocess.run([sys.executable, "-m", "rcq", "render", "demo", "-D", "res=8", "-D", "spp=1", "-o",
-                           str(tmp_path / "x.png")], capture_output=True, text=True, cwd=tmp_path, timeout=120,
-                          env=dict(os.environ, RCQ_SCENES=str(tmp_path / "scenes")))
+    package and cannot be directly executed``, exit 1. Now it is the ``rcq`` command: here ``python -m rcq
+    --version`` prints rcq's version line, exit 0 (session 35: the command that needs no render, about 2 s of
+    CPU fewer; rcq/__main__.py calls rcq.cli.main whatever the command, and the renders themselves are checked
+    in this process by the tests above and below)."""
+    from rcq import cli
+
+    proc = subprocess.run([sys.executable, "-m", "rcq", "--version"], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=120, env=dict(os.environ, RCQ_SCENES=str(tmp_path / "scenes")))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert (tmp_path / "x.png").is_file()
+    assert proc.stdout.strip() == cli._versions() and proc.stderr == "", (proc.stdout, proc.stderr)
 
 
 def test_rcq_version_names_rcq_mitsuba_and_drjit(tmp_path):
@@ -114,23 +123,27 @@ def test_rcq_version_names_rcq_mitsuba_and_drjit(tmp_path):
                                             f"drjit {metadata.version('drjit')})")
 
 
-def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path):
+def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path, capsys):
     r"""A user renders a scene from a folder named in Latin-1 (``caf\xe9/``, copied from an old machine),
     writes into one, and, under ``LC_ALL=C`` with Python's UTF-8 mode off (``PYTHONUTF8=0``, as some
     job schedulers run), renders a scene in a UTF-8 folder ``\u00fcn\u00ef/``. Before: ``rcq: error:
     load_file(): incompatible function arguments ...`` (Mitsuba's binding refuses a string that is not
     UTF-8) and ``rcq: error: use write(path: str) for filesystem output; pass e.g. io.BytesIO ...``
     (OpenEXR's). Now, before anything is loaded: the name's bytes and what to do (rename it; or a UTF-8
-    locale, PYTHONUTF8=1), exit 2."""
+    locale, PYTHONUTF8=1), exit 2. (The Latin-1 names through rcq.cli.main in this process since session 35:
+    the arguments are the same surrogate-escaped strings Python's start makes of them, and checked in
+    rcq.cli._main; the locale's case keeps its interpreter, started under LC_ALL=C.)"""
+    from rcq import cli
+
     assert _scenes_here(tmp_path / "cafe") == 0
     src = os.path.join(os.fsencode(tmp_path), b"caf\xe9")
     os.rename(os.fsencode(tmp_path / "cafe"), src)
     latin = os.fsdecode(src)
+    capsys.readouterr()
     for args in ([os.path.join(latin, "demo.xml"), "-o", str(tmp_path / "x.exr")],
                  ["demo", "-o", os.path.join(latin, "x.exr")]):
-        proc = _rcq(["render", *args, "-D", "res=8", "-D", "spp=1"], tmp_path, RCQ_SCENES=str(tmp_path / "s"))
-        assert proc.returncode == 2, proc.stderr[-2000:]
-        line = _last_line(proc)
+        assert cli.main(["render", *args, "-D", "res=8", "-D", "spp=1"]) == 2
+        line = capsys.readouterr().err.strip().splitlines()[-1]
         assert line.startswith("rcq: error: argument b'") and "is not valid UTF-8" in line and "rename" in line, line
     utf = tmp_path / "\u00fcn\u00ef"
     shutil.copytree(latin, utf)
@@ -142,7 +155,7 @@ def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path):
 
 
 @pytest.mark.parametrize("value", ["nonsense", "scalar_rgb", "cuda_ad_rgb"])
-def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
+def test_a_variant_from_the_environment_is_named_as_such(tmp_path, monkeypatch, value):
     r"""A user who once put ``export RCQ_VARIANT=...`` in a profile (a typo, ``scalar_rgb``, or
     ``cuda_ad_rgb`` from a GPU machine) runs ``rcq render demo -o x.exr`` without ``--variant`` on a CPU
     machine. Before: ``rcq: error: variant 'nonsense' is not in this Mitsuba build ...`` with nothing
@@ -151,7 +164,9 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
     CUDA backend ...``. Now each says ``(from $RCQ_VARIANT: unset it or give --variant)``, one line, exit
     2; and ``--variant llvm_ad_rgb`` renders (checked with ``nonsense`` alone, review318: the flag is taken
     before $RCQ_VARIANT is read, ``variant or os.environ.get("RCQ_VARIANT")`` in backend.set_variant, the same
-    line for every value; a render's subprocess fewer for the two others, 2 s of CPU each)."""
+    line for every value; a render's subprocess fewer for the two others, 2 s of CPU each; and since session
+    35 that render runs in this process, under the same $RCQ_VARIANT: the flag is read at the call, as is the
+    variable)."""
     args = ["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
     proc = _rcq(args, tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
     if value.startswith("cuda") and proc.returncode == 0:
@@ -164,9 +179,11 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
         assert "needs an NVIDIA GPU" in line and "--variant llvm_ad_rgb" in line, line
     assert ".." not in line and len(proc.stderr.decode().strip().splitlines()) == 1, proc.stderr
     if value == "nonsense":
-        proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value,
-                    RCQ_SCENES=str(tmp_path / "scenes"))
-        assert proc.returncode == 0, proc.stderr[-2000:]
+        from rcq import cli
+
+        monkeypatch.setenv("RCQ_VARIANT", value)
+        monkeypatch.setenv("RCQ_SCENES", str(tmp_path / "scenes"))
+        assert cli.main([*args, "--variant", "llvm_ad_rgb"]) == 0
 
 
 def test_a_libllvm_path_at_another_library_is_named(tmp_path):
@@ -239,27 +256,33 @@ def test_a_sweep_piped_into_head_stops_quietly(tmp_path):
     assert first.startswith(b"[1/24] f-1: ") and err.strip() == "", err
 
 
-def test_a_bundled_name_whose_copy_differs_says_so(tmp_path):
+def test_a_bundled_name_whose_copy_differs_says_so(tmp_path, monkeypatch, capsys):
     r"""A user points ``RCQ_SCENES`` at a folder written by an older rcq (its demo.xml another version's:
     here its film 16 pixels wide instead of 512) and runs ``rcq render demo -o x.exr``. Before: the old copy
     was rendered without a word (rcq.scenes keeps a copy that differs, as it keeps a user's edit, and says
     so only in ``rcq scenes``): a 16x16 image the user took for the bundled scene. Now the same render
     comes with one warning naming the copy and what to do (delete it for the bundled one); a copy equal
-    to the bundled file renders without one."""
+    to the bundled file renders without one. (In this process since session 35: $RCQ_SCENES is read at the
+    call, in rcq.scenes.default_dir; two interpreter starts fewer, about 4 s of CPU.)"""
+    from rcq import cli
+
     folder = tmp_path / "old"
     assert _scenes_here(folder) == 0
     xml = folder / "demo.xml"
     xml.write_text(xml.read_text(encoding="utf-8").replace('name="res" value="512"', 'name="res" value="16"'),
                    encoding="utf-8")
+    monkeypatch.setenv("RCQ_SCENES", str(folder))
     args = ["render", "demo", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
-    proc = _rcq(args, tmp_path, RCQ_SCENES=str(folder))
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert b"at 16x16" in proc.stdout
-    assert _last_line(proc) == (f"rcq: warning: {xml} differs from the bundled demo.xml (edited, or written by another "
-                                "version of rcq into $RCQ_SCENES): rendering that copy; delete it for the bundled one")
+    capsys.readouterr()
+    assert cli.main(args) == 0
+    out, err = capsys.readouterr()
+    assert "at 16x16" in out
+    assert err.strip().splitlines()[-1] == (
+        f"rcq: warning: {xml} differs from the bundled demo.xml (edited, or written by another "
+        "version of rcq into $RCQ_SCENES): rendering that copy; delete it for the bundled one")
     xml.unlink()
-    proc = _rcq([*args, "-D", "res=8"], tmp_path, RCQ_SCENES=str(folder))
-    assert proc.returncode == 0 and proc.stderr.strip() == b"", proc.stderr
+    assert cli.main([*args, "-D", "res=8"]) == 0
+    assert capsys.readouterr().err.strip() == ""
 
 
 def test_the_rcq_script_with_a_checkout_on_pythonpath_says_so_in_one_line(tmp_path):
@@ -280,17 +303,23 @@ def test_the_rcq_script_with_a_checkout_on_pythonpath_says_so_in_one_line(tmp_pa
     assert proc.stderr.startswith("rcq: error: rcq is not installed") and "off PYTHONPATH" in proc.stderr
 
 
-def test_a_relative_xdg_cache_home_is_ignored(tmp_path):
+def test_a_relative_xdg_cache_home_is_ignored(tmp_path, monkeypatch):
     r"""A user's profile sets ``XDG_CACHE_HOME=.cache`` (relative) and they render a bundled scene from two
     project folders. Before: the scenes' data went to ``./.cache/rcq/...`` of each working folder (8 MB of
     grids generated again in every one). The XDG spec calls a relative path invalid, to be ignored: now
-    ``~/.cache`` is used, as when it is unset."""
+    ``~/.cache`` is used, as when it is unset. (In this process since session 35: HOME, XDG_CACHE_HOME and
+    the working folder are read at the call, in rcq.scenes.default_dir; two interpreter starts fewer.)"""
+    from rcq import cli
+
     home = tmp_path / "home"
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.setenv("XDG_CACHE_HOME", ".cache")
+    monkeypatch.delenv("RCQ_SCENES", raising=False)
     for project in ("a", "b"):
         (tmp_path / project).mkdir()
-        proc = _rcq(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", "x.exr"], tmp_path,
-                    cwd=tmp_path / project, HOME=str(home), XDG_CACHE_HOME=".cache", RCQ_SCENES=None)
-        assert proc.returncode == 0, proc.stderr[-2000:]
+        monkeypatch.chdir(tmp_path / project)
+        assert cli.main(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", "x.exr"]) == 0
+        assert (tmp_path / project / "x.exr").is_file()
         assert not (tmp_path / project / ".cache" / "rcq").exists()  # (matplotlib puts its own cache there)
     assert len(list((home / ".cache" / "rcq").glob("scenes-*/data/demo.vol"))) == 1
 
