@@ -67,6 +67,9 @@ def small(monkeypatch):
     monkeypatch.setattr(st, "SCENE_INTERPOLATION_RATES", {"quick": [2], "full": [2]})
     monkeypatch.setattr(st, "SCENE_BITS", {"quick": [6, 16], "full": [6, 16]})
     monkeypatch.setattr(sweep, "WARM_MAX", 1)
+    # (session 35: no re-timing of the passing settings in turn, rcq.analysis.study.RETIME's five rounds of
+    # each; no test here reads its figures, which tests/test_review265.py and test_review292.py check)
+    monkeypatch.setattr(st, "RETIME", False)
 
 
 def test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_notes(tmp_path, monkeypatch,
@@ -185,10 +188,13 @@ def test_scenes_it_cannot_study_are_refused_before_the_folder_is_made(tmp_path, 
     assert not (tmp_path / "x").exists()
 
 
-def test_a_physical_scene_is_studied_as_post_only_and_says_why(tmp_path, capsys, small):
+def test_a_physical_scene_is_studied_as_post_only_and_says_why(tmp_path, capsys, monkeypatch, small):
     """A physical-mode scene (tf='none') with a constant emitter: the samples section has post alone (order='pre'
     and 'preintegrated' classify with a TF: raycast refuses them in physical mode), the interpolation section
-    says it does not apply, bits runs. Before: no scene study."""
+    says it does not apply. Before: no scene study. (Session 35: the two sections alone, the bits section's
+    renders left out: a physical scene's bits section runs in tests/test_review226.py::
+    test_a_study_of_another_scene_leaves_no_figure_of_the_first, which also checks "not applicable".)"""
+    monkeypatch.setattr(st, "SCENE_SECTIONS", ("samples", "interpolation"))
     path = _user_scene(str(tmp_path), "phys.xml", integrator='<string name="tf" value="none"/>',
                        emitter='<emitter type="constant"><rgb name="radiance" value="1, 0.9, 0.8"/></emitter>')
     assert cli.main(["study", path, "-o", str(tmp_path / "out"), "--quick", "--res", "12"]) == 0
@@ -317,7 +323,8 @@ def test_compares_bar_ends_at_its_end(monkeypatch, tmp_path):
     assert all(n >= 0 for n in steps)
 
 
-def test_a_shaded_scene_with_quantized_storage_is_studied_in_the_orders_it_takes(tmp_path, capsys, small):
+def test_a_shaded_scene_with_quantized_storage_is_studied_in_the_orders_it_takes(tmp_path, capsys, monkeypatch,
+                                                                                 small):
     """The user's scene shades (shading='phong', a directional light) and stores its classified grid in 8 bits
     (order='pre', storage_bits=8): ``rcq study shaded.xml -o out --quick --res 16``.
 
@@ -326,7 +333,11 @@ def test_a_shaded_scene_with_quantized_storage_is_studied_in_the_orders_it_takes
     f = 64, took the scene's storage_bits); with those left out, "order='preintegrated' tabulates a 1D TF of the
     value only: it takes neither a 2D TF (levoy) nor shading" in the samples section. Now exit 0: a line says
     storage_bits=8 is studied as 0 (each setting against the float image), the samples section has post and pre
-    and says why not preintegrated, the interpolation section runs (pre is taken)."""
+    and says why not preintegrated, the interpolation section runs (pre is taken). (Session 35: these two
+    sections alone, the bits section's renders left out: the storage_bits line is said as the scene is loaded,
+    and the bits section of a user's scene runs in
+    test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_notes.)"""
+    monkeypatch.setattr(st, "SCENE_SECTIONS", ("samples", "interpolation"))
     path = _user_scene(str(tmp_path), "shaded.xml",
                        integrator=f'<string name="tf" value="linear"/><string name="tf_points" value="{TF}"/>'
                                   '<string name="shading" value="phong"/><string name="order" value="pre"/>'
@@ -349,8 +360,11 @@ def test_a_scan_is_studied_through_the_scene_rcq_scene_writes(tmp_path, capsys, 
     scan, not an XML scene: write its scene first (rcq scene ball.npy -o DIR/scan.xml) and give that"; with that
     scene written and given, exit 2 in the bits section: "opacity_aov needs compositing='front_to_back'" (rcq
     scene's scenes have the opacity AOV). Now exit 0: a line says the scene was written to out/scene/scan.xml
-    (its preset), the three sections run, and the second run keeps all three (the scene is written again the
-    same, byte for byte: its key is the same)."""
+    (its preset), the bits section runs, and the second run keeps it (the scene is written again the same, byte
+    for byte: its key is the same). (Session 35: the bits section alone, the one that failed; the samples and
+    interpolation sections of a user's scene run in
+    test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_notes.)"""
+    monkeypatch.setattr(st, "SCENE_SECTIONS", ("bits",))
     x = np.linspace(-1, 1, 16)
     X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
     np.save(tmp_path / "ball.npy", (1000 * np.exp(-4 * (X**2 + Y**2 + Z**2))).astype(np.int16))
@@ -363,7 +377,7 @@ def test_a_scan_is_studied_through_the_scene_rcq_scene_writes(tmp_path, capsys, 
     assert res["scene"] == os.path.realpath(tmp_path / "out" / "scene" / "scan.xml")
     assert set(res["sections"]["bits"]["numbers"]["bits"]) == {"front_to_back", "back_to_front"}
     assert cli.main(argv) == 0
-    assert capsys.readouterr().out.count("done before, kept") == 3
+    assert capsys.readouterr().out.count("done before, kept") == 1
 
 
 # slow tier (session 34): the default run keeps a moved project folder's sections kept in
