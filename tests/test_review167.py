@@ -253,7 +253,11 @@ def _mi_render_derivatives(make, key, seed=3):
 
 
 @pytest.mark.filterwarnings("ignore:the medium's scale")
-@pytest.mark.parametrize("key", [DATA, "integrator.tf_points_color", "integrator.tf_points_alpha"])
+# slow tier (session 35): [integrator.tf_points_color] (1.6 s cold); the default run keeps the TF's points through
+# mi.render in [integrator.tf_points_alpha], the colours' gradient against the twin in
+# ::test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin
+@pytest.mark.parametrize("key", [DATA, pytest.param("integrator.tf_points_color", marks=pytest.mark.slow),
+                                 "integrator.tf_points_alpha"])
 def test_mi_render_reverse_and_forward_agree_in_tf_mode(key):
     """Through mi.render (its kept final state, the one-pass TF adjoint): dr.backward's gradient along a random
     direction equals dr.forward_to's derivative (measured 2e-8 to 5e-7 apart, relative) and a central difference of
@@ -267,7 +271,9 @@ def test_mi_render_reverse_and_forward_agree_in_tf_mode(key):
     assert abs(rev - fd) <= 2e-3 * abs(fd)
 
 
-@pytest.mark.parametrize("key", [DATA, "med.albedo.value.value"])
+# slow tier (session 35): [med.albedo.value.value] (1.9 s cold); the default run keeps the shadow rays' walk through
+# both spheres carrying the derivative in [med.sigma_t.data] (with its planted fault, the walk's adjoint left out)
+@pytest.mark.parametrize("key", [DATA, pytest.param("med.albedo.value.value", marks=pytest.mark.slow)])
 def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypatch):
     """Physical mode with a sun: each sample's shadow ray is walked through the scene's shapes (it leaves one
     sphere and may enter the other, ``media_shadow_transmittance``). Before: refused (and that walk had no
@@ -390,7 +396,10 @@ def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
 
 
 @pytest.mark.filterwarnings("ignore:the medium's scale")
-@pytest.mark.parametrize("integrator", [{}, TF])
+# slow tier (session 35): [integrator0] (physical, 1.3 s cold); the default run keeps one of two media through
+# mi.render in [integrator1], and each of two media's physical gradient against the twin in
+# ::test_each_of_two_media_has_its_data_gradient_matching_the_twin
+@pytest.mark.parametrize("integrator", [pytest.param({}, marks=pytest.mark.slow), TF])
 def test_one_of_two_media_through_mi_render_matches_the_kernel(integrator):
     """dr.backward through mi.render (its render_backward) with the second medium's data alone asked: its
     gradient along a random direction within 2e-3 of a central difference of the kernel's images (1e-3 steps;
