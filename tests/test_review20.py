@@ -90,7 +90,9 @@ def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp
     many values by many grew the same way in both directions. Now at most 16 columns and 8 rows of images,
     evenly spaced, the first and last among them, the sheet saying which are shown: 3744 x 468 px, 1.5 s,
     24 MB more (peak RSS 221 MB). Each difference panel is against the previous value swept (the record's),
-    not the previous column shown."""
+    not the previous column shown. (Session 35: the sheet drawn with at most 4 columns and 2 rows, the caps
+    patched, 8 cells of the 40 x 10 instead of 128: drawing them was this test's time; the caps themselves, 16
+    and 8, checked through plots.sheet_cells, which draws nothing.)"""
     from rcq.analysis import plots
     from rcq.analysis.sweep import SweepResult
 
@@ -113,18 +115,20 @@ def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp
         for o in orders:
             result.records.append({"config": {"f": f, "order": o}, "seconds": 0.01})
             images[(f, o)] = rng.uniform(0, 1, (6, 6, 3)).astype(np.float32)
-    plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
-    # the cells drawn, by their titles (one picture of the sheet since session 13, not an axes per cell):
-    # 16 x 8 images and their differences to the value before, none for the first value (before: 40 x 10)
-    assert sum(t.startswith("f=") for t in drawn["texts"]) == 16 * 8
-    assert sum(t.startswith("vs ") for t in drawn["texts"]) == 15 * 8
-    assert drawn["overflow"] == []
-    text = " ".join(drawn["texts"]).replace("\n", " ")
-    assert "16 of the 40 values of f" in text and "8 of the 10 combinations of order" in text
-    assert "f=0.5" in text and "f=20.0" in text  # the first and last values are among those shown
-    assert "vs 19.5:" in text  # the last value's difference: to the value swept before it
     shown, rows = plots.sheet_cells(result.params)
     assert len(shown) == 16 and len(rows) == 8 and shown[0] == "0.5" and shown[-1] == "20.0"
+    monkeypatch.setattr(plots, "SHEET_COLUMNS", 4)
+    monkeypatch.setattr(plots, "SHEET_ROWS", 2)
+    plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
+    # the cells drawn, by their titles (one picture of the sheet since session 13, not an axes per cell):
+    # 4 x 2 images and their differences to the value before, none for the first value (before: 40 x 10)
+    assert sum(t.startswith("f=") for t in drawn["texts"]) == 4 * 2
+    assert sum(t.startswith("vs ") for t in drawn["texts"]) == 3 * 2
+    assert drawn["overflow"] == []
+    text = " ".join(drawn["texts"]).replace("\n", " ")
+    assert "4 of the 40 values of f" in text and "2 of the 10 combinations of order" in text
+    assert "f=0.5" in text and "f=20.0" in text  # the first and last values are among those shown
+    assert "vs 19.5:" in text  # the last value's difference: to the value swept before it
 
 
 def test_an_orbit_encodes_each_frame_as_it_comes(tmp_path, monkeypatch):
@@ -235,16 +239,17 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     a terminal alone, so a log (nohup, a pipe, a batch job) had nothing until the summary at the end (before:
     0 lines for 20 iterations). Now a line each tenth of the iterations (and at least every 30 s): 10 lines
     `[k/20] loss L; S s elapsed`, none with -q (review318: the -q run 2 iterations into its own folder, not
-    20: without -q 2 iterations print [1/2] and [2/2])."""
+    20: without -q 2 iterations print [1/2] and [2/2]; session 35: 8 x 8 pixels, not 12 x 12, the same lines).
+    """
     tgt = tmp_path / "target.exr"
-    assert cli.main(["render", "demo", "-D", "res=12", "--spp", "2", "-q", "-o", str(tgt)]) == 0
+    assert cli.main(["render", "demo", "-D", "res=8", "--spp", "2", "-q", "-o", str(tgt)]) == 0
     capsys.readouterr()
-    argv = ["fit", "demo", str(tgt), "-D", "res=12", "--iterations", "20", "-o", str(tmp_path / "fit")]
+    argv = ["fit", "demo", str(tgt), "-D", "res=8", "--iterations", "20", "-o", str(tmp_path / "fit")]
     assert cli.main(argv) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
     assert [ln.split("]")[0] + "]" for ln in lines] == [f"[{k}/20]" for k in range(2, 21, 2)], lines
     assert all(" loss " in ln and ln.endswith("s left") for ln in lines[:-1]) and lines[-1].endswith("s elapsed")
-    quiet = ["fit", "demo", str(tgt), "-D", "res=12", "--iterations", "2", "-o", str(tmp_path / "quiet")]
+    quiet = ["fit", "demo", str(tgt), "-D", "res=8", "--iterations", "2", "-o", str(tmp_path / "quiet")]
     assert cli.main(quiet + ["-q"]) == 0
     assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
 
@@ -345,27 +350,29 @@ def test_a_sweep_whose_check_takes_long_says_so(tmp_path, capsys, monkeypatch):
     scan minutes), and nothing was said meanwhile. Now, once the check has taken 5 s, a line:
     `checking the N combinations before writing anything: the scene loaded k of M times in S s ...`
     (here the 5 s made 0: the line comes at the first combination; a quick check says nothing). (review318: 4
-    values, not 10: two sweeps and their contact sheets, 27.7 s at load ~18.)"""
+    values, not 10: two sweeps and their contact sheets, 27.7 s at load ~18; session 35: 2 values, the line
+    the same at the first combination.)"""
     import rcq.analysis.sweep as sweep
 
-    vals = ",".join(str(0.5 + 0.25 * i) for i in range(4))
+    vals = ",".join(str(0.5 + 0.25 * i) for i in range(2))
     argv = ["sweep", "iso", "--param", f"f={vals}", "-D", "res=4", "-o", str(tmp_path / "a")]
     monkeypatch.setattr(sweep, "CHECK_SAID_S", 0.0)
     assert cli.main(argv) == 0
     first = capsys.readouterr().out.splitlines()[0]
-    assert first.startswith("checking the 4 combinations before writing anything: the scene loaded 0 of 4 "
+    assert first.startswith("checking the 2 combinations before writing anything: the scene loaded 0 of 2 "
                             "times in "), first
     monkeypatch.undo()
     assert cli.main(argv + ["--fresh"]) == 0
-    assert capsys.readouterr().out.splitlines()[0].startswith("[1/4]")
+    assert capsys.readouterr().out.splitlines()[0].startswith("[1/2]")
 
 
 def test_a_resumed_sweep_renders_again_a_stored_reference_it_cannot_read(tmp_path, capsys):
     """`rcq sweep iso --param f=1,2 --reference f=8 -o DIR` with `reference.exr` cut to 100 bytes: the rerun
     failed at once with OpenEXR's `Unable to open '.../reference.exr' for read` (exit 2), every rerun alike.
-    Now the reference is rendered again, the line says why, and the sweep finishes with its errors."""
+    Now the reference is rendered again, the line says why, and the sweep finishes with its errors. (Session 35:
+    4 x 4 pixels, not 8 x 8.)"""
     out = tmp_path / "sw"
-    argv = ["sweep", "iso", "--param", "f=1,2", "--reference", "f=8", "-D", "res=8", "-o", str(out)]
+    argv = ["sweep", "iso", "--param", "f=1,2", "--reference", "f=8", "-D", "res=4", "-o", str(out)]
     assert cli.main(argv + ["-q"]) == 0
     (out / "reference.exr").write_bytes((out / "reference.exr").read_bytes()[:100])
     capsys.readouterr()
