@@ -96,8 +96,9 @@ def test_the_studys_sampling_section_says_its_seconds(tmp_path, monkeypatch):
     figure's titles ("pre, f = 4") nor in its numbers (rates and f_max alone). Now each title ends in the frame's
     seconds, as a sweep times it (the median warm render: "pre, f = 4: 0.028 s" at 48²), and the numbers on the
     page hold ``seconds`` and ``first_s`` per order and rate: at quick size, 2 cores under load, 0.024 to
-    0.052 s a warm frame, 0.08 to 0.23 s the first (tracing and compiling)."""
-    from rcq.analysis import plots
+    0.052 s a warm frame, 0.08 to 0.23 s the first (tracing and compiling). (Session 35: at 16 pixels, not the
+    quick study's 48, and one warm render a frame, sweep.WARM_MAX 1: the titles and numbers are the same.)"""
+    from rcq.analysis import plots, sweep
     from rcq.analysis.study import Study, render_html
 
     drawn = {}
@@ -108,7 +109,8 @@ def test_the_studys_sampling_section_says_its_seconds(tmp_path, monkeypatch):
         return strip(images, titles, path, **kw)
 
     monkeypatch.setattr(plots, "image_strip", keep)
-    study = Study(str(tmp_path), quick=True, progress=lambda line: None)
+    monkeypatch.setattr(sweep, "WARM_MAX", 1)
+    study = Study(str(tmp_path), quick=True, progress=lambda line: None, res=16)
     study.sampling()
     titles = drawn["sampling.png"]
     assert len(titles) == 10 and all(t.endswith(" s") and ": " in t for t in titles), titles
