@@ -416,7 +416,9 @@ def _chord_estimate(scene, grids):
     return n
 
 
-@pytest.mark.parametrize("shape,before", [("sphere", 0.11), ("cube", -0.185)])
+# slow tier (session 35): [sphere-0.11] (2.0 s cold); the default run keeps the estimate following the rays' pieces in
+# the shape, clipped to the medium's box, against volpath's count in [cube--0.185] (the rotated grid's cube)
+@pytest.mark.parametrize("shape,before", [pytest.param("sphere", 0.11, marks=pytest.mark.slow), ("cube", -0.185)])
 def test_the_null_collision_estimate_follows_the_mediums_shape_as_volpath_does(shape, before):
     """``rcq compare`` / ``rcq render`` estimate volpath's null collisions along the camera rays before it runs
     (:func:`rcq.analysis.collisions.expected_null_collisions`, the mean over a 16x16 film's pixels here). Before,

@@ -242,7 +242,10 @@ def _unpermuted_replay(tiles, plan, ray, active, bg, jitter, outside, count=True
 _TILED = R.VolumeRenderer._march_tiled
 
 
-@pytest.mark.parametrize("broken", [False, True])
+# slow tier (session 35): [True] (the permutation broken on purpose, 2.0 s cold); the default run keeps the tiled
+# gradient against central differences in [False], and the tiled gradient against the rows' voxel by voxel (which an
+# unpermuted replay fails) in ::test_data_gradient_tiled_is_rows_within_the_sums_rounding
+@pytest.mark.parametrize("broken", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_tiled_gradient_against_central_differences(monkeypatch, broken):
     """The tiled data gradient (TF mode: a grid's first through AD, its second by the compact flush; 16 x 12, a
     7 x 8 x 6 grid) against central differences of the loss sum(w * image), w uniform in [-1, 1] per pixel and
@@ -329,7 +332,10 @@ def test_switch_turned_off_between_render_and_backward(monkeypatch, one_thread):
     assert np.all(np.abs(g_t - g_r) <= 2.0 * _gamma(n + 2.0) * A * (1.0 + 1e-6))
 
 
-@pytest.mark.parametrize("spp, tiled", [(1, True), (2, True), (3, False), (4, False)])
+# slow tier (session 35): 4 spp (the heaviest, 0.5 to 0.7 s cold each); the default run keeps rows above the bound
+# in [options0-3-False] and [options1-3-False] (3 spp, the first count over 2)
+@pytest.mark.parametrize("spp, tiled", [(1, True), (2, True), (3, False),
+                                        pytest.param(4, False, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("options", [{}, {"tf": "none"}])
 def test_gradient_tiles_up_to_two_samples_a_pixel(monkeypatch, spp, tiled, options):
     """At the default ``TILE_GRADIENT_SPP`` (2: at 4 samples a pixel the tiled gradients measured 1.03 to 1.04 of the
