@@ -180,8 +180,12 @@ def test_opacity_correction_under_sub_and_supersampling_matches_the_twin(mode, f
 
 
 @pytest.mark.parametrize("alpha", [1e-7, 1 - 1e-7])
+# slow tier (session 35): [samples_per_voxel=64.0-*] (plain post at f = 64, 0.4 s cold each); the default run keeps
+# fog's 512 samples and the near-opaque slab at f = 64 in [samples_per_voxel=64.0-compositing=back_to_front-1e-07]
+# and [samples_per_voxel=64.0-error_target=1e-06-1e-07] (and their 0.9999999 twins)
 @pytest.mark.parametrize("extra", [
-    {"samples_per_voxel": 0.5}, {"samples_per_voxel": 64.0}, {"samples_per_voxel": 0.5, "jitter": True},
+    {"samples_per_voxel": 0.5}, pytest.param({"samples_per_voxel": 64.0}, marks=pytest.mark.slow),
+    {"samples_per_voxel": 0.5, "jitter": True},
     {"samples_per_voxel": 64.0, "compositing": "back_to_front"}, {"samples_per_voxel": 0.7, "order": "pre"},
     {"samples_per_voxel": 0.7, "order": "preintegrated"}, {"samples_per_voxel": 64.0, "error_target": 1e-6},
 ], ids=lambda e: "-".join(f"{k}={v}" for k, v in e.items()))
@@ -287,7 +291,10 @@ NODES = "0 1 0 0 0.7; 0.2 1 0.5 0 0.4; 0.8 0 1 0.5 0.05; 1 0 0 1 0.2"
 @pytest.mark.parametrize("case", ["step between neighbours", "data at the TF's nodes, 0 and 1",
                                   "1x1xN at nodes", "2x2x2 step", "2x2x2 physical"])
 @pytest.mark.parametrize("order", ["post", "pre"])
-@pytest.mark.parametrize("f", [0.5, 2.0, 64.0])
+# slow tier (session 35): [64.0-*] (the heaviest, 0.4 to 0.5 s cold each); the default run keeps the hard TFs and tiny
+# grids against the twin at f = 0.5 and 2 in [0.5-post-step between neighbours] and the others of f 0.5 and 2, and
+# the rate's end f = 64 against the twin in ::test_extreme_rates_and_termination_match_the_twin
+@pytest.mark.parametrize("f", [0.5, 2.0, pytest.param(64.0, marks=pytest.mark.slow)])
 def test_steep_tf_and_tiny_grids_match_the_twin(case, order, f):
     """Hard TFs and grids against :func:`march_ref` on the camera's ray.
 
