@@ -556,8 +556,12 @@ def test_two_views_in_one_loss_sum_their_gradients():
     assert np.abs(both - (g0 + g6)).max() <= 1e-6 * np.abs(g0 + g6).max()
 
 
+# slow tier (session 35): [*-phong-pre-data] (0.9 s cold, the heaviest); the default run keeps two views in one forward
+# pass for the grid's data in [param-physical-data] and [exp-of-variable-physical-data], and the shaded pre-classified
+# scene in [param-phong-pre-diffuse] and [exp-of-variable-phong-pre-diffuse]
 @pytest.mark.parametrize("integ,suffix,light", [({}, DATA, False), (TFP, "tf_points_alpha", False),
-                                                ({**TFP, "order": "pre", "shading": "phong"}, DATA, True),
+                                                pytest.param({**TFP, "order": "pre", "shading": "phong"}, DATA, True,
+                                                             id="phong-pre-data", marks=pytest.mark.slow),
                                                 ({**TFP, "order": "pre", "shading": "phong"}, "diffuse", True)],
                          ids=["physical-data", "post-alpha", "phong-pre-data", "phong-pre-diffuse"])
 @pytest.mark.parametrize("upstream", [False, True], ids=["param", "exp-of-variable"])
@@ -735,8 +739,13 @@ REFUSED = [
 ]
 
 
-@pytest.mark.parametrize("mode", ["backward", "forward", "forward_to"])
-@pytest.mark.parametrize("change,integ,suffix", REFUSED, ids=[f"{i:02d}-{c[2]}-{c[0]}" for i, c in enumerate(REFUSED)])
+# slow tier (session 35): [13-sigma_t.data-tf='linear'-forward] and [...-forward_to] (the window TF through Goss, 0.4
+# and 0.5 s cold); the default run keeps its refusal in reverse mode in [13-sigma_t.data-tf='linear'-backward], and
+# the window's refusal in both forward calls in [12-sigma_t.data-tf='linear'-forward] and [...-forward_to]
+@pytest.mark.parametrize("change,integ,suffix,mode", [
+    pytest.param(*c, mode, id=f"{i:02d}-{c[2]}-{c[0]}-{mode}",
+                 marks=[pytest.mark.slow] if i == 13 and mode != "backward" else [])
+    for i, c in enumerate(REFUSED) for mode in ("backward", "forward", "forward_to")])
 def test_refused_gradients_name_the_option_to_change(change, integ, suffix, mode):
     """Every refusal of the README's table, in reverse mode and in both forward calls: an OptionError (the
     ``__cause__`` of Dr.Jit's RuntimeError) that names the setting to change, never a zero gradient.

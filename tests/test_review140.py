@@ -202,7 +202,15 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# slow tier (session 35): the options that change the march's bounds least (the storage and buffer formats, a skip
+# gap, back to front, f = 1 uncorrected, physical jitter); the default run keeps images and samples bit for bit in
+# [post], [post, jitter], [post, no skipping], [post, phong], [pre], [preintegrated], [error target] and [physical],
+# and the selects' values against Dr.Jit's in ::test_the_selects_are_dr_jits_minimum_and_maximum_at_the_marchs_bounds
+SLOW_CASES = {"post, skip_gaps 4", "post, back to front", "post, 8-bit buffer", "post, float16", "post, uint8",
+              "post, f = 1, no correction", "physical, jitter"}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES])
 def test_images_and_samples_bit_for_bit_as_with_dr_jits_operations(case, monkeypatch):
     """Every option a user sets (the orders, skipping on and off, jitter, both compositing orders, a fixed-point
     buffer, the data formats, shading, the error target, physical mode) renders the same image bit for bit,
