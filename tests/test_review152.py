@@ -87,7 +87,10 @@ def _points(rng, n, centre, radius):
 
 
 @pytest.mark.parametrize("shape", ["sphere", "mesh"])
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 35): s = 0 and 1e3 (about 0.5 s cold each); the default run keeps both shapes' shadow rays
+# against the twin at 1e4, where the float32 code before was furthest off, in [10000.0-sphere] and [10000.0-mesh]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_shadow_rays_out_of_a_sphere_or_a_turned_cube_far_from_the_origin(shape, s):
     r"""1000 shadow rays from points within 0.5 of the medium's centre (a sphere of radius 0.75, or the turned cube
     of half-width 0.55), random directions, marched by the renderer's shadow march against the twin: the exit's t
@@ -204,7 +207,10 @@ def _cylinder_piece(o, d, scene):
     return t0, t1
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 35): s = 0 and 1e3 (0.8 and 1.2 s cold); the default run keeps the capped cylinder against its
+# twin far from the origin at 1e4 (its caps rounded, the short chord under the spawn offset) in [10000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_a_capped_cylinder_far_from_the_origin_marches_as_its_twin(s):
     r"""review146's grid and view (the demo's TF, f = 2, 12 x 12 pixel centres) with the medium in a capped cylinder
     (``_cylinder_scene``), max over C and T against the twin (``_cylinder_piece``, clipped to the box, marched by
