@@ -174,8 +174,12 @@ def _shells(n=64, radii=(0.2, 0.55, 0.9)):
     return d.astype(np.float32)
 
 
-@pytest.mark.parametrize("options", [{}, {"order": "pre"}, {"jitter": True}, {"tf": "none"},
-                                     {"error_target": LSB, "samples_per_voxel": 0.5}])
+# slow tier (session 35): [options1] (pre) and [options4] (error_target), 0.9 and 0.7 s cold; the default run keeps
+# every gap skipped bit for bit, fewer samples at 8 than 1 than off, in [options0] (post), [options2] (jitter) and
+# [options3] (physical)
+@pytest.mark.parametrize("options", [{}, pytest.param({"order": "pre"}, marks=pytest.mark.slow), {"jitter": True},
+                                     {"tf": "none"}, pytest.param({"error_target": LSB, "samples_per_voxel": 0.5},
+                                                                  marks=pytest.mark.slow)])
 def test_every_gap_of_nested_shells_is_skipped_bit_for_bit(options):
     """Three nested spherical shells (64^3, a turned cube, a perspective camera: a ray through the middle crosses
     6 walls and 5 empty gaps). skip_gaps=8 and 1 against skipping off: the same bits (post, pre, jitter, physical,

@@ -5,6 +5,8 @@ project folder of spaces and accents), each checked against volpath or a hand-re
 
 from __future__ import annotations
 
+import pytest
+
 from rcq import cli
 
 # ---------------------------------------------------------------------------------------------------------
@@ -126,6 +128,10 @@ def _blob_scene(spike, integrator):
                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
 
 
+# slow tier (session 35): the renders (5.1 s cold: a 4096-entry table, the f = 64 reference); the default run keeps the
+# warning's text on the spiked range, and none on the blob's range nor for the narrow step, in
+# ::test_a_stretched_table_is_said_by_the_warnings_own_function
+@pytest.mark.slow
 def test_a_preintegration_table_stretched_by_outliers_is_said():
     """A user renders a 12^3 blob of values in [0, 0.95] holding one voxel of 1e4 (their simulation's spike) with
     ``order="preintegrated"`` and a 3-point linear TF over [0, 1]. The table spans the data's range [0, 1e4]: its
@@ -180,6 +186,40 @@ def test_a_preintegration_table_stretched_by_outliers_is_said():
 
     assert warned("0 0 0 0 0; 0.001 1 1 1 0.001; 1 1 1 1 1", 0.95) == []
     assert warned(ramp["tf_points"], 1e4) == said
+
+
+def test_a_stretched_table_is_said_by_the_warnings_own_function():
+    """The warning of the test above without its renders (session 35): ``rcq.renderer._warn_coarse_table`` on the
+    spiked blob's range [3.96815e-05, 1e4] and the 3-point ramp says the table's range, the feature's 0.2 entries
+    (0.5 * 4096 / 1e4) against the rule's 12, and order='post'; on the blob's own range [3.96815e-05, 0.95] it says
+    nothing, nor for the narrow step of little contrast. Can fail: a warning that read the TF's range, not the
+    data's, would say nothing of the spike."""
+    import warnings
+
+    from rcq.options import RaycastOptions
+    from rcq.renderer import _warn_coarse_table
+
+    class Range:  # what the warning reads of a grid: its values' range
+        def __init__(self, hi):
+            self.hi = hi
+
+        def value_range(self):
+            return (3.96815e-05, self.hi)
+
+    def warned(points, hi):
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            _warn_coarse_table(Range(hi), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
+        return [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+
+    ramp = "0 0 0 0 0; 0.5 1 0.5 0.2 0.5; 1 0.2 0.4 1 0.2"
+    said = warned(ramp, 1e4)
+    assert len(said) == 1 and ("order='preintegrated' tabulates the TF over the data's range [3.96815e-05, 10000], "
+                               "4096 entries at most, and the TF's feature from value 0 to 0.5 gets 0.2 of them, "
+                               "where the table's rule takes 12") in said[0], said
+    assert "use order='post'" in said[0]
+    assert warned(ramp, 0.95) == []
+    assert warned("0 0 0 0 0; 0.001 1 1 1 0.001; 1 1 1 1 1", 0.95) == []
 
 
 # ---------------------------------------------------------------------------------------------------------

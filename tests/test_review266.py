@@ -193,7 +193,12 @@ def _recipe(make, channels):
     return out, parts
 
 
-@pytest.mark.parametrize("kind", ["rgb", "grid", "grid, one channel 0", "grid, one channel 1000x", "rgb with a 0"])
+# slow tier (session 35): [rgb], [grid], [grid, one channel 0] (0.5 to 0.8 s cold each); the default run keeps the
+# coloured <rgb> with its zero channel (the sky through it) in [rgb with a 0], and the 3-channel grid with its opaque
+# channel in [grid, one channel 1000x], each bit for bit the recipe's three grey renders
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in ("rgb", "grid", "grid, one channel 0")
+                                  else k for k in ("rgb", "grid", "grid, one channel 0", "grid, one channel 1000x",
+                                                   "rgb with a 0")])
 def test_a_coloured_sigma_t_renders_as_the_users_three_grey_renders(rng, kind):
     """A medium of ``<rgb name="sigma_t" value="0.125, 0.5, 1"/>`` (scale 4) or a 3-channel sigma_t gridvolume
     whose channels differ, a coloured albedo, a white sun and a grey sky. Before: refused ("the ray caster needs
