@@ -92,7 +92,10 @@ def test_shared_equals_reverse_and_review159s_lanes(rng, K, n, length, hard, x):
         _compare(out["shared"], out[m], tf)
 
 
-@pytest.mark.parametrize("alpha,length", [(0.6, 1.0), (0.999, 12.0)])
+# slow tier (session 35): [0.6-1.0] (1.5 s cold); the default run keeps the whole intervals carried once per diagonal
+# (fewer pieces than review175's bound, fewer again in the composites) and the gradient within the bound in
+# [0.999-12.0], whose entries are also deep past DEPTH_DONE
+@pytest.mark.parametrize("alpha,length", [pytest.param(0.6, 1.0, marks=pytest.mark.slow), (0.999, 12.0)])
 def test_whole_intervals_are_carried_once_per_diagonal_and_deep_entries_agree(rng, monkeypatch, alpha, length):
     """A 12-point TF, table 48 (entries spanning up to 47/48 of the range cross up to 10 intervals whole): the
     entries' own pieces carried (the first _carry_pieces call) are fewer than review175's (its _piece_bound
@@ -125,7 +128,9 @@ def test_whole_intervals_are_carried_once_per_diagonal_and_deep_entries_agree(rn
     _compare(out, ref, tf)
 
 
-@pytest.mark.parametrize("share", [0.5, 1.0])
+# slow tier (session 35): [1.0] (1.3 s cold); the default run keeps composites left to the entries, the gradient
+# within the bound of reverse's, in [0.5]
+@pytest.mark.parametrize("share", [0.5, pytest.param(1.0, marks=pytest.mark.slow)])
 def test_composites_left_to_the_entries(rng, monkeypatch, share):
     """A composite whose pieces' reverse pass is not finite (a piece at an opacity of 1: review175 drops what is
     not finite per entry's piece, not linearly in the entries' adjoints) is walked by the entries themselves: half

@@ -242,9 +242,10 @@ def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, c
     against an unnamed image). Now the reference has its record (``reference.json``, its key) and is kept
     like the images ("reference f-64: done before, kept"), re-rendered when its key changes (another
     --reference: "defines, integrator options changed", demo's f being a default), and results.json holds
-    ``"reference": {"f": "64"}``; the errors on the kept reference are the same to the last digit."""
+    ``"reference": {"f": "64"}``; the errors on the kept reference are the same to the last digit. (Session 35:
+    at 8^2, not 24^2: three sweeps and their sheets.)"""
     out = tmp_path / "sweep"
-    argv = ["sweep", "demo", "-D", "res=24", "--param", "f=0.5,1", "--reference", "f=64", "-o", str(out)]
+    argv = ["sweep", "demo", "-D", "res=8", "--param", "f=0.5,1", "--reference", "f=64", "-o", str(out)]
     assert main(argv) == 0
     first = capsys.readouterr().out
     assert "reference f-64:" in first and "done before" not in first
