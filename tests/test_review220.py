@@ -58,8 +58,12 @@ def _tfs():
     return {"tent": TENT, "random": random, "zeros and ones": ones}
 
 
-@pytest.mark.parametrize("name", ["tent", "random", "zeros and ones"])
-@pytest.mark.parametrize("lam", [3.9e-4, 1.0 / 3.0, 4.0])
+# slow tier (session 35): [0.00039-tent] and [0.00039-random] (0.5 and 0.8 s cold); the default run keeps the short
+# segment's table, one kernel and the same bits, in [0.00039-zeros and ones], and every TF at 1/3 and 4
+@pytest.mark.parametrize("lam, name", [
+    pytest.param(lam, name, id=f"{lam:.2g}-{name}",
+                 marks=[pytest.mark.slow] if lam == 3.9e-4 and name != "zeros and ones" else [])
+    for lam in (3.9e-4, 1.0 / 3.0, 4.0) for name in ("tent", "random", "zeros and ones")])
 def test_a_preintegration_table_is_one_kernel_and_the_same_bits(monkeypatch, name, lam):
     """``build_table`` (n = 32, over [0, 1]) of the tent (opacities exactly 0 and 1), a random 5-point TF and one
     of only 0s and 1s: the same bits with one scatter as with four, and one kernel of the n^2 entries where
@@ -145,7 +149,11 @@ def test_the_voxels_phong_factors_are_the_same_bits(monkeypatch):
     assert np.all(flat[:, 3] == 0.0) and flat[:, :3].max() > 0.0
 
 
-@pytest.mark.parametrize("order", ["pre", "preintegrated"])
+# slow tier (session 35): [preintegrated] (1.6 s cold); the default run keeps a render's TF gradient the same bits
+# under both switches in [pre], the pre-integration table's bits in
+# ::test_a_preintegration_table_is_one_kernel_and_the_same_bits and its TF tangents' in
+# ::test_the_tables_tf_tangents_are_the_same_bits
+@pytest.mark.parametrize("order", ["pre", pytest.param("preintegrated", marks=pytest.mark.slow)])
 def test_a_tf_gradient_is_the_same_bits(monkeypatch, one_thread, order):
     """A user's render and reverse-mode gradient of the TF's colours and opacities (pre-classified with Phong,
     and pre-integrated, unshaded), on one thread (the gradient's scatter-adds in one order): image and gradients
