@@ -192,10 +192,11 @@ def test_pre_with_shading_meets_the_target():
     """Pre-classified shading is baked into the classified colours, so pre's bound covers it (post's does
     not): the demo (24 px) with order=pre, shading=phong and error_target=4/255 is 0.0026 LSB from the f = 64
     render (1/255: 0.001 LSB), where the uniform f = 0.5 is 10 LSB off, in fewer samples than f = 64.
-    Before: OptionError."""
+    Before: OptionError. (Session 35: at 16 px, not 24; measured there 0.0016 and 0.0009 LSB, the uniform
+    f = 0.5 8.8 LSB off.)"""
     from tests.conftest import scene_path
 
-    scene = load_scene(scene_path("demo.xml"), res="24", spp="1")
+    scene = load_scene(scene_path("demo.xml"), res="16", spp="1")
     r = scene.integrator().renderer
     r.count_samples = True
     ref, n_ref = _shot(scene, r, order="pre", shading="phong", samples_per_voxel=64.0, jitter=False)

@@ -184,7 +184,11 @@ def test_lead_on_rays_crossing_a_plane_just_before_a_box_exit(lead_everywhere):
     assert np.all(lead > 0.0)
 
 
-@pytest.mark.parametrize("order", ["post", "pre", "preintegrated"])
+# slow tier (session 35): [pre] and [preintegrated] (1.4 and 1.2 s cold); the default run keeps the image and every
+# ray's samples the same bits with and without the lead, both compositing orders, in [post] (the walk's skipping is
+# the same for every order), and every walk result kept in ::test_lead_keeps_every_walk_result
+@pytest.mark.parametrize("order", ["post", pytest.param("pre", marks=pytest.mark.slow),
+                                   pytest.param("preintegrated", marks=pytest.mark.slow)])
 def test_images_and_samples_equal_with_and_without_the_lead(rng, order, monkeypatch, lead_everywhere):
     """A user renders a sparse grid (a few random blobs in a 96^3 grid whose corners are empty) with
     skipping on. Before, the walk went block by block; now it jumps over boxes of empty blocks first: the

@@ -190,6 +190,10 @@ SCENE = """<scene version="3.0.0">
 """
 
 
+# slow tier (session 35): the real sweep's race (4.0 s cold, up to three 6-value sweeps at 128^2); the default run
+# keeps images some ulp apart said to have no effect, in the note and the sweep's no_effect, in
+# ::test_images_one_ulp_apart_are_said_to_have_no_effect (written images, no render)
+@pytest.mark.slow
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the race needs two cores")
 def test_a_sweep_of_a_scale_of_no_effect_through_a_gaussian_film_is_noted(tmp_path, capsys):
     """``rcq sweep s.xml --param scale=1,2,3,4,5,6`` of a TF-mode medium's scale (which the TF ignores, review41)
