@@ -140,7 +140,10 @@ def test_the_tables_derivatives_by_its_range_match_the_float64_pre_integral(tf):
         assert np.all(err < 2e-3)
 
 
-@pytest.mark.parametrize("tf", [LINEAR, WINDOW], ids=["linear", "window"])
+# slow tier (session 35): [linear] (2.3 s cold); the default run keeps the least and largest voxels' gradient against
+# the twin's central differences, and the held range's gradient off, in [window] (its jumps crossing every entry),
+# and the linear TF's range derivatives in ::test_voxels_tied_at_the_least_value_share_its_derivative
+@pytest.mark.parametrize("tf", [pytest.param(LINEAR, marks=pytest.mark.slow), WINDOW], ids=["linear", "window"])
 def test_the_least_and_largest_voxels_gradient_includes_the_tables_range(tf):
     """Reverse mode through the replay against the float64 twin's central differences (module docstring), on
     test_gradients.py's 4x5x6 grid of values in [0.05, 0.95] and 48 random rays, a 256-entry table: the least

@@ -349,7 +349,8 @@ def test_every_column_a_sweep_writes_is_named_in_readme(tmp_path):
             rows.add(line.split("`")[1])
     out = tmp_path / "sw"
     # (order=pre, goss after the skipped order=post, goss: its "diff" says why it has no difference)
-    sweep.run_sweep(_scene(tmp_path), [("order", ["post", "pre"]), ("samples_per_voxel", ["1", "2"]),
+    # (session 35: one samples_per_voxel, 4 combinations, not 8: every kind of record and column still written)
+    sweep.run_sweep(_scene(tmp_path), [("order", ["post", "pre"]), ("samples_per_voxel", ["1"]),
                                        ("interpolation", ["trilinear", "goss"])], str(out),
                     reference={"samples_per_voxel": "8"}, progress=lambda s: None)
     with open(out / "results.json", encoding="utf-8") as fh:
