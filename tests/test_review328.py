@@ -12,6 +12,7 @@ keeper, or a case of its own test kept in the default run (``in [id]``, ``here``
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -54,6 +55,7 @@ def _slow_as_a_whole(fn: ast.FunctionDef) -> bool:
     return any("mark.slow" in ast.unparse(d) and "param" not in ast.unparse(d) for d in fn.decorator_list)
 
 
+@functools.lru_cache(maxsize=None)  # (session 35: each file parsed once, not once a comment: 3.4 s of 117 cases)
 def _functions(path: Path) -> dict[str, ast.FunctionDef]:
     tree = ast.parse(path.read_text(encoding="utf-8"))
     fns = {n.name: n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
