@@ -177,22 +177,22 @@ def test_slots_allocated_rounds_up_by_at_most_an_eighth():
 def _density_fit(round_slots: bool, monkeypatch):
     monkeypatch.setattr(adjoint_module, "ROUND_SLOTS", round_slots)
     scene = _scene(tf="linear", tf_points=PTS_ZERO)
-    got = _fit(scene, ("sigma_t.data",), 7, views=3)
+    got = _fit(scene, ("sigma_t.data",), 5, views=3)
     # (the compacted flush taken: the renderer kept the slots' size, else the test counts nothing of it)
     assert getattr(scene.integrator().renderer, "_slots_floor", None) is not None
     return [len(new) for new, _ in got]
 
 
 def test_a_density_fit_from_views_compiles_nothing_from_its_third_iteration(monkeypatch):
-    """sigma_t.data in TF mode from 3 views, 7 iterations. Before (ROUND_SLOTS off, the code before): the replays
+    """sigma_t.data in TF mode from 3 views, 5 iterations. Before (ROUND_SLOTS off, the code before): the replays
     compiled again at most iterations, one per count of marked bricks (measured here [17, 2, 0, 2, 2, 2, 0, 0, 2, 2]
     over 10; the slots' table's kernel too, before its capacity was opaque). Now the second iteration may compile
     the replay once more (the allocation grows to the largest so far: here 72 slots in the first iteration, 80 in
     the second, the marked bricks 55 to 63 and the next capacity a sixteenth more), and from the third none ([16, 1,
     0, 0, 0, 0, 0, 0, 0, 0]). A growth is at least an eighth of an octave, so a whole fit compiles it a few times per
-    doubling at most."""
+    doubling at most. (Session 35: 5 iterations, not 7; the code before compiled again at its 4th and 5th.)"""
     after = _density_fit(True, monkeypatch)
-    assert after[0] > 0 and after[1] <= 2 and after[2:] == [0] * 5
+    assert after[0] > 0 and after[1] <= 2 and after[2:] == [0] * 3
     before = _density_fit(False, monkeypatch)
     assert sum(before[2:]) > 0
 

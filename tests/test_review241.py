@@ -77,8 +77,12 @@ def _gradient(scene, keys):
     return out
 
 
-@pytest.mark.parametrize("albedo_grid,sun,env", [(False, True, False), (True, True, False), (False, False, True),
-                                                 (True, True, True)])
+# slow tier (session 35): [False-True-False] and [True-True-True] (the sun and sky together, 1.4 s cold); the default
+# run keeps the gradients equal with the shared transmittances on and off under a sun with an albedo gridvolume in
+# [True-True-False] and under the sky with a constant albedo in [False-False-True]
+@pytest.mark.parametrize("albedo_grid,sun,env", [pytest.param(False, True, False, marks=pytest.mark.slow),
+                                                 (True, True, False), (False, False, True),
+                                                 pytest.param(True, True, True, marks=pytest.mark.slow)])
 def test_shared_transmittances_give_the_same_gradients(albedo_grid, sun, env, monkeypatch):
     """The sigma_t.data and albedo gradients with SHARE_REPLAY_T on and off are equal (a sun, a constant sky with
     env_samples 1, both; a constant albedo and an albedo gridvolume), and not all zero. The kernels' values are the

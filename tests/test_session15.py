@@ -190,7 +190,10 @@ def test_test_children_started_with_c_or_m_name_a_working_folder():
     tests = pathlib.Path(__file__).resolve().parent
     missing = []
     for path in sorted(tests.rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        text = path.read_text(encoding="utf-8")
+        if "sys.executable" not in text or "subprocess" not in text:
+            continue  # (session 35: no call this looks for, unparsed; most files, 2.7 s parsing them all)
+        for node in ast.walk(ast.parse(text)):
             if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
                     and isinstance(node.func.value, ast.Name) and node.func.value.id == "subprocess"
                     and node.func.attr in ("run", "Popen", "check_output", "check_call", "call") and node.args):
