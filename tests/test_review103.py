@@ -112,9 +112,21 @@ def test_a_preintegrated_fog_renders_as_its_twin(compositing):
 
 # -- what held --------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("order, interpolation", [("post", "trilinear"), ("pre", "trilinear"), ("pre", "goss"),
-                                                  ("preintegrated", "trilinear")])
-@pytest.mark.parametrize("alpha", [1e-8, 1e-12, OPAQUE, 1.0])
+# slow tier (session 35): 7 of the 16 (order, opacity) pairs; the default run keeps each opacity under two orders or
+# more and each order under two opacities or more, pre-integration under its three hard ones (the measured worst),
+# in [1e-12-post-trilinear], [1.0-post-trilinear], [1e-08-pre-trilinear], [0.9999998807907104-pre-trilinear],
+# [1e-12-pre-goss], [1.0-pre-goss], [1e-08-preintegrated-trilinear], [1e-12-preintegrated-trilinear],
+# [0.9999998807907104-preintegrated-trilinear]
+FOG_DEFAULT = {("post", 1e-12), ("post", 1.0), ("pre-trilinear", 1e-8), ("pre-trilinear", OPAQUE), ("pre-goss", 1e-12),
+               ("pre-goss", 1.0), ("preintegrated", 1e-8), ("preintegrated", 1e-12), ("preintegrated", OPAQUE)}
+
+
+@pytest.mark.parametrize("alpha, order, interpolation", [
+    pytest.param(alpha, order, interp, id=f"{alpha}-{order}-{interp}",
+                 marks=[] if (key, alpha) in FOG_DEFAULT else [pytest.mark.slow])
+    for alpha in (1e-8, 1e-12, OPAQUE, 1.0)
+    for key, order, interp in (("post", "post", "trilinear"), ("pre-trilinear", "pre", "trilinear"),
+                               ("pre-goss", "pre", "goss"), ("preintegrated", "preintegrated", "trilinear"))])
 def test_fog_thin_and_near_opaque_tfs_render_as_the_twin(order, interpolation, alpha):
     """Constant opacities of 1e-8, 1e-12, 1 - 2^-23 and exactly 1 over a colour ramp, front to back, f = 4,
     opacity AOV on, no environment: the emission (5e-8, 5e-12, or the front colour) against the twin,

@@ -125,9 +125,12 @@ def test_the_tutorials_albedo_beside_sigma_t_is_refused_naming_the_albedo_and_wh
     assert "params.keep([...])" in said and "would be 0)" not in said, said
 
 
+# slow tier (session 35): [ambient-...] (1.3 s cold: 21 Adam steps to leave the range); the default run keeps a Phong
+# coefficient stepped out of [0, 10] named with its key and clip in [diffuse--3.0-0.5-must lie in [0, 10] (got
+# -0.2996], and shininess's step below its [1, 10000] in the shininess case
 @pytest.mark.parametrize("key, target, lr, said", [
     ("diffuse", -3.0, 0.5, "must lie in [0, 10] (got -0.2996"),
-    ("ambient", 5.0, 0.5, "must lie in [0, 10] (got 10.36"),
+    pytest.param("ambient", 5.0, 0.5, "must lie in [0, 10] (got 10.36", marks=pytest.mark.slow),
     ("shininess", 5.0, 20.0, "must lie in [1, 10000] (got -4.84"),
 ])
 def test_a_phong_coefficient_an_adam_step_took_out_of_range_names_its_key_and_the_clip(key, target, lr, said):
