@@ -95,19 +95,19 @@ def test_sweep_quiet_still_says_its_findings(tmp_path, capsys):
     per-render lines ("[1/4] ...") stay off."""
     out = tmp_path / "sweep"
     assert cli.main(["sweep", "iso", "--param", "f=1,2", "--param", "termination=0.001,0.0010001",
-                     "-D", "res=8", "-o", str(out), "-q"]) == 0
+                     "-D", "res=4", "-o", str(out), "-q"]) == 0  # (session 35: 4^2, not 8^2, each sweep)
     printed = capsys.readouterr().out
     assert "note: --param termination: its 2 values gave the same image" in printed, printed
     assert "[1/4]" not in printed
     assert "termination" in json.loads((out / "results.json").read_text(encoding="utf-8"))["no_effect"]
     # another sweep into the same folder: the first's images and tables go to earlier/, said so
-    assert cli.main(["sweep", "iso", "--param", "f=4", "-D", "res=8", "-o", str(out), "-q"]) == 0
+    assert cli.main(["sweep", "iso", "--param", "f=4", "-D", "res=4", "-o", str(out), "-q"]) == 0
     printed = capsys.readouterr().out
     assert "an earlier sweep's files in" in printed and "moved to" in printed, printed
     assert (out / "earlier").is_dir()
     # a volpath scene swept with raycast in place of its integrator
     assert cli.main(["sweep", "scatter", "--integrator", "raycast", "--param", "samples_per_voxel=1,2",
-                     "-D", "res=8", "-o", str(tmp_path / "sc"), "-q"]) == 0
+                     "-D", "res=4", "-o", str(tmp_path / "sc"), "-q"]) == 0
     printed = capsys.readouterr().out
     assert "--integrator raycast: rendering with raycast" in printed and "volpath" in printed, printed
 

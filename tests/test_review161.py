@@ -200,7 +200,10 @@ def _u_length(o, d, verts, faces):
     return np.sum(np.where((depth > 0) & np.isfinite(seg), seg, 0.0), axis=1)
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4, 3e4])
+# slow tier (session 35): s = 0 and 1e3 (0.6 s and about 0.5 s cold); the default run keeps the short chord then the
+# other arm far from the origin, where the chords fall under the spawn offset, in [10000.0] and [30000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4, 3e4])
 def test_a_short_chord_then_the_other_arm_of_a_u_mesh(s, tmp_path):
     r"""A user holds a homogeneous medium (sigma_t 1) in a U-shaped ``obj`` mesh (:func:`_u_obj`, the slot 0.2 wide)
     placed at s (1, -0.7, 0.4), and looks at it across the slot: 2000 rays (seed 0) along +x falling 0.3 to 0.6 per

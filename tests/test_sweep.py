@@ -54,7 +54,8 @@ def test_sweep_rejects_bad_params(tmp_path, capsys):
 def test_sweep_errors_against_a_reference(tmp_path, capsys):
     out = tmp_path / "ref"
     argv = ["sweep", scene_path("iso.xml"), "--param", "order=post,preintegrated", "--param", "samples_per_voxel=1",
-            "--reference", "samples_per_voxel=32", "--reference", "order=post", "-D", "res=24", "-o", str(out)]
+            "--reference", "samples_per_voxel=32", "--reference", "order=post", "-D", "res=12", "-o", str(out)]
+    # (session 35: 12^2, not 24^2; measured there 0.0048 against 0.16)
     assert cli.main(argv) == 0
     rec = {r["config"]["order"]: r for r in json.load(open(out / "results.json", encoding="utf-8"))["records"]}
     assert (out / "reference.exr").is_file()
