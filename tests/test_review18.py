@@ -324,12 +324,15 @@ def test_a_relative_xdg_cache_home_is_ignored(tmp_path, monkeypatch):
     assert len(list((home / ".cache" / "rcq").glob("scenes-*/data/demo.vol"))) == 1
 
 
-def test_a_bare_library_name_in_drjit_libllvm_path_is_looked_up_as_the_loader_does(tmp_path):
+def test_a_bare_library_name_in_drjit_libllvm_path_is_looked_up_as_the_loader_does(tmp_path, monkeypatch):
     r"""A user sets ``DRJIT_LIBLLVM_PATH=libLLVM.so.19.1``, a bare name, as for ``dlopen`` (Dr.Jit's own
     default is the bare ``libLLVM.so``). Before: ``rcq: error: DRJIT_LIBLLVM_PATH='libLLVM.so.19.1' is not a
     file``, exit 2, though Dr.Jit would have loaded it from the library path. Now rcq looks the name up in
     $LD_LIBRARY_PATH and the loader's folders and renders; a bare name found nowhere is refused, saying
-    so, and a bare name of libLLVM 15 is refused by its version."""
+    so, and a bare name of libLLVM 15 is refused by its version. (The two refusals through
+    rcq.backend.configure_llvm in this process since session 35, its state and the variable restored after: the
+    words are those rcq's one line says, tests/test_review18.py's refusals above check that line end to end; the
+    render keeps its interpreter, which loads the library.)"""
     from rcq import backend
 
     if backend._on_library_path("libLLVM.so.19.1") is None:
@@ -338,8 +341,14 @@ def test_a_bare_library_name_in_drjit_libllvm_path_is_looked_up_as_the_loader_do
     scenes = str(tmp_path / "scenes")
     proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM.so.19.1", RCQ_SCENES=scenes)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM-nosuch.so", RCQ_SCENES=scenes)
-    assert proc.returncode == 2 and "is not a file (nor on the library path)" in _last_line(proc), proc.stderr
+    monkeypatch.setattr(backend, "_STATE", dict(backend._STATE))
+
+    def refused(name):
+        monkeypatch.setenv("DRJIT_LIBLLVM_PATH", name)
+        assert backend.configure_llvm() is None
+        return backend._STATE["problem"]
+
+    assert refused("libLLVM-nosuch.so").startswith(
+        "DRJIT_LIBLLVM_PATH='libLLVM-nosuch.so' is not a file (nor on the library path)")
     if backend._on_library_path("libLLVM-15.so.1"):
-        proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM-15.so.1", RCQ_SCENES=scenes)
-        assert proc.returncode == 2 and "is libLLVM 15" in _last_line(proc), proc.stderr
+        assert " is libLLVM 15, " in refused("libLLVM-15.so.1")
