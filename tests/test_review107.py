@@ -456,6 +456,11 @@ def test_a_cube_on_its_grids_box_keeps_its_estimate():
     assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
 
 
+# slow tier (session 35): volpath's 64 paths a pixel counted (4.0 s cold); the default run keeps the sensor naming no
+# medium counting none, estimated none, in ::test_a_camera_inside_the_cube_whose_sensor_names_no_medium_estimates_none,
+# and the inside camera's estimate against its closed form in
+# tests/test_review84.py::test_the_estimate_on_other_cameras_and_media_warns_or_stays_quiet
+@pytest.mark.slow
 def test_a_camera_inside_the_cube_counts_only_where_its_sensor_names_the_medium():
     """review84's camera inside a cube holding an 8^3 grid of 0.5 (scale 4, majorant 400), looking down -z. Its
     sensor naming the medium: volpath starts in it, 170.5 null collisions a path counted (se 2.1, 64 paths a
@@ -472,6 +477,26 @@ def test_a_camera_inside_the_cube_counts_only_where_its_sensor_names_the_medium(
     est = collisions.render_estimate(scene, 16)["per_path"]
     count, se = _volpath_nulls(scene, 64)
     assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
+    scene = mi.load_dict({"type": "scene", "sensor": {k: v for k, v in sensor.items() if k != "medium"}, **shapes})
+    assert _volpath_nulls(scene, 16) == (0.0, 0.0)
+    assert collisions.render_estimate(scene, 16) is None
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    assert float(collisions.expected_null_collisions(scene, grids).sum()) == 0.0
+    assert _chord_estimate(scene, grids).mean() == pytest.approx(est, rel=0.01)  # the box chord, of volpath's 0
+
+
+def test_a_camera_inside_the_cube_whose_sensor_names_no_medium_estimates_none():
+    """The test above's second half without volpath's 64-path count (session 35): review84's camera inside the cube,
+    its sensor naming no medium: volpath's rays start in none and leave the cube into its exterior, 0 null
+    collisions counted (16 paths a pixel, exactly 0: not a statistical bound); the estimate finds no piece in the
+    medium and says none (``render_estimate`` None, the film's sum 0), where the box chord before counted from the
+    camera through the box as the sensor naming the medium's estimate (within 1 %). Can fail: an estimate along
+    the box chord, the code before, gives that nonzero sum."""
+    from rcq.analysis import collisions
+    from tests.test_review84 import SCENES
+
+    sensor, shapes = SCENES["camera inside"]
+    est = collisions.render_estimate(mi.load_dict({"type": "scene", "sensor": sensor, **shapes}), 16)["per_path"]
     scene = mi.load_dict({"type": "scene", "sensor": {k: v for k, v in sensor.items() if k != "medium"}, **shapes})
     assert _volpath_nulls(scene, 16) == (0.0, 0.0)
     assert collisions.render_estimate(scene, 16) is None
