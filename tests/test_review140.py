@@ -203,11 +203,11 @@ CASES = {
 
 
 # slow tier (session 35): the options that change the march's bounds least (the storage and buffer formats, a skip
-# gap, back to front, f = 1 uncorrected, physical jitter); the default run keeps images and samples bit for bit in
-# [post], [post, jitter], [post, no skipping], [post, phong], [pre], [preintegrated], [error target] and [physical],
+# gap, skipping off, back to front, f = 1 uncorrected, the error target, physical jitter); the default run keeps
+# images and samples bit for bit in [post], [post, jitter], [post, phong], [pre], [preintegrated] and [physical],
 # and the selects' values against Dr.Jit's in ::test_the_selects_are_dr_jits_minimum_and_maximum_at_the_marchs_bounds
-SLOW_CASES = {"post, skip_gaps 4", "post, back to front", "post, 8-bit buffer", "post, float16", "post, uint8",
-              "post, f = 1, no correction", "physical, jitter"}
+SLOW_CASES = {"post, skip_gaps 4", "post, no skipping", "post, back to front", "post, 8-bit buffer", "post, float16",
+              "post, uint8", "post, f = 1, no correction", "error target", "physical, jitter"}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES])

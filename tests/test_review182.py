@@ -382,7 +382,11 @@ def test_an_rgb_albedo_in_an_obj_mesh_renders(tmp_path, one_thread):
 _THIN = '<bsdf type="thindielectric"><float name="int_ior" value="IOR"/><float name="ext_ior" value="1"/></bsdf>'
 
 
-def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path):
+# slow tier (session 35): [volpath] (volpath's 4 x 256 spp of each scene, most of 2.2 s cold); the default run keeps
+# raycast's image of the index-matched sheet that of the null boundary in [raycast]
+@pytest.mark.parametrize("with_volpath", [False, pytest.param(True, marks=pytest.mark.slow)],
+                         ids=["raycast", "volpath"])
+def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path, with_volpath):
     """A user writes the medium's boundary as Mitsuba's thin dielectric with equal indices (int_ior = ext_ior =
     1, an index-matched sheet around the medium) under a sun. Before: refused, "the medium's shape ... has a
     ThinDielectric BSDF ...: volpath renders it as a surface, which raycast does not model". But volpath renders
@@ -404,6 +408,8 @@ def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path
         (tmp_path / f"{name}.xml").write_text(text, encoding="utf-8")
         scene = mi.load_file(str(tmp_path / f"{name}.xml"))
         images[name] = np.array(mi.render(scene, spp=4, seed=3))
+        if not with_volpath:
+            continue
         vp = mi.load_dict({"type": "volpath", "max_depth": 2})
         images[name + "_vp"] = np.array([np.array(mi.render(scene, integrator=vp, spp=256, seed=s))
                                          for s in range(4)]).mean(axis=(1, 2, 3))
@@ -411,6 +417,8 @@ def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path
     # the same image to float32 rounding: the default gaussian film's pixels sum their samples in the order the
     # render threads race for (README, "to float32 rounding")
     assert np.allclose(images["thin"], images["null"], rtol=1e-5, atol=1e-9)
+    if not with_volpath:
+        return
     vt, vn = images["thin_vp"], images["null_vp"]
     se = math.sqrt((vt.var(ddof=1) + vn.var(ddof=1)) / 4)
     assert abs(vt.mean() - vn.mean()) <= 5 * se + 1e-6, (vt, vn)

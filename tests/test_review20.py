@@ -6,6 +6,7 @@ import json
 import weakref
 
 import numpy as np
+import pytest
 
 from rcq import cli
 
@@ -234,6 +235,10 @@ def test_a_sweeps_file_names_are_short_enough_and_never_shared(tmp_path, capsys)
     assert not shared.exists()
 
 
+# slow tier (session 35): the real fit's log (4.1 s cold: two fits, their plots); the default run keeps a line each
+# tenth in test_review174::test_a_fits_lines_say_the_time_left_at_the_pace_after_its_first_iteration
+# (the fit a fake's, on a fake clock) and none under -q in ::test_a_quiet_fit_says_no_line (the same fake)
+@pytest.mark.slow
 def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     """`rcq fit demo target.exr --iterations 500 -o DIR > fit.log`: the only progress was a tqdm bar, drawn on
     a terminal alone, so a log (nohup, a pipe, a batch job) had nothing until the summary at the end (before:
@@ -251,6 +256,31 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     assert all(" loss " in ln and ln.endswith("s left") for ln in lines[:-1]) and lines[-1].endswith("s elapsed")
     quiet = ["fit", "demo", str(tgt), "-D", "res=8", "--iterations", "2", "-o", str(tmp_path / "quiet")]
     assert cli.main(quiet + ["-q"]) == 0
+    assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+
+
+def test_a_quiet_fit_says_no_line(tmp_path, capsys, monkeypatch):
+    """The -q half of the test above without a real fit (session 35): ``rcq fit demo target.exr --iterations 20
+    -q`` prints none of the ``[k/20]`` lines, where the same command without -q prints the ten (the fit a fake's
+    that calls progress each iteration, as tests/test_review174.py's; its result what the summary reads)."""
+    import types
+
+    from rcq.analysis import fit
+
+    def run_fit(path, targets, output, *, iterations, progress, **kw):
+        for i in range(iterations):
+            progress(1.0 / (i + 1))
+        res = types.SimpleNamespace(keys=["tf.values"], seconds_per_iteration=lambda: 1.0, loss=[1.0, 0.05],
+                                    psnr_db=[10.0, 30.0])
+        return {"result": res, "tf": str(tmp_path / "tf.json"), "loss": str(tmp_path / "loss.png")}
+
+    monkeypatch.setattr(fit, "run_fit", run_fit)
+    target = tmp_path / "target.exr"
+    target.write_bytes(b"")  # not read: the fit is the fake's
+    argv = ["fit", "demo", str(target), "--iterations", "20", "-o", str(tmp_path / "fit")]
+    assert cli.main(argv) == 0
+    assert len([ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]) == 10
+    assert cli.main(argv + ["-q"]) == 0
     assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
 
 
