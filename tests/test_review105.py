@@ -556,10 +556,12 @@ def test_two_views_in_one_loss_sum_their_gradients():
     assert np.abs(both - (g0 + g6)).max() <= 1e-6 * np.abs(g0 + g6).max()
 
 
-# slow tier (session 35): [*-phong-pre-data] (0.9 s cold, the heaviest); the default run keeps two views in one forward
-# pass for the grid's data in [param-physical-data] and [exp-of-variable-physical-data], and the shaded pre-classified
-# scene in [param-phong-pre-diffuse] and [exp-of-variable-phong-pre-diffuse]
-@pytest.mark.parametrize("integ,suffix,light", [({}, DATA, False), (TFP, "tf_points_alpha", False),
+# slow tier (session 35): [*-phong-pre-data] (0.9 s cold, the heaviest) and [*-post-alpha]; the default run keeps two
+# views in one forward pass for the grid's data in [param-physical-data] and [exp-of-variable-physical-data], and a
+# TF-mode (shaded, pre-classified) parameter in [param-phong-pre-diffuse] and [exp-of-variable-phong-pre-diffuse]
+@pytest.mark.parametrize("integ,suffix,light", [({}, DATA, False),
+                                                pytest.param(TFP, "tf_points_alpha", False, id="post-alpha",
+                                                             marks=pytest.mark.slow),
                                                 pytest.param({**TFP, "order": "pre", "shading": "phong"}, DATA, True,
                                                              id="phong-pre-data", marks=pytest.mark.slow),
                                                 ({**TFP, "order": "pre", "shading": "phong"}, "diffuse", True)],

@@ -214,10 +214,11 @@ def test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin(key):
     assert err <= TOL, err
 
 
-def _mi_render_derivatives(make, key, seed=3):
+def _mi_render_derivatives(make, key, seed=3, reverse_only=False):
     """(reverse . t, forward along t, central difference of the kernel along t) of sum w . mi.render(scene):
     reverse by dr.backward through mi.render, forward by dr.forward_to, the difference of two renders at
-    x +- 1e-3 t (float32 images: about 1e-4 relative)."""
+    x +- 1e-3 t (float32 images: about 1e-4 relative). ``reverse_only``: (reverse . t, None, None), the other
+    renders left out (session 35: a planted fault's reverse derivative, compared with the true one's)."""
     rng = np.random.default_rng(seed)
     scene = make()
     params = mi.traverse(scene)
@@ -232,6 +233,8 @@ def _mi_render_derivatives(make, key, seed=3):
     w = rng.uniform(-1, 1, np.array(img).shape).astype(np.float32)
     dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
     rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * t))
+    if reverse_only:
+        return rev, None, None
     scene = make()
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
@@ -297,7 +300,7 @@ def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypa
         # (review260: the adjoint by the walk's weight alone, not by the segments its walk for T keeps)
         monkeypatch.setattr(scatter_module.adjoint, "SHADOW_KEPT", False)
         monkeypatch.setattr(scatter_module, "media_shadow_transmittance", without_adjoint)
-        rev_dropped, _, _ = _mi_render_derivatives(make, key)
+        rev_dropped, _, _ = _mi_render_derivatives(make, key, reverse_only=True)
         assert abs(rev_dropped - fd) > 1e-2 * abs(fd), (rev_dropped, fd)
 
 
