@@ -166,11 +166,10 @@ def test_rcq_fits_tf_plot_names_the_datas_unit(data, tmp_path, monkeypatch):
     target = str(tmp_path / "target.exr")
     images.write_exr(target, render(load_scene_with(path, defines))[..., :3])  # colour only (no opacity AOV)
     labels = {}
-    save = plots._save
 
-    def keep(fig, where, *a, **kw):
+    def keep(fig, where, *a, **kw):  # (session 35: the figures read, not written: their PNGs are not checked)
         labels[os.path.basename(where)] = fig.axes[-1].get_xlabel()
-        return save(fig, where, *a, **kw)
+        plots._plt().close(fig)
 
     monkeypatch.setattr(plots, "_save", keep)
     run_fit(path, [target], str(tmp_path / "fitted"), defines=defines, iterations=2)

@@ -332,9 +332,9 @@ def test_switch_turned_off_between_render_and_backward(monkeypatch, one_thread):
     assert np.all(np.abs(g_t - g_r) <= 2.0 * _gamma(n + 2.0) * A * (1.0 + 1e-6))
 
 
-# slow tier (session 35): 4 spp (the heaviest, 0.5 to 0.7 s cold each); the default run keeps rows above the bound
-# in [options0-3-False] and [options1-3-False] (3 spp, the first count over 2)
-@pytest.mark.parametrize("spp, tiled", [(1, True), (2, True), (3, False),
+# slow tier (session 35): 1 and 4 spp (4 the heaviest, 0.5 to 0.7 s cold each); the default run keeps tiles at the
+# bound in [options0-2-True] and [options1-2-True], rows above it in [options0-3-False] and [options1-3-False]
+@pytest.mark.parametrize("spp, tiled", [pytest.param(1, True, marks=pytest.mark.slow), (2, True), (3, False),
                                         pytest.param(4, False, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("options", [{}, {"tf": "none"}])
 def test_gradient_tiles_up_to_two_samples_a_pixel(monkeypatch, spp, tiled, options):
