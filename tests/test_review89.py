@@ -532,13 +532,13 @@ def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys)
     third run rendered both images again ("[1/2] samples_per_voxel-1: 0.005 s ...") though earlier/ held them
     with matching keys, and the fourth likewise: every switch rendered the whole sweep. Now the third copies
     them back from earlier/ (said in a line) and keeps them ("done before, kept"), bit for bit the first run's;
-    earlier/ keeps its copy, so a run at another -D (res 6) renders them again here while earlier/ still holds
-    the res-4 images. (Session 35: 4^2 and 6^2, not 8^2 and 12^2: five sweeps and their sheets.)"""
+    earlier/ keeps its copy, so a run at another -D (res 12) renders them again here while earlier/ still holds
+    the res-8 images."""
     from rcq.io import images as io
 
     out = tmp_path / "sw"
 
-    def sweep(param, res="4"):
+    def sweep(param, res="8"):
         assert cli.main(["sweep", "iso", "--param", param, "-D", f"res={res}", "-o", str(out)]) == 0
         return capsys.readouterr().out
 
@@ -553,8 +553,8 @@ def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys)
         np.testing.assert_array_equal(io.read_exr(str(out / f"samples_per_voxel-{n}.exr")), first[n])
     said = sweep("order=pre,post")
     assert said.count("done before, kept") == 2, said
-    said = sweep("samples_per_voxel=1,2", res="6")
-    assert said.count("re-rendered") == 2 and io.read_exr(str(out / "samples_per_voxel-1.exr")).shape[0] == 6
+    said = sweep("samples_per_voxel=1,2", res="12")
+    assert said.count("re-rendered") == 2 and io.read_exr(str(out / "samples_per_voxel-1.exr")).shape[0] == 12
     np.testing.assert_array_equal(io.read_exr(str(out / "earlier" / "samples_per_voxel-1.exr")), first[1])
 
 
