@@ -246,7 +246,20 @@ def test_error_target_with_16_bit_fixed_point_warns_where_rounding_can_miss_it()
     assert np.abs(img - converged)[..., :3].max() > 2 * LSB  # the miss the warning is about
     img, said = _fixed_point_shot(scene, 20, LSB)
     assert said == [] and np.abs(img - converged)[..., :3].max() < 0.5 * LSB
-    _, said = _fixed_point_shot(scene, 20, LSB / 4)
+    # (session 35: the 0.25 LSB target's warnings read from the warning's own function on the scene's grid, not
+    # from two renders at its finest steps: the render above says the same function's words, as at 16 bits)
+    from rcq.renderer import _warn_target_rounding
+
+    grid = r.grid(scene)
+
+    def said_at(bits, target):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _warn_target_rounding(grid, r.options.with_(accumulation_bits=bits, error_target=target))
+        return [str(w.message) for w in caught if "takes up to" in str(w.message)]
+
+    s16 = said_at(16, LSB)
+    assert len(s16) == 1 and "5321 steps" in s16[0]  # (the function the render's warning came from)
+    said = said_at(20, LSB / 4)
     assert len(said) == 1 and "accumulation_bits=22 keeps it below" in said[0], said
-    _, said = _fixed_point_shot(scene, 24, LSB / 4)
-    assert said == []
+    assert said_at(24, LSB / 4) == [] and said_at(20, LSB) == []
