@@ -105,8 +105,11 @@ def test_jitter_turns_banding_into_noise():
     # f = 1, neighbouring pixels err alike (error correlation near 1). Jitter
     # makes the error of one sample per pixel independent between pixels
     # (correlation near 0), and several samples per pixel average it out.
-    def img(jitter, spp, f=1.0):
-        s = load_scene(scene_path("absorb.xml"), res="64", spp=str(spp))
+    # (session 35: the 16-spp images at 32^2, not 64^2, a quarter of the rays: the RMSEs there measured
+    # 9.4e-6 jittered against 2.9e-5 plain, 9.1e-6 and 3.1e-5 at 64^2; the correlations keep 64^2, where the
+    # plain error's is 0.78, 0.51 at 32^2)
+    def img(jitter, spp, f=1.0, res="64"):
+        s = load_scene(scene_path("absorb.xml"), res=res, spp=str(spp))
         s.integrator().set_options(jitter=jitter, samples_per_voxel=f, termination=0.0)
         return render(s, seed=1)
 
@@ -115,8 +118,8 @@ def test_jitter_turns_banding_into_noise():
     c_jit = _neighbour_correlation(img(True, 1) - ref)
     print("neighbour correlation of the error: plain", c_plain, "jitter", c_jit)
     assert c_plain > 0.5 and c_jit < 0.2
-    ref16 = img(False, 16, 32.0)
-    assert _rmse(img(True, 16), ref16) < _rmse(img(False, 16), ref16)
+    ref16 = img(False, 16, 32.0, res="32")
+    assert _rmse(img(True, 16, res="32"), ref16) < _rmse(img(False, 16, res="32"), ref16)
 
 
 def test_preintegration_option_errors():
