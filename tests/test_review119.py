@@ -96,8 +96,9 @@ def test_the_studys_sampling_section_says_its_seconds(tmp_path, monkeypatch):
     figure's titles ("pre, f = 4") nor in its numbers (rates and f_max alone). Now each title ends in the frame's
     seconds, as a sweep times it (the median warm render: "pre, f = 4: 0.028 s" at 48²), and the numbers on the
     page hold ``seconds`` and ``first_s`` per order and rate: at quick size, 2 cores under load, 0.024 to
-    0.052 s a warm frame, 0.08 to 0.23 s the first (tracing and compiling)."""
-    from rcq.analysis import plots
+    0.052 s a warm frame, 0.08 to 0.23 s the first (tracing and compiling). (Session 35: at 16 pixels, not the
+    quick study's 48, and one warm render a frame, sweep.WARM_MAX 1: the titles and numbers are the same.)"""
+    from rcq.analysis import plots, sweep
     from rcq.analysis.study import Study, render_html
 
     drawn = {}
@@ -108,7 +109,8 @@ def test_the_studys_sampling_section_says_its_seconds(tmp_path, monkeypatch):
         return strip(images, titles, path, **kw)
 
     monkeypatch.setattr(plots, "image_strip", keep)
-    study = Study(str(tmp_path), quick=True, progress=lambda line: None)
+    monkeypatch.setattr(sweep, "WARM_MAX", 1)
+    study = Study(str(tmp_path), quick=True, progress=lambda line: None, res=16)
     study.sampling()
     titles = drawn["sampling.png"]
     assert len(titles) == 10 and all(t.endswith(" s") and ": " in t for t in titles), titles
@@ -164,11 +166,10 @@ def test_rcq_fits_tf_plot_names_the_datas_unit(data, tmp_path, monkeypatch):
     target = str(tmp_path / "target.exr")
     images.write_exr(target, render(load_scene_with(path, defines))[..., :3])  # colour only (no opacity AOV)
     labels = {}
-    save = plots._save
 
-    def keep(fig, where, *a, **kw):
+    def keep(fig, where, *a, **kw):  # (session 35: the figures read, not written: their PNGs are not checked)
         labels[os.path.basename(where)] = fig.axes[-1].get_xlabel()
-        return save(fig, where, *a, **kw)
+        plots._plt().close(fig)
 
     monkeypatch.setattr(plots, "_save", keep)
     run_fit(path, [target], str(tmp_path / "fitted"), defines=defines, iterations=2)

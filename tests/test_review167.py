@@ -214,10 +214,11 @@ def test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin(key):
     assert err <= TOL, err
 
 
-def _mi_render_derivatives(make, key, seed=3):
+def _mi_render_derivatives(make, key, seed=3, reverse_only=False):
     """(reverse . t, forward along t, central difference of the kernel along t) of sum w . mi.render(scene):
     reverse by dr.backward through mi.render, forward by dr.forward_to, the difference of two renders at
-    x +- 1e-3 t (float32 images: about 1e-4 relative)."""
+    x +- 1e-3 t (float32 images: about 1e-4 relative). ``reverse_only``: (reverse . t, None, None), the other
+    renders left out (session 35: a planted fault's reverse derivative, compared with the true one's)."""
     rng = np.random.default_rng(seed)
     scene = make()
     params = mi.traverse(scene)
@@ -232,6 +233,8 @@ def _mi_render_derivatives(make, key, seed=3):
     w = rng.uniform(-1, 1, np.array(img).shape).astype(np.float32)
     dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
     rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * t))
+    if reverse_only:
+        return rev, None, None
     scene = make()
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
@@ -253,7 +256,11 @@ def _mi_render_derivatives(make, key, seed=3):
 
 
 @pytest.mark.filterwarnings("ignore:the medium's scale")
-@pytest.mark.parametrize("key", [DATA, "integrator.tf_points_color", "integrator.tf_points_alpha"])
+# slow tier (session 35): [integrator.tf_points_color] (1.6 s cold); the default run keeps the TF's points through
+# mi.render in [integrator.tf_points_alpha], the colours' gradient against the twin in
+# ::test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin
+@pytest.mark.parametrize("key", [DATA, pytest.param("integrator.tf_points_color", marks=pytest.mark.slow),
+                                 "integrator.tf_points_alpha"])
 def test_mi_render_reverse_and_forward_agree_in_tf_mode(key):
     """Through mi.render (its kept final state, the one-pass TF adjoint): dr.backward's gradient along a random
     direction equals dr.forward_to's derivative (measured 2e-8 to 5e-7 apart, relative) and a central difference of
@@ -267,7 +274,9 @@ def test_mi_render_reverse_and_forward_agree_in_tf_mode(key):
     assert abs(rev - fd) <= 2e-3 * abs(fd)
 
 
-@pytest.mark.parametrize("key", [DATA, "med.albedo.value.value"])
+# slow tier (session 35): [med.albedo.value.value] (1.9 s cold); the default run keeps the shadow rays' walk through
+# both spheres carrying the derivative in [med.sigma_t.data] (with its planted fault, the walk's adjoint left out)
+@pytest.mark.parametrize("key", [DATA, pytest.param("med.albedo.value.value", marks=pytest.mark.slow)])
 def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypatch):
     """Physical mode with a sun: each sample's shadow ray is walked through the scene's shapes (it leaves one
     sphere and may enter the other, ``media_shadow_transmittance``). Before: refused (and that walk had no
@@ -291,7 +300,7 @@ def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypa
         # (review260: the adjoint by the walk's weight alone, not by the segments its walk for T keeps)
         monkeypatch.setattr(scatter_module.adjoint, "SHADOW_KEPT", False)
         monkeypatch.setattr(scatter_module, "media_shadow_transmittance", without_adjoint)
-        rev_dropped, _, _ = _mi_render_derivatives(make, key)
+        rev_dropped, _, _ = _mi_render_derivatives(make, key, reverse_only=True)
         assert abs(rev_dropped - fd) > 1e-2 * abs(fd), (rev_dropped, fd)
 
 
@@ -390,7 +399,10 @@ def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
 
 
 @pytest.mark.filterwarnings("ignore:the medium's scale")
-@pytest.mark.parametrize("integrator", [{}, TF])
+# slow tier (session 35): [integrator0] (physical, 1.3 s cold); the default run keeps one of two media through
+# mi.render in [integrator1], and each of two media's physical gradient against the twin in
+# ::test_each_of_two_media_has_its_data_gradient_matching_the_twin
+@pytest.mark.parametrize("integrator", [pytest.param({}, marks=pytest.mark.slow), TF])
 def test_one_of_two_media_through_mi_render_matches_the_kernel(integrator):
     """dr.backward through mi.render (its render_backward) with the second medium's data alone asked: its
     gradient along a random direction within 2e-3 of a central difference of the kernel's images (1e-3 steps;
