@@ -94,6 +94,15 @@ def _gradient(mode: str, weights, magnitude=None, seen=None, monkeypatch=None):
         Replay.term_magnitude = None
 
 
+@pytest.fixture(autouse=True)
+def _two_threads():
+    """This file's tests on 2 Dr.Jit threads whatever the machine's cores (conftest's autouse fixture restores the
+    count after): their premise is the compact path taken, which holds where ``expand_copies()`` (one copy per
+    thread) copies of the compacted array fit its budget; at 3 threads or more they do not here and the replay
+    rightly keeps the plain path (session 35's audit: three of these tests failed at RCQ_TEST_THREADS=3)."""
+    dr.set_thread_count(2)
+
+
 @pytest.fixture
 def weights():
     return np.random.default_rng(9).uniform(0.2, 1.0, (32, 32, 3)).astype(np.float32)
@@ -126,7 +135,7 @@ def test_the_compact_flush_equals_the_replay_through_ad(weights, monkeypatch):
     """The same gradient against the code before (the replay through Dr.Jit's AD, tf_compact_cells False), on the
     machine's threads (here 2: Dr.Jit's two copies of the compacted array), the compact path taken: within the
     suite's bound for the replay by cells against AD, 1e-6 of the largest entry; every voxel AD gives a gradient
-    gets one here (no share dropped), none more."""
+    gets one here (no share dropped), none more (on 2 threads: :func:`_two_threads`)."""
     g_ad = _gradient("ad", weights)
     seen = []
     g_new = _gradient("compact", weights, seen=seen, monkeypatch=monkeypatch)
