@@ -342,6 +342,13 @@ def _positive(name: str) -> int | None:
 
 TEST_THREADS = _positive("RCQ_TEST_THREADS")
 TEST_BLOCK_SIZE = _positive("RCQ_TEST_BLOCK_SIZE")
+#: ``RCQ_TEST_LAUNCH_BLOCKING=1``: Dr.Jit's LaunchBlocking flag for the whole run, the main thread then helping
+#: with each kernel's blocks, which is what makes the threads' order of a parallel sum vary here: session 35's
+#: audit found the thread count and block size alone did not show test_review238's race (its pre-fix sweep test
+#: failed 4 of 6 runs with this at 3 threads and block size 8, 0 of several without; test_review149's method).
+TEST_LAUNCH_BLOCKING = os.environ.get("RCQ_TEST_LAUNCH_BLOCKING", "") not in ("", "0")
+if TEST_LAUNCH_BLOCKING:
+    dr.set_flag(dr.JitFlag.LaunchBlocking, True)
 if TEST_THREADS:
     dr.set_thread_count(TEST_THREADS)
 if TEST_BLOCK_SIZE:

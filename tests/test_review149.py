@@ -45,6 +45,7 @@ def _images(scene, threads: int, most: int, stop_at_two: bool):
     seen = {}
     n = dr.thread_count()
     dr.set_thread_count(threads)
+    blocking = dr.flag(dr.JitFlag.LaunchBlocking)  # (RCQ_TEST_LAUNCH_BLOCKING's, kept for the tests after)
     dr.set_flag(dr.JitFlag.LaunchBlocking, True)
     try:
         for _ in range(most):
@@ -53,7 +54,7 @@ def _images(scene, threads: int, most: int, stop_at_two: bool):
             if stop_at_two and len(seen) > 1:
                 break
     finally:
-        dr.set_flag(dr.JitFlag.LaunchBlocking, False)
+        dr.set_flag(dr.JitFlag.LaunchBlocking, blocking)
         dr.set_thread_count(n)
     return list(seen.values())
 

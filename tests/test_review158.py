@@ -216,6 +216,7 @@ def test_a_sweep_of_a_scale_of_no_effect_through_a_gaussian_film_is_noted(tmp_pa
     out = tmp_path / "sw"
     n = dr.thread_count()
     dr.set_thread_count(2)
+    blocking = dr.flag(dr.JitFlag.LaunchBlocking)  # (RCQ_TEST_LAUNCH_BLOCKING's, kept for the tests after)
     dr.set_flag(dr.JitFlag.LaunchBlocking, True)
     try:
         for _ in range(3):
@@ -231,7 +232,7 @@ def test_a_sweep_of_a_scale_of_no_effect_through_a_gaussian_film_is_noted(tmp_pa
         else:
             pytest.skip("3 sweeps of 6 renders each gave one image bit for bit: the rounding case not reached")
     finally:
-        dr.set_flag(dr.JitFlag.LaunchBlocking, False)
+        dr.set_flag(dr.JitFlag.LaunchBlocking, blocking)
         dr.set_thread_count(n)
     assert "note: --param scale: its 6 values gave the same image to float32 rounding (at most" in said, said
     assert "scale" in table["no_effect"] and "float32 rounding" in table["no_effect"]["scale"]
