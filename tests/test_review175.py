@@ -54,9 +54,13 @@ def _adjoints(rng, n, gt=True):
 # (the fourth and fifth: control points on the table's grid, so that entries start and end exactly on a break)
 CASES = [(9, 24, 1.7, False, None), (5, 32, 0.5, True, None), (7, 40, 6.0, False, None), (6, 16, 3.0, True, None),
          (5, 21, 1.0, True, [0.0, 0.25, 0.5, 0.75, 1.0]), (6, 11, 2.0, False, [0.0, 0.1, 0.3, 0.6, 0.9, 1.0])]
+#: the default run's case of each test over CASES: the fifth (the hard TF: opacities of 0 and 1, a zero opacity below
+#: the second point; its points on the table's grid, entries starting and ending exactly on a break); the rest slow
+TIERED = [c if i == 4 else pytest.param(*c, marks=pytest.mark.slow) for i, c in enumerate(CASES)]
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [5-21-1.0-True-x4]
+@pytest.mark.parametrize("K,n,length,hard,x", TIERED)
 def test_reverse_adjoint_equals_review171s_pieces_and_review159s_lanes(rng, K, n, length, hard, x):
     """tf_adjoint(method="reverse") against "pieces" (review171's) and "lanes" (review159's, the reference), every
     entry's adjoint random but a third 0 (entries no ray took), the depth's too: within 1e-5 of the largest
@@ -104,7 +108,8 @@ def _walk(tf, n, length, skip, rec=True):
     return out, counts, [np.array(b) for b in bufs]
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [5-21-1.0-True-x4]
+@pytest.mark.parametrize("K,n,length,hard,x", TIERED)
 def test_the_walk_skips_the_pieces_of_width_zero_alone(rng, K, n, length, hard, x):
     """_walk_pieces(skip=True) against skip=False on every entry of the table (rising, falling, constant; starting
     and ending on breaks where the points are on the grid): each entry's colour and depth the same bits, and the
@@ -154,7 +159,8 @@ def test_the_count_without_pieces_bounds_the_walk(rng, alpha, length, deep):
     assert np.abs(gc - rc).max() <= TOL * scale and np.abs(ga - ra).max() <= TOL * scale
 
 
-@pytest.mark.parametrize("share", [0.3, 1.0])
+# slow tier (session 35): the default run keeps a random subset sent to the forward passes in [0.3]
+@pytest.mark.parametrize("share", [0.3, pytest.param(1.0, marks=pytest.mark.slow)])
 def test_pieces_left_to_the_forward_passes(rng, monkeypatch, share):
     """The reverse pass leaves the pieces where it is not finite to review171's forward passes (which drop what is
     not finite point by point). No piece of these TFs is such (nor of the MNI scan's), so a share of them, chosen
@@ -181,7 +187,8 @@ def test_pieces_left_to_the_forward_passes(rng, monkeypatch, share):
     assert np.abs(gc - rc).max() <= TOL * scale and np.abs(ga - ra).max() <= TOL * scale
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [5-21-1.0-True-x4]
+@pytest.mark.parametrize("K,n,length,hard,x", TIERED)
 def test_the_plain_build_skips_them_too_with_the_same_bits(rng, monkeypatch, K, n, length, hard, x):
     """build_tables (the forward table, rebuilt at each change of the TF: each step of a TF fit) steps past the
     breaks behind each entry's start without a piece of width 0 now, as the adjoint's walk: the table and the
