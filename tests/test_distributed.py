@@ -29,6 +29,10 @@ KW = dict(defines={"res": "20"}, spp=1, reference={"samples_per_voxel": "8"})
 # and count, more_warm's by their pace; review276: the warm renders' times, warm_times)
 TIMES = {"seconds", "seconds_min", "seconds_max", "warm_renders", "warm_times", "first_s", "kept"}
 N = 12
+#: the sweeps here time each setting by one warm render (sweep.WARM_MIN 1, WARM_SECONDS 0; the rule: at least 3 of
+#: these renders of 0.02 s): what they check (images, records less TIMES, loads, tasks) is not the timing's, and the
+#: serial run took 2.6 to 3.2 s so in place of 5.1 to 7.1 (session 35, alternated in one process, load 2 to 4)
+FEW_WARM = "from rcq.analysis import sweep; sweep.WARM_MIN = 1; sweep.WARM_SECONDS = 0.0"
 
 
 def _quiet(line):
@@ -45,6 +49,10 @@ def cluster():
         warnings.simplefilter("ignore", UserWarning)  # "port 8787 in use"
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address=None, silence_logs=logging.CRITICAL) as c:
+            from distributed import Client
+
+            with Client(c.scheduler_address, set_as_default=False) as client:
+                client.run(exec, FEW_WARM)  # (a worker the nanny restarts takes the rule's renders again)
             yield c
 
 
@@ -57,8 +65,13 @@ def _on_workers(c, fn, **kw):
 
 @pytest.fixture(scope="module")
 def serial(tmp_path_factory):
+    from rcq.analysis import sweep
+
     out = tmp_path_factory.mktemp("serial")
-    run_sweep(scene_path("iso.xml"), PARAMS, str(out), progress=_quiet, **KW)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sweep, "WARM_MIN", 1)
+        mp.setattr(sweep, "WARM_SECONDS", 0.0)
+        run_sweep(scene_path("iso.xml"), PARAMS, str(out), progress=_quiet, **KW)
     return out
 
 
@@ -112,7 +125,11 @@ def test_sweep_on_two_local_workers_equals_the_serial_run(tmp_path, serial, caps
 # test_a_worker_killed_mid_sweep_loses_nothing), and a serial rerun keeping what the workers stored in
 # tests/test_distributed.py::test_a_lost_scheduler_fails_in_one_line_and_the_rerun_resumes
 @pytest.mark.slow
-def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster):
+def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster, monkeypatch):
+    from rcq.analysis import sweep
+
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)  # the workers' rule (FEW_WARM): their times are whole, kept
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
     c = cluster
     out = tmp_path / "again"
     lines = []
