@@ -93,7 +93,9 @@ def _capped(top=None, bottom=None, tube=None, axis=None):
     return _scene({"ma": _medium(), **shapes})
 
 
-@pytest.mark.parametrize("turned", [False, True])
+# slow tier (session 35): the default run keeps the capped cylinder against volpath, and the nesting warning of the
+# turned bottom cap, in [True]; upright, in ::test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath
+@pytest.mark.parametrize("turned", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_a_cylinder_capped_by_two_disks_renders_as_volpath_does(turned, recwarn):
     """A user bounds a medium by Mitsuba's ``cylinder`` (which has no caps) and two ``disk`` shapes of the same
     radius on its rims, each holding the medium (the bottom disk with ``flip_normals``, so that both face out;
@@ -192,8 +194,11 @@ def _undrawn_warnings(recwarn):
     return [str(w.message) for w in recwarn if "not drawn" in str(w.message)]
 
 
+# slow tier (session 35): the default run keeps a dielectric of eta 1 in [bsdf0] (rcq reads the eta Mitsuba
+# resolved, grid.index_matched: the named indices of [bsdf1] reach it as the same 1.0) and a thindielectric in [bsdf2]
 @pytest.mark.parametrize("bsdf", [{"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.33},
-                                  {"type": "dielectric", "int_ior": "water", "ext_ior": "water"},
+                                  pytest.param({"type": "dielectric", "int_ior": "water", "ext_ior": "water"},
+                                               marks=pytest.mark.slow),
                                   {"type": "thindielectric", "int_ior": 1.5, "ext_ior": 1.5}])
 def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of(bsdf, recwarn):
     """A user puts an absorbing medium (albedo 0) inside a glass sphere whose interior and exterior indices are
@@ -307,7 +312,12 @@ def _hemispheres(tmp_path, keep=("upper", "lower")):
             for k in keep}
 
 
-@pytest.mark.parametrize("how", ["six rectangles", "two hemisphere meshes", "six rectangles, homogeneous"])
+# slow tier (session 35): the fault (a merged mesh's invalid bbox bounding a homogeneous medium) is kept in
+# [six rectangles, homogeneous]; the heterogeneous cases agreed before too; merged obj pieces are kept
+# (refused with a hole) in ::test_open_pieces_that_leave_a_hole_stay_refused
+@pytest.mark.parametrize("how", [pytest.param("six rectangles", marks=pytest.mark.slow),
+                                 pytest.param("two hemisphere meshes", marks=pytest.mark.slow),
+                                 "six rectangles, homogeneous"])
 def test_open_meshes_and_rectangles_that_close_together_render_as_volpath_does(how, tmp_path):
     """A user bounds the medium by open pieces that together close: the six faces of a box as ``rectangle``
     shapes, or a sphere mesh exported as two halves, each holding the medium. Mitsuba 3.9.1 merges shapes of
