@@ -126,8 +126,14 @@ def test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath(case):
     rc = _raycast(d)
     assert 0.01 < 1.0 - vp.mean() < 0.99, vp.mean()  # the medium is seen
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+    if case == "a hollow sphere in the cube":  # (session 35: test_rcq_exact_leaves_the_hollow_empty_too's check,
+        ex = _raycast(d, "rcq_exact")  # on these volpath renders; 0.8955 before its fix, volpath 0.9166)
+        assert abs(ex.mean() - vp.mean()) < 5 * se + 0.001, (ex.mean(), vp.mean(), se)
 
 
+# slow tier (session 35): the default run keeps rcq_exact's hollow against volpath in
+# ::test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath (its case of the hollow sphere in the cube)
+@pytest.mark.slow
 def test_rcq_exact_leaves_the_hollow_empty_too():
     """The same hollow sphere in the grid-box cube with ``rcq_exact`` (the float64 twin of raycast's
     absorption, sharing raycast's walk of the shape but none of its march): it took the same box test, and
@@ -302,7 +308,10 @@ def test_a_mesh_with_some_faces_wound_the_other_way_is_refused_by_name(tmp_path)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
-@pytest.mark.parametrize("how", ["a sphere with flip_normals", "an obj wound clockwise"])
+# slow tier (session 35): the default run keeps a hollow of inward normals in [an obj wound clockwise], and a
+# flipped sphere against volpath in ::test_an_inside_out_shape_inside_a_cube_of_another_medium_renders_as_volpath_does
+@pytest.mark.parametrize("how", [pytest.param("a sphere with flip_normals", marks=pytest.mark.slow),
+                                 "an obj wound clockwise"])
 def test_a_hollow_modelled_by_inward_normals_renders_as_volpath_does(how, tmp_path, recwarn):
     """A user models the hollow of the first test the other way Mitsuba allows: a shape inside the fog cube
     whose normals point inwards (``flip_normals=true``, or a mesh wound clockwise) and whose ``interior`` is

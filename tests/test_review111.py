@@ -93,8 +93,9 @@ def _capped(top=None, bottom=None, tube=None, axis=None):
     return _scene({"ma": _medium(), **shapes})
 
 
-# slow tier (session 35): the default run keeps the capped cylinder against volpath, and the nesting warning of the
-# turned bottom cap, in [True]; upright, in ::test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath
+# slow tier (session 35): the default run keeps the capped cylinder against volpath, and the nesting warning of
+# the turned bottom cap, in [True]; upright, in
+# ::test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath
 @pytest.mark.parametrize("turned", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_a_cylinder_capped_by_two_disks_renders_as_volpath_does(turned, recwarn):
     """A user bounds a medium by Mitsuba's ``cylinder`` (which has no caps) and two ``disk`` shapes of the same
