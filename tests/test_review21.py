@@ -28,9 +28,14 @@ def _slab_opacity(u: float, f: float = 1.0, **extra) -> np.ndarray:
     return np.asarray(mi.render(scene, spp=1))[..., 3]
 
 
-@pytest.mark.parametrize("extra", [{}, {"order": "pre"}, {"order": "preintegrated"}, {"jitter": True},
-                                   {"error_target": 1e-3}, {"accumulation_bits": 20}])
-@pytest.mark.parametrize("u", [0.25, 1.0])
+# slow tier (session 35): u = 1 with the march options besides the plain one; the default run keeps every option
+# in [0.25-extra0] to [0.25-extra5] and u = 1 in [1.0-extra0]
+_EXTRAS = [{}, {"order": "pre"}, {"order": "preintegrated"}, {"jitter": True}, {"error_target": 1e-3},
+           {"accumulation_bits": 20}]
+
+
+@pytest.mark.parametrize("u, extra", [pytest.param(u, e, id=f"{u}-extra{i}", marks=[pytest.mark.slow] if u == 1.0 and e
+                                                    else []) for u in (0.25, 1.0) for i, e in enumerate(_EXTRAS)])
 def test_opacity_unit_distance_as_vtk_states_it(u, extra):
     """A VTK/Slicer user sets the TF's opacities per a unit distance (vtkVolumeProperty::
     SetScalarOpacityUnitDistance) that is not the voxel: ``--raycast opacity_unit_distance=1``.
@@ -275,11 +280,11 @@ def test_vtk_files_rcq_cannot_render_are_named(tmp_path, text, said):
     assert said in str(e.value), str(e.value)
 
 
-def test_rcq_render_takes_a_vti(tmp_path):
+def test_rcq_render_takes_a_vti(tmp_path, monkeypatch, capsys):
     """The command itself: ``rcq render ct.vti -o out.png`` renders (exit 0, a PNG) and ``rcq scene`` writes
-    the scene, as for a .mha of the same volume (the same grid placement in the scene's XML)."""
-    import subprocess
-    import sys
+    the scene, as for a .mha of the same volume (the same grid placement in the scene's XML). (Session 35: the
+    commands in this process, ``rcq.cli.main``, not three ``python -m rcq`` processes.)"""
+    from rcq import cli
 
     (tmp_path / "ct.vti").write_text(ASCII_VTI, encoding="utf-8")
     import SimpleITK as sitk
@@ -289,16 +294,12 @@ def test_rcq_render_takes_a_vti(tmp_path):
     img.SetOrigin((1.0, 2.0, 3.0))
     img.SetDirection((0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0))
     sitk.WriteImage(img, str(tmp_path / "ct.mha"))
-    run = [sys.executable, "-m", "rcq"]
-    r = subprocess.run(run + ["render", "ct.vti", "-o", "out.png", "--res", "16"], cwd=tmp_path,
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["render", "ct.vti", "-o", "out.png", "--res", "16"]) == 0, capsys.readouterr().err
     assert (tmp_path / "out.png").stat().st_size > 0
     xml = {}
     for ext in ("vti", "mha"):
-        r = subprocess.run(run + ["scene", f"ct.{ext}", "-o", f"{ext}/ct.xml"], cwd=tmp_path, capture_output=True,
-                           text=True)
-        assert r.returncode == 0, r.stderr
+        assert cli.main(["scene", f"ct.{ext}", "-o", f"{ext}/ct.xml"]) == 0, capsys.readouterr().err
         xml[ext] = re.search(r'<matrix value="[^"]*"', (tmp_path / ext / "ct.xml").read_text()).group(0)
     assert xml["vti"] == xml["mha"]
 
@@ -488,18 +489,21 @@ def test_slicer_sample_distance_is_samples_per_voxel(tmp_path):
      "of type 'PImageData', not a Mitsuba scene: name it .pvti"),
     ("ct.xml", ASCII_VTI, "of type 'ImageData', not a Mitsuba scene: name it .vti"),
 ])
-def test_other_vtk_xml_files_are_named(tmp_path, name, text, said):
+def test_other_vtk_xml_files_are_named(tmp_path, name, text, said, monkeypatch, capsys):
     """``rcq render mesh.vtu`` (or a .pvti, or a .vti saved under another name).
 
     Before: ``rcq: error: Error while loading XML file "m.vtu": invalid version number "1.0"`` (Mitsuba's
-    parser on VTK's version attribute). After: one line naming what the file is and what to do (exit 2)."""
-    import subprocess
-    import sys
+    parser on VTK's version attribute). After: one line naming what the file is and what to do (exit 2).
+    (Session 35: the command in this process, ``rcq.cli.main``, not ``python -m rcq``: 1 to 1.6 s a case of
+    interpreter and Mitsuba start before; an error's exit status through the interpreter is
+    tests/test_cli_errors.py's.)"""
+    from rcq import cli
 
     (tmp_path / name).write_text(text, encoding="utf-8")
-    r = subprocess.run([sys.executable, "-m", "rcq", "render", name, "-o", "x.png"], cwd=tmp_path,
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and said in r.stderr, r.stderr
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["render", name, "-o", "x.png"]) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1, err
 
 
 def test_vti_negative_spacing_is_a_flipped_axis(tmp_path):
