@@ -27,6 +27,8 @@ import pytest
 # (K, n, step length, hard: opacities 0 and 1, colours 0 and 1 and past them, points on the table's grid)
 CASES = [(9, 24, 1.7, False, None), (5, 32, 0.5, True, None), (6, 16, 3.0, True, None),
          (5, 21, 1.0, True, [0.0, 0.25, 0.5, 0.75, 1.0]), (6, 11, 2.0, False, [0.0, 0.1, 0.3, 0.6, 0.9, 1.0])]
+#: the default run's case of the carry's tests: the fourth (the hard TF, its points on the table's grid); the rest slow
+TIERED = [c if i == 3 else pytest.param(*c, marks=pytest.mark.slow) for i, c in enumerate(CASES)]
 
 
 def _tf(rng, K, hard=False, x=None):
@@ -58,7 +60,8 @@ def _adjoints(rng, n):
     return mi.Float(g), mi.Float(t)
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [5-21-1.0-True-x3]
+@pytest.mark.parametrize("K,n,length,hard,x", TIERED)
 def test_packet_carry_is_the_same_sums(rng, monkeypatch, K, n, length, hard, x):
     """``method="reverse"``: the packet carry's gradient against the per-share scatter-adds' (``PACKET_SCATTER``
     False, review175's): the same float64 terms (each share taken to float64, then the two quarter points' of a point
@@ -96,7 +99,8 @@ def test_packet_carry_is_the_same_sums(rng, monkeypatch, K, n, length, hard, x):
     assert np.abs(old[1]).max() > 0.01 and np.abs(old[0]).max() > 0.01
 
 
-@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [5-21-1.0-True-x3]
+@pytest.mark.parametrize("K,n,length,hard,x", TIERED)
 def test_packet_carry_shared(rng, monkeypatch, K, n, length, hard, x):
     """``method="shared"``: the same against ``PACKET_SCATTER`` False, whose composites' sums A and B (float64,
     another order now: one packet of four per lane) are taken to float32, so a float64 difference can move them by
