@@ -81,8 +81,11 @@ def test_the_thread_and_block_switches_take(tmp_path):
     assert out["set"]["sum"] != out["unset"]["sum"]
 
 
+# slow tier (session 35): a thread count of 0; the default run keeps its refusal's branch (conftest._positive: a
+# value that is no integer is taken as 0, then refused as under 1) in [RCQ_TEST_THREADS-two-RCQ_TEST_THREADS: a
+# positive integer, not 'two']
 @pytest.mark.parametrize("name, value, says", [
-    ("RCQ_TEST_THREADS", "0", "RCQ_TEST_THREADS: a positive integer, not '0'"),
+    pytest.param("RCQ_TEST_THREADS", "0", "RCQ_TEST_THREADS: a positive integer, not '0'", marks=pytest.mark.slow),
     ("RCQ_TEST_THREADS", "two", "RCQ_TEST_THREADS: a positive integer, not 'two'"),
     ("RCQ_TEST_BLOCK_SIZE", "100", "RCQ_TEST_BLOCK_SIZE: a power of two of at least"),
 ])
