@@ -70,7 +70,10 @@ def count_classifications(monkeypatch):
     return _count_calls(monkeypatch, "classified_lookup")
 
 
-@pytest.mark.parametrize("extra", [{}, {"termination": 0.2, "jitter": True}, {"empty_space_skipping": False},
+# slow tier (session 35): [termination, jitter] and [no skipping]; the default run keeps the forward's classification
+# serving the gradient, not rebuilt, in [plain] and (shaded) in [phong]
+@pytest.mark.parametrize("extra", [{}, pytest.param({"termination": 0.2, "jitter": True}, marks=pytest.mark.slow),
+                                   pytest.param({"empty_space_skipping": False}, marks=pytest.mark.slow),
                                    {"shading": "phong"}],
                          ids=["plain", "termination, jitter", "no skipping", "phong"])
 def test_the_forward_classification_gives_the_same_gradient_and_is_not_rebuilt(extra, count_classifications):

@@ -65,8 +65,10 @@ def _hard_adjoints(rng, n, depth=True):
     return g.ravel(), (gt if depth else None)
 
 
+# slow tier (session 35): cases 0 and 2 (review185's easy TFs); the default run keeps each method on the hard TF with
+# its points on the grid in [4-shared], [4-reverse] and [4-auto]
 @pytest.mark.parametrize("method", ["shared", "reverse", "auto"])
-@pytest.mark.parametrize("case", [0, 2, 4])
+@pytest.mark.parametrize("case", [pytest.param(0, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow), 4])
 def test_device_entries_change_no_bit(rng, monkeypatch, one_thread, method, case):
     """DEVICE_ENTRIES on against off (the NumPy mask, flatnonzero and uploads: the code before), the adjoints handed as
     Dr.Jit arrays (what tf_gradient hands now) and as NumPy: the same bits, on review185's cases (opacities 0 and 1 and
@@ -121,7 +123,8 @@ def test_device_entries_of_no_adjoint_and_wrong_sizes(rng, monkeypatch):
         P.tf_adjoint(tf, 0.0, 1.0, n, 1.0, mi.Float(g), mi.Float(g[:n * n - 1]), totals=totals)
 
 
-@pytest.mark.parametrize("case", range(6))
+# slow tier (session 35): the default run keeps the hard TF with its points on the grid in [4]
+@pytest.mark.parametrize("case", [c if c == 4 else pytest.param(c, marks=pytest.mark.slow) for c in range(6)])
 def test_fused_composites_within_review185s_bound(rng, monkeypatch, case):
     """FUSED_COMPOSITES: the composite lanes carried in their walk, each piece's depth coefficient B - A . (c_q -
     c_<=j) from the kept composite's colour c_q (_interval_composites', the build's arithmetic) where the recording
