@@ -114,9 +114,12 @@ def _run(tmp_path, args):
 # the variants of the bisection that aborted on main (rc 134): opacity_aov set after loading, with
 # samples_per_voxel=16 too, and the aov's render called directly (no mi.render: raycast's sample alone sees it);
 # and the other way round, which on main failed with Dr.Jit's "operands have incompatible sizes" for r0
+# slow tier (session 35): [false-options1-mi.render] (a second option set beside opacity_aov); the default run keeps
+# the refusal of opacity_aov set alone in [false-options0-mi.render], through raycast's sample in
+# [false-options2-direct] and the other way round in [true-options3-mi.render]
 @pytest.mark.parametrize("opac, options, how", [
     ("false", {"opacity_aov": True}, "mi.render"),
-    ("false", {"opacity_aov": True, "samples_per_voxel": 16.0}, "mi.render"),
+    pytest.param("false", {"opacity_aov": True, "samples_per_voxel": 16.0}, "mi.render", marks=pytest.mark.slow),
     ("false", {"opacity_aov": True}, "direct"),
     ("true", {"opacity_aov": False}, "mi.render"),
 ])

@@ -56,9 +56,14 @@ def _march(grid, opts, o, d, lights=(), view=(0.0, 0.0, 1.0)):
     return (None if C is None else np.array(C, np.float64).T), np.array(T, np.float64), np.array(steps, np.float64)
 
 
-@pytest.mark.parametrize("ray", sorted(HEAD_ON))
-@pytest.mark.parametrize("N, f", [(8, 0.5), (8, 4.0), (16, 0.5), (6, 0.5), (5, 0.5)])
-@pytest.mark.parametrize("mode", ["linear", "physical"])
+# slow tier (session 35): the exact and long rays but at N = 8, f = 0.5; the default run keeps the short ray (the
+# fault's: n + 1 samples at N = 8, 16 and 6) at every N and f in both modes, e.g. in [linear-16-0.5-short], and all
+# three rays in [linear-8-0.5-exact] and [physical-8-0.5-long]
+@pytest.mark.parametrize("mode, N, f, ray", [
+    pytest.param(mode, N, f, ray, id=f"{mode}-{N}-{f}-{ray}",
+                 marks=[] if ray == "short" or (N, f) == (8, 0.5) else [pytest.mark.slow])
+    for mode in ("linear", "physical") for N, f in [(8, 0.5), (8, 4.0), (16, 0.5), (6, 0.5), (5, 0.5)]
+    for ray in sorted(HEAD_ON)])
 def test_a_head_on_ray_through_whole_voxels_takes_the_derived_count(rng, ray, N, f, mode):
     r"""A head-on ray through the slab's N whole voxels at rate f, opacity correction off: the chord is 2, the step
     :math:`\Delta t = h/f`, so :math:`n = \lceil 2 f / h\rceil` samples (h = 2/N for N >= 4: n = N f, and
@@ -109,9 +114,13 @@ def test_the_count_takes_a_ratio_within_its_slack_above_k_as_k(rng, xp):
         assert np.array_equal(n, expected)
 
 
-@pytest.mark.parametrize("ray", ["short", "long"])
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
-@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+# slow tier (session 35): four of the eight; the default run keeps each pair of two factors' values once (an
+# orthogonal array of rounding x compositing x ray) in [nearest-front_to_back-short], [nearest-back_to_front-long],
+# [truncate-front_to_back-long] and [truncate-back_to_front-short]
+@pytest.mark.parametrize("rounding, compositing, ray", [
+    pytest.param(r, c, ray, id=f"{r}-{c}-{ray}",
+                 marks=[] if (r == "nearest") == ((c == "front_to_back") == (ray == "short")) else [pytest.mark.slow])
+    for r in ("nearest", "truncate") for c in ("front_to_back", "back_to_front") for ray in ("short", "long")])
 def test_fixed_point_codes_a_last_whole_step_an_ulp_off_as_whole(ray, compositing, rounding):
     r"""test_review103's fixed-point slab (8 voxels, f = 4: 32 whole segments of opacity
     :math:`a' = 1 - (1 - a)^{1/4}`, a = 0.3) at 24 and 32 bits, on the rays an ulp short and long: the image is the
