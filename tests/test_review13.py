@@ -91,7 +91,11 @@ def _box_obj(path, half, clockwise=False, bottomless=False):
     return str(path)
 
 
-@pytest.mark.parametrize("how", ["cube mirrored", "sphere mirrored", "cube flip_normals", "obj wound clockwise"])
+# slow tier (session 35): [cube flip_normals]; the default run keeps the cube's mesh turned inside out (by a
+# mirror: its winding turned, as flip_normals turns it) refused and fixed in [cube mirrored]
+@pytest.mark.parametrize("how", ["cube mirrored", "sphere mirrored", pytest.param("cube flip_normals",
+                                                                                  marks=pytest.mark.slow),
+                                 "obj wound clockwise"])
 def test_a_medium_shape_turned_inside_out_is_refused_by_name(how, tmp_path):
     """A user mirrors the medium's shape (``to_world`` with ``scale(-1, 1, 1)``, to flip a scan left to right),
     sets ``flip_normals=true`` on it, or loads an OBJ exported with clockwise faces. Mitsuba 3.9.1 then has the

@@ -100,7 +100,10 @@ def test_no_entry_used_gives_zero_and_a_bad_method_is_refused():
         tf_adjoint(tf, 0.0, 1.0, 8, 1.0, g, None, method="fast")
 
 
-@pytest.mark.parametrize("x", [[0.0, 0.3, 0.3 + 3e-8, 0.6, 1.0], [0.0, 1 / 3, 1 / 3 + 6e-8, 2 / 3, 2 / 3 + 6e-8, 1.0]])
+# slow tier (session 35): [x0]; the default run keeps pieces whose quarter points read two intervals, at two close
+# pairs of points, in [x1]
+@pytest.mark.parametrize("x", [pytest.param([0.0, 0.3, 0.3 + 3e-8, 0.6, 1.0], marks=pytest.mark.slow),
+                               [0.0, 1 / 3, 1 / 3 + 6e-8, 2 / 3, 2 / 3 + 6e-8, 1.0]])
 def test_pieces_whose_quarter_points_read_two_intervals(rng, x):
     """Control points 3e-8 to 6e-8 apart (a float32 ulp or two at 0.3 to 0.67): pieces cut at one break whose
     quarter points round into the neighbouring interval read up to 4 points, which the pieces' third and fourth
