@@ -196,7 +196,9 @@ def _compact(weights, monkeypatch, pairs: bool, magnitude=None, brick: int = 4):
     return out, dr.width(replay._packed), slots
 
 
-@pytest.mark.parametrize("brick", [4, 2, 8])
+# slow tier (session 35): bricks of 2^3; the default run keeps the pair layout's bound at the default 4^3 in [4] and
+# at another size in [8]
+@pytest.mark.parametrize("brick", [4, pytest.param(2, marks=pytest.mark.slow), 8])
 def test_the_pair_layout_sums_the_same_terms_within_their_rounding(one_thread, weights, monkeypatch, brick):
     r"""The user's data gradient of a 32^3 grid through the compacted flush with the array in pairs (four packets of
     two floats a sample, 200 floats a slot of 4^3 cells instead of 512) against the cell-major array (the code
