@@ -87,7 +87,10 @@ def _largest_kernel(scene):
     return img, max(k.get("operation_count", 0) for k in ks)
 
 
-@pytest.mark.parametrize("shapes, integ", [(SPHERE, None), (SPHERE, {}), (CAPPED, None), (CUBE, None)],
+# slow tier (session 35): [sphere physical]; the default run keeps the sphere's smaller walk kernel, the same bits,
+# in [sphere tf]
+@pytest.mark.parametrize("shapes, integ", [(SPHERE, None), pytest.param(SPHERE, {}, marks=pytest.mark.slow),
+                                           (CAPPED, None), (CUBE, None)],
                          ids=["sphere tf", "sphere physical", "capped cylinder tf", "turned cube mesh tf"])
 def test_a_smaller_walk_kernel_renders_the_same_bits(shapes, integ, monkeypatch, one_thread):
     """A user renders (8 x 8, spp 1, a sky of 1) a sphere with a TF: its largest kernel had 1289 ops with every

@@ -116,8 +116,10 @@ def _entries(scene, w, restore, explicit: bool, magnitude=None):
     return seen[0]
 
 
+# slow tier (session 35): [pts]; the default run keeps the entries' adjoint against the AD replay's on the hard TF
+# (with jitter) in [hard-jitter] and at f = 3 on a table of 32 in [f3-n32]
 @pytest.mark.parametrize("integrator", [
-    {"tf": "linear", "tf_points": PTS, "order": "preintegrated"},
+    pytest.param({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, marks=pytest.mark.slow),
     {"tf": "linear", "tf_points": HARD, "order": "preintegrated", "jitter": True},
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "samples_per_voxel": 3.0, "preintegration_table": 32},
 ], ids=["pts", "hard-jitter", "f3-n32"])

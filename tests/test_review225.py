@@ -115,7 +115,10 @@ def _loss(data, w):
     return float(np.sum(img * w))
 
 
-@pytest.mark.parametrize("on", [True, False])
+# slow tier (session 35): [False] (the code before the switch); the default run keeps the central differences with
+# the switch on in [True], and the switch off's gradients equal to those bit for bit in
+# ::test_the_same_gradients_bit_for_bit
+@pytest.mark.parametrize("on", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_gradient_against_central_differences(monkeypatch, on):
     """The compact flush's data gradient (the grid's fifth) against central differences of sum(w * image) at the 6
     voxels of the largest gradient and 6 others where the loss is smooth within h (not at 0, where max(v, 0) and the

@@ -71,8 +71,12 @@ def _render(scene):
     return img, np.array(renderer.last_steps), march
 
 
-@pytest.mark.parametrize("K", [1, 2, 5, 31, SEARCH_FROM + 1])
-@pytest.mark.parametrize("options", [{}, {"samples_per_voxel": 0.7, "termination": 0.2}, {"jitter": True}])
+# slow tier (session 35): K = 1, 5 and 31 with the march options; the default run keeps every K in [options0-1] to
+# [options0-33], and each option with K = 2 and K = SEARCH_FROM + 1 (the search's), e.g. in [options2-33]
+@pytest.mark.parametrize("options, K", [
+    pytest.param(o, K, id=f"options{i}-{K}", marks=[] if i == 0 or K in (2, SEARCH_FROM + 1) else [pytest.mark.slow])
+    for i, o in enumerate([{}, {"samples_per_voxel": 0.7, "termination": 0.2}, {"jitter": True}])
+    for K in [1, 2, 5, 31, SEARCH_FROM + 1]])
 def test_literal_points_change_no_pixel_and_no_sample(rng, monkeypatch, K, options):
     """A user renders post-classified, unshaded (the march reads ahead with the TF's finite-value form); with
     ``LITERAL_TF`` on, the image and every ray's sample count are those of the opaque points bit for bit."""

@@ -258,8 +258,10 @@ def test_demo_image_and_counts_equal(switch):
         assert np.array_equal(on[1], off[1]) and on[1].sum() > 0
 
 
-@pytest.mark.parametrize("res", GRIDS)
-@pytest.mark.parametrize("m", [2, 4])
+# slow tier (session 35): m = 4 but on the 256^3 grid; the default run keeps m = 2 on the four grids, e.g. in
+# [2-res1], and m = 4 in [4-res0]
+@pytest.mark.parametrize("m, res", [pytest.param(m, r, id=f"{m}-res{i}", marks=[] if m == 2 or i == 0 else
+                                                 [pytest.mark.slow]) for m in (2, 4) for i, r in enumerate(GRIDS)])
 def test_macro_walk_keeps_every_walk_result(rng, res, m, monkeypatch):
     """The macro walk (off as shipped; the split walk off, the lead off): the one walk's results, with a macro cell
     of blocks all alike crossed in a step, are the same bits as block by block, for the longest gap, the 4

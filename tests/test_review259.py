@@ -198,7 +198,9 @@ def _render_gradient(monkeypatch, make, on, attrs=None, seed=3):
     return np.array(dr.grad(params[KEY]), np.float64).ravel(), ren.tau_walk_check
 
 
-@pytest.mark.parametrize("options", [{}, {"jitter": True, "opacity_aov": True}],
+# slow tier (session 35): [sky]; the default run keeps the walk stopping where the replay stopped through mi.render,
+# with jitter and an opacity AOV besides, in [sky, jitter, opacity]
+@pytest.mark.parametrize("options", [pytest.param({}, marks=pytest.mark.slow), {"jitter": True, "opacity_aov": True}],
                          ids=["sky", "sky, jitter, opacity"])
 def test_through_mi_render_the_walk_stops_where_the_replay_stopped(monkeypatch, one_thread, options):
     """Under a sky through ``mi.render`` (seed_grad's rays, early termination at 1e-3, skipping, jitter, an

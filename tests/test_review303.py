@@ -211,7 +211,8 @@ def test_compare_of_a_lamp_inside_a_blob_of_fog(stop, tmp_path):
     assert not b["passed"] and b["max_abs_t"] > 12.0
 
 
-@pytest.mark.parametrize("kind", ["homogeneous", "heterogeneous"])
+# slow tier (session 35): [homogeneous]; the default run keeps the lamp rays' walk the same bits in [heterogeneous]
+@pytest.mark.parametrize("kind", [pytest.param("homogeneous", marks=pytest.mark.slow), "heterogeneous"])
 def test_only_the_rays_that_meet_a_lamp_walk_same_bits(monkeypatch, kind):
     """:data:`rcq.march.surfaces.LAMP_RAYS_ONLY` (the walk for the rays that meet a lamp before their surface, a
     search of the lamps alone picking them) against every ray walking: the same image, bit for bit."""
