@@ -138,10 +138,8 @@ def test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned(tmp_pat
         fit.run_fit(_demo_xml(tmp_path, termination="0.001"), [str(target)], str(tmp_path / "a"),
                     defines={"res": "8"}, iterations=1)
     assert len([w for w in caught if "a gradient with termination=0.001" in str(w.message)]) == 1, caught
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        fit.run_fit(_demo_xml(tmp_path), [str(target)], str(tmp_path / "b"), defines={"res": "8"}, iterations=1)
-    assert not [w for w in caught if CUT in str(w.message)], caught
+    # (session 35: run_fit without it, unwarned, is test_a_fit_at_the_defaults_renders_uncut_and_does_not_warn's;
+    # the command without it below)
     capsys.readouterr()
     assert main(["fit", "demo", str(target), "-D", "res=8", "-o", str(tmp_path / "c"), "--iterations", "1",
                  "--raycast", "termination=0.001", "-q"]) == 0
