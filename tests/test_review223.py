@@ -10,7 +10,7 @@ import rcq.cli as cli
 # 1. a sweep into a project folder that already holds the user's own earlier/
 
 
-def test_fresh_keeps_the_users_own_earlier_folder(tmp_path, capsys):
+def test_fresh_keeps_the_users_own_earlier_folder(tmp_path, capsys, monkeypatch):
     """A user sweeps into the project folder that holds their scene and a folder of their own renders named
     ``earlier/`` (``earlier/keep.txt``, ``earlier/old_render.exr``), sweeps again with other parameters (rcq
     sets the first sweep's images aside in that ``earlier/``), then sweeps again with ``--fresh``. Before:
@@ -18,6 +18,12 @@ def test_fresh_keeps_the_users_own_earlier_folder(tmp_path, capsys):
     flag leaves the user's own files beside the sweep's in the folder itself. Now it removes the files earlier
     sweeps set there (records, images, tables, differences: 10 of the 12) and keeps the user's two, said in a
     line; an ``earlier/`` holding sweeps' files alone still goes whole."""
+    from rcq.analysis import sweep as sw
+
+    # (session 35: each setting timed by one warm render, not the rule's 3 or more of these 8^2 renders: what is
+    # checked here is the files and the lines, not the times)
+    monkeypatch.setattr(sw, "WARM_MIN", 1)
+    monkeypatch.setattr(sw, "WARM_SECONDS", 0.0)
     out = tmp_path / "project"
     mine = out / "earlier"
     mine.mkdir(parents=True)
