@@ -175,21 +175,22 @@ def test_preintegrated_with_shading_says_what_to_change():
     assert integ.options.order == "preintegrated"
 
 
-def test_the_fit_example_keeps_opacities_off_zero(tmp_path):
+def test_the_fit_example_keeps_opacities_off_zero(tmp_path, monkeypatch, capsys):
     """``python examples/fit_tf.py`` (the Dr.Jit loop spelled out, which a researcher copies): it clamped the
     opacities to [0, 1], where the README's "Fitting" (and ``rcq fit``) floor them at 1e-6 because at 0 a point's
     gradient is the clamped side's, 0, and a point at 0 could never rise again. Before: after 6 iterations at
     8^2 from one view the first point's opacity was exactly 0. Now it is floored at 1e-6 (float32), as rcq fit's;
-    no opacity lies below it."""
-    import subprocess
+    no opacity lies below it. (Session 35: the script run in this process, ``runpy`` as ``__main__``, with the rcq
+    under test; before, a ``python`` process of its own, some 1 s of its start. The script in a process of its own:
+    tests/test_review23.py's argument checks.)"""
+    import runpy
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    # (the rcq under test, as test_review35 runs the examples: the checkout put first on PYTHONPATH hid the
-    # installed rcq in a fresh clone, whose checkout has no rcq.plugins)
-    run = subprocess.run([sys.executable, os.path.join(root, "examples", "fit_tf.py"), "--res", "8", "--views", "1",
-                          "--iterations", "6"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-2000:]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["fit_tf.py", "--res", "8", "--views", "1", "--iterations", "6"])
+    runpy.run_path(os.path.join(root, "examples", "fit_tf.py"), run_name="__main__")
+    capsys.readouterr()
     with open(tmp_path / "fit_tf.json", encoding="utf-8") as fh:
         alphas = np.array([row[4] for row in json.load(fh)["points"]])
     floor = float(np.float32(1e-6))
