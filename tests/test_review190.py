@@ -68,6 +68,9 @@ def _alpha_loss(scene, o, d, dL):
     return loss, a0
 
 
+# slow tier (session 35): the default run keeps the failing seed's ray (ray 4) rejected by the guard, the replay's
+# gradient its slope, in ::test_the_failing_ray_crosses_early_termination_and_the_replay_is_right
+@pytest.mark.slow
 def test_the_replayed_seed_passes():
     """The exact replay: test_review159's hard case with the rng of RCQ_SEED=1452110437. Before: AssertionError,
     the first opacity's gradient -0.0685 against the twin's central difference 1.0572. Now the ray whose depth
