@@ -9,10 +9,16 @@ registries. The CLI now says each warning's text once per command (since review1
 
 from __future__ import annotations
 
+import pytest
+
 from rcq import cli
 from tests.test_review180 import _user_scene, small  # noqa: F401 (small: a fixture)
 
 
+# slow tier (session 35): the default run keeps a study's repeated scale warning said once (the same study, from
+# Python) in tests/test_review195.py::test_a_python_study_says_a_repeated_warning_once, and the command's warning
+# line said once in tests/test_review302.py::test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned
+@pytest.mark.slow
 def test_a_studys_repeated_warning_is_said_once(tmp_path, capsys, small):  # noqa: F811
     """``rcq study blob.xml -o out --quick --res 16`` of a scene whose medium has scale 2 under a linear TF:
     before, the scale line came 3 times with review180's cut-down settings (4 with the full quick study); now
