@@ -151,17 +151,22 @@ def test_a_ball_inside_a_fog_sphere_whose_camera_names_no_medium_is_lit_unattenu
     ray had been inside the fog from 0 (a mend for surface points within a spawn offset of a boundary), each shadow
     ray attenuated by e^(-0.5 l), l ~ 1.7. Now (:attr:`rcq.renderer.VolumeRenderer.CAMERA_UNNAMED_SHADOWS`: a camera
     inside a shape whose medium its sensor does not name, the start not mended) the centre 4 x 4 pixels' mean is
-    0.5 within 0.03 (1024 samples a pixel); the switch off gives under 0.3. With the ref (the camera in the fog) the
-    review283 walk is unchanged: the centre is far darker (volpath 0.149)."""
+    0.5 within 0.03 (256 samples a pixel); the switch off gives under 0.3. With the ref (the camera in the fog) the
+    review283 walk is unchanged: the centre is far darker (volpath 0.149).
+
+    Session 35: 256 samples a pixel (1024 before), the others 64 (256): the centre's mean over seeds 0 to 3 measured
+    0.5012, 0.4985, 0.4957, 0.5040 at 64 (a spread of some 0.0035), 0.4995 to 0.5009 at 1024, so some 0.0018 at
+    256: the bound 0.03 is over 15 of it; the switch off's 0.21 and the named ref's 0.149 lie 0.09 and 0.05 from
+    theirs, over 10 times the spread at 64."""
     from rcq.renderer import VolumeRenderer
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # (raycast's warning of the camera in the room unnamed)
-        now = _render(_fog_room({"type": "raycast"}, False), 1024)[6:10, 6:10, 0].mean()
+        now = _render(_fog_room({"type": "raycast"}, False), 256)[6:10, 6:10, 0].mean()
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(VolumeRenderer, "CAMERA_UNNAMED_SHADOWS", False)
-            before = _render(_fog_room({"type": "raycast"}, False), 256)[6:10, 6:10, 0].mean()
-        named = _render(_fog_room({"type": "raycast"}, True), 256)[6:10, 6:10, 0].mean()
+            before = _render(_fog_room({"type": "raycast"}, False), 64)[6:10, 6:10, 0].mean()
+        named = _render(_fog_room({"type": "raycast"}, True), 64)[6:10, 6:10, 0].mean()
     assert abs(now - 0.5) < 0.03, now
     assert before < 0.3, before
     assert named < 0.2, named
