@@ -347,7 +347,7 @@ def test_open_pieces_that_leave_a_hole_stay_refused(how, tmp_path):
     assert "is not closed" in msg and "edges lie in one face only" in msg, msg
 
 
-def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tmp_path):
+def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tmp_path, monkeypatch):
     """A user runs ``rcq compare`` (``run_compare``) on the bundled ``absorb.xml`` with the medium's cube inside
     a sphere of radius 2.5 whose ``dielectric`` has ``int_ior = ext_ior = 1.33`` (the tank of water in water).
     volpath's camera rays cross it unchanged (eta 1), and raycast renders the medium. compare's walks stopped
@@ -358,7 +358,12 @@ def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tm
     import pathlib
 
     import rcq.scenes
-    from rcq.analysis import compare
+    from rcq.analysis import compare, sweep
+
+    # (session 35: compare's timed rows by one warm render each, not sweep.more_warm's 3 or more: the agreement and
+    # the shapes undrawn are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
 
     src = pathlib.Path(rcq.scenes.path("absorb.xml"))
     xml = src.read_text().replace('value="data/absorb.vol"', f'value="{src.parent / "data" / "absorb.vol"}"')

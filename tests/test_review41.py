@@ -185,7 +185,7 @@ def test_a_mediums_scale_with_a_transfer_function_is_said_to_have_no_effect():
             assert np.array_equal(img, scaled) and img.max() > 0.05  # the scale indeed changes nothing
 
 
-def test_compare_takes_a_radiancemeter_scene(tmp_path):
+def test_compare_takes_a_radiancemeter_scene(tmp_path, monkeypatch):
     """A user measures one ray with Mitsuba's ``radiancemeter`` (a 1x1 film, as Mitsuba requires) through an
     absorbing cube and asks ``rcq compare s.xml --quick``. Before: exit 2 with Mitsuba's "This sensor only
     supports films of size 1x1 Pixels!" (compare sets the film to its --res of 48), and with the film kept,
@@ -194,7 +194,13 @@ def test_compare_takes_a_radiancemeter_scene(tmp_path):
     one pixel (review41's found item; 4 s here)."""
     import json
 
+    from rcq.analysis import sweep
     from rcq.analysis.compare import run_compare
+
+    # (session 35: compare's timed rows by one warm render each, not sweep.more_warm's 3 or more: the agreement and
+    # the mask are checked here, not the times; 35 of its 52 renders were those)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
 
     path = tmp_path / "s.xml"
     path.write_text("""<scene version="3.0.0">
