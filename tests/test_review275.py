@@ -176,7 +176,12 @@ def test_the_scene_study_judges_the_settings_over_the_medium_pixels(tmp_path, mo
     same sky at every rate, so each setting's RMSE over the medium is exactly twice the frame's (sqrt(256 / 64));
     the setting named within each threshold has its medium RMSE within it, and its frame RMSE beside it."""
     from rcq.analysis import study as st
+    from rcq.analysis import sweep
 
+    # (session 35: each setting timed by one warm render, not sweep.more_warm's 3 or more: the errors, masks and
+    # text are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
     path = _small_cube_scene(str(tmp_path))
     monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: name)
     s = st.Study(str(tmp_path / "study"), True, progress=lambda *a, **k: None, scene=path, res=16)

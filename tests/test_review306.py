@@ -83,13 +83,19 @@ def _bits(folder, scene):
     return s
 
 
-def test_bits_section_measures_the_buffer_not_the_termination(phantom, tmp_path):
+def test_bits_section_measures_the_buffer_not_the_termination(phantom, tmp_path, monkeypatch):
     """The phantom before a background of 5, 48 px, the study's quick bits (6, 8, 12, 16): front to back's fewest
     bits within 1 LSB of float is 12 (the researcher's float64 caster: 12 bits 0.454 LSB, 16 bits 0.028), and its
     maximum error falls with the bits as the report's section 3.2 has it: a b-bit buffer's rounding is of the order
     of 2^-b of full scale, so 4 bits more divide it by about 16; asserted: 16 bits' max at most a quarter of 12's
     (before: 0.818 against 1.036, 1.27x; now 0.032 against 0.678). Back to front (no termination) is as before.
     The page says the front-to-back renders are at termination 0, and results.json says it too."""
+    from rcq.analysis import sweep
+
+    # (session 35: each setting timed by one warm render, not sweep.more_warm's 3 or more: the errors, masks and
+    # text are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
     s = _bits(str(tmp_path / "study"), phantom)
     sec = s.results["sections"]["bits"]
     nums = sec["numbers"]

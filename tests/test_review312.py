@@ -77,7 +77,13 @@ def test_both_orders_render_the_same_float_image(studies):
 def test_bits_text_names_no_termination_of_a_back_to_front_scene(studies, monkeypatch):
     """Before: "Front to back is rendered without early termination (the scene's termination=0.001 off)" of a
     back-to-front scene, its numbers' termination.scene 0.001."""
+    from rcq.analysis import sweep
+
     monkeypatch.setitem(st.SCENE_BITS, "quick", [8])  # (one fixed-point buffer: the text is the question)
+    # (session 35: each setting timed by one warm render, not sweep.more_warm's 3 or more: the errors, masks and
+    # text are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
     for comp, said in (("back_to_front", False), ("front_to_back", True)):
         s = studies[comp]
         s.bits()
