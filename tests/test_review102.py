@@ -62,6 +62,13 @@ def _render(d, integrator, spp, seed=1):
 VOLPATH_SPP = 64
 
 
+#: session 35: the two tests of a camera in a nested medium or a hollow (their faults: warnings) at 16 samples a
+#: pixel: their volpath renders were 5.4 of their 9.9 s (a camera inside the medium, every ray marching it); the
+#: standard error doubles again (0.00085 and 0.00087 at 64, 0.0017 and 0.0018 at 16, measured), the bound stays 5
+#: of them plus 0.001 (raycast within 0.05 and 0.12 of it at 16)
+VOLPATH_SPP_CAMERA = 16
+
+
 def _volpath(d, spp=VOLPATH_SPP, depth=-1):
     """volpath's image (two seeds' mean) and the standard error of its mean (the module's docstring)."""
     a = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=11)
@@ -210,7 +217,7 @@ def test_a_camera_in_a_nested_medium_its_sensor_names_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=VOLPATH_SPP_CAMERA)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, 0.2, 1.5)))  # in the cube, outside the sphere
@@ -235,7 +242,7 @@ def test_a_camera_in_a_hollow_of_the_medium_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=VOLPATH_SPP_CAMERA)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, -0.5, 0.0)))  # in the fog, below the bubble
