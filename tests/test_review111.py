@@ -213,7 +213,10 @@ def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of
     rc = _raycast(d)
     said = _undrawn_warnings(recwarn)
     assert not said, said
-    vp, se = _volpath(d, spp=VOLPATH_SPP_FEW)  # (review319: the fault was the warning; the bound 5 se + 0.001)
+    # (review319: the fault was the warning; the bound 5 se + 0.001. Session 35: 16 samples a pixel, not 64: the
+    # standard error 0.0011 in place of 0.0006, measured, raycast 0.22 of the bound from volpath; its renders 0.14 to
+    # 0.19 s in place of 1.3 to 1.5)
+    vp, se = _volpath(d, spp=16)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
