@@ -334,7 +334,9 @@ def test_a_hollow_modelled_by_inward_normals_renders_as_volpath_does(how, tmp_pa
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "'hole'" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    # (session 35: 16 samples a pixel, not 64: the standard error 0.0012 in place of 0.00056, measured; raycast 0.2
+    # of the bound from volpath, the hollow filled (the solid cube's 0.8955) 3.0 times it; 0.14 s in place of 2.0)
+    vp, se = _volpath(d, spp=16)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     solid = _raycast(_scene(_cube_with({})))
     assert rc.mean() - solid.mean() > 0.015, (rc.mean(), solid.mean())  # the hollow is there
