@@ -158,8 +158,10 @@ def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypat
     assert np.abs(g_old - g[0]).max() <= 1e-5 * np.abs(g[0]).max()
 
 
-@pytest.mark.parametrize("extra", [{}, {"shading": "phong"}, {"interpolation": "goss"}],
-                         ids=["unshaded", "phong", "goss"])
+# slow tier (session 35): [unshaded]; the default run keeps the voxels' segments kept over three gradients at one TF
+# and computed again at a new one in [phong] (the unshaded march and the shading's gradient besides) and [goss]
+@pytest.mark.parametrize("extra", [pytest.param({}, marks=pytest.mark.slow), {"shading": "phong"},
+                                   {"interpolation": "goss"}], ids=["unshaded", "phong", "goss"])
 def test_the_voxels_segments_serve_every_gradient_at_one_tf(monkeypatch, extra):
     """The flush's per-voxel TF segments (``voxel_segments``: a pass over every padded voxel) are kept while
     the voxels, the TF and the classified grid stay the same (several views' gradients at one TF): one pass

@@ -66,9 +66,11 @@ def _hard_adjoints(rng, n, depth=True):
 
 
 # slow tier (session 35): cases 0 and 2 (review185's easy TFs); the default run keeps each method on the hard TF with
-# its points on the grid in [4-shared], [4-reverse] and [4-auto]
-@pytest.mark.parametrize("method", ["shared", "reverse", "auto"])
-@pytest.mark.parametrize("case", [pytest.param(0, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow), 4])
+# its points on the grid in [4-shared], [4-reverse] and [4-auto] ("auto" counts the whole intervals of the device
+# entries, _whole_intervals_device)
+@pytest.mark.parametrize("case, method", [
+    pytest.param(c, m, id=f"{c}-{m}", marks=[] if c == 4 else [pytest.mark.slow])
+    for c in (0, 2, 4) for m in ("shared", "reverse", "auto")])
 def test_device_entries_change_no_bit(rng, monkeypatch, one_thread, method, case):
     """DEVICE_ENTRIES on against off (the NumPy mask, flatnonzero and uploads: the code before), the adjoints handed as
     Dr.Jit arrays (what tf_gradient hands now) and as NumPy: the same bits, on review185's cases (opacities 0 and 1 and
