@@ -37,12 +37,18 @@ def _scaled_scene(folder) -> str:
     return path
 
 
-def test_a_python_study_says_a_repeated_warning_once(tmp_path, small):  # noqa: F811
+def test_a_python_study_says_a_repeated_warning_once(tmp_path, small, monkeypatch):  # noqa: F811
     """``rcq.analysis.study.run_study(DIR, quick=True, scene=blob.xml, res=16)`` from Python, its warnings
     recorded under Python's default filter (once per place). Before: the scale line 4 times (the study's
     scene check, the samples section's reference and timed renders, the interpolation section's), measured
-    with these cut-down settings; now once, and still said (the check could pass by saying nothing)."""
+    with these cut-down settings; now once, and still said (the check could pass by saying nothing).
+
+    Session 35: the study's scene check and its samples section alone (its interpolation and bits sections left
+    out): with warnings_once made a pass-through the line comes twice there (checked: this test fails), once
+    now."""
     from rcq.analysis import study as st
+
+    monkeypatch.setattr(st, "SCENE_SECTIONS", ("samples",))
 
     path = _scaled_scene(tmp_path)
     with warnings.catch_warnings(record=True) as said:
