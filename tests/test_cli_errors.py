@@ -89,7 +89,9 @@ def test_readme_interrupt_row(tmp_path):
     deadline = time.time() + 60
     while not (tmp_path / "dir" / ".sections").is_dir() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.1)
-    time.sleep(1.0)
+    # (session 35: 0.2 s into its first section, not 1 s: SIGINT is Python's KeyboardInterrupt from the interpreter's
+    # start, and a section of the quick study takes seconds)
+    time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
