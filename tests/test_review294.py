@@ -203,18 +203,14 @@ def test_opacity_aov_given_in_the_scene_keeps_the_aovs_channels(tmp_path):
     then its opacity) and then the aov's AOV channels, main.opacity among them: 4 + 4 = 8 channels without the
     opacity AOV (dd.y, nn.X, nn.Y, nn.Z last), 5 + 5 = 10 with it. The aov's own channels (depth, shading
     normal: from its own ray intersection, which raycast's AOV does not touch) are the last four in both, equal
-    bit for bit (same seed); on main after set_options they were written one slot on (the opacity in dd.y's)."""
-    last = _python(tmp_path, """
-        import mitsuba as mi
-        mi.set_variant("llvm_ad_rgb")
-        import numpy as np
-        import rcq
-        for o in ("false", "true"):
-            np.save(f"img_{o}.npy", np.array(mi.render(mi.load_file("s.xml", opac=o), spp=2, seed=3)))
-        print("DONE")
-    """)
-    assert last == "DONE"
-    without, with_ = np.load(tmp_path / "img_false.npy"), np.load(tmp_path / "img_true.npy")
+    bit for bit (same seed); on main after set_options they were written one slot on (the opacity in dd.y's).
+    (Session 35: rendered in this process, not a child's: no option is changed after loading here, the route that
+    aborted; 2.2 s cold before, most of it the child's start.)"""
+    import mitsuba as mi
+
+    (tmp_path / "s.xml").write_text(S_XML)
+    without, with_ = (np.array(mi.render(mi.load_file(str(tmp_path / "s.xml"), opac=o), spp=2, seed=3))
+                      for o in ("false", "true"))
     assert without.shape == (8, 8, 8) and with_.shape == (8, 8, 10)
     np.testing.assert_array_equal(with_[..., 6:], without[..., 4:])
     depth = without[..., 4]
