@@ -189,7 +189,11 @@ def test_wrapped_lookup_matches_its_twin(rng):
             np.testing.assert_allclose(np.array(du[k], dtype=np.float64), d_ref, atol=2e-4, err_msg=wrap)
 
 
-@pytest.mark.parametrize("shape", [{"type": "sphere", "radius": 0.9}, {"type": "cube"}], ids=["sphere", "cube"])
+# slow tier (session 35): [sphere]; the default run keeps a homogeneous medium's extent against volpath (a wrong
+# extinction told apart) in [cube], and in a sphere (with a hollow) in
+# tests/test_review102.py::test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath
+@pytest.mark.parametrize("shape", [pytest.param({"type": "sphere", "radius": 0.9}, marks=pytest.mark.slow),
+                                   {"type": "cube"}], ids=["sphere", "cube"])
 def test_a_homogeneous_medium_agrees_with_volpath(shape):
     # Constant sigma_t = 0.9 inside the shape: T = exp(-0.9 chord). The one-voxel grid over the shape's
     # bounding box reads 0.9 everywhere; the extent is the shape's inside.
