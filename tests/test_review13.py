@@ -56,9 +56,9 @@ def test_a_medium_without_emitter_sampling_scatters_no_delta_light():
     no next-event estimation at a scattering event, the phase function alone picks the next direction) lit
     by a sun (``directional``, irradiance 3) and a sky of 0.2; albedo 0.6. volpath then never finds the sun
     from inside the medium (a delta light is hit with probability 0), so the medium scatters the sky's light
-    only: image mean 0.1907 (single scattering, ``max_depth=2``, 1024 spp, 16x16). raycast ignored the
-    property and scattered the sun as with ``sample_emitters=true``: 0.1996 (the sun's share, 0.0089, added).
-    Now a medium without emitter sampling scatters the environment alone: 0.1908; with ``true`` both still
+    only: image mean 0.1907 (single scattering, ``max_depth=2``, 1024 spp, 16x16; the test renders 256). raycast
+    ignored the property and scattered the sun as with ``sample_emitters=true``: 0.1996 (the sun's share, 0.0089,
+    added). Now a medium without emitter sampling scatters the environment alone: 0.1908; with ``true`` both still
     agree with the sun in (0.1996 and 0.1995)."""
     means = {}
     for sample_emitters in (True, False):
@@ -66,7 +66,10 @@ def test_a_medium_without_emitter_sampling_scatters_no_delta_light():
                              "interior": _medium(_blob(), albedo=0.6, sample_emitters=sample_emitters)}},
                    sky=0.2, sun={"type": "directional", "direction": [0.3, -0.5, -1], "irradiance": 3.0})
         rc = _render(d, {"type": "raycast", "samples_per_voxel": 4}, spp=16)
-        vp = _render(d, {"type": "volpath", "max_depth": 2}, spp=1024)
+        # (session 35: 256 samples a pixel, not 1024: volpath's image mean over seeds 0 to 3 spread 1.5e-4 about
+        # its mean, measured, raycast 2.1e-4 and 2.8e-4 from the farthest; the bound 0.1 x the sun's 0.0089 is
+        # some 5 of that spread above the 1e-4 they differ by at 1024; 0.5 s a render in place of 1 s)
+        vp = _render(d, {"type": "volpath", "max_depth": 2}, spp=256)
         means[sample_emitters] = rc.mean(), vp.mean()
     sun = means[True][1] - means[False][1]
     assert sun > 0.005, means  # the sun's share is what the property takes away
