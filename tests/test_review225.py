@@ -125,8 +125,10 @@ def test_gradient_against_central_differences(monkeypatch, on):
     skip blocks kink, nor within 2h of a TF point): within 2 % of the largest entry plus 5 % of each (the float32
     image's rounding over 2h, about 1e-7 * sum(w * image) / 4e-3, is far below it)."""
     data = np.array(mi.traverse(_scene())[DATA], np.float32)[..., 0]
-    grads, n, _ = _gradients(monkeypatch, on)
-    assert n == 4
+    # (session 35: two gradients, the second through the compact flush, not five: the last one's is checked; the
+    # four of them, each the same bits, are test_the_same_gradients_bit_for_bit's)
+    grads, n, _ = _gradients(monkeypatch, on, n=2)
+    assert n == 1
     g = grads[-1].astype(np.float64)
     top = np.abs(g).max()
     assert top > 1e-2
