@@ -36,7 +36,7 @@ def _points(path):
         return np.array(json.load(fh)["points"], dtype=np.float64)
 
 
-def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path):
+def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path, monkeypatch):
     """``rcq fit scn/field.xml fit/target.exr -o fit/f16 --iterations 3 --entries 16`` on a scene whose XML
     says ``tf="field_tf.json"`` exited 2: "raycast: 'tf_points' given but tf='field_tf.json' does not use it;
     set tf='linear'" (the user gave no tf_points: --entries set them and kept the file's tf); ``--raycast
@@ -44,6 +44,10 @@ def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path):
     resampled TF is tf='linear' with the resampled points: the file's TF at ``entries`` values evenly spread
     over the data's range (np.interp of its points, a linear TF being that interpolation), and a second fit
     resamples the first's tf.json to 4 points over the same range."""
+    # (session 35: the fit's two charts, loss.png and tf.png, not drawn: matplotlib took 1.2 to 1.5 s of each fit's
+    # 1.8 here, measured, and what is checked is tf.json, fit.json and the warnings)
+    monkeypatch.setattr(fit, "loss_plot", lambda *a, **k: None)
+    monkeypatch.setattr(fit, "tf_plot", lambda *a, **k: None)
     lo, hi = _demo_range()
     tf = np.array([[lo - 1.0, 0, 0, 0, 0], [0.5 * (lo + hi), 0.2, 0.6, 1.0, 0.3], [hi + 1.0, 1, 1, 1, 0.9]])
     tf_file = tmp_path / "my_tf.json"

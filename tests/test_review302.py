@@ -124,13 +124,17 @@ def test_the_gradient_within_a_fit_is_the_uncut_ones():
     assert [m for m in said2 if CUT in m] and np.array_equal(g2, g1), (g2, g1)
 
 
-def test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned(tmp_path, capsys):
+def test_a_termination_the_scene_or_the_command_gives_is_kept_and_warned(tmp_path, capsys, monkeypatch):
     """How "given" is told: the XML's ``<float name="termination" value="0.001"/>`` and ``rcq fit --raycast
     termination=0.001`` are options given (``RaycastOptions.given``), so the fit keeps them and warns once; the
     same command without them renders uncut and warns nothing (before: every one of them warned); ``fit.json``
     says the termination each fit rendered at (0, 1e-3)."""
     from rcq.cli import main
 
+    # (session 35: the fit's two charts, loss.png and tf.png, not drawn: matplotlib took 1.2 to 1.5 s of each fit's
+    # 1.8 here, measured, and what is checked is tf.json, fit.json and the warnings)
+    monkeypatch.setattr(fit, "loss_plot", lambda *a, **k: None)
+    monkeypatch.setattr(fit, "tf_plot", lambda *a, **k: None)
     target = tmp_path / "t.exr"
     write_exr(str(target), _demo_target())
     with warnings.catch_warnings(record=True) as caught:
