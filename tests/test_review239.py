@@ -187,7 +187,10 @@ def test_the_fit_example_keeps_opacities_off_zero(tmp_path, monkeypatch, capsys)
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    from rcq.analysis import fit
+
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(fit, "tf_plot", lambda *a, **k: None)  # (its fit_tf.png: matplotlib, not what is checked)
     monkeypatch.setattr(sys, "argv", ["fit_tf.py", "--res", "8", "--views", "1", "--iterations", "6"])
     runpy.run_path(os.path.join(root, "examples", "fit_tf.py"), run_name="__main__")
     capsys.readouterr()
