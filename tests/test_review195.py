@@ -46,9 +46,14 @@ def test_a_python_study_says_a_repeated_warning_once(tmp_path, small, monkeypatc
     Session 35: the study's scene check and its samples section alone (its interpolation and bits sections left
     out): with warnings_once made a pass-through the line comes twice there (checked: this test fails), once
     now."""
+    from rcq.analysis import plots
     from rcq.analysis import study as st
 
     monkeypatch.setattr(st, "SCENE_SECTIONS", ("samples",))
+    # (session 35: the section's charts not drawn, matplotlib's, the bits section's 2.4 of 3.8 s in test_review312;
+    # what is checked is the warnings)
+    for name in ("error_vs_bits_plot", "image_strip", "rate_error_plot"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
 
     path = _scaled_scene(tmp_path)
     with warnings.catch_warnings(record=True) as said:

@@ -179,6 +179,12 @@ def test_the_scene_study_judges_the_settings_over_the_medium_pixels(tmp_path, mo
     a quarter of the frame (64 of 256 pixels, derived in :func:`_small_cube_scene`) and the other pixels are the
     same sky at every rate, so each setting's RMSE over the medium is exactly twice the frame's (sqrt(256 / 64));
     the setting named within each threshold has its medium RMSE within it, and its frame RMSE beside it."""
+    from rcq.analysis import plots
+
+    # (session 35: the section's charts not drawn, matplotlib's: the bits section's 2.4 of 3.8 s in test_review312,
+    # measured; what is checked is its numbers and text)
+    for name in ("error_vs_bits_plot", "image_strip", "rate_error_plot"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
     from rcq.analysis import study as st
     from rcq.analysis import sweep
 

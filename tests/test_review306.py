@@ -90,6 +90,12 @@ def test_bits_section_measures_the_buffer_not_the_termination(phantom, tmp_path,
     of 2^-b of full scale, so 4 bits more divide it by about 16; asserted: 16 bits' max at most a quarter of 12's
     (before: 0.818 against 1.036, 1.27x; now 0.032 against 0.678). Back to front (no termination) is as before.
     The page says the front-to-back renders are at termination 0, and results.json says it too."""
+    from rcq.analysis import plots
+
+    # (session 35: the section's charts not drawn, matplotlib 2.4 of the bits section's 3.8 s here, measured; what is
+    # checked is its numbers and text)
+    for name in ("error_vs_bits_plot", "image_strip", "rate_error_plot"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
     from rcq.analysis import sweep
 
     # (session 35: each setting timed by one warm render, not sweep.more_warm's 3 or more: the errors, masks and

@@ -77,6 +77,12 @@ def test_both_orders_render_the_same_float_image(studies):
 def test_bits_text_names_no_termination_of_a_back_to_front_scene(studies, monkeypatch):
     """Before: "Front to back is rendered without early termination (the scene's termination=0.001 off)" of a
     back-to-front scene, its numbers' termination.scene 0.001."""
+    from rcq.analysis import plots
+
+    # (session 35: the section's charts not drawn, matplotlib 2.4 of the bits section's 3.8 s here, measured; what is
+    # checked is its numbers and text)
+    for name in ("error_vs_bits_plot", "image_strip", "rate_error_plot"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
     from rcq.analysis import sweep
 
     monkeypatch.setitem(st.SCENE_BITS, "quick", [8])  # (one fixed-point buffer: the text is the question)
