@@ -367,6 +367,12 @@ def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tm
     # the shapes undrawn are checked here, not the times)
     monkeypatch.setattr(sweep, "WARM_MIN", 1)
     monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    # (session 35: compare's two charts, t_image.png and speed_vs_error.png, not drawn: matplotlib's 4.1 of its
+    # 6.5 s in test_review41, measured; its report's numbers are checked here)
+    from rcq.analysis import plots
+
+    monkeypatch.setattr(plots, "t_image_plot", lambda *a, **k: None)
+    monkeypatch.setattr(plots, "speed_vs_error_plot", lambda *a, **k: None)
 
     src = pathlib.Path(rcq.scenes.path("absorb.xml"))
     xml = src.read_text().replace('value="data/absorb.vol"', f'value="{src.parent / "data" / "absorb.vol"}"')

@@ -201,6 +201,12 @@ def test_compare_takes_a_radiancemeter_scene(tmp_path, monkeypatch):
     # the mask are checked here, not the times; 35 of its 52 renders were those)
     monkeypatch.setattr(sweep, "WARM_MIN", 1)
     monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    # (session 35: compare's two charts, t_image.png and speed_vs_error.png, not drawn: matplotlib's 4.1 of its
+    # 6.5 s in test_review41, measured; its report's numbers are checked here)
+    from rcq.analysis import plots
+
+    monkeypatch.setattr(plots, "t_image_plot", lambda *a, **k: None)
+    monkeypatch.setattr(plots, "speed_vs_error_plot", lambda *a, **k: None)
 
     path = tmp_path / "s.xml"
     path.write_text("""<scene version="3.0.0">
