@@ -71,8 +71,16 @@ def serial(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(sweep, "WARM_MIN", 1)
         mp.setattr(sweep, "WARM_SECONDS", 0.0)
+        _no_sheet(mp)
         run_sweep(scene_path("iso.xml"), PARAMS, str(out), progress=_quiet, **KW)
     return out
+
+
+def _no_sheet(mp):
+    """The sweep's contact sheet not drawn (session 35: matplotlib, some 0.5 s a sweep; it is not compared)."""
+    from rcq.analysis import plots
+
+    mp.setattr(plots, "contact_sheet", lambda *a, **k: None)
 
 
 def _records(out) -> dict:
@@ -140,10 +148,11 @@ def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster
     assert sum("done before, kept" in ln for ln in lines) == N + 1  # the N images and the reference
 
 
-def test_workers_keep_their_scenes(tmp_path, cluster):
+def test_workers_keep_their_scenes(tmp_path, cluster, monkeypatch):
     """Each worker loads each scene once and renders many settings of it (the volume is read once per
     worker): at most 2 scenes (2 shadings) per worker, 14 tasks (12 and the reference on 2 workers)."""
     c = cluster
+    _no_sheet(monkeypatch)
     before = _on_workers(c, distribute.state)
     run_sweep(scene_path("iso.xml"), PARAMS, str(tmp_path / "w"), progress=_quiet,
               scheduler=c.scheduler_address, **KW)
@@ -158,10 +167,11 @@ def test_workers_keep_their_scenes(tmp_path, cluster):
     assert sum(loads.values()) <= 4
 
 
-def test_a_worker_killed_mid_sweep_loses_nothing(tmp_path, serial, cluster):
+def test_a_worker_killed_mid_sweep_loses_nothing(tmp_path, serial, cluster, monkeypatch):
     from distributed import get_client
 
     c = cluster
+    _no_sheet(monkeypatch)
     out = tmp_path / "killed"
     killed = []
 

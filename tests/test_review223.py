@@ -24,6 +24,11 @@ def test_fresh_keeps_the_users_own_earlier_folder(tmp_path, capsys, monkeypatch)
     # checked here is the files and the lines, not the times)
     monkeypatch.setattr(sw, "WARM_MIN", 1)
     monkeypatch.setattr(sw, "WARM_SECONDS", 0.0)
+    from rcq.analysis import plots
+
+    # (and no contact sheet drawn: matplotlib's 3.1 of the test's 8.7 s, measured; the files checked are the renders',
+    # records' and tables')
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     out = tmp_path / "project"
     mine = out / "earlier"
     mine.mkdir(parents=True)
