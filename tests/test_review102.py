@@ -62,6 +62,13 @@ def _render(d, integrator, spp, seed=1):
 VOLPATH_SPP = 64
 
 
+#: session 35: the two tests of a camera in a nested medium or a hollow (their faults: warnings) at 16 samples a
+#: pixel: their volpath renders were 5.4 of their 9.9 s (a camera inside the medium, every ray marching it); the
+#: standard error doubles again (0.00085 and 0.00087 at 64, 0.0017 and 0.0018 at 16, measured), the bound stays 5
+#: of them plus 0.001 (raycast within 0.05 and 0.12 of it at 16)
+VOLPATH_SPP_CAMERA = 16
+
+
 def _volpath(d, spp=VOLPATH_SPP, depth=-1):
     """volpath's image (two seeds' mean) and the standard error of its mean (the module's docstring)."""
     a = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=11)
@@ -126,8 +133,14 @@ def test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath(case):
     rc = _raycast(d)
     assert 0.01 < 1.0 - vp.mean() < 0.99, vp.mean()  # the medium is seen
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+    if case == "a hollow sphere in the cube":  # (session 35: test_rcq_exact_leaves_the_hollow_empty_too's check,
+        ex = _raycast(d, "rcq_exact")  # on these volpath renders; 0.8955 before its fix, volpath 0.9166)
+        assert abs(ex.mean() - vp.mean()) < 5 * se + 0.001, (ex.mean(), vp.mean(), se)
 
 
+# slow tier (session 35): the default run keeps rcq_exact's hollow against volpath in
+# ::test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath (its case of the hollow sphere in the cube)
+@pytest.mark.slow
 def test_rcq_exact_leaves_the_hollow_empty_too():
     """The same hollow sphere in the grid-box cube with ``rcq_exact`` (the float64 twin of raycast's
     absorption, sharing raycast's walk of the shape but none of its march): it took the same box test, and
@@ -204,7 +217,7 @@ def test_a_camera_in_a_nested_medium_its_sensor_names_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=VOLPATH_SPP_CAMERA)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, 0.2, 1.5)))  # in the cube, outside the sphere
@@ -229,7 +242,7 @@ def test_a_camera_in_a_hollow_of_the_medium_is_not_warned_of(recwarn):
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=VOLPATH_SPP_CAMERA)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, -0.5, 0.0)))  # in the fog, below the bubble
@@ -302,7 +315,10 @@ def test_a_mesh_with_some_faces_wound_the_other_way_is_refused_by_name(tmp_path)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
-@pytest.mark.parametrize("how", ["a sphere with flip_normals", "an obj wound clockwise"])
+# slow tier (session 35): the default run keeps a hollow of inward normals in [an obj wound clockwise], and a
+# flipped sphere against volpath in ::test_an_inside_out_shape_inside_a_cube_of_another_medium_renders_as_volpath_does
+@pytest.mark.parametrize("how", [pytest.param("a sphere with flip_normals", marks=pytest.mark.slow),
+                                 "an obj wound clockwise"])
 def test_a_hollow_modelled_by_inward_normals_renders_as_volpath_does(how, tmp_path, recwarn):
     """A user models the hollow of the first test the other way Mitsuba allows: a shape inside the fog cube
     whose normals point inwards (``flip_normals=true``, or a mesh wound clockwise) and whose ``interior`` is
@@ -318,7 +334,9 @@ def test_a_hollow_modelled_by_inward_normals_renders_as_volpath_does(how, tmp_pa
     rc = _raycast(d)
     said = [str(w.message) for w in recwarn if "'hole'" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    # (session 35: 16 samples a pixel, not 64: the standard error 0.0012 in place of 0.00056, measured; raycast 0.2
+    # of the bound from volpath, the hollow filled (the solid cube's 0.8955) 3.0 times it; 0.14 s in place of 2.0)
+    vp, se = _volpath(d, spp=16)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     solid = _raycast(_scene(_cube_with({})))
     assert rc.mean() - solid.mean() > 0.015, (rc.mean(), solid.mean())  # the hollow is there

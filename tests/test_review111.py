@@ -93,7 +93,10 @@ def _capped(top=None, bottom=None, tube=None, axis=None):
     return _scene({"ma": _medium(), **shapes})
 
 
-@pytest.mark.parametrize("turned", [False, True])
+# slow tier (session 35): the default run keeps the capped cylinder against volpath, and the nesting warning of
+# the turned bottom cap, in [True]; upright, in
+# ::test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath
+@pytest.mark.parametrize("turned", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_a_cylinder_capped_by_two_disks_renders_as_volpath_does(turned, recwarn):
     """A user bounds a medium by Mitsuba's ``cylinder`` (which has no caps) and two ``disk`` shapes of the same
     radius on its rims, each holding the medium (the bottom disk with ``flip_normals``, so that both face out;
@@ -192,8 +195,11 @@ def _undrawn_warnings(recwarn):
     return [str(w.message) for w in recwarn if "not drawn" in str(w.message)]
 
 
+# slow tier (session 35): the default run keeps a dielectric of eta 1 in [bsdf0] (rcq reads the eta Mitsuba
+# resolved, grid.index_matched: the named indices of [bsdf1] reach it as the same 1.0) and a thindielectric in [bsdf2]
 @pytest.mark.parametrize("bsdf", [{"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.33},
-                                  {"type": "dielectric", "int_ior": "water", "ext_ior": "water"},
+                                  pytest.param({"type": "dielectric", "int_ior": "water", "ext_ior": "water"},
+                                               marks=pytest.mark.slow),
                                   {"type": "thindielectric", "int_ior": 1.5, "ext_ior": 1.5}])
 def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of(bsdf, recwarn):
     """A user puts an absorbing medium (albedo 0) inside a glass sphere whose interior and exterior indices are
@@ -207,7 +213,10 @@ def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of
     rc = _raycast(d)
     said = _undrawn_warnings(recwarn)
     assert not said, said
-    vp, se = _volpath(d, spp=VOLPATH_SPP_FEW)  # (review319: the fault was the warning; the bound 5 se + 0.001)
+    # (review319: the fault was the warning; the bound 5 se + 0.001. Session 35: 16 samples a pixel, not 64: the
+    # standard error 0.0011 in place of 0.0006, measured, raycast 0.22 of the bound from volpath; its renders 0.14 to
+    # 0.19 s in place of 1.3 to 1.5)
+    vp, se = _volpath(d, spp=16)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
@@ -307,7 +316,12 @@ def _hemispheres(tmp_path, keep=("upper", "lower")):
             for k in keep}
 
 
-@pytest.mark.parametrize("how", ["six rectangles", "two hemisphere meshes", "six rectangles, homogeneous"])
+# slow tier (session 35): the fault (a merged mesh's invalid bbox bounding a homogeneous medium) is kept in
+# [six rectangles, homogeneous]; the heterogeneous cases agreed before too; merged obj pieces are kept
+# (refused with a hole) in ::test_open_pieces_that_leave_a_hole_stay_refused
+@pytest.mark.parametrize("how", [pytest.param("six rectangles", marks=pytest.mark.slow),
+                                 pytest.param("two hemisphere meshes", marks=pytest.mark.slow),
+                                 "six rectangles, homogeneous"])
 def test_open_meshes_and_rectangles_that_close_together_render_as_volpath_does(how, tmp_path):
     """A user bounds the medium by open pieces that together close: the six faces of a box as ``rectangle``
     shapes, or a sphere mesh exported as two halves, each holding the medium. Mitsuba 3.9.1 merges shapes of
@@ -336,7 +350,7 @@ def test_open_pieces_that_leave_a_hole_stay_refused(how, tmp_path):
     assert "is not closed" in msg and "edges lie in one face only" in msg, msg
 
 
-def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tmp_path):
+def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tmp_path, monkeypatch):
     """A user runs ``rcq compare`` (``run_compare``) on the bundled ``absorb.xml`` with the medium's cube inside
     a sphere of radius 2.5 whose ``dielectric`` has ``int_ior = ext_ior = 1.33`` (the tank of water in water).
     volpath's camera rays cross it unchanged (eta 1), and raycast renders the medium. compare's walks stopped
@@ -347,7 +361,18 @@ def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tm
     import pathlib
 
     import rcq.scenes
-    from rcq.analysis import compare
+    from rcq.analysis import compare, sweep
+
+    # (session 35: compare's timed rows by one warm render each, not sweep.more_warm's 3 or more: the agreement and
+    # the shapes undrawn are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    # (session 35: compare's two charts, t_image.png and speed_vs_error.png, not drawn: matplotlib's 4.1 of its
+    # 6.5 s in test_review41, measured; its report's numbers are checked here)
+    from rcq.analysis import plots
+
+    monkeypatch.setattr(plots, "t_image_plot", lambda *a, **k: None)
+    monkeypatch.setattr(plots, "speed_vs_error_plot", lambda *a, **k: None)
 
     src = pathlib.Path(rcq.scenes.path("absorb.xml"))
     xml = src.read_text().replace('value="data/absorb.vol"', f'value="{src.parent / "data" / "absorb.vol"}"')

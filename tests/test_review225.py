@@ -115,15 +115,20 @@ def _loss(data, w):
     return float(np.sum(img * w))
 
 
-@pytest.mark.parametrize("on", [True, False])
+# slow tier (session 35): [False] (the code before the switch); the default run keeps the central differences with
+# the switch on in [True], and the switch off's gradients equal to those bit for bit in
+# ::test_the_same_gradients_bit_for_bit
+@pytest.mark.parametrize("on", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_gradient_against_central_differences(monkeypatch, on):
     """The compact flush's data gradient (the grid's fifth) against central differences of sum(w * image) at the 6
     voxels of the largest gradient and 6 others where the loss is smooth within h (not at 0, where max(v, 0) and the
     skip blocks kink, nor within 2h of a TF point): within 2 % of the largest entry plus 5 % of each (the float32
     image's rounding over 2h, about 1e-7 * sum(w * image) / 4e-3, is far below it)."""
     data = np.array(mi.traverse(_scene())[DATA], np.float32)[..., 0]
-    grads, n, _ = _gradients(monkeypatch, on)
-    assert n == 4
+    # (session 35: two gradients, the second through the compact flush, not five: the last one's is checked; the
+    # four of them, each the same bits, are test_the_same_gradients_bit_for_bit's)
+    grads, n, _ = _gradients(monkeypatch, on, n=2)
+    assert n == 1
     g = grads[-1].astype(np.float64)
     top = np.abs(g).max()
     assert top > 1e-2

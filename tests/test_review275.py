@@ -36,7 +36,7 @@ def _points(path):
         return np.array(json.load(fh)["points"], dtype=np.float64)
 
 
-def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path):
+def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path, monkeypatch):
     """``rcq fit scn/field.xml fit/target.exr -o fit/f16 --iterations 3 --entries 16`` on a scene whose XML
     says ``tf="field_tf.json"`` exited 2: "raycast: 'tf_points' given but tf='field_tf.json' does not use it;
     set tf='linear'" (the user gave no tf_points: --entries set them and kept the file's tf); ``--raycast
@@ -44,6 +44,10 @@ def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path):
     resampled TF is tf='linear' with the resampled points: the file's TF at ``entries`` values evenly spread
     over the data's range (np.interp of its points, a linear TF being that interpolation), and a second fit
     resamples the first's tf.json to 4 points over the same range."""
+    # (session 35: the fit's two charts, loss.png and tf.png, not drawn: matplotlib took 1.2 to 1.5 s of each fit's
+    # 1.8 here, measured, and what is checked is tf.json, fit.json and the warnings)
+    monkeypatch.setattr(fit, "loss_plot", lambda *a, **k: None)
+    monkeypatch.setattr(fit, "tf_plot", lambda *a, **k: None)
     lo, hi = _demo_range()
     tf = np.array([[lo - 1.0, 0, 0, 0, 0], [0.5 * (lo + hi), 0.2, 0.6, 1.0, 0.3], [hi + 1.0, 1, 1, 1, 0.9]])
     tf_file = tmp_path / "my_tf.json"
@@ -175,8 +179,19 @@ def test_the_scene_study_judges_the_settings_over_the_medium_pixels(tmp_path, mo
     a quarter of the frame (64 of 256 pixels, derived in :func:`_small_cube_scene`) and the other pixels are the
     same sky at every rate, so each setting's RMSE over the medium is exactly twice the frame's (sqrt(256 / 64));
     the setting named within each threshold has its medium RMSE within it, and its frame RMSE beside it."""
-    from rcq.analysis import study as st
+    from rcq.analysis import plots
 
+    # (session 35: the section's charts not drawn, matplotlib's: the bits section's 2.4 of 3.8 s in test_review312,
+    # measured; what is checked is its numbers and text)
+    for name in ("error_vs_bits_plot", "image_strip", "rate_error_plot"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
+    from rcq.analysis import study as st
+    from rcq.analysis import sweep
+
+    # (session 35: each setting timed by one warm render, not sweep.more_warm's 3 or more: the errors, masks and
+    # text are checked here, not the times)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
     path = _small_cube_scene(str(tmp_path))
     monkeypatch.setattr(st.Study, "strip", lambda self, name, images, titles, **k: name)
     s = st.Study(str(tmp_path / "study"), True, progress=lambda *a, **k: None, scene=path, res=16)
