@@ -510,6 +510,21 @@ def _threads_restored():
         dr.set_thread_count(n)
 
 
+def no_figures(monkeypatch) -> None:
+    """rcq's figures (compare's, a sweep's contact sheet and speed against error, a fit's loss and TF) laid out
+    and written as empty files (session 35), for tests that read a command's lines, tables and image files and
+    not its figures: their tight layout and PNG writing took about 3 s of a 14 s compare (profiled) and a large
+    share of a small sweep or fit (e.g. test_review165's 4.5-7.7 -> 3.1-5.1 s warm, alternated).
+    tests/test_figures.py, test_review104 and test_review119 draw and check the figures themselves."""
+    from rcq.analysis import plots
+
+    def save(fig, path, dpi=100):
+        open(path, "wb").close()
+        plots._plt().close(fig)
+
+    monkeypatch.setattr(plots, "_save", save)
+
+
 @pytest.fixture
 def one_thread():
     """Dr.Jit's CPU kernels on one thread for the test: with several, a scatter-add (a data gradient into

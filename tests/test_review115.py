@@ -4,7 +4,7 @@ scene render's progress line."""
 import os
 
 from rcq import cli
-from tests.conftest import scene_path
+from tests.conftest import no_figures, scene_path
 
 
 def test_a_define_given_twice_with_two_values_is_said(tmp_path, capsys):
@@ -28,27 +28,13 @@ def test_a_define_given_twice_with_two_values_is_said(tmp_path, capsys):
     assert "given twice" not in capsys.readouterr().err
 
 
-def _no_figures(monkeypatch):
-    """The sweep's figures (its contact sheet, its speed against error) laid out and written as empty files
-    (session 35, as test_review144's for compare: their layout and PNG writing a large share of a small sweep,
-    test_review165's 4.5-7.7 -> 3.1-5.1 s warm, alternated; the test reads the sweep's lines and tables,
-    tests/test_figures.py its figures)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_sweep_says_a_define_that_the_reference_changes(tmp_path, capsys, monkeypatch):
     """A user runs ``rcq sweep fog.xml --param spp=1,2 -D res=8 -D f=2 --reference f=8``. Before: the reference
     rendered at f=8 and the images at f=2, and nothing said that the -D f=2 (read as fixed for every render) did
     not hold for the reference. Now a warning line (said, not refused, as review112 treats -D against --param)
     names -D f=2 and --reference f=8 and says which render takes which; reference.json's defines still say
     f=8 (the reference's own). With --reference f=2 (the same as -D) nothing is said."""
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     import json
 
     out = tmp_path / "sw"

@@ -10,6 +10,7 @@ import os
 import numpy as np
 
 from rcq.cli import main
+from tests.conftest import no_figures
 
 
 def test_a_tiny_scans_default_preset_renders(tmp_path, capsys):
@@ -150,20 +151,6 @@ def _demo_tf_scene(folder):
     return str(folder / "demo.xml")
 
 
-def _no_figures(monkeypatch):
-    """The fit's figures (its loss and its TF, rcq.analysis.fit's loss_plot and tf_plot) laid out and written as
-    empty files (session 35, as test_review144's for compare: the test reads the fit's lines and its image
-    files, written by rcq.io.images, not these; test_review104 and test_review119 draw the figures; 5.9-6.0 -> 3.9-4.0 s
-    warm, alternated, load 13)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_fit_keeps_the_scenes_own_tf_file_and_one_fits_views(tmp_path, capsys, monkeypatch):
     """A user keeps their scene's TF in ``tf.json`` beside ``scene.xml`` (tf="tf.json") and fits it with
     ``rcq fit scene.xml target.exr -o .`` (the scene's folder): the fit wrote its own tf.json over the
@@ -171,7 +158,7 @@ def test_fit_keeps_the_scenes_own_tf_file_and_one_fits_views(tmp_path, capsys, m
     Now an -o whose files would replace an input (the scene, a file it loads, a target, the poses) is
     refused before fitting. And a fit of one view into a folder that held a fit of two left before_1.png,
     after_1.png and target_1.png of the earlier fit beside this one's: now they are removed, and said."""
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     import json
 
     folder = tmp_path / "mine"

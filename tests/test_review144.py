@@ -13,6 +13,7 @@ import math
 import pytest
 
 from rcq.cli import main
+from tests.conftest import no_figures
 from tests.test_review134 import _xml
 
 
@@ -148,26 +149,13 @@ def test_a_camera_under_a_cylinders_cap_is_seen_inside_it(recwarn):
     assert any("is inside shape 'tube', whose interior medium 'ma' it does not name" in t for t in text), text
 
 
-def _no_figures(monkeypatch):
-    """compare's figures laid out and written as empty files (session 35: their tight layout and PNG writing took
-    about 3 s of the 14 s compare of the test below, profiled at load 7; 10.9-13.3 -> 7.5-9.0 s warm, alternated;
-    the test reads compare's lines, and the figures' drawing is tests/test_figures.py's)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_the_note_on_a_rate_between_compares_loss_and_the_renderers(tmp_path, capsys, monkeypatch):
     """review147's finding: the same 3^3 grid of depth 1.33 a voxel with ``--raycast samples_per_voxel=16`` (compare's
     own choice is 32): each step of depth 1.333 / 16 = 0.0833 loses 1 - sech(0.04167) = 0.0868 % of its scattered
     light, over compare's 0.05 % and its test's resolution (about 0.15 % at --quick's counts, a few such losses)
     but under the renderer's 0.5 %. Before: no NOTE (the rule took the renderer's 0.5 %). Now the NOTE, with
     21.1 samples meeting compare's 0.05 %."""
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8",  # (16 before s35)
           "--raycast", "samples_per_voxel=16"])
     said = capsys.readouterr().out

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from rcq import cli
+from tests.conftest import no_figures
 
 # review153's hand-written scene (its {path} a <path> element, {vol} the grid's file) and its uniform grid writer
 from tests.test_review153 import _SCENE, _grid  # noqa: E402
@@ -166,20 +167,6 @@ def dr_width(x) -> int:
     return dr.width(x)
 
 
-def _no_figures(monkeypatch):
-    """The sweep's figures (its contact sheet, its speed against error) laid out and written as empty files
-    (session 35, as test_review144's for compare: their layout and PNG writing a large share of a small sweep,
-    test_review165's 4.5-7.7 -> 3.1-5.1 s warm, alternated; the test reads the sweep's lines and tables,
-    tests/test_figures.py its figures)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_a_sweeps_tf_file_beside_the_scene_is_taken_and_said_and_one_in_both_folders_refused(tmp_path, capsys,
                                                                                                monkeypatch):
     """A user keeps ``window.json`` beside their scene (its XML could name it as ``tf="window.json"``) and sweeps it
@@ -192,7 +179,7 @@ def test_a_sweeps_tf_file_beside_the_scene_is_taken_and_said_and_one_in_both_fol
     of other contents in the working folder too makes the name ambiguous: refused (exit 2) naming both files; of the
     same contents, the working folder's is taken without a word. A name in neither folder is refused naming both
     places it was looked for."""
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     from rcq.io.images import read_exr
 
     project, work = tmp_path / "project", tmp_path / "work"

@@ -13,6 +13,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from tests.conftest import no_figures
+
 T = mi.ScalarTransform4f
 
 
@@ -160,19 +162,6 @@ def test_one_held_up_warm_render_is_not_the_records_time(monkeypatch, durations,
     assert clock.calls == calls, clock.calls
 
 
-def _no_figures(monkeypatch):
-    """The sweep's figures (its contact sheet, its speed against error) laid out and written as empty files
-    (session 35, as test_review144's for compare: their layout and PNG writing a large share of a small sweep;
-    the test reads the sweep's lines, tests/test_figures.py its figures)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_a_swept_tf_that_the_reference_does_not_set_is_said(tmp_path, capsys, monkeypatch):
     """A user sweeps four TF files over f with ``--reference samples_per_voxel=64``: the one reference renders the
     scene's own TF, so the fog, near-opaque and step TFs' RMSE "vs reference" was 0.339, 0.251 and 0.115 at every
@@ -183,7 +172,7 @@ def test_a_swept_tf_that_the_reference_does_not_set_is_said(tmp_path, capsys, mo
 
     base = ["sweep", "iso", "--param", "samples_per_voxel=1,2", "--param", "tf_hi=50.5,51.5", "-D", "res=8",
             "--reference", "samples_per_voxel=8", "-q"]
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     capsys.readouterr()
     assert cli.main(base + ["-o", str(tmp_path / "a")]) == 0
     err = capsys.readouterr().err

@@ -13,6 +13,7 @@ import pytest
 from rcq.analysis import fit
 from rcq.io.scene import load_scene
 from rcq.scenes import path as scene_path
+from tests.conftest import no_figures
 
 
 def test_a_png_target_with_transparent_pixels_is_refused(tmp_path):
@@ -61,25 +62,12 @@ def test_a_one_bit_png_target_is_read_white_as_white(tmp_path):
     assert np.count_nonzero(t == 1.0) == 64
 
 
-def _no_figures(monkeypatch):
-    """The fit's figures (its loss and its TF) laid out and written as empty files (session 35, as
-    test_review14's: the test reads the fit's exit codes and lines; test_review104 and test_review119 draw
-    the figures)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
-
-
 def test_a_fit_started_from_zero_opacity_is_refused(tmp_path, capsys, monkeypatch):
     """The user started a fit from nothing: ``rcq fit demo target.exr -D res=32 --start 0.5,0``. Before:
     every opacity 0, the image the background alone, and raycast's gradient at opacity 0 is 0 (the clamped
     side's), so the 10 iterations moved nothing: "loss 0.0262 -> 0.0262", exit 0, a tf.json of zeros. Now:
     refused, exit 2, saying why and to start above 0; nothing written. A start of 0.001 still fits."""
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     from rcq import cli
 
     tgt = tmp_path / "t.exr"

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from rcq import cli
+from tests.conftest import no_figures
 
 SLAB = """<scene version="3.0.0">
     <integrator type="{integrator}"/>
@@ -37,18 +38,6 @@ SLAB = """<scene version="3.0.0">
 SCATTERING_SLAB = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>').replace(
     '<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
 
-
-
-def _no_figures(monkeypatch):
-    """compare's figures laid out and written as empty files (session 35, as test_review144's: about 3 s of a
-    compare's 14 s, profiled; the tests below read its lines and tables, tests/test_figures.py its figures)."""
-    from rcq.analysis import plots
-
-    def save(fig, path, dpi=100):
-        open(path, "wb").close()
-        plots._plt().close(fig)
-
-    monkeypatch.setattr(plots, "_save", save)
 
 
 def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
@@ -77,7 +66,7 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, 
     # 48, 48x36, the agreement fails at one pixel: see review27's report)
     _slab(tmp_path)
     monkeypatch.chdir(tmp_path)
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     assert cli.main(["compare", "slab.xml", "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
 
@@ -145,7 +134,7 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
     out = tmp_path / "out"
     import warnings
 
-    _no_figures(monkeypatch)
+    no_figures(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
         # (session 35: --res 8, 16 before: raycast's rows then 1.7e-2 to 2.8e-2, the noise still 17 times the
