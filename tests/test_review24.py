@@ -47,6 +47,19 @@ def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
     return str(path)
 
 
+
+def _strict_json(out):
+    """compare.json read strictly (``Infinity``/``NaN`` refused, as JavaScript's JSON.parse does), its raycast
+    rows exact (RMSE 0, PSNR null) and its volpath rows' PSNR a number; the record returned."""
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
+    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
+    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
+    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+    return res
+
 def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, monkeypatch):
     """A user's scene: an absorbing homogeneous cube (sigma_t 0.5, side 2) 12 units from the camera, a
     constant environment, ``<integrator type="volpath">``, no rcq defaults. ``rcq compare slab.xml
@@ -69,14 +82,7 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys, 
     no_figures(monkeypatch)
     assert cli.main(["compare", "slab.xml", "-o", str(out), "--quick", "-q", "--res", "64"]) == 0
     text = capsys.readouterr().out
-
-    def refuse(name):
-        raise ValueError(f"not JSON: {name}")
-
-    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
-    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
-    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
-    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+    res = _strict_json(out)
     assert os.path.isabs(res["scene"]) and res["scene"] == os.path.realpath(tmp_path / "slab.xml"), res["scene"]
     cov = res["medium_pixels"]
     assert cov["of"] == 64 * 48 and 0.03 < cov["share"] < 0.12
@@ -184,14 +190,7 @@ def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_pa
     non-finite numbers are written as null (the printed table still says inf)."""
     out = tmp_path / "out"
     assert cli.main(["compare", _slab(tmp_path), "-o", str(out), "--quick", "-q", "--res", "24"]) == 0
-
-    def refuse(name):
-        raise ValueError(f"not JSON: {name}")
-
-    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
-    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
-    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
-    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+    _strict_json(out)
 
 
 def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys):

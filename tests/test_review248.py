@@ -128,6 +128,24 @@ def _blob_scene(spike, integrator):
                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
 
 
+def _warned(points, hi):
+    """What ``rcq.renderer._warn_coarse_table`` says (its 'tabulates the TF' warnings) of a linear TF ``points``
+    in order='preintegrated' over a grid whose values range over [3.96815e-05, hi] (the blob's least value)."""
+    import warnings
+
+    from rcq.options import RaycastOptions
+    from rcq.renderer import _warn_coarse_table
+
+    class Range:  # what the warning reads of a grid: its values' range
+        def value_range(self):
+            return (3.96815e-05, hi)
+
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        _warn_coarse_table(Range(), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
+    return [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+
+
 # slow tier (session 35): the renders (5.1 s cold: a 4096-entry table, the f = 64 reference); the default run keeps the
 # warning's text on the spiked range, and none on the blob's range nor for the narrow step, in
 # ::test_a_stretched_table_is_said_by_the_warnings_own_function
@@ -168,21 +186,7 @@ def test_a_preintegration_table_stretched_by_outliers_is_said():
     assert render(None, order="preintegrated")[1] == []
     # the step on the blob's range, read by the warning's own function (a render would build a 4096-entry table
     # for nothing: 20 s on a loaded machine); the ramp on the spiked range through it too, as the render said
-    from rcq.options import RaycastOptions
-    from rcq.renderer import _warn_coarse_table
-
-    class Range:  # what the warning reads of a grid: its values' range
-        def __init__(self, hi):
-            self.hi = hi
-
-        def value_range(self):
-            return (3.96815e-05, self.hi)
-
-    def warned(points, hi):
-        with warnings.catch_warnings(record=True) as said:
-            warnings.simplefilter("always")
-            _warn_coarse_table(Range(hi), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
-        return [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+    warned = _warned
 
     assert warned("0 0 0 0 0; 0.001 1 1 1 0.001; 1 1 1 1 1", 0.95) == []
     assert warned(ramp["tf_points"], 1e4) == said
@@ -194,23 +198,7 @@ def test_a_stretched_table_is_said_by_the_warnings_own_function():
     (0.5 * 4096 / 1e4) against the rule's 12, and order='post'; on the blob's own range [3.96815e-05, 0.95] it says
     nothing, nor for the narrow step of little contrast. Can fail: a warning that read the TF's range, not the
     data's, would say nothing of the spike."""
-    import warnings
-
-    from rcq.options import RaycastOptions
-    from rcq.renderer import _warn_coarse_table
-
-    class Range:  # what the warning reads of a grid: its values' range
-        def __init__(self, hi):
-            self.hi = hi
-
-        def value_range(self):
-            return (3.96815e-05, self.hi)
-
-    def warned(points, hi):
-        with warnings.catch_warnings(record=True) as said:
-            warnings.simplefilter("always")
-            _warn_coarse_table(Range(hi), RaycastOptions(tf="linear", tf_points=points, order="preintegrated"))
-        return [str(w.message) for w in said if "tabulates the TF" in str(w.message)]
+    warned = _warned
 
     ramp = "0 0 0 0 0; 0.5 1 0.5 0.2 0.5; 1 0.2 0.4 1 0.2"
     said = warned(ramp, 1e4)
