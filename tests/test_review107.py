@@ -477,6 +477,16 @@ def test_a_camera_inside_the_cube_counts_only_where_its_sensor_names_the_medium(
     est = collisions.render_estimate(scene, 16)["per_path"]
     count, se = _volpath_nulls(scene, 64)
     assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
+    _no_medium_sensor_estimates_none(sensor, shapes, est)
+
+
+
+def _no_medium_sensor_estimates_none(sensor, shapes, est):
+    """The camera inside the cube with its sensor naming no medium: volpath counts exactly 0 null collisions (16
+    paths a pixel), the estimate says none, the grids' expected count is 0, and the box chord (the code before)
+    gives ``est``, the estimate of the sensor that names the medium, within 1 %."""
+    from rcq.analysis import collisions
+
     scene = mi.load_dict({"type": "scene", "sensor": {k: v for k, v in sensor.items() if k != "medium"}, **shapes})
     assert _volpath_nulls(scene, 16) == (0.0, 0.0)
     assert collisions.render_estimate(scene, 16) is None
@@ -497,9 +507,4 @@ def test_a_camera_inside_the_cube_whose_sensor_names_no_medium_estimates_none():
 
     sensor, shapes = SCENES["camera inside"]
     est = collisions.render_estimate(mi.load_dict({"type": "scene", "sensor": sensor, **shapes}), 16)["per_path"]
-    scene = mi.load_dict({"type": "scene", "sensor": {k: v for k, v in sensor.items() if k != "medium"}, **shapes})
-    assert _volpath_nulls(scene, 16) == (0.0, 0.0)
-    assert collisions.render_estimate(scene, 16) is None
-    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
-    assert float(collisions.expected_null_collisions(scene, grids).sum()) == 0.0
-    assert _chord_estimate(scene, grids).mean() == pytest.approx(est, rel=0.01)  # the box chord, of volpath's 0
+    _no_medium_sensor_estimates_none(sensor, shapes, est)
