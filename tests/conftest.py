@@ -462,6 +462,7 @@ def pytest_collection_modifyitems(config, items):
         defs = [d[-1] for d in info.name2fixturedefs.values() if d] if info is not None else []
         if any(d.scope == "module" and d.baseid == module for d in defs):
             item.add_marker(pytest.mark.xdist_group(module))
+            _OWN_MODULE_FIXTURES.add(module)
         if item.nodeid.startswith(LEVEL3_TESTS):
             item.add_marker(pytest.mark.own_process_level3)
     long = [i for i in items if i.nodeid.startswith(LONG_TESTS)]
@@ -474,19 +475,35 @@ def scene_data():
     return rcq.scenes.materialise(quiet=True)
 
 
+#: the test modules that define a module-scoped fixture of their own (a scene, a wheel, a Dask cluster), filled
+#: at collection (:func:`pytest_collection_modifyitems`)
+_OWN_MODULE_FIXTURES: set = set()
+#: a full collection (every object unfrozen) at every this-many module ends of a process, besides those above
+FULL_COLLECTION_EVERY = 8
+_module_ends = [0]
+
+
 @pytest.fixture(scope="module", autouse=True)
-def _gc_frozen():
+def _gc_frozen(request):
     """The garbage collection after each test (:func:`_llvm_variant`) looks only at what is new since the one
     before: the objects that outlived a test are frozen (``gc.freeze``), so that a collection does not walk
     the imported modules again (Mitsuba, Dr.Jit, NumPy, SciPy, Matplotlib: 0.72 s a collection on this
     2-core machine at a load of 10, which each test's teardown spent). A module's end unfreezes them all
-    and collects, so that what the module left in a reference cycle (a module-scoped scene) is freed."""
+    and collects, so that what the module left in a reference cycle (a module-scoped scene) is freed: at the
+    end of a module with a module-scoped fixture of its own, and at every :data:`FULL_COLLECTION_EVERY`-th
+    module end of the process (what a cache let go later, still in a cycle). Session 36: that full collection
+    at every module end was 336 of the cold run's 2276 worker-seconds (683 teardowns of 0.1 to 1.3 s, two a
+    module: xdist's workers take turns at a module's tests, and each turn's end is a module end); the other
+    modules' tests leave nothing in a cycle that their own teardowns did not collect (each test's garbage is
+    collected before it is frozen, monkeypatch and function fixtures undone first)."""
     gc.collect()
     gc.freeze()
     yield
-    gc.unfreeze()
-    gc.collect()
-    gc.freeze()
+    _module_ends[0] += 1
+    if request.node.nodeid in _OWN_MODULE_FIXTURES or _module_ends[0] % FULL_COLLECTION_EVERY == 0:
+        gc.unfreeze()
+        gc.collect()
+        gc.freeze()
 
 
 @pytest.fixture(autouse=True)
