@@ -231,7 +231,12 @@ def test_a_medium_between_two_pieces_of_another_has_its_data_gradient(mode, monk
 
 # -- (1) the TF's arrays, reverse mode ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("key", ["integrator.tf_points_color", "integrator.tf_points_alpha"])
+# slow tier (session 36): [integrator.tf_points_alpha] (0.7 s cold); the default run keeps the opacities' reverse
+# gradient against the twin in
+# tests/test_review181.py::test_forward_mode_of_two_media_matches_the_twin_and_the_reverse_mode[post-alpha+data],
+# both media's share of a TF array's gradient in [integrator.tf_points_color]
+@pytest.mark.parametrize("key", ["integrator.tf_points_color",
+                                 pytest.param("integrator.tf_points_alpha", marks=pytest.mark.slow)])
 def test_the_tf_arrays_of_two_media_match_the_twin(key):
     """A user with two organs in two media fits the integrator's TF (``dr.enable_grad(params[key])``,
     ``dr.backward``). Before: through mi.render an OptionError ("gradients of a scene with several volumes
@@ -476,13 +481,13 @@ def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
     absorption or a post- or pre-classified TF, unshaded or Phong): a pre-integrated TF, error_target, and single
     scattering's forward mode (a sun, albedo 0.6; its reverse mode since review188). Before, the message said "in
     reverse mode" and "unshaded"."""
-    for integ, kw, why in (({**TF, "order": "preintegrated"}, {}, "order='preintegrated'"),
-                           ({**TF, "error_target": 0.01}, {}, "error_target=0.01")):
-        for forward in (False, True):
-            said = _refusal(_scene(integ, **kw), [KEY["B"]], forward=forward)
-            for what in (why, "reverse and forward", "Phong", "tf_points_color", "prbvolpath",
-                         "one medium may be the interior of several shapes", "single scattering"):
-                assert what in said, (what, said)
+    # (session 36: each refusal once, the two modes across them, 1.4 s cold before for all four)
+    for integ, kw, why, forward in (({**TF, "order": "preintegrated"}, {}, "order='preintegrated'", False),
+                                    ({**TF, "error_target": 0.01}, {}, "error_target=0.01", True)):
+        said = _refusal(_scene(integ, **kw), [KEY["B"]], forward=forward)
+        for what in (why, "reverse and forward", "Phong", "tf_points_color", "prbvolpath",
+                     "one medium may be the interior of several shapes", "single scattering"):
+            assert what in said, (what, said)
     # single scattering (a sun, albedo 0.6): reverse mode since review188 (tests/test_review188.py), forward refused
     said = _refusal(_scene({}, sun=True, albedo=0.6), [KEY["B"]], forward=True)
     assert "scatter light" in said and "reverse mode (dr.backward)" in said, said

@@ -449,7 +449,10 @@ def _black_skies():
                                   "bitmap": mi.Bitmap(np.full((8, 16, 3), 0.5, np.float32))}}
 
 
-@pytest.mark.parametrize("sky", ["constant 0", "envmap of zeros", "envmap of scale 0"])
+# slow tier (session 36): [envmap of zeros], [envmap of scale 0] (0.4 s cold each); the default run keeps the same
+# image and no direction drawn in [constant 0], which also checks both envmaps are taken as black (no render)
+@pytest.mark.parametrize("sky", ["constant 0", pytest.param("envmap of zeros", marks=pytest.mark.slow),
+                                 pytest.param("envmap of scale 0", marks=pytest.mark.slow)])
 def test_a_black_environment_is_not_sampled_and_renders_the_same_image(monkeypatch, sky):
     """A user's scattering blob under a point light, with an environment of radiance 0 (a ``constant`` of radiance
     0, an ``envmap`` of zeros, or of scale 0), ``env_samples`` 1. Before (``BLACK_ENVIRONMENT`` False): each march
@@ -481,6 +484,11 @@ def test_a_black_environment_is_not_sampled_and_renders_the_same_image(monkeypat
                                                              "radiance": {"type": "rgb", "value": [0, 0, 1e-30]}}))
     dim.integrator().renderer.grids(dim)
     assert dim.integrator().renderer.scattering(dim).environment is True
+    if sky == "constant 0":  # (session 36) the envmaps' blackness seen without their renders
+        for other in ("envmap of zeros", "envmap of scale 0"):
+            black = _blob_scene({"type": "raycast"}, dict(_POINT, sky=_black_skies()[other]))
+            black.integrator().renderer.grids(black)
+            assert black.integrator().renderer.scattering(black).environment is False, other
 
 
 def test_an_absorbing_medium_under_a_black_environment_is_said_black():

@@ -80,7 +80,8 @@ def test_sweep_of_an_option_unused_in_every_combination_is_refused(tmp_path, cap
 def test_each_unused_rule_holds_bit_for_bit(name, extra, a, b):
     """What :meth:`RaycastOptions.unused` says changes nothing does not: demo at 12x12 rendered with the two
     values (extreme ones of the option's range) gives equal images bit for bit (measured: max difference 0.0
-    for each of the six rules); a control, ambient 0.1 against 0.9 with shading='phong', differs."""
+    for each of the six rules); a control (in the ambient case), ambient 0.1 against 0.9 with shading='phong',
+    differs."""
     from rcq.io.scene import load_scene_with, render
 
     scene = load_scene_with(scene_path("demo.xml"), {"res": "12", "spp": "1"})
@@ -92,6 +93,8 @@ def test_each_unused_rule_holds_bit_for_bit(name, extra, a, b):
         assert r.options.unused(name)
         imgs.append(render(scene, spp=1))
     assert np.array_equal(imgs[0], imgs[1])
+    if name != "ambient":
+        return  # (session 36) the control once, in [ambient-...]: the same two renders in each case before
     lit = []
     for v in (0.1, 0.9):
         r.options = base.with_(shading="phong", ambient=v)

@@ -19,7 +19,10 @@ from tests.conftest import grid_scene
 from tests.test_gradients_tf_explicit import EPS, KEYS, _case, _data, _render_grad
 
 
-@pytest.mark.parametrize("name", ["post hard points", "phong hard points", "jitter", "K=64", "pre"])
+# slow tier (session 36): [phong hard points], [jitter], [K=64] (0.3-0.4 s cold each); the default run keeps one
+# march for the post-classified TF and two for the pre-classified in [post hard points] and [pre]
+@pytest.mark.parametrize("name", ["post hard points", pytest.param("phong hard points", marks=pytest.mark.slow),
+                                  pytest.param("jitter", marks=pytest.mark.slow), pytest.param("K=64", marks=pytest.mark.slow), "pre"])
 def test_one_pass_is_one_march(name):
     """Post-classified: one march (R.trace called once) in one pass, two (primal, replay) otherwise; the
     pre-classified TF keeps two (its partials are per cell, not per TF point)."""
@@ -88,7 +91,10 @@ def test_leaving_out_the_final_state_is_detected(name):
     assert np.abs(wrong[1] - good[1]).max() > 1e-2 * np.abs(good[1]).max()
 
 
-@pytest.mark.parametrize("name", ["post hard points", "phong hard points", "K=64"])
+# slow tier (session 36): [phong hard points], [K=64] (0.5, 0.6 s cold); the default run keeps the colours' one
+# pass without rows in [post hard points]
+@pytest.mark.parametrize("name", ["post hard points", pytest.param("phong hard points", marks=pytest.mark.slow),
+                                  pytest.param("K=64", marks=pytest.mark.slow)])
 def test_the_colours_alone_take_one_pass_without_rows(name, monkeypatch):
     """With only the colours asked the one pass needs no rows (the colours' weight w_c is known as the march
     goes): one march even where the rows would not fit, none allocated, and the colours' gradient within the
@@ -118,7 +124,10 @@ def test_the_colours_alone_take_one_pass_without_rows(name, monkeypatch):
     assert np.abs(wrong[0] - ad[0]).max() > 1e-2 * np.abs(ad[0]).max()
 
 
-@pytest.mark.parametrize("name", ["post hard points", "near-opaque, no termination", "jitter", "K=64 phong"])
+# slow tier (session 36): [post hard points], [jitter], [K=64 phong] (0.4-0.5 s cold each); the default run keeps
+# the masked rows bit for bit, NaN-filled rows unread, in [near-opaque, no termination] (the hard rays' case)
+@pytest.mark.parametrize("name", [pytest.param("post hard points", marks=pytest.mark.slow), "near-opaque, no termination",
+                                  pytest.param("jitter", marks=pytest.mark.slow), pytest.param("K=64 phong", marks=pytest.mark.slow)])
 def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name, monkeypatch):
     """From ``TFAdjoint.MASKED_FROM`` to ``MASKED_ROWS`` points (here from 1) the rows are not zeroed: a ray
     stores a row where its mask says it writes it first and adds after, and the sum over rays reads only the
