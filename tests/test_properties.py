@@ -20,6 +20,9 @@ alphas = st.one_of(st.sampled_from(SPECIAL_ALPHA), st.floats(0.0, 1.0, allow_nan
 colors = st.one_of(st.sampled_from([0.0, 1.0]), st.floats(0.0, 1.0, allow_nan=False, width=32))
 rates = st.one_of(st.sampled_from([0.5, 1.0, 64.0]), st.floats(0.5, 64.0, allow_nan=False))
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+#: (session 36) the two heaviest properties here (1.7 and 1.1 s cold at 60 examples) draw 25 examples a run; the
+#: twin comparison, its hard inputs and its bound are unchanged (hypothesis draws new examples each run)
+FEW = settings(SETTINGS, max_examples=25)
 
 
 @st.composite
@@ -59,7 +62,7 @@ def test_float_compositing_property(seq, compositing):
         assert np.all((A >= 0) & (A <= 1)) and np.abs(A - A_ref).max() < 2e-6
 
 
-@SETTINGS
+@FEW
 @given(sequences(), st.integers(1, 32), st.sampled_from(["nearest", "truncate"]),
        st.sampled_from(["front_to_back", "back_to_front"]))
 def test_fixed_point_property(seq, bits, rounding, compositing):
@@ -79,7 +82,7 @@ def test_fixed_point_property(seq, bits, rounding, compositing):
     assert np.abs(C - C_ref).max() <= (4 * n + 4) * 2.0**-bits + 1e-6
 
 
-@SETTINGS
+@FEW
 @given(st.lists(st.floats(0, 1, allow_nan=False, width=32), min_size=32, max_size=32),
        st.lists(st.sampled_from([0.0, 1e-12, 1.0, 0.3]), min_size=8, max_size=8),
        st.lists(st.floats(0, 1, allow_nan=False), min_size=3, max_size=3))

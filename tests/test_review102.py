@@ -310,7 +310,9 @@ def test_a_mesh_with_some_faces_wound_the_other_way_is_refused_by_name(tmp_path)
     assert type(e).__name__ == "SceneError" and "'vol'" in said and "wound against their neighbours" in said, said
     assert "138 of its edges" in said, said
     d = scene(f, "good.obj")
-    vp, se = _volpath(d)
+    # (session 36: 16 samples a pixel, not 64; the bound 5 se + 0.001 scales with the two seeds' own standard
+    # error, and the fault, the turned faces, is refused above: the agreement is the control)
+    vp, se = _volpath(d, spp=16)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
@@ -380,6 +382,6 @@ def test_a_homogeneous_hollow_by_inward_normals_needs_its_own_medium_around():
         e = e.__cause__
     assert type(e).__name__ == "SceneError" and "'hole' is inside out" in str(e), str(e)
     d = _scene({"ma": homogeneous, "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")}, "hole": hole})
-    vp, se = _volpath(d)
+    vp, se = _volpath(d, spp=16)  # (session 36: 16, not 64, as in the test before's; 0.7289 against 0.7290 at 64)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)

@@ -339,9 +339,7 @@ def test_slicer_vp_file_is_a_preset(tmp_path):
     diffuse 0.9, specular 0.2, power 10, and the opacities per voxel, as Slicer's default (GPU) ray caster
     takes VTK's unit distance 1 in voxel coordinates: the scene ``rcq scene --preset CT-Bone.vp`` writes is
     the one ``--preset ct-bone`` writes, but for the preset's name in its comment."""
-    import subprocess
-    import sys
-
+    from rcq import cli
     from rcq.scan import presets
 
     (tmp_path / "CT-Bone.vp").write_text(CT_BONE_VP, encoding="utf-8")
@@ -353,10 +351,10 @@ def test_slicer_vp_file_is_a_preset(tmp_path):
     assert p.unit_distance((0.5, 0.5, 0.5)) == 0.0
     _ct(tmp_path)
     body = {}
-    for preset in ("CT-Bone.vp", "ct-bone"):
-        r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", preset, "-o",
-                            f"out-{preset}/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
+    for preset in ("CT-Bone.vp", "ct-bone"):  # (session 36: in process, two subprocesses before; 1.4 s cold)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.chdir(tmp_path)
+            assert cli.main(["scene", "ct.nii.gz", "--preset", preset, "-o", f"out-{preset}/ct.xml"]) == 0
         text = (tmp_path / f"out-{preset}" / "ct.xml").read_text()
         body[preset] = re.sub(r'value="(\d+)\.0"', r'value="\1"', text[text.index("<scene"):])  # 10.0 is 10
     assert body["CT-Bone.vp"] == body["ct-bone"]
@@ -415,9 +413,8 @@ def test_paraview_preset_file(tmp_path):
     Before: ``rcq: error: pv.json: a preset must be a JSON object``. After: RGBPoints and Points become the TF
     (opacity 0.2 at 300, colour (0.9, 0.8, 0.6)), and ``rcq render`` renders with it."""
     import json
-    import subprocess
-    import sys
 
+    from rcq import cli
     from rcq.scan import presets
 
     (tmp_path / "pv.json").write_text(json.dumps([PV_PRESET]), encoding="utf-8")
@@ -425,9 +422,10 @@ def test_paraview_preset_file(tmp_path):
     rgb, a = tf.eval_ref(np.array([300.0, 900.0]))
     assert np.allclose(rgb[0], [0.9, 0.8, 0.6]) and np.allclose(a, [0.2, 0.5])
     _ct(tmp_path)
-    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.nii.gz", "--preset", "pv.json", "-o", "x.png",
-                        "--res", "16"], cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    with pytest.MonkeyPatch.context() as mp:  # (session 36: in process, a subprocess before; 1.4 s cold)
+        mp.chdir(tmp_path)
+        assert cli.main(["render", "ct.nii.gz", "--preset", "pv.json", "-o", "x.png", "--res", "16"]) == 0
+    assert (tmp_path / "x.png").stat().st_size > 0
 
 
 @pytest.mark.parametrize("change, said", [

@@ -65,6 +65,9 @@ def _cell_rays(rng, n):
     return a, d / L[:, None], np.zeros(n), L
 
 
+# slow tier (session 36): 1.1 s cold; the default run keeps the cut at the roots against the brute force, and the
+# code before off by over 1e-4, on a random grid of both signs in ::test_random_sign_changing_grid_and_nonnegative_bits
+@pytest.mark.slow
 def test_sign_changing_cells_against_brute_force(rng, monkeypatch):
     """Random corners of both signs in one trilinear cell: the cut at the roots matches the brute force to
     its own error; the two Gauss points of max(v, 0) (the code before) do not (here 1e-3 to 1e-2 off)."""

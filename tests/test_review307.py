@@ -100,7 +100,10 @@ def test_the_rgb_kernels_take_no_wavelength_nor_intensity():
     assert out[0][FLOOR_ROWS.start // 2:].min() > 0.05 and np.array_equal(out[0], out[1])
 
 
-@pytest.mark.parametrize("variant", ["llvm_ad_mono_polarized", "llvm_ad_spectral_polarized"])
+# slow tier (session 36): [llvm_ad_spectral_polarized] (0.7 s cold); the default run keeps a polarized variant's
+# floor as its unpolarized twin's in [llvm_ad_mono_polarized]
+@pytest.mark.parametrize("variant", ["llvm_ad_mono_polarized",
+                                     pytest.param("llvm_ad_spectral_polarized", marks=pytest.mark.slow)])
 def test_an_opaque_floor_renders_in_a_polarized_variant_as_in_its_unpolarized_twin(variant):
     """The user renders review299's f3 (a diffuse floor, reflectance 0.5, under a constant sky beside an absorbing
     grid) in a polarized variant. Before: RuntimeError from nanobind, ``ray_intersect(): incompatible function
@@ -180,7 +183,11 @@ def test_a_floor_in_a_cube_room_whose_camera_names_no_medium_is_lit_unattenuated
     occludes it). Before: the box's shadow march attenuated every shadow ray inside the box (t42's floor pixel 0.099
     for volpath's 0.816, its image mean 0.313 for 0.833); now
     (:attr:`rcq.renderer.VolumeRenderer.CAMERA_UNNAMED_SHADOWS`) the review283 walk from the camera ray's medium at
-    the floor: the bottom rows' mean 0.5 within 0.03 (1024 samples a pixel), the switch off under 0.3."""
+    the floor: the bottom rows' mean 0.5 within 0.03 (256 samples a pixel), the switch off under 0.3 (64).
+
+    Session 36: 256 and 64 samples a pixel (1024 and 256 before): the mean over seeds 0 to 3 measured 0.4999,
+    0.5026, 0.5022, 0.4983 at 256 (0.4941 to 0.4995 at 64), so a spread of some 0.002: the bound 0.03 is over 10
+    of it; the switch off measured 0.0373 to 0.0381 at 64, 0.26 below its bound."""
     from rcq.renderer import VolumeRenderer
 
     sigma = np.ones((4, 4, 4), dtype=np.float32)
@@ -194,9 +201,9 @@ def test_a_floor_in_a_cube_room_whose_camera_names_no_medium_is_lit_unattenuated
           "v": _cube(sigma, box=2.0)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        now = _render(sd, 1024)[12:16, 4:12, 0].mean()
+        now = _render(sd, 256)[12:16, 4:12, 0].mean()
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(VolumeRenderer, "CAMERA_UNNAMED_SHADOWS", False)
-            before = _render(sd, 256)[12:16, 4:12, 0].mean()
+            before = _render(sd, 64)[12:16, 4:12, 0].mean()
     assert abs(now - 0.5) < 0.03, now
     assert before < 0.3, before

@@ -184,7 +184,9 @@ def _rays_and_pieces(scene, kinds):
     return state, fresh, img, params
 
 
-@pytest.mark.parametrize("kind,pieces", [("sphere", 1), ("torus", 2)])
+# slow tier (session 36): [sphere-1] (0.4 s cold); the default run keeps the kept pieces equal to a fresh walk's
+# bits, one array pair a piece, in [torus-2] (two pieces a ray through its hole)
+@pytest.mark.parametrize("kind,pieces", [pytest.param("sphere", 1, marks=pytest.mark.slow), ("torus", 2)])
 def test_the_kept_pieces_are_the_walk_s_bits_8_bytes_a_piece(tmp_path, kind, pieces):
     """The render keeps, per ray (12x10 x 2 spp = 240), each piece's entry and exit (8 bytes a piece): one
     piece in the sphere, two through the torus (a ray through its hole crosses the tube twice: the walk's
@@ -268,7 +270,11 @@ CHANGES = [("the sphere moved and shrunk", "sphere", _move_shape), ("the sensor 
            ("new data", "sphere", _new_data), ("the cube mesh's vertices moved", "cube", _shrink_mesh)]
 
 
-@pytest.mark.parametrize("name,kind,change", CHANGES, ids=[c[0] for c in CHANGES])
+# slow tier (session 36): [the sensor moved], [new data]; the default run keeps a change re-walking the shape, bit
+# for bit the gradient of the code that walks it, in [the sphere moved and shrunk] and [the cube mesh's vertices moved]
+@pytest.mark.parametrize("name,kind,change", [
+    pytest.param(*c, id=c[0], marks=pytest.mark.slow if c[0] in ("the sensor moved", "new data") else ())
+    for c in CHANGES])
 def test_a_change_between_the_render_and_the_backward_walks_the_shape_again(one_thread, monkeypatch, tmp_path,
                                                                              name, kind, change):
     """``img = mi.render(scene, params, seed=7)``, then the sphere's ``to_world`` (through params, the grid left
@@ -288,6 +294,11 @@ def test_a_change_between_the_render_and_the_backward_walks_the_shape_again(one_
     assert _equal(got, want), _rel(got, want)
 
 
+# slow tier (session 36): 1.5 s cold; the default run keeps the kept pieces equal to a fresh walk's bits (so the same
+# gradient) in ::test_the_kept_pieces_are_the_walk_s_bits_8_bytes_a_piece [torus-2], one walk with them in
+# ::test_the_backward_marches_the_render_s_pieces_without_walking_the_shape and two after a change in
+# ::test_a_change_between_the_render_and_the_backward_walks_the_shape_again
+@pytest.mark.slow
 def test_keep_intervals_off_walks_again_with_the_same_gradient(one_thread, monkeypatch, tmp_path):
     """``VolumeRenderer.keep_intervals = False`` (the code before, for A/B measurements): the backward walks the
     torus again (2 walks) and its gradient is the one from the kept pieces, bit for bit."""
