@@ -121,7 +121,10 @@ def test_shadow_rays_out_of_a_sphere_or_a_turned_cube_far_from_the_origin(shape,
     assert err <= 1e-6, err
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 36): s = 0 and 1e3 (0.3 s cold each); the default run keeps the two balls' shadow walk against
+# the twin at 1e4, where the spawn offset before was furthest off (0.66), in [10000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_shadow_rays_from_one_ball_into_the_other(s):
     r"""One medium in two balls of radius 0.35 (the several shapes' shadow walk, :class:`rcq.march.scatter
     .MediaExit`); 1000 shadow rays from points of the first ball towards the second (along +x, spread by 0.1).

@@ -281,7 +281,10 @@ def _sunlit_ball(S: float, half: float = 1.3, radius: float = 2.0):
                    "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
 
 
-@pytest.mark.parametrize("S", [0.0, 1e3, 1e4])
+# slow tier (session 36): S = 0 and 1e3 (0.2 s cold each); the default run keeps the shadow rays' float64 box exit
+# at 1e4, where the float32 slab test before was furthest off (3.8e-3), in [10000.0]
+@pytest.mark.parametrize("S", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_a_shadow_ray_leaves_the_medium_box_in_float64(S):
     """A user renders a sunlit medium in a sphere reaching beyond the medium's box (a constvolume's), placed at 1e3
     or 1e4 from the origin (a scan where its header puts it). Each sample's shadow ray (the renderer's own shadow

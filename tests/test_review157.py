@@ -62,7 +62,10 @@ def _shadow(scene, x32, w32):
     return np.array(T_, np.float64), g, dt
 
 
-@pytest.mark.parametrize("s", [0.0, 1e3, 1e4])
+# slow tier (session 36): s = 0 and 1e3 (0.1 to 0.2 s cold each); the default run keeps the box path's shadow
+# rays against the twin at 1e4, where float32 before was furthest off (3.1e-4), in [10000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), pytest.param(1e3, marks=pytest.mark.slow),
+                               1e4])
 def test_shadow_rays_through_the_grids_box_far_from_the_origin(s):
     r"""1000 shadow rays from points of the grid's box (within 1.2 of its centre along each axis), random directions,
     marched by the renderer's own shadow march (:func:`rcq.march.scatter.make_shadow` of its grid, the box path's

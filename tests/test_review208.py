@@ -253,7 +253,9 @@ def test_four_gaps_jumped_take_fewer_samples(rng, options):
     assert n_four < 0.9 * n_one, (n_four, n_one)
 
 
-@pytest.mark.parametrize("name", ["demo", "iso", "layers", "mni", "selfocc"])
+# slow tier (session 36): [mni] (0.5 s cold, the largest grid); the default run keeps auto's K = 1 on a bundled scene
+# in [demo], [iso], [layers] and [selfocc]
+@pytest.mark.parametrize("name", ["demo", "iso", "layers", pytest.param("mni", marks=pytest.mark.slow), "selfocc"])
 def test_the_bundled_scenes_keep_the_kernel_of_before(name):
     # Their rays cross little interior empty space besides the longest gap (MNI: 1.1 % of the samples at K = 2): auto
     # keeps K = 1 there, the kernel and the samples of the default before (BENCHMARKS.md, "review208")

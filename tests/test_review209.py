@@ -80,7 +80,10 @@ def _central_difference(scene, base: np.ndarray, direction: np.ndarray, h: float
 CONST = np.full((4, 5, 6, 1), 0.5, np.float32)
 
 
-@pytest.mark.parametrize("volume", [{"filter_type": "nearest"}, {"wrap_mode": "repeat"},
+# slow tier (session 36): [nearest] and [repeat] (0.4 s cold each); the default run keeps a constant grid's gradient
+# following both its filter and its wrap mode, against the unique pair's and central differences, in [nearest-repeat]
+@pytest.mark.parametrize("volume", [pytest.param({"filter_type": "nearest"}, marks=pytest.mark.slow),
+                                    pytest.param({"wrap_mode": "repeat"}, marks=pytest.mark.slow),
                                     {"filter_type": "nearest", "wrap_mode": "repeat"}],
                          ids=["nearest", "repeat", "nearest-repeat"])
 def test_constant_grid_gradient_follows_its_filter_and_wrap_mode(volume):

@@ -254,8 +254,11 @@ def _dropped_corner(gv, w):
     return (*t[:7], t[7] * 0.0)
 
 
-@pytest.mark.parametrize("planted", ["z-halves swapped", "a corner dropped"])
-@pytest.mark.parametrize("case", ["sun", "sky"])
+# slow tier (session 36): [sun-a corner dropped] and [sky-z-halves swapped] (0.1 to 0.2 s cold each); the default
+# run keeps each planted error and each case once, in [sun-z-halves swapped] and [sky-a corner dropped]
+@pytest.mark.parametrize("case,planted", [
+    pytest.param(c, p, id=f"{c}-{p}", marks=() if (c == "sun") == (p == "z-halves swapped") else pytest.mark.slow)
+    for c in ("sun", "sky") for p in ("z-halves swapped", "a corner dropped")])
 def test_a_planted_error_breaks_the_folded_bound(planted, case, monkeypatch):
     """The bound above sees an error in the folded terms: the z-halves' factors swapped, or a corner's term dropped;
     some voxel's |g_on - g_off| exceeds it."""

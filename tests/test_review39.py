@@ -109,8 +109,8 @@ def test_a_refusal_by_a_shared_folder_names_the_run_that_holds_it(tmp_path, monk
 
 
 def test_a_sweep_hashes_each_data_file_once_and_says_so_when_large(tmp_path, monkeypatch):
-    """``rcq sweep iso --param samples_per_voxel=1,2,3 -o out`` (the volume 1 GB, say): before, the volume was
-    hashed 4 times, once at the start (without a word: 1 to 4.5 s a GB, measured 4.5 here under load) and once
+    """``rcq sweep iso --param samples_per_voxel=1,2 -o out`` (the volume 1 GB, say): before, the volume was
+    hashed 3 times, once at the start (without a word: 1 to 4.5 s a GB, measured 4.5 here under load) and once
     in each render's key. Now once, with ``hashing the files the scenes load (1, ... GB) ...`` said before
     where they reach DIGEST_SAID_BYTES (256 MB; 1 byte here). A file edited after it was hashed is hashed
     again (its ctime moved), as before."""
@@ -122,16 +122,20 @@ def test_a_sweep_hashes_each_data_file_once_and_says_so_when_large(tmp_path, mon
     monkeypatch.setattr(provenance, "_hash_file", lambda path: hashed.append(os.path.basename(path)) or real(path))
     monkeypatch.setattr(sweep, "DIGEST_SAID_BYTES", 1)
     said = []
-    sweep.run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1", "2", "3"])], str(tmp_path / "out"),
+    # (session 36: two values, not three; before, 3 hashes of the volume, now 1)
+    sweep.run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1", "2"])], str(tmp_path / "out"),
                     defines={"res": "16"}, spp=1, progress=said.append)
     vols = [h for h in hashed if h.endswith(".vol")]
     assert len(vols) == 1, hashed
     first = said.index(next(s for s in said if s.startswith("hashing the files the scenes load (1, ")))
-    assert first < said.index(next(s for s in said if s.startswith("[1/3]"))), said
+    assert first < said.index(next(s for s in said if s.startswith("[1/2]"))), said
 
     f = tmp_path / "grid.bin"
     f.write_bytes(b"a" * 1000)
-    time.sleep(1.1)  # older than RECENT_NS: its digest is kept
+    # older than RECENT_NS: its digest is kept (session 36: RECENT_NS 20 ms here and 0.1 s of sleep, not 1 s and
+    # 1.1 s; 0.1 s is many ticks of the kernel's coarse file-time clock, so the edit below moves the ctime)
+    monkeypatch.setattr(provenance, "RECENT_NS", 20_000_000)
+    time.sleep(0.1)
     before = provenance.file_digest(str(f))
     assert provenance.file_digest(str(f)) == before and hashed.count("grid.bin") == 1
     with open(f, "r+b") as fh:  # the same size, its content edited in place

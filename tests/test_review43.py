@@ -24,7 +24,9 @@ def _pre(**integ):
 # 1. storage_bits keeps the classified colours above 1
 
 
-@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+# slow tier (session 36): [back_to_front] (0.3 s cold; the clip was in the stored grid, before either order); the
+# default run keeps the stored colours' hue above 1 in [front_to_back]
+@pytest.mark.parametrize("compositing", ["front_to_back", pytest.param("back_to_front", marks=pytest.mark.slow)])
 def test_stored_grid_keeps_the_hue_of_colours_above_one(compositing):
     """A 16^3 blob, an orange TF (1, 0.5, 0.25), Phong, a ``directional`` light of irradiance 3,
     ``order="pre"``, ``storage_bits=12`` against ``storage_bits=0``.

@@ -77,7 +77,7 @@ def test_alpha_refusal_says_what_an_rgba_films_alpha_is(tmp_path, capsys):
     (Limits: "its A is Mitsuba's, by volpath's rule: 1 where the scene has an environment emitter, else each
     sample counts with the volume's opacity 1 - T as probability") is right and the message was not: on the
     demo without its sky, 32x32 at 64 spp, the film's A runs 0 to 1 with a mean within 0.01 of the opacity
-    AOV's (0.116 against 0.115 measured), and only with the sky is it 1 in every pixel. Now the message
+    AOV's (0.116 against 0.115 measured; 32 spp here), and only with the sky is it 1 in every pixel. Now the message
     says both cases."""
     import mitsuba as mi
 
@@ -86,7 +86,10 @@ def test_alpha_refusal_says_what_an_rgba_films_alpha_is(tmp_path, capsys):
         text = open(path, encoding="utf-8").read().replace(
             '<string name="tf" value="linear"/>', '<string name="tf" value="linear"/>'
             '<boolean name="opacity_aov" value="true"/>')
-        img = np.array(mi.render(mi.load_string(text, res="32", spp="64")))
+        # (session 36: 32 spp, 64 before, and 4 with the sky, where A is 1 in every sample): a sample's A is 1 with
+        # probability its opacity p, so A's mean less the AOV's has a variance of at most p (1 - p) / n, p <= 0.12
+        # (the measured 0.116), n = 32^2 x 32 = 32768: a standard deviation of 0.0018; the bound 0.01 is 5.6 of it
+        img = np.array(mi.render(mi.load_string(text, res="32", spp="4" if environment else "32")))
         assert img.shape == (32, 32, 5)  # R, G, B, the film's A, the opacity AOV
         a, opacity = img[..., 3], img[..., 4]
         if environment:
