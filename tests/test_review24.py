@@ -416,7 +416,8 @@ def test_sweep_gives_its_rmse_against_the_reference_over_the_medium_too(tmp_path
     """``rcq sweep s.xml --param samples_per_voxel=1,4 --reference samples_per_voxel=32`` on the user's
     scattering cube (26 % of a 24x16 frame): rmse_vs_reference was over the whole frame only (f = 1:
     1.33e-2, f = 4: 6.4e-3). Now also rmse_vs_reference_medium, over the medium's pixels (2.61e-2 and
-    1.25e-2: the frame's over sqrt(0.26)), in results.csv/.json and in the progress line."""
+    1.25e-2: the frame's over sqrt(0.26)), in results.csv/.json and in the progress line. (Here the reference
+    is f = 8, for time.)"""
     xml = SCATTERING_SLAB
     path = tmp_path / "s.xml"
     path.write_text(xml.format(integrator="raycast", distance=8, width=24, height=16), encoding="utf-8")
@@ -425,8 +426,10 @@ def test_sweep_gives_its_rmse_against_the_reference_over_the_medium_too(tmp_path
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
+        # (session 36: the reference at f = 8, not 32: the medium's rmse is the frame's over sqrt(share) whatever
+        # the reference; 1.6 s cold before)
         assert cli.main(["sweep", str(path), "--param", "samples_per_voxel=1,4", "--reference",
-                         "samples_per_voxel=32", "-o", str(out)]) == 0
+                         "samples_per_voxel=8", "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     with open(out / "results.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))

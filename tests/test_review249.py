@@ -406,7 +406,8 @@ def test_the_gradient_through_an_area_lights_shadow_rays_is_the_central_differen
     ray's seed and the sample's (piece, j), as the environment's directions). The derivative of the image mean
     along sigma_t.data's own direction (the data times 1 + e) against the central difference at e = +-0.01 of the
     same realization (mi.render's seed_grad 4 is the primal seed 4 of the differences): within 1e-3 relative
-    (measured 4e-5 for the rectangle, 1e-4 for the sphere; a point light's 4e-5)."""
+    (measured 4e-5 for the rectangle, 1e-4 for the sphere; a point light's 4e-5). Session 36: 2 spp, not 4: the
+    rectangle and ball measured 5.1e-5 off at seeds 4, 6 and 8 (2 spp) and 5.4e-5 at 1 spp, 20 times inside."""
     import drjit as dr
     import mitsuba as mi
 
@@ -420,13 +421,13 @@ def test_the_gradient_through_an_area_lights_shadow_rays_is_the_central_differen
     def loss(e: float) -> float:
         params[key] = d0 * (1.0 + e)
         params.update()
-        return float(np.array(mi.render(scene, params, spp=4, seed=4), np.float64).mean())
+        return float(np.array(mi.render(scene, params, spp=2, seed=4), np.float64).mean())
 
     fd = (loss(0.01) - loss(-0.01)) / 0.02
     params[key] = mi.TensorXf(d0)
     dr.enable_grad(params[key])
     params.update()
-    dr.backward(dr.mean(mi.render(scene, params, spp=4, seed=3, seed_grad=4), axis=None))
+    dr.backward(dr.mean(mi.render(scene, params, spp=2, seed=3, seed_grad=4), axis=None))
     ad = float((np.array(dr.grad(params[key]), np.float64) * np.array(d0, np.float64)).sum())
     assert fd > 0 and abs(ad / fd - 1.0) < 1e-3, (ad, fd)
 

@@ -2,6 +2,7 @@
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 from rcq.march.march import march
 from rcq.march.march_ref import march_ref, preintegral_ref
@@ -95,6 +96,12 @@ def test_table_entries_agree_with_the_twins_preintegral_on_thick_and_steep_tfs(r
         assert err_c < tol_c and err_a < tol_a, (name, lam, err_c, err_a)
 
 
+# slow tier (session 36): 1.3 s cold; the default run keeps the fault this guards (the table's 64 midpoint sub-steps
+# on steep and thick TFs) entry by entry against the twin's preintegral, the same TFs and depths, in
+# ::test_table_entries_agree_with_the_twins_preintegral_on_thick_and_steep_tfs, and the preintegrated march
+# against march_ref on random data in
+# tests/test_review72.py::test_short_segments_through_dense_random_data_agree_with_the_twin
+@pytest.mark.slow
 def test_preintegrated_march_agrees_with_its_twin_on_steep_walls():
     """Kernel against twin (`march_ref`, the same 64-entry table grid), order='preintegrated', 200 random
     rays through a 12^3 grid of random values in [0, 1], termination 0. Measured max |C - C_ref|, before ->

@@ -123,8 +123,10 @@ def test_error_against_float64_on_hard_sequences(rng):
 def test_fog_keeps_its_precision():
     """A million samples of opacity 1e-9 to 1e-7 (tau_k far below 1/16: the series, where T_k - T_{k+1}
     would cancel to 0 at 1e-9): colour and transmittance within 2e-7 relatively of float64, as before
-    (measured 1.0e-7 and 4.7e-8, the same bits as before: the series path computes what it did)."""
-    n = 1_000_000
+    (measured 1.0e-7 and 4.7e-8, the same bits as before: the series path computes what it did).
+    Session 36: a quarter million samples (1.1 s cold at a million); a plain float32 sum of n terms would be off
+    by up to n 2^-24 relatively, 1.5e-2 at n = 250000, far beyond the bound: the compensated sums are still seen."""
+    n = 250_000
     a = np.array([1e-9, 1e-7, 3e-9, 2e-8])[:, None] * np.ones((1, n))
     colors = np.random.default_rng(3).uniform(0.2, 1.0, (4, n, 3))
     a32, c32 = a.astype(np.float32), colors.astype(np.float32)

@@ -127,6 +127,10 @@ def test_up_to_64_points_the_one_pass_and_the_forward_render_stay(one_thread):
     dr.eval()
 
 
+# slow tier (session 36): 1.0 s cold; the default run keeps the two passes replaying from the kept state (2 marches,
+# bit for bit the code before and render_backward) where the one pass does not apply, above 64 points, in
+# ::test_a_tf_above_64_points_replays_from_the_kept_state
+@pytest.mark.slow
 def test_the_one_pass_off_keeps_the_state_too(one_thread):
     """``renderer.tf_one_pass = False`` (two passes by choice) on review71's 4-point TF, colours and
     opacities: before, 3 marches (asserted with the switch off); now 2, the gradient equal bit for bit to

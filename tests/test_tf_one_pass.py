@@ -18,11 +18,13 @@ from rcq.march.adjoint_tf import TFAdjoint
 from tests.conftest import grid_scene
 from tests.test_gradients_tf_explicit import EPS, KEYS, _case, _data, _render_grad
 
+_SLOW = pytest.mark.slow
+
 
 # slow tier (session 36): [phong hard points], [jitter], [K=64] (0.3-0.4 s cold each); the default run keeps one
 # march for the post-classified TF and two for the pre-classified in [post hard points] and [pre]
-@pytest.mark.parametrize("name", ["post hard points", pytest.param("phong hard points", marks=pytest.mark.slow),
-                                  pytest.param("jitter", marks=pytest.mark.slow), pytest.param("K=64", marks=pytest.mark.slow), "pre"])
+@pytest.mark.parametrize("name", ["post hard points", pytest.param("phong hard points", marks=_SLOW),
+                                  pytest.param("jitter", marks=_SLOW), pytest.param("K=64", marks=_SLOW), "pre"])
 def test_one_pass_is_one_march(name):
     """Post-classified: one march (R.trace called once) in one pass, two (primal, replay) otherwise; the
     pre-classified TF keeps two (its partials are per cell, not per TF point)."""
@@ -126,8 +128,8 @@ def test_the_colours_alone_take_one_pass_without_rows(name, monkeypatch):
 
 # slow tier (session 36): [post hard points], [jitter], [K=64 phong] (0.4-0.5 s cold each); the default run keeps
 # the masked rows bit for bit, NaN-filled rows unread, in [near-opaque, no termination] (the hard rays' case)
-@pytest.mark.parametrize("name", [pytest.param("post hard points", marks=pytest.mark.slow), "near-opaque, no termination",
-                                  pytest.param("jitter", marks=pytest.mark.slow), pytest.param("K=64 phong", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", [pytest.param("post hard points", marks=_SLOW), "near-opaque, no termination",
+                                  pytest.param("jitter", marks=_SLOW), pytest.param("K=64 phong", marks=_SLOW)])
 def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name, monkeypatch):
     """From ``TFAdjoint.MASKED_FROM`` to ``MASKED_ROWS`` points (here from 1) the rows are not zeroed: a ray
     stores a row where its mask says it writes it first and adds after, and the sum over rays reads only the
