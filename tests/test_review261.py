@@ -156,7 +156,8 @@ def test_the_gradient_through_an_occluded_shadow_is_the_central_difference():
     derivative of the image mean along sigma_t.data's own direction is the central difference at e = +-0.01 of the
     same realization, within 1e-3 relative (a derivative that took the shadowed rays as lit would differ by their
     share), in reverse mode and in forward mode (its shadow marches detached, the tangent written out, times the
-    same visibility). The shade darkens the image (the test sees it)."""
+    same visibility). The shade darkens the image (the test sees it). Session 36: 1 spp, not 2: reverse and
+    forward measured 3.0e-5 to 3.6e-5 off the difference at seeds 4, 6 and 8, 27 times inside the bound."""
     import drjit as dr
     import mitsuba as mi
 
@@ -176,13 +177,13 @@ def test_the_gradient_through_an_occluded_shadow_is_the_central_difference():
     def loss(e: float) -> float:
         params[key] = d0 * (1.0 + e)
         params.update()
-        return float(np.array(mi.render(scene, params, spp=2, seed=4), np.float64).mean())
+        return float(np.array(mi.render(scene, params, spp=1, seed=4), np.float64).mean())
 
     fd = (loss(0.01) - loss(-0.01)) / 0.02
     params[key] = mi.TensorXf(d0)
     dr.enable_grad(params[key])
     params.update()
-    dr.backward(dr.mean(mi.render(scene, params, spp=2, seed=3, seed_grad=4), axis=None))
+    dr.backward(dr.mean(mi.render(scene, params, spp=1, seed=3, seed_grad=4), axis=None))
     ad = float((np.array(dr.grad(params[key]), np.float64) * np.array(d0, np.float64)).sum())
     assert fd != 0 and abs(ad / fd - 1.0) < 1e-3, (ad, fd)
     # forward mode: the tangent d0 (the same direction), its image's mean (measured 3.9e-5 off the difference)
@@ -190,7 +191,7 @@ def test_the_gradient_through_an_occluded_shadow_is_the_central_difference():
     dr.enable_grad(params[key])
     params.update()
     dr.set_grad(params[key], d0)
-    img = mi.render(scene, params, spp=2, seed=4)
+    img = mi.render(scene, params, spp=1, seed=4)
     dr.forward_to(img)
     tangent = float(np.array(dr.grad(img), np.float64).mean())
     assert abs(tangent / fd - 1.0) < 1e-3, (tangent, fd)
@@ -363,7 +364,8 @@ def test_rcq_compare_of_a_scattering_fog_on_a_floor_under_the_sky(monkeypatch, t
 def test_fixed_points_colour_range_holds_an_area_lights_samples(monkeypatch):
     r"""A user's scattering blob (test_review249's: 16^3, scale 4, albedo 0.8, isotropic, samples_per_voxel 1,
     termination 0) lit by test_review249's lamp alone, a 1.4 x 1.4 rectangle at y = 3 of radiance (500, 400, 300),
-    rendered with ``accumulation_bits`` 20 against float (accumulation_bits 0), 4 spp, the same seed.
+    rendered with ``accumulation_bits`` 20 against float (accumulation_bits 0), the same seed (1 spp since session
+    36: the bound is per pixel and derived, not statistical; the errors below were measured at 4).
 
     Before (``AREA_BOUND`` False, run here too): the colour bound left area lights out (0), the buffer held [0, 1]
     (headroom 0) and every sample's colour above 1 was clipped: the image mean 73.6 % dark at 8, 12, 16 and 20
@@ -396,7 +398,7 @@ def test_fixed_points_colour_range_holds_an_area_lights_samples(monkeypatch):
                              "accumulation_bits": bits}, lamp)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # (the coarse step's and the undrawn lamp's)
-            img = np.array(mi.render(scene, spp=4, seed=7), np.float64)
+            img = np.array(mi.render(scene, spp=1, seed=7), np.float64)  # (session 36: 1 spp, 4 before)
         return img, scene
 
     ref, _ = render(0)

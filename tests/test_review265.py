@@ -129,8 +129,8 @@ def test_a_serial_sweep_times_its_combinations_in_turn_and_writes_the_spread(tmp
     """review263's sweep (`--param samples_per_voxel=1,...,16 --param order=post,pre,preintegrated`) wrote post
     f = 8 0.117 s, faster than f = 4's 0.125 s (alternated: 0.222 and 0.096 s): each combination's warm renders
     back to back. Now each is rendered once warm where first rendered, then its further warm renders in turn
-    with the others' (here 4 combinations of an 8^2 film: every render under 1/3 s, so 5 warm each, 4 of them in
-    turn after one untimed settling render); results.csv holds seconds_min and seconds_max beside the median.
+    with the others' (here 4 combinations of an 8^2 film, WARM_MAX made 3: 3 warm each, 2 of them in turn after
+    one untimed settling render); results.csv holds seconds_min and seconds_max beside the median.
     Checked by the renders' order (the samples_per_voxel of each), not their times. Before: the four renders
     of each combination one after another, no spread in the tables."""
     from rcq.analysis import sweep
@@ -149,25 +149,26 @@ def test_a_serial_sweep_times_its_combinations_in_turn_and_writes_the_spread(tmp
     # render of this 8^2 film took over 1/3 s and the test counted 4)
     monkeypatch.setattr(sweep, "WARM_SECONDS", 1e9)
     monkeypatch.setattr(sweep, "WARM_BUDGET", 1e9)
+    monkeypatch.setattr(sweep, "WARM_MAX", 3)  # (session 36: 3 warm renders, 2 rounds in turn; 5 and 4 before)
     out = str(tmp_path / "sw")
     res = sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["post", "pre"])], out,
                           progress=lambda s: None)
     # the first pass: per combination a first and one warm render (1 1 1 1 2 2 2 2 in pairs); then settle 1 1 2 2,
-    # then 4 rounds of 1 1 2 2 (post and pre of each rate)
+    # then 2 rounds of 1 1 2 2 (post and pre of each rate)
     assert seen[:8] == [1.0] * 4 + [2.0] * 4
     assert seen[8:12] == [1.0, 1.0, 2.0, 2.0]
-    assert seen[12:] == [1.0, 1.0, 2.0, 2.0] * 4, seen
+    assert seen[12:] == [1.0, 1.0, 2.0, 2.0] * 2, seen
     for r in res.records:
-        assert r["warm_renders"] == 5 and r["seconds_min"] <= r["seconds"] <= r["seconds_max"]
+        assert r["warm_renders"] == 3 and r["seconds_min"] <= r["seconds"] <= r["seconds_max"]
         with open(os.path.join(out, r["name"] + ".json"), encoding="utf-8") as fh:
-            assert json.load(fh)["warm_renders"] == 5  # the record on disk holds the times in turn
+            assert json.load(fh)["warm_renders"] == 3  # the record on disk holds the times in turn
     with open(os.path.join(out, "results.csv"), encoding="utf-8") as fh:
         header = fh.readline().strip().split(",")
     assert header[2:6] == ["seconds", "seconds_min", "seconds_max", "warm_renders"]
     monkeypatch.setattr(sweep, "ROUND_ROBIN", False)  # the code before: each combination's renders in a block
     seen.clear()
     sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"])], str(tmp_path / "sw2"), progress=lambda s: None)
-    assert seen == [1.0] * 6 + [2.0] * 6
+    assert seen == [1.0] * 4 + [2.0] * 4
 
 
 def test_a_folder_of_another_scenes_sweep_is_refused_before_the_skipped_lines(tmp_path):

@@ -215,8 +215,10 @@ def test_seed_grad_0_is_not_given_and_the_integrator_s_own_render_pins_the_sampl
     gradient was 7.7e-3 off, the same as without it (Mitsuba's ``mi.render`` takes 0 for "not given" and derives
     an independent seed; ``seed_grad=seed`` it refuses). The README now gives the recipe that works: central
     differences of ``scene.integrator().render(scene, sensor, seed=s)`` against ``render_backward(scene,
-    params, dL, sensor, seed=s)`` (review288 measured 2e-6 apart; bound 1e-4)."""
-    res = 16
+    params, dL, sensor, seed=s)`` (review288 measured 2e-6 apart; bound 1e-4). Session 36: an 8^2 film, not 16^2:
+    measured seed_grad=0 1.1e-6 off (bound 1e-5), seed_grad=1 0.25 (over 1e-4), render_backward 8.6e-7 off the
+    central difference (bound 1e-4)."""
+    res = 8
     data, tw = _ct()
     scene = _scene({"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0, "env_samples": 1},
                    data=np.maximum(data + 1000, 0), tw=tw, res=res, albedo=0.8, scale=2e-3, light=True)
