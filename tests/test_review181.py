@@ -493,6 +493,11 @@ def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
     assert "scatter light" in said and "reverse mode (dr.backward)" in said, said
 
 
+# slow tier (session 36): 1.1 s cold; the default run keeps two media's reverse replay launching the same kernels at
+# four times the steps (their data's gradient) in
+# tests/test_review167.py::test_the_reverse_replay_of_two_media_launches_the_same_kernels_at_four_times_the_steps,
+# and the TF arrays' reverse gradient of two media in ::test_the_tf_arrays_of_two_media_match_the_twin
+@pytest.mark.slow
 def test_the_reverse_replay_of_the_tf_arrays_launches_the_same_kernels_at_four_times_the_steps():
     """The replay pattern with the TF's arrays of several media: the kernels of the reverse mode do not grow with
     the steps (f = 1 and f = 4: the same count), its memory the loop state's."""

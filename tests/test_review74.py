@@ -103,6 +103,10 @@ def test_each_unused_rule_holds_bit_for_bit(name, extra, a, b):
     assert not np.array_equal(lit[0], lit[1])
 
 
+# slow tier (session 36): 1.2 s cold; the default run keeps the note and results.json's no_effect of a parameter whose
+# images are all equal, end to end at 4^2, in tests/test_review125.py::test_sweep_quiet_still_says_its_findings, and
+# no parameter named where its images differ in ::test_no_effect_groups_by_the_other_parameters
+@pytest.mark.slow
 def test_sweep_says_a_parameter_whose_images_are_all_equal(tmp_path, capsys):
     """``rcq sweep scatter --integrator raycast --param env_samples=1,4 -D res=8 -o DIR``: scatter.xml has a
     directional light and no environment, so env_samples (directions to the environment) changes nothing;
