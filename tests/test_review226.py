@@ -310,13 +310,14 @@ def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path):
     assert (out / "notes.txt").read_text() == "mine"
 
 
-def test_a_scene_studys_bits_section_says_each_buffers_seconds(tmp_path):
+def test_a_scene_studys_bits_section_says_each_buffers_seconds(tmp_path, monkeypatch):
     """The scene study's bits section: its text gives each compositing order's float buffer's seconds and each
     width's, the numbers of results.json (``float_seconds`` new, ``seconds`` as before), and says they are the
     emulation's. Before: the text gave errors alone, the float buffer's time was not measured."""
     from rcq.analysis import study as st
 
     scene = _write_ct(str(tmp_path))
+    monkeypatch.setitem(st.SCENE_BITS, "quick", [8, 16])  # (session 36: two widths, not 6, 8, 12, 16; each said)
     s = st.Study(str(tmp_path / "study"), True, progress=lambda *a, **k: None, scene=scene, res=12)
     s.bits()
     sec = s.results["sections"]["bits"]
