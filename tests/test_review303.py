@@ -118,7 +118,9 @@ def _ball_scene(kind="homogeneous", lamp="inside", emits=True, hide=True, tf=Fal
         "lamp": rect})
 
 
-@pytest.mark.parametrize("kind", ["homogeneous", "heterogeneous"])
+# slow tier (session 36): [heterogeneous]; the default run keeps the hidden lamp in fog as the plain surface in
+# [homogeneous] (a heterogeneous fog's walk to a lamp in ::test_only_the_rays_that_meet_a_lamp_walk_same_bits)
+@pytest.mark.parametrize("kind", ["homogeneous", pytest.param("heterogeneous", marks=pytest.mark.slow)])
 def test_hidden_lamp_in_fog_is_the_plain_surface(stop, kind):
     """Twin: with albedo 0 the lamp's light reaches the image only through what it lights, here nothing (no
     scattering; it lights no other surface): the hidden lamp inside the fog renders as the same rectangle without
@@ -157,7 +159,9 @@ def _kernels(scene):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
 
 
-@pytest.mark.parametrize("hide,tf", [(False, False), (True, True), (False, True)])
+# slow tier (session 36): [False-True]; the default run keeps the same kernels without hidden lamps in [False-False]
+# (physical) and with them in a TF mode in [True-True]
+@pytest.mark.parametrize("hide,tf", [(False, False), (True, True), pytest.param(False, True, marks=pytest.mark.slow)])
 def test_scenes_without_a_hidden_lamp_in_fog_build_the_same_kernels(stop, hide, tf):
     """Without hidden emitters (physical and TF), and with them in a TF mode (every lamp passed there), the lamp in
     the fog builds the kernels it built before (the same operation counts) and the same image, bit for bit."""

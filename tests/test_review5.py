@@ -37,7 +37,11 @@ def test_pre_phong_gradient_of_the_second_sensor_is_its_images_derivative():
         assert np.abs(g[entries] - fd).max() < FD_TOL * np.abs(fd).max(), sensor
 
 
-@pytest.mark.parametrize("shading, interpolation", [("none", "trilinear"), ("phong", "trilinear"), ("none", "goss")])
+# slow tier (session 36): [none-trilinear] and [none-goss]; the default run keeps the one read across TF changes in
+# [phong-trilinear] (which also checks the reads again on a diffuse or light change)
+@pytest.mark.parametrize("shading, interpolation", [pytest.param("none", "trilinear", marks=pytest.mark.slow),
+                                                    ("phong", "trilinear"),
+                                                    pytest.param("none", "goss", marks=pytest.mark.slow)])
 def test_a_tf_fit_reads_the_voxels_values_once(shading, interpolation, monkeypatch):
     """``VolumeRenderer._padded_values`` keeps the padded voxels' values (and Phong factors) while the grid,
     lights, view and shading stay: a TF fit changes only the TF, so three gradients with three TFs read the
@@ -105,7 +109,10 @@ def test_an_optimisers_opacity_just_above_1_is_named_with_its_digits():
 VOLUME_TF_POINTS = "0 0.2 0.3 0.9 0; 0.5 0.9 0.6 0.1 0.6; 1 1 1 1 0.9"
 
 
-@pytest.mark.parametrize("extra", [{}, {"shading": "phong"}, {"order": "pre"}], ids=["post", "phong", "pre"])
+# slow tier (session 36): [phong] and [pre]; the default run keeps the volume_tf gradient and its refusal in [post]
+@pytest.mark.parametrize("extra", [{}, pytest.param({"shading": "phong"}, marks=pytest.mark.slow),
+                                   pytest.param({"order": "pre"}, marks=pytest.mark.slow)],
+                         ids=["post", "phong", "pre"])
 def test_volume_tf_on_the_one_volume_is_the_gradients_tf(extra):
     """``volume_tf`` may give the scene's only volume its own TF: the image is rendered with it (the forward
     plan takes ``for_volume``), but the gradient plan took the integrator's TF, so the data gradient was

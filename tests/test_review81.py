@@ -83,20 +83,18 @@ def test_compare_refusal_says_the_measured_range_of_times():
 
 
 @pytest.mark.parametrize("name", ["rr_depth"])  # (review311: max_depth is raycast's now, checked: below)
-def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_path, name):
+def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_path, name, capsys):
     """``rcq render absorb.xml --raycast max_depth=3``: refused (exit 2) with "--raycast max_depth=3:" first
     (review80), but its hint went on "remove it from the raycast integrator, or keep the scene's and render
     with rcq render --integrator raycast", an XML integrator's advice for a flag the user typed. Now it says
     the option is a path tracer's, which raycast has none of, and to drop the flag; the same name in a scene's
     ``<integrator type="raycast">`` keeps the XML hint."""
-    import subprocess
-    import sys
+    from rcq import cli  # (session 36: in process, not a subprocess: the message is the property, not the process)
 
-    proc = subprocess.run([sys.executable, "-m", "rcq", "render", rcq.scenes.path("absorb.xml"), "-o",
-                           str(tmp_path / "x.exr"), "-D", "res=8", "--raycast", f"{name}=3"],
-                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
-    err = proc.stderr
+    rc = cli.main(["render", rcq.scenes.path("absorb.xml"), "-o", str(tmp_path / "x.exr"), "-D", "res=8",
+                   "--raycast", f"{name}=3"])
+    err = capsys.readouterr().err
+    assert rc == 2, (rc, err[-2000:])
     assert f"rcq: error: --raycast {name}=3: {name!r} is a path tracer's option" in err, err
     assert f"drop --raycast {name}=3" in err and "remove it from the raycast integrator" not in err, err
     assert not (tmp_path / "x.exr").exists()
@@ -106,25 +104,24 @@ def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_p
         RaycastOptions(**{name: 3})
 
 
-def test_max_depth_on_the_command_line_is_checked_against_the_scene(tmp_path):
+def test_max_depth_on_the_command_line_is_checked_against_the_scene(tmp_path, capsys):
     """review311: ``--raycast max_depth=3`` was refused as a path tracer's option (above). raycast takes it now
     and checks it at the render: absorb.xml absorbs only (albedo 0), where any max_depth from 1 (or -1) is
     volpath's image of it: rendered (exit 0); scatter.xml's medium scatters, where raycast computes max_depth 2:
     ``-D integrator=raycast --raycast max_depth=3`` refused (exit 2), naming max_depth=3, 2 and single scattering,
     nothing written."""
-    import subprocess
-    import sys
+    from rcq import cli  # (session 36: in process, not two subprocesses: exit codes and messages are main's)
 
     def run(scene, out, *extra):
-        return subprocess.run([sys.executable, "-m", "rcq", "render", rcq.scenes.path(scene), "-o", str(out), "-D",
-                               "res=8", "-D", "spp=1", *extra, "--raycast", "max_depth=3"],
-                              capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        rc = cli.main(["render", rcq.scenes.path(scene), "-o", str(out), "-D", "res=8", "-D", "spp=1", *extra,
+                       "--raycast", "max_depth=3"])
+        return rc, capsys.readouterr().err
 
-    proc = run("absorb.xml", tmp_path / "a.exr")
-    assert proc.returncode == 0 and (tmp_path / "a.exr").is_file(), proc.stderr[-2000:]
-    proc = run("scatter.xml", tmp_path / "s.exr", "-D", "integrator=raycast")
-    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
-    assert "max_depth=3" in proc.stderr and "max_depth=2" in proc.stderr and "single scattering" in proc.stderr
+    rc, err = run("absorb.xml", tmp_path / "a.exr")
+    assert rc == 0 and (tmp_path / "a.exr").is_file(), err[-2000:]
+    rc, err = run("scatter.xml", tmp_path / "s.exr", "-D", "integrator=raycast")
+    assert rc == 2, (rc, err[-2000:])
+    assert "max_depth=3" in err and "max_depth=2" in err and "single scattering" in err
     assert not (tmp_path / "s.exr").exists()
 
 
