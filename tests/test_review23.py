@@ -213,12 +213,14 @@ def test_the_examples_refuse_counts_that_fit_nothing(tmp_path, monkeypatch, caps
     argparse refuses each with one line naming the argument, exit 2, before anything is rendered.
     (review318: each script's first case runs it in a subprocess, as a user does; the other four run it in
     this process, ``runpy`` as ``__main__`` with its argv, where a traceback would be the exception raised
-    in place of argparse's SystemExit(2): an interpreter start fewer each, 8 to 10 s at load ~25.)"""
+    in place of argparse's SystemExit(2): an interpreter start fewer each, 8 to 10 s at load ~25. Session 36:
+    only fit_tf.py's first case runs in a subprocess; density_tomography.py's run in this process too, 0.8 s
+    cold saved: the process is not the property, argparse's one line and exit 2 are.)"""
     import pathlib
     import runpy
 
     path = pathlib.Path(__file__).resolve().parent.parent / "examples" / script
-    if args[0] == ("--views" if script == "fit_tf.py" else "--iterations"):  # (each script's first case)
+    if script == "fit_tf.py" and args[0] == "--views":  # (the first case: a real interpreter, as a user runs it)
         r = subprocess.run([sys.executable, str(path), *args], cwd=tmp_path, capture_output=True, text=True,
                            timeout=300)
         assert r.returncode == 2, r.stderr[-2000:]

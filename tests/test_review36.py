@@ -79,9 +79,17 @@ def _flat_tf(alpha, c=C0):
 # Phong: a backlight straight along the view, and a zero gradient
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
-@pytest.mark.parametrize("shininess", [32.0, 7.5])
-@pytest.mark.parametrize("data", ["ramp", "constant"])
+# slow tier (session 36): five of the eight; the default run keeps the integral shininess with a gradient in
+# [ramp-32.0-post], the non-integral one in [ramp-7.5-pre], the zero gradient in [constant-32.0-pre]
+@pytest.mark.parametrize("data, shininess, order", [
+    ('ramp', 32.0, 'post'),
+    pytest.param('ramp', 32.0, 'pre', marks=pytest.mark.slow),
+    pytest.param('ramp', 7.5, 'post', marks=pytest.mark.slow),
+    ('ramp', 7.5, 'pre'),
+    pytest.param('constant', 32.0, 'post', marks=pytest.mark.slow),
+    ('constant', 32.0, 'pre'),
+    pytest.param('constant', 7.5, 'post', marks=pytest.mark.slow),
+    pytest.param('constant', 7.5, 'pre', marks=pytest.mark.slow)])
 def test_phong_backlight_along_the_view_is_finite(order, shininess, data):
     """A directional light shining straight into the camera (``direction`` (0, 0, 1), the camera on +z
     looking down -z: L = -V at every sample) behind a shaded volume.
@@ -388,8 +396,18 @@ def _preintegrated_twin(scene, f, n):
     return C + T * BG
 
 
-@pytest.mark.parametrize("prof", ["ramp", "nodes", "constant"])
-@pytest.mark.parametrize("f", [0.5, 1.0, 2.0])
+# slow tier (session 36): six of the nine; the default run keeps each profile and each rate against the float64
+# twin once, in [0.5-ramp] (the loosest: 3.4e-5), [2.0-nodes] and [1.0-constant] (Engel's 0/0 diagonal)
+@pytest.mark.parametrize("f, prof", [
+    (0.5, 'ramp'),
+    pytest.param(0.5, 'nodes', marks=pytest.mark.slow),
+    pytest.param(0.5, 'constant', marks=pytest.mark.slow),
+    pytest.param(1.0, 'ramp', marks=pytest.mark.slow),
+    pytest.param(1.0, 'nodes', marks=pytest.mark.slow),
+    (1.0, 'constant'),
+    pytest.param(2.0, 'ramp', marks=pytest.mark.slow),
+    (2.0, 'nodes'),
+    pytest.param(2.0, 'constant', marks=pytest.mark.slow)])
 def test_preintegrated_matches_its_float64_twin(prof, f):
     """``order=preintegrated`` on a linear ramp, on data at the TF's nodes, and on constant data (every
     segment zero-width in value: s_f = s_b, Engel's 0/0, the table's diagonal), 8 voxels, f = 0.5, 1, 2
@@ -435,8 +453,15 @@ def test_rates_and_targets_out_of_range_are_refused_naming_them(name, value, all
         params.update()
 
 
-@pytest.mark.parametrize("f", [0.5, 64.0])
-@pytest.mark.parametrize("termination", [0.0, 1e-30, 0.999999])
+# slow tier (session 36): [0.0-64.0] and [1e-30-64.0]; the default run keeps f = 64 in [0.999999-64.0] and each
+# termination at f = 0.5 in [0.0-0.5], [1e-30-0.5], [0.999999-0.5]
+@pytest.mark.parametrize("termination, f", [
+    (0.0, 0.5),
+    pytest.param(0.0, 64.0, marks=pytest.mark.slow),
+    (1e-30, 0.5),
+    pytest.param(1e-30, 64.0, marks=pytest.mark.slow),
+    (0.999999, 0.5),
+    (0.999999, 64.0)])
 def test_extreme_rates_and_termination_match_the_twin(f, termination):
     """The rates' ends (f = 0.5, 64) with termination off (0), at 1e-30 and at 0.999999 (every ray stops
     after its first sample whose T falls below it) on a smooth profile, TF and physical mode, against
