@@ -99,12 +99,16 @@ def test_a_hidden_sky_with_an_area_light_keeps_review223s_rule(monkeypatch):
     assert not any("every pixel's colour is 0" in m for m in said), said
 
 
-def test_the_readme_command_warns():
-    """The finding's own command, through the CLI."""
-    r = _rcq("render", "absorb", "--raycast", "hide_emitters=true", "-D", "res=8", "-o", "he.exr",
-             cwd=_tmp_dir("he"))
-    assert r.returncode == 0, r.stderr
-    assert "rcq: warning: raycast: every pixel's colour is 0" in r.stderr and "hide_emitters=true" in r.stderr
+def test_the_readme_command_warns(tmp_path, monkeypatch, capsys):
+    """The finding's own command, through the CLI (session 36: ``cli.main`` in this process, not a subprocess:
+    the warning's line is the property, not the interpreter)."""
+    from rcq import cli
+
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["render", "absorb", "--raycast", "hide_emitters=true", "-D", "res=8", "-o", "he.exr"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "rcq: warning: raycast: every pixel's colour is 0" in err and "hide_emitters=true" in err
 
 
 def _tmp_dir(name):
@@ -205,17 +209,22 @@ def test_a_word_that_matches_nothing_gets_no_suggestion(word):
 # 6 ------------------------------------------------------------------------------------------------------------
 
 
-def test_a_file_hiding_a_bundled_scene_is_named(tmp_path):
+def test_a_file_hiding_a_bundled_scene_is_named(tmp_path, monkeypatch, capsys):
     """A file named ``demo`` (not XML) in the working folder: before, "scene file 'demo' is not valid XML" alone;
     now the error says that the file hides the bundled scene and that 'demo.xml' reaches it, which is checked:
     ``rcq render demo.xml`` there renders the bundled scene."""
+    from rcq import cli  # (session 36: in process, not two subprocesses: the working folder is chdir's)
+
     (tmp_path / "demo").write_text("hello\n")
-    r = _rcq("render", "demo", "-D", "res=8", "-o", "a.exr", cwd=tmp_path)
-    assert r.returncode != 0
-    assert "the file 'demo' in the working folder hides the bundled scene 'demo'" in r.stderr, r.stderr
-    assert "give 'demo.xml'" in r.stderr, r.stderr
-    r = _rcq("render", "demo.xml", "-D", "res=8", "-o", "b.exr", cwd=tmp_path)
-    assert r.returncode == 0 and (tmp_path / "b.exr").is_file(), r.stderr
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["render", "demo", "-D", "res=8", "-o", "a.exr"])
+    err = capsys.readouterr().err
+    assert rc != 0
+    assert "the file 'demo' in the working folder hides the bundled scene 'demo'" in err, err
+    assert "give 'demo.xml'" in err, err
+    rc = cli.main(["render", "demo.xml", "-D", "res=8", "-o", "b.exr"])
+    err = capsys.readouterr().err
+    assert rc == 0 and (tmp_path / "b.exr").is_file(), err
 
 
 def test_the_hint_is_only_for_a_bare_bundled_name(tmp_path, monkeypatch):

@@ -20,8 +20,12 @@ sys.addaudithook(_hook)
 """
 
 
-@pytest.mark.parametrize(("how", "module"), [("python -m rcq", "drjit"), ("rcq", "drjit"), ("import rcq", "drjit"),
-                                             ("python -m rcq", "argparse"), ("rcq", "argparse")])
+# slow tier (session 36): [python -m rcq-drjit] and [rcq-argparse]; the default run keeps the Ctrl-C in Dr.Jit's
+# import in [rcq-drjit] (the console script) and [import rcq-drjit], the one as rcq.cli imports in
+# [python -m rcq-argparse]
+@pytest.mark.parametrize(("how", "module"), [pytest.param("python -m rcq", "drjit", marks=pytest.mark.slow),
+                                             ("rcq", "drjit"), ("import rcq", "drjit"), ("python -m rcq", "argparse"),
+                                             pytest.param("rcq", "argparse", marks=pytest.mark.slow)])
 def test_ctrl_c_while_rcq_imports_is_an_interrupt_not_a_crash(tmp_path, how, module):
     """The user starts ``rcq sweep iso ...`` (or ``python -m rcq ...``) and presses Ctrl-C at once, within
     the first 0.6 s, while rcq imports Dr.Jit and Mitsuba. Before: a KeyboardInterrupt traceback and exit -2
