@@ -239,10 +239,13 @@ def test_images_and_samples_bit_for_bit_as_with_dr_jits_operations(case, monkeyp
     np.testing.assert_array_equal(out[True][1], out[False][1])
 
 
+# slow tier (session 36): [case1-...tf_points_color] and [case2-...sigma_t.data]; the default run keeps the TF's
+# gradient in [case0-integrator.tf_points_alpha], the data's in TF mode (shaded) in [case3-cube.interior_medium.sigma_t.data]
+# and in physical mode in [case4-cube.interior_medium.sigma_t.data]
 @pytest.mark.parametrize("case, key", [
     ({"tf": "linear"}, "integrator.tf_points_alpha"),
-    ({"tf": "linear"}, "integrator.tf_points_color"),
-    ({"tf": "linear"}, "cube.interior_medium.sigma_t.data"),
+    pytest.param({"tf": "linear"}, "integrator.tf_points_color", marks=pytest.mark.slow),
+    pytest.param({"tf": "linear"}, "cube.interior_medium.sigma_t.data", marks=pytest.mark.slow),
     ({"tf": "linear", "shading": "phong"}, "cube.interior_medium.sigma_t.data"),
     ({"tf": "none"}, "cube.interior_medium.sigma_t.data"),
 ])

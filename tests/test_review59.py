@@ -99,7 +99,9 @@ SPOT = {"type": "spot", "cutoff_angle": 10.0, "intensity": {"type": "rgb", "valu
         "to_world": T().look_at([0.6, 0.4, 3.0], [0.0, 0.0, 0.0], [0, 1, 0])}
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
+# slow tier (session 36): [post]; the default run keeps the spot's Phong shading against its float64 twin in [pre]
+# (the spot's light in the pre-shaded voxels), post-classified Phong in tests/march/test_shading.py::test_shaded_slab_is_analytic
+@pytest.mark.parametrize("order", [pytest.param("post", marks=pytest.mark.slow), "pre"])
 def test_phong_shading_takes_a_spot_light(order):
     """The user shades a volume (``shading="phong"``, a window TF, random 10^3 grid, 24x24 orthographic)
     lit by ``<emitter type="spot" cutoff_angle="10">`` 3.1 from the box's centre, aimed at it (the cone

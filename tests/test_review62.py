@@ -68,8 +68,10 @@ def test_preintegrated_march_agrees_with_its_float64_twin_on_random_inputs(rng):
     quadrature of each entry: second order, ~1/f^2). The check's power, on a 16-entry table: the twin
     with front and back swapped differs by 0.047 (f = 1) to 0.127 (f = 0.5), shifted by half an entry by
     0.116 to 0.141. Before, the old `march_ref` (post-classified) against the kernel on such a case: 0.39
-    (f = 0.5), 0.20 (f = 1), 0.055 (f = 2) in C."""
-    for _ in range(3):
+    (f = 0.5), 0.20 (f = 1), 0.055 (f = 2) in C. (Session 36: one random grid and TF a run, not three, each
+    rate on it: the faults above are 0.047 to 0.39 on any draw, 400 times the bound's margin; fresh draws
+    come from the ``rng`` fixture's seed each run.)"""
+    for _ in range(1):
         tf = _random_tf(rng)
         grid = _grid(rng.uniform(0, 1, (10, 10, 10)))
         o, d = _rays(rng, 100)
