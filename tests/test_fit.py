@@ -217,7 +217,10 @@ def _lum_scene(tmp_path, pixel_format):
     return load_scene(str(p), res=8)
 
 
-@pytest.mark.parametrize("film, target", [("luminance", "rgb"), ("rgb", "grey"), ("luminance", "grey")])
+# slow tier (session 36): [luminance-grey]; the default run keeps the luminance film's fit in Y in [luminance-rgb]
+# and the grey target's in [rgb-grey]
+@pytest.mark.parametrize("film, target", [("luminance", "rgb"), ("rgb", "grey"),
+                                          pytest.param("luminance", "grey", marks=pytest.mark.slow)])
 def test_a_grey_target_or_film_is_fitted_on_the_luminance(tmp_path, film, target):
     """A user fits a scene whose film has ``pixel_format="luminance"``, or fits an RGB film to a grey
     target (a ``Y`` EXR, as Mitsuba's luminance film writes). Before: the luminance film's one channel

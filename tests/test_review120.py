@@ -95,7 +95,11 @@ def test_a_far_camera_marches_as_its_twin(options):
     assert max(errs) <= 1.5e-6, errs
 
 
-@pytest.mark.parametrize("options", ORDERS, ids=lambda o: o["order"])
+# slow tier (session 36): [pre] and [preintegrated]; the default run keeps the grid far from the origin against the
+# twin in [post] (the ray's placement in the grid is the orders' one code), each order marching far from the origin
+# in ::test_a_far_camera_marches_as_its_twin
+@pytest.mark.parametrize("options", [ORDERS[0], *(pytest.param(o, marks=pytest.mark.slow) for o in ORDERS[1:])],
+                         ids=lambda o: o["order"])
 def test_a_grid_translated_far_from_the_origin_marches_as_its_twin(options):
     r"""The same view with the grid (its cube with it) translated by (1e4, -7e3, 4e3), as a scan placed by its
     header's ImagePositionPatient, and the camera moved with it. Before: ``M o`` in float32 cancelled numbers of

@@ -47,8 +47,19 @@ def _refusal(scene) -> str:
     return str(exc)
 
 
-@pytest.mark.parametrize("packed", [None, True])
-@pytest.mark.parametrize("brick", [3, 0, 4.0, True, "4"])
+# slow tier (session 36): five of the ten; the default run keeps each wrong brick once, both flush settings in
+# turn: in [3-None], [0-True], [4.0-None], [True-True] and [4-None]
+@pytest.mark.parametrize("brick, packed", [
+    (3, None),
+    pytest.param(3, True, marks=pytest.mark.slow),
+    pytest.param(0, None, marks=pytest.mark.slow),
+    (0, True),
+    (4.0, None),
+    pytest.param(4.0, True, marks=pytest.mark.slow),
+    pytest.param(True, None, marks=pytest.mark.slow),
+    (True, True),
+    ("4", None),
+    pytest.param("4", True, marks=pytest.mark.slow)])
 def test_a_wrong_cell_brick_is_refused_naming_it_whatever_the_grid(brick, packed):
     """A user (or a benchmark) sets ``VolumeRenderer.cell_brick`` to something other than None or a power of two
     and differentiates a small grid's data. Before: on an 8^3 grid the packet flush does not pay

@@ -187,7 +187,9 @@ def _two_volumes(integrator, shared=False):
     return _scene(integrator, {"s0": _camera(res=16, as_dict=True), "sky": SKY}, **shapes)
 
 
-@pytest.mark.parametrize("case", ["albedo", "tf", "one volume, fixed point"])
+# slow tier (session 36): [albedo]; the default run keeps the refusal at the forward render of a gradient two volumes
+# cannot have in [tf], and of one without a derivative in [one volume, fixed point]
+@pytest.mark.parametrize("case", [pytest.param("albedo", marks=pytest.mark.slow), "tf", "one volume, fixed point"])
 def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case):
     """A user enables a gradient in a scene with two volumes (on one's albedo, or on the TF's opacities with
     order='preintegrated'; post- and pre-classified, review181 differentiates them: tests/test_review181.py), or on

@@ -120,7 +120,9 @@ def _can_measure_peak() -> bool:
         return False
 
 
-@pytest.mark.parametrize("kind", ["nrrd", "dicom"])
+# slow tier (session 36): [dicom]; the default run keeps the voxels held once (rcq.io.readers' one ITK-buffer
+# array, NRRD's and DICOM's alike) in [nrrd]
+@pytest.mark.parametrize("kind", ["nrrd", pytest.param("dicom", marks=pytest.mark.slow)])
 def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
     r"""A researcher reads a large CT (here 384 x 384 x 40 int16, 11 MiB; theirs 512 x 512 x 1500, 750 MiB)
     as a NRRD file or a DICOM series, ``rcq render ct.nrrd`` or ``read_scan("ct/")``, on a machine with
