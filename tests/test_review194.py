@@ -194,7 +194,10 @@ def test_gradient_render_marches_in_mitsubas_order(rng, monkeypatch):
     np.testing.assert_allclose(grads[0], grads[1], rtol=0, atol=1e-5 * top)
 
 
-@pytest.mark.parametrize("key", ["cube.interior_medium.sigma_t.data", "integrator.tf_points_alpha"])
+# slow tier (session 36): [integrator.tf_points_alpha]; the default run keeps the tiled tangent image bit for bit
+# in [cube.interior_medium.sigma_t.data] (the gathers carry a tangent both ways the same for any parameter)
+@pytest.mark.parametrize("key", ["cube.interior_medium.sigma_t.data",
+                                 pytest.param("integrator.tf_points_alpha", marks=pytest.mark.slow)])
 def test_forward_mode_tangent_is_the_same_with_tiles(rng, monkeypatch, key):
     """A user takes a forward-mode derivative of the image (``dr.set_grad`` on the grid's data or the TF's
     opacities, ``mi.render(scene, params)``, ``dr.forward_to(img)``): the derivative's march keeps no state, so it

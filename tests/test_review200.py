@@ -100,10 +100,12 @@ def test_the_opacity_aov_the_warning_names_has_a_gradient():
 
 
 # -- samples_per_voxel in reverse mode ------------------------------------------------------------------------------
+# slow tier (session 36): [integrator1-rates1] (pre); the default run keeps the rate an opaque input of the
+# gradient's kernels in TF mode in [integrator0-rates0] (post) and in physical mode in [integrator2-rates2]
 @pytest.mark.parametrize("integrator, rates", [
     ({"tf": "linear", "tf_points": PTS}, (3.0, 5.0, 8.0)),  # post: the compacted flush at each (README; at 2.0
     # and spp=2 the read-back's array, of another size: measured, 8 kernels at 2 against 11 from 3 to 16 on)
-    ({"tf": "linear", "tf_points": PTS, "order": "pre"}, (2.0, 3.0, 5.0)),
+    pytest.param({"tf": "linear", "tf_points": PTS, "order": "pre"}, (2.0, 3.0, 5.0), marks=pytest.mark.slow),
     ({"tf": "none"}, (3.0, 5.0, 8.0)),  # physical absorption (likewise: 9 kernels at 2, 11 from 3 on)
 ])
 def test_a_gradient_at_a_second_and_third_rate_compiles_no_new_kernel(integrator, rates):

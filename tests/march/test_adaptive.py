@@ -132,7 +132,9 @@ def test_skipping_changes_no_bit_with_error_target(options):
     assert out[True][1] < 0.8 * out[False][1]
 
 
-@pytest.mark.parametrize("eps_lsb", [4.0, 1.0])
+# slow tier (session 36): [4.0]; the default run keeps the target met against the converged image, and missed by
+# the uniform coarsest rate, in [1.0] (the tighter target)
+@pytest.mark.parametrize("eps_lsb", [pytest.param(4.0, marks=pytest.mark.slow), 1.0])
 def test_target_met_against_the_converged_image(eps_lsb):
     scene = load_scene(scene_path("demo.xml"), res="32", spp="1")
     r = scene.integrator().renderer
