@@ -139,7 +139,8 @@ def test_albedo_grid_gradient_is_the_central_difference_of_the_render(emitter):
 
 
 # slow tier (session 36): [constant]; the default run keeps forward mode against reverse and the difference in
-# [directional], the albedo's gradient under a constant environment in ::test_albedo_grid_gradient_is_the_central_difference_of_the_render
+# [directional], the albedo's gradient under a constant environment in
+# ::test_albedo_grid_gradient_is_the_central_difference_of_the_render
 @pytest.mark.parametrize("emitter", ["directional", pytest.param("constant", marks=pytest.mark.slow)])
 def test_forward_mode_of_the_albedo_is_the_reverse_and_the_difference_along_a_direction(emitter):
     """A user sets a tangent on ``albedo.data`` (``dr.set_grad`` after ``mi.render(scene, params)``) and calls

@@ -240,8 +240,8 @@ def test_images_and_samples_bit_for_bit_as_with_dr_jits_operations(case, monkeyp
 
 
 # slow tier (session 36): [case1-...tf_points_color] and [case2-...sigma_t.data]; the default run keeps the TF's
-# gradient in [case0-integrator.tf_points_alpha], the data's in TF mode (shaded) in [case3-cube.interior_medium.sigma_t.data]
-# and in physical mode in [case4-cube.interior_medium.sigma_t.data]
+# gradient in [case0-integrator.tf_points_alpha], the data's in TF mode (shaded) in
+# [case3-cube.interior_medium.sigma_t.data] and in physical mode in [case4-cube.interior_medium.sigma_t.data]
 @pytest.mark.parametrize("case, key", [
     ({"tf": "linear"}, "integrator.tf_points_alpha"),
     pytest.param({"tf": "linear"}, "integrator.tf_points_color", marks=pytest.mark.slow),

@@ -100,7 +100,8 @@ SPOT = {"type": "spot", "cutoff_angle": 10.0, "intensity": {"type": "rgb", "valu
 
 
 # slow tier (session 36): [post]; the default run keeps the spot's Phong shading against its float64 twin in [pre]
-# (the spot's light in the pre-shaded voxels), post-classified Phong in tests/march/test_shading.py::test_shaded_slab_is_analytic
+# (the spot's light in the pre-shaded voxels), post-classified Phong in
+# tests/march/test_shading.py::test_shaded_slab_is_analytic
 @pytest.mark.parametrize("order", [pytest.param("post", marks=pytest.mark.slow), "pre"])
 def test_phong_shading_takes_a_spot_light(order):
     """The user shades a volume (``shading="phong"``, a window TF, random 10^3 grid, 24x24 orthographic)

@@ -41,7 +41,10 @@ def test_lookup_matches_twin(rng, fmt):
     assert np.abs(v - ref).max() < 3 * 4e-7 * max(1.0, float(np.abs(stored).max()))
 
 
-@pytest.mark.parametrize("fmt", DATA_FORMATS)
+# slow tier (session 36): [float16]; the default run keeps the value and gradient against their twins in [float32]
+# and [uint8], and float16's value in ::test_lookup_matches_twin
+@pytest.mark.parametrize("fmt", [f if f != "float16" else pytest.param(f, marks=pytest.mark.slow)
+                                 for f in DATA_FORMATS])
 def test_value_and_gradient_match_twins(rng, fmt):
     data = _grid(rng, fmt)
     lut = DataLookup(data, fmt)
