@@ -154,11 +154,13 @@ def test_a_grid_tensor_of_the_wrong_rank_names_the_key_and_the_shape_to_give(mon
 _TF4 = "0 0 0 0 0; 0.3 0.2 0.5 0.9 0.2; 0.6 0.9 0.5 0.1 0.5; 1 1 1 1 1"
 
 
+# slow tier (session 36): the default run keeps the hide_emitters reverse-mode fault (the sky's adjoint) in
+# [integrator.tf_points_alpha-opts0], the one case that failed before; the others were right before the fix
 @pytest.mark.parametrize("key, opts", [
     ("integrator.tf_points_alpha", {}),
-    ("integrator.tf_points_color", {}),
-    ("integrator.tf_points_alpha", {"order": "pre"}),
-    ("integrator.ambient", {"shading": "phong"}),
+    pytest.param("integrator.tf_points_color", {}, marks=pytest.mark.slow),
+    pytest.param("integrator.tf_points_alpha", {"order": "pre"}, marks=pytest.mark.slow),
+    pytest.param("integrator.ambient", {"shading": "phong"}, marks=pytest.mark.slow),
 ])
 def test_hide_emitters_gradient_leaves_the_environment_out(key, opts):
     """``hide_emitters=True`` on a linear-TF raycast (16^3 grid, 12x12 film, a constant sky of 0.5): the image
@@ -214,7 +216,9 @@ def test_hide_emitters_gradient_leaves_the_environment_out(key, opts):
     assert abs(rev - fd) <= 2e-3 * abs(fd) + 1e-3, (rev, fd)
 
 
-@pytest.mark.parametrize("hide", [True, False])
+# slow tier (session 36): the default run keeps the physical opacity-AOV gradient with the sky hidden (the case
+# that failed in backward_from) in [True]
+@pytest.mark.parametrize("hide", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_physical_hide_emitters_opacity_aov_gradient(hide):
     """Physical absorption with ``hide_emitters=True`` and ``opacity_aov=True`` (16^3 grid, 12x12 film): the
     radiance is 0 and only the opacity AOV depends on the grid. This branch's first spectral fix (cd62edc)

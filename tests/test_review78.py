@@ -91,7 +91,7 @@ def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path, run,
     assert report["volpath_null_collisions"]["paths_per_pixel"] == 9
 
 
-def test_volpath_spp_counts_and_validation(tmp_path):
+def test_volpath_spp_counts_and_validation(tmp_path, here):
     """The paths a pixel compare's volpath traces, by hand: --quick's 6 batches x 64 spp + the speed rows' 4 + 16
     + 64 + the unlimited-depth render's 2 x 64 = 596 (as review73 had it); with --volpath-spp 1: 6 + 1 + 2 = 9;
     with 16: 96 + (4 + 16) + 32 = 148; without --quick, 300: 8 x 300 + (4 + 16 + 64 + 256 + 300) + 4 x 300 =
@@ -103,8 +103,8 @@ def test_volpath_spp_counts_and_validation(tmp_path):
     assert volpath_paths(True, 1) == 9
     assert volpath_paths(True, 16) == 148
     assert volpath_paths(False, 300) == 4240
-    for bad in ("0", "-3", "1.5"):
-        proc, _ = _rcq(["compare", "absorb", "-o", str(tmp_path / "o"), "--volpath-spp", bad], tmp_path)
+    for bad in ("0", "-3", "1.5"):  # (session 36: in this process, `here`; the usage error is argparse's, no Python's own)
+        proc, _ = here(["compare", "absorb", "-o", str(tmp_path / "o"), "--volpath-spp", bad], tmp_path)
         assert proc.returncode == 2, proc.stderr
         assert "--volpath-spp" in proc.stderr and "positive integer" in proc.stderr, proc.stderr
         assert "unrecognized" not in proc.stderr
@@ -223,13 +223,13 @@ def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path, run, he
     assert "undrawn_shapes" not in report
 
 
-def test_media_only_refuses_where_the_backdrop_is_the_only_light(tmp_path):
+def test_media_only_refuses_where_the_backdrop_is_the_only_light(tmp_path, here):
     """The same scene lit by its backdrop alone (an area emitter on the rectangle, no sky): --media-only would
     leave both images 0 (a test passing whatever raycast does). Refused, naming the shape and what to do, before
     anything is rendered."""
     scene = _backdrop(tmp_path, light="", backdrop='<emitter type="area"><rgb name="radiance" value="1"/></emitter>')
-    proc, _ = _rcq(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
-                   tmp_path)
+    proc, _ = here(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
+                   tmp_path)  # (session 36: in this process; the refusal is compare's, not the interpreter's)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "the scene's only light" in proc.stderr and "'backdrop' (Rectangle, an area light)" in proc.stderr, \
         proc.stderr
