@@ -122,7 +122,10 @@ def _pixel_rays(scene, res):
     return np.ascontiguousarray(o), np.ascontiguousarray(np.array(ray.d, np.float32).T)
 
 
-@pytest.mark.parametrize("s", [0.0, 1e4, 3e4])
+# slow tier (session 36): [0.0] and [30000.0]; the default run keeps the grazing rays far from the origin (11 rays
+# over 1e-3 there before the fix) in [10000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), 1e4,
+                               pytest.param(3e4, marks=pytest.mark.slow)])
 def test_grazing_rays_into_a_capped_cylinder_far_from_the_origin(s):
     r"""A user holds a homogeneous medium (sigma_t 1) in test_review155's capped tube and places it at s (1, -0.7,
     0.4); the camera's 96 x 96 pixel centres (fov 24, 4.4 away) against exp(-chord), the chord of each float32 ray in
@@ -291,7 +294,9 @@ def test_a_turned_cube_meshs_edges_far_from_the_origin(s):
     assert rel.max() <= 1e-6, (rel.max(), int((rel > 1e-3).sum()))
 
 
-@pytest.mark.parametrize("s", [0.0, 1e4])
+# slow tier (session 36): [0.0]; the default run keeps the slot narrower than the spawn offset (0.82 relative error
+# before the fix) in [10000.0]
+@pytest.mark.parametrize("s", [pytest.param(0.0, marks=pytest.mark.slow), 1e4])
 def test_a_slot_narrower_than_the_spawn_offset_across_a_u_mesh(s, tmp_path):
     r"""The same U (:func:`_u_obj`) with a slot 0.004 wide, narrower than the walk's spawn offset at 1e4 (16 float32
     ulps of the coordinates, 9.5e-3), seen across it: 500 rays (seed 1) along +x through both arms (at heights -0.1 to

@@ -162,7 +162,9 @@ def test_a_lamp_alone_behind_the_medium_is_differentiated(param):
     assert abs(rev - fd) <= TOL * abs(fd) and abs(fwd - fd) <= TOL * abs(fd)
 
 
-@pytest.mark.parametrize("param", ["alpha", "data"])
+# slow tier (session 36): [data]; the default run keeps the backward pass's own primal in [alpha], and the data's
+# gradient through a primal march of its own (two media's _media_backward) in ::test_two_volumes_with_the_floor_in_view
+@pytest.mark.parametrize("param", ["alpha", pytest.param("data", marks=pytest.mark.slow)])
 def test_the_backward_passs_own_primal(param):
     """No kept state of the render (``keep_final`` off) and no one pass (``tf_one_pass`` off): the backward pass
     marches a primal of its own, whose trace gives the surfaces' light (the tests above take the one pass and the

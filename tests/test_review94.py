@@ -74,7 +74,12 @@ def test_compare_follows_at_most_4096_rays_at_128_squared(monkeypatch):
     assert out["max_per_path"] <= float(full.max()) + 1e-9
 
 
-@pytest.mark.parametrize("name", ["absorb.xml", "fog.xml", "user sphere, rotated grid", "user, scale 2000"])
+# slow tier (session 36): the default run keeps the sample within its tolerance of every pixel's estimate in
+# [user, scale 2000] (the largest error of the four, rays absorbed early), and on absorb.xml (128^2) in
+# ::test_compare_follows_at_most_4096_rays_at_128_squared
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  for n in ("absorb.xml", "fog.xml", "user sphere, rotated grid")]
+                         + ["user, scale 2000"])
 def test_the_sampled_estimate_is_within_its_tolerance_of_every_pixels(name):
     """The stratified sample (512 of the 64x64 film's rays here, as 4096 of a 181^2 film's or more) against every
     pixel's estimate: its mean over the medium's pixels within 4 of its stated standard errors and within 5 %,

@@ -293,8 +293,11 @@ def test_wrap_skipping_with_three_gaps_kept(rng, monkeypatch, wrap, case):
     test_wrap_skip.test_skipping_changes_no_bit_under_wrap(rng, wrap, case)
 
 
-@pytest.mark.parametrize("case", test_gradients_skip.CASES[:3], ids=[test_gradients_skip._id(c)
-                                                                   for c in test_gradients_skip.CASES[:3]])
+# slow tier (session 36): [tf=linear-tf_points_alpha] and [tf=linear-data]; the default run keeps the replay with three
+# gaps kept in [tf=linear-tf_points_color], the opacities' and the data's gradients through every gap in
+# ::test_gradients_with_every_gap
+@pytest.mark.parametrize("case", _slow_but(test_gradients_skip.CASES[:3], {0}),
+                         ids=[test_gradients_skip._id(c) for c in test_gradients_skip.CASES[:3]])
 def test_gradients_with_three_gaps_kept(case):
     integrator, light, key = case
     test_gradients_skip.test_kept_skipping_gives_the_gradient_without_skipping(
@@ -310,8 +313,11 @@ def test_skip_gaps_refuses_what_it_cannot_keep(bad):
         RaycastOptions(skip_gaps=bad)
 
 
-@pytest.mark.parametrize("options", [{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
-                                     {"skip_gaps": 2, "accumulation_bits": 12}])
+# slow tier (session 36): [options1] and [options2] (back to front, fixed point); the default run keeps error_target's
+# walk with the K longest gaps kept in [options0], error_target with every gap in back to front and in fixed point
+# in ::test_error_target_with_every_gap
+@pytest.mark.parametrize("options", _slow_but([{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
+                                               {"skip_gaps": 2, "accumulation_bits": 12}], {0}))
 def test_error_target_with_several_gaps_kept(options):
     # error_target's walk keeps the K longest gaps for the march (the walk that sums the bound).
     test_adaptive.test_skipping_changes_no_bit_with_error_target(options)
@@ -321,7 +327,9 @@ def test_error_target_with_several_gaps_kept(options):
     {"order": "post", "options": {"skip_gaps": 4}},
     {"order": "pre", "options": {"skip_gaps": 2, "interpolation": "goss", "compositing": "back_to_front"}},
     {"order": "post", "options": {"skip_gaps": 3, "jitter": True, "accumulation_bits": 12}},
-    {"order": "preintegrated", "options": {"skip_gaps": 3}},  # leading and trailing space only
+    # slow tier (session 36): [d3]; the default run keeps preintegrated's leading and trailing space (all it skips,
+    # whatever skip_gaps) in ::test_iso_skipping_with_every_gap
+    pytest.param({"order": "preintegrated", "options": {"skip_gaps": 3}}, marks=pytest.mark.slow),
 ])
 def test_iso_skipping_with_several_gaps_kept(d):
     test_skip.test_skipping_changes_no_bit(d)
