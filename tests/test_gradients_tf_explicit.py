@@ -288,7 +288,9 @@ def test_explicit_lookup_partials_equal_ad_on_hard_values():
 PHONG_KEYS = tuple(f"integrator.{k}" for k in ("ambient", "diffuse", "specular", "shininess"))
 
 
-@pytest.mark.parametrize("name", ["phong hard points", "K=64 phong"])
+# slow tier (session 36): [K=64 phong]; the default run keeps the TF's explicit adjoint with the Phong coefficients'
+# AD share in [phong hard points] (the TF's hard points; K = 64 is the same code over more points)
+@pytest.mark.parametrize("name", ["phong hard points", pytest.param("K=64 phong", marks=pytest.mark.slow)])
 def test_with_the_phong_coefficients_asked_too(name):
     """The TF's colours and opacities and the Phong coefficients together: the TF's by the explicit adjoint,
     the coefficients' share through AD (rcq.march.adjoint_tf), against the AD replay of everything: the

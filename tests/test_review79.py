@@ -157,8 +157,10 @@ def test_volpath_rendered_by_rcq_render_gets_the_same_warning(tmp_path, capsys):
                 '<ref id="fog" name="exterior"/>' in err[0], err
 
 
-@pytest.mark.parametrize("name", ["absorb.xml", "demo.xml", "fog.xml", "iso.xml", "layers.xml", "scatter.xml",
-                                  "selfocc.xml"])
+# slow tier (session 36): six of the seven; the default run keeps the check silent on a bundled scene in [absorb.xml]
+# (each of the seven is one cube shape holding its one medium as interior: the same structure, read by the same check)
+@pytest.mark.parametrize("name", ["absorb.xml"] + [pytest.param(n, marks=pytest.mark.slow) for n in (
+    "demo.xml", "fog.xml", "iso.xml", "layers.xml", "scatter.xml", "selfocc.xml")])
 def test_the_bundled_scenes_have_no_unnested_medium(name):
     """The check finds nothing to say on the project's own scenes (one medium each, or media side by side)."""
     from rcq.io.scene import load_scene_with

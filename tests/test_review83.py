@@ -79,8 +79,11 @@ def _change_sun(scene):
     p.update()
 
 
+# slow tier (session 36): [physical sun]; the default run keeps a light changed outside the render's params marching
+# again (the key holds every traversed value, the light's too) in [Phong sun]
 @pytest.mark.parametrize("name,integrator,kw", [
-    ("physical, the sun's single scattering", {"jitter": True}, {"light": True, "albedo": 0.6, "env": False}),
+    pytest.param("physical, the sun's single scattering", {"jitter": True},
+                 {"light": True, "albedo": 0.6, "env": False}, marks=pytest.mark.slow),
     ("TF, Phong lit by the sun", {**TF, "shading": "phong"}, {"light": True}),
 ], ids=["physical sun", "Phong sun"])
 def test_a_light_changed_outside_the_render_s_params_marches_again(one_thread, name, integrator, kw):
