@@ -464,7 +464,10 @@ def test_a_tables_entries_through_an_opacity_1_point_are_finite(lam):
     assert np.abs(table[:, :3] - C).max() <= 2e-6
 
 
-@pytest.mark.parametrize("f, unit", [(64.0, 10.0), (3.0, 0.0)])
+# slow tier (session 36): [64.0-10.0]; the default run keeps the tent through an opacity of 1 pre-integrated at the
+# default unit in [3.0-0.0], and at unit 10 (combination 266, the table fix's case) in
+# ::test_combined_hard_cases_render_as_the_twin
+@pytest.mark.parametrize("f, unit", [pytest.param(64.0, 10.0, marks=pytest.mark.slow), (3.0, 0.0)])
 def test_a_tent_tf_peaking_at_opacity_1_renders_preintegrated_as_its_twin(f, unit):
     """A user renders a grid whose values cross 0.5 (0.25, 0.75, 1, 0 along the ray) through the tent TF,
     pre-integrated. Before: at f = 64 with ``opacity_unit_distance`` 10 the opacity AOV was 0.971 where the twin

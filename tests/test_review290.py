@@ -174,7 +174,12 @@ def test_still_refused_by_name(key):
     assert key in str(e.value) + str(e.value.__cause__)
 
 
-@pytest.mark.parametrize("kind,g", [("directional", 0.3), ("spot", 0.3), ("directional", 0.0), ("point", -0.5)])
+# slow tier (session 36): [directional-0.3] and [spot-0.3]; the default run keeps d loss / d g against a central
+# difference in [directional-0.0] (the sun, the isotropic branch) and [point--0.5] (a positional light's direction
+# at each sample, as the spot's; g < 0)
+@pytest.mark.parametrize("kind,g", [pytest.param("directional", 0.3, marks=pytest.mark.slow),
+                                    pytest.param("spot", 0.3, marks=pytest.mark.slow), ("directional", 0.0),
+                                    ("point", -0.5)])
 def test_phase_g_central_difference(kind, g):
     """d loss / d g of an ``hg`` phase (toward the delta lights) against a central difference of the render at
     h = 0.01 (hg is smooth in g: the difference's O(h^2) error is below 1e-4 relative here); g = 0, the isotropic

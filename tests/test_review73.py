@@ -34,7 +34,7 @@ def _absorb(tmp_path, **defines):
 # 1. a dense medium: volpath's null collisions, and a signal inside its kernel
 
 
-def test_compare_refuses_a_medium_whose_volpath_paths_make_millions_of_null_collisions(tmp_path):
+def test_compare_refuses_a_medium_whose_volpath_paths_make_millions_of_null_collisions(tmp_path, capsys, monkeypatch):
     """A user compares absorb.xml with its medium's scale at 1e7 (a scan in metres whose attenuation is per
     millimetre): ``rcq compare absorb.xml -D scale=1e7 --quick --res 8``. Before: volpath's delta tracking makes
     a tentative collision every 1e-7 units where the grid is thin (majorant 1e7, the grid's corners near 0), the
@@ -44,12 +44,16 @@ def test_compare_refuses_a_medium_whose_volpath_paths_make_millions_of_null_coll
     to do; at scale 1e3 (260 a path) it runs, with a NOTE that volpath will be slow."""
     scene = _absorb(tmp_path)
     out = tmp_path / "out"
+    from rcq import cli
+
+    # (session 36: the command in this process, rcq.cli.main, not `python -m rcq`: the refusal is compare's)
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "rcq", "compare", scene, "-o", str(out), "-D", "scale=1e7",
-                           "--quick", "--res", "8"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    rc = cli.main(["compare", scene, "-o", str(out), "-D", "scale=1e7", "--quick", "--res", "8"])
     took = time.monotonic() - t0
-    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
-    err = proc.stderr
+    err = capsys.readouterr().err
+    assert rc == 2, (rc, err[-2000:])
     assert "null collisions a path" in err and "majorant 1e+07" in err, err
     assert "scale" in err and "raycast alone" in err and "the limit is 1000" in err, err
     assert not out.exists(), os.listdir(out)

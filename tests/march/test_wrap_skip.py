@@ -140,7 +140,10 @@ def test_wrapped_channel_lookup_matches_its_twin(rng, wrap):
         np.testing.assert_allclose(np.array(got[c], dtype=np.float64), ref, atol=2e-5, err_msg=f"{wrap} {c}")
 
 
-@pytest.mark.parametrize("wrap", ["repeat", "mirror"])
+# slow tier (session 36): [trilinear-mirror] and [goss-mirror] (inside the box mirror reads what clamp reads); the
+# default run keeps the pre-classified march under wrap against its twin in [trilinear-repeat] and [goss-repeat],
+# mirror's reads beyond the box against the float64 twin in ::test_wrapped_channel_lookup_matches_its_twin
+@pytest.mark.parametrize("wrap", ["repeat", pytest.param("mirror", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("interpolation", ["trilinear", "goss"])
 def test_pre_classified_march_under_wrap_matches_its_twin(rng, wrap, interpolation):
     # order='pre' on a grid whose border voxels differ from the opposite face's: samples within half a voxel
