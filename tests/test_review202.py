@@ -114,15 +114,22 @@ def _both(scene, monkeypatch, minimum=1, **kw):
     return images[0], calls, images[1]
 
 
+# slow tier (session 36): [sensor1-...] (300 x 1: 1 x 300's transpose), [sensor4-...] and [sensor5-...] (mi.render's
+# own spp, seed), [sensor7-...] (orthographic); the default run keeps the tiled image equal to the rows' bit for bit
+# in [sensor0-options0-kw0-300] (a film one pixel high), [sensor2-options2-kw2-105] and [sensor3-options3-kw3-561]
+# (3 spp through a gaussian, a crop window) and [sensor6-options6-kw6-630] (a thinlens with jitter, spp and seed given)
+_SLOW202 = pytest.mark.slow
+
+
 @pytest.mark.parametrize("sensor,options,kw,rays", [
     (_sensor((1, 300)), {}, {}, 300),
-    (_sensor((300, 1)), {}, {}, 300),
+    pytest.param(_sensor((300, 1)), {}, {}, 300, marks=_SLOW202),
     (_sensor((7, 5), spp=3, filt="gaussian"), {}, {}, 105),
     (_sensor((37, 23), crop=(5, 3, 17, 11), spp=3, filt="gaussian"), {}, {}, 17 * 11 * 3),
-    (_sensor((21, 10), spp=4), {}, {"spp": 1}, 210),
-    (_sensor((21, 10)), {}, {"spp": 16, "seed": 5}, 21 * 10 * 16),
+    pytest.param(_sensor((21, 10), spp=4), {}, {"spp": 1}, 210, marks=_SLOW202),
+    pytest.param(_sensor((21, 10)), {}, {"spp": 16, "seed": 5}, 21 * 10 * 16, marks=_SLOW202),
     (_sensor((21, 10), kind="thinlens", up=(0.3, 1, 0.2)), {"jitter": True}, {"spp": 3, "seed": 9}, 630),
-    (_sensor((21, 10), kind="orthographic"), {}, {}, 210),
+    pytest.param(_sensor((21, 10), kind="orthographic"), {}, {}, 210, marks=_SLOW202),
 ])
 def test_tiled_images_are_the_rows_images(rng, monkeypatch, one_thread, sensor, options, kw, rays):
     """A user renders a 1 x 300 or a 300 x 1 film, 7 x 5 at 3 spp through a gaussian, a 17 x 11 crop of a 37 x 23

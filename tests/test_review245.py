@@ -257,7 +257,10 @@ def test_a_planted_error_breaks_the_bound(case, planted, monkeypatch):
     assert excess > 1.0
 
 
-@pytest.mark.parametrize("sun,env", [(True, False), (False, True), (True, True)])
+# slow tier (session 36): [True-False] and [False-True]; the default run keeps the whole gradient as the AD path's,
+# and the dropped shadow adjoint seen, with the sun and the environment both in [True-True]
+@pytest.mark.parametrize("sun,env", [pytest.param(True, False, marks=pytest.mark.slow),
+                                     pytest.param(False, True, marks=pytest.mark.slow), (True, True)])
 def test_the_whole_gradient_is_the_ad_paths(sun, env, monkeypatch):
     """The gradients of sigma_t.data and the constant albedo (camera samples, colour walks, the albedo's share) with
     the switch on and off: within 1e-5 of the largest |g| (review241's bound for a reordering of the scatter-adds:

@@ -152,7 +152,7 @@ def _ct(tmp_path):
     return a
 
 
-def test_preset_rescaled_to_the_data_range(tmp_path):
+def test_preset_rescaled_to_the_data_range(tmp_path, monkeypatch, capsys):
     """A ParaView preset saved normalised (0 to 1, as ParaView's own presets are) rendered on a CT of -1000 to
     1200: ``--preset pv.json@data`` (ParaView's "Rescale to data range"), ``pv.json@-500,500`` (its "Rescale to
     custom range").
@@ -162,9 +162,6 @@ def test_preset_rescaled_to_the_data_range(tmp_path):
     colour map spans the data: Cool to Warm's blue at -1000, its grey (0.865) at 100, its red at 1200, the
     opacity 0.5 at 100; @-500,500: grey at 0. Without the suffix the preset is as before (its values as they
     are)."""
-    import subprocess
-    import sys
-
     from rcq.scan import presets
 
     data = _ct(tmp_path)
@@ -180,9 +177,11 @@ def test_preset_rescaled_to_the_data_range(tmp_path):
     assert np.allclose(rgb[0], 0.865, atol=2e-3) and np.allclose(a, 0.5)
     tf, _ = presets.resolve(presets.load(path, data), data)  # default unchanged
     assert tf.points[0, 0] == 0.0 and tf.points[-1, 0] == 1.0
-    r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", "pv.json@data", "-o",
-                        "out/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    from rcq import cli
+
+    monkeypatch.chdir(tmp_path)  # (session 36: the command in this process, not `python -m rcq`)
+    assert cli.main(["scene", "ct.nii.gz", "--preset", "pv.json@data", "-o", "out/ct.xml"]) == 0, \
+        capsys.readouterr().err
     assert "rescaled to [-1000, 1200]" in (tmp_path / "out" / "ct.xml").read_text()
 
 

@@ -260,8 +260,12 @@ def test_shared_numbers_evaluate_the_same_bits(rng, monkeypatch, K):
             assert np.array_equal(p, q), (K, finite)
 
 
-@pytest.mark.parametrize("options", [{}, {"samples_per_voxel": 0.7, "termination": 0.2}, {"jitter": True},
-                                     {"order": "pre"}])
+# slow tier (session 36): [options1] and [options2] (f = 0.7 with termination, jitter: other sample positions of
+# the same classification); the default run keeps the render's equal bits post-classified in [options0] and
+# pre-classified in [options3], the TF's values at any v in ::test_shared_numbers_evaluate_the_same_bits
+@pytest.mark.parametrize("options", [{}, pytest.param({"samples_per_voxel": 0.7, "termination": 0.2},
+                                                      marks=pytest.mark.slow),
+                                     pytest.param({"jitter": True}, marks=pytest.mark.slow), {"order": "pre"}])
 def test_shared_numbers_render_the_same_image(rng, monkeypatch, options):
     """A user's render, post-classified (the march's read-ahead classifies with the chain, finite), with f = 0.7 and
     termination, with jitter, and pre-classified (every voxel by the same chain): with :data:`SHARE_EQUAL_NUMBERS`
