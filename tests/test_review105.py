@@ -361,8 +361,12 @@ def _pixel_derivatives(scene, suffix, h):
     return fwd, fd, rng.uniform(0, 1, fwd.shape)
 
 
+# slow tier (session 36): [post-alpha]; the default run keeps the terminated image's gradient per pixel in
+# [physical-data] and [pre-alpha], and post-classified termination against central differences in
+# ::test_forward_reverse_and_central_differences_agree (its [termination-post-color])
 @pytest.mark.parametrize("integ,suffix", [({"termination": 0.3}, DATA),
-                                          ({**TFP, "termination": 0.3}, "tf_points_alpha"),
+                                          pytest.param({**TFP, "termination": 0.3}, "tf_points_alpha",
+                                                       marks=pytest.mark.slow),
                                           ({**TFP, "termination": 0.3, "order": "pre"}, "tf_points_alpha")],
                          ids=["physical-data", "post-alpha", "pre-alpha"])
 def test_early_termination_is_the_terminated_images_gradient(integ, suffix):

@@ -145,11 +145,12 @@ def _same_both_ways(scene, monkeypatch, direct_expected: bool, seed=0, spp=0, te
 
 def test_benchmark_scene_bit_for_bit(monkeypatch):
     """The throughput scene at 40^3 and 64^2 (and 256^2: 65536 rays, where the march tiles its lanes as at 512^2),
-    seeds 0 and 7: the direct film's image is Mitsuba's bit for bit, and the direct path ran. Not a black image: its
-    pixels differ (the ball on the environment)."""
-    for res in (64, 256):
+    seeds 7 and 0: the direct film's image is Mitsuba's bit for bit, and the direct path ran. Not a black image: its
+    pixels differ (the ball on the environment). (Session 36: one seed a size, 2 renders of 4: 256^2 at seed 7 was
+    the dearest; each seed and each size still once.)"""
+    for res, seeds in ((64, (7,)), (256, (0,))):
         scene = _bench_scene(res=res)
-        for seed in (0, 7):
+        for seed in seeds:
             img = _same_both_ways(scene, monkeypatch, True, seed=seed)
             assert len(np.unique(img)) > 100
 
@@ -273,7 +274,10 @@ def test_other_sensors_bit_for_bit(rng, monkeypatch, sensor):
     assert np.any(after != np.float32(0).view(np.uint32))
 
 
-@pytest.mark.parametrize("sampler", ["stratified", "multijitter", "ldsampler", "orthogonal"])
+# slow tier (session 36): [multijitter] and [orthogonal]; the default run keeps a sampler's own draws on the direct
+# film bit for bit in [stratified], and one that takes more samples than asked (Mitsuba's render) in [ldsampler]
+@pytest.mark.parametrize("sampler", ["stratified", pytest.param("multijitter", marks=pytest.mark.slow), "ldsampler",
+                                     pytest.param("orthogonal", marks=pytest.mark.slow)])
 def test_other_samplers_and_luminance_bit_for_bit(rng, monkeypatch, sampler):
     """The sampler's own draws (seeded and drawn as Mitsuba's render does): stratified and multi-jittered samplers at
     one sample a pixel, on a luminance film (``pixel_format`` ``luminance``: the develop's own conversion of the

@@ -103,7 +103,7 @@ def test_volpath_spp_counts_and_validation(tmp_path, here):
     assert volpath_paths(True, 1) == 9
     assert volpath_paths(True, 16) == 148
     assert volpath_paths(False, 300) == 4240
-    for bad in ("0", "-3", "1.5"):  # (session 36: in this process, `here`; the usage error is argparse's, no Python's own)
+    for bad in ("0", "-3", "1.5"):  # (session 36: in this process, `here`: the usage error is argparse's)
         proc, _ = here(["compare", "absorb", "-o", str(tmp_path / "o"), "--volpath-spp", bad], tmp_path)
         assert proc.returncode == 2, proc.stderr
         assert "--volpath-spp" in proc.stderr and "positive integer" in proc.stderr, proc.stderr
@@ -263,32 +263,29 @@ def test_media_only_xml_keeps_media_and_invisible_shapes():
 # 2. rcq render: volpath on a dense medium, said before it starts
 
 
-def test_render_warns_before_volpath_starts_on_a_dense_medium(tmp_path):
+def test_render_warns_before_volpath_starts_on_a_dense_medium(tmp_path, here, monkeypatch, capsys):
     """``rcq render absorb.xml -D integrator=volpath -D scale=1e7 -D res=32 --spp 64`` (review73's case: 1.06e4
     null collisions a path, 5.6e8 in the 32 x 32 x 64 paths, minutes of one kernel). Before: nothing was said,
-    and the render started. Now a warning comes on stderr before the render starts (the test's hook prints
-    RENDERING as it does, and the test then stops it), giving the expected count, the time (here "at least 5
+    and the render started. Now a warning comes on stderr before the render starts (the test's hook, where the
+    render starts, takes what was said and then stops it), giving the expected count, the time (here "at least 5
     minutes" at 2 million a second; since review81 a range, 3 to 38 minutes) and what to do: --integrator
-    raycast, a lower scale, fewer samples (--spp)."""
+    raycast, a lower scale, fewer samples (--spp). (Session 36: in this process, ``here``; before, a child whose
+    hook printed RENDERING, killed there.)"""
+    import rcq.io.scene as s
+
     scene = _absorb(tmp_path)
-    code = ("import sys, rcq.io.scene as s; c = s.check_scene; "
-            "s.check_scene = lambda *a, **k: (c(*a, **k), print('RENDERING', file=sys.stderr, flush=True))[0]; "
-            "from rcq.cli import main; sys.exit(main(sys.argv[1:]))")
-    proc = subprocess.Popen([sys.executable, "-c", code, "render", scene, "-o", str(tmp_path / "vp.exr"),
-                             "-D", "integrator=volpath", "-D", "scale=1e7", "-D", "res=32", "--spp", "64"],
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     said = []
-    try:
-        t0 = time.monotonic()
-        line = proc.stderr.readline()
-        while line and "RENDERING" not in line and time.monotonic() - t0 < 60:
-            said.append(line)
-            line = proc.stderr.readline()
-        assert "RENDERING" in line, said
-    finally:
-        proc.kill()
-        proc.wait(timeout=30)
-        proc.stderr.close()
+    check = s.check_scene
+
+    def started(*a, **k):  # the render's last step before mi.render
+        check(*a, **k)
+        said.append(capsys.readouterr().err)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(s, "check_scene", started)
+    proc, _ = here(["render", scene, "-o", str(tmp_path / "vp.exr"), "-D", "integrator=volpath", "-D", "scale=1e7",
+                    "-D", "res=32", "--spp", "64"], tmp_path)
+    assert len(said) == 1 and proc.returncode == 130, (proc.returncode, said, proc.stderr[-2000:])
     text = "".join(said)
     assert "rcq: warning: volpath is expected to make" in text, text
     assert "null collisions a path" in text and "at 32x32 and 64 spp" in text and "minutes" in text, text
@@ -300,8 +297,9 @@ def test_render_warning_estimate_and_silence():
     1.06e4 null collisions a path over the pixels that see the medium (compare's figure at 8x8: 7.28e3), and
     the total is the mean over the film times 32 x 32 x 64 paths (5.6e8); at 16 spp a quarter of it. Silent:
     raycast on the same scene (no null collisions), volpath on it at 8x8 and 1 spp (64 paths of 7e3: 0.2 s at
-    2e6 a second, under the 60 s the warning waits for), and volpath and prbvolpath at each bundled scene's own
-    film and sample count (fog.xml makes the most, 170 a path, 0.08 s at its 64x64 and 1 spp)."""
+    2e6 a second, under the 60 s the warning waits for), and volpath and prbvolpath at fog.xml's own film and
+    sample count (of the bundled scenes fog.xml makes the most, 170 a path, 0.08 s at its 64x64 and 1 spp; the
+    others in the slow tier's test_render_warning_silent_on_every_bundled_scene)."""
     import mitsuba as mi
 
     from rcq.analysis.collisions import render_estimate, render_warning
@@ -319,9 +317,27 @@ def test_render_warning_estimate_and_silence():
     assert render_warning(dense, mi.load_dict({"type": "raycast"}), 64) is None
     small = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "8"})
     assert render_warning(small, vp, 1) is None
-    for name in ("absorb", "demo", "fog", "iso", "layers", "mni", "scatter", "selfocc"):
+    _silent_on_bundled_scenes(("fog",))  # (session 36: the bundled scene of the most null collisions; the others:
+    # test_render_warning_silent_on_every_bundled_scene, slow tier)
+    assert render_warning(dense, mi.load_dict({"type": "prbvolpath"}), 64).startswith("prbvolpath is expected")
+
+
+def _silent_on_bundled_scenes(names):
+    import mitsuba as mi
+
+    from rcq.analysis.collisions import render_warning
+    from rcq.io.scene import load_scene_with
+
+    for name in names:
         scene = load_scene_with(rcq.scenes.path(f"{name}.xml"))
         spp = scene.sensors()[0].sampler().sample_count()
-        for integrator in (vp, mi.load_dict({"type": "prbvolpath"})):
+        for integrator in (mi.load_dict({"type": "volpath"}), mi.load_dict({"type": "prbvolpath"})):
             assert render_warning(scene, integrator, spp) is None, (name, integrator)
-    assert render_warning(dense, mi.load_dict({"type": "prbvolpath"}), 64).startswith("prbvolpath is expected")
+
+
+# slow tier (session 36): the default run keeps the warning silent on fog.xml, the bundled scene whose volpath makes
+# the most null collisions (170 a path), in ::test_render_warning_estimate_and_silence
+@pytest.mark.slow
+def test_render_warning_silent_on_every_bundled_scene():
+    """volpath and prbvolpath at each bundled scene's own film and sample count: no warning."""
+    _silent_on_bundled_scenes(("absorb", "demo", "fog", "iso", "layers", "mni", "scatter", "selfocc"))
