@@ -161,11 +161,19 @@ def test_a_plan_that_fails_after_a_warning_says_it_once(tmp_path):
     assert _said(record, "opacity 1e-39") == 1, [str(w.message)[:80] for w in record]
 
 
-def test_a_sweeps_error_target_with_few_bits_is_said_once_a_render(tmp_path):
+def test_a_sweeps_error_target_with_few_bits_is_said_once_a_render(tmp_path, monkeypatch):
     """rcq sweep fog --param error_target=0.01,0.02 --param accumulation_bits=8 (at res=16): the options' warning
     "error_target=... bounds the sampling error only, not the rounding of accumulation_bits=8". Before: said 2
     times for each of the 2 renders (validate()'s check of the combination, then _scene's options for its
     render). Now once each."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     import warnings
 
     import rcq.scenes

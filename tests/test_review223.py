@@ -362,13 +362,21 @@ def test_run_compare_keeps_its_warnings_once(monkeypatch, tmp_path):
     assert C._sensor_label.__name__ == "_sensor_label" and not hasattr(C._sensor_label, "__wrapped__")
 
 
-def test_fresh_keeps_a_users_files_named_like_an_option(tmp_path, capsys):
+def test_fresh_keeps_a_users_files_named_like_an_option(tmp_path, capsys, monkeypatch):
     """session 25's reader: ``--fresh`` took any image in ``earlier/`` whose name starts with an option's name
     and a '-' for a sweep's (a pattern of ``option-anything``): the user's ``earlier/tf-notes.png`` and
     ``earlier/shading-draft.png`` were removed with the sweeps' files. Now only images named as a combination
     that the earlier sweeps' records or tables name go: here also an image whose record was lost (a render cut
     short between its image and its record: ``samples_per_voxel-2.exr`` without its .json, named by the moved
     results.json's params)."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     out = tmp_path / "project"
     mine = out / "earlier"
     mine.mkdir(parents=True)
@@ -388,7 +396,7 @@ def test_fresh_keeps_a_users_files_named_like_an_option(tmp_path, capsys):
     assert all((mine / n).read_bytes() == b"the user's" for n in ("tf-notes.png", "shading-draft.png"))
 
 
-def test_fresh_and_tidy_judge_a_sweeps_files_by_their_contents(tmp_path, capsys):
+def test_fresh_and_tidy_judge_a_sweeps_files_by_their_contents(tmp_path, capsys, monkeypatch):
     """session 25's second reader: ``--fresh`` still removed ``earlier/``'s results.csv, results.json and
     reference.png by their names (a user's own ``patient,dose`` table and notes went with the folder), and a
     sweep moved a user's ``tf-notes.png`` and ``shading-draft.png`` from the folder itself into ``earlier/`` as
@@ -396,6 +404,14 @@ def test_fresh_and_tidy_judge_a_sweeps_files_by_their_contents(tmp_path, capsys)
     Now a sweep's files are told by what they hold (records, a sweep's results.json and results.csv header, a
     reference.json record) and a record-less image by the orders of parameter names the folder's records and
     tables hold: the user's five files stay where they are, byte for byte."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     out = tmp_path / "project"
     mine = out / "earlier"
     mine.mkdir(parents=True)

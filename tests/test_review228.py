@@ -156,7 +156,8 @@ def test_the_ray_reads_the_empty_entry_and_the_replay_takes_its_clamped_side(mon
 
 
 # slow tier (session 36): the default run keeps the replay equal to the held twin's forward difference (the clamped
-# side of entry (0, 0)) on the failing ray alone in ::test_the_ray_reads_the_empty_entry_and_the_replay_takes_its_clamped_side
+# side of entry (0, 0)) on the failing ray alone in
+# ::test_the_ray_reads_the_empty_entry_and_the_replay_takes_its_clamped_side
 @pytest.mark.slow
 def test_the_replay_is_the_held_twins_forward_difference_on_unguarded_rays(rng, monkeypatch):
     """On 48 random rays drawn without the new guard (the termination guard only) and 4 rays entering the box in

@@ -274,6 +274,14 @@ def test_values_in_another_order_are_the_same_sweep(tmp_path, monkeypatch):
     earlier/ as "the tables, sheet or reference of another sweep's parameters": the same values in another order
     (or the --param flags swapped) are the same sweep, its tables written again in this order; nothing is moved
     (before: 3 files moved). A sweep of other values still moves them."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     from rcq.analysis import sweep
 
     scene = _scene(tmp_path)

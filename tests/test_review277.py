@@ -91,10 +91,18 @@ def test_raycast_options_on_an_aov_of_volpath_name_what_integrator_raycast_drops
     assert rc == 2 and "add --integrator raycast" in err and "AOVs are not written" in err, err
 
 
-def test_sweep_takes_a_raycast_nested_in_aov(tmp_path, capsys):
+def test_sweep_takes_a_raycast_nested_in_aov(tmp_path, capsys, monkeypatch):
     """``rcq sweep sC_rc.xml -D integ=raycast --param samples_per_voxel=2,4`` was refused ("the scene's
     integrator is not raycast (AOVIntegrator)"); now it sweeps the nested raycast (sweep writes the colour alone,
     as of any scene)."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     scene = tmp_path / "s.xml"
     scene.write_text(AOV_SCENE)
     rc = main(["sweep", str(scene), "-D", "res=8", "--param", "samples_per_voxel=2,16", "--spp", "2",

@@ -127,8 +127,12 @@ def test_sweep_interrupted_after_rerendering_leaves_no_stale_contact_sheet(tmp_p
     tables, sheet and differences are removed when the first image is rendered over them: no sheet is left
     to be taken for this run's; the rerun writes it, every render kept."""
     import rcq.analysis.plots as plots
+    import rcq.analysis.sweep as sw
     from rcq import cli
 
+    # (session 36: one warm render a setting: what is checked is the files, not the times)
+    monkeypatch.setattr(sw, "WARM_MIN", 1)
+    monkeypatch.setattr(sw, "WARM_SECONDS", 0.0)
     out = tmp_path / "sw"
     base = ["sweep", "iso", "--param", "f=1,2", "-o", str(out), "-q"]
     assert cli.main(base + ["-D", "res=8"]) == 0, capsys.readouterr()
@@ -196,7 +200,7 @@ def test_study_redone_and_interrupted_leaves_no_earlier_page(tmp_path, monkeypat
     assert (out / "index.html").is_file()
 
 
-def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path, capsys):
+def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path, capsys, monkeypatch):
     """``rcq sweep iso --param f=1,2 -D res=8 -o DIR``; then rcq changes a bundled scene (any XML, or the
     generator: the scenes' folder ~/.cache/rcq/scenes-<key> is another, iso.xml's content too, here written
     into DIR/sweep.json as such an older run left it); then the same command again.
@@ -206,6 +210,14 @@ def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path,
     (4 such folders were in this machine's cache). Now it is taken as its sweep, said in a line, and each
     image is kept or rendered again by its key, as on any resume. A user's own iso.xml elsewhere is still
     another scene's sweep: refused."""
+    # (session 36: one warm render a setting and no contact sheet drawn, as session 35's
+    # test_review223.py::test_fresh_keeps_the_users_own_earlier_folder: what is checked is the files and lines)
+    from rcq.analysis import plots
+    from rcq.analysis import sweep as _sw
+
+    monkeypatch.setattr(_sw, "WARM_MIN", 1)
+    monkeypatch.setattr(_sw, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(plots, "contact_sheet", lambda *a, **k: None)
     from rcq import cli
 
     out = tmp_path / "sw"
