@@ -126,7 +126,9 @@ def test_a_hollow_flush_with_its_cubes_face_is_not_said_to_escape(recwarn):
     rc = _render(d, {"type": "raycast", "samples_per_voxel": 8}, spp=4)
     said = [str(w.message) for w in recwarn if "'hole'" in str(w.message)]
     assert not said, said
-    vp, se = _volpath(d)
+    # (session 36: 2 x 32 spp, not 2 x 128: the standard error doubles, 0.0004 -> about 0.0008, and the bound below
+    # is 5 of the run's own standard errors)
+    vp, se = _volpath(d, spp=32)
     assert (vp > 0.05).all(), float(vp.min())
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
