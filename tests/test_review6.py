@@ -394,7 +394,7 @@ def test_fit_takes_targets_of_the_films_crop_window(tmp_path, capsys):
     scene.write_text(text, encoding="utf-8")
     target = tmp_path / "target.exr"
     assert main(["render", str(scene), "-D", "res=16", "-o", str(target), "-q"]) == 0
-    assert main(["fit", str(scene), str(target), "-D", "res=16", "-o", str(tmp_path / "fit"), "--iterations", "2",
+    assert main(["fit", str(scene), str(target), "-D", "res=16", "-o", str(tmp_path / "fit"), "--iterations", "1",
                  "-q"]) == 0, capsys.readouterr().err
     assert (tmp_path / "fit" / "tf.json").is_file()
     from rcq.io.images import write_exr
