@@ -39,35 +39,38 @@ def test_render_alpha_without_the_opacity_aov_is_refused_before_rendering(tmp_pa
     assert Image.open(tmp_path / "x.png").mode == "RGBA"
 
 
-def test_tf_points_as_a_tensor_in_load_dict_works_and_the_readme_says_what_it_prints(tmp_path):
+def test_tf_points_as_a_tensor_in_load_dict_works_and_the_readme_says_what_it_prints(capfd):
     """The option table offers, for ``mi.load_dict``, ``tf_points`` as the joined string or a (K, 5)
     ``mi.TensorXf(np.array(points, dtype=np.float32))``. A user who took the tensor got the TF, and three lines
     on stderr, ``nanobind: implicit conversion from type 'TensorXf' to type 'drjit.scalar.Array3f64' failed!``
     (and ``mitsuba.ScalarColor3f``, ``ScalarColor3d``), printed by Mitsuba 3.9.1's parser (C++, not a Python
     warning: no filter hides them) while it tries a colour first, which read like a failure. Now the table
     says they are printed and harmless; this holds both: the tensor gives the string's points (as float32),
-    and the parser prints exactly those three lines (should a Mitsuba stop printing them, the note is stale)."""
-    import os
-    import subprocess
-    import sys
+    and the parser prints exactly those three lines (should a Mitsuba stop printing them, the note is stale).
+    (Session 36: in this process, the C library's stderr read at its file descriptor (``capfd``) after
+    ``fflush``: the lines sit in C's buffer until then; before, a child's stderr, 1.8 s cold.)"""
+    import ctypes
 
-    code = (
-        "import numpy as np, rcq, mitsuba as mi\n"
-        "rcq.set_variant('llvm_ad_rgb')\n"
-        "points = [[0, 0, 0, 0, 0], [0.5, 1, 0.6, 0.2, 0.1], [1, 1, 1, 1, 0.9]]\n"
-        "a = mi.load_dict({'type': 'raycast', 'tf': 'linear',\n"
-        "                  'tf_points': '; '.join(' '.join(map(str, row)) for row in points)})\n"
-        "b = mi.load_dict({'type': 'raycast', 'tf': 'linear',\n"
-        "                  'tf_points': mi.TensorXf(np.array(points, dtype=np.float32))})\n"
-        "pa, pb = a.options.tf.points, b.options.tf.points\n"
-        "assert np.array_equal(pa.astype(np.float32), pb), (pa, pb)\n"
-        "print('same', a.options.tf.points.shape)\n")
-    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    assert p.returncode == 0 and "same (3, 5)" in p.stdout, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("nanobind:")]
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq.plugins  # noqa: F401  (registers raycast)
+
+    libc = ctypes.CDLL(None)
+    points = [[0, 0, 0, 0, 0], [0.5, 1, 0.6, 0.2, 0.1], [1, 1, 1, 1, 0.9]]
+    a = mi.load_dict({"type": "raycast", "tf": "linear",
+                      "tf_points": "; ".join(" ".join(map(str, row)) for row in points)})
+    libc.fflush(None)
+    capfd.readouterr()  # (what earlier code left in C's buffers: not this load's)
+    b = mi.load_dict({"type": "raycast", "tf": "linear", "tf_points": mi.TensorXf(np.array(points, dtype=np.float32))})
+    libc.fflush(None)
+    err = capfd.readouterr().err
+    pa, pb = a.options.tf.points, b.options.tf.points
+    assert np.array_equal(pa.astype(np.float32), pb), (pa, pb)
+    assert pb.shape == (3, 5)
+    lines = [ln for ln in err.splitlines() if ln.startswith("nanobind:")]
     assert len(lines) == 3 and all(ln.startswith("nanobind: implicit conversion from type 'TensorXf'")
-                                   and ln.endswith("failed!") for ln in lines), p.stderr
+                                   and ln.endswith("failed!") for ln in lines), err
     from tests.test_review12 import README
 
     assert "harmless `nanobind: implicit conversion from type 'TensorXf' ... failed!` lines" in \
