@@ -101,7 +101,10 @@ def _apart(rng, gap: float = 0.15):
             return tuple(float(v) for v in a)
 
 
-@pytest.mark.parametrize("case", sorted(RGB_CASES))
+# slow tier (session 36): [zero] and [one]; the default run keeps the rgb albedo's source against the float64 twin,
+# a channel of 0 exactly 0 and the channels' order in [random] and [green 0]
+@pytest.mark.parametrize("case", [c if c in ("random", "green 0") else pytest.param(c, marks=pytest.mark.slow)
+                                  for c in sorted(RGB_CASES)])
 def test_rgb_albedo_source_matches_the_twin(rng, case):
     """The kernel's source J(x, wi) of an ``rgb`` albedo, a sun, a point light and three given environment
     directions (make_source + with_environment) at 3000 points (exact ones among them: the box's centre, voxel
@@ -318,7 +321,10 @@ def _loss_weights(rng, shape):
         :shape[-1]]
 
 
-@pytest.mark.parametrize("what", ["rgb value", "grid data", "sigma_t with rgb"])
+# slow tier (session 36): [rgb value]; the default run keeps a coloured albedo's per-channel gradient (reverse and
+# forward) against central differences in [grid data], and sigma_t's under the rgb albedo in [sigma_t with rgb]
+@pytest.mark.parametrize("what", [pytest.param("rgb value", marks=pytest.mark.slow), "grid data",
+                                  "sigma_t with rgb"])
 def test_coloured_albedo_gradients_match_central_differences(rng, what):
     """Reverse and forward mode of a coloured albedo's render under a sun (deterministic at a seed): the gradient
     of the image's channel-weighted sum (weights 1, 0.3, 2 by channel times random ones, so that a swap of the
@@ -449,7 +455,9 @@ def test_coloured_albedo_grid_source_gradient_matches_the_twins_central_differen
     assert abs(mixed - fd_g) > 0.1 * gnorm, (mixed, fd_g)
 
 
-@pytest.mark.parametrize("env", [False, True])
+# slow tier (session 36): [True]; the default run keeps the grey kernel of an equal-channel rgb albedo and of grey
+# grids (and a coloured one's larger kernel) in [False]; the environment adds the same to every kernel
+@pytest.mark.parametrize("env", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_grey_albedo_keeps_the_grey_kernel(rng, env):
     """The kernel holds only what the scene needs: an ``<rgb>`` albedo of equal channels (0.7, 0.7, 0.7) renders
     with the grey float albedo's kernel (the same Dr.Jit kernel hash: one opaque Float, no colour), a second grey

@@ -253,12 +253,16 @@ def _changed(params, keys):
     params.update()
 
 
+# slow tier (session 36): [pre], [phong] and [TF data]; the default run keeps the second iteration's gradient equal to a
+# fresh scene's (kernels reused, nothing leaked) for the TF's arrays in [post] and the grid's data in [physical data]
 @pytest.mark.parametrize("opts, keys", [
     ({"tf": "linear", "tf_points": PTS_HARD}, [COLOR, ALPHA]),
-    ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, [COLOR, ALPHA]),
-    ({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, [COLOR, ALPHA, "integrator.diffuse"]),
+    pytest.param({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, [COLOR, ALPHA], marks=pytest.mark.slow),
+    pytest.param({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, [COLOR, ALPHA, "integrator.diffuse"],
+                 marks=pytest.mark.slow),
     ({}, ["cube.interior_medium.sigma_t.data"]),
-    ({"tf": "linear", "tf_points": PTS_HARD}, ["cube.interior_medium.sigma_t.data"]),
+    pytest.param({"tf": "linear", "tf_points": PTS_HARD}, ["cube.interior_medium.sigma_t.data"],
+                 marks=pytest.mark.slow),
 ], ids=["post", "pre", "phong", "physical data", "TF data"])
 def test_iterations_reuse_kernels_without_leaking_gradients(opts, keys):
     """An optimisation loop: render + backward, params.update() with new values, again. The second
@@ -278,7 +282,11 @@ def test_iterations_reuse_kernels_without_leaking_gradients(opts, keys):
     assert _rel(second, fresh) < 1e-5
 
 
-@pytest.mark.parametrize("grid", [{"wrap_mode": "repeat"}, {"wrap_mode": "mirror"}, {"filter_type": "nearest"}],
+# slow tier (session 36): [mirror] and [nearest]; the default run keeps the fall-back to the AD replay off the by-cells
+# path (equal to by_cells off, and the image's derivative by central differences) in [repeat]
+@pytest.mark.parametrize("grid", [{"wrap_mode": "repeat"},
+                                  pytest.param({"wrap_mode": "mirror"}, marks=pytest.mark.slow),
+                                  pytest.param({"filter_type": "nearest"}, marks=pytest.mark.slow)],
                          ids=["repeat", "mirror", "nearest"])
 def test_physical_data_gradient_off_the_by_cells_path_falls_back_to_ad(grid):
     """The replay by cells reads clamped trilinear cells; another wrap mode or a nearest lookup must take
@@ -346,9 +354,15 @@ def _floor_obj():
     return path
 
 
-@pytest.mark.parametrize("key", ["env.radiance.value", "cube.interior_medium.albedo.value.value",
-                                 "integrator.tf_points_value"])
-@pytest.mark.parametrize("mode", ["backward", "forward"])
+# slow tier (session 36): three of the six; the default run keeps the refusal naming each key in
+# [backward-cube.interior_medium.albedo.value.value], [backward-integrator.tf_points_value] and, in forward mode,
+# [forward-env.radiance.value]
+@pytest.mark.parametrize("mode, key", [
+    pytest.param(m, k, id=f"{m}-{k}", marks=() if (m, k) in (
+        ("backward", "integrator.tf_points_value"), ("backward", "cube.interior_medium.albedo.value.value"),
+        ("forward", "env.radiance.value")) else pytest.mark.slow)
+    for m in ("backward", "forward")
+    for k in ("env.radiance.value", "cube.interior_medium.albedo.value.value", "integrator.tf_points_value")])
 def test_a_gradient_raycast_does_not_take_is_refused_not_zero(monkeypatch, key, mode):
     """The environment's radiance is seen through the volume, the albedo scatters (single scattering)
     and the control points' positions move the TF: the image depends on each, but raycast does not

@@ -50,11 +50,12 @@ def test_a_render_still_running_past_the_grace_is_stopped_with_its_signal(monkey
     """A user's ``rcq render`` of a dense volpath medium gets Ctrl-C (Python's own handler) or SIGTERM
     (rcq's ``_on_sigterm``) and the kernel goes on: the watcher stops the process once the grace (0.2 s here)
     has passed, as interrupted (130) or terminated (143). Held before this review; the baseline for the
-    tests below."""
+    tests below. (session 36: the kernel sleeps 0.5 s, not 0.8: still 0.3 s past the grace for the watcher to
+    wake in, 1.5 times the grace)"""
     prev = signal.signal(signal.SIGTERM, cli._on_sigterm)
     try:
-        assert _watch(monkeypatch, _stuck(0.8)) == [(False, 0.2)]
-        assert _watch(monkeypatch, _stuck(0.8), signum=signal.SIGTERM) == [(True, 0.2)]
+        assert _watch(monkeypatch, _stuck(0.5)) == [(False, 0.2)]
+        assert _watch(monkeypatch, _stuck(0.5), signum=signal.SIGTERM) == [(True, 0.2)]
     finally:
         signal.signal(signal.SIGTERM, prev)
 
@@ -95,13 +96,14 @@ def test_a_programs_own_sigint_handler_is_not_overruled(monkeypatch):
     every handled signal, so before this review the watcher stopped the whole program 3 s into a long render
     (os._exit(130): the program's handler ran never, its other work lost): ``_stop_now`` was called once here.
     Now only a signal whose handler raises the interrupt rcq unwinds by (Python's default_int_handler,
-    rcq's _on_sigterm) is watched: not called. The same for a SIGTERM handler of the program's own."""
+    rcq's _on_sigterm) is watched: not called. The same for a SIGTERM handler of the program's own.
+    (session 36: the kernel sleeps 0.5 s, not 0.6, as in the baseline above, where the watcher does stop it)"""
     noted = []
     prev_int = signal.signal(signal.SIGINT, lambda *_: noted.append("int"))
     prev_term = signal.signal(signal.SIGTERM, lambda *_: noted.append("term"))
     try:
-        assert _watch(monkeypatch, _stuck(0.6)) == []
-        assert _watch(monkeypatch, _stuck(0.6), signum=signal.SIGTERM) == []
+        assert _watch(monkeypatch, _stuck(0.5)) == []
+        assert _watch(monkeypatch, _stuck(0.5), signum=signal.SIGTERM) == []
     finally:
         signal.signal(signal.SIGINT, prev_int)
         signal.signal(signal.SIGTERM, prev_term)
@@ -504,6 +506,9 @@ print(json.dumps({"c01": int(np.count_nonzero(d[..., :2])), "c2": float(np.abs(d
 """
 
 
+# slow tier (session 36): the default run keeps _spectral_grey's decoding of Mitsuba's upsampled grey coefficients
+# (0, and -5.96e-8 for 0.5) in tests/test_review74.py::test_spectral_grey_decodes_mitsubas_upsampling
+@pytest.mark.slow
 def test_grey_grids_of_every_magnitude_decode_in_a_spectral_variant(tmp_path):
     """A user renders in llvm_ad_spectral a .vol of 3 equal channels whose values run from 1e-8 to 1e30
     (59,319 voxels: uniform to 1e4, log-spaced to 1e30, uniform to 1): Mitsuba's upsampled coefficients are

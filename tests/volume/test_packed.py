@@ -139,10 +139,13 @@ def test_grid_selects_packed_unless_told(rng):
         PackedLookup(data, "float32", filter="nearest")
 
 
+# slow tier (session 36): [options0] and [options2]; the default run keeps the packed lookup's renders equal to
+# DataLookup's bit for bit in [options1] (post, shaded through the gradient stencil, float16) and [options3]
+# (pre-integrated)
 @pytest.mark.parametrize("options", [
-    {"order": "post"},
+    pytest.param({"order": "post"}, marks=pytest.mark.slow),
     {"order": "post", "shading": "phong", "data_format": "float16"},
-    {"order": "pre", "data_format": "uint8"},
+    pytest.param({"order": "pre", "data_format": "uint8"}, marks=pytest.mark.slow),
     {"order": "preintegrated"},
 ])
 def test_renders_equal_with_either_lookup(rng, options):
@@ -192,7 +195,10 @@ def _kernel_ops(scene):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
 
 
-@pytest.mark.parametrize("options", [
+# slow tier (session 36): seven of the ten; the default run keeps the read-ahead's image bit for bit and its kernel
+# differing with a TF in [options0], without one under per-sample jumps and back-to-front compositing in [options6],
+# and the shaded march's kernel unchanged in [options9]
+_AHEAD = [
     {"tf": "linear"},
     {"tf": "linear", "compositing": "back_to_front", "jitter": True},
     {"tf": "linear", "accumulation_bits": 12, "opacity_correction": False},
@@ -203,7 +209,11 @@ def _kernel_ops(scene):
     {"tf": "none"},
     {"tf": "none", "albedo": 0.7},
     {"tf": "linear", "shading": "phong"},
-])
+]
+
+
+@pytest.mark.parametrize("options", [o if i in (0, 6, 9) else pytest.param(o, marks=pytest.mark.slow)
+                                     for i, o in enumerate(_AHEAD)])
 def test_read_ahead_changes_no_pixel(rng, monkeypatch, options):
     """The march's read-ahead (the next segment's value looked up one iteration early) renders every
     option's image bit for bit as the plain march does; it is in the kernel where it applies (the
