@@ -212,9 +212,10 @@ def test_new_data_of_the_same_range_keep_the_table_and_its_derivatives(monkeypat
     """A fit's steps with ``order='preintegrated'`` whose new data keep the least and largest values (an interior
     voxel moved: 0.5 -> 0.52 -> 0.47; or every interior one): before, each ``params.update()`` of the data
     cleared the table cache, so each step built the table again (1 table) and, for its gradient, the entries'
-    range derivatives (2 forward passes of the build, 5 to 11 builds' time, review117); now the second and third
-    steps build neither (0 and 0), and their images and gradients are those of scenes loaded afresh with the same
-    data (the image bit for bit; the gradient within 1e-6 relatively, the replay's atomic sums)."""
+    range derivatives (2 forward passes of the build, 5 to 11 builds' time, review117); now the second step
+    builds neither (0 and 0), and its image and gradient are those of a scene loaded afresh with the same
+    data (the image bit for bit; the gradient within 1e-6 relatively, the replay's atomic sums). (session 36:
+    one step of every interior voxel, not also one of three voxels first: the same cache key, range kept)"""
     from tests.test_review117 import _scene as uniform_scene
 
     counts = _counting(monkeypatch)
@@ -223,7 +224,7 @@ def test_new_data_of_the_same_range_keep_the_table_and_its_derivatives(monkeypat
     _gradient_step(scene, data)
     assert counts == {"tables": 1, "derivatives": 1}
     interior = (data != data.min()) & (data != data.max())
-    for change in ((1, 2, 3), None):
+    for change in (None,):
         new = data.copy()
         if change is None:
             new[interior] = np.clip(new[interior] * np.float32(1.01), data.min(), data.max())
@@ -241,7 +242,11 @@ def test_new_data_of_the_same_range_keep_the_table_and_its_derivatives(monkeypat
         data = new
 
 
-@pytest.mark.parametrize("change", ["least", "largest", "tf", "table size", "samples_per_voxel"])
+# slow tier (session 36): [least] and [table size]; the default run keeps a table rebuilt when its range moves in
+# [largest], its TF in [tf] and samples_per_voxel in [samples_per_voxel], each image a fresh scene's bit for bit
+@pytest.mark.parametrize("change", [c if c in ("largest", "tf", "samples_per_voxel") else
+                                    pytest.param(c, marks=pytest.mark.slow)
+                                    for c in ["least", "largest", "tf", "table size", "samples_per_voxel"]])
 def test_the_table_is_rebuilt_when_what_makes_it_changes(change, monkeypatch):
     """The kept table's cache key is honest: new data whose least (or largest) value moved (by 1e-3), another
     TF (a window's ``tf_hi`` by ``params.update()``), another table size (``set_options(preintegration_table=

@@ -46,7 +46,9 @@ def _count_renders(monkeypatch):
     return seen
 
 
-@pytest.mark.parametrize("once", [True, False])
+# slow tier (session 36): [False] (the code before, the count's can-fail); the default run keeps the reference rendered
+# once, the swept value timed by its warm renders, in [True]
+@pytest.mark.parametrize("once", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_reference_rendered_once(tmp_path, monkeypatch, once):
     """The reference (f = 64) is rendered once; the swept f = 0.5 as ever, a first render and warm ones (1 + 3 at
     least here: each 6x6 render takes well under WARM_BUDGET / WARM_MIN = 1/3 s, so more_warm asks for 3). With

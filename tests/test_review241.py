@@ -103,7 +103,9 @@ def test_shared_transmittances_give_the_same_gradients(albedo_grid, sun, env, mo
         assert np.max(np.abs(a - b)) <= 1e-5 * scale
 
 
-@pytest.mark.parametrize("sun,env", [(True, False), (False, True), (True, True)])
+# slow tier (session 36): [True-True]; the default run keeps the replay's shadow walks falling by one forward count
+# for a sun in [True-False] and for the sky in [False-True] (both together add their counts)
+@pytest.mark.parametrize("sun,env", [(True, False), (False, True), pytest.param(True, True, marks=pytest.mark.slow)])
 def test_the_replay_walks_each_shadow_ray_twice(sun, env, monkeypatch):
     """The shadow walks traced (calls of :func:`rcq.march.scatter.shadow_transmittance`, the grid's box march):
     a forward render's count F is one walk per shadow ray (times however often Dr.Jit traces its loop); the

@@ -49,7 +49,9 @@ def _pixel_classes(scene):
     return floor.reshape(RES, RES), medium.reshape(RES, RES)
 
 
-@pytest.mark.parametrize("switch", [True, False])
+# slow tier (session 36): [False] (the code before's floor at A = 0); the default run keeps A = 1 on the floor, as
+# volpath's, and the medium's pixels the same draw under either switch in [True] (it renders the other switch too)
+@pytest.mark.parametrize("switch", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_an_rgba_films_alpha_is_one_where_the_camera_meets_an_opaque_floor(monkeypatch, switch):
     """A user rendered a medium above a floor (``surfaces="lit"``, review272's default) on an ``rgba`` film: the floor
     was drawn, but its A was 0 where no medium lay before it and the medium's draw where one did, so that a

@@ -97,7 +97,9 @@ def test_preintegrated_new_data_or_rate_reuses_the_kernels(key):
     assert len(hashes[0]) >= 5 and hashes[0] == hashes[1] == hashes[2]
 
 
-@pytest.mark.parametrize("order", ["post", "pre"])
+# slow tier (session 36): [post]; the default run keeps the finite forward derivative in the shininess, equal to the
+# reverse gradient and to central differences, in [pre] (the same Phong specular term, rcq's shared shading code)
+@pytest.mark.parametrize("order", [pytest.param("post", marks=pytest.mark.slow), "pre"])
 def test_forward_mode_in_the_shininess_is_finite(order):
     """Forward mode, as Mitsuba documents it: ``dr.enable_grad(params["integrator.shininess"])``,
     ``dr.set_grad(..., 1)``, ``mi.render(scene, params, seed_grad=SG)`` and ``dr.forward_to(image)``. The
@@ -488,7 +490,9 @@ def test_a_medium_shape_resized_by_params_update_is_rendered(integrator):
     assert np.abs(img - ref).max() <= 1e-6
 
 
-@pytest.mark.parametrize("env", ["constant", "envmap"])
+# slow tier (session 36): [constant]; the default run keeps three values of g launching the same kernels, each image
+# a fresh scene's, in [envmap] (with the environment's HG sampling as well)
+@pytest.mark.parametrize("env", [pytest.param("constant", marks=pytest.mark.slow), "envmap"])
 def test_a_new_phase_g_reuses_the_kernels(env):
     """Once a new g is rendered (the test above), a sweep or fit of g through ``params.update()`` compiled a
     new scattering kernel per value: Henyey-Greenstein's constants (and the environment's HG sampling) were

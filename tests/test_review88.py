@@ -199,8 +199,13 @@ def test_a_gridvolume_max_value_below_its_data_is_said():
     assert not _majorant_warnings(_blob_scene({"type": "raycast"}))
 
 
-@pytest.mark.parametrize("kind", ["grid", "homogeneous"])
-@pytest.mark.parametrize("hse", [None, False], ids=["default", "has_spectral_extinction=false"])
+# slow tier (session 36): [default-grid] and [has_spectral_extinction=false-homogeneous]; the default run keeps the
+# warning where volpath renders 0 (and its 9 % and 1.21 of the wide view) in [default-homogeneous], and no word where
+# volpath escapes to the sky too in [has_spectral_extinction=false-grid]
+@pytest.mark.parametrize("hse, kind", [
+    pytest.param(h, k, id=f"{i}-{k}", marks=() if (h, k) in ((None, "homogeneous"), (False, "grid")) else
+                 pytest.mark.slow)
+    for h, i in ((None, "default"), (False, "has_spectral_extinction=false")) for k in ("grid", "homogeneous")])
 def test_a_near_clip_past_the_mediums_far_side_is_said(kind, hse):
     """The camera in the fog cube (z = 0.5, the far face 1.5 away) with near_clip 2: its rays start beyond the cube,
     with no surface ahead. volpath starts them in the sensor's medium and they end in it: 0 in every pixel (0/0 of
@@ -327,8 +332,11 @@ SHADED_PRE = {"type": "raycast", "order": "pre", "shading": "phong", "tf": "wind
               "tf_alpha": 0.3}
 
 
-@pytest.mark.parametrize("outer", ["aov", "moment"])
-@pytest.mark.parametrize("sensor", [0, 1])
+# slow tier (session 36): [0-aov] and [0-moment]; the default run keeps the nested raycast shading for the rendered
+# sensor, the case that was wrong (sensor 1), in [1-aov] and [1-moment]
+@pytest.mark.parametrize("sensor, outer", [
+    pytest.param(n, o, id=f"{n}-{o}", marks=pytest.mark.slow if n == 0 else ())
+    for n in (0, 1) for o in ("aov", "moment")])
 def test_raycast_nested_in_aov_or_moment_shades_for_the_rendered_sensor(outer, sensor):
     """A user nests raycast (order="pre" with Phong shading: the grid classified for one view direction) in
     Mitsuba's ``aov`` integrator (``"aovs": "dd.y:depth"``) or its ``moment`` integrator and renders sensor 1

@@ -179,7 +179,13 @@ CHANGES = [("the sphere moved", "sphere", _move_sphere, 1, 1),
            ("the upright torus's vertices laid flat", "torus", _flatten_torus, 1, 1)]
 
 
-@pytest.mark.parametrize("name,kind,change,pieces,walks", CHANGES, ids=[c[0] for c in CHANGES])
+# slow tier (session 36): [the camera moved to the torus's side] and [the cube mesh's vertices shrunk]; the default run
+# keeps the second frame equal to the counted render after a changed to_world in [the sphere moved] and after changed
+# vertex positions both ways in [the torus mesh's vertices turned upright] and [the upright torus's vertices laid flat]
+@pytest.mark.parametrize("name,kind,change,pieces,walks", [
+    pytest.param(*c, id=c[0], marks=pytest.mark.slow if c[0] in ("the camera moved to the torus's side",
+                                                                  "the cube mesh's vertices shrunk") else ())
+    for c in CHANGES])
 def test_a_change_between_frames_renders_the_new_scene(monkeypatch, tmp_path, name, kind, change, pieces, walks):
     """Two frames (seeds 1 and 2) with the sphere moved (``to_world``), the camera moved from the flat torus's
     axis to its side, the flat torus's ``vertex_positions`` turned upright, the cube mesh's shrunk or the upright

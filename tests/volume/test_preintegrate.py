@@ -84,7 +84,9 @@ def _rmse(a, b):
     return float(np.sqrt(np.mean((a - b) ** 2)))
 
 
-@pytest.mark.parametrize("scene, kw", [("iso.xml", {}), ("layers.xml", {})])
+# slow tier (session 36): [layers.xml-kw1]; the default run keeps pre-integration at f=1 beating post-classification at
+# f=8 against an f=64 reference in [iso.xml-kw0]
+@pytest.mark.parametrize("scene, kw", [("iso.xml", {}), pytest.param("layers.xml", {}, marks=pytest.mark.slow)])
 def test_preintegrated_at_f1_beats_post_at_f8(scene, kw):
     ref = render(load_scene(scene_path(scene), f="64", res="64", **kw))
     post8 = render(load_scene(scene_path(scene), f="8", res="64", **kw))
