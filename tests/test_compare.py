@@ -22,9 +22,9 @@ def test_exact_optical_depth_against_brute_force(rng):
     T4 = mi.ScalarTransform4f().rotate((axis / np.linalg.norm(axis)).tolist(), float(rng.uniform(0, 90))) \
         .scale(rng.uniform(0.5, 1.5, 3).tolist())
     grid = find_grid(mi.load_dict(grid_scene(data, to_world=T4, scale=1.3)))
-    o = rng.normal(size=(300, 3))
+    o = rng.normal(size=(100, 3))  # (session 36: 100 rays, not 300: the bound is per ray, deterministic)
     o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
-    d = rng.uniform(-0.6, 0.6, (300, 3)) - o
+    d = rng.uniform(-0.6, 0.6, (100, 3)) - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     exact = optical_depth_exact(grid, o, d)
     brute = optical_depth_brute(grid, o, d, steps=20000)

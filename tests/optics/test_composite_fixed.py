@@ -112,9 +112,12 @@ def test_issue_15_smallest_case():
     assert A[0] * 256 == 3.0
 
 
+# slow tier (session 36): 12 and 16 bits; the default run keeps the fixed-point compositing bit for bit against the
+# integer twin on fresh hard sequences at the narrowest and widest buffers, 8 and 24 bits, each rounding and order
+# (every width's near-opaque and worst-case sequences: test_near_opaque_and_worst_case_sequences_bit_for_bit)
 @pytest.mark.parametrize("compositing", ORDERS)
 @pytest.mark.parametrize("rounding", ROUNDINGS)
-@pytest.mark.parametrize("bits", BITS)
+@pytest.mark.parametrize("bits", [b if b in (8, 24) else pytest.param(b, marks=pytest.mark.slow) for b in BITS])
 def test_hard_sequences_bit_for_bit(rng, bits, rounding, compositing):
     rays, n = 16, 24
     a = _hard_values(rng, bits, rays * n).reshape(rays, n)
