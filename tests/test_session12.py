@@ -63,22 +63,34 @@ def test_a_sunsky_environment_bound_finds_the_sun_and_fixed_point_keeps_it():
     assert abs(fixed.max() - ref.max()) <= 1e-3 * ref.max(), (fixed.max(), ref.max())
 
 
-def test_a_closed_stdout_pipe_does_not_fail_the_scene_load(tmp_path):
+def test_a_closed_stdout_pipe_does_not_fail_the_scene_load(tmp_path, monkeypatch, capfd):
     """``rcq render demo --variant llvm_ad_mono -D res=16 -o x.exr | true``: stdout is a pipe whose reader is
     gone. Where stdout is not a terminal the CLI logs Mitsuba's lines through a Python appender (review50:
     plain, not coloured); its print raised BrokenPipeError inside Mitsuba's logging of the film's
     "Monochrome mode enabled" warning, and the scene load failed: 'rcq: error: ... failed to instantiate film
     plugin of type "hdrfilm": ... BrokenPipeError', no image. Now the lost line is dropped and the image is
-    written."""
-    import subprocess
+    written. (session 36: in this process, ``sys.stdout`` the write end of a pipe whose read end is closed, in
+    place of a child process: the appender's print meets the same EPIPE; checked to fail so with the
+    appender's ``except`` taken out: exit 2, "failed to instantiate film plugin ... [Errno 32] Broken pipe")"""
+    import contextlib
+    import os
     import sys
 
-    out = tmp_path / "x.exr"
-    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", "render", "demo", "--variant", "llvm_ad_mono",
-                             "-D", "res=16", "-o", str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-    proc.stdout.close()  # the reader is gone before anything is written
-    err = proc.stderr.read().decode("utf-8", "replace")
-    proc.wait(timeout=600)
-    assert "failed to instantiate" not in err and "BrokenPipeError" not in err, err
+    from rcq import cli
+
+    r, w = os.pipe()
+    os.close(r)  # the reader is gone before anything is written
+    pipe = os.fdopen(w, "w")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "stdout", pipe)
+    out, variant = tmp_path / "x.exr", mi.variant()
+    try:
+        cli.main(["render", "demo", "--variant", "llvm_ad_mono", "-D", "res=16", "-o", str(out)])
+    finally:
+        monkeypatch.undo()
+        with contextlib.suppress(OSError):
+            pipe.close()
+    err = capfd.readouterr().err
+    assert "failed to instantiate" not in err and "BrokenPipeError" not in err and "Broken pipe" not in err, err
     assert out.is_file() and out.stat().st_size > 0, err
+    assert mi.variant() == variant  # (the CLI leaves this process's variant as it was)
