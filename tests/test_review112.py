@@ -78,8 +78,9 @@ def test_a_long_scan_render_says_a_line_while_it_works(tmp_path, capsys, monkeyp
     terminal). Before: nothing on stderr until it was done (a 200 MB 512x512x400 scan: 4 s here, more
     with --res/--spp on a busy machine). Now: as rcq's other long work (sweep, study) in a log, a line once
     the render has run LINE_EVERY seconds, naming the scan and what it is doing. Here LINE_EVERY is made
-    0.2 s and the render made to take 1.2 s (rs.render_scan wrapped with a sleep), so at least one line comes;
-    the image and stdout's line are as before."""
+    0.2 s and the render made to take 0.6 s more (rs.render_scan wrapped with a sleep; 1.2 s before session 36: 3
+    times LINE_EVERY is still room for the line), so at least one line comes; the image and stdout's line are as
+    before."""
     import time
 
     from rcq import scan as rs
@@ -89,7 +90,7 @@ def test_a_long_scan_render_says_a_line_while_it_works(tmp_path, capsys, monkeyp
     real = rs.render_scan
 
     def slow(*a, **k):
-        time.sleep(1.2)
+        time.sleep(0.6)
         return real(*a, **k)
 
     monkeypatch.setattr(progress, "LINE_EVERY", 0.2)

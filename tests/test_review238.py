@@ -479,7 +479,10 @@ def _tf_grads(scene):
     return np.array(dr.grad(params[kc])), np.array(dr.grad(params[ka]))
 
 
-@pytest.mark.parametrize("fused", [True, False])
+# slow tier (session 36): [True]; the default run keeps DEVICE_ENTRIES on against off bit for bit (the device path
+# taken) in tests/test_review217.py::test_device_entries_change_no_bit, and through mi.render with tf_gradient's
+# NumPy hand-off (the spy's can-fail) in [False]
+@pytest.mark.parametrize("fused", [pytest.param(True, marks=pytest.mark.slow), False])
 def test_device_entries_off_and_on_give_the_same_tf_gradient(rng, monkeypatch, one_thread, fused):
     """A user fits a 4-point TF with ``order="preintegrated"`` (mi.render, dr.backward). DEVICE_ENTRIES off (the code
     before review217: NumPy throughout) and on give the same gradient, bit for bit on one thread, with the fused walk
