@@ -211,7 +211,7 @@ def test_a_grid_an_adam_step_took_below_zero_warns_naming_its_key_and_the_clip()
     params.update(opt)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        for it in range(2):
+        for it in range(1):  # (session 36: one step, not two: the first already takes voxels below 0)
             img = mi.render(scene, params, sensor=sensor, spp=1, seed=it)
             dr.backward(dr.mean(dr.square(img - 2.0), axis=None))
             opt.step()
