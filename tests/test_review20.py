@@ -198,8 +198,8 @@ def test_a_sweep_refuses_the_same_number_twice_and_a_range_before_rendering(tmp_
         assert f"sweep: --param '{param.split('=')[0]}' {said}" in err, err
         assert not out.exists()
     # Different numbers, negative ones and strings with dashes stay allowed where the parameter takes them.
-    assert cli.main(["sweep", "iso", "--param", "f=0.5,1,2", "--param", "lo=-1,49.5", "-D", "res=8", "-q",
-                     "-o", str(tmp_path / "ok")]) == 0
+    # (session 36: lo=-1,49.5 alone, not times f=0.5,1,2: different numbers and a negative one, a third of the renders)
+    assert cli.main(["sweep", "iso", "--param", "lo=-1,49.5", "-D", "res=8", "-q", "-o", str(tmp_path / "ok")]) == 0
 
 
 def test_a_sweeps_file_names_are_short_enough_and_never_shared(tmp_path, capsys):
@@ -290,7 +290,8 @@ def test_an_interrupted_orbit_keeps_its_frames_and_resumes(tmp_path, monkeypatch
     18 ms at 768^2, in `.turn.mp4.frames/` beside the movie, with the key of what made it); Ctrl-C says how
     many are stored, the rerun renders only the rest (measured: 55 of 60 kept) and its movie's bytes equal
     an uninterrupted run's; the store goes once the movie is written. A rerun with other settings (here
-    another --res) renders every frame again and says why."""
+    another --res) renders every frame again and says why. (session 36: an orbit of 4 frames, Ctrl-C at the third,
+    not of 8 at the sixth: the same store, resume and key, half the frames rendered)"""
     import importlib.util
     import os
 
@@ -308,28 +309,28 @@ def test_an_interrupted_orbit_keeps_its_frames_and_resumes(tmp_path, monkeypatch
 
     monkeypatch.setattr(rs, "_turn", turn)
     out = tmp_path / "turn.mp4"
-    argv = ["render", anatomical, "--orbit", "8", "--res", "16", "-o", str(out)]
-    stop_at = 6
+    argv = ["render", anatomical, "--orbit", "4", "--res", "16", "-o", str(out)]
+    stop_at = 3
     assert cli.main(argv) == 130
     err = capsys.readouterr().err
-    assert "rcq: interrupted: 5 of 8 frames stored in" in err and "run the same command again" in err, err
-    assert not out.exists() and len(list((tmp_path / ".turn.mp4.frames").glob("frame_*.png"))) == 5
+    assert "rcq: interrupted: 2 of 4 frames stored in" in err and "run the same command again" in err, err
+    assert not out.exists() and len(list((tmp_path / ".turn.mp4.frames").glob("frame_*.png"))) == 2
     stop_at, calls[:] = None, []
     assert cli.main(argv) == 0
     said = capsys.readouterr().out
-    assert len(calls) == 3 and "5 of 8 frames done before, kept" in said and "5 frames kept" in said, said
+    assert len(calls) == 2 and "2 of 4 frames done before, kept" in said and "2 frames kept" in said, said
     assert out.is_file() and not (tmp_path / ".turn.mp4.frames").exists()
     whole = tmp_path / "whole.mp4"
-    assert cli.main(["render", anatomical, "--orbit", "8", "--res", "16", "-q", "-o", str(whole)]) == 0
+    assert cli.main(["render", anatomical, "--orbit", "4", "--res", "16", "-q", "-o", str(whole)]) == 0
     assert out.read_bytes() == whole.read_bytes()
     # Stored frames of other settings are not mixed in.
-    stop_at, calls[:] = 3, []
+    stop_at, calls[:] = 2, []
     assert cli.main(argv) == 130
     capsys.readouterr()
     stop_at, calls[:] = None, []
-    assert cli.main(["render", anatomical, "--orbit", "8", "--res", "18", "-o", str(out)]) == 0
+    assert cli.main(["render", anatomical, "--orbit", "4", "--res", "18", "-o", str(out)]) == 0
     said = capsys.readouterr().out
-    assert len(calls) == 8 and "are of another render" in said and "changed): rendered again" in said, said
+    assert len(calls) == 4 and "are of another render" in said and "changed): rendered again" in said, said
 
 
 def test_a_sweeps_and_an_orbits_lines_say_how_long_the_rest_will_take(tmp_path, capsys):
