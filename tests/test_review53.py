@@ -6,41 +6,39 @@ with the numbers measured."""
 import subprocess
 import sys
 
-_CLI_IN_A_SESSION = r"""
-import numpy as np
-import rcq, rcq.scenes
-import mitsuba as mi
-from rcq import cli
 
-rcq.set_variant("llvm_ad_mono")
-scene = mi.load_file(rcq.scenes.path("absorb.xml"), res="8", spp="1")
-before = np.array(mi.render(scene))
-log = mi.logger()
-appenders = [type(log.appender(i)).__name__ for i in range(log.appender_count())]
-rc = cli.main(["render", "absorb", "-D", "res=8", "-o", "out.exr"])
-print("rc", rc)
-print("variant", mi.variant())
-print("appenders", appenders == [type(log.appender(i)).__name__ for i in range(log.appender_count())])
-print("same image", bool(np.array_equal(np.array(mi.render(scene)), before)))
-"""
-
-
-def test_the_cli_called_from_a_session_leaves_its_variant_and_log_as_they_were(tmp_path):
+def test_the_cli_called_from_a_session_leaves_its_variant_and_log_as_they_were(tmp_path, monkeypatch):
     """A notebook in ``llvm_ad_mono`` loads a scene, calls ``rcq.cli.main(["render", "absorb", "-o", "out.exr"])``
     (exit 0) and renders its scene again. Before: the command had switched the session to llvm_ad_rgb (its
     ``--variant`` default) and left it so, and, stdout being no terminal (a notebook's, a pipe), had swapped
     Mitsuba's StreamAppender for its own for good; the notebook's ``mi.render(scene)`` then failed with
     Mitsuba's bare ``AssertionError`` (the scene is of another variant's classes). ``-t N`` was already put
     back (``_threads_kept``). Now the variant and the appenders are those of before the call, and the scene
-    renders the same image bit for bit. (The ``rcq`` command starts with no variant: nothing to put back.)"""
-    run = subprocess.run([sys.executable, "-c", _CLI_IN_A_SESSION], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    out = run.stdout
-    assert "rc 0" in out, out
-    assert "variant llvm_ad_mono" in out, out
-    assert "appenders True" in out, out
-    assert "same image True" in out, out
+    renders the same image bit for bit. (The ``rcq`` command starts with no variant: nothing to put back.)
+    (session 36: this process is the session, its stdout pytest's capture (no terminal), in place of a child
+    interpreter; its own variant set back after. Checked to fail so with cli._mitsuba_kept a no-op: the variant
+    left llvm_ad_rgb.)"""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+    import rcq.scenes
+    from rcq import cli
+
+    monkeypatch.chdir(tmp_path)
+    own = mi.variant()
+    try:
+        rcq.set_variant("llvm_ad_mono")
+        scene = mi.load_file(rcq.scenes.path("absorb.xml"), res="8", spp="1")
+        before = np.array(mi.render(scene))
+        log = mi.logger()
+        appenders = [type(log.appender(i)).__name__ for i in range(log.appender_count())]
+        assert cli.main(["render", "absorb", "-D", "res=8", "-o", "out.exr"]) == 0
+        assert mi.variant() == "llvm_ad_mono"
+        assert appenders == [type(log.appender(i)).__name__ for i in range(log.appender_count())]
+        assert np.array_equal(np.array(mi.render(scene)), before)
+    finally:
+        rcq.set_variant(own)
     assert (tmp_path / "out.exr").exists()
 
 
