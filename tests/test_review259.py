@@ -258,7 +258,8 @@ def test_the_walk_replaces_a_primal_only_where_one_was_marched(monkeypatch):
         scene.integrator().primal_rays = False
         return scene
 
-    for make, on, walks in ((_sky_scene, True, 1), (_sky_scene, False, 0), (sun, True, 0),
-                            (sun_other_rays, True, 1), (tf_other_rays, True, 0)):
+    # (session 36: the sky's one walk with the switch on and none with it off are left to
+    # test_through_mi_render_the_walk_stops_where_the_replay_stopped, which asserts both under a sky)
+    for make, on, walks in ((sun, True, 0), (sun_other_rays, True, 1), (tf_other_rays, True, 0)):
         _, checks = _render_gradient(monkeypatch, make, on)
         assert len(checks) == walks, (make, on)
