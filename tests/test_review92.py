@@ -129,7 +129,9 @@ def _point_light_scene(tmp_path, g):
     return str(path)
 
 
-@pytest.mark.parametrize("g", [0.9, -0.9])
+# slow tier (session 36): [-0.9]; the default run keeps the floor bounding the twin's largest sample weight in every
+# pixel in [0.9], its tight case (1.25 to 1.9 times the weight, where g = -0.9 leaves 5.6 to 11)
+@pytest.mark.parametrize("g", [0.9, pytest.param(-0.9, marks=pytest.mark.slow)])
 def test_agreement_floor_bounds_a_point_lights_samples(tmp_path, g):
     """The per-pixel floor under a point light outside the medium (sample_bound_image) must still bound what one
     volpath sample at max_depth 2 carries: albedo * p(wi . wo) * I / r^2 at a vertex x in the medium's box on
