@@ -281,7 +281,7 @@ def _watch_signals(r: int, grace: float) -> None:
     import signal
     import time
 
-    from rcq.errors import native_work
+    from rcq.errors import interrupt_kept, native_work
 
     try:
         while True:
@@ -296,6 +296,8 @@ def _watch_signals(r: int, grace: float) -> None:
             for signum in data:
                 if signum not in (signal.SIGINT, signal.SIGTERM) or not _unwinds(signum):
                     continue
+                # raised again at a safe point where it is not seen raised (a KeyboardInterrupt C code cleared)
+                interrupt_kept.noted(KeyboardInterrupt if signum == signal.SIGINT else _Terminated)
                 call = native_work.active
                 if not call:
                     continue

@@ -58,9 +58,11 @@ def interruption(exc: BaseException) -> KeyboardInterrupt | None:
     seen, visited = exc, set()
     while seen is not None and id(seen) not in visited:
         if isinstance(seen, KeyboardInterrupt):
+            interrupt_kept.signalled = None  # (seen: not raised again)
             return seen
         if isinstance(seen, RuntimeError) and "Traceback" in str(seen) and "KeyboardInterrupt" in str(seen):
             # Ctrl-C while Mitsuba builds a Python plugin (the scene's load): its error holds the traceback's text
+            interrupt_kept.signalled = None
             return KeyboardInterrupt()
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
@@ -144,13 +146,18 @@ class interrupt_kept:  # noqa: N801 - used as a context manager, as contextlib's
 
     #: a swallowed KeyboardInterrupt not yet raised again
     pending = None
+    #: a signal that reached Python's handler as rcq.cli's watcher saw it (:meth:`noted`), and not yet seen raised
+    #: (:func:`interruption`): (time.monotonic() of it, the exception class its handler raises)
+    signalled = None
+    #: seconds a noted signal may go unseen before :meth:`check` raises it again
+    UNSEEN_S = 0.5
     _previous = None
     _depth = 0
 
     def __enter__(self):
         if interrupt_kept._depth == 0:
             interrupt_kept._previous, sys.unraisablehook = sys.unraisablehook, interrupt_kept._hook
-            interrupt_kept.pending = None
+            interrupt_kept.pending = interrupt_kept.signalled = None
         interrupt_kept._depth += 1
         return self
 
@@ -159,8 +166,22 @@ class interrupt_kept:  # noqa: N801 - used as a context manager, as contextlib's
         if interrupt_kept._depth == 0:
             if sys.unraisablehook is interrupt_kept._hook:
                 sys.unraisablehook = interrupt_kept._previous
-            interrupt_kept._previous = interrupt_kept.pending = None
+            interrupt_kept._previous = interrupt_kept.pending = interrupt_kept.signalled = None
         return False
+
+    @staticmethod
+    def noted(raises: type) -> None:
+        """A Ctrl-C or SIGTERM reached Python's handler (rcq.cli's watcher reads it from the wakeup fd, whatever the
+        main thread does), whose KeyboardInterrupt (``raises``) the main thread raises at its next bytecode. Session
+        36: one such Ctrl-C was lost (stop 36's CI: ``rcq study --quick`` ran to its end, exit 0, 0.2 s of SIGINT
+        into its first section; not reproduced here in 450 tries), and a KeyboardInterrupt raised in Python code
+        that C code calls and whose error it clears (``PyObject_HasAttr``, ``PyDict_GetItem`` on a Python
+        ``__getattr__``, ``__eq__``) is lost so, without a word. Noted, one that is not seen raised within
+        :data:`UNSEEN_S` is raised again at the next safe point (:meth:`check`)."""
+        if interrupt_kept._depth and interrupt_kept.signalled is None:
+            import time
+
+            interrupt_kept.signalled = (time.monotonic(), raises)
 
     @staticmethod
     def _hook(unraisable) -> None:
@@ -171,10 +192,18 @@ class interrupt_kept:  # noqa: N801 - used as a context manager, as contextlib's
 
     @staticmethod
     def check() -> None:
-        """Raise the kept KeyboardInterrupt, if one is (once)."""
+        """Raise the kept KeyboardInterrupt, if one is (once), or a noted signal's that was never seen raised."""
         kept, interrupt_kept.pending = interrupt_kept.pending, None
         if kept is not None:
+            interrupt_kept.signalled = None
             raise KeyboardInterrupt(*kept.args)
+        noted = interrupt_kept.signalled
+        if noted is not None:
+            import time
+
+            if time.monotonic() - noted[0] >= interrupt_kept.UNSEEN_S:
+                interrupt_kept.signalled = None
+                raise noted[1]()
 
 
 class native_work:  # noqa: N801 - used as a context manager, as contextlib's are

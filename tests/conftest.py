@@ -13,6 +13,7 @@ import gc
 import os
 import signal
 import sys
+import threading
 
 import pytest
 
@@ -656,3 +657,38 @@ def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, s
     if env is not None:
         d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": env}}
     return d
+
+
+
+def sigint_state() -> tuple:
+    """SIGINT's state in this process as a child it starts inherits it: Python's handler, and the kernel's
+    ignored and blocked bits for SIGINT (``/proc/self/status``'s SigIgn and SigBlk, the calling thread's mask;
+    both survive ``exec``, so a child of a process that ignores or blocks SIGINT never sees a Ctrl-C)."""
+    ign = blk = None
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith(("SigIgn:", "SigBlk:")):
+                    bit = bool(int(line.split()[1], 16) >> (signal.SIGINT - 1) & 1)
+                    ign, blk = (bit, blk) if line.startswith("SigIgn:") else (ign, bit)
+    except OSError:  # (no /proc: Python's handler alone)
+        pass
+    return signal.getsignal(signal.SIGINT), ign, blk
+
+
+@pytest.fixture(autouse=True)
+def _sigint_as_found():
+    """Each test leaves SIGINT as it found it (Python's handler, not ignored, not blocked), else it fails and
+    the state is put back. Stop 36's CI run: test_cli_errors.py::test_readme_interrupt_row's ``rcq study``
+    ran to its end, exit 0, on its Ctrl-C; a child started with SIGINT ignored does exactly that (measured:
+    exit 0, nothing on stderr, as in CI), and only a test before it in the same worker could have left it so."""
+    before = sigint_state()
+    yield
+    after = sigint_state()
+    if after != before:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, before[0] if before[0] is not None else signal.default_int_handler)
+            if after[2] and not before[2]:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        pytest.fail(f"the test left SIGINT as (handler, ignored, blocked) = {after!r}, not {before!r} as it found "
+                    "it (put back): a later test's child would inherit it", pytrace=False)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from rcq import cli
-from tests.conftest import scene_path
+from tests.conftest import scene_path, sigint_state
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -82,6 +82,9 @@ def test_readme_error_row(case, example, code, begins, tmp_path):
 
 def test_readme_interrupt_row(tmp_path):
     (_, example, code, begins), = [r for r in ROWS if r[2] == 130]
+    # the child inherits SIGINT's disposition: ignored or blocked here, its study runs to its end, exit 0 (stop 36's
+    # CI failure read so; tests/conftest.py's _sigint_as_found fails a test that leaves it so)
+    assert sigint_state() == (signal.default_int_handler, False, False), sigint_state()
     argv = _argv(example, tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=tmp_path)
