@@ -266,18 +266,20 @@ def _stuck_renders_stopped():
         grace = STOP_GRACE_S
     from rcq.errors import native_work
 
-    watcher = threading.Thread(target=_watch_signals, args=(r, grace), name="rcq: signals", daemon=True)
+    ended = threading.Event()  # (a signal the watcher reads after the command is not this command's to raise)
+    watcher = threading.Thread(target=_watch_signals, args=(r, grace, ended), name="rcq: signals", daemon=True)
     watcher.start()
     native_work.watched += 1  # (a render left by an exception waits for its kernels, watched: rcq.errors)
     try:
         yield
     finally:
+        ended.set()
         native_work.watched -= 1
         signal.set_wakeup_fd(-1)
         os.close(w)  # the watcher reads the end of the pipe and closes its side
 
 
-def _watch_signals(r: int, grace: float) -> None:
+def _watch_signals(r: int, grace: float, ended=None) -> None:
     import signal
     import time
 
@@ -297,7 +299,8 @@ def _watch_signals(r: int, grace: float) -> None:
                 if signum not in (signal.SIGINT, signal.SIGTERM) or not _unwinds(signum):
                     continue
                 # raised again at a safe point where it is not seen raised (a KeyboardInterrupt C code cleared)
-                interrupt_kept.noted(KeyboardInterrupt if signum == signal.SIGINT else _Terminated)
+                if ended is None or not ended.is_set():
+                    interrupt_kept.noted(KeyboardInterrupt if signum == signal.SIGINT else _Terminated)
                 call = native_work.active
                 if not call:
                     continue

@@ -37,7 +37,10 @@ def _swallowing_once(monkeypatch, signum):
                 time.sleep(5)  # (the handler's exception lands here at once)
             except KeyboardInterrupt:  # (rcq's SIGTERM handler raises a KeyboardInterrupt too)
                 calls.append("lost")
-            time.sleep(interrupt_kept.UNSEEN_S + 0.2)
+            deadline = time.monotonic() + 30  # the watcher thread notes it (at once, or later on a loaded machine)
+            while interrupt_kept.signalled is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(interrupt_kept.UNSEEN_S + 0.1)
         return real(spec)
 
     monkeypatch.setattr(sweep, "render_combination", first_swallowed)
