@@ -34,6 +34,10 @@ def _child(tmp_path, name, level):
     env = {k: v for k, v in os.environ.items()
            if k not in ("RCQ_TEST_LLVM_O2", "RCQ_TEST_LLVM_CODEGEN", "DRJIT_CACHE_DIR")}
     env["DRJIT_CACHE_DIR"] = str(tmp_path / name / "cache")  # (empty: this build compiles every kernel)
+    # one Dr.Jit thread (session 36): the reverse gradients' sums into the grid take the order the threads reach
+    # them: the same build on 2 threads gave 4 different sets of bits in 12 processes (one set in 8 of 8
+    # on one thread); the fresh clone's cold run failed test_review321 on 89 of 1728 post entries, 1 ulp each
+    env["RCQ_TEST_THREADS"] = "1"
     if level is not None:
         env["RCQ_TEST_LLVM_CODEGEN"] = str(level)
     proc = subprocess.run([sys.executable, "-c", CHILD_LEVEL, CONFTEST], capture_output=True, text=True,
