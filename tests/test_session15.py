@@ -126,7 +126,7 @@ def test_a_stop_grace_that_is_no_duration_is_refused_with_a_warning(value, monke
 
     seen = {}
 
-    def watch(r, grace):  # the watcher thread's target, recorded instead of run
+    def watch(r, grace, ended=None):  # the watcher thread's target, recorded instead of run (ended: session 36)
         seen["grace"] = grace
         os.close(r)
 
