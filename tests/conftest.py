@@ -659,7 +659,6 @@ def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, s
     return d
 
 
-
 def sigint_state() -> tuple:
     """SIGINT's state in this process as a child it starts inherits it: Python's handler, and the kernel's
     ignored and blocked bits for SIGINT (``/proc/self/status``'s SigIgn and SigBlk, the calling thread's mask;

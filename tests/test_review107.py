@@ -480,7 +480,6 @@ def test_a_camera_inside_the_cube_counts_only_where_its_sensor_names_the_medium(
     _no_medium_sensor_estimates_none(sensor, shapes, est)
 
 
-
 def _no_medium_sensor_estimates_none(sensor, shapes, est):
     """The camera inside the cube with its sensor naming no medium: volpath counts exactly 0 null collisions (16
     paths a pixel), the estimate says none, the grids' expected count is 0, and the box chord (the code before)
