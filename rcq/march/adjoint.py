@@ -110,7 +110,7 @@ from rcq.errors import OptionError
 from rcq.optics.clamp import density_slope
 from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
 from rcq.optics.opacity import TAU_MAX
-from rcq.volume.lookup import PAD, DataLookup, clamped_cell, corner_weights
+from rcq.volume.lookup import PAD, DataLookup, _trilinear, clamped_cell, corner_weights, trilinear_at
 from rcq.volume.packed import CellBricks
 
 
@@ -193,6 +193,9 @@ class Replay:
         #: :meth:`by_cells`)
         self.cells = None
         self._offsets = None
+        #: (review330) the :class:`ZeroBlockCells` :meth:`by_cells` put in front of :attr:`cell_lookup` where
+        #: :data:`ZERO_BLOCKS_NO_GATHER` applies, else None
+        self.zero_cells = None
         #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
         self.tf = None
         #: :class:`DeviceSlots` that held fewer slots than the render marked bricks: this replay's shares are
@@ -286,6 +289,14 @@ class Replay:
             self._packed = dr.zeros(mi.Float, 2 * nq)
         elif packed:
             self._packed = dr.zeros(mi.Float, 8 * (n if self._bricks is None else self._bricks.places))
+        if (ZERO_BLOCKS_NO_GATHER and self.dC is None and not self.depths_only and not self.split
+                and type(lookup) is DataLookup and lookup.format == "float32" and lookup.wrap == "clamp"
+                and lookup.filter == "trilinear"):
+            X, Y, Z = lookup.res
+            padded = np.asarray(lookup.array, dtype=np.float32).reshape(Z + 2 * PAD, Y + 2 * PAD, X + 2 * PAD)
+            flags = zero_cell_blocks(padded, lookup.res)
+            if flags.mean() > ZERO_BLOCKS_MIN_SHARE:
+                self.zero_cells = self.cell_lookup = ZeroBlockCells(self.cell_lookup, lookup, flags)
         return self
 
     # -- the loop state's wrapping (by cells only) ------------------------------
@@ -761,6 +772,122 @@ def _pair_sum(packed, pairs, place):
     q = place if Xq == X else place + place // X
     return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
 
+
+
+#: (review330, issue 17 goal 3) physical absorption's replay by cells (:meth:`Replay.by_cells` with no colour, not
+#: single scattering's walk of the depths or split replay; the grid float32, clamped, trilinear) reads a sample's
+#: value without its cell's eight gathers where every voxel any cell of its block of :data:`ZERO_BLOCK`\ :sup:`3`
+#: cells reads is exactly 0 (:func:`zero_cell_blocks`: one flag a block, gathered, :class:`ZeroBlockCells`): v = +0
+#: there, the trilinear lerps' own bits of eight zeros (of either sign), so the same terms in the same order and the
+#: gradient the switch off's bit for bit (tests/test_review330.py). The corner weights and the flush of the adjoint
+#: stay (the derivative at 0 is from above, review289). FIGURES. False: every sample's eight gathers (the code before)
+ZERO_BLOCKS_NO_GATHER = True
+
+#: the edge of :data:`ZERO_BLOCKS_NO_GATHER`'s blocks, in cells (a power of two: the block is the cell's index
+#: shifted): the skipper's (rcq.march.skip.BLOCK), 8
+ZERO_BLOCK = 8
+
+#: (review330) :data:`ZERO_BLOCKS_NO_GATHER` where more than this share of the blocks is flagged: a grid with none
+#: (the demo's) keeps the replay of before (its flag gather and branch would save nothing)
+ZERO_BLOCKS_MIN_SHARE = 0.0
+
+#: (review330) :class:`ZeroBlockCells`' eight gathers in a branch (``dr.if_stmt`` on the samples outside the zero
+#: blocks: a packet all of whose lanes are in them skips the gathers); False: the gathers masked, each lane's (the
+#: instruction run for every packet)
+ZERO_BLOCKS_BRANCH = True
+
+
+def zero_cell_blocks(padded: np.ndarray, res, k: int | None = None, reach: int = 1) -> np.ndarray:
+    r"""``uint32`` flags, shape (Bz, By, Bx): 1 for a block of cells every one of whose cells' eight corners is
+    exactly 0 (``!= 0`` false: -0 is 0, NaN is not), from the padded grid ``padded`` ((Z + 6, Y + 6, X + 6), the
+    replay's rows as :class:`~rcq.volume.lookup.DataLookup` stores them) of ``res`` (X, Y, Z).
+
+    Along an axis of N voxels a cell's lower corner is x0 in [-1, N] (:func:`~rcq.volume.lookup.clamped_cell`), its
+    index c = x0 + 1 in [0, N + 1], its block c // k (``k``: :data:`ZERO_BLOCK`), B = (N + 1) // k + 1 blocks. The
+    cells of block b read voxels x0 and x0 + 1 for x0 in [bk - 1, bk + k - 2]: [bk - 1, bk + k - 1], k + 1 of them,
+    which the padded array holds (its edge copies where they pass the border: PAD = 3 covers -1 and N + 1). In
+    the padded slice from voxel -1 on (index voxel + 1) that is [bk, bk + k]: the window's own k voxels, reduced by
+    ``any`` over a (B, k) reshape, and the next block's first (``reach`` = 1; tests only: 0 leaves it out, a flag
+    one voxel too generous). The box of a block's voxels is a product of intervals: the axes are reduced one after
+    another."""
+    k = ZERO_BLOCK if k is None else k
+    X, Y, Z = res
+    nz = padded[PAD - 1:Z + PAD + 2, PAD - 1:Y + PAD + 2, PAD - 1:X + PAD + 2] != 0.0
+    for axis in (0, 1, 2):  # (z first: the largest reduction over whole planes)
+        a = np.moveaxis(nz, axis, 0)
+        L = a.shape[0]  # N + 3
+        B = (L - 2) // k + 1
+        full = np.zeros((B * k + 1,) + a.shape[1:], bool)  # (past the end: False, a window clipped there)
+        full[:L] = a
+        own = full[:B * k].reshape((B, k) + a.shape[1:]).any(axis=1)  # the windows' own k voxels
+        if reach:
+            own |= full[k::k]  # and the next window's first
+        nz = np.moveaxis(own, 0, axis)
+    return (~nz).astype(np.uint32)
+
+
+class ZeroBlockCells:
+    """:data:`ZERO_BLOCKS_NO_GATHER`'s view of a replay's cell lookup ``inner`` (the rows' :class:`~rcq.volume.lookup
+    .DataLookup` or their :class:`~rcq.volume.packed.CellBricks`): :meth:`cell` is ``inner.cell``'s ``(v, base, w)``
+    with v = 0 taken without its gathers in the blocks ``flags`` (:func:`zero_cell_blocks`) marks; the rest of the
+    lookup is ``inner``'s."""
+
+    def __init__(self, inner, rows, flags: np.ndarray):
+        self.inner, self.res = inner, rows.res
+        self.shape = flags.shape  # (Bz, By, Bx)
+        self.shift = int(ZERO_BLOCK).bit_length() - 1
+        #: the blocks flagged (a number, for the record and the tests)
+        self.zero_blocks = int(flags.sum())
+        self.flags = mi.UInt32(np.ascontiguousarray(flags).ravel())
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["inner"], name)
+
+    def zero(self, p):
+        """Whether the cell of ``p`` lies in a flagged block (its lower corner's coordinates, the same
+        :func:`~rcq.volume.lookup.clamped_cell` expression as the lookup's: Dr.Jit's value numbering forms it once)."""
+        idx = None
+        for axis, stride in ((2, self.shape[1] * self.shape[2]), (1, self.shape[2]), (0, 1)):
+            _, x0 = clamped_cell(p[axis], self.res[axis])
+            term = (mi.UInt32(x0 + 1.0) >> self.shift) * stride
+            idx = term if idx is None else idx + term
+        return dr.gather(mi.UInt32, self.flags, idx) != 0
+
+    def cell(self, p):
+        inner = self.inner
+        zero = self.zero(p)
+        if isinstance(inner, CellBricks):
+            w, lo, hi = inner.cell_terms(p)
+            base = lo[0] + lo[1] + lo[2]
+            args = (tuple(lo), tuple(hi), tuple(w))
+
+            def value(lo, hi, w):
+                return inner.cell_value(lo, hi, w)
+        else:
+            base, w = inner._cell(p)
+            args = (base, tuple(w))
+
+            def value(base, w):
+                return _trilinear(inner._fetch, base, w, inner.strides)
+        if ZERO_BLOCKS_BRANCH:
+            v = dr.if_stmt(args, ~zero, value, lambda *_: mi.Float(0.0))
+        else:
+            v = self._masked(args, ~zero)
+        return v, base, list(w)
+
+    def _masked(self, args, keep):
+        """The value by gathers masked to the lanes ``keep`` (:data:`ZERO_BLOCKS_BRANCH` off): 0 elsewhere."""
+        inner = self.inner
+        if isinstance(inner, CellBricks):
+            lo, hi, (fx, fy, fz) = args
+
+            def at(i, j, k):
+                return dr.gather(mi.Float, inner.array, (hi[0] if i else lo[0]) + (hi[1] if j else lo[1])
+                                 + (hi[2] if k else lo[2]), keep)
+
+            return trilinear_at(at, fx, fy, fz)
+        base, w = args
+        return _trilinear(lambda i: dr.gather(mi.Float, inner.array, i, keep), base, w, inner.strides)
 
 def physical_pair_index(pairs, base, dy: int, dz: int):
     """The pair (:data:`PHYSICAL_PAIRS`; ``pairs`` = (X, Xq, Y, nq): the padded row's length, the array's even row

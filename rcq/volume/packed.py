@@ -334,6 +334,12 @@ class CellBricks:
     def cell(self, p):
         """``(v, place, (fx, fy, fz))`` as :meth:`DataLookup.cell` gives ``(v, base, w)``, with the place of the
         cell's (x0, y0, z0) corner instead of its row index: the same value and weights, bit for bit."""
+        w, lo, hi = self.cell_terms(p)
+        return self.cell_value(lo, hi, w), lo[0] + lo[1] + lo[2], w
+
+    def cell_terms(self, p):
+        """``(w, lo, hi)``: the weights and, per axis, the places' parts of the cell's lower and upper corners
+        (:meth:`cell`'s; :class:`rcq.march.adjoint.ZeroBlockCells` reads the value apart from them)."""
         w, lo, hi = [], [], []
         for axis in range(3):
             wa, x0 = clamped_cell(p[axis], self.res[axis])  # as rcq.volume.lookup._cell (NaN, the border clamped)
@@ -341,13 +347,17 @@ class CellBricks:
             X0 = mi.UInt32(x0 + float(PAD - self.LO))  # X0 - LO, in [0, N + 1]
             lo.append(self._term(X0, axis))
             hi.append(self._term(X0 + 1, axis))
+        return w, lo, hi
+
+    def cell_value(self, lo, hi, w):
+        """The trilinear value of the cell of :meth:`cell_terms`' ``(w, lo, hi)``: its eight gathers."""
         fx, fy, fz = w
 
         def at(i, j, k):
             return dr.gather(mi.Float, self.array, (hi[0] if i else lo[0]) + (hi[1] if j else lo[1])
                              + (hi[2] if k else lo[2]))
 
-        return trilinear_at(at, fx, fy, fz), lo[0] + lo[1] + lo[2], w
+        return trilinear_at(at, fx, fy, fz)
 
     def corner_sums(self, packed):
         """Per voxel v of the row lookup's padded grid (row order), the sum over the corners k of the packed
