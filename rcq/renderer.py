@@ -2974,7 +2974,7 @@ class VolumeRenderer:
         rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
         walk.by_cells(rows, packed=self.packed_cells, samples=rays * self.options.samples_per_voxel * max(g.resolution),
                       brick=self.cell_brick)
-        walk_plan = dataclasses.replace(walk_plan, grid=dataclasses.replace(g, lookup=walk.cell_lookup))
+        walk_plan = dataclasses.replace(walk_plan, grid=dataclasses.replace(g, lookup=walk.march_lookup))
         # the jitter drawn after the environment's seed, as the replay's trace drew it (_with_environment)
         sc = self.scattering(scene, g) if plan.source is not None else None
         if sampler is not None and sc is not None and (sc.environment or sc.area):
@@ -4024,7 +4024,7 @@ class VolumeRenderer:
                                 clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
-                    plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
+                    plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.march_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
                 # by that render), or of the primal this backward marched (checked by its trace just before; review222:
                 # read again, a read-back that waited for the primal's kernel), reads no camera pose back

@@ -265,3 +265,26 @@ def test_tf_mode_single_scattering_and_the_forward_keep_their_kernels(one_thread
         dr.set_flag(dr.JitFlag.KernelHistory, False)
         adjoint.ZERO_BLOCKS_NO_GATHER = saved
     assert record and all(z is None for z in record)
+
+
+def test_a_grid_with_few_zero_blocks_keeps_the_replay_of_before(one_thread, record, monkeypatch):
+    """Where no more than ``ZERO_BLOCKS_MIN_SHARE`` of the blocks is flagged the replay takes no flags: on
+    :func:`_moved` (0.56 of its blocks flagged) with the share set to 0.6 the switch on gives no
+    :class:`ZeroBlockCells` and the switch off's kernels; at 0.5 it takes them (another kernel)."""
+    monkeypatch.setattr(adjoint, "ZERO_BLOCKS_NO_GATHER", True)  # (restored after: _gradient_and_ops sets it)
+    scene = _moved_scene()
+    weights = np.random.default_rng(5).uniform(0.5, 1.5, (16, 16, 3))
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        _gradient_and_ops(scene, weights, False, 4)
+        g_off, ops_off = _gradient_and_ops(scene, weights, False, 4)
+        monkeypatch.setattr(adjoint, "ZERO_BLOCKS_MIN_SHARE", 0.6)
+        g_few, ops_few = _gradient_and_ops(scene, weights, True, 4)
+        assert record[-1] is None
+        monkeypatch.setattr(adjoint, "ZERO_BLOCKS_MIN_SHARE", 0.5)
+        g_on, ops_on = _gradient_and_ops(scene, weights, True, 4)
+        assert record[-1] is not None
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert ops_few == ops_off and ops_on != ops_off
+    assert np.array_equal(g_few, g_off) and np.array_equal(g_on, g_off)

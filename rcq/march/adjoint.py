@@ -193,8 +193,8 @@ class Replay:
         #: :meth:`by_cells`)
         self.cells = None
         self._offsets = None
-        #: (review330) the :class:`ZeroBlockCells` :meth:`by_cells` put in front of :attr:`cell_lookup` where
-        #: :data:`ZERO_BLOCKS_NO_GATHER` applies, else None
+        #: (review330) the :class:`ZeroBlockCells` of :attr:`cell_lookup` where :data:`ZERO_BLOCKS_NO_GATHER` applies,
+        #: else None (:attr:`march_lookup`)
         self.zero_cells = None
         #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
         self.tf = None
@@ -296,8 +296,14 @@ class Replay:
             padded = np.asarray(lookup.array, dtype=np.float32).reshape(Z + 2 * PAD, Y + 2 * PAD, X + 2 * PAD)
             flags = zero_cell_blocks(padded, lookup.res)
             if flags.mean() > ZERO_BLOCKS_MIN_SHARE:
-                self.zero_cells = self.cell_lookup = ZeroBlockCells(self.cell_lookup, lookup, flags)
+                self.zero_cells = ZeroBlockCells(self.cell_lookup, lookup, flags)
         return self
+
+    @property
+    def march_lookup(self):
+        """What the replay's march reads the cells from (after :meth:`by_cells`): :attr:`zero_cells` where it is set
+        (:data:`ZERO_BLOCKS_NO_GATHER`), else :attr:`cell_lookup`."""
+        return self.cell_lookup if self.zero_cells is None else self.zero_cells
 
     # -- the loop state's wrapping (by cells only) ------------------------------
     #: the packet flush writes each sample's eight shares at once into the cell-major array (review150): no cell
@@ -780,16 +786,25 @@ def _pair_sum(packed, pairs, place):
 #: cells reads is exactly 0 (:func:`zero_cell_blocks`: one flag a block, gathered, :class:`ZeroBlockCells`): v = +0
 #: there, the trilinear lerps' own bits of eight zeros (of either sign), so the same terms in the same order and the
 #: gradient the switch off's bit for bit (tests/test_review330.py). The corner weights and the flush of the adjoint
-#: stay (the derivative at 0 is from above, review289). FIGURES. False: every sample's eight gathers (the code before)
+#: stay (the derivative at 0 is from above, review289). Measured (BENCHMARKS.md "review330", the 2-core AMD EPYC Zen 3,
+#: AVX2, ``benchmarks/review330_grad.py --res 256``, alternated in one process, load 3.4-5): on the MNI scan with
+#: ``tf=none`` (0.736 of its blocks flagged) the replay's kernel 0.70 to 0.80 of before (median of 15 paired rounds
+#: 0.741; 349 -> 384 operations), the gradient 0.82 to 0.89 (paired 0.822, CPU time 0.844 to 0.886): 6.6 to 7.4
+#: forward renders against 7.6 to 8.5; the flags 7 to 10 ms of it. The absorb scene and the demo flag no block: their
+#: replay unchanged (:data:`ZERO_BLOCKS_MIN_SHARE`); forced there, the flag's path costs 7 to 9 % of the demo's CPU
+#: time. At load 7 one run saw no gain (1.04 CPU). False: every sample's eight gathers (the code before)
 ZERO_BLOCKS_NO_GATHER = True
 
 #: the edge of :data:`ZERO_BLOCKS_NO_GATHER`'s blocks, in cells (a power of two: the block is the cell's index
 #: shifted): the skipper's (rcq.march.skip.BLOCK), 8
 ZERO_BLOCK = 8
 
-#: (review330) :data:`ZERO_BLOCKS_NO_GATHER` where more than this share of the blocks is flagged: a grid with none
-#: (the demo's) keeps the replay of before (its flag gather and branch would save nothing)
-ZERO_BLOCKS_MIN_SHARE = 0.0
+#: (review330) :data:`ZERO_BLOCKS_NO_GATHER` where more than this share of the blocks is flagged (the blocks' share a
+#: stand-in for the replayed samples'); elsewhere the replay of before. Estimated from two measures, not swept: the
+#: flag's path costs about 0.1 of the replay where it finds nothing (the demo forced: its kernel 1.13 of before
+#: paired, CPU 1.07 to 1.09) and saves 0.26 of it at 0.74 of the blocks (the MNI scan), so a skipped sample saves
+#: about 0.5 of its cost and the break-even is near 0.2 of the samples: 1/4
+ZERO_BLOCKS_MIN_SHARE = 0.25
 
 #: (review330) :class:`ZeroBlockCells`' eight gathers in a branch (``dr.if_stmt`` on the samples outside the zero
 #: blocks: a packet all of whose lanes are in them skips the gathers); False: the gathers masked, each lane's (the
