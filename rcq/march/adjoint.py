@@ -787,12 +787,13 @@ def _pair_sum(packed, pairs, place):
 #: trilinear lerps' own bits of eight zeros (of either sign), so the same terms in the same order and the gradient the
 #: switch off's bit for bit (tests/test_review330.py). The corner weights and the flush of the adjoint stay (the
 #: derivative at 0 is from above, review289). Measured (BENCHMARKS.md "review330", the 2-core AMD EPYC Zen 3, AVX2,
-#: ``benchmarks/review330_grad.py --res 256``, alternated in one process, load 3.4-5): on the MNI scan with ``tf=none``
-#: (0.736 of its blocks flagged, 0.690 of its replayed samples in them) the replay's kernel 0.70 to 0.80 of before
-#: (median of 15 paired rounds 0.741; 349 -> 384 operations), the gradient 0.82 to 0.89 (paired 0.822, CPU time 0.844 to
-#: 0.886): 6.6 to 7.4 forward renders against 7.6 to 8.5; the flags 7 to 10 ms of it. The absorb scene and the demo flag
-#: no block: their replay unchanged (:data:`ZERO_BLOCKS_MIN_SHARE`); forced there, the flag's path costs 7 to 9 % of the
-#: demo's CPU time. At load 7 one run saw no gain (1.04 CPU). False: every sample's eight gathers (the code before)
+#: ``benchmarks/review330_grad.py --res 256``, alternated in one process, load 3.3-5): on the MNI scan with ``tf=none``
+#: (0.736 of its blocks flagged, 0.690 of its replayed samples in them) the replay's kernel 0.70 to 0.83 of before
+#: (paired medians 0.741 and 0.831; 349 -> 384 operations), the gradient 0.82 to 0.90 (paired 0.822 and 0.948, CPU time
+#: 0.82 to 0.89): 6.2 to 7.4 forward renders against 6.9 to 8.5; the flags 7 to 17 ms of it. The absorb scene and the
+#: demo flag no block: their replay unchanged (:data:`ZERO_BLOCKS_MIN_SHARE`); forced there, the flag's path costs 7 to
+#: 9 % of the demo's CPU time. At load 7 one run saw no gain (1.04 CPU). False: every sample's eight gathers (the code
+#: before)
 ZERO_BLOCKS_NO_GATHER = True
 
 #: the edge of :data:`ZERO_BLOCKS_NO_GATHER`'s blocks, in cells (a power of two: the block is the cell's index
