@@ -779,7 +779,6 @@ def _pair_sum(packed, pairs, place):
     return dr.gather(mi.Float, packed, q) + dr.gather(mi.Float, packed, nq + q - 1, q >= 1)
 
 
-
 #: (review330, issue 17 goal 3) physical absorption's replay by cells (:meth:`Replay.by_cells` with no colour, not
 #: single scattering's walk of the depths or split replay; the grid float32, clamped, trilinear) reads a sample's value
 #: without its cell's eight gathers where every voxel any cell of its block of :data:`ZERO_BLOCK`\ :sup:`3` cells reads
@@ -904,6 +903,7 @@ class ZeroBlockCells:
             return trilinear_at(at, fx, fy, fz)
         base, w = args
         return _trilinear(lambda i: dr.gather(mi.Float, inner.array, i, keep), base, w, inner.strides)
+
 
 def physical_pair_index(pairs, base, dy: int, dz: int):
     """The pair (:data:`PHYSICAL_PAIRS`; ``pairs`` = (X, Xq, Y, nq): the padded row's length, the array's even row
