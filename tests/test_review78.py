@@ -124,10 +124,10 @@ def test_compare_says_each_report_line_once(tmp_path, quiet, here):
     ("errors: RMSE, max, PSNR and FLIP over the whole 8x8 frame ...") and the volpath rows' reference line came
     twice each, once as progress (stderr) and once under the table (stdout). Now once each; with --quiet (no
     progress) once each, under the table. (Session 34: --quiet's run in this process, whose stdout and stderr
-    capsys holds whole; the other in a subprocess, whose progress lines go to the process's stderr as a user's
-    do.)"""
+    capsys holds whole; session 37: the other too, 7.1 s cold in a subprocess: its progress lines go to
+    ``sys.stderr`` as plain lines (not a terminal), the stream a user's terminal gets, and capsys holds it whole.)"""
     args = ["compare", "absorb", "-o", str(tmp_path / "o"), "--quick", "--res", "8"] + (["-q"] if quiet else [])
-    proc, _ = (here if quiet else _rcq)(args, tmp_path)
+    proc, _ = here(args, tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     text = proc.stdout + proc.stderr
     for line in ("volpath's ray offsets at null interfaces", "errors: RMSE, max, PSNR and FLIP over the whole 8x8",
