@@ -63,19 +63,28 @@ def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_sc
     left out: 9.1 % of the light" (``compare.json``: ``mean_full`` 0.800), where the same scene with an RGB
     film says 0.8 % (``mean_full`` 0.733): the unlimited-depth volpath image's mean was taken over its four
     channels, the film's alpha (1 in every pixel) among them, and the max_depth=2 image's over RGB. Now
-    both over RGB: the rgba film's share and means are the RGB film's (the same renders: equal to 1e-6)."""
+    both over RGB.
+
+    Session 37 (one compare, not two: 9.4 s cold): the rgba film's ``mean_full`` against its twin, Mitsuba's own
+    volpath (unlimited depth) on the same file at 8^2, 64 spp, its mean over R, G, B alone: measured 0.733
+    against the twin's 0.729 to 0.736 over seeds 0 to 3 (its spread about 0.003; compare's own render 128 spp).
+    The fault (alpha's 1 in the mean) gives (3 * 0.733 + 1) / 4 = 0.800, 0.067 above: the bound 0.02 between.
+    And relative_missing 0.0078 (the RGB film's 0.8 %) under 0.05, where the fault's is 1 - 0.727 / 0.800 = 0.091."""
+    import mitsuba as mi
+
     medium = '<float name="albedo" value="0.5"/><float name="scale" value="3"/>'
-    shares = {}
-    for fmt in ("rgb", "rgba"):
-        scene = _scene(tmp_path / fmt, medium=medium, film=f'<string name="pixel_format" value="{fmt}"/>')
-        out = tmp_path / f"cmp_{fmt}"
-        assert main(["compare", str(scene), "-o", str(out), "--quick", "--res", "8", "-q"]) == 0
-        shares[fmt] = json.loads((out / "compare.json").read_text(encoding="utf-8"))["multiple_scattering"]
+    scene = _scene(tmp_path / "rgba", medium=medium, film='<string name="pixel_format" value="rgba"/>')
+    out = tmp_path / "cmp_rgba"
+    assert main(["compare", str(scene), "-o", str(out), "--quick", "--res", "8", "-q"]) == 0
+    rgba = json.loads((out / "compare.json").read_text(encoding="utf-8"))["multiple_scattering"]
     capsys.readouterr()
-    rgb, rgba = shares["rgb"], shares["rgba"]
-    assert 0 < rgb["relative_missing"] < 0.2, rgb
-    for k in ("mean_full", "mean_single", "relative_missing"):
-        assert abs(rgba[k] - rgb[k]) <= 1e-6, (k, rgba, rgb)
+    assert 0 < rgba["relative_missing"] < 0.05, rgba
+    assert abs(rgba["relative_missing"] - (rgba["mean_full"] - rgba["mean_single"]) / rgba["mean_full"]) < 1e-6
+    twin = np.array(mi.render(mi.load_file(str(scene), res=8), integrator=mi.load_dict({"type": "volpath",
+                                                                                          "max_depth": -1}),
+                              spp=64, seed=1))
+    assert twin.shape == (8, 8, 4) and np.all(twin[..., 3] == 1)  # the film's alpha, which the mean leaves out
+    assert abs(rgba["mean_full"] - float(twin[..., :3].mean())) < 0.02, (rgba, twin[..., :3].mean())
 
 
 def _csv(path):

@@ -89,6 +89,10 @@ def test_agreement_floor_of_a_sun_towards_the_camera_is_the_forward_peak():
         np.testing.assert_allclose(sample_bound_image(scene, grids), 0.8 * 3.0 * p, rtol=1e-6)
 
 
+# slow tier (session 37): the default run keeps the per-pixel floor at the sun's angle, not the phase's peak (the
+# fix: 2435 times too high at g = 0.9) in tests/test_review92.py::test_agreement_floor_takes_a_suns_phase_at_its_angle,
+# and compare's FAIL of a wrong raycast in tests/test_review24.py::test_compare_checks_the_scenes_own_raycast_options
+@pytest.mark.slow
 def test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09(tmp_path):
     """A user compares scatter.xml with g = 0.9 (-D g=0.9; the camera sees the sun's light at 127 degrees)
     against volpath, with a raycast known to be wrong (opacity_correction=false, samples_per_voxel=4).
@@ -177,8 +181,8 @@ def test_agreement_floor_bounds_a_point_lights_samples(tmp_path, g):
     assert np.mean(bound < peak / 5) > 0.5, bound / peak
 
 
-# slow tier (session 34): the default run keeps compare's per-pixel FAIL of the wrong raycast in
-# tests/test_review92.py::test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09 (the same compare under a sun), the
+# slow tier (session 34; session 37: its keeper under a sun slow too): the default run keeps compare's FAIL of the
+# wrong raycast in tests/test_review24.py::test_compare_checks_the_scenes_own_raycast_options (absorb), the
 # point light's floor in test_agreement_floor_bounds_a_point_lights_samples (against its float64 twin)
 @pytest.mark.slow
 def test_compare_sees_a_wrong_raycast_pixel_by_pixel_under_a_point_light(tmp_path):
