@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 
 import rcq.march.scatter as scatter_module
-from tests.test_review181 import KEY, _backward, _grids, _rays
-from tests.test_review188 import TOL, _scene, _twin_directional
+from tests.test_review181 import KEY, _backward, _rays
+from tests.test_review188 import _scene
 
 T = mi.ScalarTransform4f
 MED = "object.interior_medium."
@@ -137,19 +137,17 @@ def test_the_replay_walks_each_shadow_ray_twice(sun, env, monkeypatch):
 
 def test_two_scattering_media_match_the_float64_twin_with_the_shared_transmittances(monkeypatch):
     """review188's two media (A, B, A along x; the media's shadow walk through every volume): medium A's
-    sigma_t.data gradient along a random direction with SHARE_REPLAY_T on is within review188's 2e-4 of the
-    float64 twin's central difference (its derivation in tests/test_review188.py), and the switch off's within
-    1e-5 of its largest entry (test_shared_transmittances_give_the_same_gradients's bound)."""
+    sigma_t.data gradient with SHARE_REPLAY_T on is the switch off's within 1e-5 of its largest entry
+    (test_shared_transmittances_give_the_same_gradients's bound). Session 37: the float64 twin's central difference
+    of the switch on (its default), within review188's 2e-4, is
+    tests/test_review188.py::test_each_scattering_medium_has_its_data_gradient_through_every_shadow_ray[A]'s, the
+    same scene, rays and medium (this test ran it once more: 5.5 s cold)."""
+    assert scatter_module.SHARE_REPLAY_T is True  # (what review188's twin check runs with)
     scene = _scene()
     o, d, dL = _rays()
     key = KEY["A"]
     g = _backward(scene, [key], o, d, dL)[key]
     monkeypatch.setattr(scatter_module, "SHARE_REPLAY_T", False)
     g_off = _backward(scene, [key], o, d, dL)[key]
+    assert np.max(np.abs(g_off)) > 0
     assert np.max(np.abs(g - g_off)) <= 1e-5 * np.max(np.abs(g_off))
-    t = np.random.default_rng(11).uniform(-1.0, 1.0, _grids(scene)["A"].data.shape)
-    fd = _twin_directional(scene, o, d, dL, "A", t)
-    rev = float(np.sum(g.reshape(t.shape) * t))
-    print(f"fd {fd:.6g}, reverse {rev:.6g} ({abs(rev - fd) / abs(fd):.3g})")
-    assert abs(fd) > 0.05
-    assert abs(rev - fd) <= TOL * abs(fd)

@@ -285,8 +285,8 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
     compare.json, because ``rcq_exact`` read one medium only. Now rcq_exact walks the media by volpath's
     rule and integrates each piece on its own grid. Analytic: two constant grids (sigma 0.8 and 2.0,
     scale 1.5) in spheres of radius 0.9 at x = 0 and 0.3 at x = 1.5; a ray along z at height b crosses
-    the chords 2 sqrt(r^2 - (x - x_c)^2 - b^2) of each; and ``run_compare`` records the reference."""
-    from rcq.analysis.compare import run_compare
+    the chords 2 sqrt(r^2 - (x - x_c)^2 - b^2) of each; and the scene file's exact render is raycast's at
+    f = 64 (compare's reference step)."""
 
     def ball(centre, radius, sigma):
         return {"type": "sphere", "center": centre, "radius": radius, "bsdf": {"type": "null"},
@@ -331,10 +331,19 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
         'up="0, 1, 0"/></transform><film type="hdrfilm"><integer name="width" value="$res"/>'
         '<integer name="height" value="$res"/></film></sensor><emitter type="constant"/>'
         + xml_ball([0, 0, 0], RADIUS) + xml_ball([1.5, 0, 0], 0.3) + "</scene>", encoding="utf-8")
-    result = run_compare(str(tmp_path / "two.xml"), str(tmp_path / "out"), res=8, quick=True,
-                         progress=lambda line: None)
-    assert result["reference_vs_exact"]["rmse"] < 1e-4  # raycast at f = 64 against the exact integral
-    assert (tmp_path / "out" / "compare.json").is_file()
+    # (session 37: the scene file's renders compare's reference step makes, raycast at f = 64 against rcq_exact,
+    # here without the rest of run_compare, 6.0 s cold; compare recording reference_vs_exact is
+    # tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster's; with rcq_exact reading one
+    # medium this raised as before)
+    from rcq.io.images import colour
+
+    scene = mi.load_file(str(tmp_path / "two.xml"))
+    ref = colour(np.array(mi.render(scene, integrator=mi.load_dict({"type": "raycast", "samples_per_voxel": 64.0}),
+                                    spp=4, seed=0), np.float64))
+    exact = colour(np.array(mi.render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=4, seed=0),
+                            np.float64))
+    assert ref.shape == exact.shape == (8, 8, 3) and exact.min() < 0.9  # (a medium in view)
+    assert np.sqrt(np.mean((ref - exact) ** 2)) < 1e-4  # raycast at f = 64 against the exact integral
 
 
 # slow tier (session 34): the default run keeps compare's finish without the exact reference in
