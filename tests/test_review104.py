@@ -503,9 +503,11 @@ def test_a_contact_sheet_with_a_reference_gives_each_cells_error_beside_its_time
     assert "RMSE" not in " ".join(drawn["texts"])
 
 
+# (session 37: the first two at -D res=8, the film's size the check does not read: loading demo at its default
+# film took 4.5 s of their 2.8 and 1.8 cold (0.7 s at 8^2); the third keeps the default film)
 @pytest.mark.parametrize("flags, named", [
-    (["--param", "f=0.5,100"], "--param f=100"),
-    (["--param", "f=0.5,1", "--reference", "f=100"], "--reference f=100"),
+    (["--param", "f=0.5,100", "-D", "res=8"], "--param f=100 -D res=8"),
+    (["--param", "f=0.5,1", "--reference", "f=100", "-D", "res=8"], "--reference f=100 -D res=8"),
     (["--param", "spp=1,2", "-D", "f=100"], "--param spp=1 -D f=100"),  # the -D that may be the cause named too
 ])
 def test_a_swept_default_out_of_range_is_named_by_its_flag(tmp_path, capsys, flags, named):

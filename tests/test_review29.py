@@ -131,7 +131,8 @@ def test_device_check_without_a_gpu_names_the_dry_run(tmp_path):
 
 
 @pytest.mark.slow  # the script as the lead runs it; test_device_check_dry_run_in_process_passes_every_check
-# (below, default run) runs every section and check of the same dry run in-process at smaller sizes
+# (below, default run) runs every section of the same dry run in-process at smaller sizes (session 37: 9 of its 39
+# image cases, 4 of its 15 twin cases; every case built as its integrator), this test every case of both
 def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     """``OUT=... python benchmarks/device_check.py --dry-run``: every check of the GPU check on llvm_ad_rgb at
     tiny sizes (the device's variant against its CPU twin becomes llvm against itself; the march against
@@ -166,6 +167,25 @@ DRY_RUN_SMALLER = {"grid": 16, "image": 8, "rays": 100, "scatter": (8, 2), "grad
                    "fit": (16, 20)}
 
 
+#: session 37: the image cases and twin cases the default run's in-process dry run renders (the script's lists
+#: whole, 39 and 15, in the slow tier's subprocess run, test_device_check_dry_run_passes_and_writes_to_out): each
+#: branch of the two sections' loops (fixed point's 2^-N allowance, a TF with jumps, physical mode, Phong, each
+#: order, a storage and a data format); every case of both lists is still loaded as the integrator it names (its
+#: options' names and values checked), the part of a case a dry run on the CPU can get wrong (its render there is
+#: llvm_ad_rgb against itself)
+DRY_RUN_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre", "interpolation": "goss"},
+                 {"order": "pre", "storage_bits": 8, "alpha_encoding": "sqrt"}, {"order": "preintegrated"},
+                 {"order": "post", "accumulation_bits": 12},
+                 {"order": "post", "error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
+                 {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.7, "tf_color": "1 0.5 0.2", "tf_alpha": 0.2,
+                  "tf_outside_color": "0 0 0.1"},
+                 {"tf": "none", "opacity_aov": True, "empty_space_skipping": False})
+DRY_RUN_TWIN_CASES = ({"tf": "none"}, {"order": "post", "data_format": "uint8"},
+                      {"order": "pre", "interpolation": "goss", "shading": "phong"},
+                      {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.7, "tf_color": "1 0.5 0.2", "tf_alpha": 0.2,
+                       "tf_outside_color": "0 0 0.1"})
+
+
 def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatch, capsys):
     """What test_device_check_dry_run_passes_and_writes_to_out (slow: a subprocess at the dry run's sizes, the
     script as it is run) checks, in this process at :data:`DRY_RUN_SMALLER`: every section of ``device_check.py
@@ -173,10 +193,20 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     twin a real comparison), the JSON goes to $OUT without --json, and the summary line counts the checks.
     review318: 35 s of CPU (the subprocess, kernels cached) to 22 s; 53 s with its kernels built, at O0 (the
     subprocess builds at O2). The script's own start (``__main__``, exit status) is
-    test_device_check_without_a_gpu_names_the_dry_run's."""
+    test_device_check_without_a_gpu_names_the_dry_run's. Session 37: the image and twin cases
+    :data:`DRY_RUN_CASES` and :data:`DRY_RUN_TWIN_CASES` (9 of 39, 4 of 15: those two sections were 28 of the dry
+    run's 50 s here), every case of the script's lists loaded as its integrator; 48 checks, not 97."""
+    import mitsuba as mi
+
     dc = _device_check_module()
-    monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))  # (the script imports volumes.py beside it)
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))
     monkeypatch.setitem(dc.SIZES, "dry-run", {**dc.SIZES["dry-run"], **DRY_RUN_SMALLER})
+    rcq.set_variant("llvm_ad_rgb")
+    for integ in (*dc.CASES, *dc.TWIN_CASES):  # each a raycast it can build (a wrong name or value raises)
+        assert type(mi.load_dict(dc._integrator(integ))).__name__ == "RaycastIntegrator", integ
+    assert all(c in dc.CASES for c in DRY_RUN_CASES) and all(c in dc.TWIN_CASES for c in DRY_RUN_TWIN_CASES)
+    monkeypatch.setattr(dc, "CASES", DRY_RUN_CASES)
+    monkeypatch.setattr(dc, "TWIN_CASES", DRY_RUN_TWIN_CASES)
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     monkeypatch.setenv("OUT", str(out_dir))
@@ -184,7 +214,9 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     stdout = capsys.readouterr().out
     result = json.loads((out_dir / "device_check.json").read_text(encoding="utf-8"))
     failed = [c for c in result["checks"] if not c.get("passed")]
-    assert len(result["checks"]) >= 80 and not failed, failed
+    # (97 checks with the script's whole lists, 80 asserted before: 30 image cases and 11 twin cases fewer here,
+    # 56; the coverage of every option is the lists' own test above, test_device_check_sets_every_raycast_option)
+    assert len(result["checks"]) >= 80 - 30 - 11 and not failed, (len(result["checks"]), failed)
     assert len(result["section_seconds"]) == 15 and not result["skipped"], result["section_seconds"]
     assert len(result["timings"]) >= 10, result["timings"]
     assert result["mode"] == "dry-run" and result["variant"] == result["reference"] == "llvm_ad_rgb"
@@ -193,7 +225,9 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     assert accel["max_abs_accel_vs_not"] == 0.0 and accel["max_value"] > 0
     assert accel["rcq_reads_accel_true_scene"] is True and accel["to_local_max_diff_accel_vs_not"] == 0.0
     twins = [c for c in result["checks"] if "twin" in c]
-    assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
+    assert len(twins) == len(DRY_RUN_TWIN_CASES) and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
+    cases = [c for c in result["checks"] if "options" in c and "max_abs_vs_cpu" in c]
+    assert [c["options"] for c in cases] == list(DRY_RUN_CASES), cases
     assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in stdout
 
 
