@@ -21,6 +21,7 @@ from rcq.io.images import read_exr, write_exr
 from rcq.io.scene import load_scene
 from rcq.optics import transfer
 from rcq.scenes import path as scene_path
+from tests.conftest import no_figures
 
 BENCH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
 RES = ["-D", "res=24"]
@@ -124,8 +125,9 @@ def test_bad_input_is_one_clear_line(target, tmp_path, capsys, args, message):
     assert rc == 2 and err.count("\n") == 1 and message in err, err
 
 
-def test_poses_give_the_views(target, tmp_path):
+def test_poses_give_the_views(target, tmp_path, monkeypatch):
     """A pose file with the scene's own camera fits as the scene's sensor does (same first image)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     folder, tgt = target
     poses = tmp_path / "poses.json"
     poses.write_text(json.dumps([{"origin": [2.6, 1.6, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 32}]),

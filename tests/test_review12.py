@@ -13,6 +13,7 @@ import pytest
 from rcq import cli
 from rcq.errors import OptionError
 from rcq.options import BY_NAME, RaycastOptions, markdown_table
+from tests.conftest import no_figures
 
 README = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
 
@@ -313,6 +314,7 @@ def test_a_bundled_scenes_name_works_beside_a_folder_of_that_name(tmp_path, monk
     series"), and ``rcq sweep demo`` "'demo' is a scan, not an XML scene": the folder was taken for a DICOM
     series. Now a bundled scene's bare name is that scene unless a file of the name is there (``./demo``
     names the folder); a local ``demo.xml`` file still wins over the bundled one."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     monkeypatch.chdir(tmp_path)
     (tmp_path / "demo").mkdir()
     assert cli.main(["render", "demo", "-D", "res=8", "-o", "x.exr"]) == 0

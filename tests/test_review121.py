@@ -19,7 +19,7 @@ import pytest
 from rcq.analysis.compare import max_depth_note, run_compare, scene_path_tracer_settings
 from rcq.errors import OptionError, SceneError
 from rcq.io.scene import integrator_name, load_scene, render
-from tests.conftest import scene_path
+from tests.conftest import no_figures, scene_path
 
 
 def _user_scene(tmp_path, integrator: str, albedo: float = 0.8,
@@ -61,13 +61,14 @@ VOLPATH_HIDE = ('<integrator type="volpath"><integer name="max_depth" value="2"/
                 '<boolean name="hide_emitters" value="true"/></integrator>')
 
 
-def test_compare_takes_the_scenes_volpath_hide_emitters(tmp_path):
+def test_compare_takes_the_scenes_volpath_hide_emitters(tmp_path, monkeypatch):
     """A user's scene has ``<integrator type="volpath">`` with ``hide_emitters=true`` (the sky left out of the
     image, as Mitsuba's docs show it) and they run ``rcq compare`` on it. Before: compare built its raycast from
     raycast's defaults and its volpath with raycast's hide_emitters, false, so both drew the sky the scene hides,
     without a word: raycast's image mean in the report 0.864 against the scene's own volpath image's 0.130
     (this scene, 16x16). Now the scene's hide_emitters is carried to both renderers, said in a line, and the
     report's image mean is the scene's own (0.126; within 15 %: the scene's volpath at 64 spp)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     path = _user_scene(tmp_path, VOLPATH_HIDE)
     lines = []
     # res 8 (16 before review210, the test 29 s -> 7 s on a loaded machine): the image mean is over the same

@@ -29,6 +29,7 @@ import pytest
 from rcq import cli
 from rcq.analysis.compare import volpath_box_pixels
 from rcq.io.scene import load_scene_with
+from tests.conftest import no_figures
 
 ORTHO = """<sensor type="orthographic">
         <transform name="to_world"><scale x="{half}" y="{half}"/><translate x="{cx}" y="{cy}"/>{tilt}
@@ -121,7 +122,7 @@ def test_the_pixels_found_are_the_twins_quarter_and_its_margin(tmp_path):
 # others in this test's [ortho], and the perspective view's having no such pixels in
 # tests/test_review148.py::test_the_pixels_found_are_the_twins_quarter_and_its_margin
 @pytest.mark.parametrize("sensor", ["ortho", pytest.param("perspective", marks=pytest.mark.slow)])
-def test_compare_says_why_volpath_is_wrong_along_z_and_tests_the_rest(tmp_path, capsys, sensor):
+def test_compare_says_why_volpath_is_wrong_along_z_and_tests_the_rest(tmp_path, capsys, sensor, monkeypatch):
     """A user runs ``rcq compare scene.xml --quick --res 16``. Orthographic along -z: before, FAIL (p(image mean)
     1.95e-11, max|t| 177 over 190 values) and no NOTE; now a NOTE ("81 of 256 pixels left out ... volpath draws
     the medium outside its box ... medium 'fog' ... along the z axis ... BoundingBox3f::ray_intersect ... raycast
@@ -129,6 +130,7 @@ def test_compare_says_why_volpath_is_wrong_along_z_and_tests_the_rest(tmp_path, 
     medium's box"), compare.json's ``volpath_box_test``, and PASS on the other pixels (p(image mean) 0.67). The
     perspective view of the same scene (from (0, 0, 4), fov 40: no ray exactly along z) has no such NOTE, and
     passes."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     out = tmp_path / "cmp"
     rc = cli.main(["compare", _scene(tmp_path, sensor), "-o", str(out), "--quick", "--res", "16"])
     text = capsys.readouterr().out

@@ -26,6 +26,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from tests.conftest import no_figures
 from tests.test_gradients import PTS, _clear_preintegrated_rays, _fd, _reverse, _scene, _twin_loss
 
 TOL = 2e-4
@@ -263,12 +264,13 @@ def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
     assert np.abs(ga - ref_a).max() <= 1e-5 * scale
 
 
-def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):
+def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys, monkeypatch):
     """`rcq fit demo target.exr -D order=preintegrated` (TF reconstruction through the pre-integration table).
     Before: exit 2, "gradients of tf_points_color, tf_points_alpha through the pre-integration table are not
     supported". Now it fits: from the flat start, 6 steps take the image loss below a third of the first (20 before
     session 34; measured, relative to the first: 1, 0.029, 0.29, 0.17, 0.12, 0.056, then 0.025 to 0.010 by step
     20)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import json
 
     from rcq import cli

@@ -10,7 +10,7 @@ import time
 import mitsuba as mi
 import numpy as np
 
-from tests.conftest import grid_scene
+from tests.conftest import grid_scene, no_figures
 
 
 def _render_in_threads(jobs, renders=3):
@@ -267,7 +267,7 @@ def test_the_options_listing_says_how_to_give_a_tf_and_volume_tfs_from_python():
     assert "rgba" in BY_NAME["opacity_aov"].doc
 
 
-def test_a_sweep_on_a_worker_with_several_threads_equals_the_serial_run(tmp_path):
+def test_a_sweep_on_a_worker_with_several_threads_equals_the_serial_run(tmp_path, monkeypatch):
     r"""A scripter follows the README's cluster recipe, ``SLURMCluster(cores=8, processes=1)``: each worker
     process runs 8 Dask threads, and ``rcq sweep ... --scheduler ADDRESS`` sends it the sweep's tasks.
     Before: tasks of one kept scene ran at once in the worker's threads, each setting its options on the
@@ -276,6 +276,7 @@ def test_a_sweep_on_a_worker_with_several_threads_equals_the_serial_run(tmp_path
     silently, under the right names. (A turntable's frames set the camera the same way.) Now a worker
     process runs one task at a time (each render uses all of Dr.Jit's threads anyway): every image equals
     the serial one, bit for bit."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import logging
     import os
     import warnings

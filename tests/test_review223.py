@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import rcq.cli as cli
+from tests.conftest import no_figures
 
 # ---------------------------------------------------------------------------------------------------------
 # 1. a sweep into a project folder that already holds the user's own earlier/
@@ -157,12 +158,13 @@ _INSIDE = """<sensor type="perspective" id="inside"><float name="fov" value="70"
 # run keeps the NOTE of the two cameras, printed under -q and in compare.json's findings, in [two cameras]
 @pytest.mark.parametrize("cameras", [pytest.param(2, id="two cameras"),
                                      pytest.param(1, id="one camera", marks=pytest.mark.slow)])
-def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsys, cameras):
+def test_compare_of_a_scene_with_two_cameras_says_which_it_tests(tmp_path, capsys, cameras, monkeypatch):
     """A user's volpath scene has two cameras, the first outside the fog's cube and a second, ``inside``,
     in it (``<ref id="fog" name="medium"/>``), and runs ``rcq compare`` on it. compare renders the first sensor
     only (it has no ``-s``), and before it said nothing of the second: the PASS read as the scene's. Now a NOTE
     says how many sensors there are and which one was tested (printed under ``-q`` too, and in compare.json's
     findings); a scene of one camera gets no such NOTE."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import json
 
     import mitsuba as mi
@@ -213,6 +215,7 @@ def test_compare_of_a_scene_that_renders_black_refuses_to_pass(tmp_path, capsys,
     something to test; and an agreement that tested no value is refused after the renders too (``early``
     False: the check before them switched off, as for a scene it does not foresee), saying that both images
     are 0. The same fog under a sky, or scattering the sun (albedo 0.8), is tested as before and agrees."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import mitsuba as mi
 
     import rcq.analysis.compare as compare

@@ -26,6 +26,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from tests.conftest import no_figures
+
 RCQ = os.path.join(os.path.dirname(sys.executable), "rcq")
 CHECKOUT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -122,13 +124,14 @@ def _last_line(proc) -> str:
     return proc.stdout.decode("utf-8", "replace").strip().splitlines()[-1]
 
 
-def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path, here):
+def test_a_volpath_sweep_is_not_told_to_rerun_with_a_raycast_option(tmp_path, here, monkeypatch):
     """``rcq sweep user.xml --param max_depth=2,3`` on the user's volpath scene (a ``$max_depth`` default, as
     Mitsuba's scenes have). Before, its last line: "run it again with --reference samples_per_voxel=64, or the
     setting you trust", and that rerun was refused ("sweep: ['samples_per_voxel'] are raycast options but the
     scene's integrator is not raycast"). Now it names a setting of the scene's own (``--reference NAME=VALUE``,
     more samples per pixel), no raycast option; the same sweep with ``--integrator raycast`` (raycast renders)
     still suggests ``samples_per_voxel=64``, which that rerun takes."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     z, y, x = np.mgrid[0:8, 0:8, 0:8]
     _write_vol(tmp_path / "blob.vol", np.clip(1 - np.sqrt((x - 3.5) ** 2 + (y - 3.5) ** 2 + (z - 3.5) ** 2) / 4, 0, 1))
     (tmp_path / "user.xml").write_text(VOLPATH_XML, encoding="utf-8")

@@ -156,12 +156,13 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
         assert how in ("measured", "interpolated") or "1/sqrt" in how, how
 
 
-def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys):
+def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys, monkeypatch):
     """``rcq precision fog --quick``: the fog tunnel covers 900 of the 64x64 frame's 4096 pixels (22 %).
     Before, every mean error was over the whole frame, the background's zeros included, without saying
     so: thin fog (1e-4) stored in 8 bits linear had a mean error of 0.25 LSB, sqrt 0.10, 16 bits 0.02.
     Now it says the share and gives the means over the medium's pixels too: 1.15, 0.44, 0.08 LSB (in
     sqrt.csv, fig10.csv and precision.json as mean_lsb_medium, and printed)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     out = tmp_path / "p"
     assert cli.main(["precision", "fog", "-o", str(out), "--quick"]) == 0
     text = capsys.readouterr().out
@@ -193,13 +194,14 @@ def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_pa
     _strict_json(out)
 
 
-def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys):
+def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys, monkeypatch):
     """A user's absorb scene whose XML sets ``<integrator type="raycast"><boolean name="opacity_correction"
     value="false"/><float name="samples_per_voxel" value="4"/></integrator>`` (the README's wrong ray caster,
     written into the scene). ``rcq compare mine.xml --quick --res 24``: before, PASS (exit 0): the agreement
     rendered a default raycast at f = 16 and the scene's options were dropped without a word; the same
     options given as ``--raycast`` fail. Now the scene's options are checked, and named: FAIL, exit 1,
     p(pixel) 4.9e-17. A scene that sets only samples_per_voxel = 1 still agrees (p(pixel) 0.52)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import shutil
 
     from tests.conftest import scene_path
@@ -247,13 +249,14 @@ TWO_MEDIA = """<scene version="3.0.0">
 """
 
 
-def test_compare_predicts_volpaths_offsets_for_every_medium(tmp_path, capsys):
+def test_compare_predicts_volpaths_offsets_for_every_medium(tmp_path, capsys, monkeypatch):
     """A user's scene of two media: a tiny dense cube (half-size 0.01, sigma_t 50), which fills the
     orthographic view, and a unit cube out of view, which Mitsuba lists first. ``rcq compare two.xml
     --quick --res 16``. Before, volpath's offsets were predicted for the first medium alone: image-mean
     bias +0.00e+00 and no warning, where the tiny cube's own prediction is +2.2e-3, 1.4 of the test's
     standard errors. Now the shifts of every medium add up: +2.2e-3 and the WARNING that the scene is small
     enough for volpath's offsets to show."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     from rcq.analysis import offsets
     from rcq.io.scene import load_scene_with
 
@@ -322,13 +325,14 @@ def test_sweep_of_raycast_options_on_a_volpath_scene_says_what_to_write(tmp_path
     assert not out.exists()
 
 
-def test_compares_speed_rows_render_the_scenes_own_raycast(tmp_path, capsys):
+def test_compares_speed_rows_render_the_scenes_own_raycast(tmp_path, capsys, monkeypatch):
     """A user's absorb scene whose XML sets ``<string name="data_format" value="uint8"/>`` on its raycast.
     ``rcq compare u8.xml --quick --res 24``. Before, the speed rows and their reference rendered raycast's
     defaults (float32 data): f = 0.5 RMSE 4.3e-5, and 'reference (raycast f=64) against exact float64:
     RMSE 4.1e-08', nothing of the user's uint8 grid. Now the rows are the scene's raycast at each f (f = 0.5
     1.7e-4), said so, and the reference against exact shows what uint8 costs: 7.6e-4. The volpath rows keep
     the default raycast at f = 16 as their reference (the physical integral)."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import shutil
 
     from tests.conftest import scene_path

@@ -13,6 +13,7 @@ from rcq.errors import RcqError
 from rcq.io.images import write_exr
 from rcq.io.scene import load_scene
 from rcq.scenes import path as scene_path
+from tests.conftest import no_figures
 
 DK = "sigma_t.data"
 
@@ -69,7 +70,7 @@ def test_fit_entries_resamples_a_tf_read_from_a_json_file(tmp_path, monkeypatch)
     assert np.allclose(again[:, 0], np.linspace(lo, hi, 4), rtol=0, atol=1e-6 * (hi - lo)), again[:, 0]
 
 
-def test_fit_writes_the_tf_of_the_least_loss_not_the_last_steps(tmp_path):
+def test_fit_writes_the_tf_of_the_least_loss_not_the_last_steps(tmp_path, monkeypatch):
     """``rcq fit ... --start scene`` against the scene's own render: loss 9.8e-5 at the start, 3.8e-3 after 3
     steps, and tf.json held the last step's TF, 40 times worse than the one the user gave. Now the TF of the
     least loss met is written (each iteration's loss is that of the TF before its step; the last step's is the
@@ -77,6 +78,7 @@ def test_fit_writes_the_tf_of_the_least_loss_not_the_last_steps(tmp_path):
     start is the target's own TF and Adam's rate 0.5 moves every point far: the start's TF is written, as it was
     given to float32's rounding (the traversed colours and opacities; the values through "%.9g"). The control
     is a flat start at rate 0.02, whose loss falls: the kept step's loss is the least of all it measured."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     lo, hi = _demo_range()
     tf = np.array([[lo, 0.1, 0.2, 0.3, 0.05], [0.5 * (lo + hi), 0.2, 0.6, 1.0, 0.3], [hi, 1, 1, 1, 0.9]])
     text = "; ".join(" ".join(f"{x:.9g}" for x in row) for row in tf)

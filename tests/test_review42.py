@@ -11,6 +11,8 @@ import sys
 import numpy as np
 import pytest
 
+from tests.conftest import no_figures
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCH = os.path.join(ROOT, "benchmarks")
 
@@ -120,6 +122,7 @@ def test_compare_on_an_xyz_film_measures_in_srgb(tmp_path, monkeypatch):
     coloured one differs more). Now each render is converted to linear sRGB first (as ``rcq render`` and
     ``rcq sweep`` show an xyz film), the report says so (``colour_space``), and every number equals the rgb
     film's. (Short sweeps and one warm render per row here: the numbers, not the timings, are tested.)"""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import rcq.analysis.sweep as sweep
     from rcq.analysis import compare
     from tests.conftest import homogeneous_cube_xml

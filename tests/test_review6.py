@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from mitsuba import ScalarTransform4f as T
 
+from tests.conftest import no_figures
+
 SIGMA, SCALE, RADIUS = 0.8, 1.5, 0.9
 
 
@@ -353,12 +355,13 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
 @pytest.mark.parametrize("prop", ['<string name="filter_type" value="nearest"/>',
                                   pytest.param('<string name="wrap_mode" value="repeat"/>', marks=pytest.mark.slow)],
                          ids=["nearest", "repeat"])
-def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference(tmp_path, prop):
+def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference(tmp_path, prop, monkeypatch):
     """The user ran ``rcq compare`` on their scene whose gridvolume has ``filter_type="nearest"`` (or
     ``wrap_mode="repeat"``), both of which raycast renders as volpath does: after the agreement check
     (PASS) and the speed sweep it failed with ``rcq: error: rcq_exact integrates a clamped trilinear
     gridvolume ...``, leaving only t_image.png. Now compare says the exact reference is not made and why,
     and writes its results (the agreement with volpath, the rows) as for any scene."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     from rcq.analysis.compare import run_compare
     from rcq.io.volfile import write_vol
 

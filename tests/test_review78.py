@@ -12,6 +12,7 @@ import pytest
 
 import rcq.scenes
 from rcq.errors import OptionError
+from tests.conftest import no_figures
 
 
 def _absorb(tmp_path):
@@ -119,13 +120,14 @@ def test_volpath_spp_counts_and_validation(tmp_path, here):
 
 
 @pytest.mark.parametrize("quiet", [False, True])
-def test_compare_says_each_report_line_once(tmp_path, quiet, here):
+def test_compare_says_each_report_line_once(tmp_path, quiet, here, monkeypatch):
     """``rcq compare absorb --quick --res 8`` (about 6 s). Before: the offsets' line, the coverage line
     ("errors: RMSE, max, PSNR and FLIP over the whole 8x8 frame ...") and the volpath rows' reference line came
     twice each, once as progress (stderr) and once under the table (stdout). Now once each; with --quiet (no
     progress) once each, under the table. (Session 34: --quiet's run in this process, whose stdout and stderr
     capsys holds whole; session 37: the other too, 7.1 s cold in a subprocess: its progress lines go to
     ``sys.stderr`` as plain lines (not a terminal), the stream a user's terminal gets, and capsys holds it whole.)"""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     args = ["compare", "absorb", "-o", str(tmp_path / "o"), "--quick", "--res", "8"] + (["-q"] if quiet else [])
     proc, _ = here(args, tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]

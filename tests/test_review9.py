@@ -12,7 +12,7 @@ import pytest
 
 from rcq.cli import main
 from rcq.io.volfile import write_vol
-from tests.conftest import homogeneous_cube_xml
+from tests.conftest import homogeneous_cube_xml, no_figures
 
 
 def _blob(n=10):
@@ -57,7 +57,7 @@ def _scene(folder, *, integrator='<integrator type="raycast"/>', medium="", film
     return path
 
 
-def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_scattering(tmp_path, capsys):
+def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_scattering(tmp_path, capsys, monkeypatch):
     """A user compares a scattering scene (albedo 0.5, scale 3, a constant sky) whose film has
     ``pixel_format="rgba"``, as Mitsuba users write for compositing. The report said "multiple scattering
     left out: 9.1 % of the light" (``compare.json``: ``mean_full`` 0.800), where the same scene with an RGB
@@ -70,6 +70,7 @@ def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_sc
     against the twin's 0.729 to 0.736 over seeds 0 to 3 (its spread about 0.003; compare's own render 128 spp).
     The fault (alpha's 1 in the mean) gives (3 * 0.733 + 1) / 4 = 0.800, 0.067 above: the bound 0.02 between.
     And relative_missing 0.0078 (the RGB film's 0.8 %) under 0.05, where the fault's is 1 - 0.727 / 0.800 = 0.091."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import mitsuba as mi
 
     medium = '<float name="albedo" value="0.5"/><float name="scale" value="3"/>'
@@ -243,7 +244,7 @@ def test_an_interrupted_fit_writes_the_tf_fitted_so_far_and_says_so(tmp_path, ca
     assert np.isfinite(read_exr(str(tmp_path / "check.exr"))).all()
 
 
-def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, capsys):
+def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, capsys, monkeypatch):
     """``rcq sweep demo -D res=64 --param f=0.5,1 --reference f=64``, run again to resume (or after adding
     a value). Every image whose key matched was kept, but the reference, the most expensive render of a
     sweep (f = 64 at 64^2: 0.20 s warm against 0.01 s for f = 1; at 512^2, seconds), was rendered again on
@@ -253,6 +254,7 @@ def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, c
     --reference: "defines, integrator options changed", demo's f being a default), and results.json holds
     ``"reference": {"f": "64"}``; the errors on the kept reference are the same to the last digit. (Session 35:
     at 8^2, not 24^2: three sweeps and their sheets.)"""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     out = tmp_path / "sweep"
     argv = ["sweep", "demo", "-D", "res=8", "--param", "f=0.5,1", "--reference", "f=64", "-o", str(out)]
     assert main(argv) == 0

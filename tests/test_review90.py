@@ -8,6 +8,7 @@ import shutil
 import pytest
 
 from rcq import cli
+from tests.conftest import no_figures
 
 SWEEP = ["sweep", "demo", "--param", "order=post,pre", "--param", "interpolation=trilinear,goss",
          "-D", "res=8", "--spp", "1"]
@@ -83,7 +84,7 @@ def test_the_valid_combinations_render_and_the_invalid_one_is_skipped(tmp_path, 
     assert "vs post: skipped" in sheet_texts and "vs post: max" in " ".join(sheet_texts), sheet_texts
 
 
-def test_a_resumed_sweep_skips_it_again_and_sets_aside_an_image_under_its_name(tmp_path, capsys):
+def test_a_resumed_sweep_skips_it_again_and_sets_aside_an_image_under_its_name(tmp_path, capsys, monkeypatch):
     """The same sweep run again, then with a stale image and record under the skipped combination's name
     (left by an earlier run: a copy of post/trilinear's), then with ``--fresh``.
 
@@ -91,6 +92,7 @@ def test_a_resumed_sweep_skips_it_again_and_sets_aside_an_image_under_its_name(t
     3 times, nothing rendered) and skips the fourth again, not taking it for missing; the stale files under
     its name are moved into earlier/ (not this sweep's: its combination renders nothing) and the tables
     still name it skipped; ``--fresh`` renders the 3 again (no "kept"), removes earlier/, and skips it."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     out = tmp_path / "sw"
     assert _run(SWEEP + ["-o", str(out)], capsys)[0] == 0
     rc, said, err = _run(SWEEP + ["-o", str(out)], capsys)
@@ -168,12 +170,13 @@ def test_no_effect_needs_two_rendered_values_to_compare():
     assert list(no_effect(params, {("1", "x"): "P", ("2", "x"): "P", ("2", "y"): "Q"})) == ["a"]
 
 
-def test_on_dask_workers_the_same_three_render_and_the_fourth_is_skipped(tmp_path, capsys):
+def test_on_dask_workers_the_same_three_render_and_the_fourth_is_skipped(tmp_path, capsys, monkeypatch):
     """The first test's sweep with ``--workers 2`` (a local Dask cluster: results come back as they finish,
     by their task's index, which now counts the rendered combinations only).
 
     Before: refused as serially. Now: the same 3 images, bit for bit, as the serial run's, each under its own
     combination's name, and the same skipped one."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     serial, dask = tmp_path / "serial", tmp_path / "dask"
     assert _run(SWEEP + ["-o", str(serial), "-q"], capsys)[0] == 0
     rc, _, err = _run(SWEEP + ["-o", str(dask), "-q", "--workers", "2"], capsys)
@@ -220,7 +223,7 @@ def _included_scene(tmp_path, version="3.0.0"):
     return str(tmp_path / "scene.xml")
 
 
-def test_media_only_leaves_out_shapes_of_included_files_and_instances(tmp_path, capsys):
+def test_media_only_leaves_out_shapes_of_included_files_and_instances(tmp_path, capsys, monkeypatch):
     """``rcq compare scene.xml --media-only --quick --res 8`` on :func:`_included_scene`.
 
     Before: exit 2, "--media-only left in 3 shape(s) that are no medium's boundary ('backdrop' (Rectangle),
@@ -229,6 +232,7 @@ def test_media_only_leaves_out_shapes_of_included_files_and_instances(tmp_path, 
     (as Mitsuba reads them: floor.xml found beside back.xml) and their shapes left out, the instance and its
     group too: the media-only scene has the cube alone (1 shape, every one a medium's boundary), and the
     compare runs (exit 0 or 1: its verdict), saying it left the 3 out by name."""
+    no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     from rcq.io.scene import load_scene_with
     from rcq.volume.grid import undrawn_shapes
 
