@@ -200,7 +200,12 @@ def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys, monkeyp
     written into the scene). ``rcq compare mine.xml --quick --res 24``: before, PASS (exit 0): the agreement
     rendered a default raycast at f = 16 and the scene's options were dropped without a word; the same
     options given as ``--raycast`` fail. Now the scene's options are checked, and named: FAIL, exit 1,
-    p(pixel) 4.9e-17. A scene that sets only samples_per_voxel = 1 still agrees (p(pixel) 0.52)."""
+    p(pixel) 4.9e-17. A scene that sets only samples_per_voxel = 1 still agrees (p(pixel) 0.52).
+
+    (Session 37: with ``data_format="uint8"`` too, the check of test_compares_speed_rows_render_the_scenes_own_raycast
+    (slow) on this run: the speed rows and their reference are the scene's raycast, said so; the reference against
+    exact float64 RMSE 0.41 here, where raycast's defaults at f = 64, the rows' before, give 4.1e-8; the volpath
+    rows keep the default raycast at f = 16 as their reference.)"""
     no_figures(monkeypatch)  # (session 37) figures laid out, written empty: this test reads none
     import shutil
 
@@ -210,17 +215,25 @@ def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys, monkeyp
     shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
     text = open(scene_path("absorb.xml"), encoding="utf-8").read()
     own = ('<integrator type="raycast" id="integrator"><boolean name="opacity_correction" value="false"/>'
-           '<float name="samples_per_voxel" value="4"/></integrator>')
+           '<float name="samples_per_voxel" value="4"/><string name="data_format" value="uint8"/></integrator>')
     assert '<integrator type="$integrator" id="integrator"/>' in text
     (tmp_path / "mine.xml").write_text(text.replace('<integrator type="$integrator" id="integrator"/>', own),
                                        encoding="utf-8")
     out = tmp_path / "out"
     assert cli.main(["compare", str(tmp_path / "mine.xml"), "-o", str(out), "--quick", "--res", "24"]) == 1
     text_out = capsys.readouterr().out
-    assert "opacity_correction=False, samples_per_voxel=4.0" in text_out and "from the scene" in text_out
+    assert "opacity_correction=False" in text_out and "samples_per_voxel=4.0" in text_out, text_out
+    assert "from the scene" in text_out
     res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
-    assert res["scene_raycast_options"] == {"opacity_correction": False, "samples_per_voxel": 4.0}
+    assert res["scene_raycast_options"] == {"opacity_correction": False, "samples_per_voxel": 4.0,
+                                            "data_format": "uint8"}
     assert not res["agreement"]["passed"]
+    # the speed rows: the scene's raycast at each f, said so, and their reference the scene's at f = 64
+    (rows_line,) = [line for line in text_out.splitlines() if line.startswith("raycast's rows: the scene's options (")]
+    assert "data_format='uint8'" in rows_line and "opacity_correction=False" in rows_line, rows_line
+    assert res["reference_vs_exact"]["rmse"] > 1e-4  # raycast's defaults at f = 64: 4.1e-8
+    volpath = [r for r in res["rows"] if r["method"] == "volpath"]
+    assert volpath and all(r["rmse"] > 1e-3 for r in volpath)
 
 
 TWO_MEDIA = """<scene version="3.0.0">
@@ -325,6 +338,10 @@ def test_sweep_of_raycast_options_on_a_volpath_scene_says_what_to_write(tmp_path
     assert not out.exists()
 
 
+# slow tier (session 37): the default run keeps the speed rows and their reference rendered with the scene's own
+# raycast options (said, and the reference against exact off by more than float32's 4e-8) in
+# ::test_compare_checks_the_scenes_own_raycast_options (the same absorb scene, data_format uint8 among its options)
+@pytest.mark.slow
 def test_compares_speed_rows_render_the_scenes_own_raycast(tmp_path, capsys, monkeypatch):
     """A user's absorb scene whose XML sets ``<string name="data_format" value="uint8"/>`` on its raycast.
     ``rcq compare u8.xml --quick --res 24``. Before, the speed rows and their reference rendered raycast's
