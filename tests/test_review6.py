@@ -335,7 +335,7 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
         + xml_ball([0, 0, 0], RADIUS) + xml_ball([1.5, 0, 0], 0.3) + "</scene>", encoding="utf-8")
     # (session 37: the scene file's renders compare's reference step makes, raycast at f = 64 against rcq_exact,
     # here without the rest of run_compare, 6.0 s cold; compare recording reference_vs_exact is
-    # tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster's; with rcq_exact reading one
+    # tests/test_review24.py::test_compare_checks_the_scenes_own_raycast_options's; with rcq_exact reading one
     # medium this raised as before)
     from rcq.io.images import colour
 
