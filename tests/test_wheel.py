@@ -96,15 +96,20 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     venv, env, _ = installed
     rcq = venv / "bin" / "rcq"
     # One process: where the package is, and every module of the source tree imported from the wheel (a
-    # subpackage left out of pyproject.toml's list, which the whole study below found only by running).
+    # subpackage left out of pyproject.toml's list, which the whole study below found only by running); then, in
+    # the same process (session 37: one Python start fewer; the console script itself runs ``rcq scene`` below),
+    # the wheel's ``rcq scenes``
     mods = _modules()
-    where, *imported = _run([venv / "bin" / "python", "-c", IMPORT_ALL, *mods], tmp_path, env).stdout.splitlines()
+    then_scenes = (IMPORT_ALL + "print('-- rcq scenes --')\nfrom rcq import cli\n"
+                   "raise SystemExit(cli.main(['scenes']))\n")
+    lines = _run([venv / "bin" / "python", "-c", then_scenes, *mods], tmp_path, env).stdout.splitlines()
+    at = lines.index("-- rcq scenes --")
+    (where, *imported), out = lines[:at], "\n".join(lines[at + 1:])
     assert where.startswith(str(venv)), where  # the installed package, not a source tree
     names, files = imported[:len(mods)], imported[len(mods):]
     assert len(mods) > 60 and names == mods and len(files) == len(mods), sorted(set(mods) ^ set(names))
     assert all(f.startswith(str(venv)) for f in files), files
 
-    out = _run([rcq, "scenes"], tmp_path, env).stdout
     cache = Path(env["XDG_CACHE_HOME"]) / "rcq"
     (folder,) = cache.glob("scenes-*")
     assert str(folder) in out
