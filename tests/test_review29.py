@@ -162,9 +162,10 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
 
 
 #: review318: smaller sizes than the dry run's (grid 24, image 16, 500 twin rays, scatter 16^2 x 4 spp,
-#: gradient and frame-rate timings 32^3 at 32^2, fit 32^2): every section still runs, 97 checks pass
+#: gradient and frame-rate timings 32^3 at 32^2, fit 32^2): every section still runs, 97 checks pass. Session 37:
+#: the fit's 10 iterations, not 20 (its MSE down 50x, the check's 20x asked; 91x at 20; the section 2.2 -> 1.1 s warm)
 DRY_RUN_SMALLER = {"grid": 16, "image": 8, "rays": 100, "scatter": (8, 2), "gradient": (16, 16), "speed": (16, 16),
-                   "fit": (16, 20)}
+                   "fit": (16, 10)}
 
 
 #: session 37: the image cases and twin cases the default run's in-process dry run renders (the script's lists
