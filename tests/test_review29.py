@@ -181,6 +181,10 @@ DRY_RUN_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"ord
                  {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.7, "tf_color": "1 0.5 0.2", "tf_alpha": 0.2,
                   "tf_outside_color": "0 0 0.1"},
                  {"tf": "none", "opacity_aov": True, "empty_space_skipping": False})
+#: (and 4 of the 7 sigma_t.data gradient cases, each order's; on the CPU each is llvm_ad_rgb's gradient against
+#: itself, as the image cases; the section 3.8 -> 2.0 s warm, alternated in one process)
+DRY_RUN_GRAD_CASES = ({"order": "post"}, {"order": "pre", "interpolation": "goss"}, {"order": "preintegrated"},
+                      {"order": "post", "error_target": 1.0 / 255.0})
 DRY_RUN_TWIN_CASES = ({"tf": "none"}, {"order": "post", "data_format": "uint8"},
                       {"order": "pre", "interpolation": "goss", "shading": "phong"},
                       {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.7, "tf_color": "1 0.5 0.2", "tf_alpha": 0.2,
@@ -196,18 +200,21 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     subprocess builds at O2). The script's own start (``__main__``, exit status) is
     test_device_check_without_a_gpu_names_the_dry_run's. Session 37: the image and twin cases
     :data:`DRY_RUN_CASES` and :data:`DRY_RUN_TWIN_CASES` (9 of 39, 4 of 15: those two sections were 28 of the dry
-    run's 50 s here), every case of the script's lists loaded as its integrator; 48 checks, not 97."""
+    run's 50 s here, cold) and :data:`DRY_RUN_GRAD_CASES` (4 of 7), every case of the script's lists loaded as its
+    integrator; 53 checks, not 97."""
     import mitsuba as mi
 
     dc = _device_check_module()
     monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))
     monkeypatch.setitem(dc.SIZES, "dry-run", {**dc.SIZES["dry-run"], **DRY_RUN_SMALLER})
     rcq.set_variant("llvm_ad_rgb")
-    for integ in (*dc.CASES, *dc.TWIN_CASES):  # each a raycast it can build (a wrong name or value raises)
+    for integ in (*dc.CASES, *dc.TWIN_CASES, *dc.GRAD_CASES):  # each a raycast it can build (else it raises)
         assert type(mi.load_dict(dc._integrator(integ))).__name__ == "RaycastIntegrator", integ
     assert all(c in dc.CASES for c in DRY_RUN_CASES) and all(c in dc.TWIN_CASES for c in DRY_RUN_TWIN_CASES)
+    assert all(c in dc.GRAD_CASES for c in DRY_RUN_GRAD_CASES)
     monkeypatch.setattr(dc, "CASES", DRY_RUN_CASES)
     monkeypatch.setattr(dc, "TWIN_CASES", DRY_RUN_TWIN_CASES)
+    monkeypatch.setattr(dc, "GRAD_CASES", DRY_RUN_GRAD_CASES)
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     monkeypatch.setenv("OUT", str(out_dir))
@@ -215,9 +222,12 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     stdout = capsys.readouterr().out
     result = json.loads((out_dir / "device_check.json").read_text(encoding="utf-8"))
     failed = [c for c in result["checks"] if not c.get("passed")]
-    # (97 checks with the script's whole lists, 80 asserted before: 30 image cases and 11 twin cases fewer here,
-    # 56; the coverage of every option is the lists' own test above, test_device_check_sets_every_raycast_option)
-    assert len(result["checks"]) >= 80 - 30 - 11 and not failed, (len(result["checks"]), failed)
+    # (97 checks with the script's whole lists, 80 asserted before: 30 image cases, 11 twin cases and 3 gradient
+    # cases fewer here, 53; the coverage of every option is the lists' own test above,
+    # test_device_check_sets_every_raycast_option)
+    assert len(result["checks"]) >= 80 - 30 - 11 - 3 and not failed, (len(result["checks"]), failed)
+    grads = [c for c in result["checks"] if "gradient" in c]
+    assert [c["gradient"] for c in grads] == list(DRY_RUN_GRAD_CASES), grads
     assert len(result["section_seconds"]) == 15 and not result["skipped"], result["section_seconds"]
     assert len(result["timings"]) >= 10, result["timings"]
     assert result["mode"] == "dry-run" and result["variant"] == result["reference"] == "llvm_ad_rgb"
