@@ -185,6 +185,10 @@ DRY_RUN_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"ord
 #: itself, as the image cases; the section 3.8 -> 2.0 s warm, alternated in one process)
 DRY_RUN_GRAD_CASES = ({"order": "post"}, {"order": "pre", "interpolation": "goss"}, {"order": "preintegrated"},
                       {"order": "post", "error_target": 1.0 / 255.0})
+#: (and 3 of the 5 TF gradient cases: the two with the one pass against two, and Goss's; the explicit adjoint
+#: against AD in every order is tests/test_gradients_tf_explicit.py's; the section 2.1 -> 1.0 s warm, alternated)
+DRY_RUN_TF_GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"},
+                         {"order": "pre", "interpolation": "goss"})
 DRY_RUN_TWIN_CASES = ({"tf": "none"}, {"order": "post", "data_format": "uint8"},
                       {"order": "pre", "interpolation": "goss", "shading": "phong"},
                       {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.7, "tf_color": "1 0.5 0.2", "tf_alpha": 0.2,
@@ -200,18 +204,20 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     subprocess builds at O2). The script's own start (``__main__``, exit status) is
     test_device_check_without_a_gpu_names_the_dry_run's. Session 37: the image and twin cases
     :data:`DRY_RUN_CASES` and :data:`DRY_RUN_TWIN_CASES` (9 of 39, 4 of 15: those two sections were 28 of the dry
-    run's 50 s here, cold) and :data:`DRY_RUN_GRAD_CASES` (4 of 7), every case of the script's lists loaded as its
-    integrator; 53 checks, not 97."""
+    run's 50 s here, cold), :data:`DRY_RUN_GRAD_CASES` (4 of 7) and :data:`DRY_RUN_TF_GRAD_CASES` (3 of 5), every
+    case of the script's lists loaded as its integrator; 51 checks, not 97."""
     import mitsuba as mi
 
     dc = _device_check_module()
     monkeypatch.syspath_prepend(os.path.join(ROOT, "benchmarks"))
     monkeypatch.setitem(dc.SIZES, "dry-run", {**dc.SIZES["dry-run"], **DRY_RUN_SMALLER})
     rcq.set_variant("llvm_ad_rgb")
-    for integ in (*dc.CASES, *dc.TWIN_CASES, *dc.GRAD_CASES):  # each a raycast it can build (else it raises)
+    for integ in (*dc.CASES, *dc.TWIN_CASES, *dc.GRAD_CASES, *dc.TF_GRAD_CASES):  # each builds (else it raises)
         assert type(mi.load_dict(dc._integrator(integ))).__name__ == "RaycastIntegrator", integ
     assert all(c in dc.CASES for c in DRY_RUN_CASES) and all(c in dc.TWIN_CASES for c in DRY_RUN_TWIN_CASES)
     assert all(c in dc.GRAD_CASES for c in DRY_RUN_GRAD_CASES)
+    assert all(c in dc.TF_GRAD_CASES for c in DRY_RUN_TF_GRAD_CASES)
+    monkeypatch.setattr(dc, "TF_GRAD_CASES", DRY_RUN_TF_GRAD_CASES)
     monkeypatch.setattr(dc, "CASES", DRY_RUN_CASES)
     monkeypatch.setattr(dc, "TWIN_CASES", DRY_RUN_TWIN_CASES)
     monkeypatch.setattr(dc, "GRAD_CASES", DRY_RUN_GRAD_CASES)
@@ -222,10 +228,13 @@ def test_device_check_dry_run_in_process_passes_every_check(tmp_path, monkeypatc
     stdout = capsys.readouterr().out
     result = json.loads((out_dir / "device_check.json").read_text(encoding="utf-8"))
     failed = [c for c in result["checks"] if not c.get("passed")]
-    # (97 checks with the script's whole lists, 80 asserted before: 30 image cases, 11 twin cases and 3 gradient
-    # cases fewer here, 53; the coverage of every option is the lists' own test above,
+    # (97 checks with the script's whole lists, 80 asserted before: 30 image cases, 11 twin cases, 3 data and 2 TF
+    # gradient cases fewer here, 51; the coverage of every option is the lists' own test above,
     # test_device_check_sets_every_raycast_option)
-    assert len(result["checks"]) >= 80 - 30 - 11 - 3 and not failed, (len(result["checks"]), failed)
+    assert len(result["checks"]) >= 80 - 30 - 11 - 3 - 2 and not failed, (len(result["checks"]), failed)
+    tf_grads = [c["tf_explicit"] for c in result["checks"] if "tf_explicit" in c]
+    assert tf_grads == list(DRY_RUN_TF_GRAD_CASES), tf_grads
+    assert sum("tf_one_pass" in c for c in result["checks"]) == 2
     grads = [c for c in result["checks"] if "gradient" in c]
     assert [c["gradient"] for c in grads] == list(DRY_RUN_GRAD_CASES), grads
     assert len(result["section_seconds"]) == 15 and not result["skipped"], result["section_seconds"]
