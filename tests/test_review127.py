@@ -100,17 +100,23 @@ def test_precision_quiet_keeps_each_figures_result(tmp_path, capsys):
     only ``{"front_to_back": 13, "back_to_front": 14} -> first buffer bits ...`` and ``wrote ...``; -q is to turn
     bars and per-step lines off (README), and rcq sweep/compare -q keep their findings (review125). Now the
     lines ``fig. 10 (front_to_back): buffer 8..24 bits, max error 4.1 -> 0.000 LSB``, ``figs. 12-13: ...`` and
-    ``sqrt encoding: ...`` are said under -q as without it (the same lines: -q changes none of them)."""
+    ``sqrt encoding: ...`` are said under -q as without it. (Session 37: one run, under -q, its lines checked
+    against the numbers of its precision.json, as the run without -q says them; was a second run without -q
+    whose lines were compared, 7.4 s cold in all. Before the fix each ``sum(...) == 1`` below fails: 0 lines.)"""
+    import json
+
     assert cli.main(["precision", "fog", "-o", str(tmp_path / "q"), "--quick", "-q"]) == 0
     quiet = capsys.readouterr().out.splitlines()
-    assert cli.main(["precision", "fog", "-o", str(tmp_path / "loud"), "--quick"]) == 0
-    loud = capsys.readouterr().out.splitlines()
     for start in ("mean errors: ", "fig. 10 (front_to_back): buffer 8..24 bits, max error ",
                   "fig. 10 (back_to_front): ", "fig. 11: ", "figs. 12-13: buffer sizes 8: ", "sqrt encoding: "):
         assert sum(line.startswith(start) for line in quiet) == 1, (start, quiet)
-    # the renders are deterministic: the same numbers with and without -q, the last two lines the same too
-    assert [line for line in quiet if not line.startswith("wrote")] == \
-        [line for line in loud if not line.startswith("wrote")]
+    # the lines say the numbers the run stored, formatted as rcq.analysis.precision_study's lines format them
+    res = json.loads((tmp_path / "q" / "precision.json").read_text())
+    for comp, c in res["fig10"]["curves"].items():
+        assert f"fig. 10 ({comp}): buffer 8..24 bits, max error {c['max'][0]:.1f} -> {c['max'][-1]:.3f} LSB" in quiet
+    sizes = ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in res["fig12_13"])
+    assert f"figs. 12-13: buffer sizes {sizes} LSB max error" in quiet, quiet
+    assert f"{json.dumps(res['fig10']['max_within_1_lsb_from_bits'])} -> first buffer bits" in "\n".join(quiet)
 
 
 def test_orbit_quiet_still_says_which_stored_frames_it_kept_or_discarded(tmp_path, monkeypatch, capsys):

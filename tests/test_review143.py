@@ -331,8 +331,12 @@ def _forward(scene, tangents: dict, evaluated: bool, light: str = "directional")
         integrator.forward_nested_evaluated = False
 
 
+# slow tier (session 37): [point-sphere-False] (2.3 s cold); the default run keeps sigma_t's forward mode under a
+# point light in a sphere (shadow rays walking the shape) in
+# tests/test_review143.py::test_forward_mode_of_sigma_t_is_the_central_difference_along_the_tangent
 @pytest.mark.parametrize("light,shape,zeros", [("directional", "cube", False), ("directional", "cube", True),
-                                               ("point", "sphere", False), ("constant", "sphere", True)])
+                                               pytest.param("point", "sphere", False, marks=pytest.mark.slow),
+                                               ("constant", "sphere", True)])
 def test_forward_mode_of_sigma_t_under_single_scattering_is_the_evaluated_loops_and_the_reverse(light, shape,
                                                                                                  zeros):
     """A user sets a tangent (random, seed 5) on ``sigma_t.data`` of a scattering medium (albedo 0.6) and calls

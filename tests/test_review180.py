@@ -123,7 +123,7 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
     """``rcq study scan/blob.xml -o user --quick --res 16`` interrupted (Ctrl-C) in its second section, then the
     same command again: exit 130 and "1 of 3 sections stored"; the rerun says the first "done before, kept",
     runs the other two and writes the page; notes.txt stays. (Before: no scene study to interrupt.) A rerun
-    with another --res (12) renders another film: every section is redone, and the lines say that res changed.
+    with another --res (6) renders another film: every section is redone, and the lines say that res changed.
     Between them (session 34) the project folder is moved: its sections are kept."""
     user = tmp_path / "user"
     (user / "scan").mkdir(parents=True)
@@ -140,7 +140,8 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
         return real(self)
 
     monkeypatch.setattr(st.Study, "interpolation", interrupted)
-    argv = ["study", "user/scan/blob.xml", "-o", "user", "--quick", "--res", "16"]
+    # (session 37: --res 8 and then 6, were 16 and 12, for the default run's time: 4.9 s cold before)
+    argv = ["study", "user/scan/blob.xml", "-o", "user", "--quick", "--res", "8"]
     assert cli.main(argv) == 130
     err = capsys.readouterr().err
     assert "1 of 3 sections stored" in err, err
@@ -154,13 +155,13 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
     # folder renamed (mv user moved) and the same command on it: the three sections kept (their key holds the
     # scene's files by content, its defines and res, not its path; the study's first version redid all three)
     os.rename(user, tmp_path / "moved")
-    argv = ["study", "moved/scan/blob.xml", "-o", "moved", "--quick", "--res", "16"]
+    argv = ["study", "moved/scan/blob.xml", "-o", "moved", "--quick", "--res", "8"]
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert out.count("done before, kept") == 3, out
     res = json.loads((tmp_path / "moved" / "results.json").read_text())
     assert res["scene"] == os.path.realpath(tmp_path / "moved" / "scan" / "blob.xml")
-    assert cli.main(argv[:-1] + ["12"]) == 0
+    assert cli.main(argv[:-1] + ["6"]) == 0
     out = capsys.readouterr().out
     assert "done before, kept" not in out and "res changed" in out, out
 
@@ -297,7 +298,7 @@ def test_a_scattering_compares_raycast_batches_weigh_more_than_its_volpath_batch
 
 
 def test_compares_bar_ends_at_its_end(monkeypatch, tmp_path):
-    """``rcq compare absorb -o DIR --quick --res 16``: the bar's steps sum to 100 (per cent) at its close, one
+    """``rcq compare absorb -o DIR --quick --res 4``: the bar's steps sum to 100 (per cent) at its close, one
     tick a planned step: the plan and the ticks are the same steps (a tick past the plan or a planned step never
     ticked would leave it short or past 100)."""
     from rcq import scenes
@@ -318,7 +319,8 @@ def test_compares_bar_ends_at_its_end(monkeypatch, tmp_path):
 
     monkeypatch.setattr(bars._Bar, "update", update)
     monkeypatch.setattr(compare, "bar_plan", plan)
-    compare.run_compare(scenes.path("absorb"), str(tmp_path / "c"), res=16, quick=True, progress=lambda line: None)
+    # (session 37: res 4, was 16, for the default run's time (4.1 s cold): the plan's steps are batches, not pixels)
+    compare.run_compare(scenes.path("absorb"), str(tmp_path / "c"), res=4, quick=True, progress=lambda line: None)
     assert len(steps) == len(plans[0]) == 23 and sum(steps) == 100, (steps, plans)
     assert all(n >= 0 for n in steps)
 
