@@ -466,7 +466,8 @@ def test_an_interrupted_compare_leaves_the_earlier_compares_files_whole(tmp_path
     import rcq.analysis.plots as plots
 
     out = tmp_path / "out"
-    args = ["compare", "absorb", "-o", str(out), "--quick", "--res", "8", "-q"]
+    # (session 37: --res 4, was 8, for the default run's time: 5.3 s cold; the files are the property, not the pixels)
+    args = ["compare", "absorb", "-o", str(out), "--quick", "--res", "4", "-q"]
     assert main(args) in (0, 1), capsys.readouterr().err
     before = {n: (out / n).read_bytes() for n in os.listdir(out)}
     assert sorted(before) == ["compare.csv", "compare.json", "speed_vs_error.png", "t_image.png"]

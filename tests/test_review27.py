@@ -36,10 +36,11 @@ def test_compare_res_sets_the_longer_side_and_keeps_the_films_aspect_ratio(tmp_p
     assert list(load_scene_with(str(tmp_path / "named.xml"), {"w": 16}, size=12).sensors()[0].film().size()) \
         == [6, 12]
     out = tmp_path / "cmp"
-    assert main(["compare", wide, "-o", str(out), "--quick", "--res", "16"]) in (0, 1)
+    # (session 37: --res 8, was 16, for the default run's time, 3.0 s cold: the same longer side rule, 8x4)
+    assert main(["compare", wide, "-o", str(out), "--quick", "--res", "8"]) in (0, 1)
     said = capsys.readouterr().out
-    assert json.loads((out / "compare.json").read_text(encoding="utf-8"))["key"]["film"] == [16, 8]
-    assert "at 16x8" in said, said
+    assert json.loads((out / "compare.json").read_text(encoding="utf-8"))["key"]["film"] == [8, 4]
+    assert "at 8x4" in said, said
 
 
 def test_a_fit_target_exr_with_alpha_is_taken_over_black_or_refused(tmp_path, capsys):

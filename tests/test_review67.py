@@ -124,8 +124,9 @@ def test_compare_says_once_that_raycast_draws_media_only(monkeypatch, tmp_path, 
     </shape>
 </scene>""")
     (tmp_path / "floor.xml").write_text(text, encoding="utf-8")
+    # (session 37: --res 4, was 8, for the default run's time, 4.6 s cold; the floor still in view, its NOTE said)
     assert cli.main(["compare", str(tmp_path / "floor.xml"), "-o", str(tmp_path / "out"), "--quick",
-                     "--res", "8"]) == 0
+                     "--res", "4"]) == 0
     captured = capsys.readouterr()
     assert captured.err.count("draws media only") == 1, captured.err
     assert "'floor', a shape that is no medium's boundary" in captured.out
