@@ -207,9 +207,11 @@ def test_voxels_tied_at_the_least_value_share_its_derivative():
     assert abs(got - fd) <= TOL * scale
 
 
-def _forward_and_reverse(n, direction):
-    """(fwd, rev) of review105's view (16x16 perspective, 6x7x8 grid, a 2-point TF) at table size n: fwd =
-    sum(W * dimg/du) by ``dr.forward_to``, rev = sum(u * dL/dx) by ``dr.backward`` of L = sum(W * img)."""
+def _forward_and_reverse(n, directions):
+    """[(fwd, rev)] of review105's view (16x16 perspective, 6x7x8 grid, a 2-point TF) at table size n, one a
+    direction u of ``directions``: fwd = sum(W * dimg/du) by ``dr.forward_to``, rev = sum(u * dL/dx) by
+    ``dr.backward`` of L = sum(W * img). (Session 37: one scene and one backward for every direction, each
+    direction's u the same draw masked by it, as when each direction built its scene: the same numbers.)"""
     data = np.random.default_rng(5).uniform(0.05, 0.95, (6, 7, 8)).astype(np.float32)
     pose = T4().look_at(origin=[0.6, 0.8, 4.0], target=[0, 0, 0], up=[0, 1, 0])
     sensor = {"type": "perspective", "fov": 40, "to_world": pose,
@@ -223,23 +225,26 @@ def _forward_and_reverse(n, direction):
     params = mi.traverse(scene)
     x0 = np.array(params[KEY], dtype=np.float32)
     rng = np.random.default_rng(7)
-    u = rng.uniform(-1, 1, x0.shape) * direction(x0)
+    base = rng.uniform(-1, 1, x0.shape)
+    us = [base * direction(x0) for direction in directions]
     img = mi.render(scene, params, seed=3)
     W = rng.uniform(0, 1, np.array(img).shape)
     dr.enable_grad(params[KEY])
     params.update()
     img = mi.render(scene, params, seed=3)
     dr.backward(dr.sum(mi.TensorXf(W.astype(np.float32)) * img, axis=None))
-    rev = float(np.sum(np.array(dr.grad(params[KEY]), dtype=np.float64) * u))
-    params[KEY] = mi.TensorXf(x0)
-    params.update()
-    dr.enable_grad(params[KEY])
-    params.update()
-    dr.set_grad(params[KEY], mi.TensorXf(u.astype(np.float32)))
-    img = mi.render(scene, params, seed=3)
-    dr.forward_to(img)
-    fwd = float(np.sum(W * np.array(dr.grad(img), dtype=np.float64)))
-    return fwd, rev
+    grad = np.array(dr.grad(params[KEY]), dtype=np.float64)
+    out = []
+    for u in us:
+        params[KEY] = mi.TensorXf(x0)
+        params.update()
+        dr.enable_grad(params[KEY])
+        params.update()
+        dr.set_grad(params[KEY], mi.TensorXf(u.astype(np.float32)))
+        img = mi.render(scene, params, seed=3)
+        dr.forward_to(img)
+        out.append((float(np.sum(W * np.array(dr.grad(img), dtype=np.float64))), float(np.sum(grad * u))))
+    return out
 
 
 def test_forward_and_reverse_agree_at_a_large_table():
@@ -251,8 +256,8 @@ def test_forward_and_reverse_agree_at_a_large_table():
     def kept(x):
         return ((x != x.min()) & (x != x.max())).astype(np.float64)
 
-    for direction, name in ((kept, "range kept"), (lambda x: np.ones_like(x, dtype=np.float64), "every voxel")):
-        fwd, rev = _forward_and_reverse(1024, direction)
+    pairs = _forward_and_reverse(1024, (kept, lambda x: np.ones_like(x, dtype=np.float64)))
+    for (fwd, rev), name in zip(pairs, ("range kept", "every voxel"), strict=True):
         err = abs(fwd - rev) / abs(rev)
         print(f"{name}: forward {fwd:.7e} reverse {rev:.7e} ({err:.1e})")
         assert err <= 5e-5
