@@ -84,7 +84,8 @@ def _forward(scene, o, d, dL, u):
 
 
 # slow tier (session 34): the default run keeps the table's range in the gradient (several step levels, against the
-# twin's central differences, and held it fails) in this test's window case (the linear case 8.8 s cold)
+# twin's central differences, and held it fails) and forward mode against the twin in this test's window case (the
+# linear case 8.8 + 6.0 s cold)
 _TFS = [pytest.param(LINEAR, 0.2, id="linear", marks=pytest.mark.slow), pytest.param(WINDOW, 1.0, id="window")]
 
 
@@ -100,7 +101,16 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
     against the twin's 4.729e-3 and 6.638e-2 (2.4e-3 and 2.5e-3 of the largest entry, 0.7243; TOL = 2e-4), the
     window's 0.152 and -0.137 against 1.575 and 4.893 (0.29 and 1.03 of it). Now 4.717e-3, 6.635e-2 (1.7e-5,
     4.1e-5) and 1.5748, 4.8925 (2.0e-5, 2.6e-5); the others (three before session 34) within 6e-6, before and now. With
-    ``table_range_gradient = False`` the range is held again (the window's least voxel off by > 10 TOL)."""
+    ``table_range_gradient = False`` the range is held again (the window's least voxel off by > 10 TOL).
+
+    And (session 37: review131's forward-mode test folded in here, 5.7 s cold in the default run, sharing this
+    test's scene, rays and the twin's central differences along the least and largest voxels) the same rays and
+    levels in forward mode (``dr.set_grad`` on the data, ``dr.forward_to`` of the rays' radiance through the
+    gradient plan, as ``render_forward`` marches it) along the least voxel, the largest and a random direction of
+    every voxel, against the twin's central differences along them; tolerance TOL of the largest of the three.
+    Before (the range held, Dr.Jit's texture derivative): the linear TF's 6.447e-3, 6.818e-2 and 0.84153 against
+    4.729e-3, 6.638e-2 and 0.84202 (2.0e-3 of 0.842 off), the window's 0.152, -0.137, -3.875 against 1.575,
+    4.893, -4.202 (1.0 of 4.89 off); now within 3.6e-5 (linear) and 2.5e-5 (window) of the largest."""
     rng = np.random.default_rng(11)
     o, d = _rays(rng)
     dL = rng.uniform(0, 1, (48, 3))
@@ -115,12 +125,12 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
     # most of the test's time; the range's share is at the least and largest)
     voxels = [np.unravel_index(np.argmin(DATA), DATA.shape), np.unravel_index(np.argmax(DATA), DATA.shape),
               (1, 0, 3)]
-    fd = []
+    units = []
     for v in voxels:
         u = np.zeros(DATA.shape)
         u[v] = 1.0
-        fd.append(_twin_directional(scene, DATA, o, d, dL, u))
-    fd = np.array(fd)
+        units.append(u)
+    fd = np.array([_twin_directional(scene, DATA, o, d, dL, u) for u in units])
     got = np.array([g[v] for v in voxels])
     scale = max(np.abs(fd).max(), np.abs(g).max())
     print("gradient", got, "twin", fd, "error / largest", np.abs(got - fd) / scale)
@@ -131,35 +141,13 @@ def test_error_target_gradient_includes_the_tables_range_as_the_uniform_rates(tf
         g_held = _reverse(held, o, d, dL)
         print("held: least", g_held[voxels[0]], "largest", g_held[voxels[1]])
         assert max(abs(g_held[voxels[0]] - fd[0]), abs(g_held[voxels[1]] - fd[1])) > 10 * TOL * scale
-
-
-# slow tier (session 34): the default run keeps forward mode against the twin in this test's window case (whose
-# before was 1.0 of the largest off; the linear case 6.0 s cold)
-@pytest.mark.parametrize("tf,target", _TFS)
-def test_error_target_forward_mode_matches_the_twin(tf, target):
-    """The same rays and levels in forward mode (``dr.set_grad`` on the data, ``dr.forward_to`` of the rays'
-    radiance through the gradient plan, as ``render_forward`` marches it) along the least voxel, the largest and
-    a random direction of every voxel, against the twin's central differences along them; tolerance TOL of the
-    largest of the three. Before (the range held, Dr.Jit's texture derivative): the linear TF's 6.447e-3,
-    6.818e-2 and 0.84153 against 4.729e-3, 6.638e-2 and 0.84202 (2.0e-3 of 0.842 off), the window's 0.152,
-    -0.137, -3.875 against 1.575, 4.893, -4.202 (1.0 of 4.89 off); now within 3.6e-5 (linear) and 2.5e-5
-    (window) of the largest."""
-    rng = np.random.default_rng(11)
-    o, d = _rays(rng)
-    dL = rng.uniform(0, 1, (48, 3))
-    scene = _scene(DATA, 256, tf, target)
-    dL = dL * _agreeing_rays(scene, o, d)[:, None]
-    us = []
-    for v in (np.argmin(DATA), np.argmax(DATA)):
-        u = np.zeros(DATA.size)
-        u[v] = 1.0
-        us.append(u.reshape(DATA.shape))
-    us.append(np.random.default_rng(2).uniform(-1, 1, DATA.shape))
-    got = np.array([_forward(scene, o, d, dL, u) for u in us])
-    fd = np.array([_twin_directional(scene, DATA, o, d, dL, u) for u in us])
-    scale = np.abs(fd).max()
-    print("forward", got, "twin", fd, "error / largest", np.abs(got - fd) / scale)
-    assert np.all(np.abs(got - fd) <= TOL * scale)
+    # forward mode along the least voxel, the largest (their central differences above) and a random direction
+    us = units[:2] + [np.random.default_rng(2).uniform(-1, 1, DATA.shape)]
+    fwd = np.array([_forward(scene, o, d, dL, u) for u in us])
+    fd_f = np.array([fd[0], fd[1], _twin_directional(scene, DATA, o, d, dL, us[2])])
+    scale_f = np.abs(fd_f).max()
+    print("forward", fwd, "twin", fd_f, "error / largest", np.abs(fwd - fd_f) / scale_f)
+    assert np.all(np.abs(fwd - fd_f) <= TOL * scale_f)
 
 
 # --- the table kept through new data of the same range (review131's second part) ---------------------------
