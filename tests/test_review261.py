@@ -40,7 +40,7 @@ def test_a_sky_and_a_lamp_shadow_rays_stop_at_the_lamps_rectangle(monkeypatch):
     it, raycast against volpath at max_depth 2. volpath's shadow rays toward the sky stop at the rectangle
     (``sample_emitter`` weighs them by ``eval_null_transmission``, 0 for a diffuse BSDF); raycast's crossed it.
     Before (``SHADOW_OCCLUSION`` False, run here too): raycast 0.443950 against volpath 0.442918 (+0.233 %, 9.1
-    standard errors, 8 x 16 against 8 x 512 spp). Now: 0.442914 (-0.001 %, z -0.04): within 4 standard errors
+    standard errors, 8 x 16 against 8 x 512 spp; session 37: 4 x 16 spp, 0.443924, 8.8 standard errors). Now: 0.442914 (-0.001 %, z -0.04): within 4 standard errors
     and 0.1 %; the code before is more than 5 standard errors off (the test's power)."""
     from rcq.march import scatter
     from tests.test_review249 import _rect
@@ -49,7 +49,12 @@ def test_a_sky_and_a_lamp_shadow_rays_stop_at_the_lamps_rectangle(monkeypatch):
     rc, vp, se = _means(lamps, 8)
     assert abs(rc - vp) < 4 * se and abs(rc / vp - 1) < 1e-3, (rc, vp, se)
     monkeypatch.setattr(scatter, "SHADOW_OCCLUSION", False)
-    before = _means(lamps, 8, volpath=False)  # (the same volpath mean and se: volpath's renders not redone)
+    # (the same volpath mean and se: volpath's renders not redone. Session 37: the code before's mean of 4 raycast
+    # renders, was 8 (they were a third of the test's 12.3 s cold): a render's sd 1.3e-4 makes the mean's 6.5e-5, so
+    # before - vp has sd 1.23e-4 (volpath's se 1.05e-4 beside it) against 1.14e-4 at 8: the offset of 1.03e-3 is
+    # still 3.7 of those above the 5 se (5.7e-4) asserted, where it was 4.0)
+    before = _means(lamps, 4, volpath=False)
+    print("raycast", rc, "volpath", vp, "se", se, "before", before)
     assert (before - vp) > 5 * se, (before, vp, se)
 
 
@@ -340,10 +345,12 @@ def test_an_rgba_films_png_keeps_its_alpha(tmp_path, capsys, monkeypatch, switch
 
 def test_rcq_compare_of_a_scattering_fog_on_a_floor_under_the_sky(monkeypatch, tmp_path):
     """test_review60's fog cube on a diffuse floor (a rectangle at y = -1.2) under the sky, its medium scattering
-    (albedo 0.5): ``rcq compare fog.xml --res 16 --quick``. Before: refused ("they also block light that volpath
+    (albedo 0.5): ``rcq compare fog.xml --res 12 --quick``. Before: refused ("they also block light that volpath
     scatters (the environment's, from some directions)": raycast saw the sky through the floor from below). Now
     raycast's shadow rays stop at the floor as volpath's do: the agreement runs on the pixels that do not see the
-    floor and passes (measured: max|t| 3.98 over 81 pixels, the floor's 115 left out with a NOTE)."""
+    floor and passes (measured at --res 16: max|t| 3.98 over 81 pixels, the floor's 115 left out with a NOTE;
+    session 37, at --res 12 for the default run's time, 10.2 s cold at 16: max|t| 4.54 over 43 pixels, p(image
+    mean) 0.82, the floor's 72 left out)."""
     # (review272: raycast draws opaque surfaces now, surfaces="lit"; this test is of the shapes it does not draw:
     # the code before, DRAW_SURFACES off)
     monkeypatch.setattr("rcq.march.surfaces.DRAW_SURFACES", False)
@@ -355,7 +362,7 @@ def test_rcq_compare_of_a_scattering_fog_on_a_floor_under_the_sky(monkeypatch, t
                                                                    _FLOOR + '  <emitter type="constant">')
     path = tmp_path / "fog.xml"
     path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>'))
-    r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    r = run_compare(str(path), str(tmp_path / "out"), res=12, quick=True, progress=lambda s: None)
     assert r["agreement"]["passed"], r["agreement"]
     assert r["undrawn_shapes"]["shapes"] == ["floor"] and r["agreement"]["pixels"] > 40
 
