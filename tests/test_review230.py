@@ -95,9 +95,10 @@ def test_compiled_here_rule():
 
 
 def test_compare_volpath_rows_say_earlier(tmp_path):
-    """``rcq compare absorb --quick`` at 8x8: the volpath rows (compiled by the agreement) say "earlier" in the
+    """``rcq compare absorb --quick`` at 4x4: the volpath rows (compiled by the agreement) say "earlier" in the
     table and hold compile_s None in compare.json; the note line names the agreement."""
-    r = compare.run_compare(scene_path("absorb.xml"), str(tmp_path / "out"), res=8, quick=True,
+    # (session 37: res 4, was 8, for the default run's time, 2.5 s cold: the rows' compile_s are per row, not pixel)
+    r = compare.run_compare(scene_path("absorb.xml"), str(tmp_path / "out"), res=4, quick=True,
                             progress=lambda *a, **k: None)
     vp = [row for row in r["rows"] if row["method"] == "volpath"]
     assert vp and all(row["compile_s"] is None for row in vp), vp

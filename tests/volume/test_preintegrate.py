@@ -38,13 +38,18 @@ def test_table_matches_float64_integration(rng, kind, f):
     else:
         tf = WindowTF(4.0, 4.8, color=(1, 0.5, 0.25), alpha=0.7, outside_color=(0.2, 0.2, 0.2))
     n, lo, hi = 65, 0.0, 10.0
-    errs = {}
+    errs, twin = {}, {}
     for m in (64, 256):
         got, s_f, s_b = _entries(build_table(tf, lo, hi, n, 1.0 / f, m), n, lo, hi,
                                  np.random.default_rng(7), 200)
         err = 0.0
         for k in range(len(s_f)):
-            C, alpha = segment_ref(tf, float(s_f[k]), float(s_b[k]), 1.0 / f, points=100_000)
+            # (session 37: the twin's entry computed once for both M: the same entries, seed 7, for each; the
+            # twin's 400 integrations at 1e5 points were most of the test's 2.3 s cold)
+            key = (float(s_f[k]), float(s_b[k]))
+            if key not in twin:
+                twin[key] = segment_ref(tf, key[0], key[1], 1.0 / f, points=100_000)
+            C, alpha = twin[key]
             err = max(err, abs(got[k, 3] - alpha), float(np.abs(got[k, :3] - C).max()))
         errs[m] = err
     print(kind, f, errs)
