@@ -56,7 +56,7 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
     images at those rates against its image at 64 (the twin: three renders through the command line and NumPy,
     to 1e-7), and differs from the study without -s (sensor 0's view: by over 1e-5);
     results.json says ``"sensor": 1``, the page names sensor 1 by its id, ``'inside'``, and the line said names
-    it too. The study without -s says the scene has 2 sensors and that its first is studied."""
+    it too. (The study without -s: the next test's.)"""
     xml = _two_cameras(tmp_path)
     out = tmp_path / "s1"
     assert cli.main(["study", str(xml), "-o", str(out), "--quick", "--res", "8", "-s", "1"]) == 0
@@ -73,32 +73,34 @@ def test_study_s_studies_the_sensor_it_names(tmp_path, capsys, small):
     # (to 1e-7: the renders' float32 rounding, under 6e-8 of values below 1 in a pixel, moves an RMSE by no more;
     # measured 8e-9 apart in one run of three, the same bits in the others)
     np.testing.assert_allclose(rmse, twin, rtol=0, atol=1e-7)
-    capsys.readouterr()
-    first = tmp_path / "s0"
-    assert cli.main(["study", str(xml), "-o", str(first), "--quick", "--res", "8"]) == 0
-    text = capsys.readouterr()
-    assert "study: two.xml has 2 sensors: the study renders its first (sensor 0, the first <sensor> of the file, a " \
-           "PerspectiveCamera) alone, as rcq render does without -s; to study another, give -s N (0 to 1)" \
-           in text.err + text.out, text
-    res0 = json.loads((first / "results.json").read_text(encoding="utf-8"))
-    assert "sensor" not in res0
-    assert np.abs(np.subtract(res0["sections"]["samples"]["numbers"]["rmse"]["post"], twin)).max() > 1e-5
-    assert "every image of its sensor 0 (the first &lt;sensor&gt; of the file, a PerspectiveCamera)" in \
-        (first / "index.html").read_text(encoding="utf-8")
+    # (session 37: the study without -s, its line, its page and its errors differing from sensor 1's, are checked in
+    # tests/test_review249.py::test_study_s_0_keeps_sections_of_a_study_without_s_and_s_1_redoes_them's first study,
+    # which ran the same command; was a study of its own here, 3.2 s cold in all)
 
 
 def test_study_s_0_keeps_sections_of_a_study_without_s_and_s_1_redoes_them(tmp_path, capsys, small, monkeypatch):
     """Sections studied without -s, then ``-s 0`` into the same folder: every section "done before, kept" (sensor 0
     is the first, what no -s studies: review243's rule for a sweep's keys); then ``-s 1``: every section redone,
     the line saying the sensor changed, no section kept. Since session 35 one rate and one bit count a section (what
-    is kept or redone is the section, whatever its settings)."""
+    is kept or redone is the section, whatever its settings).
+
+    The first study, without -s (session 37, from the test above): it says the scene has 2 sensors and that its
+    first is studied, its results.json holds no ``sensor``, its page names sensor 0, and its post RMSE at f = 1
+    differs from the ``-s 1`` study's (sensor 1's, the twin's in the test above) by over 1e-5."""
     monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1], "full": [1]})
     monkeypatch.setattr(st, "SCENE_BITS", {"quick": [16], "full": [16]})
     xml = _two_cameras(tmp_path)
     out = tmp_path / "st"
     base = ["study", str(xml), "-o", str(out), "--quick", "--res", "8"]
     assert cli.main(base) == 0
-    capsys.readouterr()
+    text = capsys.readouterr()
+    assert "study: two.xml has 2 sensors: the study renders its first (sensor 0, the first <sensor> of the file, a " \
+           "PerspectiveCamera) alone, as rcq render does without -s; to study another, give -s N (0 to 1)" \
+           in text.err + text.out, text
+    res0 = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert "sensor" not in res0
+    assert "every image of its sensor 0 (the first &lt;sensor&gt; of the file, a PerspectiveCamera)" in \
+        (out / "index.html").read_text(encoding="utf-8")
     assert cli.main(base + ["-s", "0"]) == 0
     text = capsys.readouterr()
     said = text.out + text.err
@@ -108,6 +110,10 @@ def test_study_s_0_keeps_sections_of_a_study_without_s_and_s_1_redoes_them(tmp_p
     said = text.out + text.err
     assert "done before, kept" not in said, said
     assert said.count("(redone: sensor changed)") == len(st.SCENE_SECTIONS), said
+    res1 = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert res1["sensor"] == 1
+    assert abs(res0["sections"]["samples"]["numbers"]["rmse"]["post"][0]
+               - res1["sections"]["samples"]["numbers"]["rmse"]["post"][0]) > 1e-5, (res0, res1)
 
 
 def test_study_s_is_refused_as_render_s_is(tmp_path, capsys):
