@@ -142,11 +142,11 @@ _SKIP_KEPT = {("pre_goss", 0), ("pre", 1), ("preintegrated", 2), ("pre", 3)}
     for i, options in enumerate(_SKIP_OPTIONS) for mode in sorted(MODES)])
 def test_skipping_changes_no_bit(mode, options):
     """Empty-space skipping with error_target in pre and preintegrated, both orders of compositing, fixed point
-    and jitter: the same image bit for bit with skipping on and off, in fewer samples (iso.xml, 40 px).
-    Before: OptionError."""
+    and jitter: the same image bit for bit with skipping on and off, in fewer samples (iso.xml, 24 px; session 37:
+    was 40, for the default run's time, 4.4 s cold in [options2-preintegrated]). Before: OptionError."""
     from tests.conftest import scene_path
 
-    scene = load_scene(scene_path("iso.xml"), res="40")
+    scene = load_scene(scene_path("iso.xml"), res="24")
     r = scene.integrator().renderer
     r.count_samples = True
     scene.integrator().set_options(error_target=LSB, samples_per_voxel=0.5, **MODES[mode], **options)
@@ -154,6 +154,7 @@ def test_skipping_changes_no_bit(mode, options):
     for skip in (False, True):
         r.set_options(empty_space_skipping=skip)
         out[skip] = (np.array(render(scene, seed=2)), float(dr.sum(r.last_steps)[0]))
+    print("samples, skipping on / off", out[True][1] / out[False][1])
     assert np.array_equal(out[False][0], out[True][0])
     assert out[True][1] < 0.8 * out[False][1]
 
