@@ -115,6 +115,16 @@ def test_fit_keeps_an_earlier_step_only_where_it_renders_better_at_the_same_seed
     # (the case as review278 measured it: the fit at termination 1e-3, which since review302 a fit takes only where
     # the scene gives it; at 0 its trajectory differs and step 28's TF is 4.3 %, not 10 %, worse at 64 spp)
     monkeypatch.setattr(fit, "UNCUT_FIT", False)
+    # (session 37: the last step's TF read where the fit's keep_best begins, the scene then holding the last step's
+    # values, in place of a third fit without keep_best along the same trajectory (a third of the fits' time, 5.5 s
+    # cold in all); both fits' last TFs asserted the same to rounding: keep_best changes no step)
+    last, real_keep_best = {}, fit._keep_best
+
+    def spy(res, best, params, keys, targets, scene, *a):
+        last[on] = np.array(scene.integrator().options.tf.points)
+        return real_keep_best(res, best, params, keys, targets, scene, *a)
+
+    monkeypatch.setattr(fit, "_keep_best", spy)
     kept = {}
     for on in (False, True):
         monkeypatch.setattr(fit, "SAME_SEED_BEST", on)
@@ -122,10 +132,9 @@ def test_fit_keeps_an_earlier_step_only_where_it_renders_better_at_the_same_seed
         fit.set_flat_tf(scene)
         res, pts = fit.fit_tf(scene, [target], iterations=30, lr=0.02, spp=1, flip_every=0, keep_best=True)
         kept[on] = (res.best, res.last_loss, pts)
-    scene = load_scene(scene_path("demo.xml"), res="16")
-    fit.set_flat_tf(scene)
-    _, last_pts = fit.fit_tf(scene, [target], iterations=30, lr=0.02, spp=1, flip_every=0, keep_best=False)
-    last_true = _true_loss(last_pts, target)
+    # (to float32 rounding: the gradients' sums take the order the threads reach them, measured 6e-8 apart once)
+    np.testing.assert_allclose(last[False], last[True], rtol=0, atol=1e-6)
+    last_true = _true_loss(last[True], target)
     (step_off, _), _, pts_off = kept[False]
     assert step_off < 30 and _true_loss(pts_off, target) > 1.05 * last_true, kept[False]  # the premise
     (step_on, loss_on), last_on, pts_on = kept[True]
