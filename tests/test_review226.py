@@ -283,12 +283,20 @@ def test_precision_on_a_scene_without_fog_says_what_to_do(tmp_path, capsys):
     assert not (tmp_path / "prec").exists()
 
 
-def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path):
+def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path, monkeypatch):
     """``rcq study ct.xml -o DIR --quick``, then ``rcq study phys.xml -o DIR --quick`` (the same volume in physical
     mode, whose interpolation section is "not applicable", no figure): every section is redone (said), and the
     folder holds no figure its page does not show. Before: ct.xml's interpolation.png stayed beside phys.xml's
-    page. A file of the user's in the folder stays."""
+    page. A file of the user's in the folder stays. (Session 37: the scene study's settings cut down as
+    test_review180's ``small`` cuts them, for the default run's time, 5.8 s cold: the files are the property, not
+    the numbers.)"""
     from rcq.analysis import study as st
+
+    monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1, 4], "full": [1, 4]})
+    monkeypatch.setattr(st, "SCENE_INTERPOLATION_RATES", {"quick": [2], "full": [2]})
+    monkeypatch.setattr(st, "SCENE_BITS", {"quick": [6, 16], "full": [6, 16]})
+    monkeypatch.setattr(sw, "WARM_MAX", 1)
+    monkeypatch.setattr(st, "RETIME", False)
 
     ct = _write_ct(str(tmp_path))
     with open(ct) as fh:
