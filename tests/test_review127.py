@@ -162,13 +162,17 @@ def test_orbit_quiet_still_says_which_stored_frames_it_kept_or_discarded(tmp_pat
     assert "frame 1/4" not in out
 
 
-def test_compare_quiet_keeps_the_note_of_volpaths_cost(tmp_path, capsys):
+def test_compare_quiet_keeps_the_note_of_volpaths_cost(tmp_path, capsys, monkeypatch):
     """User: ``rcq compare absorb -o DIR --quick --res 4 -D scale=600 -q`` (a dense medium: volpath expected to
     make 154 null collisions a path, over the 100 that compare notes; the estimate is rcq.analysis.collisions',
     tested in test_review73/81/94/101). Before: the line ``NOTE: volpath is expected to make 154 null collisions
     a path ...: its renders will be slow`` went to the progress lines alone, so -q dropped it and compare.json's
     ``findings`` (review125) lacked it. Now it is a finding: in compare.json and printed with the report under
     -q, once."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the note is checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     import json
 
     out = tmp_path / "cmp"

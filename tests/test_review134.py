@@ -97,10 +97,15 @@ def test_the_bundled_scenes_keep_their_rate(name):
     assert _rate(rcq.scenes.path(name)) == 16.0
 
 
-def test_a_3x3x3_dense_grid_passes_compare_quick_at_its_rate(tmp_path, capsys):
+def test_a_3x3x3_dense_grid_passes_compare_quick_at_its_rate(tmp_path, capsys, monkeypatch):
     """review132's 3^3 grid of optical depth 4 across (scale 2), albedo 0.8, a sun, 16x16: ``rcq compare --quick``.
     Before: f = 64 (few voxels). Now f = 32 (21.08 needed at 0.05 %: a loss of 0.022 % at b = a there; review132
     measured -0.18 % against volpath at 16), and the agreement passes; the report says why 32 (the depth a voxel)."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the reference and the agreement
+    # are checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     path = _xml(tmp_path, 3, 2.0)
     out = tmp_path / "cmp"
     assert main(["compare", path, "-o", str(out), "--quick", "--res", "16"]) == 0

@@ -463,6 +463,10 @@ def test_an_interrupted_compare_leaves_the_earlier_compares_files_whole(tmp_path
     with no word (``rcq precision`` alike). Now the files are written into a hidden folder and moved over
     their names together at the end: the interrupted run leaves the earlier files byte for byte, and no
     hidden folder."""
+    # (session 37: compare's timed rows by one warm render each: the files are checked here, the charts among them)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch, charts=False)
     import rcq.analysis.plots as plots
 
     out = tmp_path / "out"

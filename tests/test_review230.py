@@ -94,9 +94,14 @@ def test_compiled_here_rule():
     assert compare._compiled_here([])
 
 
-def test_compare_volpath_rows_say_earlier(tmp_path):
+def test_compare_volpath_rows_say_earlier(tmp_path, monkeypatch):
     """``rcq compare absorb --quick`` at 4x4: the volpath rows (compiled by the agreement) say "earlier" in the
     table and hold compile_s None in compare.json; the note line names the agreement."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the rows' compile times are
+    # checked here, not their warm times)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     # (session 37: res 4, was 8, for the default run's time, 2.5 s cold: the rows' compile_s are per row, not pixel)
     r = compare.run_compare(scene_path("absorb.xml"), str(tmp_path / "out"), res=4, quick=True,
                             progress=lambda *a, **k: None)

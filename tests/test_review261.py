@@ -40,8 +40,9 @@ def test_a_sky_and_a_lamp_shadow_rays_stop_at_the_lamps_rectangle(monkeypatch):
     it, raycast against volpath at max_depth 2. volpath's shadow rays toward the sky stop at the rectangle
     (``sample_emitter`` weighs them by ``eval_null_transmission``, 0 for a diffuse BSDF); raycast's crossed it.
     Before (``SHADOW_OCCLUSION`` False, run here too): raycast 0.443950 against volpath 0.442918 (+0.233 %, 9.1
-    standard errors, 8 x 16 against 8 x 512 spp; session 37: 4 x 16 spp, 0.443924, 8.8 standard errors). Now: 0.442914 (-0.001 %, z -0.04): within 4 standard errors
-    and 0.1 %; the code before is more than 5 standard errors off (the test's power)."""
+    standard errors, 8 x 16 against 8 x 512 spp; session 37: 4 x 16 spp, 0.443924, 8.8 standard errors). Now:
+    0.442914 (-0.001 %, z -0.04): within 4 standard errors and 0.1 %; the code before is more than 5 standard errors
+    off (the test's power)."""
     from rcq.march import scatter
     from tests.test_review249 import _rect
 
@@ -351,6 +352,10 @@ def test_rcq_compare_of_a_scattering_fog_on_a_floor_under_the_sky(monkeypatch, t
     floor and passes (measured at --res 16: max|t| 3.98 over 81 pixels, the floor's 115 left out with a NOTE;
     session 37, at --res 12 for the default run's time, 10.2 s cold at 16: max|t| 4.54 over 43 pixels, p(image
     mean) 0.82, the floor's 72 left out)."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the agreement is checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     # (review272: raycast draws opaque surfaces now, surfaces="lit"; this test is of the shapes it does not draw:
     # the code before, DRAW_SURFACES off)
     monkeypatch.setattr("rcq.march.surfaces.DRAW_SURFACES", False)

@@ -13,12 +13,17 @@ from rcq.cli import main
 from tests.conftest import homogeneous_cube_xml
 
 
-def test_compare_res_sets_the_longer_side_and_keeps_the_films_aspect_ratio(tmp_path, capsys):
+def test_compare_res_sets_the_longer_side_and_keeps_the_films_aspect_ratio(tmp_path, capsys, monkeypatch):
     """A user runs ``rcq compare scene.xml --res 16`` on a scene whose film is 64x32 (no ``res`` default),
     and another whose film is 24x48. Before, both films were made 16x16 (the report said "at 16x16",
     ``compare.json``'s key: film [16, 16]): the view stretched, a different image from the scene's. Now
     ``--res`` is the longer side and the aspect ratio is kept: 16x8 and 8x16 (the loaded films, and the
     report's line). A scene with a ``res`` default whose film is ``$res`` x ``$res`` stays square."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the film and the line are checked
+    # here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     from rcq.io.scene import load_scene_with
 
     wide = homogeneous_cube_xml(tmp_path / "wide.xml", width=64, height=32)
@@ -210,7 +215,7 @@ HOMOGENEOUS_SCATTERING = """<scene version="3.0.0">
 </scene>"""
 
 
-def test_compares_volpath_reference_samples_a_homogeneous_scattering_medium_finely(tmp_path, capsys):
+def test_compares_volpath_reference_samples_a_homogeneous_scattering_medium_finely(tmp_path, capsys, monkeypatch):
     """The user compares a cube of homogeneous scattering medium (sigma_t 1.5, albedo 0.8, HG g 0.3, a sun)
     with ``rcq compare cube.xml --quick --res 16``. The volpath rows were measured against raycast at
     f = 16, whose one voxel (the cube's box) took 16 samples across: its image mean came out 1.19 % below
@@ -219,6 +224,10 @@ def test_compares_volpath_reference_samples_a_homogeneous_scattering_medium_fine
     volpath's error floored at that gap. Now the reference (and the agreement) take f = 64 where a
     scattering volume is under 16 voxels across, and the report says so, with the reference's mean against
     half its rate (f = 32: +0.24 %). Checked here against volpath itself at 16^2 (8 x 256 spp)."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the reference is checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     import mitsuba as mi
 
     from rcq.analysis.compare import _raycast

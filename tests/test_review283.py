@@ -377,11 +377,15 @@ def _compare_xml(tmp_path, shape: str, kind: str, light: str) -> str:
       for c in (("sphere", "homogeneous", "point"), ("sphere", "heterogeneous", "sun"), ("two", "homogeneous", "sky"),
                 ("two", "heterogeneous", "point"))]])
 def test_rcq_compare_of_a_floor_under_a_ball_and_under_two_passes_against_volpath(tmp_path, shape, kind, light,
-                                                                                   code_before):
+                                                                                   code_before, monkeypatch):
     """``rcq compare --res 16 --quick`` of a floor under a ball of fog, and under two balls side by side (homogeneous
     or a 16^3 blob, albedo 0.5): PASS, no review272 warning (measured max |t| 2.6 to 4.4 over these and the sky,
     a turned cube mesh and a concave OBJ). Before (SURFACE_MEDIA_SHADOWS off, the code before: the floor lit as
     if no medium were there): FAIL (main 60e8d90 on 8 such scenes: max |t| 6.5 to 129)."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the agreements are checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     from rcq.analysis import compare
     from rcq.renderer import VolumeRenderer
 

@@ -62,7 +62,7 @@ def _floorwall(tmp_path, surfaces: bool = True) -> str:
     return str(path)
 
 
-def test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2(tmp_path):
+def test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2(tmp_path, monkeypatch):
     """review282: ``rcq compare floorwall_cube2.xml --quick --res 32`` (an absorbing cube of fog over a floor and a
     wall, under a sky and a sun) FAILED, p(image mean) 5e-8, max|t| 22.75: volpath ran at max_depth=-1 (albedo 0),
     its floor lit by the wall too, where raycast's surfaces="lit" takes Mitsuba's ``direct`` (one emitter and one
@@ -73,6 +73,10 @@ def test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2(tmp_path):
     p(image mean) 0.994, max|t| 5.01); the code before (drawn_surface False: max_depth -1) FAILS here. (Session
     34: at --res 8, was 16, for the default run's time: PASS at p(image mean) 0.79, max|t| 3.99; the code before
     FAILS at p(sum t^2) 9e-107, p(regions) 7e-17.)"""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: the agreements are checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     from rcq.analysis import compare
 
     path = _floorwall(tmp_path)

@@ -12,6 +12,20 @@ def _png(path):
     return np.asarray(Image.open(path), dtype=np.int32)
 
 
+def cheap_compare(monkeypatch, charts: bool = True) -> None:
+    """(session 37) compare's timed rows by one warm render each, not :func:`rcq.analysis.sweep.more_warm`'s 3 or
+    more, and (``charts``) its two charts, t_image.png and speed_vs_error.png, not drawn (matplotlib's 4.1 of
+    test_review41's 6.5 s, session 35): for the tests of a compare's agreement, notes and report, not of its times
+    or figures."""
+    from rcq.analysis import plots, sweep
+
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    if charts:
+        monkeypatch.setattr(plots, "t_image_plot", lambda *a, **k: None)
+        monkeypatch.setattr(plots, "speed_vs_error_plot", lambda *a, **k: None)
+
+
 @pytest.mark.parametrize("alpha", [False, True])
 def test_render_to_png_of_an_xyz_film_writes_srgb(tmp_path, capsys, alpha):
     """The user's scene has Mitsuba's ``<string name="pixel_format" value="xyz"/>`` film and they render

@@ -108,6 +108,10 @@ def test_compare_says_once_that_raycast_draws_media_only(monkeypatch, tmp_path, 
     agreement's raycast, the rows' raycasts, rcq_exact's "rcq_exact draws media only"; the previous review saw
     4 where the box-filter copy of a gaussian-filtered film adds one); now once, and the NOTE of the pixels left
     out for it still."""
+    # (session 37: compare's timed rows by one warm render each, its charts not drawn: its lines are checked here)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     # (review272: raycast draws opaque surfaces now, surfaces="lit"; this test is of the shapes it does not draw:
     # the code before, DRAW_SURFACES off)
     monkeypatch.setattr("rcq.march.surfaces.DRAW_SURFACES", False)
