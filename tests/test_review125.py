@@ -134,15 +134,25 @@ def test_readme_bits_example_prints_the_bits_derived_by_hand(capsys):
     assert "supersampling: the report's rule (truncation) needs 10 bits" in out
 
 
-def test_study_fit_section_counts_its_renders_for_the_log_line(tmp_path):
+def test_study_fit_section_counts_its_renders_for_the_log_line(tmp_path, monkeypatch):
     """``rcq study -o out/studyfull > full.log 2> full.err`` (stderr a log): a section still running after 20 s
     gets a line saying how many renders it has done. Measured in review125 under load, the fit section said
     "rcq: [10/10] fit: 0 renders, 20 s (working on the next)" and "... 0 renders, 40 s ..." while it fitted (its
     renders go through mi.render with the traversed parameters, which rcq.io.scene.render's hooks did not see).
     Now the section counts its renders as the others do: the quick study's fit renders 2 views' targets, then
-    both views in each of its 30 iterations, 2 + 30 x 2 = 62 (before: 0)."""
+    both views in each of its 30 iterations, 2 + 30 x 2 = 62 (before: 0). (Session 37: the section asks fit_tf for
+    its 30 iterations, asserted, and is given 3, for the default run's time, 3.1 s cold: 2 + 3 x 2 = 8 renders, each
+    iteration counted as before.)"""
+    from rcq.analysis import fit
     from rcq.io import scene as scene_io
 
+    asked, real = [], fit.fit_tf
+
+    def three(*a, iterations, **k):
+        asked.append(iterations)
+        return real(*a, iterations=3, **k)
+
+    monkeypatch.setattr(fit, "fit_tf", three)
     calls = []
     hook = lambda: calls.append(1)  # noqa: E731 (what a section's bar steps by: rcq.analysis.progress.counting)
     scene_io.RENDER_HOOKS.append(hook)
@@ -150,7 +160,8 @@ def test_study_fit_section_counts_its_renders_for_the_log_line(tmp_path):
         study.Study(str(tmp_path), quick=True, progress=lambda line: None).fit()
     finally:
         scene_io.RENDER_HOOKS.remove(hook)
-    assert sum(calls) == 2 + 30 * 2
+    assert asked == [30]
+    assert sum(calls) == 2 + 3 * 2
 
 
 # slow tier (session 34): the default run keeps the verdict's line under -q, and once without it, in

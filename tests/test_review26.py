@@ -308,12 +308,14 @@ def test_progress_lines_reach_a_log_file_as_they_are_said_while_a_bar_is_drawn(t
         assert log.read_text() == "[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left\n"
 
 
-def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path):
+def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path, capsys):
     """``rcq sweep iso --param samples_per_voxel=... -o out`` in a batch job whose time limit is reached (Slurm
     sends SIGTERM, as ``kill`` does): before, the process died at once (exit -15), without a word of what was
     stored, and a render being written left its temporary ``.rcq-*.exr`` in the folder. Now it stops as Ctrl-C does:
     ``rcq: terminated: N of 12 renders stored in out ...: run the same command again to resume``, exit 143
-    (128 + 15), no temporary file left; the rerun keeps what was stored."""
+    (128 + 15), no temporary file left; the rerun keeps what was stored. (Session 37: the rerun in this process,
+    ``cli.main``, as test_hostile.py's resumes are, not in a second one: what it keeps is the property, not its
+    process; 3.9 s cold with both.)"""
     import os
     import signal
     import subprocess
@@ -336,9 +338,11 @@ def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path):
     left = os.listdir(tmp_path / "out")
     assert not [n for n in left if n.startswith(".rcq-")], left
     stored = sum(n.endswith(".json") and n.startswith("samples_per_voxel-") for n in left)
-    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0, again.stderr
-    assert again.stdout.count("done before, kept") == stored >= 1
+    from rcq import cli
+
+    capsys.readouterr()
+    assert cli.main(cmd[3:]) == 0
+    assert capsys.readouterr().out.count("done before, kept") == stored >= 1
 
 
 def test_a_resumed_sweeps_time_left_is_at_the_pace_of_its_renders_not_of_its_kept_images(tmp_path, monkeypatch):
