@@ -382,6 +382,8 @@ def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tm
                       '<float name="ext_ior" value="1.33"/></bsdf></shape></scene>')
     scene = tmp_path / "glass.xml"
     scene.write_text(xml)
-    r = compare.run_compare(str(scene), str(tmp_path / "out"), res=8, quick=True, progress=lambda *a, **k: None)
-    assert r["agreement"]["passed"] and r["agreement"]["pixels"] > 48, r["agreement"]
+    # (session 37: res 4, was 8, for the default run's time, 2.0 s cold: the walks through the sphere are every
+    # pixel's; more than 3/4 of the pixels, as at 8: 63 of 64 there)
+    r = compare.run_compare(str(scene), str(tmp_path / "out"), res=4, quick=True, progress=lambda *a, **k: None)
+    assert r["agreement"]["passed"] and r["agreement"]["pixels"] > 12, r["agreement"]
     assert "undrawn_shapes" not in r, r.get("undrawn_shapes")

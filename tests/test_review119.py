@@ -110,7 +110,8 @@ def test_the_studys_sampling_section_says_its_seconds(tmp_path, monkeypatch):
 
     monkeypatch.setattr(plots, "image_strip", keep)
     monkeypatch.setattr(sweep, "WARM_MAX", 1)
-    study = Study(str(tmp_path), quick=True, progress=lambda line: None, res=16)
+    # (session 37: at 8 pixels, was 16, for the default run's time, 2.0 s cold: the titles and numbers are the same)
+    study = Study(str(tmp_path), quick=True, progress=lambda line: None, res=8)
     study.sampling()
     titles = drawn["sampling.png"]
     assert len(titles) == 10 and all(t.endswith(" s") and ": " in t for t in titles), titles
