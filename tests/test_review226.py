@@ -390,6 +390,11 @@ def test_a_long_reference_render_says_a_line_in_a_log(tmp_path, capsys, monkeypa
     line until it was done. Now the reference has a step of its own, and its heartbeat line names it while it
     renders. Here LINE_EVERY is 0.2 s and the reference's task made to take 1.2 s longer (a sleep), so at least
     one line comes; the sweep's own lines and stdout are as before, and -q says nothing on stderr."""
+    # (session 37: each setting timed by one warm render, not sweep.more_warm's 3 or more, for the default
+    # run's time: the reference's lines are checked here, not the times)
+    from rcq.analysis import sweep as _sweep_module
+
+    monkeypatch.setattr(_sweep_module, "WARM_MAX", 1)
     import time
 
     from rcq import cli

@@ -55,13 +55,18 @@ def test_the_defaults_that_fill_what_is_drawn_are_found(tmp_path):
         "lo": ["the raycast integrator's tf_lo"], "density": ["<medium type=\"heterogeneous\">'s scale"]}
 
 
-def test_a_swept_default_that_fills_the_tf_is_said_as_its_option_is(tmp_path, capsys):
+def test_a_swept_default_that_fills_the_tf_is_said_as_its_option_is(tmp_path, capsys, monkeypatch):
     """A user sweeps the bundled iso scene's own ``<default name="lo">`` (it fills the window TF's ``tf_lo``) over
     f with ``--reference f=16``: the one reference renders the scene's lo = 49.5, and every image is measured
     against it. Before: the lo = 45 images' "RMSE vs reference" was 0.163 at f = 1 and 0.164 at f = 4 (not
     falling with f: the distance between two pictures) without a word, where the same sweep written ``--param
     tf_lo=45,49.5`` warns (review165). Now the default is warned of as its option is, naming what it fills; with
     ``--reference lo=45`` it is not, nor is a swept default of how exactly (``f``, ``samples_per_voxel``'s)."""
+    # (session 37: each setting timed by one warm render, not sweep.more_warm's 3 or more, for the default
+    # run's time: its warnings are checked here, not the times)
+    from rcq.analysis import sweep as _sweep_module
+
+    monkeypatch.setattr(_sweep_module, "WARM_MAX", 1)
     base = ["sweep", "iso", "-D", "res=8", "--param", "f=1,2", "-q"]
     capsys.readouterr()
     assert cli.main(base + ["--param", "lo=45,49.5", "--reference", "f=8", "-o", str(tmp_path / "a")]) == 0

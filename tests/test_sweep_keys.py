@@ -59,7 +59,12 @@ def test_a_folder_of_unknown_origin_is_refused(tmp_path, capsys):
     assert rc == 2 and "holds a sweep of (an unrecorded scene)" in err
 
 
-def test_changed_define_data_file_or_option_re_renders(tmp_path, capsys, rng):
+def test_changed_define_data_file_or_option_re_renders(tmp_path, capsys, rng, monkeypatch):
+    # (session 37: each setting timed by one warm render, not sweep.more_warm's 3 or more, for the default
+    # run's time: what is kept or re-rendered is checked here, not the times)
+    from rcq.analysis import sweep as _sweep_module
+
+    monkeypatch.setattr(_sweep_module, "WARM_MAX", 1)
     data = rng.uniform(0, 1, (6, 7, 8)).astype(np.float32)
     scene = _own_scene(tmp_path / "scene", data)
     out = tmp_path / "sw"
@@ -87,7 +92,12 @@ def test_changed_define_data_file_or_option_re_renders(tmp_path, capsys, rng):
     assert rc == 0 and printed.count("re-rendered") == 2 and "spp" in printed
 
 
-def test_changed_integrator_option_re_renders(tmp_path, capsys):
+def test_changed_integrator_option_re_renders(tmp_path, capsys, monkeypatch):
+    # (session 37: each setting timed by one warm render, not sweep.more_warm's 3 or more, for the default
+    # run's time: what is re-rendered is checked here, not the times)
+    from rcq.analysis import sweep as _sweep_module
+
+    monkeypatch.setattr(_sweep_module, "WARM_MAX", 1)
     out = tmp_path / "sw"
     base = ["sweep", scene_path("iso.xml"), "--param", "f=1,2", "-D", "res=12", "-o", str(out)]
     assert cli.main(base) == 0
