@@ -28,6 +28,9 @@ def small(monkeypatch):
     monkeypatch.setattr(st, "SCENE_INTERPOLATION_RATES", {"quick": [2], "full": [2]})
     monkeypatch.setattr(st, "SCENE_BITS", {"quick": [6, 16], "full": [6, 16]})
     monkeypatch.setattr(sweep, "WARM_MAX", 1)
+    # (session 37, as test_review180's small since session 35: no re-timing of the passing settings in turn,
+    # rcq.analysis.study.RETIME's five rounds of each; no test here reads the times)
+    monkeypatch.setattr(st, "RETIME", False)
 
 
 def _two_cameras(tmp_path):
