@@ -319,7 +319,11 @@ def test_compares_bar_ends_at_its_end(monkeypatch, tmp_path):
 
     monkeypatch.setattr(bars._Bar, "update", update)
     monkeypatch.setattr(compare, "bar_plan", plan)
-    # (session 37: res 4, was 16, for the default run's time (4.1 s cold): the plan's steps are batches, not pixels)
+    # (session 37: res 4, was 16, for the default run's time (4.1 s cold): the plan's steps are batches, not pixels;
+    # its timed rows by one warm render each, its charts not drawn: a step's ticks, not its renders, are checked)
+    from tests.test_review41 import cheap_compare
+
+    cheap_compare(monkeypatch)
     compare.run_compare(scenes.path("absorb"), str(tmp_path / "c"), res=4, quick=True, progress=lambda line: None)
     assert len(steps) == len(plans[0]) == 23 and sum(steps) == 100, (steps, plans)
     assert all(n >= 0 for n in steps)
