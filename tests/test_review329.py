@@ -64,7 +64,9 @@ def test_a_lost_keyboardinterrupt_is_raised_again_at_the_next_render(monkeypatch
 
 def test_a_keyboardinterrupt_seen_is_not_raised_twice(monkeypatch, tmp_path, capsys):
     # A Ctrl-C raised and handled as it should be (the sweep says what it kept) leaves nothing noted: a second
-    # command in the same process runs to its end.
+    # command in the same process runs to its end. (Session 37: each setting timed by one warm render, not
+    # sweep.more_warm's 3 or more, for the default run's time: the command's end is checked, not its times.)
+    monkeypatch.setattr(sweep, "WARM_MAX", 1)
     real = sweep.render_combination
 
     def interrupted(spec):
