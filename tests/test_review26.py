@@ -308,7 +308,7 @@ def test_progress_lines_reach_a_log_file_as_they_are_said_while_a_bar_is_drawn(t
         assert log.read_text() == "[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left\n"
 
 
-def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path, capsys):
+def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path, capsys, monkeypatch):
     """``rcq sweep iso --param samples_per_voxel=... -o out`` in a batch job whose time limit is reached (Slurm
     sends SIGTERM, as ``kill`` does): before, the process died at once (exit -15), without a word of what was
     stored, and a render being written left its temporary ``.rcq-*.exr`` in the folder. Now it stops as Ctrl-C does:
@@ -339,7 +339,9 @@ def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path, capsys):
     assert not [n for n in left if n.startswith(".rcq-")], left
     stored = sum(n.endswith(".json") and n.startswith("samples_per_voxel-") for n in left)
     from rcq import cli
+    from rcq.analysis import sweep
 
+    monkeypatch.setattr(sweep, "WARM_MAX", 1)  # (the rerun's renders timed by one warm render each: what it keeps)
     capsys.readouterr()
     assert cli.main(cmd[3:]) == 0
     assert capsys.readouterr().out.count("done before, kept") == stored >= 1
