@@ -370,13 +370,18 @@ def test_lookup_near_finds_the_counts_segment_from_any_guess(rng, K):
     assert np.asarray(ref[0]).max() == K - 1 and np.asarray(ref[0]).min() == 0
 
 
-def test_known_segment_changes_no_bit_of_the_adjoint(rng, monkeypatch, one_thread):
+# slow tier (session 37): [easy] (cases 0 and 2, review185's easy TFs, as in test_device_entries_change_no_bit above);
+# the default run keeps the known segment's same bits on the hard TFs and the TFs with points on the grid in
+# tests/test_review217.py::test_known_segment_changes_no_bit_of_the_adjoint[hard] (cases 1, 3, 4, 5; 4.3 s cold all six)
+@pytest.mark.parametrize("cases", [pytest.param((1, 3, 4, 5), id="hard"),
+                                   pytest.param((0, 2), id="easy", marks=pytest.mark.slow)])
+def test_known_segment_changes_no_bit_of_the_adjoint(rng, monkeypatch, one_thread, cases):
     """KNOWN_SEGMENT on against off in tf_adjoint's fused walks (shared and reverse) and the fused composites, on
     review185's six cases with the hard adjoints above: the same bits (one thread)."""
     from rcq.volume import preintegrate as P
 
     mod = _mod("test_review185")
-    for case in range(6):
+    for case in cases:
         K, n, length, hard, x = mod.CASES[case]
         tf = mod._tf(rng, K, hard, x)
         table = P.PreintegrationTable(tf, 0.0, 1.0, n, length)
