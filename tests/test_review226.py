@@ -283,12 +283,20 @@ def test_precision_on_a_scene_without_fog_says_what_to_do(tmp_path, capsys):
     assert not (tmp_path / "prec").exists()
 
 
-def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path):
+def test_a_study_of_another_scene_leaves_no_figure_of_the_first(tmp_path, monkeypatch):
     """``rcq study ct.xml -o DIR --quick``, then ``rcq study phys.xml -o DIR --quick`` (the same volume in physical
     mode, whose interpolation section is "not applicable", no figure): every section is redone (said), and the
     folder holds no figure its page does not show. Before: ct.xml's interpolation.png stayed beside phys.xml's
-    page. A file of the user's in the folder stays."""
+    page. A file of the user's in the folder stays. (Session 37: the scene study's settings cut down as
+    test_review180's ``small`` cuts them, for the default run's time, 5.8 s cold: the files are the property, not
+    the numbers.)"""
     from rcq.analysis import study as st
+
+    monkeypatch.setattr(st, "SCENE_RATES", {"quick": [1, 4], "full": [1, 4]})
+    monkeypatch.setattr(st, "SCENE_INTERPOLATION_RATES", {"quick": [2], "full": [2]})
+    monkeypatch.setattr(st, "SCENE_BITS", {"quick": [6, 16], "full": [6, 16]})
+    monkeypatch.setattr(sw, "WARM_MAX", 1)
+    monkeypatch.setattr(st, "RETIME", False)
 
     ct = _write_ct(str(tmp_path))
     with open(ct) as fh:
@@ -382,6 +390,11 @@ def test_a_long_reference_render_says_a_line_in_a_log(tmp_path, capsys, monkeypa
     line until it was done. Now the reference has a step of its own, and its heartbeat line names it while it
     renders. Here LINE_EVERY is 0.2 s and the reference's task made to take 1.2 s longer (a sleep), so at least
     one line comes; the sweep's own lines and stdout are as before, and -q says nothing on stderr."""
+    # (session 37: each setting timed by one warm render, not sweep.more_warm's 3 or more, for the default
+    # run's time: the reference's lines are checked here, not the times)
+    from rcq.analysis import sweep as _sweep_module
+
+    monkeypatch.setattr(_sweep_module, "WARM_MAX", 1)
     import time
 
     from rcq import cli
