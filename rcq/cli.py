@@ -1015,11 +1015,13 @@ def _reference_hint(result) -> str:
 
 
 def _typed(value: str):
+    from rcq.options import decimal_float
+
     low = value.lower()
     if low in ("true", "false"):
         return low == "true"
-    try:
-        return float(value)
+    try:  # (s37f: not float(), which read --raycast samples_per_voxel=1_6 as 16; the string is refused, named)
+        return decimal_float(value)
     except ValueError:
         return value
 

@@ -303,6 +303,19 @@ def _points_text(value) -> str:
     return "; ".join(" ".join(repr(float(x)) for x in row) for row in arr)
 
 
+#: a number as a string: ASCII digits, a sign, a point, an exponent, or inf/nan (refused as not finite after)
+_DECIMAL = re.compile(rf"\s*[-+]?(?:{_NUMBER}|inf|infinity|nan)\s*", re.IGNORECASE | re.ASCII)
+
+
+def decimal_float(value) -> float:
+    """``float(value)``, but a string only in the decimal form Mitsuba's XML ``<float>`` reads: Python's float()
+    also reads ``"1_0"`` as 10 and full-width or Arabic-Indic digits (``"１６"``) as 16 (s37f: ``--raycast
+    samples_per_voxel=1_6`` rendered at 16, silently), which raise ValueError here."""
+    if isinstance(value, str) and not _DECIMAL.fullmatch(value):
+        raise ValueError(value)
+    return float(value)
+
+
 def _one_number(value) -> float | None:
     """``value`` as one float where it holds exactly one number (``mi.Float(0.5)``, a 1-entry array), else None."""
     if isinstance(value, (str, bytes)):
@@ -359,6 +372,11 @@ def coerce(opt: Option, value):
                             f"{len(value.values)} wavelengths, {list(value.wavelengths)} nm; a TF's colours are "
                             "RGB)", value)
             value = float(value.values[0])
+        if isinstance(value, (bool, np.bool_)) or (isinstance(value, (list, tuple))
+                                                   and any(isinstance(x, (bool, np.bool_)) for x in value)):
+            # (s37f: <boolean name="tf_color" value="true"/> or tf_color=True was white, False black; a bool is
+            # refused for a number option, above and below)
+            raise _fail(name, "one or three numbers", value)
         if isinstance(value, str):
             parts = value.replace(",", " ").split()
         elif isinstance(value, (int, float)):
@@ -369,7 +387,7 @@ def coerce(opt: Option, value):
             except (TypeError, ValueError):
                 raise _fail(name, "one or three numbers", value) from None
         try:
-            rgb = [float(x) for x in parts]
+            rgb = [decimal_float(x) for x in parts]
         except (TypeError, ValueError):
             raise _fail(name, "one or three numbers", value) from None
         # the value in a message: a string as written; numbers (a traversed mi.Color3f, NumPy's float64s) by their
@@ -390,7 +408,7 @@ def coerce(opt: Option, value):
     if isinstance(value, (bool, np.bool_)):  # a bool is an int to Python: <boolean ... value="true"/> would be 1
         raise _fail(name, "an integer" if opt.type == "integer" else "a number", value)
     try:
-        x = float(value)
+        x = decimal_float(value)
     except (TypeError, ValueError):
         x = _one_number(value)  # a Dr.Jit value of one entry (mi.Float(0.5), as load_dict passes one through)
         if x is None:

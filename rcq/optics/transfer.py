@@ -38,6 +38,7 @@ import json
 import math
 import numbers
 import os
+import re
 import weakref
 from dataclasses import dataclass, field
 
@@ -62,8 +63,37 @@ def _as_kernel_sees(v) -> np.ndarray:
         return np.asarray(v, dtype=np.float64).astype(np.float32).astype(np.float64)
 
 
+def _holds_bool(values) -> bool:
+    if isinstance(values, (bool, np.bool_)):
+        return True
+    if isinstance(values, np.ndarray):
+        return values.dtype == bool or (values.dtype == object and any(map(_holds_bool, values.ravel())))
+    return isinstance(values, (list, tuple)) and any(map(_holds_bool, values))
+
+
+def _numbers(name: str, values, what: str) -> np.ndarray:
+    """``values`` as a float64 array, or an OptionError naming ``name`` and ``what`` it takes where they are not
+    numbers (s37f: a JSON TF's ``"alpha": "a"`` or ``"color": {"r": 1}`` raised NumPy's raw ValueError or
+    TypeError, the file not named; a JSON ``true`` was read as 1, a colour of ``true`` as white)."""
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or _holds_bool(values):
+        raise OptionError(f"transfer function: '{name}' must be {what} (got {values!r})")
+    return arr
+
+
+def _unit(name: str, value) -> float:
+    """One number in [0, 1] (a TF's ``alpha``)."""
+    arr = _numbers(name, value, "a number in [0, 1]")
+    if arr.size != 1:
+        raise OptionError(f"transfer function: '{name}' must be a number in [0, 1] (got {value!r})")
+    return float(_check_unit(name, arr.ravel()[0]))
+
+
 def _check_unit(name: str, values) -> np.ndarray:
-    arr = np.asarray(values, dtype=np.float64)
+    arr = _numbers(name, values, "numbers in [0, 1]")
     shown = arr.tolist() if arr.ndim else float(arr)  # a list, not a NumPy repr cut over lines
     if not np.all(np.isfinite(arr)):
         raise OptionError(f"transfer function: '{name}' must be finite (got {shown})")
@@ -73,7 +103,7 @@ def _check_unit(name: str, values) -> np.ndarray:
 
 
 def _color3(name: str, value) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    arr = np.atleast_1d(_numbers(name, value, "one or three numbers in [0, 1]"))
     if arr.size == 1:
         arr = np.repeat(arr, 3)
     if arr.shape != (3,):
@@ -529,7 +559,7 @@ class WindowTF:
                               "TF's 'lo' and 'hi')")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "outside_color", tuple(_color3("outside_color", self.outside_color)))
-        object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
+        object.__setattr__(self, "alpha", _unit("alpha", self.alpha))
         object.__setattr__(self, "lo", float(self.lo))
         object.__setattr__(self, "hi", float(self.hi))
 
@@ -600,7 +630,7 @@ class LevoyTF:
             raise OptionError(f"transfer function: levoy 'radius' must be > 0 voxels (got {self.radius!r}): the "
                               "integrator's 'tf_radius' (a JSON TF's 'radius')")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
-        object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
+        object.__setattr__(self, "alpha", _unit("alpha", self.alpha))
         object.__setattr__(self, "iso", float(self.iso))
         object.__setattr__(self, "radius", float(self.radius))
 
@@ -635,6 +665,11 @@ TransferFunction = LinearTF | WindowTF | LevoyTF
 TF_CLASSES = (LinearTF, WindowTF, LevoyTF)
 
 
+#: a number in a ``tf_points`` row, as Mitsuba's XML reads one (s37f: Python's float() also read "1_0" as 10 and
+#: full-width digits, "１", as 1)
+_DECIMAL = re.compile(r"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|infinity|nan)", re.IGNORECASE | re.ASCII)
+
+
 def parse_points(text: str) -> np.ndarray:
     """Parse ``"v r g b a; v r g b a; ..."`` into a (K, 5) array."""
     rows = [r.strip() for r in str(text).replace("\n", ";").split(";") if r.strip()]
@@ -652,6 +687,8 @@ def parse_points(text: str) -> np.ndarray:
                 f"transfer function: 'tf_points' row {row!r} must have 5 numbers (value r g b alpha){rows_hint}"
             )
         try:
+            if not all(_DECIMAL.fullmatch(p) for p in parts):
+                raise ValueError(row)
             out.append([float(p) for p in parts])
         except ValueError:
             raise OptionError(f"transfer function: 'tf_points' row {row!r} holds a non-number") from None
@@ -798,7 +835,7 @@ def window_level_tf(window: float, level: float, alpha: float = 1.0, color=(1.0,
         raise OptionError(f"transfer function: 'window' must be > 0 (got {window!r})")
     window, level = float(window), float(level)
     lo, hi = level - window / 2.0, level + window / 2.0
-    a = float(_check_unit("alpha", alpha))
+    a = _unit("alpha", alpha)
     opacity = [[lo, 0.0], [hi, a]]
     if colormap is not None:
         return colormap_tf(colormap, (lo, hi), opacity)

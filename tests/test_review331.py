@@ -1,0 +1,106 @@
+r"""review331 (session 37, s37f): bad input a fuzzer found, each refused naming the parameter and what it takes.
+
+A throwaway fuzz (every raycast option through ``mi.load_dict`` and ``set_options`` with wrong types, range ends,
+unicode, NaN and inf; random JSON transfer functions; ``mi.traverse`` assignments; the CLI's ``--raycast``) found:
+
+1. a JSON TF whose ``alpha`` or ``color`` is not a number (``"alpha": "a"``, ``"color": {"r": 1}``, a list for
+   ``alpha``) raised NumPy's raw ValueError or TypeError out of ``rcq.optics.transfer``, the file and key not named;
+   a JSON ``true`` colour was white (``_numbers``, ``_unit``);
+2. ``tf_color=True`` (or ``<boolean name="tf_color" value="true"/>``) rendered white, False black, where every
+   number option refuses a bool;
+3. a number written as a string was read by Python's float(): ``"1_6"`` as 16, full-width ``"１６"`` as 16, in an
+   option (``--raycast samples_per_voxel=1_6``, a load_dict string) and in a ``tf_points`` row; Mitsuba's XML
+   ``<float>`` refuses both.
+
+Each test was run against the code before the mend (``git archive`` of main's 1ae26d7e into a folder, this file
+copied in): the JSON cases raised ValueError/TypeError (not OptionError), the bool colours and the underscore and
+full-width numbers were taken.
+"""
+
+from __future__ import annotations
+
+import json
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq import cli
+from rcq.errors import OptionError
+from rcq.optics import transfer
+from rcq.options import BY_NAME, coerce
+from tests.conftest import grid_scene
+
+
+@pytest.mark.parametrize("obj, key", [
+    ({"type": "window", "lo": 0.2, "hi": 0.6, "alpha": "a"}, "alpha"),
+    ({"type": "window", "lo": 0.2, "hi": 0.6, "alpha": [0.5, 0.5]}, "alpha"),
+    ({"type": "window", "lo": 0.2, "hi": 0.6, "alpha": {"a": 1}}, "alpha"),
+    ({"type": "levoy", "iso": 0.5, "color": {"r": 1}}, "color"),
+    ({"type": "levoy", "iso": 0.5, "color": "red"}, "color"),
+    ({"type": "levoy", "iso": 0.5, "color": [[0, 1], 0]}, "color"),
+    ({"type": "window", "lo": 0.2, "hi": 0.6, "outside_color": [1, "x", 0]}, "outside_color"),
+    ({"type": "window", "lo": 0.2, "hi": 0.6, "color": True}, "color"),
+    ({"type": "window_level", "window": 1, "level": 0.5, "alpha": [[0.5, None], 1]}, "alpha"),
+])
+def test_malformed_json_tf_values_are_option_errors_naming_the_key(tmp_path, obj, key):
+    """Before: ValueError ("could not convert string to float: 'a'", "inhomogeneous shape") or TypeError ("float()
+    argument must be ... not 'dict'", "only length-1 arrays"), or (``true``) a white colour taken."""
+    path = tmp_path / "tf.json"
+    path.write_text(json.dumps(obj), encoding="utf-8")
+    with pytest.raises(OptionError, match=rf"'tf' = .*tf\.json.*'{key}' must be"):
+        transfer.load(str(path))
+
+
+def test_a_json_tf_of_numbers_still_loads(tmp_path):
+    """The mend's other side: numbers, one or three, taken as before; a 1-entry alpha list is read as its number
+    (before: NumPy 2's TypeError, "only 0-dimensional arrays can be converted to Python scalars")."""
+    tf = transfer.from_json({"type": "window", "lo": 0.2, "hi": 0.6, "alpha": [0.5], "color": [1, 0.5, 0],
+                             "outside_color": 0})
+    assert tf.alpha == 0.5 and tf.color == (1.0, 0.5, 0.0) and tf.outside_color == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("value", [True, False, np.bool_(True), [1, True, 0]])
+def test_a_bool_is_no_colour(value):
+    """Before: True was (1, 1, 1), False (0, 0, 0): a <boolean> typed where an <rgb> was meant, taken."""
+    for name in ("tf_color", "tf_outside_color"):
+        with pytest.raises(OptionError, match=f"'{name}' must be one or three numbers"):
+            coerce(BY_NAME[name], value)
+
+
+@pytest.mark.parametrize("text", ["1_6", "１６", "1_6.0", "٣"])
+def test_python_only_number_spellings_are_refused(text):
+    """Python's float() reads "1_6" and "１６" as 16 and Arabic-Indic "٣" as 3; Mitsuba's XML <float> reads none.
+    Before: samples_per_voxel, env_samples and tf_color took them."""
+    for name, what in (("samples_per_voxel", "a number"), ("env_samples", "an integer"),
+                       ("tf_color", "one or three numbers")):
+        with pytest.raises(OptionError, match=f"'{name}' must be {what}"):
+            coerce(BY_NAME[name], text)
+    with pytest.raises(OptionError, match="'tf_points' row .* holds a non-number"):
+        transfer.parse_points(f"0 0 0 0 0; {text} 1 1 1 1")
+
+
+def test_decimal_spellings_still_read(rng):
+    """The regex's other side: what float() and Mitsuba both read, random values written every way."""
+    for x in rng.uniform(0.5, 64, 8):
+        for text in (repr(float(x)), f"{x:.3e}", f" {x:g} ", f"+{x:.2f}", f"{x:.2E}".replace("E+0", "E")):
+            assert coerce(BY_NAME["samples_per_voxel"], text) == pytest.approx(float(text), rel=0, abs=0)
+    assert coerce(BY_NAME["termination"], ".5") == 0.5 and coerce(BY_NAME["env_samples"], "2.") == 2
+    assert transfer.parse_points("0 0 0 0 0; 1. .5 1e-1 1E0 +1").tolist() == [[0] * 5, [1, 0.5, 0.1, 1, 1]]
+
+
+def test_cli_raycast_underscore_number_exits_2(tmp_path, capsys):
+    """In process, the CLI: --raycast samples_per_voxel=1_6 rendered at 16 before (exit 0); now exit 2, one line
+    naming the option."""
+    rc = cli.main(["render", "absorb", "-D", "res=4", "--spp", "1", "-o", str(tmp_path / "x.exr"),
+                   "--raycast", "samples_per_voxel=1_6"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'samples_per_voxel' must be a number (got '1_6')" in err
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_load_dict_bool_colour_is_refused_at_load():
+    """Through Mitsuba's dict parser (a Python bool arrives as a boolean property): before, a white window."""
+    integ = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.6, "tf_color": True}
+    with pytest.raises(RuntimeError, match="'tf_color' must be one or three numbers"):
+        mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5, np.float32), integrator=integ, res=(4, 4)))
