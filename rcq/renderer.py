@@ -611,6 +611,17 @@ def _warn_coarse_table(grid: Grid, opts: RaycastOptions) -> None:
         "or data whose range is near the TF's", stacklevel=4)
 
 
+def _charge(c: float, k: float) -> float:
+    """A feature's estimate ``c / k**2`` (:func:`_coarse_feature`), infinite at k = 0 (a window of tf_lo = tf_hi),
+    0 without contrast, and without Python's float exceptions (s37f: ``max(k, 1e-300) ** 2`` underflowed to 0, a
+    ZeroDivisionError out of the render for a window of zero width; a grid of one value, 3e29, whose table spans
+    1e-300, made k 1e302 and ``k ** 2`` an OverflowError)."""
+    if c == 0.0:
+        return 0.0
+    kk = k * k  # (a float product is inf past float64's range, where ** raises OverflowError)
+    return math.inf if kk == 0.0 else c / kk
+
+
 def _coarse_feature(tf, lo: float, hi: float):
     """``(entries, estimate, start, end, entries across it)`` of the worst feature of ``tf`` (a linear TF or a
     window) in a table over [``lo``, ``hi``] where it breaks the table's rule and its estimate exceeds
@@ -626,7 +637,7 @@ def _coarse_feature(tf, lo: float, hi: float):
         features = [(float(x[i]), float(x[i + 1]), max(abs(float(a[i + 1] - a[i])),
                                                        float(np.abs(rgb[i + 1] - rgb[i]).max() * max(a[i], a[i + 1]))))
                     for i in range(len(x) - 1) if x[i + 1] >= lo and x[i] <= hi]
-    charged = [(c / max((b - a) * per, 1e-300) ** 2, a, b, (b - a) * per) for a, b, c in features]
+    charged = [(_charge(c, (b - a) * per), a, b, (b - a) * per) for a, b, c in features]
     if not charged or min(k for *_, k in charged) >= 12:
         return None  # the table's rule met (auto_resolution: 12 entries or more across the narrowest feature)
     est, a, b, k = max(charged)

@@ -104,3 +104,24 @@ def test_load_dict_bool_colour_is_refused_at_load():
     integ = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.6, "tf_color": True}
     with pytest.raises(RuntimeError, match="'tf_color' must be one or three numbers"):
         mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5, np.float32), integrator=integ, res=(4, 4)))
+
+
+@pytest.mark.parametrize("value, tf, red", [
+    (0.5, dict(tf="window", tf_lo=0.5, tf_hi=0.5), True),  # a window of zero width (lo <= hi is allowed)
+    # a grid of one value: the table spans 1e-300, and the window, outside the data, is k = 0.4 x 256e300 entries
+    # wide (the square overflows for widths of 5e-149 to 7e5 there; a window at the data, 1e13 wide or more, is inf
+    # entries wide, whose square is no error): transparent in both orders
+    (3e29, dict(tf="window", tf_lo=0.2, tf_hi=0.6), False),
+])
+def test_preintegrated_degenerate_tables_render_as_post(value, tf, red):
+    """order='preintegrated' with the automatic table: before, its coarse-table check raised ZeroDivisionError (a
+    window of tf_lo = tf_hi: ``max(k, 1e-300) ** 2`` underflowed to 0) or OverflowError (a grid of one value, 3e29:
+    k = 1e302 entries, ``k ** 2``) out of mi.render. A grid of one value is the same constant along every ray, so a
+    segment's table entry at (v, v) is the TF's own opacity there and the two orders agree (float32 rounding of the
+    compositing: 1e-5)."""
+    data = np.full((4, 4, 4), value, np.float32)
+    imgs = [np.asarray(mi.render(mi.load_dict(grid_scene(data, res=(4, 4), integrator={
+        "type": "raycast", **tf, "tf_alpha": 0.3, "tf_color": "1 0 0", "order": order})), spp=1))
+        for order in ("post", "preintegrated")]
+    assert np.all(np.isfinite(imgs[1])) and (imgs[0][..., 0].max() > 0.5) == red
+    assert np.abs(imgs[1] - imgs[0]).max() < 1e-5
