@@ -310,13 +310,26 @@ def read_json(path: str, what: str):
     """The JSON value in the file ``path``; a missing file or invalid JSON raises an
     :class:`OptionError` that starts with ``what`` (the parameter, e.g. ``"preset file"``)
     and names the file."""
+    if os.path.isdir(path):  # (s37f: "does not exist" before)
+        raise OptionError(f"{what} {path!r} is a folder, not a JSON file")
     if not os.path.isfile(path):
         raise OptionError(f"{what} {path!r} does not exist")
     try:
-        with open(path, encoding="utf-8") as fh:
+        # utf-8-sig: a UTF-8 byte-order mark, as Windows Notepad writes one, read as the text it marks
+        with open(path, encoding="utf-8-sig") as fh:
             return json.load(fh)
     except json.JSONDecodeError as exc:
         raise OptionError(f"{what} {path!r} is not valid JSON: {exc}") from None
+    except UnicodeDecodeError as exc:
+        # (s37f: a UTF-16 file, Notepad's "Unicode", or Latin-1 text raised the raw UnicodeDecodeError, the file not
+        # named)
+        with open(path, "rb") as fh:
+            head = fh.read(2)
+        enc = " (UTF-16: its first bytes are a UTF-16 byte-order mark)" if head in (b"\xff\xfe", b"\xfe\xff") else ""
+        raise OptionError(f"{what} {path!r} is not UTF-8 text{enc}: byte {exc.object[exc.start]:#04x} at offset "
+                          f"{exc.start}; JSON files are UTF-8: save it as UTF-8") from None
+    except OSError as exc:  # unreadable: permissions, a device
+        raise OptionError(f"{what} {path!r} cannot be read: {exc.strerror or exc}") from None
 
 
 def not_utf8(text: str, what: str) -> str | None:

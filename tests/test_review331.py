@@ -125,3 +125,28 @@ def test_preintegrated_degenerate_tables_render_as_post(value, tf, red):
         for order in ("post", "preintegrated")]
     assert np.all(np.isfinite(imgs[1])) and (imgs[0][..., 0].max() > 0.5) == red
     assert np.abs(imgs[1] - imgs[0]).max() < 1e-5
+
+
+@pytest.mark.parametrize("raw, said", [
+    ('{"type": "window", "lo": 0.2, "hi": 0.6}'.encode("utf-16"),
+     r"is not UTF-8 text \(UTF-16: .*byte 0xff at offset 0"),
+    (b'{"type": "window", "lo": 0.2, "hi": 0.6, "note": "caf\xe9"}', "is not UTF-8 text: byte 0xe9 at offset 53"),
+])
+def test_a_tf_file_not_in_utf8_is_named(tmp_path, raw, said):
+    """A JSON TF saved by Notepad as "Unicode" (UTF-16) or in Latin-1: before, Python's raw UnicodeDecodeError
+    ("'utf-8' codec can't decode byte 0xff in position 0"), neither the parameter nor the file named."""
+    path = tmp_path / "tf.json"
+    path.write_bytes(raw)
+    with pytest.raises(OptionError, match=rf"transfer-function file 'tf' = '.*tf\.json' {said}"):
+        transfer.load(str(path))
+
+
+def test_a_tf_file_with_a_utf8_bom_reads_and_a_folder_is_said(tmp_path):
+    """A UTF-8 byte-order mark (Notepad's "UTF-8 with BOM") is read as the text it marks (before: refused as "not
+    valid JSON: Unexpected UTF-8 BOM"); a folder named as the file is said to be one (before: "does not exist")."""
+    path = tmp_path / "tf.json"
+    path.write_bytes(b'\xef\xbb\xbf{"type": "window", "lo": 0.2, "hi": 0.6}')
+    assert (transfer.load(str(path)).lo, transfer.load(str(path)).hi) == (0.2, 0.6)
+    (tmp_path / "dir.json").mkdir()
+    with pytest.raises(OptionError, match=r"'.*dir\.json' is a folder, not a JSON file"):
+        transfer.load(str(tmp_path / "dir.json"))
