@@ -358,7 +358,8 @@ def shown(value) -> str:
 
     if isinstance(value, (float, np.floating)) and not isinstance(value, bool):
         x = float(value)
-        f = np.float32(x)
+        with np.errstate(over="ignore"):  # (s37f: 1e300 printed "rcq: warning: overflow encountered in cast" first)
+            f = np.float32(x)
         if x == x and abs(x) != float("inf") and float(f) == x:
             return repr(float(str(f)))  # NumPy's shortest float32 digits, in Python's float style (1.0, 1e-07)
         return repr(x)

@@ -150,3 +150,25 @@ def test_a_tf_file_with_a_utf8_bom_reads_and_a_folder_is_said(tmp_path):
     (tmp_path / "dir.json").mkdir()
     with pytest.raises(OptionError, match=r"'.*dir\.json' is a folder, not a JSON file"):
         transfer.load(str(tmp_path / "dir.json"))
+
+
+@pytest.mark.parametrize("option", ["samples_per_voxel", "termination", "env_samples", "max_depth"])
+def test_cli_huge_number_is_one_line(tmp_path, capsys, option):
+    """--raycast X=1e300: the refusal alone on stderr. Before, "rcq: warning: overflow encountered in cast" (NumPy's,
+    from errors.shown's float32 of the value) came first, one line more than test_fuzz_cli allows a refusal."""
+    rc = cli.main(["render", "absorb", "-D", "res=4", "--spp", "1", "-o", str(tmp_path / "x.exr"),
+                   "--raycast", f"{option}=1e300"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and f"'{option}' must" in err[0] and "1e+300" in err[0]
+
+
+def test_window_beyond_float32_says_no_numpy_warning():
+    """A window's ends beyond float32's range the wrong way round (lo 1e301 above hi 1e300): both are inf in float32,
+    as the kernel compares them, so equal there and taken (WindowTF's rule), now without NumPy's "overflow
+    encountered in cast" RuntimeWarning (before: the warning, from that float32 comparison, at every build)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tf = transfer.WindowTF(1e301, 1e300)
+    assert tf.opacity_support() == (np.inf, np.inf)

@@ -63,6 +63,13 @@ def _as_kernel_sees(v) -> np.ndarray:
         return np.asarray(v, dtype=np.float64).astype(np.float32).astype(np.float64)
 
 
+def _f32(x) -> float:
+    """``x`` rounded to float32, as the kernel reads it: beyond float32's range +-inf, without NumPy's "overflow
+    encountered in cast" RuntimeWarning (s37f: a window of 1e300 warned at each build and render)."""
+    with np.errstate(over="ignore"):
+        return float(np.float32(x))
+
+
 def _holds_bool(values) -> bool:
     if isinstance(values, (bool, np.bool_)):
         return True
@@ -553,7 +560,8 @@ class WindowTF:
                 raise OptionError(f"transfer function: window '{name}' must be a finite number (got {val!r})")
         # or equal in float32, as the kernel compares them (a traversed end is float32, an XML one float64:
         # 0.6 and 0.6 differ)
-        if not (self.lo <= self.hi or np.float32(self.lo) == np.float32(self.hi)):
+        same = _f32(self.lo) == _f32(self.hi)
+        if not (self.lo <= self.hi or same):
             raise OptionError(f"transfer function: window needs lo <= hi (got lo={shown(self.lo)}, "
                               f"hi={shown(self.hi)}): give the integrator's 'tf_lo' at most its 'tf_hi' (a JSON "
                               "TF's 'lo' and 'hi')")
@@ -572,7 +580,7 @@ class WindowTF:
         opacity 0 has none)."""
         if self.alpha <= 0.0:
             return math.inf, -math.inf
-        return float(np.float32(self.lo)), float(np.float32(self.hi))
+        return _f32(self.lo), _f32(self.hi)
 
     def eval(self, v):
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
@@ -584,7 +592,7 @@ class WindowTF:
         # The kernel compares float32 values against float32 bounds; so does the twin: a value given in
         # float64 is compared as the kernel sees it, so v = lo or hi lies inside (0.1 is below float32(0.1)).
         v = _as_kernel_sees(v)
-        lo, hi = float(np.float32(self.lo)), float(np.float32(self.hi))
+        lo, hi = _f32(self.lo), _f32(self.hi)
         inside = (v >= lo) & (v <= hi)
         rgb = np.where(inside[..., None], np.array(self.color), np.array(self.outside_color))
         return rgb, np.where(inside, self.alpha, 0.0)
@@ -592,7 +600,7 @@ class WindowTF:
     def alpha_ref(self, v):
         """:meth:`eval_ref`'s opacities alone (the same values), without its colours."""
         v = _as_kernel_sees(v)
-        lo, hi = float(np.float32(self.lo)), float(np.float32(self.hi))
+        lo, hi = _f32(self.lo), _f32(self.hi)
         return np.where((v >= lo) & (v <= hi), self.alpha, 0.0)
 
     def to_json(self) -> dict:
@@ -649,7 +657,7 @@ class LevoyTF:
     def eval_ref(self, v, gmag):
         # v as the kernel sees it (float32), against the float32 iso: v = iso is at distance 0
         v, gmag = _as_kernel_sees(v), np.asarray(gmag, dtype=np.float64)
-        dist = np.abs(v - float(np.float32(self.iso)))
+        dist = np.abs(v - _f32(self.iso))
         width = self.radius * gmag
         with np.errstate(divide="ignore", invalid="ignore"):
             frac = np.where(width > 0, 1.0 - dist / width, np.where(dist == 0, 1.0, 0.0))
