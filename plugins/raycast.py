@@ -33,6 +33,7 @@ from rcq.renderer import (
     TF_ARRAYS,
     VolumeRenderer,
     by_channel_image,
+    check_emitters_finite,
     refuse_by_channel_film,
     refuse_spectral,
 )
@@ -1074,6 +1075,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         _refuse_nothing_to_render(scene, sensor, spp, self._samples_per_pass)
         self.renderer.check_max_depth(scene)  # (review311) a volpath scene's max_depth against what raycast computes
+        check_emitters_finite(scene)  # (s37f) a NaN or inf light refused, not a NaN image
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render

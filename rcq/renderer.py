@@ -1009,6 +1009,44 @@ def black_environment(scene) -> bool:
     return False
 
 
+#: the traversed emitter parameters that scale its light (a constant's and an area light's radiance, a point or
+#: spot light's intensity, a directional's irradiance, an envmap's scale): NaN or inf there is refused at the render
+EMITTER_LIGHT_KEYS = ("radiance.value", "intensity.value", "irradiance.value", "scale")
+_EMITTER_DATA_FINITE: dict[int, tuple] = {}
+
+
+def check_emitters_finite(scene) -> None:
+    """(s37f) A SceneError naming the emitter and its parameter where one of :data:`EMITTER_LIGHT_KEYS`, or an
+    ``envmap``'s texels, hold NaN or infinity: Mitsuba takes them (at load and through ``params.update()``) and
+    the image became NaN or inf where the light reached it, silently (a constant sky of NaN: every pixel). The
+    envmap's texels are reduced once per data array (kept as :func:`environment_bound` keeps its largest)."""
+    for em in scene.emitters():
+        params = mi.traverse(em)
+        keys = set(params.keys())
+        for key in EMITTER_LIGHT_KEYS:
+            if key in keys:
+                vals = np.asarray(params[key], np.float64)
+                if not np.all(np.isfinite(vals)):
+                    raise SceneError(f"the emitter {_emitter_name(em)}'s '{key}' must be finite (got "
+                                     f"{vals.ravel().tolist()}): its light would make the image NaN or inf")
+        if "data" in keys and type(params["data"]).__name__.startswith("TensorX"):
+            arr = params["data"].array
+            kept = _EMITTER_DATA_FINITE.get(arr.index)
+            if kept is None:
+                bad = int(dr.count(~dr.isfinite(arr))[0]) if dr.width(arr) else 0
+                while len(_EMITTER_DATA_FINITE) >= _ENV_ABS_KEPT:
+                    del _EMITTER_DATA_FINITE[next(iter(_EMITTER_DATA_FINITE))]  # (the oldest)
+                kept = _EMITTER_DATA_FINITE[arr.index] = (type(arr)(arr), bad)
+            if kept[1]:
+                raise SceneError(f"the emitter {_emitter_name(em)}'s 'data' (its texels) holds {kept[1]} NaN or "
+                                 "infinite values: its light would make the image NaN or inf; clean the map first")
+
+
+def _emitter_name(em) -> str:
+    kind = em.class_name() if hasattr(em, "class_name") else type(em).__name__  # PointLight, ConstantBackgroundEmitter
+    return f"{em.id()!r} ({kind})" if em.id() else f"({kind})"
+
+
 def environment_bound(scene) -> float:
     """The environment emitter's largest radiance (0 without one): a ``constant``'s radiance, an ``envmap``'s
     largest texel times its ``scale``; another emitter's (``sunsky``) the largest radiance over 64^2 uniform

@@ -172,3 +172,46 @@ def test_window_beyond_float32_says_no_numpy_warning():
         warnings.simplefilter("error")
         tf = transfer.WindowTF(1e301, 1e300)
     assert tf.opacity_support() == (np.inf, np.inf)
+
+
+def _lit_scene(emitter: dict, **integ):
+    d = grid_scene(np.full((4, 4, 4), 0.5, np.float32), res=(4, 4), albedo=0.5,
+                   integrator={"type": "raycast", **integ})
+    d["light"] = emitter
+    return d
+
+
+@pytest.mark.parametrize("emitter, key", [
+    ({"type": "constant", "radiance": {"type": "rgb", "value": [float("nan"), 1, 1]}}, "radiance.value"),
+    ({"type": "constant", "radiance": {"type": "rgb", "value": [1, float("inf"), 1]}}, "radiance.value"),
+    ({"type": "point", "position": [0, 0, 4], "intensity": {"type": "rgb", "value": [float("nan")] * 3}},
+     "intensity.value"),
+    ({"type": "envmap", "bitmap": mi.Bitmap(np.where(np.arange(96).reshape(4, 8, 3) == 5, np.nan, 1.0)
+                                            .astype(np.float32))}, "data"),
+])
+def test_a_nan_or_inf_light_is_refused_naming_it(emitter, key):
+    """An emitter's light of NaN or inf (Mitsuba takes it at load): before, the render returned NaN or inf pixels
+    silently (measured on 1ae26d7e, of 48 values: 16 for the sky of R = NaN, 48 for the NaN point light, 4 for the
+    envmap's one NaN texel; physical mode, albedo 0.5)."""
+    scene = mi.load_dict(_lit_scene(emitter))
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene, spp=1)
+    assert "'light'" in str(info.value.__cause__) and f"'{key}'" in str(info.value.__cause__)
+
+
+def test_a_nan_sky_through_params_update_is_refused_and_a_finite_one_renders():
+    """The same through mi.traverse (an edit of the sky between frames), and the check's other side: a finite
+    sky of 2 renders finite, brighter than one of 1."""
+    scene = mi.load_dict(_lit_scene({"type": "constant", "radiance": {"type": "rgb", "value": [1, 1, 1]}},
+                                    tf="window", tf_lo=0.2, tf_hi=0.4))
+    params = mi.traverse(scene)
+    one = np.asarray(mi.render(scene, spp=1))
+    params["light.radiance.value"] = mi.Color3f(2.0, 2.0, 2.0)
+    params.update()
+    two = np.asarray(mi.render(scene, spp=1))
+    assert np.all(np.isfinite(two)) and np.allclose(two, 2 * one)  # the window misses 0.5: the sky alone, doubled
+    params["light.radiance.value"] = mi.Color3f(2.0, float("nan"), 2.0)
+    params.update()
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene, spp=1)
+    assert "'radiance.value' must be finite (got [2.0, nan, 2.0])" in str(info.value.__cause__)
