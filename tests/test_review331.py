@@ -215,3 +215,13 @@ def test_a_nan_sky_through_params_update_is_refused_and_a_finite_one_renders():
     with pytest.raises(RuntimeError) as info:
         mi.render(scene, spp=1)
     assert "'radiance.value' must be finite (got [2.0, nan, 2.0])" in str(info.value.__cause__)
+
+
+def test_sweep_param_underscore_number_exits_2(tmp_path, capsys):
+    """rcq sweep --param samples_per_voxel=1_6: before, rendered at 16 under the name samples_per_voxel-1_6 (exit 0);
+    now refused before any render, naming the option (sweep._convert as cli._typed)."""
+    rc = cli.main(["sweep", "absorb", "-D", "res=4", "--spp", "1", "-o", str(tmp_path / "sw"),
+                   "--param", "samples_per_voxel=1_6"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'samples_per_voxel' must be a number (got '1_6')" in err
+    assert not (tmp_path / "sw" / "results.json").exists()

@@ -137,8 +137,10 @@ DRAWN = frozenset(DRAWN_WHY) & OPTION_NAMES
 
 
 def _convert(value: str):
-    try:
-        x = float(value)
+    from rcq.options import decimal_float
+
+    try:  # (s37f: not float(), which read --param samples_per_voxel=1_6 as 16; the string is refused, named)
+        x = decimal_float(value)
     except ValueError:
         return value
     return x
