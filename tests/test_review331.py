@@ -10,7 +10,14 @@ unicode, NaN and inf; random JSON transfer functions; ``mi.traverse`` assignment
    number option refuses a bool;
 3. a number written as a string was read by Python's float(): ``"1_6"`` as 16, full-width ``"１６"`` as 16, in an
    option (``--raycast samples_per_voxel=1_6``, a load_dict string) and in a ``tf_points`` row; Mitsuba's XML
-   ``<float>`` refuses both.
+   ``<float>`` refuses both (also ``rcq sweep --param``);
+4. order='preintegrated' with a window of tf_lo = tf_hi, or a grid of one huge value, raised ZeroDivisionError or
+   OverflowError out of mi.render (the coarse-table check, ``renderer._charge``);
+5. a JSON file in UTF-16 or Latin-1 raised the raw UnicodeDecodeError, unnamed; a UTF-8 BOM was refused, a folder
+   "did not exist" (``errors.read_json``);
+6. ``--raycast X=1e300`` printed NumPy's "overflow encountered in cast" before its refusal;
+7. an emitter's NaN or inf light (a sky, a point light, an envmap texel) rendered NaN pixels silently
+   (``renderer.check_emitters_finite``).
 
 Each test was run against the code before the mend (``git archive`` of main's 1ae26d7e into a folder, this file
 copied in): the JSON cases raised ValueError/TypeError (not OptionError), the bool colours and the underscore and
