@@ -611,6 +611,17 @@ def _warn_coarse_table(grid: Grid, opts: RaycastOptions) -> None:
         "or data whose range is near the TF's", stacklevel=4)
 
 
+def _charge(c: float, k: float) -> float:
+    """A feature's estimate ``c / k**2`` (:func:`_coarse_feature`), infinite at k = 0 (a window of tf_lo = tf_hi),
+    0 without contrast, and without Python's float exceptions (s37f: ``max(k, 1e-300) ** 2`` underflowed to 0, a
+    ZeroDivisionError out of the render for a window of zero width; a grid of one value, 3e29, whose table spans
+    1e-300, made k 1e302 and ``k ** 2`` an OverflowError)."""
+    if c == 0.0:
+        return 0.0
+    kk = k * k  # (a float product is inf past float64's range, where ** raises OverflowError)
+    return math.inf if kk == 0.0 else c / kk
+
+
 def _coarse_feature(tf, lo: float, hi: float):
     """``(entries, estimate, start, end, entries across it)`` of the worst feature of ``tf`` (a linear TF or a
     window) in a table over [``lo``, ``hi``] where it breaks the table's rule and its estimate exceeds
@@ -626,7 +637,7 @@ def _coarse_feature(tf, lo: float, hi: float):
         features = [(float(x[i]), float(x[i + 1]), max(abs(float(a[i + 1] - a[i])),
                                                        float(np.abs(rgb[i + 1] - rgb[i]).max() * max(a[i], a[i + 1]))))
                     for i in range(len(x) - 1) if x[i + 1] >= lo and x[i] <= hi]
-    charged = [(c / max((b - a) * per, 1e-300) ** 2, a, b, (b - a) * per) for a, b, c in features]
+    charged = [(_charge(c, (b - a) * per), a, b, (b - a) * per) for a, b, c in features]
     if not charged or min(k for *_, k in charged) >= 12:
         return None  # the table's rule met (auto_resolution: 12 entries or more across the narrowest feature)
     est, a, b, k = max(charged)
@@ -996,6 +1007,44 @@ def black_environment(scene) -> bool:
             _ENV_ABS[data.array.index] = kept
         return kept[1] == 0.0
     return False
+
+
+#: the traversed emitter parameters that scale its light (a constant's and an area light's radiance, a point or
+#: spot light's intensity, a directional's irradiance, an envmap's scale): NaN or inf there is refused at the render
+EMITTER_LIGHT_KEYS = ("radiance.value", "intensity.value", "irradiance.value", "scale")
+_EMITTER_DATA_FINITE: dict[int, tuple] = {}
+
+
+def check_emitters_finite(scene) -> None:
+    """(s37f) A SceneError naming the emitter and its parameter where one of :data:`EMITTER_LIGHT_KEYS`, or an
+    ``envmap``'s texels, hold NaN or infinity: Mitsuba takes them (at load and through ``params.update()``) and
+    the image became NaN or inf where the light reached it, silently (a constant sky of NaN: every pixel). The
+    envmap's texels are reduced once per data array (kept as :func:`environment_bound` keeps its largest)."""
+    for em in scene.emitters():
+        params = mi.traverse(em)
+        keys = set(params.keys())
+        for key in EMITTER_LIGHT_KEYS:
+            if key in keys:
+                vals = np.asarray(params[key], np.float64)
+                if not np.all(np.isfinite(vals)):
+                    raise SceneError(f"the emitter {_emitter_name(em)}'s '{key}' must be finite (got "
+                                     f"{vals.ravel().tolist()}): its light would make the image NaN or inf")
+        if "data" in keys and type(params["data"]).__name__.startswith("TensorX"):
+            arr = params["data"].array
+            kept = _EMITTER_DATA_FINITE.get(arr.index)
+            if kept is None:
+                bad = int(dr.count(~dr.isfinite(arr))[0]) if dr.width(arr) else 0
+                while len(_EMITTER_DATA_FINITE) >= _ENV_ABS_KEPT:
+                    del _EMITTER_DATA_FINITE[next(iter(_EMITTER_DATA_FINITE))]  # (the oldest)
+                kept = _EMITTER_DATA_FINITE[arr.index] = (type(arr)(arr), bad)
+            if kept[1]:
+                raise SceneError(f"the emitter {_emitter_name(em)}'s 'data' (its texels) holds {kept[1]} NaN or "
+                                 "infinite values: its light would make the image NaN or inf; clean the map first")
+
+
+def _emitter_name(em) -> str:
+    kind = em.class_name() if hasattr(em, "class_name") else type(em).__name__  # PointLight, ConstantBackgroundEmitter
+    return f"{em.id()!r} ({kind})" if em.id() else f"({kind})"
 
 
 def environment_bound(scene) -> float:
