@@ -30,6 +30,26 @@ def _absorb(tmp_path, **defines):
     return str(path)
 
 
+class _Stopped(Exception):
+    """Raised where a compare stopped by :func:`_to_the_offsets` has described its offsets' check."""
+
+
+def _to_the_offsets(monkeypatch) -> list:
+    """A compare (``run_compare``) stopped where its offsets' check is described, after its agreement and before its
+    speed rows (session 37: those rows, 40 % of a --quick compare's time, are not what the tests using this
+    check): the list it returns gets that check's dict; the compare raises :class:`_Stopped` there."""
+    from rcq.analysis import compare
+
+    seen = []
+
+    def stop(checked):
+        seen.append(checked)
+        raise _Stopped
+
+    monkeypatch.setattr(compare, "describe_offsets", stop)
+    return seen
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 1. a dense medium: volpath's null collisions, and a signal inside its kernel
 
@@ -389,13 +409,15 @@ def test_compare_agrees_on_an_albedo_grid(tmp_path):
     assert r["agreement"]["passed"], r["agreement"]
 
 
-def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filter(tmp_path):
+def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filter(tmp_path, monkeypatch):
     """A user's absorb.xml whose film has Mitsuba's default gaussian filter (``<rfilter type="gaussian"/>``, or
     no rfilter at all): ``rcq compare --quick --res 16``. The agreement renders a copy of the scene with a box
     filter, and the offsets' check traced that copy's rays against the original scene's shapes, which they never
     meet: before, its predicted bias was exactly 0 (``+0.00e+00``) for every such film, whatever the scene's size.
     Now it traces the copy's own shapes: the same prediction as the bundled box-filter scene's (-1.8e-5, equal to
-    float rounding: the same camera rays and the same raycast batches)."""
+    float rounding: the same camera rays and the same raycast batches). (Session 37: each compare stopped once its
+    offsets are checked, :func:`_to_the_offsets`; the agreement's box filter read from its line, which
+    compare.json's ``agreement_rfilter`` records from the same scene.)"""
     from rcq.analysis.compare import run_compare
 
     box = _absorb(tmp_path)
@@ -403,13 +425,15 @@ def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filte
         text = fh.read()
     gaussian = tmp_path / "gaussian.xml"
     gaussian.write_text(text.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'), encoding="utf-8")
+    seen = _to_the_offsets(monkeypatch)
     said = []
-    r_box = run_compare(box, str(tmp_path / "box"), res=RES, quick=True, progress=said.append)
-    r_g = run_compare(str(gaussian), str(tmp_path / "g"), res=RES, quick=True, progress=said.append)
-    assert r_g.get("agreement_rfilter", {}).get("agreement") == "BoxFilter", r_g.get("agreement_rfilter")
-    assert r_box["offsets"]["predicted_mean"] < -1e-6, r_box["offsets"]
-    assert r_g["offsets"]["predicted_mean"] == pytest.approx(r_box["offsets"]["predicted_mean"], rel=1e-6), \
-        (r_g["offsets"], r_box["offsets"])
+    for path, out in ((box, "box"), (str(gaussian), "g")):
+        with pytest.raises(_Stopped):
+            run_compare(path, str(tmp_path / out), res=RES, quick=True, progress=said.append)
+    off_box, off_g = seen
+    assert [s for s in said if "box reconstruction filter in place of the scene's gaussian" in s], said
+    assert off_box["predicted_mean"] < -1e-6, off_box
+    assert off_g["predicted_mean"] == pytest.approx(off_box["predicted_mean"], rel=1e-6), (off_g, off_box)
 
 
 def _ghost(tmp_path):
@@ -490,7 +514,7 @@ _SMOKE = """<scene version="3.0.0">
 """
 
 
-def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where_it_matters(tmp_path):
+def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where_it_matters(tmp_path, monkeypatch):
     """Mitsuba's documentation's way of writing a medium: a ``homogeneous`` medium with an ``<rgb>`` grey albedo
     in a ``sphere``, a stratified sampler and the default gaussian filter, under a sun: ``rcq compare smoke.xml
     --quick --res 16``. compare renders the agreement at f = 64 (a one-voxel scattering medium) and its speed
@@ -513,10 +537,14 @@ def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where
     too_few = [str(w.message) for w in caught if "too few" in str(w.message)] + [s for s in said if "too few" in s]
     assert too_few == [], too_few
     said = []
-    with warnings.catch_warnings(record=True) as caught:
+    # (session 37) stopped after its agreement (:func:`_to_the_offsets`): the NOTE is said before the agreement
+    # renders, and the speed rows' raycasts, the same as the first compare's (the scene's own options, not
+    # --raycast's), are that compare's to check
+    _to_the_offsets(monkeypatch)
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(_Stopped):
         warnings.simplefilter("always")
-        r = run_compare(str(path), str(tmp_path / "low"), res=RES, quick=True, progress=said.append,
-                        raycast_options={"samples_per_voxel": 4.0})
+        run_compare(str(path), str(tmp_path / "low"), res=RES, quick=True, progress=said.append,
+                    raycast_options={"samples_per_voxel": 4.0})
     notes = [s for s in said if "too few" in s]
     assert len(notes) == 1 and notes[0].startswith("NOTE") and "from --raycast" in notes[0], said
     assert not [w for w in caught if "too few" in str(w.message)]
