@@ -261,13 +261,31 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
     at cos 0, 1.9 times the table's. (review320: 8x8, not 16x16, for the PASS too, as review269 took for the
     planted fault: the same kernels as the fault's compare, and a quarter of the raycast's f = 16 samples, which
     were 41 of the 85 CPU seconds of the envmap case's compare at 16x16; 85 -> 26 CPU s measured, loaded.)"""
-    import rcq.cli as cli
+    from rcq.analysis import compare
     from rcq.optics import phase as P
 
+    # (session 37) each compare stopped at the agreement's verdict, the PASS or FAIL that rcq compare's exit 0 or 1
+    # reports (those exits: tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster): its speed
+    # rows, plots and report are not this test's (warm, -n 0, load 4.6 to 5.1: 32.3 -> 13.6 s)
+    verdicts, judge = [], compare.agreement
+
+    class Judged(Exception):
+        pass
+
+    def judged(*a, **k):
+        verdicts.append(judge(*a, **k)[0])
+        raise Judged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+
+    def verdict(out):
+        with pytest.raises(Judged):
+            compare.run_compare(str(xml), str(tmp_path / out), res=8, quick=True, progress=lambda line: None)
+        return verdicts.pop()
+
     xml = _scatter_xml(tmp_path, PHASES[name][0], env)
-    args = ["compare", str(xml), "-o", str(tmp_path / "out"), "--quick", "--res", "8", "-q"]
-    assert cli.main(args) == 0, capsys.readouterr()
-    assert "PASS" in capsys.readouterr().out
+    passed = verdict("out")
+    assert passed.passed, passed
     if env:
         return
     own = P.MediumPhase.eval_pdf
@@ -279,8 +297,8 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
     monkeypatch.setattr(P.MediumPhase, "eval_pdf", isotropic)
     # the planted fault at 8^2 (review269: 0.4 of a 16^2 compare's time, per-ray bound): FAIL
     # (measured: rayleigh p(pixel) 6.2e-5, p(regions) 4.5e-15, max|t| 17; tabphase 2.6e-7, 4.2e-41, 43; level 0.01)
-    assert cli.main(args[:3] + [str(tmp_path / "wrong")] + args[4:]) == 1
-    assert "FAIL" in capsys.readouterr().out
+    failed = verdict("wrong")
+    assert not failed.passed, failed
 
 
 def test_blendphase_of_what_single_scattering_does_not_take_is_refused(rng):
