@@ -43,7 +43,7 @@ def test_time_to_reach():
     assert how.startswith("extrapolated") and abs(s - 64.0) < 1e-9
 
 
-def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
+def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys, monkeypatch):
     # (session 34) absorb.xml as a user writes it, a fixed film and no res default (_without_res): --res reaches
     # its film, as tests/test_compare.py::test_compare_reaches_the_film_of_a_scene_without_res checks (slow tier)
     scene = _without_res(tmp_path / "scene")
@@ -65,6 +65,12 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
     # Deliberately wrong: no opacity correction at f = 4 (every sample gets a
     # whole voxel's opacity: four times the optical depth).
     bad = tmp_path / "bad"
+    # (session 37) its speed rows two raycast and two volpath settings, not four and three (as
+    # tests/test_review42.py's compares): the rows are the first compare's to check, this one's the FAIL
+    from rcq.analysis import compare
+
+    monkeypatch.setattr(compare, "F_SWEEP", (1.0, 2.0))
+    monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
     # (session 34) with -q, which keeps the verdict's line (review125: it was left out; the check moved here from
     # tests/test_review125.py::test_compare_quiet_keeps_the_verdicts_line, now in the slow tier)
     rc = cli.main(["compare", scene, "-o", str(bad), "--quick", "--res", "24", "-q",
