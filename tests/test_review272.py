@@ -295,6 +295,28 @@ def _compare_xml(tmp_path, kind: str, light: str) -> str:
     return str(path)
 
 
+class _Judged(Exception):
+    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
+
+
+def _verdict(monkeypatch, path, out, progress=lambda line: None, **kw):
+    """The agreement's verdict (:class:`rcq.analysis.stats` ``agreement``'s first value) of ``run_compare(path,
+    out, res=16, quick=True, **kw)``, the compare stopped there (session 37: its speed rows, plots and report,
+    most of a --quick compare's time, are not what the tests here check)."""
+    from rcq.analysis import compare, stats
+
+    verdicts, judge = [], stats.agreement
+
+    def judged(*a, **k):
+        verdicts.append(judge(*a, **k)[0])
+        raise _Judged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+    with pytest.raises(_Judged):
+        compare.run_compare(str(path), str(out), res=16, quick=True, progress=progress, **kw)
+    return verdicts[0]
+
+
 # slow tier (session 34): the default run keeps a floor compared under a scattering medium in this test's
 # point-homogeneous case, and a floor under a heterogeneous medium, a sky and a sun in
 # tests/test_review291.py::test_absorbing_cube_over_a_floor_and_a_wall_passes_at_max_depth_2 (each case 9 to 16 s
@@ -308,23 +330,25 @@ _SLOW = pytest.mark.slow
     pytest.param("sky", "homogeneous", marks=_SLOW),
     pytest.param("sky", "heterogeneous", marks=_SLOW),
 ], ids=["point-homogeneous", "point-heterogeneous", "sky-homogeneous", "sky-heterogeneous"])
-def test_rcq_compare_of_a_floor_under_the_medium_passes_against_volpath(tmp_path, kind, light):
+def test_rcq_compare_of_a_floor_under_the_medium_passes_against_volpath(tmp_path, kind, light, monkeypatch):
     """``rcq compare fog.xml --res 16 --quick`` of a scattering cube (albedo 0.5) on a diffuse floor, under a point
     light or a constant sky: the floor's pixels are compared now (no ``undrawn_shapes``) and PASS, the floor lit
     by one emitter and one BSDF sample, its shadow rays through the medium. Before (raycast's ``surfaces="none"``,
-    the code before, the floor's pixels compared): FAIL, raycast saw the sky (or nothing) through the floor."""
+    the code before, the floor's pixels compared): FAIL, raycast saw the sky (or nothing) through the floor.
+    (Session 37: each compare stopped at its agreement's verdict, :func:`_verdict`: its speed rows are not this
+    test's; no pixel left out as an undrawn shape's is read from compare's NOTE of them, said before the verdict,
+    that sets ``undrawn_shapes``.)"""
     from rcq.analysis import compare
 
     path = _compare_xml(tmp_path, kind, light)
-    r = compare.run_compare(path, str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
-    assert "undrawn_shapes" not in r, r.get("undrawn_shapes")
-    assert r["agreement"]["passed"], r["agreement"]
-    assert r["agreement"]["pixels"] >= 150, r["agreement"]  # (of 256: the floor's among them)
-    print(kind, light, "now", {k: r["agreement"][k] for k in r["agreement"] if not isinstance(r["agreement"][k], list)})
+    said = []
+    r = _verdict(monkeypatch, path, tmp_path / "out", said.append)
+    assert not [s for s in said if "their camera rays meet" in s], said  # compare's undrawn_shapes NOTE
+    assert r.passed, r
+    assert r.pixels >= 150, r  # (of 256: the floor's among them)
+    print(kind, light, "now", r)
     with pytest.MonkeyPatch.context() as mp:  # the code before's image, its floor's pixels compared
         mp.setattr(compare, "undrawn_shapes", lambda *a, **k: [])
-        before = compare.run_compare(path, str(tmp_path / "before"), res=16, quick=True, progress=lambda s: None,
-                                     raycast_options={"surfaces": "none"})
-    assert not before["agreement"]["passed"], before["agreement"]
-    print(kind, light, "before", {k: before["agreement"][k] for k in before["agreement"]
-                                  if not isinstance(before["agreement"][k], list)})
+        before = _verdict(monkeypatch, path, tmp_path / "before", raycast_options={"surfaces": "none"})
+    assert not before.passed, before
+    print(kind, light, "before", before)
