@@ -9,26 +9,50 @@ import numpy as np
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 
 
-def test_compare_under_a_gaussian_film_tests_the_pixels_a_box_filter_leaves(tmp_path):
+class _Judged(Exception):
+    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
+
+
+def _verdict(monkeypatch, path, out, progress, res=16):
+    """The agreement's verdict (:func:`rcq.analysis.stats.agreement`'s first value) of ``run_compare(path, out,
+    res=res, quick=True)``, the compare stopped there (session 37: its speed rows, plots and report, most of a
+    --quick compare's time, are not what the tests here check; what it finds before the verdict it says as
+    ``progress`` lines, compare.json's from the same values)."""
+    import pytest
+
+    from rcq.analysis import compare, stats
+
+    verdicts, judge = [], stats.agreement
+
+    def judged(*a, **k):
+        verdicts.append(judge(*a, **k)[0])
+        raise _Judged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+    with pytest.raises(_Judged):
+        compare.run_compare(str(path), str(out), res=res, quick=True, progress=progress)
+    return verdicts[0]
+
+
+def test_compare_under_a_gaussian_film_tests_the_pixels_a_box_filter_leaves(tmp_path, monkeypatch):
     """A user's scene as review 44's (a fog cube, the sensor names its medium, the camera outside the cube at
     z = 6, no ``<rfilter>``: Mitsuba's default gaussian, radius 2); ``rcq compare s.xml --res 24 --quick``.
     volpath renders the samples whose rays miss the cube 0, and the gaussian splats each into the pixels
     within two pixels of it, all of which compare leaves out. Before: 16 of the 576 pixels kept for the
     agreement (4 at z = 7, 100 at z = 4, 256 at z = 3). Now the agreement renders a copy of the film with
     ``<rfilter type="box"/>`` (said in a line and in compare.json's ``agreement_rfilter``), a sample reaches
-    its own pixel only: 64 pixels kept (36, 144, 400), and the two renderers still agree."""
+    its own pixel only: 64 pixels kept (36, 144, 400), and the two renderers still agree. (Session 37: the
+    compare stopped at its verdict, :func:`_verdict`; the escapes' count read from their NOTE, the filter from
+    its line.)"""
     from test_review44 import _xml
 
-    from rcq.analysis.compare import run_compare
-
     said = []
-    r = run_compare(_xml(tmp_path, "0,0,6", True), str(tmp_path / "out"), res=24, quick=True,
-                    progress=said.append)
-    assert r["agreement"]["pixels"] == 64 and r["agreement"]["passed"], r["agreement"]
-    assert r["volpath_escapes"]["pixels"] == 576 - 64
-    assert r["agreement_rfilter"] == {"scene": "GaussianFilter", "agreement": "BoxFilter"}
+    r = _verdict(monkeypatch, _xml(tmp_path, "0,0,6", True), tmp_path / "out", said.append, res=24)
+    assert r.pixels == 64 and r.passed, r
+    assert [s for s in said if s.startswith(f"NOTE: {576 - 64} of 576 pixels left out of the agreement")], said
     line = next(s for s in said if "box reconstruction filter" in s)
-    assert "gaussian (radius 2 pixels)" in line and "speed rows render the scene's own filter" in line, line
+    assert "in place of the scene's gaussian (radius 2 pixels)" in line, line
+    assert "speed rows render the scene's own filter" in line, line
 
 
 def _exterior_scene(integrator, nested=False):
@@ -178,10 +202,16 @@ def test_compare_leaves_out_the_pixels_of_a_floor_raycast_does_not_draw(monkeypa
     path = tmp_path / "fog.xml"
     path.write_text(text)
     said = []
-    r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
-    assert r["agreement"]["passed"], r["agreement"]
-    assert r["undrawn_shapes"]["shapes"] == ["floor"] and 64 <= r["undrawn_shapes"]["pixels"] <= 192, r
-    assert any(s.startswith("NOTE") and "'floor'" in s and "volpath draws" in s for s in said), said
+    # (session 37) stopped at the verdict (_verdict): the floor's pixels read from compare's NOTE, said before it,
+    # from which compare.json's undrawn_shapes comes
+    r = _verdict(monkeypatch, path, tmp_path / "out", said.append)
+    assert r.passed, r
+    import re
+
+    notes = [s for s in said if s.startswith("NOTE") and "'floor'" in s and "volpath draws" in s]
+    assert len(notes) == 1, said
+    n = re.match(r"NOTE: (\d+) of 256 pixels left out of the agreement: their camera rays meet 'floor', ", notes[0])
+    assert n and 64 <= int(n.group(1)) <= 192, notes
     path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>'))
     from rcq.march import scatter
 
