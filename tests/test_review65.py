@@ -170,7 +170,7 @@ def test_an_albedo_grid_assigned_through_traverse_is_read_again():
     assert np.abs(third[..., 2] - second[..., 2]).max() > 1e-4
 
 
-def test_compare_of_a_coloured_albedo_grid_passes(tmp_path):
+def test_compare_of_a_coloured_albedo_grid_passes(tmp_path, monkeypatch):
     """``rcq compare`` of a scene file whose medium has an albedo grid of channels that differ, and a sun: it
     rendered volpath's references (6 to 12 s at --quick --res 24) and said ``FAIL: raycast and volpath
     disagree`` (exit 1); then (review65) it was refused before anything was rendered. Now (review262) raycast
@@ -202,9 +202,23 @@ def test_compare_of_a_coloured_albedo_grid_passes(tmp_path):
         </medium>
     </shape>
 </scene>""", encoding="utf-8")
-    out = tmp_path / "out"
-    result = run_compare(str(xml), str(out), res=12, quick=True, progress=lambda *a: None)
-    assert result["agreement"]["passed"], result["agreement"]
+    # (session 37) the compare stopped at the agreement's verdict: its speed rows, plots and report (more than
+    # half of its time) are not this test's
+    from rcq.analysis import compare, stats
+
+    verdicts = []
+
+    class Judged(Exception):
+        pass
+
+    def judged(*a, **k):
+        verdicts.append(stats.agreement(*a, **k)[0])
+        raise Judged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+    with pytest.raises(Judged):
+        run_compare(str(xml), str(tmp_path / "out"), res=12, quick=True, progress=lambda *a: None)
+    assert verdicts[0].passed, verdicts[0]
 
 
 def test_compare_of_a_tf_scene_with_raycast_tf_none_says_where_to_set_it(tmp_path, capsys):
