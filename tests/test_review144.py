@@ -17,7 +17,33 @@ from tests.conftest import no_figures
 from tests.test_review134 import _xml
 
 
-def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys):
+class _Rendering(Exception):
+    """Raised where a compare stopped by :func:`_before_the_renders` would render its agreement."""
+
+
+def _before_the_renders(monkeypatch):
+    """rcq compare stopped where its agreement's first render would start (session 37): the NOTEs of its rate
+    here are said before it (rcq.analysis.compare's set-up of the agreement's raycast), and its renders, rows and
+    plots, all of the command's time but its set-up, are not what these tests check. The command then stops on
+    :class:`_Rendering`, its lines printed up to there as it prints them, and its error line names it (what
+    :func:`_stopped` checks)."""
+    from rcq.analysis import compare
+
+    def stop(*a, **k):
+        raise _Rendering
+
+    monkeypatch.setattr(compare, "render_batches", stop)
+
+
+def _stopped(argv, capsys) -> str:
+    """rcq ``argv``'s output, the command stopped by :func:`_before_the_renders` (said on its error line)."""
+    assert main(argv) != 0
+    out, err = capsys.readouterr()
+    assert "rcq: error: _Rendering" in err, err
+    return out
+
+
+def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys, monkeypatch):
     """A 3^3 grid of ones at scale 20 in a cube two across: optical depth 20 x 2 / 3 = 13.3 a voxel, 211 samples a
     voxel needed at 0.05 % (13.33 / (2 arccosh(1 / 0.9995))), compare takes 64: each step of depth 13.33 / 64 =
     0.2083 loses 1 - sech(0.1042) = 0.541 % of its scattered light. Before: compare's output held no word of it
@@ -25,8 +51,8 @@ def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys):
     depth a voxel that 64 samples finely enough."""
     path = _xml(tmp_path, 3, 20.0)
     # (--res 8, 16 before session 34: the NOTE is of the medium's optical depth a voxel, not of the film)
-    main(["compare", path, "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"])
-    said = capsys.readouterr().out
+    _before_the_renders(monkeypatch)  # (session 37: the NOTE is said before them)
+    said = _stopped(["compare", path, "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"], capsys)
     need = (40.0 / 3.0) / (2.0 * math.acosh(1.0 / 0.9995))
     loss = 1.0 - 1.0 / math.cosh(0.5 * (40.0 / 3.0) / 64.0)
     assert f"NOTE: a scattering medium 'cube' of optical depth 13.3 a voxel needs samples_per_voxel {need:.3g}" \
@@ -35,10 +61,15 @@ def test_compare_says_the_rate_it_needs_is_past_the_cap(tmp_path, capsys):
     assert "optical depth a voxel at most 4.05) is sampled finely enough" in said, said
 
 
-def test_no_note_where_the_rate_is_enough(tmp_path, capsys):
-    """review132's 3^3 grid at scale 2 (1.33 a voxel, 21.1 needed, compare takes 32): no such NOTE."""
-    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"])  # (16 before)
-    assert "more than the largest allowed" not in capsys.readouterr().out
+def test_no_note_where_the_rate_is_enough(tmp_path, capsys, monkeypatch):
+    """review132's 3^3 grid at scale 2 (1.33 a voxel, 21.1 needed, compare takes 32): no such NOTE (said before the
+    agreement's renders, where the compare stops: :func:`_before_the_renders`; that it gets there, and says its
+    findings, is read from its agreement line's start)."""
+    _before_the_renders(monkeypatch)
+    said = _stopped(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8"],
+                    capsys)  # (--res 8: 16 before)
+    assert "agreement: volpath 6 x 64 spp and raycast 4 x 32 spp" in said, said
+    assert "more than the largest allowed" not in said
 
 
 def _cropped_film_sensor():
@@ -156,9 +187,9 @@ def test_the_note_on_a_rate_between_compares_loss_and_the_renderers(tmp_path, ca
     but under the renderer's 0.5 %. Before: no NOTE (the rule took the renderer's 0.5 %). Now the NOTE, with
     21.1 samples meeting compare's 0.05 %."""
     no_figures(monkeypatch)
-    main(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8",  # (16 before s35)
-          "--raycast", "samples_per_voxel=16"])
-    said = capsys.readouterr().out
+    _before_the_renders(monkeypatch)  # (session 37: the NOTE is said before them)
+    said = _stopped(["compare", _xml(tmp_path, 3, 2.0), "-o", str(tmp_path / "cmp"), "--quick", "--res", "8",
+                     "--raycast", "samples_per_voxel=16"], capsys)  # (--res 8: 16 before session 35)
     loss = 1.0 - 1.0 / math.cosh(0.5 * (2.0 / 3.0 * 2.0) / 16.0)
     assert "NOTE: the agreement's raycast takes samples_per_voxel=16 (from --raycast)" in said, said
     assert f"loses about {100 * loss:.3g} %" in said and "21.1 or more meet compare's 0.05 %" in said, said
