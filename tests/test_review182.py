@@ -223,21 +223,44 @@ def test_same_names_follows_mitsubas_upgrade_below_2():
     assert same_names("x", "x") and not same_names("x", "3.0.0")
 
 
-def test_compare_finds_the_film_of_a_camera_included_from_a_2_1_0_file(tmp_path):
+class _Judged(Exception):
+    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
+
+
+def _verdict(monkeypatch, path, out, progress=lambda line: None, **kw):
+    """The agreement's verdict (:func:`rcq.analysis.stats.agreement`'s first value) of ``run_compare(path, out,
+    res=12, quick=True, **kw)``, the compare stopped there (session 37: its speed rows, plots and report, most of a
+    --quick compare's time, are not what the tests here check)."""
+    from rcq.analysis import compare, stats
+
+    verdicts, judge = [], stats.agreement
+
+    def judged(*a, **k):
+        verdicts.append(judge(*a, **k)[0])
+        raise _Judged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+    with pytest.raises(_Judged):
+        compare.run_compare(str(path), str(out), res=12, quick=True, progress=progress, **kw)
+    return verdicts[0]
+
+
+def test_compare_finds_the_film_of_a_camera_included_from_a_2_1_0_file(tmp_path, monkeypatch):
     """A user keeps the camera of their Mitsuba 2 scenes in parts/camera.xml (``<scene version="2.1.0">``, a
     64 x 48 film) and includes it in a new 3.0.0 scene; ``rcq render main.xml`` renders it (64 x 48). Before:
     ``rcq compare main.xml --res 12`` said ``scene 'main.xml' has no <film> in a <sensor> to set the image size
     of (nor has a file it includes)``, exit 2: rcq inlined included files of the scene's exact version alone,
     though Mitsuba reads 2.1.0's names as 3.0.0's. Now the camera's film is found and made 12 x 9 (the film's
     aspect), and the agreement is tested (--media-only, which leaves out the backdrop in that file)."""
-    from rcq.analysis.compare import run_compare
-
     scene = _included_camera_scene(tmp_path, "2.1.0")
     lines: list[str] = []
     # (session 34: --res 12, was 24: the compare's renders were most of the test's 5 s; the sizing is the same rule)
-    result = run_compare(scene, str(tmp_path / "cmp"), res=12, quick=True, progress=lines.append, media_only=True)
-    assert result["agreement"]["passed"], result["agreement"]
-    assert result["media_only"] == {"dropped": ["'backdrop' (Rectangle)"]}
+    # (session 37: stopped at the verdict, _verdict; what --media-only dropped read from its line, compare.json's
+    # media_only from the same list)
+    verdict = _verdict(monkeypatch, scene, tmp_path / "cmp", lines.append, media_only=True)
+    assert verdict.passed, verdict
+    assert any("leave out 1 shape(s) that are no medium's boundary, with the area lights among them "
+               "('backdrop' (Rectangle))" in line for line in lines), lines
     assert any("at 12x9" in line for line in lines), lines
 
 
@@ -253,7 +276,7 @@ def test_media_only_still_refuses_an_included_file_below_version_2(tmp_path):
     assert media_only_includes(scene) == []
 
 
-def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
+def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path, monkeypatch):
     """A user's camera without ``<film>`` (Mitsuba gives it an hdrfilm of 768 x 576, which ``rcq render`` and
     ``mi.load_file`` render). Before: ``rcq compare main.xml --res 12`` said ``has no <film> in a <sensor> to set
     the image size of``, exit 2. Now the default film is the one sized: 12 x 9 (768 x 576's aspect, 4:3), and the
@@ -263,7 +286,6 @@ def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
     import mitsuba as mi
 
     import rcq
-    from rcq.analysis.compare import run_compare
     from rcq.io.scene import load_scene_with
 
     _fog_scene(tmp_path)
@@ -278,9 +300,8 @@ def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
     assert tuple(mi.load_file(str(tmp_path / "nofilm.xml")).sensors()[0].film().size()) == (768, 576)
     scene = load_scene_with(str(tmp_path / "nofilm.xml"), size=12)  # (session 34: 12, was 24, as above)
     assert tuple(scene.sensors()[0].film().size()) == (12, 9)
-    result = run_compare(str(tmp_path / "nofilm.xml"), str(tmp_path / "cmp"), res=12, quick=True,
-                         progress=lambda line: None)
-    assert result["agreement"]["passed"], result["agreement"]
+    verdict = _verdict(monkeypatch, tmp_path / "nofilm.xml", tmp_path / "cmp")  # (session 37: to its verdict)
+    assert verdict.passed, verdict
 
 
 # ---------------------------------------------------------------------------------------------------------
