@@ -118,6 +118,11 @@ def test_the_serial_sweep_is_not_trivial(serial):
     assert len(distinct) == N and all(img.max() > 0 for img in imgs.values())
 
 
+# slow tier (session 37): the default run keeps a sweep on two workers equal to the serial run in
+# tests/test_distributed.py::test_a_worker_killed_mid_sweep_loses_nothing (the module's cluster, one of them killed),
+# and --workers' own local cluster (its workers' threads and kernel cache) in
+# tests/test_distributed.py::test_local_workers_share_the_cores_and_the_kernel_cache
+@pytest.mark.slow
 def test_sweep_on_two_local_workers_equals_the_serial_run(tmp_path, serial, capsys):
     out = tmp_path / "two"
     argv = ["sweep", scene_path("iso.xml"), "-o", str(out), "--spp", "1", "-D", "res=20", "--workers", "2",
@@ -129,8 +134,8 @@ def test_sweep_on_two_local_workers_equals_the_serial_run(tmp_path, serial, caps
 
 
 # slow tier (session 34): the default run keeps a distributed sweep's equality to the serial run in
-# tests/test_distributed.py::test_sweep_on_two_local_workers_equals_the_serial_run (and after a kill in
-# test_a_worker_killed_mid_sweep_loses_nothing), and a serial rerun keeping what the workers stored in
+# tests/test_distributed.py::test_a_worker_killed_mid_sweep_loses_nothing (session 37: after a kill; the one without
+# a kill is in the slow tier since session 37), and a serial rerun keeping what the workers stored in
 # tests/test_distributed.py::test_a_lost_scheduler_fails_in_one_line_and_the_rerun_resumes
 @pytest.mark.slow
 def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster, monkeypatch):
@@ -148,6 +153,10 @@ def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster
     assert sum("done before, kept" in ln for ln in lines) == N + 1  # the N images and the reference
 
 
+# slow tier (session 37): the default run keeps a worker's reading a scene once for the many tasks it renders
+# (not once a task) in tests/test_distributed.py::test_a_turntable_on_workers_equals_the_serial_one (six frames
+# of one scan's scene on two workers: at most one load a worker, and one more per task run twice)
+@pytest.mark.slow
 def test_workers_keep_their_scenes(tmp_path, cluster, monkeypatch):
     """Each worker loads each scene once and renders many settings of it (the volume is read once per
     worker): at most 2 scenes (2 shadings) per worker, 14 tasks (12 and the reference on 2 workers)."""
