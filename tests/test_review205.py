@@ -178,6 +178,12 @@ def test_kept_composites_are_the_ones_a_call_makes_and_follow_the_tf(rng, monkey
     assert len(P._COMPOSITES) <= 2
 
 
+# slow tier (session 37): the default run keeps the kept composites' giving a call's own bits (the same TF's second
+# call, and fresh ones for another key) in
+# tests/test_review205.py::test_kept_composites_are_the_ones_a_call_makes_and_follow_the_tf, and the shared
+# adjoint through mi.render against review159's central differences in
+# tests/test_review205.py::test_review159s_finite_differences_hold_with_the_fused_walk
+@pytest.mark.slow
 def test_review159s_finite_differences_hold_with_kept_composites(rng, monkeypatch):
     """review159's check of mi.render's TF gradient against the float64 twin's central differences (every colour
     and opacity within 2e-4 of max|fd|; f = 1, table 32), with the shared adjoint, the switches on, run twice: the
