@@ -9,7 +9,18 @@ import numpy as np
 import pytest
 
 from rcq import renderer
-from tests.conftest import grid_scene
+from tests.conftest import grid_scene, no_figures
+
+
+def _cheap_sweeps(monkeypatch):
+    """The sweeps here timed by one warm render each and drawn as empty figure files (session 37, as
+    tests/test_distributed.py's sweeps): what the tests read (records less times, images, files, lines) is not
+    the timing's nor the figures'."""
+    from rcq.analysis import sweep
+
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    no_figures(monkeypatch)
 
 T = mi.ScalarTransform4f
 
@@ -109,8 +120,12 @@ def test_the_sweeps_medium_rmse_is_over_the_pixels_the_reference_sees(tmp_path, 
     calls = []
     rule = compare.judged_pixels
     monkeypatch.setattr(compare, "judged_pixels", lambda *a: calls.append(a) or rule(*a))
+    _cheap_sweeps(monkeypatch)  # (session 37)
     ratios, colours = {}, {}
-    for on in (False, True):
+    # (session 37) the code before (the switch off) in [rgb] alone: its silhouette's ratio 2 is the film's format's
+    # as much as the other's; [luminance_alpha]'s own part is its opacity channel read back on the resume
+    switches = (False, True) if fmt == "rgb" else (True,)
+    for on in switches:
         monkeypatch.setattr(sweep, "REFERENCE_SEEN", on)
         out = str(tmp_path / f"sw{on}")
         for run in range(2):  # the first run renders the reference, the second keeps it
@@ -121,10 +136,13 @@ def test_the_sweeps_medium_rmse_is_over_the_pixels_the_reference_sees(tmp_path, 
                 assert r["rmse_vs_reference"] > 1e-4 and r["medium_share"] == 0.25  # the premise; the silhouette's
             ratios[on, run] = [r["rmse_vs_reference_medium"] / r["rmse_vs_reference"] for r in res.records]
         colours[on] = io.colour(io.read_exr(os.path.join(out, "reference.exr")))
-    np.testing.assert_allclose(ratios[False, 0] + ratios[False, 1], 2.0, rtol=1e-6)
     np.testing.assert_allclose(ratios[True, 0] + ratios[True, 1], 4.0, rtol=1e-6)
-    np.testing.assert_array_equal(colours[True], colours[False])
-    assert len(calls) == 4 and all(seen is not None and seen.sum() == 16 for _, seen in calls[2:]), calls
+    if fmt == "rgb":
+        np.testing.assert_allclose(ratios[False, 0] + ratios[False, 1], 2.0, rtol=1e-6)
+        np.testing.assert_array_equal(colours[True], colours[False])
+    on_calls = calls[-2:]  # the switch on's two runs (the first run's and the resume's)
+    assert len(calls) == 2 * len(switches) and all(seen is not None and seen.sum() == 16 for _, seen in on_calls), \
+        calls
 
 
 # --- 3. the CLI's messages about a raycast nested in an aov name the raycast -------------------------------------
@@ -138,7 +156,7 @@ def _aov_scene(tmp_path):
     return str(path)
 
 
-def test_a_sweep_of_a_raycast_in_an_aov_is_told_raycasts_reference(tmp_path, capsys):
+def test_a_sweep_of_a_raycast_in_an_aov_is_told_raycasts_reference(tmp_path, capsys, monkeypatch):
     """review277 made ``rcq sweep sC_rc.xml --param samples_per_voxel=2,4`` sweep the raycast nested in the scene's
     ``aov``, but its closing hint said "run it again with --reference NAME=VALUE, a setting you trust of the scene's
     defaults (its aov has no samples_per_voxel ...)" and results.json's ``integrator`` was "aov": the swept raycast
@@ -149,6 +167,7 @@ def test_a_sweep_of_a_raycast_in_an_aov_is_told_raycasts_reference(tmp_path, cap
 
     from rcq.cli import main
 
+    _cheap_sweeps(monkeypatch)  # (session 37)
     scene = _aov_scene(tmp_path)
     args = ["sweep", scene, "-D", "res=8", "--param", "samples_per_voxel=2,4", "--spp", "2"]
     assert main(args + ["-o", str(tmp_path / "sw")]) == 0
@@ -317,6 +336,7 @@ def test_earlier_keeps_one_copy_of_each_distinct_result(tmp_path, monkeypatch, s
     from tests.test_review276 import _scene
 
     monkeypatch.setattr(sweep, "EARLIER_ONCE", switch)
+    _cheap_sweeps(monkeypatch)  # (session 37)
     scene = _scene(tmp_path)
     out = str(tmp_path / "sw")
     A = [("samples_per_voxel", ["1"]), ("order", ["pre", "post"])]
