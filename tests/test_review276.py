@@ -231,7 +231,13 @@ def test_images_in_earlier_are_found_under_another_param_order(tmp_path, monkeyp
     records equal the first sweep's images bit for bit."""
     from rcq.analysis import sweep
     from rcq.io import images as io
+    from tests.conftest import no_figures
 
+    # (session 37) each setting timed by one warm render, the figures empty files: the sweeps' times and figures
+    # are not what this test reads (as tests/test_distributed.py's sweeps)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    no_figures(monkeypatch)
     scene = _scene(tmp_path)
     out = str(tmp_path / "sw")
     ref = {"samples_per_voxel": "8"}
