@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 
-def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys):
+def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys, monkeypatch):
     """``rcq sweep scatter --param g=0.1,0.5 -D res=16 -o DIR``, then the same with ``--integrator raycast
     --reference samples_per_voxel=4`` into the same folder, then without the flag again.
 
@@ -17,8 +17,15 @@ def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys):
     keeping them, and the third re-renders them again as volpath: images of the two never mix under one key.
     Measured at 16x16: volpath's g=0.1 image mean 0.02343, raycast's 0.02415 (not equal pixels)."""
     from rcq import cli
+    from rcq.analysis import sweep
     from rcq.io import images
+    from tests.conftest import no_figures
 
+    # (session 37) each setting timed by one warm render, the figures empty files: the sweeps' times and figures
+    # are not what this test reads (as tests/test_distributed.py's sweeps)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    no_figures(monkeypatch)
     out = tmp_path / "sw"
     base = ["sweep", "scatter", "--param", "g=0.1,0.5", "-D", "res=16", "-o", str(out)]
     assert cli.main(base + ["-q"]) == 0, capsys.readouterr()
