@@ -526,7 +526,7 @@ def test_a_sweep_into_a_folder_of_the_users_own_tables_names_them(tmp_path, caps
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == mine
 
 
-def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys):
+def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys, monkeypatch):
     """A researcher alternates two sweeps of iso in one folder: ``--param samples_per_voxel=1,2``, then
     ``--param order=pre,post`` (the first's images set aside in earlier/), then the first again. Before: the
     third run rendered both images again ("[1/2] samples_per_voxel-1: 0.005 s ...") though earlier/ held them
@@ -534,8 +534,15 @@ def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys)
     them back from earlier/ (said in a line) and keeps them ("done before, kept"), bit for bit the first run's;
     earlier/ keeps its copy, so a run at another -D (res 12) renders them again here while earlier/ still holds
     the res-8 images."""
+    from rcq.analysis import sweep as sw
     from rcq.io import images as io
+    from tests.conftest import no_figures
 
+    # (session 37) each setting timed by one warm render, the figures empty files: the sweeps' times and figures
+    # are not what this test reads (as tests/test_distributed.py's sweeps)
+    monkeypatch.setattr(sw, "WARM_MIN", 1)
+    monkeypatch.setattr(sw, "WARM_SECONDS", 0.0)
+    no_figures(monkeypatch)
     out = tmp_path / "sw"
 
     def sweep(param, res="8"):
