@@ -231,7 +231,14 @@ def test_compare_reference_check_on_a_ct_in_hu(tmp_path, monkeypatch):
     import warnings
 
     from rcq import cli
+    from rcq.analysis import compare
+    from tests.conftest import no_figures
 
+    # (session 37) the raycast rows f = 2 and 4 (not 0.5 to 4) and volpath's at 4 and 16 spp, the figures empty
+    # files: the f = 4 row and the reference's line are what this test reads
+    monkeypatch.setattr(compare, "F_SWEEP", (2.0, 4.0))
+    monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+    no_figures(monkeypatch)
     scene = _ct_scene(tmp_path)
     res = {}
     for on in (True, False):
