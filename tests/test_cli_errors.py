@@ -63,8 +63,16 @@ def _argv(example: str, tmp_path) -> list[str]:
 
 
 @pytest.mark.parametrize("case,example,code,begins", [r for r in ROWS if r[2] != 130], ids=lambda x: str(x)[:40])
-def test_readme_error_row(case, example, code, begins, tmp_path):
+def test_readme_error_row(case, example, code, begins, tmp_path, monkeypatch):
     argv = _argv(example, tmp_path)
+    if code == 1:  # (session 37) compare's FAIL: its speed rows at two settings of each renderer, its figures empty
+        # files (the row is of its verdict, its exit status and last line; tests/test_compare.py checks the rows)
+        from rcq.analysis import compare
+        from tests.conftest import no_figures
+
+        monkeypatch.setattr(compare, "F_SWEEP", (1.0, 2.0))
+        monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+        no_figures(monkeypatch)
     before = {p for p in tmp_path.rglob("*")}
     err, out = _io.StringIO(), _io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
