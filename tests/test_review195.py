@@ -201,6 +201,9 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
 
     from rcq import cli
 
+    from tests.conftest import no_figures
+
+    no_figures(monkeypatch)  # (session 37: the studies' figures, empty files; their options are what is read)
     monkeypatch.chdir(tmp_path)
     scan = _off_centre_scan(tmp_path, ".nrrd")
     seen, spp = _recorded_options(monkeypatch)
