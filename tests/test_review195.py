@@ -200,7 +200,6 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
     import xml.etree.ElementTree as ET
 
     from rcq import cli
-
     from tests.conftest import no_figures
 
     no_figures(monkeypatch)  # (session 37: the studies' figures, empty files; their options are what is read)
