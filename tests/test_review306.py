@@ -120,10 +120,20 @@ def test_bits_section_measures_the_buffer_not_the_termination(phantom, tmp_path,
 
 @pytest.fixture(scope="module")
 def samples_study(phantom, tmp_path_factory):
-    """The phantom's samples and interpolation sections (quick: f = 0.5 to 8; pre at f = 1 and 4)."""
-    s = st.Study(str(tmp_path_factory.mktemp("study")), True, progress=lambda *a, **k: None, scene=phantom, res=48)
-    s.samples()
-    s.interpolation()
+    """The phantom's samples and interpolation sections (quick: f = 0.5 to 8; pre at f = 1 and 4). (Session 37: as
+    the bits section's above, each setting timed by one warm render and the figures empty files: the tests read
+    the sections' numbers, text and claims.)"""
+    from rcq.analysis import sweep
+    from tests.conftest import no_figures
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sweep, "WARM_MIN", 1)
+        mp.setattr(sweep, "WARM_SECONDS", 0.0)
+        no_figures(mp)
+        s = st.Study(str(tmp_path_factory.mktemp("study")), True, progress=lambda *a, **k: None, scene=phantom,
+                     res=48)
+        s.samples()
+        s.interpolation()
     return s
 
 
