@@ -527,8 +527,15 @@ def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where
 
     from rcq.analysis.compare import run_compare
 
+    from rcq.analysis import compare
+    from tests.conftest import no_figures
+
     path = tmp_path / "smoke.xml"
     path.write_text(_SMOKE, encoding="utf-8")
+    # (session 37) volpath's rows at 4 and 16 spp (not 4 to 64) and the figures empty files: raycast's rows, at
+    # --quick's f = 0.5 to 4, are the ones whose warnings this test is about
+    monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+    no_figures(monkeypatch)
     said = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
