@@ -525,9 +525,8 @@ def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where
     so."""
     import warnings
 
-    from rcq.analysis.compare import run_compare
-
     from rcq.analysis import compare
+    from rcq.analysis.compare import run_compare
     from tests.conftest import no_figures
 
     path = tmp_path / "smoke.xml"
