@@ -10,7 +10,7 @@ from rcq import cli
 from rcq.analysis.compare import time_to_reach
 from rcq.march.exact import optical_depth_brute, optical_depth_exact
 from rcq.volume.grid import find_grid
-from tests.conftest import grid_scene, scene_path
+from tests.conftest import grid_scene, no_figures, scene_path
 
 
 def test_exact_optical_depth_against_brute_force(rng):
@@ -71,6 +71,7 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys, monkeypa
 
     monkeypatch.setattr(compare, "F_SWEEP", (1.0, 2.0))
     monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+    no_figures(monkeypatch)  # (its figures empty files: the first compare's are checked above)
     # (session 34) with -q, which keeps the verdict's line (review125: it was left out; the check moved here from
     # tests/test_review125.py::test_compare_quiet_keeps_the_verdicts_line, now in the slow tier)
     rc = cli.main(["compare", scene, "-o", str(bad), "--quick", "--res", "24", "-q",
