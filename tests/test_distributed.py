@@ -204,13 +204,23 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tmp_path, serial, cluster, monk
     assert killed[0] not in _on_workers(c, os.getpid).values()
 
 
-def test_a_lost_scheduler_fails_in_one_line_and_the_rerun_resumes(tmp_path, serial):
+def test_a_lost_scheduler_fails_in_one_line_and_the_rerun_resumes(tmp_path, serial, monkeypatch):
     from distributed import LocalCluster
+
+    from rcq.analysis import sweep
+
+    # (session 37) the serial rerun's settings timed by one warm render and no contact sheet, as the serial
+    # fixture's (what is compared leaves the times out)
+    monkeypatch.setattr(sweep, "WARM_MIN", 1)
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    _no_sheet(monkeypatch)
 
     out = tmp_path / "lost"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "port 8787 in use"
-        lc = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        # (session 37: one worker, not two: a lost scheduler is the same loss with either, and a worker process
+        # fewer to start and stop)
+        lc = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address=None, silence_logs=logging.CRITICAL)
     seen = []
 
