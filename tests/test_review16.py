@@ -65,7 +65,7 @@ def test_the_agreement_test_skips_background_both_render_exactly(capsys):
     assert agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=floor)[0].pixels == n_vol + n_bg
 
 
-def test_precision_quick_says_the_bits_where_the_error_falls_within_1_lsb(tmp_path, capsys):
+def test_precision_quick_says_the_bits_where_the_error_falls_within_1_lsb(tmp_path, capsys, monkeypatch):
     """``rcq precision fog --quick`` printed ``{"front_to_back": 16, "back_to_front": 16} -> first buffer
     bits with max error <= 1 LSB``, and ``rcq study --quick`` turned it into "within 1 LSB from 16 bits ...
     agree: yes" with the report's 16: the quick run rendered the buffers at 8, 12, 16, 20 and 24 bits
@@ -78,7 +78,9 @@ def test_precision_quick_says_the_bits_where_the_error_falls_within_1_lsb(tmp_pa
 
     from rcq import cli
     from rcq.scenes import path as scene_path
+    from tests.conftest import no_figures
 
+    no_figures(monkeypatch)  # (session 37: its figures empty files; its CSV, JSON and line are what is read)
     out = tmp_path / "p"
     assert cli.main(["precision", scene_path("fog.xml"), "-o", str(out), "--quick", "-q"]) == 0
     rows = list(csv.DictReader(open(out / "fig10.csv", encoding="utf-8")))
