@@ -44,7 +44,7 @@ def _two_cameras(tmp_path):
     return xml
 
 
-def test_compare_tests_the_sensor_that_s_names(tmp_path, capsys):
+def test_compare_tests_the_sensor_that_s_names(tmp_path, capsys, monkeypatch):
     """A user's scene has two cameras, the second ``inside`` the fog; they run ``rcq compare two.xml -s 1``, as
     Mitsuba's ``mitsuba -s 1``. Before: argparse refused ``-s`` (exit 2), and without it compare tested the first
     camera alone, with a NOTE. Now both renderers render sensor 1 (the scene loaded with that sensor alone): every
@@ -55,7 +55,14 @@ def test_compare_tests_the_sensor_that_s_names(tmp_path, capsys):
     import json
 
     import rcq.cli as cli
+    from rcq.analysis import compare
+    from tests.conftest import no_figures
 
+    # (session 37) the speed rows at two settings of each renderer, the figures empty files: compare.json's sensor,
+    # key and agreement are what this test reads
+    monkeypatch.setattr(compare, "F_SWEEP", (1.0, 2.0))
+    monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+    no_figures(monkeypatch)
     xml = _two_cameras(tmp_path)
     seen = {}
     for s in (0, 1):
