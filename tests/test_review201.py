@@ -91,18 +91,21 @@ def tangent_rounding_bound(calls, v, tangents=None):
     return total
 
 
-def _alpha_forward_reverse(w, v, monkeypatch, integrator, tangents_patch=None):
+def _alpha_forward_reverse(w, v, monkeypatch, integrator, tangents_patch=None, reverse=True):
     """(forward <w, J v>, reverse <J^T w, v>, sum |g v|, the captured tf_adjoint calls) for the TF's opacities
-    through mi.render of test_review159's scene (seed 4)."""
+    through mi.render of test_review159's scene (seed 4). ``reverse`` False: the forward alone (None, None, [] for
+    the others)."""
     key = "integrator.tf_points_alpha"
     calls = capture_adjoints(monkeypatch)
-    scene, _ = _scene(np.random.default_rng(3), integrator)
-    params = mi.traverse(scene)
-    dr.enable_grad(params[key])
-    params.update()
-    img = mi.render(scene, params=params, seed=4)
-    dr.backward(dr.sum(img * mi.TensorXf(w)))
-    g = np.array(dr.grad(params[key]), dtype=np.float64)
+    g = None
+    if reverse:
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        params = mi.traverse(scene)
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(scene, params=params, seed=4)
+        dr.backward(dr.sum(img * mi.TensorXf(w)))
+        g = np.array(dr.grad(params[key]), dtype=np.float64)
     if tangents_patch is not None:
         monkeypatch.setattr(P, "tf_tangents", tangents_patch)
     scene, _ = _scene(np.random.default_rng(3), integrator)
@@ -113,6 +116,8 @@ def _alpha_forward_reverse(w, v, monkeypatch, integrator, tangents_patch=None):
     img = mi.render(scene, params=params, seed=4)
     dr.forward_to(img)
     fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+    if g is None:
+        return fwd, None, None, calls
     return fwd, float(np.sum(g * v)), float(np.sum(np.abs(g * v))), calls
 
 
@@ -151,8 +156,19 @@ def test_the_bound_catches_one_entry_dropped(monkeypatch):
     test_the_seed_that_failed_is_within_the_rounding_bound, slow, on the same renders: RCQ_SEED=2467277160's
     (w, v) failed the former 1e-5 sum |g v| and is within B.)"""
     w, v = _seed_draws(2467277160)
-    fwd, rev, s, calls = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE)
-    assert len(calls) == 1 and abs(rev) > 1e-3
+    # (session 37) the forward's tangents kept as its build made them, for the planted drop below to take in place
+    # of a second build of the same (4 of the test's 26 s, profiled); and that drop's forward run alone, its reverse
+    # the same renders as this one's
+    built, orig = [], P.tf_tangents
+
+    def kept(*a, **k):
+        dE, dT = orig(*a, **k)
+        built.append((np.array(dE, np.float32), np.array(dT, np.float32)))
+        return dE, dT
+
+    fwd, rev, s, calls = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE, tangents_patch=kept)
+    monkeypatch.setattr(P, "tf_tangents", orig)
+    assert len(calls) == 1 and abs(rev) > 1e-3 and len(built) == 1
     assert abs(fwd - rev) > 1e-5 * s  # (the draw that failed the former tolerance)
     per = [per_point_tangents(c) for c in calls]
     B = tangent_rounding_bound(calls, v, per)
@@ -165,16 +181,14 @@ def test_the_bound_catches_one_entry_dropped(monkeypatch):
     print(f"B {B:.3g}: {above.size} of {read} entries read contribute above it; the largest {np.abs(c).max():.3g}")
     assert above.size > read // 3
     drop = above[np.argsort(np.abs(c[above]))[above.size // 2]]
-    orig = P.tf_tangents
 
     def dropped(*a, **k):
-        dE, dT = orig(*a, **k)
-        dE, dT = np.array(dE, np.float32), np.array(dT, np.float32)
+        dE, dT = (x.copy() for x in built[0])  # (orig(*a, **k)'s values: the same TF, table and direction)
         dE[4 * drop:4 * drop + 4], dT[drop] = 0.0, 0.0
         return mi.Float(dE), mi.Float(dT)
 
-    bad, rev2, _, _ = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE, tangents_patch=dropped)
+    bad, _, _, _ = _alpha_forward_reverse(w, v, monkeypatch, HARD_CASE, tangents_patch=dropped, reverse=False)
     print(f"entry {divmod(int(drop), calls[0][3])} dropped (|a . E'| {abs(c[drop]):.3g}): forward {bad:.8g} "
-          f"against {rev2:.8g}")
+          f"against {rev:.8g}")
     assert abs(fwd - rev) < B
-    assert abs(bad - rev2) > B
+    assert abs(bad - rev) > B
