@@ -277,7 +277,10 @@ def test_mitsubas_own_sampling_integrator_properties_are_taken(base):
         assert np.array_equal(img, plain)
 
 
-@pytest.mark.parametrize("albedo", [0.0, 0.5])
+# slow tier (session 37): [0.5]; the default run keeps the sky left out and A the volume's opacity, against volpath,
+# in [0.0], and a scattering volume lit by the sky it hides, against volpath (rcq compare's agreement, the sky's
+# share of the light measured) in tests/test_review121.py::test_compare_takes_the_scenes_volpath_hide_emitters
+@pytest.mark.parametrize("albedo", [0.0, pytest.param(0.5, marks=pytest.mark.slow)])
 def test_hide_emitters_as_volpath_takes_it(albedo):
     """A volpath user composites a volume over their own background: ``hide_emitters=True`` and an ``rgba``
     film, then switches the integrator to raycast. Before: refused at load ("'hide_emitters': a path
