@@ -184,8 +184,12 @@ CASES = {
 # mi.render (the explicit adjoint, its default) against the float64 twin's central differences in
 # tests/test_review103.py::test_tf_and_data_gradients_match_central_differences_of_the_twin[near-opaque-pre-trilinear]
 # and [terminated after one segment-pre-trilinear]
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "pre, trilinear" else n
-                                  for n in CASES])
+# slow tier (session 37): [rotated and scaled grid]; the default run keeps a TF's gradient through mi.render on a
+# rotated grid against central differences (and forward mode) in
+# tests/test_review105.py::test_forward_reverse_and_central_differences_agree[sphere-post-alpha] (its grid turned
+# and scaled inside the sphere)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  if n in ("pre, trilinear", "rotated and scaled grid") else n for n in CASES])
 def test_tf_gradient_through_mi_render_explicit_against_ad_and_differences(name):
     make, opts, kw, render, channel = CASES[name]
     d = _scene(make(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, **opts}, **kw)
