@@ -193,13 +193,14 @@ def test_single_scattering_runs_forward_mode_as_the_symbolic_loop():
 def test_forward_modes_kernels_do_not_grow_with_the_steps():
     """The symbolic loop is one kernel whatever the number of steps (its memory, the loop state, does not
     grow with them); the evaluated loop launches one or more kernels per step. From f = 1 to f = 8 (8 times
-    the steps), the symbolic forward mode launches the same number of kernels, the evaluated one more; and under
-    single scattering (the shadow march inside the march) the symbolic forward mode's wide kernels are the same at
-    f = 1 and 2."""
+    the steps), the symbolic forward mode launches the same number of kernels; the evaluated one more from f = 1 to
+    f = 3 (session 37: 3, not 8: its kernels, 25 + 24 f measured (49, 73, 97 at f = 1, 2, 3; 217 at 8), are each a
+    build on a cold cache, 7 to 11 s of this test's cold run at f = 8); and under single scattering (the shadow
+    march inside the march) the symbolic forward mode's wide kernels are the same at f = 1 and 2."""
     sym = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), None) for f in (1.0, 8.0)]
-    ev = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), "evaluated") for f in (1.0, 8.0)]
+    ev = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), "evaluated") for f in (1.0, 3.0)]
     assert sym[0] == sym[1], sym
-    assert ev[1] > ev[0] + 20, ev  # the can-fail check of the counter itself
+    assert ev[1] > ev[0] + 20, ev  # the can-fail check of the counter itself (measured 97 against 49)
     # single scattering (the shadow march a loop inside the march, its derivative written out since review143): the
     # same wide kernels at f = 1 and 2 (measured 24 and 24; the code before, forward_nested_evaluated, 47 and 71:
     # test_single_scattering_runs_forward_mode_as_the_symbolic_loop, slow, checks that it grows)
