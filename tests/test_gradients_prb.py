@@ -44,7 +44,11 @@ def _estimates(integrator, spp, w, seed0):
 
 def test_physical_gradient_agrees_with_prbvolpath_in_expectation():
     w = mi.TensorXf(np.random.default_rng(2).uniform(0, 1, (12, 12, 3)).astype(np.float32))
-    prb = _estimates({"type": "prbvolpath", "max_depth": 8}, 256, w, 100)
+    # (session 37) prbvolpath at 128 spp, not 256 (its 16 estimates were 8.1 of the test's 8.8 s, warm): the bound
+    # is the t distribution's of the K estimates' own spread (Sidak over the voxels), whatever their spp, so the
+    # false-failure rate is the same; the power check's measured max |z| at a gradient 10 % off: 13.7 (256 spp:
+    # 13.8; 0.9 times: 10.2 and 12.6) against the bound 6.95
+    prb = _estimates({"type": "prbvolpath", "max_depth": 8}, 128, w, 100)
     ray = _estimates({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, 16, w, 500)
 
     def z_scores(scale=1.0):
