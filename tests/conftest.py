@@ -659,6 +659,29 @@ def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, s
     return d
 
 
+class CompareJudged(Exception):
+    """Raised where a compare stopped by :func:`compare_verdict` has its agreement's verdict."""
+
+
+def compare_verdict(monkeypatch, path, out, *, res=16, progress=lambda line: None, **kw):
+    """The agreement's verdict (:func:`rcq.analysis.stats.agreement`'s first value) of ``run_compare(path, out,
+    res=res, quick=True, progress=progress, **kw)``, the compare stopped there (session 37: its speed rows, plots and
+    report, most of a --quick compare's time, are not what the tests that call this check; what compare finds before
+    the verdict it says as ``progress`` lines). Each call patches ``compare.agreement`` anew (``monkeypatch``)."""
+    from rcq.analysis import compare, stats
+
+    verdicts = []
+
+    def judged(*a, **k):
+        verdicts.append(stats.agreement(*a, **k)[0])
+        raise CompareJudged
+
+    monkeypatch.setattr(compare, "agreement", judged)
+    with pytest.raises(CompareJudged):
+        compare.run_compare(str(path), str(out), res=res, quick=True, progress=progress, **kw)
+    return verdicts[0]
+
+
 def sigint_state() -> tuple:
     """SIGINT's state in this process as a child it starts inherits it: Python's handler, and the kernel's
     ignored and blocked bits for SIGINT (``/proc/self/status``'s SigIgn and SigBlk, the calling thread's mask;

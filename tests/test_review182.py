@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from rcq.io.volfile import write_vol
+from tests.conftest import compare_verdict
 
 SCENE = """<scene version="3.0.0">
     <default name="spp" value="16"/>
@@ -223,26 +224,9 @@ def test_same_names_follows_mitsubas_upgrade_below_2():
     assert same_names("x", "x") and not same_names("x", "3.0.0")
 
 
-class _Judged(Exception):
-    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
-
-
 def _verdict(monkeypatch, path, out, progress=lambda line: None, **kw):
-    """The agreement's verdict (:func:`rcq.analysis.stats.agreement`'s first value) of ``run_compare(path, out,
-    res=12, quick=True, **kw)``, the compare stopped there (session 37: its speed rows, plots and report, most of a
-    --quick compare's time, are not what the tests here check)."""
-    from rcq.analysis import compare, stats
-
-    verdicts, judge = [], stats.agreement
-
-    def judged(*a, **k):
-        verdicts.append(judge(*a, **k)[0])
-        raise _Judged
-
-    monkeypatch.setattr(compare, "agreement", judged)
-    with pytest.raises(_Judged):
-        compare.run_compare(str(path), str(out), res=12, quick=True, progress=progress, **kw)
-    return verdicts[0]
+    """:func:`tests.conftest.compare_verdict` at res=12 (session 37)."""
+    return compare_verdict(monkeypatch, path, out, res=12, progress=progress, **kw)
 
 
 def test_compare_finds_the_film_of_a_camera_included_from_a_2_1_0_file(tmp_path, monkeypatch):

@@ -24,7 +24,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.conftest import grid_scene
+from tests.conftest import compare_verdict, grid_scene
 
 PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
 
@@ -268,27 +268,13 @@ def test_rcq_compare_of_an_own_phase_against_volpath(tmp_path, capsys, monkeypat
     at cos 0, 1.9 times the table's. (review320: 8x8, not 16x16, for the PASS too, as review269 took for the
     planted fault: the same kernels as the fault's compare, and a quarter of the raycast's f = 16 samples, which
     were 41 of the 85 CPU seconds of the envmap case's compare at 16x16; 85 -> 26 CPU s measured, loaded.)"""
-    from rcq.analysis import compare
     from rcq.optics import phase as P
 
     # (session 37) each compare stopped at the agreement's verdict, the PASS or FAIL that rcq compare's exit 0 or 1
     # reports (those exits: tests/test_compare.py::test_compare_passes_and_catches_a_wrong_raycaster): its speed
     # rows, plots and report are not this test's (warm, -n 0, load 4.6 to 5.1: 32.3 -> 13.6 s)
-    verdicts, judge = [], compare.agreement
-
-    class Judged(Exception):
-        pass
-
-    def judged(*a, **k):
-        verdicts.append(judge(*a, **k)[0])
-        raise Judged
-
-    monkeypatch.setattr(compare, "agreement", judged)
-
     def verdict(out):
-        with pytest.raises(Judged):
-            compare.run_compare(str(xml), str(tmp_path / out), res=8, quick=True, progress=lambda line: None)
-        return verdicts.pop()
+        return compare_verdict(monkeypatch, xml, tmp_path / out, res=8)
 
     xml = _scatter_xml(tmp_path, PHASES[name][0], env)
     passed = verdict("out")

@@ -15,7 +15,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.conftest import grid_scene
+from tests.conftest import compare_verdict, grid_scene
 
 T = mi.ScalarTransform4f
 
@@ -295,26 +295,9 @@ def _compare_xml(tmp_path, kind: str, light: str) -> str:
     return str(path)
 
 
-class _Judged(Exception):
-    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
-
-
 def _verdict(monkeypatch, path, out, progress=lambda line: None, **kw):
-    """The agreement's verdict (:class:`rcq.analysis.stats` ``agreement``'s first value) of ``run_compare(path,
-    out, res=16, quick=True, **kw)``, the compare stopped there (session 37: its speed rows, plots and report,
-    most of a --quick compare's time, are not what the tests here check)."""
-    from rcq.analysis import compare, stats
-
-    verdicts, judge = [], stats.agreement
-
-    def judged(*a, **k):
-        verdicts.append(judge(*a, **k)[0])
-        raise _Judged
-
-    monkeypatch.setattr(compare, "agreement", judged)
-    with pytest.raises(_Judged):
-        compare.run_compare(str(path), str(out), res=16, quick=True, progress=progress, **kw)
-    return verdicts[0]
+    """:func:`tests.conftest.compare_verdict` at res=16 (session 37)."""
+    return compare_verdict(monkeypatch, path, out, res=16, progress=progress, **kw)
 
 
 # slow tier (session 34): the default run keeps a floor compared under a scattering medium in this test's

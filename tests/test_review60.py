@@ -6,32 +6,14 @@ import sys
 import mitsuba as mi
 import numpy as np
 
+from tests.conftest import compare_verdict
+
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 
 
-class _Judged(Exception):
-    """Raised where a compare stopped by :func:`_verdict` has its agreement's verdict."""
-
-
 def _verdict(monkeypatch, path, out, progress, res=16):
-    """The agreement's verdict (:func:`rcq.analysis.stats.agreement`'s first value) of ``run_compare(path, out,
-    res=res, quick=True)``, the compare stopped there (session 37: its speed rows, plots and report, most of a
-    --quick compare's time, are not what the tests here check; what it finds before the verdict it says as
-    ``progress`` lines, compare.json's from the same values)."""
-    import pytest
-
-    from rcq.analysis import compare, stats
-
-    verdicts, judge = [], stats.agreement
-
-    def judged(*a, **k):
-        verdicts.append(judge(*a, **k)[0])
-        raise _Judged
-
-    monkeypatch.setattr(compare, "agreement", judged)
-    with pytest.raises(_Judged):
-        compare.run_compare(str(path), str(out), res=res, quick=True, progress=progress)
-    return verdicts[0]
+    """:func:`tests.conftest.compare_verdict` at res=res (session 37)."""
+    return compare_verdict(monkeypatch, path, out, res=res, progress=progress)
 
 
 def test_compare_under_a_gaussian_film_tests_the_pixels_a_box_filter_leaves(tmp_path, monkeypatch):

@@ -7,6 +7,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from tests.conftest import compare_verdict
+
 
 def _blob(n=8):
     z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
@@ -176,7 +178,6 @@ def test_compare_of_a_coloured_albedo_grid_passes(tmp_path, monkeypatch):
     disagree`` (exit 1); then (review65) it was refused before anything was rendered. Now (review262) raycast
     scatters each channel by its own albedo and agrees with volpath (tests/test_review262.py has the planted
     fault that makes it FAIL)."""
-    from rcq.analysis.compare import run_compare
     from rcq.io.volfile import write_vol
 
     grid = np.full((4, 4, 4, 3), 0.3, np.float32)
@@ -204,21 +205,8 @@ def test_compare_of_a_coloured_albedo_grid_passes(tmp_path, monkeypatch):
 </scene>""", encoding="utf-8")
     # (session 37) the compare stopped at the agreement's verdict: its speed rows, plots and report (more than
     # half of its time) are not this test's
-    from rcq.analysis import compare, stats
-
-    verdicts = []
-
-    class Judged(Exception):
-        pass
-
-    def judged(*a, **k):
-        verdicts.append(stats.agreement(*a, **k)[0])
-        raise Judged
-
-    monkeypatch.setattr(compare, "agreement", judged)
-    with pytest.raises(Judged):
-        run_compare(str(xml), str(tmp_path / "out"), res=12, quick=True, progress=lambda *a: None)
-    assert verdicts[0].passed, verdicts[0]
+    verdict = compare_verdict(monkeypatch, xml, tmp_path / "out", res=12)
+    assert verdict.passed, verdict
 
 
 def test_compare_of_a_tf_scene_with_raycast_tf_none_says_where_to_set_it(tmp_path, capsys):
