@@ -4023,7 +4023,8 @@ class VolumeRenderer:
                                 # the replay is traced; with the switch, compact_corner_sums clears what it must)
                                 clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
-                        replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
+                        replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick,
+                                        compositor=plan.compositor)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.march_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
                 # by that render), or of the primal this backward marched (checked by its trace just before; review222:

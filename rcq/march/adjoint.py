@@ -107,6 +107,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
+from rcq.optics import clamp
 from rcq.optics.clamp import density_slope
 from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
 from rcq.optics.opacity import TAU_MAX
@@ -207,7 +208,7 @@ class Replay:
         self.shadow_shares = []
 
     def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
-                 slots: "CellSlots | None" = None) -> "Replay":
+                 slots: "CellSlots | None" = None, compositor=None) -> "Replay":
         r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
 
         :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
@@ -245,7 +246,10 @@ class Replay:
         summed per voxel straight into the scene's (Z, Y, X) tensor (:func:`compact_corner_sums`):
         :attr:`cells` is then that tensor's gradient (:attr:`cells_folded`), not the padded grid's. ``packed``,
         ``brick`` and ``samples`` are the caller's to check (:meth:`CellSlots.pays`); the slots' bricks are
-        ``slots.bricks``."""
+        ``slots.bricks``.
+
+        ``compositor`` (the plan's, with its early termination; None: not known): where given, a grid with no negative
+        voxel lets :data:`FREE_LANES_NO_GATHER` read no value on the lanes whose ray ran to its end."""
         check_cell_brick(brick)
         #: the compacted packed array's slots (:class:`CellSlots`), or None
         self._slots = slots
@@ -295,9 +299,31 @@ class Replay:
             X, Y, Z = lookup.res
             padded = np.asarray(lookup.array, dtype=np.float32).reshape(Z + 2 * PAD, Y + 2 * PAD, X + 2 * PAD)
             flags = zero_cell_blocks(padded, lookup.res)
-            if flags.mean() > ZERO_BLOCKS_MIN_SHARE:
-                self.zero_cells = ZeroBlockCells(self.cell_lookup, lookup, flags)
+            free = self._free_lanes(padded, compositor)
+            if flags.mean() > ZERO_BLOCKS_MIN_SHARE or free is not None:
+                self.zero_cells = ZeroBlockCells(self.cell_lookup, lookup,
+                                                 flags if flags.mean() > ZERO_BLOCKS_MIN_SHARE else None, free)
         return self
+
+    def _free_lanes(self, padded: np.ndarray, compositor):
+        """:data:`FREE_LANES_NO_GATHER`'s lanes (``mi.Bool``, the replay's): those whose primal ray ran to its end
+        (no early termination: its final transmittance :attr:`T` at least ``1 + 2^-7`` times the compositor's
+        termination, or none asked), on a grid none of whose padded voxels is negative or NaN; None where the switch
+        is off, the compositor is not known, the grid holds a negative voxel or a NaN, or these lanes are no more than
+        :data:`FREE_LANES_MIN_SHARE` of the replay's."""
+        # (clamp's switch read at the call, as tests set it: with DENSITY_SLOPE_AT_ZERO off the derivative is the
+        # clamped side's, [v > 0], 0 at v = +0, so no lane is free)
+        if not FREE_LANES_NO_GATHER or not clamp.DENSITY_SLOPE_AT_ZERO or compositor is None \
+                or not isinstance(self.T, mi.Float) or dr.width(self.T) < 1 or not bool(np.all(padded >= 0.0)):
+            return None
+        if getattr(compositor, "stop", False):
+            free = self.T >= mi.Float(float(np.exp(-compositor.tau_stop)) * (1.0 + 2.0**-7))
+        else:
+            free = dr.full(mi.Bool, True, dr.width(self.T))
+        dr.eval(free)
+        if dr.count(free)[0] <= FREE_LANES_MIN_SHARE * dr.width(free):
+            return None
+        return free
 
     @property
     def march_lookup(self):
@@ -811,6 +837,21 @@ ZERO_BLOCKS_MIN_SHARE = 0.25
 #: instruction run for every packet)
 ZERO_BLOCKS_BRANCH = True
 
+#: (review332, issue 17 goal 3) physical absorption's replay by cells (where :data:`ZERO_BLOCKS_NO_GATHER` applies)
+#: reads no value at all on the lanes whose ray ran to its end, where no voxel of the grid is negative. There a
+#: sample's value enters the replay only through [v >= 0] (dL/dv = -dT T_N s l [v >= 0], :meth:`Replay.by_cells`),
+#: which is 1 for every trilinear value of non-negative voxels (a sum of products of non-negative numbers), and
+#: through the compositing state, which decides nothing but early termination: a lane whose primal ray was not
+#: terminated (its final transmittance T_N at least 1 + 2^-7 times the termination; the replay's T then stays above it
+#: at every sample, the same operations as the primal's, which never fell below it) runs to the same end with v = +0
+#: (T = 1). The same shares in the same order: the gradient the switch off's bit for bit. Lanes that were terminated,
+#: and every lane of a grid with a negative voxel or a NaN, gather as before. False: only
+#: :data:`ZERO_BLOCKS_NO_GATHER`'s blocks (the code before)
+FREE_LANES_NO_GATHER = True
+
+#: (review332) :data:`FREE_LANES_NO_GATHER` where more than this share of the replay's lanes is free
+FREE_LANES_MIN_SHARE = 0.25
+
 
 def zero_cell_blocks(padded: np.ndarray, res, k: int | None = None, reach: int = 1) -> np.ndarray:
     r"""``uint32`` flags, shape (Bz, By, Bx): 1 for a block of cells every one of whose cells' eight corners is
@@ -847,20 +888,33 @@ class ZeroBlockCells:
     with v = 0 taken without its gathers in the blocks ``flags`` (:func:`zero_cell_blocks`) marks; the rest of the
     lookup is ``inner``'s."""
 
-    def __init__(self, inner, rows, flags: np.ndarray):
+    def __init__(self, inner, rows, flags: np.ndarray | None, free=None):
         self.inner, self.res = inner, rows.res
-        self.shape = flags.shape  # (Bz, By, Bx)
-        self.shift = int(ZERO_BLOCK).bit_length() - 1
-        #: the blocks flagged (a number, for the record and the tests)
-        self.zero_blocks = int(flags.sum())
-        self.flags = mi.UInt32(np.ascontiguousarray(flags).ravel())
+        #: (review332, :data:`FREE_LANES_NO_GATHER`) the lanes (``mi.Bool``, the replay's) that read no value
+        #: anywhere, or None
+        self.free = free
+        #: the blocks flagged (a number, for the record and the tests; 0 without flags)
+        self.zero_blocks = 0 if flags is None else int(flags.sum())
+        self.flags = None
+        if flags is not None:
+            self.shape = flags.shape  # (Bz, By, Bx)
+            self.shift = int(ZERO_BLOCK).bit_length() - 1
+            self.flags = mi.UInt32(np.ascontiguousarray(flags).ravel())
 
     def __getattr__(self, name):
         return getattr(self.__dict__["inner"], name)
 
     def zero(self, p):
-        """Whether the cell of ``p`` lies in a flagged block (its lower corner's coordinates, the same
-        :func:`~rcq.volume.lookup.clamped_cell` expression as the lookup's: Dr.Jit's value numbering forms it once)."""
+        """Whether the sample at ``p`` takes v = +0 without gathers: its lane is one of :attr:`free`, or its cell
+        lies in a flagged block (its lower corner's coordinates, the same :func:`~rcq.volume.lookup.clamped_cell`
+        expression as the lookup's: Dr.Jit's value numbering forms it once)."""
+        if self.flags is None:
+            return self.free
+        block = self._block(p)
+        return block if self.free is None else block | self.free
+
+    def _block(self, p):
+        """Whether the cell of ``p`` lies in a flagged block."""
         idx = None
         for axis, stride in ((2, self.shape[1] * self.shape[2]), (1, self.shape[2]), (0, 1)):
             _, x0 = clamped_cell(p[axis], self.res[axis])
