@@ -136,6 +136,28 @@ def timed(fn, repeat: int):
     return first, times
 
 
+def alternated(fns, repeats: int, warm: int = 2, after_warm=None):
+    """``(times, cpu)``: each of ``fns`` (``(name, fn)`` pairs, the first a forward render run once before the warm-ups
+    and not warmed again) run ``repeats`` times in turn, after ``warm`` rounds of the others; per name the wall and
+    process CPU seconds of each round. ``after_warm()``, if given, runs between the warm-ups and the timed rounds (to
+    clear what they recorded). The arms alternate, so the machine's moment falls on each alike."""
+    fns[0][1]()
+    for _ in range(warm):
+        for _, fn in fns[1:]:
+            fn()
+    if after_warm is not None:
+        after_warm()
+    times = {n: [] for n, _ in fns}
+    cpu = {n: [] for n, _ in fns}
+    for _ in range(repeats):
+        for n, fn in fns:
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            times[n].append(time.perf_counter() - t0)
+            cpu[n].append(time.process_time() - c0)
+    return times, cpu
+
+
 def save_json(path, result) -> None:
     """Write a benchmark's result (if a path was given)."""
     import json

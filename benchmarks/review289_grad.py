@@ -18,9 +18,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
-from common import add_variant, gradient_timers, save_rows
+from common import add_variant, alternated, gradient_timers, save_rows
 
 
 def cases(res: int):
@@ -71,16 +70,7 @@ def main(argv=None) -> int:
             grad()
 
         fns = (("forward", forward), ("on", lambda: run(True)), ("off", lambda: run(False)))
-        forward()
-        for _ in range(2):
-            run(True)
-            run(False)
-        times = {n: [] for n, _ in fns}
-        for _ in range(args.repeats):
-            for n, fn in fns:
-                t0 = time.perf_counter()
-                fn()
-                times[n].append(time.perf_counter() - t0)
+        times, _ = alternated(fns, args.repeats)
         clamp.DENSITY_SLOPE_AT_ZERO = True
         med = {n: statistics.median(t) for n, t in times.items()}
         with open("/proc/loadavg") as f:

@@ -22,7 +22,7 @@ import argparse
 import statistics
 import time
 
-from common import add_variant, gradient_timers, save_rows
+from common import add_variant, alternated, gradient_timers, save_rows
 from review305_grad import cases
 
 
@@ -82,21 +82,12 @@ def main(argv=None) -> int:
 
         fns = (("forward", forward), ("on", lambda: run(True)), ("masked", lambda: run(True, False)),
                ("off", lambda: run(False)))
-        forward()
-        for _ in range(2):
-            for _, fn in fns[1:]:
-                fn()
-        for v in longest.values():
-            v.clear()
-        flags_time.clear()
-        times = {n: [] for n, _ in fns}
-        cpu = {n: [] for n, _ in fns}
-        for _ in range(args.repeats):
-            for n, fn in fns:
-                t0, c0 = time.perf_counter(), time.process_time()
-                fn()
-                times[n].append(time.perf_counter() - t0)
-                cpu[n].append(time.process_time() - c0)
+        def cleared(longest=longest):
+            for v in longest.values():
+                v.clear()
+            flags_time.clear()
+
+        times, cpu = alternated(fns, args.repeats, after_warm=cleared)
         adjoint.ZERO_BLOCKS_NO_GATHER, adjoint.ZERO_BLOCKS_BRANCH = True, True
         med = {n: statistics.median(t) for n, t in times.items()}
         mcpu = {n: statistics.median(t) for n, t in cpu.items()}

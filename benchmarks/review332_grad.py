@@ -19,9 +19,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
-from common import add_variant, gradient_timers, save_rows
+from common import add_variant, alternated, gradient_timers, save_rows
 from review305_grad import cases
 
 ARMS = {"both": (True, True), "blocks": (True, False), "off": (False, False)}
@@ -74,20 +73,11 @@ def main(argv=None) -> int:
             longest[arm].append((top.get("execution_time", 0.0) / 1000.0, top.get("operation_count")))
 
         fns = [("forward", forward)] + [(n, lambda n=n: run(n)) for n in ARMS]
-        forward()
-        for _ in range(2):
-            for _, fn in fns[1:]:
-                fn()
-        for v in longest.values():
-            v.clear()
-        times = {n: [] for n, _ in fns}
-        cpu = {n: [] for n, _ in fns}
-        for _ in range(args.repeats):
-            for n, fn in fns:
-                t0, c0 = time.perf_counter(), time.process_time()
-                fn()
-                times[n].append(time.perf_counter() - t0)
-                cpu[n].append(time.process_time() - c0)
+        def cleared(longest=longest):
+            for v in longest.values():
+                v.clear()
+
+        times, cpu = alternated(fns, args.repeats, after_warm=cleared)
         adjoint.ZERO_BLOCKS_NO_GATHER, adjoint.FREE_LANES_NO_GATHER = True, True
         med = {n: statistics.median(t) for n, t in times.items()}
         mcpu = {n: statistics.median(t) for n, t in cpu.items()}
