@@ -158,6 +158,22 @@ def alternated(fns, repeats: int, warm: int = 2, after_warm=None):
     return times, cpu
 
 
+def data_gradients(cases, only=None):
+    """Per ``(name, make)`` of ``cases`` whose name holds ``only`` (where given): ``(name, forward, grad)``, the
+    forward render of ``make()``'s scene and the reverse-mode gradient of its grid's ``sigma_t.data``
+    (:func:`gradient_timers`)."""
+    import mitsuba as mi
+
+    from rcq.analysis import fit
+
+    for name, make in cases:
+        if only and only not in name:
+            continue
+        scene = make()
+        key = fit.find_key(mi.traverse(scene), "sigma_t.data")
+        yield (name, *gradient_timers(scene, [key]))
+
+
 def save_json(path, result) -> None:
     """Write a benchmark's result (if a path was given)."""
     import json

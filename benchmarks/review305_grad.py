@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from common import add_variant, alternated, gradient_timers, save_rows
+from common import add_variant, alternated, data_gradients, save_rows
 
 
 def cases(res: int):
@@ -54,21 +54,13 @@ def main(argv=None) -> int:
 
     import resource
 
-    import mitsuba as mi
-
     import rcq
     import rcq.march.adjoint as adjoint
 
     rcq.set_variant(args.variant)
-    from rcq.analysis import fit
 
     rows = []
-    for name, make in cases(args.res):
-        if args.only and args.only not in name:
-            continue
-        scene = make()
-        key = fit.find_key(mi.traverse(scene), "sigma_t.data")
-        forward, grad = gradient_timers(scene, [key])
+    for name, forward, grad in data_gradients(cases(args.res), args.only):
 
         def run(packed, pairs=True, grad=grad):
             adjoint.PHYSICAL_PACKED, adjoint.PHYSICAL_PAIRS = packed, pairs

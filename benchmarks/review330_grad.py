@@ -22,7 +22,7 @@ import argparse
 import statistics
 import time
 
-from common import add_variant, alternated, gradient_timers, save_rows
+from common import add_variant, alternated, data_gradients, save_rows
 from review305_grad import cases
 
 
@@ -38,14 +38,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import drjit as dr
-    import mitsuba as mi
     import numpy as np
 
     import rcq
     import rcq.march.adjoint as adjoint
 
     rcq.set_variant(args.variant)
-    from rcq.analysis import fit
 
     if args.min_share is not None:
         adjoint.ZERO_BLOCKS_MIN_SHARE = args.min_share
@@ -63,12 +61,7 @@ def main(argv=None) -> int:
     adjoint.zero_cell_blocks = timed_flags
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     rows = []
-    for name, make in cases(args.res):
-        if args.only and args.only not in name:
-            continue
-        scene = make()
-        key = fit.find_key(mi.traverse(scene), "sigma_t.data")
-        forward, grad = gradient_timers(scene, [key])
+    for name, forward, grad in data_gradients(cases(args.res), args.only):
         longest = {}
 
         def run(on, branch=True, grad=grad, longest=longest):

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from common import add_variant, alternated, gradient_timers, save_rows
+from common import add_variant, alternated, data_gradients, save_rows
 from review305_grad import cases
 
 ARMS = {"both": (True, True), "blocks": (True, False), "off": (False, False)}
@@ -36,13 +36,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import drjit as dr
-    import mitsuba as mi
 
     import rcq
     import rcq.march.adjoint as adjoint
 
     rcq.set_variant(args.variant)
-    from rcq.analysis import fit
 
     shares = []
     real_free = adjoint.Replay._free_lanes
@@ -56,12 +54,7 @@ def main(argv=None) -> int:
     adjoint.Replay._free_lanes = counted
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     rows = []
-    for name, make in cases(args.res):
-        if args.only and args.only not in name:
-            continue
-        scene = make()
-        key = fit.find_key(mi.traverse(scene), "sigma_t.data")
-        forward, grad = gradient_timers(scene, [key])
+    for name, forward, grad in data_gradients(cases(args.res), args.only):
         longest = {n: [] for n in ARMS}
 
         def run(arm, grad=grad, longest=longest):
