@@ -1015,7 +1015,7 @@ def _reference_hint(result) -> str:
 
 
 def _typed(value: str):
-    from rcq.options import decimal_float
+    from rcq.errors import decimal_float
 
     low = value.lower()
     if low in ("true", "false"):

@@ -3,6 +3,7 @@
 import contextlib
 import json
 import os
+import re
 import sys
 
 
@@ -349,6 +350,20 @@ def not_utf8(text: str, what: str) -> str | None:
                 "only; rename the file or folder (e.g. `convmv -f latin1 -t utf8 --notest NAME`)")
     return (f"{what} {raw.decode('utf-8')!r} is UTF-8 but the locale ({sys.getfilesystemencoding()}) is not: run "
             "under a UTF-8 locale (LANG=C.UTF-8) or with PYTHONUTF8=1")
+
+#: a number as a string: ASCII digits, a sign, a point, an exponent, or inf/nan (refused as not finite after)
+_DECIMAL = re.compile(r"\s*[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|infinity|nan)\s*", re.IGNORECASE | re.ASCII)
+
+
+def decimal_float(value) -> float:
+    """``float(value)``, but a string only in the decimal form Mitsuba's XML ``<float>`` reads: Python's float()
+    also reads ``"1_0"`` as 10 and full-width or Arabic-Indic digits (``"１６"``) as 16 (s37f: ``--raycast
+    samples_per_voxel=1_6`` rendered at 16, silently), which raise ValueError here. Every reader of a number typed
+    as text takes it: the options, ``--raycast`` and ``--param`` values, a ``tf_points`` row."""
+    if isinstance(value, str) and not _DECIMAL.fullmatch(value):
+        raise ValueError(value)
+    return float(value)
+
 
 def shown(value) -> str:
     """A number for a message: a float that is a float32 value (one traversed through ``mi.traverse``, where

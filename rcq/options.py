@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rcq.errors import OptionError, shown
+from rcq.errors import OptionError, decimal_float, shown
 from rcq.io import scene as _scene_io
 from rcq.optics import transfer
 from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
@@ -301,19 +301,6 @@ def _points_text(value) -> str:
             f"of shape (K, 5): in mi.load_dict an mi.TensorXf(np.array(points, dtype=np.float32)) or the "
             f"string (got {type(value).__name__}{shape}: {value!r})")
     return "; ".join(" ".join(repr(float(x)) for x in row) for row in arr)
-
-
-#: a number as a string: ASCII digits, a sign, a point, an exponent, or inf/nan (refused as not finite after)
-_DECIMAL = re.compile(rf"\s*[-+]?(?:{_NUMBER}|inf|infinity|nan)\s*", re.IGNORECASE | re.ASCII)
-
-
-def decimal_float(value) -> float:
-    """``float(value)``, but a string only in the decimal form Mitsuba's XML ``<float>`` reads: Python's float()
-    also reads ``"1_0"`` as 10 and full-width or Arabic-Indic digits (``"１６"``) as 16 (s37f: ``--raycast
-    samples_per_voxel=1_6`` rendered at 16, silently), which raise ValueError here."""
-    if isinstance(value, str) and not _DECIMAL.fullmatch(value):
-        raise ValueError(value)
-    return float(value)
 
 
 def _one_number(value) -> float | None:

@@ -137,7 +137,7 @@ DRAWN = frozenset(DRAWN_WHY) & OPTION_NAMES
 
 
 def _convert(value: str):
-    from rcq.options import decimal_float
+    from rcq.errors import decimal_float
 
     try:  # (s37f: not float(), which read --param samples_per_voxel=1_6 as 16; the string is refused, named)
         x = decimal_float(value)

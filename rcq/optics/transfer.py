@@ -38,7 +38,6 @@ import json
 import math
 import numbers
 import os
-import re
 import weakref
 from dataclasses import dataclass, field
 
@@ -47,7 +46,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.backend import device_array
-from rcq.errors import OptionError, read_json, shown
+from rcq.errors import OptionError, decimal_float, read_json, shown
 from rcq.optics.clamp import clip_of
 
 
@@ -673,11 +672,6 @@ TransferFunction = LinearTF | WindowTF | LevoyTF
 TF_CLASSES = (LinearTF, WindowTF, LevoyTF)
 
 
-#: a number in a ``tf_points`` row, as Mitsuba's XML reads one (s37f: Python's float() also read "1_0" as 10 and
-#: full-width digits, "１", as 1)
-_DECIMAL = re.compile(r"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|infinity|nan)", re.IGNORECASE | re.ASCII)
-
-
 def parse_points(text: str) -> np.ndarray:
     """Parse ``"v r g b a; v r g b a; ..."`` into a (K, 5) array."""
     rows = [r.strip() for r in str(text).replace("\n", ";").split(";") if r.strip()]
@@ -695,9 +689,8 @@ def parse_points(text: str) -> np.ndarray:
                 f"transfer function: 'tf_points' row {row!r} must have 5 numbers (value r g b alpha){rows_hint}"
             )
         try:
-            if not all(_DECIMAL.fullmatch(p) for p in parts):
-                raise ValueError(row)
-            out.append([float(p) for p in parts])
+            # (s37f: a number as Mitsuba's XML reads one; float() also read "1_0" as 10 and "１" as 1)
+            out.append([decimal_float(p) for p in parts])
         except ValueError:
             raise OptionError(f"transfer function: 'tf_points' row {row!r} holds a non-number") from None
     return np.array(out)
