@@ -969,11 +969,27 @@ _UNSAMPLED_WARNED: set[str] = set()
 #: drawn, no shadow walks: each added 0 exactly) and of a hidden one for the dark scene's message; False: sampled
 #: as a lit one (the code before)
 BLACK_ENVIRONMENT = True
-#: envmaps' largest |texel|: data array index -> (the array, held as :data:`_ENV_MAX` holds its own, that value), the
-#: last :data:`_ENV_ABS_KEPT` asked (a render of another scene between two of one scene's, as a sweep's reference
-#: renders, would otherwise launch the reduction again each frame: review7's kernel hashes)
+#: envmaps' largest |texel| and count of texels not finite: data array index -> (the array, held as :data:`_ENV_MAX`
+#: holds its own, the largest, the count), the last :data:`_ENV_ABS_KEPT` asked (a render of another scene between two
+#: of one scene's, as a sweep's reference renders, would otherwise launch the reductions again each frame: review7's
+#: kernel hashes); :func:`_texels`
 _ENV_ABS: dict[int, tuple] = {}
 _ENV_ABS_KEPT = 4
+
+
+def _texels(arr) -> tuple:
+    """``(largest |texel|, texels that are NaN or infinite)`` of an envmap's data array, once per array
+    (:data:`_ENV_ABS`): :func:`black_environment` reads the first, :func:`check_emitters_finite` the second."""
+    kept = _ENV_ABS.get(arr.index)
+    if kept is None:
+        if dr.width(arr):
+            kept = (type(arr)(arr), float(dr.max(dr.abs(arr))[0]), int(dr.count(~dr.isfinite(arr))[0]))
+        else:
+            kept = (type(arr)(arr), 0.0, 0)
+        while len(_ENV_ABS) >= _ENV_ABS_KEPT:
+            del _ENV_ABS[next(iter(_ENV_ABS))]  # (the oldest)
+        _ENV_ABS[arr.index] = kept
+    return kept[1:]
 
 
 def black_environment(scene) -> bool:
@@ -998,28 +1014,20 @@ def black_environment(scene) -> bool:
             return False
         if not np.any(np.asarray(scale, np.float64)):
             return True
-        kept = _ENV_ABS.get(data.array.index)
-        if kept is None:
-            kept = (type(data.array)(data.array), float(dr.max(dr.abs(data.array))[0]) if dr.width(data.array)
-                    else 0.0)
-            while len(_ENV_ABS) >= _ENV_ABS_KEPT:
-                del _ENV_ABS[next(iter(_ENV_ABS))]  # (the oldest)
-            _ENV_ABS[data.array.index] = kept
-        return kept[1] == 0.0
+        return _texels(data.array)[0] == 0.0
     return False
 
 
 #: the traversed emitter parameters that scale its light (a constant's and an area light's radiance, a point or
 #: spot light's intensity, a directional's irradiance, an envmap's scale): NaN or inf there is refused at the render
 EMITTER_LIGHT_KEYS = ("radiance.value", "intensity.value", "irradiance.value", "scale")
-_EMITTER_DATA_FINITE: dict[int, tuple] = {}
 
 
 def check_emitters_finite(scene) -> None:
     """(s37f) A SceneError naming the emitter and its parameter where one of :data:`EMITTER_LIGHT_KEYS`, or an
     ``envmap``'s texels, hold NaN or infinity: Mitsuba takes them (at load and through ``params.update()``) and
     the image became NaN or inf where the light reached it, silently (a constant sky of NaN: every pixel). The
-    envmap's texels are reduced once per data array (kept as :func:`environment_bound` keeps its largest)."""
+    envmap's texels are reduced once per data array (:func:`_texels`, with the largest |texel|)."""
     for em in scene.emitters():
         params = mi.traverse(em)
         keys = set(params.keys())
@@ -1030,15 +1038,9 @@ def check_emitters_finite(scene) -> None:
                     raise SceneError(f"the emitter {_emitter_name(em)}'s '{key}' must be finite (got "
                                      f"{vals.ravel().tolist()}): its light would make the image NaN or inf")
         if "data" in keys and type(params["data"]).__name__.startswith("TensorX"):
-            arr = params["data"].array
-            kept = _EMITTER_DATA_FINITE.get(arr.index)
-            if kept is None:
-                bad = int(dr.count(~dr.isfinite(arr))[0]) if dr.width(arr) else 0
-                while len(_EMITTER_DATA_FINITE) >= _ENV_ABS_KEPT:
-                    del _EMITTER_DATA_FINITE[next(iter(_EMITTER_DATA_FINITE))]  # (the oldest)
-                kept = _EMITTER_DATA_FINITE[arr.index] = (type(arr)(arr), bad)
-            if kept[1]:
-                raise SceneError(f"the emitter {_emitter_name(em)}'s 'data' (its texels) holds {kept[1]} NaN or "
+            bad = _texels(params["data"].array)[1]
+            if bad:
+                raise SceneError(f"the emitter {_emitter_name(em)}'s 'data' (its texels) holds {bad} NaN or "
                                  "infinite values: its light would make the image NaN or inf; clean the map first")
 
 
