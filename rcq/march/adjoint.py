@@ -299,10 +299,10 @@ class Replay:
             X, Y, Z = lookup.res
             padded = np.asarray(lookup.array, dtype=np.float32).reshape(Z + 2 * PAD, Y + 2 * PAD, X + 2 * PAD)
             flags = zero_cell_blocks(padded, lookup.res)
+            flags = flags if flags.mean() > ZERO_BLOCKS_MIN_SHARE else None
             free = self._free_lanes(padded, compositor)
-            if flags.mean() > ZERO_BLOCKS_MIN_SHARE or free is not None:
-                self.zero_cells = ZeroBlockCells(self.cell_lookup, lookup,
-                                                 flags if flags.mean() > ZERO_BLOCKS_MIN_SHARE else None, free)
+            if flags is not None or free is not None:
+                self.zero_cells = ZeroBlockCells(self.cell_lookup, lookup, flags, free)
         return self
 
     def _free_lanes(self, padded: np.ndarray, compositor):
